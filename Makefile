@@ -1,0 +1,23 @@
+# The two commands the README opens with. Both set up ./.venv themselves.
+HTTP_PORT ?= 8000
+GRPC_PORT ?= 50051
+HOST ?= 0.0.0.0
+
+.PHONY: serve test proto bench
+
+serve:
+	scripts/bootstrap.sh
+	.venv/bin/graspd serve --host $(HOST) --http-port $(HTTP_PORT) --grpc-port $(GRPC_PORT)
+
+test:
+	scripts/bootstrap.sh dev
+	.venv/bin/python -m pytest -q
+
+# Regenerate the protobuf/gRPC modules from proto/ (committed; a test checks they match).
+proto:
+	scripts/bootstrap.sh dev
+	.venv/bin/python -m service.proto_gen
+
+bench:
+	scripts/bootstrap.sh dev
+	.venv/bin/graspd bench latency

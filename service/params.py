@@ -1,0 +1,213 @@
+"""Every knob of the pipeline, with the papers' values as named defaults.
+
+One frozen dataclass per stage; ``PlanOptions`` bundles them with the request's
+frame and seed. The transports build a ``PlanOptions`` from the wire (every field
+optional there) and call ``PlanOptions.validate`` before ``plan()``. Lengths are
+metres, angles radians unless a name says ``_deg``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+
+from service.errors import InvalidArgument, ResourceExhausted
+from service.gripper import BAXTER_ELECTRIC, GripperGeometry
+from service.transform import Transform
+
+# Force-closure friction grid of the PointNet grasp-quality paper (Sec. 5.1.2):
+# mu from 0.1 to 1.0 in steps of 0.1; lambda = 1/mu is the quality score.
+FRICTION_GRID: tuple[float, ...] = tuple(round(0.1 * i, 1) for i in range(1, 11))
+# GraphGrasp (Sec. 3.5): S = b1*S_F + b2*S_f + b3*S_s + b4*S_g + b5*S_c.
+METRIC_WEIGHTS: tuple[float, float, float, float, float] = (0.7, 0.05, 0.1, 0.05, 0.1)
+METRIC_NAMES: tuple[str, ...] = ("force_closure", "flatness", "stability", "centroid", "collision_margin")
+
+
+def _check_range(field_name: str, value: float, low: float, high: float, *, low_open: bool = False) -> None:
+    bad = not np.isfinite(value) or value > high or (value <= low if low_open else value < low)
+    if bad:
+        bracket = "(" if low_open else "["
+        raise InvalidArgument(field_name, f"must be in {bracket}{low}, {high}], got {value}")
+
+
+@dataclass(frozen=True)
+class Workspace:
+    """Axis-aligned box in the cloud's frame; points outside are dropped (passthrough)."""
+
+    lower: tuple[float, float, float]
+    upper: tuple[float, float, float]
+
+    def validate(self, field_name: str = "options.workspace") -> None:
+        lo, hi = np.asarray(self.lower, float), np.asarray(self.upper, float)
+        if lo.shape != (3,) or hi.shape != (3,) or not (np.isfinite(lo).all() and np.isfinite(hi).all()):
+            raise InvalidArgument(field_name, "lower and upper must be 3 finite numbers each (m)")
+        if (lo >= hi).any():
+            raise InvalidArgument(field_name, f"lower {list(lo)} must be < upper {list(hi)} on every axis")
+
+
+@dataclass(frozen=True)
+class FilterParams:
+    """Stage 1. Outliers: the stacked-objects paper's Eq. (1)-(2): a point whose mean
+    distance to its neighbours within ``outlier_radius`` (epsilon) exceeds
+    ``outlier_mean_distance`` (d_thre), or that has fewer than
+    ``outlier_min_neighbors`` neighbours, is dropped."""
+
+    workspace: Workspace | None = None
+    voxel_size: float = 0.005
+    outlier_radius: float = 0.015
+    outlier_mean_distance: float = 0.011
+    outlier_min_neighbors: int = 4
+
+    def validate(self) -> None:
+        if self.workspace is not None:
+            self.workspace.validate()
+        _check_range("options.voxel_size", self.voxel_size, 0.0, 0.1)
+        _check_range("options.filter.outlier_radius", self.outlier_radius, 0.0, 0.2, low_open=True)
+        _check_range("options.filter.outlier_mean_distance", self.outlier_mean_distance, 0.0, 0.2, low_open=True)
+        _check_range("options.filter.outlier_min_neighbors", self.outlier_min_neighbors, 0, 1000)
+
+
+SegmentMethod = Literal["convexity", "dbscan"]
+
+
+@dataclass(frozen=True)
+class SegmentParams:
+    """Stage 2. Support plane by RANSAC, then instances by ``method``:
+    ``convexity`` (LCCP-style region growing over convex patch adjacencies) or
+    ``dbscan``. Algorithm 1's filters: keep a segment when its mean height above
+    the plane is below ``max_mean_height`` and it has more than ``min_points``."""
+
+    method: SegmentMethod = "convexity"
+    plane_distance: float = 0.006
+    plane_iterations: int = 300
+    min_height: float = 0.008  # points closer to the plane than this are table
+    patch_size: float = 0.015  # voxel-patch (supervoxel seed) edge
+    normal_radius: float = 0.015
+    concavity_tolerance_deg: float = 10.0
+    adjacency_distance: float = 0.012
+    dbscan_eps: float = 0.012
+    dbscan_min_points: int = 8
+    min_points: int = 30
+    max_mean_height: float = 0.5
+
+    def validate(self) -> None:
+        if self.method not in ("convexity", "dbscan"):
+            raise InvalidArgument("options.segmentation.method", f"must be 'convexity' or 'dbscan', got {self.method!r}")
+        _check_range("options.segmentation.plane_distance", self.plane_distance, 0.0, 0.1, low_open=True)
+        _check_range("options.segmentation.plane_iterations", self.plane_iterations, 1, 100000)
+        _check_range("options.segmentation.min_height", self.min_height, 0.0, 0.2)
+        _check_range("options.segmentation.patch_size", self.patch_size, 0.0, 0.2, low_open=True)
+        _check_range("options.segmentation.normal_radius", self.normal_radius, 0.0, 0.2, low_open=True)
+        _check_range("options.segmentation.concavity_tolerance_deg", self.concavity_tolerance_deg, 0.0, 90.0)
+        _check_range("options.segmentation.adjacency_distance", self.adjacency_distance, 0.0, 0.2, low_open=True)
+        _check_range("options.segmentation.dbscan_eps", self.dbscan_eps, 0.0, 0.2, low_open=True)
+        _check_range("options.segmentation.dbscan_min_points", self.dbscan_min_points, 1, 10000)
+        _check_range("options.segmentation.min_points", self.min_points, 1, 10**7)
+        _check_range("options.segmentation.max_mean_height", self.max_mean_height, 0.0, 10.0, low_open=True)
+
+
+@dataclass(frozen=True)
+class SampleParams:
+    """Stage 3. Antipodal candidates: ``seeds_per_object`` surface points, each paired
+    with an opposing surface point inside the widest friction cone of the grid;
+    ``orientations`` gripper rotations about the closing axis (Darboux frame, as
+    GPD), kept only when the approach points into the support plane's half-space
+    by at most ``max_approach_angle_deg`` from straight down."""
+
+    seeds_per_object: int = 48
+    orientations: int = 8
+    max_approach_angle_deg: float = 90.0
+    contact_depth: float = 0.015  # contacts this far behind the fingertips
+    width_margin: float = 0.01  # opening beyond the object's extent
+    normal_radius: float = 0.012
+
+    def validate(self) -> None:
+        _check_range("options.sampling.seeds_per_object", self.seeds_per_object, 1, 2000)
+        _check_range("options.sampling.orientations", self.orientations, 1, 64)
+        _check_range("options.sampling.max_approach_angle_deg", self.max_approach_angle_deg, 0.0, 180.0)
+        _check_range("options.sampling.contact_depth", self.contact_depth, 0.0, 0.2)
+        _check_range("options.sampling.width_margin", self.width_margin, 0.0, 0.1)
+        _check_range("options.sampling.normal_radius", self.normal_radius, 0.0, 0.2, low_open=True)
+
+
+@dataclass(frozen=True)
+class ScoreParams:
+    """Stage 4. Force closure over ``friction_grid``; GraphGrasp metric weights
+    ``weights`` in the order of ``METRIC_NAMES``; pose NMS; top-k."""
+
+    friction_grid: tuple[float, ...] = FRICTION_GRID
+    weights: tuple[float, float, float, float, float] = METRIC_WEIGHTS
+    flatness_neighbors: int = 10
+    nms_distance: float = 0.02
+    nms_angle_deg: float = 30.0
+    grasps_per_object: int = 5
+    max_grasps: int = 20
+
+    def validate(self) -> None:
+        grid = np.asarray(self.friction_grid, dtype=float)
+        if grid.ndim != 1 or grid.size < 1 or grid.size > 100 or not np.isfinite(grid).all():
+            raise InvalidArgument("options.friction_grid", f"must be 1 to 100 finite values, got {list(grid)}")
+        if (grid <= 0).any() or (grid > 10).any() or (np.diff(grid) <= 0).any():
+            raise InvalidArgument("options.friction_grid", f"must be strictly increasing values in (0, 10], got {list(grid)}")
+        weights = np.asarray(self.weights, dtype=float)
+        if weights.shape != (5,) or not np.isfinite(weights).all() or (weights < 0).any() or weights.sum() <= 0:
+            raise InvalidArgument("options.metric_weights", f"must be 5 non-negative numbers ({', '.join(METRIC_NAMES)}) with a positive sum, got {list(weights)}")
+        _check_range("options.scoring.flatness_neighbors", self.flatness_neighbors, 1, 200)
+        _check_range("options.scoring.nms_distance", self.nms_distance, 0.0, 1.0)
+        _check_range("options.scoring.nms_angle_deg", self.nms_angle_deg, 0.0, 180.0)
+        _check_range("options.grasps_per_object", self.grasps_per_object, 1, 1000)
+        _check_range("options.max_grasps", self.max_grasps, 1, 10000)
+
+
+@dataclass(frozen=True)
+class Limits:
+    """Server-side limits (settings, not request options)."""
+
+    max_points: int = 2_000_000
+    max_body_bytes: int = 64 * 1024 * 1024
+
+
+@dataclass(frozen=True)
+class PlanOptions:
+    frame: str = "base"
+    camera_pose: Transform | None = None  # T_frame_camera: where the camera is, in `frame`
+    filter: FilterParams = field(default_factory=FilterParams)
+    segment: SegmentParams = field(default_factory=SegmentParams)
+    sample: SampleParams = field(default_factory=SampleParams)
+    score: ScoreParams = field(default_factory=ScoreParams)
+    gripper: GripperGeometry = BAXTER_ELECTRIC
+    seed: int = 0
+
+    def validate(self) -> None:
+        if not self.frame or len(self.frame) > 128:
+            raise InvalidArgument("cloud.frame", f"must be 1 to 128 characters, got {len(self.frame)}")
+        if self.camera_pose is not None and not np.isfinite(self.camera_pose.as_matrix()).all():
+            raise InvalidArgument("cloud.camera_pose", "must be finite")
+        self.filter.validate()
+        self.segment.validate()
+        self.sample.validate()
+        self.score.validate()
+        self.gripper.validate()
+        _check_range("options.seed", self.seed, 0, 2**63 - 1)
+
+
+def check_point_count(count: int, limits: Limits) -> None:
+    if count > limits.max_points:
+        raise ResourceExhausted("cloud.points", f"{count} points is more than the limit of {limits.max_points}")
+
+
+__all__ = [
+    "FRICTION_GRID",
+    "METRIC_NAMES",
+    "METRIC_WEIGHTS",
+    "FilterParams",
+    "Limits",
+    "PlanOptions",
+    "SampleParams",
+    "ScoreParams",
+    "SegmentParams",
+    "Workspace",
+    "check_point_count",
+]

@@ -1,0 +1,126 @@
+"""``plan()``: one observation in, objects and ranked grasps out.
+
+A plain function: numpy arrays in, a ``Plan`` dataclass out, no state between
+calls (randomness comes from ``options.seed``). The transports decode, call this
+and encode; nothing here knows about HTTP, gRPC or PyBullet.
+"""
+
+from __future__ import annotations
+
+import time
+from contextlib import contextmanager
+from typing import Iterator
+
+import numpy as np
+
+from service import __version__
+from service.errors import InvalidArgument
+from service.filtering import filter_cloud, remove_outliers
+from service.grasp import GraspBatch
+from service.normals import estimate_normals
+from service.objects import ObjectCloud, describe_objects
+from service.params import Limits, PlanOptions, check_point_count
+from service.results import Plan
+from service.sampling import sample_grasps
+from service.scoring import score_grasps
+from service.segmentation import segment_instances
+from service.support_plane import find_support_plane
+
+STAGES: tuple[str, ...] = ("filter", "plane", "segment", "sample", "score")
+
+
+class StageTimer:
+    def __init__(self) -> None:
+        self.ms: dict[str, float] = {}
+
+    @contextmanager
+    def stage(self, name: str) -> Iterator[None]:
+        start = time.perf_counter()
+        try:
+            yield
+        finally:
+            self.ms[name] = self.ms.get(name, 0.0) + (time.perf_counter() - start) * 1e3
+
+
+def validate_points(points: np.ndarray, limits: Limits) -> np.ndarray:
+    points = np.asarray(points)
+    if points.ndim != 2 or points.shape[1] != 3:
+        raise InvalidArgument("cloud.points", f"must be an (N, 3) array of xyz, got shape {tuple(points.shape)}")
+    if len(points) == 0:
+        raise InvalidArgument("cloud.points", "the cloud is empty (0 points)")
+    check_point_count(len(points), limits)
+    if not np.issubdtype(points.dtype, np.floating):
+        points = points.astype(np.float64)
+    return points.astype(np.float64, copy=False)
+
+
+def camera_position_in_cloud(options: PlanOptions) -> np.ndarray | None:
+    """Where the camera is in the cloud's frame, when we can tell."""
+    if options.camera_pose is not None:
+        return options.camera_pose.translation
+    if options.frame.lower() in ("camera", "optical", "camera_optical", "camera_depth_optical_frame"):
+        return np.zeros(3)
+    return None
+
+
+def plan(points: np.ndarray, options: PlanOptions | None = None, *, limits: Limits | None = None) -> Plan:
+    """Plan grasps for one table-top observation.
+
+    ``points``: (N, 3) xyz in metres in the frame named by ``options.frame``.
+    Returns objects and grasps in that same frame, grasps ranked best first.
+    Raises ``InvalidArgument`` / ``ResourceExhausted`` for bad input.
+    """
+    options = options or PlanOptions()
+    limits = limits or Limits()
+    total_start = time.perf_counter()
+    points = validate_points(points, limits)
+    options.validate()
+    rng = np.random.default_rng(options.seed)
+    timer = StageTimer()
+
+    with timer.stage("filter"):
+        filtered = filter_cloud(points, options.filter)
+    counts = dict(filtered.counts)
+
+    camera_cloud = camera_position_in_cloud(options)
+    with timer.stage("plane"):
+        support = find_support_plane(filtered.points, options.segment, rng, camera_cloud)
+        T_table_cloud = support.T_table_cloud
+        scene_table = T_table_cloud.apply(filtered.points)
+        camera_table = None if camera_cloud is None else T_table_cloud.apply(camera_cloud)
+    counts["plane_inliers"] = len(support.inliers)
+
+    with timer.stage("segment"):
+        above = scene_table[:, 2] > options.segment.min_height
+        object_points = scene_table[above]
+        object_points = object_points[remove_outliers(object_points, options.filter)]
+        normals = estimate_normals(object_points, options.segment.normal_radius, camera_table)
+        labels = segment_instances(object_points, normals, options.segment)
+        objects = [
+            ObjectCloud(id=int(label), points=object_points[labels == label], normals=normals[labels == label])
+            for label in range(int(labels.max(initial=-1)) + 1)
+        ]
+    counts["above_plane"] = int(above.sum())
+    counts["after_outliers"] = len(object_points)
+    counts["objects"] = len(objects)
+
+    with timer.stage("sample"):
+        candidates = sample_grasps(scene_table, objects, options.gripper, options.sample, rng)
+    counts["candidates"] = len(candidates)
+
+    with timer.stage("score"):
+        ranked_table = score_grasps(candidates, objects, options.gripper, options.score)
+    counts["grasps"] = len(ranked_table)
+
+    T_cloud_table = T_table_cloud.inverse()
+    grasps: GraspBatch = ranked_table.transformed(T_cloud_table.rotation.as_matrix(), T_cloud_table.translation)
+    timer.ms["total"] = (time.perf_counter() - total_start) * 1e3
+    return Plan(
+        frame=options.frame,
+        objects=describe_objects(objects, T_cloud_table),
+        grasps=grasps,
+        support_plane=support.plane,
+        timings_ms=timer.ms,
+        counts=counts,
+        versions={"graspd": __version__, "scorer": "analytic"},
+    )
