@@ -32,6 +32,7 @@ class GripperGeometry:
     finger_length: float  # fingertip to palm face, along approach
     finger_thickness: float  # along the closing axis
     finger_breadth: float  # along z (the pad width)
+    pad_length: float  # contact pad length along approach, from the fingertips back
     palm_depth: float  # along approach, behind the fingers
     palm_span: float  # along the closing axis
     palm_breadth: float  # along z
@@ -41,6 +42,8 @@ class GripperGeometry:
         for key, value in values.items():
             if not np.isfinite(value) or value <= 0 or value > 1.0:
                 raise InvalidArgument(f"{field}.{key}", f"must be in (0, 1.0] m, got {value}")
+        if self.pad_length > self.finger_length:
+            raise InvalidArgument(f"{field}.pad_length", f"must be <= finger_length ({self.finger_length}), got {self.pad_length}")
         if self.min_width >= self.max_width:
             raise InvalidArgument(f"{field}.min_width", f"must be < max_width ({self.max_width}), got {self.min_width}")
 
@@ -70,6 +73,7 @@ BAXTER_ELECTRIC = GripperGeometry(
     finger_length=0.10885,
     finger_thickness=0.0145,
     finger_breadth=0.042,
+    pad_length=0.037,
     palm_depth=0.058,
     palm_span=0.1,
     palm_breadth=0.058,
@@ -132,6 +136,7 @@ def baxter_geometry_from_urdf(urdf_path: Path, side: str = "l") -> GripperGeomet
         finger_length=float(round(fingertip_z - palm_face_z, 6)),
         finger_thickness=float(round(outer - inner_closed, 6)),
         finger_breadth=float(round(float(pad_size[0]), 6)),
+        pad_length=float(round(float(pad_size[2]), 6)),
         palm_depth=float(round(2 * radius, 6)),
         palm_span=float(round(length, 6)),
         palm_breadth=float(round(2 * radius, 6)),
