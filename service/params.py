@@ -119,9 +119,9 @@ class SampleParams:
     seeds_per_object: int = 48
     orientations: int = 8
     max_approach_angle_deg: float = 90.0
-    contact_depth: float = 0.015  # contacts this far behind the fingertips
+    contact_depth: float = 0.02  # contacts this far behind the fingertips (mid-pad on Baxter)
     width_margin: float = 0.01  # opening beyond the object's extent
-    normal_radius: float = 0.012
+    complete_hidden_sides: bool = True  # infer unseen side walls (service.completion)
 
     def validate(self) -> None:
         _check_range("options.sampling.seeds_per_object", self.seeds_per_object, 1, 2000)
@@ -129,7 +129,6 @@ class SampleParams:
         _check_range("options.sampling.max_approach_angle_deg", self.max_approach_angle_deg, 0.0, 180.0)
         _check_range("options.sampling.contact_depth", self.contact_depth, 0.0, 0.2)
         _check_range("options.sampling.width_margin", self.width_margin, 0.0, 0.1)
-        _check_range("options.sampling.normal_radius", self.normal_radius, 0.0, 0.2, low_open=True)
 
 
 @dataclass(frozen=True)
