@@ -14,6 +14,7 @@ from typing import Iterator
 import numpy as np
 
 from service import __version__
+from service.completion import complete_hidden_sides
 from service.errors import InvalidArgument
 from service.filtering import filter_cloud, remove_outliers
 from service.grasp import GraspBatch
@@ -105,11 +106,26 @@ def plan(points: np.ndarray, options: PlanOptions | None = None, *, limits: Limi
     counts["objects"] = len(objects)
 
     with timer.stage("sample"):
-        candidates = sample_grasps(scene_table, objects, options.gripper, options.sample, rng)
+        if options.sample.complete_hidden_sides:
+            completed = [complete_hidden_sides(obj, options.filter.voxel_size or 0.005) for obj in objects]
+            grasp_objects = [c.cloud for c in completed]
+            inferred = [c.cloud.points[c.inferred] for c in completed]
+        else:
+            grasp_objects, inferred = objects, []
+        # Everything above the table can collide: every object (with its inferred
+        # walls) and the points that belong to no object.
+        obstacles = np.vstack([object_points, *inferred]) if inferred else object_points
+        obstacle_labels = np.concatenate(
+            [labels, *[np.full(len(w), obj.id) for w, obj in zip(inferred, objects)]]
+        ).astype(np.int64)
+        candidates = sample_grasps(
+            grasp_objects, obstacles, obstacle_labels, options.gripper, options.sample,
+            max(options.score.friction_grid), rng,
+        )
     counts["candidates"] = len(candidates)
 
     with timer.stage("score"):
-        ranked_table = score_grasps(candidates, objects, options.gripper, options.score)
+        ranked_table = score_grasps(candidates, grasp_objects, options.gripper, options.score)
     counts["grasps"] = len(ranked_table)
 
     T_cloud_table = T_table_cloud.inverse()
