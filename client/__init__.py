@@ -1,0 +1,1 @@
+"""Clients of the graspd service: synthetic scenes, simulators, benchmarks."""
