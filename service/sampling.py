@@ -29,8 +29,6 @@ target's outermost points between the pads along y.
 from __future__ import annotations
 
 import numpy as np
-from scipy.spatial import cKDTree
-
 from service.grasp import GraspBatch
 from service.gripper import GripperGeometry
 from service.objects import ObjectCloud
@@ -82,7 +80,6 @@ def sample_object_grasps(
     obj: ObjectCloud,
     obstacles: np.ndarray,
     obstacle_labels: np.ndarray,
-    obstacle_tree: cKDTree,
     gripper: GripperGeometry,
     params: SampleParams,
     mu_max: float,
@@ -143,7 +140,8 @@ def sample_object_grasps(
     shift = np.zeros(n_cand)
     ok = np.zeros(n_cand, dtype=bool)
     contacts = np.zeros((n_cand, 2, 3))
-    chunk = max(1, 2_000_000 // max(len(points_near), 1))
+    # ~128k (candidate, point) pairs per chunk keeps the temporaries in cache.
+    chunk = max(1, 131_072 // max(len(points_near), 1))
     for start in range(0, n_cand, chunk):
         rows = slice(start, min(start + chunk, n_cand))
         rows_ok, rows_width, rows_shift, rows_contacts = _place_and_check(
@@ -183,36 +181,50 @@ def _place_and_check(
     """Opening, centring, collision and contacts for candidates (C,) against points (P,).
 
     Returns (ok, width, shift along y, contacts (C, 2, 3) in the table frame).
+    Local coordinates are three (C, P) GEMMs; every test after that is one
+    elementwise pass over them (this function is most of the plan's time).
     """
-    local = np.matmul(points[None, :, :] - origin[:, None, :].astype(np.float32), rotation.astype(np.float32))
-    lx, ly, lz = local[..., 0], local[..., 1], local[..., 2]
-    abs_z = np.abs(lz)
-    in_finger_span = (lx >= -gripper.finger_length) & (lx <= 0) & (abs_z <= gripper.finger_breadth / 2)
-    in_pads = in_finger_span & (lx >= -gripper.pad_length) & is_target[None, :] & (np.abs(ly) <= gripper.max_width / 2)
-    y_min = np.where(in_pads, ly, np.inf).min(axis=1)
-    y_max = np.where(in_pads, ly, -np.inf).max(axis=1)
+    # Put target points first so per-target work runs on a column slice.
+    order = np.argsort(~is_target, kind="stable")
+    pts = points[order]
+    n_t = int(is_target.sum())
+    R = rotation.astype(np.float32)
+    o = origin.astype(np.float32)
+    # (C, P) local coordinates by three GEMMs.
+    lx = R[:, :, 0] @ pts.T - (o * R[:, :, 0]).sum(1, keepdims=True)
+    ly = R[:, :, 1] @ pts.T - (o * R[:, :, 1]).sum(1, keepdims=True)
+    lz = R[:, :, 2] @ pts.T - (o * R[:, :, 2]).sum(1, keepdims=True)
+    np.abs(lz, out=lz)
+    span = (lz <= gripper.finger_breadth / 2) & (lx >= -gripper.finger_length) & (lx <= 0)
+    tx, ty, tz, tspan = lx[:, :n_t], ly[:, :n_t], lz[:, :n_t], span[:, :n_t]
+    pads = tspan & (tx >= -gripper.pad_length) & (np.abs(ty) <= gripper.max_width / 2)
+    y_min = np.where(pads, ty, np.inf).min(axis=1)
+    y_max = np.where(pads, ty, -np.inf).max(axis=1)
     extent = y_max - y_min
     ok = np.isfinite(extent) & (extent >= gripper.min_width) & (extent + params.width_margin <= gripper.max_width)
     width = np.where(ok, np.clip(extent + params.width_margin, gripper.min_width, gripper.max_width), gripper.max_width)
     shift = np.where(ok, (y_min + y_max) / 2, 0.0)
-
-    y_c = np.abs(ly - shift[:, None].astype(np.float32))
-    half_w = (width / 2)[:, None]
-    finger_hit = in_finger_span & (y_c > half_w) & (y_c <= half_w + gripper.finger_thickness)
-    palm_hit = (lx < -gripper.finger_length) & (lx >= -gripper.finger_length - gripper.palm_depth)
-    palm_hit &= (y_c <= gripper.palm_span / 2) & (abs_z <= gripper.palm_breadth / 2)
-    other_inside = in_finger_span & (y_c <= half_w) & ~is_target[None, :]
-    ok &= ~(finger_hit | palm_hit | other_inside).any(axis=1)
-
     # Contacts: where the closing line through the sampled pair (local x = -depth,
     # z = 0) meets the target: its outermost points along y within a thin tube
     # about that line. (The outermost points over the whole pad would pair
     # opposite corners of a flat face and fake a large friction angle.)
-    tube = in_pads & (np.hypot(lx + depth[:, None].astype(np.float32), lz) <= CONTACT_TUBE_RADIUS)
-    first = np.where(tube, ly, np.inf).argmin(axis=1)
-    last = np.where(tube, ly, -np.inf).argmax(axis=1)
+    along = tx + depth.astype(np.float32)[:, None]
+    tube = pads & (along * along + tz * tz <= CONTACT_TUBE_RADIUS**2)
+    first = np.where(tube, ty, np.inf).argmin(axis=1)
+    last = np.where(tube, ty, -np.inf).argmax(axis=1)
     ok &= tube.sum(axis=1) >= 2
-    contacts = np.stack([points[first], points[last]], axis=1).astype(np.float64)
+    half_w = (width / 2).astype(np.float32)[:, None]
+    ly -= shift.astype(np.float32)[:, None]
+    np.abs(ly, out=ly)
+    outer = half_w + gripper.finger_thickness
+    # Target points collide only under the fingers; any other point inside the
+    # finger span (under the fingers or between them) collides.
+    hit_t = tspan & (ly[:, :n_t] > half_w) & (ly[:, :n_t] <= outer)
+    hit_o = span[:, n_t:] & (ly[:, n_t:] <= outer)
+    palm = (lx < -gripper.finger_length) & (lx >= -gripper.finger_length - gripper.palm_depth)
+    palm &= (ly <= gripper.palm_span / 2) & (lz <= gripper.palm_breadth / 2)
+    ok &= ~(hit_t.any(axis=1) | hit_o.any(axis=1) | palm.any(axis=1))
+    contacts = np.stack([pts[first], pts[last]], axis=1).astype(np.float64)
     return ok, width, shift, contacts
 
 
@@ -229,6 +241,5 @@ def sample_grasps(
     (table frame) with their object id (-1 for points in no object)."""
     if not objects or len(obstacles) == 0:
         return GraspBatch()
-    tree = cKDTree(obstacles)
-    batches = [sample_object_grasps(obj, obstacles, obstacle_labels, tree, gripper, params, mu_max, rng) for obj in objects]
+    batches = [sample_object_grasps(obj, obstacles, obstacle_labels, gripper, params, mu_max, rng) for obj in objects]
     return GraspBatch.concatenate(batches)
