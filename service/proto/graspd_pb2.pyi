@@ -1,0 +1,303 @@
+from google.protobuf.internal import containers as _containers
+from google.protobuf import descriptor as _descriptor
+from google.protobuf import message as _message
+from collections.abc import Iterable as _Iterable, Mapping as _Mapping
+from typing import ClassVar as _ClassVar, Optional as _Optional, Union as _Union
+
+DESCRIPTOR: _descriptor.FileDescriptor
+
+class Vec3(_message.Message):
+    __slots__ = ("x", "y", "z")
+    X_FIELD_NUMBER: _ClassVar[int]
+    Y_FIELD_NUMBER: _ClassVar[int]
+    Z_FIELD_NUMBER: _ClassVar[int]
+    x: float
+    y: float
+    z: float
+    def __init__(self, x: _Optional[float] = ..., y: _Optional[float] = ..., z: _Optional[float] = ...) -> None: ...
+
+class Quaternion(_message.Message):
+    __slots__ = ("x", "y", "z", "w")
+    X_FIELD_NUMBER: _ClassVar[int]
+    Y_FIELD_NUMBER: _ClassVar[int]
+    Z_FIELD_NUMBER: _ClassVar[int]
+    W_FIELD_NUMBER: _ClassVar[int]
+    x: float
+    y: float
+    z: float
+    w: float
+    def __init__(self, x: _Optional[float] = ..., y: _Optional[float] = ..., z: _Optional[float] = ..., w: _Optional[float] = ...) -> None: ...
+
+class Pose(_message.Message):
+    __slots__ = ("position", "orientation")
+    POSITION_FIELD_NUMBER: _ClassVar[int]
+    ORIENTATION_FIELD_NUMBER: _ClassVar[int]
+    position: Vec3
+    orientation: Quaternion
+    def __init__(self, position: _Optional[_Union[Vec3, _Mapping]] = ..., orientation: _Optional[_Union[Quaternion, _Mapping]] = ...) -> None: ...
+
+class PointCloud(_message.Message):
+    __slots__ = ("points", "rgb", "frame", "camera_pose")
+    POINTS_FIELD_NUMBER: _ClassVar[int]
+    RGB_FIELD_NUMBER: _ClassVar[int]
+    FRAME_FIELD_NUMBER: _ClassVar[int]
+    CAMERA_POSE_FIELD_NUMBER: _ClassVar[int]
+    points: bytes
+    rgb: bytes
+    frame: str
+    camera_pose: Pose
+    def __init__(self, points: _Optional[bytes] = ..., rgb: _Optional[bytes] = ..., frame: _Optional[str] = ..., camera_pose: _Optional[_Union[Pose, _Mapping]] = ...) -> None: ...
+
+class Workspace(_message.Message):
+    __slots__ = ("lower", "upper")
+    LOWER_FIELD_NUMBER: _ClassVar[int]
+    UPPER_FIELD_NUMBER: _ClassVar[int]
+    lower: Vec3
+    upper: Vec3
+    def __init__(self, lower: _Optional[_Union[Vec3, _Mapping]] = ..., upper: _Optional[_Union[Vec3, _Mapping]] = ...) -> None: ...
+
+class GripperGeometry(_message.Message):
+    __slots__ = ("name", "min_width", "max_width", "finger_length", "finger_thickness", "finger_breadth", "palm_depth", "palm_span", "palm_breadth")
+    NAME_FIELD_NUMBER: _ClassVar[int]
+    MIN_WIDTH_FIELD_NUMBER: _ClassVar[int]
+    MAX_WIDTH_FIELD_NUMBER: _ClassVar[int]
+    FINGER_LENGTH_FIELD_NUMBER: _ClassVar[int]
+    FINGER_THICKNESS_FIELD_NUMBER: _ClassVar[int]
+    FINGER_BREADTH_FIELD_NUMBER: _ClassVar[int]
+    PALM_DEPTH_FIELD_NUMBER: _ClassVar[int]
+    PALM_SPAN_FIELD_NUMBER: _ClassVar[int]
+    PALM_BREADTH_FIELD_NUMBER: _ClassVar[int]
+    name: str
+    min_width: float
+    max_width: float
+    finger_length: float
+    finger_thickness: float
+    finger_breadth: float
+    palm_depth: float
+    palm_span: float
+    palm_breadth: float
+    def __init__(self, name: _Optional[str] = ..., min_width: _Optional[float] = ..., max_width: _Optional[float] = ..., finger_length: _Optional[float] = ..., finger_thickness: _Optional[float] = ..., finger_breadth: _Optional[float] = ..., palm_depth: _Optional[float] = ..., palm_span: _Optional[float] = ..., palm_breadth: _Optional[float] = ...) -> None: ...
+
+class Gripper(_message.Message):
+    __slots__ = ("preset", "geometry")
+    PRESET_FIELD_NUMBER: _ClassVar[int]
+    GEOMETRY_FIELD_NUMBER: _ClassVar[int]
+    preset: str
+    geometry: GripperGeometry
+    def __init__(self, preset: _Optional[str] = ..., geometry: _Optional[_Union[GripperGeometry, _Mapping]] = ...) -> None: ...
+
+class FilterOptions(_message.Message):
+    __slots__ = ("outlier_radius", "outlier_mean_distance", "outlier_min_neighbors")
+    OUTLIER_RADIUS_FIELD_NUMBER: _ClassVar[int]
+    OUTLIER_MEAN_DISTANCE_FIELD_NUMBER: _ClassVar[int]
+    OUTLIER_MIN_NEIGHBORS_FIELD_NUMBER: _ClassVar[int]
+    outlier_radius: float
+    outlier_mean_distance: float
+    outlier_min_neighbors: int
+    def __init__(self, outlier_radius: _Optional[float] = ..., outlier_mean_distance: _Optional[float] = ..., outlier_min_neighbors: _Optional[int] = ...) -> None: ...
+
+class SegmentationOptions(_message.Message):
+    __slots__ = ("method", "plane_distance", "plane_iterations", "min_height", "patch_size", "normal_radius", "concavity_tolerance_deg", "adjacency_distance", "dbscan_eps", "dbscan_min_points", "min_points", "max_mean_height")
+    METHOD_FIELD_NUMBER: _ClassVar[int]
+    PLANE_DISTANCE_FIELD_NUMBER: _ClassVar[int]
+    PLANE_ITERATIONS_FIELD_NUMBER: _ClassVar[int]
+    MIN_HEIGHT_FIELD_NUMBER: _ClassVar[int]
+    PATCH_SIZE_FIELD_NUMBER: _ClassVar[int]
+    NORMAL_RADIUS_FIELD_NUMBER: _ClassVar[int]
+    CONCAVITY_TOLERANCE_DEG_FIELD_NUMBER: _ClassVar[int]
+    ADJACENCY_DISTANCE_FIELD_NUMBER: _ClassVar[int]
+    DBSCAN_EPS_FIELD_NUMBER: _ClassVar[int]
+    DBSCAN_MIN_POINTS_FIELD_NUMBER: _ClassVar[int]
+    MIN_POINTS_FIELD_NUMBER: _ClassVar[int]
+    MAX_MEAN_HEIGHT_FIELD_NUMBER: _ClassVar[int]
+    method: str
+    plane_distance: float
+    plane_iterations: int
+    min_height: float
+    patch_size: float
+    normal_radius: float
+    concavity_tolerance_deg: float
+    adjacency_distance: float
+    dbscan_eps: float
+    dbscan_min_points: int
+    min_points: int
+    max_mean_height: float
+    def __init__(self, method: _Optional[str] = ..., plane_distance: _Optional[float] = ..., plane_iterations: _Optional[int] = ..., min_height: _Optional[float] = ..., patch_size: _Optional[float] = ..., normal_radius: _Optional[float] = ..., concavity_tolerance_deg: _Optional[float] = ..., adjacency_distance: _Optional[float] = ..., dbscan_eps: _Optional[float] = ..., dbscan_min_points: _Optional[int] = ..., min_points: _Optional[int] = ..., max_mean_height: _Optional[float] = ...) -> None: ...
+
+class SamplingOptions(_message.Message):
+    __slots__ = ("seeds_per_object", "orientations", "max_approach_angle_deg", "contact_depth", "width_margin", "normal_radius")
+    SEEDS_PER_OBJECT_FIELD_NUMBER: _ClassVar[int]
+    ORIENTATIONS_FIELD_NUMBER: _ClassVar[int]
+    MAX_APPROACH_ANGLE_DEG_FIELD_NUMBER: _ClassVar[int]
+    CONTACT_DEPTH_FIELD_NUMBER: _ClassVar[int]
+    WIDTH_MARGIN_FIELD_NUMBER: _ClassVar[int]
+    NORMAL_RADIUS_FIELD_NUMBER: _ClassVar[int]
+    seeds_per_object: int
+    orientations: int
+    max_approach_angle_deg: float
+    contact_depth: float
+    width_margin: float
+    normal_radius: float
+    def __init__(self, seeds_per_object: _Optional[int] = ..., orientations: _Optional[int] = ..., max_approach_angle_deg: _Optional[float] = ..., contact_depth: _Optional[float] = ..., width_margin: _Optional[float] = ..., normal_radius: _Optional[float] = ...) -> None: ...
+
+class ScoringOptions(_message.Message):
+    __slots__ = ("flatness_neighbors", "nms_distance", "nms_angle_deg")
+    FLATNESS_NEIGHBORS_FIELD_NUMBER: _ClassVar[int]
+    NMS_DISTANCE_FIELD_NUMBER: _ClassVar[int]
+    NMS_ANGLE_DEG_FIELD_NUMBER: _ClassVar[int]
+    flatness_neighbors: int
+    nms_distance: float
+    nms_angle_deg: float
+    def __init__(self, flatness_neighbors: _Optional[int] = ..., nms_distance: _Optional[float] = ..., nms_angle_deg: _Optional[float] = ...) -> None: ...
+
+class PlanOptions(_message.Message):
+    __slots__ = ("workspace", "voxel_size", "gripper", "grasps_per_object", "max_grasps", "friction_grid", "metric_weights", "seed", "filter", "segmentation", "sampling", "scoring")
+    WORKSPACE_FIELD_NUMBER: _ClassVar[int]
+    VOXEL_SIZE_FIELD_NUMBER: _ClassVar[int]
+    GRIPPER_FIELD_NUMBER: _ClassVar[int]
+    GRASPS_PER_OBJECT_FIELD_NUMBER: _ClassVar[int]
+    MAX_GRASPS_FIELD_NUMBER: _ClassVar[int]
+    FRICTION_GRID_FIELD_NUMBER: _ClassVar[int]
+    METRIC_WEIGHTS_FIELD_NUMBER: _ClassVar[int]
+    SEED_FIELD_NUMBER: _ClassVar[int]
+    FILTER_FIELD_NUMBER: _ClassVar[int]
+    SEGMENTATION_FIELD_NUMBER: _ClassVar[int]
+    SAMPLING_FIELD_NUMBER: _ClassVar[int]
+    SCORING_FIELD_NUMBER: _ClassVar[int]
+    workspace: Workspace
+    voxel_size: float
+    gripper: Gripper
+    grasps_per_object: int
+    max_grasps: int
+    friction_grid: _containers.RepeatedScalarFieldContainer[float]
+    metric_weights: _containers.RepeatedScalarFieldContainer[float]
+    seed: int
+    filter: FilterOptions
+    segmentation: SegmentationOptions
+    sampling: SamplingOptions
+    scoring: ScoringOptions
+    def __init__(self, workspace: _Optional[_Union[Workspace, _Mapping]] = ..., voxel_size: _Optional[float] = ..., gripper: _Optional[_Union[Gripper, _Mapping]] = ..., grasps_per_object: _Optional[int] = ..., max_grasps: _Optional[int] = ..., friction_grid: _Optional[_Iterable[float]] = ..., metric_weights: _Optional[_Iterable[float]] = ..., seed: _Optional[int] = ..., filter: _Optional[_Union[FilterOptions, _Mapping]] = ..., segmentation: _Optional[_Union[SegmentationOptions, _Mapping]] = ..., sampling: _Optional[_Union[SamplingOptions, _Mapping]] = ..., scoring: _Optional[_Union[ScoringOptions, _Mapping]] = ...) -> None: ...
+
+class PlanRequest(_message.Message):
+    __slots__ = ("cloud", "options")
+    CLOUD_FIELD_NUMBER: _ClassVar[int]
+    OPTIONS_FIELD_NUMBER: _ClassVar[int]
+    cloud: PointCloud
+    options: PlanOptions
+    def __init__(self, cloud: _Optional[_Union[PointCloud, _Mapping]] = ..., options: _Optional[_Union[PlanOptions, _Mapping]] = ...) -> None: ...
+
+class OrientedBox(_message.Message):
+    __slots__ = ("center", "orientation", "rotation", "extent")
+    CENTER_FIELD_NUMBER: _ClassVar[int]
+    ORIENTATION_FIELD_NUMBER: _ClassVar[int]
+    ROTATION_FIELD_NUMBER: _ClassVar[int]
+    EXTENT_FIELD_NUMBER: _ClassVar[int]
+    center: Vec3
+    orientation: Quaternion
+    rotation: _containers.RepeatedScalarFieldContainer[float]
+    extent: Vec3
+    def __init__(self, center: _Optional[_Union[Vec3, _Mapping]] = ..., orientation: _Optional[_Union[Quaternion, _Mapping]] = ..., rotation: _Optional[_Iterable[float]] = ..., extent: _Optional[_Union[Vec3, _Mapping]] = ...) -> None: ...
+
+class SceneObject(_message.Message):
+    __slots__ = ("id", "point_count", "centroid", "box", "support_height", "top_height")
+    ID_FIELD_NUMBER: _ClassVar[int]
+    POINT_COUNT_FIELD_NUMBER: _ClassVar[int]
+    CENTROID_FIELD_NUMBER: _ClassVar[int]
+    BOX_FIELD_NUMBER: _ClassVar[int]
+    SUPPORT_HEIGHT_FIELD_NUMBER: _ClassVar[int]
+    TOP_HEIGHT_FIELD_NUMBER: _ClassVar[int]
+    id: int
+    point_count: int
+    centroid: Vec3
+    box: OrientedBox
+    support_height: float
+    top_height: float
+    def __init__(self, id: _Optional[int] = ..., point_count: _Optional[int] = ..., centroid: _Optional[_Union[Vec3, _Mapping]] = ..., box: _Optional[_Union[OrientedBox, _Mapping]] = ..., support_height: _Optional[float] = ..., top_height: _Optional[float] = ...) -> None: ...
+
+class Plane(_message.Message):
+    __slots__ = ("a", "b", "c", "d")
+    A_FIELD_NUMBER: _ClassVar[int]
+    B_FIELD_NUMBER: _ClassVar[int]
+    C_FIELD_NUMBER: _ClassVar[int]
+    D_FIELD_NUMBER: _ClassVar[int]
+    a: float
+    b: float
+    c: float
+    d: float
+    def __init__(self, a: _Optional[float] = ..., b: _Optional[float] = ..., c: _Optional[float] = ..., d: _Optional[float] = ...) -> None: ...
+
+class Grasp(_message.Message):
+    __slots__ = ("position", "orientation", "rotation", "approach", "closing", "width", "depth", "score", "quality_class", "mu_min", "metrics", "object_id", "contacts")
+    class MetricsEntry(_message.Message):
+        __slots__ = ("key", "value")
+        KEY_FIELD_NUMBER: _ClassVar[int]
+        VALUE_FIELD_NUMBER: _ClassVar[int]
+        key: str
+        value: float
+        def __init__(self, key: _Optional[str] = ..., value: _Optional[float] = ...) -> None: ...
+    POSITION_FIELD_NUMBER: _ClassVar[int]
+    ORIENTATION_FIELD_NUMBER: _ClassVar[int]
+    ROTATION_FIELD_NUMBER: _ClassVar[int]
+    APPROACH_FIELD_NUMBER: _ClassVar[int]
+    CLOSING_FIELD_NUMBER: _ClassVar[int]
+    WIDTH_FIELD_NUMBER: _ClassVar[int]
+    DEPTH_FIELD_NUMBER: _ClassVar[int]
+    SCORE_FIELD_NUMBER: _ClassVar[int]
+    QUALITY_CLASS_FIELD_NUMBER: _ClassVar[int]
+    MU_MIN_FIELD_NUMBER: _ClassVar[int]
+    METRICS_FIELD_NUMBER: _ClassVar[int]
+    OBJECT_ID_FIELD_NUMBER: _ClassVar[int]
+    CONTACTS_FIELD_NUMBER: _ClassVar[int]
+    position: Vec3
+    orientation: Quaternion
+    rotation: _containers.RepeatedScalarFieldContainer[float]
+    approach: Vec3
+    closing: Vec3
+    width: float
+    depth: float
+    score: float
+    quality_class: int
+    mu_min: float
+    metrics: _containers.ScalarMap[str, float]
+    object_id: int
+    contacts: _containers.RepeatedCompositeFieldContainer[Vec3]
+    def __init__(self, position: _Optional[_Union[Vec3, _Mapping]] = ..., orientation: _Optional[_Union[Quaternion, _Mapping]] = ..., rotation: _Optional[_Iterable[float]] = ..., approach: _Optional[_Union[Vec3, _Mapping]] = ..., closing: _Optional[_Union[Vec3, _Mapping]] = ..., width: _Optional[float] = ..., depth: _Optional[float] = ..., score: _Optional[float] = ..., quality_class: _Optional[int] = ..., mu_min: _Optional[float] = ..., metrics: _Optional[_Mapping[str, float]] = ..., object_id: _Optional[int] = ..., contacts: _Optional[_Iterable[_Union[Vec3, _Mapping]]] = ...) -> None: ...
+
+class PlanResponse(_message.Message):
+    __slots__ = ("frame", "objects", "support_plane", "grasps", "timings_ms", "counts", "versions")
+    class TimingsMsEntry(_message.Message):
+        __slots__ = ("key", "value")
+        KEY_FIELD_NUMBER: _ClassVar[int]
+        VALUE_FIELD_NUMBER: _ClassVar[int]
+        key: str
+        value: float
+        def __init__(self, key: _Optional[str] = ..., value: _Optional[float] = ...) -> None: ...
+    class CountsEntry(_message.Message):
+        __slots__ = ("key", "value")
+        KEY_FIELD_NUMBER: _ClassVar[int]
+        VALUE_FIELD_NUMBER: _ClassVar[int]
+        key: str
+        value: int
+        def __init__(self, key: _Optional[str] = ..., value: _Optional[int] = ...) -> None: ...
+    class VersionsEntry(_message.Message):
+        __slots__ = ("key", "value")
+        KEY_FIELD_NUMBER: _ClassVar[int]
+        VALUE_FIELD_NUMBER: _ClassVar[int]
+        key: str
+        value: str
+        def __init__(self, key: _Optional[str] = ..., value: _Optional[str] = ...) -> None: ...
+    FRAME_FIELD_NUMBER: _ClassVar[int]
+    OBJECTS_FIELD_NUMBER: _ClassVar[int]
+    SUPPORT_PLANE_FIELD_NUMBER: _ClassVar[int]
+    GRASPS_FIELD_NUMBER: _ClassVar[int]
+    TIMINGS_MS_FIELD_NUMBER: _ClassVar[int]
+    COUNTS_FIELD_NUMBER: _ClassVar[int]
+    VERSIONS_FIELD_NUMBER: _ClassVar[int]
+    frame: str
+    objects: _containers.RepeatedCompositeFieldContainer[SceneObject]
+    support_plane: Plane
+    grasps: _containers.RepeatedCompositeFieldContainer[Grasp]
+    timings_ms: _containers.ScalarMap[str, float]
+    counts: _containers.ScalarMap[str, int]
+    versions: _containers.ScalarMap[str, str]
+    def __init__(self, frame: _Optional[str] = ..., objects: _Optional[_Iterable[_Union[SceneObject, _Mapping]]] = ..., support_plane: _Optional[_Union[Plane, _Mapping]] = ..., grasps: _Optional[_Iterable[_Union[Grasp, _Mapping]]] = ..., timings_ms: _Optional[_Mapping[str, float]] = ..., counts: _Optional[_Mapping[str, int]] = ..., versions: _Optional[_Mapping[str, str]] = ...) -> None: ...
