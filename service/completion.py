@@ -9,9 +9,13 @@ boundary from the object's bottom up to the observed top near that boundary.
 Wall normals are the outward 2-D hull normals. Walls are only added where no
 observed point is already within ``spacing``, so visible sides stay as seen.
 
-This is exact for upright prisms (boxes, cylinders) and a conservative outer
-bound (the visual hull) for spheres and tapering shapes. Inferred points are
-flagged so a caller can tell them from measurements.
+This is exact for upright prisms (boxes, cylinders) and an outer bound for
+spheres and tapering shapes. When the camera position is known, wall points
+that the camera would have seen are carved away: if the observed surface along
+the ray to a wall point lies behind it, the ray passed through free space there
+(space carving), so only the truly hidden walls remain. That is what keeps a
+sphere's visible front as measured, with its real normals. Inferred points
+are flagged so a caller can tell them from measurements.
 """
 
 from __future__ import annotations
@@ -30,8 +34,44 @@ class CompletedObject:
     inferred: np.ndarray  # (N,) bool: True for inferred wall points
 
 
-def complete_hidden_sides(obj: ObjectCloud, spacing: float, table_contact_height: float = 0.02) -> CompletedObject:
-    """Add inferred wall points to ``obj``.
+class FreeSpace:
+    """Which points the camera saw through: an angular z-buffer of the observed
+    scene (all points, table included) as seen from the camera position."""
+
+    def __init__(self, scene_points: np.ndarray, camera_position: np.ndarray, bin_rad: float) -> None:
+        self.camera = np.asarray(camera_position, dtype=np.float64)
+        self.bin_rad = bin_rad
+        keys, ranges = self._bins(scene_points)
+        order = np.lexsort((ranges, keys))
+        keys, ranges = keys[order], ranges[order]
+        first = np.r_[True, keys[1:] != keys[:-1]]
+        self.keys, self.nearest = keys[first], ranges[first]
+
+    def _bins(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        rays = points - self.camera
+        ranges = np.linalg.norm(rays, axis=1)
+        azimuth = np.arctan2(rays[:, 1], rays[:, 0])
+        elevation = np.arcsin(np.clip(rays[:, 2] / np.maximum(ranges, 1e-12), -1.0, 1.0))
+        a = np.floor((azimuth + np.pi) / self.bin_rad).astype(np.int64)
+        e = np.floor((elevation + np.pi / 2) / self.bin_rad).astype(np.int64)
+        return a * 100_000 + e, ranges
+
+    def seen_through(self, points: np.ndarray, tolerance: float) -> np.ndarray:
+        """True where the observed surface on the ray lies more than ``tolerance`` behind the point."""
+        keys, ranges = self._bins(points)
+        where = np.searchsorted(self.keys, keys)
+        where = np.minimum(where, len(self.keys) - 1)
+        known = self.keys[where] == keys
+        return known & (self.nearest[where] > ranges + tolerance)
+
+
+def complete_hidden_sides(
+    obj: ObjectCloud,
+    spacing: float,
+    free_space: FreeSpace | None = None,
+    table_contact_height: float = 0.02,
+) -> CompletedObject:
+    """Add inferred wall points to ``obj`` (carved by ``free_space`` when given).
 
     ``table_contact_height``: an object whose lowest observed point is below this
     height is taken to stand on the table (z = 0); otherwise on whatever is under
@@ -80,6 +120,8 @@ def complete_hidden_sides(obj: ObjectCloud, spacing: float, table_contact_height
 
     distance, _ = cKDTree(observed).query(walls, k=1, distance_upper_bound=spacing)
     new = ~np.isfinite(distance)
+    if free_space is not None:
+        new &= ~free_space.seen_through(walls, tolerance=2 * spacing)
     walls, wall_normals = walls[new], wall_normals[new]
     cloud = ObjectCloud(
         id=obj.id,

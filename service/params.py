@@ -87,6 +87,7 @@ class SegmentParams:
     normal_radius: float = 0.015
     concavity_tolerance_deg: float = 10.0
     adjacency_distance: float = 0.012
+    step_tolerance: float = 0.005  # LCCP smoothness check: plane offset between adjacent patches beyond curvature
     dbscan_eps: float = 0.012
     dbscan_min_points: int = 8
     min_points: int = 30
@@ -102,6 +103,7 @@ class SegmentParams:
         _check_range("options.segmentation.normal_radius", self.normal_radius, 0.0, 0.2, low_open=True)
         _check_range("options.segmentation.concavity_tolerance_deg", self.concavity_tolerance_deg, 0.0, 90.0)
         _check_range("options.segmentation.adjacency_distance", self.adjacency_distance, 0.0, 0.2, low_open=True)
+        _check_range("options.segmentation.step_tolerance", self.step_tolerance, 0.0, 0.2, low_open=True)
         _check_range("options.segmentation.dbscan_eps", self.dbscan_eps, 0.0, 0.2, low_open=True)
         _check_range("options.segmentation.dbscan_min_points", self.dbscan_min_points, 1, 10000)
         _check_range("options.segmentation.min_points", self.min_points, 1, 10**7)
@@ -120,7 +122,7 @@ class SampleParams:
     orientations: int = 8
     max_approach_angle_deg: float = 90.0
     contact_depth: float = 0.02  # contacts this far behind the fingertips (mid-pad on Baxter)
-    width_margin: float = 0.01  # opening beyond the object's extent
+    width_margin: float = 0.006  # opening beyond the object's extent (3 mm a side)
     complete_hidden_sides: bool = True  # infer unseen side walls (service.completion)
 
     def validate(self) -> None:
@@ -142,7 +144,7 @@ class ScoreParams:
     nms_distance: float = 0.02
     nms_angle_deg: float = 30.0
     grasps_per_object: int = 5
-    max_grasps: int = 20
+    max_grasps: int = 50
 
     def validate(self) -> None:
         grid = np.asarray(self.friction_grid, dtype=float)

@@ -14,7 +14,7 @@ from typing import Iterator
 import numpy as np
 
 from service import __version__
-from service.completion import complete_hidden_sides
+from service.completion import FreeSpace, complete_hidden_sides
 from service.errors import InvalidArgument
 from service.filtering import filter_cloud, remove_outliers
 from service.grasp import GraspBatch
@@ -107,7 +107,13 @@ def plan(points: np.ndarray, options: PlanOptions | None = None, *, limits: Limi
 
     with timer.stage("sample"):
         if options.sample.complete_hidden_sides:
-            completed = [complete_hidden_sides(obj, options.filter.voxel_size or 0.005) for obj in objects]
+            spacing = options.filter.voxel_size or 0.005
+            free_space = None
+            if camera_table is not None:
+                # angular bins ~1.5 point spacings wide at the scene's range
+                scene_range = float(np.median(np.linalg.norm(scene_table - camera_table, axis=1)))
+                free_space = FreeSpace(scene_table, camera_table, bin_rad=1.5 * spacing / max(scene_range, 0.1))
+            completed = [complete_hidden_sides(obj, spacing, free_space) for obj in objects]
             grasp_objects = [c.cloud for c in completed]
             inferred = [c.cloud.points[c.inferred] for c in completed]
         else:

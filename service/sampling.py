@@ -23,7 +23,8 @@ For each object:
    no point of the target closes on nothing and is dropped.
 
 Everything is in the table frame (z up, table z = 0). The two contacts are the
-target's outermost points between the pads along y.
+target's outermost points along y in a thin tube about the closing line,
+reported on that line (where the jaws push).
 """
 
 from __future__ import annotations
@@ -213,6 +214,8 @@ def _place_and_check(
     first = np.where(tube, ty, np.inf).argmin(axis=1)
     last = np.where(tube, ty, -np.inf).argmax(axis=1)
     ok &= tube.sum(axis=1) >= 2
+    rows = np.arange(len(origin))
+    y_contact = np.stack([ty[rows, first], ty[rows, last]], axis=1).astype(np.float64)
     half_w = (width / 2).astype(np.float32)[:, None]
     ly -= shift.astype(np.float32)[:, None]
     np.abs(ly, out=ly)
@@ -224,7 +227,13 @@ def _place_and_check(
     palm = (lx < -gripper.finger_length) & (lx >= -gripper.finger_length - gripper.palm_depth)
     palm &= (ly <= gripper.palm_span / 2) & (lz <= gripper.palm_breadth / 2)
     ok &= ~(hit_t.any(axis=1) | hit_o.any(axis=1) | palm.any(axis=1))
-    contacts = np.stack([pts[first], pts[last]], axis=1).astype(np.float64)
+    # Report the contacts on the closing line (where the jaws push), at the
+    # y of the outermost tube points.
+    contacts = (
+        origin[:, None, :]
+        - depth[:, None, None] * rotation[:, None, :, 0]
+        + y_contact[:, :, None] * rotation[:, None, :, 1]
+    )
     return ok, width, shift, contacts
 
 

@@ -1,10 +1,11 @@
 """Stage 4: force closure, GraphGrasp's multi-metric score, pose NMS, top-k.
 
-Force closure (two soft-finger-free point contacts with Coulomb friction,
-Nguyen 1988): a two-finger grasp is force closure at friction mu iff the line
-through the contacts lies inside both friction cones, i.e. with
-u = (c2 - c1)/|c2 - c1| and outward normals n1, n2,
-angle(u, -n1) <= atan(mu) and angle(u, n2) <= atan(mu). The smallest grid value
+Force closure (two point contacts with Coulomb friction, Nguyen 1988): a
+two-finger grasp is force closure at friction mu iff the line of action lies
+inside both friction cones. For a parallel jaw the line of action is the
+closing axis u (the jaws push along it), so with outward normals n1, n2 at the
+contacts, angle(u, -n1) <= atan(mu) and angle(u, n2) <= atan(mu) (the
+antipodal test of Dex-Net / GPD). The smallest grid value
 that satisfies both is ``mu_min`` (PointNet grasp-quality paper, Sec. 5.1.2);
 lambda = 1/mu_min is its quality score and the quality class splits the grid
 into five equal bins: class 5 for the lowest-friction bin (mu 0.1-0.2 on the
@@ -44,14 +45,14 @@ def quality_class(grid_index: np.ndarray, grid_size: int) -> np.ndarray:
     return np.where(grid_index < grid_size, classes, 0)
 
 
-def force_closure_mu(contacts: np.ndarray, normals: np.ndarray) -> np.ndarray:
+def force_closure_mu(closing: np.ndarray, normals: np.ndarray) -> np.ndarray:
     """Smallest friction coefficient at which each two-contact grasp is force closure.
 
-    ``contacts`` (N, 2, 3), ``normals`` (N, 2, 3) outward unit normals. Returns (N,)
-    tan(max(theta_1, theta_2)); inf when a contact pushes away from its surface.
+    ``closing`` (N, 3) unit closing axes (from finger 1 towards finger 2),
+    ``normals`` (N, 2, 3) outward unit normals at finger 1's and finger 2's contact.
+    Returns (N,) tan(max(theta_1, theta_2)); inf when a contact pushes away from its surface.
     """
-    line = contacts[:, 1] - contacts[:, 0]
-    u = line / np.maximum(np.linalg.norm(line, axis=1, keepdims=True), 1e-12)
+    u = closing
     cos_1 = np.clip(-(u * normals[:, 0]).sum(axis=1), -1.0, 1.0)
     cos_2 = np.clip((u * normals[:, 1]).sum(axis=1), -1.0, 1.0)
     theta = np.arccos(np.minimum(cos_1, cos_2))
@@ -90,7 +91,7 @@ def evaluate_grasps(candidates: GraspBatch, objects: list[ObjectCloud], gripper:
         distance = np.linalg.norm(cross, axis=1) / np.maximum(np.linalg.norm(p_r - p_l, axis=1), 1e-12)
         centroid_score[rows] = np.clip(1.0 - distance / radius, 0.0, 1.0)
 
-    mu_needed = force_closure_mu(contacts, contact_normals)
+    mu_needed = force_closure_mu(closing, contact_normals)
     grid_index = np.searchsorted(grid, mu_needed - 1e-9, side="left")
     closes = grid_index < len(grid)
     mu_min = np.where(closes, grid[np.minimum(grid_index, len(grid) - 1)], 0.0)

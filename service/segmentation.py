@@ -1,14 +1,61 @@
 """Stage 2b: split the points above the support plane into object instances.
 
-PLACEHOLDER until the convexity (LCCP-style) method lands: DBSCAN only.
+Two methods, chosen by ``SegmentParams.method``:
+
+``convexity`` (default): locally convex connected patches in the spirit of LCCP
+(Stein et al., "Object Partitioning using Local Convexity", CVPR 2014), which is
+what the stacked-objects paper's Algorithm 1 runs (line 6):
+
+1. over-segment into patches: the points of one ``patch_size`` voxel whose
+   normals fall in the same one of 26 direction bins (a cheap stand-in for
+   VCCS supervoxels, which also split on normal direction), each with its
+   centroid x and mean unit normal n;
+2. adjacency: two patches are adjacent when any of their points come within
+   ``adjacency_distance`` of each other;
+3. each adjacency is classified with LCCP's criteria, with d = x_i - x_j:
+   convexity, (n_i - n_j) . d >= 0, or a concave edge whose normals differ by
+   less than ``concavity_tolerance_deg`` (nearly flat); the sanity criterion,
+   which rejects edges whose d runs nearly along the crease n_i x n_j (there
+   convex and concave are undefined; the threshold is LCCP's sigmoid of the
+   normal angle); and the smoothness check, which rejects steps: the planes of
+   the two patches must not be offset by more than their curvature explains
+   plus ``step_tolerance``;
+4. region growing over the convex edges only (connected components);
+5. segments that Algorithm 1's size filter would drop (``min_points`` points
+   or fewer) are merged into their largest adjacent segment, as LCCP merges
+   segments below its minimum size, so the slivers of blended normals along a
+   crease go to an object instead of being lost.
+
+Objects that touch meet at a concave crease (a box beside a taller one, a box
+on a box, a cylinder leaning on a box), so they end up in different segments,
+while the convex edges of each object keep it whole.
+
+``dbscan``: Euclidean clustering (Open3D's DBSCAN, ``dbscan_eps``,
+``dbscan_min_points``); fine for objects apart, merges objects that touch.
+
+Both end with Algorithm 1's filters (``filter_segments``).
 """
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 import open3d as o3d
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
+from scipy.spatial import cKDTree
 
 from service.params import SegmentParams
+
+# The 26 directions of a 3x3x3 neighbourhood: normal bins for the patches
+# (at most ~27 degrees from a normal to its bin's direction).
+_NORMAL_BINS = np.array([d for d in itertools.product((-1, 0, 1), repeat=3) if any(d)], dtype=np.float64)
+_NORMAL_BINS /= np.linalg.norm(_NORMAL_BINS, axis=1, keepdims=True)
+
+# How many rounds of merging small segments into large neighbours (each round
+# reaches one segment further along a chain of slivers).
+_MERGE_ROUNDS = 3
 
 
 def segment_instances(points: np.ndarray, normals: np.ndarray, params: SegmentParams) -> np.ndarray:
@@ -18,19 +65,124 @@ def segment_instances(points: np.ndarray, normals: np.ndarray, params: SegmentPa
     (N,) int64 labels, -1 for points in no instance, then the paper's Algorithm 1
     filters applied (see ``filter_segments``), labels renumbered 0..K-1.
     """
-    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
-    labels = np.asarray(pcd.cluster_dbscan(eps=params.dbscan_eps, min_points=params.dbscan_min_points), dtype=np.int64)
+    points = np.asarray(points, dtype=np.float64)
+    if len(points) == 0:
+        return np.zeros(0, dtype=np.int64)
+    if params.method == "dbscan":
+        labels = dbscan_labels(points, params)
+    else:
+        labels = convexity_labels(points, np.asarray(normals, dtype=np.float64), params)
     return filter_segments(points, labels, params)
+
+
+def dbscan_labels(points: np.ndarray, params: SegmentParams) -> np.ndarray:
+    """(N,) int64 DBSCAN cluster labels, -1 for noise."""
+    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
+    return np.asarray(pcd.cluster_dbscan(eps=params.dbscan_eps, min_points=params.dbscan_min_points), dtype=np.int64)
+
+
+def make_patches(points: np.ndarray, normals: np.ndarray, patch_size: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Over-segment into voxel x normal-bin patches.
+
+    Returns (patch_of_point (N,) int64, centroids (P, 3), unit mean normals (P, 3),
+    point counts (P,))."""
+    voxel = np.floor(points / patch_size).astype(np.int64)
+    voxel -= voxel.min(axis=0)
+    extent = voxel.max(axis=0) + 1
+    normal_bin = np.argmax(normals @ _NORMAL_BINS.T, axis=1)
+    key = ((voxel[:, 0] * extent[1] + voxel[:, 1]) * extent[2] + voxel[:, 2]) * len(_NORMAL_BINS) + normal_bin
+    _, patch_of_point = np.unique(key, return_inverse=True)
+    patch_of_point = patch_of_point.astype(np.int64).ravel()
+    count = np.bincount(patch_of_point)
+    centroids = np.stack([np.bincount(patch_of_point, weights=points[:, k]) for k in range(3)], axis=1) / count[:, None]
+    normal_sum = np.stack([np.bincount(patch_of_point, weights=normals[:, k]) for k in range(3)], axis=1)
+    norm = np.linalg.norm(normal_sum, axis=1, keepdims=True)
+    patch_normals = np.where(norm > 1e-12, normal_sum / np.maximum(norm, 1e-12), _NORMAL_BINS[normal_bin[np.unique(patch_of_point, return_index=True)[1]]])
+    return patch_of_point, centroids, patch_normals, count
+
+
+def patch_adjacency(points: np.ndarray, patch_of_point: np.ndarray, n_patches: int, distance: float) -> tuple[np.ndarray, np.ndarray]:
+    """(E,) (E,) patch index pairs i < j whose points come within ``distance`` (m)."""
+    pairs = cKDTree(points).query_pairs(distance, output_type="ndarray")
+    a, b = patch_of_point[pairs[:, 0]], patch_of_point[pairs[:, 1]]
+    keep = a != b
+    lo, hi = np.minimum(a[keep], b[keep]), np.maximum(a[keep], b[keep])
+    edge_key = np.unique(lo * n_patches + hi)
+    return edge_key // n_patches, edge_key % n_patches
+
+
+def convex_edges(centroids: np.ndarray, normals: np.ndarray, i: np.ndarray, j: np.ndarray, params: SegmentParams) -> np.ndarray:
+    """(E,) bool: LCCP's convexity with concavity tolerance, sanity and smoothness criteria."""
+    n_i, n_j = normals[i], normals[j]
+    d = centroids[i] - centroids[j]
+    length = np.linalg.norm(d, axis=1)
+    d_unit = d / np.maximum(length, 1e-12)[:, None]
+    normal_angle = np.degrees(np.arccos(np.clip((n_i * n_j).sum(axis=1), -1.0, 1.0)))
+    # Convexity: angle(d, n_i) <= angle(d, n_j)  <=>  (n_i - n_j) . d >= 0.
+    convex = ((n_i - n_j) * d_unit).sum(axis=1) >= 0.0
+    convex |= normal_angle < params.concavity_tolerance_deg
+    # Sanity: d nearly along the crease direction n_i x n_j -> undefined -> not convex.
+    crease = np.cross(n_i, n_j)
+    crease_norm = np.linalg.norm(crease, axis=1)
+    cos_intersect = np.abs((crease * d_unit).sum(axis=1)) / np.maximum(crease_norm, 1e-12)
+    intersect_angle = np.degrees(np.arccos(np.clip(cos_intersect, 0.0, 1.0)))
+    intersect_threshold = 60.0 / (1.0 + np.exp(-0.25 * (normal_angle - 25.0)))
+    singular = (crease_norm > 1e-6) & (intersect_angle < intersect_threshold)
+    # Smoothness: a step between patches with (nearly) parallel normals.
+    expected = crease_norm * params.patch_size
+    offset = np.minimum(np.abs((d * n_i).sum(axis=1)), np.abs((d * n_j).sum(axis=1)))
+    step = offset > expected + params.step_tolerance
+    return convex & ~singular & ~step
+
+
+def merge_small_segments(segment_of_patch: np.ndarray, patch_count: np.ndarray, i: np.ndarray, j: np.ndarray, min_points: int) -> np.ndarray:
+    """Merge each segment of ``min_points`` points or fewer into its largest adjacent
+    segment that is bigger (LCCP's minimum segment size); isolated ones are kept."""
+    a = np.concatenate([segment_of_patch[i], segment_of_patch[j]])
+    b = np.concatenate([segment_of_patch[j], segment_of_patch[i]])
+    for _ in range(_MERGE_ROUNDS):
+        n_segments = int(segment_of_patch.max()) + 1
+        size = np.bincount(segment_of_patch, weights=patch_count, minlength=n_segments)
+        small = size <= min_points
+        candidate = small[a] & ~small[b] & (a != b)
+        if not candidate.any():
+            break
+        a_c, b_c = a[candidate], b[candidate]
+        order = np.lexsort((-size[b_c], a_c))
+        a_c, b_c = a_c[order], b_c[order]
+        first = np.r_[True, a_c[1:] != a_c[:-1]]
+        target = np.arange(n_segments)
+        target[a_c[first]] = b_c[first]
+        segment_of_patch = target[segment_of_patch]
+        a, b = target[a], target[b]
+    return segment_of_patch
+
+
+def convexity_labels(points: np.ndarray, normals: np.ndarray, params: SegmentParams) -> np.ndarray:
+    """(N,) int64 segment labels (not yet filtered or renumbered) by the convexity method."""
+    patch_of_point, centroids, patch_normals, patch_count = make_patches(points, normals, params.patch_size)
+    n_patches = len(centroids)
+    i, j = patch_adjacency(points, patch_of_point, n_patches, params.adjacency_distance)
+    convex = convex_edges(centroids, patch_normals, i, j, params)
+    graph = coo_matrix((np.ones(int(convex.sum())), (i[convex], j[convex])), shape=(n_patches, n_patches))
+    _, segment_of_patch = connected_components(graph, directed=False)
+    segment_of_patch = merge_small_segments(segment_of_patch.astype(np.int64), patch_count, i, j, params.min_points)
+    return segment_of_patch[patch_of_point]
 
 
 def filter_segments(points: np.ndarray, labels: np.ndarray, params: SegmentParams) -> np.ndarray:
     """Algorithm 1, lines 7-14: keep a segment when its mean height is below
-    ``max_mean_height`` and it has more than ``min_points`` points; renumber."""
+    ``max_mean_height`` and it has more than ``min_points`` points; renumber the
+    kept ones 0..K-1 in order of their old labels; the rest become -1."""
+    labels = np.asarray(labels, dtype=np.int64)
     out = np.full(len(labels), -1, dtype=np.int64)
-    next_id = 0
-    for label in np.unique(labels[labels >= 0]):
-        mask = labels == label
-        if mask.sum() > params.min_points and points[mask, 2].mean() < params.max_mean_height:
-            out[mask] = next_id
-            next_id += 1
+    valid = labels >= 0
+    if not valid.any():
+        return out
+    old, inverse = np.unique(labels[valid], return_inverse=True)
+    count = np.bincount(inverse, minlength=len(old))
+    mean_height = np.bincount(inverse, weights=points[valid, 2], minlength=len(old)) / count
+    keep = (count > params.min_points) & (mean_height < params.max_mean_height)
+    new_id = np.where(keep, np.cumsum(keep) - 1, -1)
+    out[valid] = new_id[inverse]
     return out
