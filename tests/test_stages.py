@@ -1,0 +1,149 @@
+"""Stage-level known answers: transforms, gripper geometry, filters, plane,
+force closure, metrics, NMS, option validation."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from service.errors import InvalidArgument
+from service.filtering import mean_distance_outliers
+from service.grasp import GraspBatch
+from service.gripper import BAXTER_ELECTRIC, baxter_geometry_from_urdf, gripper_preset
+from service.params import FilterParams, PlanOptions, ScoreParams, SegmentParams, Workspace
+from service.scoring import force_closure_mu, quality_class, rank_grasps, rotation_distance
+from service.support_plane import find_support_plane
+from service.transform import Transform
+
+
+def test_transform_algebra() -> None:
+    T_a_b = Transform(Rotation.from_euler("xyz", [0.1, -0.4, 1.2]), [0.3, -0.2, 0.5])
+    T_b_c = Transform(Rotation.from_euler("z", 0.7), [0.0, 1.0, 0.0])
+    point_c = np.array([0.2, 0.1, -0.3])
+    assert np.allclose((T_a_b * T_b_c).apply(point_c), T_a_b.apply(T_b_c.apply(point_c)))
+    assert np.allclose((T_a_b * T_a_b.inverse()).as_matrix(), np.eye(4), atol=1e-12)
+    assert np.allclose(Transform.from_matrix(T_a_b.as_matrix()).quat_xyzw(), T_a_b.quat_xyzw())
+
+
+def test_baxter_preset_matches_the_urdf() -> None:
+    import importlib.metadata
+
+    files = importlib.metadata.files("example-robot-data")
+    urdf = next(Path(f.locate()) for f in files if str(f).endswith("baxter_description/urdf/baxter.urdf"))
+    assert baxter_geometry_from_urdf(urdf) == BAXTER_ELECTRIC
+    # two prismatic fingers of 0 to 0.020833 m each open the jaws by 2 x 0.020833
+    assert BAXTER_ELECTRIC.max_width - BAXTER_ELECTRIC.min_width == pytest.approx(2 * 0.020833, abs=1e-6)
+
+
+def test_unknown_gripper_names_the_field() -> None:
+    with pytest.raises(InvalidArgument, match="gripper.preset"):
+        gripper_preset("robotiq_3f")
+
+
+def test_outlier_rule_drops_isolated_and_far_points() -> None:
+    rng = np.random.default_rng(0)
+    grid = np.stack(np.meshgrid(np.arange(20), np.arange(20), [0]), axis=-1).reshape(-1, 3) * 0.005
+    stray = np.array([[0.05, 0.05, 0.05], [0.3, 0.3, 0.0]])  # above the patch; far away
+    points = np.vstack([grid + rng.normal(0, 1e-4, grid.shape), stray])
+    keep = mean_distance_outliers(points, radius=0.015, max_mean_distance=0.011, min_neighbors=4)
+    assert keep[: len(grid)].mean() > 0.98
+    assert not keep[len(grid):].any()
+
+
+def test_support_plane_normal_points_at_the_objects() -> None:
+    rng = np.random.default_rng(0)
+    table = np.column_stack([rng.uniform(-0.3, 0.3, 4000), rng.uniform(-0.3, 0.3, 4000), np.zeros(4000)])
+    box = np.column_stack([rng.uniform(-0.03, 0.03, 500), rng.uniform(-0.03, 0.03, 500), rng.uniform(0.01, 0.08, 500)])
+    for flip in (1.0, -1.0):  # the same scene upside down: "up" follows the objects
+        points = np.vstack([table, box]) * np.array([1.0, 1.0, flip])
+        support = find_support_plane(points, SegmentParams(), np.random.default_rng(0))
+        assert support.plane[2] == pytest.approx(flip, abs=1e-3)
+        heights = support.T_table_cloud.apply(points[-500:])[:, 2]
+        assert heights.min() > 0.005
+
+
+def test_force_closure_known_angles() -> None:
+    closing = np.array([[0.0, 1.0, 0.0]] * 3)
+    tilt = np.radians(20.0)
+    normals = np.array(
+        [
+            [[0, -1, 0], [0, 1, 0]],  # perfectly antipodal: mu = 0
+            [[0, -np.cos(tilt), np.sin(tilt)], [0, 1, 0]],  # one face tilted 20 degrees
+            [[0, 1, 0], [0, 1, 0]],  # finger 1 pushes against the back of its face
+        ],
+        dtype=float,
+    )
+    mu = force_closure_mu(closing, normals)
+    assert mu[0] == pytest.approx(0.0, abs=1e-9)
+    assert mu[1] == pytest.approx(np.tan(tilt))
+    assert np.isinf(mu[2])
+
+
+def test_quality_classes_are_five_equal_bins_of_the_grid() -> None:
+    # grid 0.1 .. 1.0: mu 0.1, 0.2 -> class 5; 0.9, 1.0 -> class 1; beyond -> 0
+    assert quality_class(np.arange(11), 10).tolist() == [5, 5, 4, 4, 3, 3, 2, 2, 1, 1, 0]
+
+
+def test_rotation_distance_treats_swapped_jaws_as_the_same_grasp() -> None:
+    R = Rotation.from_euler("xyz", [0.3, 0.2, -0.5]).as_matrix()
+    swapped = R @ np.diag([1.0, -1.0, -1.0])
+    turned = R @ Rotation.from_euler("x", 0.5).as_matrix()
+    d = rotation_distance(R, np.stack([R, swapped, turned]))
+    assert d[0] == pytest.approx(0.0, abs=1e-6) and d[1] == pytest.approx(0.0, abs=1e-6)
+    assert d[2] == pytest.approx(0.5, abs=1e-6)
+
+
+def _batch(positions, rotations, scores, object_ids, classes) -> GraspBatch:
+    n = len(positions)
+    batch = GraspBatch.from_parts(
+        positions=np.asarray(positions, float), rotations=np.asarray(rotations, float), widths=np.full(n, 0.04),
+        depths=np.full(n, 0.02), object_ids=np.asarray(object_ids), contacts=np.zeros((n, 2, 3)),
+    )
+    return batch.with_scores(scores=np.asarray(scores, float), mu_min=np.full(n, 0.1),
+                             quality_classes=np.asarray(classes), metrics=np.zeros((n, 5)))
+
+
+def test_nms_and_top_k() -> None:
+    I = np.eye(3)
+    tilted = Rotation.from_euler("x", np.radians(60)).as_matrix()
+    batch = _batch(
+        positions=[[0, 0, 0], [0.005, 0, 0], [0.005, 0, 0], [0.2, 0, 0], [0.3, 0, 0], [0.4, 0, 0]],
+        rotations=[I, I, tilted, I, I, I],
+        scores=[0.9, 0.95, 0.5, 0.7, 0.6, 0.99],
+        object_ids=[0, 0, 0, 0, 0, 1],
+        classes=[5, 5, 5, 5, 5, 0],  # the best-scored one is not force closure
+    )
+    ranked = rank_grasps(batch, ScoreParams(nms_distance=0.02, nms_angle_deg=30, grasps_per_object=3, max_grasps=10))
+    # 0.99 dropped (class 0); 0.9 suppressed by the nearby 0.95; the 60-degree one survives
+    assert ranked.scores.tolist() == [0.95, 0.7, 0.6]
+    ranked = rank_grasps(batch, ScoreParams(grasps_per_object=1, max_grasps=10))
+    assert ranked.scores.tolist() == [0.95]
+
+
+def test_batch_transform_round_trip() -> None:
+    batch = _batch([[0.1, 0.2, 0.3]], [Rotation.from_euler("z", 0.4).as_matrix()], [0.5], [0], [5])
+    T = Transform(Rotation.from_euler("xyz", [0.2, 0.1, 0.3]), [1.0, 2.0, 3.0])
+    there = batch.transformed(T.rotation.as_matrix(), T.translation)
+    back = there.transformed(T.inverse().rotation.as_matrix(), T.inverse().translation)
+    assert np.allclose(back.array, batch.array)
+    assert np.allclose(there.positions[0], T.apply(batch.positions[0]))
+
+
+@pytest.mark.parametrize(
+    "options, field",
+    [
+        (PlanOptions(filter=FilterParams(voxel_size=-0.01)), "options.voxel_size"),
+        (PlanOptions(filter=FilterParams(workspace=Workspace((0, 0, 0), (1, -1, 1)))), "options.workspace"),
+        (PlanOptions(score=ScoreParams(friction_grid=(0.2, 0.1))), "options.friction_grid"),
+        (PlanOptions(score=ScoreParams(weights=(1.0, 0.0, 0.0, 0.0, -1.0))), "options.metric_weights"),
+        (PlanOptions(score=ScoreParams(max_grasps=0)), "options.max_grasps"),
+        (PlanOptions(segment=SegmentParams(method="kmeans")), "options.segmentation.method"),  # type: ignore[arg-type]
+    ],
+)
+def test_option_validation_names_the_field(options: PlanOptions, field: str) -> None:
+    with pytest.raises(InvalidArgument) as error:
+        options.validate()
+    assert error.value.field == field
