@@ -1,0 +1,208 @@
+"""``graspd bench latency``: where a plan's time goes, and what each transport adds.
+
+1. Per-stage latency of ``plan()`` in process on the standard scene: the
+   synthetic 640x480 D415 view of six objects on a table (``client.synthetic``).
+2. Round trip of the same scene resampled to several point counts over
+   in-process, REST with a JSON body (base64 float32), REST with a binary body
+   (.npy), and gRPC, against a real ``graspd serve`` on loopback (started here
+   unless ``--http``/``--grpc`` point at one).
+
+Every cloud is sent in the robot base frame with the camera pose, as the Baxter
+client does. Writes ``latency.json`` and ``latency.md`` to ``--out`` and prints
+the markdown. Timings on shared machines are noisy: medians and p90 over
+``--repeats`` runs, and compare within one run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import base64
+import io
+import json
+import platform
+import tempfile
+import time
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+DEFAULT_SIZES = (5_000, 20_000, 80_000, 320_000)
+TRANSPORTS = ("in-process", "REST JSON", "REST binary", "gRPC")
+
+
+def standard_cloud(seed: int = 0):
+    from client import synthetic
+
+    scene = synthetic.standard_scene(seed=seed)
+    return scene, synthetic.render_point_cloud(scene)
+
+
+def resample(scene, rendered, size: int, rng: np.random.Generator) -> np.ndarray:
+    """The standard view with ``size`` points: a random subset, or a finer render when
+    the 640x480 view has fewer points than asked (the same camera, more pixels)."""
+    from client import synthetic
+
+    points = rendered.points_world
+    if size > len(points):
+        scale = float(np.sqrt(size / len(points))) * 1.02
+        base = synthetic.D415_640X480
+        finer = synthetic.Intrinsics(
+            width=int(round(base.width * scale)), height=int(round(base.height * scale)),
+            fx=base.fx * scale, fy=base.fy * scale, cx=base.cx * scale, cy=base.cy * scale,
+        )  # fmt: skip
+        points = synthetic.render_point_cloud(scene, rendered.T_world_camera, finer).points_world
+    return points[np.sort(rng.choice(len(points), size=size, replace=False))]
+
+
+def summary(values_ms: list[float]) -> dict[str, float]:
+    values = np.asarray(values_ms)
+    return {"median_ms": float(np.median(values)), "p90_ms": float(np.percentile(values, 90)), "n": int(len(values))}
+
+
+def camera_pose_wire(T_world_camera: np.ndarray) -> dict[str, Any]:
+    from scipy.spatial.transform import Rotation
+
+    x, y, z, w = Rotation.from_matrix(T_world_camera[:3, :3]).as_quat()
+    px, py, pz = T_world_camera[:3, 3]
+    return {"position": {"x": float(px), "y": float(py), "z": float(pz)}, "orientation": {"x": float(x), "y": float(y), "z": float(z), "w": float(w)}}
+
+
+def stage_latency(points: np.ndarray, T_world_camera: np.ndarray, repeats: int, progress) -> dict[str, dict[str, float]]:
+    from service.params import PlanOptions
+    from service.pipeline import plan
+    from service.transform import Transform
+
+    options = PlanOptions(camera_pose=Transform.from_matrix(T_world_camera))
+    plan(points, options)  # warm-up: first-call allocations, open3d's lazy init
+    per_stage: dict[str, list[float]] = {}
+    for _ in progress(range(repeats), desc="plan() per stage"):
+        result = plan(points, options)
+        for stage, ms in result.timings_ms.items():
+            per_stage.setdefault(stage, []).append(ms)
+    return {stage: summary(values) for stage, values in per_stage.items()}
+
+
+def _npy_bytes(points: np.ndarray) -> bytes:
+    buffer = io.BytesIO()
+    np.save(buffer, np.asarray(points, dtype="<f4"))
+    return buffer.getvalue()
+
+
+def round_trips(clouds: dict[int, np.ndarray], T_world_camera: np.ndarray, http_url: str, grpc_target: str, repeats: int, progress) -> dict[str, dict[str, dict[str, float]]]:
+    import httpx
+
+    from client.graspd_client import GrpcClient, points_bytes
+    from service.params import PlanOptions
+    from service.pipeline import plan
+    from service.transform import Transform
+
+    pose = camera_pose_wire(T_world_camera)
+    options = PlanOptions(camera_pose=Transform.from_matrix(T_world_camera))
+    http = httpx.Client(base_url=http_url, timeout=120.0)
+    grpc_client = GrpcClient(grpc_target, timeout=120.0)
+
+    def rest_json(points: np.ndarray) -> None:
+        body = {"cloud": {"points": base64.b64encode(points_bytes(points)).decode("ascii"), "camera_pose": pose}}
+        http.post("/v1/plan", json=body).raise_for_status()
+
+    def rest_binary(points: np.ndarray) -> None:
+        response = http.post(
+            "/v1/plan", content=_npy_bytes(points), headers={"content-type": "application/octet-stream"},
+            params={"camera_pose": json.dumps(pose)},
+        )  # fmt: skip
+        response.raise_for_status()
+
+    def grpc_call(points: np.ndarray) -> None:
+        grpc_client.plan(points, camera_pose=pose)
+
+    calls: dict[str, Callable[[np.ndarray], Any]] = {
+        "in-process": lambda points: plan(points, options),
+        "REST JSON": rest_json,
+        "REST binary": rest_binary,
+        "gRPC": grpc_call,
+    }
+    results: dict[str, dict[str, dict[str, float]]] = {}
+    try:
+        for size, points in clouds.items():
+            results[str(size)] = {}
+            for name, call in calls.items():
+                call(points)  # warm-up (connection set-up, first allocation)
+                times = []
+                for _ in progress(range(repeats), desc=f"{size} points, {name}", leave=False):
+                    start = time.perf_counter()
+                    call(points)
+                    times.append((time.perf_counter() - start) * 1e3)
+                results[str(size)][name] = summary(times)
+    finally:
+        http.close()
+        grpc_client.close()
+    return results
+
+
+def to_markdown(report: dict[str, Any]) -> str:
+    lines = [f"## plan() per stage, standard scene ({report['standard_points']} points, {report['repeats']} runs)", ""]
+    lines += ["| stage | median ms | p90 ms |", "|---|---:|---:|"]
+    for stage, s in report["stages"].items():
+        lines.append(f"| {stage} | {s['median_ms']:.1f} | {s['p90_ms']:.1f} |")
+    lines += ["", f"## Round trip by transport and cloud size ({report['repeats']} runs each), median / p90 ms", ""]
+    lines += ["| points | " + " | ".join(TRANSPORTS) + " |", "|---:|" + "---:|" * len(TRANSPORTS)]
+    for size, row in report["round_trips"].items():
+        cells = [f"{row[t]['median_ms']:.1f} / {row[t]['p90_ms']:.1f}" for t in TRANSPORTS]
+        lines.append(f"| {int(size):,} | " + " | ".join(cells) + " |")
+    lines += ["", f"Machine: {report['machine']}"]
+    return "\n".join(lines) + "\n"
+
+
+def latency_main(argv: list[str]) -> int:
+    parser = argparse.ArgumentParser(prog="graspd bench latency", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--out", type=Path, default=Path("bench-out/latency"), help="folder for latency.json and latency.md")
+    parser.add_argument("--repeats", type=int, default=20, help="timed runs per measurement (after one warm-up)")
+    parser.add_argument("--sizes", type=lambda s: [int(v) for v in s.split(",")], default=list(DEFAULT_SIZES), help="point counts, comma separated")
+    parser.add_argument("--seed", type=int, default=0, help="standard scene seed")
+    parser.add_argument("--http", default=None, help="base URL of a running server (default: start one on loopback)")
+    parser.add_argument("--grpc", default=None, help="host:port of a running server's gRPC (with --http)")
+    parser.add_argument("--quiet", action="store_true", help="no progress bars")
+    args = parser.parse_args(argv)
+    if (args.http is None) != (args.grpc is None):
+        parser.error("--http and --grpc go together")
+    if args.repeats < 1:
+        parser.error("--repeats must be >= 1")
+
+    from tqdm import tqdm
+
+    def progress(iterable, **kwargs):
+        return tqdm(iterable, disable=args.quiet, **kwargs)
+
+    scene, rendered = standard_cloud(args.seed)
+    rng = np.random.default_rng(args.seed)
+    clouds = {size: resample(scene, rendered, size, rng) for size in args.sizes}
+    report: dict[str, Any] = {
+        "standard_points": int(len(rendered.points_world)),
+        "repeats": args.repeats,
+        "machine": f"{platform.node()} {platform.machine()} {platform.processor() or ''} cpus={__import__('os').cpu_count()}".strip(),
+        "stages": stage_latency(rendered.points_world, rendered.T_world_camera, args.repeats, progress),
+    }
+    if args.http:
+        report["round_trips"] = round_trips(clouds, rendered.T_world_camera, args.http, args.grpc, args.repeats, progress)
+    else:
+        from client.local_server import LocalServer
+
+        with tempfile.TemporaryDirectory() as tmp, LocalServer(Path(tmp) / "serve.log", extra_args=["--log-level", "warning"]) as server:
+            report["round_trips"] = round_trips(clouds, rendered.T_world_camera, server.http_url, server.grpc_target, args.repeats, progress)
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / "latency.json").write_text(json.dumps(report, indent=2))
+    markdown = to_markdown(report)
+    (args.out / "latency.md").write_text(markdown)
+    print(markdown)
+    return 0
+
+
+COMMANDS = {"latency": latency_main}
+
+
+def main(argv: list[str]) -> int:
+    if not argv or argv[0] in ("-h", "--help") or argv[0] not in COMMANDS:
+        print("usage: graspd bench {" + ",".join(COMMANDS) + "} [options]   (graspd bench latency --help)")
+        return 0 if argv and argv[0] in ("-h", "--help") else 2
+    return COMMANDS[argv[0]](argv[1:])
