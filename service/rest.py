@@ -181,6 +181,7 @@ def create_app(settings: Settings, planner: Planner | None = None, metrics: Metr
                 parsed = parse_request_json(body)
                 points, _rgb, plan_options = request_to_domain(parsed, max_list_points=settings.max_list_points)
             else:
+                plan_options = options_to_domain(parse_options_json(options), frame=frame, camera_pose=pose_to_domain(parse_pose_json(camera_pose), "camera_pose"))
                 if content_type == "multipart/form-data":
                     data, file_type, filename = await _multipart_file(request, body)
                     field = "file"
@@ -191,7 +192,6 @@ def create_app(settings: Settings, planner: Planner | None = None, metrics: Metr
                         "content-type", f"{content_type or '(none)'} is not supported; use application/json, {', '.join(FILE_TYPES)} or multipart/form-data"
                     )
                 points = decode_file(data, content_type=file_type, filename=filename, field=field).points
-                plan_options = options_to_domain(parse_options_json(options), frame=frame, camera_pose=pose_to_domain(parse_pose_json(camera_pose), "camera_pose"))
             result = await run_in_threadpool(planner.plan, points, plan_options)
             content = plan_to_rest(result)
         except GraspdError as exc:
