@@ -1,0 +1,21 @@
+"""The latency benchmark's code path, on tiny sizes, against the suite's real server."""
+
+from __future__ import annotations
+
+import json
+
+from client.bench import TRANSPORTS, main
+
+
+def test_latency_bench_writes_tables(server, tmp_path) -> None:
+    out = tmp_path / "latency"
+    code = main(["latency", "--repeats", "1", "--sizes", "2000,6000", "--out", str(out), "--quiet",
+                 "--http", server.http_url, "--grpc", server.grpc_target])  # fmt: skip
+    assert code == 0
+    report = json.loads((out / "latency.json").read_text())
+    assert {"filter", "plane", "segment", "sample", "score", "total"} <= set(report["stages"])
+    assert report["standard_points"] > 250_000  # the 640x480 view
+    for size in ("2000", "6000"):
+        assert set(report["round_trips"][size]) == set(TRANSPORTS)
+        assert all(cell["median_ms"] > 0 for cell in report["round_trips"][size].values())
+    assert "| 6,000 |" in (out / "latency.md").read_text()
