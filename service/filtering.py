@@ -26,7 +26,12 @@ class FilteredCloud:
 
 
 def drop_non_finite(points: np.ndarray) -> np.ndarray:
-    return points[np.isfinite(points).all(axis=1)]
+    # A NaN or inf coordinate makes the row sum non-finite (inf - inf is NaN):
+    # one pass instead of an (N, 3) mask, and no copy when all are finite.
+    # (Exact for float64 rows of float32-range values: their sum cannot overflow.)
+    with np.errstate(invalid="ignore", over="ignore"):
+        finite = np.isfinite(points.sum(axis=1))
+    return points if finite.all() else points[finite]
 
 
 def crop_to_workspace(points: np.ndarray, params: FilterParams) -> np.ndarray:
