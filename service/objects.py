@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.spatial import ConvexHull, QhullError
 from shapely.geometry import MultiPoint
 
 from service.results import OrientedBox, SceneObject
@@ -32,7 +33,12 @@ def oriented_box(points: np.ndarray) -> OrientedBox:
     """
     x_axis = np.array([1.0, 0.0, 0.0])
     if len(points) >= 3:
-        rectangle = MultiPoint(points[:, :2]).minimum_rotated_rectangle
+        xy = points[:, :2]
+        try:  # the rectangle only depends on the hull; shapely is slow on every point
+            xy = xy[ConvexHull(xy).vertices]
+        except QhullError:
+            pass
+        rectangle = MultiPoint(xy).minimum_rotated_rectangle
         if rectangle.geom_type == "Polygon":
             corners = np.asarray(rectangle.exterior.coords)[:3]
             edges = np.diff(corners, axis=0)

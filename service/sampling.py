@@ -49,12 +49,17 @@ def _box_corners(boxes: np.ndarray) -> np.ndarray:
 def antipodal_pairs(points: np.ndarray, normals: np.ndarray, seeds: np.ndarray, gripper: GripperGeometry, params: SampleParams, mu_max: float) -> tuple[np.ndarray, np.ndarray]:
     """Best partner index for each seed and a validity mask (seeds with no pair are False)."""
     cos_cone = np.cos(np.arctan(mu_max))
-    offsets = points[None, :, :] - points[seeds][:, None, :]  # (S, M, 3)
-    distance = np.linalg.norm(offsets, axis=2)
+    seed_points, seed_normals = points[seeds], normals[seeds]
+    # Three (S, M) GEMMs instead of an (S, M, 3) offset array:
+    # |p_j - p_s|^2, (p_j - p_s) . n_s and (p_j - p_s) . n_j.
+    squared = (points**2).sum(axis=1)[None, :] + (seed_points**2).sum(axis=1)[:, None] - 2 * seed_points @ points.T
+    distance = np.sqrt(np.maximum(squared, 0.0))
+    along_seed = points @ seed_normals.T
+    along_seed = along_seed.T - (seed_points * seed_normals).sum(axis=1)[:, None]
+    along_partner = (points * normals).sum(axis=1)[None, :] - seed_points @ normals.T
     with np.errstate(invalid="ignore", divide="ignore"):
-        direction = offsets / distance[..., None]
-    cos_1 = -(direction * normals[seeds][:, None, :]).sum(axis=2)
-    cos_2 = (direction * normals[None, :, :]).sum(axis=2)
+        cos_1 = -along_seed / distance
+        cos_2 = along_partner / distance
     ok = (distance >= gripper.min_width) & (distance <= gripper.max_width - params.width_margin)
     ok &= (cos_1 >= cos_cone) & (cos_2 >= cos_cone)
     quality = np.where(ok, np.minimum(cos_1, cos_2), -np.inf)
