@@ -85,6 +85,7 @@ class GripperGeometry(_Request):
     palm_depth: float | None = None
     palm_span: float | None = None
     palm_breadth: float | None = None
+    pad_length: float | None = None
 
 
 class Gripper(_Request):
@@ -111,6 +112,7 @@ class SegmentationOptions(_Request):
     dbscan_min_points: int | None = None
     min_points: int | None = None
     max_mean_height: float | None = None
+    step_tolerance: float | None = None
 
 
 class SamplingOptions(_Request):
@@ -119,7 +121,7 @@ class SamplingOptions(_Request):
     max_approach_angle_deg: float | None = None
     contact_depth: float | None = None
     width_margin: float | None = None
-    normal_radius: float | None = None
+    complete_hidden_sides: bool | None = None
 
 
 class ScoringOptions(_Request):

@@ -57,7 +57,7 @@ class Workspace(_message.Message):
     def __init__(self, lower: _Optional[_Union[Vec3, _Mapping]] = ..., upper: _Optional[_Union[Vec3, _Mapping]] = ...) -> None: ...
 
 class GripperGeometry(_message.Message):
-    __slots__ = ("name", "min_width", "max_width", "finger_length", "finger_thickness", "finger_breadth", "palm_depth", "palm_span", "palm_breadth")
+    __slots__ = ("name", "min_width", "max_width", "finger_length", "finger_thickness", "finger_breadth", "palm_depth", "palm_span", "palm_breadth", "pad_length")
     NAME_FIELD_NUMBER: _ClassVar[int]
     MIN_WIDTH_FIELD_NUMBER: _ClassVar[int]
     MAX_WIDTH_FIELD_NUMBER: _ClassVar[int]
@@ -67,6 +67,7 @@ class GripperGeometry(_message.Message):
     PALM_DEPTH_FIELD_NUMBER: _ClassVar[int]
     PALM_SPAN_FIELD_NUMBER: _ClassVar[int]
     PALM_BREADTH_FIELD_NUMBER: _ClassVar[int]
+    PAD_LENGTH_FIELD_NUMBER: _ClassVar[int]
     name: str
     min_width: float
     max_width: float
@@ -76,7 +77,8 @@ class GripperGeometry(_message.Message):
     palm_depth: float
     palm_span: float
     palm_breadth: float
-    def __init__(self, name: _Optional[str] = ..., min_width: _Optional[float] = ..., max_width: _Optional[float] = ..., finger_length: _Optional[float] = ..., finger_thickness: _Optional[float] = ..., finger_breadth: _Optional[float] = ..., palm_depth: _Optional[float] = ..., palm_span: _Optional[float] = ..., palm_breadth: _Optional[float] = ...) -> None: ...
+    pad_length: float
+    def __init__(self, name: _Optional[str] = ..., min_width: _Optional[float] = ..., max_width: _Optional[float] = ..., finger_length: _Optional[float] = ..., finger_thickness: _Optional[float] = ..., finger_breadth: _Optional[float] = ..., palm_depth: _Optional[float] = ..., palm_span: _Optional[float] = ..., palm_breadth: _Optional[float] = ..., pad_length: _Optional[float] = ...) -> None: ...
 
 class Gripper(_message.Message):
     __slots__ = ("preset", "geometry")
@@ -97,7 +99,7 @@ class FilterOptions(_message.Message):
     def __init__(self, outlier_radius: _Optional[float] = ..., outlier_mean_distance: _Optional[float] = ..., outlier_min_neighbors: _Optional[int] = ...) -> None: ...
 
 class SegmentationOptions(_message.Message):
-    __slots__ = ("method", "plane_distance", "plane_iterations", "min_height", "patch_size", "normal_radius", "concavity_tolerance_deg", "adjacency_distance", "dbscan_eps", "dbscan_min_points", "min_points", "max_mean_height")
+    __slots__ = ("method", "plane_distance", "plane_iterations", "min_height", "patch_size", "normal_radius", "concavity_tolerance_deg", "adjacency_distance", "dbscan_eps", "dbscan_min_points", "min_points", "max_mean_height", "step_tolerance")
     METHOD_FIELD_NUMBER: _ClassVar[int]
     PLANE_DISTANCE_FIELD_NUMBER: _ClassVar[int]
     PLANE_ITERATIONS_FIELD_NUMBER: _ClassVar[int]
@@ -110,6 +112,7 @@ class SegmentationOptions(_message.Message):
     DBSCAN_MIN_POINTS_FIELD_NUMBER: _ClassVar[int]
     MIN_POINTS_FIELD_NUMBER: _ClassVar[int]
     MAX_MEAN_HEIGHT_FIELD_NUMBER: _ClassVar[int]
+    STEP_TOLERANCE_FIELD_NUMBER: _ClassVar[int]
     method: str
     plane_distance: float
     plane_iterations: int
@@ -122,23 +125,24 @@ class SegmentationOptions(_message.Message):
     dbscan_min_points: int
     min_points: int
     max_mean_height: float
-    def __init__(self, method: _Optional[str] = ..., plane_distance: _Optional[float] = ..., plane_iterations: _Optional[int] = ..., min_height: _Optional[float] = ..., patch_size: _Optional[float] = ..., normal_radius: _Optional[float] = ..., concavity_tolerance_deg: _Optional[float] = ..., adjacency_distance: _Optional[float] = ..., dbscan_eps: _Optional[float] = ..., dbscan_min_points: _Optional[int] = ..., min_points: _Optional[int] = ..., max_mean_height: _Optional[float] = ...) -> None: ...
+    step_tolerance: float
+    def __init__(self, method: _Optional[str] = ..., plane_distance: _Optional[float] = ..., plane_iterations: _Optional[int] = ..., min_height: _Optional[float] = ..., patch_size: _Optional[float] = ..., normal_radius: _Optional[float] = ..., concavity_tolerance_deg: _Optional[float] = ..., adjacency_distance: _Optional[float] = ..., dbscan_eps: _Optional[float] = ..., dbscan_min_points: _Optional[int] = ..., min_points: _Optional[int] = ..., max_mean_height: _Optional[float] = ..., step_tolerance: _Optional[float] = ...) -> None: ...
 
 class SamplingOptions(_message.Message):
-    __slots__ = ("seeds_per_object", "orientations", "max_approach_angle_deg", "contact_depth", "width_margin", "normal_radius")
+    __slots__ = ("seeds_per_object", "orientations", "max_approach_angle_deg", "contact_depth", "width_margin", "complete_hidden_sides")
     SEEDS_PER_OBJECT_FIELD_NUMBER: _ClassVar[int]
     ORIENTATIONS_FIELD_NUMBER: _ClassVar[int]
     MAX_APPROACH_ANGLE_DEG_FIELD_NUMBER: _ClassVar[int]
     CONTACT_DEPTH_FIELD_NUMBER: _ClassVar[int]
     WIDTH_MARGIN_FIELD_NUMBER: _ClassVar[int]
-    NORMAL_RADIUS_FIELD_NUMBER: _ClassVar[int]
+    COMPLETE_HIDDEN_SIDES_FIELD_NUMBER: _ClassVar[int]
     seeds_per_object: int
     orientations: int
     max_approach_angle_deg: float
     contact_depth: float
     width_margin: float
-    normal_radius: float
-    def __init__(self, seeds_per_object: _Optional[int] = ..., orientations: _Optional[int] = ..., max_approach_angle_deg: _Optional[float] = ..., contact_depth: _Optional[float] = ..., width_margin: _Optional[float] = ..., normal_radius: _Optional[float] = ...) -> None: ...
+    complete_hidden_sides: bool
+    def __init__(self, seeds_per_object: _Optional[int] = ..., orientations: _Optional[int] = ..., max_approach_angle_deg: _Optional[float] = ..., contact_depth: _Optional[float] = ..., width_margin: _Optional[float] = ..., complete_hidden_sides: _Optional[bool] = ...) -> None: ...
 
 class ScoringOptions(_message.Message):
     __slots__ = ("flatness_neighbors", "nms_distance", "nms_angle_deg")
