@@ -54,7 +54,10 @@ def find_support_plane(
         distance_threshold=params.plane_distance, ransac_n=3, num_iterations=params.plane_iterations
     )
     plane = np.asarray(plane, dtype=np.float64)
-    plane /= np.linalg.norm(plane[:3])
+    norm = float(np.linalg.norm(plane[:3]))
+    if not np.isfinite(plane).all() or norm < 1e-9:
+        raise InvalidArgument("cloud.points", f"no support plane in {len(points)} points after filtering (they are collinear or coincide)")
+    plane /= norm
     inliers = np.asarray(inliers, dtype=np.int64)
 
     signed = points @ plane[:3] + plane[3]

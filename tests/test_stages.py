@@ -147,3 +147,19 @@ def test_option_validation_names_the_field(options: PlanOptions, field: str) -> 
     with pytest.raises(InvalidArgument) as error:
         options.validate()
     assert error.value.field == field
+
+
+def test_degenerate_clouds_get_clear_errors_or_empty_plans() -> None:
+    from service.pipeline import plan
+
+    rng = np.random.default_rng(0)
+    table = np.column_stack([rng.uniform(-0.3, 0.3, 3000), rng.uniform(-0.3, 0.3, 3000), np.zeros(3000)])
+    empty_table = plan(table)  # a valid scene with nothing on it
+    assert len(empty_table.objects) == 0 and len(empty_table.grasps) == 0
+    line = np.column_stack([np.linspace(0, 1, 100), np.zeros(100), np.zeros(100)])
+    with pytest.raises(InvalidArgument, match="no support plane"):
+        plan(line)
+    with pytest.raises(InvalidArgument, match="need at least 3"):
+        plan(np.zeros((50, 3)))
+    with pytest.raises(InvalidArgument, match=r"shape \(10, 2\)"):
+        plan(np.zeros((10, 2)))
