@@ -36,8 +36,11 @@ def serve(args: argparse.Namespace) -> int:
     config = uvicorn.Config(app, host=settings.host, port=settings.http_port, log_level=settings.log_level, access_log=False)
     server = uvicorn.Server(config)
     try:
-        server.run()  # handles SIGINT / SIGTERM
+        server.run()  # shuts down on SIGINT / SIGTERM, then re-raises the signal
+    except KeyboardInterrupt:
+        pass
     finally:
+        log.info("stopping gRPC")
         stop_grpc_server(grpc_server)
     return 0
 
@@ -67,7 +70,8 @@ def main(argv: list[str] | None = None) -> int:
         return bench(argv[1:])
     args = build_parser().parse_args(argv)
     if args.command == "serve":
-        signal.signal(signal.SIGTERM, signal.default_int_handler)  # uvicorn installs its own once running
+        # SIGTERM stops like Ctrl-C (KeyboardInterrupt), also before uvicorn installs its handlers.
+        signal.signal(signal.SIGTERM, signal.default_int_handler)
         return serve(args)
     return 2
 

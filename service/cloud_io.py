@@ -283,7 +283,6 @@ CONTENT_TYPES = {
     "application/x-npy": "npy",
     "application/x-ply": "ply",
     "application/ply": "ply",
-    "text/plain+ply": "ply",
     "application/x-pcd": "pcd",
     "application/pcd": "pcd",
 }
