@@ -16,7 +16,7 @@ from service.params import Limits
 from service.proto import graspd_pb2, graspd_pb2_grpc
 from service.rest import create_app
 from service.settings import Settings
-from tests.conftest import table_scene
+from loopback import table_scene
 
 
 @pytest.fixture()

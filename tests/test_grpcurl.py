@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from tests.conftest import table_scene
+from loopback import table_scene
 
 
 def grpcurl_binary() -> Path:

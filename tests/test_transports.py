@@ -20,7 +20,7 @@ from client.graspd_client import GrpcClient, PlanError, RestClient
 from service.cloud_io import write_pcd, write_ply
 from service.params import METRIC_NAMES
 from service.proto import graspd_pb2, graspd_pb2_grpc
-from tests.conftest import TEST_MAX_BODY_BYTES, TEST_MAX_LIST_POINTS, TEST_MAX_POINTS
+from loopback import TEST_MAX_BODY_BYTES, TEST_MAX_LIST_POINTS, TEST_MAX_POINTS
 
 OPTIONS = {
     "voxel_size": 0.004,
@@ -214,7 +214,7 @@ def _f32(points: np.ndarray) -> bytes:
 
 def _bad_cases() -> dict[str, tuple]:
     """name -> (points bytes, options, cloud extras, expected code, text the detail must contain)."""
-    from tests.conftest import table_scene
+    from loopback import table_scene
 
     good = _f32(table_scene())
     rng = np.random.default_rng(0)
