@@ -61,6 +61,11 @@ def error_response(exc: GraspdError) -> JSONResponse:
     return JSONResponse(body, status_code=mapping.http_status)
 
 
+def _internal_response() -> JSONResponse:
+    message = "internal error (logged on the server)"
+    return JSONResponse({"code": "INTERNAL", "field": "", "message": message, "detail": message}, status_code=500)
+
+
 async def read_body(request: Request, max_bytes: int) -> bytes:
     """The request body, refusing (413) anything over ``max_bytes`` before reading it all."""
     declared = request.headers.get("content-length")
@@ -140,8 +145,8 @@ def create_app(settings: Settings, planner: Planner | None = None, metrics: Metr
 
     @app.exception_handler(Exception)
     async def _internal_error(_request: Request, exc: Exception) -> JSONResponse:
-        log.exception("unhandled error")
-        return JSONResponse({"code": "INTERNAL", "field": "", "message": "internal error (logged on the server)", "detail": "internal error"}, status_code=500)
+        log.error("unhandled error", exc_info=exc)
+        return _internal_response()
 
     @app.get("/healthz", tags=["health"], summary="Liveness: the process answers")
     async def healthz() -> dict[str, str]:
@@ -197,6 +202,10 @@ def create_app(settings: Settings, planner: Planner | None = None, metrics: Metr
         except GraspdError as exc:
             metrics.observe_request(TRANSPORT, status_name(exc), time.perf_counter() - start, type(exc).__name__)
             return error_response(exc)
+        except Exception:
+            log.exception("plan failed")
+            metrics.observe_request(TRANSPORT, "INTERNAL", time.perf_counter() - start, "Internal")
+            return _internal_response()
         metrics.observe_request(TRANSPORT, "OK", time.perf_counter() - start)
         return JSONResponse(content)
 

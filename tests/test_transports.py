@@ -262,6 +262,15 @@ def test_oversize_body_is_refused_and_the_next_request_is_fine(transport, server
         assert f"limit of {TEST_MAX_BODY_BYTES} bytes" in response.json()["detail"]
         code, status, _ = _rest_call(server, huge)
         assert (code, status) == ("RESOURCE_EXHAUSTED", 413)
+
+        def chunked():  # no Content-Length: counted while streaming
+            for _ in range(TEST_MAX_BODY_BYTES // 10_000 + 2):
+                yield b"\0" * 10_000
+
+        with httpx.Client(base_url=server.http_url, timeout=30) as keep_alive:
+            response = keep_alive.post("/v1/plan", content=chunked(), headers={"content-type": "application/octet-stream"})
+            assert response.status_code == 413 and response.json()["field"] == "body"
+            assert keep_alive.post("/v1/plan", content=_npy(scene_points), headers={"content-type": "application/octet-stream"}).status_code == 200
     else:
         code, _, detail = _grpc_call(server, huge)
         assert code == "RESOURCE_EXHAUSTED"
