@@ -84,7 +84,10 @@ async def _multipart_file(request: Request, body: bytes) -> tuple[bytes, str | N
     async def replay() -> dict[str, Any]:
         return {"type": "http.request", "body": body, "more_body": False}
 
-    form = await Request(request.scope, replay).form()
+    try:
+        form = await Request(request.scope, replay).form()
+    except Exception as exc:  # starlette: MultiPartException / HTTPException(400)
+        raise InvalidArgument("body", f"malformed multipart/form-data: {getattr(exc, 'detail', None) or getattr(exc, 'message', None) or exc}") from None
     try:
         upload = form.get("file")
         if upload is None or isinstance(upload, str):

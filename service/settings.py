@@ -43,7 +43,6 @@ class Settings:
     max_list_points: int = 10_000
     grpc_workers: int = 4
     log_level: str = "info"
-    warm_up: bool = True  # run one plan at start-up before reporting ready
 
     @property
     def grpc_max_message_bytes(self) -> int:

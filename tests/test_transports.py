@@ -316,6 +316,7 @@ def test_malformed_ply_is_a_400_naming_the_field(case, multipart, rest_client, s
         ("bad_options_query", {"content": b"x", "headers": {"content-type": "application/x-ply"}, "params": {"options": "{\"voxel_size\": []}"}}, 400, "options.voxel_size"),
         ("npy_wrong_shape", {"content": b"", "headers": {"content-type": "application/octet-stream"}}, 400, "body"),
         ("multipart_without_file", {"files": {"cloud": ("c.ply", b"ply", "application/x-ply")}}, 400, "file"),
+        ("multipart_malformed", {"content": b"--x\r\nnot a part", "headers": {"content-type": "multipart/form-data"}}, 400, "body"),
     ],
 )
 def test_rest_request_errors_name_the_field(name, request_kwargs, status, field, server, rest_client, scene_points) -> None:
