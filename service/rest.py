@@ -46,7 +46,6 @@ from service.rest_schema import (
     plan_to_rest,
     pose_to_domain,
     request_to_domain,
-    validation_error,
 )
 from service.settings import Settings
 
@@ -227,4 +226,4 @@ def create_app(settings: Settings, planner: Planner | None = None, metrics: Metr
     return app
 
 
-__all__ = ["create_app", "validation_error"]
+__all__ = ["create_app"]

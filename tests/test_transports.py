@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import base64
 import io
-import json
 import math
 
 import grpc
@@ -16,7 +15,7 @@ import numpy as np
 import pytest
 from google.protobuf import json_format
 
-from client.graspd_client import GrpcClient, PlanError, RestClient
+from client.graspd_client import PlanError, RestClient
 from service.cloud_io import write_pcd, write_ply
 from service.params import METRIC_NAMES
 from service.proto import graspd_pb2, graspd_pb2_grpc

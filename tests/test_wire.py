@@ -184,16 +184,8 @@ def test_settings_flags_over_env_over_defaults() -> None:
     assert settings_from(None, {}) == Settings()
     with pytest.raises(ValueError, match="GRASPD_GRPC_PORT"):
         settings_from(None, {"GRASPD_GRPC_PORT": "many"})
-    with dataclasses_frozen():
+    with pytest.raises(dataclasses.FrozenInstanceError):
         settings.http_port = 1  # type: ignore[misc]
-
-
-class dataclasses_frozen:
-    def __enter__(self):
-        return self
-
-    def __exit__(self, kind, value, traceback):
-        return kind is dataclasses.FrozenInstanceError
 
 
 def test_cli_parses_serve_and_dispatches_bench(monkeypatch: pytest.MonkeyPatch) -> None:
