@@ -14,7 +14,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import open3d as o3d
 from scipy.spatial.transform import Rotation
 
 from service.errors import InvalidArgument
@@ -38,6 +37,49 @@ def _frame_from_normal(normal: np.ndarray, origin: np.ndarray) -> Transform:
     return Transform(Rotation.from_matrix(np.column_stack([x_axis, y_axis, normal])), origin)
 
 
+RANSAC_SCORING_POINTS = 1024  # hypotheses are scored on a random subset (the table dominates)
+
+
+def ransac_plane(
+    points: np.ndarray, distance: float, iterations: int, rng: np.random.Generator
+) -> tuple[np.ndarray | None, np.ndarray]:
+    """Plane (a, b, c, d) with unit normal and its inlier indices, or (None, []) if degenerate.
+
+    Our own RANSAC rather than Open3D's ``segment_plane``: that one draws from a
+    process-wide RNG across threads, so the same request could find a slightly
+    different plane, and concurrent requests would race on the seed. Here every
+    draw comes from the request's generator, all hypotheses are scored at once
+    on a random subset (vectorised), and the winner is refined by least squares
+    on all its inliers.
+    """
+    n = len(points)
+    triples = rng.integers(0, n, size=(iterations, 3))
+    a, b, c = points[triples[:, 0]], points[triples[:, 1]], points[triples[:, 2]]
+    normals = np.cross(b - a, c - a)
+    lengths = np.linalg.norm(normals, axis=1)
+    valid = lengths > 1e-12
+    if not valid.any():
+        return None, np.zeros(0, dtype=np.int64)
+    normals, a = normals[valid] / lengths[valid, None], a[valid]
+    offsets = -(normals * a).sum(axis=1)
+    subset = points if n <= RANSAC_SCORING_POINTS else points[rng.integers(0, n, RANSAC_SCORING_POINTS)]
+    support = (np.abs(subset @ normals.T + offsets) <= distance).sum(axis=0)
+    best = int(np.argmax(support))  # first of the best: deterministic
+    normal, offset = normals[best], offsets[best]
+    inliers = np.flatnonzero(np.abs(points @ normal + offset) <= distance)
+    if len(inliers) >= 3:
+        # least-squares refinement: the normal is the direction of least variance
+        centre = points[inliers].mean(axis=0)
+        _, singular, vt = np.linalg.svd(points[inliers] - centre, full_matrices=False)
+        if singular[1] > 1e-9:  # not collinear
+            refined = vt[2] if vt[2] @ normal >= 0 else -vt[2]
+            normal, offset = refined, -float(refined @ centre)
+            inliers = np.flatnonzero(np.abs(points @ normal + offset) <= distance)
+    if not np.isfinite(normal).all():
+        return None, np.zeros(0, dtype=np.int64)
+    return np.append(normal, offset), inliers
+
+
 def find_support_plane(
     points: np.ndarray,
     params: SegmentParams,
@@ -46,19 +88,9 @@ def find_support_plane(
 ) -> SupportPlane:
     if len(points) < 3:
         raise InvalidArgument("cloud.points", f"{len(points)} points left after filtering; need at least 3 to find the support plane")
-    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
-    # Open3D's RANSAC draws from its own global RNG; seed it from the request's
-    # generator so the same request always finds the same plane.
-    o3d.utility.random.seed(int(rng.integers(0, 2**31 - 1)))
-    plane, inliers = pcd.segment_plane(
-        distance_threshold=params.plane_distance, ransac_n=3, num_iterations=params.plane_iterations
-    )
-    plane = np.asarray(plane, dtype=np.float64)
-    norm = float(np.linalg.norm(plane[:3]))
-    if not np.isfinite(plane).all() or norm < 1e-9:
+    plane, inliers = ransac_plane(points, params.plane_distance, params.plane_iterations, rng)
+    if plane is None:
         raise InvalidArgument("cloud.points", f"no support plane in {len(points)} points after filtering (they are collinear or coincide)")
-    plane /= norm
-    inliers = np.asarray(inliers, dtype=np.int64)
 
     signed = points @ plane[:3] + plane[3]
     off_plane = signed[np.abs(signed) > params.min_height]
