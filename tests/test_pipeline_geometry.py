@@ -122,7 +122,8 @@ def test_standard_scene_in_base_and_camera_frames() -> None:
 
 
 def test_same_seed_same_plan_and_seed_changes_sampling() -> None:
-    rendered = synthetic.render_point_cloud(synthetic.standard_scene(seed=1))
+    # with sensor noise, so RANSAC has real choices to make
+    rendered = synthetic.render_point_cloud(synthetic.standard_scene(seed=1), noise_std=0.001, rng=np.random.default_rng(3))
     first = plan(rendered.points_world, PlanOptions(seed=7))
     again = plan(rendered.points_world, PlanOptions(seed=7))
     other = plan(rendered.points_world, PlanOptions(seed=8))
