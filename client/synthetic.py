@@ -437,11 +437,22 @@ def render_point_cloud(scene: SyntheticScene, T_world_camera: np.ndarray | None 
     )
 
 
-def sample_surface(scene: SyntheticScene, spacing: float = 0.003, seed: int = 0, include_table: bool = True, return_normals: bool = False):
+def sample_surface(
+    scene: SyntheticScene,
+    spacing: float = 0.003,
+    seed: int = 0,
+    include_table: bool = True,
+    return_normals: bool = False,
+    contact_distance: float = 0.0,
+):
     """A complete cloud over every face (hidden ones too): points drawn uniformly by
     area, about one per ``spacing``^2 m^2, from each mesh. Returns (points (N, 3)
     float64 world frame, labels (N,) int64, object id or -1 for the table), plus the
-    (N, 3) outward face normals when ``return_normals``."""
+    (N, 3) outward face normals when ``return_normals``.
+
+    With ``contact_distance`` > 0, points closer than that (m) to another mesh
+    (object or table) are dropped: the faces in contact (a box's bottom on the
+    table, the shared face of two touching boxes), which no sensor can see."""
     rng = np.random.default_rng(seed)
     meshes = [(obj.id, obj.mesh) for obj in scene.objects]
     if include_table:
@@ -462,9 +473,18 @@ def sample_surface(scene: SyntheticScene, spacing: float = 0.003, seed: int = 0,
         all_points.append(points)
         all_labels.append(np.full(count, label, dtype=np.int64))
         all_normals.append(cross[chosen] / np.linalg.norm(cross[chosen], axis=1, keepdims=True))
-    points, labels = np.concatenate(all_points), np.concatenate(all_labels)
+    points, labels, normals = np.concatenate(all_points), np.concatenate(all_labels), np.concatenate(all_normals)
+    if contact_distance > 0:
+        keep = np.ones(len(points), dtype=bool)
+        for label, mesh in [(TABLE_LABEL, scene.table)] + [(obj.id, obj.mesh) for obj in scene.objects]:
+            rc_scene = o3d.t.geometry.RaycastingScene()
+            rc_scene.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(mesh))
+            others = labels != label
+            distance = rc_scene.compute_distance(o3d.core.Tensor(points[others].astype(np.float32))).numpy()
+            keep[np.flatnonzero(others)[distance < contact_distance]] = False
+        points, labels, normals = points[keep], labels[keep], normals[keep]
     if return_normals:
-        return points, labels, np.concatenate(all_normals)
+        return points, labels, normals
     return points, labels
 
 

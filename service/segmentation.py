@@ -56,6 +56,13 @@ _NORMAL_BINS /= np.linalg.norm(_NORMAL_BINS, axis=1, keepdims=True)
 # How many rounds of merging small segments into large neighbours (each round
 # reaches one segment further along a chain of slivers).
 _MERGE_ROUNDS = 3
+# Crease points go to the core point whose tangent plane they lie closest to;
+# this much of the plain distance is added to break ties.
+_PLANE_TIE_WEIGHT = 0.25
+_MIN_PLANE_POINTS = 5
+_MIN_PLANE_SPREAD = 0.125
+_MAX_PLANE_VARIATION = 0.02
+_MAX_CONVEX_NORMAL_ANGLE_DEG = 120.0
 
 
 def segment_instances(points: np.ndarray, normals: np.ndarray, params: SegmentParams) -> np.ndarray:
@@ -101,9 +108,34 @@ def make_patches(points: np.ndarray, normals: np.ndarray, patch_size: float) -> 
     return patch_of_point, centroids, patch_normals, count
 
 
-def patch_adjacency(points: np.ndarray, patch_of_point: np.ndarray, n_patches: int, distance: float) -> tuple[np.ndarray, np.ndarray]:
-    """(E,) (E,) patch index pairs i < j whose points come within ``distance`` (m)."""
-    pairs = cKDTree(points).query_pairs(distance, output_type="ndarray")
+def patch_planes(points: np.ndarray, patch_of_point: np.ndarray, centroids: np.ndarray, mean_normals: np.ndarray, count: np.ndarray, patch_size: float) -> tuple[np.ndarray, np.ndarray]:
+    """Plane normals of the patches by PCA of their own points (sharp, unlike point
+    normals estimated over a radius that reaches across a crease), turned to agree
+    with the mean point normal. Returns (normals (P, 3), planar (P,) bool): a patch
+    is planar when it has at least ``_MIN_PLANE_POINTS`` points spread in two
+    directions and little surface variation; the others keep their mean normal."""
+    n_patches = len(centroids)
+    offset = points - centroids[patch_of_point]
+    cov = np.empty((n_patches, 3, 3))
+    for a in range(3):
+        for b in range(a, 3):
+            cov[:, a, b] = cov[:, b, a] = np.bincount(patch_of_point, weights=offset[:, a] * offset[:, b], minlength=n_patches) / count
+    eigenvalues, eigenvectors = np.linalg.eigh(cov)
+    plane_normals = eigenvectors[:, :, 0]
+    plane_normals *= np.where((plane_normals * mean_normals).sum(axis=1) < 0, -1.0, 1.0)[:, None]
+    variation = eigenvalues[:, 0] / np.maximum(eigenvalues.sum(axis=1), 1e-18)
+    spread = np.sqrt(np.maximum(eigenvalues[:, 1], 0.0))
+    planar = (count >= _MIN_PLANE_POINTS) & (spread > _MIN_PLANE_SPREAD * patch_size) & (variation < _MAX_PLANE_VARIATION)
+    return np.where(planar[:, None], plane_normals, mean_normals), planar
+
+
+def point_pairs(points: np.ndarray, distance: float) -> np.ndarray:
+    """(M, 2) index pairs of points within ``distance`` (m) of each other."""
+    return cKDTree(points).query_pairs(distance, output_type="ndarray")
+
+
+def patch_adjacency(pairs: np.ndarray, patch_of_point: np.ndarray, n_patches: int) -> tuple[np.ndarray, np.ndarray]:
+    """(E,) (E,) patch index pairs i < j that share a point pair."""
     a, b = patch_of_point[pairs[:, 0]], patch_of_point[pairs[:, 1]]
     keep = a != b
     lo, hi = np.minimum(a[keep], b[keep]), np.maximum(a[keep], b[keep])
@@ -111,17 +143,22 @@ def patch_adjacency(points: np.ndarray, patch_of_point: np.ndarray, n_patches: i
     return edge_key // n_patches, edge_key % n_patches
 
 
-def convex_edges(centroids: np.ndarray, normals: np.ndarray, i: np.ndarray, j: np.ndarray, params: SegmentParams) -> np.ndarray:
-    """(E,) bool: LCCP's convexity with concavity tolerance, sanity and smoothness criteria."""
+def classify_edges(centroids: np.ndarray, normals: np.ndarray, i: np.ndarray, j: np.ndarray, params: SegmentParams) -> tuple[np.ndarray, np.ndarray]:
+    """(E,) bool convex, (E,) bool concave for the patch edges (i, j).
+
+    convex: LCCP's convexity with concavity tolerance, sanity and smoothness
+    criteria. concave: a clear concave crease, i.e. not convex by the test,
+    normals more than ``concavity_tolerance_deg`` apart, and not singular.
+    Edges that are neither (singular, or steps) join nothing."""
     n_i, n_j = normals[i], normals[j]
     d = centroids[i] - centroids[j]
     length = np.linalg.norm(d, axis=1)
     d_unit = d / np.maximum(length, 1e-12)[:, None]
     normal_angle = np.degrees(np.arccos(np.clip((n_i * n_j).sum(axis=1), -1.0, 1.0)))
     # Convexity: angle(d, n_i) <= angle(d, n_j)  <=>  (n_i - n_j) . d >= 0.
-    convex = ((n_i - n_j) * d_unit).sum(axis=1) >= 0.0
-    convex |= normal_angle < params.concavity_tolerance_deg
-    # Sanity: d nearly along the crease direction n_i x n_j -> undefined -> not convex.
+    convexity = ((n_i - n_j) * d_unit).sum(axis=1)
+    flat = normal_angle < params.concavity_tolerance_deg
+    # Sanity: d nearly along the crease direction n_i x n_j -> undefined.
     crease = np.cross(n_i, n_j)
     crease_norm = np.linalg.norm(crease, axis=1)
     cos_intersect = np.abs((crease * d_unit).sum(axis=1)) / np.maximum(crease_norm, 1e-12)
@@ -132,19 +169,23 @@ def convex_edges(centroids: np.ndarray, normals: np.ndarray, i: np.ndarray, j: n
     expected = crease_norm * params.patch_size
     offset = np.minimum(np.abs((d * n_i).sum(axis=1)), np.abs((d * n_j).sum(axis=1)))
     step = offset > expected + params.step_tolerance
-    return convex & ~singular & ~step
+    facing = normal_angle > _MAX_CONVEX_NORMAL_ANGLE_DEG
+    convex = ((convexity >= 0.0) | flat) & ~singular & ~step & ~facing
+    concave = (convexity < 0.0) & ~flat & ~singular
+    return convex, concave
 
 
-def merge_small_segments(segment_of_patch: np.ndarray, patch_count: np.ndarray, i: np.ndarray, j: np.ndarray, min_points: int) -> np.ndarray:
-    """Merge each segment of ``min_points`` points or fewer into its largest adjacent
-    segment that is bigger (LCCP's minimum segment size); isolated ones are kept."""
-    a = np.concatenate([segment_of_patch[i], segment_of_patch[j]])
-    b = np.concatenate([segment_of_patch[j], segment_of_patch[i]])
+def merge_small_segments(labels: np.ndarray, pairs: np.ndarray, min_points: int) -> np.ndarray:
+    """Merge each segment of ``min_points`` points or fewer into the largest bigger
+    segment it touches (point ``pairs``), as LCCP merges segments below its
+    minimum size; segments that touch no bigger one are kept as they are."""
+    a = np.concatenate([labels[pairs[:, 0]], labels[pairs[:, 1]]])
+    b = np.concatenate([labels[pairs[:, 1]], labels[pairs[:, 0]]])
     for _ in range(_MERGE_ROUNDS):
-        n_segments = int(segment_of_patch.max()) + 1
-        size = np.bincount(segment_of_patch, weights=patch_count, minlength=n_segments)
+        n_segments = int(labels.max()) + 1
+        size = np.bincount(labels, minlength=n_segments)
         small = size <= min_points
-        candidate = small[a] & ~small[b] & (a != b)
+        candidate = small[a] & ~small[b]
         if not candidate.any():
             break
         a_c, b_c = a[candidate], b[candidate]
@@ -153,21 +194,48 @@ def merge_small_segments(segment_of_patch: np.ndarray, patch_count: np.ndarray, 
         first = np.r_[True, a_c[1:] != a_c[:-1]]
         target = np.arange(n_segments)
         target[a_c[first]] = b_c[first]
-        segment_of_patch = target[segment_of_patch]
-        a, b = target[a], target[b]
-    return segment_of_patch
+        labels, a, b = target[labels], target[a], target[b]
+    return labels
 
 
 def convexity_labels(points: np.ndarray, normals: np.ndarray, params: SegmentParams) -> np.ndarray:
     """(N,) int64 segment labels (not yet filtered or renumbered) by the convexity method."""
     patch_of_point, centroids, patch_normals, patch_count = make_patches(points, normals, params.patch_size)
     n_patches = len(centroids)
-    i, j = patch_adjacency(points, patch_of_point, n_patches, params.adjacency_distance)
-    convex = convex_edges(centroids, patch_normals, i, j, params)
-    graph = coo_matrix((np.ones(int(convex.sum())), (i[convex], j[convex])), shape=(n_patches, n_patches))
+    patch_normals, planar = patch_planes(points, patch_of_point, centroids, patch_normals, patch_count, params.patch_size)
+    pairs = point_pairs(points, params.adjacency_distance)
+    i, j = patch_adjacency(pairs, patch_of_point, n_patches)
+    convex, concave = classify_edges(centroids, patch_normals, i, j, params)
+    # Patches on a concave crease carry the blended normals of both sides: their
+    # edges to each other are noise. Grow regions over convex edges between the
+    # other (core) patches only, then hand each crease point to the segment of
+    # the nearest core point.
+    on_crease = np.zeros(n_patches, dtype=bool)
+    on_crease[i[concave]] = True
+    on_crease[j[concave]] = True
+    on_crease &= ~planar
+    core_edge = convex & ~on_crease[i] & ~on_crease[j]
+    graph = coo_matrix((np.ones(int(core_edge.sum())), (i[core_edge], j[core_edge])), shape=(n_patches, n_patches))
     _, segment_of_patch = connected_components(graph, directed=False)
-    segment_of_patch = merge_small_segments(segment_of_patch.astype(np.int64), patch_count, i, j, params.min_points)
-    return segment_of_patch[patch_of_point]
+    segment_of_patch = segment_of_patch.astype(np.int64)
+    labels = segment_of_patch[patch_of_point]
+    core_point = ~on_crease[patch_of_point]
+    if core_point.any() and not core_point.all():
+        labels[~core_point] = _closest_surface_labels(points[~core_point], points[core_point], patch_normals[patch_of_point[core_point]], labels[core_point])
+    return merge_small_segments(labels, pairs, params.min_points)
+
+
+def _closest_surface_labels(query: np.ndarray, reference: np.ndarray, reference_normals: np.ndarray, reference_labels: np.ndarray, k: int = 24) -> np.ndarray:
+    """Label each query point like the reference point whose tangent plane it lies
+    closest to, among its ``k`` nearest (ties broken by distance): a point in the
+    band along a crease goes to the face it lies on, not just the nearest one."""
+    k = min(k, len(reference))
+    distance, index = cKDTree(reference).query(query, k=k)
+    distance, index = distance.reshape(len(query), k), index.reshape(len(query), k)
+    offset = query[:, None, :] - reference[index]
+    plane_distance = np.abs((offset * reference_normals[index]).sum(axis=2))
+    best = np.argmin(plane_distance + _PLANE_TIE_WEIGHT * distance, axis=1)
+    return reference_labels[index[np.arange(len(query)), best]]
 
 
 def filter_segments(points: np.ndarray, labels: np.ndarray, params: SegmentParams) -> np.ndarray:
