@@ -1,0 +1,248 @@
+"""Instance segmentation on synthetic scenes, prepared the way the pipeline prepares a cloud.
+
+Every cloud goes through the pipeline's own steps: 5 mm voxel grid, points less
+than ``min_height`` above the table dropped (the synthetic world frame, table top
+at z = 0 and z up, is a table frame already), the paper's outlier rule, then
+normals from ``service.normals.estimate_normals``. Ground truth for a voxel
+centroid is the label of the nearest raw point.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import replace
+
+import numpy as np
+import pytest
+from scipy.spatial import cKDTree
+
+from client import synthetic
+from service.errors import InvalidArgument
+from service.filtering import remove_outliers, voxel_downsample
+from service.normals import estimate_normals
+from service.params import FilterParams, SegmentParams
+from service.segmentation import filter_segments, segment_instances
+
+PARAMS = SegmentParams()
+DBSCAN = replace(PARAMS, method="dbscan")
+MIN_SCORE = 0.9
+
+CONTACT_SCENES = {
+    "two_boxes_touching": synthetic.two_boxes_touching,
+    "box_on_box": synthetic.box_on_box,
+    "cylinder_leaning_on_box": synthetic.cylinder_leaning_on_box,
+}
+
+
+def _prepare(points: np.ndarray, labels: np.ndarray, camera_position: np.ndarray | None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(points, normals, ground-truth labels) as ``plan()`` hands them to segmentation."""
+    points = np.asarray(points, dtype=np.float64)
+    down = voxel_downsample(points, FilterParams().voxel_size)
+    truth = labels[cKDTree(points).query(down)[1]]
+    above = down[:, 2] > PARAMS.min_height
+    down, truth = down[above], truth[above]
+    keep = remove_outliers(down, FilterParams())
+    down, truth = down[keep], truth[keep]
+    normals = estimate_normals(down, PARAMS.normal_radius, camera_position)
+    return down, normals, truth
+
+
+def single_view(scene: synthetic.SyntheticScene, noise_std: float = 0.0, seed: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """One D415 view from the default camera; normals turned towards the camera."""
+    cloud = synthetic.render_point_cloud(scene, noise_std=noise_std, rng=np.random.default_rng(seed))
+    return _prepare(cloud.points_world, cloud.labels, cloud.camera_position)
+
+
+def full_surface(scene: synthetic.SyntheticScene, true_orientation: bool = True) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Every face but the ones in contact (which no sensor sees), 3 mm sampling.
+
+    With no camera, ``estimate_normals`` orients by a table-top heuristic that
+    turns the underside of a tilted cylinder inwards; segmentation needs outward
+    normals, so by default each estimated normal is turned to agree with the
+    mesh's true outward normal (its direction is still the estimate's)."""
+    points, labels, true_normals = synthetic.sample_surface(scene, spacing=0.003, return_normals=True, contact_distance=0.001)
+    down, normals, truth = _prepare(points, labels, None)
+    if true_orientation:
+        reference = true_normals[cKDTree(points).query(down)[1]]
+        normals = np.where(((normals * reference).sum(axis=1) < 0)[:, None], -normals, normals)
+    return down, normals, truth
+
+
+def instance_scores(truth: np.ndarray, predicted: np.ndarray) -> tuple[int, float, float]:
+    """(instances, min completeness, min purity).
+
+    completeness: for each true object, the share of its points in its main
+    segment (points labelled -1 count against it); purity: for each segment, the
+    share of its points from its main object."""
+    objects = np.unique(truth[truth >= 0])
+    segments = np.unique(predicted[predicted >= 0])
+    completeness = []
+    for obj in objects:
+        mine = predicted[truth == obj]
+        mine = mine[mine >= 0]
+        completeness.append(np.bincount(mine).max() / (truth == obj).sum() if len(mine) else 0.0)
+    purity = []
+    for seg in segments:
+        theirs = truth[predicted == seg]
+        theirs = theirs[theirs >= 0]
+        purity.append(np.bincount(theirs).max() / (predicted == seg).sum() if len(theirs) else 0.0)
+    return len(segments), float(min(completeness, default=0.0)), float(min(purity, default=0.0))
+
+
+# --------------------------------------------------------------------------- touching objects
+
+
+@pytest.mark.parametrize("name", sorted(CONTACT_SCENES))
+@pytest.mark.parametrize("cloud", ["single_view", "full_surface"])
+def test_convexity_separates_touching_objects(name: str, cloud: str) -> None:
+    scene = CONTACT_SCENES[name]()
+    points, normals, truth = single_view(scene) if cloud == "single_view" else full_surface(scene)
+    labels = segment_instances(points, normals, PARAMS)
+    count, completeness, purity = instance_scores(truth, labels)
+    print(f"\n{name} {cloud} convexity: {count} instances, completeness {completeness:.3f}, purity {purity:.3f} ({len(points)} points)")
+    assert count == len(scene.objects)
+    assert completeness >= MIN_SCORE
+    assert purity >= MIN_SCORE
+
+
+@pytest.mark.parametrize("name", sorted(CONTACT_SCENES))
+@pytest.mark.parametrize("cloud", ["single_view", "full_surface"])
+def test_dbscan_merges_touching_objects(name: str, cloud: str) -> None:
+    scene = CONTACT_SCENES[name]()
+    points, normals, truth = single_view(scene) if cloud == "single_view" else full_surface(scene)
+    labels = segment_instances(points, normals, DBSCAN)
+    count, completeness, purity = instance_scores(truth, labels)
+    print(f"\n{name} {cloud} dbscan: {count} instances, completeness {completeness:.3f}, purity {purity:.3f}")
+    assert count < len(scene.objects)
+
+
+@pytest.mark.parametrize("name", sorted(CONTACT_SCENES))
+@pytest.mark.parametrize("seed", [0, 1])
+def test_convexity_with_depth_noise(name: str, seed: int) -> None:
+    """1 mm gaussian depth noise, about a D415's at 0.65 m."""
+    scene = CONTACT_SCENES[name]()
+    points, normals, truth = single_view(scene, noise_std=0.001, seed=seed)
+    count, completeness, purity = instance_scores(truth, segment_instances(points, normals, PARAMS))
+    assert count == len(scene.objects)
+    assert min(completeness, purity) >= MIN_SCORE
+
+
+@pytest.mark.parametrize("name", ["two_boxes_touching", "box_on_box"])
+def test_convexity_full_surface_with_heuristic_orientation(name: str) -> None:
+    """Boxes need no help: ``estimate_normals``' own no-camera orientation is enough."""
+    scene = CONTACT_SCENES[name]()
+    points, normals, truth = full_surface(scene, true_orientation=False)
+    count, completeness, purity = instance_scores(truth, segment_instances(points, normals, PARAMS))
+    assert count == len(scene.objects)
+    assert min(completeness, purity) >= MIN_SCORE
+
+
+def test_contact_scene_variants() -> None:
+    """Other heights, sizes, offsets and tilts of the same three contacts."""
+    scenes = [
+        synthetic.two_boxes_touching(size_b=(0.05, 0.06, 0.07)),
+        synthetic.two_boxes_touching(size_a=(0.06, 0.08, 0.10), size_b=(0.04, 0.05, 0.04), recess=0.035),
+        synthetic.box_on_box(offset_xy=(0.0, 0.0), yaw_upper=0.0),
+        synthetic.box_on_box(offset_xy=(0.02, -0.01), yaw_upper=0.5),
+        synthetic.cylinder_leaning_on_box(tilt_deg=30.0),
+        synthetic.cylinder_leaning_on_box(tilt_deg=40.0, radius=0.02),
+    ]
+    for scene in scenes:
+        for points, normals, truth in (single_view(scene), full_surface(scene)):
+            count, completeness, purity = instance_scores(truth, segment_instances(points, normals, PARAMS))
+            assert count == len(scene.objects), scene.name
+            assert min(completeness, purity) >= MIN_SCORE, (scene.name, completeness, purity)
+
+
+# --------------------------------------------------------------------------- objects apart
+
+
+@pytest.mark.parametrize("method", ["convexity", "dbscan"])
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_standard_scene_six_instances(method: str, seed: int) -> None:
+    scene = synthetic.standard_scene(seed=seed)
+    points, normals, truth = single_view(scene)
+    labels = segment_instances(points, normals, replace(PARAMS, method=method))
+    count, completeness, purity = instance_scores(truth, labels)
+    assert count == 6
+    assert completeness >= 0.98 and purity >= 0.98
+
+
+@pytest.mark.parametrize("name", ["single_box", "single_sphere"])
+def test_single_convex_object_is_one_instance(name: str) -> None:
+    scene = getattr(synthetic, name)()
+    for points, normals, _ in (single_view(scene), full_surface(scene)):
+        labels = segment_instances(points, normals, PARAMS)
+        assert labels.max() == 0
+        assert (labels == 0).mean() > 0.99
+
+
+def test_segmentation_time_on_the_standard_scene() -> None:
+    scene = synthetic.standard_scene(seed=0)
+    cloud = synthetic.render_point_cloud(scene)
+    points_world = cloud.points_world.astype(np.float64)
+    lines = []
+    for voxel_size in (0.005, 0.0025):
+        points = voxel_downsample(points_world, voxel_size)
+        points = points[points[:, 2] > PARAMS.min_height]
+        normals = estimate_normals(points, PARAMS.normal_radius, cloud.camera_position)
+        for params in (PARAMS, DBSCAN):
+            segment_instances(points, normals, params)
+            start = time.perf_counter()
+            for _ in range(3):
+                labels = segment_instances(points, normals, params)
+            elapsed = (time.perf_counter() - start) / 3
+            assert labels.max() + 1 == 6
+            assert elapsed < 1.0  # generous; a few ms to a few tens of ms here
+            lines.append(f"{params.method} {len(points)} points (voxel {voxel_size * 1e3:.1f} mm): {elapsed * 1e3:.1f} ms")
+    print("\n" + "\n".join(lines))
+
+
+# --------------------------------------------------------------------------- interface, filters
+
+
+def test_interface_dtypes_and_empty_input() -> None:
+    empty = segment_instances(np.zeros((0, 3)), np.zeros((0, 3)), PARAMS)
+    assert empty.shape == (0,) and empty.dtype == np.int64
+    points, normals, _ = single_view(synthetic.two_boxes_touching())
+    for params in (PARAMS, DBSCAN):
+        labels = segment_instances(points, normals, params)
+        assert labels.shape == (len(points),) and labels.dtype == np.int64
+        kept = np.unique(labels[labels >= 0])
+        np.testing.assert_array_equal(kept, np.arange(len(kept)))  # renumbered 0..K-1
+
+
+def test_filter_segments_keeps_by_height_and_size() -> None:
+    params = replace(PARAMS, min_points=30, max_mean_height=0.2)
+    rng = np.random.default_rng(0)
+
+    def blob(count: int, height: float) -> np.ndarray:
+        return np.column_stack([rng.uniform(0, 0.05, count), rng.uniform(0, 0.05, count), np.full(count, height)])
+
+    points = np.concatenate([blob(31, 0.05), blob(30, 0.05), blob(100, 0.25), blob(50, 0.1), blob(5, 0.05)])
+    labels = np.concatenate([np.full(31, 7), np.full(30, 3), np.full(100, 4), np.full(50, 9), np.full(5, -1)])
+    out = filter_segments(points, labels, params)
+    assert out.dtype == np.int64
+    # 3: exactly min_points -> dropped ("more than min_points" is kept); 4: too high; -1 stays -1.
+    expected = np.concatenate([np.full(31, 0), np.full(30, -1), np.full(100, -1), np.full(50, 1), np.full(5, -1)])
+    np.testing.assert_array_equal(out, expected)
+    np.testing.assert_array_equal(filter_segments(points, np.full(len(points), -1), params), np.full(len(points), -1))
+
+
+def test_height_filter_drops_the_stacked_box() -> None:
+    """Algorithm 1's height rule on a real segmentation: with segments required to
+    have a mean height under 0.065 m, the upper box of a box on a box (mean
+    height ~0.09 m) goes and the lower one (~0.045 m) stays."""
+    scene = synthetic.box_on_box()
+    points, normals, truth = single_view(scene)
+    labels = segment_instances(points, normals, replace(PARAMS, max_mean_height=0.065))
+    assert labels.max() == 0
+    kept = truth[labels == 0]
+    assert np.bincount(kept[kept >= 0]).argmax() == 0  # the lower box (id 0) stays
+    assert (labels[truth == 1] == -1).mean() > 0.9
+
+
+def test_step_tolerance_is_validated() -> None:
+    with pytest.raises(InvalidArgument, match="step_tolerance"):
+        replace(PARAMS, step_tolerance=0.0).validate()
+    PARAMS.validate()
