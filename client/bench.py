@@ -198,7 +198,13 @@ def latency_main(argv: list[str]) -> int:
     return 0
 
 
-COMMANDS = {"latency": latency_main}
+def sim_main(argv: list[str]) -> int:
+    from client.sim.benchmark import main  # lazy: needs the sim extra (pybullet)
+
+    return main(argv)
+
+
+COMMANDS = {"latency": latency_main, "sim": sim_main}
 
 
 def main(argv: list[str]) -> int:

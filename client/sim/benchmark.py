@@ -1,0 +1,405 @@
+"""``graspd bench sim``: clutter-removal rounds in the simulated Baxter cell.
+
+A round (VGN's clutter-removal protocol with the papers' success criterion):
+build a seeded scene, then repeat: render the D415's depth, make the cloud in the
+base frame, ask the planner (the service, through a planner callable), execute
+its grasp (pre-grasp 5 cm back, approach, close, lift, carry 30 cm sideways),
+count a success when the object is still between the fingers, remove it and
+re-observe; stop when the table is clear, the planner has no grasp, or after two
+failures in a row (or ``--max-attempts``). Objects that leave the table are
+removed and count as not cleared.
+
+Every planner (``--planners``, ``client.sim.planners.PLANNERS``) runs the same
+rounds: round r's scene comes from ``default_rng([seed, r])`` and its planning /
+noise RNG from ``default_rng([seed, r, 1])``.
+
+Writes to ``--out``: ``attempts.jsonl`` (one row per attempt), ``results.json``
+(settings, per-round rows, attempts, summary per planner), ``summary.md`` (the
+table), ``summary.png`` and ``timing.png`` (matplotlib, Agg), and for the first
+``--images`` rounds one PNG per attempt of the rendered RGB with the chosen
+grasp drawn on it (``images/``).
+
+Metrics: grasp success rate = successes / attempts; completion rate = objects
+cleared / objects placed; attempts per object = attempts / objects placed; plan
+time = round trip of one plan call; round time = wall time of a whole round
+(physics, rendering, planning); fell = objects knocked off the table or dropped
+more than 2 cm by a pick; disturbed = other objects moved more than 2 cm by a
+pick; unreachable = planned grasps IK could not reach (arm mode).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+
+from client.sim.simulation import SCENES, BaxterCell, CellConfig, Observation
+
+DISTURBED_DISTANCE = 0.02  # m
+
+
+@dataclass
+class RoundResult:
+    planner: str
+    round: int
+    scene: str
+    placed: int
+    objects: list[str]
+    cleared: int = 0
+    attempts: int = 0
+    successes: int = 0
+    fell: int = 0
+    disturbed: int = 0
+    unreachable: int = 0
+    end: str = ""
+    round_s: float = 0.0
+    rows: list[dict[str, Any]] = field(default_factory=list)
+
+
+def target_body(observation: Observation, position: np.ndarray, radius: float = 0.03) -> int | None:
+    """The object body whose observed points are nearest the grasp centre (within ``radius``)."""
+    if len(observation.points) == 0:
+        return None
+    distances = np.linalg.norm(observation.points - position, axis=1)
+    nearest = int(np.argmin(distances))
+    return int(observation.body_ids[nearest]) if distances[nearest] < radius else None
+
+
+def run_round(cell: BaxterCell, planner, planner_name: str, scene: str, round_index: int, seed: int, pool, *, max_attempts: int | None = None, image_dir: Path | None = None) -> RoundResult:
+    start = time.perf_counter()
+    placed = cell.reset_scene(scene, np.random.default_rng([seed, round_index]), pool)
+    rng = np.random.default_rng([seed, round_index, 1])
+    result = RoundResult(planner_name, round_index, scene, len(placed), [o.spec.name for o in placed])
+    limit = max_attempts if max_attempts is not None else 2 * len(placed) + 2
+    consecutive_failures = 0
+    while True:
+        if not cell.placed:
+            result.end = "cleared"
+            break
+        if result.attempts >= limit:
+            result.end = "max_attempts"
+            break
+        observation = cell.observe(rng)
+        planned = planner(observation, rng)
+        if planned.grasp is None:
+            result.end = "error" if planned.error else "no_grasp"
+            if planned.error:
+                result.rows.append({"planner": planner_name, "round": round_index, "error": planned.error})
+            break
+        grasp = planned.grasp
+        target = target_body(observation, grasp.T_world_grasp.translation)
+        names_by_body = {o.body: o.spec.name for o in cell.placed}
+        before = cell.positions()
+        t_exec = time.perf_counter()
+        outcome = cell.execute(grasp.T_world_grasp, target)
+        fallen = set(cell.remove_fallen())
+        execute_s = time.perf_counter() - t_exec
+        after = cell.positions()
+        others = [b for b in before if b not in outcome.held]
+        moved = {b: (np.linalg.norm(after[b] - before[b]) if b in after else np.inf) for b in others}
+        disturbed = [b for b in others if moved[b] > DISTURBED_DISTANCE]
+        fell = [b for b in others if b in fallen or (b in after and before[b][2] - after[b][2] > DISTURBED_DISTANCE)]
+        target_name = names_by_body.get(target) if target is not None else None
+        held_names = [names_by_body[b] for b in outcome.held]
+        row = {
+            "planner": planner_name, "scene": scene, "round": round_index, "attempt": result.attempts,
+            "object": target_name, "held": held_names, "success": outcome.success, "outcome": outcome.outcome,
+            "arm": outcome.arm, "score": grasp.score, "quality_class": grasp.quality_class, "rank": grasp.rank,
+            "width": grasp.width, "candidates": planned.candidates, "segmented_objects": planned.objects,
+            "points_sent": planned.points_sent, "plan_ms": planned.plan_ms, "service_ms": planned.service_ms,
+            "execute_s": execute_s, "sim_s": outcome.sim_s, "fell": len(fell), "disturbed": len(disturbed),
+            "remaining": len(cell.placed),
+            "position": [float(v) for v in grasp.T_world_grasp.translation],
+            "quat_xyzw": [float(v) for v in grasp.T_world_grasp.quat_xyzw()],
+        }  # fmt: skip
+        result.rows.append(row)
+        if image_dir is not None:
+            save_grasp_image(image_dir / f"{planner_name}_round{round_index:03d}_attempt{result.attempts:02d}.png", observation, grasp, f"{planner_name} round {round_index} attempt {result.attempts}: {outcome.outcome} ({target_name})")
+        result.attempts += 1
+        result.fell += len(fell)
+        result.disturbed += len(disturbed)
+        result.unreachable += outcome.outcome == "unreachable"
+        if outcome.success:
+            result.successes += 1
+            result.cleared += len(outcome.held)
+            consecutive_failures = 0
+        else:
+            consecutive_failures += 1
+            if consecutive_failures >= 2:
+                result.end = "two_failures"
+                break
+    result.round_s = time.perf_counter() - start
+    return result
+
+
+# --------------------------------------------------------------------------- images
+
+
+def save_grasp_image(path: Path, observation: Observation, grasp, title: str) -> None:
+    """The rendered RGB with the gripper drawn at the grasp: fingers (pad faces at the
+    planned width), palm, and the approach from the pre-grasp."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from client.sim.simulation import PREGRASP_DISTANCE
+    from service.gripper import BAXTER_ELECTRIC as g
+
+    frame = observation.frame
+    half = grasp.width / 2
+    L = g.finger_length
+    # Segments in the grasp frame (x approach, y closing).
+    segments = [
+        ((0, -half, 0), (-L, -half, 0)), ((0, half, 0), (-L, half, 0)), ((-L, -half - g.finger_thickness, 0), (-L, half + g.finger_thickness, 0)),
+        ((-L - PREGRASP_DISTANCE, 0, 0), (-L, 0, 0)),
+    ]  # fmt: skip
+    T_camera_world = np.linalg.inv(frame.T_world_camera)
+    fig, ax = plt.subplots(figsize=(6.4, 4.8), dpi=100)
+    ax.imshow(frame.rgb)
+    for (a, b), color in zip(segments, ("lime", "lime", "lime", "red")):
+        pts = grasp.T_world_grasp.apply(np.array([a, b], dtype=float))
+        cam = pts @ T_camera_world[:3, :3].T + T_camera_world[:3, 3]
+        if (cam[:, 2] <= 0).any():
+            continue
+        uv = frame.intrinsics.project(cam)
+        ax.plot(uv[:, 0], uv[:, 1], color=color, linewidth=2)
+    centre = grasp.T_world_grasp.translation @ T_camera_world[:3, :3].T + T_camera_world[:3, 3]
+    u, v = frame.intrinsics.project(centre[None])[0]
+    ax.plot([u], [v], "o", color="yellow", markersize=4)
+    ax.set_xlim(0, frame.intrinsics.width)
+    ax.set_ylim(frame.intrinsics.height, 0)
+    ax.set_title(title, fontsize=8)
+    ax.axis("off")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, bbox_inches="tight")
+    plt.close(fig)
+
+
+# --------------------------------------------------------------------------- summary
+
+
+def _stats(values: Sequence[float]) -> dict[str, float]:
+    if not values:
+        return {"median": float("nan"), "p90": float("nan"), "mean": float("nan")}
+    a = np.asarray(values, dtype=float)
+    return {"median": float(np.median(a)), "p90": float(np.percentile(a, 90)), "mean": float(a.mean())}
+
+
+def summarize(rounds: list[RoundResult]) -> dict[str, dict[str, Any]]:
+    summary: dict[str, dict[str, Any]] = {}
+    for name in dict.fromkeys(r.planner for r in rounds):
+        mine = [r for r in rounds if r.planner == name]
+        rows = [row for r in mine for row in r.rows if "outcome" in row]
+        attempts, successes = sum(r.attempts for r in mine), sum(r.successes for r in mine)
+        placed, cleared = sum(r.placed for r in mine), sum(r.cleared for r in mine)
+        outcomes: dict[str, int] = {}
+        for row in rows:
+            outcomes[row["outcome"]] = outcomes.get(row["outcome"], 0) + 1
+        ends: dict[str, int] = {}
+        for r in mine:
+            ends[r.end] = ends.get(r.end, 0) + 1
+        summary[name] = {
+            "rounds": len(mine), "objects_placed": placed, "objects_cleared": cleared, "attempts": attempts, "successes": successes,
+            "success_rate": successes / attempts if attempts else float("nan"),
+            "completion_rate": cleared / placed if placed else float("nan"),
+            "attempts_per_object": attempts / placed if placed else float("nan"),
+            "plan_ms": _stats([row["plan_ms"] for row in rows]),
+            "service_ms": _stats([row["service_ms"] for row in rows]),
+            "execute_s": _stats([row["execute_s"] for row in rows]),
+            "round_s": _stats([r.round_s for r in mine]),
+            "fell": sum(r.fell for r in mine), "disturbed": sum(r.disturbed for r in mine),
+            "fell_per_attempt": sum(r.fell for r in mine) / attempts if attempts else float("nan"),
+            "disturbed_per_attempt": sum(r.disturbed for r in mine) / attempts if attempts else float("nan"),
+            "unreachable": sum(r.unreachable for r in mine),
+            "unreachable_rate": sum(r.unreachable for r in mine) / attempts if attempts else float("nan"),
+            "outcomes": outcomes, "round_ends": ends,
+        }  # fmt: skip
+    return summary
+
+
+def to_markdown(summary: dict[str, dict[str, Any]], settings: dict[str, Any]) -> str:
+    s = settings
+    lines = [
+        f"## graspd bench sim: {s['scene']}, {s['rounds']} rounds, seed {s['seed']}, {s['gripper']} gripper",
+        "",
+        f"Objects: {s['object_set']} ({s['pool_size']} types), {s['objects_per_scene']} per scene (pile/packed/stacked); "
+        f"depth noise {s['depth_noise_std']} m; transport {s['transport']}.",
+        "",
+        "| planner | rounds | objects | attempts | success rate | completion rate | attempts / object | plan ms median / p90 | round s median | fell | disturbed | unreachable (IK) |",
+        "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+    ]
+    for name, m in summary.items():
+        lines.append(
+            f"| {name} | {m['rounds']} | {m['objects_placed']} | {m['attempts']} | {m['success_rate']:.1%} ({m['successes']}/{m['attempts']}) "
+            f"| {m['completion_rate']:.1%} ({m['objects_cleared']}/{m['objects_placed']}) | {m['attempts_per_object']:.2f} "
+            f"| {m['plan_ms']['median']:.0f} / {m['plan_ms']['p90']:.0f} | {m['round_s']['median']:.1f} | {m['fell']} | {m['disturbed']} "
+            f"| {m['unreachable']} ({m['unreachable_rate']:.0%}) |"
+        )
+    lines += ["", "Outcomes and how rounds ended:", ""]
+    for name, m in summary.items():
+        outcomes = ", ".join(f"{k} {v}" for k, v in sorted(m["outcomes"].items()))
+        ends = ", ".join(f"{k} {v}" for k, v in sorted(m["round_ends"].items()))
+        lines.append(f"- {name}: attempts: {outcomes or 'none'}; rounds: {ends}")
+    lines += ["", f"Machine: {s['machine']}"]
+    return "\n".join(lines) + "\n"
+
+
+def plot(summary: dict[str, dict[str, Any]], rounds: list[RoundResult], out: Path, scene: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    names = list(summary)
+    x = np.arange(len(names))
+    panels = 4 if scene == "stacked" else 3
+    fig, axes = plt.subplots(1, panels, figsize=(4.2 * panels, 3.6))
+    axes[0].bar(x - 0.2, [summary[n]["success_rate"] for n in names], 0.4, label="success rate")
+    axes[0].bar(x + 0.2, [summary[n]["completion_rate"] for n in names], 0.4, label="completion rate")
+    axes[0].set_ylim(0, 1.05)
+    axes[0].set_title("rates")
+    axes[0].legend(fontsize=8)
+    axes[1].bar(x, [summary[n]["attempts_per_object"] for n in names], 0.5, color="tab:gray")
+    axes[1].set_title("attempts per object")
+    axes[2].bar(x, [summary[n]["unreachable_rate"] if summary[n]["unreachable"] else 0.0 for n in names], 0.5, color="tab:red")
+    axes[2].set_title("unreachable (IK) per attempt")
+    if scene == "stacked":
+        axes[3].bar(x - 0.2, [summary[n]["fell_per_attempt"] for n in names], 0.4, label="fell")
+        axes[3].bar(x + 0.2, [summary[n]["disturbed_per_attempt"] for n in names], 0.4, label="disturbed (> 2 cm)")
+        axes[3].set_title("other objects per pick")
+        axes[3].legend(fontsize=8)
+    for ax in axes:
+        ax.set_xticks(x, names)
+    fig.suptitle(f"graspd bench sim: {scene}")
+    fig.tight_layout()
+    fig.savefig(out / "summary.png", dpi=100)
+    plt.close(fig)
+
+    fig, axes = plt.subplots(1, 2, figsize=(9, 3.6))
+    plan_ms = [[row["plan_ms"] for r in rounds if r.planner == n for row in r.rows if "plan_ms" in row] or [np.nan] for n in names]
+    round_s = [[r.round_s for r in rounds if r.planner == n] or [np.nan] for n in names]
+    axes[0].boxplot(plan_ms, tick_labels=names)
+    axes[0].set_title("time per plan (ms, round trip)")
+    axes[1].boxplot(round_s, tick_labels=names)
+    axes[1].set_title("time per round (s, wall)")
+    fig.tight_layout()
+    fig.savefig(out / "timing.png", dpi=100)
+    plt.close(fig)
+
+
+# --------------------------------------------------------------------------- CLI
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="graspd bench sim", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--scene", choices=SCENES, default="single", help="scene type")
+    parser.add_argument("--rounds", type=int, default=10, help="rounds per planner")
+    parser.add_argument("--seed", type=int, default=0, help="seeds every scene and planner choice")
+    parser.add_argument("--out", type=Path, default=Path("bench-out/sim"), help="output folder")
+    parser.add_argument("--planners", default="default,random", help="comma separated, from: " + ", ".join(_planner_names()))
+    parser.add_argument("--gripper", choices=("floating", "arm"), default="floating", help="floating Baxter gripper (no IK) or the whole robot")
+    parser.add_argument("--http", default=None, help="base URL of a running graspd (REST)")
+    parser.add_argument("--grpc", default=None, help="host:port of a running graspd (gRPC)")
+    parser.add_argument("--transport", choices=("grpc", "rest"), default="grpc", help="with a started or given server, which transport to plan over")
+    parser.add_argument("--objects", type=Path, default=None, help="folder of *.urdf (or *.obj / *.stl meshes, m) to use as the object set")
+    parser.add_argument("--object-set", choices=("held_out", "train", "all"), default=None, help="built-in objects (default: held_out for single, else all)")
+    parser.add_argument("--objects-per-scene", type=int, default=5, help="for pile / packed / stacked")
+    parser.add_argument("--depth-noise", type=float, default=0.0, help="gaussian depth noise std, m (0 = none)")
+    parser.add_argument("--max-points", type=int, default=100_000, help="thin the cloud to at most this many points before sending")
+    parser.add_argument("--max-attempts", type=int, default=None, help="per round (default 2 x objects + 2)")
+    parser.add_argument("--images", type=int, default=3, help="rounds per planner to save grasp images for")
+    parser.add_argument("--timeout", type=float, default=60.0, help="per plan call, s")
+    parser.add_argument("--gui", action="store_true", help="PyBullet GUI (needs a display)")
+    parser.add_argument("--quiet", action="store_true", help="no progress bar")
+    return parser
+
+
+def _planner_names() -> list[str]:
+    from client.sim.planners import PLANNERS
+
+    return list(PLANNERS)
+
+
+def run(args: argparse.Namespace, target: str) -> dict[str, Any]:
+    from tqdm import tqdm
+
+    from client.planning import PlanningClient
+    from client.sim import assets
+    from client.sim.planners import PLANNERS
+
+    names = [n.strip() for n in args.planners.split(",") if n.strip()]
+    unknown = [n for n in names if n not in PLANNERS]
+    if unknown:
+        raise SystemExit(f"--planners: unknown {unknown}; known: {list(PLANNERS)}")
+    if args.objects is not None:
+        pool, set_name = assets.objects_from_folder(args.objects), str(args.objects)
+    else:
+        set_name = args.object_set or ("held_out" if args.scene == "single" else "all")
+        pool = assets.object_set(set_name)
+    if args.scene == "stacked":
+        set_name = "procedural boxes, cylinders, pyramids (stacked)"
+    config = CellConfig(gripper=args.gripper, gui=args.gui, depth_noise_std=args.depth_noise, objects_per_scene=args.objects_per_scene)
+    centre = config.center
+    workspace = (centre + [-0.3, -0.35, -0.03], centre + [0.3, 0.35, 0.35])
+    settings = {
+        "scene": args.scene, "rounds": args.rounds, "seed": args.seed, "gripper": args.gripper, "planners": names,
+        "object_set": set_name, "pool_size": len(pool), "objects": [s.name for s in pool], "held_out": list(assets.HELD_OUT),
+        "objects_per_scene": args.objects_per_scene, "depth_noise_std": args.depth_noise, "transport": "rest" if target.startswith("http") else "grpc",
+        "server": target, "max_points": args.max_points, "cell": {k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(config).items()},
+        "machine": f"{platform.node()} {platform.machine()} cpus={os.cpu_count()}",
+    }  # fmt: skip
+    args.out.mkdir(parents=True, exist_ok=True)
+    rounds: list[RoundResult] = []
+    with PlanningClient(target, timeout=args.timeout) as client, BaxterCell(config, pool) as cell, open(args.out / "attempts.jsonl", "w") as jsonl:
+        bar = tqdm(total=len(names) * args.rounds, disable=args.quiet, desc=f"sim {args.scene}", unit="round")
+        for name in names:
+            planner = PLANNERS[name][1](client, workspace=workspace, max_points=args.max_points)
+            for r in range(args.rounds):
+                image_dir = args.out / "images" if r < args.images else None
+                result = run_round(cell, planner, name, args.scene, r, args.seed, pool, max_attempts=args.max_attempts, image_dir=image_dir)
+                rounds.append(result)
+                for row in result.rows:
+                    jsonl.write(json.dumps(row) + "\n")
+                jsonl.flush()
+                done = [x for x in rounds if x.planner == name]
+                att = sum(x.attempts for x in done)
+                bar.set_postfix_str(f"{name}: success {sum(x.successes for x in done)}/{att}, cleared {sum(x.cleared for x in done)}/{sum(x.placed for x in done)}")
+                bar.update()
+        bar.close()
+    summary = summarize(rounds)
+    report = {
+        "settings": settings,
+        "summary": summary,
+        "rounds": [{k: v for k, v in asdict(r).items() if k != "rows"} for r in rounds],
+        "attempts": [row for r in rounds for row in r.rows],
+    }
+    (args.out / "results.json").write_text(json.dumps(report, indent=2, default=float))
+    markdown = to_markdown(summary, settings)
+    (args.out / "summary.md").write_text(markdown)
+    plot(summary, rounds, args.out, args.scene)
+    print(markdown)
+    return report
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    if args.rounds < 1:
+        raise SystemExit("--rounds must be >= 1")
+    if args.http or args.grpc:
+        target = args.grpc if (args.grpc and (args.transport == "grpc" or not args.http)) else args.http
+        run(args, target)
+        return 0
+    from client.local_server import LocalServer
+
+    args.out.mkdir(parents=True, exist_ok=True)
+    with LocalServer(args.out / "serve.log", extra_args=["--log-level", "warning"]) as server:
+        run(args, server.grpc_target if args.transport == "grpc" else server.http_url)
+    return 0
