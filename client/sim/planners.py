@@ -8,8 +8,9 @@ learned scorer swap without edits (``PLANNERS`` names the built-in ones).
 
 ``ServicePlanner`` sends the cloud to graspd (gRPC or REST, ``client.planning``)
 with ``frame="base"`` and ``camera_pose = T_base_camera``, cropped client-side to
-the table's workspace and thinned to ``max_points`` (a 3 mm voxel grid first: the
-service voxel-downsamples at 5 mm anyway, so this loses nothing it would keep).
+the table's workspace and thinned to ``max_points`` (voxel grids of 3, 4, then 5 mm
+first, a random subset only after that: the service voxel-downsamples at 5 mm
+anyway, so the grids lose little it would keep).
 """
 
 from __future__ import annotations
@@ -96,8 +97,9 @@ class ServicePlanner:
         if self.workspace is not None:
             lower, upper = self.workspace
             points = points[np.all((points >= lower) & (points <= upper), axis=1)]
-        if len(points) > self.max_points:
-            points = voxel_downsample(points, 0.003)
+        for voxel in (0.003, 0.004, 0.005):  # the service keeps one point per 5 mm voxel anyway
+            if len(points) > self.max_points:
+                points = voxel_downsample(points, voxel)
         if len(points) > self.max_points:
             points = points[np.sort(rng.choice(len(points), self.max_points, replace=False))]
         return points
