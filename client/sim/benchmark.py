@@ -11,7 +11,9 @@ removed and count as not cleared.
 
 Every planner (``--planners``, ``client.sim.planners.PLANNERS``) runs the same
 rounds: round r's scene comes from ``default_rng([seed, r])`` and its planning /
-noise RNG from ``default_rng([seed, r, 1])``.
+noise RNG from ``default_rng([seed, r, 1])``. In ``single`` scenes round r places
+object r mod |set| (the held-out objects by default) in a random pose, so every
+object gets its turn, as in the papers' single-object trials.
 
 Writes to ``--out``: ``attempts.jsonl`` (one row per attempt), ``results.json``
 (settings, per-round rows, attempts, summary per planner), ``summary.md`` (the
@@ -60,21 +62,33 @@ class RoundResult:
     unreachable: int = 0
     end: str = ""
     round_s: float = 0.0
+    left: list[str] = field(default_factory=list)  # on the table at the end
     rows: list[dict[str, Any]] = field(default_factory=list)
 
 
-def target_body(observation: Observation, position: np.ndarray, radius: float = 0.03) -> int | None:
-    """The object body whose observed points are nearest the grasp centre (within ``radius``)."""
-    if len(observation.points) == 0:
+def target_body(observation: Observation, grasp, object_bodies: Sequence[int], radius: float = 0.03) -> int | None:
+    """The object the grasp aims at: the body with most observed points inside the
+    closing region (between the pads, in the grasp frame), else the body of the
+    point nearest the grasp centre (within ``radius``); None if neither."""
+    from service.gripper import BAXTER_ELECTRIC as g
+
+    is_object = np.isin(observation.body_ids, np.asarray(list(object_bodies), dtype=np.int64))
+    points, bodies = observation.points[is_object], observation.body_ids[is_object]
+    if len(points) == 0:
         return None
-    distances = np.linalg.norm(observation.points - position, axis=1)
+    local = grasp.T_world_grasp.inverse().apply(points.astype(np.float64))
+    inside = (local[:, 0] > -g.pad_length - 0.005) & (local[:, 0] < 0.005) & (np.abs(local[:, 1]) < grasp.width / 2 + 0.003) & (np.abs(local[:, 2]) < g.finger_breadth / 2 + 0.005)
+    if inside.any():
+        ids, counts = np.unique(bodies[inside], return_counts=True)
+        return int(ids[np.argmax(counts)])
+    distances = np.linalg.norm(local, axis=1)
     nearest = int(np.argmin(distances))
-    return int(observation.body_ids[nearest]) if distances[nearest] < radius else None
+    return int(bodies[nearest]) if distances[nearest] < radius else None
 
 
 def run_round(cell: BaxterCell, planner, planner_name: str, scene: str, round_index: int, seed: int, pool, *, max_attempts: int | None = None, image_dir: Path | None = None) -> RoundResult:
     start = time.perf_counter()
-    placed = cell.reset_scene(scene, np.random.default_rng([seed, round_index]), pool)
+    placed = cell.reset_scene(scene, np.random.default_rng([seed, round_index]), pool, index=round_index)
     rng = np.random.default_rng([seed, round_index, 1])
     result = RoundResult(planner_name, round_index, scene, len(placed), [o.spec.name for o in placed])
     limit = max_attempts if max_attempts is not None else 2 * len(placed) + 2
@@ -94,7 +108,7 @@ def run_round(cell: BaxterCell, planner, planner_name: str, scene: str, round_in
                 result.rows.append({"planner": planner_name, "round": round_index, "error": planned.error})
             break
         grasp = planned.grasp
-        target = target_body(observation, grasp.T_world_grasp.translation)
+        target = target_body(observation, grasp, cell.object_bodies())
         names_by_body = {o.body: o.spec.name for o in cell.placed}
         before = cell.positions()
         t_exec = time.perf_counter()
@@ -135,6 +149,7 @@ def run_round(cell: BaxterCell, planner, planner_name: str, scene: str, round_in
             if consecutive_failures >= 2:
                 result.end = "two_failures"
                 break
+    result.left = [o.spec.name for o in cell.placed]
     result.round_s = time.perf_counter() - start
     return result
 
@@ -221,8 +236,27 @@ def summarize(rounds: list[RoundResult]) -> dict[str, dict[str, Any]]:
             "unreachable": sum(r.unreachable for r in mine),
             "unreachable_rate": sum(r.unreachable for r in mine) / attempts if attempts else float("nan"),
             "outcomes": outcomes, "round_ends": ends,
+            "per_object": per_object(mine),
         }  # fmt: skip
     return summary
+
+
+def per_object(rounds: list[RoundResult]) -> dict[str, dict[str, int]]:
+    """Per object type: placed, cleared, attempts aimed at it, successes among those."""
+    table: dict[str, dict[str, int]] = {}
+    for r in rounds:
+        for name in r.objects:
+            table.setdefault(name, {"placed": 0, "cleared": 0, "attempts": 0, "successes": 0})["placed"] += 1
+        for row in r.rows:
+            if "outcome" not in row:
+                continue
+            for name in row["held"]:
+                table.setdefault(name, {"placed": 0, "cleared": 0, "attempts": 0, "successes": 0})["cleared"] += 1
+            if row["object"] is not None:
+                entry = table.setdefault(row["object"], {"placed": 0, "cleared": 0, "attempts": 0, "successes": 0})
+                entry["attempts"] += 1
+                entry["successes"] += bool(row["success"])
+    return dict(sorted(table.items()))
 
 
 def to_markdown(summary: dict[str, dict[str, Any]], settings: dict[str, Any]) -> str:
@@ -248,6 +282,17 @@ def to_markdown(summary: dict[str, dict[str, Any]], settings: dict[str, Any]) ->
         outcomes = ", ".join(f"{k} {v}" for k, v in sorted(m["outcomes"].items()))
         ends = ", ".join(f"{k} {v}" for k, v in sorted(m["round_ends"].items()))
         lines.append(f"- {name}: attempts: {outcomes or 'none'}; rounds: {ends}")
+    names = list(summary)
+    objects = sorted({o for m in summary.values() for o in m["per_object"]})
+    if objects and len(objects) <= 60:
+        lines += ["", "Per object: successes / attempts aimed at it, cleared / placed:", ""]
+        lines += ["| object | " + " | ".join(names) + " |", "|---|" + "---:|" * len(names)]
+        for obj in objects:
+            cells = []
+            for name in names:
+                e = summary[name]["per_object"].get(obj, {"placed": 0, "cleared": 0, "attempts": 0, "successes": 0})
+                cells.append(f"{e['successes']}/{e['attempts']}, {e['cleared']}/{e['placed']}")
+            lines.append(f"| {obj} | " + " | ".join(cells) + " |")
     lines += ["", f"Machine: {s['machine']}"]
     return "\n".join(lines) + "\n"
 

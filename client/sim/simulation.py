@@ -58,6 +58,7 @@ CARRY_DISTANCE = 0.30  # m sideways (the paper's criterion)
 HOLD_DISTANCE = 0.005  # m: a finger link this close to an object touches it
 DISTURBED_DISTANCE = 0.02  # m: an object that moved more than this was disturbed
 T_grasp_pregrasp = Transform(translation=np.array([-PREGRASP_DISTANCE, 0.0, 0.0]))
+T_FLIP = Transform(Rotation.from_euler("x", np.pi))  # half a turn about the approach (grasp x)
 
 ARM_JOINTS = ("s0", "s1", "e0", "e1", "w0", "w1", "w2")
 # Arms out to the sides, hands up: out of the camera's view and off the table.
@@ -70,9 +71,9 @@ class CellConfig:
 
     gripper: GripperMode = "floating"
     gui: bool = False
-    table_center_xy: tuple[float, float] = (0.75, 0.0)
+    table_center_xy: tuple[float, float] = (0.65, 0.0)  # inside Baxter's top-down reach (x <= 0.8 m at the table)
     table_top_z: float = -0.15
-    table_size: tuple[float, float, float] = (0.7, 1.0, 0.05)
+    table_size: tuple[float, float, float] = (0.6, 1.0, 0.05)
     scene_radius: float = 0.12  # objects are placed within this of the centre
     camera_distance: float = 0.65
     camera_elevation_deg: float = 55.0
@@ -288,14 +289,16 @@ class BaxterCell:
 
     # ------------------------------------------------------------------ scenes
 
-    def reset_scene(self, kind: SceneKind, rng: np.random.Generator, pool: Sequence[ObjectSpec] | None = None) -> list[PlacedObject]:
-        """Clear the table and build a scene; reproducible for a given ``rng`` state."""
+    def reset_scene(self, kind: SceneKind, rng: np.random.Generator, pool: Sequence[ObjectSpec] | None = None, *, index: int | None = None) -> list[PlacedObject]:
+        """Clear the table and build a scene; reproducible for a given ``rng`` state.
+        ``index``: for ``single``, take object ``index % len(pool)`` (every object in
+        turn, as the papers' single-object trials do) instead of a random one."""
         self.clear()
         self.hand.park()
         pool = tuple(pool) if pool is not None else self.objects_pool
         n = self.config.objects_per_scene
         if kind == "single":
-            self._single(pool, rng)
+            self._single(pool, rng, index)
         elif kind == "pile":
             self._pile(pool, rng, n)
         elif kind == "packed":
@@ -312,8 +315,8 @@ class BaxterCell:
         r, a = radius * np.sqrt(rng.uniform()), rng.uniform(0, 2 * np.pi)
         return np.asarray(self.config.table_center_xy) + r * np.array([np.cos(a), np.sin(a)])
 
-    def _single(self, pool: Sequence[ObjectSpec], rng: np.random.Generator) -> None:
-        spec = pool[int(rng.integers(len(pool)))]
+    def _single(self, pool: Sequence[ObjectSpec], rng: np.random.Generator, index: int | None = None) -> None:
+        spec = pool[index % len(pool)] if index is not None else pool[int(rng.integers(len(pool)))]
         quat = Rotation.random(random_state=rng).as_quat()
         self.spawn(spec, [*self._xy(rng, self.config.scene_radius * 0.7), 0.2], quat, bottom_z=self.config.table_top_z + 0.03)
 
@@ -409,16 +412,22 @@ class BaxterCell:
         """Pre-grasp, approach, close, lift, carry; then open, drop the held objects
         out of the scene and let the rest settle. Does not remove fallen objects."""
         start_steps = self.sim_steps
-        T_world_pregrasp = T_world_grasp * T_grasp_pregrasp
         to_base = T_gripperbase_grasp.inverse()
         arm = None
         if isinstance(self.hand, ArmHand):
-            arm = self.hand.choose_arm(T_world_pregrasp * to_base, T_world_grasp * to_base)
-            if arm is None:
+            # The jaws are symmetric: the grasp turned half a turn about its approach is the same grasp.
+            for T_candidate in (T_world_grasp, T_world_grasp * T_FLIP):
+                arm = self.hand.choose_arm((T_candidate * T_grasp_pregrasp) * to_base, T_candidate * to_base)
+                if arm is not None:
+                    T_world_grasp = T_candidate
+                    break
+            else:
                 return GraspOutcome("unreachable", target=target)
+        T_world_pregrasp = T_world_grasp * T_grasp_pregrasp
         self.hand.open()
         if not self.hand.go_to(T_world_pregrasp * to_base):
-            return GraspOutcome("collision", target=target, sim_s=(self.sim_steps - start_steps) * TIME_STEP, arm=arm)
+            outcome = "unreachable" if arm is not None else "collision"
+            return GraspOutcome(outcome, target=target, sim_s=(self.sim_steps - start_steps) * TIME_STEP, arm=arm)
         self.hand.move_linear(T_world_grasp * to_base, speed=0.05)
         self.hand.close()
         T_world_lifted = Transform(translation=np.array([0.0, 0.0, LIFT_HEIGHT])) * T_world_grasp
@@ -533,7 +542,6 @@ class ArmHand:
         for side, prefix in (("left", "l"), ("right", "r")):
             for link in (f"{prefix}_gripper_l_finger", f"{prefix}_gripper_l_finger_tip", f"{prefix}_gripper_r_finger", f"{prefix}_gripper_r_finger_tip"):
                 p.changeDynamics(self.body, self.link_index[link], lateralFriction=cell.config.finger_friction)
-        self.unreachable = 0
         self.park()
 
     def bodies(self) -> tuple[int, ...]:
@@ -568,7 +576,9 @@ class ArmHand:
         saved = [p.getJointState(self.body, j)[0] for j in joints]
         rest = [p.getJointState(self.body, j)[0] for j in self.movable]
         solution = None
-        for seed in (saved, HOME[arm], (0.0, -0.5, 0.0, 1.2, 0.0, 0.9, 0.0)):
+        mirror = 1.0 if arm == "left" else -1.0
+        seeds = (saved, HOME[arm], (0.0, -0.5, 0.0, 1.2, 0.0, 0.9, 0.0), (mirror * 0.5, -0.6, 0.0, 1.4, 0.0, 0.8, 2.5), (mirror * 0.5, -0.6, 0.0, 1.4, 0.0, 0.8, -2.5))
+        for seed in seeds:
             for joint, value in zip(joints, seed):
                 p.resetJointState(self.body, joint, value)
             q = p.calculateInverseKinematics(
@@ -597,7 +607,6 @@ class ArmHand:
             if all(self._ik(T, arm) is not None for T in poses):
                 self.arm = arm
                 return arm
-        self.unreachable += 1
         return None
 
     def _fingers(self, q: float) -> None:
@@ -635,7 +644,21 @@ class ArmHand:
         self._drive(q, max_s=2.0)
         return True
 
+    def _ik_from_current(self, T_world_gripperbase: Transform) -> np.ndarray:
+        """IK seeded with the arm's current joints, without touching the simulated state
+        (for waypoints while moving; the reach check is ``_ik``)."""
+        p = self.cell.p
+        joints = self.arm_joints()
+        current = [p.getJointState(self.body, j)[0] for j in self.movable]
+        q = p.calculateInverseKinematics(
+            self.body, self.ee_link(), T_world_gripperbase.translation.tolist(), T_world_gripperbase.quat_xyzw().tolist(),
+            lowerLimits=self.lower, upperLimits=self.upper, jointRanges=[u - l for l, u in zip(self.lower, self.upper)],
+            restPoses=current, currentPositions=current, maxNumIterations=100, residualThreshold=1e-5,
+        )  # fmt: skip
+        return np.array([q[self.movable.index(j)] for j in joints])
+
     def move_linear(self, T_world_target: Transform, speed: float) -> None:
+        """Straight line of the hand in 1 cm waypoints, each driven at about ``speed`` m/s."""
         p = self.cell.p
         state = p.getLinkState(self.body, self.ee_link(), computeForwardKinematics=True)
         start = np.asarray(state[4])
@@ -644,10 +667,8 @@ class ArmHand:
         for i in range(1, n + 1):
             t = i / n
             waypoint = Transform(T_world_target.rotation, (1 - t) * start + t * T_world_target.translation)
-            q = self._ik(waypoint, self.arm)
-            if q is None:
-                break
-            self._drive(q, max_s=max(0.01 / speed, 0.05) * 3, tol=0.005)
+            self._drive(self._ik_from_current(waypoint), max_s=max(distance / n / speed, 0.05), tol=0.003)
+        self.cell.step(int(0.1 / TIME_STEP))
 
     def carry_sign(self, T_world_grasp: Transform) -> float:
         """Carry towards the arm's own side (its workspace)."""
