@@ -85,7 +85,7 @@ class SegmentParams:
     min_height: float = 0.008  # points closer to the plane than this are table
     patch_size: float = 0.015  # voxel-patch (supervoxel seed) edge
     normal_radius: float = 0.015
-    concavity_tolerance_deg: float = 10.0
+    concavity_tolerance_deg: float = 15.0  # LCCP uses 10; 15 keeps flat faces whole under 1-2 mm depth noise
     adjacency_distance: float = 0.012
     step_tolerance: float = 0.005  # LCCP smoothness check: plane offset between adjacent patches beyond curvature
     dbscan_eps: float = 0.012

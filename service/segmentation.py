@@ -7,28 +7,37 @@ Two methods, chosen by ``SegmentParams.method``:
 what the stacked-objects paper's Algorithm 1 runs (line 6):
 
 1. over-segment into patches: the points of one ``patch_size`` voxel whose
-   normals fall in the same one of 26 direction bins (a cheap stand-in for
-   VCCS supervoxels, which also split on normal direction), each with its
-   centroid x and mean unit normal n;
+   normals point into the same one of 6 axis bins (a cheap stand-in for VCCS
+   supervoxels, which also split on normal direction). A patch's normal is the
+   PCA plane normal of its own points when it is planar (enough points, spread
+   in two directions, little surface variation), which is sharp even where the
+   point normals, estimated over ``normal_radius``, blend across a crease;
+   otherwise the mean point normal;
 2. adjacency: two patches are adjacent when any of their points come within
    ``adjacency_distance`` of each other;
-3. each adjacency is classified with LCCP's criteria, with d = x_i - x_j:
-   convexity, (n_i - n_j) . d >= 0, or a concave edge whose normals differ by
-   less than ``concavity_tolerance_deg`` (nearly flat); the sanity criterion,
-   which rejects edges whose d runs nearly along the crease n_i x n_j (there
-   convex and concave are undefined; the threshold is LCCP's sigmoid of the
-   normal angle); and the smoothness check, which rejects steps: the planes of
-   the two patches must not be offset by more than their curvature explains
-   plus ``step_tolerance``;
-4. region growing over the convex edges only (connected components);
+3. each adjacency is classified with LCCP's criteria, with d = x_i - x_j
+   between the centroids: convex when (n_i - n_j) . d >= 0, or when the normals
+   differ by less than ``concavity_tolerance_deg`` (nearly flat); never convex
+   when singular (LCCP's sanity criterion: d nearly along the crease
+   n_i x n_j, with its sigmoid threshold in the normal angle), when a step
+   (LCCP's smoothness check: plane offset beyond what curvature explains plus
+   ``step_tolerance``), or, our addition, when the normals are more than
+   120 degrees apart (surfaces facing each other, as where a leaning cylinder's
+   underside meets a wall: the convexity test is meaningless there);
+4. non-planar patches with a concave edge lie on a crease, mixing points and
+   normals of both sides: they take no part in region growing, which runs over
+   the convex edges between the other (core) patches (connected components);
+   then each crease point joins the core point, among its nearest, whose tangent
+   plane it lies closest to (so it goes to the face it is on);
 5. segments that Algorithm 1's size filter would drop (``min_points`` points
-   or fewer) are merged into their largest adjacent segment, as LCCP merges
-   segments below its minimum size, so the slivers of blended normals along a
-   crease go to an object instead of being lost.
+   or fewer) are merged into the largest bigger segment they touch, as LCCP
+   merges segments below its minimum size.
 
 Objects that touch meet at a concave crease (a box beside a taller one, a box
 on a box, a cylinder leaning on a box), so they end up in different segments,
-while the convex edges of each object keep it whole.
+while the convex edges of each object keep it whole. Limits, shared with LCCP:
+faces of two objects that are flush (coplanar and adjacent) join them; a
+concave object is cut at its concavities. Normals must point outwards.
 
 ``dbscan``: Euclidean clustering (Open3D's DBSCAN, ``dbscan_eps``,
 ``dbscan_min_points``); fine for objects apart, merges objects that touch.
@@ -48,9 +57,10 @@ from scipy.spatial import cKDTree
 
 from service.params import SegmentParams
 
-# The 26 directions of a 3x3x3 neighbourhood: normal bins for the patches
-# (at most ~27 degrees from a normal to its bin's direction).
-_NORMAL_BINS = np.array([d for d in itertools.product((-1, 0, 1), repeat=3) if any(d)], dtype=np.float64)
+# Normal bins for the patches: the 6 axis directions. (26 bins, the 3x3x3
+# neighbourhood, made patches of 1-5 points whose normals were too noisy under
+# 1-2 mm depth noise; on the synthetic contact scenes 6 bins did better.)
+_NORMAL_BINS = np.array([d for d in itertools.product((-1, 0, 1), repeat=3) if sum(map(abs, d)) == 1], dtype=np.float64)
 _NORMAL_BINS /= np.linalg.norm(_NORMAL_BINS, axis=1, keepdims=True)
 
 # How many rounds of merging small segments into large neighbours (each round
@@ -59,9 +69,13 @@ _MERGE_ROUNDS = 3
 # Crease points go to the core point whose tangent plane they lie closest to;
 # this much of the plain distance is added to break ties.
 _PLANE_TIE_WEIGHT = 0.25
+# A patch is planar with at least this many points, a second principal spread
+# (std) of at least this fraction of ``patch_size``, and a surface variation
+# lambda_0 / (lambda_0 + lambda_1 + lambda_2) below this.
 _MIN_PLANE_POINTS = 5
 _MIN_PLANE_SPREAD = 0.125
 _MAX_PLANE_VARIATION = 0.02
+# Patches whose normals are further apart than this face each other: not convex.
 _MAX_CONVEX_NORMAL_ANGLE_DEG = 120.0
 
 
@@ -147,9 +161,10 @@ def classify_edges(centroids: np.ndarray, normals: np.ndarray, i: np.ndarray, j:
     """(E,) bool convex, (E,) bool concave for the patch edges (i, j).
 
     convex: LCCP's convexity with concavity tolerance, sanity and smoothness
-    criteria. concave: a clear concave crease, i.e. not convex by the test,
-    normals more than ``concavity_tolerance_deg`` apart, and not singular.
-    Edges that are neither (singular, or steps) join nothing."""
+    criteria, and normals at most 120 degrees apart. concave: a clear concave
+    crease, i.e. concave by the test, normals more than
+    ``concavity_tolerance_deg`` apart, and not singular. Edges that are neither
+    (singular, steps, facing surfaces) join nothing."""
     n_i, n_j = normals[i], normals[j]
     d = centroids[i] - centroids[j]
     length = np.linalg.norm(d, axis=1)
