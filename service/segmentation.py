@@ -194,8 +194,12 @@ def merge_small_segments(labels: np.ndarray, pairs: np.ndarray, min_points: int)
     """Merge each segment of ``min_points`` points or fewer into the largest bigger
     segment it touches (point ``pairs``), as LCCP merges segments below its
     minimum size; segments that touch no bigger one are kept as they are."""
-    a = np.concatenate([labels[pairs[:, 0]], labels[pairs[:, 1]]])
-    b = np.concatenate([labels[pairs[:, 1]], labels[pairs[:, 0]]])
+    label_a, label_b = labels[pairs[:, 0]], labels[pairs[:, 1]]
+    across = label_a != label_b
+    n_labels = int(labels.max()) + 1
+    touching = np.unique(np.minimum(label_a[across], label_b[across]) * n_labels + np.maximum(label_a[across], label_b[across]))
+    a = np.concatenate([touching // n_labels, touching % n_labels])
+    b = np.concatenate([touching % n_labels, touching // n_labels])
     for _ in range(_MERGE_ROUNDS):
         n_segments = int(labels.max()) + 1
         size = np.bincount(labels, minlength=n_segments)
@@ -221,10 +225,10 @@ def convexity_labels(points: np.ndarray, normals: np.ndarray, params: SegmentPar
     pairs = point_pairs(points, params.adjacency_distance)
     i, j = patch_adjacency(pairs, patch_of_point, n_patches)
     convex, concave = classify_edges(centroids, patch_normals, i, j, params)
-    # Patches on a concave crease carry the blended normals of both sides: their
-    # edges to each other are noise. Grow regions over convex edges between the
-    # other (core) patches only, then hand each crease point to the segment of
-    # the nearest core point.
+    # Non-planar patches with a concave edge sit on a crease and mix both sides'
+    # points and normals: their edges are noise. Grow regions over the convex
+    # edges between the other (core) patches only, then hand each crease point
+    # to the core point whose tangent plane it lies closest to.
     on_crease = np.zeros(n_patches, dtype=bool)
     on_crease[i[concave]] = True
     on_crease[j[concave]] = True

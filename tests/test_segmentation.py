@@ -177,6 +177,14 @@ def test_single_convex_object_is_one_instance(name: str) -> None:
         assert (labels == 0).mean() > 0.99
 
 
+def _timed(points: np.ndarray, normals: np.ndarray, params: SegmentParams, repeats: int = 3) -> tuple[np.ndarray, float]:
+    segment_instances(points, normals, params)
+    start = time.perf_counter()
+    for _ in range(repeats):
+        labels = segment_instances(points, normals, params)
+    return labels, (time.perf_counter() - start) / repeats
+
+
 def test_segmentation_time_on_the_standard_scene() -> None:
     scene = synthetic.standard_scene(seed=0)
     cloud = synthetic.render_point_cloud(scene)
@@ -187,15 +195,27 @@ def test_segmentation_time_on_the_standard_scene() -> None:
         points = points[points[:, 2] > PARAMS.min_height]
         normals = estimate_normals(points, PARAMS.normal_radius, cloud.camera_position)
         for params in (PARAMS, DBSCAN):
-            segment_instances(points, normals, params)
-            start = time.perf_counter()
-            for _ in range(3):
-                labels = segment_instances(points, normals, params)
-            elapsed = (time.perf_counter() - start) / 3
+            labels, elapsed = _timed(points, normals, params)
             assert labels.max() + 1 == 6
             assert elapsed < 1.0  # generous; a few ms to a few tens of ms here
             lines.append(f"{params.method} {len(points)} points (voxel {voxel_size * 1e3:.1f} mm): {elapsed * 1e3:.1f} ms")
     print("\n" + "\n".join(lines))
+
+
+def test_thirty_objects_at_pipeline_density() -> None:
+    """Five standard scenes side by side, each seen by its own camera, 5 mm voxels:
+    ~8k points and 30 objects, all found by both methods."""
+    parts = [single_view(synthetic.standard_scene(seed=k, center_xy=(0.6 + 0.7 * (k % 3), 0.6 * (k // 3)))) for k in range(5)]
+    points = np.concatenate([p[0] for p in parts])
+    normals = np.concatenate([p[1] for p in parts])
+    truth = np.concatenate([np.where(p[2] >= 0, p[2] + 10 * k, -1) for k, p in enumerate(parts)])
+    for params in (PARAMS, DBSCAN):
+        labels, elapsed = _timed(points, normals, params)
+        count, completeness, purity = instance_scores(truth, labels)
+        print(f"\n{params.method}: {len(points)} points, {count} instances, {elapsed * 1e3:.1f} ms")
+        assert count == 30
+        assert min(completeness, purity) >= 0.98
+        assert elapsed < 2.0
 
 
 # --------------------------------------------------------------------------- interface, filters
