@@ -264,7 +264,7 @@ def to_markdown(summary: dict[str, dict[str, Any]], settings: dict[str, Any]) ->
     lines = [
         f"## graspd bench sim: {s['scene']}, {s['rounds']} rounds, seed {s['seed']}, {s['gripper']} gripper",
         "",
-        f"Objects: {s['object_set']} ({s['pool_size']} types), {s['objects_per_scene']} per scene (pile/packed/stacked); "
+        f"Objects: {s['object_set']}" + (f" ({s['pool_size']} types)" if s["pool_size"] else "") + f", {s['objects_per_scene']} per scene (pile/packed/stacked); "
         f"depth noise {s['depth_noise_std']} m; transport {s['transport']}.",
         "",
         "| planner | rounds | objects | attempts | success rate | completion rate | attempts / object | plan ms median / p90 | round s median | fell | disturbed | unreachable (IK) |",
@@ -314,8 +314,15 @@ def plot(summary: dict[str, dict[str, Any]], rounds: list[RoundResult], out: Pat
     axes[0].legend(fontsize=8)
     axes[1].bar(x, [summary[n]["attempts_per_object"] for n in names], 0.5, color="tab:gray")
     axes[1].set_title("attempts per object")
-    axes[2].bar(x, [summary[n]["unreachable_rate"] if summary[n]["unreachable"] else 0.0 for n in names], 0.5, color="tab:red")
-    axes[2].set_title("unreachable (IK) per attempt")
+    bottom = np.zeros(len(names))
+    colors = {"success": "tab:green", "slipped": "tab:orange", "collision": "tab:red", "unreachable": "tab:purple"}
+    for outcome, color in colors.items():
+        counts = np.array([summary[n]["outcomes"].get(outcome, 0) / max(summary[n]["attempts"], 1) for n in names])
+        axes[2].bar(x, counts, 0.5, bottom=bottom, color=color, label=outcome)
+        bottom += counts
+    axes[2].set_ylim(0, 1.05)
+    axes[2].set_title("outcome per attempt (unreachable = IK)")
+    axes[2].legend(fontsize=7)
     if scene == "stacked":
         axes[3].bar(x - 0.2, [summary[n]["fell_per_attempt"] for n in names], 0.4, label="fell")
         axes[3].bar(x + 0.2, [summary[n]["disturbed_per_attempt"] for n in names], 0.4, label="disturbed (> 2 cm)")
@@ -390,7 +397,7 @@ def run(args: argparse.Namespace, target: str) -> dict[str, Any]:
         set_name = args.object_set or ("held_out" if args.scene == "single" else "all")
         pool = assets.object_set(set_name)
     if args.scene == "stacked":
-        set_name = "procedural boxes, cylinders, pyramids (stacked)"
+        set_name, pool = "procedural boxes, cylinders and pyramids of random sizes", ()
     config = CellConfig(gripper=args.gripper, gui=args.gui, depth_noise_std=args.depth_noise, objects_per_scene=args.objects_per_scene)
     centre = config.center
     workspace = (centre + [-0.3, -0.35, -0.03], centre + [0.3, 0.35, 0.35])

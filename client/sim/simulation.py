@@ -40,6 +40,7 @@ from pathlib import Path
 from typing import Literal, Sequence
 
 import numpy as np
+import pybullet
 from scipy.spatial.transform import Rotation
 
 from client.sim import assets
@@ -128,7 +129,6 @@ def _has_display() -> bool:
 
 class BaxterCell:
     def __init__(self, config: CellConfig = CellConfig(), objects: Sequence[ObjectSpec] | None = None) -> None:
-        import pybullet
         import pybullet_data
         from pybullet_utils import bullet_client
 
@@ -225,8 +225,6 @@ class BaxterCell:
     def _shapes(self, spec: ObjectSpec) -> tuple[int, int, float, list[float]]:
         """(collision shape, visual shape, mass, centre of mass in the body frame) for
         mesh and procedural specs, made once per spec."""
-        import pybullet
-
         if spec in self._shape_cache:
             return self._shape_cache[spec]
         color = list(spec.color)
@@ -343,7 +341,7 @@ class BaxterCell:
         """Base boxes on the table, smaller boxes / cylinders / pyramids on top, and
         a long box or cylinder leaning against a base box; procedural sizes."""
         top = self.config.table_top_z
-        n_base = 2 if n <= 4 else 3
+        n_base = 2 if n <= 5 else 3
         bases: list[tuple[int, np.ndarray, float, float]] = []  # body, xy, height, yaw
         for i in range(n_base):
             dims = (rng.uniform(0.035, 0.05), rng.uniform(0.05, 0.08), rng.uniform(0.06, 0.09))
@@ -398,13 +396,14 @@ class BaxterCell:
     def held_bodies(self) -> list[int]:
         """Objects within HOLD_DISTANCE of both fingers and touching neither table nor floor."""
         body, left_links, right_links = self.hand.finger_links()
+
+        def near(obj: int, links: Sequence[int]) -> bool:
+            return any(self.p.getClosestPoints(body, obj, HOLD_DISTANCE, linkIndexA=link) for link in links)
+
         held = []
         for obj in self.object_bodies():
-            def near(links: Sequence[int]) -> bool:
-                return any(self.p.getClosestPoints(body, obj, HOLD_DISTANCE, linkIndexA=link) for link in links)
-
             resting = self.p.getContactPoints(obj, self.table) or self.p.getContactPoints(obj, self.floor)
-            if near(left_links) and near(right_links) and not resting:
+            if near(obj, left_links) and near(obj, right_links) and not resting:
                 held.append(obj)
         return held
 
@@ -461,7 +460,7 @@ class FloatingHand:
         self.right_links = (links["l_gripper_r_finger"], links["l_gripper_r_finger_tip"])
         for link in (-1, *self.left_links, *self.right_links):
             p.changeDynamics(self.body, link, lateralFriction=cell.config.finger_friction, spinningFriction=1e-3)
-        self.constraint = p.createConstraint(self.body, -1, -1, -1, 4, [0, 0, 0], [0, 0, 0], self.PARK.translation.tolist())  # 4 = JOINT_FIXED
+        self.constraint = p.createConstraint(self.body, -1, -1, -1, pybullet.JOINT_FIXED, [0, 0, 0], [0, 0, 0], self.PARK.translation.tolist())
         self.pose = self.PARK
 
     def bodies(self) -> tuple[int, ...]:
@@ -479,7 +478,7 @@ class FloatingHand:
         for joint, sign in ((self.left_joint, 1.0), (self.right_joint, -1.0)):
             if reset:
                 p.resetJointState(self.body, joint, sign * q)
-            p.setJointMotorControl2(self.body, joint, 2, targetPosition=sign * q, force=assets.FINGER_EFFORT, maxVelocity=0.1)  # 2 = POSITION_CONTROL
+            p.setJointMotorControl2(self.body, joint, pybullet.POSITION_CONTROL, targetPosition=sign * q, force=assets.FINGER_EFFORT, maxVelocity=0.1)
 
     def park(self) -> None:
         self.teleport(self.PARK)
@@ -535,11 +534,11 @@ class ArmHand:
         info = [p.getJointInfo(self.body, j) for j in range(p.getNumJoints(self.body))]
         self.joint_index = {i[1].decode(): i[0] for i in info}
         self.link_index = {i[12].decode(): i[0] for i in info}
-        self.movable = [i[0] for i in info if i[2] != 4]
+        self.movable = [i[0] for i in info if i[2] != pybullet.JOINT_FIXED]
         self.lower = [info[j][8] for j in self.movable]
         self.upper = [info[j][9] for j in self.movable]
         self.arm: str = "left"
-        for side, prefix in (("left", "l"), ("right", "r")):
+        for prefix in ("l", "r"):
             for link in (f"{prefix}_gripper_l_finger", f"{prefix}_gripper_l_finger_tip", f"{prefix}_gripper_r_finger", f"{prefix}_gripper_r_finger_tip"):
                 p.changeDynamics(self.body, self.link_index[link], lateralFriction=cell.config.finger_friction)
         self.park()
@@ -567,7 +566,7 @@ class ArmHand:
         for arm, q in HOME.items():
             for joint, value in zip(self.arm_joints(arm), q):
                 p.resetJointState(self.body, joint, value)
-                p.setJointMotorControl2(self.body, joint, 2, targetPosition=value, force=200.0)
+                p.setJointMotorControl2(self.body, joint, pybullet.POSITION_CONTROL, targetPosition=value, force=200.0)
 
     def _ik(self, T_world_gripperbase: Transform, arm: str) -> np.ndarray | None:
         """Joint values of ``arm`` reaching the pose within tolerance, or None."""
@@ -612,7 +611,7 @@ class ArmHand:
     def _fingers(self, q: float) -> None:
         x = self._prefix()
         for joint, sign in ((f"{x}_gripper_l_finger_joint", 1.0), (f"{x}_gripper_r_finger_joint", -1.0)):
-            self.cell.p.setJointMotorControl2(self.body, self.joint_index[joint], 2, targetPosition=sign * q, force=assets.FINGER_EFFORT, maxVelocity=0.1)
+            self.cell.p.setJointMotorControl2(self.body, self.joint_index[joint], pybullet.POSITION_CONTROL, targetPosition=sign * q, force=assets.FINGER_EFFORT, maxVelocity=0.1)
 
     def open(self) -> None:
         self._fingers(assets.FINGER_TRAVEL)
@@ -625,7 +624,7 @@ class ArmHand:
     def _drive(self, q_arm: np.ndarray, max_s: float = 1.5, tol: float = 0.01) -> None:
         p = self.cell.p
         joints = self.arm_joints()
-        p.setJointMotorControlArray(self.body, joints, 2, targetPositions=list(q_arm), forces=[150.0] * len(joints))
+        p.setJointMotorControlArray(self.body, joints, pybullet.POSITION_CONTROL, targetPositions=list(q_arm), forces=[150.0] * len(joints))
         for _ in range(int(max_s / TIME_STEP / 4)):
             self.cell.step(4)
             current = np.array([s[0] for s in p.getJointStates(self.body, joints)])
