@@ -74,10 +74,12 @@ class Intrinsics:
         return np.stack([self.fx * points_camera[:, 0] / z + self.cx, self.fy * points_camera[:, 1] / z + self.cy], axis=1)
 
 
-# Nominal RealSense D415 intrinsics at 640x480 (the figures commonly reported for
-# the 640x480 stream: fx = fy ~ 616 px, principal point at the image centre;
-# about 55 x 43 degrees field of view). A real unit's factory calibration differs
-# by a few pixels; pass your own ``Intrinsics`` to match one.
+# Nominal RealSense D415 intrinsics at 640x480: fx = fy = 616 px, principal point
+# at the image centre (320, 240); a 54.9 x 42.6 degree field of view. These are
+# the figures commonly reported for a D415 at 640x480 with depth aligned to the
+# colour stream (whose vertical FOV is the datasheet's 42.5 degrees). A real
+# unit's factory calibration differs by a few pixels; pass your own
+# ``Intrinsics`` to match one.
 D415_640X480 = Intrinsics(width=640, height=480, fx=616.0, fy=616.0, cx=320.0, cy=240.0)
 
 
@@ -174,7 +176,10 @@ class SceneObject:
 
 @dataclass
 class SyntheticScene:
-    """Objects with ids 0..K-1 standing on a table whose top is at ``table_height``."""
+    """Objects with ids 0..K-1 standing on a table whose top is at ``table_height``.
+
+    The ray-casting scene is built on first render and cached: build a new scene
+    rather than editing ``objects`` or their meshes afterwards."""
 
     name: str
     objects: list[SceneObject]

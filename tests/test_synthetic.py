@@ -168,6 +168,25 @@ def test_sample_surface_covers_hidden_faces() -> None:
     np.testing.assert_allclose(normals[top], np.tile([0.0, 0.0, 1.0], (top.sum(), 1)), atol=1e-9)
 
 
+def test_sample_surface_drops_faces_in_contact() -> None:
+    scene = synthetic.two_boxes_touching()
+    points, labels = synthetic.sample_surface(scene, spacing=0.003, include_table=False)
+    kept, kept_labels = synthetic.sample_surface(scene, spacing=0.003, include_table=False, contact_distance=0.001)
+    assert len(kept) < len(points)
+    # No box point left on the table, and none on the face the two boxes share.
+    assert (kept[:, 2] > 0.001 - 1e-9).all()
+    shared_y = np.asarray(scene.objects[0].mesh.vertices)[:, 1].min()
+    b_top = np.asarray(scene.objects[1].mesh.vertices)[:, 2].max()
+    on_shared = (np.abs(kept[:, 1] - shared_y) < 1e-9) & (kept[:, 2] < b_top - 0.002)
+    a_x, b_x = (np.asarray(obj.mesh.vertices)[:, 0] for obj in scene.objects)
+    overlap = (max(a_x.min(), b_x.min()), min(a_x.max(), b_x.max()))  # where the two faces meet
+    on_shared &= (kept[:, 0] > overlap[0] + 0.002) & (kept[:, 0] < overlap[1] - 0.002)
+    assert not on_shared.any()
+    # The part of box a's side above box b is still there.
+    above = (kept_labels == 0) & (np.abs(kept[:, 1] - shared_y) < 1e-9) & (kept[:, 2] > b_top + 0.002)
+    assert above.sum() > 50
+
+
 def test_scenes_and_renders_are_deterministic() -> None:
     one, two = synthetic.standard_scene(seed=7), synthetic.standard_scene(seed=7)
     assert [o.dims for o in one.objects] == [o.dims for o in two.objects]
