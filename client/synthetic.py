@@ -449,7 +449,7 @@ def sample_surface(
     include_table: bool = True,
     return_normals: bool = False,
     contact_distance: float = 0.0,
-):
+) -> tuple[np.ndarray, ...]:
     """A complete cloud over every face (hidden ones too): points drawn uniformly by
     area, about one per ``spacing``^2 m^2, from each mesh. Returns (points (N, 3)
     float64 world frame, labels (N,) int64, object id or -1 for the table), plus the
