@@ -9,11 +9,12 @@ For each object:
    angle(u, -n1) <= atan(mu_max) and angle(u, n2) <= atan(mu_max).
 3. Orientations: the closing axis is y = u; the approach x is swept about y
    (the Darboux-frame rotation GPD uses) over ``orientations`` angles in
-   [-pi/2, pi/2] starting from the most top-down direction, and kept only when
+   [-pi/2, pi/2) that include the most top-down direction, and kept only when
    it points into the support at most ``max_approach_angle_deg`` from straight
    down (never from under the table).
 4. Placement: the fingertips sit ``contact_depth`` beyond the pair's midpoint
-   along x, less if the table is in the way. The object's points between the
+   along x, less if the table is in the way (and for low objects the contact
+   line moves up instead, so the pads still hold MIN_DEPTH of the object). The object's points between the
    pads set the opening (extent + ``width_margin``, within the gripper's
    range) and the gripper is centred on them along y.
 5. Collision: the finger and palm boxes (``GripperGeometry.collision_boxes``)
@@ -37,6 +38,7 @@ from service.params import SampleParams
 
 TABLE_CLEARANCE = 0.002  # m between the lowest gripper corner and the table plane
 MIN_DEPTH = 0.005  # m: shallower contacts sit on the very edge of the pads
+MAX_RAISE = 0.015  # m the contact line may move up from the sampled pair to clear the table
 CONTACT_TUBE_RADIUS = 0.006  # m about the closing line, ~1 voxel
 
 
@@ -68,8 +70,8 @@ def antipodal_pairs(points: np.ndarray, normals: np.ndarray, seeds: np.ndarray, 
 
 
 def approach_directions(closing: np.ndarray, orientations: int) -> np.ndarray:
-    """(S, K, 3) approach axes perpendicular to each closing axis, swept over [-pi/2, pi/2]
-    from the most downward one (phi = 0 is the projection of -z)."""
+    """(S, K, 3) approach axes perpendicular to each closing axis, swept over [-pi/2, pi/2)
+    about it (phi = 0 is the projection of -z: the most downward approach)."""
     down = np.array([0.0, 0.0, -1.0])
     a = down - (closing @ down)[:, None] * closing
     norm = np.linalg.norm(a, axis=1)
@@ -78,7 +80,10 @@ def approach_directions(closing: np.ndarray, orientations: int) -> np.ndarray:
     a = np.where(degenerate[:, None], fallback, a)
     a /= np.linalg.norm(a, axis=1, keepdims=True)
     b = np.cross(closing, a)
-    phis = np.array([0.0]) if orientations == 1 else np.linspace(-np.pi / 2, np.pi / 2, orientations)
+    # A uniform grid over [-pi/2, pi/2) that always holds phi = 0 (straight from
+    # above): tilting a 42 mm wide pad even 13 degrees dips its corner 5 mm,
+    # which is the whole clearance a low object has over the table.
+    phis = (np.arange(orientations) - orientations // 2) * (np.pi / orientations)
     return np.cos(phis)[None, :, None] * a[:, None, :] + np.sin(phis)[None, :, None] * b[:, None, :]
 
 
@@ -122,12 +127,17 @@ def sample_object_grasps(
     with np.errstate(divide="ignore", invalid="ignore"):
         table_limit = np.where(x_axis[:, 2] < -1e-9, (middle_c[:, 2] + lowest - TABLE_CLEARANCE) / -x_axis[:, 2], np.inf)
     table_limit = np.where((x_axis[:, 2] >= -1e-9) & (middle_c[:, 2] + lowest < TABLE_CLEARANCE), -np.inf, table_limit)
-    depth = np.minimum(preferred, table_limit)
-    keep &= depth >= MIN_DEPTH
+    # `reach`: how far past the pair's midpoint the fingertips go. When the table
+    # leaves less than MIN_DEPTH, the fingertips stop at the clearance and the
+    # contact line moves up (back along x) to MIN_DEPTH behind them, at most
+    # MAX_RAISE from the sampled pair: what makes low objects graspable at all.
+    reach = np.minimum(preferred, table_limit)
+    depth = np.maximum(reach, MIN_DEPTH)
+    keep &= reach >= MIN_DEPTH - MAX_RAISE
     if not keep.any():
         return GraspBatch()
-    rotation, middle_c, depth = rotation[keep], middle_c[keep], depth[keep]
-    origin = middle_c + depth[:, None] * rotation[:, :, 0]
+    rotation, middle_c, depth, reach = rotation[keep], middle_c[keep], depth[keep], reach[keep]
+    origin = middle_c + reach[:, None] * rotation[:, :, 0]
 
     # Obstacle points that any candidate's gripper can reach, in every candidate's
     # grasp frame at once: (C, P, 3). Chunked to bound memory.

@@ -145,3 +145,29 @@ def test_completion_is_what_makes_single_view_boxes_graspable() -> None:
     without = plan(rendered.points_world, _with_camera(rendered, sample=SampleParams(complete_hidden_sides=False)))
     with_walls = plan(rendered.points_world, _with_camera(rendered))
     assert len(with_walls.grasps) > len(without.grasps)
+
+
+def _lying_cylinder(radius: float, length: float) -> synthetic.SyntheticScene:
+    from scipy.spatial.transform import Rotation
+
+    T_table_object = np.eye(4)
+    T_table_object[:3, :3] = Rotation.from_euler("y", 90, degrees=True).as_matrix()
+    T_table_object[:3, 3] = [-length / 2, 0.0, radius]
+    return synthetic._scene("lying_cylinder", [("marker", "cylinder", {"radius": radius, "height": length}, T_table_object)], 0.0, synthetic.DEFAULT_CENTER_XY)
+
+
+@pytest.mark.parametrize(
+    "scene",
+    [synthetic.single_box(size=(0.03, 0.1, 0.015), yaw=0.3), _lying_cylinder(0.0095, 0.12)],
+    ids=["box_1.5cm_tall", "marker_lying"],
+)
+def test_low_objects_get_grasps_clear_of_the_table(scene) -> None:
+    rendered = synthetic.render_point_cloud(scene)
+    result = plan(rendered.points_world, _with_camera(rendered))
+    assert len(result.grasps) >= 1
+    corners = _gripper_corners(result.grasps)
+    assert corners[..., 2].min() > scene.table_height
+    # the pads still hold the object: contacts between the table and the object's top
+    top = max(np.asarray(obj.mesh.vertices)[:, 2].max() for obj in scene.objects)
+    heights = result.grasps.contacts[..., 2]
+    assert (heights > 0.004).all() and (heights < top).all()
