@@ -1,4 +1,4 @@
-"""The ``graspd`` console script: ``graspd serve`` (REST + gRPC), ``graspd bench ...``.
+"""The ``graspd`` console script: ``graspd serve`` (REST + gRPC), ``graspd plan CLOUD_FILE``, ``graspd bench ...``.
 
 Settings come from flags over ``GRASPD_*`` env vars (see ``service.settings``);
 nothing is configured at import time.
@@ -52,6 +52,16 @@ def bench(argv: list[str]) -> int:
     return int(result or 0)
 
 
+def plan(argv: list[str]) -> int:
+    from client.plan_cli import main as plan_main  # lazy: the server does not need the client side
+
+    return int(plan_main(argv) or 0)
+
+
+# Subcommands whose own parsers take the rest of the command line.
+PASS_THROUGH = {"bench": bench, "plan": plan}
+
+
 def build_parser() -> argparse.ArgumentParser:
     from service.settings import add_arguments
 
@@ -60,14 +70,15 @@ def build_parser() -> argparse.ArgumentParser:
     commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     serve_parser = commands.add_parser("serve", help="serve REST and gRPC until SIGINT / SIGTERM")
     add_arguments(serve_parser)
-    commands.add_parser("bench", help="benchmarks (client.bench); arguments are passed through", add_help=False)
+    commands.add_parser("plan", help="plan grasps for a cloud file against a running server (graspd plan --help)", add_help=False)
+    commands.add_parser("bench", help="benchmarks: latency, sim (graspd bench latency --help)", add_help=False)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
-    if argv and argv[0] == "bench":
-        return bench(argv[1:])
+    if argv and argv[0] in PASS_THROUGH:
+        return PASS_THROUGH[argv[0]](argv[1:])
     args = build_parser().parse_args(argv)
     if args.command == "serve":
         # SIGTERM stops like Ctrl-C (KeyboardInterrupt), also before uvicorn installs its handlers.
