@@ -7,6 +7,11 @@ options dict in the wire layout (the ``options`` object of the REST JSON, = the
 [1, 1, 1]}}``; vectors as [x, y, z] or {"x", "y", "z"}), and returns the
 ``PlanResponse`` as a dict with proto field names. Failures raise ``PlanError``
 with the gRPC-style ``code`` and the server's ``field: message`` detail.
+
+Both take ``api_key`` (sent as ``x-api-key``) and TLS files: ``tls_ca`` (the
+CA that signed the server certificate; set = TLS), ``tls_cert`` + ``tls_key``
+(a client certificate, for mutual TLS). ``last_request_id`` is the server's
+``x-request-id`` of the last call; pass ``request_id=`` to ``plan`` to choose it.
 """
 
 from __future__ import annotations
@@ -20,12 +25,43 @@ DEFAULT_TIMEOUT_S = 30.0
 
 
 class PlanError(Exception):
-    def __init__(self, code: str, message: str, *, field: str = "", http_status: int | None = None) -> None:
+    def __init__(self, code: str, message: str, *, field: str = "", http_status: int | None = None, request_id: str | None = None) -> None:
         super().__init__(f"{code}: {message}")
         self.code = code
         self.message = message
         self.field = field
         self.http_status = http_status
+        self.request_id = request_id
+
+
+def _read(path: str | None) -> bytes | None:
+    if path is None:
+        return None
+    with open(path, "rb") as file:
+        return file.read()
+
+
+def ssl_context(tls_ca: str | None, tls_cert: str | None = None, tls_key: str | None = None):
+    """An ``ssl.SSLContext`` trusting ``tls_ca`` (and presenting a client certificate), or None."""
+    if tls_ca is None:
+        return None
+    import ssl
+
+    context = ssl.create_default_context(cafile=tls_ca)
+    if tls_cert is not None:
+        context.load_cert_chain(tls_cert, tls_key)
+    return context
+
+
+def grpc_channel(target: str, *, tls_ca: str | None = None, tls_cert: str | None = None, tls_key: str | None = None, options: list | None = None):
+    """An insecure channel, or a TLS one when ``tls_ca`` is given (mutual with ``tls_cert``/``tls_key``)."""
+    import grpc
+
+    options = list(options or [])
+    if tls_ca is None:
+        return grpc.insecure_channel(target, options=options)
+    credentials = grpc.ssl_channel_credentials(root_certificates=_read(tls_ca), private_key=_read(tls_key), certificate_chain=_read(tls_cert))
+    return grpc.secure_channel(target, credentials, options=options)
 
 
 def _vec(value: Any) -> Any:
@@ -66,17 +102,28 @@ def points_bytes(points: np.ndarray) -> bytes:
 class GrpcClient:
     """``graspd.v1.GraspPlanner`` over one insecure channel (use as a context manager)."""
 
-    def __init__(self, target: str = "127.0.0.1:50051", *, timeout: float = DEFAULT_TIMEOUT_S, max_message_bytes: int = 256 * 1024 * 1024) -> None:
-        import grpc
-
+    def __init__(
+        self, target: str = "127.0.0.1:50051", *, timeout: float = DEFAULT_TIMEOUT_S, max_message_bytes: int = 256 * 1024 * 1024,
+        api_key: str | None = None, tls_ca: str | None = None, tls_cert: str | None = None, tls_key: str | None = None,
+    ) -> None:  # fmt: skip
         from service.proto import graspd_pb2_grpc
 
         self.timeout = timeout
-        self.channel = grpc.insecure_channel(
-            target,
+        self.api_key = api_key
+        self.last_request_id: str | None = None
+        self.channel = grpc_channel(
+            target, tls_ca=tls_ca, tls_cert=tls_cert, tls_key=tls_key,
             options=[("grpc.max_send_message_length", max_message_bytes), ("grpc.max_receive_message_length", max_message_bytes)],
-        )
+        )  # fmt: skip
         self.stub = graspd_pb2_grpc.GraspPlannerStub(self.channel)
+
+    def metadata(self, request_id: str | None = None) -> list[tuple[str, str]]:
+        metadata = []
+        if self.api_key:
+            metadata.append(("x-api-key", self.api_key))
+        if request_id:
+            metadata.append(("x-request-id", request_id))
+        return metadata
 
     def request(self, points: np.ndarray, options: dict | None = None, *, frame: str | None = None, camera_pose: dict | None = None, rgb: np.ndarray | None = None):
         from google.protobuf import json_format
@@ -94,15 +141,18 @@ class GrpcClient:
         json_format.ParseDict(normalize_options(options), request.options)
         return request
 
-    def plan(self, points: np.ndarray, options: dict | None = None, *, timeout: float | None = None, **cloud: Any) -> dict[str, Any]:
+    def plan(self, points: np.ndarray, options: dict | None = None, *, timeout: float | None = None, request_id: str | None = None, **cloud: Any) -> dict[str, Any]:
         import grpc
         from google.protobuf import json_format
 
         try:
-            response = self.stub.Plan(self.request(points, options, **cloud), timeout=timeout or self.timeout)
+            response, call = self.stub.Plan.with_call(self.request(points, options, **cloud), timeout=timeout or self.timeout, metadata=self.metadata(request_id))
+            self.last_request_id = dict(call.initial_metadata() or ()).get("x-request-id")
         except grpc.RpcError as exc:
             detail = exc.details() or ""
-            raise PlanError(exc.code().name, detail, field=detail.split(":", 1)[0] if ":" in detail else "") from None
+            trailing = dict(exc.trailing_metadata() or ()) if hasattr(exc, "trailing_metadata") else {}
+            self.last_request_id = trailing.get("x-request-id")
+            raise PlanError(exc.code().name, detail, field=detail.split(":", 1)[0] if ":" in detail else "", request_id=self.last_request_id) from None
         return json_format.MessageToDict(response, preserving_proto_field_name=True, always_print_fields_with_no_presence=True)
 
     def health(self, service: str = "", *, timeout: float = 5.0) -> str:
@@ -125,13 +175,22 @@ class GrpcClient:
 class RestClient:
     """``POST /v1/plan`` with base64 float32 points (use as a context manager)."""
 
-    def __init__(self, base_url: str = "http://127.0.0.1:8000", *, timeout: float = DEFAULT_TIMEOUT_S) -> None:
+    def __init__(
+        self, base_url: str = "http://127.0.0.1:8000", *, timeout: float = DEFAULT_TIMEOUT_S,
+        api_key: str | None = None, tls_ca: str | None = None, tls_cert: str | None = None, tls_key: str | None = None,
+    ) -> None:  # fmt: skip
         import httpx
 
-        self.http = httpx.Client(base_url=base_url, timeout=timeout)
+        headers = {"x-api-key": api_key} if api_key else {}
+        context = ssl_context(tls_ca, tls_cert, tls_key)
+        self.http = httpx.Client(base_url=base_url, timeout=timeout, headers=headers, **({"verify": context} if context is not None else {}))
         self.timeout = timeout
+        self.last_request_id: str | None = None
 
-    def plan(self, points: np.ndarray, options: dict | None = None, *, timeout: float | None = None, frame: str | None = None, camera_pose: dict | None = None, rgb: np.ndarray | None = None) -> dict[str, Any]:
+    def plan(
+        self, points: np.ndarray, options: dict | None = None, *, timeout: float | None = None, frame: str | None = None,
+        camera_pose: dict | None = None, rgb: np.ndarray | None = None, request_id: str | None = None,
+    ) -> dict[str, Any]:  # fmt: skip
         cloud: dict[str, Any] = {"points": base64.b64encode(points_bytes(points)).decode("ascii")}
         if rgb is not None:
             cloud["rgb"] = base64.b64encode(np.asarray(rgb, dtype=np.uint8).tobytes()).decode("ascii")
@@ -142,7 +201,8 @@ class RestClient:
         body: dict[str, Any] = {"cloud": cloud}
         if options:
             body["options"] = normalize_options(options)
-        return self._check(self.http.post("/v1/plan", json=body, timeout=timeout or self.timeout))
+        headers = {"x-request-id": request_id} if request_id else None
+        return self._check(self.http.post("/v1/plan", json=body, timeout=timeout or self.timeout, headers=headers))
 
     def plan_file(self, data: bytes, content_type: str, options: dict | None = None, *, timeout: float | None = None, multipart: bool = False, filename: str = "cloud") -> dict[str, Any]:
         """Upload a .npy / PLY / PCD file, raw or as multipart field ``file``; options in the query."""
@@ -158,15 +218,18 @@ class RestClient:
     def ready(self) -> bool:
         return self.http.get("/readyz").status_code == 200
 
-    @staticmethod
-    def _check(response) -> dict[str, Any]:
+    def _check(self, response) -> dict[str, Any]:
+        self.last_request_id = response.headers.get("x-request-id")
         if response.status_code == 200:
             return response.json()
         try:
             body = response.json()
         except ValueError:
             body = {"code": "UNKNOWN", "message": response.text[:500], "field": ""}
-        raise PlanError(body.get("code", "UNKNOWN"), body.get("detail") or body.get("message", ""), field=body.get("field", ""), http_status=response.status_code)
+        raise PlanError(
+            body.get("code", "UNKNOWN"), body.get("detail") or body.get("message", ""), field=body.get("field", ""),
+            http_status=response.status_code, request_id=self.last_request_id,
+        )  # fmt: skip
 
     def close(self) -> None:
         self.http.close()

@@ -31,13 +31,18 @@ def graspd_command() -> list[str]:
 class LocalServer:
     """``with LocalServer(log_path) as server:`` -> ``server.http_url``, ``server.grpc_target``."""
 
-    def __init__(self, log_path: Path, *, extra_args: list[str] | None = None, env: dict[str, str] | None = None, ready_timeout_s: float = 90.0) -> None:
+    def __init__(
+        self, log_path: Path, *, extra_args: list[str] | None = None, env: dict[str, str] | None = None, ready_timeout_s: float = 90.0,
+        tls_ca: str | None = None, tls_cert: str | None = None, tls_key: str | None = None,
+    ) -> None:  # fmt: skip
+        """``tls_ca`` (+ ``tls_cert``/``tls_key`` for mutual TLS): how the readiness checks talk to a TLS server."""
+        self.tls = {"tls_ca": tls_ca, "tls_cert": tls_cert, "tls_key": tls_key}
         self.log_path = Path(log_path)
         self.extra_args = list(extra_args or [])
         self.env = dict(env or {})
         self.ready_timeout_s = ready_timeout_s
         self.http_port, self.grpc_port = free_port(), free_port()
-        self.http_url = f"http://127.0.0.1:{self.http_port}"
+        self.http_url = f"{'https' if tls_ca else 'http'}://127.0.0.1:{self.http_port}"
         self.grpc_target = f"127.0.0.1:{self.grpc_port}"
         self.process: subprocess.Popen | None = None
 
@@ -65,16 +70,20 @@ class LocalServer:
         import httpx
         from grpc_health.v1 import health_pb2, health_pb2_grpc
 
+        from client.graspd_client import grpc_channel, ssl_context
+
         assert self.process is not None
         deadline = time.monotonic() + self.ready_timeout_s
         rest_ready = grpc_ready = False
-        with grpc.insecure_channel(self.grpc_target) as channel:
+        context = ssl_context(**self.tls)
+        verify = {"verify": context} if context is not None else {}
+        with grpc_channel(self.grpc_target, **self.tls) as channel:
             health = health_pb2_grpc.HealthStub(channel)
             while time.monotonic() < deadline:
                 if self.process.poll() is not None:
                     raise RuntimeError(f"graspd serve exited with {self.process.returncode}:\n{self.log()}")
                 try:
-                    rest_ready = rest_ready or httpx.get(f"{self.http_url}/readyz", timeout=2.0).status_code == 200
+                    rest_ready = rest_ready or httpx.get(f"{self.http_url}/readyz", timeout=2.0, **verify).status_code == 200
                 except httpx.HTTPError:
                     pass
                 try:

@@ -15,34 +15,94 @@ from service import __version__
 
 
 def serve(args: argparse.Namespace) -> int:
+    """REST + gRPC until SIGTERM / SIGINT, then a graceful stop.
+
+    First signal: readiness off at once (``/readyz`` 503, gRPC health
+    NOT_SERVING), both listeners keep serving for ``drain_delay_s``, then stop
+    accepting; in-flight plans get ``shutdown_grace_s`` to finish; exit 0.
+    A second signal skips the waits.
+    """
+    import threading
+
     import uvicorn
 
+    from service import logs
     from service.dataplane import Planner
-    from service.grpc_server import create_grpc_server, stop_grpc_server
+    from service.grpc_server import create_grpc_server
     from service.metrics import Metrics
     from service.rest import create_app
     from service.settings import settings_from
 
-    settings = settings_from(args)
-    logging.basicConfig(level=settings.log_level.upper(), format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    try:
+        settings = settings_from(args)
+    except ValueError as exc:
+        print(f"graspd serve: {exc}", file=sys.stderr)
+        return 2
+    logs.configure(settings.log_level, settings.log_format)
     log = logging.getLogger("graspd")
     metrics = Metrics()
-    planner = Planner(settings.limits, metrics)
+    planner = Planner(settings.limits, metrics, max_in_flight=settings.max_in_flight, retry_after_s=settings.retry_after_s)
     grpc_server, grpc_port = create_grpc_server(settings, planner, metrics)
     app = create_app(settings, planner, metrics)
     grpc_server.start()
-    log.info("gRPC listening on %s:%d", settings.host, grpc_port)
+    log.info("gRPC listening on %s:%d", settings.host, grpc_port, extra={"tls": settings.tls, "mtls": settings.tls_client_ca_file is not None})
     planner.start_warm_up()
-    config = uvicorn.Config(app, host=settings.host, port=settings.http_port, log_level=settings.log_level, access_log=False)
-    server = uvicorn.Server(config)
+    ssl_options = {}
+    if settings.tls:
+        import ssl
+
+        ssl_options = {"ssl_certfile": settings.tls_cert_file, "ssl_keyfile": settings.tls_key_file}
+        if settings.tls_client_ca_file:
+            ssl_options.update(ssl_ca_certs=settings.tls_client_ca_file, ssl_cert_reqs=ssl.CERT_REQUIRED)
+    config = uvicorn.Config(
+        app, host=settings.host, port=settings.http_port, log_level=settings.log_level, access_log=False, log_config=None,
+        timeout_graceful_shutdown=max(int(round(settings.shutdown_grace_s)), 1), **ssl_options,
+    )  # fmt: skip
+    grpc_stopped = threading.Event()
+    grpc_stopped.set()  # nothing to wait for until the stop starts
+
+    def stop_listeners() -> None:
+        """Stop accepting on both: gRPC refuses new RPCs and gives running ones the grace period."""
+        grpc_stopped.clear()
+        done = grpc_server.stop(settings.shutdown_grace_s)
+        threading.Thread(target=lambda: (done.wait(settings.shutdown_grace_s + 1), grpc_stopped.set()), daemon=True).start()
+
+    class GracefulServer(uvicorn.Server):
+        draining = False
+
+        def handle_exit(self, sig: int, frame) -> None:  # type: ignore[override]
+            if self.draining:  # second signal: no more waiting
+                self.force_exit = True
+                super().handle_exit(sig, frame)
+                return
+            self.draining = True
+            log.info("signal %d: draining", sig, extra={"in_flight": planner.in_flight, "drain_delay_s": settings.drain_delay_s})
+            planner.start_draining()
+            health = getattr(grpc_server, "health_servicer", None)
+
+            def close() -> None:
+                if health is not None:
+                    health.enter_graceful_shutdown()
+                stop_listeners()
+                uvicorn.Server.handle_exit(self, sig, frame)
+
+            if settings.drain_delay_s > 0:
+                threading.Timer(settings.drain_delay_s, close).start()
+            else:
+                close()
+
+    server = GracefulServer(config)
     try:
-        server.run()  # shuts down on SIGINT / SIGTERM, then re-raises the signal
+        server.run()  # returns after the graceful stop, then re-raises the signal
     except KeyboardInterrupt:
         pass
     finally:
-        log.info("stopping gRPC")
-        stop_grpc_server(grpc_server)
-    return 0
+        if not server.draining:  # uvicorn stopped by itself (e.g. a bind error)
+            stop_listeners()
+        grpc_stopped.wait(settings.shutdown_grace_s + 2)
+        finished = planner.wait_idle(settings.shutdown_grace_s)
+        log.info("stopped", extra={"in_flight_left": planner.in_flight, "clean": finished})
+    return 0 if server.started or server.draining else 1
 
 
 def bench(argv: list[str]) -> int:

@@ -4,7 +4,13 @@ Each transport decodes its wire type into numpy + ``PlanOptions``, calls
 ``Planner.plan`` and encodes the ``Plan``; nothing pipeline-specific lives in
 the transports. Readiness: the planner is not ready until one warm-up plan on a
 small synthetic cloud has run (this is where model loading will go); listeners
-(the gRPC health service, the ``graspd_ready`` gauge) hear when it becomes ready.
+(the gRPC health service, the ``graspd_ready`` gauge) hear when it becomes ready,
+and again when it stops being ready because the server is draining (SIGTERM).
+
+Admission: at most ``max_in_flight`` plans run at once; ``plan`` refuses one
+more at once with ``Overloaded`` (HTTP 429 / gRPC RESOURCE_EXHAUSTED) rather
+than queueing it. Deadlines: ``plan(..., deadline=t)`` (``time.monotonic()``
+seconds) does not start a plan whose deadline has passed (``DeadlineExceeded``).
 """
 
 from __future__ import annotations
@@ -16,7 +22,7 @@ from typing import Callable
 
 import numpy as np
 
-from service.errors import GraspdError, NotReady, status_for
+from service.errors import DeadlineExceeded, GraspdError, NotReady, Overloaded, status_for
 from service.metrics import Metrics
 from service.params import Limits, PlanOptions
 from service.pipeline import plan
@@ -44,9 +50,15 @@ def status_name(error: BaseException) -> str:
 
 
 class Planner:
-    def __init__(self, limits: Limits, metrics: Metrics) -> None:
+    def __init__(self, limits: Limits, metrics: Metrics, *, max_in_flight: int | None = None, retry_after_s: int = 1) -> None:
         self.limits = limits
         self.metrics = metrics
+        self.max_in_flight = max_in_flight or 1_000_000
+        self.retry_after_s = retry_after_s
+        self._slots = threading.BoundedSemaphore(self.max_in_flight)
+        self._in_flight = 0
+        self._idle = threading.Condition()
+        self._draining = threading.Event()
         self._ready = threading.Event()
         self._lock = threading.Lock()
         self._listeners: list[Callable[[], None]] = []
@@ -55,12 +67,38 @@ class Planner:
 
     @property
     def ready(self) -> bool:
-        return self._ready.is_set()
+        return self._ready.is_set() and not self._draining.is_set()
+
+    @property
+    def draining(self) -> bool:
+        return self._draining.is_set()
+
+    @property
+    def in_flight(self) -> int:
+        return self._in_flight
+
+    def start_draining(self) -> None:
+        """Not ready from now on (readiness 503, gRPC health NOT_SERVING); plans still run."""
+        with self._lock:
+            if self._draining.is_set():
+                return
+            self._draining.set()
+            listeners = list(self._listeners)
+        self.metrics.ready.set(0)
+        log.info("draining: readiness off", extra={"in_flight": self._in_flight})
+        for callback in listeners:
+            callback()
+
+    def wait_idle(self, timeout: float | None = None) -> bool:
+        """Block until no plan runs (True) or ``timeout`` s pass (False)."""
+        with self._idle:
+            return self._idle.wait_for(lambda: self._in_flight == 0, timeout)
 
     def wait_ready(self, timeout: float | None = None) -> bool:
         return self._ready.wait(timeout)
 
     def add_ready_listener(self, callback: Callable[[], None]) -> None:
+        """``callback()`` on every readiness change (read ``ready``); at once when already ready."""
         with self._lock:
             self._listeners.append(callback)
             ready = self.ready
@@ -80,7 +118,7 @@ class Planner:
         with self._lock:
             self._ready.set()
             listeners = list(self._listeners)
-        self.metrics.ready.set(1)
+        self.metrics.ready.set(1 if self.ready else 0)
         for callback in listeners:
             callback()
 
@@ -92,9 +130,27 @@ class Planner:
                 self._warm_up_thread.start()
             return self._warm_up_thread
 
-    def plan(self, points: np.ndarray, options: PlanOptions) -> Plan:
-        if not self.ready:
+    def plan(self, points: np.ndarray, options: PlanOptions, *, deadline: float | None = None) -> Plan:
+        """Run one plan if warmed up, a slot is free and ``deadline`` (monotonic s) has not passed."""
+        if not self._ready.is_set():
             raise NotReady("", "the server is warming up; retry shortly (see /readyz or the gRPC health service)")
-        result = plan(points, options, limits=self.limits)
+        if deadline is not None and time.monotonic() >= deadline:
+            raise DeadlineExceeded("", "the request deadline passed before the plan started; it was not run")
+        if not self._slots.acquire(blocking=False):
+            self.metrics.overloaded.inc()
+            raise Overloaded(
+                "", f"{self.max_in_flight} plans are already in flight on this replica (the limit); retry after {self.retry_after_s} s or on another replica"
+            )
+        with self._idle:
+            self._in_flight += 1
+            self.metrics.in_flight.set(self._in_flight)
+        try:
+            result = plan(points, options, limits=self.limits)
+        finally:
+            self._slots.release()
+            with self._idle:
+                self._in_flight -= 1
+                self.metrics.in_flight.set(self._in_flight)
+                self._idle.notify_all()
         self.metrics.observe_plan(result.timings_ms, len(result.grasps))
         return result

@@ -41,6 +41,14 @@ class Overloaded(GraspdError):
     """Too many plans in flight on this replica; retry later or elsewhere."""
 
 
+class DeadlineExceeded(GraspdError):
+    """The request's deadline (gRPC deadline, REST request timeout) passed before its plan was done."""
+
+
+class Unauthenticated(GraspdError):
+    """API keys are configured and the request carried none, or an unknown one."""
+
+
 @dataclass(frozen=True)
 class StatusMapping:
     http_status: int
@@ -54,6 +62,8 @@ STATUS_BY_ERROR: dict[type[GraspdError], StatusMapping] = {
     ResourceExhausted: StatusMapping(413, grpc.StatusCode.RESOURCE_EXHAUSTED),
     NotReady: StatusMapping(503, grpc.StatusCode.UNAVAILABLE),
     Overloaded: StatusMapping(429, grpc.StatusCode.RESOURCE_EXHAUSTED),
+    DeadlineExceeded: StatusMapping(504, grpc.StatusCode.DEADLINE_EXCEEDED),
+    Unauthenticated: StatusMapping(401, grpc.StatusCode.UNAUTHENTICATED),
 }
 
 

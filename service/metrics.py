@@ -7,7 +7,9 @@
 - ``graspd_request_latency_seconds{transport}``: plan request latency, decode to encode.
 - ``graspd_stage_latency_seconds{stage}``: per pipeline stage, from ``Plan.timings_ms``.
 - ``graspd_grasps_returned``: grasps per successful plan.
-- ``graspd_ready``: 1 once warmed up.
+- ``graspd_ready``: 1 once warmed up, 0 again while draining.
+- ``graspd_plans_in_flight``: plans running now (at most ``max_in_flight``).
+- ``graspd_overloaded_total``: plans refused because ``max_in_flight`` were running.
 """
 
 from __future__ import annotations
@@ -34,7 +36,9 @@ class Metrics:
         self.grasps_returned = Histogram(
             "graspd_grasps_returned", "Grasps per successful plan", buckets=(0, 1, 2, 5, 10, 20, 50, 100, 1000), registry=self.registry
         )
-        self.ready = Gauge("graspd_ready", "1 once the pipeline is warmed up", registry=self.registry)
+        self.ready = Gauge("graspd_ready", "1 once the pipeline is warmed up, 0 while draining", registry=self.registry)
+        self.in_flight = Gauge("graspd_plans_in_flight", "Plans running now", registry=self.registry)
+        self.overloaded = Counter("graspd_overloaded", "Plans refused: max_in_flight already running", registry=self.registry)
 
     def observe_request(self, transport: str, status: str, seconds: float, error: str | None = None) -> None:
         self.requests.labels(transport=transport, status=status).inc()

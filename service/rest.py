@@ -14,26 +14,35 @@ parameters: ``options`` = the ``PlanOptions`` JSON object (URL-encoded, same
 schema as ``options`` in the JSON body), ``frame`` = the cloud frame,
 ``camera_pose`` = a ``Pose`` JSON object. Errors: ``{"code", "field",
 "message", "detail"}`` with the status from ``service.errors.status_for``;
-413 for a body over ``max_body_bytes``.
+413 for a body over ``max_body_bytes``, 429 (with ``Retry-After``) when
+``max_in_flight`` plans already run, 504 when the plan is not done within
+``request_timeout_s``, 401 without a valid API key (when keys are configured;
+``/healthz``, ``/readyz``, ``/docs`` and ``/openapi.json`` stay open).
+
+Every response carries ``x-request-id`` (the client's, when it sent a sane one;
+else a new one), and every log line a request causes carries it too.
 """
 
 from __future__ import annotations
 
+import asyncio
 import logging
 import time
 from contextlib import asynccontextmanager
 from typing import Any
 
+import anyio.to_thread
 from fastapi import FastAPI, Query, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.openapi.utils import get_openapi
 from fastapi.responses import JSONResponse, Response
-from starlette.concurrency import run_in_threadpool
 
 from service import __version__
 from service.cloud_io import decode_file
 from service.dataplane import Planner, status_name
-from service.errors import GraspdError, InvalidArgument, ResourceExhausted, status_for
+from service.errors import DeadlineExceeded, GraspdError, InvalidArgument, Overloaded, ResourceExhausted, Unauthenticated, status_for
+from service.auth import check_api_key
+from service.logs import REQUEST_ID_HEADER, request_id_from, request_id_var
 from service.metrics import Metrics
 from service.rest_schema import (
     ErrorBody,
@@ -50,14 +59,54 @@ from service.rest_schema import (
 from service.settings import Settings
 
 log = logging.getLogger("graspd.rest")
+access = logging.getLogger("graspd.access")
 TRANSPORT = "rest"
 FILE_TYPES = ("application/octet-stream", "application/x-npy", "application/x-ply", "application/ply", "application/x-pcd", "application/pcd")
 
 
-def error_response(exc: GraspdError) -> JSONResponse:
+def error_response(exc: GraspdError, retry_after_s: int = 1) -> JSONResponse:
     mapping = status_for(exc)
     body = {"code": mapping.grpc_code.name, "field": exc.field, "message": exc.message, "detail": exc.detail}
-    return JSONResponse(body, status_code=mapping.http_status)
+    headers = {}
+    if isinstance(exc, Overloaded):
+        headers["retry-after"] = str(retry_after_s)
+    elif isinstance(exc, Unauthenticated):
+        headers["www-authenticate"] = 'Bearer realm="graspd"'
+    return JSONResponse(body, status_code=mapping.http_status, headers=headers)
+
+
+class RequestIdMiddleware:
+    """Pure ASGI: a request id per HTTP request (client's ``x-request-id`` or new), echoed in the
+    response headers, set in ``request_id_var`` for the logs; one access log line per request."""
+
+    def __init__(self, app: Any) -> None:
+        self.app = app
+
+    async def __call__(self, scope: dict, receive: Any, send: Any) -> None:
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+        sent = dict((k.decode("latin-1").lower(), v.decode("latin-1")) for k, v in scope.get("headers", ()))
+        request_id = request_id_from(sent.get(REQUEST_ID_HEADER))
+        token = request_id_var.set(request_id)
+        start = time.perf_counter()
+        status = {"code": 500}
+
+        async def send_with_id(message: dict) -> None:
+            if message["type"] == "http.response.start":
+                status["code"] = message["status"]
+                message["headers"] = [*message.get("headers", []), (REQUEST_ID_HEADER.encode(), request_id.encode())]
+            await send(message)
+
+        try:
+            await self.app(scope, receive, send_with_id)
+        finally:
+            access.info(
+                "%s %s %d", scope.get("method"), scope.get("path"), status["code"],
+                extra={"transport": TRANSPORT, "method": scope.get("method"), "path": scope.get("path"), "status": status["code"],
+                       "duration_ms": round((time.perf_counter() - start) * 1e3, 2), "client": (scope.get("client") or ("", 0))[0]},
+            )  # fmt: skip
+            request_id_var.reset(token)
 
 
 def _internal_response() -> JSONResponse:
@@ -113,7 +162,7 @@ _REQUEST_BODY_DOC = {
 def create_app(settings: Settings, planner: Planner | None = None, metrics: Metrics | None = None) -> FastAPI:
     """The REST app. Its lifespan starts the planner's warm-up (idempotent; shared with gRPC)."""
     metrics = metrics or Metrics()
-    planner = planner or Planner(settings.limits, metrics)
+    planner = planner or Planner(settings.limits, metrics, max_in_flight=settings.max_in_flight, retry_after_s=settings.retry_after_s)
 
     @asynccontextmanager
     async def lifespan(_app: FastAPI):
@@ -134,10 +183,11 @@ def create_app(settings: Settings, planner: Planner | None = None, metrics: Metr
     app.state.settings = settings
     app.state.planner = planner
     app.state.metrics = metrics
+    app.add_middleware(RequestIdMiddleware)
 
     @app.exception_handler(GraspdError)
     async def _domain_error(_request: Request, exc: GraspdError) -> JSONResponse:
-        return error_response(exc)
+        return error_response(exc, settings.retry_after_s)
 
     @app.exception_handler(RequestValidationError)
     async def _validation_error(_request: Request, exc: RequestValidationError) -> JSONResponse:
@@ -158,10 +208,13 @@ def create_app(settings: Settings, planner: Planner | None = None, metrics: Metr
     async def readyz() -> JSONResponse:
         if planner.ready:
             return JSONResponse({"status": "ready"})
+        if planner.draining:
+            return JSONResponse({"status": "draining"}, status_code=503)
         return JSONResponse({"status": "warming up", "error": planner.warm_up_error}, status_code=503)
 
-    @app.get("/metrics", tags=["health"], summary="Prometheus metrics (text exposition format)")
-    async def metrics_endpoint() -> Response:
+    @app.get("/metrics", tags=["health"], summary="Prometheus metrics (text exposition format)", responses={401: {"model": ErrorBody}})
+    async def metrics_endpoint(request: Request) -> Response:
+        check_api_key(request.headers, settings.api_keys)
         return Response(metrics.render(), media_type=metrics.content_type)
 
     @app.post(
@@ -169,7 +222,10 @@ def create_app(settings: Settings, planner: Planner | None = None, metrics: Metr
         tags=["plan"],
         summary="Plan grasps for one point cloud",
         response_model=PlanResponse,
-        responses={400: {"model": ErrorBody}, 413: {"model": ErrorBody}, 503: {"model": ErrorBody}},
+        responses={
+            400: {"model": ErrorBody}, 401: {"model": ErrorBody}, 413: {"model": ErrorBody}, 429: {"model": ErrorBody},
+            503: {"model": ErrorBody}, 504: {"model": ErrorBody},
+        },  # fmt: skip
         openapi_extra={"requestBody": _REQUEST_BODY_DOC},
     )
     async def plan_endpoint(
@@ -179,7 +235,9 @@ def create_app(settings: Settings, planner: Planner | None = None, metrics: Metr
         camera_pose: str | None = Query(None, description="binary bodies only: T_frame_camera as a Pose JSON object"),
     ) -> JSONResponse:
         start = time.perf_counter()
+        deadline = time.monotonic() + settings.request_timeout_s
         try:
+            check_api_key(request.headers, settings.api_keys)
             body = await read_body(request, settings.limits.max_body_bytes)
             content_type = request.headers.get("content-type", "").split(";")[0].strip().lower()
             if content_type == "application/json":
@@ -199,11 +257,18 @@ def create_app(settings: Settings, planner: Planner | None = None, metrics: Metr
                         "content-type", f"{content_type or '(none)'} is not supported; use application/json, {', '.join(FILE_TYPES)} or multipart/form-data"
                     )
                 points = decode_file(data, content_type=file_type, filename=filename, field=field).points
-            result = await run_in_threadpool(planner.plan, points, plan_options)
+            work = anyio.to_thread.run_sync(lambda: planner.plan(points, plan_options, deadline=deadline), abandon_on_cancel=True)
+            try:
+                # The plan's thread cannot be stopped: it finishes (and keeps its in-flight slot) but its answer is dropped.
+                result = await asyncio.wait_for(work, timeout=max(deadline - time.monotonic(), 0.0))
+            except TimeoutError:
+                raise DeadlineExceeded("", f"the plan was not done within the request timeout of {settings.request_timeout_s:g} s") from None
             content = plan_to_rest(result)
         except GraspdError as exc:
             metrics.observe_request(TRANSPORT, status_name(exc), time.perf_counter() - start, type(exc).__name__)
-            return error_response(exc)
+            if isinstance(exc, Overloaded):
+                log.warning("overloaded: plan refused", extra={"in_flight": planner.in_flight})
+            return error_response(exc, settings.retry_after_s)
         except Exception:
             log.exception("plan failed")
             metrics.observe_request(TRANSPORT, "INTERNAL", time.perf_counter() - start, "Internal")

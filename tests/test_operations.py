@@ -1,0 +1,373 @@
+"""Operating graspd, against real ``graspd serve`` subprocesses on loopback.
+
+Request ids, JSON logs, API keys, per-request deadlines, the in-flight bound and
+its overload answer, TLS and mutual TLS (certificates made here), graceful
+shutdown on SIGTERM. No mocks over the wire; the only in-process checks are
+the "a plan past its deadline is not started" ones (a direct servicer call).
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import signal
+import threading
+import time
+from pathlib import Path
+
+import grpc
+import httpx
+import numpy as np
+import pytest
+
+from client.graspd_client import GrpcClient, PlanError, RestClient
+from client.local_server import LocalServer
+from loopback import READY_TIMEOUT_S, table_scene
+
+KEYS = ("key-one", "key-two")
+# A plan of the standard synthetic view that takes a few seconds here (dense voxels, many seeds).
+SLOW = {"voxel_size": 0.003, "sampling": {"seeds_per_object": 400, "orientations": 16}}
+BIG_LIMITS = ["--max-points", "400000", "--max-body-bytes", str(8 << 20)]
+
+
+@pytest.fixture(scope="module")
+def slow_cloud() -> np.ndarray:
+    from client import synthetic
+
+    return synthetic.render_point_cloud(synthetic.standard_scene(0)).points_world.astype("<f4")
+
+
+def in_flight(url: str, api_key: str | None = None, **kwargs) -> int:
+    headers = {"x-api-key": api_key} if api_key else {}
+    text = httpx.get(f"{url}/metrics", headers=headers, timeout=5, **kwargs).text
+    return int(float(re.search(r"^graspd_plans_in_flight (\S+)$", text, re.M).group(1)))
+
+
+def wait_for(condition, timeout_s: float = 60.0, what: str = "condition") -> None:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if condition():
+            return
+        time.sleep(0.05)
+    raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
+
+
+def assert_no_internals(text: str) -> None:
+    for marker in ("Traceback", 'File "', "/service/", ".py", "Exception"):
+        assert marker not in text, text
+
+
+# Request ids (the shared session server) --------------------------------------------
+def test_rest_request_id_is_echoed_or_made(server, scene_points) -> None:
+    with RestClient(server.http_url) as client:
+        client.plan(scene_points, {"seed": 1}, request_id="robot-7.pick-0042")
+        assert client.last_request_id == "robot-7.pick-0042"
+        client.plan(scene_points, {"seed": 1})
+        assert re.fullmatch(r"[0-9a-f]{32}", client.last_request_id or "")
+        with pytest.raises(PlanError) as error:
+            client.plan(scene_points, {"voxel_size": -1.0}, request_id="bad id with spaces")
+        assert re.fullmatch(r"[0-9a-f]{32}", error.value.request_id or "")  # an unsafe id is replaced
+    assert httpx.get(f"{server.http_url}/healthz", headers={"x-request-id": "probe-1"}).headers["x-request-id"] == "probe-1"
+
+
+def test_grpc_request_id_in_initial_and_trailing_metadata(server, scene_points) -> None:
+    from service.proto import graspd_pb2_grpc
+
+    with GrpcClient(server.grpc_target) as client:
+        request = client.request(scene_points, {"seed": 1})
+        _response, call = graspd_pb2_grpc.GraspPlannerStub(client.channel).Plan.with_call(request, metadata=[("x-request-id", "cell-3:42")], timeout=30)
+        assert dict(call.initial_metadata())["x-request-id"] == "cell-3:42"
+        assert dict(call.trailing_metadata())["x-request-id"] == "cell-3:42"
+        with pytest.raises(PlanError) as error:
+            client.plan(scene_points, {"voxel_size": -1.0})
+        assert re.fullmatch(r"[0-9a-f]{32}", error.value.request_id or "")
+
+
+# API keys, deadlines, overload, logs (one server: 1 plan in flight, 2 s REST timeout) -
+@pytest.fixture(scope="module")
+def guarded(tmp_path_factory: pytest.TempPathFactory):
+    server = LocalServer(
+        tmp_path_factory.mktemp("guarded") / "serve.log",
+        extra_args=["--max-in-flight", "1", "--request-timeout-s", "2", "--retry-after-s", "3", "--log-level", "info", *BIG_LIMITS],
+        env={"GRASPD_API_KEYS": ",".join(KEYS), "GRASPD_LOG_FORMAT": "json"},
+        ready_timeout_s=READY_TIMEOUT_S,
+    ).start()
+    try:
+        yield server
+    finally:
+        server.stop()
+
+
+def test_api_keys_guard_plans_and_metrics_but_not_health_rest(guarded) -> None:
+    body = {"cloud": {"points": ""}}
+    for headers in ({}, {"x-api-key": "wrong"}, {"authorization": "Bearer wrong"}, {"authorization": "Basic a2V5LW9uZQ=="}):
+        response = httpx.post(f"{guarded.http_url}/v1/plan", json=body, headers=headers, timeout=30)
+        assert response.status_code == 401, headers
+        assert response.headers["www-authenticate"].startswith("Bearer")
+        assert response.json()["code"] == "UNAUTHENTICATED" and response.json()["field"] == "api_key"
+        assert "x-api-key" in response.json()["message"]
+    assert httpx.get(f"{guarded.http_url}/metrics").status_code == 401
+    for key in KEYS:
+        assert httpx.get(f"{guarded.http_url}/metrics", headers={"x-api-key": key}).status_code == 200
+    for path in ("/healthz", "/readyz", "/openapi.json"):
+        assert httpx.get(f"{guarded.http_url}{path}").status_code == 200, path
+    # The right key gets through to the pipeline (which then says what is wrong with the cloud).
+    response = httpx.post(f"{guarded.http_url}/v1/plan", json=body, headers={"authorization": "Bearer key-two"}, timeout=30)
+    assert response.status_code == 400 and response.json()["field"] == "cloud.points"
+    with RestClient(guarded.http_url, api_key="key-one") as client:
+        assert client.plan(table_scene())["grasps"]
+
+
+def test_api_keys_guard_grpc_plan_but_not_health(guarded) -> None:
+    with GrpcClient(guarded.grpc_target) as client:
+        with pytest.raises(PlanError) as error:
+            client.plan(table_scene())
+        assert error.value.code == "UNAUTHENTICATED"
+        assert client.health("") == "SERVING"
+    with GrpcClient(guarded.grpc_target, api_key="wrong") as client, pytest.raises(PlanError) as error:
+        client.plan(table_scene())
+    assert error.value.code == "UNAUTHENTICATED"
+    with GrpcClient(guarded.grpc_target, api_key="key-two") as client:
+        assert client.plan(table_scene())["grasps"]
+
+
+def test_overload_is_refused_at_once_with_retry_after(guarded, slow_cloud) -> None:
+    result: dict = {}
+
+    def slow_plan() -> None:
+        with GrpcClient(guarded.grpc_target, api_key=KEYS[0], timeout=120) as client:
+            result["plan"] = client.plan(slow_cloud, SLOW)
+
+    worker = threading.Thread(target=slow_plan)
+    worker.start()
+    try:
+        wait_for(lambda: in_flight(guarded.http_url, KEYS[0]) == 1, what="the slow plan to start")
+        start = time.perf_counter()
+        response = httpx.post(
+            f"{guarded.http_url}/v1/plan", json={"cloud": {"points": ""}, "options": {}}, headers={"x-api-key": KEYS[0]}, timeout=30
+        )
+        # An empty cloud is refused before it needs a slot; a real one must get the 429.
+        assert response.status_code == 400
+        with RestClient(guarded.http_url, api_key=KEYS[0]) as client, pytest.raises(PlanError) as rest_error:
+            client.plan(table_scene())
+        assert rest_error.value.http_status == 429 and rest_error.value.code == "RESOURCE_EXHAUSTED"
+        assert "1 plans are already in flight" in rest_error.value.message
+        raw = httpx.post(f"{guarded.http_url}/v1/plan", content=_npy(table_scene()), headers={"x-api-key": KEYS[0], "content-type": "application/octet-stream"}, timeout=30)
+        assert raw.status_code == 429 and raw.headers["retry-after"] == "3"
+        assert_no_internals(raw.text)
+        with GrpcClient(guarded.grpc_target, api_key=KEYS[0]) as client, pytest.raises(PlanError) as grpc_error:
+            client.plan(table_scene())
+        assert grpc_error.value.code == "RESOURCE_EXHAUSTED" and "in flight" in grpc_error.value.message
+        assert time.perf_counter() - start < 5.0  # refused, not queued behind the slow plan
+        # Health answers while the replica is saturated.
+        assert httpx.get(f"{guarded.http_url}/readyz", timeout=5).status_code == 200
+    finally:
+        worker.join(120)
+    assert result["plan"]["grasps"]
+    text = httpx.get(f"{guarded.http_url}/metrics", headers={"x-api-key": KEYS[0]}).text
+    assert re.search(r"^graspd_overloaded_total [1-9]", text, re.M)
+    with RestClient(guarded.http_url, api_key=KEYS[0]) as client:
+        assert client.plan(table_scene())["grasps"]  # the slot is free again
+
+
+def _npy(points: np.ndarray) -> bytes:
+    import io
+
+    buffer = io.BytesIO()
+    np.save(buffer, np.asarray(points, dtype="<f4"))
+    return buffer.getvalue()
+
+
+def test_rest_request_timeout_is_a_504_with_a_clear_body(guarded, slow_cloud) -> None:
+    wait_for(lambda: in_flight(guarded.http_url, KEYS[0]) == 0, what="an idle replica")
+    start = time.perf_counter()
+    with RestClient(guarded.http_url, api_key=KEYS[0], timeout=60) as client, pytest.raises(PlanError) as error:
+        client.plan(slow_cloud, SLOW)
+    elapsed = time.perf_counter() - start
+    assert error.value.http_status == 504 and error.value.code == "DEADLINE_EXCEEDED"
+    assert "request timeout of 2 s" in error.value.message
+    assert elapsed < 2.0 + 3.0  # answered at the timeout, not when the plan is done
+    assert_no_internals(error.value.message)
+    wait_for(lambda: in_flight(guarded.http_url, KEYS[0]) == 0, timeout_s=120, what="the abandoned plan to finish")
+
+
+def test_grpc_deadline_is_honoured(guarded, slow_cloud) -> None:
+    wait_for(lambda: in_flight(guarded.http_url, KEYS[0]) == 0, what="an idle replica")
+    with GrpcClient(guarded.grpc_target, api_key=KEYS[0]) as client:
+        start = time.perf_counter()
+        with pytest.raises(PlanError) as error:
+            client.plan(slow_cloud, SLOW, timeout=0.5)
+        assert error.value.code == "DEADLINE_EXCEEDED"
+        assert time.perf_counter() - start < 3.0
+    # The server notices too: the answer is dropped and counted as DEADLINE_EXCEEDED.
+    wait_for(lambda: in_flight(guarded.http_url, KEYS[0]) == 0, timeout_s=120, what="the plan to finish")
+    wait_for(
+        lambda: 'graspd_requests_total{status="DEADLINE_EXCEEDED",transport="grpc"}' in httpx.get(f"{guarded.http_url}/metrics", headers={"x-api-key": KEYS[0]}).text,
+        timeout_s=10, what="the server to count the deadline",
+    )  # fmt: skip
+
+
+def test_logs_are_json_with_the_request_id(guarded) -> None:
+    with RestClient(guarded.http_url, api_key=KEYS[0]) as client:
+        client.plan(table_scene(), request_id="log-check-rest")
+    with GrpcClient(guarded.grpc_target, api_key=KEYS[0]) as client:
+        client.plan(table_scene(), request_id="log-check-grpc")
+    time.sleep(0.3)
+    lines = [line for line in Path(guarded.log_path).read_text().splitlines() if line.strip()]
+    entries = [json.loads(line) for line in lines]  # every line is one JSON object
+    assert all({"ts", "level", "logger", "msg"} <= set(entry) for entry in entries)
+    rest = [e for e in entries if e.get("request_id") == "log-check-rest" and e["logger"] == "graspd.access"]
+    grpc_lines = [e for e in entries if e.get("request_id") == "log-check-grpc" and e["logger"] == "graspd.access"]
+    assert rest and rest[0]["status"] == 200 and rest[0]["path"] == "/v1/plan" and rest[0]["duration_ms"] > 0
+    assert grpc_lines and grpc_lines[0]["status"] == "OK" and grpc_lines[0]["transport"] == "grpc"
+    assert not any(key in line for line in lines for key in KEYS)  # keys never logged
+
+
+# A plan past its deadline is not started (direct servicer call) ---------------------
+class _Context:
+    def __init__(self, remaining: float | None) -> None:
+        self.remaining = remaining
+        self.code = self.details = None
+
+    def invocation_metadata(self):
+        return ()
+
+    def send_initial_metadata(self, metadata) -> None:
+        pass
+
+    def set_trailing_metadata(self, metadata) -> None:
+        pass
+
+    def time_remaining(self):
+        return self.remaining
+
+    def set_code(self, code) -> None:
+        self.code = code
+
+    def set_details(self, details) -> None:
+        self.details = details
+
+    def peer(self) -> str:
+        return "test"
+
+
+def test_a_plan_past_its_deadline_is_not_started(monkeypatch) -> None:
+    from client.graspd_client import GrpcClient as Client
+    from service import dataplane
+    from service.grpc_server import GraspPlannerServicer
+    from service.metrics import Metrics
+    from service.params import Limits
+
+    calls = []
+    monkeypatch.setattr(dataplane, "plan", lambda *args, **kwargs: calls.append(1))
+    planner = dataplane.Planner(Limits(), Metrics(), max_in_flight=2)
+    planner._ready.set()
+    servicer = GraspPlannerServicer(planner, planner.metrics)
+    request = Client.request(None, table_scene())  # type: ignore[arg-type]  (only builds the message)
+    context = _Context(remaining=-0.1)
+    servicer.Plan(request.SerializeToString(), context)
+    assert context.code == grpc.StatusCode.DEADLINE_EXCEEDED and "not run" in context.details
+    with pytest.raises(dataplane.DeadlineExceeded):
+        planner.plan(table_scene(), None, deadline=time.monotonic() - 1)  # type: ignore[arg-type]
+    assert calls == []
+    context = _Context(remaining=None)
+    servicer.Plan(b"\xff\xff\xff not a protobuf", context)
+    assert context.code == grpc.StatusCode.INVALID_ARGUMENT and context.details.startswith("request:")
+
+
+# TLS and mutual TLS ---------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def certs(tmp_path_factory: pytest.TempPathFactory):
+    from certs import make_certs
+
+    return make_certs(tmp_path_factory.mktemp("certs"))
+
+
+@pytest.mark.parametrize("mutual", [False, True], ids=["tls", "mtls"])
+def test_tls_on_both_transports(mutual, certs, tmp_path) -> None:
+    args = ["--tls-cert-file", certs.server_cert, "--tls-key-file", certs.server_key, "--log-level", "warning"]
+    if mutual:
+        args += ["--tls-client-ca-file", certs.ca]
+    client_files = {"tls_ca": certs.ca, "tls_cert": certs.client_cert if mutual else None, "tls_key": certs.client_key if mutual else None}
+    with LocalServer(tmp_path / "serve.log", extra_args=args, ready_timeout_s=READY_TIMEOUT_S, **client_files) as server:
+        assert server.http_url.startswith("https://")
+        with RestClient(server.http_url, **client_files) as client:
+            assert client.plan(table_scene())["grasps"]
+        with GrpcClient(server.grpc_target, **client_files) as client:
+            assert client.plan(table_scene())["grasps"]
+        # Plaintext is refused on both.
+        with pytest.raises(httpx.HTTPError):
+            httpx.get(server.http_url.replace("https://", "http://") + "/healthz", timeout=5).raise_for_status()
+        with GrpcClient(server.grpc_target) as plain, pytest.raises(PlanError) as error:
+            plain.plan(table_scene(), timeout=5)
+        assert error.value.code == "UNAVAILABLE"
+        # A server certificate from another CA is not trusted by the client.
+        with pytest.raises(httpx.HTTPError):
+            httpx.get(f"{server.http_url}/healthz", verify=_context(certs.other_ca), timeout=5)
+        if mutual:  # no client certificate: the handshake fails on both transports
+            with pytest.raises(httpx.HTTPError):
+                httpx.get(f"{server.http_url}/healthz", verify=_context(certs.ca), timeout=5).raise_for_status()
+            with GrpcClient(server.grpc_target, tls_ca=certs.ca) as no_cert, pytest.raises(PlanError) as error:
+                no_cert.plan(table_scene(), timeout=5)
+            assert error.value.code == "UNAVAILABLE"
+
+
+def _context(ca: str):
+    from client.graspd_client import ssl_context
+
+    return ssl_context(ca)
+
+
+# Graceful shutdown ----------------------------------------------------------------------
+def test_sigterm_drains_then_finishes_in_flight_plans(tmp_path, slow_cloud) -> None:
+    server = LocalServer(
+        tmp_path / "serve.log",
+        extra_args=["--max-in-flight", "4", "--drain-delay-s", "1.5", "--shutdown-grace-s", "60", "--log-level", "info", *BIG_LIMITS],
+        ready_timeout_s=READY_TIMEOUT_S,
+    ).start()
+    results: dict[str, object] = {}
+
+    def rest_plan() -> None:
+        try:
+            with RestClient(server.http_url, timeout=120) as client:
+                results["rest"] = client.plan(slow_cloud, SLOW)
+        except Exception as exc:  # noqa: BLE001 (reported by the assertion below)
+            results["rest"] = exc
+
+    def grpc_plan() -> None:
+        try:
+            with GrpcClient(server.grpc_target, timeout=120) as client:
+                results["grpc"] = client.plan(slow_cloud, SLOW)
+        except Exception as exc:  # noqa: BLE001
+            results["grpc"] = exc
+
+    workers = [threading.Thread(target=rest_plan), threading.Thread(target=grpc_plan)]
+    try:
+        for worker in workers:
+            worker.start()
+        wait_for(lambda: in_flight(server.http_url) == 2, what="both slow plans to start")
+        assert server.process is not None
+        server.process.send_signal(signal.SIGTERM)
+        # Draining: still answering, but not ready.
+        wait_for(lambda: httpx.get(f"{server.http_url}/readyz", timeout=2).status_code == 503, timeout_s=5, what="readyz 503")
+        assert httpx.get(f"{server.http_url}/readyz", timeout=2).json() == {"status": "draining"}
+        with GrpcClient(server.grpc_target) as client:
+            assert client.health("") == "NOT_SERVING"
+        # After the drain delay: no new connections, no new RPCs.
+        time.sleep(2.0)
+        with pytest.raises(httpx.ConnectError):
+            httpx.get(f"{server.http_url}/healthz", timeout=2)
+        with GrpcClient(server.grpc_target) as client, pytest.raises(PlanError) as error:
+            client.plan(table_scene(), timeout=3)
+        assert error.value.code == "UNAVAILABLE"
+        assert server.process.poll() is None, "exited before its in-flight plans were done"
+        for worker in workers:
+            worker.join(120)
+        for transport in ("rest", "grpc"):
+            assert isinstance(results.get(transport), dict), f"{transport}: {results.get(transport)!r}"
+            assert results[transport]["grasps"]  # type: ignore[index]
+        assert server.process.wait(timeout=30) == 0
+        log = server.log()
+        assert '"draining: readiness off"' in log.replace("'", '"') or "draining" in log
+    finally:
+        server.stop()
