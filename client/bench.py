@@ -204,7 +204,13 @@ def sim_main(argv: list[str]) -> int:
     return main(argv)
 
 
-COMMANDS = {"latency": latency_main, "sim": sim_main}
+def load_main(argv: list[str]) -> int:
+    from client.load import main  # lazy: starts replicas and the native nginx balancer
+
+    return main(argv)
+
+
+COMMANDS = {"latency": latency_main, "sim": sim_main, "load": load_main}
 
 
 def main(argv: list[str]) -> int:

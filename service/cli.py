@@ -131,7 +131,7 @@ def build_parser() -> argparse.ArgumentParser:
     serve_parser = commands.add_parser("serve", help="serve REST and gRPC until SIGINT / SIGTERM")
     add_arguments(serve_parser)
     commands.add_parser("plan", help="plan grasps for a cloud file against a running server (graspd plan --help)", add_help=False)
-    commands.add_parser("bench", help="benchmarks: latency, sim (graspd bench latency --help)", add_help=False)
+    commands.add_parser("bench", help="benchmarks: latency, sim, load (graspd bench load --help)", add_help=False)
     return parser
 
 

@@ -22,13 +22,18 @@ from typing import Callable
 
 import numpy as np
 
-from service.errors import DeadlineExceeded, GraspdError, NotReady, Overloaded, status_for
+from service.errors import DeadlineExceeded, GraspdError, InvalidArgument, NotReady, Overloaded, ResourceExhausted, status_for
 from service.metrics import Metrics
 from service.params import Limits, PlanOptions
 from service.pipeline import plan
 from service.results import Plan
 
 log = logging.getLogger("graspd")
+
+# Serving guard (stop-gap until service/params.py raises FilterParams.voxel_size's lower bound):
+# the hidden-side completion lays points at voxel spacing, so its memory grows as 1/voxel_size^2
+# (0.1 mm: ~20 s per plan here; 0.01 mm: a MemoryError; 1 um: the kernel's OOM killer).
+MIN_VOXEL_SIZE_M = 0.001
 
 
 def warm_up_cloud() -> np.ndarray:
@@ -136,6 +141,9 @@ class Planner:
             raise NotReady("", "the server is warming up; retry shortly (see /readyz or the gRPC health service)")
         if deadline is not None and time.monotonic() >= deadline:
             raise DeadlineExceeded("", "the request deadline passed before the plan started; it was not run")
+        voxel_size = options.filter.voxel_size
+        if 0.0 < voxel_size < MIN_VOXEL_SIZE_M:
+            raise InvalidArgument("options.voxel_size", f"must be 0 (no downsampling) or at least {MIN_VOXEL_SIZE_M} m on this server, got {voxel_size}")
         if not self._slots.acquire(blocking=False):
             self.metrics.overloaded.inc()
             raise Overloaded(
@@ -146,6 +154,8 @@ class Planner:
             self.metrics.in_flight.set(self._in_flight)
         try:
             result = plan(points, options, limits=self.limits)
+        except MemoryError:
+            raise ResourceExhausted("", "the plan needed more memory than this replica has; send fewer points or a coarser voxel_size") from None
         finally:
             self._slots.release()
             with self._idle:

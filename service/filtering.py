@@ -44,6 +44,15 @@ def crop_to_workspace(points: np.ndarray, params: FilterParams) -> np.ndarray:
 def voxel_downsample(points: np.ndarray, voxel_size: float) -> np.ndarray:
     if voxel_size <= 0:
         return points
+    # Open3D indexes voxels with int32: a cloud wider than ~2^31 voxels (one stray point far
+    # away, no workspace given) makes it throw; say which field to fix instead.
+    extent = float((points.max(axis=0) - points.min(axis=0)).max()) if len(points) else 0.0
+    if extent / voxel_size >= 2**31 - 1:
+        raise InvalidArgument(
+            "cloud.points",
+            f"the cloud spans {extent:.3g} m, more than a {voxel_size} m voxel grid can index ({voxel_size * (2**31 - 1):.3g} m); "
+            "crop it with options.workspace or drop the far points",
+        )
     pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
     return np.asarray(pcd.voxel_down_sample(voxel_size).points)
 
