@@ -9,6 +9,7 @@ the "a plan past its deadline is not started" ones (a direct servicer call).
 from __future__ import annotations
 
 import json
+import os
 import re
 import signal
 import threading
@@ -371,3 +372,49 @@ def test_sigterm_drains_then_finishes_in_flight_plans(tmp_path, slow_cloud) -> N
         assert '"draining: readiness off"' in log.replace("'", '"') or "draining" in log
     finally:
         server.stop()
+
+
+# Settings from flags and environment ----------------------------------------------------
+def test_operational_settings_from_env_and_flags(tmp_path) -> None:
+    import argparse
+
+    from service.settings import Settings, add_arguments, settings_from
+
+    keys_file = tmp_path / "keys"
+    keys_file.write_text("# comment\nfile-key\n\n")
+    environ = {
+        "GRASPD_MAX_IN_FLIGHT": "3", "GRASPD_REQUEST_TIMEOUT_S": "2.5", "GRASPD_DRAIN_DELAY_S": "4", "GRASPD_SHUTDOWN_GRACE_S": "9",
+        "GRASPD_API_KEYS": "a, b", "GRASPD_API_KEYS_FILE": str(keys_file), "GRASPD_LOG_FORMAT": "TEXT", "GRASPD_RETRY_AFTER_S": "5",
+    }  # fmt: skip
+    parser = argparse.ArgumentParser()
+    add_arguments(parser)
+    settings = settings_from(parser.parse_args(["--max-in-flight", "6"]), environ)
+    assert settings.max_in_flight == 6  # the flag wins over the environment
+    assert (settings.request_timeout_s, settings.drain_delay_s, settings.shutdown_grace_s, settings.retry_after_s) == (2.5, 4.0, 9.0, 5)
+    assert settings.api_keys == ("a", "b", "file-key") and settings.log_format == "text"
+    assert settings.grpc_threads == 10 and not settings.tls
+    assert "file-key" not in repr(settings) and "3 keys" in repr(settings)
+    assert Settings().max_in_flight == (os.cpu_count() or 1)
+    for env, message in (
+        ({"GRASPD_MAX_IN_FLIGHT": "0"}, "max_in_flight must be >= 1"),
+        ({"GRASPD_REQUEST_TIMEOUT_S": "soon"}, "GRASPD_REQUEST_TIMEOUT_S: cannot read 'soon' as float"),
+        ({"GRASPD_TLS_CERT_FILE": str(keys_file)}, "tls_cert_file and tls_key_file go together"),
+        ({"GRASPD_TLS_CERT_FILE": "/nope.pem", "GRASPD_TLS_KEY_FILE": "/nope.key"}, "tls_cert_file: no such file"),
+        ({"GRASPD_TLS_CLIENT_CA_FILE": str(keys_file)}, "needs tls_cert_file"),
+        ({"GRASPD_LOG_FORMAT": "xml"}, "log_format must be"),
+        ({"GRASPD_API_KEYS_FILE": "/no/such/keys"}, "api_keys_file: cannot read"),
+    ):
+        with pytest.raises(ValueError, match=re.escape(message)):
+            settings_from(None, env)
+
+
+def test_serve_refuses_bad_settings_with_a_message(tmp_path) -> None:
+    import subprocess
+
+    from client.local_server import graspd_command
+
+    result = subprocess.run(
+        [*graspd_command(), "serve", "--max-in-flight", "0"], capture_output=True, text=True, timeout=60,
+        env={**os.environ, "GRASPD_HTTP_PORT": "0", "GRASPD_GRPC_PORT": "0"},
+    )  # fmt: skip
+    assert result.returncode == 2 and "max_in_flight must be >= 1" in result.stderr and "Traceback" not in result.stderr
