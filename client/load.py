@@ -44,6 +44,7 @@ from typing import Any, Callable
 import numpy as np
 
 OVERLOAD_CODES = frozenset({"RESOURCE_EXHAUSTED", "HTTP_429"})
+THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
 WARM_PLANS = 10  # full-size plans before the "after warm-up" RSS reading
 RETRYABLE = frozenset({"UNAVAILABLE", "RESOURCE_EXHAUSTED", "HTTP_429", "HTTP_502", "HTTP_503", "HTTP_504", "CONNECT", "INTERNAL"})
 
@@ -54,6 +55,7 @@ class Sample:
     latency_s: float  # until the last attempt's answer
     code: str  # "OK", a gRPC code name, "HTTP_<status>", or "CONNECT" / "TIMEOUT"
     attempts: int
+    retried_codes: tuple[str, ...] = ()  # what the attempts before the last one got
 
 
 def rss_mib(pid: int) -> float:
@@ -104,14 +106,15 @@ class Caller:
 
     def __call__(self) -> Sample:
         start = time.monotonic()
-        attempt, code = 0, "OK"
+        attempt, code, failed = 0, "OK", []
         while True:
             attempt += 1
             code = self.once()
             if code == "OK" or code not in RETRYABLE or attempt > self.retries:
                 break
+            failed.append(code)
             time.sleep(min(0.1 * 2 ** (attempt - 1), 1.0))  # exponential back-off
-        return Sample(start, time.monotonic() - start, code, attempt)
+        return Sample(start, time.monotonic() - start, code, attempt, tuple(failed))
 
     def close(self) -> None:
         if self.transport == "grpc":
@@ -153,18 +156,13 @@ def open_loop(call: Callable[[], Sample], rate_rps: float, duration_s: float, *,
             samples.append(sample)
 
     with ThreadPoolExecutor(max_workers=max_threads) as pool:
-        n = 0
-        while True:
-            due = start + n * interval
-            if due - start >= duration_s:
-                break
-            delay = due - time.monotonic()
+        for n in range(int(rate_rps * duration_s + 1e-9)):
+            delay = start + n * interval - time.monotonic()
             if delay > 0:
                 time.sleep(delay)
             if on_tick is not None:
                 on_tick(time.monotonic() - start)
             pool.submit(run)
-            n += 1
     return samples
 
 
@@ -179,6 +177,7 @@ def summarize(samples: list[Sample], duration_s: float) -> dict[str, Any]:
         "requests": len(samples), "ok": int(len(ok)), "errors": sum(errors.values()), "errors_by_code": errors,
         "ok_per_s": len(ok) / duration_s, "p50_ms": pct(50), "p95_ms": pct(95), "p99_ms": pct(99),
         "retried": sum(1 for s in samples if s.attempts > 1),
+        "retried_after": {code: sum(s.retried_codes.count(code) for s in samples) for code in sorted({c for s in samples for c in s.retried_codes})},
     }  # fmt: skip
 
 
@@ -218,7 +217,7 @@ def run_all(args: argparse.Namespace, log: Callable[[str], None]) -> dict[str, A
     report: dict[str, Any] = {
         "machine": f"{platform.node()} {platform.machine()} cpus={os.cpu_count()}",
         "transport": args.transport, "points": int(len(points)), "duration_s": args.duration_s,
-        "max_in_flight": args.max_in_flight, "balancer": f"nginx (docker/nginx/graspd.conf.template), max_fails={MAX_FAILS} fail_timeout={FAIL_TIMEOUT_S}s",
+        "max_in_flight": args.max_in_flight, "pin_cores": args.pin_cores, "balancer": f"nginx (docker/nginx/graspd.conf.template), max_fails={MAX_FAILS} fail_timeout={FAIL_TIMEOUT_S}s",
     }  # fmt: skip
     with tempfile.TemporaryDirectory(prefix="graspd-load-") as tmp_name:
         tmp = Path(tmp_name)
@@ -226,7 +225,11 @@ def run_all(args: argparse.Namespace, log: Callable[[str], None]) -> dict[str, A
         replicas = []
         try:
             for i in range(2):
-                replicas.append(LocalServer(tmp / f"graspd-{i}.log", extra_args=serve_args).start())
+                pin: dict[str, Any] = {}
+                if args.pin_cores:  # one core per replica, as a container with cpus: 1 (numerical libraries on one thread)
+                    core = sorted(os.sched_getaffinity(0))[i % len(os.sched_getaffinity(0))]
+                    pin = {"command_prefix": ["taskset", "-c", str(core)], "env": dict.fromkeys(THREAD_VARS, "1")}
+                replicas.append(LocalServer(tmp / f"graspd-{i}.log", extra_args=serve_args, **pin).start())
             report["rss_after_warm_up_mib"] = [round(rss_mib(r.process.pid), 1) for r in replicas]  # type: ignore[union-attr]
 
             def balancer_for(name: str, members: list) -> NativeBalancer:
@@ -365,7 +368,8 @@ def to_markdown(r: dict[str, Any]) -> str:
     s1, s2 = r["sustained"]["1"], r["sustained"]["2"]
     lines = [
         f"## graspd bench load: {r['transport']}, {r['points']:,}-point standard view, through {r['balancer']}", "",
-        f"max_in_flight = {r['max_in_flight']} per replica; each run {r['duration_s']:g} s. Machine: {r['machine']}", "",
+        f"max_in_flight = {r['max_in_flight']} per replica{'; each replica pinned to its own core' if r.get('pin_cores') else ''}; "
+        f"each run {r['duration_s']:g} s. Machine: {r['machine']}", "",
         "| replicas | clients | ok/s | p50 ms | p95 ms | p99 ms | errors |", "|---:|---:|---:|---:|---:|---:|---|",
     ]  # fmt: skip
     for count, s in (("1", s1), ("2", s2)):
@@ -391,7 +395,7 @@ def to_markdown(r: dict[str, Any]) -> str:
     lines += [
         f"**Fault** (2 replicas, {f['offered_per_s']:.1f} req/s, one SIGKILLed halfway, client retries {f['client_retries']}): "
         f"{f['requests']} sent, {f['client_visible_failures']} failed for the client {f['errors_by_code']}, {f['retried']} needed a client retry "
-        f"({f['failed_in_flight_at_kill']} of them in flight at the kill); "
+        f"({f['failed_in_flight_at_kill']} of them in flight at the kill; the failed attempts got {f['retried_after']}); "
         f"p99 {f['p99_ms']:.0f} ms. Balancer: first try to the dead replica {f['balancer_first_try_to_dead_replica_s']} s after the kill, "
         f"stopped sending to it {f['balancer_stopped_sending_s_after_kill']:.2f} s after the kill; later passive re-tries at "
         f"{f['balancer_tries_to_dead_replica_s_after_kill'][1:]} s (each retried on the live replica by nginx).",
@@ -409,6 +413,7 @@ def main(argv: list[str]) -> int:
     parser.add_argument("--retries", type=int, default=3, help="fault run: client retries (UNAVAILABLE, 429/502/503/504, connection errors)")
     parser.add_argument("--timeout-s", type=float, default=30.0, help="per-request timeout, s")
     parser.add_argument("--transport", choices=("grpc", "rest"), default="grpc")
+    parser.add_argument("--pin-cores", action="store_true", help="pin each replica to its own core (taskset) with one-thread numerical libraries")
     parser.add_argument("--seed", type=int, default=0, help="standard scene seed")
     parser.add_argument("--quiet", action="store_true")
     args = parser.parse_args(argv)

@@ -33,9 +33,11 @@ class LocalServer:
 
     def __init__(
         self, log_path: Path, *, extra_args: list[str] | None = None, env: dict[str, str] | None = None, ready_timeout_s: float = 90.0,
-        tls_ca: str | None = None, tls_cert: str | None = None, tls_key: str | None = None,
+        tls_ca: str | None = None, tls_cert: str | None = None, tls_key: str | None = None, command_prefix: list[str] | None = None,
     ) -> None:  # fmt: skip
-        """``tls_ca`` (+ ``tls_cert``/``tls_key`` for mutual TLS): how the readiness checks talk to a TLS server."""
+        """``tls_ca`` (+ ``tls_cert``/``tls_key`` for mutual TLS): how the readiness checks talk to a TLS server.
+        ``command_prefix``: e.g. ``["taskset", "-c", "0"]`` to pin the server to a core."""
+        self.command_prefix = list(command_prefix or [])
         self.tls = {"tls_ca": tls_ca, "tls_cert": tls_cert, "tls_key": tls_key}
         self.log_path = Path(log_path)
         self.extra_args = list(extra_args or [])
@@ -50,7 +52,7 @@ class LocalServer:
         return self.log_path.read_text(errors="replace")[-5000:] if self.log_path.exists() else ""
 
     def start(self) -> LocalServer:
-        command = graspd_command() + [
+        command = self.command_prefix + graspd_command() + [
             "serve", "--host", "127.0.0.1", "--http-port", str(self.http_port), "--grpc-port", str(self.grpc_port),
             *self.extra_args,
         ]  # fmt: skip

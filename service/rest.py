@@ -60,6 +60,7 @@ from service.settings import Settings
 
 log = logging.getLogger("graspd.rest")
 access = logging.getLogger("graspd.access")
+QUIET_PATHS = frozenset({"/healthz", "/readyz", "/metrics"})
 TRANSPORT = "rest"
 FILE_TYPES = ("application/octet-stream", "application/x-npy", "application/x-ply", "application/ply", "application/x-pcd", "application/pcd")
 
@@ -101,8 +102,11 @@ class RequestIdMiddleware:
         try:
             await self.app(scope, receive, send_with_id)
         finally:
-            access.info(
-                "%s %s %d", scope.get("method"), scope.get("path"), status["code"],
+            path = scope.get("path")
+            # Probes and scrapes every few seconds would drown the plans: debug level, unless they fail.
+            level = logging.DEBUG if path in QUIET_PATHS and status["code"] < 400 else logging.INFO
+            access.log(
+                level, "%s %s %d", scope.get("method"), path, status["code"],
                 extra={"transport": TRANSPORT, "method": scope.get("method"), "path": scope.get("path"), "status": status["code"],
                        "duration_ms": round((time.perf_counter() - start) * 1e3, 2), "client": (scope.get("client") or ("", 0))[0]},
             )  # fmt: skip

@@ -63,12 +63,15 @@ spec:
               value: "30"
             - name: GRASPD_LOG_FORMAT
               value: json
-            - name: GRASPD_API_KEYS_FILE
-              value: /etc/graspd/keys/api-keys
+            # API keys from a Secret (comma separated); no Secret = no keys = open.
+            #   kubectl create secret generic graspd-api-keys --from-literal=api-keys=KEY1,KEY2
+            - name: GRASPD_API_KEYS
+              valueFrom:
+                secretKeyRef:
+                  name: graspd-api-keys
+                  key: api-keys
+                  optional: true
           volumeMounts:
-            - name: api-keys
-              mountPath: /etc/graspd/keys
-              readOnly: true
             - name: tmp
               mountPath: /tmp
           resources:
@@ -104,9 +107,5 @@ spec:
             capabilities:
               drop: ["ALL"]
       volumes:
-        - name: api-keys
-          secret:
-            secretName: graspd-api-keys
-            optional: true
         - name: tmp
           emptyDir: {}
