@@ -22,19 +22,13 @@ from typing import Callable
 
 import numpy as np
 
-from service.errors import DeadlineExceeded, GraspdError, InvalidArgument, NotReady, Overloaded, ResourceExhausted, status_for
+from service.errors import DeadlineExceeded, GraspdError, NotReady, Overloaded, ResourceExhausted, status_for
 from service.metrics import Metrics
 from service.params import Limits, PlanOptions
 from service.pipeline import plan
 from service.results import Plan
 
 log = logging.getLogger("graspd")
-
-# Serving guard (stop-gap until service/params.py raises FilterParams.voxel_size's lower bound):
-# the hidden-side completion lays points at voxel spacing, so its memory grows as 1/voxel_size^2
-# (0.1 mm: ~20 s per plan here; 0.01 mm: a MemoryError; 1 um: the kernel's OOM killer).
-MIN_VOXEL_SIZE_M = 0.001
-
 
 def warm_up_cloud() -> np.ndarray:
     """A 0.4 m square table (1 cm grid, z = 0) with one 6 x 4 x 8 cm box on it; float32, metres."""
@@ -141,9 +135,6 @@ class Planner:
             raise NotReady("", "the server is warming up; retry shortly (see /readyz or the gRPC health service)")
         if deadline is not None and time.monotonic() >= deadline:
             raise DeadlineExceeded("", "the request deadline passed before the plan started; it was not run")
-        voxel_size = options.filter.voxel_size
-        if 0.0 < voxel_size < MIN_VOXEL_SIZE_M:
-            raise InvalidArgument("options.voxel_size", f"must be 0 (no downsampling) or at least {MIN_VOXEL_SIZE_M} m on this server, got {voxel_size}")
         if not self._slots.acquire(blocking=False):
             self.metrics.overloaded.inc()
             raise Overloaded(

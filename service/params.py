@@ -22,6 +22,7 @@ from service.transform import Transform
 FRICTION_GRID: tuple[float, ...] = tuple(round(0.1 * i, 1) for i in range(1, 11))
 # GraphGrasp (Sec. 3.5): S = b1*S_F + b2*S_f + b3*S_s + b4*S_g + b5*S_c.
 METRIC_WEIGHTS: tuple[float, float, float, float, float] = (0.7, 0.05, 0.1, 0.05, 0.1)
+MIN_VOXEL_SIZE = 0.001  # m; see FilterParams.validate
 METRIC_NAMES: tuple[str, ...] = ("force_closure", "flatness", "stability", "centroid", "collision_margin")
 
 
@@ -64,6 +65,11 @@ class FilterParams:
         if self.workspace is not None:
             self.workspace.validate()
         _check_range("options.voxel_size", self.voxel_size, 0.0, 0.1)
+        # Below a millimetre the grid no longer thins a depth camera's cloud, and
+        # every later stage grows as 1/voxel^2 (0.1 mm took 20 s a plan, 1 um ran
+        # a replica out of memory): 0 turns downsampling off instead.
+        if 0.0 < self.voxel_size < MIN_VOXEL_SIZE:
+            raise InvalidArgument("options.voxel_size", f"must be 0 (no downsampling) or in [{MIN_VOXEL_SIZE}, 0.1] m, got {self.voxel_size}")
         _check_range("options.filter.outlier_radius", self.outlier_radius, 0.0, 0.2, low_open=True)
         _check_range("options.filter.outlier_mean_distance", self.outlier_mean_distance, 0.0, 0.2, low_open=True)
         _check_range("options.filter.outlier_min_neighbors", self.outlier_min_neighbors, 0, 1000)

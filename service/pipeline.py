@@ -27,6 +27,7 @@ from service.scoring import score_grasps
 from service.segmentation import segment_instances
 from service.support_plane import find_support_plane
 
+COMPLETION_MIN_SPACING = 0.003  # m
 STAGES: tuple[str, ...] = ("filter", "plane", "segment", "sample", "score")
 
 
@@ -107,7 +108,8 @@ def plan(points: np.ndarray, options: PlanOptions | None = None, *, limits: Limi
 
     with timer.stage("sample"):
         if options.sample.complete_hidden_sides:
-            spacing = options.filter.voxel_size or 0.005
+            # inferred walls no denser than 3 mm: finer adds points, not grasps
+            spacing = max(options.filter.voxel_size, COMPLETION_MIN_SPACING)
             free_space = None
             if camera_table is not None:
                 # angular bins ~1.5 point spacings wide at the scene's range

@@ -219,7 +219,8 @@ def _place_and_check(
     extent = y_max - y_min
     ok = np.isfinite(extent) & (extent >= gripper.min_width) & (extent + params.width_margin <= gripper.max_width)
     width = np.where(ok, np.clip(extent + params.width_margin, gripper.min_width, gripper.max_width), gripper.max_width)
-    shift = np.where(ok, (y_min + y_max) / 2, 0.0)
+    with np.errstate(invalid="ignore"):  # inf + -inf where the pads hold nothing
+        shift = np.where(ok, (y_min + y_max) / 2, 0.0)
     # Contacts: where the closing line through the sampled pair (local x = -depth,
     # z = 0) meets the target: its outermost points along y within a thin tube
     # about that line. (The outermost points over the whole pad would pair

@@ -163,3 +163,10 @@ def test_degenerate_clouds_get_clear_errors_or_empty_plans() -> None:
         plan(np.zeros((50, 3)))
     with pytest.raises(InvalidArgument, match=r"shape \(10, 2\)"):
         plan(np.zeros((10, 2)))
+
+
+def test_voxel_size_floor() -> None:
+    FilterParams(voxel_size=0.0).validate()  # no downsampling is allowed
+    FilterParams(voxel_size=0.001).validate()
+    with pytest.raises(InvalidArgument, match=r"options.voxel_size: must be 0 \(no downsampling\) or in \[0.001, 0.1\]"):
+        FilterParams(voxel_size=1e-6).validate()
