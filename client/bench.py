@@ -190,12 +190,16 @@ def latency_main(argv: list[str]) -> int:
 
         with tempfile.TemporaryDirectory() as tmp, LocalServer(Path(tmp) / "serve.log", extra_args=["--log-level", "warning"]) as server:
             report["round_trips"] = round_trips(clouds, rendered.T_world_camera, server.http_url, server.grpc_target, args.repeats, progress)
-    args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / "latency.json").write_text(json.dumps(report, indent=2))
-    markdown = to_markdown(report)
-    (args.out / "latency.md").write_text(markdown)
-    print(markdown)
+    write_report(args.out, "latency", report, to_markdown(report))
     return 0
+
+
+def write_report(out: Path, name: str, report: dict[str, Any], markdown: str) -> None:
+    """``out/name.json`` (machine-readable) and ``out/name.md`` (printed too)."""
+    out.mkdir(parents=True, exist_ok=True)
+    (out / f"{name}.json").write_text(json.dumps(report, indent=2))
+    (out / f"{name}.md").write_text(markdown)
+    print(markdown)
 
 
 def sim_main(argv: list[str]) -> int:

@@ -424,10 +424,8 @@ def main(argv: list[str]) -> int:
         if not args.quiet:
             print(f"[load] {message}", flush=True)
 
+    from client.bench import write_report
+
     report = run_all(args, log)
-    args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / "load.json").write_text(json.dumps(report, indent=2))
-    markdown = to_markdown(report)
-    (args.out / "load.md").write_text(markdown)
-    print(markdown)
+    write_report(args.out, "load", report, to_markdown(report))
     return 0
