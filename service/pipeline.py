@@ -28,7 +28,6 @@ from service.segmentation import segment_instances
 from service.support_plane import find_support_plane
 
 COMPLETION_MIN_SPACING = 0.003  # m
-STAGES: tuple[str, ...] = ("filter", "plane", "segment", "sample", "score")
 
 
 class StageTimer:
