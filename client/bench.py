@@ -16,8 +16,6 @@ the markdown. Timings on shared machines are noisy: medians and p90 over
 from __future__ import annotations
 
 import argparse
-import base64
-import io
 import json
 import platform
 import tempfile
@@ -60,14 +58,6 @@ def summary(values_ms: list[float]) -> dict[str, float]:
     return {"median_ms": float(np.median(values)), "p90_ms": float(np.percentile(values, 90)), "n": int(len(values))}
 
 
-def camera_pose_wire(T_world_camera: np.ndarray) -> dict[str, Any]:
-    from scipy.spatial.transform import Rotation
-
-    x, y, z, w = Rotation.from_matrix(T_world_camera[:3, :3]).as_quat()
-    px, py, pz = T_world_camera[:3, 3]
-    return {"position": {"x": float(px), "y": float(py), "z": float(pz)}, "orientation": {"x": float(x), "y": float(y), "z": float(z), "w": float(w)}}
-
-
 def stage_latency(points: np.ndarray, T_world_camera: np.ndarray, repeats: int, progress) -> dict[str, dict[str, float]]:
     from service.params import PlanOptions
     from service.pipeline import plan
@@ -83,35 +73,22 @@ def stage_latency(points: np.ndarray, T_world_camera: np.ndarray, repeats: int, 
     return {stage: summary(values) for stage, values in per_stage.items()}
 
 
-def _npy_bytes(points: np.ndarray) -> bytes:
-    buffer = io.BytesIO()
-    np.save(buffer, np.asarray(points, dtype="<f4"))
-    return buffer.getvalue()
-
-
 def round_trips(clouds: dict[int, np.ndarray], T_world_camera: np.ndarray, http_url: str, grpc_target: str, repeats: int, progress) -> dict[str, dict[str, dict[str, float]]]:
-    import httpx
-
-    from client.graspd_client import GrpcClient, points_bytes
+    from client.graspd_client import GrpcClient, RestClient, npy_bytes, pose_from_transform
     from service.params import PlanOptions
     from service.pipeline import plan
     from service.transform import Transform
 
-    pose = camera_pose_wire(T_world_camera)
+    pose = pose_from_transform(T_world_camera)
     options = PlanOptions(camera_pose=Transform.from_matrix(T_world_camera))
-    http = httpx.Client(base_url=http_url, timeout=120.0)
+    rest_client = RestClient(http_url, timeout=120.0)
     grpc_client = GrpcClient(grpc_target, timeout=120.0)
 
-    def rest_json(points: np.ndarray) -> None:
-        body = {"cloud": {"points": base64.b64encode(points_bytes(points)).decode("ascii"), "camera_pose": pose}}
-        http.post("/v1/plan", json=body).raise_for_status()
+    def rest_json(points: np.ndarray) -> None:  # base64 float32 in a JSON body
+        rest_client.plan(points, camera_pose=pose)
 
     def rest_binary(points: np.ndarray) -> None:
-        response = http.post(
-            "/v1/plan", content=_npy_bytes(points), headers={"content-type": "application/octet-stream"},
-            params={"camera_pose": json.dumps(pose)},
-        )  # fmt: skip
-        response.raise_for_status()
+        rest_client.plan_file(npy_bytes(points), "application/octet-stream", camera_pose=pose)
 
     def grpc_call(points: np.ndarray) -> None:
         grpc_client.plan(points, camera_pose=pose)
@@ -135,7 +112,7 @@ def round_trips(clouds: dict[int, np.ndarray], T_world_camera: np.ndarray, http_
                     times.append((time.perf_counter() - start) * 1e3)
                 results[str(size)][name] = summary(times)
     finally:
-        http.close()
+        rest_client.close()
         grpc_client.close()
     return results
 

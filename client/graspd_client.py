@@ -99,6 +99,24 @@ def points_bytes(points: np.ndarray) -> bytes:
     return np.ascontiguousarray(np.asarray(points, dtype="<f4").reshape(-1, 3)).tobytes()
 
 
+def npy_bytes(points: np.ndarray) -> bytes:
+    """(N, 3) points as the bytes of a little-endian float32 ``.npy`` file."""
+    import io
+
+    buffer = io.BytesIO()
+    np.save(buffer, np.asarray(points, dtype="<f4"))
+    return buffer.getvalue()
+
+
+def pose_from_transform(T) -> dict[str, Any]:
+    """A ``service.transform.Transform`` or a 4x4 matrix -> the wire ``Pose``."""
+    from service.transform import Transform
+
+    if not isinstance(T, Transform):
+        T = Transform.from_matrix(np.asarray(T))
+    return _pose({"position": T.translation.tolist(), "orientation": T.quat_xyzw().tolist()})
+
+
 class GrpcClient:
     """``graspd.v1.GraspPlanner`` over one insecure channel (use as a context manager)."""
 
@@ -204,11 +222,21 @@ class RestClient:
         headers = {"x-request-id": request_id} if request_id else None
         return self._check(self.http.post("/v1/plan", json=body, timeout=timeout or self.timeout, headers=headers))
 
-    def plan_file(self, data: bytes, content_type: str, options: dict | None = None, *, timeout: float | None = None, multipart: bool = False, filename: str = "cloud") -> dict[str, Any]:
-        """Upload a .npy / PLY / PCD file, raw or as multipart field ``file``; options in the query."""
+    def plan_file(
+        self, data: bytes, content_type: str, options: dict | None = None, *, timeout: float | None = None,
+        multipart: bool = False, filename: str = "cloud", frame: str | None = None, camera_pose: dict | None = None,
+    ) -> dict[str, Any]:  # fmt: skip
+        """Upload a .npy / PLY / PCD file, raw or as multipart field ``file``; options, frame and camera pose in the query."""
         import json
 
-        params = {"options": json.dumps(normalize_options(options))} if options else None
+        params: dict[str, str] = {}
+        if options:
+            params["options"] = json.dumps(normalize_options(options))
+        if frame is not None:
+            params["frame"] = frame
+        if camera_pose is not None:
+            params["camera_pose"] = json.dumps(_pose(camera_pose))
+        params = params or None
         if multipart:
             response = self.http.post("/v1/plan", params=params, files={"file": (filename, data, content_type)}, timeout=timeout or self.timeout)
         else:

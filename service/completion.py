@@ -15,23 +15,16 @@ that the camera would have seen are carved away: if the observed surface along
 the ray to a wall point lies behind it, the ray passed through free space there
 (space carving), so only the truly hidden walls remain. That is what keeps a
 sphere's visible front as measured, with its real normals. Inferred points
-are flagged so a caller can tell them from measurements.
+are appended after the observed points, so a caller can tell them from measurements.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 
 import numpy as np
 from scipy.spatial import ConvexHull, QhullError, cKDTree
 
 from service.objects import ObjectCloud
-
-
-@dataclass(frozen=True)
-class CompletedObject:
-    cloud: ObjectCloud  # observed + inferred points, table frame
-    inferred: np.ndarray  # (N,) bool: True for inferred wall points
 
 
 class FreeSpace:
@@ -70,29 +63,29 @@ def complete_hidden_sides(
     spacing: float,
     free_space: FreeSpace | None = None,
     table_contact_height: float = 0.02,
-) -> CompletedObject:
-    """Add inferred wall points to ``obj`` (carved by ``free_space`` when given).
+) -> ObjectCloud:
+    """``obj`` with inferred wall points appended after its observed ones (so
+    ``points[len(obj.points):]`` are the inferred ones), carved by ``free_space``.
 
     ``table_contact_height``: an object whose lowest observed point is below this
     height is taken to stand on the table (z = 0); otherwise on whatever is under
     its lowest observed point (a stacked object).
     """
     observed = obj.points
-    none_inferred = CompletedObject(obj, np.zeros(len(observed), dtype=bool))
     if len(observed) < 4 or spacing <= 0:
-        return none_inferred
+        return obj
     xy = observed[:, :2]
     try:
         hull = ConvexHull(xy)
     except QhullError:
-        return none_inferred
+        return obj
     corners = xy[hull.vertices]  # counter-clockwise for 2-D input
     edges = np.roll(corners, -1, axis=0) - corners
     lengths = np.linalg.norm(edges, axis=1)
     keep = lengths > 1e-9
     corners, edges, lengths = corners[keep], edges[keep], lengths[keep]
     if len(corners) < 3:
-        return none_inferred
+        return obj
 
     # Boundary samples every `spacing` along each hull edge, with the edge's outward normal.
     per_edge = np.maximum(1, np.ceil(lengths / spacing).astype(int))
@@ -123,10 +116,22 @@ def complete_hidden_sides(
     if free_space is not None:
         new &= ~free_space.seen_through(walls, tolerance=2 * spacing)
     walls, wall_normals = walls[new], wall_normals[new]
-    cloud = ObjectCloud(
-        id=obj.id,
-        points=np.vstack([observed, walls]),
-        normals=np.vstack([obj.normals, wall_normals]),
-    )
-    inferred = np.concatenate([np.zeros(len(observed), dtype=bool), np.ones(len(walls), dtype=bool)])
-    return CompletedObject(cloud, inferred)
+    return ObjectCloud(id=obj.id, points=np.vstack([observed, walls]), normals=np.vstack([obj.normals, wall_normals]))
+
+
+COMPLETION_MIN_SPACING = 0.003  # m: finer inferred walls add points, not grasps
+
+
+def complete_scene(
+    objects: list[ObjectCloud], scene_points: np.ndarray, camera_position: np.ndarray | None, voxel_size: float
+) -> list[ObjectCloud]:
+    """Every object with its inferred walls appended after its observed points
+    (table frame). With a camera position, walls in the free space it saw
+    through (``scene_points``: the whole filtered scene) are carved away."""
+    spacing = max(voxel_size, COMPLETION_MIN_SPACING)
+    free_space = None
+    if camera_position is not None:
+        # angular bins ~1.5 point spacings wide at the scene's range
+        scene_range = float(np.median(np.linalg.norm(scene_points - camera_position, axis=1)))
+        free_space = FreeSpace(scene_points, camera_position, bin_rad=1.5 * spacing / max(scene_range, 0.1))
+    return [complete_hidden_sides(obj, spacing, free_space) for obj in objects]

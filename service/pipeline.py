@@ -14,7 +14,7 @@ from typing import Iterator
 import numpy as np
 
 from service import __version__
-from service.completion import FreeSpace, complete_hidden_sides
+from service.completion import complete_scene
 from service.errors import InvalidArgument
 from service.filtering import filter_cloud, remove_outliers
 from service.grasp import GraspBatch
@@ -26,9 +26,6 @@ from service.sampling import sample_grasps
 from service.scoring import score_grasps
 from service.segmentation import segment_instances
 from service.support_plane import find_support_plane
-
-COMPLETION_MIN_SPACING = 0.003  # m
-
 
 class StageTimer:
     def __init__(self) -> None:
@@ -50,8 +47,6 @@ def validate_points(points: np.ndarray, limits: Limits) -> np.ndarray:
     if len(points) == 0:
         raise InvalidArgument("cloud.points", "the cloud is empty (0 points)")
     check_point_count(len(points), limits)
-    if not np.issubdtype(points.dtype, np.floating):
-        points = points.astype(np.float64)
     return points.astype(np.float64, copy=False)
 
 
@@ -107,24 +102,14 @@ def plan(points: np.ndarray, options: PlanOptions | None = None, *, limits: Limi
 
     with timer.stage("sample"):
         if options.sample.complete_hidden_sides:
-            # inferred walls no denser than 3 mm: finer adds points, not grasps
-            spacing = max(options.filter.voxel_size, COMPLETION_MIN_SPACING)
-            free_space = None
-            if camera_table is not None:
-                # angular bins ~1.5 point spacings wide at the scene's range
-                scene_range = float(np.median(np.linalg.norm(scene_table - camera_table, axis=1)))
-                free_space = FreeSpace(scene_table, camera_table, bin_rad=1.5 * spacing / max(scene_range, 0.1))
-            completed = [complete_hidden_sides(obj, spacing, free_space) for obj in objects]
-            grasp_objects = [c.cloud for c in completed]
-            inferred = [c.cloud.points[c.inferred] for c in completed]
+            grasp_objects = complete_scene(objects, scene_table, camera_table, options.filter.voxel_size)
         else:
-            grasp_objects, inferred = objects, []
+            grasp_objects = objects
         # Everything above the table can collide: every object (with its inferred
         # walls) and the points that belong to no object.
-        obstacles = np.vstack([object_points, *inferred]) if inferred else object_points
-        obstacle_labels = np.concatenate(
-            [labels, *[np.full(len(w), obj.id) for w, obj in zip(inferred, objects)]]
-        ).astype(np.int64)
+        inferred = [grasp.points[len(obj.points):] for grasp, obj in zip(grasp_objects, objects)]
+        obstacles = np.vstack([object_points, *inferred])
+        obstacle_labels = np.concatenate([labels, *[np.full(len(w), obj.id) for w, obj in zip(inferred, objects)]])
         candidates = sample_grasps(
             grasp_objects, obstacles, obstacle_labels, options.gripper, options.sample,
             max(options.score.friction_grid), rng,

@@ -21,7 +21,7 @@ import httpx
 import numpy as np
 import pytest
 
-from client.graspd_client import GrpcClient, PlanError, RestClient
+from client.graspd_client import GrpcClient, PlanError, RestClient, npy_bytes
 from client.local_server import LocalServer
 from loopback import READY_TIMEOUT_S, table_scene
 
@@ -155,7 +155,7 @@ def test_overload_is_refused_at_once_with_retry_after(guarded, slow_cloud) -> No
             client.plan(table_scene())
         assert rest_error.value.http_status == 429 and rest_error.value.code == "RESOURCE_EXHAUSTED"
         assert "1 plans are already in flight" in rest_error.value.message
-        raw = httpx.post(f"{guarded.http_url}/v1/plan", content=_npy(table_scene()), headers={"x-api-key": KEYS[0], "content-type": "application/octet-stream"}, timeout=30)
+        raw = httpx.post(f"{guarded.http_url}/v1/plan", content=npy_bytes(table_scene()), headers={"x-api-key": KEYS[0], "content-type": "application/octet-stream"}, timeout=30)
         assert raw.status_code == 429 and raw.headers["retry-after"] == "3"
         assert_no_internals(raw.text)
         with GrpcClient(guarded.grpc_target, api_key=KEYS[0]) as client, pytest.raises(PlanError) as grpc_error:
@@ -171,14 +171,6 @@ def test_overload_is_refused_at_once_with_retry_after(guarded, slow_cloud) -> No
     assert re.search(r"^graspd_overloaded_total [1-9]", text, re.M)
     with RestClient(guarded.http_url, api_key=KEYS[0]) as client:
         assert client.plan(table_scene())["grasps"]  # the slot is free again
-
-
-def _npy(points: np.ndarray) -> bytes:
-    import io
-
-    buffer = io.BytesIO()
-    np.save(buffer, np.asarray(points, dtype="<f4"))
-    return buffer.getvalue()
 
 
 def test_rest_request_timeout_is_a_504_with_a_clear_body(guarded, slow_cloud) -> None:

@@ -68,12 +68,6 @@ def voxel_downsample(points: np.ndarray, voxel: float) -> np.ndarray:
     return points[np.sort(first)]
 
 
-def camera_pose_wire(T_world_camera: Transform) -> dict[str, Any]:
-    x, y, z = (float(v) for v in T_world_camera.translation)
-    qx, qy, qz, qw = (float(v) for v in T_world_camera.quat_xyzw())
-    return {"position": {"x": x, "y": y, "z": z}, "orientation": {"x": qx, "y": qy, "z": qz, "w": qw}}
-
-
 class ServicePlanner:
     """graspd's plan; ``choose="best"`` takes its top-ranked grasp, ``"random"`` one of
     its valid candidates uniformly with the round's RNG."""
@@ -105,13 +99,13 @@ class ServicePlanner:
         return points
 
     def __call__(self, observation: Observation, rng: np.random.Generator) -> PlannerResult:
-        from client.graspd_client import PlanError
+        from client.graspd_client import PlanError, pose_from_transform
 
         points = self.prepare(observation.points, rng)
         options = dict(self.options, seed=int(rng.integers(0, 2**31 - 1)))
         start = time.perf_counter()
         try:
-            response = self.client.plan(points, options, frame="base", camera_pose=camera_pose_wire(observation.T_world_camera))
+            response = self.client.plan(points, options, frame="base", camera_pose=pose_from_transform(observation.T_world_camera))
         except PlanError as exc:
             return PlannerResult(None, plan_ms=(time.perf_counter() - start) * 1e3, points_sent=len(points), error=str(exc))
         plan_ms = (time.perf_counter() - start) * 1e3
