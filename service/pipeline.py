@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import time
 from contextlib import contextmanager
+from dataclasses import dataclass
 from typing import Iterator
 
 import numpy as np
@@ -25,7 +26,8 @@ from service.results import Plan
 from service.sampling import sample_grasps
 from service.scoring import score_grasps
 from service.segmentation import segment_instances
-from service.support_plane import find_support_plane
+from service.support_plane import SupportPlane, find_support_plane
+from service.transform import Transform
 
 class StageTimer:
     def __init__(self) -> None:
@@ -59,20 +61,38 @@ def camera_position_in_cloud(options: PlanOptions) -> np.ndarray | None:
     return None
 
 
-def plan(points: np.ndarray, options: PlanOptions | None = None, *, limits: Limits | None = None) -> Plan:
-    """Plan grasps for one table-top observation.
+@dataclass(frozen=True)
+class SegmentedScene:
+    """The first stages' output (filter, plane, outliers, segmentation), all in the
+    table frame (z up, table at z = 0, m) except ``filtered_points`` (cloud frame).
 
-    ``points``: (N, 3) xyz in metres in the frame named by ``options.frame``.
-    Returns objects and grasps in that same frame, grasps ranked best first.
-    Raises ``InvalidArgument`` / ``ResourceExhausted`` for bad input.
-    """
+    ``object_points`` are the points the segmenter saw (above ``min_height``, outliers
+    removed); ``labels`` (one per object point, -1 = in no object) index ``objects``,
+    whose ``points`` are subsets of ``object_points``."""
+
+    T_table_cloud: Transform
+    support: SupportPlane
+    filtered_points: np.ndarray  # (M, 3) cloud frame, after crop + voxel grid
+    scene_table: np.ndarray  # (M, 3) the same points in the table frame
+    camera_table: np.ndarray | None  # (3,) camera position in the table frame, when known
+    object_points: np.ndarray  # (K, 3) table frame
+    labels: np.ndarray  # (K,) int64
+    objects: list[ObjectCloud]
+    counts: dict[str, int]
+
+
+def segment_scene(
+    points: np.ndarray, options: PlanOptions | None = None, *, rng: np.random.Generator | None = None, timer: StageTimer | None = None
+) -> SegmentedScene:
+    """Filter, find the support plane, drop outliers and segment: ``plan()``'s first
+    stages, callable on their own (benchmarks and dataset generators use the service's
+    own segmentation in-process). ``points``: (N, 3) finite-or-not xyz (m) in the
+    cloud's frame, already validated (``validate_points``). ``rng`` defaults to
+    ``default_rng(options.seed)``, which is what ``plan()`` passes, so a plan and a
+    ``segment_scene`` call with the same options find the same objects."""
     options = options or PlanOptions()
-    limits = limits or Limits()
-    total_start = time.perf_counter()
-    points = validate_points(points, limits)
-    options.validate()
-    rng = np.random.default_rng(options.seed)
-    timer = StageTimer()
+    rng = rng if rng is not None else np.random.default_rng(options.seed)
+    timer = timer or StageTimer()
 
     with timer.stage("filter"):
         filtered = filter_cloud(points, options.filter)
@@ -99,6 +119,31 @@ def plan(points: np.ndarray, options: PlanOptions | None = None, *, limits: Limi
     counts["above_plane"] = int(above.sum())
     counts["after_outliers"] = len(object_points)
     counts["objects"] = len(objects)
+    return SegmentedScene(
+        T_table_cloud=T_table_cloud, support=support, filtered_points=filtered.points, scene_table=scene_table,
+        camera_table=camera_table, object_points=object_points, labels=labels, objects=objects, counts=counts,
+    )  # fmt: skip
+
+
+def plan(points: np.ndarray, options: PlanOptions | None = None, *, limits: Limits | None = None) -> Plan:
+    """Plan grasps for one table-top observation.
+
+    ``points``: (N, 3) xyz in metres in the frame named by ``options.frame``.
+    Returns objects and grasps in that same frame, grasps ranked best first.
+    Raises ``InvalidArgument`` / ``ResourceExhausted`` for bad input.
+    """
+    options = options or PlanOptions()
+    limits = limits or Limits()
+    total_start = time.perf_counter()
+    points = validate_points(points, limits)
+    options.validate()
+    rng = np.random.default_rng(options.seed)
+    timer = StageTimer()
+
+    scene = segment_scene(points, options, rng=rng, timer=timer)
+    counts = dict(scene.counts)
+    T_table_cloud, scene_table, camera_table = scene.T_table_cloud, scene.scene_table, scene.camera_table
+    object_points, labels, objects, support = scene.object_points, scene.labels, scene.objects, scene.support
 
     with timer.stage("sample"):
         if options.sample.complete_hidden_sides:
