@@ -7,6 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import ConvexHull, QhullError
 from shapely.geometry import MultiPoint
+from shapely.geometry.base import BaseGeometry
 
 from service.results import OrientedBox, SceneObject
 from service.transform import Transform
@@ -25,6 +26,18 @@ class ObjectCloud:
         return self.points.mean(axis=0)
 
 
+def top_view_rectangle(points: np.ndarray) -> BaseGeometry:
+    """Minimum-area rectangle of the points' xy (shapely; a Polygon, or a LineString /
+    Point when they are collinear / one), computed on their convex hull."""
+    xy = np.asarray(points, dtype=np.float64)[:, :2]
+    if len(xy) >= 3:
+        try:  # the rectangle only depends on the hull; shapely is slow on every point
+            xy = xy[ConvexHull(xy).vertices]
+        except QhullError:
+            pass
+    return MultiPoint(xy).minimum_rotated_rectangle
+
+
 def oriented_box(points: np.ndarray) -> OrientedBox:
     """Gravity-aligned box: yaw from the top-view minimum-area rectangle (shapely), z up.
 
@@ -33,12 +46,7 @@ def oriented_box(points: np.ndarray) -> OrientedBox:
     """
     x_axis = np.array([1.0, 0.0, 0.0])
     if len(points) >= 3:
-        xy = points[:, :2]
-        try:  # the rectangle only depends on the hull; shapely is slow on every point
-            xy = xy[ConvexHull(xy).vertices]
-        except QhullError:
-            pass
-        rectangle = MultiPoint(xy).minimum_rotated_rectangle
+        rectangle = top_view_rectangle(points)
         if rectangle.geom_type == "Polygon":
             corners = np.asarray(rectangle.exterior.coords)[:3]
             edges = np.diff(corners, axis=0)
