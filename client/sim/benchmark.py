@@ -399,8 +399,7 @@ def run(args: argparse.Namespace, target: str) -> dict[str, Any]:
     if args.scene == "stacked":
         set_name, pool = "procedural boxes, cylinders and pyramids of random sizes", ()
     config = CellConfig(gripper=args.gripper, gui=args.gui, depth_noise_std=args.depth_noise, objects_per_scene=args.objects_per_scene)
-    centre = config.center
-    workspace = (centre + [-0.3, -0.35, -0.03], centre + [0.3, 0.35, 0.35])
+    workspace = config.workspace
     settings = {
         "scene": args.scene, "rounds": args.rounds, "seed": args.seed, "gripper": args.gripper, "planners": names,
         "object_set": set_name, "pool_size": len(pool), "objects": [s.name for s in pool], "held_out": list(assets.HELD_OUT),

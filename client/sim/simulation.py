@@ -89,6 +89,12 @@ class CellConfig:
     def center(self) -> np.ndarray:
         return np.array([*self.table_center_xy, self.table_top_z])
 
+    @property
+    def workspace(self) -> tuple[np.ndarray, np.ndarray]:
+        """(lower, upper) world-frame box around the table top that clients crop to (m):
+        the table's extent and 35 cm above it, 3 cm below (the plane needs the table)."""
+        return self.center + [-0.3, -0.35, -0.03], self.center + [0.3, 0.35, 0.35]
+
 
 @dataclass
 class PlacedObject:
