@@ -10,6 +10,7 @@ import argparse
 import logging
 import signal
 import sys
+from pathlib import Path
 
 from service import __version__
 
@@ -28,6 +29,8 @@ def serve(args: argparse.Namespace) -> int:
 
     from service import logs
     from service.dataplane import Planner
+    from service.learned import load_models
+    from service.onnx_model import ModelLoadError
     from service.grpc_server import create_grpc_server
     from service.metrics import Metrics
     from service.rest import create_app
@@ -40,8 +43,15 @@ def serve(args: argparse.Namespace) -> int:
         return 2
     logs.configure(settings.log_level, settings.log_format)
     log = logging.getLogger("graspd")
+    try:  # before any listener opens: a replica never serves without its models
+        models = load_models(settings.model_selection, Path(settings.models_dir), threads=settings.model_threads)
+    except ModelLoadError as exc:
+        log.error("cannot start: %s", exc)
+        print(f"graspd serve: cannot start: {exc}", file=sys.stderr)
+        return 3
+    log.info("models loaded", extra={"models": models.versions()})
     metrics = Metrics()
-    planner = Planner(settings.limits, metrics, max_in_flight=settings.max_in_flight, retry_after_s=settings.retry_after_s)
+    planner = Planner(settings.limits, metrics, max_in_flight=settings.max_in_flight, retry_after_s=settings.retry_after_s, models=models)
     grpc_server, grpc_port = create_grpc_server(settings, planner, metrics)
     app = create_app(settings, planner, metrics)
     grpc_server.start()

@@ -3,7 +3,10 @@
 Each transport decodes its wire type into numpy + ``PlanOptions``, calls
 ``Planner.plan`` and encodes the ``Plan``; nothing pipeline-specific lives in
 the transports. Readiness: the planner is not ready until one warm-up plan on a
-small synthetic cloud has run (this is where model loading will go); listeners
+small synthetic cloud has run with the loaded models (the models themselves are
+loaded before the planner is built: ``graspd serve`` refuses to start when one is
+missing or corrupt, so a replica never serves without the models it was told to
+load); listeners
 (the gRPC health service, the ``graspd_ready`` gauge) hear when it becomes ready,
 and again when it stops being ready because the server is draining (SIGTERM).
 
@@ -23,6 +26,7 @@ from typing import Callable
 import numpy as np
 
 from service.errors import DeadlineExceeded, GraspdError, NotReady, Overloaded, ResourceExhausted, status_for
+from service.learned import LoadedModels
 from service.metrics import Metrics
 from service.params import Limits, PlanOptions
 from service.pipeline import plan
@@ -49,8 +53,11 @@ def status_name(error: BaseException) -> str:
 
 
 class Planner:
-    def __init__(self, limits: Limits, metrics: Metrics, *, max_in_flight: int | None = None, retry_after_s: int = 1) -> None:
+    def __init__(
+        self, limits: Limits, metrics: Metrics, *, max_in_flight: int | None = None, retry_after_s: int = 1, models: LoadedModels | None = None
+    ) -> None:
         self.limits = limits
+        self.models = models or LoadedModels()
         self.metrics = metrics
         self.max_in_flight = max_in_flight or 1_000_000
         self.retry_after_s = retry_after_s
@@ -108,7 +115,7 @@ class Planner:
         """Run one plan on ``warm_up_cloud()``; then mark ready and tell the listeners."""
         start = time.perf_counter()
         try:
-            plan(warm_up_cloud(), PlanOptions(), limits=Limits())
+            plan(warm_up_cloud(), PlanOptions(), limits=Limits(), models=self.models)
         except Exception as exc:  # a broken pipeline must not look ready
             self.warm_up_error = f"{type(exc).__name__}: {exc}"
             log.exception("warm-up plan failed; staying not ready")
@@ -144,7 +151,7 @@ class Planner:
             self._in_flight += 1
             self.metrics.in_flight.set(self._in_flight)
         try:
-            result = plan(points, options, limits=self.limits)
+            result = plan(points, options, limits=self.limits, models=self.models)
         except MemoryError:
             raise ResourceExhausted("", "the plan needed more memory than this replica has; send fewer points or a coarser voxel_size") from None
         finally:

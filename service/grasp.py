@@ -16,6 +16,8 @@ from scipy.spatial.transform import Rotation
 
 from service.params import METRIC_NAMES
 
+LEARNED_CLASSES = 5  # the PointNet grasp-quality paper's five quality classes
+
 # name -> (first column, width)
 COLUMNS: dict[str, tuple[int, int]] = {
     "score": (0, 1),
@@ -28,8 +30,12 @@ COLUMNS: dict[str, tuple[int, int]] = {
     "quality_class": (17, 1),  # 1 (worst) .. 5 (best); 0 = not force closure on the grid
     "metrics": (18, len(METRIC_NAMES)),  # per-metric scores in [0, 1], order METRIC_NAMES
     "contacts": (23, 6),  # the two contact points (m), finger -y then finger +y
+    # The learned grasp-quality network's output (service.learned_quality); zeros when
+    # it did not score the grasp.
+    "learned_class": (29, 1),  # argmax class 1 (worst) .. 5 (best); 0 = not scored
+    "class_probabilities": (30, LEARNED_CLASSES),  # P(class 1) .. P(class 5)
 }
-GRASP_COLUMNS = 29
+GRASP_COLUMNS = 35
 
 
 def _column(name: str) -> slice:
@@ -48,6 +54,8 @@ class Grasp:
     mu_min: float
     metrics: dict[str, float]
     object_id: int
+    learned_class: int = 0
+    class_probabilities: tuple[float, ...] = ()
 
     @property
     def approach(self) -> np.ndarray:
@@ -114,6 +122,8 @@ class GraspBatch:
                 mu_min=float(row[COLUMNS["mu_min"][0]]),
                 metrics=dict(zip(METRIC_NAMES, row[_column("metrics")].tolist())),
                 object_id=int(row[COLUMNS["object_id"][0]]),
+                learned_class=int(row[COLUMNS["learned_class"][0]]),
+                class_probabilities=tuple(row[_column("class_probabilities")].tolist()),
             )
         return GraspBatch(self.array[index])
 
@@ -174,6 +184,14 @@ class GraspBatch:
         return self.array[:, _column("contacts")].reshape(-1, 2, 3)
 
     @property
+    def learned_classes(self) -> np.ndarray:
+        return self._scalar("learned_class").astype(np.int64)
+
+    @property
+    def class_probabilities(self) -> np.ndarray:
+        return self.array[:, _column("class_probabilities")]
+
+    @property
     def quats_xyzw(self) -> np.ndarray:
         if len(self) == 0:
             return np.zeros((0, 4))
@@ -186,6 +204,14 @@ class GraspBatch:
         array[:, COLUMNS["mu_min"][0]] = mu_min
         array[:, COLUMNS["quality_class"][0]] = quality_classes
         array[:, _column("metrics")] = metrics
+        return GraspBatch(array)
+
+    def with_learned(self, probabilities: np.ndarray) -> GraspBatch:
+        """Attach the learned classifier's (N, 5) class probabilities and their argmax class."""
+        probabilities = np.asarray(probabilities, dtype=np.float64).reshape(len(self), LEARNED_CLASSES)
+        array = self.array.copy()
+        array[:, _column("class_probabilities")] = probabilities
+        array[:, COLUMNS["learned_class"][0]] = probabilities.argmax(axis=1) + 1 if len(self) else 0
         return GraspBatch(array)
 
     def sort_by_score(self) -> GraspBatch:

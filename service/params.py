@@ -24,6 +24,17 @@ FRICTION_GRID: tuple[float, ...] = tuple(round(0.1 * i, 1) for i in range(1, 11)
 METRIC_WEIGHTS: tuple[float, float, float, float, float] = (0.7, 0.05, 0.1, 0.05, 0.1)
 MIN_VOXEL_SIZE = 0.001  # m; see FilterParams.validate
 METRIC_NAMES: tuple[str, ...] = ("force_closure", "flatness", "stability", "centroid", "collision_margin")
+# Which score ranks the grasps: "analytic" (force closure on the observed normals +
+# GraphGrasp metrics), "learned" (the PointNet grasp-quality network's expected
+# class), "combined" (the network's expected quality in place of the analytic
+# force-closure term, the other four metrics kept), "auto" = "combined" when the
+# grasp-quality model is loaded, else "analytic".
+SCORERS: tuple[str, ...] = ("auto", "analytic", "learned", "combined")
+# Stacked-objects paper, Sec. 5.3: class security scores (pyramids first, cubes
+# last). The paper has no "other" class: 0.2 (the cylinder's value, the middle of
+# its range) neither promotes nor demotes an irregular object; "unknown" (no
+# classifier loaded) gets the same.
+SHAPE_CLASS_SCORES: dict[str, float] = {"cube": 0.1, "cylinder": 0.2, "pyramid": 0.3, "other": 0.2, "unknown": 0.2}
 
 
 def _check_range(field_name: str, value: float, low: float, high: float, *, low_open: bool = False) -> None:
@@ -151,8 +162,11 @@ class ScoreParams:
     nms_angle_deg: float = 30.0
     grasps_per_object: int = 5
     max_grasps: int = 50
+    scorer: str = "auto"  # one of SCORERS
 
     def validate(self) -> None:
+        if self.scorer not in SCORERS:
+            raise InvalidArgument("options.scorer", f"must be one of {list(SCORERS)}, got {self.scorer!r}")
         grid = np.asarray(self.friction_grid, dtype=float)
         if grid.ndim != 1 or grid.size < 1 or grid.size > 100 or not np.isfinite(grid).all():
             raise InvalidArgument("options.friction_grid", f"must be 1 to 100 finite values, got {list(grid)}")
@@ -166,6 +180,46 @@ class ScoreParams:
         _check_range("options.scoring.nms_angle_deg", self.nms_angle_deg, 0.0, 180.0)
         _check_range("options.grasps_per_object", self.grasps_per_object, 1, 1000)
         _check_range("options.max_grasps", self.max_grasps, 1, 10000)
+
+
+@dataclass(frozen=True)
+class OrderParams:
+    """Stages relate + order (stacked-objects paper, Sec. 4.2-4.3, defaults of Sec. 5.3).
+
+    delta = psi + phi + omega: psi by set (discrete Q_C 3, top Q_D 2, bottom Q_E 1),
+    phi by shape class (``class_scores``), omega by size (small 0.03, medium 0.02,
+    large 0.01). Size bins (the paper gives none): the largest side of the object's
+    gravity-aligned box, small <= ``small_max_extent`` < medium <= ``medium_max_extent``
+    < large. A relation counts when the network gives it at least
+    ``relation_min_probability``."""
+
+    relation_discrete: float = 3.0
+    relation_top: float = 2.0
+    relation_bottom: float = 1.0
+    class_scores: dict[str, float] = field(default_factory=lambda: dict(SHAPE_CLASS_SCORES))
+    size_small: float = 0.03
+    size_medium: float = 0.02
+    size_large: float = 0.01
+    small_max_extent: float = 0.05
+    medium_max_extent: float = 0.10
+    relation_min_probability: float = 0.5
+
+    def validate(self) -> None:
+        for name in ("relation_discrete", "relation_top", "relation_bottom", "size_small", "size_medium", "size_large"):
+            _check_range(f"options.ordering.{name}", getattr(self, name), -100.0, 100.0)
+        unknown = set(self.class_scores) - set(SHAPE_CLASS_SCORES)
+        if unknown:
+            raise InvalidArgument(f"options.ordering.class_scores.{sorted(unknown)[0]}", f"unknown class; known: {list(SHAPE_CLASS_SCORES)}")
+        for name, value in self.class_scores.items():
+            _check_range(f"options.ordering.class_scores.{name}", value, -100.0, 100.0)
+        _check_range("options.ordering.small_max_extent", self.small_max_extent, 0.0, 10.0, low_open=True)
+        _check_range("options.ordering.medium_max_extent", self.medium_max_extent, 0.0, 10.0, low_open=True)
+        if self.medium_max_extent < self.small_max_extent:
+            raise InvalidArgument("options.ordering.medium_max_extent", f"must be >= small_max_extent ({self.small_max_extent}), got {self.medium_max_extent}")
+        _check_range("options.ordering.relation_min_probability", self.relation_min_probability, 0.0, 1.0)
+
+    def class_score(self, shape_class: str) -> float:
+        return float(self.class_scores.get(shape_class, SHAPE_CLASS_SCORES.get(shape_class, SHAPE_CLASS_SCORES["unknown"])))
 
 
 @dataclass(frozen=True)
@@ -184,6 +238,7 @@ class PlanOptions:
     segment: SegmentParams = field(default_factory=SegmentParams)
     sample: SampleParams = field(default_factory=SampleParams)
     score: ScoreParams = field(default_factory=ScoreParams)
+    order: OrderParams = field(default_factory=OrderParams)
     gripper: GripperGeometry = BAXTER_ELECTRIC
     seed: int = 0
 
@@ -196,6 +251,7 @@ class PlanOptions:
         self.segment.validate()
         self.sample.validate()
         self.score.validate()
+        self.order.validate()
         self.gripper.validate()
         _check_range("options.seed", self.seed, 0, 2**63 - 1)
 
@@ -209,8 +265,11 @@ __all__ = [
     "FRICTION_GRID",
     "METRIC_NAMES",
     "METRIC_WEIGHTS",
+    "SCORERS",
+    "SHAPE_CLASS_SCORES",
     "FilterParams",
     "Limits",
+    "OrderParams",
     "PlanOptions",
     "SampleParams",
     "ScoreParams",

@@ -7,6 +7,7 @@ and encode; nothing here knows about HTTP, gRPC or PyBullet.
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -19,9 +20,10 @@ from service.completion import complete_scene
 from service.errors import InvalidArgument
 from service.filtering import filter_cloud, remove_outliers
 from service.grasp import GraspBatch
+from service.learned import LoadedModels
 from service.normals import estimate_normals
 from service.objects import ObjectCloud, describe_objects
-from service.params import Limits, PlanOptions, check_point_count
+from service.params import Limits, PlanOptions, ScoreParams, check_point_count
 from service.results import Plan
 from service.sampling import sample_grasps
 from service.scoring import score_grasps
@@ -125,18 +127,32 @@ def segment_scene(
     )  # fmt: skip
 
 
-def plan(points: np.ndarray, options: PlanOptions | None = None, *, limits: Limits | None = None) -> Plan:
+def resolve_scorer(score: ScoreParams, models: LoadedModels) -> ScoreParams:
+    """``scorer="auto"`` -> "combined" with a grasp-quality model loaded, else "analytic";
+    a learned scorer asked of a server without the model is the request's error."""
+    if score.scorer == "auto":
+        return dataclasses.replace(score, scorer="combined" if models.grasp_quality is not None else "analytic")
+    if score.scorer in ("learned", "combined") and models.grasp_quality is None:
+        raise InvalidArgument("options.scorer", f"{score.scorer!r} needs the grasp-quality model, which this server has not loaded; use 'analytic' or 'auto'")
+    return score
+
+
+def plan(points: np.ndarray, options: PlanOptions | None = None, *, limits: Limits | None = None, models: LoadedModels | None = None) -> Plan:
     """Plan grasps for one table-top observation.
 
     ``points``: (N, 3) xyz in metres in the frame named by ``options.frame``.
+    ``models``: the learned models this server loaded (None = none: analytic
+    scoring, no shape classes or relations).
     Returns objects and grasps in that same frame, grasps ranked best first.
     Raises ``InvalidArgument`` / ``ResourceExhausted`` for bad input.
     """
     options = options or PlanOptions()
     limits = limits or Limits()
+    models = models or LoadedModels()
     total_start = time.perf_counter()
     points = validate_points(points, limits)
     options.validate()
+    score_params = resolve_scorer(options.score, models)
     rng = np.random.default_rng(options.seed)
     timer = StageTimer()
 
@@ -162,7 +178,7 @@ def plan(points: np.ndarray, options: PlanOptions | None = None, *, limits: Limi
     counts["candidates"] = len(candidates)
 
     with timer.stage("score"):
-        ranked_table = score_grasps(candidates, grasp_objects, options.gripper, options.score)
+        ranked_table = score_grasps(candidates, grasp_objects, options.gripper, score_params)
     counts["grasps"] = len(ranked_table)
 
     T_cloud_table = T_table_cloud.inverse()
@@ -175,5 +191,5 @@ def plan(points: np.ndarray, options: PlanOptions | None = None, *, limits: Limi
         support_plane=support.plane,
         timings_ms=timer.ms,
         counts=counts,
-        versions={"graspd": __version__, "scorer": "analytic"},
+        versions={"graspd": __version__, "scorer": score_params.scorer, **models.versions()},
     )

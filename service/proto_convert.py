@@ -25,7 +25,9 @@ def _message_to_mapping(message: Message) -> dict[str, Any]:
     """Only the fields the client set; Vec3 -> (x, y, z), Quaternion -> (x, y, z, w)."""
     out: dict[str, Any] = {}
     for descriptor, value in message.ListFields():
-        if descriptor.message_type is not None and not _is_repeated(descriptor):
+        if descriptor.message_type is not None and descriptor.message_type.GetOptions().map_entry:
+            out[descriptor.name] = dict(value)  # map<string, double> (ordering.class_scores)
+        elif descriptor.message_type is not None and not _is_repeated(descriptor):
             name = descriptor.message_type.full_name
             if name == _VEC3:
                 out[descriptor.name] = (value.x, value.y, value.z)
@@ -82,8 +84,16 @@ def _quat_from_matrix(matrix: np.ndarray) -> np.ndarray:
     return Rotation.from_matrix(matrix).as_quat()
 
 
+def _security(obj) -> pb.SecurityScore | None:
+    if obj.security is None:
+        return None
+    s = obj.security
+    return pb.SecurityScore(relation=float(s.relation), shape=float(s.shape), size=float(s.size), total=float(s.total))
+
+
 def plan_to_response(result: Plan) -> pb.PlanResponse:
-    response = pb.PlanResponse(frame=result.frame)
+    response = pb.PlanResponse(frame=result.frame, pick_order=[int(i) for i in result.pick_order])
+    pick_of = {int(obj.id): int(obj.pick_order) for obj in result.objects}
     for obj in result.objects:
         response.objects.append(
             pb.SceneObject(
@@ -98,6 +108,14 @@ def plan_to_response(result: Plan) -> pb.PlanResponse:
                 ),
                 support_height=float(obj.support_height),
                 top_height=float(obj.top_height),
+                shape_class=obj.shape_class,
+                shape_confidence=float(obj.shape_confidence),
+                shape_probabilities={k: float(v) for k, v in obj.shape_probabilities.items()},
+                size_class=obj.size_class,
+                relations=[pb.Relation(other_id=int(r.other_id), kind=r.kind, probability=float(r.probability)) for r in obj.relations],
+                order_set=obj.order_set,
+                security=_security(obj),
+                pick_order=int(obj.pick_order),
             )
         )
     a, b, c, d = (float(v) for v in result.support_plane)
@@ -121,6 +139,9 @@ def plan_to_response(result: Plan) -> pb.PlanResponse:
                 metrics={name: float(v) for name, v in zip(METRIC_NAMES, grasps.metrics[i])},
                 object_id=int(grasps.object_ids[i]),
                 contacts=[_vec3(p) for p in grasps.contacts[i]],
+                pick=pick_of.get(int(grasps.object_ids[i]), -1),
+                learned_class=int(grasps.learned_classes[i]),
+                class_probabilities=grasps.class_probabilities[i].tolist() if grasps.learned_classes[i] > 0 else [],
             )
         )
     for key, value in result.timings_ms.items():

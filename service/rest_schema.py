@@ -130,6 +130,23 @@ class ScoringOptions(_Request):
     nms_angle_deg: float | None = None
 
 
+class OrderingOptions(_Request):
+    """The security score delta = psi + phi + omega (stacked-objects paper, Sec. 4.3)."""
+
+    relation_discrete: float | None = Field(None, description="psi of an object in no relation (Q_C); default 3")
+    relation_top: float | None = Field(None, description="psi of an object on / leaning on another (Q_D); default 2")
+    relation_bottom: float | None = Field(None, description="psi of the others in a relation (Q_E); default 1")
+    class_scores: dict[str, float] | None = Field(
+        None, description="phi by shape class; default cube 0.1, cylinder 0.2, pyramid 0.3, other 0.2, unknown 0.2; set keys override those only"
+    )
+    size_small: float | None = Field(None, description="omega of a small object; default 0.03")
+    size_medium: float | None = Field(None, description="default 0.02")
+    size_large: float | None = Field(None, description="default 0.01")
+    small_max_extent: float | None = Field(None, description="largest box side of a small object, m; default 0.05")
+    medium_max_extent: float | None = Field(None, description="largest box side of a medium object, m; default 0.10")
+    relation_min_probability: float | None = Field(None, description="a relation counts from this probability; default 0.5")
+
+
 class PlanOptions(_Request):
     """All optional; unset = the defaults in service/params.py."""
 
@@ -145,6 +162,10 @@ class PlanOptions(_Request):
     segmentation: SegmentationOptions | None = None
     sampling: SamplingOptions | None = None
     scoring: ScoringOptions | None = None
+    scorer: str | None = Field(
+        None, description='"analytic", "learned", "combined" or "auto" (default: "combined" when the grasp-quality model is loaded, else "analytic")'
+    )
+    ordering: OrderingOptions | None = None
 
 
 class PlanRequest(_Request):
@@ -160,6 +181,19 @@ class OrientedBox(BaseModel):
     extent: Vec3
 
 
+class Relation(BaseModel):
+    other_id: int
+    kind: str = Field(description='"supports", "supported_by", "leans_on" or "leaned_on_by", from the owning object\'s view')
+    probability: float
+
+
+class SecurityScore(BaseModel):
+    relation: float = Field(description="psi")
+    shape: float = Field(description="phi")
+    size: float = Field(description="omega")
+    total: float = Field(description="delta = psi + phi + omega")
+
+
 class SceneObject(BaseModel):
     id: int
     point_count: int
@@ -167,6 +201,14 @@ class SceneObject(BaseModel):
     box: OrientedBox
     support_height: float
     top_height: float
+    shape_class: str = Field(description='"cube", "cylinder", "pyramid", "other"; "unknown" without a shape classifier')
+    shape_confidence: float
+    shape_probabilities: dict[str, float]
+    size_class: str = Field(description='"small", "medium", "large"')
+    relations: list[Relation]
+    order_set: str = Field(description='"discrete" (Q_C), "top" (Q_D) or "bottom" (Q_E)')
+    security: SecurityScore | None = Field(None, description="absent until the order stage ran")
+    pick_order: int = Field(description="0 = pick first; -1 = not ordered")
 
 
 class Plane(BaseModel):
@@ -194,6 +236,9 @@ class Grasp(BaseModel):
     metrics: dict[str, float]
     object_id: int
     contacts: list[Vec3]
+    pick: int = Field(description="its object's pick_order (0 = the first pick); -1 = not ordered")
+    learned_class: int = Field(description="the learned network's class 1 (worst) .. 5 (best); 0 = not scored by it")
+    class_probabilities: list[float] = Field(description="P(class 1) .. P(class 5); empty when not scored")
 
 
 class PlanResponse(BaseModel):
@@ -204,6 +249,7 @@ class PlanResponse(BaseModel):
     timings_ms: dict[str, float]
     counts: dict[str, int]
     versions: dict[str, str]
+    pick_order: list[int] = Field(description="SceneObject ids, the first pick first")
 
 
 class ErrorBody(BaseModel):
@@ -313,9 +359,22 @@ def plan_to_rest(result: Plan) -> dict[str, Any]:
             },
             "support_height": float(obj.support_height),
             "top_height": float(obj.top_height),
+            "shape_class": obj.shape_class,
+            "shape_confidence": float(obj.shape_confidence),
+            "shape_probabilities": {k: float(v) for k, v in obj.shape_probabilities.items()},
+            "size_class": obj.size_class,
+            "relations": [{"other_id": int(r.other_id), "kind": r.kind, "probability": float(r.probability)} for r in obj.relations],
+            "order_set": obj.order_set,
+            "pick_order": int(obj.pick_order),
+            # absent until the order stage ran, as in the proto (an unset message)
+            **({} if obj.security is None else {"security": {
+                "relation": float(obj.security.relation), "shape": float(obj.security.shape),
+                "size": float(obj.security.size), "total": float(obj.security.total),
+            }}),  # fmt: skip
         }
         for obj in result.objects
     ]
+    pick_of = {int(obj.id): int(obj.pick_order) for obj in result.objects}
     grasps = result.grasps
     quats = grasps.quats_xyzw
     grasp_list = []
@@ -336,6 +395,9 @@ def plan_to_rest(result: Plan) -> dict[str, Any]:
                 "metrics": {name: float(v) for name, v in zip(METRIC_NAMES, grasps.metrics[i])},
                 "object_id": int(grasps.object_ids[i]),
                 "contacts": [_v(p) for p in grasps.contacts[i]],
+                "pick": pick_of.get(int(grasps.object_ids[i]), -1),
+                "learned_class": int(grasps.learned_classes[i]),
+                "class_probabilities": grasps.class_probabilities[i].tolist() if grasps.learned_classes[i] > 0 else [],
             }
         )
     a, b, c, d = (float(v) for v in result.support_plane)
@@ -347,4 +409,5 @@ def plan_to_rest(result: Plan) -> dict[str, Any]:
         "timings_ms": {k: float(v) for k, v in result.timings_ms.items()},
         "counts": {k: int(v) for k, v in result.counts.items()},
         "versions": {k: str(v) for k, v in result.versions.items()},
+        "pick_order": [int(i) for i in result.pick_order],
     }

@@ -25,7 +25,19 @@ api_keys_file         GRASPD_API_KEYS_FILE        (none)
 tls_cert_file         GRASPD_TLS_CERT_FILE        (none: plaintext)
 tls_key_file          GRASPD_TLS_KEY_FILE         (none)
 tls_client_ca_file    GRASPD_TLS_CLIENT_CA_FILE   (none: no client certs)
+models_dir            GRASPD_MODELS_DIR           the repository's models/
+grasp_quality_model   GRASPD_GRASP_QUALITY_MODEL  pointnet_grasp/v1
+shape_model           GRASPD_SHAPE_MODEL          socn/v1
+relation_model        GRASPD_RELATION_MODEL       relation_mlp/v1
+model_threads         GRASPD_MODEL_THREADS        1
 ====================  ==========================  ==========
+
+Models: each ``*_model`` is a model directory (``model.onnx`` + ``model.json``)
+relative to ``models_dir`` or absolute, or ``none`` to run without it (the
+analytic scorer; shape class "unknown"; no relations). Every named model loads
+at start-up; a missing or corrupt one stops ``graspd serve`` with a message
+naming the file. ``model_threads`` is onnxruntime's intra-op thread count per
+model (plans already run in parallel up to ``max_in_flight``).
 
 ``max_body_bytes`` caps an HTTP request body and is also the gRPC maximum
 receive message size. ``max_list_points`` caps the JSON nested-list form of
@@ -56,6 +68,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Mapping
 
+from service.learned import MODEL_SLOTS, REPO_MODELS_DIR
 from service.params import Limits
 
 ENV_PREFIX = "GRASPD_"
@@ -80,6 +93,16 @@ class Settings:
     tls_cert_file: str | None = None
     tls_key_file: str | None = None
     tls_client_ca_file: str | None = None
+    models_dir: str = str(REPO_MODELS_DIR)
+    grasp_quality_model: str = MODEL_SLOTS["grasp_quality"][1]
+    shape_model: str = MODEL_SLOTS["shape_classifier"][1]
+    relation_model: str = MODEL_SLOTS["relation"][1]
+    model_threads: int = 1
+
+    @property
+    def model_selection(self) -> dict[str, str]:
+        """``service.learned.load_models``'s slot -> directory mapping."""
+        return {"grasp_quality": self.grasp_quality_model, "shape_classifier": self.shape_model, "relation": self.relation_model}
 
     @property
     def grpc_max_message_bytes(self) -> int:
@@ -107,6 +130,7 @@ class Settings:
             ("max_body_bytes", self.limits.max_body_bytes),
             ("max_list_points", self.max_list_points),
             ("max_in_flight", self.max_in_flight),
+            ("model_threads", self.model_threads),
         ):
             if value < 1:
                 raise ValueError(f"{name} must be >= 1, got {value}")
@@ -150,6 +174,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--tls-cert-file", help="PEM server certificate (chain): TLS on both transports [GRASPD_TLS_CERT_FILE]")
     parser.add_argument("--tls-key-file", help="PEM private key of --tls-cert-file [GRASPD_TLS_KEY_FILE]")
     parser.add_argument("--tls-client-ca-file", help="PEM CA: require client certificates it signed (mutual TLS) [GRASPD_TLS_CLIENT_CA_FILE]")
+    parser.add_argument("--models-dir", help="where model directories are looked up [GRASPD_MODELS_DIR, the repository's models/]")
+    parser.add_argument("--grasp-quality-model", help="grasp-quality model dir under --models-dir, or none [GRASPD_GRASP_QUALITY_MODEL, pointnet_grasp/v1]")
+    parser.add_argument("--shape-model", help="shape-classifier model dir, or none [GRASPD_SHAPE_MODEL, socn/v1]")
+    parser.add_argument("--relation-model", help="relation-network model dir, or none [GRASPD_RELATION_MODEL, relation_mlp/v1]")
+    parser.add_argument("--model-threads", type=int, help="onnxruntime threads per model [GRASPD_MODEL_THREADS, 1]")
 
 
 def settings_from(args: argparse.Namespace | None = None, environ: Mapping[str, str] | None = None) -> Settings:
@@ -200,4 +229,9 @@ def settings_from(args: argparse.Namespace | None = None, environ: Mapping[str, 
         tls_cert_file=optional_path("tls_cert_file"),
         tls_key_file=optional_path("tls_key_file"),
         tls_client_ca_file=optional_path("tls_client_ca_file"),
+        models_dir=pick("models_dir", str, defaults.models_dir),
+        grasp_quality_model=pick("grasp_quality_model", str, defaults.grasp_quality_model),
+        shape_model=pick("shape_model", str, defaults.shape_model),
+        relation_model=pick("relation_model", str, defaults.relation_model),
+        model_threads=pick("model_threads", int, defaults.model_threads),
     )

@@ -11,7 +11,8 @@ Mapping layout (= ``graspd.v1.PlanOptions``)::
     voxel_size, grasps_per_object, max_grasps, seed
     friction_grid: [mu...], metric_weights: [5 numbers]
     gripper: {preset: str, geometry: {min_width: ..., ...}}
-    filter / segmentation / sampling / scoring: {<params field>: value}
+    filter / segmentation / sampling / scoring / ordering: {<params field>: value}
+    scorer: str
 """
 
 from __future__ import annotations
@@ -23,7 +24,7 @@ import numpy as np
 
 from service.errors import InvalidArgument
 from service.gripper import DEFAULT_GRIPPER, GripperGeometry, gripper_preset
-from service.params import FilterParams, PlanOptions, SampleParams, ScoreParams, SegmentParams, Workspace
+from service.params import FilterParams, OrderParams, PlanOptions, SampleParams, ScoreParams, SegmentParams, Workspace
 from service.transform import Transform
 
 # Wire sub-message -> (params dataclass, fields allowed there).
@@ -32,6 +33,7 @@ _SECTIONS: dict[str, tuple[type, tuple[str, ...]]] = {
     "segmentation": (SegmentParams, tuple(f.name for f in dataclasses.fields(SegmentParams))),
     "sampling": (SampleParams, tuple(f.name for f in dataclasses.fields(SampleParams))),
     "scoring": (ScoreParams, ("flatness_neighbors", "nms_distance", "nms_angle_deg")),
+    "ordering": (OrderParams, tuple(f.name for f in dataclasses.fields(OrderParams))),
 }
 _GEOMETRY_FIELDS = tuple(f.name for f in dataclasses.fields(GripperGeometry))
 
@@ -87,7 +89,7 @@ def plan_options_from_wire(
 ) -> PlanOptions:
     """Apply the set wire fields over the ``service.params`` defaults; then ``validate()``."""
     options = dict(options or {})
-    known = {"workspace", "voxel_size", "gripper", "grasps_per_object", "max_grasps", "friction_grid", "metric_weights", "seed", *_SECTIONS}
+    known = {"workspace", "voxel_size", "gripper", "grasps_per_object", "max_grasps", "friction_grid", "metric_weights", "seed", "scorer", *_SECTIONS}
     unknown = set(options) - known
     if unknown:
         raise InvalidArgument(f"options.{sorted(unknown)[0]}", f"unknown option; known: {sorted(known)}")
@@ -118,12 +120,21 @@ def plan_options_from_wire(
         score_values["friction_grid"] = tuple(float(v) for v in options["friction_grid"])
     if options.get("metric_weights"):
         score_values["weights"] = tuple(float(v) for v in options["metric_weights"])
+    if options.get("scorer") is not None:
+        score_values["scorer"] = str(options["scorer"])
+
+    order_values = sections["ordering"]
+    if order_values.get("class_scores"):  # set classes override the defaults, the rest stay
+        order_values["class_scores"] = {**OrderParams().class_scores, **{str(k): float(v) for k, v in dict(order_values["class_scores"]).items()}}
+    else:
+        order_values.pop("class_scores", None)
 
     kwargs: dict[str, Any] = {
         "filter": FilterParams(**filter_values),
         "segment": SegmentParams(**sections["segmentation"]),
         "sample": SampleParams(**sections["sampling"]),
         "score": ScoreParams(**score_values),
+        "order": OrderParams(**order_values),
         "gripper": _gripper(options.get("gripper") or {}),
     }
     if frame:

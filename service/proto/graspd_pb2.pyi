@@ -154,8 +154,39 @@ class ScoringOptions(_message.Message):
     nms_angle_deg: float
     def __init__(self, flatness_neighbors: _Optional[int] = ..., nms_distance: _Optional[float] = ..., nms_angle_deg: _Optional[float] = ...) -> None: ...
 
+class OrderingOptions(_message.Message):
+    __slots__ = ("relation_discrete", "relation_top", "relation_bottom", "class_scores", "size_small", "size_medium", "size_large", "small_max_extent", "medium_max_extent", "relation_min_probability")
+    class ClassScoresEntry(_message.Message):
+        __slots__ = ("key", "value")
+        KEY_FIELD_NUMBER: _ClassVar[int]
+        VALUE_FIELD_NUMBER: _ClassVar[int]
+        key: str
+        value: float
+        def __init__(self, key: _Optional[str] = ..., value: _Optional[float] = ...) -> None: ...
+    RELATION_DISCRETE_FIELD_NUMBER: _ClassVar[int]
+    RELATION_TOP_FIELD_NUMBER: _ClassVar[int]
+    RELATION_BOTTOM_FIELD_NUMBER: _ClassVar[int]
+    CLASS_SCORES_FIELD_NUMBER: _ClassVar[int]
+    SIZE_SMALL_FIELD_NUMBER: _ClassVar[int]
+    SIZE_MEDIUM_FIELD_NUMBER: _ClassVar[int]
+    SIZE_LARGE_FIELD_NUMBER: _ClassVar[int]
+    SMALL_MAX_EXTENT_FIELD_NUMBER: _ClassVar[int]
+    MEDIUM_MAX_EXTENT_FIELD_NUMBER: _ClassVar[int]
+    RELATION_MIN_PROBABILITY_FIELD_NUMBER: _ClassVar[int]
+    relation_discrete: float
+    relation_top: float
+    relation_bottom: float
+    class_scores: _containers.ScalarMap[str, float]
+    size_small: float
+    size_medium: float
+    size_large: float
+    small_max_extent: float
+    medium_max_extent: float
+    relation_min_probability: float
+    def __init__(self, relation_discrete: _Optional[float] = ..., relation_top: _Optional[float] = ..., relation_bottom: _Optional[float] = ..., class_scores: _Optional[_Mapping[str, float]] = ..., size_small: _Optional[float] = ..., size_medium: _Optional[float] = ..., size_large: _Optional[float] = ..., small_max_extent: _Optional[float] = ..., medium_max_extent: _Optional[float] = ..., relation_min_probability: _Optional[float] = ...) -> None: ...
+
 class PlanOptions(_message.Message):
-    __slots__ = ("workspace", "voxel_size", "gripper", "grasps_per_object", "max_grasps", "friction_grid", "metric_weights", "seed", "filter", "segmentation", "sampling", "scoring")
+    __slots__ = ("workspace", "voxel_size", "gripper", "grasps_per_object", "max_grasps", "friction_grid", "metric_weights", "seed", "filter", "segmentation", "sampling", "scoring", "scorer", "ordering")
     WORKSPACE_FIELD_NUMBER: _ClassVar[int]
     VOXEL_SIZE_FIELD_NUMBER: _ClassVar[int]
     GRIPPER_FIELD_NUMBER: _ClassVar[int]
@@ -168,6 +199,8 @@ class PlanOptions(_message.Message):
     SEGMENTATION_FIELD_NUMBER: _ClassVar[int]
     SAMPLING_FIELD_NUMBER: _ClassVar[int]
     SCORING_FIELD_NUMBER: _ClassVar[int]
+    SCORER_FIELD_NUMBER: _ClassVar[int]
+    ORDERING_FIELD_NUMBER: _ClassVar[int]
     workspace: Workspace
     voxel_size: float
     gripper: Gripper
@@ -180,7 +213,9 @@ class PlanOptions(_message.Message):
     segmentation: SegmentationOptions
     sampling: SamplingOptions
     scoring: ScoringOptions
-    def __init__(self, workspace: _Optional[_Union[Workspace, _Mapping]] = ..., voxel_size: _Optional[float] = ..., gripper: _Optional[_Union[Gripper, _Mapping]] = ..., grasps_per_object: _Optional[int] = ..., max_grasps: _Optional[int] = ..., friction_grid: _Optional[_Iterable[float]] = ..., metric_weights: _Optional[_Iterable[float]] = ..., seed: _Optional[int] = ..., filter: _Optional[_Union[FilterOptions, _Mapping]] = ..., segmentation: _Optional[_Union[SegmentationOptions, _Mapping]] = ..., sampling: _Optional[_Union[SamplingOptions, _Mapping]] = ..., scoring: _Optional[_Union[ScoringOptions, _Mapping]] = ...) -> None: ...
+    scorer: str
+    ordering: OrderingOptions
+    def __init__(self, workspace: _Optional[_Union[Workspace, _Mapping]] = ..., voxel_size: _Optional[float] = ..., gripper: _Optional[_Union[Gripper, _Mapping]] = ..., grasps_per_object: _Optional[int] = ..., max_grasps: _Optional[int] = ..., friction_grid: _Optional[_Iterable[float]] = ..., metric_weights: _Optional[_Iterable[float]] = ..., seed: _Optional[int] = ..., filter: _Optional[_Union[FilterOptions, _Mapping]] = ..., segmentation: _Optional[_Union[SegmentationOptions, _Mapping]] = ..., sampling: _Optional[_Union[SamplingOptions, _Mapping]] = ..., scoring: _Optional[_Union[ScoringOptions, _Mapping]] = ..., scorer: _Optional[str] = ..., ordering: _Optional[_Union[OrderingOptions, _Mapping]] = ...) -> None: ...
 
 class PlanRequest(_message.Message):
     __slots__ = ("cloud", "options")
@@ -202,21 +237,66 @@ class OrientedBox(_message.Message):
     extent: Vec3
     def __init__(self, center: _Optional[_Union[Vec3, _Mapping]] = ..., orientation: _Optional[_Union[Quaternion, _Mapping]] = ..., rotation: _Optional[_Iterable[float]] = ..., extent: _Optional[_Union[Vec3, _Mapping]] = ...) -> None: ...
 
+class Relation(_message.Message):
+    __slots__ = ("other_id", "kind", "probability")
+    OTHER_ID_FIELD_NUMBER: _ClassVar[int]
+    KIND_FIELD_NUMBER: _ClassVar[int]
+    PROBABILITY_FIELD_NUMBER: _ClassVar[int]
+    other_id: int
+    kind: str
+    probability: float
+    def __init__(self, other_id: _Optional[int] = ..., kind: _Optional[str] = ..., probability: _Optional[float] = ...) -> None: ...
+
+class SecurityScore(_message.Message):
+    __slots__ = ("relation", "shape", "size", "total")
+    RELATION_FIELD_NUMBER: _ClassVar[int]
+    SHAPE_FIELD_NUMBER: _ClassVar[int]
+    SIZE_FIELD_NUMBER: _ClassVar[int]
+    TOTAL_FIELD_NUMBER: _ClassVar[int]
+    relation: float
+    shape: float
+    size: float
+    total: float
+    def __init__(self, relation: _Optional[float] = ..., shape: _Optional[float] = ..., size: _Optional[float] = ..., total: _Optional[float] = ...) -> None: ...
+
 class SceneObject(_message.Message):
-    __slots__ = ("id", "point_count", "centroid", "box", "support_height", "top_height")
+    __slots__ = ("id", "point_count", "centroid", "box", "support_height", "top_height", "shape_class", "shape_confidence", "shape_probabilities", "size_class", "relations", "order_set", "security", "pick_order")
+    class ShapeProbabilitiesEntry(_message.Message):
+        __slots__ = ("key", "value")
+        KEY_FIELD_NUMBER: _ClassVar[int]
+        VALUE_FIELD_NUMBER: _ClassVar[int]
+        key: str
+        value: float
+        def __init__(self, key: _Optional[str] = ..., value: _Optional[float] = ...) -> None: ...
     ID_FIELD_NUMBER: _ClassVar[int]
     POINT_COUNT_FIELD_NUMBER: _ClassVar[int]
     CENTROID_FIELD_NUMBER: _ClassVar[int]
     BOX_FIELD_NUMBER: _ClassVar[int]
     SUPPORT_HEIGHT_FIELD_NUMBER: _ClassVar[int]
     TOP_HEIGHT_FIELD_NUMBER: _ClassVar[int]
+    SHAPE_CLASS_FIELD_NUMBER: _ClassVar[int]
+    SHAPE_CONFIDENCE_FIELD_NUMBER: _ClassVar[int]
+    SHAPE_PROBABILITIES_FIELD_NUMBER: _ClassVar[int]
+    SIZE_CLASS_FIELD_NUMBER: _ClassVar[int]
+    RELATIONS_FIELD_NUMBER: _ClassVar[int]
+    ORDER_SET_FIELD_NUMBER: _ClassVar[int]
+    SECURITY_FIELD_NUMBER: _ClassVar[int]
+    PICK_ORDER_FIELD_NUMBER: _ClassVar[int]
     id: int
     point_count: int
     centroid: Vec3
     box: OrientedBox
     support_height: float
     top_height: float
-    def __init__(self, id: _Optional[int] = ..., point_count: _Optional[int] = ..., centroid: _Optional[_Union[Vec3, _Mapping]] = ..., box: _Optional[_Union[OrientedBox, _Mapping]] = ..., support_height: _Optional[float] = ..., top_height: _Optional[float] = ...) -> None: ...
+    shape_class: str
+    shape_confidence: float
+    shape_probabilities: _containers.ScalarMap[str, float]
+    size_class: str
+    relations: _containers.RepeatedCompositeFieldContainer[Relation]
+    order_set: str
+    security: SecurityScore
+    pick_order: int
+    def __init__(self, id: _Optional[int] = ..., point_count: _Optional[int] = ..., centroid: _Optional[_Union[Vec3, _Mapping]] = ..., box: _Optional[_Union[OrientedBox, _Mapping]] = ..., support_height: _Optional[float] = ..., top_height: _Optional[float] = ..., shape_class: _Optional[str] = ..., shape_confidence: _Optional[float] = ..., shape_probabilities: _Optional[_Mapping[str, float]] = ..., size_class: _Optional[str] = ..., relations: _Optional[_Iterable[_Union[Relation, _Mapping]]] = ..., order_set: _Optional[str] = ..., security: _Optional[_Union[SecurityScore, _Mapping]] = ..., pick_order: _Optional[int] = ...) -> None: ...
 
 class Plane(_message.Message):
     __slots__ = ("a", "b", "c", "d")
@@ -231,7 +311,7 @@ class Plane(_message.Message):
     def __init__(self, a: _Optional[float] = ..., b: _Optional[float] = ..., c: _Optional[float] = ..., d: _Optional[float] = ...) -> None: ...
 
 class Grasp(_message.Message):
-    __slots__ = ("position", "orientation", "rotation", "approach", "closing", "width", "depth", "score", "quality_class", "mu_min", "metrics", "object_id", "contacts")
+    __slots__ = ("position", "orientation", "rotation", "approach", "closing", "width", "depth", "score", "quality_class", "mu_min", "metrics", "object_id", "contacts", "pick", "learned_class", "class_probabilities")
     class MetricsEntry(_message.Message):
         __slots__ = ("key", "value")
         KEY_FIELD_NUMBER: _ClassVar[int]
@@ -252,6 +332,9 @@ class Grasp(_message.Message):
     METRICS_FIELD_NUMBER: _ClassVar[int]
     OBJECT_ID_FIELD_NUMBER: _ClassVar[int]
     CONTACTS_FIELD_NUMBER: _ClassVar[int]
+    PICK_FIELD_NUMBER: _ClassVar[int]
+    LEARNED_CLASS_FIELD_NUMBER: _ClassVar[int]
+    CLASS_PROBABILITIES_FIELD_NUMBER: _ClassVar[int]
     position: Vec3
     orientation: Quaternion
     rotation: _containers.RepeatedScalarFieldContainer[float]
@@ -265,10 +348,13 @@ class Grasp(_message.Message):
     metrics: _containers.ScalarMap[str, float]
     object_id: int
     contacts: _containers.RepeatedCompositeFieldContainer[Vec3]
-    def __init__(self, position: _Optional[_Union[Vec3, _Mapping]] = ..., orientation: _Optional[_Union[Quaternion, _Mapping]] = ..., rotation: _Optional[_Iterable[float]] = ..., approach: _Optional[_Union[Vec3, _Mapping]] = ..., closing: _Optional[_Union[Vec3, _Mapping]] = ..., width: _Optional[float] = ..., depth: _Optional[float] = ..., score: _Optional[float] = ..., quality_class: _Optional[int] = ..., mu_min: _Optional[float] = ..., metrics: _Optional[_Mapping[str, float]] = ..., object_id: _Optional[int] = ..., contacts: _Optional[_Iterable[_Union[Vec3, _Mapping]]] = ...) -> None: ...
+    pick: int
+    learned_class: int
+    class_probabilities: _containers.RepeatedScalarFieldContainer[float]
+    def __init__(self, position: _Optional[_Union[Vec3, _Mapping]] = ..., orientation: _Optional[_Union[Quaternion, _Mapping]] = ..., rotation: _Optional[_Iterable[float]] = ..., approach: _Optional[_Union[Vec3, _Mapping]] = ..., closing: _Optional[_Union[Vec3, _Mapping]] = ..., width: _Optional[float] = ..., depth: _Optional[float] = ..., score: _Optional[float] = ..., quality_class: _Optional[int] = ..., mu_min: _Optional[float] = ..., metrics: _Optional[_Mapping[str, float]] = ..., object_id: _Optional[int] = ..., contacts: _Optional[_Iterable[_Union[Vec3, _Mapping]]] = ..., pick: _Optional[int] = ..., learned_class: _Optional[int] = ..., class_probabilities: _Optional[_Iterable[float]] = ...) -> None: ...
 
 class PlanResponse(_message.Message):
-    __slots__ = ("frame", "objects", "support_plane", "grasps", "timings_ms", "counts", "versions")
+    __slots__ = ("frame", "objects", "support_plane", "grasps", "timings_ms", "counts", "versions", "pick_order")
     class TimingsMsEntry(_message.Message):
         __slots__ = ("key", "value")
         KEY_FIELD_NUMBER: _ClassVar[int]
@@ -297,6 +383,7 @@ class PlanResponse(_message.Message):
     TIMINGS_MS_FIELD_NUMBER: _ClassVar[int]
     COUNTS_FIELD_NUMBER: _ClassVar[int]
     VERSIONS_FIELD_NUMBER: _ClassVar[int]
+    PICK_ORDER_FIELD_NUMBER: _ClassVar[int]
     frame: str
     objects: _containers.RepeatedCompositeFieldContainer[SceneObject]
     support_plane: Plane
@@ -304,4 +391,5 @@ class PlanResponse(_message.Message):
     timings_ms: _containers.ScalarMap[str, float]
     counts: _containers.ScalarMap[str, int]
     versions: _containers.ScalarMap[str, str]
-    def __init__(self, frame: _Optional[str] = ..., objects: _Optional[_Iterable[_Union[SceneObject, _Mapping]]] = ..., support_plane: _Optional[_Union[Plane, _Mapping]] = ..., grasps: _Optional[_Iterable[_Union[Grasp, _Mapping]]] = ..., timings_ms: _Optional[_Mapping[str, float]] = ..., counts: _Optional[_Mapping[str, int]] = ..., versions: _Optional[_Mapping[str, str]] = ...) -> None: ...
+    pick_order: _containers.RepeatedScalarFieldContainer[int]
+    def __init__(self, frame: _Optional[str] = ..., objects: _Optional[_Iterable[_Union[SceneObject, _Mapping]]] = ..., support_plane: _Optional[_Union[Plane, _Mapping]] = ..., grasps: _Optional[_Iterable[_Union[Grasp, _Mapping]]] = ..., timings_ms: _Optional[_Mapping[str, float]] = ..., counts: _Optional[_Mapping[str, int]] = ..., versions: _Optional[_Mapping[str, str]] = ..., pick_order: _Optional[_Iterable[int]] = ...) -> None: ...
