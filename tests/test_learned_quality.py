@@ -1,0 +1,111 @@
+"""The closing-region crop (service.learned_quality) on hand-built geometry with known answers."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from service.grasp import GraspBatch
+from service.gripper import BAXTER_ELECTRIC as GRIPPER
+from service.learned_quality import CROP, CropParams, closing_region_points, expected_quality
+
+SCALE = CROP.scale
+
+
+def batch(positions: np.ndarray, rotations: np.ndarray, widths: np.ndarray, object_ids: np.ndarray | None = None) -> GraspBatch:
+    n = len(positions)
+    return GraspBatch.from_parts(
+        positions=positions, rotations=rotations, widths=widths, depths=np.full(n, 0.02),
+        object_ids=np.zeros(n) if object_ids is None else object_ids, contacts=np.zeros((n, 2, 3)),
+    )  # fmt: skip
+
+
+def lattice(lower: tuple[float, float, float], upper: tuple[float, float, float], step: float) -> np.ndarray:
+    axes = [np.arange(lo, hi + 1e-12, step) for lo, hi in zip(lower, upper)]
+    return np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+
+
+# A solid lattice of points in the grasp frame, 6 mm apart, offset by 0.5 mm so no
+# point lies on a face of the region (x in [-0.037, 0], |y| <= w/2, |z| <= 0.021).
+LOCAL = lattice((-0.0515, -0.0355, -0.0315), (0.0125, 0.0365, 0.0325), 0.006)
+WIDTH = 0.032
+
+
+def expected_inside(local: np.ndarray, width: float) -> np.ndarray:
+    return (local[:, 0] >= -GRIPPER.pad_length) & (local[:, 0] <= 0) & (np.abs(local[:, 1]) <= width / 2) & (np.abs(local[:, 2]) <= GRIPPER.finger_breadth / 2)
+
+
+@pytest.fixture(scope="module")
+def pose() -> tuple[np.ndarray, np.ndarray]:
+    rotation = Rotation.from_euler("xyz", [0.4, -1.1, 2.0]).as_matrix()
+    return rotation, np.array([0.61, -0.12, 0.07])
+
+
+def test_box_between_the_jaws_count_and_frame(pose) -> None:
+    rotation, origin = pose
+    scene = LOCAL @ rotation.T + origin  # the lattice placed at the grasp, table frame
+    inside = expected_inside(LOCAL, WIDTH)
+    assert 0 < inside.sum() <= 256 and (~inside).sum() > 0  # both sides exercised, no thinning
+    crops, counts = closing_region_points(scene, batch(origin[None], rotation[None], np.array([WIDTH])), GRIPPER)
+    assert crops.shape == (1, CROP.num_points, 3) and crops.dtype == np.float32
+    assert counts.tolist() == [int(inside.sum())]
+    # The crop holds exactly the inside points, in the grasp frame, divided by the scale.
+    got = np.unique(np.round(crops[0].astype(np.float64) * SCALE, 6), axis=0)
+    want = np.unique(np.round(LOCAL[inside], 6), axis=0)
+    np.testing.assert_allclose(got, want, atol=1e-6)
+    # Fingertips at x = 0, pads back to -pad_length; the points fill |y| <= w/2.
+    assert crops[0, :, 0].max() * SCALE <= 0 and crops[0, :, 0].min() * SCALE >= -GRIPPER.pad_length
+    assert np.abs(crops[0, :, 1]).max() * SCALE <= WIDTH / 2
+
+
+def test_a_single_point_lands_where_the_frame_says(pose) -> None:
+    rotation, origin = pose
+    local = np.array([-0.01, 0.005, -0.003])  # 1 cm behind the tips, towards finger 2, below
+    crops, counts = closing_region_points((rotation @ local + origin)[None], batch(origin[None], rotation[None], np.array([WIDTH])), GRIPPER)
+    assert counts.tolist() == [1]
+    np.testing.assert_allclose(crops[0], np.tile(local / SCALE, (CROP.num_points, 1)), atol=1e-5)
+
+
+def test_jaw_swap_symmetry(pose) -> None:
+    """Turning the grasp by pi about its approach swaps the jaws: y, z change sign, x stays."""
+    rotation, origin = pose
+    scene = LOCAL @ rotation.T + origin
+    flipped = rotation @ np.diag([1.0, -1.0, -1.0])
+    crops, counts = closing_region_points(scene, batch(np.stack([origin, origin]), np.stack([rotation, flipped]), np.full(2, WIDTH)), GRIPPER)
+    assert counts[0] == counts[1]
+    mirrored = crops[1] * np.array([1.0, -1.0, -1.0], dtype=np.float32)
+    np.testing.assert_allclose(np.unique(np.round(crops[0], 4), axis=0), np.unique(np.round(mirrored, 4), axis=0), atol=2e-4)
+
+
+def test_thinning_empty_grasps_and_determinism(pose) -> None:
+    rotation, origin = pose
+    dense = lattice((-0.0404, -0.0304, -0.0254), (0.005, 0.03, 0.025), 0.0015)  # ~33k points, ~23k inside, none on a face
+    scene = dense @ rotation.T + origin
+    far = origin + np.array([1.0, 1.0, 1.0])  # nothing there
+    rng = np.random.default_rng(3)
+    many = np.repeat(origin[None], 40, axis=0) + rng.normal(0, 0.004, (40, 3))
+    positions = np.vstack([origin, far, many])
+    rotations = np.concatenate([np.stack([rotation, rotation]), Rotation.random(40, random_state=1).as_matrix()])
+    grasps = batch(positions, rotations, np.full(42, 0.05), object_ids=np.arange(42) % 3)
+    crops, counts = closing_region_points(scene, grasps, GRIPPER)
+    assert counts[0] > CROP.num_points  # thinned: 256 distinct points spread over the region
+    assert len(np.unique(crops[0], axis=0)) == CROP.num_points
+    assert crops[0, :, 0].min() * SCALE < -0.03 and crops[0, :, 0].max() * SCALE > -0.005
+    assert counts[1] == 0 and not crops[1].any()
+    again, again_counts = closing_region_points(scene, grasps, GRIPPER)
+    np.testing.assert_array_equal(crops, again)
+    # A grasp's crop does not depend on what else is in the batch (up to float32
+    # rounding: the GEMM blocks differ).
+    alone, alone_counts = closing_region_points(scene, grasps[np.array([5, 0])], GRIPPER)
+    np.testing.assert_array_equal(alone_counts, counts[[5, 0]])
+    np.testing.assert_allclose(alone, crops[[5, 0]], atol=1e-5)
+
+
+def test_preprocessing_round_trip_and_expected_quality() -> None:
+    card = CROP.preprocessing()
+    assert CropParams.from_preprocessing(card) == CROP
+    with pytest.raises(ValueError, match="preprocessing.crop"):
+        CropParams.from_preprocessing({"crop": "whole_object"})
+    probabilities = np.array([[1, 0, 0, 0, 0], [0, 0, 0, 0, 1], [0.2] * 5])
+    np.testing.assert_allclose(expected_quality(probabilities), [0.0, 1.0, 0.5])
