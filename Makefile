@@ -10,7 +10,7 @@ serve:
 	.venv/bin/graspd serve --host $(HOST) --http-port $(HTTP_PORT) --grpc-port $(GRPC_PORT)
 
 test:
-	scripts/bootstrap.sh dev,sim
+	scripts/bootstrap.sh dev,sim,train
 	.venv/bin/python -m pytest -q
 
 # Regenerate the protobuf/gRPC modules from proto/ (committed; a test checks they match).

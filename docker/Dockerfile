@@ -42,7 +42,8 @@ ENV PATH=/opt/graspd/bin:$PATH \
     GRASPD_HOST=0.0.0.0 \
     GRASPD_HTTP_PORT=8000 \
     GRASPD_GRPC_PORT=50051 \
-    GRASPD_LOG_FORMAT=json
+    GRASPD_LOG_FORMAT=json \
+    GRASPD_MODELS_DIR=/app/models
 WORKDIR /app
 
 # ---- sim: the Baxter simulation client ----
