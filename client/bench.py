@@ -58,19 +58,28 @@ def summary(values_ms: list[float]) -> dict[str, float]:
     return {"median_ms": float(np.median(values)), "p90_ms": float(np.percentile(values, 90)), "n": int(len(values))}
 
 
-def stage_latency(points: np.ndarray, T_world_camera: np.ndarray, repeats: int, progress) -> dict[str, dict[str, float]]:
+def stage_latency(
+    points: np.ndarray, T_world_camera: np.ndarray, repeats: int, progress, *, models=None, scorers: tuple[str, ...] = ("auto",)
+) -> dict[str, dict[str, dict[str, float]]]:
+    """scorer -> stage -> median/p90 of ``plan()`` in process with ``models`` (the
+    server's models), the scorers interleaved run by run so machine noise hits all alike."""
+    import dataclasses
+
     from service.params import PlanOptions
     from service.pipeline import plan
     from service.transform import Transform
 
-    options = PlanOptions(camera_pose=Transform.from_matrix(T_world_camera))
-    plan(points, options)  # warm-up: first-call allocations, open3d's lazy init
-    per_stage: dict[str, list[float]] = {}
+    base = PlanOptions(camera_pose=Transform.from_matrix(T_world_camera))
+    options = {scorer: dataclasses.replace(base, score=dataclasses.replace(base.score, scorer=scorer)) for scorer in scorers}
+    for scorer_options in options.values():
+        plan(points, scorer_options, models=models)  # warm-up: first-call allocations, open3d's lazy init
+    per_stage: dict[str, dict[str, list[float]]] = {scorer: {} for scorer in scorers}
     for _ in progress(range(repeats), desc="plan() per stage"):
-        result = plan(points, options)
-        for stage, ms in result.timings_ms.items():
-            per_stage.setdefault(stage, []).append(ms)
-    return {stage: summary(values) for stage, values in per_stage.items()}
+        for scorer, scorer_options in options.items():
+            result = plan(points, scorer_options, models=models)
+            for stage, ms in result.timings_ms.items():
+                per_stage[scorer].setdefault(stage, []).append(ms)
+    return {scorer: {stage: summary(values) for stage, values in stages.items()} for scorer, stages in per_stage.items()}
 
 
 def round_trips(clouds: dict[int, np.ndarray], T_world_camera: np.ndarray, http_url: str, grpc_target: str, repeats: int, progress) -> dict[str, dict[str, dict[str, float]]]:
@@ -81,6 +90,7 @@ def round_trips(clouds: dict[int, np.ndarray], T_world_camera: np.ndarray, http_
 
     pose = pose_from_transform(T_world_camera)
     options = PlanOptions(camera_pose=Transform.from_matrix(T_world_camera))
+    models = load_server_models()
     rest_client = RestClient(http_url, timeout=120.0)
     grpc_client = GrpcClient(grpc_target, timeout=120.0)
 
@@ -94,7 +104,7 @@ def round_trips(clouds: dict[int, np.ndarray], T_world_camera: np.ndarray, http_
         grpc_client.plan(points, camera_pose=pose)
 
     calls: dict[str, Callable[[np.ndarray], Any]] = {
-        "in-process": lambda points: plan(points, options),
+        "in-process": lambda points: plan(points, options, models=models),
         "REST JSON": rest_json,
         "REST binary": rest_binary,
         "gRPC": grpc_call,
@@ -117,11 +127,30 @@ def round_trips(clouds: dict[int, np.ndarray], T_world_camera: np.ndarray, http_
     return results
 
 
+def load_server_models():
+    """The models a default ``graspd serve`` loads (settings from GRASPD_* env vars)."""
+    from service.learned import load_models
+    from service.settings import settings_from
+
+    from client.local_server import unshipped_model_slots
+
+    settings = settings_from(None)
+    selection = {slot: ("none" if slot in unshipped_model_slots() else value) for slot, value in settings.model_selection.items()}
+    return load_models(selection, Path(settings.models_dir), threads=settings.model_threads)
+
+
 def to_markdown(report: dict[str, Any]) -> str:
-    lines = [f"## plan() per stage, standard scene ({report['standard_points']} points, {report['repeats']} runs)", ""]
-    lines += ["| stage | median ms | p90 ms |", "|---|---:|---:|"]
-    for stage, s in report["stages"].items():
-        lines.append(f"| {stage} | {s['median_ms']:.1f} | {s['p90_ms']:.1f} |")
+    scorers = list(report["stages_by_scorer"])
+    lines = [f"## plan() per stage, standard scene ({report['standard_points']} points, {report['repeats']} runs), median / p90 ms", ""]
+    lines += [f"Models: {report.get('models') or 'none'}", ""]
+    lines += ["| stage | " + " | ".join(f"scorer={s}" for s in scorers) + " |", "|---|" + "---:|" * len(scorers)]
+    stage_names = list(dict.fromkeys(stage for table in report["stages_by_scorer"].values() for stage in table))
+    for stage in stage_names:
+        cells = []
+        for scorer in scorers:
+            s = report["stages_by_scorer"][scorer].get(stage)
+            cells.append("" if s is None else f"{s['median_ms']:.1f} / {s['p90_ms']:.1f}")
+        lines.append(f"| {stage} | " + " | ".join(cells) + " |")
     lines += ["", f"## Round trip by transport and cloud size ({report['repeats']} runs each), median / p90 ms", ""]
     lines += ["| points | " + " | ".join(TRANSPORTS) + " |", "|---:|" + "---:|" * len(TRANSPORTS)]
     for size, row in report["round_trips"].items():
@@ -140,6 +169,10 @@ def latency_main(argv: list[str]) -> int:
     parser.add_argument("--http", default=None, help="base URL of a running server (default: start one on loopback)")
     parser.add_argument("--grpc", default=None, help="host:port of a running server's gRPC (with --http)")
     parser.add_argument("--quiet", action="store_true", help="no progress bars")
+    parser.add_argument(
+        "--scorers", type=lambda s: tuple(v for v in s.split(",") if v), default=("analytic", "auto"),
+        help="scorers timed in process, comma separated (analytic, learned, combined, auto) [analytic,auto]",
+    )
     args = parser.parse_args(argv)
     if (args.http is None) != (args.grpc is None):
         parser.error("--http and --grpc go together")
@@ -154,11 +187,16 @@ def latency_main(argv: list[str]) -> int:
     scene, rendered = standard_cloud(args.seed)
     rng = np.random.default_rng(args.seed)
     clouds = {size: resample(scene, rendered, size, rng) for size in args.sizes}
+    models = load_server_models()
+    scorers = tuple(s for s in args.scorers if s == "analytic" or s == "auto" or models.grasp_quality is not None)
+    by_scorer = stage_latency(rendered.points_world, rendered.T_world_camera, args.repeats, progress, models=models, scorers=scorers)
     report: dict[str, Any] = {
         "standard_points": int(len(rendered.points_world)),
         "repeats": args.repeats,
         "machine": f"{platform.node()} {platform.machine()} {platform.processor() or ''} cpus={__import__('os').cpu_count()}".strip(),
-        "stages": stage_latency(rendered.points_world, rendered.T_world_camera, args.repeats, progress),
+        "models": models.versions(),
+        "stages": by_scorer[scorers[-1]],  # the server's default ("auto")
+        "stages_by_scorer": by_scorer,
     }
     if args.http:
         report["round_trips"] = round_trips(clouds, rendered.T_world_camera, args.http, args.grpc, args.repeats, progress)

@@ -28,13 +28,17 @@ def graspd_command() -> list[str]:
     return [str(script)] if script.exists() else [sys.executable, "-m", "service.cli"]
 
 
-def _unshipped_models_off() -> list[str]:
+def unshipped_model_slots() -> list[str]:
     # TEMPORARY while issues 4 and 5 train their first models: a slot whose shipped
     # directory does not exist yet is turned off. Removed once all three ship.
     from service.learned import MODEL_SLOTS, REPO_MODELS_DIR
 
+    return [slot for slot, (_, default) in MODEL_SLOTS.items() if not (REPO_MODELS_DIR / default / "model.onnx").is_file()]
+
+
+def _unshipped_models_off() -> list[str]:
     flags = {"grasp_quality": "--grasp-quality-model", "shape_classifier": "--shape-model", "relation": "--relation-model"}
-    return [arg for slot, (_, default) in MODEL_SLOTS.items() if not (REPO_MODELS_DIR / default / "model.onnx").is_file() for arg in (flags[slot], "none")]
+    return [arg for slot in unshipped_model_slots() for arg in (flags[slot], "none")]
 
 
 class LocalServer:
