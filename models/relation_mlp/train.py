@@ -1,0 +1,309 @@
+"""Train the relation MLP, test it, export ONNX + card.
+
+    OMP_NUM_THREADS=1 nice -n 10 .venv/bin/python -m models.relation_mlp.train \\
+        --data data/relation_mlp/dataset.npz --run runs/relation_mlp --export models/relation_mlp/v1
+
+Split: the dataset's scenes 4:1 (train / test), a permutation seeded by ``--seed``;
+every pair of a scene goes where its scene goes. Both orders of every pair are
+used (the swapped order has n_a <-> n_b, h_a <-> h_b, gamma_a <-> gamma_b and the
+label UD <-> DU, LS <-> SL), in training and in the test.
+
+Training: SGD with momentum (the paper's choice; lr ``--lr`` 0.05, momentum 0.9,
+batch 64, ``--epochs`` 80, lr x 0.1 for the last 20 %), NLL on the log-softmax
+(Eq. 18), class weights (N / (5 n_c))^0.5 because NR outnumbers the rest
+(reported per-class recall shows what that buys). Resumable: a checkpoint per
+epoch in ``--run``; ``--fresh`` starts over.
+
+Test (what serving does, ``service.relations.predict_relations``): each test pair
+is scored in both orders, the (b, a) answer swapped back and averaged; accuracy,
+the 5 x 5 confusion matrix (rows = truth, both orders of every pair, so it is
+mirror-symmetric) and per-class recall, on all test pairs and per source
+(``service`` = the service's segments, ``oracle`` = ground-truth segments).
+
+Export: ``model.onnx`` (torch.onnx.export, dynamo=False, opset 17, dynamic batch,
+softmax inside), ``model.json``, ``MODEL_CARD.md``; the ONNX output is checked
+against torch (max |difference| <= 1e-4) on the test features.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from service.relations import FEATURE_NAMES, GATE_DISTANCE, SWAPPED
+from service.relations import RELATION_CLASSES as CLASSES
+
+
+def swap_pairs(X: np.ndarray, y: np.ndarray | None = None):
+    """The same pairs in the other order (see the module docstring)."""
+    Xs = X[:, [3, 4, 5, 0, 1, 2, 7, 6, 9, 8]]
+    return Xs if y is None else (Xs, SWAPPED[y])
+
+
+def split_scenes(scene: np.ndarray, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """Boolean (train, test) masks over the rows: scenes 4:1 by a seeded permutation."""
+    ids = np.unique(scene)
+    perm = np.random.default_rng(seed).permutation(ids)
+    test_ids = perm[: max(1, len(ids) // 5)]
+    test = np.isin(scene, test_ids)
+    return ~test, test
+
+
+def symmetric_predict(probabilities_of, X: np.ndarray) -> np.ndarray:
+    """Serving's prediction: average of (a, b) and the swapped-back (b, a)."""
+    return 0.5 * (probabilities_of(X) + probabilities_of(swap_pairs(X))[:, SWAPPED])
+
+
+def confusion(y_true: np.ndarray, y_pred: np.ndarray, k: int = 5) -> np.ndarray:
+    m = np.zeros((k, k), dtype=np.int64)
+    np.add.at(m, (y_true, y_pred), 1)
+    return m
+
+
+def evaluate(probabilities_of, X: np.ndarray, y: np.ndarray) -> dict:
+    """Both orders of every pair, each predicted symmetrically."""
+    Xb, yb = np.concatenate([X, swap_pairs(X)]), np.concatenate([y, SWAPPED[y]])
+    pred = symmetric_predict(probabilities_of, Xb).argmax(axis=1) if len(Xb) else np.zeros(0, dtype=np.int64)
+    m = confusion(yb, pred)
+    recall = {c: (float(m[k, k] / m[k].sum()) if m[k].sum() else None) for k, c in enumerate(CLASSES)}
+    return {"pairs": int(len(y)), "accuracy": float((pred == yb).mean()) if len(yb) else None, "confusion": m.tolist(), "recall": recall}
+
+
+def train(args: argparse.Namespace) -> dict:
+    import torch
+    from torch import nn
+    from tqdm import tqdm
+
+    from models.relation_mlp.network import Probabilities, RelationMLP
+
+    torch.set_num_threads(1)
+    torch.manual_seed(args.seed)
+    data = np.load(args.data)
+    X, y, scene, source = data["features"].astype(np.float32), data["labels"].astype(np.int64), data["scene"], data["source"]
+    train_mask, test_mask = split_scenes(scene, args.seed)
+    Xtr, ytr = np.concatenate([X[train_mask], swap_pairs(X[train_mask])]), np.concatenate([y[train_mask], SWAPPED[y[train_mask]]])
+    counts = np.bincount(ytr, minlength=5).astype(np.float64)
+    weights = np.sqrt(len(ytr) / (5 * np.maximum(counts, 1)))
+
+    net = RelationMLP()
+    net.mean.copy_(torch.from_numpy(Xtr.mean(axis=0)))
+    net.std.copy_(torch.from_numpy(np.maximum(Xtr.std(axis=0), 1e-3)))
+    optimizer = torch.optim.SGD(net.parameters(), lr=args.lr, momentum=args.momentum)
+    scheduler = torch.optim.lr_scheduler.MultiStepLR(optimizer, milestones=[int(0.8 * args.epochs)], gamma=0.1)
+    loss_fn = nn.NLLLoss(weight=torch.tensor(weights, dtype=torch.float32))
+    run = Path(args.run)
+    run.mkdir(parents=True, exist_ok=True)
+    ckpt = run / "checkpoint.pt"
+    start_epoch, history = 0, []
+    if ckpt.exists() and not args.fresh:
+        state = torch.load(ckpt, weights_only=False)
+        net.load_state_dict(state["net"])
+        optimizer.load_state_dict(state["optimizer"])
+        scheduler.load_state_dict(state["scheduler"])
+        start_epoch, history = state["epoch"], state["history"]
+    Xt, yt = torch.from_numpy(Xtr), torch.from_numpy(ytr)
+    generator = torch.Generator().manual_seed(args.seed)
+    t0 = time.perf_counter()
+    bar = tqdm(range(start_epoch, args.epochs), desc="relation_mlp", unit="epoch", disable=args.quiet, initial=start_epoch, total=args.epochs)
+    for epoch in bar:
+        net.train()
+        order = torch.randperm(len(Xt), generator=generator)
+        total = 0.0
+        for i in range(0, len(order), args.batch):
+            idx = order[i : i + args.batch]
+            optimizer.zero_grad()
+            loss = loss_fn(net(Xt[idx]), yt[idx])
+            loss.backward()
+            optimizer.step()
+            total += float(loss) * len(idx)
+        scheduler.step()
+        history.append(total / len(Xt))
+        bar.set_postfix_str(f"loss {history[-1]:.4f}")
+        torch.save({"net": net.state_dict(), "optimizer": optimizer.state_dict(), "scheduler": scheduler.state_dict(), "epoch": epoch + 1, "history": history}, ckpt)
+    train_s = time.perf_counter() - t0
+    net.eval()
+
+    def torch_probabilities(A: np.ndarray) -> np.ndarray:
+        with torch.no_grad():
+            return torch.exp(net(torch.from_numpy(np.ascontiguousarray(A, dtype=np.float32)))).numpy()
+
+    metrics = {
+        "test": evaluate(torch_probabilities, X[test_mask], y[test_mask]),
+        "test_service_segments": evaluate(torch_probabilities, X[test_mask & (source == "service")], y[test_mask & (source == "service")]),
+        "test_oracle_segments": evaluate(torch_probabilities, X[test_mask & (source == "oracle")], y[test_mask & (source == "oracle")]),
+        "train": evaluate(torch_probabilities, X[train_mask], y[train_mask]),
+        "train_pairs_per_class_both_orders": {c: int(n) for c, n in zip(CLASSES, counts)},
+        "class_weights": {c: float(w) for c, w in zip(CLASSES, weights)},
+        "scenes": {"train": int(len(np.unique(scene[train_mask]))), "test": int(len(np.unique(scene[test_mask])))},
+        "loss_history": history,
+        "train_s_this_run": train_s,
+    }
+    (run / "metrics.json").write_text(json.dumps(metrics, indent=2))
+    if args.export:
+        metrics["export"] = export(net, Probabilities, X[test_mask], Path(args.export), metrics, args)
+        (run / "metrics.json").write_text(json.dumps(metrics, indent=2))
+    return metrics
+
+
+def export(net, wrapper, X_test: np.ndarray, out: Path, metrics: dict, args: argparse.Namespace) -> dict:
+    import onnxruntime
+    import torch
+
+    out.mkdir(parents=True, exist_ok=True)
+    model = wrapper(net).eval()
+    example = torch.from_numpy(X_test[:4] if len(X_test) >= 4 else np.zeros((4, 10), np.float32))
+    onnx_path = out / "model.onnx"
+    torch.onnx.export(
+        model, (example,), str(onnx_path), dynamo=False, opset_version=17,
+        input_names=["features"], output_names=["probabilities"],
+        dynamic_axes={"features": {0: "batch"}, "probabilities": {0: "batch"}},
+    )  # fmt: skip
+    options = onnxruntime.SessionOptions()
+    options.intra_op_num_threads = 1
+    session = onnxruntime.InferenceSession(str(onnx_path), sess_options=options, providers=["CPUExecutionProvider"])
+    with torch.no_grad():
+        reference = model(torch.from_numpy(X_test)).numpy()
+    onnx_out = session.run(None, {"features": X_test})[0]
+    parity = float(np.abs(reference - onnx_out).max())
+    if parity > 1e-4:
+        raise SystemExit(f"ONNX parity {parity:.2e} > 1e-4")
+    batch = np.ascontiguousarray(np.resize(np.concatenate([X_test, swap_pairs(X_test)]), (42, 10)))  # 7 objects: 21 pairs, both orders
+    for _ in range(20):
+        session.run(None, {"features": batch})
+    times = []
+    for _ in range(200):
+        t = time.perf_counter()
+        session.run(None, {"features": batch})
+        times.append((time.perf_counter() - t) * 1e3)
+    latency = {"batch": int(len(batch)), "median_ms": float(np.median(times)), "p90_ms": float(np.percentile(times, 90)), "threads": 1}
+    parameters = int(sum(p.numel() for p in net.layers.parameters()))
+    test = metrics["test"]
+    card = {
+        "name": "relation_mlp", "version": out.name, "task": "relation",
+        "inputs": {"features": [-1, 10]}, "outputs": {"probabilities": [-1, 5]},
+        "classes": list(CLASSES), "feature_names": list(FEATURE_NAMES),
+        "preprocessing": {"features": "service.relations.pair_features (raw; standardisation is inside the graph)", "gate_distance_m": GATE_DISTANCE},
+        "metrics": {
+            "test_accuracy": test["accuracy"], "test_accuracy_service_segments": metrics["test_service_segments"]["accuracy"],
+            "test_accuracy_oracle_segments": metrics["test_oracle_segments"]["accuracy"], "test_recall": test["recall"],
+            "test_confusion": test["confusion"], "test_pairs": test["pairs"], "onnx_parity_max_abs": parity, "latency": latency,
+        },
+        "parameters": parameters, "trained": args.command,
+    }  # fmt: skip
+    (out / "model.json").write_text(json.dumps(card, indent=2) + "\n")
+    (out / "MODEL_CARD.md").write_text(model_card(card, metrics, args, onnx_path.stat().st_size))
+    return {"parity_max_abs": parity, "latency": latency, "onnx_bytes": onnx_path.stat().st_size}
+
+
+def _confusion_md(m: list[list[int]]) -> list[str]:
+    lines = ["| truth \\ predicted | " + " | ".join(CLASSES) + " | recall |", "|---|" + "---:|" * 6]
+    for k, row in enumerate(m):
+        total = sum(row)
+        lines.append(f"| {CLASSES[k]} | " + " | ".join(str(v) for v in row) + f" | {row[k] / total:.1%} |" if total else f"| {CLASSES[k]} | " + " | ".join(str(v) for v in row) + " | - |")
+    return lines
+
+
+def model_card(card: dict, metrics: dict, args: argparse.Namespace, onnx_bytes: int) -> str:
+    summary_path = Path(args.data).with_name("summary.json")
+    data_summary = json.loads(summary_path.read_text()) if summary_path.exists() else {}
+    lat = card["metrics"]["latency"]
+    lines = [
+        f"# relation_mlp {card['version']}: the stacked-objects paper's relation exploration network",
+        "",
+        "Classifies an ordered pair of segmented objects (a, b) as UD (a supports b), DU (b supports a), "
+        "LS (a leans against b), SL (b leans against a) or NR (no relation), from the paper's Sec. 4.1 "
+        "features u = (n_a, n_b, h_a, h_b, gamma_a, gamma_b) (`service.relations.pair_features`). "
+        "Serving (`service.relations.predict_relations`) asks only about pairs whose top-view rectangles "
+        "are within 2 cm, in both orders, and averages.",
+        "",
+        "## Network",
+        "",
+        f"10 -> {64} -> {64} -> 5, ReLU, softmax (Eq. 17) inside the graph; the input is standardised inside "
+        f"the graph with the training set's mean / std. {card['parameters']} parameters; `model.onnx` {onnx_bytes} bytes "
+        "(opset 17, dynamic batch axis).",
+        "",
+        "## Data",
+        "",
+        f"`{data_summary.get('command', 'python -m models.relation_mlp.dataset')}` (see `models/relation_mlp/dataset.py`): "
+        f"simulated Baxter-cell scenes {data_summary.get('scenes')}, seed {data_summary.get('seed')}; "
+        "pair features from the service's own segmentation of the D415 view (`source = service`) and from "
+        "the simulator's ground-truth segmentation of the same points (`source = oracle`); labels from PyBullet "
+        "contact normals / forces and body tilt (`client/sim/relations_truth.py`).",
+        "",
+        f"Pairs (one order) per class: {data_summary.get('pairs_per_class')}; by scene kind and source: "
+        f"{data_summary.get('pairs_per_class_by_kind_and_source')}.",
+        f"Segmentation: {data_summary.get('matched_bodies')} of {data_summary.get('bodies')} bodies matched to a segment of purity >= 0.8; "
+        f"{data_summary.get('merged_segments')} merged segments. Top-surface normal vs the simulated body's top face: "
+        f"{data_summary.get('top_normal_error_deg')} (degrees).",
+        "",
+        "## Training",
+        "",
+        f"`{card['trained']}`",
+        "",
+        f"Scenes split 4:1 by a seeded permutation ({metrics['scenes']['train']} train / {metrics['scenes']['test']} test scenes), "
+        f"both orders of every pair; SGD lr {args.lr}, momentum {args.momentum}, batch {args.batch}, {args.epochs} epochs "
+        f"(lr x 0.1 for the last 20 %), NLL on log-softmax with class weights {({k: round(v, 2) for k, v in metrics['class_weights'].items()})}; "
+        f"torch CPU, 1 thread, {metrics['train_s_this_run']:.1f} s.",
+        "",
+        "## Test",
+        "",
+        "Both orders of every test pair, each predicted as serving does (symmetrised), so the matrix is mirror-symmetric.",
+        "",
+        f"- all test pairs ({metrics['test']['pairs']}): accuracy **{metrics['test']['accuracy']:.1%}**",
+        f"- service segments ({metrics['test_service_segments']['pairs']}): {metrics['test_service_segments']['accuracy']:.1%}" if metrics["test_service_segments"]["pairs"] else "- service segments: none",
+        f"- oracle segments ({metrics['test_oracle_segments']['pairs']}): {metrics['test_oracle_segments']['accuracy']:.1%}" if metrics["test_oracle_segments"]["pairs"] else "- oracle segments: none",
+        f"- train: {metrics['train']['accuracy']:.1%}",
+        "",
+        "All test pairs:",
+        "",
+        *_confusion_md(metrics["test"]["confusion"]),
+        "",
+        "Service segments only:",
+        "",
+        *_confusion_md(metrics["test_service_segments"]["confusion"]),
+        "",
+        "## Serving",
+        "",
+        f"ONNX vs torch max |difference| {card['metrics']['onnx_parity_max_abs']:.1e}; onnxruntime CPU, 1 thread, batch {lat['batch']} "
+        f"(7 objects, every pair both orders): median {lat['median_ms']:.3f} ms, p90 {lat['p90_ms']:.3f} ms "
+        f"(machine {os.uname().nodename}, {os.cpu_count()} CPUs, shared with other jobs).",
+        "",
+        "## Limits",
+        "",
+        "- Simulated procedural boxes, cylinders and pyramids only, one camera pose; no real-sensor data.",
+        "- The features carry no distance between the objects (the paper's u); the 2 cm gate stands in for it.",
+        "- A pair the segmentation merged into one segment is one object to this model: no relation can be found inside it.",
+        "",
+    ]
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--data", type=Path, default=Path("data/relation_mlp/dataset.npz"))
+    parser.add_argument("--run", type=Path, default=Path("runs/relation_mlp"))
+    parser.add_argument("--export", type=Path, default=None, help="model directory to write (e.g. models/relation_mlp/v1)")
+    parser.add_argument("--epochs", type=int, default=80)
+    parser.add_argument("--batch", type=int, default=64)
+    parser.add_argument("--lr", type=float, default=0.05)
+    parser.add_argument("--momentum", type=float, default=0.9)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--fresh", action="store_true", help="ignore an existing checkpoint")
+    parser.add_argument("--quiet", action="store_true")
+    args = parser.parse_args(argv)
+    args.command = "python -m models.relation_mlp.train " + " ".join(argv if argv is not None else sys.argv[1:])
+    metrics = train(args)
+    print(json.dumps({k: metrics[k] for k in ("test", "test_service_segments", "test_oracle_segments")}, indent=2))
+    if "export" in metrics:
+        print(json.dumps(metrics["export"], indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
