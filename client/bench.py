@@ -229,7 +229,13 @@ def load_main(argv: list[str]) -> int:
     return main(argv)
 
 
-COMMANDS = {"latency": latency_main, "sim": sim_main, "load": load_main}
+def segmentation_main(argv: list[str]) -> int:
+    from client.sim.segmentation_bench import main  # lazy: needs the sim extra (pybullet)
+
+    return main(argv)
+
+
+COMMANDS = {"latency": latency_main, "sim": sim_main, "load": load_main, "segmentation": segmentation_main}
 
 
 def main(argv: list[str]) -> int:
