@@ -1,0 +1,199 @@
+"""SOCN: the visible volume (Eq. 4), the shared numpy preprocessing, a tiny training
+step with export parity (real torch, real onnxruntime through OnnxModel), and the
+shipped models/socn/v1 on clean synthetic clouds rendered by client.synthetic and
+segmented by the service's own stages."""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from service.objects import ObjectCloud
+from service.shape_classes import (
+    INPUT_NAMES,
+    SHAPE_CLASSES,
+    VISIBLE_VOLUME_DS,
+    VISIBLE_VOLUME_DZ,
+    ClassifierInputParams,
+    classify_objects,
+    prepare_classifier_input,
+    stack_inputs,
+    visible_volume,
+)
+
+SHIPPED = Path(__file__).resolve().parent.parent / "models" / "socn" / "v1"
+DS, DZ = VISIBLE_VOLUME_DS, VISIBLE_VOLUME_DZ
+
+
+def _solid_box(a: float, b: float, c: float, offset: np.ndarray, step: float = 0.001) -> np.ndarray:
+    g = np.mgrid[0 : a : step, 0 : b : step, 0 : c : step].reshape(3, -1).T
+    return g + offset
+
+
+def _solid_cylinder(r: float, h: float, offset: np.ndarray, step: float = 0.001) -> np.ndarray:
+    g = np.mgrid[-r : r : step, -r : r : step, 0 : h : step].reshape(3, -1).T
+    return g[np.hypot(g[:, 0], g[:, 1]) <= r] + offset
+
+
+def test_visible_volume_of_a_sheet_is_exact() -> None:
+    # a 4 x 4 cm sheet inside one slice, aligned with the 5 mm grid: 8 x 8 cells
+    sheet = np.mgrid[0:0.04:0.001, 0:0.04:0.001].reshape(2, -1).T
+    sheet = np.column_stack([sheet, np.full(len(sheet), 0.0025)])
+    assert visible_volume(sheet) == pytest.approx(64 * DS * DS * DZ)
+    assert visible_volume(np.zeros((0, 3))) == 0.0
+
+
+@pytest.mark.parametrize("dims", [(0.04, 0.06, 0.03), (0.025, 0.1, 0.07)])
+def test_visible_volume_of_solid_boxes(dims: tuple[float, float, float]) -> None:
+    a, b, c = dims
+    v = visible_volume(_solid_box(a, b, c, np.array([0.0013, -0.0021, 0.0007])))
+    # every cell the box touches is counted: at most one extra cell layer on each side
+    assert (a - 2 * DS) * (b - 2 * DS) * (c - 2 * DZ) < a * b * c <= v <= (a + 2 * DS) * (b + 2 * DS) * (c + 2 * DZ)
+    assert v == pytest.approx(a * b * c, rel=0.6)
+
+
+@pytest.mark.parametrize("r, h", [(0.025, 0.08), (0.015, 0.1)])
+def test_visible_volume_of_solid_cylinders(r: float, h: float) -> None:
+    v = visible_volume(_solid_cylinder(r, h, np.array([0.0011, 0.0023, 0.0004])))
+    assert np.pi * (r - 2 * DS) ** 2 * (h - 2 * DZ) < v <= np.pi * (r + 2 * DS) ** 2 * (h + 2 * DZ)
+
+
+def test_visible_volume_shrinks_when_part_is_hidden() -> None:
+    box = _solid_box(0.04, 0.04, 0.04, np.zeros(3), step=0.002)
+    assert visible_volume(box[box[:, 0] < 0.02]) < 0.6 * visible_volume(box)
+
+
+def test_preprocessing_shapes_ranges_and_determinism() -> None:
+    params = ClassifierInputParams()
+    M, K = params.num_centroids, params.neighbors
+    rng = np.random.default_rng(0)
+    for n in (7, 100, 900):
+        cloud = rng.uniform(0.0, 0.05, (n, 3)) + [0.6, 0.0, 0.0]
+        a, b = prepare_classifier_input(cloud), prepare_classifier_input(cloud.copy())
+        assert {k: v.shape for k, v in a.items()} == {"grouped_xyz": (M, K, 3), "grouped_points": (M, K, 3), "grouped_density": (M, K, 1), "visible_volume": (1,)}
+        assert all(v.dtype == np.float32 for v in a.values())
+        assert all(np.array_equal(a[k], b[k]) for k in a)
+        # neighbours within the ball (radius-normalised), the first is the centroid itself
+        assert np.linalg.norm(a["grouped_xyz"], axis=-1).max() <= 1.0 + 1e-5
+        assert np.abs(a["grouped_xyz"][:, 0]).max() == 0.0
+        # unit sphere, centroids ordered by height, density scale in (0, 1] with a 1 in every group
+        assert np.linalg.norm(a["grouped_points"], axis=-1).max() <= 1.0 + 1e-5
+        assert np.all(np.diff(a["grouped_points"][:, 0, 2]) >= 0)
+        d = a["grouped_density"][..., 0]
+        assert d.min() > 0 and np.allclose(d.max(axis=1), 1.0)
+        assert a["visible_volume"][0] == pytest.approx(visible_volume(cloud), rel=1e-6)
+    batch = stack_inputs([prepare_classifier_input(rng.uniform(0, 0.05, (50, 3))) for _ in range(3)])
+    assert set(batch) == set(INPUT_NAMES) and batch["grouped_xyz"].shape == (3, M, K, 3)
+    with pytest.raises(ValueError):
+        prepare_classifier_input(np.zeros((0, 3)))
+
+
+def test_preprocessing_is_fast() -> None:
+    cloud = np.random.default_rng(1).uniform(0.0, 0.06, (600, 3))
+    prepare_classifier_input(cloud)
+    times = []
+    for _ in range(15):
+        start = time.perf_counter()
+        prepare_classifier_input(cloud)
+        times.append(time.perf_counter() - start)
+    # ~2 ms on an idle core of the 2-core VM; the bound leaves room for a shared machine
+    assert np.median(times) < 0.015
+
+
+def _partial_shape(kind: str, rng: np.random.Generator) -> np.ndarray:
+    """A crude camera-side surface of a box / cylinder / pyramid (table frame, m)."""
+    u = rng.uniform(size=(400, 2))
+    if kind == "cube":
+        pts = np.column_stack([u[:, 0] * 0.04, u[:, 1] * 0.05, np.full(400, 0.04)])
+        pts[:150, 2], pts[:150, 0] = u[:150, 0] * 0.04, 0.0
+    elif kind == "cylinder":
+        a = u[:, 0] * np.pi
+        pts = np.column_stack([0.02 * np.cos(a), 0.02 * np.sin(a), u[:, 1] * 0.08])
+    else:
+        h = u[:, 1] * 0.05
+        pts = np.column_stack([(u[:, 0] - 0.5) * 0.045 * (1 - h / 0.05), -0.0225 * (1 - h / 0.05), h])
+    return pts + rng.normal(0, 0.001, pts.shape)
+
+
+def test_tiny_training_step_export_parity_and_serving(tmp_path: Path) -> None:
+    torch = pytest.importorskip("torch")
+    from models.socn.export import PARITY_TOLERANCE, export_onnx, input_shapes, parity, write_card
+    from models.socn.train import train_one
+    from service.onnx_model import OnnxModel
+
+    torch.set_num_threads(1)
+    rng = np.random.default_rng(0)
+    kinds = ["cube", "cylinder", "pyramid"] * 12
+    clouds = [_partial_shape(k, rng) for k in kinds]
+    inputs = stack_inputs([prepare_classifier_input(c) for c in clouds])
+    split = np.array(["train"] * 30 + ["test"] * 6)
+    data = {**inputs, "labels": np.array([SHAPE_CLASSES.index(k) for k in kinds]), "is_train": split == "train",
+            "is_val": np.zeros(36, bool) | (np.arange(36) < 3), "is_test": split == "test"}  # fmt: skip
+    data["is_train"] &= ~data["is_val"]
+    from models.socn.network import SOCN, SOCNConfig
+
+    torch.manual_seed(0)
+    before = SOCN(SOCNConfig())  # train_one seeds torch the same way: its initial weights
+    log = train_one("socn", data, tmp_path, epochs=1, batch=8, lr=1e-3, seed=0)
+    assert len(log["epochs"]) == 1 and np.isfinite(log["epochs"][0]["loss"]) and log["test"]["count"] == 6
+    checkpoint = torch.load(tmp_path / "socn" / "checkpoint.pt", weights_only=True)
+    from models.socn.export import load_checkpoint
+
+    net = load_checkpoint(tmp_path / "socn" / "checkpoint.pt")
+    moved = max(float((a - b).abs().max()) for a, b in zip(net.state_dict().values(), before.state_dict().values()))
+    assert checkpoint["epoch"] == 1 and moved > 0  # the step changed the weights
+
+    model_dir = tmp_path / "model"
+    export_onnx(net, model_dir / "model.onnx")
+    assert parity(net, model_dir / "model.onnx", inputs) <= PARITY_TOLERANCE
+    params = ClassifierInputParams()
+    write_card(model_dir, {"name": "socn", "version": "test", "task": "shape_classification", "inputs": input_shapes(params),
+                           "outputs": {"probabilities": [-1, 4]}, "classes": list(SHAPE_CLASSES), "preprocessing": params.to_card()})  # fmt: skip
+    model = OnnxModel(model_dir)
+    objects = [ObjectCloud(id=i, points=c, normals=np.zeros_like(c)) for i, c in enumerate(clouds[:5])]
+    labels = classify_objects(objects, model)
+    assert len(labels) == 5 and classify_objects([], model) == []
+    with torch.no_grad():
+        expected = torch.softmax(net(*[torch.from_numpy(inputs[k][:5]) for k in INPUT_NAMES]), -1).numpy()
+    for label, row in zip(labels, expected):
+        assert label.shape_class == SHAPE_CLASSES[int(row.argmax())]
+        assert label.confidence == pytest.approx(float(row.max()), abs=PARITY_TOLERANCE)
+        assert sum(label.probabilities.values()) == pytest.approx(1.0, abs=1e-5) and tuple(label.probabilities) == SHAPE_CLASSES
+    assert len(classify_objects(objects[:1], model)) == 1  # the batch axis is dynamic
+
+
+@pytest.mark.skipif(not (SHIPPED / "model.onnx").exists(), reason="models/socn/v1 not shipped yet")
+def test_shipped_model_card_and_clean_synthetic_shapes() -> None:
+    from client import synthetic
+    from service.onnx_model import OnnxModel
+    from service.params import PlanOptions
+    from service.pipeline import segment_scene
+    from service.transform import Transform
+
+    model = OnnxModel(SHIPPED)
+    card = json.loads((SHIPPED / "model.json").read_text())
+    assert card["name"] == "socn" and card["task"] == "shape_classification" and model.classes == SHAPE_CLASSES
+    assert card["metrics"]["parity_max_abs_diff"] <= 1e-4 and (SHIPPED / "model.onnx").stat().st_size < 10 * 2**20
+    expected = {"box": "cube", "cylinder": "cylinder", "pyramid": "pyramid"}
+    right, total = 0, 0
+    for seed in (0, 1):
+        scene = synthetic.standard_scene(seed)
+        rendered = synthetic.render_point_cloud(scene)
+        segmented = segment_scene(rendered.points_world.astype(np.float64), PlanOptions(camera_pose=Transform.from_matrix(rendered.T_world_camera)))
+        labels = classify_objects(segmented.objects, model)
+        T_cloud_table = segmented.T_table_cloud.inverse()
+        from scipy.spatial import cKDTree
+
+        tree = cKDTree(rendered.points_world)
+        for obj, label in zip(segmented.objects, labels):
+            truth = rendered.labels[tree.query(T_cloud_table.apply(obj.points))[1]]
+            kind = scene.objects[int(np.bincount(truth[truth >= 0]).argmax())].kind
+            if kind in expected:
+                total += 1
+                right += label.shape_class == expected[kind]
+    assert total >= 8
+    assert right == total, f"{right}/{total} clean synthetic boxes / cylinders / pyramids classified right"
