@@ -178,7 +178,10 @@ def plan(points: np.ndarray, options: PlanOptions | None = None, *, limits: Limi
     counts["candidates"] = len(candidates)
 
     with timer.stage("score"):
-        ranked_table = score_grasps(candidates, grasp_objects, options.gripper, score_params)
+        ranked_table = score_grasps(
+            candidates, grasp_objects, options.gripper, score_params,
+            points=object_points, model=models.grasp_quality, timings=timer.ms,
+        )  # fmt: skip
     counts["grasps"] = len(ranked_table)
 
     T_cloud_table = T_table_cloud.inverse()

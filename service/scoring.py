@@ -26,15 +26,42 @@ Metrics (GraphGrasp, Sec. 3.5), each normalised to [0, 1]:
   (contacts deep on the pads are safer), clipped to [0, 1].
 S = (b1 S_F + b2 S_f + b3 S_s + b4 S_g + b5 S_c) / sum(b), b = (0.7, 0.05, 0.1,
 0.05, 0.1) by default, so S is in [0, 1].
+
+Scorers (``ScoreParams.scorer``; ``service.pipeline.resolve_scorer`` turns "auto"
+into "combined" when the grasp-quality model is loaded, else "analytic"):
+
+- ``analytic``: S as above; a grasp that is not force closure on the observed
+  normals (quality class 0) is dropped.
+- ``learned``: the PointNet grasp-quality network (``service.learned_quality``)
+  scores the points inside each candidate's closing region; the score is its
+  expected quality E_L = (E[class] - 1) / 4 in [0, 1]. A grasp whose most
+  likely class is 1 (mu >= 0.9 or no force closure on the full object: where
+  the training set put every hard negative) or whose closing region holds no
+  point is dropped; the analytic force-closure test does not veto (the network
+  judges from the same partial cloud, and was trained against the full meshes).
+- ``combined``: S with the analytic S_F replaced by E_L, the other four metrics
+  kept: S = (b1 E_L + b2 S_f + b3 S_s + b4 S_g + b5 S_c) / sum(b). Rejection is
+  the analytic one (quality class 0 dropped): the network re-ranks the grasps
+  the analytic test lets through.
+
+With a learned scorer every candidate of the request is cropped and run through
+the network in one batched onnxruntime call; ``learned_class`` and
+``class_probabilities`` are filled (zeros under ``analytic``); the ``metrics``
+columns stay the analytic ones (``force_closure`` = S_F) in every mode, and the
+crop and the inference times go into the plan's timings as ``score.crop`` and
+``score.inference`` (parts of ``score``).
 """
 
 from __future__ import annotations
+
+import time
 
 import numpy as np
 from scipy.spatial import cKDTree
 
 from service.grasp import GraspBatch
 from service.gripper import GripperGeometry
+from service.learned_quality import CropParams, QualityModel, closing_region_points, expected_quality, predict_quality
 from service.objects import ObjectCloud
 from service.params import ScoreParams
 
@@ -124,9 +151,11 @@ def rotation_distance(reference: np.ndarray, others: np.ndarray) -> np.ndarray:
     return np.arccos(np.clip((best - 1) / 2, -1.0, 1.0))
 
 
-def rank_grasps(scored: GraspBatch, params: ScoreParams) -> GraspBatch:
-    """Drop grasps that are not force closure, pose-NMS, keep the top per object and overall."""
-    closing = scored[scored.quality_classes > 0].sort_by_score()
+def rank_grasps(scored: GraspBatch, params: ScoreParams, keep: np.ndarray | None = None) -> GraspBatch:
+    """Keep the ``keep`` rows (default: the force-closure ones), pose-NMS, keep the top
+    per object and overall."""
+    keep = scored.quality_classes > 0 if keep is None else np.asarray(keep, dtype=bool)
+    closing = scored[keep].sort_by_score()
     if len(closing) == 0:
         return closing
     positions, rotations, object_ids = closing.positions, closing.rotation_matrices, closing.object_ids
@@ -147,5 +176,61 @@ def rank_grasps(scored: GraspBatch, params: ScoreParams) -> GraspBatch:
     return closing[np.asarray(kept)][: params.max_grasps]
 
 
-def score_grasps(candidates: GraspBatch, objects: list[ObjectCloud], gripper: GripperGeometry, params: ScoreParams) -> GraspBatch:
-    return rank_grasps(evaluate_grasps(candidates, objects, gripper, params), params)
+def learned_scores(
+    candidates: GraspBatch, points: np.ndarray, gripper: GripperGeometry, model: QualityModel, timings: dict[str, float] | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """(N, 5) class probabilities of every candidate and its crop's point count, from
+    one batched call of the grasp-quality network on the closing-region crops of
+    ``points`` (observed points, the candidates' frame)."""
+    crop = CropParams.from_preprocessing(dict(model.card.get("preprocessing") or {}))
+    start = time.perf_counter()
+    crops, counts = closing_region_points(points, candidates, gripper, crop.num_points, crop.scale)
+    middle = time.perf_counter()
+    probabilities = predict_quality(model, crops, batch=max(len(crops), 1))
+    end = time.perf_counter()
+    if timings is not None:
+        timings["score.crop"] = timings.get("score.crop", 0.0) + (middle - start) * 1e3
+        timings["score.inference"] = timings.get("score.inference", 0.0) + (end - middle) * 1e3
+    return probabilities, counts
+
+
+def score_grasps(
+    candidates: GraspBatch,
+    objects: list[ObjectCloud],
+    gripper: GripperGeometry,
+    params: ScoreParams,
+    *,
+    points: np.ndarray | None = None,
+    model: QualityModel | None = None,
+    timings: dict[str, float] | None = None,
+) -> GraspBatch:
+    """Score and rank the candidates with ``params.scorer`` (see the module docstring).
+
+    ``points``: the observed points the learned scorers crop (table frame, as the
+    candidates); ``model``: the loaded grasp-quality network (``OnnxModel``);
+    ``timings``: the plan's stage timings, which get ``score.crop`` / ``score.inference``.
+    """
+    scorer = params.scorer
+    if scorer == "auto":
+        scorer = "combined" if model is not None else "analytic"
+    scored = evaluate_grasps(candidates, objects, gripper, params)
+    if scorer == "analytic" or len(scored) == 0:
+        return rank_grasps(scored, params)
+    if model is None or points is None:
+        raise ValueError(f"scorer {scorer!r} needs the grasp-quality model and the observed points")
+    probabilities, counts = learned_scores(scored, points, gripper, model, timings)
+    scored = scored.with_learned(probabilities)
+    learned = expected_quality(probabilities)
+    if scorer == "learned":
+        scores = learned
+        keep = (scored.learned_classes > 1) & (counts > 0)
+    elif scorer == "combined":
+        metrics = scored.metrics.copy()
+        metrics[:, 0] = learned  # E_L in place of S_F
+        weights = np.asarray(params.weights, dtype=np.float64)
+        scores = metrics @ weights / weights.sum()
+        keep = scored.quality_classes > 0
+    else:
+        raise ValueError(f"unknown scorer {scorer!r}")
+    scored = scored.with_scores(scores=scores, mu_min=scored.mu_min, quality_classes=scored.quality_classes, metrics=scored.metrics)
+    return rank_grasps(scored, params, keep)
