@@ -125,6 +125,19 @@ PLANNERS: dict[str, tuple[str, Callable[..., Planner]]] = {
         "graspd's ranking (analytic scorer: force closure + GraphGrasp metrics), best grasp",
         lambda client, **kw: ServicePlanner(client, choose="best", **kw),
     ),
+    # Issue 4: the same best-grasp choice under each scorer (a request option).
+    "analytic": (
+        "graspd's best grasp by the analytic scorer (force closure on the observed normals + GraphGrasp metrics)",
+        lambda client, **kw: ServicePlanner(client, choose="best", options={"scorer": "analytic"}, **kw),
+    ),
+    "learned": (
+        "graspd's best grasp by the learned scorer (PointNet grasp-quality network's expected class)",
+        lambda client, **kw: ServicePlanner(client, choose="best", options={"scorer": "learned"}, **kw),
+    ),
+    "combined": (
+        "graspd's best grasp by the combined scorer (the network's expected quality in place of S_F)",
+        lambda client, **kw: ServicePlanner(client, choose="best", options={"scorer": "combined"}, **kw),
+    ),
     "random": (
         "a random valid candidate of graspd's (max_grasps 50), the round's RNG",
         lambda client, **kw: ServicePlanner(client, choose="random", options={"max_grasps": 50, "grasps_per_object": 50}, **kw),
