@@ -36,7 +36,7 @@ import json
 import os
 import platform
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any, Sequence
 
@@ -86,8 +86,28 @@ def target_body(observation: Observation, grasp, object_bodies: Sequence[int], r
     return int(bodies[nearest]) if distances[nearest] < radius else None
 
 
-def run_round(cell: BaxterCell, planner, planner_name: str, scene: str, round_index: int, seed: int, pool, *, max_attempts: int | None = None, image_dir: Path | None = None) -> RoundResult:
+def objects_in_round(objects_per_scene: tuple[int, int], seed: int, round_index: int) -> int:
+    """Objects in round r: drawn from [lo, hi] by ``default_rng([seed, r, 2])``, the same for every planner."""
+    lo, hi = objects_per_scene
+    return lo if lo == hi else int(np.random.default_rng([seed, round_index, 2]).integers(lo, hi + 1))
+
+
+def parse_objects_per_scene(text: str) -> tuple[int, int]:
+    """``"5"`` -> (5, 5); ``"5-8"`` -> (5, 8)."""
+    lo, _, hi = str(text).partition("-")
+    try:
+        bounds = (int(lo), int(hi or lo))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--objects-per-scene: N or LO-HI, got {text!r}") from None
+    if bounds[0] < 1 or bounds[1] < bounds[0]:
+        raise argparse.ArgumentTypeError(f"--objects-per-scene: need 1 <= LO <= HI, got {text!r}")
+    return bounds
+
+
+def run_round(cell: BaxterCell, planner, planner_name: str, scene: str, round_index: int, seed: int, pool, *, max_attempts: int | None = None, image_dir: Path | None = None, objects_per_scene: tuple[int, int] | None = None) -> RoundResult:
     start = time.perf_counter()
+    if objects_per_scene is not None:
+        cell.config = replace(cell.config, objects_per_scene=objects_in_round(objects_per_scene, seed, round_index))
     placed = cell.reset_scene(scene, np.random.default_rng([seed, round_index]), pool, index=round_index)
     rng = np.random.default_rng([seed, round_index, 1])
     result = RoundResult(planner_name, round_index, scene, len(placed), [o.spec.name for o in placed])
@@ -129,7 +149,7 @@ def run_round(cell: BaxterCell, planner, planner_name: str, scene: str, round_in
             "width": grasp.width, "candidates": planned.candidates, "segmented_objects": planned.objects,
             "points_sent": planned.points_sent, "plan_ms": planned.plan_ms, "service_ms": planned.service_ms,
             "execute_s": execute_s, "sim_s": outcome.sim_s, "fell": len(fell), "disturbed": len(disturbed),
-            "remaining": len(cell.placed),
+            "remaining": len(cell.placed), "pick": planned.extra.get("pick", -1), "pick_order": planned.extra.get("pick_order", []),
             "position": [float(v) for v in grasp.T_world_grasp.translation],
             "quat_xyzw": [float(v) for v in grasp.T_world_grasp.quat_xyzw()],
         }  # fmt: skip
@@ -363,7 +383,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--transport", choices=("grpc", "rest"), default="grpc", help="with a started or given server, which transport to plan over")
     parser.add_argument("--objects", type=Path, default=None, help="folder of *.urdf (or *.obj / *.stl meshes, m) to use as the object set")
     parser.add_argument("--object-set", choices=("held_out", "train", "all"), default=None, help="built-in objects (default: held_out for single, else all)")
-    parser.add_argument("--objects-per-scene", type=int, default=5, help="for pile / packed / stacked")
+    parser.add_argument("--objects-per-scene", type=parse_objects_per_scene, default=(5, 5), help="for pile / packed / stacked: N, or LO-HI drawn per round (the same for every planner)")
     parser.add_argument("--depth-noise", type=float, default=0.0, help="gaussian depth noise std, m (0 = none)")
     parser.add_argument("--max-points", type=int, default=100_000, help="thin the cloud to at most this many points before sending")
     parser.add_argument("--max-attempts", type=int, default=None, help="per round (default 2 x objects + 2)")
@@ -398,12 +418,13 @@ def run(args: argparse.Namespace, target: str) -> dict[str, Any]:
         pool = assets.object_set(set_name)
     if args.scene == "stacked":
         set_name, pool = "procedural boxes, cylinders and pyramids of random sizes", ()
-    config = CellConfig(gripper=args.gripper, gui=args.gui, depth_noise_std=args.depth_noise, objects_per_scene=args.objects_per_scene)
+    lo, hi = args.objects_per_scene
+    config = CellConfig(gripper=args.gripper, gui=args.gui, depth_noise_std=args.depth_noise, objects_per_scene=lo)
     workspace = config.workspace
     settings = {
         "scene": args.scene, "rounds": args.rounds, "seed": args.seed, "gripper": args.gripper, "planners": names,
         "object_set": set_name, "pool_size": len(pool), "objects": [s.name for s in pool], "held_out": list(assets.HELD_OUT),
-        "objects_per_scene": args.objects_per_scene, "depth_noise_std": args.depth_noise, "transport": "rest" if target.startswith("http") else "grpc",
+        "objects_per_scene": str(lo) if lo == hi else f"{lo}-{hi}", "depth_noise_std": args.depth_noise, "transport": "rest" if target.startswith("http") else "grpc",
         "server": target, "max_points": args.max_points, "cell": {k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(config).items()},
         "machine": f"{platform.node()} {platform.machine()} cpus={os.cpu_count()}",
     }  # fmt: skip
@@ -415,7 +436,7 @@ def run(args: argparse.Namespace, target: str) -> dict[str, Any]:
             planner = PLANNERS[name][1](client, workspace=workspace, max_points=args.max_points)
             for r in range(args.rounds):
                 image_dir = args.out / "images" if r < args.images else None
-                result = run_round(cell, planner, name, args.scene, r, args.seed, pool, max_attempts=args.max_attempts, image_dir=image_dir)
+                result = run_round(cell, planner, name, args.scene, r, args.seed, pool, max_attempts=args.max_attempts, image_dir=image_dir, objects_per_scene=args.objects_per_scene)
                 rounds.append(result)
                 for row in result.rows:
                     jsonl.write(json.dumps(row) + "\n")

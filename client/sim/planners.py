@@ -68,15 +68,44 @@ def voxel_downsample(points: np.ndarray, voxel: float) -> np.ndarray:
     return points[np.sort(first)]
 
 
+Choice = Literal["best", "random", "ordered", "random_object"]
+
+
+def choose_grasp(grasps: list[PlannedGrasp], pick_order: list[int], choose: Choice, rng: np.random.Generator) -> PlannedGrasp | None:
+    """The grasp to execute from a plan's ranked grasps (best first):
+
+    - ``best``: the top-ranked grasp (the highest score overall);
+    - ``random``: a uniformly random one (the round's RNG);
+    - ``ordered``: the best grasp of the first object in the plan's ``pick_order``
+      (stacked-objects paper, Sec. 4.3) that has a grasp; with no pick order
+      (a server without the relation model) the top-ranked grasp;
+    - ``random_object``: a uniformly random object among those with a grasp, its best grasp.
+    """
+    if not grasps:
+        return None
+    if choose == "best":
+        return grasps[0]
+    if choose == "random":
+        return grasps[int(rng.integers(len(grasps)))]
+    best_of: dict[int, PlannedGrasp] = {}
+    for g in grasps:  # ranked: the first seen is the object's best
+        best_of.setdefault(g.object_id, g)
+    if choose == "ordered":
+        return next((best_of[i] for i in pick_order if i in best_of), grasps[0])
+    if choose == "random_object":
+        objects = sorted(best_of)
+        return best_of[objects[int(rng.integers(len(objects)))]]
+    raise ValueError(f"unknown choice {choose!r}")
+
+
 class ServicePlanner:
-    """graspd's plan; ``choose="best"`` takes its top-ranked grasp, ``"random"`` one of
-    its valid candidates uniformly with the round's RNG."""
+    """graspd's plan, and one of its grasps chosen by ``choose_grasp``."""
 
     def __init__(
         self,
         client,
         *,
-        choose: Literal["best", "random"] = "best",
+        choose: Choice = "best",
         options: dict[str, Any] | None = None,
         workspace: tuple[np.ndarray, np.ndarray] | None = None,
         max_points: int = 100_000,
@@ -110,12 +139,12 @@ class ServicePlanner:
             return PlannerResult(None, plan_ms=(time.perf_counter() - start) * 1e3, points_sent=len(points), error=str(exc))
         plan_ms = (time.perf_counter() - start) * 1e3
         grasps = [PlannedGrasp.from_wire(g, rank) for rank, g in enumerate(response.get("grasps", []))]
-        chosen = None
-        if grasps:
-            chosen = grasps[0] if self.choose == "best" else grasps[int(rng.integers(len(grasps)))]
+        pick_order = [int(i) for i in response.get("pick_order", [])]
+        chosen = choose_grasp(grasps, pick_order, self.choose, rng)
         return PlannerResult(
             chosen, candidates=len(grasps), objects=len(response.get("objects", [])), plan_ms=plan_ms,
             service_ms=float(response.get("timings_ms", {}).get("total", 0.0)), points_sent=len(points),
+            extra={"pick_order": pick_order, "pick": pick_order.index(chosen.object_id) if chosen is not None and chosen.object_id in pick_order else -1},
         )  # fmt: skip
 
 
@@ -141,5 +170,18 @@ PLANNERS: dict[str, tuple[str, Callable[..., Planner]]] = {
     "random": (
         "a random valid candidate of graspd's (max_grasps 50), the round's RNG",
         lambda client, **kw: ServicePlanner(client, choose="random", options={"max_grasps": 50, "grasps_per_object": 50}, **kw),
+    ),
+    # Stacked scenes (issue 5): the same plan, three ways of picking the object.
+    "ordered": (
+        "the plan's pick order (security score + support constraints): best grasp of the first object in it that has one",
+        lambda client, **kw: ServicePlanner(client, choose="ordered", options={"max_grasps": 200}, **kw),
+    ),
+    "score_first": (
+        "the highest-scoring grasp overall, whatever the object (the order ignored)",
+        lambda client, **kw: ServicePlanner(client, choose="best", options={"max_grasps": 200}, **kw),
+    ),
+    "random_order": (
+        "a random object (the round's RNG) among those with a grasp, its best grasp",
+        lambda client, **kw: ServicePlanner(client, choose="random_object", options={"max_grasps": 200}, **kw),
     ),
 }
