@@ -64,7 +64,9 @@ ROWS = (
     Row("acn_II", "2", "A_cn (II)", {**BOTH, "attention": "cn", "attention_position": "II"}),
     Row("anc_II", "2", "A_nc (II)", {**BOTH, "attention": "nc", "attention_position": "II"}),
 )
-DEFAULT_ROWS = tuple(r.name for r in ROWS[:12])  # A_cn / A_nc only when asked for (--rows)
+# The paper's required comparisons first, so a run cut short by the CPU budget still has them;
+# A_cn / A_nc only when asked for (--rows).
+DEFAULT_ROWS = ("vanilla", "input", "feature", "feature_reg", "both", "ac_II", "an_II", "ac_I", "ac_III", "ac_star_II", "an_star_II", "ac_V")
 
 
 def analytic_row(data: GraspQualityData) -> dict[str, Any]:

@@ -156,6 +156,18 @@ def model_card_markdown(card: dict[str, Any], extra: dict[str, Any]) -> str:
         lines.append("- split: the dataset's `object_split` (4:1 by object; no test object is seen in training)")
     lines += ["", "## Network", "", f"- parameters: {arch['parameters']:,}",
               f"- {json.dumps({k: v for k, v in arch.items() if k != 'parameters'})}", "",
+              "## Where it differs from the paper (Sec. 4-5) and why", "",
+              f"- widths: global feature {arch['global_dim']} (paper 1024), T-Nets {arch['tnet_conv']} + FC {arch['tnet_fc']} (paper 64-128-1024 + 512-256), "
+              f"head FC {arch['head_fc']} (PointNet 512-256); the network sees every {arch['point_stride']}-th point of the 256-point crop "
+              f"({arch['num_points'] // arch['point_stride']} points), inside the graph. Reason: a forward+backward step on this 2-core VM (1 thread) "
+              "costs ~34 ms per crop at the paper's widths and 256 points against ~3.8 ms here "
+              "(`python -m models.pointnet_grasp.steptime`, table below when appended); 200 epochs of the paper's network on 25k crops would be ~47 CPU-hours.",
+              f"- epochs: {card['trained']['epochs']} (paper 200), same Adam lr 0.005 and Formula 16 (gamma 0.9 every 30 epochs, so at this epoch count "
+              "the learning rate stays 0.005): the CPU budget (~20 CPU-min for this model).",
+              "- A_c's MLP acts on each point's two pooled descriptors (a per-point single-hidden-layer MLP), keeping permutation equivariance; "
+              "A_n reduces channels by r = 16 (CBAM's; the paper gives no r).",
+              "- labels include hard negatives (not force closure at any mu) merged into class 1; the paper's data has none, "
+              "so the accuracy without them is given too.", "",
               "## Training", "", f"- command: `{card['trained']['command']}`", f"- epochs: {card['trained']['epochs']}",
               f"- optimiser: {json.dumps(card['trained']['train_config'])}", f"- git commit: {card['trained']['git_commit']}", "",
               "## Held-out accuracy (test objects)", "",
@@ -173,12 +185,16 @@ def model_card_markdown(card: dict[str, Any], extra: dict[str, Any]) -> str:
     for batch, t in extra["latency"].items():
         lines.append(f"| {batch} | {t['median_ms']:.2f} | {t['p90_ms']:.2f} | {t['per_grasp_ms']:.3f} |")
     lines += ["", f"Measured by: `{extra['command']}`" + (f" (load average at the start: {extra['load']})" if extra.get("load") else ""), ""]
+    for path in extra.get("append", ()):
+        lines += [f"## From `{path}`", "", Path(path).read_text().strip(), ""]
     return "\n".join(lines)
 
 
 def export(checkpoint: Path, out: Path, *, data: GraspQualityData | Path | None = None, version: str = "v1", command: str | None = None,
-           latency_seconds: float = 2.0) -> dict[str, Any]:
+           latency_seconds: float = 2.0, append: tuple[Path, ...] = ()) -> dict[str, Any]:
     """Write model.onnx, model.json, confusion.png and MODEL_CARD.md to ``out``; returns the card.
+
+    ``append``: markdown files (the step-time table, the ablation) copied into MODEL_CARD.md.
 
     Raises RuntimeError when torch and onnxruntime differ by more than ``PARITY_TOLERANCE``.
     """
@@ -213,7 +229,7 @@ def export(checkpoint: Path, out: Path, *, data: GraspQualityData | Path | None 
     (out / "model.json").write_text(json.dumps(card, indent=2) + "\n")
     extra = {"size_bytes": onnx_path.stat().st_size, "parity": checks, "latency": latency_ms(sess, n, seconds=latency_seconds),
              "machine": f"{platform.machine()} {os.cpu_count()}-core VM ({platform.processor() or platform.platform()})",
-             "command": command or "export()", "load": " ".join(f"{x:.2f}" for x in os.getloadavg())}
+             "command": command or "export()", "load": " ".join(f"{x:.2f}" for x in os.getloadavg()), "append": append}
     card["metrics"]["latency"] = extra["latency"]
     card["metrics"]["model_onnx_bytes"] = extra["size_bytes"]
     (out / "model.json").write_text(json.dumps(card, indent=2) + "\n")
@@ -227,10 +243,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", type=Path, required=True, help="models/pointnet_grasp/<version>")
     parser.add_argument("--data", type=Path, default=None, help="the dataset: held-out metrics and parity on real crops")
     parser.add_argument("--version", default="v1")
+    parser.add_argument("--append", type=Path, action="append", default=[], help="a markdown file to copy into MODEL_CARD.md (repeatable)")
     args = parser.parse_args(argv)
     torch.set_num_threads(1)
     command = "python -m models.pointnet_grasp.export " + shlex.join(sys.argv[1:] if argv is None else argv)
-    card = export(args.checkpoint, args.out, data=args.data, version=args.version, command=command)
+    card = export(args.checkpoint, args.out, data=args.data, version=args.version, command=command, append=tuple(args.append))
     print(json.dumps({k: card["metrics"].get(k) for k in ("held_out_accuracy", "analytic_accuracy", "onnx_parity_max_abs_diff", "latency", "model_onnx_bytes")}, indent=2))
     return 0
 
