@@ -213,6 +213,7 @@ def model_card(card: dict, metrics: dict, args: argparse.Namespace, onnx_bytes: 
     summary_path = Path(args.data).with_name("summary.json")
     data_summary = json.loads(summary_path.read_text()) if summary_path.exists() else {}
     lat = card["metrics"]["latency"]
+    normal_error = data_summary.get("top_normal_error_deg", {})
     lines = [
         f"# relation_mlp {card['version']}: the stacked-objects paper's relation exploration network",
         "",
@@ -239,8 +240,14 @@ def model_card(card: dict, metrics: dict, args: argparse.Namespace, onnx_bytes: 
         f"Pairs (one order) per class: {data_summary.get('pairs_per_class')}; by scene kind and source: "
         f"{data_summary.get('pairs_per_class_by_kind_and_source')}.",
         f"Segmentation: {data_summary.get('matched_bodies')} of {data_summary.get('bodies')} bodies matched to a segment of purity >= 0.8; "
-        f"{data_summary.get('merged_segments')} merged segments. Top-surface normal vs the simulated body's top face: "
-        f"{data_summary.get('top_normal_error_deg')} (degrees).",
+        f"{data_summary.get('merged_segments')} merged segments. Top-surface normal (`service.relations.top_surface_normal`) "
+        f"vs the simulated body's top face, over {normal_error.get('boxes_and_cylinders')} matched boxes and cylinders: "
+        f"median {normal_error.get('median') or float('nan'):.1f} deg, p90 {normal_error.get('p90') or float('nan'):.1f} deg. "
+        f"Generation: {data_summary.get('wall_s_this_run', float('nan')):.0f} s wall on {data_summary.get('machine')} (shared).",
+        "",
+        "Labels (`client/sim/relations_truth.py`): contact points within 1 mm and a total normal force of at least 1 mN, "
+        "else NR; the force-weighted contact normal within 30 deg of vertical is a support (UD / DU by its direction); "
+        "otherwise the body tilted by at least 8 deg out of a resting pose leans on the other (LS / SL), else NR.",
         "",
         "## Training",
         "",
