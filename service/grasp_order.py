@@ -40,11 +40,15 @@ in ``GraspOrder.broken``.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Mapping, Sequence
 
+import numpy as np
+
 from service.params import OrderParams
-from service.results import Relation, SecurityScore
+from service.relations import RelationEdge, relations_by_object
+from service.results import Relation, SceneObject, SecurityScore
+from service.shape_classes import ShapeLabel
 
 ORDER_SETS: tuple[str, ...] = ("discrete", "top", "bottom")
 SIZE_CLASSES: tuple[str, ...] = ("small", "medium", "large")
@@ -148,4 +152,37 @@ def plan_order(
     )  # fmt: skip
 
 
-__all__ = ["ORDER_SETS", "SIZE_CLASSES", "GraspOrder", "plan_order", "size_class", "size_score", "waits_for"]
+def order_scene(
+    objects: Sequence[SceneObject],
+    shapes: Sequence[ShapeLabel],
+    edges: Sequence[RelationEdge] | None,
+    params: OrderParams = OrderParams(),
+) -> tuple[tuple[SceneObject, ...], tuple[int, ...]]:
+    """The pipeline's classify / relate / order results written into its
+    ``SceneObject`` s: ``shapes`` one label per object in order (empty = no
+    classifier: class "unknown", scored as ``OrderParams.class_scores["unknown"]``);
+    ``edges`` from ``predict_relations`` (None = no relation model: relations are
+    unknown, so nothing is ordered, security stays None and pick_order -1, because
+    an order that cannot see the stacking is not one a robot should follow).
+    Size classes are always filled. Returns (objects, pick order as object ids)."""
+    out = []
+    for k, obj in enumerate(objects):
+        label = shapes[k] if k < len(shapes) else None
+        out.append(replace(
+            obj, size_class=size_class(float(np.max(obj.box.extent)), params),
+            **({} if label is None else {"shape_class": label.shape_class, "shape_confidence": label.confidence, "shape_probabilities": dict(label.probabilities)}),
+        ))  # fmt: skip
+    if edges is None:
+        return tuple(out), ()
+    relations = relations_by_object(edges, params.relation_min_probability)
+    order = plan_order(
+        [o.id for o in out], relations, {o.id: o.shape_class for o in out}, {o.id: float(np.max(o.box.extent)) for o in out}, params
+    )
+    out = [
+        replace(o, relations=relations.get(o.id, ()), order_set=order.sets[o.id], security=order.scores[o.id], pick_order=order.pick_index(o.id))
+        for o in out
+    ]
+    return tuple(out), order.order
+
+
+__all__ = ["ORDER_SETS", "SIZE_CLASSES", "GraspOrder", "order_scene", "plan_order", "size_class", "size_score", "waits_for"]

@@ -20,14 +20,17 @@ from service.completion import complete_scene
 from service.errors import InvalidArgument
 from service.filtering import filter_cloud, remove_outliers
 from service.grasp import GraspBatch
+from service.grasp_order import order_scene
 from service.learned import LoadedModels
 from service.normals import estimate_normals
 from service.objects import ObjectCloud, describe_objects
 from service.params import Limits, PlanOptions, ScoreParams, check_point_count
+from service.relations import features_of, predict_relations
 from service.results import Plan
 from service.sampling import sample_grasps
 from service.scoring import score_grasps
 from service.segmentation import segment_instances
+from service.shape_classes import classify_objects
 from service.support_plane import SupportPlane, find_support_plane
 from service.transform import Transform
 
@@ -161,6 +164,12 @@ def plan(points: np.ndarray, options: PlanOptions | None = None, *, limits: Limi
     T_table_cloud, scene_table, camera_table = scene.T_table_cloud, scene.scene_table, scene.camera_table
     object_points, labels, objects, support = scene.object_points, scene.labels, scene.objects, scene.support
 
+    # Stacked-objects paper: shape class (SOCN), pairwise relations, then the pick order (after describe).
+    with timer.stage("classify"):
+        shapes = classify_objects(objects, models.shape_classifier) if models.shape_classifier is not None else []
+    with timer.stage("relate"):
+        edges = predict_relations(features_of(objects), models.relation) if models.relation is not None else None
+
     with timer.stage("sample"):
         if options.sample.complete_hidden_sides:
             grasp_objects = complete_scene(objects, scene_table, camera_table, options.filter.voxel_size)
@@ -186,10 +195,14 @@ def plan(points: np.ndarray, options: PlanOptions | None = None, *, limits: Limi
 
     T_cloud_table = T_table_cloud.inverse()
     grasps: GraspBatch = ranked_table.transformed(T_cloud_table.rotation.as_matrix(), T_cloud_table.translation)
+    described = describe_objects(objects, T_cloud_table)
+    with timer.stage("order"):
+        described, pick_order = order_scene(described, shapes, edges, options.order)
     timer.ms["total"] = (time.perf_counter() - total_start) * 1e3
     return Plan(
         frame=options.frame,
-        objects=describe_objects(objects, T_cloud_table),
+        objects=described,
+        pick_order=pick_order,
         grasps=grasps,
         support_plane=support.plane,
         timings_ms=timer.ms,

@@ -1,0 +1,100 @@
+"""The classify / relate / order stages end to end: a simulated box on a box (PyBullet
+DIRECT, the D415's view) through the real server on loopback, both transports, with
+the shipped relation network; and the same plan in-process without it."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+pytest.importorskip("pybullet", reason="needs the sim extra (pybullet)")
+
+from client.graspd_client import pose_from_transform  # noqa: E402
+from client.sim.planners import voxel_downsample  # noqa: E402
+
+SHAPE_CLASSES = ("cube", "cylinder", "pyramid", "other")
+
+
+@pytest.fixture(scope="module")
+def stacked_view():
+    """(points (N, 3) float32 base frame, T_world_camera, {"base", "top", "cylinder"} -> true centre xyz):
+    a 6 x 8 x 6 cm box, a 3 x 3.5 x 4 cm box resting on it turned by 0.5 rad, a cylinder
+    13 cm away; cropped to 36 x 36 cm around them and thinned to a 3 mm grid (as the
+    benchmark's planner thins). (The top box turned on the base keeps the convexity
+    segmentation from merging the two at the crease; aligned and flush, it may.)"""
+    from scipy.spatial.transform import Rotation
+
+    from client.sim.assets import ObjectSpec
+    from client.sim.simulation import BaxterCell, CellConfig
+
+    with BaxterCell(CellConfig(), ()) as cell:
+        c, table = cell.config.center, cell.config.table_top_z
+        base = cell.spawn(ObjectSpec("t/base", "box", dims=(0.06, 0.08, 0.06)), [c[0], c[1], 0.2], Rotation.from_euler("z", 0.2).as_quat(), bottom_z=table + 0.001)
+        top = cell.spawn(ObjectSpec("t/top", "box", dims=(0.03, 0.035, 0.04)), [c[0], c[1], 0.3], Rotation.from_euler("z", 0.7).as_quat(), bottom_z=cell.p.getAABB(base)[1][2] + 0.002)
+        cylinder = cell.spawn(ObjectSpec("t/cylinder", "cylinder", dims=(0.02, 0.06)), [c[0] + 0.02, c[1] + 0.13, 0.2], [0, 0, 0, 1], bottom_z=table + 0.001)
+        cell.settle()
+        truth = {name: np.asarray(cell.p.getBasePositionAndOrientation(body)[0]) for name, body in (("base", base), ("top", top), ("cylinder", cylinder))}
+        observation = cell.observe(np.random.default_rng(0))
+    points = observation.points
+    keep = (np.abs(points[:, 0] - c[0]) < 0.18) & (np.abs(points[:, 1] - c[1] - 0.05) < 0.18) & (points[:, 2] > table - 0.02)
+    return voxel_downsample(points[keep], 0.003).astype(np.float32), observation.T_world_camera, truth
+
+
+def _by_role(response: dict, truth: dict) -> dict[str, dict]:
+    """Each true object -> the response object whose centroid is nearest its centre."""
+    objects = response["objects"]
+
+    def centroid(o):
+        return np.array([o["centroid"][k] for k in "xyz"])
+
+    return {name: min(objects, key=lambda o: np.linalg.norm(centroid(o) - centre)) for name, centre in truth.items()}
+
+
+@pytest.mark.parametrize("transport", ["rest", "grpc"])
+def test_plan_orders_a_box_on_a_box(transport, stacked_view, rest_client, grpc_client):
+    points, T_world_camera, truth = stacked_view
+    client = rest_client if transport == "rest" else grpc_client
+    response = client.plan(points, {"seed": 0}, frame="base", camera_pose=pose_from_transform(T_world_camera))
+    assert "relation" in response["versions"], response["versions"]  # the shipped relation_mlp is loaded
+    assert len(response["objects"]) == 3
+    role = _by_role(response, truth)
+    base, top, cylinder = role["base"], role["top"], role["cylinder"]
+    assert len({base["id"], top["id"], cylinder["id"]}) == 3
+
+    # relations, from each object's view
+    assert {(r["other_id"], r["kind"]) for r in base["relations"]} == {(top["id"], "supports")}
+    assert {(r["other_id"], r["kind"]) for r in top["relations"]} == {(base["id"], "supported_by")}
+    assert cylinder["relations"] == []
+    assert all(0.5 <= r["probability"] <= 1.0 for r in base["relations"] + top["relations"])
+
+    # sets and security scores (psi discrete 3 / top 2 / bottom 1, + class + size)
+    assert (cylinder["order_set"], top["order_set"], base["order_set"]) == ("discrete", "top", "bottom")
+    assert (cylinder["security"]["relation"], top["security"]["relation"], base["security"]["relation"]) == (3.0, 2.0, 1.0)
+    for o in (base, top, cylinder):
+        s = o["security"]
+        assert s["total"] == pytest.approx(s["relation"] + s["shape"] + s["size"])
+        assert o["size_class"] in ("small", "medium", "large")
+        if "shape_classifier" in response["versions"]:
+            assert o["shape_class"] in SHAPE_CLASSES and 0.0 < o["shape_confidence"] <= 1.0
+        else:
+            assert o["shape_class"] == "unknown" and s["shape"] == pytest.approx(0.2)
+
+    # the order: discrete first, the top before the box it rests on
+    assert [int(i) for i in response["pick_order"]] == [cylinder["id"], top["id"], base["id"]]
+    assert (cylinder["pick_order"], top["pick_order"], base["pick_order"]) == (0, 1, 2)
+    pick_of = {o["id"]: o["pick_order"] for o in response["objects"]}
+    assert response["grasps"] and all(g["pick"] == pick_of[g["object_id"]] for g in response["grasps"])
+    assert {"classify", "relate", "order"} <= set(response["timings_ms"])
+
+
+def test_without_the_relation_model_nothing_is_ordered(stacked_view):
+    from service.learned import LoadedModels
+    from service.params import PlanOptions
+    from service.pipeline import plan
+
+    points, T_world_camera, _ = stacked_view
+    result = plan(points.astype(np.float64), PlanOptions(camera_pose=T_world_camera), models=LoadedModels())
+    assert len(result.objects) == 3
+    assert result.pick_order == ()
+    assert all(o.security is None and o.pick_order == -1 and o.relations == () and o.shape_class == "unknown" for o in result.objects)
+    assert all(o.size_class in ("small", "medium", "large") for o in result.objects)
