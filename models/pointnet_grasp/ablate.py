@@ -155,6 +155,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--batch-size", type=int, default=TrainConfig.batch_size)
     parser.add_argument("--lr-step-epochs", type=int, default=TrainConfig.lr_step_epochs)
     parser.add_argument("--seed", type=int, default=TrainConfig.seed)
+    parser.add_argument("--eval-every", type=int, default=1, help="epochs between held-out evaluations (the last always)")
     parser.add_argument("--max-train-samples", type=int, default=None, help="a fixed seeded subset of the training split, the same for every row")
     parser.add_argument("--base-config", help="PointNetConfig overrides every row starts from (JSON text or file)")
     parser.add_argument("--rows", default=",".join(DEFAULT_ROWS), help=f"comma-separated, of {[r.name for r in ROWS]}")
@@ -162,7 +163,7 @@ def main(argv: list[str] | None = None) -> int:
     torch.set_num_threads(1)
     base = PointNetConfig.from_dict({**PointNetConfig().to_dict(), **parse_config(args.base_config)})
     train_config = TrainConfig(epochs=args.epochs, batch_size=args.batch_size, lr_step_epochs=args.lr_step_epochs, seed=args.seed,
-                               max_train_samples=args.max_train_samples)
+                               max_train_samples=args.max_train_samples, eval_every=args.eval_every)
     command = "python -m models.pointnet_grasp.ablate " + shlex.join(sys.argv[1:] if argv is None else argv)
     result = ablate(args.data, args.out, train_config, rows=tuple(r for r in args.rows.split(",") if r), base=base, command=command)
     print(markdown(result))

@@ -23,14 +23,15 @@ def plot_curves(history: list[dict[str, Any]], path: Path, title: str = "") -> N
     """Loss (left) and train / test accuracy (right) per epoch."""
     plt = _pyplot()
     epochs = [h["epoch"] for h in history]
+    nan = float("nan")  # epochs without a held-out evaluation (eval_every > 1) are gaps
     fig, (ax_loss, ax_acc) = plt.subplots(1, 2, figsize=(10, 4))
     ax_loss.plot(epochs, [h["train_loss"] for h in history], label="train loss (CE + reg)")
-    ax_loss.plot(epochs, [h["test_loss"] for h in history], label="test loss (CE)")
+    ax_loss.plot(epochs, [nan if h["test_loss"] is None else h["test_loss"] for h in history], "o-", label="test loss (CE)")
     ax_loss.set_xlabel("epoch")
     ax_loss.set_ylabel("loss")
     ax_loss.legend()
     ax_acc.plot(epochs, [h["train_accuracy"] for h in history], label="train accuracy")
-    ax_acc.plot(epochs, [h["test_accuracy"] for h in history], label="test accuracy (held-out objects)")
+    ax_acc.plot(epochs, [nan if h["test_accuracy"] is None else h["test_accuracy"] for h in history], "o-", label="test accuracy (held-out objects)")
     ax_acc.set_xlabel("epoch")
     ax_acc.set_ylabel("accuracy")
     ax_acc.set_ylim(0, 1)

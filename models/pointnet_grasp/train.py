@@ -54,6 +54,7 @@ class TrainConfig:
     seed: int = 0
     max_train_samples: int | None = None  # a fixed seeded subset of the training split (CPU budget); None = all
     eval_batch_size: int = 512
+    eval_every: int = 1  # epochs between held-out evaluations (the last epoch always): the ablation saves CPU with it
 
 
 def git_commit() -> str:
@@ -145,7 +146,9 @@ def train(data: GraspQualityData | Path, out: Path, net_config: PointNetConfig =
     start_epoch = 1
     if resume and checkpoint_path.exists():
         state = torch.load(checkpoint_path, map_location="cpu", weights_only=False)
-        same = state["net_config"] == net_config.to_dict() and {**state["train_config"], "epochs": cfg.epochs} == asdict(cfg)
+        # More epochs and another evaluation interval may continue a run; anything else would mix two trainings.
+        free = {"epochs": cfg.epochs, "eval_every": cfg.eval_every}
+        same = state["net_config"] == net_config.to_dict() and {**asdict(TrainConfig()), **state["train_config"], **free} == asdict(cfg)
         if not same:
             raise ValueError(f"{checkpoint_path} was made with other settings; use another --out or --no-resume")
         net.load_state_dict(state["model"])
@@ -160,6 +163,7 @@ def train(data: GraspQualityData | Path, out: Path, net_config: PointNetConfig =
     log = {"command": command, "git_commit": git_commit(), "net_config": net_config.to_dict(), "train_config": asdict(cfg), "parameters": count_parameters(net),
            "train_samples_used": len(rows), "data": data.summary(), "torch_threads": torch.get_num_threads(), "history": history}
     epochs = tqdm(range(start_epoch, cfg.epochs + 1), desc=out.name, disable=not progress, initial=start_epoch - 1, total=cfg.epochs)
+    last_plot = time.perf_counter()
     for epoch in epochs:
         net.train()
         # Per-epoch generator from (seed, epoch): a resumed run shuffles as an uninterrupted one.
@@ -188,17 +192,19 @@ def train(data: GraspQualityData | Path, out: Path, net_config: PointNetConfig =
         scheduler.step()
         train_seconds = time.perf_counter() - started
         train_cpu_seconds = time.process_time() - started_cpu  # this process's CPU time: what the shared VM's load does not inflate
-        test = evaluate(net, data, data.test, cfg.eval_batch_size)
+        test = evaluate(net, data, data.test, cfg.eval_batch_size) if epoch % cfg.eval_every == 0 or epoch == cfg.epochs else {"loss": None, "accuracy": None}
         history.append({"epoch": epoch, "lr": lr, "train_loss": total_loss / seen, "train_reg": total_reg / seen, "train_accuracy": correct / seen,
                         "test_loss": test["loss"], "test_accuracy": test["accuracy"], "train_seconds": train_seconds, "train_cpu_seconds": train_cpu_seconds,
                         "eval_seconds": time.perf_counter() - started - train_seconds})
-        epochs.set_postfix(loss=f"{total_loss / seen:.3f}", train=f"{correct / seen:.3f}", test=f"{test['accuracy']:.3f}")
+        epochs.set_postfix(loss=f"{total_loss / seen:.3f}", train=f"{correct / seen:.3f}", test=test["accuracy"] and f"{test['accuracy']:.3f}")
         _save_atomic({"model": net.state_dict(), "optimizer": optimizer.state_dict(), "scheduler": scheduler.state_dict(), "epoch": epoch,
                       "history": history, "net_config": net_config.to_dict(), "train_config": asdict(cfg), "torch_rng": torch.get_rng_state(),
                       "data": data.summary(), "command": command, "git_commit": log["git_commit"]}, checkpoint_path)
         _write_json(log, out / "log.json")
-        plot_curves(history, out / "curves.png", title=out.name)
-    test = evaluate(net, data, data.test, cfg.eval_batch_size)
+        if time.perf_counter() - last_plot > 60 or epoch == cfg.epochs:  # matplotlib costs ~0.5 s: at most once a minute
+            plot_curves(history, out / "curves.png", title=out.name)
+            last_plot = time.perf_counter()
+    test = evaluate(net, data, data.test, cfg.eval_batch_size)  # the final model, also when resumed past the last epoch
     summary = {"name": out.name, "command": command, "net_config": net_config.to_dict(), "train_config": asdict(cfg),
                "parameters": count_parameters(net), "epochs": len(history), "train_samples_used": len(rows),
                "train_seconds": sum(h["train_seconds"] for h in history), "train_cpu_seconds": sum(h["train_cpu_seconds"] for h in history),
@@ -229,13 +235,15 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--lr-gamma", type=float, default=TrainConfig.lr_gamma)
     parser.add_argument("--seed", type=int, default=TrainConfig.seed)
     parser.add_argument("--max-train-samples", type=int, default=None)
+    parser.add_argument("--eval-every", type=int, default=1, help="epochs between held-out evaluations (the last always)")
     parser.add_argument("--threads", type=int, default=1, help="torch threads (1 on the shared VM)")
     parser.add_argument("--no-resume", action="store_true", help="start afresh even if --out has a checkpoint")
     args = parser.parse_args(argv)
     torch.set_num_threads(args.threads)
     net_config = PointNetConfig.from_dict({**PointNetConfig().to_dict(), **parse_config(args.config)})
     train_config = TrainConfig(epochs=args.epochs, batch_size=args.batch_size, lr=args.lr, lr_step_epochs=args.lr_step_epochs,
-                               lr_gamma=args.lr_gamma, seed=args.seed, max_train_samples=args.max_train_samples)
+                               lr_gamma=args.lr_gamma, seed=args.seed, max_train_samples=args.max_train_samples,
+                               eval_every=args.eval_every)
     command = "python -m models.pointnet_grasp.train " + shlex.join(sys.argv[1:] if argv is None else argv)
     summary = train(args.data, args.out, net_config, train_config, resume=not args.no_resume, command=command)
     test = summary["test"]
