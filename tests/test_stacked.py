@@ -98,3 +98,33 @@ def test_without_the_relation_model_nothing_is_ordered(stacked_view):
     assert result.pick_order == ()
     assert all(o.security is None and o.pick_order == -1 and o.relations == () and o.shape_class == "unknown" for o in result.objects)
     assert all(o.size_class in ("small", "medium", "large") for o in result.objects)
+
+
+def test_simulator_relation_labels():
+    """client.sim.relations_truth on a settled scene: a box on a box, a long box leaning
+    on the base's side, a cylinder apart."""
+    from scipy.spatial.transform import Rotation
+
+    from client.sim.assets import ObjectSpec
+    from client.sim.relations_truth import body_tilt, scene_relations
+    from client.sim.simulation import BaxterCell, CellConfig
+
+    with BaxterCell(CellConfig(), ()) as cell:
+        c, table = cell.config.center, cell.config.table_top_z
+        base = cell.spawn(ObjectSpec("t/base", "box", dims=(0.045, 0.07, 0.08)), [c[0], c[1], 0.2], [0, 0, 0, 1], bottom_z=table + 0.001)
+        top = cell.spawn(ObjectSpec("t/top", "box", dims=(0.035, 0.04, 0.03)), [c[0], c[1], 0.3], [0, 0, 0, 1], bottom_z=cell.p.getAABB(base)[1][2] + 0.002)
+        length, tilt = 0.09, 0.45  # as BaxterCell._stacked places its leaning box
+        face = cell.p.getAABB(base)[1][0]
+        centre_x = face + 0.015 / np.cos(tilt) + length / 2 * np.sin(tilt) + 0.004
+        lean = cell.spawn(ObjectSpec("t/lean", "box", dims=(0.03, 0.035, length)), [centre_x, c[1], 0.3], Rotation.from_euler("y", -tilt).as_quat(), bottom_z=table + 0.001)
+        cylinder = cell.spawn(ObjectSpec("t/cylinder", "cylinder", dims=(0.02, 0.06)), [c[0], c[1] + 0.15, 0.2], [0, 0, 0, 1], bottom_z=table + 0.001)
+        cell.settle()
+        cell.p.performCollisionDetection()
+        bodies = [base, top, lean, cylinder]
+        truth = scene_relations(cell.p, bodies, [cell.spec_of(b) for b in bodies])
+        assert np.degrees(body_tilt(cell.p, lean, cell.spec_of(lean))) > 15.0
+        assert body_tilt(cell.p, base, cell.spec_of(base)) < np.radians(1.0)
+    assert truth[(base, top)] == "UD" and truth[(top, base)] == "DU"
+    assert truth[(lean, base)] == "LS" and truth[(base, lean)] == "SL"
+    assert truth[(top, lean)] == "NR"
+    assert all(truth[(cylinder, b)] == "NR" for b in (base, top, lean))
