@@ -139,8 +139,10 @@ def model_card_md(card: dict, results: dict) -> str:
         "", "## Parity and latency", "",
         f"torch vs onnxruntime, max abs difference of the probabilities over the {m['test_samples']} test samples: "
         f"{m['parity_max_abs_diff']:.2e} (tolerance {PARITY_TOLERANCE}).", "",
-        f"Latency ({card['latency']['machine']}; median of 30): 1 object {card['latency']['1']}, 16 objects {card['latency']['16']} "
-        "(`classify_objects` = preprocessing + one onnxruntime call, 1 intra-op thread).", "",
+        f"Latency ({card['latency']['machine']}; median of 30; `classify_objects` = the numpy preprocessing + one onnxruntime call, "
+        "1 intra-op thread; test-split segments):", "",
+        "| objects | classify_objects (ms) | onnxruntime run alone (ms) |", "|---|---|---|",
+        *[f"| {n} | {card['latency'][n]['classify_objects_ms']} | {card['latency'][n]['onnxruntime_ms']} |" for n in ("1", "16")], "",
         f"Made by `{card['exported']}`.",
     ]  # fmt: skip
     return "\n".join(lines) + "\n"
