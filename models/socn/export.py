@@ -75,6 +75,19 @@ def parity(net: SOCN, onnx_path: Path, inputs: dict[str, np.ndarray], batch: int
     return worst
 
 
+def breakdown(net: SOCN, data: dict[str, np.ndarray], mask: np.ndarray) -> dict[str, dict[str, float]]:
+    """SOCN's accuracy on the ``mask`` samples by scene recipe, depth noise and
+    held-out object (``client.sim.assets.HELD_OUT``): {group: {value: accuracy, n}}."""
+    from client.sim.assets import HELD_OUT
+
+    net.eval()
+    with torch.no_grad():
+        probabilities = torch.softmax(net(*[torch.from_numpy(np.ascontiguousarray(data[k][mask], dtype=np.float32)) for k in INPUT_NAMES]), -1).numpy()
+    right = probabilities.argmax(1) == data["labels"][mask]
+    groups = {"recipe": data["recipe"][mask], "noise_m": data["noise"][mask].astype(str), "held_out_object": np.isin(data["object"][mask], HELD_OUT).astype(str)}
+    return {g: {str(v): {"accuracy": round(float(right[values == v].mean()), 4), "n": int((values == v).sum())} for v in np.unique(values)} for g, values in groups.items()}
+
+
 def write_card(directory: Path, card: dict) -> None:
     (directory / "model.json").write_text(json.dumps(card, indent=2) + "\n")
 
@@ -130,7 +143,9 @@ def model_card_md(card: dict, results: dict) -> str:
     for name, r in results["models"].items():
         t = r["test"]
         lines.append(f"| {name} ({r['description']}) | {t['accuracy']:.3f} | " + " | ".join(f"{t['recall'][c]:.3f}" for c in SHAPE_CLASSES) + f" | {r['parameters']} | {r['train_s']:.0f} |")
-    lines += ["", "The paper: SOCN 90.3 %, PointConv 87.1 % (real Azure Kinect data, 3 classes, 300 test samples).", "",
+    lines += ["", "SOCN's test accuracy by group: " + "; ".join(
+        f"{g}: " + ", ".join(f"{v} {r['accuracy']:.3f} (n={r['n']})" for v, r in values.items()) for g, values in m["test_breakdown"].items()) + ".", ""]
+    lines += ["The paper: SOCN 90.3 %, PointConv 87.1 % (real Azure Kinect data, 3 classes, 300 test samples).", "",
               f"SOCN confusion matrix ({socn['test']['count']} test segments; rows = true, columns = predicted):", "",
               "| true \\ predicted | " + " | ".join(SHAPE_CLASSES) + " |", "|---|" + "---|" * len(SHAPE_CLASSES)]  # fmt: skip
     for c, row in zip(SHAPE_CLASSES, socn["test"]["confusion"]):
@@ -174,7 +189,7 @@ def main(argv: list[str] | None = None) -> int:
         "classes": list(SHAPE_CLASSES), "preprocessing": params.to_card(),
         "metrics": {
             "held_out_accuracy": socn["accuracy"], "held_out_recall": socn["recall"], "test_samples": socn["count"],
-            "confusion": socn["confusion"], "parity_max_abs_diff": worst,
+            "confusion": socn["confusion"], "parity_max_abs_diff": worst, "test_breakdown": breakdown(net, data, test),
             "baselines": {k: v["test"]["accuracy"] for k, v in results["models"].items() if k != "socn"},
         },
         "network": {k: list(v) if isinstance(v, tuple) else v for k, v in vars(net.config).items()},
