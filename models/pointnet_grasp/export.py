@@ -87,20 +87,24 @@ def random_crops(batch: int, num_points: int, seed: int) -> np.ndarray:
 
 
 def latency_ms(sess: onnxruntime.InferenceSession, num_points: int, batches: tuple[int, ...] = LATENCY_BATCHES, seconds: float = 2.0) -> dict[str, dict[str, float]]:
-    """Median / p90 wall time of one ``run`` per batch size, ms (after 2 warm-up runs; repeats for ~``seconds``)."""
+    """Median / p90 wall time of one ``run`` per batch size, ms (after 2 warm-up runs; repeats for ~``seconds``),
+    and the median CPU time of this process per run (1 thread: what the run costs
+    when the shared VM's other jobs do not take the core away)."""
     result = {}
     for batch in batches:
         x = random_crops(batch, num_points, batch)
         for _ in range(2):
             sess.run([OUTPUT_NAME], {INPUT_NAME: x})
         times: list[float] = []
+        cpu: list[float] = []
         deadline = time.perf_counter() + seconds
         while len(times) < 5 or (time.perf_counter() < deadline and len(times) < 200):
-            started = time.perf_counter()
+            started, started_cpu = time.perf_counter(), time.process_time()
             sess.run([OUTPUT_NAME], {INPUT_NAME: x})
             times.append((time.perf_counter() - started) * 1000)
+            cpu.append((time.process_time() - started_cpu) * 1000)
         result[str(batch)] = {"median_ms": float(np.median(times)), "p90_ms": float(np.percentile(times, 90)), "runs": len(times),
-                              "per_grasp_ms": float(np.median(times) / batch)}
+                              "per_grasp_ms": float(np.median(times) / batch), "cpu_median_ms": float(np.median(cpu))}
     return result
 
 
@@ -158,7 +162,7 @@ def model_card_markdown(card: dict[str, Any], extra: dict[str, Any]) -> str:
               f"- {json.dumps({k: v for k, v in arch.items() if k != 'parameters'})}", "",
               "## Where it differs from the paper (Sec. 4-5) and why", "",
               f"- widths: global feature {arch['global_dim']} (paper 1024), T-Nets {arch['tnet_conv']} + FC {arch['tnet_fc']} (paper 64-128-1024 + 512-256), "
-              f"head FC {arch['head_fc']} (PointNet 512-256); the network sees every {arch['point_stride']}-th point of the 256-point crop "
+              f"head FC {arch['head_fc']} (PointNet 512-256); the network sees one point in {arch['point_stride']} of the 256-point crop "
               f"({arch['num_points'] // arch['point_stride']} points), inside the graph. Reason: a forward+backward step on this 2-core VM (1 thread) "
               "costs ~34 ms per crop at the paper's widths and 256 points against ~3.8 ms here "
               "(`python -m models.pointnet_grasp.steptime`, table below when appended); 200 epochs of the paper's network on 25k crops would be ~47 CPU-hours.",
@@ -181,9 +185,11 @@ def model_card_markdown(card: dict[str, Any], extra: dict[str, Any]) -> str:
               + (f", held-out crops {extra['parity']['held_out']:.2e}" if extra["parity"].get("held_out") is not None else "")
               + f" (tolerance {PARITY_TOLERANCE:g})", "",
               f"onnxruntime {onnxruntime.__version__} latency, 1 intra-op thread, {extra['machine']}:", "",
-              "| batch | median ms | p90 ms | per grasp ms |", "|---|---|---|---|"]
+              "| batch | wall median ms | wall p90 ms | wall per grasp ms | CPU median ms (this process) |", "|---|---|---|---|---|"]
     for batch, t in extra["latency"].items():
-        lines.append(f"| {batch} | {t['median_ms']:.2f} | {t['p90_ms']:.2f} | {t['per_grasp_ms']:.3f} |")
+        lines.append(f"| {batch} | {t['median_ms']:.2f} | {t['p90_ms']:.2f} | {t['per_grasp_ms']:.3f} | {t['cpu_median_ms']:.2f} |")
+    lines += ["", "Wall time includes waiting for the core while other jobs run on the shared VM (see the load average); "
+              "the CPU time is the cost of the run itself on one thread."]
     lines += ["", f"Measured by: `{extra['command']}`" + (f" (load average at the start: {extra['load']})" if extra.get("load") else ""), ""]
     for path in extra.get("append", ()):
         lines += [f"## From `{path}`", "", Path(path).read_text().strip(), ""]
