@@ -44,8 +44,10 @@ into "combined" when the grasp-quality model is loaded, else "analytic"):
   the analytic one (quality class 0 dropped): the network re-ranks the grasps
   the analytic test lets through.
 
-With a learned scorer every candidate of the request is cropped and run through
-the network in one batched onnxruntime call; ``learned_class`` and
+With a learned scorer the candidates are cropped and run through the network in
+one batched onnxruntime call: every candidate under ``learned``, the ones the
+analytic test lets through under ``combined`` (the others are dropped whatever
+the network says, and it costs ~1 ms of CPU a grasp); ``learned_class`` and
 ``class_probabilities`` are filled (zeros under ``analytic``); the ``metrics``
 columns stay the analytic ones (``force_closure`` = S_F) in every mode, and the
 crop and the inference times go into the plan's timings as ``score.crop`` and
@@ -218,19 +220,29 @@ def score_grasps(
         return rank_grasps(scored, params)
     if model is None or points is None:
         raise ValueError(f"scorer {scorer!r} needs the grasp-quality model and the observed points")
-    probabilities, counts = learned_scores(scored, points, gripper, model, timings)
-    scored = scored.with_learned(probabilities)
+    if scorer not in ("learned", "combined"):
+        raise ValueError(f"unknown scorer {scorer!r}")
+    # "combined" drops what the analytic test rejects whatever the network says, so
+    # only the rest is run through it (the same plan, at a fraction of the network's
+    # ~1 ms per grasp); "learned" needs every candidate.
+    rows = np.arange(len(scored)) if scorer == "learned" else np.flatnonzero(scored.quality_classes > 0)
+    if len(rows) == 0:
+        return rank_grasps(scored, params)
+    probabilities = np.zeros((len(scored), 5))
+    counts = np.zeros(len(scored), dtype=np.int64)
+    probabilities[rows], counts[rows] = learned_scores(scored[rows], points, gripper, model, timings)
     learned = expected_quality(probabilities)
+    scored_rows = scored[rows].with_learned(probabilities[rows])
+    scored = GraspBatch(scored.array.copy())
+    scored.array[rows] = scored_rows.array
     if scorer == "learned":
         scores = learned
         keep = (scored.learned_classes > 1) & (counts > 0)
-    elif scorer == "combined":
+    else:
         metrics = scored.metrics.copy()
         metrics[:, 0] = learned  # E_L in place of S_F
         weights = np.asarray(params.weights, dtype=np.float64)
         scores = metrics @ weights / weights.sum()
         keep = scored.quality_classes > 0
-    else:
-        raise ValueError(f"unknown scorer {scorer!r}")
     scored = scored.with_scores(scores=scores, mu_min=scored.mu_min, quality_classes=scored.quality_classes, metrics=scored.metrics)
     return rank_grasps(scored, params, keep)
