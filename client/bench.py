@@ -132,11 +132,8 @@ def load_server_models():
     from service.learned import load_models
     from service.settings import settings_from
 
-    from client.local_server import unshipped_model_slots
-
     settings = settings_from(None)
-    selection = {slot: ("none" if slot in unshipped_model_slots() else value) for slot, value in settings.model_selection.items()}
-    return load_models(selection, Path(settings.models_dir), threads=settings.model_threads)
+    return load_models(settings.model_selection, Path(settings.models_dir), threads=settings.model_threads)
 
 
 def to_markdown(report: dict[str, Any]) -> str:

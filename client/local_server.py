@@ -28,19 +28,6 @@ def graspd_command() -> list[str]:
     return [str(script)] if script.exists() else [sys.executable, "-m", "service.cli"]
 
 
-def unshipped_model_slots() -> list[str]:
-    # TEMPORARY while issues 4 and 5 train their first models: a slot whose shipped
-    # directory does not exist yet is turned off. Removed once all three ship.
-    from service.learned import MODEL_SLOTS, REPO_MODELS_DIR
-
-    return [slot for slot, (_, default) in MODEL_SLOTS.items() if not (REPO_MODELS_DIR / default / "model.onnx").is_file()]
-
-
-def _unshipped_models_off() -> list[str]:
-    flags = {"grasp_quality": "--grasp-quality-model", "shape_classifier": "--shape-model", "relation": "--relation-model"}
-    return [arg for slot in unshipped_model_slots() for arg in (flags[slot], "none")]
-
-
 class LocalServer:
     """``with LocalServer(log_path) as server:`` -> ``server.http_url``, ``server.grpc_target``."""
 
@@ -67,7 +54,7 @@ class LocalServer:
     def start(self) -> LocalServer:
         command = self.command_prefix + graspd_command() + [
             "serve", "--host", "127.0.0.1", "--http-port", str(self.http_port), "--grpc-port", str(self.grpc_port),
-            *_unshipped_models_off(), *self.extra_args,
+            *self.extra_args,
         ]  # fmt: skip
         env = dict(os.environ, PYTHONPATH=str(REPO_ROOT), **self.env)
         self.log_path.parent.mkdir(parents=True, exist_ok=True)
