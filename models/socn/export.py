@@ -145,6 +145,16 @@ def model_card_md(card: dict, results: dict) -> str:
         lines.append(f"| {name} ({r['description']}) | {t['accuracy']:.3f} | " + " | ".join(f"{t['recall'][c]:.3f}" for c in SHAPE_CLASSES) + f" | {r['parameters']} | {r['train_s']:.0f} |")
     lines += ["", "SOCN's test accuracy by group: " + "; ".join(
         f"{g}: " + ", ".join(f"{v} {r['accuracy']:.3f} (n={r['n']})" for v, r in values.items()) for g, values in m["test_breakdown"].items()) + ".", ""]
+    models = results["models"]
+    acc = {k: v["test"]["accuracy"] for k, v in models.items()}
+    se = float(np.sqrt(acc["socn"] * (1 - acc["socn"]) / socn["test"]["count"]))
+    notes = [f"Reading it: one training seed; the binomial standard error of an accuracy near SOCN's on {socn['test']['count']} samples is {se:.3f}."]
+    if "socn_no_volume" in acc:
+        notes.append(f"The visible-volume term (socn vs socn_no_volume, same network otherwise) changes the test accuracy by {acc['socn'] - acc['socn_no_volume']:+.3f}.")
+    better = [k for k, a in acc.items() if k != "socn" and a > acc["socn"]]
+    if better:
+        notes.append(f"Higher than SOCN here: {', '.join(f'{k} ({acc[k]:.3f})' for k in better)}; this card ships SOCN, the paper's network, as the task asks.")
+    lines += [" ".join(notes), ""]
     lines += ["The paper: SOCN 90.3 %, PointConv 87.1 % (real Azure Kinect data, 3 classes, 300 test samples).", "",
               f"SOCN confusion matrix ({socn['test']['count']} test segments; rows = true, columns = predicted):", "",
               "| true \\ predicted | " + " | ".join(SHAPE_CLASSES) + " |", "|---|" + "---|" * len(SHAPE_CLASSES)]  # fmt: skip
@@ -195,7 +205,7 @@ def main(argv: list[str] | None = None) -> int:
         "network": {k: list(v) if isinstance(v, tuple) else v for k, v in vars(net.config).items()},
         "parameters": parameter_count(net),
         "data": {"command": summary["command"] + f" --scenes {summary['scenes']}", "samples": summary["samples"], "scenes": summary["scenes"], "per_split": summary["per_split"], "dropped": summary["dropped"]},
-        "trained": f"python -m models.socn.train --data {args.data} --out {args.run}",
+        "trained": f"python -m models.socn.train --data {args.data} --out {args.run} --epochs {results['settings']['epochs']} --batch {results['settings']['batch']} --lr {results['settings']['lr']} --seed {results['settings']['seed']}",
         "exported": f"python -m models.socn.export --run {args.run} --data {args.data} --version {args.version}",
         "onnx_bytes": onnx_path.stat().st_size, "onnx_sha256": hashlib.sha256(onnx_path.read_bytes()).hexdigest(),
     }  # fmt: skip
