@@ -93,7 +93,10 @@ def write_card(directory: Path, card: dict) -> None:
 
 
 def latency_ms(model_dir: Path, clouds: list[np.ndarray], repeats: int = 30) -> dict[str, float]:
-    """Median ms of ``classify_objects`` (preprocessing + one run) and of the run alone."""
+    """Median ms of ``classify_objects`` (preprocessing + one run) and of the run alone:
+    wall time, and this process's CPU time for ``classify_objects`` (on the shared VM
+    the wall time includes waiting for a core; onnxruntime with one intra-op thread
+    runs in the calling thread, so its work is in the CPU time)."""
     from service.objects import ObjectCloud
     from service.onnx_model import OnnxModel
     from service.shape_classes import classify_objects, prepare_classifier_input, stack_inputs
@@ -103,15 +106,19 @@ def latency_ms(model_dir: Path, clouds: list[np.ndarray], repeats: int = 30) -> 
     params = ClassifierInputParams.from_card(model.preprocessing)
     batch = stack_inputs([prepare_classifier_input(o.points, params) for o in objects])
     classify_objects(objects, model)
-    total, run = [], []
+    total, cpu, run = [], [], []
     for _ in range(repeats):
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         classify_objects(objects, model)
         total.append(time.perf_counter() - t)
+        cpu.append(time.process_time() - c)
         t = time.perf_counter()
         model.run(batch)
         run.append(time.perf_counter() - t)
-    return {"classify_objects_ms": round(float(np.median(total)) * 1e3, 2), "onnxruntime_ms": round(float(np.median(run)) * 1e3, 2)}
+    return {
+        "classify_objects_ms": round(float(np.median(total)) * 1e3, 2), "classify_objects_cpu_ms": round(float(np.median(cpu)) * 1e3, 2),
+        "onnxruntime_ms": round(float(np.median(run)) * 1e3, 2),
+    }  # fmt: skip
 
 
 def model_card_md(card: dict, results: dict) -> str:
@@ -166,8 +173,8 @@ def model_card_md(card: dict, results: dict) -> str:
         f"{m['parity_max_abs_diff']:.2e} (tolerance {PARITY_TOLERANCE}).", "",
         f"Latency ({card['latency']['machine']}; median of 30; `classify_objects` = the numpy preprocessing + one onnxruntime call, "
         "1 intra-op thread; test-split segments):", "",
-        "| objects | classify_objects (ms) | onnxruntime run alone (ms) |", "|---|---|---|",
-        *[f"| {n} | {card['latency'][n]['classify_objects_ms']} | {card['latency'][n]['onnxruntime_ms']} |" for n in ("1", "16")], "",
+        "| objects | classify_objects, wall (ms) | classify_objects, CPU (ms) | onnxruntime run alone, wall (ms) |", "|---|---|---|---|",
+        *[f"| {n} | {card['latency'][n]['classify_objects_ms']} | {card['latency'][n]['classify_objects_cpu_ms']} | {card['latency'][n]['onnxruntime_ms']} |" for n in ("1", "16")], "",
         f"Made by `{card['exported']}`.",
     ]  # fmt: skip
     return "\n".join(lines) + "\n"
