@@ -15,7 +15,8 @@ Segment matching (``match_segments``)
     charge the segmentation for what the height and outlier filters dropped). Each
     reference point gets the body of its nearest raw observed point (``cKDTree``; a
     voxel centroid lies among the raw points of its voxel, so its nearest raw point is
-    one of them). A body's point set = the reference points labelled with it; a
+    almost always one of them; a voxel straddling two bodies goes to the nearer one).
+    A body's point set = the reference points labelled with it; a
     segment's points are a subset of the reference points (every segmented point gets
     its label the same way, so the two agree). Then per segment s and body b:
     ``|s ∩ b|`` = points of s labelled b, purity = ``|s ∩ b*| / |s|`` for the majority
