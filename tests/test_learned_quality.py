@@ -2,13 +2,16 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
 from service.grasp import GraspBatch
 from service.gripper import BAXTER_ELECTRIC as GRIPPER
-from service.learned_quality import CROP, CropParams, closing_region_points, expected_quality
+from service.learned import REPO_MODELS_DIR
+from service.learned_quality import CROP, CropParams, closing_region_points, expected_quality, input_name
 
 SCALE = CROP.scale
 
@@ -109,3 +112,98 @@ def test_preprocessing_round_trip_and_expected_quality() -> None:
         CropParams.from_preprocessing({"crop": "whole_object"})
     probabilities = np.array([[1, 0, 0, 0, 0], [0, 0, 0, 0, 1], [0.2] * 5])
     np.testing.assert_allclose(expected_quality(probabilities), [0.0, 1.0, 0.5])
+
+
+# --------------------------------------------------------------------------- the shipped model
+
+SHIPPED = REPO_MODELS_DIR / "pointnet_grasp" / "v1"
+
+
+@pytest.fixture(scope="module")
+def shipped_model():
+    from service.onnx_model import OnnxModel
+
+    return OnnxModel(SHIPPED)
+
+
+@pytest.fixture(scope="module")
+def standard_view():
+    from client import synthetic
+
+    scene = synthetic.standard_scene(0)
+    rendered = synthetic.render_point_cloud(scene)
+    return rendered.points_world, rendered.T_world_camera
+
+
+def test_shipped_card_matches_the_crop(shipped_model) -> None:
+    """Training and serving see the same input: the card's preprocessing is the crop's."""
+    assert shipped_model.card["task"] == "grasp_quality"
+    assert shipped_model.input_shapes[input_name(shipped_model)] == [-1, CROP.num_points, 3]
+    assert CropParams.from_preprocessing(shipped_model.preprocessing) == CROP
+
+
+def test_every_scorer_in_process_with_the_shipped_model(shipped_model, standard_view) -> None:
+    from service.learned import LoadedModels
+    from service.params import PlanOptions, SampleParams, ScoreParams
+    from service.pipeline import plan
+    from service.transform import Transform
+
+    points, T_world_camera = standard_view
+    models = LoadedModels(grasp_quality=shipped_model)
+    # A third of the default seeds (~350 candidates): the network costs ~1 ms a grasp.
+    base = PlanOptions(camera_pose=Transform.from_matrix(T_world_camera), sample=SampleParams(seeds_per_object=16))
+    plans = {}
+    for scorer in ("analytic", "learned", "combined", "auto"):
+        plans[scorer] = plan(points, dataclasses.replace(base, score=ScoreParams(scorer=scorer)), models=models)
+    for scorer, result in plans.items():
+        g = result.grasps
+        assert len(g) > 0, scorer
+        assert (np.diff(g.scores) <= 1e-12).all(), scorer  # ranked best first
+    assert plans["auto"].versions["scorer"] == "combined"  # the default with the model loaded
+    assert plans["auto"].versions["grasp_quality"] == f"{shipped_model.name}/{shipped_model.version}"
+
+    # analytic: today's plan, bit for bit, and no learned columns or timings.
+    baseline = plan(points, base)
+    np.testing.assert_array_equal(plans["analytic"].grasps.array, baseline.grasps.array)
+    assert not plans["analytic"].grasps.learned_classes.any() and "score.inference" not in plans["analytic"].timings_ms
+
+    weights = np.asarray(ScoreParams().weights)
+    for scorer in ("learned", "combined"):
+        g, timings = plans[scorer].grasps, plans[scorer].timings_ms
+        p = g.class_probabilities
+        np.testing.assert_allclose(p.sum(axis=1), 1.0, atol=1e-5)
+        np.testing.assert_array_equal(g.learned_classes, p.argmax(axis=1) + 1)
+        assert timings["score.crop"] > 0 and timings["score.inference"] > 0
+        assert timings["score.crop"] + timings["score.inference"] <= timings["score"]
+    learned, combined = plans["learned"].grasps, plans["combined"].grasps
+    np.testing.assert_allclose(learned.scores, expected_quality(learned.class_probabilities), atol=1e-12)
+    assert (learned.learned_classes > 1).all()  # the learned scorer's own rejection
+    metrics = combined.metrics.copy()
+    metrics[:, 0] = expected_quality(combined.class_probabilities)
+    np.testing.assert_allclose(combined.scores, metrics @ weights / weights.sum(), atol=1e-12)
+    assert (combined.quality_classes > 0).all()  # combined keeps the analytic rejection
+
+
+def test_scorers_through_the_real_server(server, rest_client, grpc_client, scene_points) -> None:
+    """The conftest server loads the shipped model: every scorer answers on both transports."""
+    from client.graspd_client import PlanError
+
+    for scorer in ("analytic", "learned", "combined"):
+        rest = rest_client.plan(scene_points, {"scorer": scorer, "seed": 1})
+        grpc_response = grpc_client.plan(scene_points, {"scorer": scorer, "seed": 1})
+        for response in (rest, grpc_response):
+            assert response["versions"]["scorer"] == scorer
+            assert response["grasps"], scorer
+            for grasp in response["grasps"]:
+                if scorer == "analytic":
+                    assert grasp["learned_class"] == 0 and grasp["class_probabilities"] == []
+                else:
+                    assert 1 <= grasp["learned_class"] <= 5
+                    assert abs(sum(grasp["class_probabilities"]) - 1.0) < 1e-4
+        assert [g["score"] for g in rest["grasps"]] == pytest.approx([g["score"] for g in grpc_response["grasps"]], abs=1e-5)
+    default = rest_client.plan(scene_points, {"seed": 1})
+    assert default["versions"]["scorer"] == "combined" and "grasp_quality" in default["versions"]
+    for client in (rest_client, grpc_client):
+        with pytest.raises(PlanError) as error:
+            client.plan(scene_points, {"scorer": "neural"})
+        assert error.value.code == "INVALID_ARGUMENT" and "options.scorer" in error.value.message
