@@ -128,3 +128,36 @@ def test_simulator_relation_labels():
     assert truth[(lean, base)] == "LS" and truth[(base, lean)] == "SL"
     assert truth[(top, lean)] == "NR"
     assert all(truth[(cylinder, b)] == "NR" for b in (base, top, lean))
+
+
+def test_order_strategies_choose_from_the_same_plan():
+    from client.sim.planners import PlannedGrasp, choose_grasp
+    from service.transform import Transform
+
+    def grasp(object_id: int, rank: int) -> PlannedGrasp:
+        return PlannedGrasp(Transform(), 0.03, 1.0 - rank / 10, 5, object_id, rank)
+
+    ranked = [grasp(2, 0), grasp(0, 1), grasp(2, 2), grasp(1, 3)]  # object 3 has no grasp
+    rng = np.random.default_rng(0)
+    assert choose_grasp(ranked, [3, 1, 0, 2], "ordered", rng).rank == 3  # 3 has none: 1's best
+    assert choose_grasp(ranked, [0, 1, 2], "ordered", rng).rank == 1
+    assert choose_grasp(ranked, [], "ordered", rng).rank == 0  # no order: the best overall
+    assert choose_grasp(ranked, [3, 1], "best", rng).rank == 0
+    picks = {choose_grasp(ranked, [], "random_object", np.random.default_rng(s)).rank for s in range(40)}
+    assert picks == {0, 1, 3}  # each object's best grasp, never a second-best
+    assert choose_grasp([], [0], "ordered", rng) is None
+
+
+def test_objects_per_scene_range_is_drawn_per_round():
+    import argparse
+
+    from client.sim.benchmark import objects_in_round, parse_objects_per_scene
+
+    assert parse_objects_per_scene("5-8") == (5, 8) and parse_objects_per_scene("6") == (6, 6)
+    for bad in ("8-5", "0", "x"):
+        with pytest.raises(argparse.ArgumentTypeError):
+            parse_objects_per_scene(bad)
+    counts = [objects_in_round((5, 8), 0, r) for r in range(40)]
+    assert set(counts) == {5, 6, 7, 8}
+    assert counts == [objects_in_round((5, 8), 0, r) for r in range(40)]  # the same for every planner
+    assert objects_in_round((6, 6), 0, 3) == 6
