@@ -28,8 +28,9 @@ from loopback import READY_TIMEOUT_S, table_scene
 KEYS = ("key-one", "key-two")
 # A plan of the standard synthetic view that takes long on purpose (dense voxels, many
 # seeds): ~10 s on a 2-core VM. 400 seeds x 16 orientations took 1.6 s, too close to
-# the 2 s request timeout these tests rely on being passed.
-SLOW = {"voxel_size": 0.002, "sampling": {"seeds_per_object": 1000, "orientations": 32}}
+# the 2 s request timeout these tests rely on being passed. The analytic scorer keeps
+# it at that: the learned one costs ~1 ms CPU a candidate and this plan has ~10^5.
+SLOW = {"voxel_size": 0.002, "sampling": {"seeds_per_object": 1000, "orientations": 32}, "scorer": "analytic"}
 BIG_LIMITS = ["--max-points", "400000", "--max-body-bytes", str(8 << 20)]
 
 
