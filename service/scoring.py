@@ -34,11 +34,13 @@ into "combined" when the grasp-quality model is loaded, else "analytic"):
   normals (quality class 0) is dropped.
 - ``learned``: the PointNet grasp-quality network (``service.learned_quality``)
   scores the points inside each candidate's closing region; the score is its
-  expected quality E_L = (E[class] - 1) / 4 in [0, 1]. A grasp whose most
-  likely class is 1 (mu >= 0.9 or no force closure on the full object: where
-  the training set put every hard negative) or whose closing region holds no
-  point is dropped; the analytic force-closure test does not veto (the network
-  judges from the same partial cloud, and was trained against the full meshes).
+  expected quality E_L = (E[class] - 1) / 4 in [0, 1]. Nothing is vetoed but
+  grasps whose closing region holds no point: the analytic test does not veto
+  (the network judges the same partial cloud, trained against the full meshes),
+  and neither does the network's class 1 (mu >= 0.9 or no force closure, where
+  the training set put every hard negative) -- a high P(class 1) ranks a grasp
+  down instead. (Dropping argmax-class-1 grasps left 22 of 50 simulated pile
+  rounds without a grasp, against 11 for the analytic veto.)
 - ``combined``: S with the analytic S_F replaced by E_L, the other four metrics
   kept: S = (b1 E_L + b2 S_f + b3 S_s + b4 S_g + b5 S_c) / sum(b). Rejection is
   the analytic one (quality class 0 dropped): the network re-ranks the grasps
@@ -237,7 +239,7 @@ def score_grasps(
     scored.array[rows] = scored_rows.array
     if scorer == "learned":
         scores = learned
-        keep = (scored.learned_classes > 1) & (counts > 0)
+        keep = counts > 0
     else:
         metrics = scored.metrics.copy()
         metrics[:, 0] = learned  # E_L in place of S_F

@@ -177,7 +177,7 @@ def test_every_scorer_in_process_with_the_shipped_model(shipped_model, standard_
         assert timings["score.crop"] + timings["score.inference"] <= timings["score"]
     learned, combined = plans["learned"].grasps, plans["combined"].grasps
     np.testing.assert_allclose(learned.scores, expected_quality(learned.class_probabilities), atol=1e-12)
-    assert (learned.learned_classes > 1).all()  # the learned scorer's own rejection
+    assert (learned.learned_classes > 0).all()  # every returned grasp was scored by the network
     metrics = combined.metrics.copy()
     metrics[:, 0] = expected_quality(combined.class_probabilities)
     np.testing.assert_allclose(combined.scores, metrics @ weights / weights.sum(), atol=1e-12)
