@@ -77,6 +77,10 @@ def test_training_runs_end_to_end_and_resumes(tmp_path):
     assert summary["test"]["accuracy"] > 0.4, summary["test"]
     net, state = load_checkpoint(out / "checkpoint.pt")
     assert state["epoch"] == 6 and net.config == net_config
+    # A second stage from those weights (new optimiser, lower lr) records where it started.
+    stage = train(data, tmp_path / "stage2", net_config, TrainConfig(epochs=1, lr=0.0005, seed=3), progress=False, init_from=out / "checkpoint.pt")
+    _, state2 = load_checkpoint(tmp_path / "stage2" / "checkpoint.pt")
+    assert state2["init_from"]["epochs"] == 6 and stage["test"]["accuracy"] > 0.4
 
 
 def test_export_parity_and_card(tmp_path):

@@ -112,6 +112,12 @@ def build_card(net: PointNetGrasp, state: dict[str, Any], version: str, metrics:
     """``model.json``: what the server reads (see docs/INTERFACES-learned.md)."""
     cfg = net.config
     history = state["history"]
+    stages = []  # earlier training stages this run started from (train.py --init-from), oldest first
+    earlier = state.get("init_from")
+    while earlier:
+        stages.insert(0, {k: earlier.get(k) for k in ("path", "epochs", "command", "train_config")})
+        earlier = earlier.get("init_from")
+    stages.append({"epochs": len(history), "command": state.get("command"), "train_config": state["train_config"]})
     return {
         "name": "pointnet_grasp", "version": version, "task": "grasp_quality",
         "inputs": {INPUT_NAME: [-1, cfg.num_points, 3]}, "outputs": {OUTPUT_NAME: [-1, cfg.num_classes]},
@@ -120,7 +126,7 @@ def build_card(net: PointNetGrasp, state: dict[str, Any], version: str, metrics:
                           "network_point_stride": cfg.point_stride},
         "metrics": metrics,
         "architecture": {**cfg.to_dict(), "parameters": count_parameters(net)},
-        "trained": {"command": state.get("command"), "epochs": len(history), "train_config": state["train_config"],
+        "trained": {"command": state.get("command"), "epochs": sum(st["epochs"] for st in stages), "stages": stages, "train_config": state["train_config"],
                     "git_commit": state.get("git_commit"), "data": data_summary or state.get("data")},
     }
 
@@ -166,13 +172,17 @@ def model_card_markdown(card: dict[str, Any], extra: dict[str, Any]) -> str:
               f"({arch['num_points'] // arch['point_stride']} points), inside the graph. Reason: a forward+backward step on this 2-core VM (1 thread) "
               "costs ~34 ms per crop at the paper's widths and 256 points against ~3.8 ms here "
               "(`python -m models.pointnet_grasp.steptime`, table below when appended); 200 epochs of the paper's network on 25k crops would be ~47 CPU-hours.",
-              f"- epochs: {card['trained']['epochs']} (paper 200), same Adam lr 0.005 and Formula 16 (gamma 0.9 every 30 epochs, so at this epoch count "
-              "the learning rate stays 0.005): the CPU budget (~20 CPU-min for this model).",
+              f"- epochs: {card['trained']['epochs']} (paper 200): the CPU budget. "
+              + "; ".join(f"{st['epochs']} epochs at lr {st['train_config']['lr']}" for st in card["trained"]["stages"])
+              + " (Adam; Formula 16's decay, gamma 0.9 every 30 epochs, never fires at these counts). "
+              + ("The lower-lr stage is there because at lr 0.005 the held-out accuracy swung by up to 4 points from one epoch to the next "
+                 "(the run's log.json)." if len(card["trained"]["stages"]) > 1 else ""),
               "- A_c's MLP acts on each point's two pooled descriptors (a per-point single-hidden-layer MLP), keeping permutation equivariance; "
               "A_n reduces channels by r = 16 (CBAM's; the paper gives no r).",
               "- labels include hard negatives (not force closure at any mu) merged into class 1; the paper's data has none, "
               "so the accuracy without them is given too.", "",
-              "## Training", "", f"- command: `{card['trained']['command']}`", f"- epochs: {card['trained']['epochs']}",
+              "## Training", "", *(f"- stage {i + 1}: `{st['command']}` ({st['epochs']} epochs)" for i, st in enumerate(card["trained"]["stages"])),
+              f"- epochs: {card['trained']['epochs']}",
               f"- optimiser: {json.dumps(card['trained']['train_config'])}", f"- git commit: {card['trained']['git_commit']}", "",
               "## Held-out accuracy (test objects)", "",
               f"- accuracy: **{_fmt(m.get('held_out_accuracy'))}** on {m.get('held_out_samples')} crops "

@@ -128,8 +128,12 @@ def load_checkpoint(path: Path) -> tuple[PointNetGrasp, dict[str, Any]]:
 
 
 def train(data: GraspQualityData | Path, out: Path, net_config: PointNetConfig = PointNetConfig(), train_config: TrainConfig = TrainConfig(),
-          *, resume: bool = True, progress: bool = True, command: str | None = None) -> dict[str, Any]:
-    """Train, evaluating on the held-out objects after every epoch; returns (and writes) ``summary.json``'s dict."""
+          *, resume: bool = True, progress: bool = True, command: str | None = None, init_from: Path | None = None) -> dict[str, Any]:
+    """Train, evaluating on the held-out objects after every epoch; returns (and writes) ``summary.json``'s dict.
+
+    ``init_from``: a checkpoint of the same architecture whose weights this run starts
+    from (a second stage with its own optimiser and learning rate, e.g. a lower one).
+    """
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     if not isinstance(data, GraspQualityData):
@@ -157,10 +161,19 @@ def train(data: GraspQualityData | Path, out: Path, net_config: PointNetConfig =
         history = state["history"]
         start_epoch = state["epoch"] + 1
         torch.set_rng_state(state["torch_rng"])
+    stage = None
+    if init_from is not None:
+        earlier = torch.load(init_from, map_location="cpu", weights_only=False)
+        if earlier["net_config"] != net_config.to_dict():
+            raise ValueError(f"{init_from} has another architecture")
+        stage = {"path": str(init_from), "epochs": earlier["epoch"], "command": earlier.get("command"), "train_config": earlier["train_config"],
+                 "init_from": earlier.get("init_from")}
+        if start_epoch == 1:
+            net.load_state_dict(earlier["model"])
     rows = _train_rows(data, cfg)
     if len(rows) < 2 or len(data.test) == 0:
         raise ValueError(f"need training and test samples; have {len(rows)} train, {len(data.test)} test")
-    log = {"command": command, "git_commit": git_commit(), "net_config": net_config.to_dict(), "train_config": asdict(cfg), "parameters": count_parameters(net),
+    log = {"command": command, "git_commit": git_commit(), "init_from": stage, "net_config": net_config.to_dict(), "train_config": asdict(cfg), "parameters": count_parameters(net),
            "train_samples_used": len(rows), "data": data.summary(), "torch_threads": torch.get_num_threads(), "history": history}
     epochs = tqdm(range(start_epoch, cfg.epochs + 1), desc=out.name, disable=not progress, initial=start_epoch - 1, total=cfg.epochs)
     last_plot = time.perf_counter()
@@ -199,7 +212,7 @@ def train(data: GraspQualityData | Path, out: Path, net_config: PointNetConfig =
         epochs.set_postfix(loss=f"{total_loss / seen:.3f}", train=f"{correct / seen:.3f}", test=test["accuracy"] and f"{test['accuracy']:.3f}")
         _save_atomic({"model": net.state_dict(), "optimizer": optimizer.state_dict(), "scheduler": scheduler.state_dict(), "epoch": epoch,
                       "history": history, "net_config": net_config.to_dict(), "train_config": asdict(cfg), "torch_rng": torch.get_rng_state(),
-                      "data": data.summary(), "command": command, "git_commit": log["git_commit"]}, checkpoint_path)
+                      "data": data.summary(), "command": command, "git_commit": log["git_commit"], "init_from": stage}, checkpoint_path)
         _write_json(log, out / "log.json")
         if time.perf_counter() - last_plot > 60 or epoch == cfg.epochs:  # matplotlib costs ~0.5 s: at most once a minute
             plot_curves(history, out / "curves.png", title=out.name)
@@ -237,6 +250,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--max-train-samples", type=int, default=None)
     parser.add_argument("--eval-every", type=int, default=1, help="epochs between held-out evaluations (the last always)")
     parser.add_argument("--threads", type=int, default=1, help="torch threads (1 on the shared VM)")
+    parser.add_argument("--init-from", type=Path, default=None, help="start from this checkpoint's weights (same architecture), new optimiser")
     parser.add_argument("--no-resume", action="store_true", help="start afresh even if --out has a checkpoint")
     args = parser.parse_args(argv)
     torch.set_num_threads(args.threads)
@@ -245,7 +259,7 @@ def main(argv: list[str] | None = None) -> int:
                                lr_gamma=args.lr_gamma, seed=args.seed, max_train_samples=args.max_train_samples,
                                eval_every=args.eval_every)
     command = "python -m models.pointnet_grasp.train " + shlex.join(sys.argv[1:] if argv is None else argv)
-    summary = train(args.data, args.out, net_config, train_config, resume=not args.no_resume, command=command)
+    summary = train(args.data, args.out, net_config, train_config, resume=not args.no_resume, command=command, init_from=args.init_from)
     test = summary["test"]
     print(json.dumps({"held_out_accuracy": test["accuracy"], "per_class_recall": test["per_class_recall"],
                       "train_seconds": round(summary["train_seconds"], 1), "train_cpu_seconds": round(summary["train_cpu_seconds"], 1), "parameters": summary["parameters"]}, indent=2))
