@@ -128,3 +128,28 @@ def test_shipped_model_matches_its_card_and_runs():
     assert probabilities.shape == (3, 5)
     np.testing.assert_allclose(probabilities.sum(axis=1), 1.0, atol=1e-5)
     assert model.run({"points": crops[:1]}).shape == (1, 5)
+
+
+def test_ablation_table_rows_and_analytic_baseline(tmp_path):
+    torch = pytest.importorskip("torch")
+    from models.pointnet_grasp.ablate import ablate
+    from models.pointnet_grasp.data import load_dataset
+    from models.pointnet_grasp.metrics import analytic_prediction
+    from models.pointnet_grasp.network import PointNetConfig
+    from models.pointnet_grasp.train import TrainConfig
+
+    torch.set_num_threads(1)
+    data = load_dataset(write_tiny_dataset(tmp_path / "tiny.npz", per_object=12))
+    result = ablate(data, tmp_path / "ablation", TrainConfig(epochs=1), rows=("vanilla", "ac_I"), base=PointNetConfig(**TINY), progress=False)
+    assert [r["name"] for r in result["rows"]] == ["vanilla", "ac_I"]
+    assert result["rows"][0]["parameters"] < result["rows"][1]["parameters"]  # the T-Nets add weights
+    expected = float((analytic_prediction(data.analytic_class[data.test]) == data.label[data.test]).mean())
+    assert result["analytic"]["accuracy"] == pytest.approx(expected)
+    table = (tmp_path / "ablation" / "ablation.md").read_text()
+    assert "| 1 | none (vanilla) |" in table and "| 3 | A_c at I (3) |" in table and "analytic score alone" in table
+    assert (tmp_path / "ablation" / "confusion_best.png").is_file()
+    # A finished row is read back, not trained again (its checkpoint is not rewritten).
+    checkpoint = tmp_path / "ablation" / "vanilla" / "checkpoint.pt"
+    written = checkpoint.stat().st_mtime_ns
+    again = ablate(data, tmp_path / "ablation", TrainConfig(epochs=1), rows=("vanilla",), base=PointNetConfig(**TINY), progress=False)
+    assert again["rows"][0]["test"] == result["rows"][0]["test"] and checkpoint.stat().st_mtime_ns == written
