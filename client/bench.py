@@ -59,7 +59,7 @@ def summary(values_ms: list[float]) -> dict[str, float]:
 
 
 def stage_latency(
-    points: np.ndarray, T_world_camera: np.ndarray, repeats: int, progress, *, models=None, scorers: tuple[str, ...] = ("auto",)
+    points: np.ndarray, T_world_camera: np.ndarray, repeats: int, progress, *, models=None, scorers: tuple[str, ...] = ("analytic",)
 ) -> dict[str, dict[str, dict[str, float]]]:
     """scorer -> stage -> median/p90 of ``plan()`` in process with ``models`` (the
     server's models), the scorers interleaved run by run so machine noise hits all alike."""
@@ -167,8 +167,8 @@ def latency_main(argv: list[str]) -> int:
     parser.add_argument("--grpc", default=None, help="host:port of a running server's gRPC (with --http)")
     parser.add_argument("--quiet", action="store_true", help="no progress bars")
     parser.add_argument(
-        "--scorers", type=lambda s: tuple(v for v in s.split(",") if v), default=("analytic", "auto"),
-        help="scorers timed in process, comma separated (analytic, learned, combined, auto) [analytic,auto]",
+        "--scorers", type=lambda s: tuple(v for v in s.split(",") if v), default=("analytic", "combined"),
+        help="scorers timed in process, comma separated (analytic, learned, combined) [analytic,combined]",
     )
     args = parser.parse_args(argv)
     if (args.http is None) != (args.grpc is None):
@@ -185,14 +185,14 @@ def latency_main(argv: list[str]) -> int:
     rng = np.random.default_rng(args.seed)
     clouds = {size: resample(scene, rendered, size, rng) for size in args.sizes}
     models = load_server_models()
-    scorers = tuple(s for s in args.scorers if s == "analytic" or s == "auto" or models.grasp_quality is not None)
+    scorers = tuple(s for s in args.scorers if s == "analytic" or models.grasp_quality is not None)
     by_scorer = stage_latency(rendered.points_world, rendered.T_world_camera, args.repeats, progress, models=models, scorers=scorers)
     report: dict[str, Any] = {
         "standard_points": int(len(rendered.points_world)),
         "repeats": args.repeats,
         "machine": f"{platform.node()} {platform.machine()} {platform.processor() or ''} cpus={__import__('os').cpu_count()}".strip(),
         "models": models.versions(),
-        "stages": by_scorer[scorers[-1]],  # the server's default ("auto")
+        "stages": by_scorer[scorers[0]],  # the first one asked for (analytic, the default, unless told otherwise)
         "stages_by_scorer": by_scorer,
     }
     if args.http:

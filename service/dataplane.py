@@ -26,9 +26,9 @@ from typing import Callable
 import numpy as np
 
 from service.errors import DeadlineExceeded, GraspdError, NotReady, Overloaded, ResourceExhausted, status_for
-from service.learned import LoadedModels
+from service.learned import LoadedModels, smoke_test
 from service.metrics import Metrics
-from service.params import Limits, PlanOptions
+from service.params import Limits, PlanOptions, ScoreParams
 from service.pipeline import plan
 from service.results import Plan
 
@@ -115,7 +115,10 @@ class Planner:
         """Run one plan on ``warm_up_cloud()``; then mark ready and tell the listeners."""
         start = time.perf_counter()
         try:
-            plan(warm_up_cloud(), PlanOptions(), limits=Limits(), models=self.models)
+            smoke_test(self.models)
+            # the learned scorer too, so its crop and network have run once before "ready"
+            scorer = "combined" if self.models.grasp_quality is not None else "analytic"
+            plan(warm_up_cloud(), PlanOptions(score=ScoreParams(scorer=scorer)), limits=Limits(), models=self.models)
         except Exception as exc:  # a broken pipeline must not look ready
             self.warm_up_error = f"{type(exc).__name__}: {exc}"
             log.exception("warm-up plan failed; staying not ready")

@@ -41,6 +41,19 @@ class LoadedModels:
         return out
 
 
+def smoke_test(models: LoadedModels) -> None:
+    """Run every loaded model once on zeros of its card's input shapes (dynamic axes = 1):
+    a graph that loads but cannot run fails here, before the server calls itself ready."""
+    import numpy as np
+
+    for slot in MODEL_SLOTS:
+        model = getattr(models, slot)
+        if model is None:
+            continue
+        inputs = {name: np.zeros([1 if d == -1 else d for d in shape], dtype=np.float32) for name, shape in model.input_shapes.items()}
+        model.run(inputs)
+
+
 def resolve_model_dir(value: str, models_dir: Path) -> Path | None:
     """A setting value -> directory: "none" = not loaded; relative paths are under ``models_dir``."""
     if value.strip().lower() in ("", "none", "off"):

@@ -27,9 +27,12 @@ METRIC_NAMES: tuple[str, ...] = ("force_closure", "flatness", "stability", "cent
 # Which score ranks the grasps: "analytic" (force closure on the observed normals +
 # GraphGrasp metrics), "learned" (the PointNet grasp-quality network's expected
 # class), "combined" (the network's expected quality in place of the analytic
-# force-closure term, the other four metrics kept), "auto" = "combined" when the
-# grasp-quality model is loaded, else "analytic".
-SCORERS: tuple[str, ...] = ("auto", "analytic", "learned", "combined")
+# force-closure term, the other four metrics kept). The default is "analytic", as
+# measured (issue 4's closing note): with pointnet_grasp/v1 "combined" was within
+# 2 points of "analytic" in simulated success (single 98.9 vs 100 %, pile 93.0 vs
+# 94.3 %, packed 95.4 vs 96.5 %) and made a plan ~8x slower (987 vs 118 ms median on
+# the standard scene); the learned scorers are one request option away.
+SCORERS: tuple[str, ...] = ("analytic", "learned", "combined")
 # Stacked-objects paper, Sec. 5.3: class security scores (pyramids first, cubes
 # last). The paper has no "other" class: 0.2 (the cylinder's value, the middle of
 # its range) neither promotes nor demotes an irregular object; "unknown" (no
@@ -162,7 +165,7 @@ class ScoreParams:
     nms_angle_deg: float = 30.0
     grasps_per_object: int = 5
     max_grasps: int = 50
-    scorer: str = "auto"  # one of SCORERS
+    scorer: str = "analytic"  # one of SCORERS
 
     def validate(self) -> None:
         if self.scorer not in SCORERS:

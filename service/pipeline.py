@@ -7,7 +7,6 @@ and encode; nothing here knows about HTTP, gRPC or PyBullet.
 
 from __future__ import annotations
 
-import dataclasses
 import time
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -130,13 +129,10 @@ def segment_scene(
     )  # fmt: skip
 
 
-def resolve_scorer(score: ScoreParams, models: LoadedModels) -> ScoreParams:
-    """``scorer="auto"`` -> "combined" with a grasp-quality model loaded, else "analytic";
-    a learned scorer asked of a server without the model is the request's error."""
-    if score.scorer == "auto":
-        return dataclasses.replace(score, scorer="combined" if models.grasp_quality is not None else "analytic")
+def check_scorer(score: ScoreParams, models: LoadedModels) -> ScoreParams:
+    """A learned scorer asked of a server without the grasp-quality model is the request's error."""
     if score.scorer in ("learned", "combined") and models.grasp_quality is None:
-        raise InvalidArgument("options.scorer", f"{score.scorer!r} needs the grasp-quality model, which this server has not loaded; use 'analytic' or 'auto'")
+        raise InvalidArgument("options.scorer", f"{score.scorer!r} needs the grasp-quality model, which this server has not loaded; use 'analytic'")
     return score
 
 
@@ -155,7 +151,7 @@ def plan(points: np.ndarray, options: PlanOptions | None = None, *, limits: Limi
     total_start = time.perf_counter()
     points = validate_points(points, limits)
     options.validate()
-    score_params = resolve_scorer(options.score, models)
+    score_params = check_scorer(options.score, models)
     rng = np.random.default_rng(options.seed)
     timer = StageTimer()
 

@@ -163,7 +163,7 @@ class PlanOptions(_Request):
     sampling: SamplingOptions | None = None
     scoring: ScoringOptions | None = None
     scorer: str | None = Field(
-        None, description='"analytic", "learned", "combined" or "auto" (default: "combined" when the grasp-quality model is loaded, else "analytic")'
+        None, description='"analytic" (default), "learned" or "combined"; the learned ones need the server\'s grasp-quality model'
     )
     ordering: OrderingOptions | None = None
 

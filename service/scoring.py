@@ -27,8 +27,8 @@ Metrics (GraphGrasp, Sec. 3.5), each normalised to [0, 1]:
 S = (b1 S_F + b2 S_f + b3 S_s + b4 S_g + b5 S_c) / sum(b), b = (0.7, 0.05, 0.1,
 0.05, 0.1) by default, so S is in [0, 1].
 
-Scorers (``ScoreParams.scorer``; ``service.pipeline.resolve_scorer`` turns "auto"
-into "combined" when the grasp-quality model is loaded, else "analytic"):
+Scorers (``ScoreParams.scorer``, default "analytic": see ``service.params.SCORERS``
+for the measured reason):
 
 - ``analytic``: S as above; a grasp that is not force closure on the observed
   normals (quality class 0) is dropped.
@@ -215,8 +215,6 @@ def score_grasps(
     ``timings``: the plan's stage timings, which get ``score.crop`` / ``score.inference``.
     """
     scorer = params.scorer
-    if scorer == "auto":
-        scorer = "combined" if model is not None else "analytic"
     scored = evaluate_grasps(candidates, objects, gripper, params)
     if scorer == "analytic" or len(scored) == 0:
         return rank_grasps(scored, params)

@@ -153,14 +153,14 @@ def test_every_scorer_in_process_with_the_shipped_model(shipped_model, standard_
     # A third of the default seeds (~350 candidates): the network costs ~1 ms a grasp.
     base = PlanOptions(camera_pose=Transform.from_matrix(T_world_camera), sample=SampleParams(seeds_per_object=16))
     plans = {}
-    for scorer in ("analytic", "learned", "combined", "auto"):
+    for scorer in ("analytic", "learned", "combined"):
         plans[scorer] = plan(points, dataclasses.replace(base, score=ScoreParams(scorer=scorer)), models=models)
     for scorer, result in plans.items():
         g = result.grasps
         assert len(g) > 0, scorer
         assert (np.diff(g.scores) <= 1e-12).all(), scorer  # ranked best first
-    assert plans["auto"].versions["scorer"] == "combined"  # the default with the model loaded
-    assert plans["auto"].versions["grasp_quality"] == f"{shipped_model.name}/{shipped_model.version}"
+    assert plan(points, base, models=models).versions["scorer"] == "analytic"  # the default, model loaded or not
+    assert plans["combined"].versions["grasp_quality"] == f"{shipped_model.name}/{shipped_model.version}"
 
     # analytic: today's plan, bit for bit, and no learned columns or timings.
     baseline = plan(points, base)
@@ -202,7 +202,7 @@ def test_scorers_through_the_real_server(server, rest_client, grpc_client, scene
                     assert abs(sum(grasp["class_probabilities"]) - 1.0) < 1e-4
         assert [g["score"] for g in rest["grasps"]] == pytest.approx([g["score"] for g in grpc_response["grasps"]], abs=1e-5)
     default = rest_client.plan(scene_points, {"seed": 1})
-    assert default["versions"]["scorer"] == "combined" and "grasp_quality" in default["versions"]
+    assert default["versions"]["scorer"] == "analytic" and "grasp_quality" in default["versions"]
     for client in (rest_client, grpc_client):
         with pytest.raises(PlanError) as error:
             client.plan(scene_points, {"scorer": "neural"})

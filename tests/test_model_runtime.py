@@ -119,10 +119,11 @@ def test_learned_scorer_without_the_model_is_the_requests_error() -> None:
         with pytest.raises(InvalidArgument) as info:
             plan(table_scene(), PlanOptions(score=ScoreParams(scorer=scorer)), models=LoadedModels())
         assert info.value.field == "options.scorer" and "has not loaded" in info.value.message
-    result = plan(table_scene(), PlanOptions(), models=LoadedModels())  # auto -> analytic
+    result = plan(table_scene(), PlanOptions(), models=LoadedModels())
     assert result.versions["scorer"] == "analytic"
-    with pytest.raises(InvalidArgument, match="options.scorer: must be one of"):
-        plan_options_from_wire({"scorer": "best"})
+    for bad in ("best", "auto"):
+        with pytest.raises(InvalidArgument, match="options.scorer: must be one of"):
+            plan_options_from_wire({"scorer": bad})
 
 
 def test_ordering_options_from_the_wire() -> None:

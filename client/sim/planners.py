@@ -168,8 +168,9 @@ PLANNERS: dict[str, tuple[str, Callable[..., Planner]]] = {
         lambda client, **kw: ServicePlanner(client, choose="best", options={"scorer": "combined"}, **kw),
     ),
     "random": (
-        "a random valid candidate of graspd's (max_grasps 50), the round's RNG",
-        lambda client, **kw: ServicePlanner(client, choose="random", options={"max_grasps": 50, "grasps_per_object": 50}, **kw),
+        "a random valid candidate of graspd's analytic ranking (max_grasps 50), the round's RNG",
+        # pinned to the analytic pool, so it does not change with the server's models
+        lambda client, **kw: ServicePlanner(client, choose="random", options={"max_grasps": 50, "grasps_per_object": 50, "scorer": "analytic"}, **kw),
     ),
     # Stacked scenes (issue 5): the same plan, three ways of picking the object.
     "ordered": (
