@@ -38,10 +38,10 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from service.grasp import GraspBatch
+from service.grasp import LEARNED_CLASSES, GraspBatch
 from service.gripper import GripperGeometry
 
-NUM_CLASSES = 5  # classes 1..5 (5 = force closure at mu 0.1-0.2, the best)
+NUM_CLASSES = LEARNED_CLASSES  # classes 1..5 (5 = force closure at mu 0.1-0.2, the best); one definition, in service.grasp
 
 
 @dataclass(frozen=True)

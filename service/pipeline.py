@@ -129,11 +129,10 @@ def segment_scene(
     )  # fmt: skip
 
 
-def check_scorer(score: ScoreParams, models: LoadedModels) -> ScoreParams:
+def check_scorer(score: ScoreParams, models: LoadedModels) -> None:
     """A learned scorer asked of a server without the grasp-quality model is the request's error."""
     if score.scorer in ("learned", "combined") and models.grasp_quality is None:
         raise InvalidArgument("options.scorer", f"{score.scorer!r} needs the grasp-quality model, which this server has not loaded; use 'analytic'")
-    return score
 
 
 def plan(points: np.ndarray, options: PlanOptions | None = None, *, limits: Limits | None = None, models: LoadedModels | None = None) -> Plan:
@@ -151,7 +150,7 @@ def plan(points: np.ndarray, options: PlanOptions | None = None, *, limits: Limi
     total_start = time.perf_counter()
     points = validate_points(points, limits)
     options.validate()
-    score_params = check_scorer(options.score, models)
+    check_scorer(options.score, models)
     rng = np.random.default_rng(options.seed)
     timer = StageTimer()
 
@@ -184,7 +183,7 @@ def plan(points: np.ndarray, options: PlanOptions | None = None, *, limits: Limi
 
     with timer.stage("score"):
         ranked_table = score_grasps(
-            candidates, grasp_objects, options.gripper, score_params,
+            candidates, grasp_objects, options.gripper, options.score,
             points=object_points, model=models.grasp_quality, timings=timer.ms,
         )  # fmt: skip
     counts["grasps"] = len(ranked_table)
@@ -203,5 +202,5 @@ def plan(points: np.ndarray, options: PlanOptions | None = None, *, limits: Limi
         support_plane=support.plane,
         timings_ms=timer.ms,
         counts=counts,
-        versions={"graspd": __version__, "scorer": score_params.scorer, **models.versions()},
+        versions={"graspd": __version__, "scorer": options.score.scorer, **models.versions()},
     )
