@@ -1,0 +1,130 @@
+"""Fingerprints of plans on fixed scenes: what "behaviour unchanged" is checked against.
+
+Each case plans one synthetic scene with fixed options and models, then hashes what
+the plan says (grasp array, objects, plane, pick order, counts, versions; never
+timings) and what each transport would send for it (the gRPC ``PlanResponse``
+bytes and the REST JSON, both with timings removed). A refactor that changes no
+behaviour leaves every digest as it was: ``tests/data/plan_fingerprints.json``
+holds the digests the tree had when it was written, and
+``tests/test_plan_identity.py`` compares against them.
+
+Regenerate (only when a change of behaviour is intended, and say so in the commit):
+``python -m tests.plan_fingerprint --write``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import hashlib
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from client import synthetic
+from service.learned import default_selection, load_models
+from service.params import PlanOptions, ScoreParams
+from service.pipeline import plan
+from service.proto_convert import plan_to_response
+from service.rest_schema import plan_to_rest
+from service.results import Plan
+from service.transform import Transform
+
+GOLDEN = Path(__file__).parent / "data" / "plan_fingerprints.json"
+
+
+def _scenes() -> dict[str, synthetic.SyntheticScene]:
+    return {
+        "standard_0": synthetic.standard_scene(0),
+        "standard_1": synthetic.standard_scene(1),
+        "box_on_box": synthetic.box_on_box(),
+        "cylinder_leaning_on_box": synthetic.cylinder_leaning_on_box(),
+        "two_boxes_touching": synthetic.two_boxes_touching(),
+    }
+
+
+def _digest(*parts: bytes) -> str:
+    h = hashlib.sha256()
+    for part in parts:
+        h.update(len(part).to_bytes(8, "little"))
+        h.update(part)
+    return h.hexdigest()
+
+
+def _plan_bytes(result: Plan) -> bytes:
+    """Everything the plan says, timings excluded, as exact bytes."""
+    parts: list[bytes] = [result.frame.encode(), np.ascontiguousarray(result.grasps.array, dtype=np.float64).tobytes()]
+    parts.append(np.asarray(result.support_plane, dtype=np.float64).tobytes())
+    parts.append(np.asarray(result.pick_order, dtype=np.int64).tobytes())
+    parts.append(json.dumps(result.counts, sort_keys=True).encode())
+    parts.append(json.dumps(result.versions, sort_keys=True).encode())
+    for obj in result.objects:
+        for field in dataclasses.fields(obj):
+            value = getattr(obj, field.name)
+            if dataclasses.is_dataclass(value):
+                value = dataclasses.asdict(value)
+            if isinstance(value, dict):
+                value = {k: (np.asarray(v).tolist() if isinstance(v, np.ndarray) else v) for k, v in value.items()}
+                parts.append(json.dumps(value, sort_keys=True, default=repr).encode())
+            elif isinstance(value, np.ndarray):
+                parts.append(np.asarray(value, dtype=np.float64).tobytes())
+            else:
+                parts.append(repr(value).encode())
+    return b"".join(_digest(p).encode() for p in parts)
+
+
+def _wire_digests(result: Plan) -> tuple[str, str]:
+    response = plan_to_response(result)
+    response.ClearField("timings_ms")
+    rest = plan_to_rest(result)
+    rest.pop("timings_ms")
+    return _digest(response.SerializeToString(deterministic=True)), _digest(json.dumps(rest, sort_keys=True).encode())
+
+
+def fingerprints() -> dict[str, dict[str, Any]]:
+    """case name -> {plan, grpc, rest digests, grasps, top score}."""
+    models = load_models(default_selection())
+    out: dict[str, dict[str, Any]] = {}
+    for name, scene in _scenes().items():
+        rendered = synthetic.render_point_cloud(scene)
+        camera = Transform.from_matrix(rendered.T_world_camera)
+        cases = {
+            "analytic": (PlanOptions(camera_pose=camera), models),
+            "combined": (PlanOptions(camera_pose=camera, score=ScoreParams(scorer="combined")), models),
+            "no_models": (PlanOptions(camera_pose=camera, seed=7), None),
+        }
+        if not name.startswith("standard"):
+            cases.pop("combined")  # the learned scorer is the slow case: once per standard scene is enough
+        for case, (options, case_models) in cases.items():
+            result = plan(rendered.points_world, options, models=case_models)
+            grpc_digest, rest_digest = _wire_digests(result)
+            out[f"{name}/{case}"] = {
+                "plan": _digest(_plan_bytes(result)),
+                "grpc": grpc_digest,
+                "rest": rest_digest,
+                "grasps": len(result.grasps),
+                "objects": len(result.objects),
+                "top_score": float(result.grasps.scores[0]) if len(result.grasps) else None,
+            }
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--write", action="store_true", help=f"write {GOLDEN} (else print)")
+    args = parser.parse_args(argv)
+    prints = fingerprints()
+    text = json.dumps(prints, indent=1, sort_keys=True) + "\n"
+    if args.write:
+        GOLDEN.parent.mkdir(parents=True, exist_ok=True)
+        GOLDEN.write_text(text)
+    else:
+        sys.stdout.write(text)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
