@@ -16,7 +16,7 @@ test:
 # Regenerate the protobuf/gRPC modules from proto/ (committed; a test checks they match).
 proto:
 	scripts/bootstrap.sh dev
-	.venv/bin/python -m service.proto_gen
+	.venv/bin/python -m service.proto.generate
 
 bench:
 	scripts/bootstrap.sh dev

@@ -61,7 +61,15 @@ def _free_port() -> int:
 
 
 class NativeBalancer:
-    def __init__(self, folder: Path, *, rest: list[str], grpc: list[str], rest_port: int | None = None, grpc_port: int | None = None) -> None:
+    def __init__(
+        self,
+        folder: Path,
+        *,
+        rest: list[str],
+        grpc: list[str],
+        rest_port: int | None = None,
+        grpc_port: int | None = None,
+    ) -> None:
         self.folder = Path(folder)
         self.rest_port = rest_port or _free_port()
         self.grpc_port = grpc_port or _free_port()
@@ -95,15 +103,15 @@ class NativeBalancer:
         # As root nginx's workers would switch to "nobody", who cannot enter a private temp folder: stay the caller.
         user = "user root root;\n" if os.geteuid() == 0 else ""
         main = f"""{user}worker_processes 1;
-pid {self.folder / 'nginx.pid'};
+pid {self.folder / "nginx.pid"};
 error_log {self.error_log} notice;
 events {{ worker_connections 1024; }}
 http {{
-    client_body_temp_path {tmp / 'client_body'};
-    proxy_temp_path {tmp / 'proxy'};
-    fastcgi_temp_path {tmp / 'fastcgi'};
-    uwsgi_temp_path {tmp / 'uwsgi'};
-    scgi_temp_path {tmp / 'scgi'};
+    client_body_temp_path {tmp / "client_body"};
+    proxy_temp_path {tmp / "proxy"};
+    fastcgi_temp_path {tmp / "fastcgi"};
+    uwsgi_temp_path {tmp / "uwsgi"};
+    scgi_temp_path {tmp / "scgi"};
     include {site};
 }}
 """
@@ -113,7 +121,9 @@ http {{
 
     def check(self) -> None:
         conf = self.write_config()
-        result = subprocess.run([nginx_binary(), "-t", "-p", str(self.folder), "-c", str(conf)], capture_output=True, text=True, timeout=30)
+        result = subprocess.run(
+            [nginx_binary(), "-t", "-p", str(self.folder), "-c", str(conf)], capture_output=True, text=True, timeout=30
+        )
         if result.returncode != 0:
             raise RuntimeError(f"nginx -t failed:\n{result.stderr}")
 
@@ -138,7 +148,9 @@ http {{
         raise TimeoutError(f"nginx not listening after {timeout_s} s: {self.log()}")
 
     def log(self) -> str:
-        parts = [p.read_text(errors="replace")[-3000:] for p in (self.error_log, self.folder / "nginx.stderr") if p.exists()]
+        parts = [
+            p.read_text(errors="replace")[-3000:] for p in (self.error_log, self.folder / "nginx.stderr") if p.exists()
+        ]
         return "\n".join(parts)
 
     def stop(self) -> None:

@@ -17,15 +17,26 @@ CA that signed the server certificate; set = TLS), ``tls_cert`` + ``tls_key``
 from __future__ import annotations
 
 import base64
+import io
+import json
+import ssl
 from typing import Any
 
+import grpc
+import httpx
 import numpy as np
+from google.protobuf import json_format
+
+from service.core.transform import Transform
+from service.proto import graspd_pb2, graspd_pb2_grpc
 
 DEFAULT_TIMEOUT_S = 30.0
 
 
 class PlanError(Exception):
-    def __init__(self, code: str, message: str, *, field: str = "", http_status: int | None = None, request_id: str | None = None) -> None:
+    def __init__(
+        self, code: str, message: str, *, field: str = "", http_status: int | None = None, request_id: str | None = None
+    ) -> None:
         super().__init__(f"{code}: {message}")
         self.code = code
         self.message = message
@@ -45,7 +56,6 @@ def ssl_context(tls_ca: str | None, tls_cert: str | None = None, tls_key: str | 
     """An ``ssl.SSLContext`` trusting ``tls_ca`` (and presenting a client certificate), or None."""
     if tls_ca is None:
         return None
-    import ssl
 
     context = ssl.create_default_context(cafile=tls_ca)
     if tls_cert is not None:
@@ -53,14 +63,22 @@ def ssl_context(tls_ca: str | None, tls_cert: str | None = None, tls_key: str | 
     return context
 
 
-def grpc_channel(target: str, *, tls_ca: str | None = None, tls_cert: str | None = None, tls_key: str | None = None, options: list | None = None):
+def grpc_channel(
+    target: str,
+    *,
+    tls_ca: str | None = None,
+    tls_cert: str | None = None,
+    tls_key: str | None = None,
+    options: list | None = None,
+):
     """An insecure channel, or a TLS one when ``tls_ca`` is given (mutual with ``tls_cert``/``tls_key``)."""
-    import grpc
 
     options = list(options or [])
     if tls_ca is None:
         return grpc.insecure_channel(target, options=options)
-    credentials = grpc.ssl_channel_credentials(root_certificates=_read(tls_ca), private_key=_read(tls_key), certificate_chain=_read(tls_cert))
+    credentials = grpc.ssl_channel_credentials(
+        root_certificates=_read(tls_ca), private_key=_read(tls_key), certificate_chain=_read(tls_cert)
+    )
     return grpc.secure_channel(target, credentials, options=options)
 
 
@@ -101,7 +119,6 @@ def points_bytes(points: np.ndarray) -> bytes:
 
 def npy_bytes(points: np.ndarray) -> bytes:
     """(N, 3) points as the bytes of a little-endian float32 ``.npy`` file."""
-    import io
 
     buffer = io.BytesIO()
     np.save(buffer, np.asarray(points, dtype="<f4"))
@@ -109,8 +126,7 @@ def npy_bytes(points: np.ndarray) -> bytes:
 
 
 def pose_from_transform(T) -> dict[str, Any]:
-    """A ``service.transform.Transform`` or a 4x4 matrix -> the wire ``Pose``."""
-    from service.transform import Transform
+    """A ``service.core.transform.Transform`` or a 4x4 matrix -> the wire ``Pose``."""
 
     if not isinstance(T, Transform):
         T = Transform.from_matrix(np.asarray(T))
@@ -124,7 +140,6 @@ class GrpcClient:
         self, target: str = "127.0.0.1:50051", *, timeout: float = DEFAULT_TIMEOUT_S, max_message_bytes: int = 256 * 1024 * 1024,
         api_key: str | None = None, tls_ca: str | None = None, tls_cert: str | None = None, tls_key: str | None = None,
     ) -> None:  # fmt: skip
-        from service.proto import graspd_pb2_grpc
 
         self.timeout = timeout
         self.api_key = api_key
@@ -143,10 +158,15 @@ class GrpcClient:
             metadata.append(("x-request-id", request_id))
         return metadata
 
-    def request(self, points: np.ndarray, options: dict | None = None, *, frame: str | None = None, camera_pose: dict | None = None, rgb: np.ndarray | None = None):
-        from google.protobuf import json_format
-
-        from service.proto import graspd_pb2
+    def request(
+        self,
+        points: np.ndarray,
+        options: dict | None = None,
+        *,
+        frame: str | None = None,
+        camera_pose: dict | None = None,
+        rgb: np.ndarray | None = None,
+    ):
 
         cloud = graspd_pb2.PointCloud(points=points_bytes(points))
         if rgb is not None:
@@ -159,25 +179,44 @@ class GrpcClient:
         json_format.ParseDict(normalize_options(options), request.options)
         return request
 
-    def plan(self, points: np.ndarray, options: dict | None = None, *, timeout: float | None = None, request_id: str | None = None, **cloud: Any) -> dict[str, Any]:
-        import grpc
-        from google.protobuf import json_format
+    def plan(
+        self,
+        points: np.ndarray,
+        options: dict | None = None,
+        *,
+        timeout: float | None = None,
+        request_id: str | None = None,
+        **cloud: Any,
+    ) -> dict[str, Any]:
 
         try:
-            response, call = self.stub.Plan.with_call(self.request(points, options, **cloud), timeout=timeout or self.timeout, metadata=self.metadata(request_id))
+            response, call = self.stub.Plan.with_call(
+                self.request(points, options, **cloud),
+                timeout=timeout or self.timeout,
+                metadata=self.metadata(request_id),
+            )
             self.last_request_id = dict(call.initial_metadata() or ()).get("x-request-id")
         except grpc.RpcError as exc:
             detail = exc.details() or ""
             trailing = dict(exc.trailing_metadata() or ()) if hasattr(exc, "trailing_metadata") else {}
             self.last_request_id = trailing.get("x-request-id")
-            raise PlanError(exc.code().name, detail, field=detail.split(":", 1)[0] if ":" in detail else "", request_id=self.last_request_id) from None
-        return json_format.MessageToDict(response, preserving_proto_field_name=True, always_print_fields_with_no_presence=True)
+            raise PlanError(
+                exc.code().name,
+                detail,
+                field=detail.split(":", 1)[0] if ":" in detail else "",
+                request_id=self.last_request_id,
+            ) from None
+        return json_format.MessageToDict(
+            response, preserving_proto_field_name=True, always_print_fields_with_no_presence=True
+        )
 
     def health(self, service: str = "", *, timeout: float = 5.0) -> str:
         """SERVING / NOT_SERVING / SERVICE_UNKNOWN from ``grpc.health.v1``."""
         from grpc_health.v1 import health_pb2, health_pb2_grpc
 
-        response = health_pb2_grpc.HealthStub(self.channel).Check(health_pb2.HealthCheckRequest(service=service), timeout=timeout)
+        response = health_pb2_grpc.HealthStub(self.channel).Check(
+            health_pb2.HealthCheckRequest(service=service), timeout=timeout
+        )
         return health_pb2.HealthCheckResponse.ServingStatus.Name(response.status)
 
     def close(self) -> None:
@@ -197,11 +236,12 @@ class RestClient:
         self, base_url: str = "http://127.0.0.1:8000", *, timeout: float = DEFAULT_TIMEOUT_S,
         api_key: str | None = None, tls_ca: str | None = None, tls_cert: str | None = None, tls_key: str | None = None,
     ) -> None:  # fmt: skip
-        import httpx
 
         headers = {"x-api-key": api_key} if api_key else {}
         context = ssl_context(tls_ca, tls_cert, tls_key)
-        self.http = httpx.Client(base_url=base_url, timeout=timeout, headers=headers, **({"verify": context} if context is not None else {}))
+        self.http = httpx.Client(
+            base_url=base_url, timeout=timeout, headers=headers, **({"verify": context} if context is not None else {})
+        )
         self.timeout = timeout
         self.last_request_id: str | None = None
 
@@ -227,7 +267,6 @@ class RestClient:
         multipart: bool = False, filename: str = "cloud", frame: str | None = None, camera_pose: dict | None = None,
     ) -> dict[str, Any]:  # fmt: skip
         """Upload a .npy / PLY / PCD file, raw or as multipart field ``file``; options, frame and camera pose in the query."""
-        import json
 
         params: dict[str, str] = {}
         if options:
@@ -238,9 +277,20 @@ class RestClient:
             params["camera_pose"] = json.dumps(_pose(camera_pose))
         params = params or None
         if multipart:
-            response = self.http.post("/v1/plan", params=params, files={"file": (filename, data, content_type)}, timeout=timeout or self.timeout)
+            response = self.http.post(
+                "/v1/plan",
+                params=params,
+                files={"file": (filename, data, content_type)},
+                timeout=timeout or self.timeout,
+            )
         else:
-            response = self.http.post("/v1/plan", params=params, content=data, headers={"content-type": content_type}, timeout=timeout or self.timeout)
+            response = self.http.post(
+                "/v1/plan",
+                params=params,
+                content=data,
+                headers={"content-type": content_type},
+                timeout=timeout or self.timeout,
+            )
         return self._check(response)
 
     def ready(self) -> bool:

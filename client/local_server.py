@@ -14,6 +14,11 @@ import sys
 import time
 from pathlib import Path
 
+import grpc
+import httpx
+
+from client.graspd_client import grpc_channel, ssl_context
+
 REPO_ROOT = Path(__file__).resolve().parent.parent
 
 
@@ -25,7 +30,7 @@ def free_port(host: str = "127.0.0.1") -> int:
 
 def graspd_command() -> list[str]:
     script = Path(sys.executable).parent / "graspd"
-    return [str(script)] if script.exists() else [sys.executable, "-m", "service.cli"]
+    return [str(script)] if script.exists() else [sys.executable, "-m", "client.cli"]
 
 
 class LocalServer:
@@ -68,11 +73,7 @@ class LocalServer:
         return self
 
     def wait_ready(self) -> None:
-        import grpc
-        import httpx
         from grpc_health.v1 import health_pb2, health_pb2_grpc
-
-        from client.graspd_client import grpc_channel, ssl_context
 
         assert self.process is not None
         deadline = time.monotonic() + self.ready_timeout_s
@@ -85,7 +86,9 @@ class LocalServer:
                 if self.process.poll() is not None:
                     raise RuntimeError(f"graspd serve exited with {self.process.returncode}:\n{self.log()}")
                 try:
-                    rest_ready = rest_ready or httpx.get(f"{self.http_url}/readyz", timeout=2.0, **verify).status_code == 200
+                    rest_ready = (
+                        rest_ready or httpx.get(f"{self.http_url}/readyz", timeout=2.0, **verify).status_code == 200
+                    )
                 except httpx.HTTPError:
                     pass
                 try:
@@ -96,7 +99,9 @@ class LocalServer:
                 if rest_ready and grpc_ready:
                     return
                 time.sleep(0.2)
-        raise TimeoutError(f"graspd not ready after {self.ready_timeout_s} s (rest={rest_ready}, grpc={grpc_ready}):\n{self.log()}")
+        raise TimeoutError(
+            f"graspd not ready after {self.ready_timeout_s} s (rest={rest_ready}, grpc={grpc_ready}):\n{self.log()}"
+        )
 
     def stop(self) -> None:
         if self.process is None or self.process.poll() is not None:

@@ -17,12 +17,19 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
+from rich.console import Console
+from rich.table import Table
+
+from client.graspd_client import PlanError
+from client.planning import PlanningClient
+
 
 def grasp_table(response: dict[str, Any], top: int | None = None):
-    from rich.table import Table
 
     frame = response.get("frame", "base")
-    table = Table(title=f"{len(response.get('grasps', []))} grasps, {len(response.get('objects', []))} objects (frame {frame!r}, m)")
+    table = Table(
+        title=f"{len(response.get('grasps', []))} grasps, {len(response.get('objects', []))} objects (frame {frame!r}, m)"
+    )
     for column, justify in (("#", "right"), ("object", "right"), ("score", "right"), ("class", "right"), ("mu_min", "right"),
                             ("width mm", "right"), ("position x y z", "left"), ("approach", "left"), ("closing", "left")):  # fmt: skip
         table.add_column(column, justify=justify)
@@ -41,23 +48,30 @@ def grasp_table(response: dict[str, Any], top: int | None = None):
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="graspd plan", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        prog="graspd plan", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     parser.add_argument("cloud", type=Path, help="point cloud file (.npy .npz .ply .pcd .xyz .txt .csv), metres")
-    parser.add_argument("--server", default=os.environ.get("GRASPD_SERVER", "127.0.0.1:50051"), help="host:port (gRPC) or http://host:port (REST)")
+    parser.add_argument(
+        "--server",
+        default=os.environ.get("GRASPD_SERVER", "127.0.0.1:50051"),
+        help="host:port (gRPC) or http://host:port (REST)",
+    )
     parser.add_argument("--local", action="store_true", help="start a graspd on loopback for this call instead")
-    parser.add_argument("--options", default=None, help='PlanOptions as JSON, e.g. \'{"max_grasps": 10}\' (or @file.json)')
+    parser.add_argument(
+        "--options", default=None, help="PlanOptions as JSON, e.g. '{\"max_grasps\": 10}' (or @file.json)"
+    )
     parser.add_argument("--frame", default=None, help="name of the cloud's frame (default: base)")
-    parser.add_argument("--camera-pose", default=None, help='T_frame_camera as JSON: {"position": [x,y,z], "orientation": [x,y,z,w]}')
+    parser.add_argument(
+        "--camera-pose", default=None, help='T_frame_camera as JSON: {"position": [x,y,z], "orientation": [x,y,z,w]}'
+    )
     parser.add_argument("--top", type=int, default=20, help="rows to print (0: all)")
     parser.add_argument("--json", type=Path, default=None, help="also save the PlanResponse here as JSON")
     parser.add_argument("--timeout", type=float, default=30.0, help="per call, seconds")
-    parser.add_argument("--retries", type=int, default=3, help="retries on UNAVAILABLE / DEADLINE_EXCEEDED / connection errors")
+    parser.add_argument(
+        "--retries", type=int, default=3, help="retries on UNAVAILABLE / DEADLINE_EXCEEDED / connection errors"
+    )
     args = parser.parse_args(argv)
-
-    from rich.console import Console
-
-    from client.graspd_client import PlanError
-    from client.planning import PlanningClient
 
     console = Console()
 
@@ -83,7 +97,10 @@ def main(argv: list[str] | None = None) -> int:
         if args.local:
             from client.local_server import LocalServer
 
-            with tempfile.TemporaryDirectory() as tmp, LocalServer(Path(tmp) / "serve.log", extra_args=["--log-level", "warning"]) as server:
+            with (
+                tempfile.TemporaryDirectory() as tmp,
+                LocalServer(Path(tmp) / "serve.log", extra_args=["--log-level", "warning"]) as server,
+            ):
                 response = run(server.grpc_target)
         else:
             response = run(args.server)

@@ -9,7 +9,7 @@ and takes a cloud in any of the usual forms (``load_cloud``):
   ``open3d.t.geometry.PointCloud`` (colours are sent along when present);
 - a path to a ``.npy`` / ``.npz`` (first array) / ``.ply`` / ``.pcd`` / ``.xyz``
   / ``.txt`` / ``.csv`` file (PLY and PCD parsed by the service's own decoders,
-  ``service.cloud_io``, so what the client reads is what the server would).
+  ``service.core.cloud_io``, so what the client reads is what the server would).
 
 ``plan`` returns the ``PlanResponse`` as a dict with proto field names (see
 ``proto/graspd/v1/graspd.proto``: metres, quaternions x, y, z, w, grasp frame x =
@@ -29,6 +29,7 @@ from typing import Any, Callable
 import numpy as np
 
 from client.graspd_client import DEFAULT_TIMEOUT_S, GrpcClient, PlanError, RestClient
+from service.core.cloud_io import decode_file
 
 RETRYABLE = frozenset({"UNAVAILABLE", "DEADLINE_EXCEEDED", "ABORTED"})
 
@@ -65,7 +66,6 @@ def _as_rgb(colors: np.ndarray | None) -> np.ndarray | None:
 
 
 def load_cloud_file(path: Path) -> tuple[np.ndarray, np.ndarray | None]:
-    from service.cloud_io import decode_file
 
     suffix = path.suffix.lower()
     if suffix == ".npz":
@@ -113,7 +113,11 @@ class PlanningClient:
         """Plan grasps for ``cloud`` (see ``load_cloud``); ``camera_pose`` is T_frame_camera as
         ``{"position": [x, y, z] or {...}, "orientation": [x, y, z, w] or {...}}``."""
         points, rgb = load_cloud(cloud)
-        return self._with_retries(lambda: self.client.plan(points, options, timeout=timeout or self.timeout, frame=frame, camera_pose=camera_pose, rgb=rgb))
+        return self._with_retries(
+            lambda: self.client.plan(
+                points, options, timeout=timeout or self.timeout, frame=frame, camera_pose=camera_pose, rgb=rgb
+            )
+        )
 
     def _with_retries(self, call: Callable[[], dict[str, Any]]) -> dict[str, Any]:
         attempt = 0

@@ -22,7 +22,7 @@ COPY client ./client
 COPY models ./models
 RUN /opt/graspd/bin/pip install --no-cache-dir . \
     && find /opt/graspd -name '__pycache__' -prune -exec rm -rf {} + \
-    && /opt/graspd/bin/python -c "import service.cli"
+    && /opt/graspd/bin/graspd --version
 
 # ---- build-sim: the same virtualenv plus the sim extra ----
 FROM build AS build-sim

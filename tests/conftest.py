@@ -1,7 +1,7 @@
 """Shared fixtures: one real ``graspd serve`` on loopback for the transport tests.
 
 The server runs as a subprocess of the real console script (``graspd``, or
-``python -m service.cli`` when the script is not installed) on free ports of
+``python -m client.cli`` when the script is not installed) on free ports of
 127.0.0.1, with small limits (``loopback.TEST_*``) so the limit errors are cheap
 to trigger. Waits are bounded; a server that dies or never gets ready fails the
 tests with its log.
@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
 from loopback import Server, start_server, stop_server, table_scene
 
 

@@ -18,7 +18,9 @@ TEST_MAX_LIST_POINTS = 8_000
 READY_TIMEOUT_S = 90.0
 
 
-def _box_surface(center: tuple[float, float, float], size: tuple[float, float, float], step: float = 0.004) -> np.ndarray:
+def _box_surface(
+    center: tuple[float, float, float], size: tuple[float, float, float], step: float = 0.004
+) -> np.ndarray:
     """Top and four sides of a box standing on z = 0 (no bottom), on a regular grid."""
     sx, sy, sz = size
     xs = np.arange(-sx / 2, sx / 2 + 1e-9, step)
@@ -55,7 +57,14 @@ def start_server(log_path: Path) -> LocalServer:
     """``graspd serve`` on two free loopback ports with the test limits; returns once both transports are ready."""
     return LocalServer(
         log_path,
-        extra_args=["--max-points", str(TEST_MAX_POINTS), "--max-body-bytes", str(TEST_MAX_BODY_BYTES), "--log-level", "warning"],
+        extra_args=[
+            "--max-points",
+            str(TEST_MAX_POINTS),
+            "--max-body-bytes",
+            str(TEST_MAX_BODY_BYTES),
+            "--log-level",
+            "warning",
+        ],
         env={"GRASPD_MAX_LIST_POINTS": str(TEST_MAX_LIST_POINTS)},
         ready_timeout_s=READY_TIMEOUT_S,
     ).start()

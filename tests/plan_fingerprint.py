@@ -24,14 +24,14 @@ from typing import Any
 
 import numpy as np
 
-from client import synthetic
-from service.learned import default_selection, load_models
-from service.params import PlanOptions, ScoreParams
-from service.pipeline import plan
-from service.proto_convert import plan_to_response
-from service.rest_schema import plan_to_rest
-from service.results import Plan
-from service.transform import Transform
+from service.core.params import PlanOptions, ScoreParams
+from service.core.results import Plan
+from service.core.transform import Transform
+from service.pipeline.run import plan
+from service.runtime.model_slots import default_selection, load_models
+from service.scenes import synthetic
+from service.serving.rest.schema import plan_to_rest
+from service.serving.wire import plan_to_response
 
 GOLDEN = Path(__file__).parent / "data" / "plan_fingerprints.json"
 

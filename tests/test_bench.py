@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import json
 
-from client.bench import TRANSPORTS, main
+from client.bench.cli import main
+from client.bench.latency import TRANSPORTS
 
 
 def test_latency_bench_writes_tables(server, tmp_path) -> None:

@@ -21,10 +21,10 @@ from pathlib import Path
 import httpx
 import pytest
 import yaml
+from loopback import start_server, stop_server, table_scene
 
 from client.balancer import TEMPLATE, NativeBalancer, render
 from client.graspd_client import GrpcClient, RestClient
-from loopback import start_server, stop_server, table_scene
 
 REPO = Path(__file__).resolve().parent.parent
 DOCKER = REPO / "docker"
@@ -57,7 +57,10 @@ def test_compose_config_passes_and_describes_the_topology() -> None:
     assert balancer["image"].startswith("nginx")
     mounts = {v["target"]: Path(v["source"]) for v in balancer["volumes"]}
     assert mounts["/etc/nginx/templates/graspd.conf.template"] == TEMPLATE
-    assert {p["target"] for p in balancer["ports"]} == {int(balancer["environment"]["NGINX_REST_LISTEN"]), int(balancer["environment"]["NGINX_GRPC_LISTEN"])}
+    assert {p["target"] for p in balancer["ports"]} == {
+        int(balancer["environment"]["NGINX_REST_LISTEN"]),
+        int(balancer["environment"]["NGINX_GRPC_LISTEN"]),
+    }
     # The template renders with exactly the compose environment (nothing left unfilled).
     site = render(TEMPLATE.read_text(), balancer["environment"])
     assert "server graspd:8000" in site and "grpc_pass grpc://graspd_grpc" in site and "http2" in site
@@ -73,7 +76,9 @@ def test_compose_config_passes_and_describes_the_topology() -> None:
 def test_compose_config_rejects_a_broken_file(tmp_path) -> None:
     broken = tmp_path / "compose.yaml"
     broken.write_text("services:\n  graspd:\n    deploy:\n      replicas: many\n")
-    result = subprocess.run([compose_binary(), "-f", str(broken), "config", "--quiet"], capture_output=True, text=True, timeout=60)
+    result = subprocess.run(
+        [compose_binary(), "-f", str(broken), "config", "--quiet"], capture_output=True, text=True, timeout=60
+    )
     assert result.returncode != 0
 
 
@@ -86,23 +91,29 @@ def test_hadolint_passes_on_the_dockerfile() -> None:
 
 def test_dockerfile_serves_slim_and_non_root() -> None:
     text = (DOCKER / "Dockerfile").read_text()
-    server = text[text.index("AS server"):]
+    server = text[text.index("AS server") :]
     assert "USER 10001" in server and "HEALTHCHECK" in server and "/readyz" in server
-    assert 'STOPSIGNAL SIGTERM' in server and 'ENTRYPOINT ["graspd", "serve"]' in server
-    build = text[text.index("AS build\n"):text.index("AS build-sim")]
-    assert "pip install --no-cache-dir ." in build and "[dev" not in build and "[sim" not in build and "torch" not in build
+    assert "STOPSIGNAL SIGTERM" in server and 'ENTRYPOINT ["graspd", "serve"]' in server
+    build = text[text.index("AS build\n") : text.index("AS build-sim")]
+    assert (
+        "pip install --no-cache-dir ." in build and "[dev" not in build and "[sim" not in build and "torch" not in build
+    )
     assert "gcc" not in text and "build-essential" not in text
     ignore = (DOCKER / "Dockerfile.dockerignore").read_text().split()
     assert ".venv" in ignore and ".git" in ignore
 
 
 def _k8s_docs() -> list[dict]:
-    return [doc for path in sorted((DOCKER / "k8s").glob("*.yaml")) for doc in yaml.safe_load_all(path.read_text()) if doc]
+    return [
+        doc for path in sorted((DOCKER / "k8s").glob("*.yaml")) for doc in yaml.safe_load_all(path.read_text()) if doc
+    ]
 
 
 def test_kubernetes_manifests_validate_against_bundled_schemas() -> None:
     files = sorted(str(p) for p in (DOCKER / "k8s").glob("*.yaml"))
-    result = subprocess.run([str(BIN / "kubernetes-validate"), "--strict", "--quiet", *files], capture_output=True, text=True, timeout=120)
+    result = subprocess.run(
+        [str(BIN / "kubernetes-validate"), "--strict", "--quiet", *files], capture_output=True, text=True, timeout=120
+    )
     assert result.returncode == 0, result.stdout + result.stderr
 
 
@@ -118,7 +129,9 @@ def test_kubernetes_manifests_hang_together() -> None:
     assert container["readinessProbe"]["httpGet"] == {"path": "/readyz", "port": "http"}
     assert container["livenessProbe"]["httpGet"] == {"path": "/healthz", "port": "http"}
     env = {e["name"]: e["value"] for e in container["env"] if "value" in e}
-    assert pod["spec"]["terminationGracePeriodSeconds"] > float(env["GRASPD_DRAIN_DELAY_S"]) + float(env["GRASPD_SHUTDOWN_GRACE_S"])
+    assert pod["spec"]["terminationGracePeriodSeconds"] > float(env["GRASPD_DRAIN_DELAY_S"]) + float(
+        env["GRASPD_SHUTDOWN_GRACE_S"]
+    )
     assert pod["spec"]["securityContext"]["runAsNonRoot"] is True
     for (kind, _name), doc in docs.items():
         if kind == "Service":
@@ -138,7 +151,9 @@ def topology(tmp_path_factory: pytest.TempPathFactory):
         for i in range(2):
             replicas.append(start_server(folder / f"graspd-{i}.log"))
         balancer = NativeBalancer(
-            folder / "nginx", rest=[r.http_url.removeprefix("http://") for r in replicas], grpc=[r.grpc_target for r in replicas]
+            folder / "nginx",
+            rest=[r.http_url.removeprefix("http://") for r in replicas],
+            grpc=[r.grpc_target for r in replicas],
         ).start()
         try:
             yield balancer, replicas
@@ -151,7 +166,9 @@ def topology(tmp_path_factory: pytest.TempPathFactory):
 
 def _plans_served(replica) -> int:
     text = httpx.get(f"{replica.http_url}/metrics", timeout=5).text
-    return int(sum(float(v) for v in re.findall(r'^graspd_requests_total\{status="OK",transport="\w+"\} (\S+)$', text, re.M)))
+    return int(
+        sum(float(v) for v in re.findall(r'^graspd_requests_total\{status="OK",transport="\w+"\} (\S+)$', text, re.M))
+    )
 
 
 def test_rest_and_grpc_through_the_native_balancer(topology) -> None:
@@ -174,5 +191,7 @@ def test_rest_and_grpc_through_the_native_balancer(topology) -> None:
     served = [_plans_served(r) - b for r, b in zip(replicas, before)]
     assert sum(served) == 11 and all(n >= 2 for n in served), served  # round robin reaches both replicas
     access = [json.loads(line) for line in balancer.access_log.read_text().splitlines()]
-    assert {entry["upstream"] for entry in access if entry["upstream"]} >= {r.http_url.removeprefix("http://") for r in replicas}
+    assert {entry["upstream"] for entry in access if entry["upstream"]} >= {
+        r.http_url.removeprefix("http://") for r in replicas
+    }
     assert any(entry["request_id"] == "through-nginx-2" and entry["grpc_status"] == "0" for entry in access)

@@ -8,20 +8,22 @@ import grpc
 import pytest
 from fastapi.testclient import TestClient
 from grpc_health.v1 import health_pb2, health_pb2_grpc
-
-from service.dataplane import Planner
-from service.grpc_server import create_grpc_server, stop_grpc_server
-from service.metrics import Metrics
-from service.params import Limits
-from service.proto import graspd_pb2, graspd_pb2_grpc
-from service.rest import create_app
-from service.settings import Settings
 from loopback import table_scene
+
+from service.core.params import Limits
+from service.proto import graspd_pb2, graspd_pb2_grpc
+from service.serving.dataplane import Planner
+from service.serving.grpc.server import create_grpc_server, stop_grpc_server
+from service.serving.metrics import Metrics
+from service.serving.rest.app import create_app
+from service.serving.settings import Settings
 
 
 @pytest.fixture()
 def stack():
-    settings = Settings(host="127.0.0.1", http_port=0, grpc_port=0, limits=Limits(max_points=50_000, max_body_bytes=4 << 20))
+    settings = Settings(
+        host="127.0.0.1", http_port=0, grpc_port=0, limits=Limits(max_points=50_000, max_body_bytes=4 << 20)
+    )
     metrics = Metrics()
     planner = Planner(settings.limits, metrics)
     app = create_app(settings, planner, metrics)
@@ -35,7 +37,11 @@ def stack():
 
 def _health(target: str) -> int:
     with grpc.insecure_channel(target) as channel:
-        return health_pb2_grpc.HealthStub(channel).Check(health_pb2.HealthCheckRequest(service="graspd.v1.GraspPlanner"), timeout=5).status
+        return (
+            health_pb2_grpc.HealthStub(channel)
+            .Check(health_pb2.HealthCheckRequest(service="graspd.v1.GraspPlanner"), timeout=5)
+            .status
+        )
 
 
 def test_not_ready_until_warm_up_then_both_transports_serve(stack) -> None:
@@ -50,7 +56,9 @@ def test_not_ready_until_warm_up_then_both_transports_serve(stack) -> None:
     assert _health(target) == health_pb2.HealthCheckResponse.NOT_SERVING
     with grpc.insecure_channel(target) as channel:
         with pytest.raises(grpc.RpcError) as error:
-            graspd_pb2_grpc.GraspPlannerStub(channel).Plan(graspd_pb2.PlanRequest(cloud=graspd_pb2.PointCloud(points=points.tobytes())), timeout=10)
+            graspd_pb2_grpc.GraspPlannerStub(channel).Plan(
+                graspd_pb2.PlanRequest(cloud=graspd_pb2.PointCloud(points=points.tobytes())), timeout=10
+            )
     assert error.value.code() == grpc.StatusCode.UNAVAILABLE
 
     planner.warm_up()
@@ -58,7 +66,9 @@ def test_not_ready_until_warm_up_then_both_transports_serve(stack) -> None:
     assert _health(target) == health_pb2.HealthCheckResponse.SERVING
     assert rest.post("/v1/plan", json=body).status_code == 200
     with grpc.insecure_channel(target) as channel:
-        reply = graspd_pb2_grpc.GraspPlannerStub(channel).Plan(graspd_pb2.PlanRequest(cloud=graspd_pb2.PointCloud(points=points.tobytes())), timeout=30)
+        reply = graspd_pb2_grpc.GraspPlannerStub(channel).Plan(
+            graspd_pb2.PlanRequest(cloud=graspd_pb2.PointCloud(points=points.tobytes())), timeout=30
+        )
     assert len(reply.objects) >= 1
 
     text = rest.get("/metrics").text  # one registry for both transports

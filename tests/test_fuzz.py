@@ -13,9 +13,8 @@ import numpy as np
 import pytest
 import schemathesis
 from hypothesis import HealthCheck, given, settings
-from schemathesis.checks import not_a_server_error
-
 from loopback import table_scene
+from schemathesis.checks import not_a_server_error
 
 MAX_EXAMPLES = 40
 GRPC_CASES = 300
@@ -29,7 +28,13 @@ def test_rest_schema_fuzz_gives_no_server_error(server) -> None:
     for operation in operations:
 
         @given(case=operation.as_strategy())
-        @settings(max_examples=MAX_EXAMPLES, deadline=None, suppress_health_check=list(HealthCheck), derandomize=True, database=None)
+        @settings(
+            max_examples=MAX_EXAMPLES,
+            deadline=None,
+            suppress_health_check=list(HealthCheck),
+            derandomize=True,
+            database=None,
+        )
         def fuzz(case) -> None:
             case.call_and_validate(checks=[not_a_server_error], timeout=30)
 
@@ -60,7 +65,9 @@ def test_random_bytes_into_grpc_plan_give_no_internal_error(server) -> None:
 
     with GrpcClient(server.grpc_target) as client:
         valid = client.request(table_scene()[:2000], {"seed": 1}).SerializeToString()
-        raw_plan = client.channel.unary_unary("/graspd.v1.GraspPlanner/Plan", request_serializer=None, response_deserializer=None)
+        raw_plan = client.channel.unary_unary(
+            "/graspd.v1.GraspPlanner/Plan", request_serializer=None, response_deserializer=None
+        )
         codes: dict[str, int] = {}
         for data in _mutations(np.random.default_rng(0), valid):
             try:
@@ -87,7 +94,11 @@ def test_what_the_fuzzing_found_is_a_clear_400(server) -> None:
         for client in (rest, grpc_client):
             with pytest.raises(PlanError) as error:
                 client.plan(far)
-            assert error.value.code == "INVALID_ARGUMENT" and error.value.field == "cloud.points" and "options.workspace" in error.value.message
+            assert (
+                error.value.code == "INVALID_ARGUMENT"
+                and error.value.field == "cloud.points"
+                and "options.workspace" in error.value.message
+            )
             with pytest.raises(PlanError) as error:
                 client.plan(table_scene(), {"voxel_size": 1e-6})
             assert error.value.code == "INVALID_ARGUMENT" and error.value.field == "options.voxel_size"

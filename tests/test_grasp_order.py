@@ -1,13 +1,13 @@
-"""The security-score order (service.grasp_order) on hand-built relation graphs."""
+"""The security-score order (service.pipeline.grasp_order) on hand-built relation graphs."""
 
 from __future__ import annotations
 
 import pytest
 
-from service.grasp_order import plan_order, size_class
-from service.params import OrderParams
-from service.relations import RelationEdge, relations_by_object
-from service.results import Relation
+from service.core.params import OrderParams
+from service.core.results import Relation
+from service.pipeline.grasp_order import plan_order, size_class
+from service.pipeline.relations import RelationEdge, relations_by_object
 
 
 def rel(edges: list[tuple[int, str, int]], p: float = 0.9) -> dict[int, tuple[Relation, ...]]:
@@ -83,7 +83,15 @@ def test_low_probability_relations_do_not_count():
 
 def test_size_bins_and_overrides():
     params = OrderParams()
-    assert [size_class(x, params) for x in (0.03, 0.05, 0.07, 0.10, 0.2)] == ["small", "small", "medium", "medium", "large"]
-    custom = OrderParams(relation_discrete=0.0, relation_top=5.0, class_scores={**OrderParams().class_scores, "cube": 1.0})
+    assert [size_class(x, params) for x in (0.03, 0.05, 0.07, 0.10, 0.2)] == [
+        "small",
+        "small",
+        "medium",
+        "medium",
+        "large",
+    ]
+    custom = OrderParams(
+        relation_discrete=0.0, relation_top=5.0, class_scores={**OrderParams().class_scores, "cube": 1.0}
+    )
     order = plan_order([0, 1, 2], rel([(0, "UD", 1)]), {0: "cube", 1: "cube", 2: "cube"}, {}, custom)
     assert order.order[0] == 1 and order.scores[1].shape == 1.0  # top now outranks discrete

@@ -13,7 +13,7 @@ import pytest
 
 from client.sim.assets import PROCEDURAL, ObjectSpec, object_set
 from client.sim.ground_truth import SHAPE_CLASSES, match_segments, nearest_body, shape_class_of
-from service.filtering import voxel_downsample
+from service.pipeline.filtering import voxel_downsample
 
 TABLE, A, B = 1, 5, 7
 
@@ -27,7 +27,11 @@ def _grid(x0: float, x1: float, y0: float, y1: float, z: float, step: float = 0.
 def labelled():
     """Raw observation: table at z = 0, body A's top at z = 0.05 over x in [0, 0.04),
     body B's top at z = 0.03 over x in [0.05, 0.09); reference = 5 mm voxel grid."""
-    parts = [(_grid(-0.05, 0.15, -0.05, 0.05, 0.0), TABLE), (_grid(0.0, 0.04, -0.02, 0.02, 0.05), A), (_grid(0.05, 0.09, -0.02, 0.02, 0.03), B)]
+    parts = [
+        (_grid(-0.05, 0.15, -0.05, 0.05, 0.0), TABLE),
+        (_grid(0.0, 0.04, -0.02, 0.02, 0.05), A),
+        (_grid(0.05, 0.09, -0.02, 0.02, 0.03), B),
+    ]
     points = np.vstack([p for p, _ in parts])
     ids = np.concatenate([np.full(len(p), b) for p, b in parts])
     reference = voxel_downsample(points, 0.005)
@@ -83,7 +87,9 @@ def test_split_body_and_partial_iou(labelled) -> None:
     body_a = next(b for b in match.bodies if b.body == A)
     assert body_a.split and body_a.covering_segments == (0, 1) and match.split == 1 and match.merged == 0
     assert body_a.best_segment == 1
-    assert body_a.iou == pytest.approx(len(right) / len(a)) and body_a.completeness == pytest.approx(len(right) / len(a))
+    assert body_a.iou == pytest.approx(len(right) / len(a)) and body_a.completeness == pytest.approx(
+        len(right) / len(a)
+    )
     # a sliver under 20 % of the body is not a split
     sliver, rest = a[a[:, 0] < 0.004], a[a[:, 0] >= 0.004]
     assert len(sliver) < 0.2 * len(a)

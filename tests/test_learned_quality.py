@@ -1,4 +1,4 @@
-"""The closing-region crop (service.learned_quality) on hand-built geometry with known answers."""
+"""The closing-region crop (service.pipeline.learned_quality) on hand-built geometry with known answers."""
 
 from __future__ import annotations
 
@@ -8,15 +8,17 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from service.grasp import GraspBatch
-from service.gripper import BAXTER_ELECTRIC as GRIPPER
-from service.learned import REPO_MODELS_DIR
-from service.learned_quality import CROP, CropParams, closing_region_points, expected_quality, input_name
+from service.core.grasp import GraspBatch
+from service.core.gripper import BAXTER_ELECTRIC as GRIPPER
+from service.pipeline.learned_quality import CROP, CropParams, closing_region_points, expected_quality, input_name
+from service.runtime.model_slots import REPO_MODELS_DIR
 
 SCALE = CROP.scale
 
 
-def batch(positions: np.ndarray, rotations: np.ndarray, widths: np.ndarray, object_ids: np.ndarray | None = None) -> GraspBatch:
+def batch(
+    positions: np.ndarray, rotations: np.ndarray, widths: np.ndarray, object_ids: np.ndarray | None = None
+) -> GraspBatch:
     n = len(positions)
     return GraspBatch.from_parts(
         positions=positions, rotations=rotations, widths=widths, depths=np.full(n, 0.02),
@@ -36,7 +38,12 @@ WIDTH = 0.032
 
 
 def expected_inside(local: np.ndarray, width: float) -> np.ndarray:
-    return (local[:, 0] >= -GRIPPER.pad_length) & (local[:, 0] <= 0) & (np.abs(local[:, 1]) <= width / 2) & (np.abs(local[:, 2]) <= GRIPPER.finger_breadth / 2)
+    return (
+        (local[:, 0] >= -GRIPPER.pad_length)
+        & (local[:, 0] <= 0)
+        & (np.abs(local[:, 1]) <= width / 2)
+        & (np.abs(local[:, 2]) <= GRIPPER.finger_breadth / 2)
+    )
 
 
 @pytest.fixture(scope="module")
@@ -65,7 +72,9 @@ def test_box_between_the_jaws_count_and_frame(pose) -> None:
 def test_a_single_point_lands_where_the_frame_says(pose) -> None:
     rotation, origin = pose
     local = np.array([-0.01, 0.005, -0.003])  # 1 cm behind the tips, towards finger 2, below
-    crops, counts = closing_region_points((rotation @ local + origin)[None], batch(origin[None], rotation[None], np.array([WIDTH])), GRIPPER)
+    crops, counts = closing_region_points(
+        (rotation @ local + origin)[None], batch(origin[None], rotation[None], np.array([WIDTH])), GRIPPER
+    )
     assert counts.tolist() == [1]
     np.testing.assert_allclose(crops[0], np.tile(local / SCALE, (CROP.num_points, 1)), atol=1e-5)
 
@@ -75,15 +84,21 @@ def test_jaw_swap_symmetry(pose) -> None:
     rotation, origin = pose
     scene = LOCAL @ rotation.T + origin
     flipped = rotation @ np.diag([1.0, -1.0, -1.0])
-    crops, counts = closing_region_points(scene, batch(np.stack([origin, origin]), np.stack([rotation, flipped]), np.full(2, WIDTH)), GRIPPER)
+    crops, counts = closing_region_points(
+        scene, batch(np.stack([origin, origin]), np.stack([rotation, flipped]), np.full(2, WIDTH)), GRIPPER
+    )
     assert counts[0] == counts[1]
     mirrored = crops[1] * np.array([1.0, -1.0, -1.0], dtype=np.float32)
-    np.testing.assert_allclose(np.unique(np.round(crops[0], 4), axis=0), np.unique(np.round(mirrored, 4), axis=0), atol=2e-4)
+    np.testing.assert_allclose(
+        np.unique(np.round(crops[0], 4), axis=0), np.unique(np.round(mirrored, 4), axis=0), atol=2e-4
+    )
 
 
 def test_thinning_empty_grasps_and_determinism(pose) -> None:
     rotation, origin = pose
-    dense = lattice((-0.0404, -0.0304, -0.0254), (0.005, 0.03, 0.025), 0.0015)  # ~33k points, ~23k inside, none on a face
+    dense = lattice(
+        (-0.0404, -0.0304, -0.0254), (0.005, 0.03, 0.025), 0.0015
+    )  # ~33k points, ~23k inside, none on a face
     scene = dense @ rotation.T + origin
     far = origin + np.array([1.0, 1.0, 1.0])  # nothing there
     rng = np.random.default_rng(3)
@@ -121,14 +136,14 @@ SHIPPED = REPO_MODELS_DIR / "pointnet_grasp" / "v1"
 
 @pytest.fixture(scope="module")
 def shipped_model():
-    from service.onnx_model import OnnxModel
+    from service.runtime.onnx_model import OnnxModel
 
     return OnnxModel(SHIPPED)
 
 
 @pytest.fixture(scope="module")
 def standard_view():
-    from client import synthetic
+    from service.scenes import synthetic
 
     scene = synthetic.standard_scene(0)
     rendered = synthetic.render_point_cloud(scene)
@@ -143,10 +158,10 @@ def test_shipped_card_matches_the_crop(shipped_model) -> None:
 
 
 def test_every_scorer_in_process_with_the_shipped_model(shipped_model, standard_view) -> None:
-    from service.learned import LoadedModels
-    from service.params import PlanOptions, SampleParams, ScoreParams
-    from service.pipeline import plan
-    from service.transform import Transform
+    from service.core.params import PlanOptions, SampleParams, ScoreParams
+    from service.core.transform import Transform
+    from service.pipeline.run import plan
+    from service.runtime.model_slots import LoadedModels
 
     points, T_world_camera = standard_view
     models = LoadedModels(grasp_quality=shipped_model)
@@ -200,7 +215,9 @@ def test_scorers_through_the_real_server(server, rest_client, grpc_client, scene
                 else:
                     assert 1 <= grasp["learned_class"] <= 5
                     assert abs(sum(grasp["class_probabilities"]) - 1.0) < 1e-4
-        assert [g["score"] for g in rest["grasps"]] == pytest.approx([g["score"] for g in grpc_response["grasps"]], abs=1e-5)
+        assert [g["score"] for g in rest["grasps"]] == pytest.approx(
+            [g["score"] for g in grpc_response["grasps"]], abs=1e-5
+        )
     default = rest_client.plan(scene_points, {"seed": 1})
     assert default["versions"]["scorer"] == "analytic" and "grasp_quality" in default["versions"]
     for client in (rest_client, grpc_client):

@@ -8,7 +8,7 @@ import time
 import pytest
 
 from client.balancer import render, server_lines
-from client.load import Sample, closed_loop, open_loop, summarize
+from client.bench.load import Sample, closed_loop, open_loop, summarize
 
 
 def _fake(latency_s: float = 0.01, code: str = "OK"):
@@ -33,11 +33,18 @@ def test_open_loop_issues_at_the_rate_whatever_the_answers() -> None:
 
 
 def test_summary_counts_errors_by_code() -> None:
-    samples = [Sample(0, 0.1 * i, "OK", 1) for i in range(1, 11)] + [Sample(0, 0.01, "RESOURCE_EXHAUSTED", 1), Sample(0, 0.5, "UNAVAILABLE", 2, ("UNAVAILABLE",))]
+    samples = [Sample(0, 0.1 * i, "OK", 1) for i in range(1, 11)] + [
+        Sample(0, 0.01, "RESOURCE_EXHAUSTED", 1),
+        Sample(0, 0.5, "UNAVAILABLE", 2, ("UNAVAILABLE",)),
+    ]
     summary = summarize(samples, duration_s=2.0)
     assert summary["ok"] == 10 and summary["errors"] == 2 and summary["ok_per_s"] == 5.0
     assert summary["errors_by_code"] == {"RESOURCE_EXHAUSTED": 1, "UNAVAILABLE": 1}
-    assert summary["p50_ms"] == pytest.approx(550.0) and summary["retried"] == 1 and summary["retried_after"] == {"UNAVAILABLE": 1}
+    assert (
+        summary["p50_ms"] == pytest.approx(550.0)
+        and summary["retried"] == 1
+        and summary["retried_after"] == {"UNAVAILABLE": 1}
+    )
 
 
 def test_template_rendering_is_envsubst_like() -> None:
@@ -48,9 +55,25 @@ def test_template_rendering_is_envsubst_like() -> None:
 
 
 def test_bench_load_end_to_end_tiny(tmp_path) -> None:
-    from client.bench import main
+    from client.bench.cli import main
 
-    assert main(["load", "--duration-s", "1.5", "--memory-minutes", "0", "--max-in-flight", "1", "--out", str(tmp_path), "--quiet"]) == 0
+    assert (
+        main(
+            [
+                "load",
+                "--duration-s",
+                "1.5",
+                "--memory-minutes",
+                "0",
+                "--max-in-flight",
+                "1",
+                "--out",
+                str(tmp_path),
+                "--quiet",
+            ]
+        )
+        == 0
+    )
     report = json.loads((tmp_path / "load.json").read_text())
     assert report["sustained"]["1"]["ok"] > 0 and report["sustained"]["2"]["ok"] > 0
     assert report["ratio_2_to_1"] > 0

@@ -1,4 +1,4 @@
-"""Model loading and the learned-stage options: ``service.onnx_model``, ``service.learned``.
+"""Model loading and the learned-stage options: ``service.runtime.onnx_model``, ``service.runtime.model_slots``.
 
 Real onnxruntime sessions on tiny graphs built with ``onnx.helper`` (no torch),
 and a real ``graspd serve`` that must refuse to start on a missing or corrupt
@@ -15,12 +15,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from service.errors import InvalidArgument
-from service.learned import LoadedModels, load_models
-from service.onnx_model import ModelLoadError, OnnxModel
-from service.params import OrderParams, PlanOptions, ScoreParams
-from service.pipeline import plan
-from service.wire_options import plan_options_from_wire
+from service.core.errors import InvalidArgument
+from service.core.params import OrderParams, PlanOptions, ScoreParams
+from service.pipeline.run import plan
+from service.runtime.model_slots import LoadedModels, load_models
+from service.runtime.onnx_model import ModelLoadError, OnnxModel
+from service.serving.wire_options import plan_options_from_wire
 
 onnx = pytest.importorskip("onnx")
 from onnx import TensorProto, helper, numpy_helper  # noqa: E402
@@ -32,7 +32,10 @@ def write_tiny_model(directory: Path, *, task: str = "relation", card_inputs: di
     """softmax(x @ W): input "features" (-1, 4), output "probabilities" (-1, 3)."""
     directory.mkdir(parents=True, exist_ok=True)
     graph = helper.make_graph(
-        [helper.make_node("MatMul", ["features", "W"], ["logits"]), helper.make_node("Softmax", ["logits"], ["probabilities"], axis=-1)],
+        [
+            helper.make_node("MatMul", ["features", "W"], ["logits"]),
+            helper.make_node("Softmax", ["logits"], ["probabilities"], axis=-1),
+        ],
         "tiny",
         [helper.make_tensor_value_info("features", TensorProto.FLOAT, ["batch", 4])],
         [helper.make_tensor_value_info("probabilities", TensorProto.FLOAT, ["batch", 3])],
@@ -90,7 +93,9 @@ def test_load_models_checks_the_slot_task(tmp_path: Path) -> None:
     models = load_models({"relation": "rel/v0", "grasp_quality": "none", "shape_classifier": "none"}, tmp_path)
     assert models.versions() == {"relation": "tiny/v0"}
     assert models.grasp_quality is None and models.shape_classifier is None
-    with pytest.raises(ModelLoadError, match="grasp_quality model: .*declares task 'relation', this slot needs 'grasp_quality'"):
+    with pytest.raises(
+        ModelLoadError, match="grasp_quality model: .*declares task 'relation', this slot needs 'grasp_quality'"
+    ):
         load_models({"grasp_quality": "rel/v0"}, tmp_path)
     with pytest.raises(ModelLoadError, match="unknown model slot"):
         load_models({"colour": "rel/v0"}, tmp_path)
@@ -104,9 +109,11 @@ def test_server_refuses_to_start_without_its_model(tmp_path: Path, problem: str)
         (directory / "model.onnx").unlink()
     else:
         (directory / "model.onnx").write_bytes(b"\x08\x01garbage")
-    command = [sys.executable, "-m", "service.cli", "serve", "--host", "127.0.0.1", "--http-port", "0", "--grpc-port", "0",
+    command = [sys.executable, "-m", "client.cli", "serve", "--host", "127.0.0.1", "--http-port", "0", "--grpc-port", "0",
                "--grasp-quality-model", str(directory), "--shape-model", "none", "--relation-model", "none"]  # fmt: skip
-    done = subprocess.run(command, capture_output=True, text=True, timeout=60, cwd=Path(__file__).resolve().parent.parent)
+    done = subprocess.run(
+        command, capture_output=True, text=True, timeout=60, cwd=Path(__file__).resolve().parent.parent
+    )
     assert done.returncode == 3, done.stderr
     assert f"grasp_quality model: {directory / 'model.onnx'}" in done.stderr
     assert ("no such file" if problem == "missing" else "onnxruntime cannot load it") in done.stderr
@@ -127,7 +134,9 @@ def test_learned_scorer_without_the_model_is_the_requests_error() -> None:
 
 
 def test_ordering_options_from_the_wire() -> None:
-    options = plan_options_from_wire({"ordering": {"class_scores": {"other": 0.5}, "size_small": 0.1, "relation_top": 2.5}})
+    options = plan_options_from_wire(
+        {"ordering": {"class_scores": {"other": 0.5}, "size_small": 0.1, "relation_top": 2.5}}
+    )
     assert options.order.class_scores == {**OrderParams().class_scores, "other": 0.5}
     assert (options.order.size_small, options.order.relation_top, options.order.relation_bottom) == (0.1, 2.5, 1.0)
     with pytest.raises(InvalidArgument, match="options.ordering.class_scores.sphere: unknown class"):
@@ -139,9 +148,9 @@ def test_ordering_options_from_the_wire() -> None:
 
 
 def test_ordering_options_from_grpc_and_rest_agree() -> None:
-    from service import rest_schema
     from service.proto import graspd_pb2 as pb
-    from service.proto_convert import request_to_domain
+    from service.serving.rest import schema as rest_schema
+    from service.serving.wire import request_to_domain
 
     points = np.zeros((3, 3), dtype="<f4")
     request = pb.PlanRequest(cloud=pb.PointCloud(points=points.tobytes()))
@@ -150,7 +159,10 @@ def test_ordering_options_from_grpc_and_rest_agree() -> None:
     request.options.ordering.size_large = 0.005
     _, _, from_grpc = request_to_domain(request)
     rest = rest_schema.PlanRequest.model_validate(
-        {"cloud": {"points": points.tolist()}, "options": {"scorer": "analytic", "ordering": {"class_scores": {"pyramid": 0.9}, "size_large": 0.005}}}
+        {
+            "cloud": {"points": points.tolist()},
+            "options": {"scorer": "analytic", "ordering": {"class_scores": {"pyramid": 0.9}, "size_large": 0.005}},
+        }
     )
     _, _, from_rest = rest_schema.request_to_domain(rest, max_list_points=10)
     assert from_grpc.order == from_rest.order and from_grpc.order.class_scores["pyramid"] == 0.9

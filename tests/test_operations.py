@@ -20,10 +20,10 @@ import grpc
 import httpx
 import numpy as np
 import pytest
+from loopback import READY_TIMEOUT_S, table_scene
 
 from client.graspd_client import GrpcClient, PlanError, RestClient, npy_bytes
 from client.local_server import LocalServer
-from loopback import READY_TIMEOUT_S, table_scene
 
 KEYS = ("key-one", "key-two")
 # A plan of the standard synthetic view that takes long on purpose (dense voxels, many
@@ -36,7 +36,7 @@ BIG_LIMITS = ["--max-points", "400000", "--max-body-bytes", str(8 << 20)]
 
 @pytest.fixture(scope="module")
 def slow_cloud() -> np.ndarray:
-    from client import synthetic
+    from service.scenes import synthetic
 
     return synthetic.render_point_cloud(synthetic.standard_scene(0)).points_world.astype("<f4")
 
@@ -71,7 +71,10 @@ def test_rest_request_id_is_echoed_or_made(server, scene_points) -> None:
         with pytest.raises(PlanError) as error:
             client.plan(scene_points, {"voxel_size": -1.0}, request_id="bad id with spaces")
         assert re.fullmatch(r"[0-9a-f]{32}", error.value.request_id or "")  # an unsafe id is replaced
-    assert httpx.get(f"{server.http_url}/healthz", headers={"x-request-id": "probe-1"}).headers["x-request-id"] == "probe-1"
+    assert (
+        httpx.get(f"{server.http_url}/healthz", headers={"x-request-id": "probe-1"}).headers["x-request-id"]
+        == "probe-1"
+    )
 
 
 def test_grpc_request_id_in_initial_and_trailing_metadata(server, scene_points) -> None:
@@ -79,7 +82,9 @@ def test_grpc_request_id_in_initial_and_trailing_metadata(server, scene_points) 
 
     with GrpcClient(server.grpc_target) as client:
         request = client.request(scene_points, {"seed": 1})
-        _response, call = graspd_pb2_grpc.GraspPlannerStub(client.channel).Plan.with_call(request, metadata=[("x-request-id", "cell-3:42")], timeout=30)
+        _response, call = graspd_pb2_grpc.GraspPlannerStub(client.channel).Plan.with_call(
+            request, metadata=[("x-request-id", "cell-3:42")], timeout=30
+        )
         assert dict(call.initial_metadata())["x-request-id"] == "cell-3:42"
         assert dict(call.trailing_metadata())["x-request-id"] == "cell-3:42"
         with pytest.raises(PlanError) as error:
@@ -92,7 +97,17 @@ def test_grpc_request_id_in_initial_and_trailing_metadata(server, scene_points) 
 def guarded(tmp_path_factory: pytest.TempPathFactory):
     server = LocalServer(
         tmp_path_factory.mktemp("guarded") / "serve.log",
-        extra_args=["--max-in-flight", "1", "--request-timeout-s", "2", "--retry-after-s", "3", "--log-level", "info", *BIG_LIMITS],
+        extra_args=[
+            "--max-in-flight",
+            "1",
+            "--request-timeout-s",
+            "2",
+            "--retry-after-s",
+            "3",
+            "--log-level",
+            "info",
+            *BIG_LIMITS,
+        ],
         env={"GRASPD_API_KEYS": ",".join(KEYS), "GRASPD_LOG_FORMAT": "json"},
         ready_timeout_s=READY_TIMEOUT_S,
     ).start()
@@ -104,7 +119,12 @@ def guarded(tmp_path_factory: pytest.TempPathFactory):
 
 def test_api_keys_guard_plans_and_metrics_but_not_health_rest(guarded) -> None:
     body = {"cloud": {"points": ""}}
-    for headers in ({}, {"x-api-key": "wrong"}, {"authorization": "Bearer wrong"}, {"authorization": "Basic a2V5LW9uZQ=="}):
+    for headers in (
+        {},
+        {"x-api-key": "wrong"},
+        {"authorization": "Bearer wrong"},
+        {"authorization": "Basic a2V5LW9uZQ=="},
+    ):
         response = httpx.post(f"{guarded.http_url}/v1/plan", json=body, headers=headers, timeout=30)
         assert response.status_code == 401, headers
         assert response.headers["www-authenticate"].startswith("Bearer")
@@ -116,7 +136,9 @@ def test_api_keys_guard_plans_and_metrics_but_not_health_rest(guarded) -> None:
     for path in ("/healthz", "/readyz", "/openapi.json"):
         assert httpx.get(f"{guarded.http_url}{path}").status_code == 200, path
     # The right key gets through to the pipeline (which then says what is wrong with the cloud).
-    response = httpx.post(f"{guarded.http_url}/v1/plan", json=body, headers={"authorization": "Bearer key-two"}, timeout=30)
+    response = httpx.post(
+        f"{guarded.http_url}/v1/plan", json=body, headers={"authorization": "Bearer key-two"}, timeout=30
+    )
     assert response.status_code == 400 and response.json()["field"] == "cloud.points"
     with RestClient(guarded.http_url, api_key="key-one") as client:
         assert client.plan(table_scene())["grasps"]
@@ -148,7 +170,10 @@ def test_overload_is_refused_at_once_with_retry_after(guarded, slow_cloud) -> No
         wait_for(lambda: in_flight(guarded.http_url, KEYS[0]) == 1, what="the slow plan to start")
         start = time.perf_counter()
         response = httpx.post(
-            f"{guarded.http_url}/v1/plan", json={"cloud": {"points": ""}, "options": {}}, headers={"x-api-key": KEYS[0]}, timeout=30
+            f"{guarded.http_url}/v1/plan",
+            json={"cloud": {"points": ""}, "options": {}},
+            headers={"x-api-key": KEYS[0]},
+            timeout=30,
         )
         # An empty cloud is refused before it needs a slot; a real one must get the 429.
         assert response.status_code == 400
@@ -156,7 +181,12 @@ def test_overload_is_refused_at_once_with_retry_after(guarded, slow_cloud) -> No
             client.plan(table_scene())
         assert rest_error.value.http_status == 429 and rest_error.value.code == "RESOURCE_EXHAUSTED"
         assert "1 plans are already in flight" in rest_error.value.message
-        raw = httpx.post(f"{guarded.http_url}/v1/plan", content=npy_bytes(table_scene()), headers={"x-api-key": KEYS[0], "content-type": "application/octet-stream"}, timeout=30)
+        raw = httpx.post(
+            f"{guarded.http_url}/v1/plan",
+            content=npy_bytes(table_scene()),
+            headers={"x-api-key": KEYS[0], "content-type": "application/octet-stream"},
+            timeout=30,
+        )
         assert raw.status_code == 429 and raw.headers["retry-after"] == "3"
         assert_no_internals(raw.text)
         with GrpcClient(guarded.grpc_target, api_key=KEYS[0]) as client, pytest.raises(PlanError) as grpc_error:
@@ -249,10 +279,10 @@ class _Context:
 
 def test_a_plan_past_its_deadline_is_not_started(monkeypatch) -> None:
     from client.graspd_client import GrpcClient as Client
-    from service import dataplane
-    from service.grpc_server import GraspPlannerServicer
-    from service.metrics import Metrics
-    from service.params import Limits
+    from service.core.params import Limits
+    from service.serving import dataplane
+    from service.serving.grpc.server import GraspPlannerServicer
+    from service.serving.metrics import Metrics
 
     calls = []
     monkeypatch.setattr(dataplane, "plan", lambda *args, **kwargs: calls.append(1))
@@ -284,8 +314,14 @@ def test_tls_on_both_transports(mutual, certs, tmp_path) -> None:
     args = ["--tls-cert-file", certs.server_cert, "--tls-key-file", certs.server_key, "--log-level", "warning"]
     if mutual:
         args += ["--tls-client-ca-file", certs.ca]
-    client_files = {"tls_ca": certs.ca, "tls_cert": certs.client_cert if mutual else None, "tls_key": certs.client_key if mutual else None}
-    with LocalServer(tmp_path / "serve.log", extra_args=args, ready_timeout_s=READY_TIMEOUT_S, **client_files) as server:
+    client_files = {
+        "tls_ca": certs.ca,
+        "tls_cert": certs.client_cert if mutual else None,
+        "tls_key": certs.client_key if mutual else None,
+    }
+    with LocalServer(
+        tmp_path / "serve.log", extra_args=args, ready_timeout_s=READY_TIMEOUT_S, **client_files
+    ) as server:
         assert server.http_url.startswith("https://")
         with RestClient(server.http_url, **client_files) as client:
             assert client.plan(table_scene())["grasps"]
@@ -318,7 +354,17 @@ def _context(ca: str):
 def test_sigterm_drains_then_finishes_in_flight_plans(tmp_path, slow_cloud) -> None:
     server = LocalServer(
         tmp_path / "serve.log",
-        extra_args=["--max-in-flight", "4", "--drain-delay-s", "1.5", "--shutdown-grace-s", "60", "--log-level", "info", *BIG_LIMITS],
+        extra_args=[
+            "--max-in-flight",
+            "4",
+            "--drain-delay-s",
+            "1.5",
+            "--shutdown-grace-s",
+            "60",
+            "--log-level",
+            "info",
+            *BIG_LIMITS,
+        ],
         ready_timeout_s=READY_TIMEOUT_S,
     ).start()
     results: dict[str, object] = {}
@@ -345,7 +391,9 @@ def test_sigterm_drains_then_finishes_in_flight_plans(tmp_path, slow_cloud) -> N
         assert server.process is not None
         server.process.send_signal(signal.SIGTERM)
         # Draining: still answering, but not ready.
-        wait_for(lambda: httpx.get(f"{server.http_url}/readyz", timeout=2).status_code == 503, timeout_s=5, what="readyz 503")
+        wait_for(
+            lambda: httpx.get(f"{server.http_url}/readyz", timeout=2).status_code == 503, timeout_s=5, what="readyz 503"
+        )
         assert httpx.get(f"{server.http_url}/readyz", timeout=2).json() == {"status": "draining"}
         with GrpcClient(server.grpc_target) as client:
             assert client.health("") == "NOT_SERVING"
@@ -373,7 +421,7 @@ def test_sigterm_drains_then_finishes_in_flight_plans(tmp_path, slow_cloud) -> N
 def test_operational_settings_from_env_and_flags(tmp_path) -> None:
     import argparse
 
-    from service.settings import Settings, add_arguments, settings_from
+    from service.serving.settings import Settings, add_arguments, settings_from
 
     keys_file = tmp_path / "keys"
     keys_file.write_text("# comment\nfile-key\n\n")
@@ -385,7 +433,12 @@ def test_operational_settings_from_env_and_flags(tmp_path) -> None:
     add_arguments(parser)
     settings = settings_from(parser.parse_args(["--max-in-flight", "6"]), environ)
     assert settings.max_in_flight == 6  # the flag wins over the environment
-    assert (settings.request_timeout_s, settings.drain_delay_s, settings.shutdown_grace_s, settings.retry_after_s) == (2.5, 4.0, 9.0, 5)
+    assert (settings.request_timeout_s, settings.drain_delay_s, settings.shutdown_grace_s, settings.retry_after_s) == (
+        2.5,
+        4.0,
+        9.0,
+        5,
+    )
     assert settings.api_keys == ("a", "b", "file-key") and settings.log_format == "text"
     assert settings.grpc_threads == 10 and not settings.tls
     assert "file-key" not in repr(settings) and "3 keys" in repr(settings)

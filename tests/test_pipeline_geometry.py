@@ -6,11 +6,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from client import synthetic
-from service.gripper import BAXTER_ELECTRIC
-from service.params import PlanOptions, SampleParams
-from service.pipeline import plan
-from service.transform import Transform
+from service.core.gripper import BAXTER_ELECTRIC
+from service.core.params import PlanOptions, SampleParams
+from service.core.transform import Transform
+from service.pipeline.run import plan
+from service.scenes import synthetic
 
 
 def _with_camera(rendered: synthetic.RenderedCloud, **kwargs) -> PlanOptions:
@@ -123,7 +123,9 @@ def test_standard_scene_in_base_and_camera_frames() -> None:
 
 def test_same_seed_same_plan_and_seed_changes_sampling() -> None:
     # with sensor noise, so RANSAC has real choices to make
-    rendered = synthetic.render_point_cloud(synthetic.standard_scene(seed=1), noise_std=0.001, rng=np.random.default_rng(3))
+    rendered = synthetic.render_point_cloud(
+        synthetic.standard_scene(seed=1), noise_std=0.001, rng=np.random.default_rng(3)
+    )
     first = plan(rendered.points_world, PlanOptions(seed=7))
     again = plan(rendered.points_world, PlanOptions(seed=7))
     other = plan(rendered.points_world, PlanOptions(seed=8))
@@ -133,7 +135,7 @@ def test_same_seed_same_plan_and_seed_changes_sampling() -> None:
 
 def test_per_object_and_total_limits() -> None:
     rendered = synthetic.render_point_cloud(synthetic.standard_scene(seed=0))
-    from service.params import ScoreParams
+    from service.core.params import ScoreParams
 
     result = plan(rendered.points_world, PlanOptions(score=ScoreParams(grasps_per_object=2, max_grasps=7)))
     assert len(result.grasps) == 7
@@ -153,7 +155,12 @@ def _lying_cylinder(radius: float, length: float) -> synthetic.SyntheticScene:
     T_table_object = np.eye(4)
     T_table_object[:3, :3] = Rotation.from_euler("y", 90, degrees=True).as_matrix()
     T_table_object[:3, 3] = [-length / 2, 0.0, radius]
-    return synthetic._scene("lying_cylinder", [("marker", "cylinder", {"radius": radius, "height": length}, T_table_object)], 0.0, synthetic.DEFAULT_CENTER_XY)
+    return synthetic._scene(
+        "lying_cylinder",
+        [("marker", "cylinder", {"radius": radius, "height": length}, T_table_object)],
+        0.0,
+        synthetic.DEFAULT_CENTER_XY,
+    )
 
 
 @pytest.mark.parametrize(

@@ -12,8 +12,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from service.learned_quality import CROP, predict_quality
-from service.onnx_model import OnnxModel
+from service.pipeline.learned_quality import CROP, predict_quality
+from service.runtime.onnx_model import OnnxModel
 
 SHIPPED = Path(__file__).resolve().parents[1] / "models" / "pointnet_grasp" / "v1"
 FRICTION_BINS = {5: (0.1, 0.2), 4: (0.3, 0.4), 3: (0.5, 0.6), 2: (0.7, 0.8), 1: (0.9, 1.0)}  # class -> mu range
@@ -42,14 +42,30 @@ def write_tiny_dataset(path: Path, seed: int = 0, per_object: int = 40, objects:
     """A tiny file of the generator's format: ``objects`` objects, 8 train / 2 test."""
     rng = np.random.default_rng(seed)
     crops, labels = wedge_crops(per_object * objects, rng)
-    np.savez(path, points=crops, label=labels.astype(np.int64), mu_min=np.zeros(len(labels), np.float32),
-             hard_negative=np.zeros(len(labels), bool), analytic_class=rng.integers(0, 6, len(labels)),
-             object_index=np.repeat(np.arange(objects), per_object), object_names=np.array([f"wedge_{i}" for i in range(objects)]),
-             object_split=np.array(["train"] * (objects - 2) + ["test"] * 2), meta=json.dumps({"synthetic": "wedges"}))
+    np.savez(
+        path,
+        points=crops,
+        label=labels.astype(np.int64),
+        mu_min=np.zeros(len(labels), np.float32),
+        hard_negative=np.zeros(len(labels), bool),
+        analytic_class=rng.integers(0, 6, len(labels)),
+        object_index=np.repeat(np.arange(objects), per_object),
+        object_names=np.array([f"wedge_{i}" for i in range(objects)]),
+        object_split=np.array(["train"] * (objects - 2) + ["test"] * 2),
+        meta=json.dumps({"synthetic": "wedges"}),
+    )
     return path
 
 
-TINY = {"global_dim": 32, "tnet_conv": (16, 16, 32), "tnet_fc": (32, 16), "head_fc": (32, 16), "mlp1": (16, 16), "mlp2": (16, 32), "point_stride": 2}
+TINY = {
+    "global_dim": 32,
+    "tnet_conv": (16, 16, 32),
+    "tnet_fc": (32, 16),
+    "head_fc": (32, 16),
+    "mlp1": (16, 16),
+    "mlp2": (16, 32),
+    "point_stride": 2,
+}
 
 
 def test_training_runs_end_to_end_and_resumes(tmp_path):
@@ -78,7 +94,14 @@ def test_training_runs_end_to_end_and_resumes(tmp_path):
     net, state = load_checkpoint(out / "checkpoint.pt")
     assert state["epoch"] == 6 and net.config == net_config
     # A second stage from those weights (new optimiser, lower lr) records where it started.
-    stage = train(data, tmp_path / "stage2", net_config, TrainConfig(epochs=1, lr=0.0005, seed=3), progress=False, init_from=out / "checkpoint.pt")
+    stage = train(
+        data,
+        tmp_path / "stage2",
+        net_config,
+        TrainConfig(epochs=1, lr=0.0005, seed=3),
+        progress=False,
+        init_from=out / "checkpoint.pt",
+    )
     _, state2 = load_checkpoint(tmp_path / "stage2" / "checkpoint.pt")
     assert state2["init_from"]["epochs"] == 6 and stage["test"]["accuracy"] > 0.4
 
@@ -93,7 +116,13 @@ def test_export_parity_and_card(tmp_path):
     torch.set_num_threads(1)
     data = write_tiny_dataset(tmp_path / "tiny.npz", per_object=12)
     run = tmp_path / "run"
-    train(data, run, PointNetConfig(**{**TINY, "attention": "n", "attention_position": "III"}), TrainConfig(epochs=1), progress=False)
+    train(
+        data,
+        run,
+        PointNetConfig(**{**TINY, "attention": "n", "attention_position": "III"}),
+        TrainConfig(epochs=1),
+        progress=False,
+    )
     out = tmp_path / "v1"
     card = export(run / "checkpoint.pt", out, data=data, latency_seconds=0.05)
     assert card["metrics"]["onnx_parity_max_abs_diff"]["random"] <= 1e-4
@@ -117,7 +146,11 @@ def test_shipped_model_matches_its_card_and_runs():
     assert card["inputs"] == {"points": [-1, CROP.num_points, 3]} and card["outputs"] == {"probabilities": [-1, 5]}
     assert model.classes == ("1", "2", "3", "4", "5")
     graph_input = model.session.get_inputs()[0]
-    assert graph_input.name == "points" and graph_input.shape[1:] == [CROP.num_points, 3] and not isinstance(graph_input.shape[0], int)
+    assert (
+        graph_input.name == "points"
+        and graph_input.shape[1:] == [CROP.num_points, 3]
+        and not isinstance(graph_input.shape[0], int)
+    )
     # The crop the server makes is the one the model was trained on.
     for key, value in CROP.preprocessing().items():
         assert card["preprocessing"][key] == value, key
@@ -140,7 +173,14 @@ def test_ablation_table_rows_and_analytic_baseline(tmp_path):
 
     torch.set_num_threads(1)
     data = load_dataset(write_tiny_dataset(tmp_path / "tiny.npz", per_object=12))
-    result = ablate(data, tmp_path / "ablation", TrainConfig(epochs=1), rows=("vanilla", "ac_I"), base=PointNetConfig(**TINY), progress=False)
+    result = ablate(
+        data,
+        tmp_path / "ablation",
+        TrainConfig(epochs=1),
+        rows=("vanilla", "ac_I"),
+        base=PointNetConfig(**TINY),
+        progress=False,
+    )
     assert [r["name"] for r in result["rows"]] == ["vanilla", "ac_I"]
     assert result["rows"][0]["parameters"] < result["rows"][1]["parameters"]  # the T-Nets add weights
     expected = float((analytic_prediction(data.analytic_class[data.test]) == data.label[data.test]).mean())
@@ -151,5 +191,12 @@ def test_ablation_table_rows_and_analytic_baseline(tmp_path):
     # A finished row is read back, not trained again (its checkpoint is not rewritten).
     checkpoint = tmp_path / "ablation" / "vanilla" / "checkpoint.pt"
     written = checkpoint.stat().st_mtime_ns
-    again = ablate(data, tmp_path / "ablation", TrainConfig(epochs=1), rows=("vanilla",), base=PointNetConfig(**TINY), progress=False)
+    again = ablate(
+        data,
+        tmp_path / "ablation",
+        TrainConfig(epochs=1),
+        rows=("vanilla",),
+        base=PointNetConfig(**TINY),
+        progress=False,
+    )
     assert again["rows"][0]["test"] == result["rows"][0]["test"] and checkpoint.stat().st_mtime_ns == written

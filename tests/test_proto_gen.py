@@ -1,4 +1,4 @@
-"""The committed generated modules are exactly what ``python -m service.proto_gen`` writes."""
+"""The committed generated modules are exactly what ``python -m service.proto.generate`` writes."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from service import proto_gen
+from service.proto import generate as proto_gen
 
 
 def test_committed_generated_code_matches_the_proto(tmp_path: Path) -> None:

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from service.relations import (
+from service.pipeline.relations import (
     FEATURE_SIZE,
     RELATION_CLASSES,
     candidate_pairs,
@@ -117,7 +117,7 @@ def test_pyramid_falls_back_on_all_points_pca():
 
 @pytest.fixture(scope="module")
 def relation_model():
-    from service.onnx_model import OnnxModel
+    from service.runtime.onnx_model import OnnxModel
 
     if not (MODEL_DIR / "model.onnx").exists():
         pytest.fail(f"{MODEL_DIR} is not shipped")

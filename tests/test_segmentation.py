@@ -3,7 +3,7 @@
 Every cloud goes through the pipeline's own steps: 5 mm voxel grid, points less
 than ``min_height`` above the table dropped (the synthetic world frame, table top
 at z = 0 and z up, is a table frame already), the paper's outlier rule, then
-normals from ``service.normals.estimate_normals``. Ground truth for a voxel
+normals from ``service.pipeline.normals.estimate_normals``. Ground truth for a voxel
 centroid is the label of the nearest raw point.
 """
 
@@ -16,12 +16,12 @@ import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
-from client import synthetic
-from service.errors import InvalidArgument
-from service.filtering import remove_outliers, voxel_downsample
-from service.normals import estimate_normals
-from service.params import FilterParams, SegmentParams
-from service.segmentation import filter_segments, segment_instances
+from service.core.errors import InvalidArgument
+from service.core.params import FilterParams, SegmentParams
+from service.pipeline.filtering import remove_outliers, voxel_downsample
+from service.pipeline.normals import estimate_normals
+from service.pipeline.segmentation import filter_segments, segment_instances
+from service.scenes import synthetic
 
 PARAMS = SegmentParams()
 DBSCAN = replace(PARAMS, method="dbscan")
@@ -34,7 +34,9 @@ CONTACT_SCENES = {
 }
 
 
-def _prepare(points: np.ndarray, labels: np.ndarray, camera_position: np.ndarray | None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _prepare(
+    points: np.ndarray, labels: np.ndarray, camera_position: np.ndarray | None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(points, normals, ground-truth labels) as ``plan()`` hands them to segmentation."""
     points = np.asarray(points, dtype=np.float64)
     down = voxel_downsample(points, FilterParams().voxel_size)
@@ -47,20 +49,26 @@ def _prepare(points: np.ndarray, labels: np.ndarray, camera_position: np.ndarray
     return down, normals, truth
 
 
-def single_view(scene: synthetic.SyntheticScene, noise_std: float = 0.0, seed: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def single_view(
+    scene: synthetic.SyntheticScene, noise_std: float = 0.0, seed: int = 0
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """One D415 view from the default camera; normals turned towards the camera."""
     cloud = synthetic.render_point_cloud(scene, noise_std=noise_std, rng=np.random.default_rng(seed))
     return _prepare(cloud.points_world, cloud.labels, cloud.camera_position)
 
 
-def full_surface(scene: synthetic.SyntheticScene, true_orientation: bool = True) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def full_surface(
+    scene: synthetic.SyntheticScene, true_orientation: bool = True
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Every face but the ones in contact (which no sensor sees), 3 mm sampling.
 
     With no camera, ``estimate_normals`` orients by a table-top heuristic that
     turns the underside of a tilted cylinder inwards; segmentation needs outward
     normals, so by default each estimated normal is turned to agree with the
     mesh's true outward normal (its direction is still the estimate's)."""
-    points, labels, true_normals = synthetic.sample_surface(scene, spacing=0.003, return_normals=True, contact_distance=0.001)
+    points, labels, true_normals = synthetic.sample_surface(
+        scene, spacing=0.003, return_normals=True, contact_distance=0.001
+    )
     down, normals, truth = _prepare(points, labels, None)
     if true_orientation:
         reference = true_normals[cKDTree(points).query(down)[1]]
@@ -99,7 +107,9 @@ def test_convexity_separates_touching_objects(name: str, cloud: str) -> None:
     points, normals, truth = single_view(scene) if cloud == "single_view" else full_surface(scene)
     labels = segment_instances(points, normals, PARAMS)
     count, completeness, purity = instance_scores(truth, labels)
-    print(f"\n{name} {cloud} convexity: {count} instances, completeness {completeness:.3f}, purity {purity:.3f} ({len(points)} points)")
+    print(
+        f"\n{name} {cloud} convexity: {count} instances, completeness {completeness:.3f}, purity {purity:.3f} ({len(points)} points)"
+    )
     assert count == len(scene.objects)
     assert completeness >= MIN_SCORE
     assert purity >= MIN_SCORE
@@ -177,7 +187,9 @@ def test_single_convex_object_is_one_instance(name: str) -> None:
         assert (labels == 0).mean() > 0.99
 
 
-def _timed(points: np.ndarray, normals: np.ndarray, params: SegmentParams, repeats: int = 3) -> tuple[np.ndarray, float]:
+def _timed(
+    points: np.ndarray, normals: np.ndarray, params: SegmentParams, repeats: int = 3
+) -> tuple[np.ndarray, float]:
     segment_instances(points, normals, params)
     start = time.perf_counter()
     for _ in range(repeats):
@@ -198,14 +210,18 @@ def test_segmentation_time_on_the_standard_scene() -> None:
             labels, elapsed = _timed(points, normals, params)
             assert labels.max() + 1 == 6
             assert elapsed < 1.0  # generous; a few ms to a few tens of ms here
-            lines.append(f"{params.method} {len(points)} points (voxel {voxel_size * 1e3:.1f} mm): {elapsed * 1e3:.1f} ms")
+            lines.append(
+                f"{params.method} {len(points)} points (voxel {voxel_size * 1e3:.1f} mm): {elapsed * 1e3:.1f} ms"
+            )
     print("\n" + "\n".join(lines))
 
 
 def test_thirty_objects_at_pipeline_density() -> None:
     """Five standard scenes side by side, each seen by its own camera, 5 mm voxels:
     ~8k points and 30 objects, all found by both methods."""
-    parts = [single_view(synthetic.standard_scene(seed=k, center_xy=(0.6 + 0.7 * (k % 3), 0.6 * (k // 3)))) for k in range(5)]
+    parts = [
+        single_view(synthetic.standard_scene(seed=k, center_xy=(0.6 + 0.7 * (k % 3), 0.6 * (k // 3)))) for k in range(5)
+    ]
     points = np.concatenate([p[0] for p in parts])
     normals = np.concatenate([p[1] for p in parts])
     truth = np.concatenate([np.where(p[2] >= 0, p[2] + 10 * k, -1) for k, p in enumerate(parts)])

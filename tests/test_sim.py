@@ -29,19 +29,27 @@ def test_floating_gripper_puts_its_fingertips_at_the_grasp_frame(cell) -> None:
     from scipy.spatial.transform import Rotation
 
     from client.sim.assets import MAX_WIDTH, T_gripperbase_grasp
-    from service.transform import Transform
+    from service.core.transform import Transform
 
     cell.clear()
     approach, closing = np.array([0.0, 0.0, -1.0]), np.array([0.0, 1.0, 0.0])
-    T_world_grasp = Transform(Rotation.from_matrix(np.column_stack([approach, closing, np.cross(approach, closing)])), cell.config.center + [0.0, 0.0, 0.05])
+    T_world_grasp = Transform(
+        Rotation.from_matrix(np.column_stack([approach, closing, np.cross(approach, closing)])),
+        cell.config.center + [0.0, 0.0, 0.05],
+    )
     hand = cell.hand
     assert hand.go_to(T_world_grasp * T_gripperbase_grasp.inverse())
-    tips = [np.asarray(cell.p.getLinkState(hand.body, link[1], computeForwardKinematics=True)[4]) for link in (hand.left_links, hand.right_links)]
+    tips = [
+        np.asarray(cell.p.getLinkState(hand.body, link[1], computeForwardKinematics=True)[4])
+        for link in (hand.left_links, hand.right_links)
+    ]
     in_grasp = T_world_grasp.inverse().apply(np.array(tips))
     # tip links sit 5 mm behind the fingertips, one on each side of the closing axis, at z = 0
     assert np.allclose(in_grasp[:, 0], -0.00515, atol=1e-3) and np.allclose(in_grasp[:, 2], 0.0, atol=1e-4)
     assert in_grasp[0, 1] * in_grasp[1, 1] < 0
-    gap = cell.p.getClosestPoints(hand.body, hand.body, 1.0, linkIndexA=hand.left_links[1], linkIndexB=hand.right_links[1])[0][8]
+    gap = cell.p.getClosestPoints(
+        hand.body, hand.body, 1.0, linkIndexA=hand.left_links[1], linkIndexB=hand.right_links[1]
+    )[0][8]
     assert gap == pytest.approx(MAX_WIDTH, abs=1e-3)
     hand.park()
 
@@ -62,7 +70,9 @@ def test_camera_cloud_is_in_the_base_frame(cell) -> None:
     observation = cell.observe(np.random.default_rng(0))
     table = observation.points[observation.body_ids == cell.table]
     assert len(table) > 10_000
-    assert np.median(table[:, 2]) == pytest.approx(cell.config.table_top_z, abs=2e-3)  # the table top, seen through the D415
+    assert np.median(table[:, 2]) == pytest.approx(
+        cell.config.table_top_z, abs=2e-3
+    )  # the table top, seen through the D415
     assert cell.hand.body not in set(np.unique(observation.body_ids))  # self-filtered
 
 
@@ -76,7 +86,7 @@ def test_held_out_objects_exist_and_are_separate() -> None:
 
 
 def test_sim_benchmark_executes_and_measures_grasps(server, tmp_path) -> None:
-    from client.bench import main
+    from client.bench.cli import main
 
     out = tmp_path / "sim"
     code = main(["sim", "--scene", "pile", "--rounds", "1", "--objects-per-scene", "2", "--seed", "1", "--planners", "default,random",
@@ -88,7 +98,9 @@ def test_sim_benchmark_executes_and_measures_grasps(server, tmp_path) -> None:
     for row in attempts:
         assert row["outcome"] in {"success", "slipped", "collision", "unreachable"}
         assert row["plan_ms"] > 0 and row["points_sent"] <= 15000 and row["candidates"] >= 1
-    assert any(row["sim_s"] > 1.0 for row in attempts)  # at least one grasp really executed (approach, close, lift, carry)
+    assert any(
+        row["sim_s"] > 1.0 for row in attempts
+    )  # at least one grasp really executed (approach, close, lift, carry)
     for name in ("default", "random"):
         summary = report["summary"][name]
         assert summary["attempts"] >= 1 and 0.0 <= summary["success_rate"] <= 1.0 and summary["objects_placed"] >= 1
@@ -101,7 +113,7 @@ def test_sim_benchmark_executes_and_measures_grasps(server, tmp_path) -> None:
 def test_planning_client_loads_files_and_retries(tmp_path) -> None:
     from client.graspd_client import PlanError
     from client.planning import PlanningClient, load_cloud
-    from service.cloud_io import write_pcd, write_ply
+    from service.core.cloud_io import write_pcd, write_ply
 
     points = np.random.default_rng(0).uniform(-0.1, 0.1, (50, 3)).astype(np.float32)
     for name, data in (("c.ply", write_ply(points)), ("c.pcd", write_pcd(points))):
@@ -131,12 +143,14 @@ def test_planning_client_loads_files_and_retries(tmp_path) -> None:
 
 
 def test_plan_cli_prints_and_saves(server, tmp_path, capsys) -> None:
-    from client import synthetic
     from client.plan_cli import main
+    from service.scenes import synthetic
 
     cloud = synthetic.render_point_cloud(synthetic.single_box()).points_world
     np.save(tmp_path / "scene.npy", cloud[:: max(1, len(cloud) // 15000)])
-    code = main([str(tmp_path / "scene.npy"), "--server", server.http_url, "--json", str(tmp_path / "plan.json"), "--top", "3"])
+    code = main(
+        [str(tmp_path / "scene.npy"), "--server", server.http_url, "--json", str(tmp_path / "plan.json"), "--top", "3"]
+    )
     assert code == 0
     saved = json.loads((tmp_path / "plan.json").read_text())
     assert saved["grasps"], "the single box gets grasps"

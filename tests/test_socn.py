@@ -1,6 +1,6 @@
 """SOCN: the visible volume (Eq. 4), the shared numpy preprocessing, a tiny training
 step with export parity (real torch, real onnxruntime through OnnxModel), and the
-shipped models/socn/v1 on clean synthetic clouds rendered by client.synthetic and
+shipped models/socn/v1 on clean synthetic clouds rendered by service.scenes.synthetic and
 segmented by the service's own stages."""
 
 from __future__ import annotations
@@ -12,8 +12,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from service.objects import ObjectCloud
-from service.shape_classes import (
+from service.pipeline.objects import ObjectCloud
+from service.pipeline.shape_classes import (
     INPUT_NAMES,
     SHAPE_CLASSES,
     VISIBLE_VOLUME_DS,
@@ -30,12 +30,12 @@ DS, DZ = VISIBLE_VOLUME_DS, VISIBLE_VOLUME_DZ
 
 
 def _solid_box(a: float, b: float, c: float, offset: np.ndarray, step: float = 0.001) -> np.ndarray:
-    g = np.mgrid[0 : a : step, 0 : b : step, 0 : c : step].reshape(3, -1).T
+    g = np.mgrid[0:a:step, 0:b:step, 0:c:step].reshape(3, -1).T
     return g + offset
 
 
 def _solid_cylinder(r: float, h: float, offset: np.ndarray, step: float = 0.001) -> np.ndarray:
-    g = np.mgrid[-r : r : step, -r : r : step, 0 : h : step].reshape(3, -1).T
+    g = np.mgrid[-r:r:step, -r:r:step, 0:h:step].reshape(3, -1).T
     return g[np.hypot(g[:, 0], g[:, 1]) <= r] + offset
 
 
@@ -74,7 +74,12 @@ def test_preprocessing_shapes_ranges_and_determinism() -> None:
     for n in (7, 100, 900):
         cloud = rng.uniform(0.0, 0.05, (n, 3)) + [0.6, 0.0, 0.0]
         a, b = prepare_classifier_input(cloud), prepare_classifier_input(cloud.copy())
-        assert {k: v.shape for k, v in a.items()} == {"grouped_xyz": (M, K, 3), "grouped_points": (M, K, 3), "grouped_density": (M, K, 1), "visible_volume": (1,)}
+        assert {k: v.shape for k, v in a.items()} == {
+            "grouped_xyz": (M, K, 3),
+            "grouped_points": (M, K, 3),
+            "grouped_density": (M, K, 1),
+            "visible_volume": (1,),
+        }
         assert all(v.dtype == np.float32 for v in a.values())
         assert all(np.array_equal(a[k], b[k]) for k in a)
         # neighbours within the ball (radius-normalised), the first is the centroid itself
@@ -123,7 +128,7 @@ def test_tiny_training_step_export_parity_and_serving(tmp_path: Path) -> None:
     torch = pytest.importorskip("torch")
     from models.socn.export import PARITY_TOLERANCE, export_onnx, input_shapes, parity, write_card
     from models.socn.train import train_one
-    from service.onnx_model import OnnxModel
+    from service.runtime.onnx_model import OnnxModel
 
     torch.set_num_threads(1)
     rng = np.random.default_rng(0)
@@ -162,17 +167,20 @@ def test_tiny_training_step_export_parity_and_serving(tmp_path: Path) -> None:
     for label, row in zip(labels, expected):
         assert label.shape_class == SHAPE_CLASSES[int(row.argmax())]
         assert label.confidence == pytest.approx(float(row.max()), abs=PARITY_TOLERANCE)
-        assert sum(label.probabilities.values()) == pytest.approx(1.0, abs=1e-5) and tuple(label.probabilities) == SHAPE_CLASSES
+        assert (
+            sum(label.probabilities.values()) == pytest.approx(1.0, abs=1e-5)
+            and tuple(label.probabilities) == SHAPE_CLASSES
+        )
     assert len(classify_objects(objects[:1], model)) == 1  # the batch axis is dynamic
 
 
 @pytest.mark.skipif(not (SHIPPED / "model.onnx").exists(), reason="models/socn/v1 not shipped yet")
 def test_shipped_model_card_and_clean_synthetic_shapes() -> None:
-    from client import synthetic
-    from service.onnx_model import OnnxModel
-    from service.params import PlanOptions
-    from service.pipeline import segment_scene
-    from service.transform import Transform
+    from service.core.params import PlanOptions
+    from service.core.transform import Transform
+    from service.pipeline.run import segment_scene
+    from service.runtime.onnx_model import OnnxModel
+    from service.scenes import synthetic
 
     model = OnnxModel(SHIPPED)
     card = json.loads((SHIPPED / "model.json").read_text())
@@ -183,7 +191,10 @@ def test_shipped_model_card_and_clean_synthetic_shapes() -> None:
     for seed in (0, 1, 2, 3):
         scene = synthetic.standard_scene(seed)
         rendered = synthetic.render_point_cloud(scene)
-        segmented = segment_scene(rendered.points_world.astype(np.float64), PlanOptions(camera_pose=Transform.from_matrix(rendered.T_world_camera)))
+        segmented = segment_scene(
+            rendered.points_world.astype(np.float64),
+            PlanOptions(camera_pose=Transform.from_matrix(rendered.T_world_camera)),
+        )
         labels = classify_objects(segmented.objects, model)
         T_cloud_table = segmented.T_table_cloud.inverse()
         from scipy.spatial import cKDTree

@@ -10,7 +10,7 @@ import pytest
 pytest.importorskip("pybullet", reason="needs the sim extra (pybullet)")
 
 from client.graspd_client import pose_from_transform  # noqa: E402
-from client.sim.planners import voxel_downsample  # noqa: E402
+from client.sim.planners import first_point_per_voxel  # noqa: E402
 
 SHAPE_CLASSES = ("cube", "cylinder", "pyramid", "other")
 
@@ -29,15 +29,37 @@ def stacked_view():
 
     with BaxterCell(CellConfig(), ()) as cell:
         c, table = cell.config.center, cell.config.table_top_z
-        base = cell.spawn(ObjectSpec("t/base", "box", dims=(0.06, 0.08, 0.06)), [c[0], c[1], 0.2], Rotation.from_euler("z", 0.2).as_quat(), bottom_z=table + 0.001)
-        top = cell.spawn(ObjectSpec("t/top", "box", dims=(0.03, 0.035, 0.04)), [c[0], c[1], 0.3], Rotation.from_euler("z", 0.7).as_quat(), bottom_z=cell.p.getAABB(base)[1][2] + 0.002)
-        cylinder = cell.spawn(ObjectSpec("t/cylinder", "cylinder", dims=(0.02, 0.06)), [c[0] + 0.02, c[1] + 0.13, 0.2], [0, 0, 0, 1], bottom_z=table + 0.001)
+        base = cell.spawn(
+            ObjectSpec("t/base", "box", dims=(0.06, 0.08, 0.06)),
+            [c[0], c[1], 0.2],
+            Rotation.from_euler("z", 0.2).as_quat(),
+            bottom_z=table + 0.001,
+        )
+        top = cell.spawn(
+            ObjectSpec("t/top", "box", dims=(0.03, 0.035, 0.04)),
+            [c[0], c[1], 0.3],
+            Rotation.from_euler("z", 0.7).as_quat(),
+            bottom_z=cell.p.getAABB(base)[1][2] + 0.002,
+        )
+        cylinder = cell.spawn(
+            ObjectSpec("t/cylinder", "cylinder", dims=(0.02, 0.06)),
+            [c[0] + 0.02, c[1] + 0.13, 0.2],
+            [0, 0, 0, 1],
+            bottom_z=table + 0.001,
+        )
         cell.settle()
-        truth = {name: np.asarray(cell.p.getBasePositionAndOrientation(body)[0]) for name, body in (("base", base), ("top", top), ("cylinder", cylinder))}
+        truth = {
+            name: np.asarray(cell.p.getBasePositionAndOrientation(body)[0])
+            for name, body in (("base", base), ("top", top), ("cylinder", cylinder))
+        }
         observation = cell.observe(np.random.default_rng(0))
     points = observation.points
-    keep = (np.abs(points[:, 0] - c[0]) < 0.18) & (np.abs(points[:, 1] - c[1] - 0.05) < 0.18) & (points[:, 2] > table - 0.02)
-    return voxel_downsample(points[keep], 0.003).astype(np.float32), observation.T_world_camera, truth
+    keep = (
+        (np.abs(points[:, 0] - c[0]) < 0.18)
+        & (np.abs(points[:, 1] - c[1] - 0.05) < 0.18)
+        & (points[:, 2] > table - 0.02)
+    )
+    return first_point_per_voxel(points[keep], 0.003).astype(np.float32), observation.T_world_camera, truth
 
 
 def _by_role(response: dict, truth: dict) -> dict[str, dict]:
@@ -69,7 +91,11 @@ def test_plan_orders_a_box_on_a_box(transport, stacked_view, rest_client, grpc_c
 
     # sets and security scores (psi discrete 3 / top 2 / bottom 1, + class + size)
     assert (cylinder["order_set"], top["order_set"], base["order_set"]) == ("discrete", "top", "bottom")
-    assert (cylinder["security"]["relation"], top["security"]["relation"], base["security"]["relation"]) == (3.0, 2.0, 1.0)
+    assert (cylinder["security"]["relation"], top["security"]["relation"], base["security"]["relation"]) == (
+        3.0,
+        2.0,
+        1.0,
+    )
     for o in (base, top, cylinder):
         s = o["security"]
         assert s["total"] == pytest.approx(s["relation"] + s["shape"] + s["size"])
@@ -88,15 +114,18 @@ def test_plan_orders_a_box_on_a_box(transport, stacked_view, rest_client, grpc_c
 
 
 def test_without_the_relation_model_nothing_is_ordered(stacked_view):
-    from service.learned import LoadedModels
-    from service.params import PlanOptions
-    from service.pipeline import plan
+    from service.core.params import PlanOptions
+    from service.pipeline.run import plan
+    from service.runtime.model_slots import LoadedModels
 
     points, T_world_camera, _ = stacked_view
     result = plan(points.astype(np.float64), PlanOptions(camera_pose=T_world_camera), models=LoadedModels())
     assert len(result.objects) == 3
     assert result.pick_order == ()
-    assert all(o.security is None and o.pick_order == -1 and o.relations == () and o.shape_class == "unknown" for o in result.objects)
+    assert all(
+        o.security is None and o.pick_order == -1 and o.relations == () and o.shape_class == "unknown"
+        for o in result.objects
+    )
     assert all(o.size_class in ("small", "medium", "large") for o in result.objects)
 
 
@@ -111,13 +140,33 @@ def test_simulator_relation_labels():
 
     with BaxterCell(CellConfig(), ()) as cell:
         c, table = cell.config.center, cell.config.table_top_z
-        base = cell.spawn(ObjectSpec("t/base", "box", dims=(0.045, 0.07, 0.08)), [c[0], c[1], 0.2], [0, 0, 0, 1], bottom_z=table + 0.001)
-        top = cell.spawn(ObjectSpec("t/top", "box", dims=(0.035, 0.04, 0.03)), [c[0], c[1], 0.3], [0, 0, 0, 1], bottom_z=cell.p.getAABB(base)[1][2] + 0.002)
+        base = cell.spawn(
+            ObjectSpec("t/base", "box", dims=(0.045, 0.07, 0.08)),
+            [c[0], c[1], 0.2],
+            [0, 0, 0, 1],
+            bottom_z=table + 0.001,
+        )
+        top = cell.spawn(
+            ObjectSpec("t/top", "box", dims=(0.035, 0.04, 0.03)),
+            [c[0], c[1], 0.3],
+            [0, 0, 0, 1],
+            bottom_z=cell.p.getAABB(base)[1][2] + 0.002,
+        )
         length, tilt = 0.09, 0.45  # as BaxterCell._stacked places its leaning box
         face = cell.p.getAABB(base)[1][0]
         centre_x = face + 0.015 / np.cos(tilt) + length / 2 * np.sin(tilt) + 0.004
-        lean = cell.spawn(ObjectSpec("t/lean", "box", dims=(0.03, 0.035, length)), [centre_x, c[1], 0.3], Rotation.from_euler("y", -tilt).as_quat(), bottom_z=table + 0.001)
-        cylinder = cell.spawn(ObjectSpec("t/cylinder", "cylinder", dims=(0.02, 0.06)), [c[0], c[1] + 0.15, 0.2], [0, 0, 0, 1], bottom_z=table + 0.001)
+        lean = cell.spawn(
+            ObjectSpec("t/lean", "box", dims=(0.03, 0.035, length)),
+            [centre_x, c[1], 0.3],
+            Rotation.from_euler("y", -tilt).as_quat(),
+            bottom_z=table + 0.001,
+        )
+        cylinder = cell.spawn(
+            ObjectSpec("t/cylinder", "cylinder", dims=(0.02, 0.06)),
+            [c[0], c[1] + 0.15, 0.2],
+            [0, 0, 0, 1],
+            bottom_z=table + 0.001,
+        )
         cell.settle()
         cell.p.performCollisionDetection()
         bodies = [base, top, lean, cylinder]
@@ -132,7 +181,7 @@ def test_simulator_relation_labels():
 
 def test_order_strategies_choose_from_the_same_plan():
     from client.sim.planners import PlannedGrasp, choose_grasp
-    from service.transform import Transform
+    from service.core.transform import Transform
 
     def grasp(object_id: int, rank: int) -> PlannedGrasp:
         return PlannedGrasp(Transform(), 0.03, 1.0 - rank / 10, 5, object_id, rank)

@@ -9,14 +9,14 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from service.errors import InvalidArgument
-from service.filtering import mean_distance_outliers
-from service.grasp import GraspBatch
-from service.gripper import BAXTER_ELECTRIC, baxter_geometry_from_urdf, gripper_preset
-from service.params import FilterParams, PlanOptions, ScoreParams, SegmentParams, Workspace
-from service.scoring import force_closure_mu, quality_class, rank_grasps, rotation_distance
-from service.support_plane import find_support_plane
-from service.transform import Transform
+from service.core.errors import InvalidArgument
+from service.core.grasp import GraspBatch
+from service.core.gripper import BAXTER_ELECTRIC, baxter_geometry_from_urdf, gripper_preset
+from service.core.params import FilterParams, PlanOptions, ScoreParams, SegmentParams, Workspace
+from service.core.transform import Transform
+from service.pipeline.filtering import mean_distance_outliers
+from service.pipeline.scoring import force_closure_mu, quality_class, rank_grasps, rotation_distance
+from service.pipeline.support_plane import find_support_plane
 
 
 def test_transform_algebra() -> None:
@@ -50,7 +50,7 @@ def test_outlier_rule_drops_isolated_and_far_points() -> None:
     points = np.vstack([grid + rng.normal(0, 1e-4, grid.shape), stray])
     keep = mean_distance_outliers(points, radius=0.015, max_mean_distance=0.011, min_neighbors=4)
     assert keep[: len(grid)].mean() > 0.98
-    assert not keep[len(grid):].any()
+    assert not keep[len(grid) :].any()
 
 
 def test_support_plane_normal_points_at_the_objects() -> None:
@@ -99,11 +99,19 @@ def test_rotation_distance_treats_swapped_jaws_as_the_same_grasp() -> None:
 def _batch(positions, rotations, scores, object_ids, classes) -> GraspBatch:
     n = len(positions)
     batch = GraspBatch.from_parts(
-        positions=np.asarray(positions, float), rotations=np.asarray(rotations, float), widths=np.full(n, 0.04),
-        depths=np.full(n, 0.02), object_ids=np.asarray(object_ids), contacts=np.zeros((n, 2, 3)),
+        positions=np.asarray(positions, float),
+        rotations=np.asarray(rotations, float),
+        widths=np.full(n, 0.04),
+        depths=np.full(n, 0.02),
+        object_ids=np.asarray(object_ids),
+        contacts=np.zeros((n, 2, 3)),
     )
-    return batch.with_scores(scores=np.asarray(scores, float), mu_min=np.full(n, 0.1),
-                             quality_classes=np.asarray(classes), metrics=np.zeros((n, 5)))
+    return batch.with_scores(
+        scores=np.asarray(scores, float),
+        mu_min=np.full(n, 0.1),
+        quality_classes=np.asarray(classes),
+        metrics=np.zeros((n, 5)),
+    )
 
 
 def test_nms_and_top_k() -> None:
@@ -150,7 +158,7 @@ def test_option_validation_names_the_field(options: PlanOptions, field: str) -> 
 
 
 def test_degenerate_clouds_get_clear_errors_or_empty_plans() -> None:
-    from service.pipeline import plan
+    from service.pipeline.run import plan
 
     rng = np.random.default_rng(0)
     table = np.column_stack([rng.uniform(-0.3, 0.3, 3000), rng.uniform(-0.3, 0.3, 3000), np.zeros(3000)])
@@ -168,5 +176,7 @@ def test_degenerate_clouds_get_clear_errors_or_empty_plans() -> None:
 def test_voxel_size_floor() -> None:
     FilterParams(voxel_size=0.0).validate()  # no downsampling is allowed
     FilterParams(voxel_size=0.001).validate()
-    with pytest.raises(InvalidArgument, match=r"options.voxel_size: must be 0 \(no downsampling\) or in \[0.001, 0.1\]"):
+    with pytest.raises(
+        InvalidArgument, match=r"options.voxel_size: must be 0 \(no downsampling\) or in \[0.001, 0.1\]"
+    ):
         FilterParams(voxel_size=1e-6).validate()

@@ -7,8 +7,8 @@ import time
 import numpy as np
 import pytest
 
-from client import synthetic
-from client.synthetic import D415_640X480, TABLE_LABEL
+from service.scenes import synthetic
+from service.scenes.synthetic import D415_640X480, TABLE_LABEL
 
 
 def _world_to_camera(T_world_camera: np.ndarray, points_world: np.ndarray) -> np.ndarray:
@@ -21,7 +21,9 @@ def test_d415_intrinsics_are_the_nominal_640x480_ones() -> None:
     assert (D415_640X480.width, D415_640X480.height) == (640, 480)
     np.testing.assert_allclose(K, [[616.0, 0, 320.0], [0, 616.0, 240.0], [0, 0, 1]])
     # A point on the optical axis projects to the principal point; one 0.1 m right at 1 m to cx + 61.6.
-    np.testing.assert_allclose(D415_640X480.project([[0.0, 0.0, 2.0], [0.1, -0.05, 1.0]]), [[320.0, 240.0], [381.6, 209.2]])
+    np.testing.assert_allclose(
+        D415_640X480.project([[0.0, 0.0, 2.0], [0.1, -0.05, 1.0]]), [[320.0, 240.0], [381.6, 209.2]]
+    )
 
 
 def test_camera_pose_looking_at_is_opencv_optical() -> None:

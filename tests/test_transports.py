@@ -14,12 +14,12 @@ import httpx
 import numpy as np
 import pytest
 from google.protobuf import json_format
+from loopback import TEST_MAX_BODY_BYTES, TEST_MAX_LIST_POINTS, TEST_MAX_POINTS
 
 from client.graspd_client import PlanError, RestClient
-from service.cloud_io import write_pcd, write_ply
-from service.params import METRIC_NAMES
+from service.core.cloud_io import write_pcd, write_ply
+from service.core.params import METRIC_NAMES
 from service.proto import graspd_pb2, graspd_pb2_grpc
-from loopback import TEST_MAX_BODY_BYTES, TEST_MAX_LIST_POINTS, TEST_MAX_POINTS
 
 OPTIONS = {
     "voxel_size": 0.004,
@@ -74,18 +74,24 @@ def test_docs_and_openapi_served(server) -> None:
     assert docs.status_code == 200 and "swagger" in docs.text.lower()
     spec = httpx.get(f"{server.http_url}/openapi.json").json()
     plan_op = spec["paths"]["/v1/plan"]["post"]
-    assert {"application/json", "application/octet-stream", "application/x-ply", "application/x-pcd", "multipart/form-data"} <= set(
-        plan_op["requestBody"]["content"]
-    )
+    assert {
+        "application/json",
+        "application/octet-stream",
+        "application/x-ply",
+        "application/x-pcd",
+        "multipart/form-data",
+    } <= set(plan_op["requestBody"]["content"])
     schemas = spec["components"]["schemas"]
     assert {"cloud", "options"} <= set(schemas["PlanRequest"]["properties"])
     assert {"points", "rgb", "frame", "camera_pose"} <= set(schemas["PointCloud"]["properties"])
-    assert {"grasps", "objects", "support_plane", "timings_ms", "counts", "versions"} <= set(schemas["PlanResponse"]["properties"])
+    assert {"grasps", "objects", "support_plane", "timings_ms", "counts", "versions"} <= set(
+        schemas["PlanResponse"]["properties"]
+    )
 
 
 # Plans -------------------------------------------------------------------------------
 def test_plan_response_shape_and_conventions(reference_plan) -> None:
-    from service.rest_schema import PlanResponse
+    from service.serving.rest.schema import PlanResponse
 
     PlanResponse.model_validate(reference_plan)
     plan = reference_plan
@@ -136,7 +142,15 @@ def _npy(points: np.ndarray, dtype: str = "<f4") -> bytes:
 
 @pytest.mark.parametrize(
     "form",
-    ["json_lists", "npy_float32_raw", "npy_float64_multipart", "ply_binary_raw", "ply_ascii_multipart", "pcd_binary_raw", "pcd_ascii_multipart"],
+    [
+        "json_lists",
+        "npy_float32_raw",
+        "npy_float64_multipart",
+        "ply_binary_raw",
+        "ply_ascii_multipart",
+        "pcd_binary_raw",
+        "pcd_ascii_multipart",
+    ],
 )
 def test_every_input_form_gives_the_same_plan(form, server, rest_client, scene_points, reference_plan) -> None:
     if form == "json_lists":
@@ -155,7 +169,9 @@ def test_every_input_form_gives_the_same_plan(form, server, rest_client, scene_p
             ("pcd", "ascii"): lambda: write_pcd(scene_points, binary=False),
         }[(kind, encoding)]()
         content_type = {"npy": "application/octet-stream", "ply": "application/x-ply", "pcd": "application/x-pcd"}[kind]
-        result = rest_client.plan_file(data, content_type, OPTIONS, multipart=(how == "multipart"), filename=f"cloud.{kind}")
+        result = rest_client.plan_file(
+            data, content_type, OPTIONS, multipart=(how == "multipart"), filename=f"cloud.{kind}"
+        )
     assert_close(comparable(reference_plan), comparable(result))
 
 
@@ -219,19 +235,97 @@ def _bad_cases() -> dict[str, tuple]:
     rng = np.random.default_rng(0)
     return {
         "empty_cloud": (b"", None, None, "INVALID_ARGUMENT", "cloud.points: the cloud is empty"),
-        "byte_length_not_multiple_of_12": (good[:-1], None, None, "INVALID_ARGUMENT", f"cloud.points: {len(good) - 1} bytes is not a multiple of 12"),
-        "nan_only": (_f32(np.full((500, 3), np.nan)), None, None, "INVALID_ARGUMENT", "cloud.points: 0 finite points among 500"),
-        "all_outside_workspace": (good, {"workspace": {"lower": [5, 5, 5], "upper": [6, 6, 6]}}, None, "INVALID_ARGUMENT", "options.workspace: 0 finite points after cropping"),
-        "too_many_points": (_f32(rng.uniform(-0.3, 0.3, (TEST_MAX_POINTS + 1, 3))), None, None, "RESOURCE_EXHAUSTED", f"cloud.points: {TEST_MAX_POINTS + 1} points is more than the limit of {TEST_MAX_POINTS}"),
-        "unknown_gripper_preset": (good, {"gripper": {"preset": "robotiq_9000"}}, None, "INVALID_ARGUMENT", "options.gripper.preset: unknown gripper 'robotiq_9000'"),
-        "negative_voxel": (good, {"voxel_size": -0.01}, None, "INVALID_ARGUMENT", "options.voxel_size: must be in [0.0, 0.1]"),
-        "friction_grid_not_increasing": (good, {"friction_grid": [0.5, 0.3, 0.9]}, None, "INVALID_ARGUMENT", "options.friction_grid: must be strictly increasing"),
-        "weights_wrong_length": (good, {"metric_weights": [0.5, 0.5]}, None, "INVALID_ARGUMENT", "options.metric_weights: must be 5 non-negative numbers"),
-        "unknown_segmentation_method": (good, {"segmentation": {"method": "kmeans"}}, None, "INVALID_ARGUMENT", "options.segmentation.method: must be 'convexity' or 'dbscan'"),
-        "zero_grasps_per_object": (good, {"grasps_per_object": 0}, None, "INVALID_ARGUMENT", "options.grasps_per_object: must be in [1, 1000]"),
-        "gripper_geometry_inverted": (good, {"gripper": {"geometry": {"min_width": 0.09, "max_width": 0.05}}}, None, "INVALID_ARGUMENT", "options.gripper.geometry.min_width: must be < max_width"),
-        "camera_pose_not_unit": (good, None, {"camera_pose": {"orientation": {"x": 0, "y": 0, "z": 0, "w": 0}}}, "INVALID_ARGUMENT", "cloud.camera_pose.orientation: must be a unit quaternion"),
-        "rgb_wrong_length": (good, None, {"rgb": base64.b64encode(b"\x01\x02").decode()}, "INVALID_ARGUMENT", "cloud.rgb: 2 bytes, expected 3 per point"),
+        "byte_length_not_multiple_of_12": (
+            good[:-1],
+            None,
+            None,
+            "INVALID_ARGUMENT",
+            f"cloud.points: {len(good) - 1} bytes is not a multiple of 12",
+        ),
+        "nan_only": (
+            _f32(np.full((500, 3), np.nan)),
+            None,
+            None,
+            "INVALID_ARGUMENT",
+            "cloud.points: 0 finite points among 500",
+        ),
+        "all_outside_workspace": (
+            good,
+            {"workspace": {"lower": [5, 5, 5], "upper": [6, 6, 6]}},
+            None,
+            "INVALID_ARGUMENT",
+            "options.workspace: 0 finite points after cropping",
+        ),
+        "too_many_points": (
+            _f32(rng.uniform(-0.3, 0.3, (TEST_MAX_POINTS + 1, 3))),
+            None,
+            None,
+            "RESOURCE_EXHAUSTED",
+            f"cloud.points: {TEST_MAX_POINTS + 1} points is more than the limit of {TEST_MAX_POINTS}",
+        ),
+        "unknown_gripper_preset": (
+            good,
+            {"gripper": {"preset": "robotiq_9000"}},
+            None,
+            "INVALID_ARGUMENT",
+            "options.gripper.preset: unknown gripper 'robotiq_9000'",
+        ),
+        "negative_voxel": (
+            good,
+            {"voxel_size": -0.01},
+            None,
+            "INVALID_ARGUMENT",
+            "options.voxel_size: must be in [0.0, 0.1]",
+        ),
+        "friction_grid_not_increasing": (
+            good,
+            {"friction_grid": [0.5, 0.3, 0.9]},
+            None,
+            "INVALID_ARGUMENT",
+            "options.friction_grid: must be strictly increasing",
+        ),
+        "weights_wrong_length": (
+            good,
+            {"metric_weights": [0.5, 0.5]},
+            None,
+            "INVALID_ARGUMENT",
+            "options.metric_weights: must be 5 non-negative numbers",
+        ),
+        "unknown_segmentation_method": (
+            good,
+            {"segmentation": {"method": "kmeans"}},
+            None,
+            "INVALID_ARGUMENT",
+            "options.segmentation.method: must be 'convexity' or 'dbscan'",
+        ),
+        "zero_grasps_per_object": (
+            good,
+            {"grasps_per_object": 0},
+            None,
+            "INVALID_ARGUMENT",
+            "options.grasps_per_object: must be in [1, 1000]",
+        ),
+        "gripper_geometry_inverted": (
+            good,
+            {"gripper": {"geometry": {"min_width": 0.09, "max_width": 0.05}}},
+            None,
+            "INVALID_ARGUMENT",
+            "options.gripper.geometry.min_width: must be < max_width",
+        ),
+        "camera_pose_not_unit": (
+            good,
+            None,
+            {"camera_pose": {"orientation": {"x": 0, "y": 0, "z": 0, "w": 0}}},
+            "INVALID_ARGUMENT",
+            "cloud.camera_pose.orientation: must be a unit quaternion",
+        ),
+        "rgb_wrong_length": (
+            good,
+            None,
+            {"rgb": base64.b64encode(b"\x01\x02").decode()},
+            "INVALID_ARGUMENT",
+            "cloud.rgb: 2 bytes, expected 3 per point",
+        ),
     }
 
 
@@ -255,7 +349,12 @@ def test_bad_input_is_a_clear_error_and_the_next_request_is_fine(case, transport
 def test_oversize_body_is_refused_and_the_next_request_is_fine(transport, server, scene_points) -> None:
     huge = _f32(np.zeros((TEST_MAX_BODY_BYTES // 12 + 1000, 3)))
     if transport == "rest":
-        response = httpx.post(f"{server.http_url}/v1/plan", content=_npy(np.zeros((TEST_MAX_BODY_BYTES // 12 + 10, 3))), headers={"content-type": "application/octet-stream"}, timeout=30)
+        response = httpx.post(
+            f"{server.http_url}/v1/plan",
+            content=_npy(np.zeros((TEST_MAX_BODY_BYTES // 12 + 10, 3))),
+            headers={"content-type": "application/octet-stream"},
+            timeout=30,
+        )
         assert response.status_code == 413
         assert response.json()["field"] == "body"
         assert f"limit of {TEST_MAX_BODY_BYTES} bytes" in response.json()["detail"]
@@ -267,9 +366,16 @@ def test_oversize_body_is_refused_and_the_next_request_is_fine(transport, server
                 yield b"\0" * 10_000
 
         with httpx.Client(base_url=server.http_url, timeout=30) as keep_alive:
-            response = keep_alive.post("/v1/plan", content=chunked(), headers={"content-type": "application/octet-stream"})
+            response = keep_alive.post(
+                "/v1/plan", content=chunked(), headers={"content-type": "application/octet-stream"}
+            )
             assert response.status_code == 413 and response.json()["field"] == "body"
-            assert keep_alive.post("/v1/plan", content=_npy(scene_points), headers={"content-type": "application/octet-stream"}).status_code == 200
+            assert (
+                keep_alive.post(
+                    "/v1/plan", content=_npy(scene_points), headers={"content-type": "application/octet-stream"}
+                ).status_code
+                == 200
+            )
     else:
         code, _, detail = _grpc_call(server, huge)
         assert code == "RESOURCE_EXHAUSTED"
@@ -282,7 +388,8 @@ def test_oversize_body_is_refused_and_the_next_request_is_fine(transport, server
 MALFORMED_PLY = {
     "no_end_header": b"ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\n",
     "no_vertex_element": b"ply\nformat ascii 1.0\nend_header\n",
-    "truncated_binary": b"ply\nformat binary_little_endian 1.0\nelement vertex 10\nproperty float x\nproperty float y\nproperty float z\nend_header\n" + b"\0" * 20,
+    "truncated_binary": b"ply\nformat binary_little_endian 1.0\nelement vertex 10\nproperty float x\nproperty float y\nproperty float z\nend_header\n"
+    + b"\0" * 20,
     "bad_ascii_values": b"ply\nformat ascii 1.0\nelement vertex 2\nproperty float x\nproperty float y\nproperty float z\nend_header\n1 2 3\n4 five 6\n",
     "unknown_type": b"ply\nformat ascii 1.0\nelement vertex 1\nproperty quaternion x\nend_header\n1\n",
 }
@@ -303,22 +410,53 @@ def test_malformed_ply_is_a_400_naming_the_field(case, multipart, rest_client, s
 @pytest.mark.parametrize(
     "name, request_kwargs, status, field",
     [
-        ("list_over_cap", {"json": {"cloud": {"points": [[0.0, 0.0, 0.0]] * (TEST_MAX_LIST_POINTS + 1)}}}, 413, "cloud.points"),
+        (
+            "list_over_cap",
+            {"json": {"cloud": {"points": [[0.0, 0.0, 0.0]] * (TEST_MAX_LIST_POINTS + 1)}}},
+            413,
+            "cloud.points",
+        ),
         ("list_not_triples", {"json": {"cloud": {"points": [[0.0, 0.0]]}}}, 400, "cloud.points"),
         ("points_wrong_type", {"json": {"cloud": {"points": 5}}}, 400, "cloud.points"),
         ("bad_base64", {"json": {"cloud": {"points": "not base64!"}}}, 400, "cloud.points"),
         ("missing_cloud", {"json": {"options": {}}}, 400, "cloud"),
-        ("unknown_option", {"json": {"cloud": {"points": ""}, "options": {"voxle_size": 0.1}}}, 400, "options.voxle_size"),
-        ("option_wrong_type", {"json": {"cloud": {"points": ""}, "options": {"voxel_size": "big"}}}, 400, "options.voxel_size"),
+        (
+            "unknown_option",
+            {"json": {"cloud": {"points": ""}, "options": {"voxle_size": 0.1}}},
+            400,
+            "options.voxle_size",
+        ),
+        (
+            "option_wrong_type",
+            {"json": {"cloud": {"points": ""}, "options": {"voxel_size": "big"}}},
+            400,
+            "options.voxel_size",
+        ),
         ("not_json", {"content": b"{nope", "headers": {"content-type": "application/json"}}, 400, "body"),
         ("unsupported_content_type", {"content": b"x", "headers": {"content-type": "image/png"}}, 400, "content-type"),
-        ("bad_options_query", {"content": b"x", "headers": {"content-type": "application/x-ply"}, "params": {"options": "{\"voxel_size\": []}"}}, 400, "options.voxel_size"),
+        (
+            "bad_options_query",
+            {
+                "content": b"x",
+                "headers": {"content-type": "application/x-ply"},
+                "params": {"options": '{"voxel_size": []}'},
+            },
+            400,
+            "options.voxel_size",
+        ),
         ("npy_wrong_shape", {"content": b"", "headers": {"content-type": "application/octet-stream"}}, 400, "body"),
         ("multipart_without_file", {"files": {"cloud": ("c.ply", b"ply", "application/x-ply")}}, 400, "file"),
-        ("multipart_malformed", {"content": b"--x\r\nnot a part", "headers": {"content-type": "multipart/form-data"}}, 400, "body"),
+        (
+            "multipart_malformed",
+            {"content": b"--x\r\nnot a part", "headers": {"content-type": "multipart/form-data"}},
+            400,
+            "body",
+        ),
     ],
 )
-def test_rest_request_errors_name_the_field(name, request_kwargs, status, field, server, rest_client, scene_points) -> None:
+def test_rest_request_errors_name_the_field(
+    name, request_kwargs, status, field, server, rest_client, scene_points
+) -> None:
     if name == "npy_wrong_shape":
         request_kwargs = dict(request_kwargs, content=_npy(np.zeros((10, 4))))
     response = httpx.post(f"{server.http_url}/v1/plan", timeout=30, **request_kwargs)

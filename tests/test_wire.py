@@ -10,14 +10,14 @@ import struct
 import numpy as np
 import pytest
 
-from service import cloud_io
-from service.errors import InvalidArgument, ResourceExhausted
-from service.gripper import BAXTER_ELECTRIC
-from service.params import FilterParams, PlanOptions, SampleParams, ScoreParams, SegmentParams
+from service.core import cloud_io
+from service.core.errors import InvalidArgument, ResourceExhausted
+from service.core.gripper import BAXTER_ELECTRIC
+from service.core.params import FilterParams, PlanOptions, SampleParams, ScoreParams, SegmentParams
 from service.proto import graspd_pb2 as pb
-from service import rest_schema
-from service.proto_convert import request_to_domain as proto_request_to_domain
-from service.settings import Settings, settings_from
+from service.serving.rest import schema as rest_schema
+from service.serving.settings import Settings, settings_from
+from service.serving.wire import request_to_domain as proto_request_to_domain
 
 POINTS = np.random.default_rng(0).uniform(-1, 1, (40, 3)).astype("<f4")
 RGB = np.random.default_rng(1).integers(0, 256, (40, 3)).astype(np.uint8)
@@ -31,7 +31,9 @@ def test_ply_and_pcd_round_trip(binary: bool) -> None:
 
 
 def test_ply_with_colour_faces_and_big_endian() -> None:
-    vertex = np.zeros(len(POINTS), dtype=[("x", ">f4"), ("y", ">f4"), ("z", ">f4"), ("red", "u1"), ("green", "u1"), ("blue", "u1")])
+    vertex = np.zeros(
+        len(POINTS), dtype=[("x", ">f4"), ("y", ">f4"), ("z", ">f4"), ("red", "u1"), ("green", "u1"), ("blue", "u1")]
+    )
     vertex["x"], vertex["y"], vertex["z"] = POINTS.T
     vertex["red"], vertex["green"], vertex["blue"] = RGB.T
     header = (
@@ -59,8 +61,14 @@ def test_pcd_binary_with_packed_rgb() -> None:
     "data, text",
     [
         (b"VERSION .7\nFIELDS x y\nSIZE 4 4\nTYPE F F\nCOUNT 1 1\nPOINTS 1\nDATA ascii\n1 2\n", "must include x, y, z"),
-        (b"VERSION .7\nFIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nCOUNT 1 1 1\nPOINTS 5\nDATA binary\n" + b"\0" * 12, "header needs 60"),
-        (b"VERSION .7\nFIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nCOUNT 1 1 1\nPOINTS 1\nDATA binary_compressed\n", "not supported"),
+        (
+            b"VERSION .7\nFIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nCOUNT 1 1 1\nPOINTS 5\nDATA binary\n" + b"\0" * 12,
+            "header needs 60",
+        ),
+        (
+            b"VERSION .7\nFIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nCOUNT 1 1 1\nPOINTS 1\nDATA binary_compressed\n",
+            "not supported",
+        ),
         (b"VERSION .7\nFIELDS x y z\nPOINTS 2\nDATA ascii\n1 2 3\n", "1 point lines, header says 2"),
         (b"FIELDS x y z\n", "no 'DATA' header line"),
     ],
@@ -118,7 +126,9 @@ def test_set_options_reach_the_domain_identically_from_both_wires() -> None:
     request = pb.PlanRequest(cloud=pb.PointCloud(points=POINTS.tobytes(), frame="camera"))
     json_format.ParseDict(wire, request.options)
     _, _, from_proto = proto_request_to_domain(request)
-    rest = rest_schema.PlanRequest.model_validate({"cloud": {"points": POINTS.astype(float).tolist(), "frame": "camera"}, "options": wire})
+    rest = rest_schema.PlanRequest.model_validate(
+        {"cloud": {"points": POINTS.astype(float).tolist(), "frame": "camera"}, "options": wire}
+    )
     _, _, from_rest = rest_schema.request_to_domain(rest, max_list_points=100)
     assert from_proto == from_rest
     assert from_proto.frame == "camera" and from_proto.seed == 42
@@ -127,7 +137,11 @@ def test_set_options_reach_the_domain_identically_from_both_wires() -> None:
     assert from_proto.segment.method == "dbscan" and from_proto.segment.dbscan_eps == 0.02
     assert from_proto.sample.orientations == 4
     assert from_proto.score.friction_grid == (0.2, 0.4, 0.8) and from_proto.score.weights == (1, 0, 0, 0, 1)
-    assert from_proto.score.grasps_per_object == 2 and from_proto.score.max_grasps == 9 and from_proto.score.nms_distance == 0.03
+    assert (
+        from_proto.score.grasps_per_object == 2
+        and from_proto.score.max_grasps == 9
+        and from_proto.score.nms_distance == 0.03
+    )
     assert from_proto.gripper.max_width == 0.08 and from_proto.gripper.min_width == BAXTER_ELECTRIC.min_width
 
 
@@ -165,7 +179,9 @@ def test_camera_pose_quaternion_order_is_xyzw() -> None:
     request = pb.PlanRequest(
         cloud=pb.PointCloud(
             points=POINTS.tobytes(),
-            camera_pose=pb.Pose(position=pb.Vec3(x=0.1, y=0.2, z=1.0), orientation=pb.Quaternion(x=1.0, y=0.0, z=0.0, w=0.0)),
+            camera_pose=pb.Pose(
+                position=pb.Vec3(x=0.1, y=0.2, z=1.0), orientation=pb.Quaternion(x=1.0, y=0.0, z=0.0, w=0.0)
+            ),
         )
     )
     _, _, options = proto_request_to_domain(request)
@@ -192,13 +208,14 @@ def test_cli_parses_serve_and_dispatches_bench(monkeypatch: pytest.MonkeyPatch) 
     import sys
     import types
 
-    from service import cli
+    from client import cli
+    from service.serving import cli as serve_cli
 
-    args = cli.build_parser().parse_args(["serve", "--host", "127.0.0.1", "--http-port", "1", "--grpc-port", "2"])
-    assert (args.command, args.host, args.http_port, args.grpc_port) == ("serve", "127.0.0.1", 1, 2)
+    args = serve_cli.build_parser().parse_args(["--host", "127.0.0.1", "--http-port", "1", "--grpc-port", "2"])
+    assert (args.host, args.http_port, args.grpc_port) == ("127.0.0.1", 1, 2)
     seen: list[list[str]] = []
-    fake = types.ModuleType("client.bench")
+    fake = types.ModuleType("client.bench.latency")
     fake.main = lambda argv: seen.append(argv) or 0  # type: ignore[attr-defined]
-    monkeypatch.setitem(sys.modules, "client.bench", fake)
+    monkeypatch.setitem(sys.modules, "client.bench.latency", fake)
     assert cli.main(["bench", "latency", "--n", "3"]) == 0
-    assert seen == [["latency", "--n", "3"]]
+    assert seen == [["--n", "3"]]

@@ -49,7 +49,7 @@ from typing import Literal
 
 import numpy as np
 
-from service.transform import Transform
+from service.core.transform import Transform
 
 ObjectKind = Literal["mesh", "urdf", "box", "cylinder", "pyramid"]
 
@@ -61,11 +61,22 @@ FINGER_FRICTION = 1.0
 
 # Baxter left electric gripper, read off the URDF (see floating_gripper_urdf()).
 GRIPPER_BASE_LINK = "left_gripper_base_link"
-GRIPPER_LINKS = (GRIPPER_BASE_LINK, "l_gripper_l_finger", "l_gripper_l_finger_tip", "l_gripper_r_finger", "l_gripper_r_finger_tip")
-GRIPPER_JOINTS = ("l_gripper_l_finger_joint", "l_gripper_l_finger_tip_joint", "l_gripper_r_finger_joint", "l_gripper_r_finger_tip_joint")
+GRIPPER_LINKS = (
+    GRIPPER_BASE_LINK,
+    "l_gripper_l_finger",
+    "l_gripper_l_finger_tip",
+    "l_gripper_r_finger",
+    "l_gripper_r_finger_tip",
+)
+GRIPPER_JOINTS = (
+    "l_gripper_l_finger_joint",
+    "l_gripper_l_finger_tip_joint",
+    "l_gripper_r_finger_joint",
+    "l_gripper_r_finger_tip_joint",
+)
 FINGER_TRAVEL = 0.020833  # m, each prismatic finger joint
 FINGER_EFFORT = 20.0  # N, the URDF's joint effort limit
-MIN_WIDTH = 0.016  # m, pad separation at q = 0 (service.gripper.BAXTER_ELECTRIC)
+MIN_WIDTH = 0.016  # m, pad separation at q = 0 (service.core.gripper.BAXTER_ELECTRIC)
 MAX_WIDTH = MIN_WIDTH + 2 * FINGER_TRAVEL
 FINGERTIP_Z = 0.13785  # m, fingertips along the gripper base z (finger joint 0.02 + shaft tip 0.11785)
 
@@ -83,13 +94,17 @@ def baxter_description_dir() -> Path:
     for f in files:
         if str(f).endswith("baxter_description/urdf/baxter.urdf"):
             return Path(f.locate()).parent.parent
-    raise FileNotFoundError("example-robot-data's baxter_description not found: pip install example-robot-data==6.0.0 (the sim extra)")
+    raise FileNotFoundError(
+        "example-robot-data's baxter_description not found: pip install example-robot-data==6.0.0 (the sim extra)"
+    )
 
 
 def _resolved_urdf_text() -> str:
     description = baxter_description_dir()
     robots = description.parent
-    return (description / "urdf" / "baxter.urdf").read_text().replace("package://example-robot-data/robots/", f"{robots}/")
+    return (
+        (description / "urdf" / "baxter.urdf").read_text().replace("package://example-robot-data/robots/", f"{robots}/")
+    )
 
 
 def _write_once(path: Path, text: str) -> Path:
@@ -165,7 +180,26 @@ YCB_GRASPABLE: tuple[str, ...] = (
     "073-c_lego_duplo", "073-f_lego_duplo",
 )  # fmt: skip
 # pybullet_data/random_urdfs ids at RANDOM_URDF_SCALE (the needle-like 350 left out).
-RANDOM_URDF_IDS: tuple[int, ...] = (0, 50, 100, 150, 200, 250, 300, 400, 450, 500, 550, 600, 650, 700, 800, 850, 900, 950)
+RANDOM_URDF_IDS: tuple[int, ...] = (
+    0,
+    50,
+    100,
+    150,
+    200,
+    250,
+    300,
+    400,
+    450,
+    500,
+    550,
+    600,
+    650,
+    700,
+    800,
+    850,
+    900,
+    950,
+)
 RANDOM_URDF_SCALE = 0.5
 PROCEDURAL: tuple[ObjectSpec, ...] = (
     ObjectSpec("procedural/box_small", "box", dims=(0.03, 0.04, 0.05), color=(0.8, 0.2, 0.2, 1)),
@@ -211,8 +245,13 @@ def _random_urdf_path(index: int) -> str:
 def all_objects() -> tuple[ObjectSpec, ...]:
     """The built-in object set: YCB, pybullet_data and procedural (see the module docstring)."""
     palette = np.random.default_rng(7).uniform(0.2, 0.9, size=(len(YCB_GRASPABLE) + len(RANDOM_URDF_IDS), 3))
-    specs = [ObjectSpec(f"ycb/{n}", "mesh", path=_ycb_path(n), color=(*palette[i], 1.0)) for i, n in enumerate(YCB_GRASPABLE)]
-    specs += [ObjectSpec(f"pybullet_data/random_urdfs/{i}", "urdf", path=_random_urdf_path(i), scale=RANDOM_URDF_SCALE) for i in RANDOM_URDF_IDS]
+    specs = [
+        ObjectSpec(f"ycb/{n}", "mesh", path=_ycb_path(n), color=(*palette[i], 1.0)) for i, n in enumerate(YCB_GRASPABLE)
+    ]
+    specs += [
+        ObjectSpec(f"pybullet_data/random_urdfs/{i}", "urdf", path=_random_urdf_path(i), scale=RANDOM_URDF_SCALE)
+        for i in RANDOM_URDF_IDS
+    ]
     return tuple(specs) + PROCEDURAL
 
 
@@ -237,7 +276,15 @@ def objects_from_folder(folder: Path) -> tuple[ObjectSpec, ...]:
     if not meshes:
         raise FileNotFoundError(f"--objects {folder}: no *.urdf, *.obj or *.stl files in it")
     rng = np.random.default_rng(11)
-    return tuple(ObjectSpec(f"folder/{p.relative_to(folder).with_suffix('')}", "mesh", path=str(p), color=(*rng.uniform(0.2, 0.9, 3), 1.0)) for p in meshes)
+    return tuple(
+        ObjectSpec(
+            f"folder/{p.relative_to(folder).with_suffix('')}",
+            "mesh",
+            path=str(p),
+            color=(*rng.uniform(0.2, 0.9, 3), 1.0),
+        )
+        for p in meshes
+    )
 
 
 # --------------------------------------------------------------------------- collision shapes
@@ -271,7 +318,14 @@ def convex_decomposition(mesh_path: str, cache_dir: Path = DEFAULT_CACHE_DIR) ->
         mesh = trimesh.load(source, force="mesh")
         mesh.export(visual)
         with _quiet_stdout():
-            pybullet.vhacd(str(visual), str(collision), str(out / "vhacd.log"), resolution=50000, maxNumVerticesPerCH=32, concavity=0.0025)
+            pybullet.vhacd(
+                str(visual),
+                str(collision),
+                str(out / "vhacd.log"),
+                resolution=50000,
+                maxNumVerticesPerCH=32,
+                concavity=0.0025,
+            )
         parts = trimesh.load(collision, force="scene")
         geometries = parts.geometry.values() if hasattr(parts, "geometry") else [parts]
         hulls = [g.convex_hull for g in geometries]

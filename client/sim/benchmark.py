@@ -41,8 +41,14 @@ from pathlib import Path
 from typing import Any, Sequence
 
 import numpy as np
+from tqdm import tqdm
 
-from client.sim.simulation import SCENES, BaxterCell, CellConfig, Observation
+from client.local_server import LocalServer
+from client.planning import PlanningClient
+from client.sim import assets
+from client.sim.planners import PLANNERS
+from client.sim.simulation import PREGRASP_DISTANCE, SCENES, BaxterCell, CellConfig, Observation
+from service.core.gripper import BAXTER_ELECTRIC as g
 
 DISTURBED_DISTANCE = 0.02  # m
 
@@ -70,14 +76,18 @@ def target_body(observation: Observation, grasp, object_bodies: Sequence[int], r
     """The object the grasp aims at: the body with most observed points inside the
     closing region (between the pads, in the grasp frame), else the body of the
     point nearest the grasp centre (within ``radius``); None if neither."""
-    from service.gripper import BAXTER_ELECTRIC as g
 
     is_object = np.isin(observation.body_ids, np.asarray(list(object_bodies), dtype=np.int64))
     points, bodies = observation.points[is_object], observation.body_ids[is_object]
     if len(points) == 0:
         return None
     local = grasp.T_world_grasp.inverse().apply(points.astype(np.float64))
-    inside = (local[:, 0] > -g.pad_length - 0.005) & (local[:, 0] < 0.005) & (np.abs(local[:, 1]) < grasp.width / 2 + 0.003) & (np.abs(local[:, 2]) < g.finger_breadth / 2 + 0.005)
+    inside = (
+        (local[:, 0] > -g.pad_length - 0.005)
+        & (local[:, 0] < 0.005)
+        & (np.abs(local[:, 1]) < grasp.width / 2 + 0.003)
+        & (np.abs(local[:, 2]) < g.finger_breadth / 2 + 0.005)
+    )
     if inside.any():
         ids, counts = np.unique(bodies[inside], return_counts=True)
         return int(ids[np.argmax(counts)])
@@ -104,7 +114,19 @@ def parse_objects_per_scene(text: str) -> tuple[int, int]:
     return bounds
 
 
-def run_round(cell: BaxterCell, planner, planner_name: str, scene: str, round_index: int, seed: int, pool, *, max_attempts: int | None = None, image_dir: Path | None = None, objects_per_scene: tuple[int, int] | None = None) -> RoundResult:
+def run_round(
+    cell: BaxterCell,
+    planner,
+    planner_name: str,
+    scene: str,
+    round_index: int,
+    seed: int,
+    pool,
+    *,
+    max_attempts: int | None = None,
+    image_dir: Path | None = None,
+    objects_per_scene: tuple[int, int] | None = None,
+) -> RoundResult:
     start = time.perf_counter()
     if objects_per_scene is not None:
         cell.config = replace(cell.config, objects_per_scene=objects_in_round(objects_per_scene, seed, round_index))
@@ -155,7 +177,12 @@ def run_round(cell: BaxterCell, planner, planner_name: str, scene: str, round_in
         }  # fmt: skip
         result.rows.append(row)
         if image_dir is not None:
-            save_grasp_image(image_dir / f"{planner_name}_round{round_index:03d}_attempt{result.attempts:02d}.png", observation, grasp, f"{planner_name} round {round_index} attempt {result.attempts}: {outcome.outcome} ({target_name})")
+            save_grasp_image(
+                image_dir / f"{planner_name}_round{round_index:03d}_attempt{result.attempts:02d}.png",
+                observation,
+                grasp,
+                f"{planner_name} round {round_index} attempt {result.attempts}: {outcome.outcome} ({target_name})",
+            )
         result.attempts += 1
         result.fell += len(fell)
         result.disturbed += len(disturbed)
@@ -184,9 +211,6 @@ def save_grasp_image(path: Path, observation: Observation, grasp, title: str) ->
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-
-    from client.sim.simulation import PREGRASP_DISTANCE
-    from service.gripper import BAXTER_ELECTRIC as g
 
     frame = observation.frame
     half = grasp.width / 2
@@ -284,7 +308,9 @@ def to_markdown(summary: dict[str, dict[str, Any]], settings: dict[str, Any]) ->
     lines = [
         f"## graspd bench sim: {s['scene']}, {s['rounds']} rounds, seed {s['seed']}, {s['gripper']} gripper",
         "",
-        f"Objects: {s['object_set']}" + (f" ({s['pool_size']} types)" if s["pool_size"] else "") + f", {s['objects_per_scene']} per scene (pile/packed/stacked); "
+        f"Objects: {s['object_set']}"
+        + (f" ({s['pool_size']} types)" if s["pool_size"] else "")
+        + f", {s['objects_per_scene']} per scene (pile/packed/stacked); "
         f"depth noise {s['depth_noise_std']} m; transport {s['transport']}.",
         "",
         "| planner | rounds | objects | attempts | success rate | completion rate | attempts / object | plan ms median / p90 | round s median | fell | disturbed | unreachable (IK) |",
@@ -356,7 +382,10 @@ def plot(summary: dict[str, dict[str, Any]], rounds: list[RoundResult], out: Pat
     plt.close(fig)
 
     fig, axes = plt.subplots(1, 2, figsize=(9, 3.6))
-    plan_ms = [[row["plan_ms"] for r in rounds if r.planner == n for row in r.rows if "plan_ms" in row] or [np.nan] for n in names]
+    plan_ms = [
+        [row["plan_ms"] for r in rounds if r.planner == n for row in r.rows if "plan_ms" in row] or [np.nan]
+        for n in names
+    ]
     round_s = [[r.round_s for r in rounds if r.planner == n] or [np.nan] for n in names]
     axes[0].boxplot(plan_ms, tick_labels=names)
     axes[0].set_title("time per plan (ms, round trip)")
@@ -371,21 +400,52 @@ def plot(summary: dict[str, dict[str, Any]], rounds: list[RoundResult], out: Pat
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="graspd bench sim", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        prog="graspd bench sim", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     parser.add_argument("--scene", choices=SCENES, default="single", help="scene type")
     parser.add_argument("--rounds", type=int, default=10, help="rounds per planner")
     parser.add_argument("--seed", type=int, default=0, help="seeds every scene and planner choice")
     parser.add_argument("--out", type=Path, default=Path("bench-out/sim"), help="output folder")
-    parser.add_argument("--planners", default="default,random", help="comma separated, from: " + ", ".join(_planner_names()))
-    parser.add_argument("--gripper", choices=("floating", "arm"), default="floating", help="floating Baxter gripper (no IK) or the whole robot")
+    parser.add_argument(
+        "--planners", default="default,random", help="comma separated, from: " + ", ".join(_planner_names())
+    )
+    parser.add_argument(
+        "--gripper",
+        choices=("floating", "arm"),
+        default="floating",
+        help="floating Baxter gripper (no IK) or the whole robot",
+    )
     parser.add_argument("--http", default=None, help="base URL of a running graspd (REST)")
     parser.add_argument("--grpc", default=None, help="host:port of a running graspd (gRPC)")
-    parser.add_argument("--transport", choices=("grpc", "rest"), default="grpc", help="with a started or given server, which transport to plan over")
-    parser.add_argument("--objects", type=Path, default=None, help="folder of *.urdf (or *.obj / *.stl meshes, m) to use as the object set")
-    parser.add_argument("--object-set", choices=("held_out", "train", "all"), default=None, help="built-in objects (default: held_out for single, else all)")
-    parser.add_argument("--objects-per-scene", type=parse_objects_per_scene, default=(5, 5), help="for pile / packed / stacked: N, or LO-HI drawn per round (the same for every planner)")
+    parser.add_argument(
+        "--transport",
+        choices=("grpc", "rest"),
+        default="grpc",
+        help="with a started or given server, which transport to plan over",
+    )
+    parser.add_argument(
+        "--objects",
+        type=Path,
+        default=None,
+        help="folder of *.urdf (or *.obj / *.stl meshes, m) to use as the object set",
+    )
+    parser.add_argument(
+        "--object-set",
+        choices=("held_out", "train", "all"),
+        default=None,
+        help="built-in objects (default: held_out for single, else all)",
+    )
+    parser.add_argument(
+        "--objects-per-scene",
+        type=parse_objects_per_scene,
+        default=(5, 5),
+        help="for pile / packed / stacked: N, or LO-HI drawn per round (the same for every planner)",
+    )
     parser.add_argument("--depth-noise", type=float, default=0.0, help="gaussian depth noise std, m (0 = none)")
-    parser.add_argument("--max-points", type=int, default=100_000, help="thin the cloud to at most this many points before sending")
+    parser.add_argument(
+        "--max-points", type=int, default=100_000, help="thin the cloud to at most this many points before sending"
+    )
     parser.add_argument("--max-attempts", type=int, default=None, help="per round (default 2 x objects + 2)")
     parser.add_argument("--images", type=int, default=3, help="rounds per planner to save grasp images for")
     parser.add_argument("--timeout", type=float, default=60.0, help="per plan call, s")
@@ -395,17 +455,11 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _planner_names() -> list[str]:
-    from client.sim.planners import PLANNERS
 
     return list(PLANNERS)
 
 
 def run(args: argparse.Namespace, target: str) -> dict[str, Any]:
-    from tqdm import tqdm
-
-    from client.planning import PlanningClient
-    from client.sim import assets
-    from client.sim.planners import PLANNERS
 
     names = [n.strip() for n in args.planners.split(",") if n.strip()]
     unknown = [n for n in names if n not in PLANNERS]
@@ -430,20 +484,37 @@ def run(args: argparse.Namespace, target: str) -> dict[str, Any]:
     }  # fmt: skip
     args.out.mkdir(parents=True, exist_ok=True)
     rounds: list[RoundResult] = []
-    with PlanningClient(target, timeout=args.timeout) as client, BaxterCell(config, pool) as cell, open(args.out / "attempts.jsonl", "w") as jsonl:
+    with (
+        PlanningClient(target, timeout=args.timeout) as client,
+        BaxterCell(config, pool) as cell,
+        open(args.out / "attempts.jsonl", "w") as jsonl,
+    ):
         bar = tqdm(total=len(names) * args.rounds, disable=args.quiet, desc=f"sim {args.scene}", unit="round")
         for name in names:
             planner = PLANNERS[name][1](client, workspace=workspace, max_points=args.max_points)
             for r in range(args.rounds):
                 image_dir = args.out / "images" if r < args.images else None
-                result = run_round(cell, planner, name, args.scene, r, args.seed, pool, max_attempts=args.max_attempts, image_dir=image_dir, objects_per_scene=args.objects_per_scene)
+                result = run_round(
+                    cell,
+                    planner,
+                    name,
+                    args.scene,
+                    r,
+                    args.seed,
+                    pool,
+                    max_attempts=args.max_attempts,
+                    image_dir=image_dir,
+                    objects_per_scene=args.objects_per_scene,
+                )
                 rounds.append(result)
                 for row in result.rows:
                     jsonl.write(json.dumps(row) + "\n")
                 jsonl.flush()
                 done = [x for x in rounds if x.planner == name]
                 att = sum(x.attempts for x in done)
-                bar.set_postfix_str(f"{name}: success {sum(x.successes for x in done)}/{att}, cleared {sum(x.cleared for x in done)}/{sum(x.placed for x in done)}")
+                bar.set_postfix_str(
+                    f"{name}: success {sum(x.successes for x in done)}/{att}, cleared {sum(x.cleared for x in done)}/{sum(x.placed for x in done)}"
+                )
                 bar.update()
         bar.close()
     summary = summarize(rounds)
@@ -469,7 +540,6 @@ def main(argv: list[str] | None = None) -> int:
         target = args.grpc if (args.grpc and (args.transport == "grpc" or not args.http)) else args.http
         run(args, target)
         return 0
-    from client.local_server import LocalServer
 
     args.out.mkdir(parents=True, exist_ok=True)
     with LocalServer(args.out / "serve.log", extra_args=["--log-level", "warning"]) as server:

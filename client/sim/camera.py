@@ -1,8 +1,8 @@
 """A RealSense D415 in PyBullet: pinhole intrinsics -> OpenGL matrices, depth -> cloud.
 
-Intrinsics default to ``client.synthetic.D415_640X480`` (640x480, fx = fy = 616 px,
+Intrinsics default to ``service.scenes.synthetic.D415_640X480`` (640x480, fx = fy = 616 px,
 principal point at the centre). The camera frame is the OpenCV optical frame (z
-forward, x right, y down), as in ``client.synthetic``; ``T_world_camera`` is its
+forward, x right, y down), as in ``service.scenes.synthetic``; ``T_world_camera`` is its
 pose in the world (= robot base) frame. Pixel (row j, column i) looks through
 its centre, ((i + 0.5 - cx) / fx, (j + 0.5 - cy) / fy, 1), the same convention
 as the synthetic renderer. Depth noise: zero-mean gaussian of ``noise_std`` m on
@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from client.synthetic import D415_640X480, Intrinsics
+from service.scenes.synthetic import D415_640X480, Intrinsics
 
 NEAR, FAR = 0.1, 3.0  # m, clipping planes (the D415's minimum range is about 0.16 m at 640x480)
 
@@ -71,7 +71,9 @@ class Frame:
 class D415Camera:
     """Renders through a PyBullet client (tiny renderer in DIRECT mode, OpenGL with a GUI)."""
 
-    def __init__(self, T_world_camera: np.ndarray, intrinsics: Intrinsics = D415_640X480, *, noise_std: float = 0.0) -> None:
+    def __init__(
+        self, T_world_camera: np.ndarray, intrinsics: Intrinsics = D415_640X480, *, noise_std: float = 0.0
+    ) -> None:
         self.T_world_camera = np.asarray(T_world_camera, dtype=np.float64)
         self.intrinsics = intrinsics
         self.noise_std = float(noise_std)
@@ -94,4 +96,10 @@ class D415Camera:
             hit &= depth > NEAR
         rgb = np.asarray(rgba, dtype=np.uint8).reshape(k.height, k.width, 4)[:, :, :3].copy()
         segmentation = np.asarray(segmentation, dtype=np.int64).reshape(k.height, k.width)
-        return Frame(rgb=rgb, depth=np.where(hit, depth, 0.0).astype(np.float32), segmentation=segmentation, T_world_camera=self.T_world_camera, intrinsics=k)
+        return Frame(
+            rgb=rgb,
+            depth=np.where(hit, depth, 0.0).astype(np.float32),
+            segmentation=segmentation,
+            T_world_camera=self.T_world_camera,
+            intrinsics=k,
+        )

@@ -35,13 +35,15 @@ All point arrays are (N, 3) in one frame (world = the robot base frame for
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Sequence
 
 import numpy as np
 from scipy.spatial import cKDTree
 
 from client.sim.assets import ObjectSpec
+from service.core.params import PlanOptions, Workspace
+from service.pipeline.run import segment_scene
 
 SHAPE_CLASSES: tuple[str, ...] = ("cube", "cylinder", "pyramid", "other")
 _CLASS_OF_KIND = {"box": "cube", "cylinder": "cylinder", "pyramid": "pyramid"}
@@ -177,11 +179,7 @@ def segment_observation(observation, config, *, seed: int = 0, options=None):
     ``config`` (``CellConfig``): cropped to ``config.workspace`` (as the benchmark's
     planners crop), with the camera pose, default parameters otherwise (or
     ``options``' own, with the workspace and camera pose set). Returns
-    ``service.pipeline.SegmentedScene`` (objects in the table frame)."""
-    from dataclasses import replace
-
-    from service.params import PlanOptions, Workspace
-    from service.pipeline import segment_scene
+    ``service.pipeline.run.SegmentedScene`` (objects in the table frame)."""
 
     lower, upper = config.workspace
     base = options or PlanOptions()
@@ -194,7 +192,7 @@ def segment_observation(observation, config, *, seed: int = 0, options=None):
 
 def match_scene(observation, scene, object_bodies: Sequence[int], *, reference: str = "object_points") -> SceneMatch:
     """``match_segments`` for a ``client.sim.simulation.Observation`` (world frame) and
-    the ``service.pipeline.SegmentedScene`` of its points (planned in the world frame).
+    the ``service.pipeline.run.SegmentedScene`` of its points (planned in the world frame).
     ``reference``: ``"object_points"`` (what the segmenter saw) or ``"filtered_points"``
     (everything after the voxel filter, table included: the height and outlier filters'
     losses count against completeness)."""

@@ -21,8 +21,9 @@ from typing import Any, Callable, Literal
 
 import numpy as np
 
+from client.graspd_client import PlanError, pose_from_transform
 from client.sim.simulation import Observation
-from service.transform import Transform
+from service.core.transform import Transform
 
 
 @dataclass(frozen=True)
@@ -43,7 +44,14 @@ class PlannedGrasp:
         T = Transform.from_quat_xyzw(
             np.array([orientation.get(k, 0.0) for k in "xyzw"]), np.array([position.get(k, 0.0) for k in "xyz"])
         )
-        return cls(T, float(grasp.get("width", 0.0)), float(grasp.get("score", 0.0)), int(grasp.get("quality_class", 0)), int(grasp.get("object_id", -1)), rank)
+        return cls(
+            T,
+            float(grasp.get("width", 0.0)),
+            float(grasp.get("score", 0.0)),
+            int(grasp.get("quality_class", 0)),
+            int(grasp.get("object_id", -1)),
+            rank,
+        )
 
 
 @dataclass
@@ -61,8 +69,11 @@ class PlannerResult:
 Planner = Callable[[Observation, np.random.Generator], PlannerResult]
 
 
-def voxel_downsample(points: np.ndarray, voxel: float) -> np.ndarray:
-    """One point (the first) per ``voxel``-sized cell; order kept."""
+def first_point_per_voxel(points: np.ndarray, voxel: float) -> np.ndarray:
+    """One point (the first) per ``voxel``-sized cell; order kept.
+
+    Not ``service.pipeline.filtering.voxel_downsample`` (the centroid of each cell):
+    this only thins what the robot sends, so every point sent is one the camera saw."""
     keys = np.floor(points / voxel).astype(np.int64)
     _, first = np.unique(keys, axis=0, return_index=True)
     return points[np.sort(first)]
@@ -71,7 +82,9 @@ def voxel_downsample(points: np.ndarray, voxel: float) -> np.ndarray:
 Choice = Literal["best", "random", "ordered", "random_object"]
 
 
-def choose_grasp(grasps: list[PlannedGrasp], pick_order: list[int], choose: Choice, rng: np.random.Generator) -> PlannedGrasp | None:
+def choose_grasp(
+    grasps: list[PlannedGrasp], pick_order: list[int], choose: Choice, rng: np.random.Generator
+) -> PlannedGrasp | None:
     """The grasp to execute from a plan's ranked grasps (best first):
 
     - ``best``: the top-ranked grasp (the highest score overall);
@@ -122,21 +135,24 @@ class ServicePlanner:
             points = points[np.all((points >= lower) & (points <= upper), axis=1)]
         for voxel in (0.003, 0.004, 0.005):  # the service keeps one point per 5 mm voxel anyway
             if len(points) > self.max_points:
-                points = voxel_downsample(points, voxel)
+                points = first_point_per_voxel(points, voxel)
         if len(points) > self.max_points:
             points = points[np.sort(rng.choice(len(points), self.max_points, replace=False))]
         return points
 
     def __call__(self, observation: Observation, rng: np.random.Generator) -> PlannerResult:
-        from client.graspd_client import PlanError, pose_from_transform
 
         points = self.prepare(observation.points, rng)
         options = dict(self.options, seed=int(rng.integers(0, 2**31 - 1)))
         start = time.perf_counter()
         try:
-            response = self.client.plan(points, options, frame="base", camera_pose=pose_from_transform(observation.T_world_camera))
+            response = self.client.plan(
+                points, options, frame="base", camera_pose=pose_from_transform(observation.T_world_camera)
+            )
         except PlanError as exc:
-            return PlannerResult(None, plan_ms=(time.perf_counter() - start) * 1e3, points_sent=len(points), error=str(exc))
+            return PlannerResult(
+                None, plan_ms=(time.perf_counter() - start) * 1e3, points_sent=len(points), error=str(exc)
+            )
         plan_ms = (time.perf_counter() - start) * 1e3
         grasps = [PlannedGrasp.from_wire(g, rank) for rank, g in enumerate(response.get("grasps", []))]
         pick_order = [int(i) for i in response.get("pick_order", [])]
@@ -170,7 +186,9 @@ PLANNERS: dict[str, tuple[str, Callable[..., Planner]]] = {
     "random": (
         "a random valid candidate of graspd's analytic ranking (max_grasps 50), the round's RNG",
         # pinned to the analytic pool, so it does not change with the server's models
-        lambda client, **kw: ServicePlanner(client, choose="random", options={"max_grasps": 50, "grasps_per_object": 50, "scorer": "analytic"}, **kw),
+        lambda client, **kw: ServicePlanner(
+            client, choose="random", options={"max_grasps": 50, "grasps_per_object": 50, "scorer": "analytic"}, **kw
+        ),
     ),
     # Stacked scenes (issue 5): the same plan, three ways of picking the object.
     "ordered": (

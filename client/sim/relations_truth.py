@@ -1,7 +1,7 @@
 """Ground-truth relations between simulated objects, from PyBullet contacts and poses.
 
 For an ordered pair of object bodies (A, B) the relation is one of
-``service.relations.RELATION_CLASSES`` (UD = A supports B, DU = B supports A,
+``service.pipeline.relations.RELATION_CLASSES`` (UD = A supports B, DU = B supports A,
 LS = A leans against B, SL = B leans against A, NR = none), decided on the
 settled scene:
 
@@ -33,7 +33,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from client.sim.assets import ObjectSpec
-from service.relations import RELATION_CLASSES, SWAPPED
+from service.pipeline.relations import RELATION_CLASSES, SWAPPED
 
 CONTACT_DISTANCE = 0.001  # m, contact points deeper than -this or closer than this count
 MIN_FORCE = 1e-3  # N
@@ -82,7 +82,7 @@ def scene_relations(p, bodies: Sequence[int], specs: Sequence[ObjectSpec | None]
     spec_of = dict(zip(bodies, specs))
     out: dict[tuple[int, int], str] = {}
     for i, a in enumerate(bodies):
-        for b in bodies[i + 1:]:
+        for b in bodies[i + 1 :]:
             kind = pair_relation(p, a, b, spec_of[a], spec_of[b])
             out[(a, b)] = kind
             out[(b, a)] = RELATION_CLASSES[SWAPPED[RELATION_CLASSES.index(kind)]]

@@ -33,6 +33,12 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from tqdm import tqdm
+
+from client.bench.common import write_report
+from client.sim.ground_truth import match_scene, segment_observation
+from client.sim.simulation import BaxterCell, CellConfig
+from service.core.params import PlanOptions
 
 METHODS = ("convexity", "dbscan")
 FOUND_IOU = 0.5
@@ -51,15 +57,15 @@ def _iou_stats(values: list[float]) -> dict[str, float | int]:
     if not values:
         return {"n": 0, "mean": float("nan"), "median": float("nan"), "p10": float("nan")}
     a = np.asarray(values, dtype=float)
-    return {"n": int(len(a)), "mean": float(a.mean()), "median": float(np.median(a)), "p10": float(np.percentile(a, 10))}
+    return {
+        "n": int(len(a)),
+        "mean": float(a.mean()),
+        "median": float(np.median(a)),
+        "p10": float(np.percentile(a, 10)),
+    }
 
 
 def run(args: argparse.Namespace) -> dict[str, Any]:
-    from tqdm import tqdm
-
-    from client.sim.ground_truth import match_scene, segment_observation
-    from client.sim.simulation import BaxterCell, CellConfig
-    from service.params import PlanOptions
 
     per_scene: list[dict[str, Any]] = []
     config = CellConfig(depth_noise_std=args.depth_noise)
@@ -106,7 +112,13 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             "ms_median": float(np.median([r["ms"] for r in rows])),
         }  # fmt: skip
     return {
-        "settings": {"scenes": args.scenes, "seed": args.seed, "objects": args.objects or "5-8", "depth_noise_std": args.depth_noise, "found_iou": FOUND_IOU},
+        "settings": {
+            "scenes": args.scenes,
+            "seed": args.seed,
+            "objects": args.objects or "5-8",
+            "depth_noise_std": args.depth_noise,
+            "found_iou": FOUND_IOU,
+        },
         "command": "python -m client.sim.segmentation_bench " + " ".join(args.argv),
         "machine": f"{platform.node()} {platform.machine()} cpus={os.cpu_count()}",
         "summary": summary,
@@ -140,7 +152,9 @@ def to_markdown(report: dict[str, Any]) -> str:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="graspd bench segmentation", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        prog="graspd bench segmentation", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     parser.add_argument("--scenes", type=int, default=30)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--objects", type=int, default=0, help="objects per scene (0 = drawn from 5-8)")
@@ -151,7 +165,6 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from client.bench import write_report
 
     argv = list(sys.argv[1:] if argv is None else argv)
     args = build_parser().parse_args(argv)

@@ -4,13 +4,13 @@ The cell owns one ``pybullet_utils.bullet_client.BulletClient`` (DIRECT with the
 tiny renderer by default, the GUI when asked and a display exists), so several
 cells can live in one process and nothing touches PyBullet's global connection.
 
-Frames (all ``T_<to>_<from>``, ``service.transform.Transform``):
+Frames (all ``T_<to>_<from>``, ``service.core.transform.Transform``):
 
 - ``world`` = Baxter's ``base`` frame (the URDF root, x forward, z up). The table
   top is the plane z = ``table_top_z``; the floating gripper lives in the same
   world, so both modes see the same scene from the same camera.
 - ``camera``: the D415's optical frame, ``T_world_camera`` looking at the scene
-  centre from the robot's side (``client.synthetic.default_eye``).
+  centre from the robot's side (``service.scenes.synthetic.default_eye``).
 - ``grasp``: graspd's grasp frame (x = approach, y = closing, origin between the
   fingertips); ``gripperbase``: the URDF's gripper base link (z = approach);
   ``T_gripperbase_grasp`` in ``client.sim.assets``.
@@ -41,12 +41,14 @@ from typing import Literal, Sequence
 
 import numpy as np
 import pybullet
+from pybullet_utils import bullet_client
 from scipy.spatial.transform import Rotation
 
 from client.sim import assets
 from client.sim.assets import ObjectSpec, T_gripperbase_grasp
 from client.sim.camera import D415Camera, Frame
-from service.transform import Transform
+from service.core.transform import Transform
+from service.scenes import synthetic
 
 GripperMode = Literal["floating", "arm"]
 SceneKind = Literal["single", "pile", "packed", "stacked"]
@@ -136,7 +138,6 @@ def _has_display() -> bool:
 class BaxterCell:
     def __init__(self, config: CellConfig = CellConfig(), objects: Sequence[ObjectSpec] | None = None) -> None:
         import pybullet_data
-        from pybullet_utils import bullet_client
 
         self.config = config
         self.objects_pool: tuple[ObjectSpec, ...] = tuple(objects) if objects is not None else assets.object_set("all")
@@ -154,13 +155,17 @@ class BaxterCell:
         center = config.center
         self.floor = self.p.loadURDF("plane.urdf", basePosition=[0.0, 0.0, -0.93])
         table_col = self.p.createCollisionShape(pybullet.GEOM_BOX, halfExtents=half.tolist())
-        table_vis = self.p.createVisualShape(pybullet.GEOM_BOX, halfExtents=half.tolist(), rgbaColor=[0.55, 0.45, 0.35, 1.0])
-        self.table = self.p.createMultiBody(0.0, table_col, table_vis, basePosition=[center[0], center[1], center[2] - half[2]])
+        table_vis = self.p.createVisualShape(
+            pybullet.GEOM_BOX, halfExtents=half.tolist(), rgbaColor=[0.55, 0.45, 0.35, 1.0]
+        )
+        self.table = self.p.createMultiBody(
+            0.0, table_col, table_vis, basePosition=[center[0], center[1], center[2] - half[2]]
+        )
         self.p.changeDynamics(self.table, -1, lateralFriction=config.object_friction)
 
-        from client import synthetic
-
-        eye = synthetic.default_eye(center, config.camera_distance, config.camera_elevation_deg, config.camera_azimuth_deg)
+        eye = synthetic.default_eye(
+            center, config.camera_distance, config.camera_elevation_deg, config.camera_azimuth_deg
+        )
         self.camera = D415Camera(synthetic.camera_pose_looking_at(eye, center), noise_std=config.depth_noise_std)
         self.hand: FloatingHand | ArmHand = FloatingHand(self) if config.gripper == "floating" else ArmHand(self)
 
@@ -264,15 +269,28 @@ class BaxterCell:
         self._shape_cache[spec] = (col, vis, mass, com)
         return col, vis, mass, com
 
-    def spawn(self, spec: ObjectSpec, position: np.ndarray, orientation_xyzw: np.ndarray, *, bottom_z: float | None = None) -> int:
+    def spawn(
+        self, spec: ObjectSpec, position: np.ndarray, orientation_xyzw: np.ndarray, *, bottom_z: float | None = None
+    ) -> int:
         """Create ``spec`` at a pose; with ``bottom_z`` the body is shifted up or down
         so that its lowest point is there (m, world z)."""
         if spec.kind == "urdf":
-            body = self.p.loadURDF(spec.path, basePosition=list(position), baseOrientation=list(orientation_xyzw), globalScaling=spec.scale)
+            body = self.p.loadURDF(
+                spec.path, basePosition=list(position), baseOrientation=list(orientation_xyzw), globalScaling=spec.scale
+            )
         else:
             col, vis, mass, com = self._shapes(spec)
-            body = self.p.createMultiBody(mass, col, vis, basePosition=list(position), baseOrientation=list(orientation_xyzw), baseInertialFramePosition=com)
-        self.p.changeDynamics(body, -1, lateralFriction=self.config.object_friction, rollingFriction=1e-4, spinningFriction=1e-3)
+            body = self.p.createMultiBody(
+                mass,
+                col,
+                vis,
+                basePosition=list(position),
+                baseOrientation=list(orientation_xyzw),
+                baseInertialFramePosition=com,
+            )
+        self.p.changeDynamics(
+            body, -1, lateralFriction=self.config.object_friction, rollingFriction=1e-4, spinningFriction=1e-3
+        )
         if bottom_z is not None:
             lower, _ = self.p.getAABB(body)
             current, orientation = self.p.getBasePositionAndOrientation(body)  # the centre of mass
@@ -293,7 +311,14 @@ class BaxterCell:
 
     # ------------------------------------------------------------------ scenes
 
-    def reset_scene(self, kind: SceneKind, rng: np.random.Generator, pool: Sequence[ObjectSpec] | None = None, *, index: int | None = None) -> list[PlacedObject]:
+    def reset_scene(
+        self,
+        kind: SceneKind,
+        rng: np.random.Generator,
+        pool: Sequence[ObjectSpec] | None = None,
+        *,
+        index: int | None = None,
+    ) -> list[PlacedObject]:
         """Clear the table and build a scene; reproducible for a given ``rng`` state.
         ``index``: for ``single``, take object ``index % len(pool)`` (every object in
         turn, as the papers' single-object trials do) instead of a random one."""
@@ -322,7 +347,9 @@ class BaxterCell:
     def _single(self, pool: Sequence[ObjectSpec], rng: np.random.Generator, index: int | None = None) -> None:
         spec = pool[index % len(pool)] if index is not None else pool[int(rng.integers(len(pool)))]
         quat = Rotation.random(random_state=rng).as_quat()
-        self.spawn(spec, [*self._xy(rng, self.config.scene_radius * 0.7), 0.2], quat, bottom_z=self.config.table_top_z + 0.03)
+        self.spawn(
+            spec, [*self._xy(rng, self.config.scene_radius * 0.7), 0.2], quat, bottom_z=self.config.table_top_z + 0.03
+        )
 
     def _pile(self, pool: Sequence[ObjectSpec], rng: np.random.Generator, n: int) -> None:
         top = self.config.table_top_z
@@ -351,7 +378,12 @@ class BaxterCell:
         bases: list[tuple[int, np.ndarray, float, float]] = []  # body, xy, height, yaw
         for i in range(n_base):
             dims = (rng.uniform(0.035, 0.05), rng.uniform(0.05, 0.08), rng.uniform(0.06, 0.09))
-            spec = ObjectSpec(f"procedural/stack_base_{i}", "box", dims=tuple(float(d) for d in dims), color=(*rng.uniform(0.2, 0.9, 3), 1.0))
+            spec = ObjectSpec(
+                f"procedural/stack_base_{i}",
+                "box",
+                dims=tuple(float(d) for d in dims),
+                color=(*rng.uniform(0.2, 0.9, 3), 1.0),
+            )
             yaw = float(rng.uniform(-0.4, 0.4))
             angle = 2 * np.pi * i / n_base + rng.uniform(-0.3, 0.3)
             xy = np.asarray(self.config.table_center_xy) + 0.07 * np.array([np.cos(angle), np.sin(angle)])
@@ -362,10 +394,14 @@ class BaxterCell:
             body0, xy0, h0, yaw0 = bases[0]
             length, tilt = float(rng.uniform(0.08, 0.1)), float(rng.uniform(0.35, 0.55))
             if rng.uniform() < 0.5:
-                spec = ObjectSpec("procedural/lean_box", "box", dims=(0.03, 0.035, length), color=(*rng.uniform(0.2, 0.9, 3), 1.0))
+                spec = ObjectSpec(
+                    "procedural/lean_box", "box", dims=(0.03, 0.035, length), color=(*rng.uniform(0.2, 0.9, 3), 1.0)
+                )
                 half_x = 0.015
             else:
-                spec = ObjectSpec("procedural/lean_cylinder", "cylinder", dims=(0.016, length), color=(*rng.uniform(0.2, 0.9, 3), 1.0))
+                spec = ObjectSpec(
+                    "procedural/lean_cylinder", "cylinder", dims=(0.016, length), color=(*rng.uniform(0.2, 0.9, 3), 1.0)
+                )
                 half_x = 0.016
             face_dist = self.p.getAABB(body0)[1][0] - xy0[0]
             # Centre so that its upper end rests on the face; tilted about y towards the box (-x).
@@ -379,13 +415,37 @@ class BaxterCell:
             kind = ("box", "cylinder", "pyramid")[int(rng.integers(3))]
             color = (*rng.uniform(0.2, 0.9, 3), 1.0)
             if kind == "box":
-                spec = ObjectSpec(f"procedural/stack_top_{k}", "box", dims=(float(rng.uniform(0.03, 0.045)), float(rng.uniform(0.03, 0.05)), float(rng.uniform(0.025, 0.045))), color=color)
+                spec = ObjectSpec(
+                    f"procedural/stack_top_{k}",
+                    "box",
+                    dims=(
+                        float(rng.uniform(0.03, 0.045)),
+                        float(rng.uniform(0.03, 0.05)),
+                        float(rng.uniform(0.025, 0.045)),
+                    ),
+                    color=color,
+                )
             elif kind == "cylinder":
-                spec = ObjectSpec(f"procedural/stack_top_{k}", "cylinder", dims=(float(rng.uniform(0.015, 0.022)), float(rng.uniform(0.03, 0.05))), color=color)
+                spec = ObjectSpec(
+                    f"procedural/stack_top_{k}",
+                    "cylinder",
+                    dims=(float(rng.uniform(0.015, 0.022)), float(rng.uniform(0.03, 0.05))),
+                    color=color,
+                )
             else:
-                spec = ObjectSpec(f"procedural/stack_top_{k}", "pyramid", dims=(float(rng.uniform(0.035, 0.045)), float(rng.uniform(0.03, 0.05))), color=color)
+                spec = ObjectSpec(
+                    f"procedural/stack_top_{k}",
+                    "pyramid",
+                    dims=(float(rng.uniform(0.035, 0.045)), float(rng.uniform(0.03, 0.05))),
+                    color=color,
+                )
             support_top = self.p.getAABB(body)[1][2]
-            self.spawn(spec, [*(xy + rng.uniform(-0.005, 0.005, 2)), 0.4], Rotation.from_euler("z", yaw + rng.uniform(-0.3, 0.3)).as_quat(), bottom_z=support_top + 0.002)
+            self.spawn(
+                spec,
+                [*(xy + rng.uniform(-0.005, 0.005, 2)), 0.4],
+                Rotation.from_euler("z", yaw + rng.uniform(-0.3, 0.3)).as_quat(),
+                bottom_z=support_top + 0.002,
+            )
             remaining -= 1
             k += 1
 
@@ -395,7 +455,9 @@ class BaxterCell:
         self.hand.park()
         frame = self.camera.capture(self.p, rng)
         points, body_ids = frame.point_cloud(exclude_bodies=self.hand.bodies())
-        return Observation(points=points, body_ids=body_ids, T_world_camera=Transform.from_matrix(frame.T_world_camera), frame=frame)
+        return Observation(
+            points=points, body_ids=body_ids, T_world_camera=Transform.from_matrix(frame.T_world_camera), frame=frame
+        )
 
     # ------------------------------------------------------------------ grasping
 
@@ -447,7 +509,13 @@ class BaxterCell:
         self.hand.open()
         self.hand.park()
         self.settle(max_s=1.0, min_s=0.1)
-        return GraspOutcome("success" if held else "slipped", held=held, target=target, sim_s=(self.sim_steps - start_steps) * TIME_STEP, arm=arm)
+        return GraspOutcome(
+            "success" if held else "slipped",
+            held=held,
+            target=target,
+            sim_s=(self.sim_steps - start_steps) * TIME_STEP,
+            arm=arm,
+        )
 
 
 class FloatingHand:
@@ -458,7 +526,9 @@ class FloatingHand:
     def __init__(self, cell: BaxterCell) -> None:
         self.cell = cell
         p = cell.p
-        self.body = p.loadURDF(str(assets.floating_gripper_urdf(cell.config.cache_dir)), basePosition=self.PARK.translation.tolist())
+        self.body = p.loadURDF(
+            str(assets.floating_gripper_urdf(cell.config.cache_dir)), basePosition=self.PARK.translation.tolist()
+        )
         joints = {p.getJointInfo(self.body, j)[1].decode(): j for j in range(p.getNumJoints(self.body))}
         links = {p.getJointInfo(self.body, j)[12].decode(): j for j in range(p.getNumJoints(self.body))}
         self.left_joint, self.right_joint = joints["l_gripper_l_finger_joint"], joints["l_gripper_r_finger_joint"]
@@ -466,7 +536,9 @@ class FloatingHand:
         self.right_links = (links["l_gripper_r_finger"], links["l_gripper_r_finger_tip"])
         for link in (-1, *self.left_links, *self.right_links):
             p.changeDynamics(self.body, link, lateralFriction=cell.config.finger_friction, spinningFriction=1e-3)
-        self.constraint = p.createConstraint(self.body, -1, -1, -1, pybullet.JOINT_FIXED, [0, 0, 0], [0, 0, 0], self.PARK.translation.tolist())
+        self.constraint = p.createConstraint(
+            self.body, -1, -1, -1, pybullet.JOINT_FIXED, [0, 0, 0], [0, 0, 0], self.PARK.translation.tolist()
+        )
         self.pose = self.PARK
 
     def bodies(self) -> tuple[int, ...]:
@@ -476,7 +548,12 @@ class FloatingHand:
         return self.body, self.left_links, self.right_links
 
     def _hold(self, T_world_gripperbase: Transform, max_force: float = 300.0) -> None:
-        self.cell.p.changeConstraint(self.constraint, T_world_gripperbase.translation.tolist(), T_world_gripperbase.quat_xyzw().tolist(), maxForce=max_force)
+        self.cell.p.changeConstraint(
+            self.constraint,
+            T_world_gripperbase.translation.tolist(),
+            T_world_gripperbase.quat_xyzw().tolist(),
+            maxForce=max_force,
+        )
         self.pose = T_world_gripperbase
 
     def _fingers(self, q: float, *, reset: bool = False) -> None:
@@ -484,13 +561,22 @@ class FloatingHand:
         for joint, sign in ((self.left_joint, 1.0), (self.right_joint, -1.0)):
             if reset:
                 p.resetJointState(self.body, joint, sign * q)
-            p.setJointMotorControl2(self.body, joint, pybullet.POSITION_CONTROL, targetPosition=sign * q, force=assets.FINGER_EFFORT, maxVelocity=0.1)
+            p.setJointMotorControl2(
+                self.body,
+                joint,
+                pybullet.POSITION_CONTROL,
+                targetPosition=sign * q,
+                force=assets.FINGER_EFFORT,
+                maxVelocity=0.1,
+            )
 
     def park(self) -> None:
         self.teleport(self.PARK)
 
     def teleport(self, T_world_gripperbase: Transform) -> None:
-        self.cell.p.resetBasePositionAndOrientation(self.body, T_world_gripperbase.translation.tolist(), T_world_gripperbase.quat_xyzw().tolist())
+        self.cell.p.resetBasePositionAndOrientation(
+            self.body, T_world_gripperbase.translation.tolist(), T_world_gripperbase.quat_xyzw().tolist()
+        )
         self.cell.p.resetBaseVelocity(self.body, [0, 0, 0], [0, 0, 0])
         self._hold(T_world_gripperbase)
 
@@ -545,7 +631,12 @@ class ArmHand:
         self.upper = [info[j][9] for j in self.movable]
         self.arm: str = "left"
         for prefix in ("l", "r"):
-            for link in (f"{prefix}_gripper_l_finger", f"{prefix}_gripper_l_finger_tip", f"{prefix}_gripper_r_finger", f"{prefix}_gripper_r_finger_tip"):
+            for link in (
+                f"{prefix}_gripper_l_finger",
+                f"{prefix}_gripper_l_finger_tip",
+                f"{prefix}_gripper_r_finger",
+                f"{prefix}_gripper_r_finger_tip",
+            ):
                 p.changeDynamics(self.body, self.link_index[link], lateralFriction=cell.config.finger_friction)
         self.park()
 
@@ -565,7 +656,11 @@ class ArmHand:
     def finger_links(self) -> tuple[int, tuple[int, ...], tuple[int, ...]]:
         x = self._prefix()
         li = self.link_index
-        return self.body, (li[f"{x}_gripper_l_finger"], li[f"{x}_gripper_l_finger_tip"]), (li[f"{x}_gripper_r_finger"], li[f"{x}_gripper_r_finger_tip"])
+        return (
+            self.body,
+            (li[f"{x}_gripper_l_finger"], li[f"{x}_gripper_l_finger_tip"]),
+            (li[f"{x}_gripper_r_finger"], li[f"{x}_gripper_r_finger_tip"]),
+        )
 
     def park(self) -> None:
         p = self.cell.p
@@ -582,7 +677,13 @@ class ArmHand:
         rest = [p.getJointState(self.body, j)[0] for j in self.movable]
         solution = None
         mirror = 1.0 if arm == "left" else -1.0
-        seeds = (saved, HOME[arm], (0.0, -0.5, 0.0, 1.2, 0.0, 0.9, 0.0), (mirror * 0.5, -0.6, 0.0, 1.4, 0.0, 0.8, 2.5), (mirror * 0.5, -0.6, 0.0, 1.4, 0.0, 0.8, -2.5))
+        seeds = (
+            saved,
+            HOME[arm],
+            (0.0, -0.5, 0.0, 1.2, 0.0, 0.9, 0.0),
+            (mirror * 0.5, -0.6, 0.0, 1.4, 0.0, 0.8, 2.5),
+            (mirror * 0.5, -0.6, 0.0, 1.4, 0.0, 0.8, -2.5),
+        )
         for seed in seeds:
             for joint, value in zip(joints, seed):
                 p.resetJointState(self.body, joint, value)
@@ -608,7 +709,7 @@ class ArmHand:
     def choose_arm(self, *poses: Transform) -> str | None:
         """The arm on the grasp's side first; None when neither reaches every pose."""
         y = poses[-1].translation[1]
-        for arm in (("left", "right") if y >= 0 else ("right", "left")):
+        for arm in ("left", "right") if y >= 0 else ("right", "left"):
             if all(self._ik(T, arm) is not None for T in poses):
                 self.arm = arm
                 return arm
@@ -617,7 +718,14 @@ class ArmHand:
     def _fingers(self, q: float) -> None:
         x = self._prefix()
         for joint, sign in ((f"{x}_gripper_l_finger_joint", 1.0), (f"{x}_gripper_r_finger_joint", -1.0)):
-            self.cell.p.setJointMotorControl2(self.body, self.joint_index[joint], pybullet.POSITION_CONTROL, targetPosition=sign * q, force=assets.FINGER_EFFORT, maxVelocity=0.1)
+            self.cell.p.setJointMotorControl2(
+                self.body,
+                self.joint_index[joint],
+                pybullet.POSITION_CONTROL,
+                targetPosition=sign * q,
+                force=assets.FINGER_EFFORT,
+                maxVelocity=0.1,
+            )
 
     def open(self) -> None:
         self._fingers(assets.FINGER_TRAVEL)
@@ -630,7 +738,9 @@ class ArmHand:
     def _drive(self, q_arm: np.ndarray, max_s: float = 1.5, tol: float = 0.01) -> None:
         p = self.cell.p
         joints = self.arm_joints()
-        p.setJointMotorControlArray(self.body, joints, pybullet.POSITION_CONTROL, targetPositions=list(q_arm), forces=[150.0] * len(joints))
+        p.setJointMotorControlArray(
+            self.body, joints, pybullet.POSITION_CONTROL, targetPositions=list(q_arm), forces=[150.0] * len(joints)
+        )
         for _ in range(int(max_s / TIME_STEP / 4)):
             self.cell.step(4)
             current = np.array([s[0] for s in p.getJointStates(self.body, joints)])

@@ -51,8 +51,13 @@ class GraspQualityData:
                 "hard_negatives": int(self.hard_negative[rows].sum()),
             }
 
-        return {"file": self.source, "points_per_sample": self.num_points, "train": part(self.train), "test": part(self.test),
-                "meta": self.meta}
+        return {
+            "file": self.source,
+            "points_per_sample": self.num_points,
+            "train": part(self.train),
+            "test": part(self.test),
+            "meta": self.meta,
+        }
 
 
 def file_digest(path: Path) -> str:
@@ -83,9 +88,15 @@ def load_dataset(path: Path) -> GraspQualityData:
     in_train = split[object_index] == "train"
     in_test = split[object_index] == "test"
     return GraspQualityData(
-        points=points, label=label, hard_negative=arrays["hard_negative"].astype(bool),
-        analytic_class=arrays["analytic_class"].astype(np.int64), object_index=object_index,
-        object_names=np.asarray(arrays["object_names"]).astype(str), object_split=split, meta=meta,
+        points=points,
+        label=label,
+        hard_negative=arrays["hard_negative"].astype(bool),
+        analytic_class=arrays["analytic_class"].astype(np.int64),
+        object_index=object_index,
+        object_names=np.asarray(arrays["object_names"]).astype(str),
+        object_split=split,
+        meta=meta,
         source=f"{path} (sha256 {file_digest(path)[:16]})",
-        train=np.flatnonzero(in_train), test=np.flatnonzero(in_test),
+        train=np.flatnonzero(in_train),
+        test=np.flatnonzero(in_test),
     )

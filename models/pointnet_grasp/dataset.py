@@ -16,33 +16,33 @@ What it does, per object and view (PointNet grasp-quality paper, Sec. 5.1):
    "test". The lists are in the summary.
 3. A view: the mesh in one of its stable resting poses (trimesh, on the convex
    hull), turned by a random yaw, on a table (top at z = 0); a D415 view
-   (``client.synthetic``, ray cast) from a random direction 35-75 degrees above
+   (``service.scenes.synthetic``, ray cast) from a random direction 35-75 degrees above
    the horizontal, 0.5-0.75 m away, with gaussian depth noise.
 4. The service's own stages on that cloud, exactly as ``plan()`` runs them:
-   ``service.pipeline.segment_scene`` (filter, RANSAC plane, outliers, normals,
-   segmentation), ``service.completion.complete_scene`` and
-   ``service.sampling.sample_grasps`` (collision-free antipodal candidates),
+   ``service.pipeline.run.segment_scene`` (filter, RANSAC plane, outliers, normals,
+   segmentation), ``service.pipeline.completion.complete_scene`` and
+   ``service.pipeline.sampling.sample_grasps`` (collision-free antipodal candidates),
    in the service's table frame.
 5. Perturbed candidates: each candidate, with probability ``--perturb``, moved
    2-6 mm along its approach or z axis or turned 10-30 degrees about its
    approach or closing axis, then placed and collision-checked again by the
-   sampler's own check (``service.sampling._place_and_check`` and the table
+   sampler's own check (``service.pipeline.sampling._place_and_check`` and the table
    clearance): real negatives near real grasps.
 6. Label from the FULL mesh: the closing line (grasp frame x = -depth, z = 0) is
    ray cast from each jaw inwards (open3d); the first hits are the true contacts,
    their triangle normals the true normals (turned to face the jaw on meshes that
    are not watertight, whose winding cannot be trusted; on watertight ones a
    normal facing away from the jaw means the jaw starts inside the object: not
-   force closure). ``service.scoring.force_closure_mu`` -> the smallest mu of
-   ``FRICTION_GRID`` that closes (``mu_min``) -> ``service.scoring.quality_class``
+   force closure). ``service.pipeline.scoring.force_closure_mu`` -> the smallest mu of
+   ``FRICTION_GRID`` that closes (``mu_min``) -> ``service.pipeline.scoring.quality_class``
    5 (mu 0.1-0.2) ... 1 (mu 0.9-1.0).
    HARD NEGATIVES (not force closure at any grid mu, or a ray that misses the
    mesh between the jaws) are labelled the LOWEST CLASS, 1, with
    ``hard_negative`` True and ``mu_min`` 0.
-7. The analytic baseline: ``service.scoring.evaluate_grasps`` on the partial
+7. The analytic baseline: ``service.pipeline.scoring.evaluate_grasps`` on the partial
    cloud's normals (what the service scores today): ``analytic_class`` 0..5
    (0 = not force closure; count it as class 1 when comparing).
-8. The network's input: ``service.learned_quality.closing_region_points`` on
+8. The network's input: ``service.pipeline.learned_quality.closing_region_points`` on
    the segmenter's observed points (the same call serving makes).
 9. Class balance: at most ``--cap`` samples of each class per object (seeded).
 
@@ -81,6 +81,19 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import open3d as o3d
+from scipy.spatial.transform import Rotation
+from tqdm import tqdm
+
+from service.core.grasp import GraspBatch
+from service.core.params import Limits, PlanOptions, SampleParams, ScoreParams
+from service.core.transform import Transform
+from service.pipeline.completion import complete_scene
+from service.pipeline.learned_quality import CROP, closing_region_points
+from service.pipeline.run import segment_scene, validate_points
+from service.pipeline.sampling import TABLE_CLEARANCE, _box_corners, _place_and_check, sample_grasps
+from service.pipeline.scoring import evaluate_grasps, force_closure_mu, quality_class
+from service.scenes import synthetic
 
 SPLIT_SEED = 0  # the object split does not move with --seed
 TEST_FRACTION = 0.2  # 4:1 train:test by object
@@ -112,9 +125,23 @@ def extra_procedural() -> list[DatasetObject]:
     rng = np.random.default_rng(EXTRA_PROCEDURAL_SEED)
     shapes = []
     for i in range(EXTRA_PROCEDURAL_PER_KIND):
-        shapes.append(DatasetObject(f"procedural/extra_box_{i}", "box", dims=(rng.uniform(0.02, 0.05), rng.uniform(0.03, 0.12), rng.uniform(0.02, 0.10))))
-        shapes.append(DatasetObject(f"procedural/extra_cylinder_{i}", "cylinder", dims=(rng.uniform(0.01, 0.025), rng.uniform(0.03, 0.12))))
-        shapes.append(DatasetObject(f"procedural/extra_pyramid_{i}", "pyramid", dims=(rng.uniform(0.03, 0.05), rng.uniform(0.03, 0.08))))
+        shapes.append(
+            DatasetObject(
+                f"procedural/extra_box_{i}",
+                "box",
+                dims=(rng.uniform(0.02, 0.05), rng.uniform(0.03, 0.12), rng.uniform(0.02, 0.10)),
+            )
+        )
+        shapes.append(
+            DatasetObject(
+                f"procedural/extra_cylinder_{i}", "cylinder", dims=(rng.uniform(0.01, 0.025), rng.uniform(0.03, 0.12))
+            )
+        )
+        shapes.append(
+            DatasetObject(
+                f"procedural/extra_pyramid_{i}", "pyramid", dims=(rng.uniform(0.03, 0.05), rng.uniform(0.03, 0.08))
+            )
+        )
         shapes.append(DatasetObject(f"procedural/extra_sphere_{i}", "sphere", dims=(rng.uniform(0.015, 0.025),)))
     return shapes
 
@@ -164,7 +191,11 @@ def candidate_objects() -> list[DatasetObject]:
     for index in assets.RANDOM_URDF_IDS:
         urdf = Path(pybullet_data.getDataPath()) / "random_urdfs" / f"{index:03d}" / f"{index:03d}.urdf"
         mesh_path, scale = _random_urdf_mesh(urdf)
-        objects.append(DatasetObject(f"pybullet_data/random_urdfs/{index}", "mesh", path=mesh_path, scale=scale * assets.RANDOM_URDF_SCALE))
+        objects.append(
+            DatasetObject(
+                f"pybullet_data/random_urdfs/{index}", "mesh", path=mesh_path, scale=scale * assets.RANDOM_URDF_SCALE
+            )
+        )
     objects += [DatasetObject(s.name, s.kind, dims=tuple(s.dims)) for s in assets.PROCEDURAL]
     objects += extra_procedural()
     return sorted((o for o in objects if o.name not in assets.HELD_OUT), key=lambda o: o.name)
@@ -242,7 +273,6 @@ class GeneratorParams:
     seed: int = 0
 
     def digest(self) -> str:
-        from service.learned_quality import CROP
 
         text = json.dumps({"params": asdict(self), "crop": asdict(CROP), "format": 1}, sort_keys=True)
         return hashlib.sha1(text.encode()).hexdigest()[:10]
@@ -255,24 +285,25 @@ class MeshOracle:
     """Ray casting against the full mesh (table frame) for the true contacts."""
 
     def __init__(self, vertices: np.ndarray, triangles: np.ndarray, watertight: bool) -> None:
-        import open3d as o3d
 
         self.scene = o3d.t.geometry.RaycastingScene()
-        self.scene.add_triangles(o3d.core.Tensor(vertices.astype(np.float32)), o3d.core.Tensor(triangles.astype(np.uint32)))
+        self.scene.add_triangles(
+            o3d.core.Tensor(vertices.astype(np.float32)), o3d.core.Tensor(triangles.astype(np.uint32))
+        )
         self.watertight = watertight
 
     def cast(self, origins: np.ndarray, directions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(t_hit (R,), unit normals (R, 3)); t = inf where the ray misses."""
-        import open3d as o3d
 
         rays = np.concatenate([origins, directions], axis=1).astype(np.float32)
         hits = self.scene.cast_rays(o3d.core.Tensor(rays))
         return hits["t_hit"].numpy().astype(np.float64), hits["primitive_normals"].numpy().astype(np.float64)
 
 
-def mesh_labels(oracle: MeshOracle, grasps, friction_grid: tuple[float, ...]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def mesh_labels(
+    oracle: MeshOracle, grasps, friction_grid: tuple[float, ...]
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(label 1..5, mu_min (0 = not force closure), hard_negative) from the full mesh."""
-    from service.scoring import force_closure_mu, quality_class
 
     n = len(grasps)
     R = grasps.rotation_matrices
@@ -302,12 +333,16 @@ def mesh_labels(oracle: MeshOracle, grasps, friction_grid: tuple[float, ...]) ->
     return np.where(closes, classes, 1).astype(np.int64), mu_min.astype(np.float32), ~closes
 
 
-def perturbed_grasps(candidates, obstacles: np.ndarray, obstacle_labels: np.ndarray, gripper, sample_params, params: GeneratorParams, rng: np.random.Generator):
+def perturbed_grasps(
+    candidates,
+    obstacles: np.ndarray,
+    obstacle_labels: np.ndarray,
+    gripper,
+    sample_params,
+    params: GeneratorParams,
+    rng: np.random.Generator,
+):
     """Shifted / turned copies of some candidates, placed and collision-checked by the sampler's check."""
-    from scipy.spatial.transform import Rotation
-
-    from service.grasp import GraspBatch
-    from service.sampling import TABLE_CLEARANCE, _box_corners, _place_and_check
 
     chosen = np.flatnonzero(rng.random(len(candidates)) < params.perturb)
     if len(chosen) == 0:
@@ -335,11 +370,15 @@ def perturbed_grasps(candidates, obstacles: np.ndarray, obstacle_labels: np.ndar
         is_target = obstacle_labels == object_id
         for start in range(0, len(rows), step):
             r = rows[start : start + step]
-            ok[r], width[r], y_shift[r], contacts[r] = _place_and_check(points, is_target, origin[r], R[r], depth[r], gripper, sample_params)
+            ok[r], width[r], y_shift[r], contacts[r] = _place_and_check(
+                points, is_target, origin[r], R[r], depth[r], gripper, sample_params
+            )
     origin = origin + y_shift[:, None] * R[:, :, 1]
     corners_0 = _box_corners(gripper.collision_boxes(0.0))
     corners_1 = _box_corners(gripper.collision_boxes(1.0)) - corners_0
-    lowest = (np.einsum("cj,nj->cn", R[:, 2, :], corners_0) + width[:, None] * np.einsum("cj,nj->cn", R[:, 2, :], corners_1)).min(axis=1)
+    lowest = (
+        np.einsum("cj,nj->cn", R[:, 2, :], corners_0) + width[:, None] * np.einsum("cj,nj->cn", R[:, 2, :], corners_1)
+    ).min(axis=1)
     ok &= origin[:, 2] + lowest >= TABLE_CLEARANCE
     good = np.flatnonzero(ok)
     return GraspBatch.from_parts(
@@ -350,9 +389,6 @@ def perturbed_grasps(candidates, obstacles: np.ndarray, obstacle_labels: np.ndar
 
 def render_view(mesh, poses: tuple[np.ndarray, np.ndarray], params: GeneratorParams, rng: np.random.Generator):
     """(RenderedCloud, T_world_object): the mesh resting on the table in a random pose, one D415 view."""
-    import open3d as o3d
-
-    from client import synthetic
 
     transforms, probabilities = poses
     T_rest = transforms[rng.choice(len(transforms), p=probabilities)]
@@ -362,11 +398,15 @@ def render_view(mesh, poses: tuple[np.ndarray, np.ndarray], params: GeneratorPar
     vertices = mesh.vertices @ T[:3, :3].T + T[:3, 3]
     lift = -vertices[:, 2].min()
     T_world_object = synthetic.pose(centre + [0.0, 0.0, lift]) @ T
-    legacy = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(mesh.vertices.copy()), o3d.utility.Vector3iVector(mesh.faces.copy()))
+    legacy = o3d.geometry.TriangleMesh(
+        o3d.utility.Vector3dVector(mesh.vertices.copy()), o3d.utility.Vector3iVector(mesh.faces.copy())
+    )
     legacy.transform(T_world_object)
     legacy.compute_triangle_normals()
     table = synthetic.make_box((1.2, 0.8, 0.02), synthetic.pose(centre - [0.0, 0.0, 0.02]))
-    scene = synthetic.SyntheticScene("dataset", [synthetic.SceneObject(0, "object", "mesh", {}, T_world_object, legacy)], table, 0.0, centre)
+    scene = synthetic.SyntheticScene(
+        "dataset", [synthetic.SyntheticObject(0, "object", "mesh", {}, T_world_object, legacy)], table, 0.0, centre
+    )
     eye = synthetic.default_eye(
         centre + [0.0, 0.0, 0.02], distance=rng.uniform(*params.camera_distance),
         elevation_deg=rng.uniform(*params.camera_elevation_deg), azimuth_deg=rng.uniform(0.0, 360.0),
@@ -375,17 +415,11 @@ def render_view(mesh, poses: tuple[np.ndarray, np.ndarray], params: GeneratorPar
     return synthetic.render_point_cloud(scene, T_world_camera, noise_std=params.depth_noise, rng=rng), T_world_object
 
 
-def view_samples(mesh, watertight: bool, poses, params: GeneratorParams, rng: np.random.Generator) -> dict[str, np.ndarray] | None:
+def view_samples(
+    mesh, watertight: bool, poses, params: GeneratorParams, rng: np.random.Generator
+) -> dict[str, np.ndarray] | None:
     """Every labelled sample of one view (before the class cap), or None when the
     service finds no candidate."""
-    from service.completion import complete_scene
-    from service.grasp import GraspBatch
-    from service.learned_quality import closing_region_points
-    from service.params import Limits, PlanOptions, SampleParams, ScoreParams
-    from service.pipeline import segment_scene, validate_points
-    from service.sampling import sample_grasps
-    from service.scoring import evaluate_grasps
-    from service.transform import Transform
 
     rendered, T_world_object = render_view(mesh, poses, params, rng)
     options = PlanOptions(
@@ -403,7 +437,15 @@ def view_samples(mesh, watertight: bool, poses, params: GeneratorParams, rng: np
     obstacles = np.vstack([scene.object_points, *inferred])
     obstacle_labels = np.concatenate([scene.labels, *[np.full(len(w), o.id) for w, o in zip(inferred, scene.objects)]])
     sample_rng = np.random.default_rng(options.seed)
-    candidates = sample_grasps(grasp_objects, obstacles, obstacle_labels, options.gripper, options.sample, max(options.score.friction_grid), sample_rng)
+    candidates = sample_grasps(
+        grasp_objects,
+        obstacles,
+        obstacle_labels,
+        options.gripper,
+        options.sample,
+        max(options.score.friction_grid),
+        sample_rng,
+    )
     if len(candidates) == 0:
         return None
     perturbed = perturbed_grasps(candidates, obstacles, obstacle_labels, options.gripper, options.sample, params, rng)
@@ -413,7 +455,9 @@ def view_samples(mesh, watertight: bool, poses, params: GeneratorParams, rng: np
     # The full mesh in the service's table frame.
     T_table_object = scene.T_table_cloud.as_matrix() @ T_world_object
     vertices = mesh.vertices @ T_table_object[:3, :3].T + T_table_object[:3, 3]
-    labels, mu_min, hard = mesh_labels(MeshOracle(vertices, np.asarray(mesh.faces), watertight), grasps, options.score.friction_grid)
+    labels, mu_min, hard = mesh_labels(
+        MeshOracle(vertices, np.asarray(mesh.faces), watertight), grasps, options.score.friction_grid
+    )
     analytic = evaluate_grasps(grasps, grasp_objects, options.gripper, ScoreParams()).quality_classes
     crops, crop_counts = closing_region_points(scene.object_points, grasps, options.gripper)
     return {
@@ -453,8 +497,6 @@ def object_samples(obj: DatasetObject, object_number: int, params: GeneratorPara
 
 
 def empty_samples() -> dict[str, np.ndarray]:
-    from service.learned_quality import CROP
-
     return {
         "points": np.zeros((0, CROP.num_points, 3), np.float32), "label": np.zeros(0, np.int64), "mu_min": np.zeros(0, np.float32),
         "hard_negative": np.zeros(0, bool), "analytic_class": np.zeros(0, np.int64), "perturbed": np.zeros(0, bool),
@@ -467,12 +509,16 @@ def empty_samples() -> dict[str, np.ndarray]:
 
 def _git_commit() -> str:
     try:
-        return subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, cwd=Path(__file__).parent, timeout=10).stdout.strip()
+        return subprocess.run(
+            ["git", "rev-parse", "HEAD"], capture_output=True, text=True, cwd=Path(__file__).parent, timeout=10
+        ).stdout.strip()
     except (OSError, subprocess.SubprocessError):
         return ""
 
 
-def summarize(data: dict[str, np.ndarray], names: list[str], splits: list[str], seconds: float, params: GeneratorParams) -> dict[str, Any]:
+def summarize(
+    data: dict[str, np.ndarray], names: list[str], splits: list[str], seconds: float, params: GeneratorParams
+) -> dict[str, Any]:
     split_of_sample = np.asarray(splits)[data["object_index"]] if len(names) else np.zeros(0, str)
 
     def balance(mask: np.ndarray) -> dict[str, Any]:
@@ -485,13 +531,21 @@ def summarize(data: dict[str, np.ndarray], names: list[str], splits: list[str], 
             "perturbed": int(data["perturbed"][mask].sum()),
             "empty_crops": int((data["crop_count"][mask] == 0).sum()),
             "analytic_accuracy": float((analytic == labels).mean()) if mask.any() else float("nan"),
-            "analytic_force_closure_agreement": float(((data["analytic_class"][mask] > 0) == ~data["hard_negative"][mask]).mean()) if mask.any() else float("nan"),
+            "analytic_force_closure_agreement": float(
+                ((data["analytic_class"][mask] > 0) == ~data["hard_negative"][mask]).mean()
+            )
+            if mask.any()
+            else float("nan"),
         }
 
     per_object = {}
     for i, name in enumerate(names):
         mask = data["object_index"] == i
-        per_object[name] = {"split": splits[i], "samples": int(mask.sum()), "classes": [int(((data["label"] == c) & mask).sum()) for c in range(1, NUM_CLASSES + 1)]}
+        per_object[name] = {
+            "split": splits[i],
+            "samples": int(mask.sum()),
+            "classes": [int(((data["label"] == c) & mask).sum()) for c in range(1, NUM_CLASSES + 1)],
+        }
     return {
         "samples": int(len(data["label"])),
         "objects": len(names),
@@ -519,7 +573,8 @@ def summary_markdown(summary: dict[str, Any], out: Path) -> str:
     for split in ("overall", "train", "test"):
         b = summary[split]
         lines.append(
-            f"| {split} | {b['samples']} | " + " | ".join(str(b["classes"][str(c)]) for c in range(1, NUM_CLASSES + 1))
+            f"| {split} | {b['samples']} | "
+            + " | ".join(str(b["classes"][str(c)]) for c in range(1, NUM_CLASSES + 1))
             + f" | {b['hard_negatives']} | {b['perturbed']} | {b['empty_crops']} | {b['analytic_accuracy']:.1%} | {b['analytic_force_closure_agreement']:.1%} |"
         )
     lines += [
@@ -534,18 +589,20 @@ def summary_markdown(summary: dict[str, Any], out: Path) -> str:
         "| object | split | samples | class 1..5 |",
         "|---|---|---:|---|",
     ]
-    lines += [f"| {n} | {o['split']} | {o['samples']} | {' / '.join(map(str, o['classes']))} |" for n, o in summary["per_object"].items()]
+    lines += [
+        f"| {n} | {o['split']} | {o['samples']} | {' / '.join(map(str, o['classes']))} |"
+        for n, o in summary["per_object"].items()
+    ]
     return "\n".join(lines) + "\n"
 
 
 # --------------------------------------------------------------------------- driver
 
 
-def generate(out: Path, params: GeneratorParams, *, objects: int | None = None, work_dir: Path | None = None, quiet: bool = False) -> dict[str, Any]:
+def generate(
+    out: Path, params: GeneratorParams, *, objects: int | None = None, work_dir: Path | None = None, quiet: bool = False
+) -> dict[str, Any]:
     """Write ``out`` (.npz) and its summaries; returns the summary."""
-    from tqdm import tqdm
-
-    from service.learned_quality import CROP
 
     start = time.perf_counter()
     everything = candidate_objects()
@@ -574,7 +631,9 @@ def generate(out: Path, params: GeneratorParams, *, objects: int | None = None, 
     parts = []
     for i, shard in enumerate(shards):
         with np.load(shard) as part:
-            parts.append({k: part[k] for k in FIELDS} | {"object_index": np.full(len(part["label"]), i, dtype=np.int64)})
+            parts.append(
+                {k: part[k] for k in FIELDS} | {"object_index": np.full(len(part["label"]), i, dtype=np.int64)}
+            )
     data = {k: np.concatenate([p[k] for p in parts]) for k in (*FIELDS, "object_index")}
     seconds = time.perf_counter() - start
     splits = [split[n] for n in names]
@@ -598,13 +657,21 @@ def generate(out: Path, params: GeneratorParams, *, objects: int | None = None, 
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="python -m models.pointnet_grasp.dataset", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = argparse.ArgumentParser(
+        prog="python -m models.pointnet_grasp.dataset",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     d = GeneratorParams()
-    p.add_argument("--out", type=Path, default=Path("data/grasp_quality/full.npz"), help="the .npz to write (summaries next to it)")
+    p.add_argument(
+        "--out", type=Path, default=Path("data/grasp_quality/full.npz"), help="the .npz to write (summaries next to it)"
+    )
     p.add_argument("--objects", type=int, default=None, help="use this many objects (4:1 train:test kept); default all")
     p.add_argument("--views", type=int, default=d.views, help="views (resting pose + camera) per object")
     p.add_argument("--cap", type=int, default=d.cap, help="samples per class per object, at most")
-    p.add_argument("--perturb", type=float, default=d.perturb, help="probability that a candidate also yields a perturbed copy")
+    p.add_argument(
+        "--perturb", type=float, default=d.perturb, help="probability that a candidate also yields a perturbed copy"
+    )
     p.add_argument("--seeds-per-object", type=int, default=d.seeds_per_object, help="the sampler's seeds per segment")
     p.add_argument("--depth-noise", type=float, default=d.depth_noise, help="gaussian depth noise std, m")
     p.add_argument("--seed", type=int, default=d.seed, help="seeds every view (the object split is fixed)")
@@ -615,7 +682,14 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    params = GeneratorParams(views=args.views, cap=args.cap, perturb=args.perturb, seeds_per_object=args.seeds_per_object, depth_noise=args.depth_noise, seed=args.seed)
+    params = GeneratorParams(
+        views=args.views,
+        cap=args.cap,
+        perturb=args.perturb,
+        seeds_per_object=args.seeds_per_object,
+        depth_noise=args.depth_noise,
+        seed=args.seed,
+    )
     summary = generate(args.out, params, objects=args.objects, work_dir=args.work_dir, quiet=args.quiet)
     print(summary_markdown(summary, args.out).split("\n\nTest objects")[0])
     return 0

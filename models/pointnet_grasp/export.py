@@ -4,7 +4,7 @@
         --out models/pointnet_grasp/v1 [--data data/grasp_quality/full.npz]
 
 Writes ``model.onnx`` (one file, opset 17, dynamic batch axis, softmax inside:
-the output is probabilities), ``model.json`` (the card ``service.onnx_model``
+the output is probabilities), ``model.json`` (the card ``service.runtime.onnx_model``
 reads), ``confusion.png`` and ``MODEL_CARD.md``. Checks, and fails on, a
 torch-vs-onnxruntime max abs difference above 1e-4 on random crops (batch 1, 7,
 64) and, with ``--data``, on the held-out crops; measures onnxruntime latency at
@@ -43,7 +43,7 @@ from models.pointnet_grasp.network import (
 )
 from models.pointnet_grasp.plots import plot_confusion
 from models.pointnet_grasp.train import load_checkpoint, predict
-from service.learned_quality import CROP
+from service.pipeline.learned_quality import CROP
 
 OPSET = 17
 PARITY_TOLERANCE = 1e-4  # max abs difference of probabilities, torch vs onnxruntime
@@ -55,10 +55,20 @@ def export_onnx(net: PointNetGrasp, path: Path) -> None:
     """One self-contained .onnx file; batch axis 0 dynamic, the point axis fixed at ``num_points``."""
     wrapper = ProbabilityModel(net).eval()
     example = torch.zeros(2, net.config.num_points, 3)
-    with warnings.catch_warnings():  # dynamo=False is the interface's choice (one file, no torch.export); its deprecation notice is known
+    with (
+        warnings.catch_warnings()
+    ):  # dynamo=False is the interface's choice (one file, no torch.export); its deprecation notice is known
         warnings.simplefilter("ignore", DeprecationWarning)
-        torch.onnx.export(wrapper, (example,), str(path), input_names=[INPUT_NAME], output_names=[OUTPUT_NAME],
-                          dynamic_axes={INPUT_NAME: {0: "batch"}, OUTPUT_NAME: {0: "batch"}}, opset_version=OPSET, dynamo=False)
+        torch.onnx.export(
+            wrapper,
+            (example,),
+            str(path),
+            input_names=[INPUT_NAME],
+            output_names=[OUTPUT_NAME],
+            dynamic_axes={INPUT_NAME: {0: "batch"}, OUTPUT_NAME: {0: "batch"}},
+            opset_version=OPSET,
+            dynamo=False,
+        )
     model = onnx.load(str(path))
     onnx.checker.check_model(model)
     if any(t.data_location == onnx.TensorProto.EXTERNAL for t in model.graph.initializer):
@@ -86,7 +96,12 @@ def random_crops(batch: int, num_points: int, seed: int) -> np.ndarray:
     return np.random.default_rng(seed).normal(0.0, 0.6, (batch, num_points, 3)).astype(np.float32)
 
 
-def latency_ms(sess: onnxruntime.InferenceSession, num_points: int, batches: tuple[int, ...] = LATENCY_BATCHES, seconds: float = 2.0) -> dict[str, dict[str, float]]:
+def latency_ms(
+    sess: onnxruntime.InferenceSession,
+    num_points: int,
+    batches: tuple[int, ...] = LATENCY_BATCHES,
+    seconds: float = 2.0,
+) -> dict[str, dict[str, float]]:
     """Median / p90 wall time of one ``run`` per batch size, ms (after 2 warm-up runs; repeats for ~``seconds``),
     and the median CPU time of this process per run (1 thread: what the run costs
     when the shared VM's other jobs do not take the core away)."""
@@ -103,12 +118,23 @@ def latency_ms(sess: onnxruntime.InferenceSession, num_points: int, batches: tup
             sess.run([OUTPUT_NAME], {INPUT_NAME: x})
             times.append((time.perf_counter() - started) * 1000)
             cpu.append((time.process_time() - started_cpu) * 1000)
-        result[str(batch)] = {"median_ms": float(np.median(times)), "p90_ms": float(np.percentile(times, 90)), "runs": len(times),
-                              "per_grasp_ms": float(np.median(times) / batch), "cpu_median_ms": float(np.median(cpu))}
+        result[str(batch)] = {
+            "median_ms": float(np.median(times)),
+            "p90_ms": float(np.percentile(times, 90)),
+            "runs": len(times),
+            "per_grasp_ms": float(np.median(times) / batch),
+            "cpu_median_ms": float(np.median(cpu)),
+        }
     return result
 
 
-def build_card(net: PointNetGrasp, state: dict[str, Any], version: str, metrics: dict[str, Any], data_summary: dict[str, Any] | None) -> dict[str, Any]:
+def build_card(
+    net: PointNetGrasp,
+    state: dict[str, Any],
+    version: str,
+    metrics: dict[str, Any],
+    data_summary: dict[str, Any] | None,
+) -> dict[str, Any]:
     """``model.json``: what the server reads (see docs/INTERFACES-learned.md)."""
     cfg = net.config
     history = state["history"]
@@ -119,15 +145,27 @@ def build_card(net: PointNetGrasp, state: dict[str, Any], version: str, metrics:
         earlier = earlier.get("init_from")
     stages.append({"epochs": len(history), "command": state.get("command"), "train_config": state["train_config"]})
     return {
-        "name": "pointnet_grasp", "version": version, "task": "grasp_quality",
-        "inputs": {INPUT_NAME: [-1, cfg.num_points, 3]}, "outputs": {OUTPUT_NAME: [-1, cfg.num_classes]},
+        "name": "pointnet_grasp",
+        "version": version,
+        "task": "grasp_quality",
+        "inputs": {INPUT_NAME: [-1, cfg.num_points, 3]},
+        "outputs": {OUTPUT_NAME: [-1, cfg.num_classes]},
         "classes": [str(c) for c in CLASSES],
-        "preprocessing": {**CROP.preprocessing(), "num_points": cfg.num_points,
-                          "network_point_stride": cfg.point_stride},
+        "preprocessing": {
+            **CROP.preprocessing(),
+            "num_points": cfg.num_points,
+            "network_point_stride": cfg.point_stride,
+        },
         "metrics": metrics,
         "architecture": {**cfg.to_dict(), "parameters": count_parameters(net)},
-        "trained": {"command": state.get("command"), "epochs": sum(st["epochs"] for st in stages), "stages": stages, "train_config": state["train_config"],
-                    "git_commit": state.get("git_commit"), "data": data_summary or state.get("data")},
+        "trained": {
+            "command": state.get("command"),
+            "epochs": sum(st["epochs"] for st in stages),
+            "stages": stages,
+            "train_config": state["train_config"],
+            "git_commit": state.get("git_commit"),
+            "data": data_summary or state.get("data"),
+        },
     }
 
 
@@ -136,7 +174,9 @@ def held_out_metrics(net: PointNetGrasp, data: GraspQualityData) -> tuple[dict[s
     _, pred = predict(net, data.points[data.test])
     rows = data.test
     model = classification_report(data.label[rows], pred, data.hard_negative[rows])
-    analytic = classification_report(data.label[rows], analytic_prediction(data.analytic_class[rows]), data.hard_negative[rows])
+    analytic = classification_report(
+        data.label[rows], analytic_prediction(data.analytic_class[rows]), data.hard_negative[rows]
+    )
     return model, analytic
 
 
@@ -149,65 +189,118 @@ def model_card_markdown(card: dict[str, Any], extra: dict[str, Any]) -> str:
     m = card["metrics"]
     data = card["trained"]["data"] or {}
     arch = card["architecture"]
-    lines = [f"# pointnet_grasp {card['version']}: grasp-quality classifier", "",
-             "PointNet with input and feature T-Nets, skip connections and point-cloud attention "
-             "(PointNet grasp-quality paper, Sec. 4), trained by `models/pointnet_grasp/train.py`. "
-             "Input: the closing-region crop of one grasp (`service.learned_quality.closing_region_points`), "
-             f"{card['inputs'][INPUT_NAME]} float32; output: probabilities of quality classes 1..5 "
-             "(5 = force closure at mu 0.1-0.2, 1 = mu 0.9-1.0 or not force closure).", ""]
+    lines = [
+        f"# pointnet_grasp {card['version']}: grasp-quality classifier",
+        "",
+        "PointNet with input and feature T-Nets, skip connections and point-cloud attention "
+        "(PointNet grasp-quality paper, Sec. 4), trained by `models/pointnet_grasp/train.py`. "
+        "Input: the closing-region crop of one grasp (`service.pipeline.learned_quality.closing_region_points`), "
+        f"{card['inputs'][INPUT_NAME]} float32; output: probabilities of quality classes 1..5 "
+        "(5 = force closure at mu 0.1-0.2, 1 = mu 0.9-1.0 or not force closure).",
+        "",
+    ]
     lines += ["## Data", ""]
     if data:
         lines += [f"- file: `{data.get('file')}`", f"- points per crop: {data.get('points_per_sample')}"]
         for part in ("train", "test"):
             p = data.get(part, {})
-            lines.append(f"- {part}: {p.get('samples')} samples, {len(p.get('objects', []))} objects, hard negatives {p.get('hard_negatives')}, "
-                         f"classes 1..5: {', '.join(str(p.get('class_counts', {}).get(str(c))) for c in CLASSES)}")
+            lines.append(
+                f"- {part}: {p.get('samples')} samples, {len(p.get('objects', []))} objects, hard negatives {p.get('hard_negatives')}, "
+                f"classes 1..5: {', '.join(str(p.get('class_counts', {}).get(str(c))) for c in CLASSES)}"
+            )
         lines.append(f"- test objects: {', '.join(data.get('test', {}).get('objects', []))}")
         lines.append("- split: the dataset's `object_split` (4:1 by object; no test object is seen in training)")
-    lines += ["", "## Network", "", f"- parameters: {arch['parameters']:,}",
-              f"- {json.dumps({k: v for k, v in arch.items() if k != 'parameters'})}", "",
-              "## Where it differs from the paper (Sec. 4-5) and why", "",
-              f"- widths: global feature {arch['global_dim']} (paper 1024), T-Nets {arch['tnet_conv']} + FC {arch['tnet_fc']} (paper 64-128-1024 + 512-256), "
-              f"head FC {arch['head_fc']} (PointNet 512-256); the network sees one point in {arch['point_stride']} of the 256-point crop "
-              f"({arch['num_points'] // arch['point_stride']} points), inside the graph. Reason: a forward+backward step on this 2-core VM (1 thread) "
-              "costs ~34 ms per crop at the paper's widths and 256 points against ~3.8 ms here "
-              "(`python -m models.pointnet_grasp.steptime`, table below when appended); 200 epochs of the paper's network on 25k crops would be ~47 CPU-hours.",
-              f"- epochs: {card['trained']['epochs']} (paper 200): the CPU budget. "
-              + "; ".join(f"{st['epochs']} epochs at lr {st['train_config']['lr']}" for st in card["trained"]["stages"])
-              + " (Adam; Formula 16's decay, gamma 0.9 every 30 epochs, never fires at these counts). "
-              + ("The lower-lr stage is there because at lr 0.005 the held-out accuracy swung by up to 4 points from one epoch to the next "
-                 "(the run's log.json)." if len(card["trained"]["stages"]) > 1 else ""),
-              "- A_c's MLP acts on each point's two pooled descriptors (a per-point single-hidden-layer MLP), keeping permutation equivariance; "
-              "A_n reduces channels by r = 16 (CBAM's; the paper gives no r).",
-              "- labels include hard negatives (not force closure at any mu) merged into class 1; the paper's data has none, "
-              "so the accuracy without them is given too.", "",
-              "## Training", "", *(f"- stage {i + 1}: `{st['command']}` ({st['epochs']} epochs)" for i, st in enumerate(card["trained"]["stages"])),
-              f"- epochs: {card['trained']['epochs']}",
-              f"- optimiser: {json.dumps(card['trained']['train_config'])}", f"- git commit: {card['trained']['git_commit']}", "",
-              "## Held-out accuracy (test objects)", "",
-              f"- accuracy: **{_fmt(m.get('held_out_accuracy'))}** on {m.get('held_out_samples')} crops "
-              f"(without hard negatives: {_fmt(m.get('held_out_accuracy_without_hard_negatives'))}; within one class: {_fmt(m.get('held_out_within_one_accuracy'))})",
-              f"- the analytic score alone (its class from the partial cloud, 0 read as 1) on the same crops: {_fmt(m.get('analytic_accuracy'))}",
-              "- per-class recall: " + ", ".join(f"{c}: {_fmt(m.get('per_class_recall', {}).get(str(c)))}" for c in CLASSES), "",
-              "Confusion matrix (rows true, columns predicted; `confusion.png`):", "", confusion_markdown(m["confusion_matrix"]) if m.get("confusion_matrix") else "-", "",
-              "## Export", "", f"- `model.onnx`: {extra['size_bytes'] / 1e6:.2f} MB, opset {OPSET}, dynamic batch axis",
-              f"- torch vs onnxruntime, max abs difference of the probabilities: random crops {extra['parity']['random']:.2e}"
-              + (f", held-out crops {extra['parity']['held_out']:.2e}" if extra["parity"].get("held_out") is not None else "")
-              + f" (tolerance {PARITY_TOLERANCE:g})", "",
-              f"onnxruntime {onnxruntime.__version__} latency, 1 intra-op thread, {extra['machine']}:", "",
-              "| batch | wall median ms | wall p90 ms | wall per grasp ms | CPU median ms (this process) |", "|---|---|---|---|---|"]
+    lines += [
+        "",
+        "## Network",
+        "",
+        f"- parameters: {arch['parameters']:,}",
+        f"- {json.dumps({k: v for k, v in arch.items() if k != 'parameters'})}",
+        "",
+        "## Where it differs from the paper (Sec. 4-5) and why",
+        "",
+        f"- widths: global feature {arch['global_dim']} (paper 1024), T-Nets {arch['tnet_conv']} + FC {arch['tnet_fc']} (paper 64-128-1024 + 512-256), "
+        f"head FC {arch['head_fc']} (PointNet 512-256); the network sees one point in {arch['point_stride']} of the 256-point crop "
+        f"({arch['num_points'] // arch['point_stride']} points), inside the graph. Reason: a forward+backward step on this 2-core VM (1 thread) "
+        "costs ~34 ms per crop at the paper's widths and 256 points against ~3.8 ms here "
+        "(`python -m models.pointnet_grasp.steptime`, table below when appended); 200 epochs of the paper's network on 25k crops would be ~47 CPU-hours.",
+        f"- epochs: {card['trained']['epochs']} (paper 200): the CPU budget. "
+        + "; ".join(f"{st['epochs']} epochs at lr {st['train_config']['lr']}" for st in card["trained"]["stages"])
+        + " (Adam; Formula 16's decay, gamma 0.9 every 30 epochs, never fires at these counts). "
+        + (
+            "The lower-lr stage is there because at lr 0.005 the held-out accuracy swung by up to 4 points from one epoch to the next "
+            "(the run's log.json)."
+            if len(card["trained"]["stages"]) > 1
+            else ""
+        ),
+        "- A_c's MLP acts on each point's two pooled descriptors (a per-point single-hidden-layer MLP), keeping permutation equivariance; "
+        "A_n reduces channels by r = 16 (CBAM's; the paper gives no r).",
+        "- labels include hard negatives (not force closure at any mu) merged into class 1; the paper's data has none, "
+        "so the accuracy without them is given too.",
+        "",
+        "## Training",
+        "",
+        *(
+            f"- stage {i + 1}: `{st['command']}` ({st['epochs']} epochs)"
+            for i, st in enumerate(card["trained"]["stages"])
+        ),
+        f"- epochs: {card['trained']['epochs']}",
+        f"- optimiser: {json.dumps(card['trained']['train_config'])}",
+        f"- git commit: {card['trained']['git_commit']}",
+        "",
+        "## Held-out accuracy (test objects)",
+        "",
+        f"- accuracy: **{_fmt(m.get('held_out_accuracy'))}** on {m.get('held_out_samples')} crops "
+        f"(without hard negatives: {_fmt(m.get('held_out_accuracy_without_hard_negatives'))}; within one class: {_fmt(m.get('held_out_within_one_accuracy'))})",
+        f"- the analytic score alone (its class from the partial cloud, 0 read as 1) on the same crops: {_fmt(m.get('analytic_accuracy'))}",
+        "- per-class recall: " + ", ".join(f"{c}: {_fmt(m.get('per_class_recall', {}).get(str(c)))}" for c in CLASSES),
+        "",
+        "Confusion matrix (rows true, columns predicted; `confusion.png`):",
+        "",
+        confusion_markdown(m["confusion_matrix"]) if m.get("confusion_matrix") else "-",
+        "",
+        "## Export",
+        "",
+        f"- `model.onnx`: {extra['size_bytes'] / 1e6:.2f} MB, opset {OPSET}, dynamic batch axis",
+        f"- torch vs onnxruntime, max abs difference of the probabilities: random crops {extra['parity']['random']:.2e}"
+        + (f", held-out crops {extra['parity']['held_out']:.2e}" if extra["parity"].get("held_out") is not None else "")
+        + f" (tolerance {PARITY_TOLERANCE:g})",
+        "",
+        f"onnxruntime {onnxruntime.__version__} latency, 1 intra-op thread, {extra['machine']}:",
+        "",
+        "| batch | wall median ms | wall p90 ms | wall per grasp ms | CPU median ms (this process) |",
+        "|---|---|---|---|---|",
+    ]
     for batch, t in extra["latency"].items():
-        lines.append(f"| {batch} | {t['median_ms']:.2f} | {t['p90_ms']:.2f} | {t['per_grasp_ms']:.3f} | {t['cpu_median_ms']:.2f} |")
-    lines += ["", "Wall time includes waiting for the core while other jobs run on the shared VM (see the load average); "
-              "the CPU time is the cost of the run itself on one thread."]
-    lines += ["", f"Measured by: `{extra['command']}`" + (f" (load average at the start: {extra['load']})" if extra.get("load") else ""), ""]
+        lines.append(
+            f"| {batch} | {t['median_ms']:.2f} | {t['p90_ms']:.2f} | {t['per_grasp_ms']:.3f} | {t['cpu_median_ms']:.2f} |"
+        )
+    lines += [
+        "",
+        "Wall time includes waiting for the core while other jobs run on the shared VM (see the load average); "
+        "the CPU time is the cost of the run itself on one thread.",
+    ]
+    lines += [
+        "",
+        f"Measured by: `{extra['command']}`"
+        + (f" (load average at the start: {extra['load']})" if extra.get("load") else ""),
+        "",
+    ]
     for path in extra.get("append", ()):
         lines += [f"## From `{path}`", "", Path(path).read_text().strip(), ""]
     return "\n".join(lines)
 
 
-def export(checkpoint: Path, out: Path, *, data: GraspQualityData | Path | None = None, version: str = "v1", command: str | None = None,
-           latency_seconds: float = 2.0, append: tuple[Path, ...] = ()) -> dict[str, Any]:
+def export(
+    checkpoint: Path,
+    out: Path,
+    *,
+    data: GraspQualityData | Path | None = None,
+    version: str = "v1",
+    command: str | None = None,
+    latency_seconds: float = 2.0,
+    append: tuple[Path, ...] = (),
+) -> dict[str, Any]:
     """Write model.onnx, model.json, confusion.png and MODEL_CARD.md to ``out``; returns the card.
 
     ``append``: markdown files (the step-time table, the ablation) copied into MODEL_CARD.md.
@@ -230,22 +323,37 @@ def export(checkpoint: Path, out: Path, *, data: GraspQualityData | Path | None 
         held = data.points[data.test[:1024]]
         checks["held_out"] = parity(net, sess, held) if len(held) else None
         model, analytic = held_out_metrics(net, data)
-        metrics = {"held_out_accuracy": model["accuracy"], "held_out_samples": model["n"],
-                   "held_out_accuracy_without_hard_negatives": model["accuracy_without_hard_negatives"],
-                   "held_out_within_one_accuracy": model["within_one_accuracy"], "per_class_recall": model["per_class_recall"],
-                   "confusion_matrix": model["confusion_matrix"], "analytic_accuracy": analytic["accuracy"],
-                   "analytic_per_class_recall": analytic["per_class_recall"]}
+        metrics = {
+            "held_out_accuracy": model["accuracy"],
+            "held_out_samples": model["n"],
+            "held_out_accuracy_without_hard_negatives": model["accuracy_without_hard_negatives"],
+            "held_out_within_one_accuracy": model["within_one_accuracy"],
+            "per_class_recall": model["per_class_recall"],
+            "confusion_matrix": model["confusion_matrix"],
+            "analytic_accuracy": analytic["accuracy"],
+            "analytic_per_class_recall": analytic["per_class_recall"],
+        }
         data_summary = data.summary()
-        plot_confusion(model["confusion_matrix"], out / "confusion.png", title=f"pointnet_grasp {version}: held-out accuracy {model['accuracy']:.1%}")
+        plot_confusion(
+            model["confusion_matrix"],
+            out / "confusion.png",
+            title=f"pointnet_grasp {version}: held-out accuracy {model['accuracy']:.1%}",
+        )
     worst = max(v for v in checks.values() if v is not None)
     if worst > PARITY_TOLERANCE:
         raise RuntimeError(f"torch vs onnxruntime differ by {worst:.2e} > {PARITY_TOLERANCE:g}: {checks}")
     metrics["onnx_parity_max_abs_diff"] = checks
     card = build_card(net, state, version, metrics, data_summary)
     (out / "model.json").write_text(json.dumps(card, indent=2) + "\n")
-    extra = {"size_bytes": onnx_path.stat().st_size, "parity": checks, "latency": latency_ms(sess, n, seconds=latency_seconds),
-             "machine": f"{platform.machine()} {os.cpu_count()}-core VM ({platform.processor() or platform.platform()})",
-             "command": command or "export()", "load": " ".join(f"{x:.2f}" for x in os.getloadavg()), "append": append}
+    extra = {
+        "size_bytes": onnx_path.stat().st_size,
+        "parity": checks,
+        "latency": latency_ms(sess, n, seconds=latency_seconds),
+        "machine": f"{platform.machine()} {os.cpu_count()}-core VM ({platform.processor() or platform.platform()})",
+        "command": command or "export()",
+        "load": " ".join(f"{x:.2f}" for x in os.getloadavg()),
+        "append": append,
+    }
     card["metrics"]["latency"] = extra["latency"]
     card["metrics"]["model_onnx_bytes"] = extra["size_bytes"]
     (out / "model.json").write_text(json.dumps(card, indent=2) + "\n")
@@ -257,14 +365,38 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--checkpoint", type=Path, required=True)
     parser.add_argument("--out", type=Path, required=True, help="models/pointnet_grasp/<version>")
-    parser.add_argument("--data", type=Path, default=None, help="the dataset: held-out metrics and parity on real crops")
+    parser.add_argument(
+        "--data", type=Path, default=None, help="the dataset: held-out metrics and parity on real crops"
+    )
     parser.add_argument("--version", default="v1")
-    parser.add_argument("--append", type=Path, action="append", default=[], help="a markdown file to copy into MODEL_CARD.md (repeatable)")
+    parser.add_argument(
+        "--append",
+        type=Path,
+        action="append",
+        default=[],
+        help="a markdown file to copy into MODEL_CARD.md (repeatable)",
+    )
     args = parser.parse_args(argv)
     torch.set_num_threads(1)
     command = "python -m models.pointnet_grasp.export " + shlex.join(sys.argv[1:] if argv is None else argv)
-    card = export(args.checkpoint, args.out, data=args.data, version=args.version, command=command, append=tuple(args.append))
-    print(json.dumps({k: card["metrics"].get(k) for k in ("held_out_accuracy", "analytic_accuracy", "onnx_parity_max_abs_diff", "latency", "model_onnx_bytes")}, indent=2))
+    card = export(
+        args.checkpoint, args.out, data=args.data, version=args.version, command=command, append=tuple(args.append)
+    )
+    print(
+        json.dumps(
+            {
+                k: card["metrics"].get(k)
+                for k in (
+                    "held_out_accuracy",
+                    "analytic_accuracy",
+                    "onnx_parity_max_abs_diff",
+                    "latency",
+                    "model_onnx_bytes",
+                )
+            },
+            indent=2,
+        )
+    )
     return 0
 
 

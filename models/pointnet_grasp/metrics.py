@@ -17,7 +17,9 @@ def confusion_matrix(true: np.ndarray, pred: np.ndarray, classes: tuple[int, ...
     return cm
 
 
-def classification_report(true: np.ndarray, pred: np.ndarray, hard_negative: np.ndarray | None = None) -> dict[str, Any]:
+def classification_report(
+    true: np.ndarray, pred: np.ndarray, hard_negative: np.ndarray | None = None
+) -> dict[str, Any]:
     """Accuracy, per-class recall (None for a class with no sample), confusion matrix,
     within-one-class accuracy and, with ``hard_negative``, the accuracy on the other samples."""
     true = np.asarray(true)
@@ -28,7 +30,9 @@ def classification_report(true: np.ndarray, pred: np.ndarray, hard_negative: np.
         "n": len(true),
         "accuracy": float((true == pred).mean()) if len(true) else None,
         "within_one_accuracy": float((np.abs(true - pred) <= 1).mean()) if len(true) else None,
-        "per_class_recall": {str(c): (float(cm[i, i] / support[i]) if support[i] else None) for i, c in enumerate(CLASSES)},
+        "per_class_recall": {
+            str(c): (float(cm[i, i] / support[i]) if support[i] else None) for i, c in enumerate(CLASSES)
+        },
         "support": {str(c): int(support[i]) for i, c in enumerate(CLASSES)},
         "confusion_matrix": cm.tolist(),
     }
@@ -47,7 +51,10 @@ def analytic_prediction(analytic_class: np.ndarray) -> np.ndarray:
 def confusion_markdown(cm: list[list[int]] | np.ndarray) -> str:
     """A markdown table, rows = true class, columns = predicted class."""
     cm = np.asarray(cm)
-    lines = ["| true \\ predicted | " + " | ".join(str(c) for c in CLASSES) + " | recall |", "|---|" + "---|" * (len(CLASSES) + 1)]
+    lines = [
+        "| true \\ predicted | " + " | ".join(str(c) for c in CLASSES) + " | recall |",
+        "|---|" + "---|" * (len(CLASSES) + 1),
+    ]
     for i, c in enumerate(CLASSES):
         total = cm[i].sum()
         recall = f"{cm[i, i] / total:.1%}" if total else "-"

@@ -46,7 +46,9 @@ class PointNetConfig:
     """
 
     num_points: int = 256  # points per grasp crop: the input's N (the dataset's and the server's crop)
-    point_stride: int = 2  # the network sees every k-th input point (PointNetGrasp.forward): 128 of 256, for CPU time (MODEL_CARD.md)
+    point_stride: int = (
+        2  # the network sees every k-th input point (PointNetGrasp.forward): 128 of 256, for CPU time (MODEL_CARD.md)
+    )
     num_classes: int = 5  # quality classes 1..5 (Sec. 5.2)
     input_transform: bool = True  # 3x3 input T-Net (Fig. 5a)
     feature_transform: bool = True  # 64x64 feature T-Net (Fig. 5b)
@@ -183,7 +185,9 @@ class ChannelAttention(nn.Module):
         super().__init__()
         self.fused = fused
         hidden = max(1, channels // reduction)
-        self.mlp = nn.Sequential(nn.Linear(2 * channels if fused else channels, hidden), nn.ReLU(inplace=True), nn.Linear(hidden, channels))
+        self.mlp = nn.Sequential(
+            nn.Linear(2 * channels if fused else channels, hidden), nn.ReLU(inplace=True), nn.Linear(hidden, channels)
+        )
 
     def weights(self, x: torch.Tensor) -> torch.Tensor:
         """(B, N, C) -> (B, 1, C) in (0, 1)."""
@@ -201,8 +205,15 @@ def attention_block(kind: AttentionKind, channels: int, config: PointNetConfig) 
     """The block for ``kind`` on ``channels``-wide features; A_cn / A_nc chain the two (Fig. 15)."""
     c = lambda fused: PointFeatureAttention(config.attention_hidden, fused)
     n = lambda fused: ChannelAttention(channels, config.attention_reduction, fused)
-    blocks = {"none": nn.Identity, "c": lambda: c(False), "c*": lambda: c(True), "n": lambda: n(False), "n*": lambda: n(True),
-              "cn": lambda: nn.Sequential(c(False), n(False)), "nc": lambda: nn.Sequential(n(False), c(False))}
+    blocks = {
+        "none": nn.Identity,
+        "c": lambda: c(False),
+        "c*": lambda: c(True),
+        "n": lambda: n(False),
+        "n*": lambda: n(True),
+        "cn": lambda: nn.Sequential(c(False), n(False)),
+        "nc": lambda: nn.Sequential(n(False), c(False)),
+    }
     return blocks[kind]()
 
 
@@ -223,9 +234,19 @@ class PointNetGrasp(nn.Module):
         self.conv3 = PointLayer(b, c)
         self.conv4 = PointLayer(c, d)
         self.conv5 = PointLayer(b + c + d if cfg.skip else d, cfg.global_dim)
-        self.attention = nn.ModuleDict({p: attention_block(cfg.attention, widths[p], cfg) for p in POSITIONS if p == cfg.attention_position and cfg.attention != "none"})
+        self.attention = nn.ModuleDict(
+            {
+                p: attention_block(cfg.attention, widths[p], cfg)
+                for p in POSITIONS
+                if p == cfg.attention_position and cfg.attention != "none"
+            }
+        )
         head = (cfg.global_dim, *cfg.head_fc)
-        self.head = nn.Sequential(*(fc_bn_relu(x, y) for x, y in zip(head[:-1], head[1:])), nn.Dropout(cfg.dropout), nn.Linear(head[-1], cfg.num_classes))
+        self.head = nn.Sequential(
+            *(fc_bn_relu(x, y) for x, y in zip(head[:-1], head[1:])),
+            nn.Dropout(cfg.dropout),
+            nn.Linear(head[-1], cfg.num_classes),
+        )
 
     def _attend(self, position: str, x: torch.Tensor) -> torch.Tensor:
         return self.attention[position](x) if position in self.attention else x
@@ -236,7 +257,7 @@ class PointNetGrasp(nn.Module):
         With ``point_stride`` k > 1 the network keeps every k-th point, inside the
         graph, so training, evaluation and the exported model thin alike. The
         service's crop is a uniform thinning in scene order (every (n/N)-th point,
-        ``service.learned_quality``), so every k-th of it is the same thinning to
+        ``service.pipeline.learned_quality``), so every k-th of it is the same thinning to
         N/k points; a crop with fewer than N points inside repeats them cyclically,
         and the stride keeps at least half of them.
         """

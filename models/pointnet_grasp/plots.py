@@ -5,16 +5,16 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
+import matplotlib
+import matplotlib.pyplot as plt
 import numpy as np
 
 from models.pointnet_grasp.metrics import CLASSES
 
 
 def _pyplot():
-    import matplotlib
 
     matplotlib.use("Agg")  # files only, no display on the build machines
-    import matplotlib.pyplot as plt
 
     return plt
 
@@ -26,12 +26,19 @@ def plot_curves(history: list[dict[str, Any]], path: Path, title: str = "") -> N
     nan = float("nan")  # epochs without a held-out evaluation (eval_every > 1) are gaps
     fig, (ax_loss, ax_acc) = plt.subplots(1, 2, figsize=(10, 4))
     ax_loss.plot(epochs, [h["train_loss"] for h in history], label="train loss (CE + reg)")
-    ax_loss.plot(epochs, [nan if h["test_loss"] is None else h["test_loss"] for h in history], "o-", label="test loss (CE)")
+    ax_loss.plot(
+        epochs, [nan if h["test_loss"] is None else h["test_loss"] for h in history], "o-", label="test loss (CE)"
+    )
     ax_loss.set_xlabel("epoch")
     ax_loss.set_ylabel("loss")
     ax_loss.legend()
     ax_acc.plot(epochs, [h["train_accuracy"] for h in history], label="train accuracy")
-    ax_acc.plot(epochs, [nan if h["test_accuracy"] is None else h["test_accuracy"] for h in history], "o-", label="test accuracy (held-out objects)")
+    ax_acc.plot(
+        epochs,
+        [nan if h["test_accuracy"] is None else h["test_accuracy"] for h in history],
+        "o-",
+        label="test accuracy (held-out objects)",
+    )
     ax_acc.set_xlabel("epoch")
     ax_acc.set_ylabel("accuracy")
     ax_acc.set_ylim(0, 1)
@@ -52,7 +59,15 @@ def plot_confusion(cm: list[list[int]] | np.ndarray, path: Path, title: str = ""
     image = ax.imshow(share, cmap="Blues", vmin=0, vmax=1)
     for i in range(cm.shape[0]):
         for j in range(cm.shape[1]):
-            ax.text(j, i, f"{cm[i, j]}\n{share[i, j]:.0%}", ha="center", va="center", fontsize=8, color="white" if share[i, j] > 0.5 else "black")
+            ax.text(
+                j,
+                i,
+                f"{cm[i, j]}\n{share[i, j]:.0%}",
+                ha="center",
+                va="center",
+                fontsize=8,
+                color="white" if share[i, j] > 0.5 else "black",
+            )
     ax.set_xticks(range(len(CLASSES)), [str(c) for c in CLASSES])
     ax.set_yticks(range(len(CLASSES)), [str(c) for c in CLASSES])
     ax.set_xlabel("predicted class")

@@ -45,7 +45,9 @@ def step_seconds(config: PointNetConfig, batch: int, repeats: int) -> float:
     for _ in range(repeats + 1):
         started = time.process_time()
         logits, transform = net(x)
-        loss = F.cross_entropy(logits, y) + (config.feature_transform_reg * orthogonality_loss(transform) if transform is not None else 0.0)
+        loss = F.cross_entropy(logits, y) + (
+            config.feature_transform_reg * orthogonality_loss(transform) if transform is not None else 0.0
+        )
         optimizer.zero_grad()
         loss.backward()
         optimizer.step()
@@ -64,13 +66,27 @@ def main(argv: list[str] | None = None) -> int:
     rows = []
     for name, config in CANDIDATES.items():
         seconds = step_seconds(config, args.batch, args.repeats)
-        rows.append({"name": name, "parameters": count_parameters(PointNetGrasp(config)), "step_ms": seconds * 1000,
-                     "per_sample_ms": seconds * 1000 / args.batch, "config": config.to_dict()})
-        print(f"{name:36s} {rows[-1]['parameters']:>9,} params  {rows[-1]['step_ms']:7.1f} ms/step  {rows[-1]['per_sample_ms']:.2f} ms/sample", flush=True)
+        rows.append(
+            {
+                "name": name,
+                "parameters": count_parameters(PointNetGrasp(config)),
+                "step_ms": seconds * 1000,
+                "per_sample_ms": seconds * 1000 / args.batch,
+                "config": config.to_dict(),
+            }
+        )
+        print(
+            f"{name:36s} {rows[-1]['parameters']:>9,} params  {rows[-1]['step_ms']:7.1f} ms/step  {rows[-1]['per_sample_ms']:.2f} ms/sample",
+            flush=True,
+        )
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "steptime.json").write_text(json.dumps({"batch": args.batch, "threads": 1, "rows": rows}, indent=2))
-    lines = [f"Forward + backward + Adam step, batch {args.batch}, 1 thread, CPU time (median of {args.repeats}):", "",
-             "| network | params | ms / step | ms / sample |", "|---|---|---|---|"]
+    lines = [
+        f"Forward + backward + Adam step, batch {args.batch}, 1 thread, CPU time (median of {args.repeats}):",
+        "",
+        "| network | params | ms / step | ms / sample |",
+        "|---|---|---|---|",
+    ]
     lines += [f"| {r['name']} | {r['parameters']:,} | {r['step_ms']:.0f} | {r['per_sample_ms']:.2f} |" for r in rows]
     (args.out / "steptime.md").write_text("\n".join(lines) + "\n")
     return 0

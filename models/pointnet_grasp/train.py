@@ -61,7 +61,9 @@ def git_commit() -> str:
     """HEAD, and whether this package had uncommitted changes (for the model card's provenance)."""
     try:
         head = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, check=True).stdout.strip()
-        dirty = subprocess.run(["git", "status", "--porcelain", "--", "models/pointnet_grasp"], capture_output=True, text=True).stdout.strip()
+        dirty = subprocess.run(
+            ["git", "status", "--porcelain", "--", "models/pointnet_grasp"], capture_output=True, text=True
+        ).stdout.strip()
         return head + (" (models/pointnet_grasp had uncommitted changes)" if dirty else "")
     except (OSError, subprocess.CalledProcessError):
         return "unknown"
@@ -74,17 +76,17 @@ def seed_everything(seed: int) -> None:
 
 
 def _batches(rows: np.ndarray, size: int) -> list[np.ndarray]:
-    return [rows[i:i + size] for i in range(0, len(rows), size)]
+    return [rows[i : i + size] for i in range(0, len(rows), size)]
 
 
 @torch.no_grad()
 def predict(net: PointNetGrasp, points: np.ndarray, batch_size: int = 512) -> tuple[np.ndarray, np.ndarray]:
-    """Eval mode: (class probabilities (M, 5), predicted classes 1..5 (M,)) for crops (M, N, 3).
-
-    """
+    """Eval mode: (class probabilities (M, 5), predicted classes 1..5 (M,)) for crops (M, N, 3)."""
     net.eval()
-    out = [torch.softmax(net(torch.from_numpy(np.ascontiguousarray(points[b])))[0], dim=1).numpy()
-           for b in _batches(np.arange(len(points)), batch_size)]
+    out = [
+        torch.softmax(net(torch.from_numpy(np.ascontiguousarray(points[b])))[0], dim=1).numpy()
+        for b in _batches(np.arange(len(points)), batch_size)
+    ]
     probabilities = np.concatenate(out) if out else np.zeros((0, net.config.num_classes), np.float32)
     return probabilities, probabilities.argmax(axis=1) + 1
 
@@ -127,8 +129,17 @@ def load_checkpoint(path: Path) -> tuple[PointNetGrasp, dict[str, Any]]:
     return net, state
 
 
-def train(data: GraspQualityData | Path, out: Path, net_config: PointNetConfig = PointNetConfig(), train_config: TrainConfig = TrainConfig(),
-          *, resume: bool = True, progress: bool = True, command: str | None = None, init_from: Path | None = None) -> dict[str, Any]:
+def train(
+    data: GraspQualityData | Path,
+    out: Path,
+    net_config: PointNetConfig = PointNetConfig(),
+    train_config: TrainConfig = TrainConfig(),
+    *,
+    resume: bool = True,
+    progress: bool = True,
+    command: str | None = None,
+    init_from: Path | None = None,
+) -> dict[str, Any]:
     """Train, evaluating on the held-out objects after every epoch; returns (and writes) ``summary.json``'s dict.
 
     ``init_from``: a checkpoint of the same architecture whose weights this run starts
@@ -140,7 +151,9 @@ def train(data: GraspQualityData | Path, out: Path, net_config: PointNetConfig =
         data = load_dataset(Path(data))
     cfg = train_config
     if net_config.num_points != data.num_points:
-        raise ValueError(f"num_points {net_config.num_points} is not the dataset's {data.num_points} (use point_stride to thin)")
+        raise ValueError(
+            f"num_points {net_config.num_points} is not the dataset's {data.num_points} (use point_stride to thin)"
+        )
     seed_everything(cfg.seed)
     net = PointNetGrasp(net_config)
     optimizer = torch.optim.Adam(net.parameters(), lr=cfg.lr)
@@ -152,7 +165,11 @@ def train(data: GraspQualityData | Path, out: Path, net_config: PointNetConfig =
         state = torch.load(checkpoint_path, map_location="cpu", weights_only=False)
         # More epochs and another evaluation interval may continue a run; anything else would mix two trainings.
         free = {"epochs": cfg.epochs, "eval_every": cfg.eval_every}
-        same = state["net_config"] == net_config.to_dict() and {**asdict(TrainConfig()), **state["train_config"], **free} == asdict(cfg)
+        same = state["net_config"] == net_config.to_dict() and {
+            **asdict(TrainConfig()),
+            **state["train_config"],
+            **free,
+        } == asdict(cfg)
         if not same:
             raise ValueError(f"{checkpoint_path} was made with other settings; use another --out or --no-resume")
         net.load_state_dict(state["model"])
@@ -166,16 +183,37 @@ def train(data: GraspQualityData | Path, out: Path, net_config: PointNetConfig =
         earlier = torch.load(init_from, map_location="cpu", weights_only=False)
         if earlier["net_config"] != net_config.to_dict():
             raise ValueError(f"{init_from} has another architecture")
-        stage = {"path": str(init_from), "epochs": earlier["epoch"], "command": earlier.get("command"), "train_config": earlier["train_config"],
-                 "init_from": earlier.get("init_from")}
+        stage = {
+            "path": str(init_from),
+            "epochs": earlier["epoch"],
+            "command": earlier.get("command"),
+            "train_config": earlier["train_config"],
+            "init_from": earlier.get("init_from"),
+        }
         if start_epoch == 1:
             net.load_state_dict(earlier["model"])
     rows = _train_rows(data, cfg)
     if len(rows) < 2 or len(data.test) == 0:
         raise ValueError(f"need training and test samples; have {len(rows)} train, {len(data.test)} test")
-    log = {"command": command, "git_commit": git_commit(), "init_from": stage, "net_config": net_config.to_dict(), "train_config": asdict(cfg), "parameters": count_parameters(net),
-           "train_samples_used": len(rows), "data": data.summary(), "torch_threads": torch.get_num_threads(), "history": history}
-    epochs = tqdm(range(start_epoch, cfg.epochs + 1), desc=out.name, disable=not progress, initial=start_epoch - 1, total=cfg.epochs)
+    log = {
+        "command": command,
+        "git_commit": git_commit(),
+        "init_from": stage,
+        "net_config": net_config.to_dict(),
+        "train_config": asdict(cfg),
+        "parameters": count_parameters(net),
+        "train_samples_used": len(rows),
+        "data": data.summary(),
+        "torch_threads": torch.get_num_threads(),
+        "history": history,
+    }
+    epochs = tqdm(
+        range(start_epoch, cfg.epochs + 1),
+        desc=out.name,
+        disable=not progress,
+        initial=start_epoch - 1,
+        total=cfg.epochs,
+    )
     last_plot = time.perf_counter()
     for epoch in epochs:
         net.train()
@@ -192,7 +230,11 @@ def train(data: GraspQualityData | Path, out: Path, net_config: PointNetConfig =
             y = torch.from_numpy(data.label[batch] - 1)
             logits, transform = net(x)
             loss = F.cross_entropy(logits, y)
-            reg = orthogonality_loss(transform) if transform is not None and net_config.feature_transform_reg > 0 else None
+            reg = (
+                orthogonality_loss(transform)
+                if transform is not None and net_config.feature_transform_reg > 0
+                else None
+            )
             total = loss + net_config.feature_transform_reg * reg if reg is not None else loss
             optimizer.zero_grad(set_to_none=True)
             total.backward()
@@ -204,25 +246,71 @@ def train(data: GraspQualityData | Path, out: Path, net_config: PointNetConfig =
         lr = optimizer.param_groups[0]["lr"]
         scheduler.step()
         train_seconds = time.perf_counter() - started
-        train_cpu_seconds = time.process_time() - started_cpu  # this process's CPU time: what the shared VM's load does not inflate
-        test = evaluate(net, data, data.test, cfg.eval_batch_size) if epoch % cfg.eval_every == 0 or epoch == cfg.epochs else {"loss": None, "accuracy": None}
-        history.append({"epoch": epoch, "lr": lr, "train_loss": total_loss / seen, "train_reg": total_reg / seen, "train_accuracy": correct / seen,
-                        "test_loss": test["loss"], "test_accuracy": test["accuracy"], "train_seconds": train_seconds, "train_cpu_seconds": train_cpu_seconds,
-                        "eval_seconds": time.perf_counter() - started - train_seconds})
-        epochs.set_postfix(loss=f"{total_loss / seen:.3f}", train=f"{correct / seen:.3f}", test=test["accuracy"] and f"{test['accuracy']:.3f}")
-        _save_atomic({"model": net.state_dict(), "optimizer": optimizer.state_dict(), "scheduler": scheduler.state_dict(), "epoch": epoch,
-                      "history": history, "net_config": net_config.to_dict(), "train_config": asdict(cfg), "torch_rng": torch.get_rng_state(),
-                      "data": data.summary(), "command": command, "git_commit": log["git_commit"], "init_from": stage}, checkpoint_path)
+        train_cpu_seconds = (
+            time.process_time() - started_cpu
+        )  # this process's CPU time: what the shared VM's load does not inflate
+        test = (
+            evaluate(net, data, data.test, cfg.eval_batch_size)
+            if epoch % cfg.eval_every == 0 or epoch == cfg.epochs
+            else {"loss": None, "accuracy": None}
+        )
+        history.append(
+            {
+                "epoch": epoch,
+                "lr": lr,
+                "train_loss": total_loss / seen,
+                "train_reg": total_reg / seen,
+                "train_accuracy": correct / seen,
+                "test_loss": test["loss"],
+                "test_accuracy": test["accuracy"],
+                "train_seconds": train_seconds,
+                "train_cpu_seconds": train_cpu_seconds,
+                "eval_seconds": time.perf_counter() - started - train_seconds,
+            }
+        )
+        epochs.set_postfix(
+            loss=f"{total_loss / seen:.3f}",
+            train=f"{correct / seen:.3f}",
+            test=test["accuracy"] and f"{test['accuracy']:.3f}",
+        )
+        _save_atomic(
+            {
+                "model": net.state_dict(),
+                "optimizer": optimizer.state_dict(),
+                "scheduler": scheduler.state_dict(),
+                "epoch": epoch,
+                "history": history,
+                "net_config": net_config.to_dict(),
+                "train_config": asdict(cfg),
+                "torch_rng": torch.get_rng_state(),
+                "data": data.summary(),
+                "command": command,
+                "git_commit": log["git_commit"],
+                "init_from": stage,
+            },
+            checkpoint_path,
+        )
         _write_json(log, out / "log.json")
-        if time.perf_counter() - last_plot > 60 or epoch == cfg.epochs:  # matplotlib costs ~0.5 s: at most once a minute
+        if (
+            time.perf_counter() - last_plot > 60 or epoch == cfg.epochs
+        ):  # matplotlib costs ~0.5 s: at most once a minute
             plot_curves(history, out / "curves.png", title=out.name)
             last_plot = time.perf_counter()
     test = evaluate(net, data, data.test, cfg.eval_batch_size)  # the final model, also when resumed past the last epoch
-    summary = {"name": out.name, "command": command, "net_config": net_config.to_dict(), "train_config": asdict(cfg),
-               "parameters": count_parameters(net), "epochs": len(history), "train_samples_used": len(rows),
-               "train_seconds": sum(h["train_seconds"] for h in history), "train_cpu_seconds": sum(h["train_cpu_seconds"] for h in history),
-               "final_train_accuracy": history[-1]["train_accuracy"] if history else None,
-               "test": test, "data": data.summary()}
+    summary = {
+        "name": out.name,
+        "command": command,
+        "net_config": net_config.to_dict(),
+        "train_config": asdict(cfg),
+        "parameters": count_parameters(net),
+        "epochs": len(history),
+        "train_samples_used": len(rows),
+        "train_seconds": sum(h["train_seconds"] for h in history),
+        "train_cpu_seconds": sum(h["train_cpu_seconds"] for h in history),
+        "final_train_accuracy": history[-1]["train_accuracy"] if history else None,
+        "test": test,
+        "data": data.summary(),
+    }
     _write_json(log, out / "log.json")
     _write_json(summary, out / "summary.json")
     return summary
@@ -248,21 +336,53 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--lr-gamma", type=float, default=TrainConfig.lr_gamma)
     parser.add_argument("--seed", type=int, default=TrainConfig.seed)
     parser.add_argument("--max-train-samples", type=int, default=None)
-    parser.add_argument("--eval-every", type=int, default=1, help="epochs between held-out evaluations (the last always)")
+    parser.add_argument(
+        "--eval-every", type=int, default=1, help="epochs between held-out evaluations (the last always)"
+    )
     parser.add_argument("--threads", type=int, default=1, help="torch threads (1 on the shared VM)")
-    parser.add_argument("--init-from", type=Path, default=None, help="start from this checkpoint's weights (same architecture), new optimiser")
+    parser.add_argument(
+        "--init-from",
+        type=Path,
+        default=None,
+        help="start from this checkpoint's weights (same architecture), new optimiser",
+    )
     parser.add_argument("--no-resume", action="store_true", help="start afresh even if --out has a checkpoint")
     args = parser.parse_args(argv)
     torch.set_num_threads(args.threads)
     net_config = PointNetConfig.from_dict({**PointNetConfig().to_dict(), **parse_config(args.config)})
-    train_config = TrainConfig(epochs=args.epochs, batch_size=args.batch_size, lr=args.lr, lr_step_epochs=args.lr_step_epochs,
-                               lr_gamma=args.lr_gamma, seed=args.seed, max_train_samples=args.max_train_samples,
-                               eval_every=args.eval_every)
+    train_config = TrainConfig(
+        epochs=args.epochs,
+        batch_size=args.batch_size,
+        lr=args.lr,
+        lr_step_epochs=args.lr_step_epochs,
+        lr_gamma=args.lr_gamma,
+        seed=args.seed,
+        max_train_samples=args.max_train_samples,
+        eval_every=args.eval_every,
+    )
     command = "python -m models.pointnet_grasp.train " + shlex.join(sys.argv[1:] if argv is None else argv)
-    summary = train(args.data, args.out, net_config, train_config, resume=not args.no_resume, command=command, init_from=args.init_from)
+    summary = train(
+        args.data,
+        args.out,
+        net_config,
+        train_config,
+        resume=not args.no_resume,
+        command=command,
+        init_from=args.init_from,
+    )
     test = summary["test"]
-    print(json.dumps({"held_out_accuracy": test["accuracy"], "per_class_recall": test["per_class_recall"],
-                      "train_seconds": round(summary["train_seconds"], 1), "train_cpu_seconds": round(summary["train_cpu_seconds"], 1), "parameters": summary["parameters"]}, indent=2))
+    print(
+        json.dumps(
+            {
+                "held_out_accuracy": test["accuracy"],
+                "per_class_recall": test["per_class_recall"],
+                "train_seconds": round(summary["train_seconds"], 1),
+                "train_cpu_seconds": round(summary["train_cpu_seconds"], 1),
+                "parameters": summary["parameters"],
+            },
+            indent=2,
+        )
+    )
     return 0
 
 

@@ -19,8 +19,8 @@ Per scene (seeded: scene i of kind k uses ``default_rng([seed, k, i])``):
    covered by several such segments keeps the one with the best IoU;
 4. label every pair of matched bodies with ``client.sim.relations_truth``
    (contact normals, forces, tilt; thresholds there) and compute the pair's
-   ``service.relations.pair_features`` on the two segments; keep the pairs whose
-   top-view rectangles are within ``service.relations.GATE_DISTANCE`` (the
+   ``service.pipeline.relations.pair_features`` on the two segments; keep the pairs whose
+   top-view rectangles are within ``service.pipeline.relations.GATE_DISTANCE`` (the
    pairs serving asks the network about). One order (i < j) per pair is stored;
    training adds the swapped order (``train.py``);
 5. the same for the *oracle* segmentation of the same view: the service's points
@@ -42,11 +42,19 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import sys
 import time
 from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
+from scipy.spatial.transform import Rotation
+from tqdm import tqdm
+
+from service.core.params import PlanOptions
+from service.pipeline.normals import estimate_normals
+from service.pipeline.objects import ObjectCloud
+from service.pipeline.relations import GATE_DISTANCE, RELATION_CLASSES, features_of, pair_features, rectangle_distance
 
 SCENE_KINDS = ("stacked", "pile", "packed")
 MIN_PURITY = 0.8
@@ -54,7 +62,6 @@ MIN_PURITY = 0.8
 
 def _true_top_normal(p, body: int, T_table_world) -> np.ndarray:
     """The simulated body's axis closest to the vertical, turned up, in the table frame."""
-    from scipy.spatial.transform import Rotation
 
     _, quat = p.getBasePositionAndOrientation(body)
     R = T_table_world.rotation.as_matrix() @ Rotation.from_quat(quat).as_matrix()
@@ -67,10 +74,6 @@ def scene_samples(cell, kind: str, index: int, seed: int) -> dict[str, np.ndarra
     from client.sim import assets
     from client.sim.ground_truth import match_scene, nearest_body, segment_observation
     from client.sim.relations_truth import scene_relations
-    from service.normals import estimate_normals
-    from service.objects import ObjectCloud
-    from service.params import PlanOptions
-    from service.relations import GATE_DISTANCE, RELATION_CLASSES, features_of, pair_features, rectangle_distance
 
     rng = np.random.default_rng([seed, SCENE_KINDS.index(kind), index])
     n_objects = int(rng.integers(5, 9))
@@ -80,7 +83,9 @@ def scene_samples(cell, kind: str, index: int, seed: int) -> dict[str, np.ndarra
     observation = cell.observe(rng)
     lower, upper = cell.config.workspace
     keep = np.all((observation.points >= lower) & (observation.points <= upper), axis=1)
-    observation = replace(observation, points=observation.points[keep], body_ids=observation.body_ids[keep])  # matching is on the cropped view
+    observation = replace(
+        observation, points=observation.points[keep], body_ids=observation.body_ids[keep]
+    )  # matching is on the cropped view
     scene = segment_observation(observation, cell.config, seed=int(rng.integers(2**31 - 1)))
     bodies = cell.object_bodies()
     match = match_scene(observation, scene, bodies)
@@ -100,7 +105,7 @@ def scene_samples(cell, kind: str, index: int, seed: int) -> dict[str, np.ndarra
     ]  # fmt: skip
     rows, labels, all_labels = [], [], []
     for x, (si, bi) in enumerate(matched):
-        for sj, bj in matched[x + 1:]:
+        for sj, bj in matched[x + 1 :]:
             label = RELATION_CLASSES.index(truth[(bi, bj)])
             all_labels.append(label)
             if rectangle_distance(features[si], features[sj]) <= GATE_DISTANCE:
@@ -120,7 +125,7 @@ def scene_samples(cell, kind: str, index: int, seed: int) -> dict[str, np.ndarra
     ]  # fmt: skip
     oracle = features_of(clouds)
     for x, fa in enumerate(oracle):
-        for fb in oracle[x + 1:]:
+        for fb in oracle[x + 1 :]:
             if rectangle_distance(fa, fb) <= GATE_DISTANCE:
                 oracle_rows.append(pair_features(fa, fb))
                 oracle_labels.append(RELATION_CLASSES.index(truth[(fa.id, fb.id)]))
@@ -131,19 +136,23 @@ def scene_samples(cell, kind: str, index: int, seed: int) -> dict[str, np.ndarra
         "oracle_labels": np.asarray(oracle_labels, dtype=np.int64),
         "all_pair_labels": np.asarray(all_labels, dtype=np.int64),  # matched pairs before the gate
         "normal_error_deg": np.asarray(normal_error, dtype=np.float64),
-        "stats": np.array([len(bodies), len(scene.objects), len(matched), match.merged, match.split, related], dtype=np.int64),
+        "stats": np.array(
+            [len(bodies), len(scene.objects), len(matched), match.merged, match.split, related], dtype=np.int64
+        ),
     }
 
 
 def build(args: argparse.Namespace) -> dict:
-    from tqdm import tqdm
 
     from client.sim.simulation import BaxterCell, CellConfig
-    from service.relations import RELATION_CLASSES
 
     out = Path(args.out)
     (out / "scenes").mkdir(parents=True, exist_ok=True)
-    jobs = [(kind, i) for kind, n in (("stacked", args.stacked), ("pile", args.pile), ("packed", args.packed)) for i in range(n)]
+    jobs = [
+        (kind, i)
+        for kind, n in (("stacked", args.stacked), ("pile", args.pile), ("packed", args.packed))
+        for i in range(n)
+    ]
     start = time.perf_counter()
     made = 0
     with BaxterCell(CellConfig(), ()) as cell:
@@ -169,7 +178,15 @@ def build(args: argparse.Namespace) -> dict:
             stats.append(z["stats"])
             all_labels.append(z["all_pair_labels"])
     X, y, scenes = np.concatenate(features), np.concatenate(labels), np.concatenate(scene_ids)
-    np.savez(out / "dataset.npz", features=X, labels=y, scene=scenes, kind=np.asarray(kinds), source=np.asarray(sources), scene_names=np.asarray([f"{k}_{i:05d}" for k, i in jobs]))
+    np.savez(
+        out / "dataset.npz",
+        features=X,
+        labels=y,
+        scene=scenes,
+        kind=np.asarray(kinds),
+        source=np.asarray(sources),
+        scene_names=np.asarray([f"{k}_{i:05d}" for k, i in jobs]),
+    )
     stats_a = np.asarray(stats)
     errors_a = np.concatenate(errors) if errors else np.zeros(0)
     summary = {
@@ -179,10 +196,16 @@ def build(args: argparse.Namespace) -> dict:
         "pairs": int(len(y)),
         "pairs_per_class": {c: int((y == k).sum()) for k, c in enumerate(RELATION_CLASSES)},
         "pairs_per_class_by_kind_and_source": {
-            f"{kind}/{source}": {c: int(((y == k) & (np.asarray(kinds) == kind) & (np.asarray(sources) == source)).sum()) for k, c in enumerate(RELATION_CLASSES)}
-            for kind in SCENE_KINDS for source in ("service", "oracle")
+            f"{kind}/{source}": {
+                c: int(((y == k) & (np.asarray(kinds) == kind) & (np.asarray(sources) == source)).sum())
+                for k, c in enumerate(RELATION_CLASSES)
+            }
+            for kind in SCENE_KINDS
+            for source in ("service", "oracle")
         },
-        "matched_pairs_before_gate_per_class": {c: int((np.concatenate(all_labels) == k).sum()) for k, c in enumerate(RELATION_CLASSES)},
+        "matched_pairs_before_gate_per_class": {
+            c: int((np.concatenate(all_labels) == k).sum()) for k, c in enumerate(RELATION_CLASSES)
+        },
         "bodies": int(stats_a[:, 0].sum()),
         "segments": int(stats_a[:, 1].sum()),
         "matched_bodies": int(stats_a[:, 2].sum()),
@@ -203,7 +226,6 @@ def build(args: argparse.Namespace) -> dict:
 
 
 def main(argv: list[str] | None = None) -> int:
-    import sys
 
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--stacked", type=int, default=480, help="stacked scenes")
@@ -215,7 +237,22 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     args.command = "python -m models.relation_mlp.dataset " + " ".join(argv if argv is not None else sys.argv[1:])
     summary = build(args)
-    print(json.dumps({k: summary[k] for k in ("pairs", "pairs_per_class", "matched_bodies", "bodies", "top_normal_error_deg", "wall_s_this_run")}, indent=2))
+    print(
+        json.dumps(
+            {
+                k: summary[k]
+                for k in (
+                    "pairs",
+                    "pairs_per_class",
+                    "matched_bodies",
+                    "bodies",
+                    "top_normal_error_deg",
+                    "wall_s_this_run",
+                )
+            },
+            indent=2,
+        )
+    )
     return 0
 
 

@@ -1,7 +1,7 @@
 """The relation exploration network (stacked-objects paper, Sec. 4.2, Fig. 6), torch.
 
 Input u (10,): n_a (3), n_b (3), h_a, h_b, gamma_a, gamma_b
-(``service.relations.FEATURE_NAMES``); output: scores for UD, DU, LS, SL, NR.
+(``service.pipeline.relations.FEATURE_NAMES``); output: scores for UD, DU, LS, SL, NR.
 An input layer, two hidden layers with ReLU, an output layer; softmax on top
 (Eq. 17). Our addition: a fixed standardisation of u (the training set's mean
 and std, stored as buffers, so the exported graph takes the raw features:

@@ -14,7 +14,7 @@ batch 64, ``--epochs`` 80, lr x 0.1 for the last 20 %), NLL on the log-softmax
 (reported per-class recall shows what that buys). Resumable: a checkpoint per
 epoch in ``--run``; ``--fresh`` starts over.
 
-Test (what serving does, ``service.relations.predict_relations``): each test pair
+Test (what serving does, ``service.pipeline.relations.predict_relations``): each test pair
 is scored in both orders, the (b, a) answer swapped back and averaged; accuracy,
 the 5 x 5 confusion matrix (rows = truth, both orders of every pair, so it is
 mirror-symmetric) and per-class recall, on all test pairs and per source
@@ -35,9 +35,14 @@ import time
 from pathlib import Path
 
 import numpy as np
+import onnxruntime
+import torch
+from torch import nn
+from tqdm import tqdm
 
-from service.relations import FEATURE_NAMES, GATE_DISTANCE, SWAPPED
-from service.relations import RELATION_CLASSES as CLASSES
+from models.relation_mlp.network import Probabilities, RelationMLP
+from service.pipeline.relations import FEATURE_NAMES, GATE_DISTANCE, SWAPPED
+from service.pipeline.relations import RELATION_CLASSES as CLASSES
 
 
 def swap_pairs(X: np.ndarray, y: np.ndarray | None = None):
@@ -72,22 +77,30 @@ def evaluate(probabilities_of, X: np.ndarray, y: np.ndarray) -> dict:
     pred = symmetric_predict(probabilities_of, Xb).argmax(axis=1) if len(Xb) else np.zeros(0, dtype=np.int64)
     m = confusion(yb, pred)
     recall = {c: (float(m[k, k] / m[k].sum()) if m[k].sum() else None) for k, c in enumerate(CLASSES)}
-    return {"pairs": int(len(y)), "accuracy": float((pred == yb).mean()) if len(yb) else None, "confusion": m.tolist(), "recall": recall}
+    return {
+        "pairs": int(len(y)),
+        "accuracy": float((pred == yb).mean()) if len(yb) else None,
+        "confusion": m.tolist(),
+        "recall": recall,
+    }
 
 
 def train(args: argparse.Namespace) -> dict:
-    import torch
-    from torch import nn
-    from tqdm import tqdm
-
-    from models.relation_mlp.network import Probabilities, RelationMLP
 
     torch.set_num_threads(1)
     torch.manual_seed(args.seed)
     data = np.load(args.data)
-    X, y, scene, source = data["features"].astype(np.float32), data["labels"].astype(np.int64), data["scene"], data["source"]
+    X, y, scene, source = (
+        data["features"].astype(np.float32),
+        data["labels"].astype(np.int64),
+        data["scene"],
+        data["source"],
+    )
     train_mask, test_mask = split_scenes(scene, args.seed)
-    Xtr, ytr = np.concatenate([X[train_mask], swap_pairs(X[train_mask])]), np.concatenate([y[train_mask], SWAPPED[y[train_mask]]])
+    Xtr, ytr = (
+        np.concatenate([X[train_mask], swap_pairs(X[train_mask])]),
+        np.concatenate([y[train_mask], SWAPPED[y[train_mask]]]),
+    )
     counts = np.bincount(ytr, minlength=5).astype(np.float64)
     weights = np.sqrt(len(ytr) / (5 * np.maximum(counts, 1)))
 
@@ -110,7 +123,14 @@ def train(args: argparse.Namespace) -> dict:
     Xt, yt = torch.from_numpy(Xtr), torch.from_numpy(ytr)
     generator = torch.Generator().manual_seed(args.seed)
     t0 = time.perf_counter()
-    bar = tqdm(range(start_epoch, args.epochs), desc="relation_mlp", unit="epoch", disable=args.quiet, initial=start_epoch, total=args.epochs)
+    bar = tqdm(
+        range(start_epoch, args.epochs),
+        desc="relation_mlp",
+        unit="epoch",
+        disable=args.quiet,
+        initial=start_epoch,
+        total=args.epochs,
+    )
     for epoch in bar:
         net.train()
         order = torch.randperm(len(Xt), generator=generator)
@@ -125,7 +145,16 @@ def train(args: argparse.Namespace) -> dict:
         scheduler.step()
         history.append(total / len(Xt))
         bar.set_postfix_str(f"loss {history[-1]:.4f}")
-        torch.save({"net": net.state_dict(), "optimizer": optimizer.state_dict(), "scheduler": scheduler.state_dict(), "epoch": epoch + 1, "history": history}, ckpt)
+        torch.save(
+            {
+                "net": net.state_dict(),
+                "optimizer": optimizer.state_dict(),
+                "scheduler": scheduler.state_dict(),
+                "epoch": epoch + 1,
+                "history": history,
+            },
+            ckpt,
+        )
     train_s = time.perf_counter() - t0
     net.eval()
 
@@ -135,8 +164,12 @@ def train(args: argparse.Namespace) -> dict:
 
     metrics = {
         "test": evaluate(torch_probabilities, X[test_mask], y[test_mask]),
-        "test_service_segments": evaluate(torch_probabilities, X[test_mask & (source == "service")], y[test_mask & (source == "service")]),
-        "test_oracle_segments": evaluate(torch_probabilities, X[test_mask & (source == "oracle")], y[test_mask & (source == "oracle")]),
+        "test_service_segments": evaluate(
+            torch_probabilities, X[test_mask & (source == "service")], y[test_mask & (source == "service")]
+        ),
+        "test_oracle_segments": evaluate(
+            torch_probabilities, X[test_mask & (source == "oracle")], y[test_mask & (source == "oracle")]
+        ),
         "train": evaluate(torch_probabilities, X[train_mask], y[train_mask]),
         "train_pairs_per_class_both_orders": {c: int(n) for c, n in zip(CLASSES, counts)},
         "class_weights": {c: float(w) for c, w in zip(CLASSES, weights)},
@@ -152,8 +185,6 @@ def train(args: argparse.Namespace) -> dict:
 
 
 def export(net, wrapper, X_test: np.ndarray, out: Path, metrics: dict, args: argparse.Namespace) -> dict:
-    import onnxruntime
-    import torch
 
     out.mkdir(parents=True, exist_ok=True)
     model = wrapper(net).eval()
@@ -173,7 +204,9 @@ def export(net, wrapper, X_test: np.ndarray, out: Path, metrics: dict, args: arg
     parity = float(np.abs(reference - onnx_out).max())
     if parity > 1e-4:
         raise SystemExit(f"ONNX parity {parity:.2e} > 1e-4")
-    batch = np.ascontiguousarray(np.resize(np.concatenate([X_test, swap_pairs(X_test)]), (42, 10)))  # 7 objects: 21 pairs, both orders
+    batch = np.ascontiguousarray(
+        np.resize(np.concatenate([X_test, swap_pairs(X_test)]), (42, 10))
+    )  # 7 objects: 21 pairs, both orders
     for _ in range(20):
         session.run(None, {"features": batch})
     times = []
@@ -181,14 +214,19 @@ def export(net, wrapper, X_test: np.ndarray, out: Path, metrics: dict, args: arg
         t = time.perf_counter()
         session.run(None, {"features": batch})
         times.append((time.perf_counter() - t) * 1e3)
-    latency = {"batch": int(len(batch)), "median_ms": float(np.median(times)), "p90_ms": float(np.percentile(times, 90)), "threads": 1}
+    latency = {
+        "batch": int(len(batch)),
+        "median_ms": float(np.median(times)),
+        "p90_ms": float(np.percentile(times, 90)),
+        "threads": 1,
+    }
     parameters = int(sum(p.numel() for p in net.layers.parameters()))
     test = metrics["test"]
     card = {
         "name": "relation_mlp", "version": out.name, "task": "relation",
         "inputs": {"features": [-1, 10]}, "outputs": {"probabilities": [-1, 5]},
         "classes": list(CLASSES), "feature_names": list(FEATURE_NAMES),
-        "preprocessing": {"features": "service.relations.pair_features (raw; standardisation is inside the graph)", "gate_distance_m": GATE_DISTANCE},
+        "preprocessing": {"features": "service.pipeline.relations.pair_features (raw; standardisation is inside the graph)", "gate_distance_m": GATE_DISTANCE},
         "metrics": {
             "test_accuracy": test["accuracy"], "test_accuracy_service_segments": metrics["test_service_segments"]["accuracy"],
             "test_accuracy_oracle_segments": metrics["test_oracle_segments"]["accuracy"], "test_recall": test["recall"],
@@ -205,7 +243,11 @@ def _confusion_md(m: list[list[int]]) -> list[str]:
     lines = ["| truth \\ predicted | " + " | ".join(CLASSES) + " | recall |", "|---|" + "---:|" * 6]
     for k, row in enumerate(m):
         total = sum(row)
-        lines.append(f"| {CLASSES[k]} | " + " | ".join(str(v) for v in row) + f" | {row[k] / total:.1%} |" if total else f"| {CLASSES[k]} | " + " | ".join(str(v) for v in row) + " | - |")
+        lines.append(
+            f"| {CLASSES[k]} | " + " | ".join(str(v) for v in row) + f" | {row[k] / total:.1%} |"
+            if total
+            else f"| {CLASSES[k]} | " + " | ".join(str(v) for v in row) + " | - |"
+        )
     return lines
 
 
@@ -219,8 +261,8 @@ def model_card(card: dict, metrics: dict, args: argparse.Namespace, onnx_bytes: 
         "",
         "Classifies an ordered pair of segmented objects (a, b) as UD (a supports b), DU (b supports a), "
         "LS (a leans against b), SL (b leans against a) or NR (no relation), from the paper's Sec. 4.1 "
-        "features u = (n_a, n_b, h_a, h_b, gamma_a, gamma_b) (`service.relations.pair_features`). "
-        "Serving (`service.relations.predict_relations`) asks only about pairs whose top-view rectangles "
+        "features u = (n_a, n_b, h_a, h_b, gamma_a, gamma_b) (`service.pipeline.relations.pair_features`). "
+        "Serving (`service.pipeline.relations.predict_relations`) asks only about pairs whose top-view rectangles "
         "are within 2 cm, in both orders, and averages.",
         "",
         "## Network",
@@ -240,7 +282,7 @@ def model_card(card: dict, metrics: dict, args: argparse.Namespace, onnx_bytes: 
         f"Pairs (one order) per class: {data_summary.get('pairs_per_class')}; by scene kind and source: "
         f"{data_summary.get('pairs_per_class_by_kind_and_source')}.",
         f"Segmentation: {data_summary.get('matched_bodies')} of {data_summary.get('bodies')} bodies matched to a segment of purity >= 0.8; "
-        f"{data_summary.get('merged_segments')} merged segments. Top-surface normal (`service.relations.top_surface_normal`) "
+        f"{data_summary.get('merged_segments')} merged segments. Top-surface normal (`service.pipeline.relations.top_surface_normal`) "
         f"vs the simulated body's top face, over {normal_error.get('boxes_and_cylinders')} matched boxes and cylinders: "
         f"median {normal_error.get('median') or float('nan'):.1f} deg, p90 {normal_error.get('p90') or float('nan'):.1f} deg. "
         f"Generation: {data_summary.get('wall_s_this_run', float('nan')):.0f} s wall on {data_summary.get('machine')} (shared).",
@@ -255,7 +297,7 @@ def model_card(card: dict, metrics: dict, args: argparse.Namespace, onnx_bytes: 
         "",
         f"Scenes split 4:1 by a seeded permutation ({metrics['scenes']['train']} train / {metrics['scenes']['test']} test scenes), "
         f"both orders of every pair; SGD lr {args.lr}, momentum {args.momentum}, batch {args.batch}, {args.epochs} epochs "
-        f"(lr x 0.1 for the last 20 %), NLL on log-softmax with class weights {({k: round(v, 2) for k, v in metrics['class_weights'].items()})}; "
+        f"(lr x 0.1 for the last 20 %), NLL on log-softmax with class weights { ({k: round(v, 2) for k, v in metrics['class_weights'].items()}) }; "
         f"torch CPU, 1 thread, {metrics['train_s_this_run']:.1f} s.",
         "",
         "## Test",
@@ -263,8 +305,12 @@ def model_card(card: dict, metrics: dict, args: argparse.Namespace, onnx_bytes: 
         "Both orders of every test pair, each predicted as serving does (symmetrised), so the matrix is mirror-symmetric.",
         "",
         f"- all test pairs ({metrics['test']['pairs']}): accuracy **{metrics['test']['accuracy']:.1%}**",
-        f"- service segments ({metrics['test_service_segments']['pairs']}): {metrics['test_service_segments']['accuracy']:.1%}" if metrics["test_service_segments"]["pairs"] else "- service segments: none",
-        f"- oracle segments ({metrics['test_oracle_segments']['pairs']}): {metrics['test_oracle_segments']['accuracy']:.1%}" if metrics["test_oracle_segments"]["pairs"] else "- oracle segments: none",
+        f"- service segments ({metrics['test_service_segments']['pairs']}): {metrics['test_service_segments']['accuracy']:.1%}"
+        if metrics["test_service_segments"]["pairs"]
+        else "- service segments: none",
+        f"- oracle segments ({metrics['test_oracle_segments']['pairs']}): {metrics['test_oracle_segments']['accuracy']:.1%}"
+        if metrics["test_oracle_segments"]["pairs"]
+        else "- oracle segments: none",
         f"- train: {metrics['train']['accuracy']:.1%}",
         "",
         "All test pairs:",
@@ -295,7 +341,9 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--data", type=Path, default=Path("data/relation_mlp/dataset.npz"))
     parser.add_argument("--run", type=Path, default=Path("runs/relation_mlp"))
-    parser.add_argument("--export", type=Path, default=None, help="model directory to write (e.g. models/relation_mlp/v1)")
+    parser.add_argument(
+        "--export", type=Path, default=None, help="model directory to write (e.g. models/relation_mlp/v1)"
+    )
     parser.add_argument("--epochs", type=int, default=80)
     parser.add_argument("--batch", type=int, default=64)
     parser.add_argument("--lr", type=float, default=0.05)

@@ -32,7 +32,7 @@ existing shard is skipped: the run resumes); then ``--out`` gets every sample:
 ``offsets`` (S + 1,), ``labels`` (S,) int64 in ``SHAPE_CLASSES`` order, ``split``
 (S,) train|test, ``scene``, ``recipe``, ``object`` (simulator name), ``purity``,
 ``completeness``, ``noise`` and the preprocessed network inputs
-(``service.shape_classes.prepare_classifier_input``, the serving code) stacked;
+(``service.pipeline.shape_classes.prepare_classifier_input``, the serving code) stacked;
 and ``summary.json`` / ``summary.md`` next to it (class balance per split,
 counts per recipe, drops, wall time).
 """
@@ -48,6 +48,16 @@ from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
+from tqdm import tqdm
+
+from service.pipeline.shape_classes import (
+    INPUT_NAMES,
+    SHAPE_CLASSES,
+    ClassifierInputParams,
+    prepare_classifier_input,
+    stack_inputs,
+)
+from service.scenes import synthetic
 
 RECIPES = ("stacked", "procedural", "cluttered")
 RECIPE_WEIGHTS = (0.45, 0.4, 0.15)  # cluttered scenes give many "other" segments (meshes cut at concavities)
@@ -86,11 +96,12 @@ def _pools(split: str):
 
 
 def _set_viewpoint(cell, rng: np.random.Generator, noise: float) -> None:
-    from client import synthetic
     from client.sim.camera import D415Camera
 
     c = cell.config
-    eye = synthetic.default_eye(c.center, float(rng.uniform(0.55, 0.75)), float(rng.uniform(45.0, 70.0)), float(rng.uniform(-40.0, 80.0)))
+    eye = synthetic.default_eye(
+        c.center, float(rng.uniform(0.55, 0.75)), float(rng.uniform(45.0, 70.0)), float(rng.uniform(-40.0, 80.0))
+    )
     cell.camera = D415Camera(synthetic.camera_pose_looking_at(eye, c.center), noise_std=noise)
 
 
@@ -152,7 +163,6 @@ def _write_shard(path: Path, samples: list[dict], drops: dict[str, int], scenes:
 
 
 def generate_shards(shard_dir: Path, scenes: int, shard_size: int, seed: int, quiet: bool = False) -> list[Path]:
-    from tqdm import tqdm
 
     from client.sim.simulation import BaxterCell, CellConfig
 
@@ -175,7 +185,6 @@ def generate_shards(shard_dir: Path, scenes: int, shard_size: int, seed: int, qu
 
 
 def merge(paths: list[Path], out: Path, seed: int, wall_s: float) -> dict:
-    from service.shape_classes import SHAPE_CLASSES, ClassifierInputParams, INPUT_NAMES, prepare_classifier_input, stack_inputs
 
     shards = [dict(np.load(p, allow_pickle=False)) for p in paths]
     points, offsets, meta = [], [0], {k: [] for k in _META}
@@ -195,7 +204,14 @@ def merge(paths: list[Path], out: Path, seed: int, wall_s: float) -> dict:
     inputs = stack_inputs([prepare_classifier_input(points[a:b], params) for a, b in zip(offsets[:-1], offsets[1:])])
     prep_ms = (time.perf_counter() - start) * 1e3 / max(len(offsets) - 1, 1)
     out.parent.mkdir(parents=True, exist_ok=True)
-    np.savez_compressed(out, points=points, offsets=offsets, labels=meta["label"].astype(np.int64), **{k: v for k, v in meta.items() if k != "label"}, **inputs)
+    np.savez_compressed(
+        out,
+        points=points,
+        offsets=offsets,
+        labels=meta["label"].astype(np.int64),
+        **{k: v for k, v in meta.items() if k != "label"},
+        **inputs,
+    )
 
     summary = {
         "command": "python -m models.socn.dataset", "seed": seed, "scenes": int(drops[2]), "samples": int(len(offsets) - 1),
@@ -212,8 +228,12 @@ def merge(paths: list[Path], out: Path, seed: int, wall_s: float) -> dict:
         "machine": f"{platform.node()} {platform.machine()} cpus={os.cpu_count()}",
     }  # fmt: skip
     (out.parent / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
-    lines = [f"# SOCN dataset: {summary['samples']} segments from {summary['scenes']} scenes", "",
-             "| split | " + " | ".join(SHAPE_CLASSES) + " | total |", "|---|" + "---|" * (len(SHAPE_CLASSES) + 1)]
+    lines = [
+        f"# SOCN dataset: {summary['samples']} segments from {summary['scenes']} scenes",
+        "",
+        "| split | " + " | ".join(SHAPE_CLASSES) + " | total |",
+        "|---|" + "---|" * (len(SHAPE_CLASSES) + 1),
+    ]
     for s, row in summary["per_split"].items():
         lines.append(f"| {s} | " + " | ".join(str(row[c]) for c in SHAPE_CLASSES) + f" | {sum(row.values())} |")
     lines += ["", "| recipe | " + " | ".join(SHAPE_CLASSES) + " |", "|---|" + "---|" * len(SHAPE_CLASSES)]

@@ -3,11 +3,11 @@
     OMP_NUM_THREADS=1 nice -n 10 .venv/bin/python -m models.socn.export --run runs/socn --data data/socn/full.npz --version v1
 
 The graph (``torch.onnx.export(..., dynamo=False)``, opset 17, one file) takes the
-four tensors of ``service.shape_classes.prepare_classifier_input`` with a dynamic
+four tensors of ``service.pipeline.shape_classes.prepare_classifier_input`` with a dynamic
 batch axis and returns softmax ``probabilities`` (B, 4). The export checks, on
 every test-split sample, that onnxruntime and torch agree to ``PARITY_TOLERANCE``
 (max abs difference of the probabilities) and fails otherwise; it measures the
-serving latency (``classify_objects`` through ``service.onnx_model.OnnxModel``:
+serving latency (``classify_objects`` through ``service.runtime.onnx_model.OnnxModel``:
 preprocessing + one onnxruntime call, 1 thread) for 1 and 16 objects.
 """
 
@@ -22,10 +22,20 @@ import time
 from pathlib import Path
 
 import numpy as np
+import onnxruntime
 import torch
 
 from models.socn.network import SOCN, SOCNConfig, WithSoftmax, parameter_count
-from service.shape_classes import INPUT_NAMES, SHAPE_CLASSES, ClassifierInputParams
+from service.pipeline.objects import ObjectCloud
+from service.pipeline.shape_classes import (
+    INPUT_NAMES,
+    SHAPE_CLASSES,
+    ClassifierInputParams,
+    classify_objects,
+    prepare_classifier_input,
+    stack_inputs,
+)
+from service.runtime.onnx_model import OnnxModel
 
 PARITY_TOLERANCE = 1e-4
 OPSET = 17
@@ -41,7 +51,12 @@ def load_checkpoint(path: Path) -> SOCN:
 
 def input_shapes(params: ClassifierInputParams) -> dict[str, list[int]]:
     M, K = params.num_centroids, params.neighbors
-    return {"grouped_xyz": [-1, M, K, 3], "grouped_points": [-1, M, K, 3], "grouped_density": [-1, M, K, 1], "visible_volume": [-1, 1]}
+    return {
+        "grouped_xyz": [-1, M, K, 3],
+        "grouped_points": [-1, M, K, 3],
+        "grouped_density": [-1, M, K, 1],
+        "visible_volume": [-1, 1],
+    }
 
 
 def export_onnx(net: SOCN, path: Path, params: ClassifierInputParams = ClassifierInputParams()) -> Path:
@@ -60,7 +75,6 @@ def export_onnx(net: SOCN, path: Path, params: ClassifierInputParams = Classifie
 
 def parity(net: SOCN, onnx_path: Path, inputs: dict[str, np.ndarray], batch: int = 128) -> float:
     """Max abs difference of the probabilities, torch vs onnxruntime, over ``inputs``."""
-    import onnxruntime
 
     session = onnxruntime.InferenceSession(str(onnx_path), providers=["CPUExecutionProvider"])
     net.eval()  # (the exporter puts a module back into the mode it found it in)
@@ -82,10 +96,22 @@ def breakdown(net: SOCN, data: dict[str, np.ndarray], mask: np.ndarray) -> dict[
 
     net.eval()
     with torch.no_grad():
-        probabilities = torch.softmax(net(*[torch.from_numpy(np.ascontiguousarray(data[k][mask], dtype=np.float32)) for k in INPUT_NAMES]), -1).numpy()
+        probabilities = torch.softmax(
+            net(*[torch.from_numpy(np.ascontiguousarray(data[k][mask], dtype=np.float32)) for k in INPUT_NAMES]), -1
+        ).numpy()
     right = probabilities.argmax(1) == data["labels"][mask]
-    groups = {"recipe": data["recipe"][mask], "noise_m": data["noise"][mask].astype(str), "held_out_object": np.isin(data["object"][mask], HELD_OUT).astype(str)}
-    return {g: {str(v): {"accuracy": round(float(right[values == v].mean()), 4), "n": int((values == v).sum())} for v in np.unique(values)} for g, values in groups.items()}
+    groups = {
+        "recipe": data["recipe"][mask],
+        "noise_m": data["noise"][mask].astype(str),
+        "held_out_object": np.isin(data["object"][mask], HELD_OUT).astype(str),
+    }
+    return {
+        g: {
+            str(v): {"accuracy": round(float(right[values == v].mean()), 4), "n": int((values == v).sum())}
+            for v in np.unique(values)
+        }
+        for g, values in groups.items()
+    }
 
 
 def write_card(directory: Path, card: dict) -> None:
@@ -97,12 +123,12 @@ def latency_ms(model_dir: Path, clouds: list[np.ndarray], repeats: int = 30) -> 
     wall time, and this process's CPU time for ``classify_objects`` (on the shared VM
     the wall time includes waiting for a core; onnxruntime with one intra-op thread
     runs in the calling thread, so its work is in the CPU time)."""
-    from service.objects import ObjectCloud
-    from service.onnx_model import OnnxModel
-    from service.shape_classes import classify_objects, prepare_classifier_input, stack_inputs
 
     model = OnnxModel(model_dir, threads=1)
-    objects = [ObjectCloud(id=i, points=c.astype(np.float64), normals=np.zeros_like(c, dtype=np.float64)) for i, c in enumerate(clouds)]
+    objects = [
+        ObjectCloud(id=i, points=c.astype(np.float64), normals=np.zeros_like(c, dtype=np.float64))
+        for i, c in enumerate(clouds)
+    ]
     params = ClassifierInputParams.from_card(model.preprocessing)
     batch = stack_inputs([prepare_classifier_input(o.points, params) for o in objects])
     classify_objects(objects, model)
@@ -128,7 +154,7 @@ def model_card_md(card: dict, results: dict) -> str:
         f"# socn/{card['version']}: stacked-object shape classifier (SOCN)", "",
         "The stacked-objects paper's SOCN (Sec. 3.2): PointConvSSN (PointConv whose inverse density is adjusted by the "
         "object's visible volume V, Eq. 3-5) and TransformerSSN (Eq. 6-9), classifying one segmented object's points "
-        f"into {', '.join(SHAPE_CLASSES)}. Serving: `service.shape_classes.classify_objects` (numpy preprocessing, "
+        f"into {', '.join(SHAPE_CLASSES)}. Serving: `service.pipeline.shape_classes.classify_objects` (numpy preprocessing, "
         "then this graph through onnxruntime, one call per request).", "",
         "## Data", "",
         f"`{card['data']['command']}`: {card['data']['samples']} segments from {card['data']['scenes']} simulated scenes "
@@ -149,18 +175,36 @@ def model_card_md(card: dict, results: dict) -> str:
     ]  # fmt: skip
     for name, r in results["models"].items():
         t = r["test"]
-        lines.append(f"| {name} ({r['description']}) | {t['accuracy']:.3f} | " + " | ".join(f"{t['recall'][c]:.3f}" for c in SHAPE_CLASSES) + f" | {r['parameters']} | {r['train_s']:.0f} |")
-    lines += ["", "SOCN's test accuracy by group: " + "; ".join(
-        f"{g}: " + ", ".join(f"{v} {r['accuracy']:.3f} (n={r['n']})" for v, r in values.items()) for g, values in m["test_breakdown"].items()) + ".", ""]
+        lines.append(
+            f"| {name} ({r['description']}) | {t['accuracy']:.3f} | "
+            + " | ".join(f"{t['recall'][c]:.3f}" for c in SHAPE_CLASSES)
+            + f" | {r['parameters']} | {r['train_s']:.0f} |"
+        )
+    lines += [
+        "",
+        "SOCN's test accuracy by group: "
+        + "; ".join(
+            f"{g}: " + ", ".join(f"{v} {r['accuracy']:.3f} (n={r['n']})" for v, r in values.items())
+            for g, values in m["test_breakdown"].items()
+        )
+        + ".",
+        "",
+    ]
     models = results["models"]
     acc = {k: v["test"]["accuracy"] for k, v in models.items()}
     se = float(np.sqrt(acc["socn"] * (1 - acc["socn"]) / socn["test"]["count"]))
-    notes = [f"Reading it: one training seed; the binomial standard error of an accuracy near SOCN's on {socn['test']['count']} samples is {se:.3f}."]
+    notes = [
+        f"Reading it: one training seed; the binomial standard error of an accuracy near SOCN's on {socn['test']['count']} samples is {se:.3f}."
+    ]
     if "socn_no_volume" in acc:
-        notes.append(f"The visible-volume term (socn vs socn_no_volume, same network otherwise) changes the test accuracy by {acc['socn'] - acc['socn_no_volume']:+.3f}.")
+        notes.append(
+            f"The visible-volume term (socn vs socn_no_volume, same network otherwise) changes the test accuracy by {acc['socn'] - acc['socn_no_volume']:+.3f}."
+        )
     better = [k for k, a in acc.items() if k != "socn" and a > acc["socn"]]
     if better:
-        notes.append(f"Higher than SOCN here: {', '.join(f'{k} ({acc[k]:.3f})' for k in better)}; this card ships SOCN, the paper's network, as the task asks.")
+        notes.append(
+            f"Higher than SOCN here: {', '.join(f'{k} ({acc[k]:.3f})' for k in better)}; this card ships SOCN, the paper's network, as the task asks."
+        )
     lines += [" ".join(notes), ""]
     lines += ["The paper: SOCN 90.3 %, PointConv 87.1 % (real Azure Kinect data, 3 classes, 300 test samples).", "",
               f"SOCN confusion matrix ({socn['test']['count']} test segments; rows = true, columns = predicted):", "",
@@ -220,7 +264,11 @@ def main(argv: list[str] | None = None) -> int:
     points, offsets = data["points"], data["offsets"]
     test_index = np.flatnonzero(test)
     clouds = [points[offsets[i] : offsets[i + 1]] for i in test_index[:16]]
-    card["latency"] = {"1": latency_ms(out, clouds[:1]), "16": latency_ms(out, clouds[:16]), "machine": f"{platform.node()} {platform.machine()} cpus={os.cpu_count()}, shared"}
+    card["latency"] = {
+        "1": latency_ms(out, clouds[:1]),
+        "16": latency_ms(out, clouds[:16]),
+        "machine": f"{platform.node()} {platform.machine()} cpus={os.cpu_count()}, shared",
+    }
     write_card(out, card)
     (out / "MODEL_CARD.md").write_text(model_card_md(card, results))
     print(json.dumps({k: card[k] for k in ("metrics", "onnx_bytes", "latency")}, indent=2))

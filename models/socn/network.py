@@ -1,6 +1,6 @@
 """SOCN (the stacked-objects paper, Sec. 3.2) and its baselines, in torch.
 
-Inputs are ``service.shape_classes.prepare_classifier_input``'s tensors, batched:
+Inputs are ``service.pipeline.shape_classes.prepare_classifier_input``'s tensors, batched:
 ``grouped_xyz`` (B, M, K, 3) neighbour - centroid over the ball radius,
 ``grouped_points`` (B, M, K, 3) the neighbours' unit-sphere coordinates,
 ``grouped_density`` (B, M, K, 1) PointConv's inverse density (KDE, over the
@@ -79,11 +79,19 @@ class PointConvSSN(nn.Module):
         self.config = config
         self.feature = mlp(config.feature_mlp, 6)
         self.weight = mlp(config.weight_mlp, 3)
-        self.density = nn.Sequential(mlp(config.density_mlp, 2 if config.use_volume else 1), nn.Linear(config.density_mlp[-1], 1), nn.Sigmoid())
+        self.density = nn.Sequential(
+            mlp(config.density_mlp, 2 if config.use_volume else 1), nn.Linear(config.density_mlp[-1], 1), nn.Sigmoid()
+        )
         self.linear = nn.Linear(config.feature_mlp[-1] * config.weight_mlp[-1], config.conv_out)
         self.norm = nn.LayerNorm(config.conv_out)
 
-    def forward(self, grouped_xyz: torch.Tensor, grouped_points: torch.Tensor, grouped_density: torch.Tensor, visible_volume: torch.Tensor) -> torch.Tensor:
+    def forward(
+        self,
+        grouped_xyz: torch.Tensor,
+        grouped_points: torch.Tensor,
+        grouped_density: torch.Tensor,
+        visible_volume: torch.Tensor,
+    ) -> torch.Tensor:
         """-> (B, M, conv_out) neighbourhood features."""
         features = self.feature(torch.cat([grouped_xyz, grouped_points], dim=-1))  # (B, M, K, Cf)
         weights = self.weight(grouped_xyz)  # (B, M, K, Cw)
@@ -106,7 +114,9 @@ class Block(nn.Module):
         self.scale = 1.0 / math.sqrt(dim // heads)  # a constant, not a traced shape
         self.norm1, self.norm2 = nn.LayerNorm(dim), nn.LayerNorm(dim)
         self.qkv, self.proj = nn.Linear(dim, 3 * dim), nn.Linear(dim, dim)
-        self.mlp = nn.Sequential(nn.Linear(dim, dim * mlp_ratio), nn.ReLU(), nn.Dropout(dropout), nn.Linear(dim * mlp_ratio, dim))
+        self.mlp = nn.Sequential(
+            nn.Linear(dim, dim * mlp_ratio), nn.ReLU(), nn.Dropout(dropout), nn.Linear(dim * mlp_ratio, dim)
+        )
         self.drop = nn.Dropout(dropout)
 
     def attention(self, x: torch.Tensor) -> torch.Tensor:
@@ -125,13 +135,17 @@ class TransformerSSN(nn.Module):
     def __init__(self, config: SOCNConfig) -> None:
         super().__init__()
         if config.num_centroids % config.patch_size:
-            raise ValueError(f"num_centroids {config.num_centroids} is not a multiple of patch_size {config.patch_size}")
+            raise ValueError(
+                f"num_centroids {config.num_centroids} is not a multiple of patch_size {config.patch_size}"
+            )
         self.config = config
         tokens = config.num_centroids // config.patch_size
         self.embed = nn.Linear(config.patch_size * config.conv_out, config.embed_dim)  # M of Eq. 6
         self.cls = nn.Parameter(torch.zeros(1, 1, config.embed_dim))
         self.pos = nn.Parameter(torch.randn(1, tokens + 1, config.embed_dim) * 0.02)  # M_pos
-        self.blocks = nn.ModuleList(Block(config.embed_dim, config.heads, config.mlp_ratio, config.dropout) for _ in range(config.depth))
+        self.blocks = nn.ModuleList(
+            Block(config.embed_dim, config.heads, config.mlp_ratio, config.dropout) for _ in range(config.depth)
+        )
         self.norm = nn.LayerNorm(config.embed_dim)
         self.head = nn.Linear(config.embed_dim, config.num_classes)
 
@@ -149,7 +163,9 @@ class PoolHead(nn.Module):
 
     def __init__(self, config: SOCNConfig) -> None:
         super().__init__()
-        self.mlp = nn.Sequential(nn.Linear(config.conv_out, 64), nn.ReLU(), nn.Dropout(config.dropout), nn.Linear(64, config.num_classes))
+        self.mlp = nn.Sequential(
+            nn.Linear(config.conv_out, 64), nn.ReLU(), nn.Dropout(config.dropout), nn.Linear(64, config.num_classes)
+        )
 
     def forward(self, q: torch.Tensor) -> torch.Tensor:
         return self.mlp(q.max(dim=1).values)
@@ -164,7 +180,13 @@ class SOCN(nn.Module):
         self.pointconv = PointConvSSN(config)
         self.classifier = TransformerSSN(config) if config.head == "transformer" else PoolHead(config)
 
-    def forward(self, grouped_xyz: torch.Tensor, grouped_points: torch.Tensor, grouped_density: torch.Tensor, visible_volume: torch.Tensor) -> torch.Tensor:
+    def forward(
+        self,
+        grouped_xyz: torch.Tensor,
+        grouped_points: torch.Tensor,
+        grouped_density: torch.Tensor,
+        visible_volume: torch.Tensor,
+    ) -> torch.Tensor:
         return self.classifier(self.pointconv(grouped_xyz, grouped_points, grouped_density, visible_volume))
 
 
@@ -183,7 +205,11 @@ class PointNet(nn.Module):
         super().__init__()
         self.config = config
         self.point = mlp(config.point_mlp, 3)
-        self.head = nn.Sequential(mlp(config.head_mlp, config.point_mlp[-1]), nn.Dropout(config.dropout), nn.Linear(config.head_mlp[-1], config.num_classes))
+        self.head = nn.Sequential(
+            mlp(config.head_mlp, config.point_mlp[-1]),
+            nn.Dropout(config.dropout),
+            nn.Linear(config.head_mlp[-1], config.num_classes),
+        )
 
     def forward(self, points: torch.Tensor) -> torch.Tensor:
         return self.head(self.point(points).max(dim=1).values)

@@ -30,12 +30,15 @@ import time
 from dataclasses import asdict
 from pathlib import Path
 
+import matplotlib
+import matplotlib.pyplot as plt
 import numpy as np
 import torch
 from torch import nn
+from tqdm import tqdm
 
 from models.socn.network import SOCN, PointNet, PointNetConfig, SOCNConfig, parameter_count
-from service.shape_classes import INPUT_NAMES, SHAPE_CLASSES, ClassifierInputParams, normalised_sample
+from service.pipeline.shape_classes import INPUT_NAMES, SHAPE_CLASSES, ClassifierInputParams, normalised_sample
 
 MODELS: dict[str, str] = {
     "socn": "SOCN: PointConvSSN (with V) + TransformerSSN",
@@ -68,9 +71,13 @@ def load(path: Path) -> dict[str, np.ndarray]:
     data = dict(np.load(path, allow_pickle=False))
     params = ClassifierInputParams()
     points, offsets = data["points"], data["offsets"]
-    data["points_sampled"] = np.stack([normalised_sample(points[a:b], params) for a, b in zip(offsets[:-1], offsets[1:])]).astype(np.float32)
+    data["points_sampled"] = np.stack(
+        [normalised_sample(points[a:b], params) for a, b in zip(offsets[:-1], offsets[1:])]
+    ).astype(np.float32)
     train_scenes = np.unique(data["scene"][data["split"] == "train"])
-    val_scenes = np.random.default_rng(0).choice(train_scenes, max(1, int(len(train_scenes) * VAL_FRACTION_OF_TRAIN_SCENES)), replace=False)
+    val_scenes = np.random.default_rng(0).choice(
+        train_scenes, max(1, int(len(train_scenes) * VAL_FRACTION_OF_TRAIN_SCENES)), replace=False
+    )
     data["is_val"] = np.isin(data["scene"], val_scenes) & (data["split"] == "train")
     data["is_train"] = (data["split"] == "train") & ~data["is_val"]
     data["is_test"] = data["split"] == "test"
@@ -111,12 +118,19 @@ def metrics(labels: np.ndarray, probabilities: np.ndarray) -> dict:
     k = len(SHAPE_CLASSES)
     confusion = np.zeros((k, k), dtype=np.int64)
     np.add.at(confusion, (labels, predicted), 1)
-    recall = {c: (float(confusion[i, i] / confusion[i].sum()) if confusion[i].sum() else float("nan")) for i, c in enumerate(SHAPE_CLASSES)}
-    return {"accuracy": float((predicted == labels).mean()) if len(labels) else float("nan"), "recall": recall, "confusion": confusion.tolist(), "count": int(len(labels))}
+    recall = {
+        c: (float(confusion[i, i] / confusion[i].sum()) if confusion[i].sum() else float("nan"))
+        for i, c in enumerate(SHAPE_CLASSES)
+    }
+    return {
+        "accuracy": float((predicted == labels).mean()) if len(labels) else float("nan"),
+        "recall": recall,
+        "confusion": confusion.tolist(),
+        "count": int(len(labels)),
+    }
 
 
 def train_one(name: str, data: dict[str, np.ndarray], out: Path, epochs: int, batch: int, lr: float, seed: int) -> dict:
-    from tqdm import tqdm
 
     torch.manual_seed(seed)
     generator = torch.Generator().manual_seed(seed)
@@ -147,9 +161,20 @@ def train_one(name: str, data: dict[str, np.ndarray], out: Path, epochs: int, ba
             correct += int((logits.argmax(1) == train_y[idx]).sum())
             total += len(idx)
         val = metrics(data["labels"][data["is_val"]], predict(net, val_x))
-        log["epochs"].append({"epoch": epoch + 1, "loss": loss_sum / total, "train_accuracy": correct / total, "val_accuracy": val["accuracy"], "s": time.perf_counter() - start})
+        log["epochs"].append(
+            {
+                "epoch": epoch + 1,
+                "loss": loss_sum / total,
+                "train_accuracy": correct / total,
+                "val_accuracy": val["accuracy"],
+                "s": time.perf_counter() - start,
+            }
+        )
         config = asdict(net.config)
-        torch.save({"model": name, "config": config, "state_dict": net.state_dict(), "epoch": epoch + 1}, out / name / "checkpoint.pt")
+        torch.save(
+            {"model": name, "config": config, "state_dict": net.state_dict(), "epoch": epoch + 1},
+            out / name / "checkpoint.pt",
+        )
     log["train_s"] = time.perf_counter() - start
     log["test"] = metrics(data["labels"][data["is_test"]], predict(net, test_x))
     (out / name / "log.json").write_text(json.dumps(log, indent=2) + "\n")
@@ -157,10 +182,8 @@ def train_one(name: str, data: dict[str, np.ndarray], out: Path, epochs: int, ba
 
 
 def plot(logs: list[dict], path: Path) -> None:
-    import matplotlib
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
 
     fig, (a, b) = plt.subplots(1, 2, figsize=(10, 4))
     for log in logs:
@@ -180,7 +203,11 @@ def report(logs: list[dict], out: Path, settings: dict) -> str:
              "|---|---|" + "---|" * len(SHAPE_CLASSES) + "---|---|"]  # fmt: skip
     for log in logs:
         t = log["test"]
-        lines.append(f"| {log['model']} ({log['description']}) | {t['accuracy']:.3f} | " + " | ".join(f"{t['recall'][c]:.3f}" for c in SHAPE_CLASSES) + f" | {log['parameters']} | {log['train_s']:.0f} |")
+        lines.append(
+            f"| {log['model']} ({log['description']}) | {t['accuracy']:.3f} | "
+            + " | ".join(f"{t['recall'][c]:.3f}" for c in SHAPE_CLASSES)
+            + f" | {log['parameters']} | {log['train_s']:.0f} |"
+        )
     socn = next((log for log in logs if log["model"] == "socn"), None)
     if socn is not None:
         lines += ["", f"SOCN confusion matrix on the test split ({socn['test']['count']} segments; rows = true, columns = predicted):", "",
@@ -215,7 +242,19 @@ def main(argv: list[str] | None = None) -> int:
     logs = []
     for name in names:
         logs.append(train_one(name, data, args.out, args.epochs, args.batch, args.lr, args.seed))
-        (args.out / "results.json").write_text(json.dumps({"settings": settings, "models": {log["model"]: {k: log[k] for k in ("description", "parameters", "train_s", "test")} for log in logs}}, indent=2) + "\n")
+        (args.out / "results.json").write_text(
+            json.dumps(
+                {
+                    "settings": settings,
+                    "models": {
+                        log["model"]: {k: log[k] for k in ("description", "parameters", "train_s", "test")}
+                        for log in logs
+                    },
+                },
+                indent=2,
+            )
+            + "\n"
+        )
     plot(logs, args.out / "curves.png")
     print(report(logs, args.out, settings))
     return 0

@@ -1,0 +1,217 @@
+"""``graspd bench latency``: where a plan's time goes, and what each transport adds.
+
+1. Per-stage latency of ``plan()`` in process on the standard scene: the
+   synthetic 640x480 D415 view of six objects on a table (``service.scenes.synthetic``).
+2. Round trip of the same scene resampled to several point counts over
+   in-process, REST with a JSON body (base64 float32), REST with a binary body
+   (.npy), and gRPC, against a real ``graspd serve`` on loopback (started here
+   unless ``--http``/``--grpc`` point at one).
+
+Every cloud is sent in the robot base frame with the camera pose, as the Baxter
+client does. Writes ``latency.json`` and ``latency.md`` to ``--out`` and prints
+the markdown. Timings on shared machines are noisy: medians and p90 over
+``--repeats`` runs, and compare within one run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import os
+import platform
+import tempfile
+import time
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+from tqdm import tqdm
+
+from client.bench.common import load_server_models, standard_cloud, summary, write_report
+from client.graspd_client import GrpcClient, RestClient, npy_bytes, pose_from_transform
+from service.core.params import PlanOptions
+from service.core.transform import Transform
+from service.pipeline.run import plan
+from service.scenes import synthetic
+
+DEFAULT_SIZES = (5_000, 20_000, 80_000, 320_000)
+TRANSPORTS = ("in-process", "REST JSON", "REST binary", "gRPC")
+
+
+def resample(scene, rendered, size: int, rng: np.random.Generator) -> np.ndarray:
+    """The standard view with ``size`` points: a random subset, or a finer render when
+    the 640x480 view has fewer points than asked (the same camera, more pixels)."""
+
+    points = rendered.points_world
+    if size > len(points):
+        scale = float(np.sqrt(size / len(points))) * 1.02
+        base = synthetic.D415_640X480
+        finer = synthetic.Intrinsics(
+            width=int(round(base.width * scale)), height=int(round(base.height * scale)),
+            fx=base.fx * scale, fy=base.fy * scale, cx=base.cx * scale, cy=base.cy * scale,
+        )  # fmt: skip
+        points = synthetic.render_point_cloud(scene, rendered.T_world_camera, finer).points_world
+    return points[np.sort(rng.choice(len(points), size=size, replace=False))]
+
+
+def stage_latency(
+    points: np.ndarray,
+    T_world_camera: np.ndarray,
+    repeats: int,
+    progress,
+    *,
+    models=None,
+    scorers: tuple[str, ...] = ("analytic",),
+) -> dict[str, dict[str, dict[str, float]]]:
+    """scorer -> stage -> median/p90 of ``plan()`` in process with ``models`` (the
+    server's models), the scorers interleaved run by run so machine noise hits all alike."""
+
+    base = PlanOptions(camera_pose=Transform.from_matrix(T_world_camera))
+    options = {
+        scorer: dataclasses.replace(base, score=dataclasses.replace(base.score, scorer=scorer)) for scorer in scorers
+    }
+    for scorer_options in options.values():
+        plan(points, scorer_options, models=models)  # warm-up: first-call allocations, open3d's lazy init
+    per_stage: dict[str, dict[str, list[float]]] = {scorer: {} for scorer in scorers}
+    for _ in progress(range(repeats), desc="plan() per stage"):
+        for scorer, scorer_options in options.items():
+            result = plan(points, scorer_options, models=models)
+            for stage, ms in result.timings_ms.items():
+                per_stage[scorer].setdefault(stage, []).append(ms)
+    return {
+        scorer: {stage: summary(values) for stage, values in stages.items()} for scorer, stages in per_stage.items()
+    }
+
+
+def round_trips(
+    clouds: dict[int, np.ndarray], T_world_camera: np.ndarray, http_url: str, grpc_target: str, repeats: int, progress
+) -> dict[str, dict[str, dict[str, float]]]:
+
+    pose = pose_from_transform(T_world_camera)
+    options = PlanOptions(camera_pose=Transform.from_matrix(T_world_camera))
+    models = load_server_models()
+    rest_client = RestClient(http_url, timeout=120.0)
+    grpc_client = GrpcClient(grpc_target, timeout=120.0)
+
+    def rest_json(points: np.ndarray) -> None:  # base64 float32 in a JSON body
+        rest_client.plan(points, camera_pose=pose)
+
+    def rest_binary(points: np.ndarray) -> None:
+        rest_client.plan_file(npy_bytes(points), "application/octet-stream", camera_pose=pose)
+
+    def grpc_call(points: np.ndarray) -> None:
+        grpc_client.plan(points, camera_pose=pose)
+
+    calls: dict[str, Callable[[np.ndarray], Any]] = {
+        "in-process": lambda points: plan(points, options, models=models),
+        "REST JSON": rest_json,
+        "REST binary": rest_binary,
+        "gRPC": grpc_call,
+    }
+    results: dict[str, dict[str, dict[str, float]]] = {}
+    try:
+        for size, points in clouds.items():
+            results[str(size)] = {}
+            for name, call in calls.items():
+                call(points)  # warm-up (connection set-up, first allocation)
+                times = []
+                for _ in progress(range(repeats), desc=f"{size} points, {name}", leave=False):
+                    start = time.perf_counter()
+                    call(points)
+                    times.append((time.perf_counter() - start) * 1e3)
+                results[str(size)][name] = summary(times)
+    finally:
+        rest_client.close()
+        grpc_client.close()
+    return results
+
+
+def to_markdown(report: dict[str, Any]) -> str:
+    scorers = list(report["stages_by_scorer"])
+    lines = [
+        f"## plan() per stage, standard scene ({report['standard_points']} points, {report['repeats']} runs), median / p90 ms",
+        "",
+    ]
+    lines += [f"Models: {report.get('models') or 'none'}", ""]
+    lines += ["| stage | " + " | ".join(f"scorer={s}" for s in scorers) + " |", "|---|" + "---:|" * len(scorers)]
+    stage_names = list(dict.fromkeys(stage for table in report["stages_by_scorer"].values() for stage in table))
+    for stage in stage_names:
+        cells = []
+        for scorer in scorers:
+            s = report["stages_by_scorer"][scorer].get(stage)
+            cells.append("" if s is None else f"{s['median_ms']:.1f} / {s['p90_ms']:.1f}")
+        lines.append(f"| {stage} | " + " | ".join(cells) + " |")
+    lines += ["", f"## Round trip by transport and cloud size ({report['repeats']} runs each), median / p90 ms", ""]
+    lines += ["| points | " + " | ".join(TRANSPORTS) + " |", "|---:|" + "---:|" * len(TRANSPORTS)]
+    for size, row in report["round_trips"].items():
+        cells = [f"{row[t]['median_ms']:.1f} / {row[t]['p90_ms']:.1f}" for t in TRANSPORTS]
+        lines.append(f"| {int(size):,} | " + " | ".join(cells) + " |")
+    lines += ["", f"Machine: {report['machine']}"]
+    return "\n".join(lines) + "\n"
+
+
+def main(argv: list[str]) -> int:
+    parser = argparse.ArgumentParser(
+        prog="graspd bench latency", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument(
+        "--out", type=Path, default=Path("bench-out/latency"), help="folder for latency.json and latency.md"
+    )
+    parser.add_argument("--repeats", type=int, default=20, help="timed runs per measurement (after one warm-up)")
+    parser.add_argument(
+        "--sizes",
+        type=lambda s: [int(v) for v in s.split(",")],
+        default=list(DEFAULT_SIZES),
+        help="point counts, comma separated",
+    )
+    parser.add_argument("--seed", type=int, default=0, help="standard scene seed")
+    parser.add_argument("--http", default=None, help="base URL of a running server (default: start one on loopback)")
+    parser.add_argument("--grpc", default=None, help="host:port of a running server's gRPC (with --http)")
+    parser.add_argument("--quiet", action="store_true", help="no progress bars")
+    parser.add_argument(
+        "--scorers",
+        type=lambda s: tuple(v for v in s.split(",") if v),
+        default=("analytic", "combined"),
+        help="scorers timed in process, comma separated (analytic, learned, combined) [analytic,combined]",
+    )
+    args = parser.parse_args(argv)
+    if (args.http is None) != (args.grpc is None):
+        parser.error("--http and --grpc go together")
+    if args.repeats < 1:
+        parser.error("--repeats must be >= 1")
+
+    def progress(iterable, **kwargs):
+        return tqdm(iterable, disable=args.quiet, **kwargs)
+
+    scene, rendered = standard_cloud(args.seed)
+    rng = np.random.default_rng(args.seed)
+    clouds = {size: resample(scene, rendered, size, rng) for size in args.sizes}
+    models = load_server_models()
+    scorers = tuple(s for s in args.scorers if s == "analytic" or models.grasp_quality is not None)
+    by_scorer = stage_latency(
+        rendered.points_world, rendered.T_world_camera, args.repeats, progress, models=models, scorers=scorers
+    )
+    report: dict[str, Any] = {
+        "standard_points": int(len(rendered.points_world)),
+        "repeats": args.repeats,
+        "machine": f"{platform.node()} {platform.machine()} {platform.processor() or ''} cpus={os.cpu_count()}".strip(),
+        "models": models.versions(),
+        "stages": by_scorer[scorers[0]],  # the first one asked for (analytic, the default, unless told otherwise)
+        "stages_by_scorer": by_scorer,
+    }
+    if args.http:
+        report["round_trips"] = round_trips(
+            clouds, rendered.T_world_camera, args.http, args.grpc, args.repeats, progress
+        )
+    else:
+        from client.local_server import LocalServer
+
+        with (
+            tempfile.TemporaryDirectory() as tmp,
+            LocalServer(Path(tmp) / "serve.log", extra_args=["--log-level", "warning"]) as server,
+        ):
+            report["round_trips"] = round_trips(
+                clouds, rendered.T_world_camera, server.http_url, server.grpc_target, args.repeats, progress
+            )
+    write_report(args.out, "latency", report, to_markdown(report))
+    return 0

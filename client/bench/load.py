@@ -1,0 +1,499 @@
+"""``graspd bench load``: bounded load runs through the compose file's nginx, run natively.
+
+Starts two ``graspd serve`` replicas on loopback and Debian's nginx with
+``docker/nginx/graspd.conf.template`` (``client.balancer``), then:
+
+1. **sustained**: a closed loop of ``replicas x max_in_flight`` clients for
+   ``--duration-s``, behind a balancer with 1 replica, then with 2: requests per
+   second, p50 / p95 / p99, errors; and the 2 : 1 ratio.
+2. **overload**: an open loop at ``--overload-factor`` (2) x the 1-replica rate
+   against 1 replica, no client retries: how many were refused as overloaded
+   (429 / RESOURCE_EXHAUSTED), how the accepted ones fared, and whether
+   ``/healthz`` and ``/readyz`` kept answering (their latency while overloaded).
+3. **memory**: RSS of a replica after warm-up, and after ``--memory-minutes`` of
+   closed-loop load (sampled along the way).
+4. **fault**: 2 replicas, an open loop at half the 2-replica rate with client
+   retries on; one replica is SIGKILLed halfway: requests that failed for the
+   client, and from nginx's access log when the balancer stopped sending to the
+   dead replica (passive checks: ``max_fails=1 fail_timeout=5s``, so it is
+   tried again every 5 s, and each such try is retried on the live one).
+
+Every run is bounded by its duration (plus at most one request timeout).
+The cloud is the standard synthetic D415 view (~290k points, base frame), the
+transport gRPC (``--transport rest`` for REST JSON). Writes ``load.json`` and
+``load.md`` to ``--out`` and prints the markdown. The machine's other load
+shows in the numbers: say what else ran.
+"""
+
+from __future__ import annotations
+
+import argparse
+import base64
+import json
+import os
+import platform
+import signal
+import tempfile
+import threading
+import time
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable
+
+import httpx
+import numpy as np
+
+from client.balancer import FAIL_TIMEOUT_S, MAX_FAILS, NativeBalancer
+from client.bench.common import standard_cloud, write_report
+from client.local_server import LocalServer
+
+OVERLOAD_CODES = frozenset({"RESOURCE_EXHAUSTED", "HTTP_429"})
+THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
+WARM_PLANS = 10  # full-size plans before the "after warm-up" RSS reading
+RETRYABLE = frozenset(
+    {"UNAVAILABLE", "RESOURCE_EXHAUSTED", "HTTP_429", "HTTP_502", "HTTP_503", "HTTP_504", "CONNECT", "INTERNAL"}
+)
+
+
+@dataclass(frozen=True)
+class Sample:
+    start: float  # time.monotonic() when the request was issued (first attempt)
+    latency_s: float  # until the last attempt's answer
+    code: str  # "OK", a gRPC code name, "HTTP_<status>", or "CONNECT" / "TIMEOUT"
+    attempts: int
+    retried_codes: tuple[str, ...] = ()  # what the attempts before the last one got
+
+
+def rss_mib(pid: int) -> float:
+    """Resident set size of a process, MiB (Linux /proc)."""
+    with open(f"/proc/{pid}/status") as status:
+        for line in status:
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) / 1024.0
+    raise RuntimeError(f"no VmRSS for pid {pid}")
+
+
+class Caller:
+    """One plan call through the balancer (thread-safe), optionally with client retries."""
+
+    def __init__(
+        self, transport: str, http_url: str, grpc_target: str, points: np.ndarray, *, timeout_s: float, retries: int = 0
+    ) -> None:
+        self.transport, self.timeout_s, self.retries = transport, timeout_s, retries
+        if transport == "grpc":
+            from client.graspd_client import GrpcClient
+
+            self.grpc = GrpcClient(grpc_target, timeout=timeout_s)
+            self.request = self.grpc.request(points)
+        else:
+            import httpx
+
+            self.http = httpx.Client(
+                base_url=http_url,
+                timeout=timeout_s,
+                limits=httpx.Limits(max_connections=256, max_keepalive_connections=256),
+            )
+            self.body = json.dumps(
+                {"cloud": {"points": base64.b64encode(np.asarray(points, "<f4").tobytes()).decode()}}
+            ).encode()
+
+    def once(self) -> str:
+        if self.transport == "grpc":
+            import grpc
+
+            try:
+                self.grpc.stub.Plan(self.request, timeout=self.timeout_s)
+                return "OK"
+            except grpc.RpcError as exc:
+                return exc.code().name
+
+        try:
+            response = self.http.post("/v1/plan", content=self.body, headers={"content-type": "application/json"})
+        except httpx.ConnectError:
+            return "CONNECT"
+        except httpx.TimeoutException:
+            return "TIMEOUT"
+        except httpx.HTTPError:
+            return "CONNECT"
+        return "OK" if response.status_code == 200 else f"HTTP_{response.status_code}"
+
+    def __call__(self) -> Sample:
+        start = time.monotonic()
+        attempt, code, failed = 0, "OK", []
+        while True:
+            attempt += 1
+            code = self.once()
+            if code == "OK" or code not in RETRYABLE or attempt > self.retries:
+                break
+            failed.append(code)
+            time.sleep(min(0.1 * 2 ** (attempt - 1), 1.0))  # exponential back-off
+        return Sample(start, time.monotonic() - start, code, attempt, tuple(failed))
+
+    def close(self) -> None:
+        if self.transport == "grpc":
+            self.grpc.close()
+        else:
+            self.http.close()
+
+
+def closed_loop(call: Callable[[], Sample], concurrency: int, duration_s: float) -> list[Sample]:
+    """``concurrency`` clients, each sending its next request when the last is answered."""
+    samples: list[Sample] = []
+    lock = threading.Lock()
+    end = time.monotonic() + duration_s
+
+    def client() -> None:
+        while time.monotonic() < end:
+            sample = call()
+            with lock:
+                samples.append(sample)
+
+    threads = [threading.Thread(target=client, daemon=True) for _ in range(concurrency)]
+    for thread in threads:
+        thread.start()
+    for thread in threads:
+        thread.join()
+    return samples
+
+
+def open_loop(
+    call: Callable[[], Sample],
+    rate_rps: float,
+    duration_s: float,
+    *,
+    on_tick: Callable[[float], None] | None = None,
+    max_threads: int = 128,
+) -> list[Sample]:
+    """Requests issued at a fixed rate whatever the answers (up to ``max_threads`` outstanding)."""
+    samples: list[Sample] = []
+    lock = threading.Lock()
+    interval = 1.0 / rate_rps
+    start = time.monotonic()
+
+    def run() -> None:
+        sample = call()
+        with lock:
+            samples.append(sample)
+
+    with ThreadPoolExecutor(max_workers=max_threads) as pool:
+        for n in range(int(rate_rps * duration_s + 1e-9)):
+            delay = start + n * interval - time.monotonic()
+            if delay > 0:
+                time.sleep(delay)
+            if on_tick is not None:
+                on_tick(time.monotonic() - start)
+            pool.submit(run)
+    return samples
+
+
+def summarize(samples: list[Sample], duration_s: float) -> dict[str, Any]:
+    ok = np.array([s.latency_s for s in samples if s.code == "OK"]) * 1e3
+    errors: dict[str, int] = {}
+    for s in samples:
+        if s.code != "OK":
+            errors[s.code] = errors.get(s.code, 0) + 1
+    pct = (lambda q: float(np.percentile(ok, q))) if len(ok) else (lambda q: float("nan"))
+    return {
+        "requests": len(samples), "ok": int(len(ok)), "errors": sum(errors.values()), "errors_by_code": errors,
+        "ok_per_s": len(ok) / duration_s, "p50_ms": pct(50), "p95_ms": pct(95), "p99_ms": pct(99),
+        "retried": sum(1 for s in samples if s.attempts > 1),
+        "retried_after": {code: sum(s.retried_codes.count(code) for s in samples) for code in sorted({c for s in samples for c in s.retried_codes})},
+    }  # fmt: skip
+
+
+def probe_health(http_url: str, stop: threading.Event, period_s: float = 0.2) -> list[tuple[float, int]]:
+    """(latency ms, status) of GET /healthz and /readyz, alternating, until ``stop``."""
+
+    results: list[tuple[float, int]] = []
+    with httpx.Client(base_url=http_url, timeout=5.0) as http:
+        i = 0
+        while not stop.is_set():
+            path = ("/healthz", "/readyz")[i % 2]
+            start = time.perf_counter()
+            try:
+                status = http.get(path).status_code
+            except httpx.HTTPError:
+                status = 0
+            results.append(((time.perf_counter() - start) * 1e3, status))
+            i += 1
+            stop.wait(period_s)
+    return results
+
+
+def access_entries(balancer) -> list[dict[str, Any]]:
+    if not balancer.access_log.exists():
+        return []
+    return [json.loads(line) for line in balancer.access_log.read_text().splitlines() if line.strip()]
+
+
+def run_all(args: argparse.Namespace, log: Callable[[str], None]) -> dict[str, Any]:
+
+    _scene, rendered = standard_cloud(args.seed)
+    points = rendered.points_world.astype("<f4")
+    report: dict[str, Any] = {
+        "machine": f"{platform.node()} {platform.machine()} cpus={os.cpu_count()}",
+        "transport": args.transport, "points": int(len(points)), "duration_s": args.duration_s,
+        "max_in_flight": args.max_in_flight, "pin_cores": args.pin_cores, "balancer": f"nginx (docker/nginx/graspd.conf.template), max_fails={MAX_FAILS} fail_timeout={FAIL_TIMEOUT_S}s",
+    }  # fmt: skip
+    with tempfile.TemporaryDirectory(prefix="graspd-load-") as tmp_name:
+        tmp = Path(tmp_name)
+        serve_args = [
+            "--max-in-flight",
+            str(args.max_in_flight),
+            "--log-level",
+            "warning",
+            "--request-timeout-s",
+            str(args.timeout_s),
+        ]
+        replicas = []
+        try:
+            for i in range(2):
+                pin: dict[str, Any] = {}
+                if (
+                    args.pin_cores
+                ):  # one core per replica, as a container with cpus: 1 (numerical libraries on one thread)
+                    core = sorted(os.sched_getaffinity(0))[i % len(os.sched_getaffinity(0))]
+                    pin = {"command_prefix": ["taskset", "-c", str(core)], "env": dict.fromkeys(THREAD_VARS, "1")}
+                replicas.append(LocalServer(tmp / f"graspd-{i}.log", extra_args=serve_args, **pin).start())
+            report["rss_after_warm_up_mib"] = [round(rss_mib(r.process.pid), 1) for r in replicas]  # type: ignore[union-attr]
+
+            def balancer_for(name: str, members: list) -> NativeBalancer:
+                return NativeBalancer(
+                    tmp / name,
+                    rest=[m.http_url.removeprefix("http://") for m in members],
+                    grpc=[m.grpc_target for m in members],
+                ).start()
+
+            # 1. sustained, 1 and 2 replicas
+            sustained: dict[str, Any] = {}
+            for count in (1, 2):
+                balancer = balancer_for(f"nginx-{count}", replicas[:count])
+                caller = Caller(
+                    args.transport, balancer.http_url, balancer.grpc_target, points, timeout_s=args.timeout_s
+                )
+                try:
+                    for _ in range(2 * count):
+                        caller()  # warm the connections
+                    concurrency = count * args.max_in_flight
+                    log(f"sustained: {count} replica(s), {concurrency} clients, {args.duration_s:g} s")
+                    samples = closed_loop(caller, concurrency, args.duration_s)
+                    sustained[str(count)] = {"concurrency": concurrency, **summarize(samples, args.duration_s)}
+                finally:
+                    caller.close()
+                    balancer.stop()
+            rate_1 = sustained["1"]["ok_per_s"]
+            rate_2 = sustained["2"]["ok_per_s"]
+            report["sustained"] = sustained
+            report["ratio_2_to_1"] = rate_2 / rate_1 if rate_1 else float("nan")
+
+            # 2. overload: 1 replica, open loop at factor x its sustainable rate
+            balancer = balancer_for("nginx-overload", replicas[:1])
+            caller = Caller(args.transport, balancer.http_url, balancer.grpc_target, points, timeout_s=args.timeout_s)
+            rate = max(args.overload_factor * rate_1, 0.5)
+            log(
+                f"overload: 1 replica, {rate:.1f} req/s open loop ({args.overload_factor:g} x {rate_1:.2f}), {args.duration_s:g} s"
+            )
+            stop = threading.Event()
+            health: list[tuple[float, int]] = []
+            prober = threading.Thread(
+                target=lambda: health.extend(probe_health(replicas[0].http_url, stop)), daemon=True
+            )
+            prober.start()
+            try:
+                samples = open_loop(caller, rate, args.duration_s)
+            finally:
+                stop.set()
+                prober.join(10)
+                caller.close()
+                balancer.stop()
+            overload = summarize(samples, args.duration_s)
+            overload["offered_per_s"] = rate
+            overload["overload_refusals"] = sum(
+                n for code, n in overload["errors_by_code"].items() if code in OVERLOAD_CODES
+            )
+            latencies = np.array([ms for ms, _ in health]) if health else np.array([float("nan")])
+            overload["health_probes"] = {
+                "n": len(health), "non_200": sum(1 for _, status in health if status != 200),
+                "p50_ms": float(np.percentile(latencies, 50)), "p99_ms": float(np.percentile(latencies, 99)), "max_ms": float(latencies.max()),
+            }  # fmt: skip
+            report["overload"] = overload
+
+            # 3. memory: closed-loop load on replica 0 for N minutes
+            balancer = balancer_for("nginx-memory", replicas[:1])
+            caller = Caller(args.transport, balancer.http_url, balancer.grpc_target, points, timeout_s=args.timeout_s)
+            minutes = args.memory_minutes
+            pid = replicas[0].process.pid  # type: ignore[union-attr]
+            for _ in range(WARM_PLANS):  # warm: the first full-size plans allocate the working set
+                caller()
+            rss_warm = rss_mib(pid)
+            log(f"memory: {minutes:g} min of closed-loop load on one replica")
+            curve: list[tuple[float, float]] = []
+            stop = threading.Event()
+
+            def sample_rss() -> None:
+                t0 = time.monotonic()
+                while not stop.wait(5.0):
+                    curve.append((round(time.monotonic() - t0, 1), round(rss_mib(pid), 1)))
+
+            sampler = threading.Thread(target=sample_rss, daemon=True)
+            sampler.start()
+            try:
+                samples = closed_loop(caller, args.max_in_flight, minutes * 60.0)
+            finally:
+                stop.set()
+                sampler.join(10)
+                caller.close()
+                balancer.stop()
+            rss_after = rss_mib(pid)
+            report["memory"] = {
+                "minutes": minutes, "plans": sum(1 for s in samples if s.code == "OK"), "rss_after_start_mib": report["rss_after_warm_up_mib"][0],
+                "warm_plans": WARM_PLANS, "rss_after_warm_up_mib": round(rss_warm, 1),
+                "rss_after_load_mib": round(rss_after, 1), "growth_mib": round(rss_after - rss_warm, 1), "curve": curve,
+            }  # fmt: skip
+
+            # 4. fault: 2 replicas, kill one halfway, client retries on
+            balancer = balancer_for("nginx-fault", replicas)
+            caller = Caller(
+                args.transport,
+                balancer.http_url,
+                balancer.grpc_target,
+                points,
+                timeout_s=args.timeout_s,
+                retries=args.retries,
+            )
+            rate = max(0.5 * rate_2, 0.5)
+            victim = replicas[1]
+            dead = {victim.http_url.removeprefix("http://"), victim.grpc_target}
+            killed_at: dict[str, float] = {}
+            before_kill = len(access_entries(balancer))
+
+            def on_tick(elapsed: float) -> None:
+                if "t" not in killed_at and elapsed >= args.duration_s / 2:
+                    victim.process.send_signal(signal.SIGKILL)  # type: ignore[union-attr]
+                    killed_at["t"] = time.time()
+                    killed_at["mono"] = time.monotonic()
+
+            log(
+                f"fault: 2 replicas, {rate:.1f} req/s, SIGKILL one at {args.duration_s / 2:g} s, client retries {args.retries}"
+            )
+            try:
+                samples = open_loop(caller, rate, args.duration_s, on_tick=on_tick)
+            finally:
+                caller.close()
+                time.sleep(0.5)
+                entries = access_entries(balancer)[before_kill:]
+                balancer.stop()
+            fault = summarize(samples, args.duration_s)
+            fault["offered_per_s"] = rate
+            fault["client_retries"] = args.retries
+            kill_t = killed_at.get("t", float("nan"))
+            after = [e for e in entries if float(e["msec"]) >= kill_t]
+            to_dead = [
+                round(float(e["msec"]) - kill_t, 3) for e in after if any(addr in e["upstream"] for addr in dead)
+            ]
+            fault["requests_after_kill"] = len(after)
+            fault["balancer_tries_to_dead_replica_s_after_kill"] = to_dead
+            fault["balancer_first_try_to_dead_replica_s"] = to_dead[0] if to_dead else None
+            # Passive checks: after a failed try nginx skips the peer for fail_timeout, then tries it once more.
+            burst_end = to_dead[0] if to_dead else 0.0
+            for t in to_dead[1:]:
+                if t - burst_end > 1.0:
+                    break
+                burst_end = t
+            fault["balancer_stopped_sending_s_after_kill"] = burst_end if to_dead else 0.0
+            fault["failed_in_flight_at_kill"] = sum(
+                1 for s in samples if s.attempts > 1 and s.start <= killed_at.get("mono", 0) <= s.start + s.latency_s
+            )
+            fault["client_visible_failures"] = fault["errors"]
+            report["fault"] = fault
+        finally:
+            for replica in replicas:
+                replica.stop()
+    return report
+
+
+def to_markdown(r: dict[str, Any]) -> str:
+    s1, s2 = r["sustained"]["1"], r["sustained"]["2"]
+    lines = [
+        f"## graspd bench load: {r['transport']}, {r['points']:,}-point standard view, through {r['balancer']}", "",
+        f"max_in_flight = {r['max_in_flight']} per replica{'; each replica pinned to its own core' if r.get('pin_cores') else ''}; "
+        f"each run {r['duration_s']:g} s. Machine: {r['machine']}", "",
+        "| replicas | clients | ok/s | p50 ms | p95 ms | p99 ms | errors |", "|---:|---:|---:|---:|---:|---:|---|",
+    ]  # fmt: skip
+    for count, s in (("1", s1), ("2", s2)):
+        lines.append(
+            f"| {count} | {s['concurrency']} | {s['ok_per_s']:.2f} | {s['p50_ms']:.0f} | {s['p95_ms']:.0f} | {s['p99_ms']:.0f} | {s['errors']} {s['errors_by_code'] or ''} |"
+        )
+    lines += ["", f"2 : 1 replicas throughput ratio: **{r['ratio_2_to_1']:.2f}**", ""]
+    o = r["overload"]
+    h = o["health_probes"]
+    lines += [
+        f"**Overload** (1 replica, {o['offered_per_s']:.1f} req/s offered, no client retries): {o['requests']} sent, {o['ok']} ok "
+        f"({o['ok_per_s']:.2f}/s, p50 {o['p50_ms']:.0f} ms, p99 {o['p99_ms']:.0f} ms), {o['overload_refusals']} refused as overloaded, "
+        f"other errors {o['errors'] - o['overload_refusals']} {o['errors_by_code']}. Health/readiness probes while overloaded: {h['n']}, "
+        f"non-200 {h['non_200']}, p50 {h['p50_ms']:.1f} ms, p99 {h['p99_ms']:.1f} ms, max {h['max_ms']:.1f} ms.",
+        "",
+    ]
+    m = r["memory"]
+    lines += [
+        f"**Memory** (one replica): RSS {m['rss_after_start_mib']:.0f} MiB after start (warm-up plan), {m['rss_after_warm_up_mib']:.0f} MiB after "
+        f"{m['warm_plans']} full-size plans, {m['rss_after_load_mib']:.0f} MiB after "
+        f"{m['minutes']:g} min of load ({m['plans']} plans): {m['growth_mib']:+.0f} MiB. Curve (s, MiB): {m['curve']}",
+        "",
+    ]
+    f = r["fault"]
+    lines += [
+        f"**Fault** (2 replicas, {f['offered_per_s']:.1f} req/s, one SIGKILLed halfway, client retries {f['client_retries']}): "
+        f"{f['requests']} sent, {f['client_visible_failures']} failed for the client {f['errors_by_code']}, {f['retried']} needed a client retry "
+        f"({f['failed_in_flight_at_kill']} of them in flight at the kill; the failed attempts got {f['retried_after']}); "
+        f"p99 {f['p99_ms']:.0f} ms. Balancer: first try to the dead replica {f['balancer_first_try_to_dead_replica_s']} s after the kill, "
+        f"stopped sending to it {f['balancer_stopped_sending_s_after_kill']:.2f} s after the kill; later passive re-tries at "
+        f"{f['balancer_tries_to_dead_replica_s_after_kill'][1:]} s (each retried on the live replica by nginx).",
+    ]
+    return "\n".join(lines) + "\n"
+
+
+def main(argv: list[str]) -> int:
+    parser = argparse.ArgumentParser(
+        prog="graspd bench load", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument("--out", type=Path, default=Path("bench-out/load"), help="folder for load.json and load.md")
+    parser.add_argument(
+        "--duration-s", type=float, default=20.0, help="length of each sustained / overload / fault run, s"
+    )
+    parser.add_argument(
+        "--memory-minutes", type=float, default=1.0, help="minutes of load before the second RSS reading"
+    )
+    parser.add_argument(
+        "--max-in-flight", type=int, default=os.cpu_count() or 1, help="GRASPD_MAX_IN_FLIGHT of each replica"
+    )
+    parser.add_argument(
+        "--overload-factor", type=float, default=2.0, help="overload run: offered rate = this x the 1-replica rate"
+    )
+    parser.add_argument(
+        "--retries",
+        type=int,
+        default=3,
+        help="fault run: client retries (UNAVAILABLE, 429/502/503/504, connection errors)",
+    )
+    parser.add_argument("--timeout-s", type=float, default=30.0, help="per-request timeout, s")
+    parser.add_argument("--transport", choices=("grpc", "rest"), default="grpc")
+    parser.add_argument(
+        "--pin-cores",
+        action="store_true",
+        help="pin each replica to its own core (taskset) with one-thread numerical libraries",
+    )
+    parser.add_argument("--seed", type=int, default=0, help="standard scene seed")
+    parser.add_argument("--quiet", action="store_true")
+    args = parser.parse_args(argv)
+    if args.duration_s <= 0 or args.memory_minutes < 0 or args.max_in_flight < 1:
+        parser.error("--duration-s > 0, --memory-minutes >= 0 and --max-in-flight >= 1")
+
+    def log(message: str) -> None:
+        if not args.quiet:
+            print(f"[load] {message}", flush=True)
+
+    report = run_all(args, log)
+    write_report(args.out, "load", report, to_markdown(report))
+    return 0

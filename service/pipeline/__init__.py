@@ -1,0 +1,7 @@
+"""The stages of ``plan()`` (``service.pipeline.run``), one module each, in pipeline order:
+
+filter (``filtering``), plane (``support_plane``), outliers (``filtering``), segment
+(``normals``, ``segmentation``), describe (``objects``), classify (``shape_classes``),
+relate (``relations``), sample (``completion``, ``sampling``), score (``scoring``,
+``learned_quality``), order (``grasp_order``).
+"""

@@ -1,0 +1,136 @@
+"""Hidden-side completion for single-view clouds of objects on a support.
+
+From one viewpoint no convex object shows two opposite faces, so a purely
+observed cloud has almost no antipodal point pairs. Objects rest on something,
+and the camera sees them from above, so we infer the hidden side walls the way
+a height map does: take the object's top-view footprint (convex hull of its
+points projected on the table), and fill vertical walls along the footprint's
+boundary from the object's bottom up to the observed top near that boundary.
+Wall normals are the outward 2-D hull normals. Walls are only added where no
+observed point is already within ``spacing``, so visible sides stay as seen.
+
+This is exact for upright prisms (boxes, cylinders) and an outer bound for
+spheres and tapering shapes. When the camera position is known, wall points
+that the camera would have seen are carved away: if the observed surface along
+the ray to a wall point lies behind it, the ray passed through free space there
+(space carving), so only the truly hidden walls remain. That is what keeps a
+sphere's visible front as measured, with its real normals. Inferred points
+are appended after the observed points, so a caller can tell them from measurements.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial import ConvexHull, QhullError, cKDTree
+
+from service.pipeline.objects import ObjectCloud
+
+
+class FreeSpace:
+    """Which points the camera saw through: an angular z-buffer of the observed
+    scene (all points, table included) as seen from the camera position."""
+
+    def __init__(self, scene_points: np.ndarray, camera_position: np.ndarray, bin_rad: float) -> None:
+        self.camera = np.asarray(camera_position, dtype=np.float64)
+        self.bin_rad = bin_rad
+        keys, ranges = self._bins(scene_points)
+        order = np.lexsort((ranges, keys))
+        keys, ranges = keys[order], ranges[order]
+        first = np.r_[True, keys[1:] != keys[:-1]]
+        self.keys, self.nearest = keys[first], ranges[first]
+
+    def _bins(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        rays = points - self.camera
+        ranges = np.linalg.norm(rays, axis=1)
+        azimuth = np.arctan2(rays[:, 1], rays[:, 0])
+        elevation = np.arcsin(np.clip(rays[:, 2] / np.maximum(ranges, 1e-12), -1.0, 1.0))
+        a = np.floor((azimuth + np.pi) / self.bin_rad).astype(np.int64)
+        e = np.floor((elevation + np.pi / 2) / self.bin_rad).astype(np.int64)
+        return a * 100_000 + e, ranges
+
+    def seen_through(self, points: np.ndarray, tolerance: float) -> np.ndarray:
+        """True where the observed surface on the ray lies more than ``tolerance`` behind the point."""
+        keys, ranges = self._bins(points)
+        where = np.searchsorted(self.keys, keys)
+        where = np.minimum(where, len(self.keys) - 1)
+        known = self.keys[where] == keys
+        return known & (self.nearest[where] > ranges + tolerance)
+
+
+def complete_hidden_sides(
+    obj: ObjectCloud,
+    spacing: float,
+    free_space: FreeSpace | None = None,
+    table_contact_height: float = 0.02,
+) -> ObjectCloud:
+    """``obj`` with inferred wall points appended after its observed ones (so
+    ``points[len(obj.points):]`` are the inferred ones), carved by ``free_space``.
+
+    ``table_contact_height``: an object whose lowest observed point is below this
+    height is taken to stand on the table (z = 0); otherwise on whatever is under
+    its lowest observed point (a stacked object).
+    """
+    observed = obj.points
+    if len(observed) < 4 or spacing <= 0:
+        return obj
+    xy = observed[:, :2]
+    try:
+        hull = ConvexHull(xy)
+    except QhullError:
+        return obj
+    corners = xy[hull.vertices]  # counter-clockwise for 2-D input
+    edges = np.roll(corners, -1, axis=0) - corners
+    lengths = np.linalg.norm(edges, axis=1)
+    keep = lengths > 1e-9
+    corners, edges, lengths = corners[keep], edges[keep], lengths[keep]
+    if len(corners) < 3:
+        return obj
+
+    # Boundary samples every `spacing` along each hull edge, with the edge's outward normal.
+    per_edge = np.maximum(1, np.ceil(lengths / spacing).astype(int))
+    edge_index = np.repeat(np.arange(len(corners)), per_edge)
+    fraction = np.concatenate([np.arange(n) / n for n in per_edge])
+    boundary = corners[edge_index] + fraction[:, None] * edges[edge_index]
+    outward = np.column_stack([edges[:, 1], -edges[:, 0]]) / lengths[:, None]
+    boundary_normals = outward[edge_index]
+
+    # The wall's top at each boundary sample: the highest observed point nearby.
+    xy_tree = cKDTree(xy)
+    near = xy_tree.query_ball_point(boundary, r=2.5 * spacing)
+    top = np.array([observed[idx, 2].max() if idx else np.nan for idx in near])
+    has_top = np.isfinite(top)
+    boundary, boundary_normals, top = boundary[has_top], boundary_normals[has_top], top[has_top]
+    bottom = observed[:, 2].min()
+    if bottom < table_contact_height:
+        bottom = 0.0
+
+    steps = np.maximum(1, np.ceil((top - bottom) / spacing).astype(int))
+    column = np.repeat(np.arange(len(boundary)), steps)
+    level = np.concatenate([np.arange(n) for n in steps]) * spacing + bottom
+    walls = np.column_stack([boundary[column], level])
+    wall_normals = np.column_stack([boundary_normals[column], np.zeros(len(column))])
+
+    distance, _ = cKDTree(observed).query(walls, k=1, distance_upper_bound=spacing)
+    new = ~np.isfinite(distance)
+    if free_space is not None:
+        new &= ~free_space.seen_through(walls, tolerance=2 * spacing)
+    walls, wall_normals = walls[new], wall_normals[new]
+    return ObjectCloud(id=obj.id, points=np.vstack([observed, walls]), normals=np.vstack([obj.normals, wall_normals]))
+
+
+COMPLETION_MIN_SPACING = 0.003  # m: finer inferred walls add points, not grasps
+
+
+def complete_scene(
+    objects: list[ObjectCloud], scene_points: np.ndarray, camera_position: np.ndarray | None, voxel_size: float
+) -> list[ObjectCloud]:
+    """Every object with its inferred walls appended after its observed points
+    (table frame). With a camera position, walls in the free space it saw
+    through (``scene_points``: the whole filtered scene) are carved away."""
+    spacing = max(voxel_size, COMPLETION_MIN_SPACING)
+    free_space = None
+    if camera_position is not None:
+        # angular bins ~1.5 point spacings wide at the scene's range
+        scene_range = float(np.median(np.linalg.norm(scene_points - camera_position, axis=1)))
+        free_space = FreeSpace(scene_points, camera_position, bin_rad=1.5 * spacing / max(scene_range, 0.1))
+    return [complete_hidden_sides(obj, spacing, free_space) for obj in objects]

@@ -1,0 +1,225 @@
+"""``plan()``: one observation in, objects and ranked grasps out.
+
+A plain function: numpy arrays in, a ``Plan`` dataclass out, no state between
+calls (randomness comes from ``options.seed``). The transports decode, call this
+and encode; nothing here knows about HTTP, gRPC or PyBullet.
+"""
+
+from __future__ import annotations
+
+import time
+from contextlib import contextmanager
+from dataclasses import dataclass
+from typing import Iterator
+
+import numpy as np
+
+from service import __version__
+from service.core.errors import InvalidArgument
+from service.core.grasp import GraspBatch
+from service.core.params import Limits, PlanOptions, ScoreParams, check_point_count
+from service.core.results import Plan
+from service.core.transform import Transform
+from service.pipeline.completion import complete_scene
+from service.pipeline.filtering import filter_cloud, remove_outliers
+from service.pipeline.grasp_order import order_scene
+from service.pipeline.normals import estimate_normals
+from service.pipeline.objects import ObjectCloud, describe_objects
+from service.pipeline.relations import features_of, predict_relations
+from service.pipeline.sampling import sample_grasps
+from service.pipeline.scoring import score_grasps
+from service.pipeline.segmentation import segment_instances
+from service.pipeline.shape_classes import classify_objects
+from service.pipeline.support_plane import SupportPlane, find_support_plane
+from service.runtime.model_slots import LoadedModels
+
+
+class StageTimer:
+    def __init__(self) -> None:
+        self.ms: dict[str, float] = {}
+
+    @contextmanager
+    def stage(self, name: str) -> Iterator[None]:
+        start = time.perf_counter()
+        try:
+            yield
+        finally:
+            self.ms[name] = self.ms.get(name, 0.0) + (time.perf_counter() - start) * 1e3
+
+
+def validate_points(points: np.ndarray, limits: Limits) -> np.ndarray:
+    points = np.asarray(points)
+    if points.ndim != 2 or points.shape[1] != 3:
+        raise InvalidArgument("cloud.points", f"must be an (N, 3) array of xyz, got shape {tuple(points.shape)}")
+    if len(points) == 0:
+        raise InvalidArgument("cloud.points", "the cloud is empty (0 points)")
+    check_point_count(len(points), limits)
+    return points.astype(np.float64, copy=False)
+
+
+def camera_position_in_cloud(options: PlanOptions) -> np.ndarray | None:
+    """Where the camera is in the cloud's frame, when we can tell."""
+    if options.camera_pose is not None:
+        return options.camera_pose.translation
+    if options.frame.lower() in ("camera", "optical", "camera_optical", "camera_depth_optical_frame"):
+        return np.zeros(3)
+    return None
+
+
+@dataclass(frozen=True)
+class SegmentedScene:
+    """The first stages' output (filter, plane, outliers, segmentation), all in the
+    table frame (z up, table at z = 0, m) except ``filtered_points`` (cloud frame).
+
+    ``object_points`` are the points the segmenter saw (above ``min_height``, outliers
+    removed); ``labels`` (one per object point, -1 = in no object) index ``objects``,
+    whose ``points`` are subsets of ``object_points``."""
+
+    T_table_cloud: Transform
+    support: SupportPlane
+    filtered_points: np.ndarray  # (M, 3) cloud frame, after crop + voxel grid
+    scene_table: np.ndarray  # (M, 3) the same points in the table frame
+    camera_table: np.ndarray | None  # (3,) camera position in the table frame, when known
+    object_points: np.ndarray  # (K, 3) table frame
+    labels: np.ndarray  # (K,) int64
+    objects: list[ObjectCloud]
+    counts: dict[str, int]
+
+
+def segment_scene(
+    points: np.ndarray,
+    options: PlanOptions | None = None,
+    *,
+    rng: np.random.Generator | None = None,
+    timer: StageTimer | None = None,
+) -> SegmentedScene:
+    """Filter, find the support plane, drop outliers and segment: ``plan()``'s first
+    stages, callable on their own (benchmarks and dataset generators use the service's
+    own segmentation in-process). ``points``: (N, 3) finite-or-not xyz (m) in the
+    cloud's frame, already validated (``validate_points``). ``rng`` defaults to
+    ``default_rng(options.seed)``, which is what ``plan()`` passes, so a plan and a
+    ``segment_scene`` call with the same options find the same objects."""
+    options = options or PlanOptions()
+    rng = rng if rng is not None else np.random.default_rng(options.seed)
+    timer = timer or StageTimer()
+
+    with timer.stage("filter"):
+        filtered = filter_cloud(points, options.filter)
+    counts = dict(filtered.counts)
+
+    camera_cloud = camera_position_in_cloud(options)
+    with timer.stage("plane"):
+        support = find_support_plane(filtered.points, options.segment, rng, camera_cloud)
+        T_table_cloud = support.T_table_cloud
+        scene_table = T_table_cloud.apply(filtered.points)
+        camera_table = None if camera_cloud is None else T_table_cloud.apply(camera_cloud)
+    counts["plane_inliers"] = len(support.inliers)
+
+    with timer.stage("segment"):
+        above = scene_table[:, 2] > options.segment.min_height
+        object_points = scene_table[above]
+        object_points = object_points[remove_outliers(object_points, options.filter)]
+        normals = estimate_normals(object_points, options.segment.normal_radius, camera_table)
+        labels = segment_instances(object_points, normals, options.segment)
+        objects = [
+            ObjectCloud(id=int(label), points=object_points[labels == label], normals=normals[labels == label])
+            for label in range(int(labels.max(initial=-1)) + 1)
+        ]
+    counts["above_plane"] = int(above.sum())
+    counts["after_outliers"] = len(object_points)
+    counts["objects"] = len(objects)
+    return SegmentedScene(
+        T_table_cloud=T_table_cloud, support=support, filtered_points=filtered.points, scene_table=scene_table,
+        camera_table=camera_table, object_points=object_points, labels=labels, objects=objects, counts=counts,
+    )  # fmt: skip
+
+
+def check_scorer(score: ScoreParams, models: LoadedModels) -> None:
+    """A learned scorer asked of a server without the grasp-quality model is the request's error."""
+    if score.scorer in ("learned", "combined") and models.grasp_quality is None:
+        raise InvalidArgument(
+            "options.scorer",
+            f"{score.scorer!r} needs the grasp-quality model, which this server has not loaded; use 'analytic'",
+        )
+
+
+def plan(
+    points: np.ndarray,
+    options: PlanOptions | None = None,
+    *,
+    limits: Limits | None = None,
+    models: LoadedModels | None = None,
+) -> Plan:
+    """Plan grasps for one table-top observation.
+
+    ``points``: (N, 3) xyz in metres in the frame named by ``options.frame``.
+    ``models``: the learned models this server loaded (None = none: analytic
+    scoring, no shape classes or relations).
+    Returns objects and grasps in that same frame, grasps ranked best first.
+    Raises ``InvalidArgument`` / ``ResourceExhausted`` for bad input.
+    """
+    options = options or PlanOptions()
+    limits = limits or Limits()
+    models = models or LoadedModels()
+    total_start = time.perf_counter()
+    points = validate_points(points, limits)
+    options.validate()
+    check_scorer(options.score, models)
+    rng = np.random.default_rng(options.seed)
+    timer = StageTimer()
+
+    scene = segment_scene(points, options, rng=rng, timer=timer)
+    counts = dict(scene.counts)
+    T_table_cloud, scene_table, camera_table = scene.T_table_cloud, scene.scene_table, scene.camera_table
+    object_points, labels, objects, support = scene.object_points, scene.labels, scene.objects, scene.support
+
+    # Stacked-objects paper: shape class (SOCN), pairwise relations, then the pick order (after describe).
+    with timer.stage("classify"):
+        shapes = classify_objects(objects, models.shape_classifier) if models.shape_classifier is not None else []
+    with timer.stage("relate"):
+        edges = predict_relations(features_of(objects), models.relation) if models.relation is not None else None
+
+    with timer.stage("sample"):
+        if options.sample.complete_hidden_sides:
+            grasp_objects = complete_scene(objects, scene_table, camera_table, options.filter.voxel_size)
+        else:
+            grasp_objects = objects
+        # Everything above the table can collide: every object (with its inferred
+        # walls) and the points that belong to no object.
+        inferred = [grasp.points[len(obj.points) :] for grasp, obj in zip(grasp_objects, objects)]
+        obstacles = np.vstack([object_points, *inferred])
+        obstacle_labels = np.concatenate([labels, *[np.full(len(w), obj.id) for w, obj in zip(inferred, objects)]])
+        candidates = sample_grasps(
+            grasp_objects,
+            obstacles,
+            obstacle_labels,
+            options.gripper,
+            options.sample,
+            max(options.score.friction_grid),
+            rng,
+        )
+    counts["candidates"] = len(candidates)
+
+    with timer.stage("score"):
+        ranked_table = score_grasps(
+            candidates, grasp_objects, options.gripper, options.score,
+            points=object_points, model=models.grasp_quality, timings=timer.ms,
+        )  # fmt: skip
+    counts["grasps"] = len(ranked_table)
+
+    T_cloud_table = T_table_cloud.inverse()
+    grasps: GraspBatch = ranked_table.transformed(T_cloud_table.rotation.as_matrix(), T_cloud_table.translation)
+    described = describe_objects(objects, T_cloud_table)
+    with timer.stage("order"):
+        described, pick_order = order_scene(described, shapes, edges, options.order)
+    timer.ms["total"] = (time.perf_counter() - total_start) * 1e3
+    return Plan(
+        frame=options.frame,
+        objects=described,
+        pick_order=pick_order,
+        grasps=grasps,
+        support_plane=support.plane,
+        timings_ms=timer.ms,
+        counts=counts,
+        versions={"graspd": __version__, "scorer": options.score.scorer, **models.versions()},
+    )

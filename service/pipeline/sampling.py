@@ -1,0 +1,283 @@
+"""Stage 3: antipodal grasp candidates with a gripper collision check.
+
+For each object:
+1. Seeds: ``seeds_per_object`` surface points p1 (outward normal n1), drawn from
+   the request's generator.
+2. Antipodal partner: among the object's points p2 at a distance in
+   [min_width, max_width - width_margin], the one whose line u = (p2 - p1)/|.|
+   lies deepest inside both friction cones of the widest grid friction mu_max:
+   angle(u, -n1) <= atan(mu_max) and angle(u, n2) <= atan(mu_max).
+3. Orientations: the closing axis is y = u; the approach x is swept about y
+   (the Darboux-frame rotation GPD uses) over ``orientations`` angles in
+   [-pi/2, pi/2) that include the most top-down direction, and kept only when
+   it points into the support at most ``max_approach_angle_deg`` from straight
+   down (never from under the table).
+4. Placement: the fingertips sit ``contact_depth`` beyond the pair's midpoint
+   along x, less if the table is in the way (and for low objects the contact
+   line moves up instead, so the pads still hold MIN_DEPTH of the object). The object's points between the
+   pads set the opening (extent + ``width_margin``, within the gripper's
+   range) and the gripper is centred on them along y.
+5. Collision: the finger and palm boxes (``GripperGeometry.collision_boxes``)
+   against every observed point above the table (all objects, not just the
+   target) and the table plane itself; other objects inside the closing region
+   also reject (the grasp would close on two things). A grasp whose pads hold
+   no point of the target closes on nothing and is dropped.
+
+Everything is in the table frame (z up, table z = 0). The two contacts are the
+target's outermost points along y in a thin tube about the closing line,
+reported on that line (where the jaws push).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from service.core.grasp import GraspBatch
+from service.core.gripper import GripperGeometry
+from service.core.params import SampleParams
+from service.pipeline.objects import ObjectCloud
+
+TABLE_CLEARANCE = 0.002  # m between the lowest gripper corner and the table plane
+MIN_DEPTH = 0.005  # m: shallower contacts sit on the very edge of the pads
+MAX_RAISE = 0.015  # m the contact line may move up from the sampled pair to clear the table
+CONTACT_TUBE_RADIUS = 0.006  # m about the closing line, ~1 voxel
+
+
+def _box_corners(boxes: np.ndarray) -> np.ndarray:
+    """(B, 2, 3) min/max boxes -> (B*8, 3) corners."""
+    signs = np.array([[i, j, k] for i in (0, 1) for j in (0, 1) for k in (0, 1)])
+    return np.concatenate([np.where(signs == 0, box[0], box[1]) for box in boxes])
+
+
+def antipodal_pairs(
+    points: np.ndarray,
+    normals: np.ndarray,
+    seeds: np.ndarray,
+    gripper: GripperGeometry,
+    params: SampleParams,
+    mu_max: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Best partner index for each seed and a validity mask (seeds with no pair are False)."""
+    cos_cone = np.cos(np.arctan(mu_max))
+    seed_points, seed_normals = points[seeds], normals[seeds]
+    # Three (S, M) GEMMs instead of an (S, M, 3) offset array:
+    # |p_j - p_s|^2, (p_j - p_s) . n_s and (p_j - p_s) . n_j.
+    squared = (points**2).sum(axis=1)[None, :] + (seed_points**2).sum(axis=1)[:, None] - 2 * seed_points @ points.T
+    distance = np.sqrt(np.maximum(squared, 0.0))
+    along_seed = points @ seed_normals.T
+    along_seed = along_seed.T - (seed_points * seed_normals).sum(axis=1)[:, None]
+    along_partner = (points * normals).sum(axis=1)[None, :] - seed_points @ normals.T
+    with np.errstate(invalid="ignore", divide="ignore"):
+        cos_1 = -along_seed / distance
+        cos_2 = along_partner / distance
+    ok = (distance >= gripper.min_width) & (distance <= gripper.max_width - params.width_margin)
+    ok &= (cos_1 >= cos_cone) & (cos_2 >= cos_cone)
+    quality = np.where(ok, np.minimum(cos_1, cos_2), -np.inf)
+    partner = np.argmax(quality, axis=1)
+    return partner, ok.any(axis=1)
+
+
+def approach_directions(closing: np.ndarray, orientations: int) -> np.ndarray:
+    """(S, K, 3) approach axes perpendicular to each closing axis, swept over [-pi/2, pi/2)
+    about it (phi = 0 is the projection of -z: the most downward approach)."""
+    down = np.array([0.0, 0.0, -1.0])
+    a = down - (closing @ down)[:, None] * closing
+    norm = np.linalg.norm(a, axis=1)
+    degenerate = norm < 1e-6  # closing axis vertical: any perpendicular will do
+    fallback = np.cross(closing, np.array([1.0, 0.0, 0.0]))
+    a = np.where(degenerate[:, None], fallback, a)
+    a /= np.linalg.norm(a, axis=1, keepdims=True)
+    b = np.cross(closing, a)
+    # A uniform grid over [-pi/2, pi/2) that always holds phi = 0 (straight from
+    # above): tilting a 42 mm wide pad even 13 degrees dips its corner 5 mm,
+    # which is the whole clearance a low object has over the table.
+    phis = (np.arange(orientations) - orientations // 2) * (np.pi / orientations)
+    return np.cos(phis)[None, :, None] * a[:, None, :] + np.sin(phis)[None, :, None] * b[:, None, :]
+
+
+def sample_object_grasps(
+    obj: ObjectCloud,
+    obstacles: np.ndarray,
+    obstacle_labels: np.ndarray,
+    gripper: GripperGeometry,
+    params: SampleParams,
+    mu_max: float,
+    rng: np.random.Generator,
+) -> GraspBatch:
+    points, normals = obj.points, obj.normals
+    if len(points) < 2:
+        return GraspBatch()
+    seeds = rng.choice(len(points), size=min(params.seeds_per_object, len(points)), replace=False)
+    partner, has_pair = antipodal_pairs(points, normals, seeds, gripper, params, mu_max)
+    seeds, partner = seeds[has_pair], partner[has_pair]
+    if len(seeds) == 0:
+        return GraspBatch()
+    p1, p2 = points[seeds], points[partner]
+    closing = (p2 - p1) / np.linalg.norm(p2 - p1, axis=1, keepdims=True)
+    middle = (p1 + p2) / 2
+
+    # Candidate frames: (C,) with x = approach, y = closing, z = x × y.
+    approach = approach_directions(closing, params.orientations)  # (S, K, 3)
+    k = approach.shape[1]
+    x_axis = approach.reshape(-1, 3)
+    y_axis = np.repeat(closing, k, axis=0)
+    z_axis = np.cross(x_axis, y_axis)
+    rotation = np.stack([x_axis, y_axis, z_axis], axis=2)  # columns
+    middle_c = np.repeat(middle, k, axis=0)
+    keep = -x_axis[:, 2] >= np.cos(np.radians(params.max_approach_angle_deg)) - 1e-9
+
+    # Depth: as deep as asked, as shallow as the table requires (the lowest
+    # gripper corner is linear in depth along x).
+    corners_max = _box_corners(gripper.collision_boxes(gripper.max_width))
+    corner_z = np.einsum("cj,nj->cn", rotation[:, 2, :], corners_max)  # z of each corner offset, (C, 8B)
+    lowest = corner_z.min(axis=1)
+    preferred = min(params.contact_depth, gripper.pad_length)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        table_limit = np.where(
+            x_axis[:, 2] < -1e-9, (middle_c[:, 2] + lowest - TABLE_CLEARANCE) / -x_axis[:, 2], np.inf
+        )
+    table_limit = np.where((x_axis[:, 2] >= -1e-9) & (middle_c[:, 2] + lowest < TABLE_CLEARANCE), -np.inf, table_limit)
+    # `reach`: how far past the pair's midpoint the fingertips go. When the table
+    # leaves less than MIN_DEPTH, the fingertips stop at the clearance and the
+    # contact line moves up (back along x) to MIN_DEPTH behind them, at most
+    # MAX_RAISE from the sampled pair: what makes low objects graspable at all.
+    reach = np.minimum(preferred, table_limit)
+    depth = np.maximum(reach, MIN_DEPTH)
+    keep &= reach >= MIN_DEPTH - MAX_RAISE
+    if not keep.any():
+        return GraspBatch()
+    rotation, middle_c, depth, reach = rotation[keep], middle_c[keep], depth[keep], reach[keep]
+    origin = middle_c + reach[:, None] * rotation[:, :, 0]
+
+    # Obstacle points that any candidate's gripper can reach, in every candidate's
+    # grasp frame at once: (C, P, 3). Chunked to bound memory.
+    reach_x = gripper.finger_length + gripper.palm_depth
+    half_y = max(gripper.max_width / 2 + gripper.finger_thickness, gripper.palm_span / 2)
+    half_z = max(gripper.finger_breadth, gripper.palm_breadth) / 2
+    radius = float(np.sqrt((reach_x / 2) ** 2 + half_y**2 + half_z**2))
+    centres = origin - (reach_x / 2) * rotation[:, :, 0]
+    lo, hi = centres.min(axis=0) - radius, centres.max(axis=0) + radius
+    near = np.flatnonzero(((obstacles >= lo) & (obstacles <= hi)).all(axis=1))
+    points_near = obstacles[near].astype(np.float32)
+    is_target = obstacle_labels[near] == obj.id
+
+    n_cand = len(origin)
+    width = np.full(n_cand, gripper.max_width)
+    shift = np.zeros(n_cand)
+    ok = np.zeros(n_cand, dtype=bool)
+    contacts = np.zeros((n_cand, 2, 3))
+    # ~128k (candidate, point) pairs per chunk keeps the temporaries in cache.
+    chunk = max(1, 131_072 // max(len(points_near), 1))
+    for start in range(0, n_cand, chunk):
+        rows = slice(start, min(start + chunk, n_cand))
+        rows_ok, rows_width, rows_shift, rows_contacts = _place_and_check(
+            points_near, is_target, origin[rows], rotation[rows], depth[rows], gripper, params
+        )
+        ok[rows], width[rows], shift[rows], contacts[rows] = rows_ok, rows_width, rows_shift, rows_contacts
+    origin = origin + shift[:, None] * rotation[:, :, 1]
+
+    # The table, with the actual opening: gripper corners are affine in the width.
+    corners_0 = _box_corners(gripper.collision_boxes(0.0))
+    corners_1 = _box_corners(gripper.collision_boxes(1.0)) - corners_0
+    lowest = (
+        np.einsum("cj,nj->cn", rotation[:, 2, :], corners_0)
+        + width[:, None] * np.einsum("cj,nj->cn", rotation[:, 2, :], corners_1)
+    ).min(axis=1)
+    ok &= origin[:, 2] + lowest >= TABLE_CLEARANCE
+    if not ok.any():
+        return GraspBatch()
+    good = np.flatnonzero(ok)
+    contacts = contacts[good]
+    return GraspBatch.from_parts(
+        positions=origin[good],
+        rotations=rotation[good],
+        widths=width[good],
+        depths=depth[good],
+        object_ids=np.full(len(good), obj.id),
+        contacts=contacts,
+    )
+
+
+def _place_and_check(
+    points: np.ndarray,
+    is_target: np.ndarray,
+    origin: np.ndarray,
+    rotation: np.ndarray,
+    depth: np.ndarray,
+    gripper: GripperGeometry,
+    params: SampleParams,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Opening, centring, collision and contacts for candidates (C,) against points (P,).
+
+    Returns (ok, width, shift along y, contacts (C, 2, 3) in the table frame).
+    Local coordinates are three (C, P) GEMMs; every test after that is one
+    elementwise pass over them (this function is most of the plan's time).
+    """
+    # Put target points first so per-target work runs on a column slice.
+    order = np.argsort(~is_target, kind="stable")
+    pts = points[order]
+    n_t = int(is_target.sum())
+    R = rotation.astype(np.float32)
+    o = origin.astype(np.float32)
+    # (C, P) local coordinates by three GEMMs.
+    lx = R[:, :, 0] @ pts.T - (o * R[:, :, 0]).sum(1, keepdims=True)
+    ly = R[:, :, 1] @ pts.T - (o * R[:, :, 1]).sum(1, keepdims=True)
+    lz = R[:, :, 2] @ pts.T - (o * R[:, :, 2]).sum(1, keepdims=True)
+    np.abs(lz, out=lz)
+    span = (lz <= gripper.finger_breadth / 2) & (lx >= -gripper.finger_length) & (lx <= 0)
+    tx, ty, tz, tspan = lx[:, :n_t], ly[:, :n_t], lz[:, :n_t], span[:, :n_t]
+    pads = tspan & (tx >= -gripper.pad_length) & (np.abs(ty) <= gripper.max_width / 2)
+    y_min = np.where(pads, ty, np.inf).min(axis=1)
+    y_max = np.where(pads, ty, -np.inf).max(axis=1)
+    extent = y_max - y_min
+    ok = np.isfinite(extent) & (extent >= gripper.min_width) & (extent + params.width_margin <= gripper.max_width)
+    width = np.where(ok, np.clip(extent + params.width_margin, gripper.min_width, gripper.max_width), gripper.max_width)
+    with np.errstate(invalid="ignore"):  # inf + -inf where the pads hold nothing
+        shift = np.where(ok, (y_min + y_max) / 2, 0.0)
+    # Contacts: where the closing line through the sampled pair (local x = -depth,
+    # z = 0) meets the target: its outermost points along y within a thin tube
+    # about that line. (The outermost points over the whole pad would pair
+    # opposite corners of a flat face and fake a large friction angle.)
+    along = tx + depth.astype(np.float32)[:, None]
+    tube = pads & (along * along + tz * tz <= CONTACT_TUBE_RADIUS**2)
+    first = np.where(tube, ty, np.inf).argmin(axis=1)
+    last = np.where(tube, ty, -np.inf).argmax(axis=1)
+    ok &= tube.sum(axis=1) >= 2
+    rows = np.arange(len(origin))
+    y_contact = np.stack([ty[rows, first], ty[rows, last]], axis=1).astype(np.float64)
+    half_w = (width / 2).astype(np.float32)[:, None]
+    ly -= shift.astype(np.float32)[:, None]
+    np.abs(ly, out=ly)
+    outer = half_w + gripper.finger_thickness
+    # Target points collide only under the fingers; any other point inside the
+    # finger span (under the fingers or between them) collides.
+    hit_t = tspan & (ly[:, :n_t] > half_w) & (ly[:, :n_t] <= outer)
+    hit_o = span[:, n_t:] & (ly[:, n_t:] <= outer)
+    palm = (lx < -gripper.finger_length) & (lx >= -gripper.finger_length - gripper.palm_depth)
+    palm &= (ly <= gripper.palm_span / 2) & (lz <= gripper.palm_breadth / 2)
+    ok &= ~(hit_t.any(axis=1) | hit_o.any(axis=1) | palm.any(axis=1))
+    # Report the contacts on the closing line (where the jaws push), at the
+    # y of the outermost tube points.
+    contacts = (
+        origin[:, None, :]
+        - depth[:, None, None] * rotation[:, None, :, 0]
+        + y_contact[:, :, None] * rotation[:, None, :, 1]
+    )
+    return ok, width, shift, contacts
+
+
+def sample_grasps(
+    objects: list[ObjectCloud],
+    obstacles: np.ndarray,
+    obstacle_labels: np.ndarray,
+    gripper: GripperGeometry,
+    params: SampleParams,
+    mu_max: float,
+    rng: np.random.Generator,
+) -> GraspBatch:
+    """Candidates for every object. ``obstacles`` are all points above the table
+    (table frame) with their object id (-1 for points in no object)."""
+    if not objects or len(obstacles) == 0:
+        return GraspBatch()
+    batches = [sample_object_grasps(obj, obstacles, obstacle_labels, gripper, params, mu_max, rng) for obj in objects]
+    return GraspBatch.concatenate(batches)

@@ -1,0 +1,302 @@
+"""Stage 2b: split the points above the support plane into object instances.
+
+Two methods, chosen by ``SegmentParams.method``:
+
+``convexity`` (default): locally convex connected patches in the spirit of LCCP
+(Stein et al., "Object Partitioning using Local Convexity", CVPR 2014), which is
+what the stacked-objects paper's Algorithm 1 runs (line 6):
+
+1. over-segment into patches: the points of one ``patch_size`` voxel whose
+   normals point into the same one of 6 axis bins (a cheap stand-in for VCCS
+   supervoxels, which also split on normal direction). A patch's normal is the
+   PCA plane normal of its own points when it is planar (enough points, spread
+   in two directions, little surface variation), which is sharp even where the
+   point normals, estimated over ``normal_radius``, blend across a crease;
+   otherwise the mean point normal;
+2. adjacency: two patches are adjacent when any of their points come within
+   ``adjacency_distance`` of each other;
+3. each adjacency is classified with LCCP's criteria, with d = x_i - x_j
+   between the centroids: convex when (n_i - n_j) . d >= 0, or when the normals
+   differ by less than ``concavity_tolerance_deg`` (nearly flat); never convex
+   when singular (LCCP's sanity criterion: d nearly along the crease
+   n_i x n_j, with its sigmoid threshold in the normal angle), when a step
+   (LCCP's smoothness check: plane offset beyond what curvature explains plus
+   ``step_tolerance``), or, our addition, when the normals are more than
+   120 degrees apart (surfaces facing each other, as where a leaning cylinder's
+   underside meets a wall: the convexity test is meaningless there);
+4. non-planar patches with a concave edge lie on a crease, mixing points and
+   normals of both sides: they take no part in region growing, which runs over
+   the convex edges between the other (core) patches (connected components);
+   then each crease point joins the core point, among its nearest, whose tangent
+   plane it lies closest to (so it goes to the face it is on);
+5. segments that Algorithm 1's size filter would drop (``min_points`` points
+   or fewer) are merged into the largest bigger segment they touch, as LCCP
+   merges segments below its minimum size.
+
+Objects that touch meet at a concave crease (a box beside a taller one, a box
+on a box, a cylinder leaning on a box), so they end up in different segments,
+while the convex edges of each object keep it whole. Limits, shared with LCCP:
+faces of two objects that are flush (coplanar and adjacent) join them; a
+concave object is cut at its concavities. Normals must point outwards.
+
+``dbscan``: Euclidean clustering (Open3D's DBSCAN, ``dbscan_eps``,
+``dbscan_min_points``); fine for objects apart, merges objects that touch.
+
+Both end with Algorithm 1's filters (``filter_segments``).
+"""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+import open3d as o3d
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
+from scipy.spatial import cKDTree
+
+from service.core.params import SegmentParams
+
+# Normal bins for the patches: the 6 axis directions. (26 bins, the 3x3x3
+# neighbourhood, made patches of 1-5 points whose normals were too noisy under
+# 1-2 mm depth noise; on the synthetic contact scenes 6 bins did better.)
+_NORMAL_BINS = np.array([d for d in itertools.product((-1, 0, 1), repeat=3) if sum(map(abs, d)) == 1], dtype=np.float64)
+_NORMAL_BINS /= np.linalg.norm(_NORMAL_BINS, axis=1, keepdims=True)
+
+# How many rounds of merging small segments into large neighbours (each round
+# reaches one segment further along a chain of slivers).
+_MERGE_ROUNDS = 3
+# Crease points go to the core point whose tangent plane they lie closest to;
+# this much of the plain distance is added to break ties.
+_PLANE_TIE_WEIGHT = 0.25
+# A patch is planar with at least this many points, a second principal spread
+# (std) of at least this fraction of ``patch_size``, and a surface variation
+# lambda_0 / (lambda_0 + lambda_1 + lambda_2) below this.
+_MIN_PLANE_POINTS = 5
+_MIN_PLANE_SPREAD = 0.125
+_MAX_PLANE_VARIATION = 0.02
+# Patches whose normals are further apart than this face each other: not convex.
+_MAX_CONVEX_NORMAL_ANGLE_DEG = 120.0
+
+
+def segment_instances(points: np.ndarray, normals: np.ndarray, params: SegmentParams) -> np.ndarray:
+    """Label (N, 3) points in the table frame (z up, table at z = 0, all above it).
+
+    ``normals`` are unit normals oriented outwards (towards the viewer). Returns
+    (N,) int64 labels, -1 for points in no instance, then the paper's Algorithm 1
+    filters applied (see ``filter_segments``), labels renumbered 0..K-1.
+    """
+    points = np.asarray(points, dtype=np.float64)
+    if len(points) == 0:
+        return np.zeros(0, dtype=np.int64)
+    if params.method == "dbscan":
+        labels = dbscan_labels(points, params)
+    else:
+        labels = convexity_labels(points, np.asarray(normals, dtype=np.float64), params)
+    return filter_segments(points, labels, params)
+
+
+def dbscan_labels(points: np.ndarray, params: SegmentParams) -> np.ndarray:
+    """(N,) int64 DBSCAN cluster labels, -1 for noise."""
+    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
+    return np.asarray(pcd.cluster_dbscan(eps=params.dbscan_eps, min_points=params.dbscan_min_points), dtype=np.int64)
+
+
+def make_patches(
+    points: np.ndarray, normals: np.ndarray, patch_size: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Over-segment into voxel x normal-bin patches.
+
+    Returns (patch_of_point (N,) int64, centroids (P, 3), unit mean normals (P, 3),
+    point counts (P,))."""
+    voxel = np.floor(points / patch_size).astype(np.int64)
+    voxel -= voxel.min(axis=0)
+    extent = voxel.max(axis=0) + 1
+    normal_bin = np.argmax(normals @ _NORMAL_BINS.T, axis=1)
+    key = ((voxel[:, 0] * extent[1] + voxel[:, 1]) * extent[2] + voxel[:, 2]) * len(_NORMAL_BINS) + normal_bin
+    _, patch_of_point = np.unique(key, return_inverse=True)
+    patch_of_point = patch_of_point.astype(np.int64).ravel()
+    count = np.bincount(patch_of_point)
+    centroids = np.stack([np.bincount(patch_of_point, weights=points[:, k]) for k in range(3)], axis=1) / count[:, None]
+    normal_sum = np.stack([np.bincount(patch_of_point, weights=normals[:, k]) for k in range(3)], axis=1)
+    norm = np.linalg.norm(normal_sum, axis=1, keepdims=True)
+    patch_normals = np.where(
+        norm > 1e-12,
+        normal_sum / np.maximum(norm, 1e-12),
+        _NORMAL_BINS[normal_bin[np.unique(patch_of_point, return_index=True)[1]]],
+    )
+    return patch_of_point, centroids, patch_normals, count
+
+
+def patch_planes(
+    points: np.ndarray,
+    patch_of_point: np.ndarray,
+    centroids: np.ndarray,
+    mean_normals: np.ndarray,
+    count: np.ndarray,
+    patch_size: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Plane normals of the patches by PCA of their own points (sharp, unlike point
+    normals estimated over a radius that reaches across a crease), turned to agree
+    with the mean point normal. Returns (normals (P, 3), planar (P,) bool): a patch
+    is planar when it has at least ``_MIN_PLANE_POINTS`` points spread in two
+    directions and little surface variation; the others keep their mean normal."""
+    n_patches = len(centroids)
+    offset = points - centroids[patch_of_point]
+    cov = np.empty((n_patches, 3, 3))
+    for a in range(3):
+        for b in range(a, 3):
+            cov[:, a, b] = cov[:, b, a] = (
+                np.bincount(patch_of_point, weights=offset[:, a] * offset[:, b], minlength=n_patches) / count
+            )
+    eigenvalues, eigenvectors = np.linalg.eigh(cov)
+    plane_normals = eigenvectors[:, :, 0]
+    plane_normals *= np.where((plane_normals * mean_normals).sum(axis=1) < 0, -1.0, 1.0)[:, None]
+    variation = eigenvalues[:, 0] / np.maximum(eigenvalues.sum(axis=1), 1e-18)
+    spread = np.sqrt(np.maximum(eigenvalues[:, 1], 0.0))
+    planar = (
+        (count >= _MIN_PLANE_POINTS) & (spread > _MIN_PLANE_SPREAD * patch_size) & (variation < _MAX_PLANE_VARIATION)
+    )
+    return np.where(planar[:, None], plane_normals, mean_normals), planar
+
+
+def point_pairs(points: np.ndarray, distance: float) -> np.ndarray:
+    """(M, 2) index pairs of points within ``distance`` (m) of each other."""
+    return cKDTree(points).query_pairs(distance, output_type="ndarray")
+
+
+def patch_adjacency(pairs: np.ndarray, patch_of_point: np.ndarray, n_patches: int) -> tuple[np.ndarray, np.ndarray]:
+    """(E,) (E,) patch index pairs i < j that share a point pair."""
+    a, b = patch_of_point[pairs[:, 0]], patch_of_point[pairs[:, 1]]
+    keep = a != b
+    lo, hi = np.minimum(a[keep], b[keep]), np.maximum(a[keep], b[keep])
+    edge_key = np.unique(lo * n_patches + hi)
+    return edge_key // n_patches, edge_key % n_patches
+
+
+def classify_edges(
+    centroids: np.ndarray, normals: np.ndarray, i: np.ndarray, j: np.ndarray, params: SegmentParams
+) -> tuple[np.ndarray, np.ndarray]:
+    """(E,) bool convex, (E,) bool concave for the patch edges (i, j).
+
+    convex: LCCP's convexity with concavity tolerance, sanity and smoothness
+    criteria, and normals at most 120 degrees apart. concave: a clear concave
+    crease, i.e. concave by the test, normals more than
+    ``concavity_tolerance_deg`` apart, and not singular. Edges that are neither
+    (singular, steps, facing surfaces) join nothing."""
+    n_i, n_j = normals[i], normals[j]
+    d = centroids[i] - centroids[j]
+    length = np.linalg.norm(d, axis=1)
+    d_unit = d / np.maximum(length, 1e-12)[:, None]
+    normal_angle = np.degrees(np.arccos(np.clip((n_i * n_j).sum(axis=1), -1.0, 1.0)))
+    # Convexity: angle(d, n_i) <= angle(d, n_j)  <=>  (n_i - n_j) . d >= 0.
+    convexity = ((n_i - n_j) * d_unit).sum(axis=1)
+    flat = normal_angle < params.concavity_tolerance_deg
+    # Sanity: d nearly along the crease direction n_i x n_j -> undefined.
+    crease = np.cross(n_i, n_j)
+    crease_norm = np.linalg.norm(crease, axis=1)
+    cos_intersect = np.abs((crease * d_unit).sum(axis=1)) / np.maximum(crease_norm, 1e-12)
+    intersect_angle = np.degrees(np.arccos(np.clip(cos_intersect, 0.0, 1.0)))
+    intersect_threshold = 60.0 / (1.0 + np.exp(-0.25 * (normal_angle - 25.0)))
+    singular = (crease_norm > 1e-6) & (intersect_angle < intersect_threshold)
+    # Smoothness: a step between patches with (nearly) parallel normals.
+    expected = crease_norm * params.patch_size
+    offset = np.minimum(np.abs((d * n_i).sum(axis=1)), np.abs((d * n_j).sum(axis=1)))
+    step = offset > expected + params.step_tolerance
+    facing = normal_angle > _MAX_CONVEX_NORMAL_ANGLE_DEG
+    convex = ((convexity >= 0.0) | flat) & ~singular & ~step & ~facing
+    concave = (convexity < 0.0) & ~flat & ~singular
+    return convex, concave
+
+
+def merge_small_segments(labels: np.ndarray, pairs: np.ndarray, min_points: int) -> np.ndarray:
+    """Merge each segment of ``min_points`` points or fewer into the largest bigger
+    segment it touches (point ``pairs``), as LCCP merges segments below its
+    minimum size; segments that touch no bigger one are kept as they are."""
+    label_a, label_b = labels[pairs[:, 0]], labels[pairs[:, 1]]
+    across = label_a != label_b
+    n_labels = int(labels.max()) + 1
+    touching = np.unique(
+        np.minimum(label_a[across], label_b[across]) * n_labels + np.maximum(label_a[across], label_b[across])
+    )
+    a = np.concatenate([touching // n_labels, touching % n_labels])
+    b = np.concatenate([touching % n_labels, touching // n_labels])
+    for _ in range(_MERGE_ROUNDS):
+        n_segments = int(labels.max()) + 1
+        size = np.bincount(labels, minlength=n_segments)
+        small = size <= min_points
+        candidate = small[a] & ~small[b]
+        if not candidate.any():
+            break
+        a_c, b_c = a[candidate], b[candidate]
+        order = np.lexsort((-size[b_c], a_c))
+        a_c, b_c = a_c[order], b_c[order]
+        first = np.r_[True, a_c[1:] != a_c[:-1]]
+        target = np.arange(n_segments)
+        target[a_c[first]] = b_c[first]
+        labels, a, b = target[labels], target[a], target[b]
+    return labels
+
+
+def convexity_labels(points: np.ndarray, normals: np.ndarray, params: SegmentParams) -> np.ndarray:
+    """(N,) int64 segment labels (not yet filtered or renumbered) by the convexity method."""
+    patch_of_point, centroids, patch_normals, patch_count = make_patches(points, normals, params.patch_size)
+    n_patches = len(centroids)
+    patch_normals, planar = patch_planes(
+        points, patch_of_point, centroids, patch_normals, patch_count, params.patch_size
+    )
+    pairs = point_pairs(points, params.adjacency_distance)
+    i, j = patch_adjacency(pairs, patch_of_point, n_patches)
+    convex, concave = classify_edges(centroids, patch_normals, i, j, params)
+    # Non-planar patches with a concave edge sit on a crease and mix both sides'
+    # points and normals: their edges are noise. Grow regions over the convex
+    # edges between the other (core) patches only, then hand each crease point
+    # to the core point whose tangent plane it lies closest to.
+    on_crease = np.zeros(n_patches, dtype=bool)
+    on_crease[i[concave]] = True
+    on_crease[j[concave]] = True
+    on_crease &= ~planar
+    core_edge = convex & ~on_crease[i] & ~on_crease[j]
+    graph = coo_matrix((np.ones(int(core_edge.sum())), (i[core_edge], j[core_edge])), shape=(n_patches, n_patches))
+    _, segment_of_patch = connected_components(graph, directed=False)
+    segment_of_patch = segment_of_patch.astype(np.int64)
+    labels = segment_of_patch[patch_of_point]
+    core_point = ~on_crease[patch_of_point]
+    if core_point.any() and not core_point.all():
+        labels[~core_point] = _closest_surface_labels(
+            points[~core_point], points[core_point], patch_normals[patch_of_point[core_point]], labels[core_point]
+        )
+    return merge_small_segments(labels, pairs, params.min_points)
+
+
+def _closest_surface_labels(
+    query: np.ndarray, reference: np.ndarray, reference_normals: np.ndarray, reference_labels: np.ndarray, k: int = 24
+) -> np.ndarray:
+    """Label each query point like the reference point whose tangent plane it lies
+    closest to, among its ``k`` nearest (ties broken by distance): a point in the
+    band along a crease goes to the face it lies on, not just the nearest one."""
+    k = min(k, len(reference))
+    distance, index = cKDTree(reference).query(query, k=k)
+    distance, index = distance.reshape(len(query), k), index.reshape(len(query), k)
+    offset = query[:, None, :] - reference[index]
+    plane_distance = np.abs((offset * reference_normals[index]).sum(axis=2))
+    best = np.argmin(plane_distance + _PLANE_TIE_WEIGHT * distance, axis=1)
+    return reference_labels[index[np.arange(len(query)), best]]
+
+
+def filter_segments(points: np.ndarray, labels: np.ndarray, params: SegmentParams) -> np.ndarray:
+    """Algorithm 1, lines 7-14: keep a segment when its mean height is below
+    ``max_mean_height`` and it has more than ``min_points`` points; renumber the
+    kept ones 0..K-1 in order of their old labels; the rest become -1."""
+    labels = np.asarray(labels, dtype=np.int64)
+    out = np.full(len(labels), -1, dtype=np.int64)
+    valid = labels >= 0
+    if not valid.any():
+        return out
+    old, inverse = np.unique(labels[valid], return_inverse=True)
+    count = np.bincount(inverse, minlength=len(old))
+    mean_height = np.bincount(inverse, weights=points[valid, 2], minlength=len(old)) / count
+    keep = (count > params.min_points) & (mean_height < params.max_mean_height)
+    new_id = np.where(keep, np.cumsum(keep) - 1, -1)
+    out[valid] = new_id[inverse]
+    return out

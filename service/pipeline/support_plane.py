@@ -1,0 +1,113 @@
+"""Stage 2a: the support plane (table) by RANSAC, and which way is up.
+
+The plane with the most inliers is the support. Its normal is turned to point
+at the side where the objects are (most non-plane points), which is also the
+camera's side for any single view; when the camera position is known it breaks
+ties. From it we build ``T_table_cloud``: table frame z = plane normal (up),
+origin on the plane under the cloud's centroid. Every later stage works in the
+table frame, so "above", "height" and "approach from above" mean the same thing
+whether the cloud came in the robot base frame or the camera frame.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from service.core.errors import InvalidArgument
+from service.core.params import SegmentParams
+from service.core.transform import Transform
+
+
+@dataclass(frozen=True)
+class SupportPlane:
+    plane: np.ndarray  # (a, b, c, d) in the cloud frame, unit normal (a, b, c) pointing up
+    inliers: np.ndarray  # indices into the points passed in
+    T_table_cloud: Transform  # maps cloud-frame points to the table frame (z up, table z = 0)
+
+
+def _frame_from_normal(normal: np.ndarray, origin: np.ndarray) -> Transform:
+    """T_cloud_table with z = normal; x, y any orthonormal completion (deterministic)."""
+    helper = np.array([1.0, 0.0, 0.0]) if abs(normal[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    x_axis = np.cross(helper, normal)
+    x_axis /= np.linalg.norm(x_axis)
+    y_axis = np.cross(normal, x_axis)
+    return Transform(Rotation.from_matrix(np.column_stack([x_axis, y_axis, normal])), origin)
+
+
+RANSAC_SCORING_POINTS = 1024  # hypotheses are scored on a random subset (the table dominates)
+
+
+def ransac_plane(
+    points: np.ndarray, distance: float, iterations: int, rng: np.random.Generator
+) -> tuple[np.ndarray | None, np.ndarray]:
+    """Plane (a, b, c, d) with unit normal and its inlier indices, or (None, []) if degenerate.
+
+    Our own RANSAC rather than Open3D's ``segment_plane``: that one draws from a
+    process-wide RNG across threads, so the same request could find a slightly
+    different plane, and concurrent requests would race on the seed. Here every
+    draw comes from the request's generator, all hypotheses are scored at once
+    on a random subset (vectorised), and the winner is refined by least squares
+    on all its inliers.
+    """
+    n = len(points)
+    triples = rng.integers(0, n, size=(iterations, 3))
+    a, b, c = points[triples[:, 0]], points[triples[:, 1]], points[triples[:, 2]]
+    normals = np.cross(b - a, c - a)
+    lengths = np.linalg.norm(normals, axis=1)
+    valid = lengths > 1e-12
+    if not valid.any():
+        return None, np.zeros(0, dtype=np.int64)
+    normals, a = normals[valid] / lengths[valid, None], a[valid]
+    offsets = -(normals * a).sum(axis=1)
+    subset = points if n <= RANSAC_SCORING_POINTS else points[rng.integers(0, n, RANSAC_SCORING_POINTS)]
+    support = (np.abs(subset @ normals.T + offsets) <= distance).sum(axis=0)
+    best = int(np.argmax(support))  # first of the best: deterministic
+    normal, offset = normals[best], offsets[best]
+    inliers = np.flatnonzero(np.abs(points @ normal + offset) <= distance)
+    if len(inliers) >= 3:
+        # least-squares refinement: the normal is the direction of least variance
+        centre = points[inliers].mean(axis=0)
+        _, singular, vt = np.linalg.svd(points[inliers] - centre, full_matrices=False)
+        if singular[1] > 1e-9:  # not collinear
+            refined = vt[2] if vt[2] @ normal >= 0 else -vt[2]
+            normal, offset = refined, -float(refined @ centre)
+            inliers = np.flatnonzero(np.abs(points @ normal + offset) <= distance)
+    if not np.isfinite(normal).all():
+        return None, np.zeros(0, dtype=np.int64)
+    return np.append(normal, offset), inliers
+
+
+def find_support_plane(
+    points: np.ndarray,
+    params: SegmentParams,
+    rng: np.random.Generator,
+    camera_position: np.ndarray | None = None,
+) -> SupportPlane:
+    if len(points) < 3:
+        raise InvalidArgument(
+            "cloud.points", f"{len(points)} points left after filtering; need at least 3 to find the support plane"
+        )
+    plane, inliers = ransac_plane(points, params.plane_distance, params.plane_iterations, rng)
+    if plane is None:
+        raise InvalidArgument(
+            "cloud.points", f"no support plane in {len(points)} points after filtering (they are collinear or coincide)"
+        )
+
+    signed = points @ plane[:3] + plane[3]
+    off_plane = signed[np.abs(signed) > params.min_height]
+    above, below = int((off_plane > 0).sum()), int((off_plane < 0).sum())
+    if camera_position is not None and abs(above - below) <= 0.1 * max(above + below, 1):
+        flip = float(camera_position @ plane[:3] + plane[3]) < 0
+    else:
+        flip = below > above
+    if flip:
+        plane = -plane
+
+    normal = plane[:3]
+    centroid = points.mean(axis=0)
+    origin = centroid - (centroid @ normal + plane[3]) * normal
+    T_cloud_table = _frame_from_normal(normal, origin)
+    return SupportPlane(plane=plane, inliers=inliers, T_table_cloud=T_cloud_table.inverse())

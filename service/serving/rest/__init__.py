@@ -1,0 +1,1 @@
+"""The REST adapter: ``app`` (FastAPI routes) and ``schema`` (the pydantic request models)."""
