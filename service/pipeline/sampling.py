@@ -22,6 +22,8 @@ For each object:
    target) and the table plane itself; other objects inside the closing region
    also reject (the grasp would close on two things). A grasp whose pads hold
    no point of the target closes on nothing and is dropped.
+   ``place_and_check_candidates`` is this check (and the opening and centring of
+   step 4) on its own, public, for callers that make candidate frames themselves.
 
 Everything is in the table frame (z up, table z = 0). The two contacts are the
 target's outermost points along y in a thin tube about the closing line,
@@ -29,6 +31,8 @@ reported on that line (where the jaws push).
 """
 
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -124,7 +128,7 @@ def sample_object_grasps(
     z_axis = np.cross(x_axis, y_axis)
     rotation = np.stack([x_axis, y_axis, z_axis], axis=2)  # columns
     middle_c = np.repeat(middle, k, axis=0)
-    keep = -x_axis[:, 2] >= np.cos(np.radians(params.max_approach_angle_deg)) - 1e-9
+    keep = approach_within_limit(rotation, params)
 
     # Depth: as deep as asked, as shallow as the table requires (the lowest
     # gripper corner is linear in depth along x).
@@ -148,6 +152,75 @@ def sample_object_grasps(
         return GraspBatch()
     rotation, middle_c, depth, reach = rotation[keep], middle_c[keep], depth[keep], reach[keep]
     origin = middle_c + reach[:, None] * rotation[:, :, 0]
+    return place_and_check_candidates(
+        origin, rotation, depth, obj.id, obstacles, obstacle_labels, gripper, params
+    ).grasps()
+
+
+@dataclass(frozen=True)
+class PlacedCandidates:
+    """What ``place_and_check_candidates`` found, row for row of the candidates it was given."""
+
+    ok: np.ndarray  # (C,) bool: collision free, holds the target, clears the table
+    positions: np.ndarray  # (C, 3) origin after centring the jaws on the target along y
+    rotations: np.ndarray  # (C, 3, 3) as given
+    widths: np.ndarray  # (C,) the opening (max_width where not ok)
+    depths: np.ndarray  # (C,) as given
+    contacts: np.ndarray  # (C, 2, 3) on the closing line, table frame
+    object_id: int
+
+    def grasps(self) -> GraspBatch:
+        """The ``ok`` rows as a batch, in the order given."""
+        if not self.ok.any():
+            return GraspBatch()
+        good = np.flatnonzero(self.ok)
+        return GraspBatch.from_parts(
+            positions=self.positions[good],
+            rotations=self.rotations[good],
+            widths=self.widths[good],
+            depths=self.depths[good],
+            object_ids=np.full(len(good), self.object_id),
+            contacts=self.contacts[good],
+        )
+
+
+def approach_within_limit(rotations: np.ndarray, params: SampleParams) -> np.ndarray:
+    """(C,) bool: the approach axis (rotation column x) points down into the support at most
+    ``params.max_approach_angle_deg`` from straight down."""
+    return -rotations[:, 2, 0] >= np.cos(np.radians(params.max_approach_angle_deg)) - 1e-9
+
+
+def place_and_check_candidates(
+    origins: np.ndarray,
+    rotations: np.ndarray,
+    depths: np.ndarray,
+    target_id: int,
+    obstacles: np.ndarray,
+    obstacle_labels: np.ndarray,
+    gripper: GripperGeometry,
+    params: SampleParams,
+) -> PlacedCandidates:
+    """The opening and centring of step 4 and the collision check of step 5 (module
+    docstring) for candidate frames on one target object.
+
+    ``origins`` (C, 3) fingertip centres, ``rotations`` (C, 3, 3) grasp frames
+    (columns approach, closing, z) and ``depths`` (C,) contact depths behind the
+    fingertips, in the table frame; ``obstacles`` (P, 3) every observed point above
+    the table with ``obstacle_labels`` (P,) their object ids (``target_id`` marks the
+    target's). Sets the opening from the target points between the pads, centres
+    the jaws on them along y, finds the contacts, and rejects a frame whose finger
+    or palm boxes hold an obstacle point, whose pads hold no pair of target points,
+    or whose lowest gripper corner comes within ``TABLE_CLEARANCE`` of the table.
+    ``sample_grasps`` runs every candidate it makes through this; the grasp-quality
+    dataset runs its perturbed copies through it, so both keep the same grasps.
+    """
+    n_cand = len(origins)
+    width = np.full(n_cand, gripper.max_width)
+    shift = np.zeros(n_cand)
+    ok = np.zeros(n_cand, dtype=bool)
+    contacts = np.zeros((n_cand, 2, 3))
+    if n_cand == 0:
+        return PlacedCandidates(ok, origins, rotations, width, depths, contacts, target_id)
 
     # Obstacle points that any candidate's gripper can reach, in every candidate's
     # grasp frame at once: (C, P, 3). Chunked to bound memory.
@@ -155,47 +228,31 @@ def sample_object_grasps(
     half_y = max(gripper.max_width / 2 + gripper.finger_thickness, gripper.palm_span / 2)
     half_z = max(gripper.finger_breadth, gripper.palm_breadth) / 2
     radius = float(np.sqrt((reach_x / 2) ** 2 + half_y**2 + half_z**2))
-    centres = origin - (reach_x / 2) * rotation[:, :, 0]
+    centres = origins - (reach_x / 2) * rotations[:, :, 0]
     lo, hi = centres.min(axis=0) - radius, centres.max(axis=0) + radius
     near = np.flatnonzero(((obstacles >= lo) & (obstacles <= hi)).all(axis=1))
     points_near = obstacles[near].astype(np.float32)
-    is_target = obstacle_labels[near] == obj.id
+    is_target = obstacle_labels[near] == target_id
 
-    n_cand = len(origin)
-    width = np.full(n_cand, gripper.max_width)
-    shift = np.zeros(n_cand)
-    ok = np.zeros(n_cand, dtype=bool)
-    contacts = np.zeros((n_cand, 2, 3))
     # ~128k (candidate, point) pairs per chunk keeps the temporaries in cache.
     chunk = max(1, 131_072 // max(len(points_near), 1))
     for start in range(0, n_cand, chunk):
         rows = slice(start, min(start + chunk, n_cand))
         rows_ok, rows_width, rows_shift, rows_contacts = _place_and_check(
-            points_near, is_target, origin[rows], rotation[rows], depth[rows], gripper, params
+            points_near, is_target, origins[rows], rotations[rows], depths[rows], gripper, params
         )
         ok[rows], width[rows], shift[rows], contacts[rows] = rows_ok, rows_width, rows_shift, rows_contacts
-    origin = origin + shift[:, None] * rotation[:, :, 1]
+    positions = origins + shift[:, None] * rotations[:, :, 1]
 
     # The table, with the actual opening: gripper corners are affine in the width.
     corners_0 = _box_corners(gripper.collision_boxes(0.0))
     corners_1 = _box_corners(gripper.collision_boxes(1.0)) - corners_0
     lowest = (
-        np.einsum("cj,nj->cn", rotation[:, 2, :], corners_0)
-        + width[:, None] * np.einsum("cj,nj->cn", rotation[:, 2, :], corners_1)
+        np.einsum("cj,nj->cn", rotations[:, 2, :], corners_0)
+        + width[:, None] * np.einsum("cj,nj->cn", rotations[:, 2, :], corners_1)
     ).min(axis=1)
-    ok &= origin[:, 2] + lowest >= TABLE_CLEARANCE
-    if not ok.any():
-        return GraspBatch()
-    good = np.flatnonzero(ok)
-    contacts = contacts[good]
-    return GraspBatch.from_parts(
-        positions=origin[good],
-        rotations=rotation[good],
-        widths=width[good],
-        depths=depth[good],
-        object_ids=np.full(len(good), obj.id),
-        contacts=contacts,
-    )
+    ok &= positions[:, 2] + lowest >= TABLE_CLEARANCE
+    return PlacedCandidates(ok, positions, rotations, width, depths, contacts, target_id)
 
 
 def _place_and_check(
