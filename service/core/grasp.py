@@ -16,7 +16,10 @@ from scipy.spatial.transform import Rotation
 
 from service.core.params import METRIC_NAMES
 
-LEARNED_CLASSES = 5  # the PointNet grasp-quality paper's five quality classes
+# The PointNet grasp-quality paper's five quality classes, 1 (worst) .. 5 (best): the
+# analytic quality class, the learned network's output width and the dataset's labels
+# all count them with this one constant.
+LEARNED_CLASSES = 5
 
 # name -> (first column, width)
 COLUMNS: dict[str, tuple[int, int]] = {

@@ -1,4 +1,4 @@
-"""Learned grasp quality (issue 4): the closing-region crop and the network's call.
+"""Learned grasp quality: the closing-region crop and the network's call.
 
 The PointNet grasp-quality network (PointNet grasp-quality paper, Sec. 4) scores
 the points that lie inside a grasp's closing region. ``closing_region_points``
@@ -40,10 +40,6 @@ import numpy as np
 
 from service.core.grasp import LEARNED_CLASSES, GraspBatch
 from service.core.gripper import GripperGeometry
-
-NUM_CLASSES = (
-    LEARNED_CLASSES  # classes 1..5 (5 = force closure at mu 0.1-0.2, the best); one definition, in service.core.grasp
-)
 
 
 @dataclass(frozen=True)
@@ -207,30 +203,29 @@ def input_name(model: QualityModel) -> str:
 
 
 def predict_quality(model: QualityModel, crops: np.ndarray, batch: int = 1024) -> np.ndarray:
-    """(B, 5) class probabilities (columns = classes 1..5) for (B, N, 3) crops,
+    """(B, LEARNED_CLASSES) class probabilities (columns = classes 1..5) for (B, N, 3) crops,
     in chunks of ``batch`` rows (one onnxruntime call for a plan's ~1000 candidates)."""
     crops = np.ascontiguousarray(crops, dtype=np.float32)
     if len(crops) == 0:
-        return np.zeros((0, NUM_CLASSES), dtype=np.float32)
+        return np.zeros((0, LEARNED_CLASSES), dtype=np.float32)
     name = input_name(model)
     parts = [np.asarray(model.run({name: crops[i : i + batch]}), dtype=np.float32) for i in range(0, len(crops), batch)]
     probabilities = np.concatenate(parts, axis=0)
-    if probabilities.shape != (len(crops), NUM_CLASSES):
+    if probabilities.shape != (len(crops), LEARNED_CLASSES):
         raise ValueError(
-            f"grasp-quality model returned shape {probabilities.shape}, expected ({len(crops)}, {NUM_CLASSES})"
+            f"grasp-quality model returned shape {probabilities.shape}, expected ({len(crops)}, {LEARNED_CLASSES})"
         )
     return probabilities
 
 
 def expected_quality(probabilities: np.ndarray) -> np.ndarray:
     """E[class] mapped to [0, 1]: (E[class] - 1) / 4 (class 1 -> 0, class 5 -> 1)."""
-    classes = np.arange(1, NUM_CLASSES + 1, dtype=np.float64)
-    return (np.asarray(probabilities, dtype=np.float64) @ classes - 1.0) / (NUM_CLASSES - 1)
+    classes = np.arange(1, LEARNED_CLASSES + 1, dtype=np.float64)
+    return (np.asarray(probabilities, dtype=np.float64) @ classes - 1.0) / (LEARNED_CLASSES - 1)
 
 
 __all__ = [
     "CROP",
-    "NUM_CLASSES",
     "CropParams",
     "QualityModel",
     "closing_region_points",

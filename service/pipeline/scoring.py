@@ -63,7 +63,7 @@ import time
 import numpy as np
 from scipy.spatial import cKDTree
 
-from service.core.grasp import GraspBatch
+from service.core.grasp import LEARNED_CLASSES, GraspBatch
 from service.core.gripper import GripperGeometry
 from service.core.params import ScoreParams
 from service.pipeline.learned_quality import (
@@ -78,7 +78,7 @@ from service.pipeline.objects import ObjectCloud
 
 def quality_class(grid_index: np.ndarray, grid_size: int) -> np.ndarray:
     """Five equal bins over the grid: index 0 (lowest mu) -> 5 ... last -> 1; out of grid -> 0."""
-    classes = 5 - (grid_index * 5) // grid_size
+    classes = LEARNED_CLASSES - (grid_index * LEARNED_CLASSES) // grid_size
     return np.where(grid_index < grid_size, classes, 0)
 
 
@@ -240,7 +240,7 @@ def score_grasps(
     rows = np.arange(len(scored)) if scorer == "learned" else np.flatnonzero(scored.quality_classes > 0)
     if len(rows) == 0:
         return rank_grasps(scored, params)
-    probabilities = np.zeros((len(scored), 5))
+    probabilities = np.zeros((len(scored), LEARNED_CLASSES))
     counts = np.zeros(len(scored), dtype=np.int64)
     probabilities[rows], counts[rows] = learned_scores(scored[rows], points, gripper, model, timings)
     learned = expected_quality(probabilities)
