@@ -13,6 +13,8 @@ import numpy as np
 import pytest
 from loopback import Server, start_server, stop_server, table_scene
 
+from client.graspd_client import GrpcClient, RestClient
+
 
 @pytest.fixture(scope="session")
 def server(tmp_path_factory: pytest.TempPathFactory):
@@ -30,7 +32,6 @@ def scene_points() -> np.ndarray:
 
 @pytest.fixture()
 def rest_client(server: Server):
-    from client.graspd_client import RestClient
 
     with RestClient(server.http_url, timeout=30.0) as client:
         yield client
@@ -38,7 +39,6 @@ def rest_client(server: Server):
 
 @pytest.fixture()
 def grpc_client(server: Server):
-    from client.graspd_client import GrpcClient
 
     with GrpcClient(server.grpc_target, timeout=30.0) as client:
         yield client

@@ -64,7 +64,7 @@ def _plan_bytes(result: Plan) -> bytes:
     for obj in result.objects:
         for field in dataclasses.fields(obj):
             value = getattr(obj, field.name)
-            if dataclasses.is_dataclass(value):
+            if dataclasses.is_dataclass(value) and not isinstance(value, type):
                 value = dataclasses.asdict(value)
             if isinstance(value, dict):
                 value = {k: (np.asarray(v).tolist() if isinstance(v, np.ndarray) else v) for k, v in value.items()}

@@ -18,6 +18,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import compose
 import httpx
 import pytest
 import yaml
@@ -32,16 +33,18 @@ BIN = Path(sys.executable).parent
 
 
 def compose_binary() -> str:
-    import compose  # the compose-go package; its Python wrapper always exits 0, so call the binary
-
+    # the compose-go package; its Python wrapper always exits 0, so call the binary
     return str(Path(compose.__file__).parent / "docker-compose")
 
 
 def compose_config() -> dict:
     result = subprocess.run(
         [compose_binary(), "-f", str(DOCKER / "compose.yaml"), "config", "--format", "json"],
-        capture_output=True, text=True, timeout=60, env={**os.environ, "DOCKER_HOST": "unix:///nonexistent"},
-    )  # fmt: skip
+        capture_output=True,
+        text=True,
+        timeout=60,
+        env={**os.environ, "DOCKER_HOST": "unix:///nonexistent"},
+    )
     assert result.returncode == 0, result.stderr
     return json.loads(result.stdout)
 

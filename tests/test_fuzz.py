@@ -15,6 +15,9 @@ import schemathesis
 from hypothesis import HealthCheck, given, settings
 from loopback import table_scene
 from schemathesis.checks import not_a_server_error
+from schemathesis.core.result import Err, Ok
+
+from client.graspd_client import GrpcClient, PlanError, RestClient
 
 MAX_EXAMPLES = 40
 GRPC_CASES = 300
@@ -23,7 +26,11 @@ GRPC_CASES = 300
 def test_rest_schema_fuzz_gives_no_server_error(server) -> None:
     # schemathesis' own pytest integration (from_fixture) does not work with this pytest; drive hypothesis directly.
     schema = schemathesis.openapi.from_url(f"{server.http_url}/openapi.json")
-    operations = [result.ok() for result in schema.get_all_operations()]
+    results = list(schema.get_all_operations())
+    assert not [result.err() for result in results if isinstance(result, Err)], (
+        "the OpenAPI schema has invalid operations"
+    )
+    operations = [result.ok() for result in results if isinstance(result, Ok)]
     assert {op.path for op in operations} >= {"/v1/plan", "/healthz", "/readyz", "/metrics"}
     for operation in operations:
 
@@ -61,7 +68,6 @@ def _mutations(rng: np.random.Generator, valid: bytes):
 
 
 def test_random_bytes_into_grpc_plan_give_no_internal_error(server) -> None:
-    from client.graspd_client import GrpcClient
 
     with GrpcClient(server.grpc_target) as client:
         valid = client.request(table_scene()[:2000], {"seed": 1}).SerializeToString()
@@ -86,7 +92,6 @@ def test_random_bytes_into_grpc_plan_give_no_internal_error(server) -> None:
 def test_what_the_fuzzing_found_is_a_clear_400(server) -> None:
     """Regressions: one stray far point (Open3D's int32 voxel index overflowed: INTERNAL), and a
     microscopic voxel_size (the completion's memory grows as 1/voxel_size^2: OOM-killed server)."""
-    from client.graspd_client import GrpcClient, PlanError, RestClient
 
     far = table_scene().copy()
     far[0] = (1e20, 0.0, 0.0)

@@ -8,10 +8,16 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
+from client.graspd_client import PlanError
 from service.core.grasp import GraspBatch
 from service.core.gripper import BAXTER_ELECTRIC as GRIPPER
+from service.core.params import PlanOptions, SampleParams, ScoreParams
+from service.core.transform import Transform
 from service.pipeline.learned_quality import CROP, CropParams, closing_region_points, expected_quality, input_name
-from service.runtime.model_slots import REPO_MODELS_DIR
+from service.pipeline.run import plan
+from service.runtime.model_slots import REPO_MODELS_DIR, LoadedModels
+from service.runtime.onnx_model import OnnxModel
+from service.scenes import synthetic
 
 SCALE = CROP.scale
 
@@ -21,9 +27,13 @@ def batch(
 ) -> GraspBatch:
     n = len(positions)
     return GraspBatch.from_parts(
-        positions=positions, rotations=rotations, widths=widths, depths=np.full(n, 0.02),
-        object_ids=np.zeros(n) if object_ids is None else object_ids, contacts=np.zeros((n, 2, 3)),
-    )  # fmt: skip
+        positions=positions,
+        rotations=rotations,
+        widths=widths,
+        depths=np.full(n, 0.02),
+        object_ids=np.zeros(n) if object_ids is None else object_ids,
+        contacts=np.zeros((n, 2, 3)),
+    )
 
 
 def lattice(lower: tuple[float, float, float], upper: tuple[float, float, float], step: float) -> np.ndarray:
@@ -136,14 +146,12 @@ SHIPPED = REPO_MODELS_DIR / "pointnet_grasp" / "v1"
 
 @pytest.fixture(scope="module")
 def shipped_model():
-    from service.runtime.onnx_model import OnnxModel
 
     return OnnxModel(SHIPPED)
 
 
 @pytest.fixture(scope="module")
 def standard_view():
-    from service.scenes import synthetic
 
     scene = synthetic.standard_scene(0)
     rendered = synthetic.render_point_cloud(scene)
@@ -158,10 +166,6 @@ def test_shipped_card_matches_the_crop(shipped_model) -> None:
 
 
 def test_every_scorer_in_process_with_the_shipped_model(shipped_model, standard_view) -> None:
-    from service.core.params import PlanOptions, SampleParams, ScoreParams
-    from service.core.transform import Transform
-    from service.pipeline.run import plan
-    from service.runtime.model_slots import LoadedModels
 
     points, T_world_camera = standard_view
     models = LoadedModels(grasp_quality=shipped_model)
@@ -201,7 +205,6 @@ def test_every_scorer_in_process_with_the_shipped_model(shipped_model, standard_
 
 def test_scorers_through_the_real_server(server, rest_client, grpc_client, scene_points) -> None:
     """The conftest server loads the shipped model: every scorer answers on both transports."""
-    from client.graspd_client import PlanError
 
     for scorer in ("analytic", "learned", "combined"):
         rest = rest_client.plan(scene_points, {"scorer": scorer, "seed": 1})

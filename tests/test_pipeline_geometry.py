@@ -5,9 +5,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from scipy.spatial.transform import Rotation
 
 from service.core.gripper import BAXTER_ELECTRIC
-from service.core.params import PlanOptions, SampleParams
+from service.core.params import PlanOptions, SampleParams, ScoreParams
 from service.core.transform import Transform
 from service.pipeline.run import plan
 from service.scenes import synthetic
@@ -135,7 +136,6 @@ def test_same_seed_same_plan_and_seed_changes_sampling() -> None:
 
 def test_per_object_and_total_limits() -> None:
     rendered = synthetic.render_point_cloud(synthetic.standard_scene(seed=0))
-    from service.core.params import ScoreParams
 
     result = plan(rendered.points_world, PlanOptions(score=ScoreParams(grasps_per_object=2, max_grasps=7)))
     assert len(result.grasps) == 7
@@ -150,7 +150,6 @@ def test_completion_is_what_makes_single_view_boxes_graspable() -> None:
 
 
 def _lying_cylinder(radius: float, length: float) -> synthetic.SyntheticScene:
-    from scipy.spatial.transform import Rotation
 
     T_table_object = np.eye(4)
     T_table_object[:3, :3] = Rotation.from_euler("y", 90, degrees=True).as_matrix()

@@ -7,6 +7,7 @@ from pathlib import Path
 import pytest
 
 from service.proto import generate as proto_gen
+from service.proto import graspd_pb2, graspd_pb2_grpc
 
 
 def test_committed_generated_code_matches_the_proto(tmp_path: Path) -> None:
@@ -19,7 +20,6 @@ def test_committed_generated_code_matches_the_proto(tmp_path: Path) -> None:
 
 
 def test_generated_modules_import_from_the_package() -> None:
-    from service.proto import graspd_pb2, graspd_pb2_grpc
 
     assert graspd_pb2.DESCRIPTOR.package == "graspd.v1"
     assert graspd_pb2.DESCRIPTOR.name == "graspd/v1/graspd.proto"

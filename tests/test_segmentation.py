@@ -10,14 +10,16 @@ centroid is the label of the nearest raw point.
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import replace
+from typing import cast
 
 import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
 from service.core.errors import InvalidArgument
-from service.core.params import FilterParams, SegmentParams
+from service.core.params import FilterParams, SegmentMethod, SegmentParams
 from service.pipeline.filtering import remove_outliers, voxel_downsample
 from service.pipeline.normals import estimate_normals
 from service.pipeline.segmentation import filter_segments, segment_instances
@@ -27,7 +29,7 @@ PARAMS = SegmentParams()
 DBSCAN = replace(PARAMS, method="dbscan")
 MIN_SCORE = 0.9
 
-CONTACT_SCENES = {
+CONTACT_SCENES: dict[str, Callable[[], synthetic.SyntheticScene]] = {
     "two_boxes_touching": synthetic.two_boxes_touching,
     "box_on_box": synthetic.box_on_box,
     "cylinder_leaning_on_box": synthetic.cylinder_leaning_on_box,
@@ -108,7 +110,8 @@ def test_convexity_separates_touching_objects(name: str, cloud: str) -> None:
     labels = segment_instances(points, normals, PARAMS)
     count, completeness, purity = instance_scores(truth, labels)
     print(
-        f"\n{name} {cloud} convexity: {count} instances, completeness {completeness:.3f}, purity {purity:.3f} ({len(points)} points)"
+        f"\n{name} {cloud} convexity: {count} instances, completeness {completeness:.3f}, "
+        f"purity {purity:.3f} ({len(points)} points)"
     )
     assert count == len(scene.objects)
     assert completeness >= MIN_SCORE
@@ -172,7 +175,7 @@ def test_contact_scene_variants() -> None:
 def test_standard_scene_six_instances(method: str, seed: int) -> None:
     scene = synthetic.standard_scene(seed=seed)
     points, normals, truth = single_view(scene)
-    labels = segment_instances(points, normals, replace(PARAMS, method=method))
+    labels = segment_instances(points, normals, replace(PARAMS, method=cast(SegmentMethod, method)))
     count, completeness, purity = instance_scores(truth, labels)
     assert count == 6
     assert completeness >= 0.98 and purity >= 0.98

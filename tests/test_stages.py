@@ -3,6 +3,7 @@ force closure, metrics, NMS, option validation."""
 
 from __future__ import annotations
 
+import importlib.metadata
 from pathlib import Path
 
 import numpy as np
@@ -15,6 +16,7 @@ from service.core.gripper import BAXTER_ELECTRIC, baxter_geometry_from_urdf, gri
 from service.core.params import FilterParams, PlanOptions, ScoreParams, SegmentParams, Workspace
 from service.core.transform import Transform
 from service.pipeline.filtering import mean_distance_outliers
+from service.pipeline.run import plan
 from service.pipeline.scoring import force_closure_mu, quality_class, rank_grasps, rotation_distance
 from service.pipeline.support_plane import find_support_plane
 
@@ -29,9 +31,8 @@ def test_transform_algebra() -> None:
 
 
 def test_baxter_preset_matches_the_urdf() -> None:
-    import importlib.metadata
 
-    files = importlib.metadata.files("example-robot-data")
+    files = importlib.metadata.files("example-robot-data") or []
     urdf = next(Path(f.locate()) for f in files if str(f).endswith("baxter_description/urdf/baxter.urdf"))
     assert baxter_geometry_from_urdf(urdf) == BAXTER_ELECTRIC
     # two prismatic fingers of 0 to 0.020833 m each open the jaws by 2 x 0.020833
@@ -115,11 +116,11 @@ def _batch(positions, rotations, scores, object_ids, classes) -> GraspBatch:
 
 
 def test_nms_and_top_k() -> None:
-    I = np.eye(3)
+    identity = np.eye(3)
     tilted = Rotation.from_euler("x", np.radians(60)).as_matrix()
     batch = _batch(
         positions=[[0, 0, 0], [0.005, 0, 0], [0.005, 0, 0], [0.2, 0, 0], [0.3, 0, 0], [0.4, 0, 0]],
-        rotations=[I, I, tilted, I, I, I],
+        rotations=[identity, identity, tilted, identity, identity, identity],
         scores=[0.9, 0.95, 0.5, 0.7, 0.6, 0.99],
         object_ids=[0, 0, 0, 0, 0, 1],
         classes=[5, 5, 5, 5, 5, 0],  # the best-scored one is not force closure
@@ -158,7 +159,6 @@ def test_option_validation_names_the_field(options: PlanOptions, field: str) -> 
 
 
 def test_degenerate_clouds_get_clear_errors_or_empty_plans() -> None:
-    from service.pipeline.run import plan
 
     rng = np.random.default_rng(0)
     table = np.column_stack([rng.uniform(-0.3, 0.3, 3000), rng.uniform(-0.3, 0.3, 3000), np.zeros(3000)])

@@ -19,10 +19,10 @@ def _world_to_camera(T_world_camera: np.ndarray, points_world: np.ndarray) -> np
 def test_d415_intrinsics_are_the_nominal_640x480_ones() -> None:
     K = D415_640X480.matrix
     assert (D415_640X480.width, D415_640X480.height) == (640, 480)
-    np.testing.assert_allclose(K, [[616.0, 0, 320.0], [0, 616.0, 240.0], [0, 0, 1]])
+    np.testing.assert_allclose(K, np.array([[616.0, 0, 320.0], [0, 616.0, 240.0], [0, 0, 1]]))
     # A point on the optical axis projects to the principal point; one 0.1 m right at 1 m to cx + 61.6.
     np.testing.assert_allclose(
-        D415_640X480.project([[0.0, 0.0, 2.0], [0.1, -0.05, 1.0]]), [[320.0, 240.0], [381.6, 209.2]]
+        D415_640X480.project(np.array([[0.0, 0.0, 2.0], [0.1, -0.05, 1.0]])), np.array([[320.0, 240.0], [381.6, 209.2]])
     )
 
 

@@ -14,12 +14,14 @@ import httpx
 import numpy as np
 import pytest
 from google.protobuf import json_format
-from loopback import TEST_MAX_BODY_BYTES, TEST_MAX_LIST_POINTS, TEST_MAX_POINTS
+from loopback import TEST_MAX_BODY_BYTES, TEST_MAX_LIST_POINTS, TEST_MAX_POINTS, table_scene
+from scipy.spatial.transform import Rotation
 
-from client.graspd_client import PlanError, RestClient
+from client.graspd_client import PlanError, RestClient, normalize_options
 from service.core.cloud_io import write_pcd, write_ply
 from service.core.params import METRIC_NAMES
 from service.proto import graspd_pb2, graspd_pb2_grpc
+from service.serving.rest.schema import PlanResponse
 
 OPTIONS = {
     "voxel_size": 0.004,
@@ -91,7 +93,6 @@ def test_docs_and_openapi_served(server) -> None:
 
 # Plans -------------------------------------------------------------------------------
 def test_plan_response_shape_and_conventions(reference_plan) -> None:
-    from service.serving.rest.schema import PlanResponse
 
     PlanResponse.model_validate(reference_plan)
     plan = reference_plan
@@ -116,7 +117,6 @@ def test_plan_response_shape_and_conventions(reference_plan) -> None:
         np.testing.assert_allclose(rotation @ rotation.T, np.eye(3), atol=1e-6)
         np.testing.assert_allclose(rotation[:, 0], [grasp["approach"][k] for k in "xyz"], atol=1e-9)
         np.testing.assert_allclose(rotation[:, 1], [grasp["closing"][k] for k in "xyz"], atol=1e-9)
-        from scipy.spatial.transform import Rotation
 
         quat = [grasp["orientation"][k] for k in "xyzw"]
         np.testing.assert_allclose(Rotation.from_quat(quat).as_matrix(), rotation, atol=1e-6)
@@ -176,7 +176,6 @@ def test_every_input_form_gives_the_same_plan(form, server, rest_client, scene_p
 
 
 def rest_client_options() -> dict:
-    from client.graspd_client import normalize_options
 
     return normalize_options(OPTIONS)
 
@@ -204,7 +203,6 @@ def _rest_call(server, points: bytes, options: dict | None = None, cloud: dict |
 
 
 def rest_options(options: dict) -> dict:
-    from client.graspd_client import normalize_options
 
     return normalize_options(options)
 
@@ -229,7 +227,6 @@ def _f32(points: np.ndarray) -> bytes:
 
 def _bad_cases() -> dict[str, tuple]:
     """name -> (points bytes, options, cloud extras, expected code, text the detail must contain)."""
-    from loopback import table_scene
 
     good = _f32(table_scene())
     rng = np.random.default_rng(0)
@@ -385,12 +382,12 @@ def test_oversize_body_is_refused_and_the_next_request_is_fine(transport, server
 
 
 # REST-only input errors --------------------------------------------------------------
+XYZ_PROPERTIES = b"property float x\nproperty float y\nproperty float z\nend_header\n"
 MALFORMED_PLY = {
     "no_end_header": b"ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\n",
     "no_vertex_element": b"ply\nformat ascii 1.0\nend_header\n",
-    "truncated_binary": b"ply\nformat binary_little_endian 1.0\nelement vertex 10\nproperty float x\nproperty float y\nproperty float z\nend_header\n"
-    + b"\0" * 20,
-    "bad_ascii_values": b"ply\nformat ascii 1.0\nelement vertex 2\nproperty float x\nproperty float y\nproperty float z\nend_header\n1 2 3\n4 five 6\n",
+    "truncated_binary": b"ply\nformat binary_little_endian 1.0\nelement vertex 10\n" + XYZ_PROPERTIES + b"\0" * 20,
+    "bad_ascii_values": b"ply\nformat ascii 1.0\nelement vertex 2\n" + XYZ_PROPERTIES + b"1 2 3\n4 five 6\n",
     "unknown_type": b"ply\nformat ascii 1.0\nelement vertex 1\nproperty quaternion x\nend_header\n1\n",
 }
 

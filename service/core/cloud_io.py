@@ -59,7 +59,8 @@ def points_from_list(rows: list, max_points: int, field: str = "cloud.points") -
     if len(rows) > max_points:
         raise ResourceExhausted(
             field,
-            f"{len(rows)} points as JSON lists is more than the limit of {max_points}; send base64 float32 or a binary body",
+            f"{len(rows)} points as JSON lists is more than the limit of {max_points}; "
+            "send base64 float32 or a binary body",
         )
     try:
         array = np.asarray(rows, dtype=np.float64)
@@ -93,11 +94,23 @@ def points_from_npy(data: bytes, field: str = "body") -> np.ndarray:
 
 # PLY -------------------------------------------------------------------------------
 _PLY_TYPES = {
-    "char": "i1", "int8": "i1", "uchar": "u1", "uint8": "u1",
-    "short": "i2", "int16": "i2", "ushort": "u2", "uint16": "u2",
-    "int": "i4", "int32": "i4", "uint": "u4", "uint32": "u4",
-    "float": "f4", "float32": "f4", "double": "f8", "float64": "f8",
-}  # fmt: skip
+    "char": "i1",
+    "int8": "i1",
+    "uchar": "u1",
+    "uint8": "u1",
+    "short": "i2",
+    "int16": "i2",
+    "ushort": "u2",
+    "uint16": "u2",
+    "int": "i4",
+    "int32": "i4",
+    "uint": "u4",
+    "uint32": "u4",
+    "float": "f4",
+    "float32": "f4",
+    "double": "f8",
+    "float64": "f8",
+}
 
 
 @dataclass
@@ -183,7 +196,7 @@ def read_ply(data: bytes, field: str = "body") -> DecodedCloud:
             raise InvalidArgument(field, f"PLY body has {table.shape[0]} vertex lines, header says {vertex.count}")
         if table.shape[1] < len(names):
             raise InvalidArgument(field, f"PLY vertex lines have {table.shape[1]} values, header says {len(names)}")
-        column = {name: table[:, i] for i, name in enumerate(names)}
+        column: dict[str, np.ndarray] = {name: table[:, i] for i, name in enumerate(names)}
     else:
         endian = "<" if fmt == "binary_little_endian" else ">"
         offset = 0
@@ -197,7 +210,8 @@ def read_ply(data: bytes, field: str = "body") -> DecodedCloud:
         need = offset + vertex.count * dtype.itemsize
         if len(body) < need:
             raise InvalidArgument(field, f"PLY binary body is {len(body)} bytes, header needs at least {need}")
-        column = np.frombuffer(body, dtype=dtype, count=vertex.count, offset=offset)
+        records = np.frombuffer(body, dtype=dtype, count=vertex.count, offset=offset)
+        column = {name: records[name] for name, _ in vertex.properties}
     points = np.column_stack([column["x"], column["y"], column["z"]]).astype("<f4")
     rgb = None
     if {"red", "green", "blue"} <= set(names):
@@ -262,7 +276,7 @@ def read_pcd(data: bytes, field: str = "body") -> DecodedCloud:
         if table.shape[1] != sum(counts):
             raise InvalidArgument(field, f"PCD lines have {table.shape[1]} values, header says {sum(counts)}")
         starts = np.cumsum([0] + counts[:-1])
-        column = {name: table[:, start] for name, start in zip(names, starts)}
+        column: dict[str, np.ndarray] = {name: table[:, start] for name, start in zip(names, starts)}
         if "rgb" in column or "rgba" in column:
             key = "rgb" if "rgb" in column else "rgba"
             i = names.index(key)
@@ -275,17 +289,18 @@ def read_pcd(data: bytes, field: str = "body") -> DecodedCloud:
             raise InvalidArgument(
                 field, f"PCD binary body is {len(body)} bytes, header needs {need} ({n} points x {dtype.itemsize})"
             )
-        column = np.frombuffer(body, dtype=dtype, count=n)
+        records = np.frombuffer(body, dtype=dtype, count=n)
+        column = {name: records[name] for name in records.dtype.names or ()}
     else:
         raise InvalidArgument(field, f"PCD DATA {mode!r} not supported (ascii, binary)")
     points = np.column_stack([column["x"], column["y"], column["z"]]).astype("<f4")
     rgb = None
     for key in ("rgb", "rgba"):
         if key in names:
-            packed = np.asarray(column[key])
-            packed = packed.view("<u4") if packed.dtype.kind == "f" else packed.astype("<u4")
-            packed = packed.reshape(-1)
-            rgb = np.column_stack([(packed >> 16) & 255, (packed >> 8) & 255, packed & 255]).astype(np.uint8)
+            raw = np.asarray(column[key])
+            # PCL packs rgb into the bits of a float32: reinterpret, do not convert
+            bits = (raw.view(np.uint32) if raw.dtype.kind == "f" else raw.astype(np.uint32)).reshape(-1)
+            rgb = np.column_stack([(bits >> 16) & 255, (bits >> 8) & 255, bits & 255]).astype(np.uint8)
             break
     return DecodedCloud(points, rgb)
 
@@ -337,7 +352,10 @@ def write_ply(points: np.ndarray, binary: bool = True) -> bytes:
     """(N, 3) -> PLY bytes (for tests and clients)."""
     points = np.asarray(points, dtype="<f4")
     fmt = "binary_little_endian" if binary else "ascii"
-    header = f"ply\nformat {fmt} 1.0\nelement vertex {len(points)}\nproperty float x\nproperty float y\nproperty float z\nend_header\n"
+    header = (
+        f"ply\nformat {fmt} 1.0\nelement vertex {len(points)}\n"
+        "property float x\nproperty float y\nproperty float z\nend_header\n"
+    )
     if binary:
         return header.encode() + points.tobytes()
     return header.encode() + "".join(f"{x!r} {y!r} {z!r}\n" for x, y, z in points.astype(float).tolist()).encode()

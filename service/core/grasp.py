@@ -10,6 +10,7 @@ fingertips (see ``service.core.gripper``).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import overload
 
 import numpy as np
 from scipy.spatial.transform import Rotation
@@ -112,7 +113,13 @@ class GraspBatch:
     def __len__(self) -> int:
         return self.array.shape[0]
 
-    def __getitem__(self, index: int | slice | np.ndarray) -> Grasp | GraspBatch:
+    @overload
+    def __getitem__(self, index: int | np.integer) -> Grasp: ...
+
+    @overload
+    def __getitem__(self, index: slice | np.ndarray | list[int]) -> GraspBatch: ...
+
+    def __getitem__(self, index: int | np.integer | slice | np.ndarray | list[int]) -> Grasp | GraspBatch:
         if isinstance(index, (int, np.integer)):
             row = self.array[index]
             return Grasp(

@@ -99,6 +99,15 @@ def _floats(text: str) -> np.ndarray:
     return np.array([float(v) for v in text.split()])
 
 
+def _attribute(element: ET.Element, path: str, name: str) -> str:
+    """``element``'s child at ``path``, attribute ``name``; a URDF without it is not Baxter's."""
+    child = element.find(path)
+    value = None if child is None else child.get(name)
+    if value is None:
+        raise ValueError(f"URDF element {element.get('name')!r} has no {path}/@{name}")
+    return value
+
+
 def baxter_geometry_from_urdf(urdf_path: Path, side: str = "l") -> GripperGeometry:
     """Derive the electric gripper's geometry from Baxter's URDF collision boxes.
 
@@ -113,13 +122,13 @@ def baxter_geometry_from_urdf(urdf_path: Path, side: str = "l") -> GripperGeomet
     base = "left_gripper_base_link" if side == "l" else "right_gripper_base_link"
 
     finger_joint = joints[f"{side}_gripper_l_finger_joint"]
-    joint_xyz = _floats(finger_joint.find("origin").get("xyz"))
-    upper = float(finger_joint.find("limit").get("upper"))
-    tip_joint_xyz = _floats(joints[f"{side}_gripper_l_finger_tip_joint"].find("origin").get("xyz"))
+    joint_xyz = _floats(_attribute(finger_joint, "origin", "xyz"))
+    upper = float(_attribute(finger_joint, "limit", "upper"))
+    tip_joint_xyz = _floats(_attribute(joints[f"{side}_gripper_l_finger_tip_joint"], "origin", "xyz"))
 
     def box(link_name: str, index: int = 0) -> tuple[np.ndarray, np.ndarray]:
         collision = links[link_name].findall("collision")[index]
-        return _floats(collision.find("origin").get("xyz")), _floats(collision.find("geometry/box").get("size"))
+        return _floats(_attribute(collision, "origin", "xyz")), _floats(_attribute(collision, "geometry/box", "size"))
 
     shaft_xyz, shaft_size = box(f"{side}_gripper_l_finger", 0)
     pad_xyz, pad_size = box(f"{side}_gripper_l_finger_tip", 0)
@@ -131,8 +140,8 @@ def baxter_geometry_from_urdf(urdf_path: Path, side: str = "l") -> GripperGeomet
     pad_tip_z = joint_xyz[2] + tip_joint_xyz[2] + pad_xyz[2] + pad_size[2] / 2
     fingertip_z = max(shaft_tip_z, pad_tip_z)
 
-    cylinder = links[base].find("collision/geometry/cylinder")
-    radius, length = float(cylinder.get("radius")), float(cylinder.get("length"))
+    radius = float(_attribute(links[base], "collision/geometry/cylinder", "radius"))
+    length = float(_attribute(links[base], "collision/geometry/cylinder", "length"))
     palm_face_z = radius  # the cylinder lies along y, centred on the base origin
     return GripperGeometry(
         name="baxter_electric",

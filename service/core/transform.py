@@ -7,31 +7,34 @@ Quaternions are (x, y, z, w), scipy's convention.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import ArrayLike
 from scipy.spatial.transform import Rotation
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, init=False)
 class Transform:
-    rotation: Rotation = field(default_factory=Rotation.identity)
-    translation: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    rotation: Rotation
+    translation: np.ndarray  # (3,) float64, m
 
-    def __post_init__(self) -> None:
-        object.__setattr__(self, "translation", np.asarray(self.translation, dtype=np.float64).reshape(3))
+    def __init__(self, rotation: Rotation | None = None, translation: ArrayLike = (0.0, 0.0, 0.0)) -> None:
+        # Any (x, y, z) sequence is accepted; the stored translation is always a (3,) float64 array.
+        object.__setattr__(self, "rotation", Rotation.identity() if rotation is None else rotation)
+        object.__setattr__(self, "translation", np.asarray(translation, dtype=np.float64).reshape(3))
 
     @classmethod
     def identity(cls) -> Transform:
         return cls()
 
     @classmethod
-    def from_matrix(cls, matrix: np.ndarray) -> Transform:
+    def from_matrix(cls, matrix: ArrayLike) -> Transform:
         matrix = np.asarray(matrix, dtype=np.float64)
         return cls(Rotation.from_matrix(matrix[:3, :3]), matrix[:3, 3])
 
     @classmethod
-    def from_quat_xyzw(cls, quat_xyzw: np.ndarray, translation: np.ndarray) -> Transform:
+    def from_quat_xyzw(cls, quat_xyzw: ArrayLike, translation: ArrayLike) -> Transform:
         return cls(Rotation.from_quat(np.asarray(quat_xyzw, dtype=np.float64)), translation)
 
     def as_matrix(self) -> np.ndarray:

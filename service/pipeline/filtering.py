@@ -51,7 +51,8 @@ def voxel_downsample(points: np.ndarray, voxel_size: float) -> np.ndarray:
     if extent / voxel_size >= 2**31 - 1:
         raise InvalidArgument(
             "cloud.points",
-            f"the cloud spans {extent:.3g} m, more than a {voxel_size} m voxel grid can index ({voxel_size * (2**31 - 1):.3g} m); "
+            f"the cloud spans {extent:.3g} m, more than a {voxel_size} m voxel grid can index "
+            f"({voxel_size * (2**31 - 1):.3g} m); "
             "crop it with options.workspace or drop the far points",
         )
     pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
@@ -83,8 +84,8 @@ def filter_cloud(points: np.ndarray, params: FilterParams) -> FilteredCloud:
         raise InvalidArgument("cloud.points", f"0 finite points among {len(points)} (all NaN or inf)")
     cropped = crop_to_workspace(finite, params)
     counts["in_workspace"] = len(cropped)
-    if len(cropped) == 0:
-        ws = params.workspace
+    ws = params.workspace
+    if len(cropped) == 0 and ws is not None:  # without a workspace nothing is cropped
         raise InvalidArgument(
             "options.workspace",
             f"0 finite points after cropping to workspace lower={list(ws.lower)} upper={list(ws.upper)} m "

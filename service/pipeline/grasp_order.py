@@ -40,8 +40,8 @@ in ``GraspOrder.broken``.
 
 from __future__ import annotations
 
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, replace
-from typing import Mapping, Sequence
 
 import numpy as np
 
@@ -109,13 +109,14 @@ def plan_order(
     relations: Mapping[int, Sequence[Relation]],
     shape_classes: Mapping[int, str],
     largest_extents: Mapping[int, float],
-    params: OrderParams = OrderParams(),
+    params: OrderParams | None = None,
 ) -> GraspOrder:
     """Sets, scores and pick order (see the module docstring). ``relations``: per object
     id, the relations that count, from that object's view (``Relation.kind`` in
     supports | supported_by | leans_on | leaned_on_by); relations to ids not in
     ``object_ids`` are ignored. ``shape_classes``: cube | cylinder | pyramid | other |
     unknown (missing = unknown). ``largest_extents``: m."""
+    params = params if params is not None else OrderParams()
     ids = [int(i) for i in object_ids]
     present = set(ids)
     rels = {i: [r for r in relations.get(i, ()) if int(r.other_id) in present and int(r.other_id) != i] for i in ids}
@@ -151,16 +152,22 @@ def plan_order(
         order.append(best)
         remaining.remove(best)
     return GraspOrder(
-        discrete=frozenset(discrete), top=frozenset(top), bottom=frozenset(bottom), sets=sets,
-        size_classes=sizes, scores=scores, order=tuple(order), broken=tuple(broken),
-    )  # fmt: skip
+        discrete=frozenset(discrete),
+        top=frozenset(top),
+        bottom=frozenset(bottom),
+        sets=sets,
+        size_classes=sizes,
+        scores=scores,
+        order=tuple(order),
+        broken=tuple(broken),
+    )
 
 
 def order_scene(
     objects: Sequence[SceneObject],
     shapes: Sequence[ShapeLabel],
     edges: Sequence[RelationEdge] | None,
-    params: OrderParams = OrderParams(),
+    params: OrderParams | None = None,
 ) -> tuple[tuple[SceneObject, ...], tuple[int, ...]]:
     """The pipeline's classify / relate / order results written into its
     ``SceneObject`` s: ``shapes`` one label per object in order (empty = no
@@ -169,13 +176,19 @@ def order_scene(
     unknown, so nothing is ordered, security stays None and pick_order -1, because
     an order that cannot see the stacking is not one a robot should follow).
     Size classes are always filled. Returns (objects, pick order as object ids)."""
+    params = params if params is not None else OrderParams()
     out = []
     for k, obj in enumerate(objects):
         label = shapes[k] if k < len(shapes) else None
-        out.append(replace(
-            obj, size_class=size_class(float(np.max(obj.box.extent)), params),
-            **({} if label is None else {"shape_class": label.shape_class, "shape_confidence": label.confidence, "shape_probabilities": dict(label.probabilities)}),
-        ))  # fmt: skip
+        obj = replace(obj, size_class=size_class(float(np.max(obj.box.extent)), params))
+        if label is not None:
+            obj = replace(
+                obj,
+                shape_class=label.shape_class,
+                shape_confidence=label.confidence,
+                shape_probabilities=dict(label.probabilities),
+            )
+        out.append(obj)
     if edges is None:
         return tuple(out), ()
     relations = relations_by_object(edges, params.relation_min_probability)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 from dataclasses import dataclass
 
 import numpy as np
@@ -31,10 +32,9 @@ def top_view_rectangle(points: np.ndarray) -> BaseGeometry:
     Point when they are collinear / one), computed on their convex hull."""
     xy = np.asarray(points, dtype=np.float64)[:, :2]
     if len(xy) >= 3:
-        try:  # the rectangle only depends on the hull; shapely is slow on every point
+        # the rectangle only depends on the hull; shapely is slow on every point
+        with contextlib.suppress(QhullError):  # degenerate (collinear) points: use them all
             xy = xy[ConvexHull(xy).vertices]
-        except QhullError:
-            pass
     return MultiPoint(xy).minimum_rotated_rectangle
 
 

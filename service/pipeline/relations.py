@@ -49,14 +49,15 @@ will be asked about.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Sequence
+from typing import TYPE_CHECKING
 
 import numpy as np
 from shapely.geometry import Polygon
 from shapely.geometry.base import BaseGeometry
 
-from service.core.results import Relation
+from service.core.results import Relation, RelationKind
 from service.pipeline.objects import top_view_rectangle
 
 if TYPE_CHECKING:  # the serving path loads models through service.runtime.onnx_model; no import needed here
@@ -181,7 +182,8 @@ def candidate_pairs(
     features: Sequence[ObjectFeatures], gate_distance: float = GATE_DISTANCE
 ) -> tuple[list[tuple[int, int]], list[tuple[int, int]]]:
     """Index pairs i < j: (within the gate, gated out)."""
-    inside, outside = [], []
+    inside: list[tuple[int, int]] = []
+    outside: list[tuple[int, int]] = []
     for i in range(len(features)):
         for j in range(i + 1, len(features)):
             (inside if rectangle_distance(features[i], features[j]) <= gate_distance else outside).append((i, j))
@@ -189,7 +191,7 @@ def candidate_pairs(
 
 
 def predict_relations(
-    features: Sequence[ObjectFeatures], model: "OnnxModel", gate_distance: float = GATE_DISTANCE
+    features: Sequence[ObjectFeatures], model: OnnxModel, gate_distance: float = GATE_DISTANCE
 ) -> list[RelationEdge]:
     """One ``RelationEdge`` per unordered pair (a before b in ``features`` order),
     both orders of every pair inside the gate in one ``model.run`` call, averaged
@@ -217,7 +219,7 @@ def predict_relations(
 
 
 # An edge's kind -> (the relation from a's view, from b's view); NR has none.
-_VIEWS: dict[str, tuple[str, str]] = {
+_VIEWS: dict[str, tuple[RelationKind, RelationKind]] = {
     "UD": ("supports", "supported_by"),
     "DU": ("supported_by", "supports"),
     "LS": ("leans_on", "leaned_on_by"),

@@ -8,9 +8,9 @@ and encode; nothing here knows about HTTP, gRPC or PyBullet.
 from __future__ import annotations
 
 import time
+from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
-from typing import Iterator
 
 import numpy as np
 
@@ -129,9 +129,16 @@ def segment_scene(
     counts["after_outliers"] = len(object_points)
     counts["objects"] = len(objects)
     return SegmentedScene(
-        T_table_cloud=T_table_cloud, support=support, filtered_points=filtered.points, scene_table=scene_table,
-        camera_table=camera_table, object_points=object_points, labels=labels, objects=objects, counts=counts,
-    )  # fmt: skip
+        T_table_cloud=T_table_cloud,
+        support=support,
+        filtered_points=filtered.points,
+        scene_table=scene_table,
+        camera_table=camera_table,
+        object_points=object_points,
+        labels=labels,
+        objects=objects,
+        counts=counts,
+    )
 
 
 def check_scorer(score: ScoreParams, models: LoadedModels) -> None:
@@ -202,9 +209,14 @@ def plan(
 
     with timer.stage("score"):
         ranked_table = score_grasps(
-            candidates, grasp_objects, options.gripper, options.score,
-            points=object_points, model=models.grasp_quality, timings=timer.ms,
-        )  # fmt: skip
+            candidates,
+            grasp_objects,
+            options.gripper,
+            options.score,
+            points=object_points,
+            model=models.grasp_quality,
+            timings=timer.ms,
+        )
     counts["grasps"] = len(ranked_table)
 
     T_cloud_table = T_table_cloud.inverse()

@@ -33,8 +33,9 @@ layer's features); ``grouped_density`` (M, K, 1); ``visible_volume`` (1,) m^3.
 
 from __future__ import annotations
 
+from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass
-from typing import Any, Mapping, Protocol, Sequence
+from typing import Any, Protocol
 
 import numpy as np
 

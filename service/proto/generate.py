@@ -18,6 +18,8 @@ import sys
 import tempfile
 from pathlib import Path
 
+from grpc_tools import protoc  # dev extra: only `make proto` and its test import this module
+
 REPO_ROOT = Path(__file__).resolve().parents[2]
 PROTO_ROOT = REPO_ROOT / "proto"
 PROTO_FILE = "graspd/v1/graspd.proto"
@@ -28,8 +30,6 @@ PACKAGE = "service.proto"
 
 def generate(out_dir: Path) -> list[Path]:
     """Run protoc (grpcio-tools) and write the flattened modules into ``out_dir``."""
-    from grpc_tools import protoc  # dev dependency; the server never imports this module
-
     out_dir.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory() as tmp:
         include = Path(protoc.__file__).parent / "_proto"

@@ -87,7 +87,8 @@ def load_models(selection: dict[str, str], models_dir: Path = REPO_MODELS_DIR, *
         task = MODEL_SLOTS[slot][0]
         if model.card.get("task") != task:
             raise ModelLoadError(
-                f"{slot} model: {directory / 'model.json'} declares task {model.card.get('task')!r}, this slot needs {task!r}"
+                f"{slot} model: {directory / 'model.json'} declares task {model.card.get('task')!r}, "
+                f"this slot needs {task!r}"
             )
         loaded[slot] = model
     return LoadedModels(**loaded)

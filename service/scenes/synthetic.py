@@ -29,6 +29,7 @@ from functools import cached_property
 
 import numpy as np
 import open3d as o3d
+from numpy.typing import ArrayLike
 
 TABLE_LABEL = -1
 DEFAULT_TABLE_SIZE = (1.2, 0.8, 0.02)  # x, y, thickness (m)
@@ -85,7 +86,7 @@ class Intrinsics:
 D415_640X480 = Intrinsics(width=640, height=480, fx=616.0, fy=616.0, cx=320.0, cy=240.0)
 
 
-def camera_pose_looking_at(eye: np.ndarray, target: np.ndarray, up: np.ndarray = (0.0, 0.0, 1.0)) -> np.ndarray:
+def camera_pose_looking_at(eye: ArrayLike, target: ArrayLike, up: ArrayLike = (0.0, 0.0, 1.0)) -> np.ndarray:
     """T_world_camera (4x4) of a camera at ``eye`` looking at ``target`` (world frame, m).
 
     OpenCV optical frame: z forward (eye -> target), x right, y down in the image,
@@ -111,7 +112,7 @@ def camera_pose_looking_at(eye: np.ndarray, target: np.ndarray, up: np.ndarray =
 # --------------------------------------------------------------------------- primitives
 
 
-def pose(translation: np.ndarray = (0.0, 0.0, 0.0), yaw: float = 0.0, rotation: np.ndarray | None = None) -> np.ndarray:
+def pose(translation: ArrayLike = (0.0, 0.0, 0.0), yaw: float = 0.0, rotation: ArrayLike | None = None) -> np.ndarray:
     """4x4 pose from a translation (m) and either a yaw about z (rad) or a 3x3 ``rotation``."""
     T = np.eye(4)
     if rotation is None:
@@ -132,7 +133,8 @@ def _finish(mesh: o3d.geometry.TriangleMesh, T_world_object: np.ndarray) -> o3d.
 def make_box(size: tuple[float, float, float], T_world_object: np.ndarray | None = None) -> o3d.geometry.TriangleMesh:
     """Box of edge lengths ``size`` (x, y, z in m); own frame at the bottom-face centre."""
     sx, sy, sz = size
-    mesh = o3d.geometry.TriangleMesh.create_box(sx, sy, sz).translate((-sx / 2, -sy / 2, 0.0))
+    mesh = o3d.geometry.TriangleMesh.create_box(sx, sy, sz)
+    mesh.translate((-sx / 2, -sy / 2, 0.0))
     return _finish(mesh, np.eye(4) if T_world_object is None else T_world_object)
 
 
@@ -149,7 +151,8 @@ def make_sphere(
     radius: float, T_world_object: np.ndarray | None = None, resolution: int = 24
 ) -> o3d.geometry.TriangleMesh:
     """Sphere; own frame at its lowest point (so it rests on z = 0)."""
-    mesh = o3d.geometry.TriangleMesh.create_sphere(radius=radius, resolution=resolution).translate((0.0, 0.0, radius))
+    mesh = o3d.geometry.TriangleMesh.create_sphere(radius=radius, resolution=resolution)
+    mesh.translate((0.0, 0.0, radius))
     return _finish(mesh, np.eye(4) if T_world_object is None else T_world_object)
 
 
@@ -436,8 +439,8 @@ def _cast(scene: SyntheticScene, T_world_camera: np.ndarray, intrinsics: Intrins
     rc_scene, lookup = scene._raycasting
     T_camera_world = np.linalg.inv(np.asarray(T_world_camera, dtype=np.float64))
     rays = o3d.t.geometry.RaycastingScene.create_rays_pinhole(
-        intrinsic_matrix=o3d.core.Tensor(intrinsics.matrix),
-        extrinsic_matrix=o3d.core.Tensor(T_camera_world),
+        intrinsic_matrix=o3d.core.Tensor.from_numpy(np.ascontiguousarray(intrinsics.matrix)),
+        extrinsic_matrix=o3d.core.Tensor.from_numpy(np.ascontiguousarray(T_camera_world)),
         width_px=intrinsics.width,
         height_px=intrinsics.height,
     )
@@ -553,7 +556,7 @@ def sample_surface(
             rc_scene = o3d.t.geometry.RaycastingScene()
             rc_scene.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(mesh))
             others = labels != label
-            distance = rc_scene.compute_distance(o3d.core.Tensor(points[others].astype(np.float32))).numpy()
+            distance = rc_scene.compute_distance(o3d.core.Tensor.from_numpy(points[others].astype(np.float32))).numpy()
             keep[np.flatnonzero(others)[distance < contact_distance]] = False
         points, labels, normals = points[keep], labels[keep], normals[keep]
     if return_normals:

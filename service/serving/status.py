@@ -40,7 +40,7 @@ STATUS_BY_ERROR: dict[type[GraspdError], StatusMapping] = {
 def status_for(error: GraspdError) -> StatusMapping:
     for cls in type(error).__mro__:
         if cls in STATUS_BY_ERROR:
-            return STATUS_BY_ERROR[cls]  # type: ignore[index]
+            return STATUS_BY_ERROR[cls]
     return StatusMapping(500, grpc.StatusCode.INTERNAL)
 
 
