@@ -3,7 +3,7 @@ HTTP_PORT ?= 8000
 GRPC_PORT ?= 50051
 HOST ?= 0.0.0.0
 
-.PHONY: serve test proto bench
+.PHONY: serve test lint proto bench
 
 serve:
 	scripts/bootstrap.sh
@@ -11,7 +11,15 @@ serve:
 
 test:
 	scripts/bootstrap.sh dev,sim,train
+	$(MAKE) --no-print-directory lint
 	.venv/bin/python -m pytest -q
+
+# Lint, format check and type check (configured in pyproject.toml); part of `make test`.
+lint:
+	scripts/bootstrap.sh dev,sim,train
+	.venv/bin/ruff check .
+	.venv/bin/ruff format --check .
+	.venv/bin/mypy
 
 # Regenerate the protobuf/gRPC modules from proto/ (committed; a test checks they match).
 proto:

@@ -1,6 +1,7 @@
 """Parallel-jaw gripper geometry, in the grasp frame.
 
-Grasp frame (DESIGN.md): x = approach (from the palm towards the object),
+Grasp frame (the whole service's convention, stated in proto/graspd/v1/graspd.proto):
+x = approach (from the palm towards the object),
 y = closing direction (finger 1 on -y, finger 2 on +y), z = x × y, origin at the
 centre between the fingertips. Each finger is a box whose inner face sits at
 y = ±width/2 and which reaches from the fingertips (x = 0) back to the palm

@@ -1,4 +1,4 @@
-"""Stacked-object shape classes (issue 5): the SOCN classifier's numpy side.
+"""Stacked-object shape classes: the SOCN classifier's numpy side.
 
 The stacked-objects paper (Sec. 3.2) classifies each segmented object with SOCN:
 PointConvSSN (PointConv on radius-grouped neighbourhoods, its inverse density
@@ -70,7 +70,8 @@ def visible_volume(points_table: np.ndarray, dz: float = VISIBLE_VOLUME_DZ, ds: 
 @dataclass(frozen=True)
 class ClassifierInputParams:
     """Preprocessing sizes, in the normalised (unit-sphere) frame where lengths
-    appear. Small for a 2-core CPU; written into the model card and read back."""
+    appear. Small enough to classify every object of a request on a CPU within the
+    plan budget; written into the model card and read back."""
 
     num_points: int = 256  # N, points per object after the draw
     num_centroids: int = 64  # M, PointConv neighbourhoods (farthest-point sampled)
