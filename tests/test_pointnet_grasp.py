@@ -1,7 +1,7 @@
-"""PointNet grasp-quality model (issue 4): training end to end, ONNX export parity, the shipped model.
+"""PointNet grasp-quality model: training end to end, ONNX export parity, the shipped model.
 
-Training and export need torch (the ``train`` extra); the shipped-model test
-needs only onnxruntime, as the server.
+Training and export need torch (the ``train`` extra, which ``make test`` installs);
+the shipped-model test itself needs only onnxruntime, as the server.
 """
 
 from __future__ import annotations
@@ -11,7 +11,16 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 
+from models.onnx_export import PARITY_TOLERANCE, max_abs_difference
+from models.pointnet_grasp.ablate import ablate
+from models.pointnet_grasp.data import load_dataset
+from models.pointnet_grasp.export import export, random_crops
+from models.pointnet_grasp.metrics import CLASSES, analytic_prediction
+from models.pointnet_grasp.network import PointNetConfig, ProbabilityModel
+from models.pointnet_grasp.train import TrainConfig, load_checkpoint, train
+from service.core.grasp import LEARNED_CLASSES
 from service.pipeline.learned_quality import CROP, predict_quality
 from service.runtime.onnx_model import OnnxModel
 
@@ -24,7 +33,7 @@ def wedge_crops(n: int, rng: np.random.Generator, num_points: int = 256) -> tupl
     with the closing axis (y): a two-contact grasp that closes at friction mu exactly,
     so the class is a function of the geometry. Coordinates as the service's crop
     (grasp frame / 0.03 m: x in [-1.2, 0], |z| <= 0.35)."""
-    labels = rng.integers(1, 6, n)
+    labels = rng.integers(1, LEARNED_CLASSES + 1, n)
     crops = np.zeros((n, num_points, 3), np.float32)
     for i, c in enumerate(labels):
         mu = rng.uniform(*FRICTION_BINS[int(c)])
@@ -48,7 +57,7 @@ def write_tiny_dataset(path: Path, seed: int = 0, per_object: int = 40, objects:
         label=labels.astype(np.int64),
         mu_min=np.zeros(len(labels), np.float32),
         hard_negative=np.zeros(len(labels), bool),
-        analytic_class=rng.integers(0, 6, len(labels)),
+        analytic_class=rng.integers(0, LEARNED_CLASSES + 1, len(labels)),
         object_index=np.repeat(np.arange(objects), per_object),
         object_names=np.array([f"wedge_{i}" for i in range(objects)]),
         object_split=np.array(["train"] * (objects - 2) + ["test"] * 2),
@@ -68,11 +77,7 @@ TINY = {
 }
 
 
-def test_training_runs_end_to_end_and_resumes(tmp_path):
-    torch = pytest.importorskip("torch")
-    from models.pointnet_grasp.network import PointNetConfig
-    from models.pointnet_grasp.train import TrainConfig, load_checkpoint, train
-
+def test_training_runs_end_to_end_and_resumes(tmp_path: Path) -> None:
     torch.set_num_threads(1)
     data = write_tiny_dataset(tmp_path / "tiny.npz")
     net_config = PointNetConfig(**TINY)
@@ -106,13 +111,7 @@ def test_training_runs_end_to_end_and_resumes(tmp_path):
     assert state2["init_from"]["epochs"] == 6 and stage["test"]["accuracy"] > 0.4
 
 
-def test_export_parity_and_card(tmp_path):
-    torch = pytest.importorskip("torch")
-    pytest.importorskip("onnx")
-    from models.pointnet_grasp.export import export, parity, random_crops, session
-    from models.pointnet_grasp.network import PointNetConfig
-    from models.pointnet_grasp.train import TrainConfig, load_checkpoint, train
-
+def test_export_parity_and_card(tmp_path: Path) -> None:
     torch.set_num_threads(1)
     data = write_tiny_dataset(tmp_path / "tiny.npz", per_object=12)
     run = tmp_path / "run"
@@ -125,26 +124,30 @@ def test_export_parity_and_card(tmp_path):
     )
     out = tmp_path / "v1"
     card = export(run / "checkpoint.pt", out, data=data, latency_seconds=0.05)
-    assert card["metrics"]["onnx_parity_max_abs_diff"]["random"] <= 1e-4
-    net, _ = load_checkpoint(run / "checkpoint.pt")
-    sess = session(out / "model.onnx")
-    for batch in (1, 7):  # the batch axis is dynamic
-        crops = random_crops(batch, 256, seed=batch + 10)
-        assert parity(net, sess, crops) <= 1e-4
+    parity = card["metrics"]["onnx_parity_max_abs_diff"]
+    assert parity["random"] <= PARITY_TOLERANCE and parity["held_out"] <= PARITY_TOLERANCE
+    assert json.loads((out / "model.json").read_text()) == card  # the card on disk is the one returned
+    assert card["outputs"] == {"probabilities": [-1, LEARNED_CLASSES]} and card["classes"] == [str(c) for c in CLASSES]
+    assert set(card["metrics"]["latency"]) == {"1", "64", "1024"} and (out / "confusion.png").is_file()
     # The server's loader accepts the card and graph, and its output are probabilities.
     model = OnnxModel(out)
+    net, _ = load_checkpoint(run / "checkpoint.pt")
+    for batch in (1, 7):  # the batch axis is dynamic
+        crops = random_crops(batch, 256, seed=batch + 10)
+        assert max_abs_difference(ProbabilityModel(net), model, {"points": crops}, batch) <= PARITY_TOLERANCE
     probabilities = predict_quality(model, random_crops(7, 256, seed=1))
-    assert probabilities.shape == (7, 5)
+    assert probabilities.shape == (7, LEARNED_CLASSES)
     np.testing.assert_allclose(probabilities.sum(axis=1), 1.0, atol=1e-5)
     assert (out / "MODEL_CARD.md").read_text().count("| 1024 |") == 1
 
 
-def test_shipped_model_matches_its_card_and_runs():
+def test_shipped_model_matches_its_card_and_runs() -> None:
     model = OnnxModel(SHIPPED)  # checks the card's input / output names and shapes against the graph
     card = model.card
     assert (card["name"], card["version"], card["task"]) == ("pointnet_grasp", "v1", "grasp_quality")
-    assert card["inputs"] == {"points": [-1, CROP.num_points, 3]} and card["outputs"] == {"probabilities": [-1, 5]}
-    assert model.classes == ("1", "2", "3", "4", "5")
+    assert card["inputs"] == {"points": [-1, CROP.num_points, 3]}
+    assert card["outputs"] == {"probabilities": [-1, LEARNED_CLASSES]}
+    assert model.classes == tuple(str(c) for c in CLASSES) == ("1", "2", "3", "4", "5")
     graph_input = model.session.get_inputs()[0]
     assert (
         graph_input.name == "points"
@@ -158,19 +161,12 @@ def test_shipped_model_matches_its_card_and_runs():
     assert (SHIPPED / "model.onnx").stat().st_size < 10 * 2**20
     crops = np.random.default_rng(0).normal(0, 0.6, (3, CROP.num_points, 3)).astype(np.float32)
     probabilities = model.run({"points": crops})
-    assert probabilities.shape == (3, 5)
+    assert probabilities.shape == (3, LEARNED_CLASSES)
     np.testing.assert_allclose(probabilities.sum(axis=1), 1.0, atol=1e-5)
-    assert model.run({"points": crops[:1]}).shape == (1, 5)
+    assert model.run({"points": crops[:1]}).shape == (1, LEARNED_CLASSES)
 
 
-def test_ablation_table_rows_and_analytic_baseline(tmp_path):
-    torch = pytest.importorskip("torch")
-    from models.pointnet_grasp.ablate import ablate
-    from models.pointnet_grasp.data import load_dataset
-    from models.pointnet_grasp.metrics import analytic_prediction
-    from models.pointnet_grasp.network import PointNetConfig
-    from models.pointnet_grasp.train import TrainConfig
-
+def test_ablation_table_rows_and_analytic_baseline(tmp_path: Path) -> None:
     torch.set_num_threads(1)
     data = load_dataset(write_tiny_dataset(tmp_path / "tiny.npz", per_object=12))
     result = ablate(

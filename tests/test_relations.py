@@ -1,15 +1,23 @@
-"""Sec. 4.1 spatial features on synthetic stacks with known answers, and the shipped
-relation network (real onnxruntime session) through predict_relations."""
+"""Sec. 4.1 spatial features on synthetic stacks with known answers, the shipped
+relation network (real onnxruntime session) through predict_relations, and a tiny
+training run through the exporter (``python -m models.relation_mlp.train --export``)."""
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
+import onnx
 import pytest
+import torch
+from onnx import numpy_helper
 from scipy.spatial.transform import Rotation
 
+from models.onnx_export import PARITY_TOLERANCE
+from models.relation_mlp import train as relation_train
 from service.pipeline.relations import (
+    FEATURE_NAMES,
     FEATURE_SIZE,
     RELATION_CLASSES,
     candidate_pairs,
@@ -19,6 +27,7 @@ from service.pipeline.relations import (
     predict_relations,
     top_surface_normal,
 )
+from service.runtime.onnx_model import OnnxModel
 
 MODEL_DIR = Path(__file__).resolve().parent.parent / "models" / "relation_mlp" / "v1"
 SPACING = 0.004  # m
@@ -116,9 +125,7 @@ def test_pyramid_falls_back_on_all_points_pca():
 
 
 @pytest.fixture(scope="module")
-def relation_model():
-    from service.runtime.onnx_model import OnnxModel
-
+def relation_model() -> OnnxModel:
     if not (MODEL_DIR / "model.onnx").exists():
         pytest.fail(f"{MODEL_DIR} is not shipped")
     return OnnxModel(MODEL_DIR)
@@ -126,9 +133,6 @@ def relation_model():
 
 def numpy_mlp(model_path: Path, u: np.ndarray) -> np.ndarray:
     """The exported graph recomputed from its own initializers in numpy (for parity)."""
-    import onnx
-    from onnx import numpy_helper
-
     graph = onnx.load(str(model_path)).graph
     weights = {init.name: numpy_helper.to_array(init) for init in graph.initializer}
     mean = next(v for k, v in weights.items() if k.endswith("mean"))
@@ -168,3 +172,32 @@ def test_box_on_box_is_a_support_either_way_round(relation_model):
     assert pair[(10, 12)].gated and pair[(11, 12)].gated
     mirrored = {(e.a, e.b): e for e in backward}[(11, 10)]
     assert mirrored.kind == "DU" and mirrored.probability == pytest.approx(pair[(10, 11)].probability, abs=1e-6)
+
+
+def test_training_and_export_cli_write_a_model_the_server_loads(tmp_path: Path) -> None:
+    torch.set_num_threads(1)
+    rng = np.random.default_rng(0)
+    pairs = 240
+    features = rng.normal(0, 1, (pairs, FEATURE_SIZE)).astype(np.float32)
+    labels = rng.integers(0, len(RELATION_CLASSES), pairs)
+    data = tmp_path / "dataset.npz"
+    np.savez(
+        data,
+        features=features,
+        labels=labels,
+        scene=np.repeat(np.arange(pairs // 8), 8),
+        source=np.where(np.arange(pairs) % 2 == 0, "service", "oracle"),
+    )
+    out = tmp_path / "v9"
+    argv = ["--data", str(data), "--run", str(tmp_path / "run"), "--export", str(out), "--epochs", "2", "--quiet"]
+    assert relation_train.main(argv) == 0
+    card = json.loads((out / "model.json").read_text())
+    assert (card["name"], card["version"], card["task"]) == ("relation_mlp", "v9", "relation")
+    assert card["inputs"] == {"features": [-1, FEATURE_SIZE]}
+    assert card["outputs"] == {"probabilities": [-1, len(RELATION_CLASSES)]}
+    assert card["feature_names"] == list(FEATURE_NAMES) and card["metrics"]["onnx_parity_max_abs"] <= PARITY_TOLERANCE
+    assert card["metrics"]["latency"]["batch"] == relation_train.LATENCY_PAIRS
+    assert "## Serving" in (out / "MODEL_CARD.md").read_text()
+    model = OnnxModel(out)
+    u = features[:9]
+    np.testing.assert_allclose(model.run({"features": u}), numpy_mlp(out / "model.onnx", u), atol=1e-4)

@@ -11,8 +11,17 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
+from scipy.spatial import cKDTree
 
+from models.onnx_export import PARITY_TOLERANCE, check_parity
+from models.socn.export import base_card, export_graph, load_checkpoint
+from models.socn.network import SOCN, SOCNConfig, WithSoftmax
+from models.socn.train import train_one
+from service.core.params import PlanOptions
+from service.core.transform import Transform
 from service.pipeline.objects import ObjectCloud
+from service.pipeline.run import segment_scene
 from service.pipeline.shape_classes import (
     INPUT_NAMES,
     SHAPE_CLASSES,
@@ -24,6 +33,8 @@ from service.pipeline.shape_classes import (
     stack_inputs,
     visible_volume,
 )
+from service.runtime.onnx_model import OnnxModel
+from service.scenes import synthetic
 
 SHIPPED = Path(__file__).resolve().parent.parent / "models" / "socn" / "v1"
 DS, DZ = VISIBLE_VOLUME_DS, VISIBLE_VOLUME_DZ
@@ -102,10 +113,11 @@ def test_preprocessing_is_fast() -> None:
     prepare_classifier_input(cloud)
     times = []
     for _ in range(15):
-        start = time.perf_counter()
+        start = time.process_time()
         prepare_classifier_input(cloud)
-        times.append(time.perf_counter() - start)
-    # ~2 ms on an idle core of the 2-core VM; the bound leaves room for a shared machine
+        times.append(time.process_time() - start)
+    # CPU time of this process, which other processes' load does not inflate (wall
+    # time does); ~2 ms on one core of an x86_64 CPU, so the bound has room to spare.
     assert np.median(times) < 0.015
 
 
@@ -125,11 +137,6 @@ def _partial_shape(kind: str, rng: np.random.Generator) -> np.ndarray:
 
 
 def test_tiny_training_step_export_parity_and_serving(tmp_path: Path) -> None:
-    torch = pytest.importorskip("torch")
-    from models.socn.export import PARITY_TOLERANCE, export_onnx, input_shapes, parity, write_card
-    from models.socn.train import train_one
-    from service.runtime.onnx_model import OnnxModel
-
     torch.set_num_threads(1)
     rng = np.random.default_rng(0)
     kinds = ["cube", "cylinder", "pyramid"] * 12
@@ -139,26 +146,20 @@ def test_tiny_training_step_export_parity_and_serving(tmp_path: Path) -> None:
     data = {**inputs, "labels": np.array([SHAPE_CLASSES.index(k) for k in kinds]), "is_train": split == "train",
             "is_val": np.zeros(36, bool) | (np.arange(36) < 3), "is_test": split == "test"}  # fmt: skip
     data["is_train"] &= ~data["is_val"]
-    from models.socn.network import SOCN, SOCNConfig
-
     torch.manual_seed(0)
     before = SOCN(SOCNConfig())  # train_one seeds torch the same way: its initial weights
     log = train_one("socn", data, tmp_path, epochs=1, batch=8, lr=1e-3, seed=0)
     assert len(log["epochs"]) == 1 and np.isfinite(log["epochs"][0]["loss"]) and log["test"]["count"] == 6
     checkpoint = torch.load(tmp_path / "socn" / "checkpoint.pt", weights_only=True)
-    from models.socn.export import load_checkpoint
-
     net = load_checkpoint(tmp_path / "socn" / "checkpoint.pt")
     moved = max(float((a - b).abs().max()) for a, b in zip(net.state_dict().values(), before.state_dict().values()))
     assert checkpoint["epoch"] == 1 and moved > 0  # the step changed the weights
 
     model_dir = tmp_path / "model"
-    export_onnx(net, model_dir / "model.onnx")
-    assert parity(net, model_dir / "model.onnx", inputs) <= PARITY_TOLERANCE
-    params = ClassifierInputParams()
-    write_card(model_dir, {"name": "socn", "version": "test", "task": "shape_classification", "inputs": input_shapes(params),
-                           "outputs": {"probabilities": [-1, 4]}, "classes": list(SHAPE_CLASSES), "preprocessing": params.to_card()})  # fmt: skip
-    model = OnnxModel(model_dir)
+    card = base_card("test", ClassifierInputParams())
+    assert list(card["inputs"]) == list(INPUT_NAMES) and card["outputs"] == {"probabilities": [-1, len(SHAPE_CLASSES)]}
+    model = export_graph(net, model_dir, card)  # the server's loader has checked the card against the graph
+    assert check_parity(WithSoftmax(net), model, inputs, batch_sizes=(1, 7, 36)) <= PARITY_TOLERANCE
     objects = [ObjectCloud(id=i, points=c, normals=np.zeros_like(c)) for i, c in enumerate(clouds[:5])]
     labels = classify_objects(objects, model)
     assert len(labels) == 5 and classify_objects([], model) == []
@@ -176,12 +177,6 @@ def test_tiny_training_step_export_parity_and_serving(tmp_path: Path) -> None:
 
 @pytest.mark.skipif(not (SHIPPED / "model.onnx").exists(), reason="models/socn/v1 not shipped yet")
 def test_shipped_model_card_and_clean_synthetic_shapes() -> None:
-    from service.core.params import PlanOptions
-    from service.core.transform import Transform
-    from service.pipeline.run import segment_scene
-    from service.runtime.onnx_model import OnnxModel
-    from service.scenes import synthetic
-
     model = OnnxModel(SHIPPED)
     card = json.loads((SHIPPED / "model.json").read_text())
     assert card["name"] == "socn" and card["task"] == "shape_classification" and model.classes == SHAPE_CLASSES
@@ -197,10 +192,8 @@ def test_shipped_model_card_and_clean_synthetic_shapes() -> None:
         )
         labels = classify_objects(segmented.objects, model)
         T_cloud_table = segmented.T_table_cloud.inverse()
-        from scipy.spatial import cKDTree
-
         tree = cKDTree(rendered.points_world)
-        for obj, label in zip(segmented.objects, labels):
+        for obj, label in zip(segmented.objects, labels, strict=True):
             truth = rendered.labels[tree.query(T_cloud_table.apply(obj.points))[1]]
             kind = scene.objects[int(np.bincount(truth[truth >= 0]).argmax())].kind
             if kind in expected:

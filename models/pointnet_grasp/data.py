@@ -16,6 +16,8 @@ from typing import Any
 
 import numpy as np
 
+from models.pointnet_grasp.metrics import CLASSES
+
 REQUIRED = ("points", "label", "hard_negative", "analytic_class", "object_index", "object_names", "object_split")
 
 
@@ -47,7 +49,7 @@ class GraspQualityData:
             return {
                 "samples": len(rows),
                 "objects": [str(self.object_names[i]) for i in objects],
-                "class_counts": {str(c): int((self.label[rows] == c).sum()) for c in range(1, 6)},
+                "class_counts": {str(c): int((self.label[rows] == c).sum()) for c in CLASSES},
                 "hard_negatives": int(self.hard_negative[rows].sum()),
             }
 
@@ -81,8 +83,8 @@ def load_dataset(path: Path) -> GraspQualityData:
     label = arrays["label"].astype(np.int64)
     if points.ndim != 3 or points.shape[2] != 3:
         raise ValueError(f"{path}: points must be (M, N, 3), not {points.shape}")
-    if len(label) and (label.min() < 1 or label.max() > 5):
-        raise ValueError(f"{path}: label must be in 1..5")
+    if len(label) and (label.min() < CLASSES[0] or label.max() > CLASSES[-1]):
+        raise ValueError(f"{path}: label must be in {CLASSES[0]}..{CLASSES[-1]}")
     object_index = arrays["object_index"].astype(np.int64)
     split = np.asarray(arrays["object_split"]).astype(str)
     in_train = split[object_index] == "train"

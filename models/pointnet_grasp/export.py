@@ -5,10 +5,11 @@
 
 Writes ``model.onnx`` (one file, opset 17, dynamic batch axis, softmax inside:
 the output is probabilities), ``model.json`` (the card ``service.runtime.onnx_model``
-reads), ``confusion.png`` and ``MODEL_CARD.md``. Checks, and fails on, a
-torch-vs-onnxruntime max abs difference above 1e-4 on random crops (batch 1, 7,
-64) and, with ``--data``, on the held-out crops; measures onnxruntime latency at
-batch 1 / 64 / 1024 with one thread.
+reads), ``confusion.png`` and ``MODEL_CARD.md``, through ``models.onnx_export``
+(the exporter all models share: the ONNX checker, no external weights, the
+server's loader). Checks, and fails on, a torch-vs-onnxruntime max abs difference
+above 1e-4 on random crops (batch 1, 7, 64) and, with ``--data``, on the held-out
+crops; measures onnxruntime latency at batch 1 / 64 / 1024 with one thread.
 """
 
 from __future__ import annotations
@@ -19,16 +20,22 @@ import os
 import platform
 import shlex
 import sys
-import time
-import warnings
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-import onnx
 import onnxruntime
 import torch
 
+from models.onnx_export import (
+    OPSET,
+    PARITY_TOLERANCE,
+    ExportError,
+    check_parity,
+    export_and_load,
+    onnx_latency,
+    write_card,
+)
 from models.pointnet_grasp.data import GraspQualityData, load_dataset
 from models.pointnet_grasp.metrics import (
     CLASSES,
@@ -43,89 +50,18 @@ from models.pointnet_grasp.network import (
 )
 from models.pointnet_grasp.plots import plot_confusion
 from models.pointnet_grasp.train import load_checkpoint, predict
+from service.core.grasp import LEARNED_CLASSES
 from service.pipeline.learned_quality import CROP
 
-OPSET = 17
-PARITY_TOLERANCE = 1e-4  # max abs difference of probabilities, torch vs onnxruntime
 INPUT_NAME, OUTPUT_NAME = "points", "probabilities"
+PARITY_BATCHES = (1, 7, 64)  # random crops, every row at each batch size
+HELD_OUT_PARITY_ROWS = 1024  # the first held-out crops, one call
 LATENCY_BATCHES = (1, 64, 1024)
-
-
-def export_onnx(net: PointNetGrasp, path: Path) -> None:
-    """One self-contained .onnx file; batch axis 0 dynamic, the point axis fixed at ``num_points``."""
-    wrapper = ProbabilityModel(net).eval()
-    example = torch.zeros(2, net.config.num_points, 3)
-    with (
-        warnings.catch_warnings()
-    ):  # dynamo=False is the interface's choice (one file, no torch.export); its deprecation notice is known
-        warnings.simplefilter("ignore", DeprecationWarning)
-        torch.onnx.export(
-            wrapper,
-            (example,),
-            str(path),
-            input_names=[INPUT_NAME],
-            output_names=[OUTPUT_NAME],
-            dynamic_axes={INPUT_NAME: {0: "batch"}, OUTPUT_NAME: {0: "batch"}},
-            opset_version=OPSET,
-            dynamo=False,
-        )
-    model = onnx.load(str(path))
-    onnx.checker.check_model(model)
-    if any(t.data_location == onnx.TensorProto.EXTERNAL for t in model.graph.initializer):
-        raise RuntimeError(f"{path}: weights went to an external file; the service loads one file")
-
-
-def session(path: Path, threads: int = 1) -> onnxruntime.InferenceSession:
-    options = onnxruntime.SessionOptions()
-    options.intra_op_num_threads = threads
-    options.inter_op_num_threads = 1
-    return onnxruntime.InferenceSession(str(path), sess_options=options, providers=["CPUExecutionProvider"])
-
-
-def parity(net: PointNetGrasp, sess: onnxruntime.InferenceSession, crops: np.ndarray) -> float:
-    """Max abs difference of the probabilities, torch (eval) vs onnxruntime, on ``crops`` (B, N, 3)."""
-    crops = np.ascontiguousarray(crops, dtype=np.float32)
-    with torch.no_grad():
-        ours = ProbabilityModel(net).eval()(torch.from_numpy(crops)).numpy()
-    theirs = sess.run([OUTPUT_NAME], {INPUT_NAME: crops})[0]
-    return float(np.abs(ours - theirs).max())
 
 
 def random_crops(batch: int, num_points: int, seed: int) -> np.ndarray:
     """Crops of the scale the service makes (grasp-frame coordinates / 0.03 m are O(1))."""
     return np.random.default_rng(seed).normal(0.0, 0.6, (batch, num_points, 3)).astype(np.float32)
-
-
-def latency_ms(
-    sess: onnxruntime.InferenceSession,
-    num_points: int,
-    batches: tuple[int, ...] = LATENCY_BATCHES,
-    seconds: float = 2.0,
-) -> dict[str, dict[str, float]]:
-    """Median / p90 wall time of one ``run`` per batch size, ms (after 2 warm-up runs; repeats for ~``seconds``),
-    and the median CPU time of this process per run (1 thread: what the run costs
-    when the shared VM's other jobs do not take the core away)."""
-    result = {}
-    for batch in batches:
-        x = random_crops(batch, num_points, batch)
-        for _ in range(2):
-            sess.run([OUTPUT_NAME], {INPUT_NAME: x})
-        times: list[float] = []
-        cpu: list[float] = []
-        deadline = time.perf_counter() + seconds
-        while len(times) < 5 or (time.perf_counter() < deadline and len(times) < 200):
-            started, started_cpu = time.perf_counter(), time.process_time()
-            sess.run([OUTPUT_NAME], {INPUT_NAME: x})
-            times.append((time.perf_counter() - started) * 1000)
-            cpu.append((time.process_time() - started_cpu) * 1000)
-        result[str(batch)] = {
-            "median_ms": float(np.median(times)),
-            "p90_ms": float(np.percentile(times, 90)),
-            "runs": len(times),
-            "per_grasp_ms": float(np.median(times) / batch),
-            "cpu_median_ms": float(np.median(cpu)),
-        }
-    return result
 
 
 def build_card(
@@ -138,7 +74,8 @@ def build_card(
     """``model.json``: what the server reads (see docs/INTERFACES-learned.md)."""
     cfg = net.config
     history = state["history"]
-    stages = []  # earlier training stages this run started from (train.py --init-from), oldest first
+    # Earlier training stages this run started from (train.py --init-from), oldest first.
+    stages: list[dict[str, Any]] = []
     earlier = state.get("init_from")
     while earlier:
         stages.insert(0, {k: earlier.get(k) for k in ("path", "epochs", "command", "train_config")})
@@ -205,7 +142,8 @@ def model_card_markdown(card: dict[str, Any], extra: dict[str, Any]) -> str:
         for part in ("train", "test"):
             p = data.get(part, {})
             lines.append(
-                f"- {part}: {p.get('samples')} samples, {len(p.get('objects', []))} objects, hard negatives {p.get('hard_negatives')}, "
+                f"- {part}: {p.get('samples')} samples, {len(p.get('objects', []))} objects, "
+                f"hard negatives {p.get('hard_negatives')}, "
                 f"classes 1..5: {', '.join(str(p.get('class_counts', {}).get(str(c))) for c in CLASSES)}"
             )
         lines.append(f"- test objects: {', '.join(data.get('test', {}).get('objects', []))}")
@@ -219,22 +157,24 @@ def model_card_markdown(card: dict[str, Any], extra: dict[str, Any]) -> str:
         "",
         "## Where it differs from the paper (Sec. 4-5) and why",
         "",
-        f"- widths: global feature {arch['global_dim']} (paper 1024), T-Nets {arch['tnet_conv']} + FC {arch['tnet_fc']} (paper 64-128-1024 + 512-256), "
-        f"head FC {arch['head_fc']} (PointNet 512-256); the network sees one point in {arch['point_stride']} of the 256-point crop "
-        f"({arch['num_points'] // arch['point_stride']} points), inside the graph. Reason: a forward+backward step on this 2-core VM (1 thread) "
-        "costs ~34 ms per crop at the paper's widths and 256 points against ~3.8 ms here "
-        "(`python -m models.pointnet_grasp.steptime`, table below when appended); 200 epochs of the paper's network on 25k crops would be ~47 CPU-hours.",
+        f"- widths: global feature {arch['global_dim']} (paper 1024), T-Nets {arch['tnet_conv']} "
+        f"+ FC {arch['tnet_fc']} (paper 64-128-1024 + 512-256), head FC {arch['head_fc']} (PointNet 512-256); "
+        f"the network sees one point in {arch['point_stride']} of the 256-point crop "
+        f"({arch['num_points'] // arch['point_stride']} points), inside the graph. "
+        "Reason: a forward+backward step (1 thread of a 2-core x86_64 CPU) costs ~34 ms per crop at the paper's "
+        "widths and 256 points against ~3.8 ms here (`python -m models.pointnet_grasp.steptime`, table below when "
+        "appended); 200 epochs of the paper's network on 25k crops would be ~47 CPU-hours.",
         f"- epochs: {card['trained']['epochs']} (paper 200): the CPU budget. "
         + "; ".join(f"{st['epochs']} epochs at lr {st['train_config']['lr']}" for st in card["trained"]["stages"])
         + " (Adam; Formula 16's decay, gamma 0.9 every 30 epochs, never fires at these counts). "
         + (
-            "The lower-lr stage is there because at lr 0.005 the held-out accuracy swung by up to 4 points from one epoch to the next "
-            "(the run's log.json)."
+            "The lower-lr stage is there because at lr 0.005 the held-out accuracy swung by up to 4 points from one "
+            "epoch to the next (the run's log.json)."
             if len(card["trained"]["stages"]) > 1
             else ""
         ),
-        "- A_c's MLP acts on each point's two pooled descriptors (a per-point single-hidden-layer MLP), keeping permutation equivariance; "
-        "A_n reduces channels by r = 16 (CBAM's; the paper gives no r).",
+        "- A_c's MLP acts on each point's two pooled descriptors (a per-point single-hidden-layer MLP), keeping "
+        "permutation equivariance; A_n reduces channels by r = 16 (CBAM's; the paper gives no r).",
         "- labels include hard negatives (not force closure at any mu) merged into class 1; the paper's data has none, "
         "so the accuracy without them is given too.",
         "",
@@ -251,8 +191,10 @@ def model_card_markdown(card: dict[str, Any], extra: dict[str, Any]) -> str:
         "## Held-out accuracy (test objects)",
         "",
         f"- accuracy: **{_fmt(m.get('held_out_accuracy'))}** on {m.get('held_out_samples')} crops "
-        f"(without hard negatives: {_fmt(m.get('held_out_accuracy_without_hard_negatives'))}; within one class: {_fmt(m.get('held_out_within_one_accuracy'))})",
-        f"- the analytic score alone (its class from the partial cloud, 0 read as 1) on the same crops: {_fmt(m.get('analytic_accuracy'))}",
+        f"(without hard negatives: {_fmt(m.get('held_out_accuracy_without_hard_negatives'))}; "
+        f"within one class: {_fmt(m.get('held_out_within_one_accuracy'))})",
+        "- the analytic score alone (its class from the partial cloud, 0 read as 1) on the same crops: "
+        f"{_fmt(m.get('analytic_accuracy'))}",
         "- per-class recall: " + ", ".join(f"{c}: {_fmt(m.get('per_class_recall', {}).get(str(c)))}" for c in CLASSES),
         "",
         "Confusion matrix (rows true, columns predicted; `confusion.png`):",
@@ -262,7 +204,8 @@ def model_card_markdown(card: dict[str, Any], extra: dict[str, Any]) -> str:
         "## Export",
         "",
         f"- `model.onnx`: {extra['size_bytes'] / 1e6:.2f} MB, opset {OPSET}, dynamic batch axis",
-        f"- torch vs onnxruntime, max abs difference of the probabilities: random crops {extra['parity']['random']:.2e}"
+        "- torch vs onnxruntime, max abs difference of the probabilities: "
+        f"random crops {extra['parity']['random']:.2e}"
         + (f", held-out crops {extra['parity']['held_out']:.2e}" if extra["parity"].get("held_out") is not None else "")
         + f" (tolerance {PARITY_TOLERANCE:g})",
         "",
@@ -273,11 +216,12 @@ def model_card_markdown(card: dict[str, Any], extra: dict[str, Any]) -> str:
     ]
     for batch, t in extra["latency"].items():
         lines.append(
-            f"| {batch} | {t['median_ms']:.2f} | {t['p90_ms']:.2f} | {t['per_grasp_ms']:.3f} | {t['cpu_median_ms']:.2f} |"
+            f"| {batch} | {t['median_ms']:.2f} | {t['p90_ms']:.2f} | {t['per_grasp_ms']:.3f} "
+            f"| {t['cpu_median_ms']:.2f} |"
         )
     lines += [
         "",
-        "Wall time includes waiting for the core while other jobs run on the shared VM (see the load average); "
+        "Wall time includes any wait for a core while other processes run (see the load average); "
         "the CPU time is the cost of the run itself on one thread.",
     ]
     lines += [
@@ -305,58 +249,85 @@ def export(
 
     ``append``: markdown files (the step-time table, the ablation) copied into MODEL_CARD.md.
 
-    Raises RuntimeError when torch and onnxruntime differ by more than ``PARITY_TOLERANCE``.
+    Raises ``models.onnx_export.ParityError`` when torch and onnxruntime differ by
+    more than ``PARITY_TOLERANCE``, ``ExportError`` when the file or the network
+    breaks the server's contract.
     """
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
+    load = " ".join(f"{x:.2f}" for x in os.getloadavg())
     net, state = load_checkpoint(Path(checkpoint))
-    onnx_path = out / "model.onnx"
-    export_onnx(net, onnx_path)
-    sess = session(onnx_path)
-    n = net.config.num_points
-    checks = {"random": max(parity(net, sess, random_crops(b, n, b)) for b in (1, 7, 64))}
+    if net.config.num_classes != LEARNED_CLASSES:
+        raise ExportError(
+            f"{checkpoint}: {net.config.num_classes} classes; the server reads {LEARNED_CLASSES} "
+            "(service.core.grasp.LEARNED_CLASSES)"
+        )
     metrics: dict[str, Any] = {}
     data_summary = None
     if data is not None:
         if not isinstance(data, GraspQualityData):
             data = load_dataset(Path(data))
-        held = data.points[data.test[:1024]]
-        checks["held_out"] = parity(net, sess, held) if len(held) else None
-        model, analytic = held_out_metrics(net, data)
+        model_report, analytic = held_out_metrics(net, data)
         metrics = {
-            "held_out_accuracy": model["accuracy"],
-            "held_out_samples": model["n"],
-            "held_out_accuracy_without_hard_negatives": model["accuracy_without_hard_negatives"],
-            "held_out_within_one_accuracy": model["within_one_accuracy"],
-            "per_class_recall": model["per_class_recall"],
-            "confusion_matrix": model["confusion_matrix"],
+            "held_out_accuracy": model_report["accuracy"],
+            "held_out_samples": model_report["n"],
+            "held_out_accuracy_without_hard_negatives": model_report["accuracy_without_hard_negatives"],
+            "held_out_within_one_accuracy": model_report["within_one_accuracy"],
+            "per_class_recall": model_report["per_class_recall"],
+            "confusion_matrix": model_report["confusion_matrix"],
             "analytic_accuracy": analytic["accuracy"],
             "analytic_per_class_recall": analytic["per_class_recall"],
         }
         data_summary = data.summary()
         plot_confusion(
-            model["confusion_matrix"],
+            model_report["confusion_matrix"],
             out / "confusion.png",
-            title=f"pointnet_grasp {version}: held-out accuracy {model['accuracy']:.1%}",
+            title=f"pointnet_grasp {version}: held-out accuracy {model_report['accuracy']:.1%}",
         )
-    worst = max(v for v in checks.values() if v is not None)
-    if worst > PARITY_TOLERANCE:
-        raise RuntimeError(f"torch vs onnxruntime differ by {worst:.2e} > {PARITY_TOLERANCE:g}: {checks}")
-    metrics["onnx_parity_max_abs_diff"] = checks
     card = build_card(net, state, version, metrics, data_summary)
-    (out / "model.json").write_text(json.dumps(card, indent=2) + "\n")
+    n = net.config.num_points
+    graph = ProbabilityModel(net).eval()
+    model = export_and_load(graph, (torch.zeros(2, n, 3),), out, card)
+    checks: dict[str, float | None] = {
+        "random": check_parity(graph, model, {INPUT_NAME: random_crops(64, n, 64)}, batch_sizes=PARITY_BATCHES)
+    }
+    if data is not None:
+        held = data.points[data.test[:HELD_OUT_PARITY_ROWS]]
+        checks["held_out"] = (
+            check_parity(graph, model, {INPUT_NAME: held}, batch_sizes=(HELD_OUT_PARITY_ROWS,)) if len(held) else None
+        )
+    card["metrics"]["onnx_parity_max_abs_diff"] = checks
+    write_card(out, card)
+    timings = onnx_latency(
+        model,
+        lambda batch: {INPUT_NAME: random_crops(batch, n, batch)},
+        LATENCY_BATCHES,
+        runs=200,
+        seconds=latency_seconds,
+    )
+    latency = {
+        str(batch): {
+            "median_ms": t.median_ms,
+            "p90_ms": t.p90_ms,
+            "runs": t.runs,
+            "per_grasp_ms": t.median_ms / batch,
+            "cpu_median_ms": t.cpu_median_ms,
+        }
+        for batch, t in timings.items()
+    }
+    size_bytes = (out / "model.onnx").stat().st_size
     extra = {
-        "size_bytes": onnx_path.stat().st_size,
+        "size_bytes": size_bytes,
         "parity": checks,
-        "latency": latency_ms(sess, n, seconds=latency_seconds),
-        "machine": f"{platform.machine()} {os.cpu_count()}-core VM ({platform.processor() or platform.platform()})",
+        "latency": latency,
+        "machine": f"{platform.machine()}, {os.cpu_count()} CPUs ({platform.processor() or platform.platform()})",
         "command": command or "export()",
-        "load": " ".join(f"{x:.2f}" for x in os.getloadavg()),
+        "load": load,
         "append": append,
     }
-    card["metrics"]["latency"] = extra["latency"]
-    card["metrics"]["model_onnx_bytes"] = extra["size_bytes"]
-    (out / "model.json").write_text(json.dumps(card, indent=2) + "\n")
+    card["metrics"]["latency"] = latency
+    card["metrics"]["model_onnx_bytes"] = size_bytes
+    write_card(out, card)
     (out / "MODEL_CARD.md").write_text(model_card_markdown(card, extra))
     return card
 

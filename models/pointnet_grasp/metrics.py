@@ -6,7 +6,10 @@ from typing import Any
 
 import numpy as np
 
-CLASSES = (1, 2, 3, 4, 5)  # the paper's quality classes; 5 = mu 0.1-0.2 (best), 1 = mu 0.9-1.0 or worse
+from service.core.grasp import LEARNED_CLASSES
+
+# The paper's quality classes 1..LEARNED_CLASSES; 5 = mu 0.1-0.2 (best), 1 = mu 0.9-1.0 or worse.
+CLASSES: tuple[int, ...] = tuple(range(1, LEARNED_CLASSES + 1))
 
 
 def confusion_matrix(true: np.ndarray, pred: np.ndarray, classes: tuple[int, ...] = CLASSES) -> np.ndarray:

@@ -11,8 +11,8 @@ frame (x approach, y closing), go through
 
 Every per-point layer is a shared linear layer (the paper's 1x1 conv) + BatchNorm +
 ReLU. Features are kept channels-last, (B, N, C), and the layer is an
-``nn.Linear`` on them: on this VM's CPU (1 thread) that is 1.6x faster than
-``Conv1d(kernel_size=1)`` on (B, C, N) for the same arithmetic (measured:
+``nn.Linear`` on them: on one thread of a 2-core x86_64 CPU that is 1.6x faster
+than ``Conv1d(kernel_size=1)`` on (B, C, N) for the same arithmetic (measured:
 136 vs 86 ms forward+backward at B=64, N=256, 256 -> 256).
 An attention block (A_c, A_c*, A_n, A_n*, A_cn, A_nc; Sec. 4.2) sits after one
 of the paper's positions I..VI (Table 3): after the layer of width 3 (the
@@ -31,6 +31,8 @@ from typing import Any, Literal
 import torch
 from torch import nn
 
+from service.core.grasp import LEARNED_CLASSES
+
 AttentionKind = Literal["none", "c", "c*", "n", "n*", "cn", "nc"]
 # Table 3's positions: the width of the layer the attention block follows.
 POSITIONS = ("I", "II", "III", "IV", "V", "VI")
@@ -41,15 +43,14 @@ class PointNetConfig:
     """Architecture. Widths are channels; the paper's values are noted where ours differ.
 
     The paper (and PointNet) use a 1024-wide last layer and 1024-wide T-Nets with
-    FC 512-256; on this project's 2-core VM that is too slow for the ablation
-    (see MODEL_CARD.md for the measured step times), so the defaults are narrower.
+    FC 512-256; on the 2-core CPU the shipped model was trained on that is too slow
+    for the ablation (MODEL_CARD.md has the measured step times), so the defaults are narrower.
     """
 
     num_points: int = 256  # points per grasp crop: the input's N (the dataset's and the server's crop)
-    point_stride: int = (
-        2  # the network sees every k-th input point (PointNetGrasp.forward): 128 of 256, for CPU time (MODEL_CARD.md)
-    )
-    num_classes: int = 5  # quality classes 1..5 (Sec. 5.2)
+    # The network sees every k-th input point (PointNetGrasp.forward): 128 of 256, for CPU time (MODEL_CARD.md).
+    point_stride: int = 2
+    num_classes: int = LEARNED_CLASSES  # quality classes 1..5 (Sec. 5.2); the server reads this many
     input_transform: bool = True  # 3x3 input T-Net (Fig. 5a)
     feature_transform: bool = True  # 64x64 feature T-Net (Fig. 5b)
     feature_transform_reg: float = 0.001  # weight of ||I - A A^T||_F^2 (Eq. 6); PointNet's 0.001; 0 = none
@@ -87,7 +88,8 @@ class PointNetConfig:
         unknown = set(data) - known
         if unknown:
             raise ValueError(f"unknown PointNetConfig fields: {sorted(unknown)}")
-        return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in data.items()})
+        values: dict[str, Any] = {k: tuple(v) if isinstance(v, list) else v for k, v in data.items()}
+        return cls(**values)
 
     def replace(self, **changes: Any) -> PointNetConfig:
         return PointNetConfig.from_dict({**self.to_dict(), **changes})
@@ -203,18 +205,26 @@ class ChannelAttention(nn.Module):
 
 def attention_block(kind: AttentionKind, channels: int, config: PointNetConfig) -> nn.Module:
     """The block for ``kind`` on ``channels``-wide features; A_cn / A_nc chain the two (Fig. 15)."""
-    c = lambda fused: PointFeatureAttention(config.attention_hidden, fused)
-    n = lambda fused: ChannelAttention(channels, config.attention_reduction, fused)
-    blocks = {
-        "none": nn.Identity,
-        "c": lambda: c(False),
-        "c*": lambda: c(True),
-        "n": lambda: n(False),
-        "n*": lambda: n(True),
-        "cn": lambda: nn.Sequential(c(False), n(False)),
-        "nc": lambda: nn.Sequential(n(False), c(False)),
-    }
-    return blocks[kind]()
+
+    def c(fused: bool) -> nn.Module:
+        return PointFeatureAttention(config.attention_hidden, fused)
+
+    def n(fused: bool) -> nn.Module:
+        return ChannelAttention(channels, config.attention_reduction, fused)
+
+    # Only the chosen block is built, so the seeded initial weights depend on it alone.
+    match kind:
+        case "none":
+            return nn.Identity()
+        case "c" | "c*":
+            return c(kind == "c*")
+        case "n" | "n*":
+            return n(kind == "n*")
+        case "cn":
+            return nn.Sequential(c(False), n(False))
+        case "nc":
+            return nn.Sequential(n(False), c(False))
+    raise ValueError(f"unknown attention {kind!r}")
 
 
 class PointNetGrasp(nn.Module):

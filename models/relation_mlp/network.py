@@ -13,11 +13,18 @@ from __future__ import annotations
 import torch
 from torch import nn
 
+from service.pipeline.relations import FEATURE_SIZE, RELATION_CLASSES
+
 HIDDEN = 64
 
 
 class RelationMLP(nn.Module):
-    def __init__(self, n_features: int = 10, n_classes: int = 5, hidden: int = HIDDEN) -> None:
+    mean: torch.Tensor  # buffers (saved with the weights and in the graph, not trained)
+    std: torch.Tensor
+
+    def __init__(
+        self, n_features: int = FEATURE_SIZE, n_classes: int = len(RELATION_CLASSES), hidden: int = HIDDEN
+    ) -> None:
         super().__init__()
         self.register_buffer("mean", torch.zeros(n_features))
         self.register_buffer("std", torch.ones(n_features))

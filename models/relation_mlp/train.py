@@ -20,9 +20,11 @@ the 5 x 5 confusion matrix (rows = truth, both orders of every pair, so it is
 mirror-symmetric) and per-class recall, on all test pairs and per source
 (``service`` = the service's segments, ``oracle`` = ground-truth segments).
 
-Export: ``model.onnx`` (torch.onnx.export, dynamo=False, opset 17, dynamic batch,
-softmax inside), ``model.json``, ``MODEL_CARD.md``; the ONNX output is checked
-against torch (max |difference| <= 1e-4) on the test features.
+Export (``models.onnx_export``, shared by all models): ``model.onnx``
+(torch.onnx.export, dynamo=False, opset 17, dynamic batch, softmax inside, one
+file, the ONNX checker), ``model.json``, ``MODEL_CARD.md``; the ONNX output, run
+by the server's loader, is checked against torch (max |difference| <= 1e-4) on
+the test features at batch 1 and 42.
 """
 
 from __future__ import annotations
@@ -32,23 +34,28 @@ import json
 import os
 import sys
 import time
+from collections.abc import Callable
+from functools import partial
 from pathlib import Path
+from typing import Any
 
 import numpy as np
-import onnxruntime
 import torch
 from torch import nn
 from tqdm import tqdm
 
-from models.relation_mlp.network import Probabilities, RelationMLP
-from service.pipeline.relations import FEATURE_NAMES, GATE_DISTANCE, SWAPPED
+from models.onnx_export import OPSET, check_parity, export_and_load, time_calls, write_card
+from models.relation_mlp.network import HIDDEN, Probabilities, RelationMLP
+from service.pipeline.relations import FEATURE_NAMES, FEATURE_SIZE, GATE_DISTANCE, SWAPPED
 from service.pipeline.relations import RELATION_CLASSES as CLASSES
 
+LATENCY_PAIRS = 42  # one plan's relation batch: 7 objects, 21 pairs, both orders
 
-def swap_pairs(X: np.ndarray, y: np.ndarray | None = None):
-    """The same pairs in the other order (see the module docstring)."""
-    Xs = X[:, [3, 4, 5, 0, 1, 2, 7, 6, 9, 8]]
-    return Xs if y is None else (Xs, SWAPPED[y])
+
+def swap_pairs(X: np.ndarray) -> np.ndarray:
+    """The same pairs' features in the other order (see the module docstring; the
+    labels swap with ``SWAPPED``)."""
+    return X[:, [3, 4, 5, 0, 1, 2, 7, 6, 9, 8]]
 
 
 def split_scenes(scene: np.ndarray, seed: int) -> tuple[np.ndarray, np.ndarray]:
@@ -60,18 +67,18 @@ def split_scenes(scene: np.ndarray, seed: int) -> tuple[np.ndarray, np.ndarray]:
     return ~test, test
 
 
-def symmetric_predict(probabilities_of, X: np.ndarray) -> np.ndarray:
+def symmetric_predict(probabilities_of: Callable[[np.ndarray], np.ndarray], X: np.ndarray) -> np.ndarray:
     """Serving's prediction: average of (a, b) and the swapped-back (b, a)."""
     return 0.5 * (probabilities_of(X) + probabilities_of(swap_pairs(X))[:, SWAPPED])
 
 
-def confusion(y_true: np.ndarray, y_pred: np.ndarray, k: int = 5) -> np.ndarray:
+def confusion(y_true: np.ndarray, y_pred: np.ndarray, k: int = len(CLASSES)) -> np.ndarray:
     m = np.zeros((k, k), dtype=np.int64)
     np.add.at(m, (y_true, y_pred), 1)
     return m
 
 
-def evaluate(probabilities_of, X: np.ndarray, y: np.ndarray) -> dict:
+def evaluate(probabilities_of: Callable[[np.ndarray], np.ndarray], X: np.ndarray, y: np.ndarray) -> dict[str, Any]:
     """Both orders of every pair, each predicted symmetrically."""
     Xb, yb = np.concatenate([X, swap_pairs(X)]), np.concatenate([y, SWAPPED[y]])
     pred = symmetric_predict(probabilities_of, Xb).argmax(axis=1) if len(Xb) else np.zeros(0, dtype=np.int64)
@@ -85,7 +92,7 @@ def evaluate(probabilities_of, X: np.ndarray, y: np.ndarray) -> dict:
     }
 
 
-def train(args: argparse.Namespace) -> dict:
+def train(args: argparse.Namespace) -> dict[str, Any]:
 
     torch.set_num_threads(1)
     torch.manual_seed(args.seed)
@@ -101,8 +108,8 @@ def train(args: argparse.Namespace) -> dict:
         np.concatenate([X[train_mask], swap_pairs(X[train_mask])]),
         np.concatenate([y[train_mask], SWAPPED[y[train_mask]]]),
     )
-    counts = np.bincount(ytr, minlength=5).astype(np.float64)
-    weights = np.sqrt(len(ytr) / (5 * np.maximum(counts, 1)))
+    counts = np.bincount(ytr, minlength=len(CLASSES)).astype(np.float64)
+    weights = np.sqrt(len(ytr) / (len(CLASSES) * np.maximum(counts, 1)))
 
     net = RelationMLP()
     net.mean.copy_(torch.from_numpy(Xtr.mean(axis=0)))
@@ -141,7 +148,7 @@ def train(args: argparse.Namespace) -> dict:
             loss = loss_fn(net(Xt[idx]), yt[idx])
             loss.backward()
             optimizer.step()
-            total += float(loss) * len(idx)
+            total += loss.item() * len(idx)
         scheduler.step()
         history.append(total / len(Xt))
         bar.set_postfix_str(f"loss {history[-1]:.4f}")
@@ -179,68 +186,60 @@ def train(args: argparse.Namespace) -> dict:
     }
     (run / "metrics.json").write_text(json.dumps(metrics, indent=2))
     if args.export:
-        metrics["export"] = export(net, Probabilities, X[test_mask], Path(args.export), metrics, args)
+        metrics["export"] = export(net, X[test_mask], Path(args.export), metrics, args)
         (run / "metrics.json").write_text(json.dumps(metrics, indent=2))
     return metrics
 
 
-def export(net, wrapper, X_test: np.ndarray, out: Path, metrics: dict, args: argparse.Namespace) -> dict:
-
-    out.mkdir(parents=True, exist_ok=True)
-    model = wrapper(net).eval()
-    example = torch.from_numpy(X_test[:4] if len(X_test) >= 4 else np.zeros((4, 10), np.float32))
-    onnx_path = out / "model.onnx"
-    torch.onnx.export(
-        model, (example,), str(onnx_path), dynamo=False, opset_version=17,
-        input_names=["features"], output_names=["probabilities"],
-        dynamic_axes={"features": {0: "batch"}, "probabilities": {0: "batch"}},
-    )  # fmt: skip
-    options = onnxruntime.SessionOptions()
-    options.intra_op_num_threads = 1
-    session = onnxruntime.InferenceSession(str(onnx_path), sess_options=options, providers=["CPUExecutionProvider"])
-    with torch.no_grad():
-        reference = model(torch.from_numpy(X_test)).numpy()
-    onnx_out = session.run(None, {"features": X_test})[0]
-    parity = float(np.abs(reference - onnx_out).max())
-    if parity > 1e-4:
-        raise SystemExit(f"ONNX parity {parity:.2e} > 1e-4")
-    batch = np.ascontiguousarray(
-        np.resize(np.concatenate([X_test, swap_pairs(X_test)]), (42, 10))
-    )  # 7 objects: 21 pairs, both orders
-    for _ in range(20):
-        session.run(None, {"features": batch})
-    times = []
-    for _ in range(200):
-        t = time.perf_counter()
-        session.run(None, {"features": batch})
-        times.append((time.perf_counter() - t) * 1e3)
-    latency = {
-        "batch": int(len(batch)),
-        "median_ms": float(np.median(times)),
-        "p90_ms": float(np.percentile(times, 90)),
-        "threads": 1,
-    }
-    parameters = int(sum(p.numel() for p in net.layers.parameters()))
-    test = metrics["test"]
-    card = {
-        "name": "relation_mlp", "version": out.name, "task": "relation",
-        "inputs": {"features": [-1, 10]}, "outputs": {"probabilities": [-1, 5]},
-        "classes": list(CLASSES), "feature_names": list(FEATURE_NAMES),
-        "preprocessing": {"features": "service.pipeline.relations.pair_features (raw; standardisation is inside the graph)", "gate_distance_m": GATE_DISTANCE},
-        "metrics": {
-            "test_accuracy": test["accuracy"], "test_accuracy_service_segments": metrics["test_service_segments"]["accuracy"],
-            "test_accuracy_oracle_segments": metrics["test_oracle_segments"]["accuracy"], "test_recall": test["recall"],
-            "test_confusion": test["confusion"], "test_pairs": test["pairs"], "onnx_parity_max_abs": parity, "latency": latency,
+def export(
+    net: RelationMLP, X_test: np.ndarray, out: Path, metrics: dict[str, Any], args: argparse.Namespace
+) -> dict[str, Any]:
+    """``model.onnx`` + ``model.json`` + ``MODEL_CARD.md`` in ``out`` through
+    ``models.onnx_export``; parity on the test features, latency on one plan's pairs."""
+    graph = Probabilities(net).eval()
+    example = torch.from_numpy(X_test[:4] if len(X_test) >= 4 else np.zeros((4, FEATURE_SIZE), np.float32))
+    card: dict[str, Any] = {
+        "name": "relation_mlp",
+        "version": out.name,
+        "task": "relation",
+        "inputs": {"features": [-1, FEATURE_SIZE]},
+        "outputs": {"probabilities": [-1, len(CLASSES)]},
+        "classes": list(CLASSES),
+        "feature_names": list(FEATURE_NAMES),
+        "preprocessing": {
+            "features": "service.pipeline.relations.pair_features (raw; standardisation is inside the graph)",
+            "gate_distance_m": GATE_DISTANCE,
         },
-        "parameters": parameters, "trained": args.command,
-    }  # fmt: skip
-    (out / "model.json").write_text(json.dumps(card, indent=2) + "\n")
-    (out / "MODEL_CARD.md").write_text(model_card(card, metrics, args, onnx_path.stat().st_size))
-    return {"parity_max_abs": parity, "latency": latency, "onnx_bytes": onnx_path.stat().st_size}
+    }
+    model = export_and_load(graph, (example,), out, card)
+    parity = check_parity(graph, model, {"features": X_test}, batch_sizes=(1, LATENCY_PAIRS))
+    # One plan's worth: 7 objects, 21 pairs, both orders.
+    batch = np.ascontiguousarray(np.resize(np.concatenate([X_test, swap_pairs(X_test)]), (LATENCY_PAIRS, FEATURE_SIZE)))
+    timing = time_calls(partial(model.run, {"features": batch}), runs=200, warmup=20)
+    latency = {"batch": LATENCY_PAIRS, "median_ms": timing.median_ms, "p90_ms": timing.p90_ms, "threads": 1}
+    test = metrics["test"]
+    card |= {
+        "metrics": {
+            "test_accuracy": test["accuracy"],
+            "test_accuracy_service_segments": metrics["test_service_segments"]["accuracy"],
+            "test_accuracy_oracle_segments": metrics["test_oracle_segments"]["accuracy"],
+            "test_recall": test["recall"],
+            "test_confusion": test["confusion"],
+            "test_pairs": test["pairs"],
+            "onnx_parity_max_abs": parity,
+            "latency": latency,
+        },
+        "parameters": int(sum(p.numel() for p in net.layers.parameters())),
+        "trained": args.command,
+    }
+    write_card(out, card)
+    onnx_bytes = (out / "model.onnx").stat().st_size
+    (out / "MODEL_CARD.md").write_text(model_card(card, metrics, args, onnx_bytes))
+    return {"parity_max_abs": parity, "latency": latency, "onnx_bytes": onnx_bytes}
 
 
 def _confusion_md(m: list[list[int]]) -> list[str]:
-    lines = ["| truth \\ predicted | " + " | ".join(CLASSES) + " | recall |", "|---|" + "---:|" * 6]
+    lines = ["| truth \\ predicted | " + " | ".join(CLASSES) + " | recall |", "|---|" + "---:|" * (len(CLASSES) + 1)]
     for k, row in enumerate(m):
         total = sum(row)
         lines.append(
@@ -251,11 +250,13 @@ def _confusion_md(m: list[list[int]]) -> list[str]:
     return lines
 
 
-def model_card(card: dict, metrics: dict, args: argparse.Namespace, onnx_bytes: int) -> str:
+def model_card(card: dict[str, Any], metrics: dict[str, Any], args: argparse.Namespace, onnx_bytes: int) -> str:
     summary_path = Path(args.data).with_name("summary.json")
     data_summary = json.loads(summary_path.read_text()) if summary_path.exists() else {}
     lat = card["metrics"]["latency"]
     normal_error = data_summary.get("top_normal_error_deg", {})
+    weights = {k: round(v, 2) for k, v in metrics["class_weights"].items()}
+    service, oracle = metrics["test_service_segments"], metrics["test_oracle_segments"]
     lines = [
         f"# relation_mlp {card['version']}: the stacked-objects paper's relation exploration network",
         "",
@@ -267,13 +268,14 @@ def model_card(card: dict, metrics: dict, args: argparse.Namespace, onnx_bytes: 
         "",
         "## Network",
         "",
-        f"10 -> {64} -> {64} -> 5, ReLU, softmax (Eq. 17) inside the graph; the input is standardised inside "
-        f"the graph with the training set's mean / std. {card['parameters']} parameters; `model.onnx` {onnx_bytes} bytes "
-        "(opset 17, dynamic batch axis).",
+        f"{FEATURE_SIZE} -> {HIDDEN} -> {HIDDEN} -> {len(CLASSES)}, ReLU, softmax (Eq. 17) inside the graph; the input "
+        f"is standardised inside the graph with the training set's mean / std. {card['parameters']} parameters; "
+        f"`model.onnx` {onnx_bytes} bytes (opset {OPSET}, dynamic batch axis).",
         "",
         "## Data",
         "",
-        f"`{data_summary.get('command', 'python -m models.relation_mlp.dataset')}` (see `models/relation_mlp/dataset.py`): "
+        f"`{data_summary.get('command', 'python -m models.relation_mlp.dataset')}` "
+        "(see `models/relation_mlp/dataset.py`): "
         f"simulated Baxter-cell scenes {data_summary.get('scenes')}, seed {data_summary.get('seed')}; "
         "pair features from the service's own segmentation of the D415 view (`source = service`) and from "
         "the simulator's ground-truth segmentation of the same points (`source = oracle`); labels from PyBullet "
@@ -281,35 +283,39 @@ def model_card(card: dict, metrics: dict, args: argparse.Namespace, onnx_bytes: 
         "",
         f"Pairs (one order) per class: {data_summary.get('pairs_per_class')}; by scene kind and source: "
         f"{data_summary.get('pairs_per_class_by_kind_and_source')}.",
-        f"Segmentation: {data_summary.get('matched_bodies')} of {data_summary.get('bodies')} bodies matched to a segment of purity >= 0.8; "
-        f"{data_summary.get('merged_segments')} merged segments. Top-surface normal (`service.pipeline.relations.top_surface_normal`) "
-        f"vs the simulated body's top face, over {normal_error.get('boxes_and_cylinders')} matched boxes and cylinders: "
-        f"median {normal_error.get('median') or float('nan'):.1f} deg, p90 {normal_error.get('p90') or float('nan'):.1f} deg. "
-        f"Generation: {data_summary.get('wall_s_this_run', float('nan')):.0f} s wall on {data_summary.get('machine')} (shared).",
+        f"Segmentation: {data_summary.get('matched_bodies')} of {data_summary.get('bodies')} bodies matched to a "
+        f"segment of purity >= 0.8; {data_summary.get('merged_segments')} merged segments. Top-surface normal "
+        "(`service.pipeline.relations.top_surface_normal`) vs the simulated body's top face, over "
+        f"{normal_error.get('boxes_and_cylinders')} matched boxes and cylinders: "
+        f"median {normal_error.get('median') or float('nan'):.1f} deg, "
+        f"p90 {normal_error.get('p90') or float('nan'):.1f} deg. "
+        f"Generation: {data_summary.get('wall_s_this_run', float('nan')):.0f} s wall on {data_summary.get('machine')}.",
         "",
-        "Labels (`client/sim/relations_truth.py`): contact points within 1 mm and a total normal force of at least 1 mN, "
-        "else NR; the force-weighted contact normal within 30 deg of vertical is a support (UD / DU by its direction); "
-        "otherwise the body tilted by at least 8 deg out of a resting pose leans on the other (LS / SL), else NR.",
+        "Labels (`client/sim/relations_truth.py`): contact points within 1 mm and a total normal force of at least "
+        "1 mN, else NR; the force-weighted contact normal within 30 deg of vertical is a support (UD / DU by its "
+        "direction); otherwise the body tilted by at least 8 deg out of a resting pose leans on the other (LS / SL), "
+        "else NR.",
         "",
         "## Training",
         "",
         f"`{card['trained']}`",
         "",
-        f"Scenes split 4:1 by a seeded permutation ({metrics['scenes']['train']} train / {metrics['scenes']['test']} test scenes), "
-        f"both orders of every pair; SGD lr {args.lr}, momentum {args.momentum}, batch {args.batch}, {args.epochs} epochs "
-        f"(lr x 0.1 for the last 20 %), NLL on log-softmax with class weights { ({k: round(v, 2) for k, v in metrics['class_weights'].items()}) }; "
-        f"torch CPU, 1 thread, {metrics['train_s_this_run']:.1f} s.",
+        f"Scenes split 4:1 by a seeded permutation ({metrics['scenes']['train']} train / "
+        f"{metrics['scenes']['test']} test scenes), both orders of every pair; SGD lr {args.lr}, momentum "
+        f"{args.momentum}, batch {args.batch}, {args.epochs} epochs (lr x 0.1 for the last 20 %), NLL on log-softmax "
+        f"with class weights {weights}; torch CPU, 1 thread, {metrics['train_s_this_run']:.1f} s.",
         "",
         "## Test",
         "",
-        "Both orders of every test pair, each predicted as serving does (symmetrised), so the matrix is mirror-symmetric.",
+        "Both orders of every test pair, each predicted as serving does (symmetrised), so the matrix is "
+        "mirror-symmetric.",
         "",
         f"- all test pairs ({metrics['test']['pairs']}): accuracy **{metrics['test']['accuracy']:.1%}**",
-        f"- service segments ({metrics['test_service_segments']['pairs']}): {metrics['test_service_segments']['accuracy']:.1%}"
-        if metrics["test_service_segments"]["pairs"]
+        f"- service segments ({service['pairs']}): {service['accuracy']:.1%}"
+        if service["pairs"]
         else "- service segments: none",
-        f"- oracle segments ({metrics['test_oracle_segments']['pairs']}): {metrics['test_oracle_segments']['accuracy']:.1%}"
-        if metrics["test_oracle_segments"]["pairs"]
+        f"- oracle segments ({oracle['pairs']}): {oracle['accuracy']:.1%}"
+        if oracle["pairs"]
         else "- oracle segments: none",
         f"- train: {metrics['train']['accuracy']:.1%}",
         "",
@@ -319,19 +325,21 @@ def model_card(card: dict, metrics: dict, args: argparse.Namespace, onnx_bytes: 
         "",
         "Service segments only:",
         "",
-        *_confusion_md(metrics["test_service_segments"]["confusion"]),
+        *_confusion_md(service["confusion"]),
         "",
         "## Serving",
         "",
-        f"ONNX vs torch max |difference| {card['metrics']['onnx_parity_max_abs']:.1e}; onnxruntime CPU, 1 thread, batch {lat['batch']} "
-        f"(7 objects, every pair both orders): median {lat['median_ms']:.3f} ms, p90 {lat['p90_ms']:.3f} ms "
-        f"(machine {os.uname().nodename}, {os.cpu_count()} CPUs, shared with other jobs).",
+        f"ONNX vs torch max |difference| {card['metrics']['onnx_parity_max_abs']:.1e}; onnxruntime CPU, 1 thread, "
+        f"batch {lat['batch']} (7 objects, every pair both orders): median {lat['median_ms']:.3f} ms, "
+        f"p90 {lat['p90_ms']:.3f} ms (machine {os.uname().nodename}, {os.cpu_count()} CPUs, "
+        f"load average {os.getloadavg()[0]:.2f}).",
         "",
         "## Limits",
         "",
         "- Simulated procedural boxes, cylinders and pyramids only, one camera pose; no real-sensor data.",
         "- The features carry no distance between the objects (the paper's u); the 2 cm gate stands in for it.",
-        "- A pair the segmentation merged into one segment is one object to this model: no relation can be found inside it.",
+        "- A pair the segmentation merged into one segment is one object to this model: no relation can be found "
+        "inside it.",
         "",
     ]
     return "\n".join(lines)

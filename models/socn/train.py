@@ -157,7 +157,7 @@ def train_one(name: str, data: dict[str, np.ndarray], out: Path, epochs: int, ba
             loss.backward()
             optimizer.step()
             scheduler.step()
-            loss_sum += float(loss) * len(idx)
+            loss_sum += loss.item() * len(idx)
             correct += int((logits.argmax(1) == train_y[idx]).sum())
             total += len(idx)
         val = metrics(data["labels"][data["is_val"]], predict(net, val_x))

@@ -22,8 +22,11 @@ For each object:
    target) and the table plane itself; other objects inside the closing region
    also reject (the grasp would close on two things). A grasp whose pads hold
    no point of the target closes on nothing and is dropped.
-   ``place_and_check_candidates`` is this check (and the opening and centring of
-   step 4) on its own, public, for callers that make candidate frames themselves.
+
+``candidate_frames`` makes the frames (steps 1-3 and the depth of step 4);
+``place_and_check_candidates`` opens and centres them and runs the collision
+check (the rest of step 4, step 5), public for callers that make or move
+candidate frames themselves (the grasp-quality dataset's perturbed copies).
 
 Everything is in the table frame (z up, table z = 0). The two contacts are the
 target's outermost points along y in a thin tube about the closing line,
@@ -99,23 +102,28 @@ def approach_directions(closing: np.ndarray, orientations: int) -> np.ndarray:
     return np.cos(phis)[None, :, None] * a[:, None, :] + np.sin(phis)[None, :, None] * b[:, None, :]
 
 
-def sample_object_grasps(
+def _no_frames() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    return np.zeros((0, 3)), np.zeros((0, 3, 3)), np.zeros(0)
+
+
+def candidate_frames(
     obj: ObjectCloud,
-    obstacles: np.ndarray,
-    obstacle_labels: np.ndarray,
     gripper: GripperGeometry,
     params: SampleParams,
     mu_max: float,
     rng: np.random.Generator,
-) -> GraspBatch:
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Steps 1-3 and the depth of step 4 (module docstring) for one object:
+    (origins (C, 3) fingertip centres before centring, rotations (C, 3, 3), depths (C,)),
+    the frames ``place_and_check_candidates`` then opens, centres and checks."""
     points, normals = obj.points, obj.normals
     if len(points) < 2:
-        return GraspBatch()
+        return _no_frames()
     seeds = rng.choice(len(points), size=min(params.seeds_per_object, len(points)), replace=False)
     partner, has_pair = antipodal_pairs(points, normals, seeds, gripper, params, mu_max)
     seeds, partner = seeds[has_pair], partner[has_pair]
     if len(seeds) == 0:
-        return GraspBatch()
+        return _no_frames()
     p1, p2 = points[seeds], points[partner]
     closing = (p2 - p1) / np.linalg.norm(p2 - p1, axis=1, keepdims=True)
     middle = (p1 + p2) / 2
@@ -149,11 +157,26 @@ def sample_object_grasps(
     depth = np.maximum(reach, MIN_DEPTH)
     keep &= reach >= MIN_DEPTH - MAX_RAISE
     if not keep.any():
-        return GraspBatch()
+        return _no_frames()
     rotation, middle_c, depth, reach = rotation[keep], middle_c[keep], depth[keep], reach[keep]
     origin = middle_c + reach[:, None] * rotation[:, :, 0]
+    return origin, rotation, depth
+
+
+def sample_object_grasps(
+    obj: ObjectCloud,
+    obstacles: np.ndarray,
+    obstacle_labels: np.ndarray,
+    gripper: GripperGeometry,
+    params: SampleParams,
+    mu_max: float,
+    rng: np.random.Generator,
+) -> GraspBatch:
+    """The collision-free candidates on one object: ``candidate_frames`` through
+    ``place_and_check_candidates``."""
+    origins, rotations, depths = candidate_frames(obj, gripper, params, mu_max, rng)
     return place_and_check_candidates(
-        origin, rotation, depth, obj.id, obstacles, obstacle_labels, gripper, params
+        origins, rotations, depths, obj.id, obstacles, obstacle_labels, gripper, params
     ).grasps()
 
 
@@ -321,6 +344,25 @@ def _place_and_check(
         + y_contact[:, :, None] * rotation[:, None, :, 1]
     )
     return ok, width, shift, contacts
+
+
+def scene_obstacles(
+    object_points: np.ndarray,
+    labels: np.ndarray,
+    objects: list[ObjectCloud],
+    grasp_objects: list[ObjectCloud],
+) -> tuple[np.ndarray, np.ndarray]:
+    """(obstacles (P, 3), obstacle_labels (P,)) for ``sample_grasps``: everything above
+    the table collides, the observed ``object_points`` (``labels``: object id, -1 in
+    no object) and the inferred hidden-side points of each of ``grasp_objects`` (the
+    ``objects`` after completion: its points beyond the observed ones), labelled with
+    the object's id."""
+    inferred = [grasp.points[len(obj.points) :] for grasp, obj in zip(grasp_objects, objects, strict=True)]
+    obstacles = np.vstack([object_points, *inferred])
+    obstacle_labels = np.concatenate(
+        [labels, *[np.full(len(w), obj.id) for w, obj in zip(inferred, objects, strict=True)]]
+    )
+    return obstacles, obstacle_labels
 
 
 def sample_grasps(
