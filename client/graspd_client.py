@@ -9,9 +9,12 @@ options dict in the wire layout (the ``options`` object of the REST JSON, = the
 with the gRPC-style ``code`` and the server's ``field: message`` detail.
 
 Both take ``api_key`` (sent as ``x-api-key``) and TLS files: ``tls_ca`` (the
-CA that signed the server certificate; set = TLS), ``tls_cert`` + ``tls_key``
-(a client certificate, for mutual TLS). ``last_request_id`` is the server's
-``x-request-id`` of the last call; pass ``request_id=`` to ``plan`` to choose it.
+CA that signed the server certificate), ``tls_cert`` + ``tls_key`` (a client
+certificate, for mutual TLS). Either file turns TLS on; without ``tls_ca`` the
+system's trust store checks the server (``GrpcClient(..., tls=True)`` asks for
+that with no file at all; ``RestClient`` takes it from an ``https://`` URL).
+``last_request_id`` is the server's ``x-request-id`` of the last call; pass
+``request_id=`` to ``plan`` to choose it.
 """
 
 from __future__ import annotations
@@ -26,6 +29,7 @@ import grpc
 import httpx
 import numpy as np
 from google.protobuf import json_format
+from grpc_health.v1 import health_pb2, health_pb2_grpc
 
 from service.core.transform import Transform
 from service.proto import graspd_pb2, graspd_pb2_grpc
@@ -52,11 +56,11 @@ def _read(path: str | None) -> bytes | None:
         return file.read()
 
 
-def ssl_context(tls_ca: str | None, tls_cert: str | None = None, tls_key: str | None = None):
-    """An ``ssl.SSLContext`` trusting ``tls_ca`` (and presenting a client certificate), or None."""
-    if tls_ca is None:
+def ssl_context(tls_ca: str | None, tls_cert: str | None = None, tls_key: str | None = None) -> ssl.SSLContext | None:
+    """An ``ssl.SSLContext`` trusting ``tls_ca`` (the system's store without it) and presenting
+    ``tls_cert`` when given; None when neither is given (the caller's default verification)."""
+    if tls_ca is None and tls_cert is None:
         return None
-
     context = ssl.create_default_context(cafile=tls_ca)
     if tls_cert is not None:
         context.load_cert_chain(tls_cert, tls_key)
@@ -66,15 +70,16 @@ def ssl_context(tls_ca: str | None, tls_cert: str | None = None, tls_key: str | 
 def grpc_channel(
     target: str,
     *,
+    tls: bool = False,
     tls_ca: str | None = None,
     tls_cert: str | None = None,
     tls_key: str | None = None,
-    options: list | None = None,
-):
-    """An insecure channel, or a TLS one when ``tls_ca`` is given (mutual with ``tls_cert``/``tls_key``)."""
-
+    options: list[tuple[str, Any]] | None = None,
+) -> grpc.Channel:
+    """An insecure channel, or a TLS one when ``tls`` or a TLS file is given: the server checked
+    against ``tls_ca`` (root certificates of the system without it), mutual with ``tls_cert``/``tls_key``."""
     options = list(options or [])
-    if tls_ca is None:
+    if not (tls or tls_ca is not None or tls_cert is not None):
         return grpc.insecure_channel(target, options=options)
     credentials = grpc.ssl_channel_credentials(
         root_certificates=_read(tls_ca), private_key=_read(tls_key), certificate_chain=_read(tls_cert)
@@ -101,9 +106,8 @@ def normalize_options(options: dict[str, Any] | None) -> dict[str, Any]:
     return options
 
 
-def _pose(camera_pose: dict[str, Any] | None) -> dict[str, Any] | None:
-    if camera_pose is None:
-        return None
+def _wire_pose(camera_pose: dict[str, Any]) -> dict[str, Any]:
+    """Position [x, y, z] and orientation [x, y, z, w] -> the wire's {"x", ...} objects; copies."""
     pose = dict(camera_pose)
     if "position" in pose:
         pose["position"] = _vec(pose["position"])
@@ -125,33 +129,51 @@ def npy_bytes(points: np.ndarray) -> bytes:
     return buffer.getvalue()
 
 
-def pose_from_transform(T) -> dict[str, Any]:
+def pose_from_transform(T: Transform | np.ndarray) -> dict[str, Any]:
     """A ``service.core.transform.Transform`` or a 4x4 matrix -> the wire ``Pose``."""
-
     if not isinstance(T, Transform):
         T = Transform.from_matrix(np.asarray(T))
-    return _pose({"position": T.translation.tolist(), "orientation": T.quat_xyzw().tolist()})
+    return _wire_pose({"position": T.translation.tolist(), "orientation": T.quat_xyzw().tolist()})
+
+
+def _metadata_value(metadata: Any, key: str) -> str | None:
+    """``key``'s value in gRPC metadata: (key, value) pairs at run time, whatever the stubs declare."""
+    return dict(metadata or ()).get(key)
 
 
 class GrpcClient:
-    """``graspd.v1.GraspPlanner`` over one insecure channel (use as a context manager)."""
+    """``graspd.v1.GraspPlanner`` over one channel, insecure or TLS (use as a context manager)."""
 
     def __init__(
-        self, target: str = "127.0.0.1:50051", *, timeout: float = DEFAULT_TIMEOUT_S, max_message_bytes: int = 256 * 1024 * 1024,
-        api_key: str | None = None, tls_ca: str | None = None, tls_cert: str | None = None, tls_key: str | None = None,
-    ) -> None:  # fmt: skip
-
+        self,
+        target: str = "127.0.0.1:50051",
+        *,
+        timeout: float = DEFAULT_TIMEOUT_S,
+        max_message_bytes: int = 256 * 1024 * 1024,
+        api_key: str | None = None,
+        tls: bool = False,
+        tls_ca: str | None = None,
+        tls_cert: str | None = None,
+        tls_key: str | None = None,
+    ) -> None:
         self.timeout = timeout
         self.api_key = api_key
         self.last_request_id: str | None = None
         self.channel = grpc_channel(
-            target, tls_ca=tls_ca, tls_cert=tls_cert, tls_key=tls_key,
-            options=[("grpc.max_send_message_length", max_message_bytes), ("grpc.max_receive_message_length", max_message_bytes)],
-        )  # fmt: skip
+            target,
+            tls=tls,
+            tls_ca=tls_ca,
+            tls_cert=tls_cert,
+            tls_key=tls_key,
+            options=[
+                ("grpc.max_send_message_length", max_message_bytes),
+                ("grpc.max_receive_message_length", max_message_bytes),
+            ],
+        )
         self.stub = graspd_pb2_grpc.GraspPlannerStub(self.channel)
 
     def metadata(self, request_id: str | None = None) -> list[tuple[str, str]]:
-        metadata = []
+        metadata: list[tuple[str, str]] = []
         if self.api_key:
             metadata.append(("x-api-key", self.api_key))
         if request_id:
@@ -161,20 +183,19 @@ class GrpcClient:
     def request(
         self,
         points: np.ndarray,
-        options: dict | None = None,
+        options: dict[str, Any] | None = None,
         *,
         frame: str | None = None,
-        camera_pose: dict | None = None,
+        camera_pose: dict[str, Any] | None = None,
         rgb: np.ndarray | None = None,
-    ):
-
+    ) -> graspd_pb2.PlanRequest:
         cloud = graspd_pb2.PointCloud(points=points_bytes(points))
         if rgb is not None:
             cloud.rgb = np.asarray(rgb, dtype=np.uint8).tobytes()
         if frame is not None:
             cloud.frame = frame
         if camera_pose is not None:
-            json_format.ParseDict(_pose(camera_pose), cloud.camera_pose)
+            json_format.ParseDict(_wire_pose(camera_pose), cloud.camera_pose)
         request = graspd_pb2.PlanRequest(cloud=cloud)
         json_format.ParseDict(normalize_options(options), request.options)
         return request
@@ -182,24 +203,23 @@ class GrpcClient:
     def plan(
         self,
         points: np.ndarray,
-        options: dict | None = None,
+        options: dict[str, Any] | None = None,
         *,
         timeout: float | None = None,
         request_id: str | None = None,
         **cloud: Any,
     ) -> dict[str, Any]:
-
         try:
             response, call = self.stub.Plan.with_call(
                 self.request(points, options, **cloud),
                 timeout=timeout or self.timeout,
                 metadata=self.metadata(request_id),
             )
-            self.last_request_id = dict(call.initial_metadata() or ()).get("x-request-id")
+            self.last_request_id = _metadata_value(call.initial_metadata(), "x-request-id")
         except grpc.RpcError as exc:
             detail = exc.details() or ""
-            trailing = dict(exc.trailing_metadata() or ()) if hasattr(exc, "trailing_metadata") else {}
-            self.last_request_id = trailing.get("x-request-id")
+            trailing = exc.trailing_metadata() if hasattr(exc, "trailing_metadata") else None
+            self.last_request_id = _metadata_value(trailing, "x-request-id")
             raise PlanError(
                 exc.code().name,
                 detail,
@@ -212,8 +232,6 @@ class GrpcClient:
 
     def health(self, service: str = "", *, timeout: float = 5.0) -> str:
         """SERVING / NOT_SERVING / SERVICE_UNKNOWN from ``grpc.health.v1``."""
-        from grpc_health.v1 import health_pb2, health_pb2_grpc
-
         response = health_pb2_grpc.HealthStub(self.channel).Check(
             health_pb2.HealthCheckRequest(service=service), timeout=timeout
         )
@@ -233,29 +251,41 @@ class RestClient:
     """``POST /v1/plan`` with base64 float32 points (use as a context manager)."""
 
     def __init__(
-        self, base_url: str = "http://127.0.0.1:8000", *, timeout: float = DEFAULT_TIMEOUT_S,
-        api_key: str | None = None, tls_ca: str | None = None, tls_cert: str | None = None, tls_key: str | None = None,
-    ) -> None:  # fmt: skip
-
+        self,
+        base_url: str = "http://127.0.0.1:8000",
+        *,
+        timeout: float = DEFAULT_TIMEOUT_S,
+        api_key: str | None = None,
+        tls_ca: str | None = None,
+        tls_cert: str | None = None,
+        tls_key: str | None = None,
+    ) -> None:
         headers = {"x-api-key": api_key} if api_key else {}
         context = ssl_context(tls_ca, tls_cert, tls_key)
-        self.http = httpx.Client(
-            base_url=base_url, timeout=timeout, headers=headers, **({"verify": context} if context is not None else {})
-        )
+        # Without TLS files httpx's own default: certifi's CAs for an https:// URL.
+        verify: ssl.SSLContext | bool = context if context is not None else True
+        self.http = httpx.Client(base_url=base_url, timeout=timeout, headers=headers, verify=verify)
         self.timeout = timeout
         self.last_request_id: str | None = None
 
     def plan(
-        self, points: np.ndarray, options: dict | None = None, *, timeout: float | None = None, frame: str | None = None,
-        camera_pose: dict | None = None, rgb: np.ndarray | None = None, request_id: str | None = None,
-    ) -> dict[str, Any]:  # fmt: skip
+        self,
+        points: np.ndarray,
+        options: dict[str, Any] | None = None,
+        *,
+        timeout: float | None = None,
+        frame: str | None = None,
+        camera_pose: dict[str, Any] | None = None,
+        rgb: np.ndarray | None = None,
+        request_id: str | None = None,
+    ) -> dict[str, Any]:
         cloud: dict[str, Any] = {"points": base64.b64encode(points_bytes(points)).decode("ascii")}
         if rgb is not None:
             cloud["rgb"] = base64.b64encode(np.asarray(rgb, dtype=np.uint8).tobytes()).decode("ascii")
         if frame is not None:
             cloud["frame"] = frame
         if camera_pose is not None:
-            cloud["camera_pose"] = _pose(camera_pose)
+            cloud["camera_pose"] = _wire_pose(camera_pose)
         body: dict[str, Any] = {"cloud": cloud}
         if options:
             body["options"] = normalize_options(options)
@@ -263,30 +293,37 @@ class RestClient:
         return self._check(self.http.post("/v1/plan", json=body, timeout=timeout or self.timeout, headers=headers))
 
     def plan_file(
-        self, data: bytes, content_type: str, options: dict | None = None, *, timeout: float | None = None,
-        multipart: bool = False, filename: str = "cloud", frame: str | None = None, camera_pose: dict | None = None,
-    ) -> dict[str, Any]:  # fmt: skip
-        """Upload a .npy / PLY / PCD file, raw or as multipart field ``file``; options, frame and camera pose in the query."""
-
+        self,
+        data: bytes,
+        content_type: str,
+        options: dict[str, Any] | None = None,
+        *,
+        timeout: float | None = None,
+        multipart: bool = False,
+        filename: str = "cloud",
+        frame: str | None = None,
+        camera_pose: dict[str, Any] | None = None,
+    ) -> dict[str, Any]:
+        """Upload a .npy / PLY / PCD file, raw or as multipart field ``file``; options, frame and camera
+        pose in the query."""
         params: dict[str, str] = {}
         if options:
             params["options"] = json.dumps(normalize_options(options))
         if frame is not None:
             params["frame"] = frame
         if camera_pose is not None:
-            params["camera_pose"] = json.dumps(_pose(camera_pose))
-        params = params or None
+            params["camera_pose"] = json.dumps(_wire_pose(camera_pose))
         if multipart:
             response = self.http.post(
                 "/v1/plan",
-                params=params,
+                params=params or None,
                 files={"file": (filename, data, content_type)},
                 timeout=timeout or self.timeout,
             )
         else:
             response = self.http.post(
                 "/v1/plan",
-                params=params,
+                params=params or None,
                 content=data,
                 headers={"content-type": content_type},
                 timeout=timeout or self.timeout,
@@ -296,7 +333,7 @@ class RestClient:
     def ready(self) -> bool:
         return self.http.get("/readyz").status_code == 200
 
-    def _check(self, response) -> dict[str, Any]:
+    def _check(self, response: httpx.Response) -> dict[str, Any]:
         self.last_request_id = response.headers.get("x-request-id")
         if response.status_code == 200:
             return response.json()
@@ -305,9 +342,12 @@ class RestClient:
         except ValueError:
             body = {"code": "UNKNOWN", "message": response.text[:500], "field": ""}
         raise PlanError(
-            body.get("code", "UNKNOWN"), body.get("detail") or body.get("message", ""), field=body.get("field", ""),
-            http_status=response.status_code, request_id=self.last_request_id,
-        )  # fmt: skip
+            body.get("code", "UNKNOWN"),
+            body.get("detail") or body.get("message", ""),
+            field=body.get("field", ""),
+            http_status=response.status_code,
+            request_id=self.last_request_id,
+        )
 
     def close(self) -> None:
         self.http.close()

@@ -1,10 +1,15 @@
 """``graspd plan CLOUD_FILE``: ask a running graspd for grasps and print them ranked.
 
 The cloud file is .npy / .npz / .ply / .pcd / .xyz / .txt / .csv (``client.planning``).
-The server is ``--server`` (``host:port`` for gRPC, ``http://host:port`` for REST;
+The server is ``--server`` (``host:port`` for gRPC, ``http(s)://host:port`` for REST;
 default ``$GRASPD_SERVER`` or ``127.0.0.1:50051``), or ``--local`` starts one on
-loopback for this call. Prints a table (rich) of the ranked grasps, in the
+loopback for this call. A server with API keys or TLS on takes ``--api-key``
+(or ``$GRASPD_API_KEY``), ``--tls-ca``, ``--tls-cert`` and ``--tls-key``
+(``client.credentials``). Prints a table (rich) of the ranked grasps, in the
 cloud's frame, metres; ``--json PATH`` also saves the whole PlanResponse.
+
+Exit status: 0 planned; 1 the server refused or could not be reached (one line on
+stderr says why, and which credential to look at); 2 a bad argument or file.
 """
 
 from __future__ import annotations
@@ -20,31 +25,54 @@ from typing import Any
 from rich.console import Console
 from rich.table import Table
 
+from client import credentials as creds
 from client.graspd_client import PlanError
+from client.local_server import LocalServer
 from client.planning import PlanningClient
 
+# The table's columns: the numbers right-aligned, the vectors left.
+NUMBER_COLUMNS = ("#", "object", "score", "class", "mu_min", "width mm")
+VECTOR_COLUMNS = ("position x y z", "approach", "closing")
 
-def grasp_table(response: dict[str, Any], top: int | None = None):
 
+def _vec(v: dict[str, float] | None, digits: int = 3) -> str:
+    v = v or {}
+    return " ".join(f"{v.get(k, 0.0):+.{digits}f}" for k in "xyz")
+
+
+def grasp_table(response: dict[str, Any], top: int | None = None) -> Table:
     frame = response.get("frame", "base")
-    table = Table(
-        title=f"{len(response.get('grasps', []))} grasps, {len(response.get('objects', []))} objects (frame {frame!r}, m)"
-    )
-    for column, justify in (("#", "right"), ("object", "right"), ("score", "right"), ("class", "right"), ("mu_min", "right"),
-                            ("width mm", "right"), ("position x y z", "left"), ("approach", "left"), ("closing", "left")):  # fmt: skip
-        table.add_column(column, justify=justify)
-
-    def vec(v: dict[str, float] | None, digits: int = 3) -> str:
-        v = v or {}
-        return " ".join(f"{v.get(k, 0.0):+.{digits}f}" for k in "xyz")
-
-    for rank, grasp in enumerate(response.get("grasps", [])[: top or None]):
+    grasps, objects = response.get("grasps", []), response.get("objects", [])
+    table = Table(title=f"{len(grasps)} grasps, {len(objects)} objects (frame {frame!r}, m)")
+    for column in NUMBER_COLUMNS:
+        table.add_column(column, justify="right")
+    for column in VECTOR_COLUMNS:
+        table.add_column(column, justify="left")
+    for rank, grasp in enumerate(grasps[: top or None]):
         table.add_row(
-            str(rank), str(grasp.get("object_id", "")), f"{grasp.get('score', 0.0):.3f}", str(grasp.get("quality_class", 0)),
-            f"{grasp.get('mu_min', 0.0):.1f}", f"{1e3 * grasp.get('width', 0.0):.1f}",
-            vec(grasp.get("position")), vec(grasp.get("approach"), 2), vec(grasp.get("closing"), 2),
-        )  # fmt: skip
+            str(rank),
+            str(grasp.get("object_id", "")),
+            f"{grasp.get('score', 0.0):.3f}",
+            str(grasp.get("quality_class", 0)),
+            f"{grasp.get('mu_min', 0.0):.1f}",
+            f"{1e3 * grasp.get('width', 0.0):.1f}",
+            _vec(grasp.get("position")),
+            _vec(grasp.get("approach"), 2),
+            _vec(grasp.get("closing"), 2),
+        )
     return table
+
+
+def _fail(message: str, code: int) -> int:
+    """One line on stderr, not wrapped to the terminal's width (rich would), so it greps and logs whole."""
+    print(f"graspd plan: {message}", file=sys.stderr)
+    return code
+
+
+def _parse_json(text: str | None) -> Any:
+    if text is None:
+        return None
+    return json.loads(Path(text[1:]).read_text() if text.startswith("@") else text)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -55,9 +83,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--server",
         default=os.environ.get("GRASPD_SERVER", "127.0.0.1:50051"),
-        help="host:port (gRPC) or http://host:port (REST)",
+        help="host:port (gRPC; grpcs://host:port for TLS with the system's CAs) or http(s)://host:port (REST)",
     )
-    parser.add_argument("--local", action="store_true", help="start a graspd on loopback for this call instead")
+    parser.add_argument(
+        "--local",
+        action="store_true",
+        help="start a graspd on loopback for this call instead (no API keys or TLS: the credentials are not used)",
+    )
     parser.add_argument(
         "--options", default=None, help="PlanOptions as JSON, e.g. '{\"max_grasps\": 10}' (or @file.json)"
     )
@@ -71,32 +103,28 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--retries", type=int, default=3, help="retries on UNAVAILABLE / DEADLINE_EXCEEDED / connection errors"
     )
+    creds.add_arguments(parser)
     args = parser.parse_args(argv)
 
-    console = Console()
-
-    def parse_json(text: str | None) -> Any:
-        if text is None:
-            return None
-        return json.loads(Path(text[1:]).read_text() if text.startswith("@") else text)
-
     try:
-        options, camera_pose = parse_json(args.options), parse_json(args.camera_pose)
+        options, camera_pose = _parse_json(args.options), _parse_json(args.camera_pose)
     except (ValueError, OSError) as exc:
-        console.print(f"[red]--options / --camera-pose: {exc}[/red]")
-        return 2
+        return _fail(f"--options / --camera-pose: {exc}", 2)
     if not args.cloud.exists():
-        console.print(f"[red]{args.cloud}: no such file[/red]")
-        return 2
+        return _fail(f"{args.cloud}: no such file", 2)
+    try:
+        credentials = creds.Credentials() if args.local else creds.from_arguments(args)
+    except creds.CredentialsError as exc:
+        return _fail(str(exc), 2)
 
     def run(target: str) -> dict[str, Any]:
-        with PlanningClient(target, timeout=args.timeout, retries=args.retries) as client:
+        with PlanningClient(
+            target, timeout=args.timeout, retries=args.retries, **credentials.client_kwargs()
+        ) as client:
             return client.plan(args.cloud, options, frame=args.frame, camera_pose=camera_pose)
 
     try:
         if args.local:
-            from client.local_server import LocalServer
-
             with (
                 tempfile.TemporaryDirectory() as tmp,
                 LocalServer(Path(tmp) / "serve.log", extra_args=["--log-level", "warning"]) as server,
@@ -105,11 +133,10 @@ def main(argv: list[str] | None = None) -> int:
         else:
             response = run(args.server)
     except PlanError as exc:
-        console.print(f"[red]{exc}[/red]")
-        return 1
-    except ValueError as exc:
-        console.print(f"[red]{exc}[/red]")
-        return 2
+        return _fail(creds.describe_failure(exc, credentials), 1)
+    except (ValueError, OSError) as exc:  # the cloud file: not a cloud, unreadable
+        return _fail(" ".join(str(exc).split()), 2)
+    console = Console()
     console.print(grasp_table(response, args.top))
     total = response.get("timings_ms", {}).get("total")
     if total is not None:

@@ -1,7 +1,8 @@
 """A Python client for graspd over either transport, with timeouts and retries.
 
 ``PlanningClient(target)`` wraps ``client.graspd_client.GrpcClient`` (target
-``host:port`` or ``grpc://host:port``) or ``RestClient`` (target ``http(s)://...``)
+``host:port``, ``grpc://host:port``, or ``grpcs://host:port`` for TLS checked
+against the system's trust store) or ``RestClient`` (target ``http(s)://...``)
 and takes a cloud in any of the usual forms (``load_cloud``):
 
 - a numpy array (N, 3) (or (N, >=3): the first three columns), metres;
@@ -17,21 +18,36 @@ approach, y = closing). A call that fails with ``UNAVAILABLE`` (also: a server
 warming up), ``DEADLINE_EXCEEDED`` or ``ABORTED``, or with a connection error, is
 retried ``retries`` times with exponential back-off (``backoff_s`` x 1, 2, 4 ...);
 anything else (``INVALID_ARGUMENT``, ``RESOURCE_EXHAUSTED``: over a server limit)
-raises ``PlanError`` at once, with the server's ``field: message``.
+raises ``PlanError`` at once, with the server's ``field: message``. So does a TLS
+handshake that fails: the same certificates fail the same way on every try.
+
+For a guarded server pass ``api_key`` and the TLS files ``tls_ca``, ``tls_cert``,
+``tls_key`` (``client.credentials``): they go to whichever transport the target
+picks; with TLS files a REST target is reached over ``https://`` and gRPC over
+``grpc.ssl_channel_credentials``. The files are read when the client is made, so
+a wrong path raises ``CredentialsError`` there rather than at the first plan.
 """
 
 from __future__ import annotations
 
+import ssl
 import time
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, TypeVar
 
+import grpc
+import httpx
 import numpy as np
 
+from client.credentials import Credentials
 from client.graspd_client import DEFAULT_TIMEOUT_S, GrpcClient, PlanError, RestClient
 from service.core.cloud_io import decode_file
 
 RETRYABLE = frozenset({"UNAVAILABLE", "DEADLINE_EXCEEDED", "ABORTED"})
+READY_TIMEOUT_S = 5.0  # one readiness probe, at most
+
+T = TypeVar("T")
 
 
 def load_cloud(cloud: Any) -> tuple[np.ndarray, np.ndarray | None]:
@@ -66,7 +82,6 @@ def _as_rgb(colors: np.ndarray | None) -> np.ndarray | None:
 
 
 def load_cloud_file(path: Path) -> tuple[np.ndarray, np.ndarray | None]:
-
     suffix = path.suffix.lower()
     if suffix == ".npz":
         with np.load(path) as archive:
@@ -84,22 +99,33 @@ class PlanningClient:
         self,
         target: str = "127.0.0.1:50051",
         *,
+        api_key: str | None = None,
+        tls_ca: str | None = None,
+        tls_cert: str | None = None,
+        tls_key: str | None = None,
         timeout: float = DEFAULT_TIMEOUT_S,
         retries: int = 3,
         backoff_s: float = 0.5,
         sleep: Callable[[float], None] = time.sleep,
     ) -> None:
-        self.target = target
+        self.credentials = Credentials(api_key, tls_ca, tls_cert, tls_key).check()
         self.timeout = float(timeout)
         self.retries = int(retries)
         self.backoff_s = float(backoff_s)
         self._sleep = sleep
         if target.startswith(("http://", "https://")):
             self.transport = "rest"
-            self.client: GrpcClient | RestClient = RestClient(target, timeout=self.timeout)
+            self.target = self.credentials.rest_url(target)
+            self.client: GrpcClient | RestClient = RestClient(
+                self.target, timeout=self.timeout, **self.credentials.client_kwargs()
+            )
         else:
             self.transport = "grpc"
-            self.client = GrpcClient(target.removeprefix("grpc://"), timeout=self.timeout)
+            self.target = target
+            address = target.removeprefix("grpcs://").removeprefix("grpc://")
+            self.client = GrpcClient(
+                address, timeout=self.timeout, tls=target.startswith("grpcs://"), **self.credentials.client_kwargs()
+            )
 
     def plan(
         self,
@@ -119,27 +145,46 @@ class PlanningClient:
             )
         )
 
-    def _with_retries(self, call: Callable[[], dict[str, Any]]) -> dict[str, Any]:
+    def _with_retries(self, call: Callable[[], T]) -> T:
         attempt = 0
         while True:
             try:
                 return call()
             except PlanError as exc:
-                if exc.code not in RETRYABLE or attempt >= self.retries:
+                if exc.code not in RETRYABLE or attempt >= self.retries or _is_handshake_failure(exc):
                     raise
-            except Exception as exc:  # connection refused / reset, read timeouts (httpx)
-                if not _is_transport_error(exc) or attempt >= self.retries:
+            except Exception as exc:  # connection refused / reset, read timeouts, TLS (httpx)
+                if not isinstance(exc, httpx.TransportError) or attempt >= self.retries or _caused_by_ssl(exc):
                     raise PlanError("UNAVAILABLE", f"{self.target}: {exc}") from exc
             self._sleep(self.backoff_s * 2**attempt)
             attempt += 1
 
-    def ready(self) -> bool:
+    def check_ready(self) -> None:
+        """Return once the server answers ready (gRPC health SERVING, REST ``/readyz`` 200), retried like
+        a plan; else raise ``PlanError`` with why (down, warming up, a TLS or connection failure)."""
+        self._with_retries(self._ready_once)
+
+    def _ready_once(self) -> None:
+        timeout = min(self.timeout, READY_TIMEOUT_S)
+        if isinstance(self.client, RestClient):
+            status = self.client.http.get("/readyz", timeout=timeout).status_code
+            if status != 200:
+                raise PlanError("UNAVAILABLE", f"{self.target}: not ready (GET /readyz: HTTP {status})")
+            return
         try:
-            if isinstance(self.client, RestClient):
-                return self.client.ready()
-            return self.client.health(timeout=min(self.timeout, 5.0)) == "SERVING"
-        except Exception:
+            serving = self.client.health(timeout=timeout)
+        except grpc.RpcError as exc:
+            raise PlanError(exc.code().name, f"{self.target}: {exc.details() or ''}") from None
+        if serving != "SERVING":
+            raise PlanError("UNAVAILABLE", f"{self.target}: not ready (health {serving})")
+
+    def ready(self) -> bool:
+        """One readiness probe, no retries."""
+        try:
+            self._ready_once()
+        except (PlanError, httpx.HTTPError):
             return False
+        return True
 
     def close(self) -> None:
         self.client.close()
@@ -151,10 +196,19 @@ class PlanningClient:
         self.close()
 
 
-def _is_transport_error(exc: Exception) -> bool:
-    try:
-        import httpx
+def _is_handshake_failure(error: PlanError) -> bool:
+    """gRPC's UNAVAILABLE for a TLS handshake that failed (untrusted server certificate, a TLS client
+    to a plaintext server): the channel's detail says so."""
+    return error.code == "UNAVAILABLE" and "handshake failed" in error.message.lower()
 
-        return isinstance(exc, httpx.TransportError)
-    except ImportError:  # pragma: no cover
-        return False
+
+def _caused_by_ssl(exc: BaseException) -> bool:
+    """An httpx error raised from an ``ssl.SSLError`` (certificate verification, protocol mismatch)."""
+    seen: set[int] = set()
+    cause: BaseException | None = exc
+    while cause is not None and id(cause) not in seen:
+        if isinstance(cause, ssl.SSLError):
+            return True
+        seen.add(id(cause))
+        cause = cause.__cause__ or cause.__context__
+    return False

@@ -5,7 +5,8 @@
 2. Round trip of the same scene resampled to several point counts over
    in-process, REST with a JSON body (base64 float32), REST with a binary body
    (.npy), and gRPC, against a real ``graspd serve`` on loopback (started here
-   unless ``--http``/``--grpc`` point at one).
+   unless ``--http``/``--grpc`` point at one; a guarded one takes ``--api-key``
+   or ``$GRASPD_API_KEY``, ``--tls-ca``, ``--tls-cert``, ``--tls-key``).
 
 Every cloud is sent in the robot base frame with the camera pose, as the Baxter
 client does. Writes ``latency.json`` and ``latency.md`` to ``--out`` and prints
@@ -19,29 +20,38 @@ import argparse
 import dataclasses
 import os
 import platform
+import sys
 import tempfile
 import time
+from collections.abc import Callable, Iterable
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 from tqdm import tqdm
 
+from client import credentials as creds
 from client.bench.common import load_server_models, standard_cloud, summary, write_report
-from client.graspd_client import GrpcClient, RestClient, npy_bytes, pose_from_transform
+from client.graspd_client import GrpcClient, PlanError, RestClient, npy_bytes, pose_from_transform
+from client.local_server import LocalServer
 from service.core.params import PlanOptions
 from service.core.transform import Transform
 from service.pipeline.run import plan
+from service.runtime.model_slots import LoadedModels
 from service.scenes import synthetic
 
 DEFAULT_SIZES = (5_000, 20_000, 80_000, 320_000)
 TRANSPORTS = ("in-process", "REST JSON", "REST binary", "gRPC")
 
+# tqdm, or anything else that wraps an iterable with a description (and passes its items on)
+Progress = Callable[..., Iterable[Any]]
 
-def resample(scene, rendered, size: int, rng: np.random.Generator) -> np.ndarray:
+
+def resample(
+    scene: synthetic.SyntheticScene, rendered: synthetic.RenderedCloud, size: int, rng: np.random.Generator
+) -> np.ndarray:
     """The standard view with ``size`` points: a random subset, or a finer render when
     the 640x480 view has fewer points than asked (the same camera, more pixels)."""
-
     points = rendered.points_world
     if size > len(points):
         scale = float(np.sqrt(size / len(points))) * 1.02
@@ -58,9 +68,9 @@ def stage_latency(
     points: np.ndarray,
     T_world_camera: np.ndarray,
     repeats: int,
-    progress,
+    progress: Progress,
     *,
-    models=None,
+    models: LoadedModels | None = None,
     scorers: tuple[str, ...] = ("analytic",),
 ) -> dict[str, dict[str, dict[str, float]]]:
     """scorer -> stage -> median/p90 of ``plan()`` in process with ``models`` (the
@@ -84,14 +94,21 @@ def stage_latency(
 
 
 def round_trips(
-    clouds: dict[int, np.ndarray], T_world_camera: np.ndarray, http_url: str, grpc_target: str, repeats: int, progress
+    clouds: dict[int, np.ndarray],
+    T_world_camera: np.ndarray,
+    http_url: str,
+    grpc_target: str,
+    repeats: int,
+    progress: Progress,
+    credentials: creds.Credentials | None = None,
 ) -> dict[str, dict[str, dict[str, float]]]:
-
+    """size -> transport -> median/p90 of one plan's round trip; ``credentials`` for a guarded server."""
+    credentials = credentials or creds.Credentials()
     pose = pose_from_transform(T_world_camera)
     options = PlanOptions(camera_pose=Transform.from_matrix(T_world_camera))
     models = load_server_models()
-    rest_client = RestClient(http_url, timeout=120.0)
-    grpc_client = GrpcClient(grpc_target, timeout=120.0)
+    rest_client = RestClient(credentials.rest_url(http_url), timeout=120.0, **credentials.client_kwargs())
+    grpc_client = GrpcClient(grpc_target, timeout=120.0, **credentials.client_kwargs())
 
     def rest_json(points: np.ndarray) -> None:  # base64 float32 in a JSON body
         rest_client.plan(points, camera_pose=pose)
@@ -129,7 +146,8 @@ def round_trips(
 def to_markdown(report: dict[str, Any]) -> str:
     scorers = list(report["stages_by_scorer"])
     lines = [
-        f"## plan() per stage, standard scene ({report['standard_points']} points, {report['repeats']} runs), median / p90 ms",
+        f"## plan() per stage, standard scene ({report['standard_points']} points, {report['repeats']} runs), "
+        "median / p90 ms",
         "",
     ]
     lines += [f"Models: {report.get('models') or 'none'}", ""]
@@ -148,6 +166,11 @@ def to_markdown(report: dict[str, Any]) -> str:
         lines.append(f"| {int(size):,} | " + " | ".join(cells) + " |")
     lines += ["", f"Machine: {report['machine']}"]
     return "\n".join(lines) + "\n"
+
+
+def _fail(message: str, code: int) -> int:
+    print(f"graspd bench latency: {message}", file=sys.stderr)
+    return code
 
 
 def main(argv: list[str]) -> int:
@@ -174,13 +197,19 @@ def main(argv: list[str]) -> int:
         default=("analytic", "combined"),
         help="scorers timed in process, comma separated (analytic, learned, combined) [analytic,combined]",
     )
+    creds.add_arguments(parser)
     args = parser.parse_args(argv)
     if (args.http is None) != (args.grpc is None):
         parser.error("--http and --grpc go together")
     if args.repeats < 1:
         parser.error("--repeats must be >= 1")
+    try:
+        # A server started here has no keys or TLS: the credential flags are for a given one.
+        credentials = creds.from_arguments(args) if args.http else creds.Credentials()
+    except creds.CredentialsError as exc:
+        return _fail(str(exc), 2)
 
-    def progress(iterable, **kwargs):
+    def progress(iterable: Iterable[Any], **kwargs: Any) -> Iterable[Any]:
         return tqdm(iterable, disable=args.quiet, **kwargs)
 
     scene, rendered = standard_cloud(args.seed)
@@ -199,19 +228,20 @@ def main(argv: list[str]) -> int:
         "stages": by_scorer[scorers[0]],  # the first one asked for (analytic, the default, unless told otherwise)
         "stages_by_scorer": by_scorer,
     }
-    if args.http:
-        report["round_trips"] = round_trips(
-            clouds, rendered.T_world_camera, args.http, args.grpc, args.repeats, progress
-        )
-    else:
-        from client.local_server import LocalServer
-
-        with (
-            tempfile.TemporaryDirectory() as tmp,
-            LocalServer(Path(tmp) / "serve.log", extra_args=["--log-level", "warning"]) as server,
-        ):
+    try:
+        if args.http:
             report["round_trips"] = round_trips(
-                clouds, rendered.T_world_camera, server.http_url, server.grpc_target, args.repeats, progress
+                clouds, rendered.T_world_camera, args.http, args.grpc, args.repeats, progress, credentials
             )
+        else:
+            with (
+                tempfile.TemporaryDirectory() as tmp,
+                LocalServer(Path(tmp) / "serve.log", extra_args=["--log-level", "warning"]) as server,
+            ):
+                report["round_trips"] = round_trips(
+                    clouds, rendered.T_world_camera, server.http_url, server.grpc_target, args.repeats, progress
+                )
+    except PlanError as exc:
+        return _fail(creds.describe_failure(exc, credentials), 1)
     write_report(args.out, "latency", report, to_markdown(report))
     return 0

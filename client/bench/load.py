@@ -36,16 +36,19 @@ import signal
 import tempfile
 import threading
 import time
+from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
+import grpc
 import httpx
 import numpy as np
 
 from client.balancer import FAIL_TIMEOUT_S, MAX_FAILS, NativeBalancer
 from client.bench.common import standard_cloud, write_report
+from client.graspd_client import GrpcClient
 from client.local_server import LocalServer
 
 OVERLOAD_CODES = frozenset({"RESOURCE_EXHAUSTED", "HTTP_429"})
@@ -82,13 +85,9 @@ class Caller:
     ) -> None:
         self.transport, self.timeout_s, self.retries = transport, timeout_s, retries
         if transport == "grpc":
-            from client.graspd_client import GrpcClient
-
             self.grpc = GrpcClient(grpc_target, timeout=timeout_s)
             self.request = self.grpc.request(points)
         else:
-            import httpx
-
             self.http = httpx.Client(
                 base_url=http_url,
                 timeout=timeout_s,
@@ -100,8 +99,6 @@ class Caller:
 
     def once(self) -> str:
         if self.transport == "grpc":
-            import grpc
-
             try:
                 self.grpc.stub.Plan(self.request, timeout=self.timeout_s)
                 return "OK"
@@ -194,17 +191,17 @@ def summarize(samples: list[Sample], duration_s: float) -> dict[str, Any]:
         if s.code != "OK":
             errors[s.code] = errors.get(s.code, 0) + 1
     pct = (lambda q: float(np.percentile(ok, q))) if len(ok) else (lambda q: float("nan"))
+    retried_codes = sorted({c for s in samples for c in s.retried_codes})
     return {
         "requests": len(samples), "ok": int(len(ok)), "errors": sum(errors.values()), "errors_by_code": errors,
         "ok_per_s": len(ok) / duration_s, "p50_ms": pct(50), "p95_ms": pct(95), "p99_ms": pct(99),
         "retried": sum(1 for s in samples if s.attempts > 1),
-        "retried_after": {code: sum(s.retried_codes.count(code) for s in samples) for code in sorted({c for s in samples for c in s.retried_codes})},
+        "retried_after": {code: sum(s.retried_codes.count(code) for s in samples) for code in retried_codes},
     }  # fmt: skip
 
 
 def probe_health(http_url: str, stop: threading.Event, period_s: float = 0.2) -> list[tuple[float, int]]:
     """(latency ms, status) of GET /healthz and /readyz, alternating, until ``stop``."""
-
     results: list[tuple[float, int]] = []
     with httpx.Client(base_url=http_url, timeout=5.0) as http:
         i = 0
@@ -221,20 +218,20 @@ def probe_health(http_url: str, stop: threading.Event, period_s: float = 0.2) ->
     return results
 
 
-def access_entries(balancer) -> list[dict[str, Any]]:
+def access_entries(balancer: NativeBalancer) -> list[dict[str, Any]]:
     if not balancer.access_log.exists():
         return []
     return [json.loads(line) for line in balancer.access_log.read_text().splitlines() if line.strip()]
 
 
 def run_all(args: argparse.Namespace, log: Callable[[str], None]) -> dict[str, Any]:
-
     _scene, rendered = standard_cloud(args.seed)
     points = rendered.points_world.astype("<f4")
     report: dict[str, Any] = {
         "machine": f"{platform.node()} {platform.machine()} cpus={os.cpu_count()}",
         "transport": args.transport, "points": int(len(points)), "duration_s": args.duration_s,
-        "max_in_flight": args.max_in_flight, "pin_cores": args.pin_cores, "balancer": f"nginx (docker/nginx/graspd.conf.template), max_fails={MAX_FAILS} fail_timeout={FAIL_TIMEOUT_S}s",
+        "max_in_flight": args.max_in_flight, "pin_cores": args.pin_cores,
+        "balancer": f"nginx (docker/nginx/graspd.conf.template), max_fails={MAX_FAILS} fail_timeout={FAIL_TIMEOUT_S}s",
     }  # fmt: skip
     with tempfile.TemporaryDirectory(prefix="graspd-load-") as tmp_name:
         tmp = Path(tmp_name)
@@ -246,19 +243,18 @@ def run_all(args: argparse.Namespace, log: Callable[[str], None]) -> dict[str, A
             "--request-timeout-s",
             str(args.timeout_s),
         ]
-        replicas = []
+        replicas: list[LocalServer] = []
         try:
             for i in range(2):
                 pin: dict[str, Any] = {}
-                if (
-                    args.pin_cores
-                ):  # one core per replica, as a container with cpus: 1 (numerical libraries on one thread)
+                # One core per replica, as a container with cpus: 1 (numerical libraries on one thread).
+                if args.pin_cores:
                     core = sorted(os.sched_getaffinity(0))[i % len(os.sched_getaffinity(0))]
                     pin = {"command_prefix": ["taskset", "-c", str(core)], "env": dict.fromkeys(THREAD_VARS, "1")}
                 replicas.append(LocalServer(tmp / f"graspd-{i}.log", extra_args=serve_args, **pin).start())
             report["rss_after_warm_up_mib"] = [round(rss_mib(r.process.pid), 1) for r in replicas]  # type: ignore[union-attr]
 
-            def balancer_for(name: str, members: list) -> NativeBalancer:
+            def balancer_for(name: str, members: list[LocalServer]) -> NativeBalancer:
                 return NativeBalancer(
                     tmp / name,
                     rest=[m.http_url.removeprefix("http://") for m in members],
@@ -292,7 +288,8 @@ def run_all(args: argparse.Namespace, log: Callable[[str], None]) -> dict[str, A
             caller = Caller(args.transport, balancer.http_url, balancer.grpc_target, points, timeout_s=args.timeout_s)
             rate = max(args.overload_factor * rate_1, 0.5)
             log(
-                f"overload: 1 replica, {rate:.1f} req/s open loop ({args.overload_factor:g} x {rate_1:.2f}), {args.duration_s:g} s"
+                f"overload: 1 replica, {rate:.1f} req/s open loop ({args.overload_factor:g} x {rate_1:.2f}), "
+                f"{args.duration_s:g} s"
             )
             stop = threading.Event()
             health: list[tuple[float, int]] = []
@@ -315,7 +312,8 @@ def run_all(args: argparse.Namespace, log: Callable[[str], None]) -> dict[str, A
             latencies = np.array([ms for ms, _ in health]) if health else np.array([float("nan")])
             overload["health_probes"] = {
                 "n": len(health), "non_200": sum(1 for _, status in health if status != 200),
-                "p50_ms": float(np.percentile(latencies, 50)), "p99_ms": float(np.percentile(latencies, 99)), "max_ms": float(latencies.max()),
+                "p50_ms": float(np.percentile(latencies, 50)), "p99_ms": float(np.percentile(latencies, 99)),
+                "max_ms": float(latencies.max()),
             }  # fmt: skip
             report["overload"] = overload
 
@@ -347,7 +345,8 @@ def run_all(args: argparse.Namespace, log: Callable[[str], None]) -> dict[str, A
                 balancer.stop()
             rss_after = rss_mib(pid)
             report["memory"] = {
-                "minutes": minutes, "plans": sum(1 for s in samples if s.code == "OK"), "rss_after_start_mib": report["rss_after_warm_up_mib"][0],
+                "minutes": minutes, "plans": sum(1 for s in samples if s.code == "OK"),
+                "rss_after_start_mib": report["rss_after_warm_up_mib"][0],
                 "warm_plans": WARM_PLANS, "rss_after_warm_up_mib": round(rss_warm, 1),
                 "rss_after_load_mib": round(rss_after, 1), "growth_mib": round(rss_after - rss_warm, 1), "curve": curve,
             }  # fmt: skip
@@ -375,7 +374,8 @@ def run_all(args: argparse.Namespace, log: Callable[[str], None]) -> dict[str, A
                     killed_at["mono"] = time.monotonic()
 
             log(
-                f"fault: 2 replicas, {rate:.1f} req/s, SIGKILL one at {args.duration_s / 2:g} s, client retries {args.retries}"
+                f"fault: 2 replicas, {rate:.1f} req/s, SIGKILL one at {args.duration_s / 2:g} s, "
+                f"client retries {args.retries}"
             )
             try:
                 samples = open_loop(caller, rate, args.duration_s, on_tick=on_tick)
@@ -415,40 +415,51 @@ def run_all(args: argparse.Namespace, log: Callable[[str], None]) -> dict[str, A
 
 def to_markdown(r: dict[str, Any]) -> str:
     s1, s2 = r["sustained"]["1"], r["sustained"]["2"]
+    pinned = "; each replica pinned to its own core" if r.get("pin_cores") else ""
     lines = [
         f"## graspd bench load: {r['transport']}, {r['points']:,}-point standard view, through {r['balancer']}", "",
-        f"max_in_flight = {r['max_in_flight']} per replica{'; each replica pinned to its own core' if r.get('pin_cores') else ''}; "
+        f"max_in_flight = {r['max_in_flight']} per replica{pinned}; "
         f"each run {r['duration_s']:g} s. Machine: {r['machine']}", "",
         "| replicas | clients | ok/s | p50 ms | p95 ms | p99 ms | errors |", "|---:|---:|---:|---:|---:|---:|---|",
     ]  # fmt: skip
     for count, s in (("1", s1), ("2", s2)):
         lines.append(
-            f"| {count} | {s['concurrency']} | {s['ok_per_s']:.2f} | {s['p50_ms']:.0f} | {s['p95_ms']:.0f} | {s['p99_ms']:.0f} | {s['errors']} {s['errors_by_code'] or ''} |"
+            f"| {count} | {s['concurrency']} | {s['ok_per_s']:.2f} | {s['p50_ms']:.0f} | {s['p95_ms']:.0f} "
+            f"| {s['p99_ms']:.0f} | {s['errors']} {s['errors_by_code'] or ''} |"
         )
     lines += ["", f"2 : 1 replicas throughput ratio: **{r['ratio_2_to_1']:.2f}**", ""]
     o = r["overload"]
     h = o["health_probes"]
     lines += [
-        f"**Overload** (1 replica, {o['offered_per_s']:.1f} req/s offered, no client retries): {o['requests']} sent, {o['ok']} ok "
-        f"({o['ok_per_s']:.2f}/s, p50 {o['p50_ms']:.0f} ms, p99 {o['p99_ms']:.0f} ms), {o['overload_refusals']} refused as overloaded, "
-        f"other errors {o['errors'] - o['overload_refusals']} {o['errors_by_code']}. Health/readiness probes while overloaded: {h['n']}, "
+        f"**Overload** (1 replica, {o['offered_per_s']:.1f} req/s offered, no client retries): "
+        f"{o['requests']} sent, {o['ok']} ok "
+        f"({o['ok_per_s']:.2f}/s, p50 {o['p50_ms']:.0f} ms, p99 {o['p99_ms']:.0f} ms), "
+        f"{o['overload_refusals']} refused as overloaded, "
+        f"other errors {o['errors'] - o['overload_refusals']} {o['errors_by_code']}. "
+        f"Health/readiness probes while overloaded: {h['n']}, "
         f"non-200 {h['non_200']}, p50 {h['p50_ms']:.1f} ms, p99 {h['p99_ms']:.1f} ms, max {h['max_ms']:.1f} ms.",
         "",
     ]
     m = r["memory"]
     lines += [
-        f"**Memory** (one replica): RSS {m['rss_after_start_mib']:.0f} MiB after start (warm-up plan), {m['rss_after_warm_up_mib']:.0f} MiB after "
+        f"**Memory** (one replica): RSS {m['rss_after_start_mib']:.0f} MiB after start (warm-up plan), "
+        f"{m['rss_after_warm_up_mib']:.0f} MiB after "
         f"{m['warm_plans']} full-size plans, {m['rss_after_load_mib']:.0f} MiB after "
         f"{m['minutes']:g} min of load ({m['plans']} plans): {m['growth_mib']:+.0f} MiB. Curve (s, MiB): {m['curve']}",
         "",
     ]
     f = r["fault"]
     lines += [
-        f"**Fault** (2 replicas, {f['offered_per_s']:.1f} req/s, one SIGKILLed halfway, client retries {f['client_retries']}): "
-        f"{f['requests']} sent, {f['client_visible_failures']} failed for the client {f['errors_by_code']}, {f['retried']} needed a client retry "
-        f"({f['failed_in_flight_at_kill']} of them in flight at the kill; the failed attempts got {f['retried_after']}); "
-        f"p99 {f['p99_ms']:.0f} ms. Balancer: first try to the dead replica {f['balancer_first_try_to_dead_replica_s']} s after the kill, "
-        f"stopped sending to it {f['balancer_stopped_sending_s_after_kill']:.2f} s after the kill; later passive re-tries at "
+        f"**Fault** (2 replicas, {f['offered_per_s']:.1f} req/s, one SIGKILLed halfway, "
+        f"client retries {f['client_retries']}): "
+        f"{f['requests']} sent, {f['client_visible_failures']} failed for the client {f['errors_by_code']}, "
+        f"{f['retried']} needed a client retry "
+        f"({f['failed_in_flight_at_kill']} of them in flight at the kill; "
+        f"the failed attempts got {f['retried_after']}); "
+        f"p99 {f['p99_ms']:.0f} ms. Balancer: first try to the dead replica "
+        f"{f['balancer_first_try_to_dead_replica_s']} s after the kill, "
+        f"stopped sending to it {f['balancer_stopped_sending_s_after_kill']:.2f} s after the kill; "
+        "later passive re-tries at "
         f"{f['balancer_tries_to_dead_replica_s_after_kill'][1:]} s (each retried on the live replica by nginx).",
     ]
     return "\n".join(lines) + "\n"

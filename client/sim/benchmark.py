@@ -27,6 +27,12 @@ time = round trip of one plan call; round time = wall time of a whole round
 (physics, rendering, planning); fell = objects knocked off the table or dropped
 more than 2 cm by a pick; disturbed = other objects moved more than 2 cm by a
 pick; unreachable = planned grasps IK could not reach (arm mode).
+
+The server: one started on loopback for the run, or ``--grpc`` / ``--http`` (a
+running one; with API keys or TLS on, ``--api-key`` or ``$GRASPD_API_KEY``,
+``--tls-ca``, ``--tls-cert``, ``--tls-key``). It is checked ready before the first
+round; a server that cannot be reached or refuses the credentials ends the run
+with one line on stderr and exit status 1.
 """
 
 from __future__ import annotations
@@ -35,22 +41,32 @@ import argparse
 import json
 import os
 import platform
+import sys
 import time
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any, Literal
 
 import numpy as np
+from matplotlib.figure import Figure
 from tqdm import tqdm
 
+from client import credentials as creds
+from client.graspd_client import PlanError
 from client.local_server import LocalServer
 from client.planning import PlanningClient
 from client.sim import assets
-from client.sim.planners import PLANNERS
-from client.sim.simulation import PREGRASP_DISTANCE, SCENES, BaxterCell, CellConfig, Observation
+from client.sim.assets import ObjectSpec
+from client.sim.planners import PLANNERS, PlannedGrasp, Planner
+from client.sim.simulation import PREGRASP_DISTANCE, SCENES, BaxterCell, CellConfig, Observation, SceneKind
 from service.core.gripper import BAXTER_ELECTRIC as g
 
 DISTURBED_DISTANCE = 0.02  # m
+SUMMARY_COLUMNS = (
+    "planner", "rounds", "objects", "attempts", "success rate", "completion rate", "attempts / object",
+    "plan ms median / p90", "round s median", "fell", "disturbed", "unreachable (IK)",
+)  # fmt: skip
 
 
 @dataclass
@@ -72,11 +88,12 @@ class RoundResult:
     rows: list[dict[str, Any]] = field(default_factory=list)
 
 
-def target_body(observation: Observation, grasp, object_bodies: Sequence[int], radius: float = 0.03) -> int | None:
+def target_body(
+    observation: Observation, grasp: PlannedGrasp, object_bodies: Sequence[int], radius: float = 0.03
+) -> int | None:
     """The object the grasp aims at: the body with most observed points inside the
     closing region (between the pads, in the grasp frame), else the body of the
     point nearest the grasp centre (within ``radius``); None if neither."""
-
     is_object = np.isin(observation.body_ids, np.asarray(list(object_bodies), dtype=np.int64))
     points, bodies = observation.points[is_object], observation.body_ids[is_object]
     if len(points) == 0:
@@ -116,12 +133,12 @@ def parse_objects_per_scene(text: str) -> tuple[int, int]:
 
 def run_round(
     cell: BaxterCell,
-    planner,
+    planner: Planner,
     planner_name: str,
-    scene: str,
+    scene: SceneKind,
     round_index: int,
     seed: int,
-    pool,
+    pool: Sequence[ObjectSpec],
     *,
     max_attempts: int | None = None,
     image_dir: Path | None = None,
@@ -171,7 +188,8 @@ def run_round(
             "width": grasp.width, "candidates": planned.candidates, "segmented_objects": planned.objects,
             "points_sent": planned.points_sent, "plan_ms": planned.plan_ms, "service_ms": planned.service_ms,
             "execute_s": execute_s, "sim_s": outcome.sim_s, "fell": len(fell), "disturbed": len(disturbed),
-            "remaining": len(cell.placed), "pick": planned.extra.get("pick", -1), "pick_order": planned.extra.get("pick_order", []),
+            "remaining": len(cell.placed), "pick": planned.extra.get("pick", -1),
+            "pick_order": planned.extra.get("pick_order", []),
             "position": [float(v) for v in grasp.T_world_grasp.translation],
             "quat_xyzw": [float(v) for v in grasp.T_world_grasp.quat_xyzw()],
         }  # fmt: skip
@@ -204,26 +222,28 @@ def run_round(
 # --------------------------------------------------------------------------- images
 
 
-def save_grasp_image(path: Path, observation: Observation, grasp, title: str) -> None:
+# Figures are made with matplotlib's object API (``Figure`` and its Agg canvas, chosen by
+# ``savefig``), not pyplot: no global backend to switch and no figure registry to close.
+
+
+def save_grasp_image(path: Path, observation: Observation, grasp: PlannedGrasp, title: str) -> None:
     """The rendered RGB with the gripper drawn at the grasp: fingers (pad faces at the
     planned width), palm, and the approach from the pre-grasp."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     frame = observation.frame
     half = grasp.width / 2
     L = g.finger_length
-    # Segments in the grasp frame (x approach, y closing).
+    # Segments in the grasp frame (x approach, y closing): two fingers, the palm, the approach.
     segments = [
-        ((0, -half, 0), (-L, -half, 0)), ((0, half, 0), (-L, half, 0)), ((-L, -half - g.finger_thickness, 0), (-L, half + g.finger_thickness, 0)),
+        ((0, -half, 0), (-L, -half, 0)),
+        ((0, half, 0), (-L, half, 0)),
+        ((-L, -half - g.finger_thickness, 0), (-L, half + g.finger_thickness, 0)),
         ((-L - PREGRASP_DISTANCE, 0, 0), (-L, 0, 0)),
-    ]  # fmt: skip
+    ]
     T_camera_world = np.linalg.inv(frame.T_world_camera)
-    fig, ax = plt.subplots(figsize=(6.4, 4.8), dpi=100)
+    fig = Figure(figsize=(6.4, 4.8), dpi=100)
+    ax = fig.subplots()
     ax.imshow(frame.rgb)
-    for (a, b), color in zip(segments, ("lime", "lime", "lime", "red")):
+    for (a, b), color in zip(segments, ("lime", "lime", "lime", "red"), strict=True):
         pts = grasp.T_world_grasp.apply(np.array([a, b], dtype=float))
         cam = pts @ T_camera_world[:3, :3].T + T_camera_world[:3, 3]
         if (cam[:, 2] <= 0).any():
@@ -239,7 +259,6 @@ def save_grasp_image(path: Path, observation: Observation, grasp, title: str) ->
     ax.axis("off")
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, bbox_inches="tight")
-    plt.close(fig)
 
 
 # --------------------------------------------------------------------------- summary
@@ -266,7 +285,8 @@ def summarize(rounds: list[RoundResult]) -> dict[str, dict[str, Any]]:
         for r in mine:
             ends[r.end] = ends.get(r.end, 0) + 1
         summary[name] = {
-            "rounds": len(mine), "objects_placed": placed, "objects_cleared": cleared, "attempts": attempts, "successes": successes,
+            "rounds": len(mine), "objects_placed": placed, "objects_cleared": cleared, "attempts": attempts,
+            "successes": successes,
             "success_rate": successes / attempts if attempts else float("nan"),
             "completion_rate": cleared / placed if placed else float("nan"),
             "attempts_per_object": attempts / placed if placed else float("nan"),
@@ -313,16 +333,25 @@ def to_markdown(summary: dict[str, dict[str, Any]], settings: dict[str, Any]) ->
         + f", {s['objects_per_scene']} per scene (pile/packed/stacked); "
         f"depth noise {s['depth_noise_std']} m; transport {s['transport']}.",
         "",
-        "| planner | rounds | objects | attempts | success rate | completion rate | attempts / object | plan ms median / p90 | round s median | fell | disturbed | unreachable (IK) |",
-        "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+        "| " + " | ".join(SUMMARY_COLUMNS) + " |",
+        "|---|" + "---:|" * (len(SUMMARY_COLUMNS) - 1),
     ]
     for name, m in summary.items():
-        lines.append(
-            f"| {name} | {m['rounds']} | {m['objects_placed']} | {m['attempts']} | {m['success_rate']:.1%} ({m['successes']}/{m['attempts']}) "
-            f"| {m['completion_rate']:.1%} ({m['objects_cleared']}/{m['objects_placed']}) | {m['attempts_per_object']:.2f} "
-            f"| {m['plan_ms']['median']:.0f} / {m['plan_ms']['p90']:.0f} | {m['round_s']['median']:.1f} | {m['fell']} | {m['disturbed']} "
-            f"| {m['unreachable']} ({m['unreachable_rate']:.0%}) |"
-        )
+        cells = [
+            name,
+            m["rounds"],
+            m["objects_placed"],
+            m["attempts"],
+            f"{m['success_rate']:.1%} ({m['successes']}/{m['attempts']})",
+            f"{m['completion_rate']:.1%} ({m['objects_cleared']}/{m['objects_placed']})",
+            f"{m['attempts_per_object']:.2f}",
+            f"{m['plan_ms']['median']:.0f} / {m['plan_ms']['p90']:.0f}",
+            f"{m['round_s']['median']:.1f}",
+            m["fell"],
+            m["disturbed"],
+            f"{m['unreachable']} ({m['unreachable_rate']:.0%})",
+        ]
+        lines.append("| " + " | ".join(str(cell) for cell in cells) + " |")
     lines += ["", "Outcomes and how rounds ended:", ""]
     for name, m in summary.items():
         outcomes = ", ".join(f"{k} {v}" for k, v in sorted(m["outcomes"].items()))
@@ -344,15 +373,11 @@ def to_markdown(summary: dict[str, dict[str, Any]], settings: dict[str, Any]) ->
 
 
 def plot(summary: dict[str, dict[str, Any]], rounds: list[RoundResult], out: Path, scene: str) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     names = list(summary)
     x = np.arange(len(names))
     panels = 4 if scene == "stacked" else 3
-    fig, axes = plt.subplots(1, panels, figsize=(4.2 * panels, 3.6))
+    fig = Figure(figsize=(4.2 * panels, 3.6))
+    axes = fig.subplots(1, panels)
     axes[0].bar(x - 0.2, [summary[n]["success_rate"] for n in names], 0.4, label="success rate")
     axes[0].bar(x + 0.2, [summary[n]["completion_rate"] for n in names], 0.4, label="completion rate")
     axes[0].set_ylim(0, 1.05)
@@ -379,9 +404,9 @@ def plot(summary: dict[str, dict[str, Any]], rounds: list[RoundResult], out: Pat
     fig.suptitle(f"graspd bench sim: {scene}")
     fig.tight_layout()
     fig.savefig(out / "summary.png", dpi=100)
-    plt.close(fig)
 
-    fig, axes = plt.subplots(1, 2, figsize=(9, 3.6))
+    fig = Figure(figsize=(9, 3.6))
+    axes = fig.subplots(1, 2)
     plan_ms = [
         [row["plan_ms"] for r in rounds if r.planner == n for row in r.rows if "plan_ms" in row] or [np.nan]
         for n in names
@@ -393,7 +418,6 @@ def plot(summary: dict[str, dict[str, Any]], rounds: list[RoundResult], out: Pat
     axes[1].set_title("time per round (s, wall)")
     fig.tight_layout()
     fig.savefig(out / "timing.png", dpi=100)
-    plt.close(fig)
 
 
 # --------------------------------------------------------------------------- CLI
@@ -407,16 +431,14 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--rounds", type=int, default=10, help="rounds per planner")
     parser.add_argument("--seed", type=int, default=0, help="seeds every scene and planner choice")
     parser.add_argument("--out", type=Path, default=Path("bench-out/sim"), help="output folder")
-    parser.add_argument(
-        "--planners", default="default,random", help="comma separated, from: " + ", ".join(_planner_names())
-    )
+    parser.add_argument("--planners", default="default,random", help="comma separated, from: " + ", ".join(PLANNERS))
     parser.add_argument(
         "--gripper",
         choices=("floating", "arm"),
         default="floating",
         help="floating Baxter gripper (no IK) or the whole robot",
     )
-    parser.add_argument("--http", default=None, help="base URL of a running graspd (REST)")
+    parser.add_argument("--http", default=None, help="base URL of a running graspd (REST), http:// or https://")
     parser.add_argument("--grpc", default=None, help="host:port of a running graspd (gRPC)")
     parser.add_argument(
         "--transport",
@@ -451,72 +473,78 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--timeout", type=float, default=60.0, help="per plan call, s")
     parser.add_argument("--gui", action="store_true", help="PyBullet GUI (needs a display)")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
+    creds.add_arguments(parser)
     return parser
 
 
-def _planner_names() -> list[str]:
+def _fail(message: str, code: int) -> int:
+    """One line on stderr: why the run could not go on."""
+    print(f"graspd bench sim: {message}", file=sys.stderr)
+    return code
 
-    return list(PLANNERS)
 
-
-def run(args: argparse.Namespace, target: str) -> dict[str, Any]:
-
+def run(args: argparse.Namespace, target: str, credentials: creds.Credentials | None = None) -> dict[str, Any]:
+    """Every planner's rounds against the server at ``target``; raises ``PlanError`` when it is not
+    ready or refuses ``credentials``."""
+    credentials = credentials or creds.Credentials()
     names = [n.strip() for n in args.planners.split(",") if n.strip()]
     unknown = [n for n in names if n not in PLANNERS]
     if unknown:
         raise SystemExit(f"--planners: unknown {unknown}; known: {list(PLANNERS)}")
+    pool: tuple[ObjectSpec, ...]
     if args.objects is not None:
         pool, set_name = assets.objects_from_folder(args.objects), str(args.objects)
     else:
-        set_name = args.object_set or ("held_out" if args.scene == "single" else "all")
-        pool = assets.object_set(set_name)
+        which: Literal["held_out", "train", "all"] = args.object_set or (
+            "held_out" if args.scene == "single" else "all"
+        )
+        pool, set_name = assets.object_set(which), which
     if args.scene == "stacked":
         set_name, pool = "procedural boxes, cylinders and pyramids of random sizes", ()
     lo, hi = args.objects_per_scene
     config = CellConfig(gripper=args.gripper, gui=args.gui, depth_noise_std=args.depth_noise, objects_per_scene=lo)
     workspace = config.workspace
-    settings = {
-        "scene": args.scene, "rounds": args.rounds, "seed": args.seed, "gripper": args.gripper, "planners": names,
-        "object_set": set_name, "pool_size": len(pool), "objects": [s.name for s in pool], "held_out": list(assets.HELD_OUT),
-        "objects_per_scene": str(lo) if lo == hi else f"{lo}-{hi}", "depth_noise_std": args.depth_noise, "transport": "rest" if target.startswith("http") else "grpc",
-        "server": target, "max_points": args.max_points, "cell": {k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(config).items()},
-        "machine": f"{platform.node()} {platform.machine()} cpus={os.cpu_count()}",
-    }  # fmt: skip
-    args.out.mkdir(parents=True, exist_ok=True)
     rounds: list[RoundResult] = []
-    with (
-        PlanningClient(target, timeout=args.timeout) as client,
-        BaxterCell(config, pool) as cell,
-        open(args.out / "attempts.jsonl", "w") as jsonl,
-    ):
-        bar = tqdm(total=len(names) * args.rounds, disable=args.quiet, desc=f"sim {args.scene}", unit="round")
-        for name in names:
-            planner = PLANNERS[name][1](client, workspace=workspace, max_points=args.max_points)
-            for r in range(args.rounds):
-                image_dir = args.out / "images" if r < args.images else None
-                result = run_round(
-                    cell,
-                    planner,
-                    name,
-                    args.scene,
-                    r,
-                    args.seed,
-                    pool,
-                    max_attempts=args.max_attempts,
-                    image_dir=image_dir,
-                    objects_per_scene=args.objects_per_scene,
-                )
-                rounds.append(result)
-                for row in result.rows:
-                    jsonl.write(json.dumps(row) + "\n")
-                jsonl.flush()
-                done = [x for x in rounds if x.planner == name]
-                att = sum(x.attempts for x in done)
-                bar.set_postfix_str(
-                    f"{name}: success {sum(x.successes for x in done)}/{att}, cleared {sum(x.cleared for x in done)}/{sum(x.placed for x in done)}"
-                )
-                bar.update()
-        bar.close()
+    with PlanningClient(target, timeout=args.timeout, **credentials.client_kwargs()) as client:
+        client.check_ready()
+        settings = {
+            "scene": args.scene, "rounds": args.rounds, "seed": args.seed, "gripper": args.gripper, "planners": names,
+            "object_set": set_name, "pool_size": len(pool), "objects": [s.name for s in pool],
+            "held_out": list(assets.HELD_OUT), "objects_per_scene": str(lo) if lo == hi else f"{lo}-{hi}",
+            "depth_noise_std": args.depth_noise, "transport": client.transport, "server": client.target,
+            "max_points": args.max_points,
+            "cell": {k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(config).items()},
+            "machine": f"{platform.node()} {platform.machine()} cpus={os.cpu_count()}",
+        }  # fmt: skip
+        args.out.mkdir(parents=True, exist_ok=True)
+        with BaxterCell(config, pool) as cell, open(args.out / "attempts.jsonl", "w") as jsonl:
+            bar = tqdm(total=len(names) * args.rounds, disable=args.quiet, desc=f"sim {args.scene}", unit="round")
+            for name in names:
+                planner = PLANNERS[name][1](client, workspace=workspace, max_points=args.max_points)
+                for r in range(args.rounds):
+                    image_dir = args.out / "images" if r < args.images else None
+                    result = run_round(
+                        cell,
+                        planner,
+                        name,
+                        args.scene,
+                        r,
+                        args.seed,
+                        pool,
+                        max_attempts=args.max_attempts,
+                        image_dir=image_dir,
+                        objects_per_scene=args.objects_per_scene,
+                    )
+                    rounds.append(result)
+                    for row in result.rows:
+                        jsonl.write(json.dumps(row) + "\n")
+                    jsonl.flush()
+                    done = [x for x in rounds if x.planner == name]
+                    successes, attempts = sum(x.successes for x in done), sum(x.attempts for x in done)
+                    cleared, placed = sum(x.cleared for x in done), sum(x.placed for x in done)
+                    bar.set_postfix_str(f"{name}: success {successes}/{attempts}, cleared {cleared}/{placed}")
+                    bar.update()
+            bar.close()
     summary = summarize(rounds)
     report = {
         "settings": settings,
@@ -536,12 +564,20 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     if args.rounds < 1:
         raise SystemExit("--rounds must be >= 1")
-    if args.http or args.grpc:
-        target = args.grpc if (args.grpc and (args.transport == "grpc" or not args.http)) else args.http
-        run(args, target)
-        return 0
-
-    args.out.mkdir(parents=True, exist_ok=True)
-    with LocalServer(args.out / "serve.log", extra_args=["--log-level", "warning"]) as server:
-        run(args, server.grpc_target if args.transport == "grpc" else server.http_url)
+    given = bool(args.http or args.grpc)
+    try:
+        # A server started here has no keys or TLS: the credential flags are for a given one.
+        credentials = creds.from_arguments(args) if given else creds.Credentials()
+    except creds.CredentialsError as exc:
+        return _fail(str(exc), 2)
+    try:
+        if given:
+            target = args.grpc if (args.grpc and (args.transport == "grpc" or not args.http)) else args.http
+            run(args, target, credentials)
+            return 0
+        args.out.mkdir(parents=True, exist_ok=True)
+        with LocalServer(args.out / "serve.log", extra_args=["--log-level", "warning"]) as server:
+            run(args, server.grpc_target if args.transport == "grpc" else server.http_url)
+    except PlanError as exc:
+        return _fail(creds.describe_failure(exc, credentials), 1)
     return 0

@@ -10,14 +10,18 @@ learned scorer swap without edits (``PLANNERS`` names the built-in ones).
 with ``frame="base"`` and ``camera_pose = T_base_camera``, cropped client-side to
 the table's workspace and thinned to ``max_points`` (voxel grids of 3, 4, then 5 mm
 first, a random subset only after that: the service voxel-downsamples at 5 mm
-anyway, so the grids lose little it would keep).
+anyway, so the grids lose little it would keep). The client it is given carries
+the server's credentials (``PlanningClient(target, api_key=..., tls_ca=...)``); a
+plan refused for them (``UNAUTHENTICATED``, ``PERMISSION_DENIED``) is raised, not
+recorded as the round's error, since every later plan would be refused alike.
 """
 
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any, Callable, Literal
+from typing import Any, Literal, Protocol
 
 import numpy as np
 
@@ -68,6 +72,22 @@ class PlannerResult:
 
 Planner = Callable[[Observation, np.random.Generator], PlannerResult]
 
+# Refusals of the caller, not of the plan: the same for every request of the benchmark.
+CREDENTIAL_CODES = frozenset({"UNAUTHENTICATED", "PERMISSION_DENIED"})
+
+
+class PlanClient(Protocol):
+    """What a planner needs of a client: ``client.planning.PlanningClient.plan``'s call."""
+
+    def plan(
+        self,
+        cloud: Any,
+        options: dict[str, Any] | None = None,
+        *,
+        frame: str | None = None,
+        camera_pose: dict[str, Any] | None = None,
+    ) -> dict[str, Any]: ...
+
 
 def first_point_per_voxel(points: np.ndarray, voxel: float) -> np.ndarray:
     """One point (the first) per ``voxel``-sized cell; order kept.
@@ -116,7 +136,7 @@ class ServicePlanner:
 
     def __init__(
         self,
-        client,
+        client: PlanClient,
         *,
         choose: Choice = "best",
         options: dict[str, Any] | None = None,
@@ -141,7 +161,6 @@ class ServicePlanner:
         return points
 
     def __call__(self, observation: Observation, rng: np.random.Generator) -> PlannerResult:
-
         points = self.prepare(observation.points, rng)
         options = dict(self.options, seed=int(rng.integers(0, 2**31 - 1)))
         start = time.perf_counter()
@@ -150,6 +169,8 @@ class ServicePlanner:
                 points, options, frame="base", camera_pose=pose_from_transform(observation.T_world_camera)
             )
         except PlanError as exc:
+            if exc.code in CREDENTIAL_CODES:
+                raise
             return PlannerResult(
                 None, plan_ms=(time.perf_counter() - start) * 1e3, points_sent=len(points), error=str(exc)
             )
@@ -157,11 +178,16 @@ class ServicePlanner:
         grasps = [PlannedGrasp.from_wire(g, rank) for rank, g in enumerate(response.get("grasps", []))]
         pick_order = [int(i) for i in response.get("pick_order", [])]
         chosen = choose_grasp(grasps, pick_order, self.choose, rng)
+        pick = pick_order.index(chosen.object_id) if chosen is not None and chosen.object_id in pick_order else -1
         return PlannerResult(
-            chosen, candidates=len(grasps), objects=len(response.get("objects", [])), plan_ms=plan_ms,
-            service_ms=float(response.get("timings_ms", {}).get("total", 0.0)), points_sent=len(points),
-            extra={"pick_order": pick_order, "pick": pick_order.index(chosen.object_id) if chosen is not None and chosen.object_id in pick_order else -1},
-        )  # fmt: skip
+            chosen,
+            candidates=len(grasps),
+            objects=len(response.get("objects", [])),
+            plan_ms=plan_ms,
+            service_ms=float(response.get("timings_ms", {}).get("total", 0.0)),
+            points_sent=len(points),
+            extra={"pick_order": pick_order, "pick": pick},
+        )
 
 
 # name -> (description, factory(client, workspace, max_points))
@@ -170,7 +196,7 @@ PLANNERS: dict[str, tuple[str, Callable[..., Planner]]] = {
         "graspd's ranking (analytic scorer: force closure + GraphGrasp metrics), best grasp",
         lambda client, **kw: ServicePlanner(client, choose="best", **kw),
     ),
-    # Issue 4: the same best-grasp choice under each scorer (a request option).
+    # The same best-grasp choice under each scorer (a request option).
     "analytic": (
         "graspd's best grasp by the analytic scorer (force closure on the observed normals + GraphGrasp metrics)",
         lambda client, **kw: ServicePlanner(client, choose="best", options={"scorer": "analytic"}, **kw),
@@ -190,9 +216,10 @@ PLANNERS: dict[str, tuple[str, Callable[..., Planner]]] = {
             client, choose="random", options={"max_grasps": 50, "grasps_per_object": 50, "scorer": "analytic"}, **kw
         ),
     ),
-    # Stacked scenes (issue 5): the same plan, three ways of picking the object.
+    # Stacked scenes: the same plan, three ways of picking the object.
     "ordered": (
-        "the plan's pick order (security score + support constraints): best grasp of the first object in it that has one",
+        "the plan's pick order (security score + support constraints): "
+        "best grasp of the first object in it that has one",
         lambda client, **kw: ServicePlanner(client, choose="ordered", options={"max_grasps": 200}, **kw),
     ),
     "score_first": (
