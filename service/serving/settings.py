@@ -1,36 +1,19 @@
-"""Server settings: one frozen object, built in ``main()`` from flags and env vars.
+"""Server settings: declared once, in ``Settings``; ``graspd serve`` builds one frozen instance at start.
+
+Each field's declaration (type, default, description with its unit, constraints)
+is the only place a setting is written down. The ``graspd serve`` flags
+(``add_arguments``: ``--`` + the field name with dashes), the environment
+variables (``GRASPD_`` + the field name in capitals) and README's configuration
+table (``settings_table_markdown``; print it with
+``python -m service.serving.settings --markdown``) are all generated from it.
 
 Nothing here runs at import time. Precedence: command-line flag, then the
-``GRASPD_*`` environment variable, then the default below:
-
-====================  ==========================  ==========
-setting               environment variable        default
-====================  ==========================  ==========
-host                  GRASPD_HOST                 0.0.0.0
-http_port             GRASPD_HTTP_PORT            8000
-grpc_port             GRASPD_GRPC_PORT            50051
-max_points            GRASPD_MAX_POINTS           2000000
-max_body_bytes        GRASPD_MAX_BODY_BYTES       67108864 (64 MiB)
-max_list_points       GRASPD_MAX_LIST_POINTS      10000
-grpc_workers          GRASPD_GRPC_WORKERS         max_in_flight + 4
-log_level             GRASPD_LOG_LEVEL            info
-log_format            GRASPD_LOG_FORMAT           json (or text)
-max_in_flight         GRASPD_MAX_IN_FLIGHT        number of CPU cores
-retry_after_s         GRASPD_RETRY_AFTER_S        1
-request_timeout_s     GRASPD_REQUEST_TIMEOUT_S    30
-drain_delay_s         GRASPD_DRAIN_DELAY_S        0
-shutdown_grace_s      GRASPD_SHUTDOWN_GRACE_S     30
-api_keys              GRASPD_API_KEYS             (none: open)
-api_keys_file         GRASPD_API_KEYS_FILE        (none)
-tls_cert_file         GRASPD_TLS_CERT_FILE        (none: plaintext)
-tls_key_file          GRASPD_TLS_KEY_FILE         (none)
-tls_client_ca_file    GRASPD_TLS_CLIENT_CA_FILE   (none: no client certs)
-models_dir            GRASPD_MODELS_DIR           the repository's models/
-grasp_quality_model   GRASPD_GRASP_QUALITY_MODEL  pointnet_grasp/v1
-shape_model           GRASPD_SHAPE_MODEL          socn/v1
-relation_model        GRASPD_RELATION_MODEL       relation_mlp/v1
-model_threads         GRASPD_MODEL_THREADS        1
-====================  ==========================  ==========
+``GRASPD_*`` environment variable (an empty one counts as unset), then the
+default. ``settings_from`` is the one place the environment is read:
+``Settings(...)`` itself takes only its arguments, so tests and in-process
+servers get exactly the values they pass. A bad value raises ``ValueError``
+with a message naming the setting (or the variable it came from), which
+``graspd serve`` prints before exiting with code 2.
 
 Models: each ``*_model`` is a model directory (``model.onnx`` + ``model.json``)
 relative to ``models_dir`` or absolute, or ``none`` to run without it (the
@@ -42,7 +25,8 @@ model (plans already run in parallel up to ``max_in_flight``).
 ``max_body_bytes`` caps an HTTP request body and is also the gRPC maximum
 receive message size. ``max_list_points`` caps the JSON nested-list form of
 ``cloud.points`` (it is for hand-written requests; send base64 or binary for
-anything bigger).
+anything bigger). ``max_points`` and ``max_body_bytes`` reach the pipeline as
+one ``Limits`` (``Settings.limits``).
 
 Operations: at most ``max_in_flight`` plans run at once per replica; one more
 is refused at once (HTTP 429 with ``Retry-After: retry_after_s``, gRPC
@@ -51,53 +35,199 @@ RESOURCE_EXHAUSTED) instead of queueing. A REST plan not done within
 On SIGTERM readiness turns NOT_SERVING / 503 at once, the listeners keep
 serving for ``drain_delay_s`` (time for a balancer to notice), then stop
 accepting; in-flight plans get up to ``shutdown_grace_s`` to finish.
+``grpc_workers`` 0 means ``max_in_flight + 4``: health checks and refusals need
+threads too.
 
 Security: ``api_keys`` (comma separated) and/or ``api_keys_file`` (one key a
-line) turn on API keys for plans and ``/metrics`` (HTTP ``x-api-key: K`` or
-``Authorization: Bearer K``; gRPC metadata the same); health and readiness stay
-open. ``tls_cert_file`` + ``tls_key_file`` (PEM) turn on TLS on both
-transports; ``tls_client_ca_file`` also requires client certificates signed by
-that CA (mutual TLS).
+line, ``#`` starts a comment line) turn on API keys for plans and ``/metrics``
+(HTTP ``x-api-key: K`` or ``Authorization: Bearer K``; gRPC metadata the same);
+the two are merged, duplicates dropped; health and readiness stay open.
+``tls_cert_file`` + ``tls_key_file`` (PEM) turn on TLS on both transports;
+``tls_client_ca_file`` also requires client certificates signed by that CA
+(mutual TLS). ``repr(settings)`` shows how many keys there are, never the keys.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
-from dataclasses import dataclass, field
+import sys
+from collections.abc import Iterator, Mapping
 from pathlib import Path
-from typing import Mapping
+from typing import Any, Literal
+
+from pydantic import Field, ValidationError, ValidationInfo, field_validator, model_validator
+from pydantic.fields import FieldInfo
+from pydantic_core import ErrorDetails
+from pydantic_settings import BaseSettings, PydanticBaseSettingsSource, SettingsConfigDict
 
 from service.core.params import Limits
 from service.runtime.model_slots import MODEL_SLOTS, REPO_MODELS_DIR
 
 ENV_PREFIX = "GRASPD_"
+README_TABLE_START = "<!-- settings-table:start -->"
+README_TABLE_END = "<!-- settings-table:end -->"
 
 
-@dataclass(frozen=True)
-class Settings:
-    host: str = "0.0.0.0"
-    http_port: int = 8000
-    grpc_port: int = 50051
-    limits: Limits = field(default_factory=Limits)
-    max_list_points: int = 10_000
-    grpc_workers: int = 0  # 0 = max_in_flight + 4 (health checks and refusals need threads too)
-    log_level: str = "info"
-    log_format: str = "json"
-    max_in_flight: int = field(default_factory=lambda: os.cpu_count() or 1)
-    retry_after_s: int = 1
-    request_timeout_s: float = 30.0
-    drain_delay_s: float = 0.0
-    shutdown_grace_s: float = 30.0
-    api_keys: tuple[str, ...] = ()
-    tls_cert_file: str | None = None
-    tls_key_file: str | None = None
-    tls_client_ca_file: str | None = None
-    models_dir: str = str(REPO_MODELS_DIR)
-    grasp_quality_model: str = MODEL_SLOTS["grasp_quality"][1]
-    shape_model: str = MODEL_SLOTS["shape_classifier"][1]
-    relation_model: str = MODEL_SLOTS["relation"][1]
-    model_threads: int = 1
+def _shown(default: str) -> dict[str, Any]:
+    """``json_schema_extra`` for a default that reads better in words (markdown; help drops the backticks)."""
+    return {"shown_default": default}
+
+
+def _cpu_cores() -> int:
+    return os.cpu_count() or 1
+
+
+class Settings(BaseSettings, frozen=True):  # frozen as a class keyword: type checkers see it too
+    """Everything ``graspd serve`` can be told; see the module docstring for what the settings do together."""
+
+    model_config = SettingsConfigDict(env_prefix=ENV_PREFIX, extra="forbid")
+
+    host: str = Field(default="0.0.0.0", description="interface both transports bind to")
+    http_port: int = Field(default=8000, ge=0, le=65535, description="REST port")
+    grpc_port: int = Field(default=50051, ge=0, le=65535, description="gRPC port")
+    max_points: int = Field(default=Limits().max_points, ge=1, description="most points per cloud")
+    max_body_bytes: int = Field(
+        default=Limits().max_body_bytes,
+        ge=1,
+        description="largest HTTP body / gRPC message, bytes",
+        json_schema_extra=_shown("64 MiB"),
+    )
+    max_list_points: int = Field(default=10_000, ge=1, description="most points as JSON nested lists")
+    max_in_flight: int = Field(
+        default_factory=_cpu_cores,
+        ge=1,
+        description="most plans running at once; more are refused (429 / `RESOURCE_EXHAUSTED`)",
+        json_schema_extra=_shown("CPU cores"),
+    )
+    retry_after_s: int = Field(default=1, ge=0, description="`Retry-After` on a 429, s")
+    request_timeout_s: float = Field(default=30.0, gt=0, description="REST plan timeout (then 504), s")
+    drain_delay_s: float = Field(
+        default=0.0, ge=0, description="after SIGTERM: serving while not ready, before the listeners close, s"
+    )
+    shutdown_grace_s: float = Field(
+        default=30.0, ge=0, description="after SIGTERM: time in-flight plans get to finish, s"
+    )
+    grpc_workers: int = Field(
+        default=0,
+        ge=0,
+        description="gRPC worker threads (0: max-in-flight + 4)",
+        json_schema_extra=_shown("max-in-flight + 4"),
+    )
+    log_level: str = Field(default="info", description="log level: debug, info, warning or error")
+    log_format: Literal["json", "text"] = Field(
+        default="json", description="log format: `json` (one object a line) or `text`"
+    )
+    api_keys: tuple[str, ...] = Field(
+        default=(),
+        description="API keys, comma separated; with any set, plans and /metrics need one",
+        json_schema_extra=_shown("none (open)"),
+    )
+    api_keys_file: str | None = Field(
+        default=None, description="API keys file, one a line (`#` comments); adds to api-keys"
+    )
+    tls_cert_file: str | None = Field(
+        default=None,
+        description="TLS server certificate (chain), PEM: TLS on both transports",
+        json_schema_extra=_shown("none (plaintext)"),
+    )
+    tls_key_file: str | None = Field(default=None, description="TLS private key of the certificate, PEM")
+    tls_client_ca_file: str | None = Field(
+        default=None,
+        description="client CA, PEM: require client certificates it signed (mutual TLS)",
+        json_schema_extra=_shown("none (no client certificates)"),
+    )
+    models_dir: str = Field(
+        default=str(REPO_MODELS_DIR),
+        description="where model directories are looked up",
+        json_schema_extra=_shown("the repository's `models/` (`/app/models` in the image)"),
+    )
+    grasp_quality_model: str = Field(
+        default=MODEL_SLOTS["grasp_quality"][1],
+        description="grasp-quality network: a directory under the models dir, or `none`",
+    )
+    shape_model: str = Field(default=MODEL_SLOTS["shape_classifier"][1], description="shape classifier, or `none`")
+    relation_model: str = Field(default=MODEL_SLOTS["relation"][1], description="relation network, or `none`")
+    model_threads: int = Field(default=1, ge=1, description="onnxruntime threads per model")
+
+    @classmethod
+    def settings_customise_sources(
+        cls,
+        settings_cls: type[BaseSettings],
+        init_settings: PydanticBaseSettingsSource,
+        env_settings: PydanticBaseSettingsSource,
+        dotenv_settings: PydanticBaseSettingsSource,
+        file_secret_settings: PydanticBaseSettingsSource,
+    ) -> tuple[PydanticBaseSettingsSource, ...]:
+        """Only the arguments: ``settings_from`` layers flags over the environment it is given."""
+        return (init_settings,)
+
+    @field_validator("log_level", "log_format", mode="before")
+    @classmethod
+    def _lower_case(cls, value: Any) -> Any:
+        return value.lower() if isinstance(value, str) else value
+
+    @field_validator("api_keys_file", "tls_cert_file", "tls_key_file", "tls_client_ca_file", mode="before")
+    @classmethod
+    def _empty_path_is_unset(cls, value: Any) -> Any:
+        return value or None
+
+    @field_validator("tls_cert_file", "tls_key_file", "tls_client_ca_file")
+    @classmethod
+    def _file_exists(cls, path: str | None, info: ValidationInfo) -> str | None:
+        if path is not None and not Path(path).is_file():
+            raise ValueError(f"{info.field_name}: no such file {path!r}")
+        return path
+
+    @model_validator(mode="before")
+    @classmethod
+    def _merge_api_keys(cls, data: Any) -> Any:
+        """``api_keys`` (a tuple, or one comma-separated string from a flag or variable) plus ``api_keys_file``'s keys:
+        one tuple, duplicates dropped."""
+        if not isinstance(data, dict):
+            return data
+        keys = data.get("api_keys", ())
+        if isinstance(keys, str):
+            keys = [key.strip() for key in keys.split(",") if key.strip()]
+        path = data.get("api_keys_file")
+        if path:
+            try:
+                lines = Path(path).read_text().splitlines()
+            except OSError as exc:
+                raise ValueError(f"api_keys_file: cannot read {path!r}: {exc.strerror}") from None
+            keys = [*keys, *(line.strip() for line in lines if line.strip() and not line.startswith("#"))]
+        if isinstance(keys, list | tuple):
+            data = {**data, "api_keys": tuple(dict.fromkeys(keys))}
+        return data
+
+    @field_validator("api_keys")
+    @classmethod
+    def _plain_keys(cls, keys: tuple[str, ...]) -> tuple[str, ...]:
+        if any(not key or any(c.isspace() for c in key) for key in keys):
+            raise ValueError("api_keys: keys must be non-empty and contain no whitespace")
+        return keys
+
+    @model_validator(mode="after")
+    def _tls_files_go_together(self) -> Settings:
+        if (self.tls_cert_file is None) != (self.tls_key_file is None):
+            raise ValueError("tls_cert_file and tls_key_file go together")
+        if self.tls_client_ca_file is not None and self.tls_cert_file is None:
+            raise ValueError("tls_client_ca_file (mutual TLS) needs tls_cert_file and tls_key_file")
+        return self
+
+    def __setattr__(self, name: str, value: Any) -> None:
+        # The same error as assigning to the other frozen value objects (Limits, PlanOptions: frozen dataclasses).
+        raise dataclasses.FrozenInstanceError(f"cannot assign to field {name!r}: Settings are frozen")
+
+    def __repr_args__(self) -> Iterator[tuple[str | None, Any]]:
+        for name, value in super().__repr_args__():
+            yield (name, f"<{len(value)} keys>") if name == "api_keys" else (name, value)
+
+    @property
+    def limits(self) -> Limits:
+        """``max_points`` and ``max_body_bytes`` as the pipeline takes them."""
+        return Limits(max_points=self.max_points, max_body_bytes=self.max_body_bytes)
 
     @property
     def model_selection(self) -> dict[str, str]:
@@ -110,7 +240,7 @@ class Settings:
 
     @property
     def grpc_max_message_bytes(self) -> int:
-        return self.limits.max_body_bytes
+        return self.max_body_bytes
 
     @property
     def grpc_threads(self) -> int:
@@ -120,158 +250,132 @@ class Settings:
     def tls(self) -> bool:
         return self.tls_cert_file is not None
 
-    def __repr__(self) -> str:  # never log the keys
-        fields = {k: v for k, v in self.__dict__.items() if k != "api_keys"}
-        return f"Settings({', '.join(f'{k}={v!r}' for k, v in fields.items())}, api_keys=<{len(self.api_keys)} keys>)"
 
-    def __post_init__(self) -> None:
-        for name in ("http_port", "grpc_port"):
-            port = getattr(self, name)
-            if not 0 <= port <= 65535:
-                raise ValueError(f"{name} must be in [0, 65535], got {port}")
-        for name, value in (
-            ("max_points", self.limits.max_points),
-            ("max_body_bytes", self.limits.max_body_bytes),
-            ("max_list_points", self.max_list_points),
-            ("max_in_flight", self.max_in_flight),
-            ("model_threads", self.model_threads),
-        ):
-            if value < 1:
-                raise ValueError(f"{name} must be >= 1, got {value}")
-        for name in ("grpc_workers", "retry_after_s", "drain_delay_s", "shutdown_grace_s"):
-            if getattr(self, name) < 0:
-                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
-        if self.request_timeout_s <= 0:
-            raise ValueError(f"request_timeout_s must be > 0, got {self.request_timeout_s}")
-        if self.log_format not in ("json", "text"):
-            raise ValueError(f"log_format must be 'json' or 'text', got {self.log_format!r}")
-        if (self.tls_cert_file is None) != (self.tls_key_file is None):
-            raise ValueError("tls_cert_file and tls_key_file go together")
-        if self.tls_client_ca_file is not None and self.tls_cert_file is None:
-            raise ValueError("tls_client_ca_file (mutual TLS) needs tls_cert_file and tls_key_file")
-        for name in ("tls_cert_file", "tls_key_file", "tls_client_ca_file"):
-            path = getattr(self, name)
-            if path is not None and not Path(path).is_file():
-                raise ValueError(f"{name}: no such file {path!r}")
-        if any(not key or any(c.isspace() for c in key) for key in self.api_keys):
-            raise ValueError("api_keys: keys must be non-empty and contain no whitespace")
+def flag_name(name: str) -> str:
+    return "--" + name.replace("_", "-")
+
+
+def env_var(name: str) -> str:
+    return ENV_PREFIX + name.upper()
+
+
+def _parse_type(field: FieldInfo) -> type[int] | type[float] | type[str]:
+    """What a flag or variable string is read as (lists and paths stay strings for the validators)."""
+    if field.annotation is int:
+        return int
+    if field.annotation is float:
+        return float
+    return str
+
+
+def shown_default(name: str, *, markdown: bool = False) -> str:
+    """The default as the help and README show it: words where the field declares them, else the value."""
+    field = Settings.model_fields[name]
+    extra = field.json_schema_extra
+    if isinstance(extra, dict) and isinstance(extra.get("shown_default"), str):
+        text = str(extra["shown_default"])
+        return text if markdown else text.replace("`", "")
+    default = field.get_default(call_default_factory=False)
+    if default is None:
+        return "none"
+    if isinstance(default, str):
+        return f"`{default}`" if markdown else default
+    return f"{default:g}" if isinstance(default, float) else str(default)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """The ``graspd serve`` flags; each defaults to its env var, then to ``Settings``."""
-    parser.add_argument("--host", help="interface to bind both transports to [GRASPD_HOST, 0.0.0.0]")
-    parser.add_argument("--http-port", type=int, help="REST port [GRASPD_HTTP_PORT, 8000]")
-    parser.add_argument("--grpc-port", type=int, help="gRPC port [GRASPD_GRPC_PORT, 50051]")
-    parser.add_argument("--max-points", type=int, help="most points per cloud [GRASPD_MAX_POINTS, 2000000]")
-    parser.add_argument(
-        "--max-body-bytes", type=int, help="largest HTTP body / gRPC message, bytes [GRASPD_MAX_BODY_BYTES, 64 MiB]"
-    )
-    parser.add_argument(
-        "--max-list-points", type=int, help="most points as JSON nested lists [GRASPD_MAX_LIST_POINTS, 10000]"
-    )
-    parser.add_argument("--grpc-workers", type=int, help="gRPC worker threads [GRASPD_GRPC_WORKERS, max-in-flight + 4]")
-    parser.add_argument("--log-level", help="debug|info|warning|error [GRASPD_LOG_LEVEL, info]")
-    parser.add_argument("--log-format", help="json (one object a line) | text [GRASPD_LOG_FORMAT, json]")
-    parser.add_argument(
-        "--max-in-flight",
-        type=int,
-        help="most plans running at once; more are refused (429 / RESOURCE_EXHAUSTED) [GRASPD_MAX_IN_FLIGHT, CPU cores]",
-    )
-    parser.add_argument("--retry-after-s", type=int, help="Retry-After seconds on a 429 [GRASPD_RETRY_AFTER_S, 1]")
-    parser.add_argument(
-        "--request-timeout-s", type=float, help="REST plan timeout, s; then 504 [GRASPD_REQUEST_TIMEOUT_S, 30]"
-    )
-    parser.add_argument(
-        "--drain-delay-s",
-        type=float,
-        help="after SIGTERM: seconds of serving while not ready, before the listeners close [GRASPD_DRAIN_DELAY_S, 0]",
-    )
-    parser.add_argument(
-        "--shutdown-grace-s",
-        type=float,
-        help="after SIGTERM: seconds in-flight plans get to finish [GRASPD_SHUTDOWN_GRACE_S, 30]",
-    )
-    parser.add_argument(
-        "--api-keys", help="comma-separated API keys; set = plans and /metrics need one [GRASPD_API_KEYS]"
-    )
-    parser.add_argument("--api-keys-file", help="file with one API key a line [GRASPD_API_KEYS_FILE]")
-    parser.add_argument(
-        "--tls-cert-file", help="PEM server certificate (chain): TLS on both transports [GRASPD_TLS_CERT_FILE]"
-    )
-    parser.add_argument("--tls-key-file", help="PEM private key of --tls-cert-file [GRASPD_TLS_KEY_FILE]")
-    parser.add_argument(
-        "--tls-client-ca-file",
-        help="PEM CA: require client certificates it signed (mutual TLS) [GRASPD_TLS_CLIENT_CA_FILE]",
-    )
-    parser.add_argument(
-        "--models-dir", help="where model directories are looked up [GRASPD_MODELS_DIR, the repository's models/]"
-    )
-    parser.add_argument(
-        "--grasp-quality-model",
-        help="grasp-quality model dir under --models-dir, or none [GRASPD_GRASP_QUALITY_MODEL, pointnet_grasp/v1]",
-    )
-    parser.add_argument("--shape-model", help="shape-classifier model dir, or none [GRASPD_SHAPE_MODEL, socn/v1]")
-    parser.add_argument(
-        "--relation-model", help="relation-network model dir, or none [GRASPD_RELATION_MODEL, relation_mlp/v1]"
-    )
-    parser.add_argument("--model-threads", type=int, help="onnxruntime threads per model [GRASPD_MODEL_THREADS, 1]")
+    """The ``graspd serve`` flags, one per ``Settings`` field; unset flags are None (the environment decides)."""
+    for name, field in Settings.model_fields.items():
+        description = (field.description or name).replace("`", "").replace("%", "%%")
+        parser.add_argument(
+            flag_name(name),
+            dest=name,
+            type=_parse_type(field),
+            help=f"{description} [{env_var(name)}, {shown_default(name)}]",
+        )
 
 
 def settings_from(args: argparse.Namespace | None = None, environ: Mapping[str, str] | None = None) -> Settings:
-    """Build ``Settings`` from parsed flags (None = unset) over ``GRASPD_*`` env vars."""
+    """``Settings`` from parsed flags (None = unset) over the ``GRASPD_*`` variables of ``environ`` (``os.environ``).
+
+    Raises ``ValueError`` naming the setting, or the variable whose text is not a number.
+    """
     environ = os.environ if environ is None else environ
-    defaults = Settings()
-
-    def pick(name: str, cast: type, default):
+    values: dict[str, Any] = {}
+    for name, field in Settings.model_fields.items():
         flag = getattr(args, name, None) if args is not None else None
+        raw = environ.get(env_var(name), "")
         if flag is not None:
-            return cast(flag)
-        env = environ.get(ENV_PREFIX + name.upper())
-        if env is not None and env != "":
+            values[name] = flag
+        elif raw != "":
+            parse = _parse_type(field)  # the same reading as the flag's
             try:
-                return cast(env)
+                values[name] = parse(raw)
             except ValueError:
-                raise ValueError(f"{ENV_PREFIX}{name.upper()}: cannot read {env!r} as {cast.__name__}") from None
-        return default
+                raise ValueError(f"{env_var(name)}: cannot read {raw!r} as {parse.__name__}") from None
+    try:
+        return Settings(**values)
+    except ValidationError as exc:
+        raise ValueError("; ".join(_explain(error) for error in exc.errors())) from None
 
-    def optional_path(name: str) -> str | None:
-        return pick(name, str, None) or None
 
-    keys = [k.strip() for k in (pick("api_keys", str, "") or "").split(",") if k.strip()]
-    keys_file = optional_path("api_keys_file")
-    if keys_file is not None:
-        try:
-            keys += [
-                line.strip()
-                for line in Path(keys_file).read_text().splitlines()
-                if line.strip() and not line.startswith("#")
-            ]
-        except OSError as exc:
-            raise ValueError(f"api_keys_file: cannot read {keys_file!r}: {exc.strerror}") from None
-    return Settings(
-        host=pick("host", str, defaults.host),
-        http_port=pick("http_port", int, defaults.http_port),
-        grpc_port=pick("grpc_port", int, defaults.grpc_port),
-        limits=Limits(
-            max_points=pick("max_points", int, defaults.limits.max_points),
-            max_body_bytes=pick("max_body_bytes", int, defaults.limits.max_body_bytes),
-        ),
-        max_list_points=pick("max_list_points", int, defaults.max_list_points),
-        grpc_workers=pick("grpc_workers", int, defaults.grpc_workers),
-        log_level=pick("log_level", str, defaults.log_level).lower(),
-        log_format=pick("log_format", str, defaults.log_format).lower(),
-        max_in_flight=pick("max_in_flight", int, defaults.max_in_flight),
-        retry_after_s=pick("retry_after_s", int, defaults.retry_after_s),
-        request_timeout_s=pick("request_timeout_s", float, defaults.request_timeout_s),
-        drain_delay_s=pick("drain_delay_s", float, defaults.drain_delay_s),
-        shutdown_grace_s=pick("shutdown_grace_s", float, defaults.shutdown_grace_s),
-        api_keys=tuple(dict.fromkeys(keys)),
-        tls_cert_file=optional_path("tls_cert_file"),
-        tls_key_file=optional_path("tls_key_file"),
-        tls_client_ca_file=optional_path("tls_client_ca_file"),
-        models_dir=pick("models_dir", str, defaults.models_dir),
-        grasp_quality_model=pick("grasp_quality_model", str, defaults.grasp_quality_model),
-        shape_model=pick("shape_model", str, defaults.shape_model),
-        relation_model=pick("relation_model", str, defaults.relation_model),
-        model_threads=pick("model_threads", int, defaults.model_threads),
+def _bound(name: str, kind: str) -> Any:
+    """The field's ``ge`` / ``le`` constraint (pydantic keeps them as metadata objects named by the keyword)."""
+    return next((getattr(m, kind) for m in Settings.model_fields[name].metadata if hasattr(m, kind)), None)
+
+
+def _explain(error: ErrorDetails) -> str:
+    """One validation error as a sentence that starts with the setting's name."""
+    name = ".".join(str(part) for part in error["loc"])
+    ctx = error.get("ctx", {})
+    value = error["input"]
+    kind = error["type"]
+    if kind == "value_error":  # the validators above: their messages already name the setting
+        return str(ctx["error"])
+    if kind in ("greater_than_equal", "less_than_equal") and name in Settings.model_fields:
+        low, high = _bound(name, "ge"), _bound(name, "le")
+        if low is not None and high is not None:  # a range (the ports): name both ends
+            return f"{name} must be in [{low:g}, {high:g}], got {value}"
+    if kind == "greater_than_equal":
+        return f"{name} must be >= {ctx['ge']:g}, got {value}"
+    if kind == "less_than_equal":
+        return f"{name} must be <= {ctx['le']:g}, got {value}"
+    if kind == "greater_than":
+        return f"{name} must be > {ctx['gt']:g}, got {value}"
+    if kind == "literal_error":
+        return f"{name} must be {ctx['expected']}, got {value!r}"
+    if kind == "extra_forbidden":
+        return f"{name}: no such setting"
+    return f"{name}: {error['msg']}, got {value!r}"
+
+
+def settings_table_markdown() -> str:
+    """README's configuration table, one row per ``Settings`` field."""
+    rows = ["| setting | flag | environment | default |", "|---|---|---|---|"]
+    for name, field in Settings.model_fields.items():
+        description = (field.description or name).replace("|", "\\|")
+        rows.append(
+            f"| {description} | `{flag_name(name)}` | `{env_var(name)}` | {shown_default(name, markdown=True)} |"
+        )
+    return "\n".join(rows) + "\n"
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(
+        prog="python -m service.serving.settings", description="Print what the Settings declaration generates."
     )
+    parser.add_argument(
+        "--markdown",
+        action="store_true",
+        help=f"README's configuration table (it goes between {README_TABLE_START} and {README_TABLE_END})",
+    )
+    args = parser.parse_args(argv)
+    if not args.markdown:
+        parser.print_help()
+        return 2
+    sys.stdout.write(settings_table_markdown())
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
