@@ -3,36 +3,37 @@
 from __future__ import annotations
 
 import base64
+from collections.abc import Iterator
 
 import grpc
 import pytest
+from fastapi import FastAPI
 from fastapi.testclient import TestClient
 from grpc_health.v1 import health_pb2, health_pb2_grpc
 from loopback import table_scene
 
-from service.core.params import Limits
 from service.proto import graspd_pb2, graspd_pb2_grpc
 from service.serving.dataplane import Planner
-from service.serving.grpc.server import create_grpc_server, stop_grpc_server
+from service.serving.grpc.server import create_grpc_server
 from service.serving.metrics import Metrics
 from service.serving.rest.app import create_app
 from service.serving.settings import Settings
 
+Stack = tuple[FastAPI, Planner, Metrics, str]
+
 
 @pytest.fixture()
-def stack():
-    settings = Settings(
-        host="127.0.0.1", http_port=0, grpc_port=0, limits=Limits(max_points=50_000, max_body_bytes=4 << 20)
-    )
-    metrics = Metrics()
-    planner = Planner(settings.limits, metrics)
-    app = create_app(settings, planner, metrics)
-    server, port = create_grpc_server(settings, planner, metrics)
-    server.start()
+def stack() -> Iterator[Stack]:
+    """What ``graspd serve`` builds, in process: one planner (and metrics registry) behind both transports."""
+    settings = Settings(host="127.0.0.1", http_port=0, grpc_port=0, max_points=50_000, max_body_bytes=4 << 20)
+    planner = Planner.from_settings(settings, Metrics())
+    app = create_app(settings, planner)
+    grpc_server = create_grpc_server(settings, planner)
+    grpc_server.start()
     try:
-        yield app, planner, metrics, f"127.0.0.1:{port}"
+        yield app, planner, planner.metrics, f"127.0.0.1:{grpc_server.port}"
     finally:
-        stop_grpc_server(server, grace_s=0.5)
+        grpc_server.shutdown(grace_s=0.5)
 
 
 def _health(target: str) -> int:
@@ -44,7 +45,7 @@ def _health(target: str) -> int:
         )
 
 
-def test_not_ready_until_warm_up_then_both_transports_serve(stack) -> None:
+def test_not_ready_until_warm_up_then_both_transports_serve(stack: Stack) -> None:
     app, planner, metrics, target = stack
     points = table_scene()
     body = {"cloud": {"points": base64.b64encode(points.tobytes()).decode()}}
@@ -54,11 +55,10 @@ def test_not_ready_until_warm_up_then_both_transports_serve(stack) -> None:
     response = rest.post("/v1/plan", json=body)
     assert response.status_code == 503 and response.json()["code"] == "UNAVAILABLE"
     assert _health(target) == health_pb2.HealthCheckResponse.NOT_SERVING
-    with grpc.insecure_channel(target) as channel:
-        with pytest.raises(grpc.RpcError) as error:
-            graspd_pb2_grpc.GraspPlannerStub(channel).Plan(
-                graspd_pb2.PlanRequest(cloud=graspd_pb2.PointCloud(points=points.tobytes())), timeout=10
-            )
+    with grpc.insecure_channel(target) as channel, pytest.raises(grpc.RpcError) as error:
+        graspd_pb2_grpc.GraspPlannerStub(channel).Plan(
+            graspd_pb2.PlanRequest(cloud=graspd_pb2.PointCloud(points=points.tobytes())), timeout=10
+        )
     assert error.value.code() == grpc.StatusCode.UNAVAILABLE
 
     planner.warm_up()
@@ -77,7 +77,7 @@ def test_not_ready_until_warm_up_then_both_transports_serve(stack) -> None:
     assert 'graspd_requests_total{status="UNAVAILABLE",transport="grpc"} 1.0' in text
 
 
-def test_lifespan_starts_the_warm_up(stack) -> None:
+def test_lifespan_starts_the_warm_up(stack: Stack) -> None:
     app, planner, _, target = stack
     with TestClient(app) as rest:
         assert planner.wait_ready(30)

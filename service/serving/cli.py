@@ -9,13 +9,15 @@ from __future__ import annotations
 import argparse
 import logging
 import signal
+import ssl
 import sys
 import threading
 from pathlib import Path
+from types import FrameType
+from typing import Any
 
 import uvicorn
 
-from service import __version__
 from service.runtime.model_slots import load_models
 from service.runtime.onnx_model import ModelLoadError
 from service.serving import logs
@@ -49,35 +51,32 @@ def serve(args: argparse.Namespace) -> int:
         print(f"graspd serve: cannot start: {exc}", file=sys.stderr)
         return 3
     log.info("models loaded", extra={"models": models.versions()})
-    metrics = Metrics()
-    planner = Planner(
-        settings.limits,
-        metrics,
-        max_in_flight=settings.max_in_flight,
-        retry_after_s=settings.retry_after_s,
-        models=models,
-    )
-    grpc_server, grpc_port = create_grpc_server(settings, planner, metrics)
-    app = create_app(settings, planner, metrics)
+    planner = Planner.from_settings(settings, Metrics(), models)
+    grpc_server = create_grpc_server(settings, planner)
+    app = create_app(settings, planner)
     grpc_server.start()
     log.info(
         "gRPC listening on %s:%d",
         settings.host,
-        grpc_port,
+        grpc_server.port,
         extra={"tls": settings.tls, "mtls": settings.tls_client_ca_file is not None},
     )
     planner.start_warm_up()
-    ssl_options = {}
+    ssl_options: dict[str, Any] = {}
     if settings.tls:
-        import ssl
-
         ssl_options = {"ssl_certfile": settings.tls_cert_file, "ssl_keyfile": settings.tls_key_file}
         if settings.tls_client_ca_file:
             ssl_options.update(ssl_ca_certs=settings.tls_client_ca_file, ssl_cert_reqs=ssl.CERT_REQUIRED)
     config = uvicorn.Config(
-        app, host=settings.host, port=settings.http_port, log_level=settings.log_level, access_log=False, log_config=None,
-        timeout_graceful_shutdown=max(int(round(settings.shutdown_grace_s)), 1), **ssl_options,
-    )  # fmt: skip
+        app,
+        host=settings.host,
+        port=settings.http_port,
+        log_level=settings.log_level,
+        access_log=False,
+        log_config=None,
+        timeout_graceful_shutdown=max(int(round(settings.shutdown_grace_s)), 1),
+        **ssl_options,
+    )
     grpc_stopped = threading.Event()
     grpc_stopped.set()  # nothing to wait for until the stop starts
 
@@ -85,14 +84,17 @@ def serve(args: argparse.Namespace) -> int:
         """Stop accepting on both: gRPC refuses new RPCs and gives running ones the grace period."""
         grpc_stopped.clear()
         done = grpc_server.stop(settings.shutdown_grace_s)
-        threading.Thread(
-            target=lambda: (done.wait(settings.shutdown_grace_s + 1), grpc_stopped.set()), daemon=True
-        ).start()
+
+        def wait_for_running_rpcs() -> None:
+            done.wait(settings.shutdown_grace_s + 1)
+            grpc_stopped.set()
+
+        threading.Thread(target=wait_for_running_rpcs, daemon=True).start()
 
     class GracefulServer(uvicorn.Server):
         draining = False
 
-        def handle_exit(self, sig: int, frame) -> None:  # type: ignore[override]
+        def handle_exit(self, sig: int, frame: FrameType | None) -> None:
             if self.draining:  # second signal: no more waiting
                 self.force_exit = True
                 super().handle_exit(sig, frame)
@@ -104,11 +106,9 @@ def serve(args: argparse.Namespace) -> int:
                 extra={"in_flight": planner.in_flight, "drain_delay_s": settings.drain_delay_s},
             )
             planner.start_draining()
-            health = getattr(grpc_server, "health_servicer", None)
 
             def close() -> None:
-                if health is not None:
-                    health.enter_graceful_shutdown()
+                grpc_server.enter_graceful_shutdown()
                 stop_listeners()
                 uvicorn.Server.handle_exit(self, sig, frame)
 

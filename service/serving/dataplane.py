@@ -6,9 +6,9 @@ the transports. Readiness: the planner is not ready until one warm-up plan on a
 small synthetic cloud has run with the loaded models (the models themselves are
 loaded before the planner is built: ``graspd serve`` refuses to start when one is
 missing or corrupt, so a replica never serves without the models it was told to
-load); listeners
-(the gRPC health service, the ``graspd_ready`` gauge) hear when it becomes ready,
-and again when it stops being ready because the server is draining (SIGTERM).
+load); listeners (the gRPC health service, the ``graspd_ready`` gauge) hear when
+it becomes ready, and again when it stops being ready because the server is
+draining (SIGTERM). ``Planner.from_settings`` builds it from the server settings.
 
 Admission: at most ``max_in_flight`` plans run at once; ``plan`` refuses one
 more at once with ``Overloaded`` (HTTP 429 / gRPC RESOURCE_EXHAUSTED) rather
@@ -21,7 +21,7 @@ from __future__ import annotations
 import logging
 import threading
 import time
-from typing import Callable
+from collections.abc import Callable
 
 import numpy as np
 
@@ -31,6 +31,7 @@ from service.core.results import Plan
 from service.pipeline.run import plan
 from service.runtime.model_slots import LoadedModels, smoke_test
 from service.serving.metrics import Metrics
+from service.serving.settings import Settings
 
 log = logging.getLogger("graspd")
 
@@ -71,6 +72,18 @@ class Planner:
         self._listeners: list[Callable[[], None]] = []
         self._warm_up_thread: threading.Thread | None = None
         self.warm_up_error: str | None = None
+
+    @classmethod
+    def from_settings(cls, settings: Settings, metrics: Metrics, models: LoadedModels | None = None) -> Planner:
+        """The one planner of a process: both transports share it (and its metrics) so that admission,
+        readiness and the counters cover every plan, whichever transport it came in on."""
+        return cls(
+            settings.limits,
+            metrics,
+            max_in_flight=settings.max_in_flight,
+            retry_after_s=settings.retry_after_s,
+            models=models,
+        )
 
     @property
     def ready(self) -> bool:
@@ -150,7 +163,8 @@ class Planner:
             self.metrics.overloaded.inc()
             raise Overloaded(
                 "",
-                f"{self.max_in_flight} plans are already in flight on this replica (the limit); retry after {self.retry_after_s} s or on another replica",
+                f"{self.max_in_flight} plans are already in flight on this replica (the limit); "
+                f"retry after {self.retry_after_s} s or on another replica",
             )
         with self._idle:
             self._in_flight += 1

@@ -1,7 +1,7 @@
 """gRPC transport: ``graspd.v1.GraspPlanner`` plus the standard health and reflection services.
 
 Thin: decode (``service.serving.wire``) -> ``Planner.plan`` -> encode. Domain
-errors become status codes through ``service.core.errors.status_for``; the status
+errors become status codes through ``service.serving.status.status_for``; the status
 message names the field and the limit, never a stack trace. Health
 (``grpc.health.v1.Health``) reports NOT_SERVING until the warm-up plan is done,
 then SERVING, for both ``""`` and ``graspd.v1.GraspPlanner``. Reflection lets
@@ -20,8 +20,10 @@ INVALID_ARGUMENT, not INTERNAL.
 from __future__ import annotations
 
 import logging
+import threading
 import time
 from concurrent import futures
+from dataclasses import dataclass
 from pathlib import Path
 
 import grpc
@@ -107,37 +109,58 @@ class GraspPlannerServicer(graspd_pb2_grpc.GraspPlannerServicer):
 
 def _add_planner(servicer: GraspPlannerServicer, server: grpc.Server) -> None:
     """Like ``add_GraspPlannerServicer_to_server``, but ``Plan`` gets raw bytes (parsed in the handler)."""
-    handler = grpc.unary_unary_rpc_method_handler(
+    handler: grpc.RpcMethodHandler[bytes, graspd_pb2.PlanResponse] = grpc.unary_unary_rpc_method_handler(
         servicer.Plan, request_deserializer=None, response_serializer=graspd_pb2.PlanResponse.SerializeToString
     )
     server.add_generic_rpc_handlers((grpc.method_handlers_generic_handler(SERVICE_NAME, {"Plan": handler}),))
 
 
 def server_credentials(settings: Settings) -> grpc.ServerCredentials | None:
-    if not settings.tls:
+    """TLS from the settings' PEM files (mutual TLS with a client CA); None = plaintext."""
+    if settings.tls_cert_file is None or settings.tls_key_file is None:  # Settings allows only both or neither
         return None
-
-    key = Path(settings.tls_key_file).read_bytes()  # type: ignore[arg-type]
-    cert = Path(settings.tls_cert_file).read_bytes()  # type: ignore[arg-type]
+    key = Path(settings.tls_key_file).read_bytes()
+    cert = Path(settings.tls_cert_file).read_bytes()
     ca = Path(settings.tls_client_ca_file).read_bytes() if settings.tls_client_ca_file else None
     return grpc.ssl_server_credentials([(key, cert)], root_certificates=ca, require_client_auth=ca is not None)
 
 
-def create_grpc_server(
-    settings: Settings,
-    planner: Planner | None = None,
-    metrics: Metrics | None = None,
-) -> tuple[grpc.Server, int]:
-    """Build (not start) the server bound to ``settings.host:settings.grpc_port``.
+@dataclass(frozen=True)
+class GrpcServer:
+    """A built gRPC server: the ``grpc.Server``, the port it bound and its health service.
 
-    Returns ``(server, port)``; port is the bound one (useful with port 0). When
-    no ``planner`` is given one is made and ``server.start()`` should be followed
-    by ``planner.start_warm_up()`` (``graspd serve`` does this for both transports).
+    The health service is kept here because a graceful stop turns it NOT_SERVING
+    before the listener closes, so a balancer stops sending new RPCs first.
     """
-    metrics = metrics or Metrics()
-    planner = planner or Planner(
-        settings.limits, metrics, max_in_flight=settings.max_in_flight, retry_after_s=settings.retry_after_s
-    )
+
+    server: grpc.Server
+    port: int
+    health: health.HealthServicer
+
+    def start(self) -> None:
+        self.server.start()
+
+    def enter_graceful_shutdown(self) -> None:
+        """Health NOT_SERVING from now on (and it stays so): the first step of a stop."""
+        self.health.enter_graceful_shutdown()
+
+    def stop(self, grace_s: float) -> threading.Event:
+        """Refuse new RPCs at once; running ones get ``grace_s``. The event is set when all are done."""
+        return self.server.stop(grace_s)
+
+    def shutdown(self, grace_s: float = 5.0) -> None:
+        """Health NOT_SERVING, then stop, and wait (at most ``grace_s`` + 1 s) for the running RPCs."""
+        self.enter_graceful_shutdown()
+        self.stop(grace_s).wait(grace_s + 1)
+
+
+def create_grpc_server(settings: Settings, planner: Planner) -> GrpcServer:
+    """Build (not start) the server bound to ``settings.host:settings.grpc_port`` around ``planner``.
+
+    ``GrpcServer.port`` is the bound port (useful with port 0). Health answers
+    NOT_SERVING until ``planner`` is ready: ``planner.start_warm_up()`` after
+    ``start()`` (``graspd serve`` does this once for both transports).
+    """
     server = grpc.server(
         futures.ThreadPoolExecutor(max_workers=settings.grpc_threads, thread_name_prefix="graspd-grpc"),
         options=[
@@ -147,7 +170,7 @@ def create_grpc_server(
         # A hard cap on RPCs admitted at all (grpc-core answers RESOURCE_EXHAUSTED beyond it): no unbounded queue.
         maximum_concurrent_rpcs=settings.grpc_threads * 4,
     )
-    _add_planner(GraspPlannerServicer(planner, metrics, settings.api_keys), server)
+    _add_planner(GraspPlannerServicer(planner, planner.metrics, settings.api_keys), server)
 
     health_servicer = health.HealthServicer(experimental_non_blocking=True)
     for name in ("", SERVICE_NAME):
@@ -160,8 +183,6 @@ def create_grpc_server(
             health_servicer.set(name, status)
 
     planner.add_ready_listener(on_ready)
-    server.health_servicer = health_servicer  # type: ignore[attr-defined]  (for graceful shutdown)
-    server.planner = planner  # type: ignore[attr-defined]
 
     reflection.enable_server_reflection(
         (SERVICE_NAME, health_pb2.DESCRIPTOR.services_by_name["Health"].full_name, reflection.SERVICE_NAME), server
@@ -174,11 +195,4 @@ def create_grpc_server(
     )
     if port == 0:
         raise OSError(f"gRPC: cannot bind {address}")
-    return server, port
-
-
-def stop_grpc_server(server: grpc.Server, grace_s: float = 5.0) -> None:
-    health_servicer = getattr(server, "health_servicer", None)
-    if health_servicer is not None:
-        health_servicer.enter_graceful_shutdown()
-    server.stop(grace_s).wait(grace_s + 1)
+    return GrpcServer(server=server, port=port, health=health_servicer)

@@ -28,6 +28,7 @@ from __future__ import annotations
 import asyncio
 import logging
 import time
+from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 from typing import Any
 
@@ -50,7 +51,6 @@ from service.core.errors import (
 from service.serving.auth import check_api_key
 from service.serving.dataplane import Planner
 from service.serving.logs import REQUEST_ID_HEADER, request_id_from, request_id_var
-from service.serving.metrics import Metrics
 from service.serving.rest.schema import (
     ErrorBody,
     PlanRequest,
@@ -102,7 +102,7 @@ class RequestIdMiddleware:
         if scope["type"] != "http":
             await self.app(scope, receive, send)
             return
-        sent = dict((k.decode("latin-1").lower(), v.decode("latin-1")) for k, v in scope.get("headers", ()))
+        sent = {k.decode("latin-1").lower(): v.decode("latin-1") for k, v in scope.get("headers", ())}
         request_id = request_id_from(sent.get(REQUEST_ID_HEADER))
         token = request_id_var.set(request_id)
         start = time.perf_counter()
@@ -122,8 +122,9 @@ class RequestIdMiddleware:
             level = logging.DEBUG if path in QUIET_PATHS and status["code"] < 400 else logging.INFO
             access.log(
                 level, "%s %s %d", scope.get("method"), path, status["code"],
-                extra={"transport": TRANSPORT, "method": scope.get("method"), "path": scope.get("path"), "status": status["code"],
-                       "duration_ms": round((time.perf_counter() - start) * 1e3, 2), "client": (scope.get("client") or ("", 0))[0]},
+                extra={"transport": TRANSPORT, "method": scope.get("method"), "path": scope.get("path"),
+                       "status": status["code"], "duration_ms": round((time.perf_counter() - start) * 1e3, 2),
+                       "client": (scope.get("client") or ("", 0))[0]},
             )  # fmt: skip
             request_id_var.reset(token)
 
@@ -193,15 +194,15 @@ _REQUEST_BODY_DOC = {
 }
 
 
-def create_app(settings: Settings, planner: Planner | None = None, metrics: Metrics | None = None) -> FastAPI:
-    """The REST app. Its lifespan starts the planner's warm-up (idempotent; shared with gRPC)."""
-    metrics = metrics or Metrics()
-    planner = planner or Planner(
-        settings.limits, metrics, max_in_flight=settings.max_in_flight, retry_after_s=settings.retry_after_s
-    )
+def create_app(settings: Settings, planner: Planner) -> FastAPI:
+    """The REST app around ``planner`` (``Planner.from_settings``; shared with gRPC, and so are its metrics).
+
+    Its lifespan starts the planner's warm-up (idempotent).
+    """
+    metrics = planner.metrics
 
     @asynccontextmanager
-    async def lifespan(_app: FastAPI):
+    async def lifespan(_app: FastAPI) -> AsyncIterator[None]:
         planner.start_warm_up()
         yield
 
@@ -210,9 +211,9 @@ def create_app(settings: Settings, planner: Planner | None = None, metrics: Metr
         version=__version__,
         description=(
             "Stateless grasp inference: a table-top point cloud in, objects and ranked 6-DoF parallel-jaw grasps out. "
-            "Units: metres. Quaternions: (x, y, z, w). Grasp frame: x = approach, y = closing, z = x × y, origin between "
-            "the fingertips, expressed in the cloud frame. The wire contract is proto/graspd/v1/graspd.proto; this API "
-            "mirrors its field names."
+            "Units: metres. Quaternions: (x, y, z, w). Grasp frame: x = approach, y = closing, z = x × y, origin "
+            "between the fingertips, expressed in the cloud frame. The wire contract is proto/graspd/v1/graspd.proto; "
+            "this API mirrors its field names."
         ),
         lifespan=lifespan,
     )
@@ -313,14 +314,15 @@ def create_app(settings: Settings, planner: Planner | None = None, metrics: Metr
                 else:
                     raise InvalidArgument(
                         "content-type",
-                        f"{content_type or '(none)'} is not supported; use application/json, {', '.join(FILE_TYPES)} or multipart/form-data",
+                        f"{content_type or '(none)'} is not supported; "
+                        f"use application/json, {', '.join(FILE_TYPES)} or multipart/form-data",
                     )
                 points = decode_file(data, content_type=file_type, filename=filename, field=field).points
             work = anyio.to_thread.run_sync(
                 lambda: planner.plan(points, plan_options, deadline=deadline), abandon_on_cancel=True
             )
             try:
-                # The plan's thread cannot be stopped: it finishes (and keeps its in-flight slot) but its answer is dropped.
+                # The plan's thread cannot be stopped: it finishes (keeping its in-flight slot), its answer is dropped.
                 result = await asyncio.wait_for(work, timeout=max(deadline - time.monotonic(), 0.0))
             except TimeoutError:
                 raise DeadlineExceeded(
