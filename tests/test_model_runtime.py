@@ -20,7 +20,7 @@ from service.core.params import OrderParams, PlanOptions, ScoreParams
 from service.pipeline.run import plan
 from service.runtime.model_slots import LoadedModels, load_models
 from service.runtime.onnx_model import ModelLoadError, OnnxModel
-from service.serving.wire_options import plan_options_from_wire
+from service.serving.wire import plan_options_from_wire
 
 onnx = pytest.importorskip("onnx")
 from onnx import TensorProto, helper, numpy_helper  # noqa: E402

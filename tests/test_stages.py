@@ -144,12 +144,12 @@ def test_batch_transform_round_trip() -> None:
 @pytest.mark.parametrize(
     "options, field",
     [
-        (PlanOptions(filter=FilterParams(voxel_size=-0.01)), "options.voxel_size"),
-        (PlanOptions(filter=FilterParams(workspace=Workspace((0, 0, 0), (1, -1, 1)))), "options.workspace"),
-        (PlanOptions(score=ScoreParams(friction_grid=(0.2, 0.1))), "options.friction_grid"),
-        (PlanOptions(score=ScoreParams(weights=(1.0, 0.0, 0.0, 0.0, -1.0))), "options.metric_weights"),
-        (PlanOptions(score=ScoreParams(max_grasps=0)), "options.max_grasps"),
-        (PlanOptions(segment=SegmentParams(method="kmeans")), "options.segmentation.method"),  # type: ignore[arg-type]
+        (PlanOptions(filter=FilterParams(voxel_size=-0.01)), "filter.voxel_size"),
+        (PlanOptions(filter=FilterParams(workspace=Workspace((0, 0, 0), (1, -1, 1)))), "filter.workspace"),
+        (PlanOptions(score=ScoreParams(friction_grid=(0.2, 0.1))), "score.friction_grid"),
+        (PlanOptions(score=ScoreParams(weights=(1.0, 0.0, 0.0, 0.0, -1.0))), "score.weights"),
+        (PlanOptions(score=ScoreParams(max_grasps=0)), "score.max_grasps"),
+        (PlanOptions(segment=SegmentParams(method="kmeans")), "segment.method"),  # type: ignore[arg-type]
     ],
 )
 def test_option_validation_names_the_field(options: PlanOptions, field: str) -> None:
@@ -177,6 +177,6 @@ def test_voxel_size_floor() -> None:
     FilterParams(voxel_size=0.0).validate()  # no downsampling is allowed
     FilterParams(voxel_size=0.001).validate()
     with pytest.raises(
-        InvalidArgument, match=r"options.voxel_size: must be 0 \(no downsampling\) or in \[0.001, 0.1\]"
+        InvalidArgument, match=r"filter.voxel_size: must be 0 \(no downsampling\) or in \[0.001, 0.1\]"
     ):
         FilterParams(voxel_size=1e-6).validate()

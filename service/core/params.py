@@ -4,6 +4,11 @@ One frozen dataclass per stage; ``PlanOptions`` bundles them with the request's
 frame and seed. The transports build a ``PlanOptions`` from the wire (every field
 optional there) and call ``PlanOptions.validate`` before ``plan()``. Lengths are
 metres, angles radians unless a name says ``_deg``.
+
+A validation error names the field by its attribute path from ``PlanOptions``
+(``segment.plane_distance``, ``score.weights``), never by a wire name: the one
+table between the two is ``service.serving.wire.OPTION_PATHS``, which turns the
+field back into the request's path for the client.
 """
 
 from __future__ import annotations
@@ -28,7 +33,7 @@ METRIC_NAMES: tuple[str, ...] = ("force_closure", "flatness", "stability", "cent
 # GraphGrasp metrics), "learned" (the PointNet grasp-quality network's expected
 # class), "combined" (the network's expected quality in place of the analytic
 # force-closure term, the other four metrics kept). The default is "analytic", as
-# measured (issue 4's closing note): with pointnet_grasp/v1 "combined" was within
+# measured in the Baxter simulation: with pointnet_grasp/v1 "combined" was within
 # 2 points of "analytic" in simulated success (single 98.9 vs 100 %, pile 93.0 vs
 # 94.3 %, packed 95.4 vs 96.5 %) and made a plan ~8x slower (987 vs 118 ms median on
 # the standard scene); the learned scorers are one request option away.
@@ -54,7 +59,7 @@ class Workspace:
     lower: tuple[float, float, float]
     upper: tuple[float, float, float]
 
-    def validate(self, field_name: str = "options.workspace") -> None:
+    def validate(self, field_name: str = "filter.workspace") -> None:
         lo, hi = np.asarray(self.lower, float), np.asarray(self.upper, float)
         if lo.shape != (3,) or hi.shape != (3,) or not (np.isfinite(lo).all() and np.isfinite(hi).all()):
             raise InvalidArgument(field_name, "lower and upper must be 3 finite numbers each (m)")
@@ -78,18 +83,18 @@ class FilterParams:
     def validate(self) -> None:
         if self.workspace is not None:
             self.workspace.validate()
-        _check_range("options.voxel_size", self.voxel_size, 0.0, 0.1)
+        _check_range("filter.voxel_size", self.voxel_size, 0.0, 0.1)
         # Below a millimetre the grid no longer thins a depth camera's cloud, and
         # every later stage grows as 1/voxel^2 (0.1 mm took 20 s a plan, 1 um ran
         # a replica out of memory): 0 turns downsampling off instead.
         if 0.0 < self.voxel_size < MIN_VOXEL_SIZE:
             raise InvalidArgument(
-                "options.voxel_size",
+                "filter.voxel_size",
                 f"must be 0 (no downsampling) or in [{MIN_VOXEL_SIZE}, 0.1] m, got {self.voxel_size}",
             )
-        _check_range("options.filter.outlier_radius", self.outlier_radius, 0.0, 0.2, low_open=True)
-        _check_range("options.filter.outlier_mean_distance", self.outlier_mean_distance, 0.0, 0.2, low_open=True)
-        _check_range("options.filter.outlier_min_neighbors", self.outlier_min_neighbors, 0, 1000)
+        _check_range("filter.outlier_radius", self.outlier_radius, 0.0, 0.2, low_open=True)
+        _check_range("filter.outlier_mean_distance", self.outlier_mean_distance, 0.0, 0.2, low_open=True)
+        _check_range("filter.outlier_min_neighbors", self.outlier_min_neighbors, 0, 1000)
 
 
 SegmentMethod = Literal["convexity", "dbscan"]
@@ -118,21 +123,19 @@ class SegmentParams:
 
     def validate(self) -> None:
         if self.method not in ("convexity", "dbscan"):
-            raise InvalidArgument(
-                "options.segmentation.method", f"must be 'convexity' or 'dbscan', got {self.method!r}"
-            )
-        _check_range("options.segmentation.plane_distance", self.plane_distance, 0.0, 0.1, low_open=True)
-        _check_range("options.segmentation.plane_iterations", self.plane_iterations, 1, 100000)
-        _check_range("options.segmentation.min_height", self.min_height, 0.0, 0.2)
-        _check_range("options.segmentation.patch_size", self.patch_size, 0.0, 0.2, low_open=True)
-        _check_range("options.segmentation.normal_radius", self.normal_radius, 0.0, 0.2, low_open=True)
-        _check_range("options.segmentation.concavity_tolerance_deg", self.concavity_tolerance_deg, 0.0, 90.0)
-        _check_range("options.segmentation.adjacency_distance", self.adjacency_distance, 0.0, 0.2, low_open=True)
-        _check_range("options.segmentation.step_tolerance", self.step_tolerance, 0.0, 0.2, low_open=True)
-        _check_range("options.segmentation.dbscan_eps", self.dbscan_eps, 0.0, 0.2, low_open=True)
-        _check_range("options.segmentation.dbscan_min_points", self.dbscan_min_points, 1, 10000)
-        _check_range("options.segmentation.min_points", self.min_points, 1, 10**7)
-        _check_range("options.segmentation.max_mean_height", self.max_mean_height, 0.0, 10.0, low_open=True)
+            raise InvalidArgument("segment.method", f"must be 'convexity' or 'dbscan', got {self.method!r}")
+        _check_range("segment.plane_distance", self.plane_distance, 0.0, 0.1, low_open=True)
+        _check_range("segment.plane_iterations", self.plane_iterations, 1, 100000)
+        _check_range("segment.min_height", self.min_height, 0.0, 0.2)
+        _check_range("segment.patch_size", self.patch_size, 0.0, 0.2, low_open=True)
+        _check_range("segment.normal_radius", self.normal_radius, 0.0, 0.2, low_open=True)
+        _check_range("segment.concavity_tolerance_deg", self.concavity_tolerance_deg, 0.0, 90.0)
+        _check_range("segment.adjacency_distance", self.adjacency_distance, 0.0, 0.2, low_open=True)
+        _check_range("segment.step_tolerance", self.step_tolerance, 0.0, 0.2, low_open=True)
+        _check_range("segment.dbscan_eps", self.dbscan_eps, 0.0, 0.2, low_open=True)
+        _check_range("segment.dbscan_min_points", self.dbscan_min_points, 1, 10000)
+        _check_range("segment.min_points", self.min_points, 1, 10**7)
+        _check_range("segment.max_mean_height", self.max_mean_height, 0.0, 10.0, low_open=True)
 
 
 @dataclass(frozen=True)
@@ -151,11 +154,11 @@ class SampleParams:
     complete_hidden_sides: bool = True  # infer unseen side walls (service.pipeline.completion)
 
     def validate(self) -> None:
-        _check_range("options.sampling.seeds_per_object", self.seeds_per_object, 1, 2000)
-        _check_range("options.sampling.orientations", self.orientations, 1, 64)
-        _check_range("options.sampling.max_approach_angle_deg", self.max_approach_angle_deg, 0.0, 180.0)
-        _check_range("options.sampling.contact_depth", self.contact_depth, 0.0, 0.2)
-        _check_range("options.sampling.width_margin", self.width_margin, 0.0, 0.1)
+        _check_range("sample.seeds_per_object", self.seeds_per_object, 1, 2000)
+        _check_range("sample.orientations", self.orientations, 1, 64)
+        _check_range("sample.max_approach_angle_deg", self.max_approach_angle_deg, 0.0, 180.0)
+        _check_range("sample.contact_depth", self.contact_depth, 0.0, 0.2)
+        _check_range("sample.width_margin", self.width_margin, 0.0, 0.1)
 
 
 @dataclass(frozen=True)
@@ -174,25 +177,25 @@ class ScoreParams:
 
     def validate(self) -> None:
         if self.scorer not in SCORERS:
-            raise InvalidArgument("options.scorer", f"must be one of {list(SCORERS)}, got {self.scorer!r}")
+            raise InvalidArgument("score.scorer", f"must be one of {list(SCORERS)}, got {self.scorer!r}")
         grid = np.asarray(self.friction_grid, dtype=float)
         if grid.ndim != 1 or grid.size < 1 or grid.size > 100 or not np.isfinite(grid).all():
-            raise InvalidArgument("options.friction_grid", f"must be 1 to 100 finite values, got {list(grid)}")
+            raise InvalidArgument("score.friction_grid", f"must be 1 to 100 finite values, got {list(grid)}")
         if (grid <= 0).any() or (grid > 10).any() or (np.diff(grid) <= 0).any():
             raise InvalidArgument(
-                "options.friction_grid", f"must be strictly increasing values in (0, 10], got {list(grid)}"
+                "score.friction_grid", f"must be strictly increasing values in (0, 10], got {list(grid)}"
             )
         weights = np.asarray(self.weights, dtype=float)
         if weights.shape != (5,) or not np.isfinite(weights).all() or (weights < 0).any() or weights.sum() <= 0:
             raise InvalidArgument(
-                "options.metric_weights",
+                "score.weights",
                 f"must be 5 non-negative numbers ({', '.join(METRIC_NAMES)}) with a positive sum, got {list(weights)}",
             )
-        _check_range("options.scoring.flatness_neighbors", self.flatness_neighbors, 1, 200)
-        _check_range("options.scoring.nms_distance", self.nms_distance, 0.0, 1.0)
-        _check_range("options.scoring.nms_angle_deg", self.nms_angle_deg, 0.0, 180.0)
-        _check_range("options.grasps_per_object", self.grasps_per_object, 1, 1000)
-        _check_range("options.max_grasps", self.max_grasps, 1, 10000)
+        _check_range("score.flatness_neighbors", self.flatness_neighbors, 1, 200)
+        _check_range("score.nms_distance", self.nms_distance, 0.0, 1.0)
+        _check_range("score.nms_angle_deg", self.nms_angle_deg, 0.0, 180.0)
+        _check_range("score.grasps_per_object", self.grasps_per_object, 1, 1000)
+        _check_range("score.max_grasps", self.max_grasps, 1, 10000)
 
 
 @dataclass(frozen=True)
@@ -219,23 +222,23 @@ class OrderParams:
 
     def validate(self) -> None:
         for name in ("relation_discrete", "relation_top", "relation_bottom", "size_small", "size_medium", "size_large"):
-            _check_range(f"options.ordering.{name}", getattr(self, name), -100.0, 100.0)
+            _check_range(f"order.{name}", getattr(self, name), -100.0, 100.0)
         unknown = set(self.class_scores) - set(SHAPE_CLASS_SCORES)
         if unknown:
             raise InvalidArgument(
-                f"options.ordering.class_scores.{sorted(unknown)[0]}",
+                f"order.class_scores.{sorted(unknown)[0]}",
                 f"unknown class; known: {list(SHAPE_CLASS_SCORES)}",
             )
         for name, value in self.class_scores.items():
-            _check_range(f"options.ordering.class_scores.{name}", value, -100.0, 100.0)
-        _check_range("options.ordering.small_max_extent", self.small_max_extent, 0.0, 10.0, low_open=True)
-        _check_range("options.ordering.medium_max_extent", self.medium_max_extent, 0.0, 10.0, low_open=True)
+            _check_range(f"order.class_scores.{name}", value, -100.0, 100.0)
+        _check_range("order.small_max_extent", self.small_max_extent, 0.0, 10.0, low_open=True)
+        _check_range("order.medium_max_extent", self.medium_max_extent, 0.0, 10.0, low_open=True)
         if self.medium_max_extent < self.small_max_extent:
             raise InvalidArgument(
-                "options.ordering.medium_max_extent",
+                "order.medium_max_extent",
                 f"must be >= small_max_extent ({self.small_max_extent}), got {self.medium_max_extent}",
             )
-        _check_range("options.ordering.relation_min_probability", self.relation_min_probability, 0.0, 1.0)
+        _check_range("order.relation_min_probability", self.relation_min_probability, 0.0, 1.0)
 
     def class_score(self, shape_class: str) -> float:
         return float(
@@ -265,16 +268,16 @@ class PlanOptions:
 
     def validate(self) -> None:
         if not self.frame or len(self.frame) > 128:
-            raise InvalidArgument("cloud.frame", f"must be 1 to 128 characters, got {len(self.frame)}")
+            raise InvalidArgument("frame", f"must be 1 to 128 characters, got {len(self.frame)}")
         if self.camera_pose is not None and not np.isfinite(self.camera_pose.as_matrix()).all():
-            raise InvalidArgument("cloud.camera_pose", "must be finite")
+            raise InvalidArgument("camera_pose", "must be finite")
         self.filter.validate()
         self.segment.validate()
         self.sample.validate()
         self.score.validate()
         self.order.validate()
         self.gripper.validate()
-        _check_range("options.seed", self.seed, 0, 2**63 - 1)
+        _check_range("seed", self.seed, 0, 2**63 - 1)
 
 
 def check_point_count(count: int, limits: Limits) -> None:

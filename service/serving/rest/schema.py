@@ -8,8 +8,15 @@ Request JSON (``POST /v1/plan``, ``Content-Type: application/json``)::
                                "orientation": {"x": 0, "y": 0, "z": 0, "w": 1}}},
      "options": {"voxel_size": 0.005, "gripper": {"preset": "baxter_electric"}, ...}}
 
-Every option is optional; unset means the default in ``service/core/params.py``.
-Units are metres, quaternions (x, y, z, w); see ``proto/graspd/v1/graspd.proto``.
+Every option is optional; unset means the default in ``service/core/params.py``, and
+the "default X" each option's description states is read off those params, not typed
+here. Units are metres, quaternions (x, y, z, w); see ``proto/graspd/v1/graspd.proto``.
+
+The request models parse the body. The response is the ProtoJSON of the gRPC
+``PlanResponse`` message (``plan_to_rest``), so the two transports cannot drift; the
+response models (``PlanResponse`` and the ``...Json`` models it holds) only describe
+that JSON in OpenAPI, and ``tests/test_contract.py`` checks them against the proto
+field for field.
 """
 
 from __future__ import annotations
@@ -19,22 +26,49 @@ import binascii
 from typing import Any
 
 import numpy as np
+from google.protobuf import json_format
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
-from scipy.spatial.transform import Rotation
 
 from service.core import params
 from service.core.cloud_io import points_from_bytes, points_from_list, rgb_from_bytes
 from service.core.errors import InvalidArgument
 from service.core.params import METRIC_NAMES
 from service.core.results import Plan
-from service.serving.wire_options import camera_pose_from_wire, plan_options_from_wire
+from service.core.transform import Transform
+from service.serving.settings import Settings
+from service.serving.wire import camera_pose_from_wire, option_default, plan_options_from_wire, plan_to_response
+
+
+def _number(value: float) -> str:
+    text = repr(float(value)) if isinstance(value, float) else str(value)
+    return text[:-2] if text.endswith(".0") else text
+
+
+def _default_text(value: Any) -> str:
+    """A default as the descriptions state it: ``0.005``, ``"convexity"``, ``true``,
+    ``0.7, 0.05, 0.1``, ``cube 0.1, cylinder 0.2``."""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, str):
+        return f'"{value}"'
+    if isinstance(value, dict):
+        return ", ".join(f"{key} {_number(v)}" for key, v in value.items())
+    if isinstance(value, tuple | list):
+        return ", ".join(_number(v) for v in value)
+    return _number(value)
+
+
+def _option(wire: str, text: str = "") -> Any:
+    """An optional request field whose description ends with the server's default for ``wire``."""
+    default = f"default {_default_text(option_default(wire))}"
+    return Field(None, description=f"{text}; {default}" if text else default)
 
 
 class _Request(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
 
-# Shared value types ----------------------------------------------------------------
+# Request value types (the response has its own, all fields always present) ---------
 class Vec3(BaseModel):
     x: float = 0.0
     y: float = 0.0
@@ -62,10 +96,11 @@ class PointCloud(_Request):
     points: str | list[list[float]] = Field(
         ...,
         description="base64 of 3*N little-endian float32 (x, y, z) in metres, or (small clouds only) "
-        "a nested list [[x, y, z], ...] of at most the server's max_list_points (default 10000) points",
+        "a nested list [[x, y, z], ...] of at most the server's max_list_points "
+        f"(default {Settings.model_fields['max_list_points'].default}) points",
     )
     rgb: str | None = Field(None, description="base64 of 3*N uint8 (r, g, b)")
-    frame: str | None = Field(None, description='the cloud frame, e.g. "base" or "camera"; unset = "base"')
+    frame: str | None = _option("cloud.frame", 'the cloud frame, e.g. "base" or "camera"')
     camera_pose: Pose | None = Field(None, description="T_frame_camera: the camera in the cloud frame")
 
 
@@ -90,64 +125,85 @@ class GripperGeometry(_Request):
 
 
 class Gripper(_Request):
-    preset: str | None = Field(None, description='named preset; unset = "baxter_electric"')
+    preset: str | None = _option("options.gripper.preset", "named preset")
     geometry: GripperGeometry | None = None
 
 
+def _filter(name: str, text: str = "") -> Any:
+    return _option(f"options.filter.{name}", text)
+
+
 class FilterOptions(_Request):
-    outlier_radius: float | None = None
-    outlier_mean_distance: float | None = None
-    outlier_min_neighbors: int | None = None
+    outlier_radius: float | None = _filter("outlier_radius", "epsilon, m")
+    outlier_mean_distance: float | None = _filter("outlier_mean_distance", "d_thre, m")
+    outlier_min_neighbors: int | None = _filter("outlier_min_neighbors")
+
+
+def _segmentation(name: str, text: str = "") -> Any:
+    return _option(f"options.segmentation.{name}", text)
 
 
 class SegmentationOptions(_Request):
-    method: str | None = Field(None, description='"convexity" (default) or "dbscan"')
-    plane_distance: float | None = None
-    plane_iterations: int | None = None
-    min_height: float | None = None
-    patch_size: float | None = None
-    normal_radius: float | None = None
-    concavity_tolerance_deg: float | None = None
-    adjacency_distance: float | None = None
-    dbscan_eps: float | None = None
-    dbscan_min_points: int | None = None
-    min_points: int | None = None
-    max_mean_height: float | None = None
-    step_tolerance: float | None = None
+    method: str | None = _segmentation("method", '"convexity" (LCCP-style) or "dbscan"')
+    plane_distance: float | None = _segmentation("plane_distance")
+    plane_iterations: int | None = _segmentation("plane_iterations")
+    min_height: float | None = _segmentation("min_height")
+    patch_size: float | None = _segmentation("patch_size")
+    normal_radius: float | None = _segmentation("normal_radius")
+    concavity_tolerance_deg: float | None = _segmentation("concavity_tolerance_deg")
+    adjacency_distance: float | None = _segmentation("adjacency_distance")
+    dbscan_eps: float | None = _segmentation("dbscan_eps")
+    dbscan_min_points: int | None = _segmentation("dbscan_min_points")
+    min_points: int | None = _segmentation("min_points")
+    max_mean_height: float | None = _segmentation("max_mean_height")
+    step_tolerance: float | None = _segmentation(
+        "step_tolerance", "LCCP smoothness: plane offset between adjacent patches, m"
+    )
+
+
+def _sampling(name: str, text: str = "") -> Any:
+    return _option(f"options.sampling.{name}", text)
 
 
 class SamplingOptions(_Request):
-    seeds_per_object: int | None = None
-    orientations: int | None = None
-    max_approach_angle_deg: float | None = None
-    contact_depth: float | None = None
-    width_margin: float | None = None
-    complete_hidden_sides: bool | None = None
+    seeds_per_object: int | None = _sampling("seeds_per_object")
+    orientations: int | None = _sampling("orientations")
+    max_approach_angle_deg: float | None = _sampling("max_approach_angle_deg")
+    contact_depth: float | None = _sampling("contact_depth")
+    width_margin: float | None = _sampling("width_margin")
+    complete_hidden_sides: bool | None = _sampling("complete_hidden_sides", "infer unseen side walls before sampling")
+
+
+def _scoring(name: str, text: str = "") -> Any:
+    return _option(f"options.scoring.{name}", text)
 
 
 class ScoringOptions(_Request):
-    flatness_neighbors: int | None = None
-    nms_distance: float | None = None
-    nms_angle_deg: float | None = None
+    flatness_neighbors: int | None = _scoring("flatness_neighbors")
+    nms_distance: float | None = _scoring("nms_distance")
+    nms_angle_deg: float | None = _scoring("nms_angle_deg")
+
+
+def _ordering(name: str, text: str = "") -> Any:
+    return _option(f"options.ordering.{name}", text)
 
 
 class OrderingOptions(_Request):
     """The security score delta = psi + phi + omega (stacked-objects paper, Sec. 4.3)."""
 
-    relation_discrete: float | None = Field(None, description="psi of an object in no relation (Q_C); default 3")
-    relation_top: float | None = Field(None, description="psi of an object on / leaning on another (Q_D); default 2")
-    relation_bottom: float | None = Field(None, description="psi of the others in a relation (Q_E); default 1")
-    class_scores: dict[str, float] | None = Field(
-        None,
-        description="phi by shape class; default cube 0.1, cylinder 0.2, pyramid 0.3, other 0.2, unknown 0.2; set keys override those only",
+    relation_discrete: float | None = _ordering("relation_discrete", "psi of an object in no relation (Q_C)")
+    relation_top: float | None = _ordering("relation_top", "psi of an object on / leaning on another (Q_D)")
+    relation_bottom: float | None = _ordering("relation_bottom", "psi of the others in a relation (Q_E)")
+    class_scores: dict[str, float] | None = _ordering(
+        "class_scores", "phi by shape class; set keys override those classes only"
     )
-    size_small: float | None = Field(None, description="omega of a small object; default 0.03")
-    size_medium: float | None = Field(None, description="default 0.02")
-    size_large: float | None = Field(None, description="default 0.01")
-    small_max_extent: float | None = Field(None, description="largest box side of a small object, m; default 0.05")
-    medium_max_extent: float | None = Field(None, description="largest box side of a medium object, m; default 0.10")
-    relation_min_probability: float | None = Field(
-        None, description="a relation counts from this probability; default 0.5"
+    size_small: float | None = _ordering("size_small", "omega of a small object")
+    size_medium: float | None = _ordering("size_medium", "omega of a medium object")
+    size_large: float | None = _ordering("size_large", "omega of a large object")
+    small_max_extent: float | None = _ordering("small_max_extent", "largest box side of a small object, m")
+    medium_max_extent: float | None = _ordering("medium_max_extent", "largest box side of a medium object, m")
+    relation_min_probability: float | None = _ordering(
+        "relation_min_probability", "a relation counts from this probability"
     )
 
 
@@ -155,22 +211,22 @@ class PlanOptions(_Request):
     """All optional; unset = the defaults in service/core/params.py."""
 
     workspace: Workspace | None = Field(None, description="passthrough box in the cloud frame; unset = no crop")
-    voxel_size: float | None = Field(None, description="voxel-grid edge, m (0 = none); default 0.005")
+    voxel_size: float | None = _option("options.voxel_size", "voxel-grid edge, m (0 = no downsampling)")
     gripper: Gripper | None = None
-    grasps_per_object: int | None = Field(None, description="default 5")
-    max_grasps: int | None = Field(None, description="in total, default 20")
-    friction_grid: list[float] | None = Field(None, description="strictly increasing mu values; default 0.1 .. 1.0")
-    metric_weights: list[float] | None = Field(
-        None, description=f"5 weights in the order {', '.join(METRIC_NAMES)}; default 0.7, 0.05, 0.1, 0.05, 0.1"
+    grasps_per_object: int | None = _option("options.grasps_per_object")
+    max_grasps: int | None = _option("options.max_grasps", "in total")
+    friction_grid: list[float] | None = _option("options.friction_grid", "strictly increasing mu values")
+    metric_weights: list[float] | None = _option(
+        "options.metric_weights", f"5 weights in the order {', '.join(METRIC_NAMES)}"
     )
-    seed: int | None = Field(None, description="default 0")
+    seed: int | None = _option("options.seed", "seeds every random choice")
     filter: FilterOptions | None = None
     segmentation: SegmentationOptions | None = None
     sampling: SamplingOptions | None = None
     scoring: ScoringOptions | None = None
-    scorer: str | None = Field(
-        None,
-        description='"analytic" (default), "learned" or "combined"; the learned ones need the server\'s grasp-quality model',
+    scorer: str | None = _option(
+        "options.scorer",
+        '"analytic", "learned" or "combined"; the learned ones need the server\'s grasp-quality model',
     )
     ordering: OrderingOptions | None = None
 
@@ -180,15 +236,30 @@ class PlanRequest(_Request):
     options: PlanOptions | None = None
 
 
-# Response --------------------------------------------------------------------------
-class OrientedBox(BaseModel):
-    center: Vec3
-    orientation: Quaternion
+# Response (documentation of plan_to_rest's JSON) ------------------------------------
+class Vec3Json(BaseModel):
+    x: float
+    y: float
+    z: float
+
+
+class QuaternionJson(BaseModel):
+    """Unit quaternion, (x, y, z, w) order."""
+
+    x: float
+    y: float
+    z: float
+    w: float
+
+
+class OrientedBoxJson(BaseModel):
+    center: Vec3Json
+    orientation: QuaternionJson
     rotation: list[float] = Field(description="row-major 3x3; columns = box axes")
-    extent: Vec3
+    extent: Vec3Json
 
 
-class Relation(BaseModel):
+class RelationJson(BaseModel):
     other_id: int
     kind: str = Field(
         description='"supports", "supported_by", "leans_on" or "leaned_on_by", from the owning object\'s view'
@@ -196,31 +267,31 @@ class Relation(BaseModel):
     probability: float
 
 
-class SecurityScore(BaseModel):
+class SecurityScoreJson(BaseModel):
     relation: float = Field(description="psi")
     shape: float = Field(description="phi")
     size: float = Field(description="omega")
     total: float = Field(description="delta = psi + phi + omega")
 
 
-class SceneObject(BaseModel):
+class SceneObjectJson(BaseModel):
     id: int
     point_count: int
-    centroid: Vec3
-    box: OrientedBox
+    centroid: Vec3Json
+    box: OrientedBoxJson
     support_height: float
     top_height: float
     shape_class: str = Field(description='"cube", "cylinder", "pyramid", "other"; "unknown" without a shape classifier')
     shape_confidence: float
     shape_probabilities: dict[str, float]
     size_class: str = Field(description='"small", "medium", "large"')
-    relations: list[Relation]
+    relations: list[RelationJson]
     order_set: str = Field(description='"discrete" (Q_C), "top" (Q_D) or "bottom" (Q_E)')
-    security: SecurityScore | None = Field(None, description="absent until the order stage ran")
+    security: SecurityScoreJson | None = Field(None, description="absent until the order stage ran")
     pick_order: int = Field(description="0 = pick first; -1 = not ordered")
 
 
-class Plane(BaseModel):
+class PlaneJson(BaseModel):
     """a x + b y + c z + d = 0 in the cloud frame, (a, b, c) unit normal pointing up."""
 
     a: float
@@ -229,14 +300,14 @@ class Plane(BaseModel):
     d: float
 
 
-class Grasp(BaseModel):
+class GraspJson(BaseModel):
     """The grasp frame in the cloud frame: x = approach, y = closing, z = x × y, origin between the fingertips."""
 
-    position: Vec3
-    orientation: Quaternion
+    position: Vec3Json
+    orientation: QuaternionJson
     rotation: list[float] = Field(description="row-major 3x3; columns = approach, closing, z")
-    approach: Vec3
-    closing: Vec3
+    approach: Vec3Json
+    closing: Vec3Json
     width: float
     depth: float
     score: float = Field(description="in [0, 1]")
@@ -244,7 +315,7 @@ class Grasp(BaseModel):
     mu_min: float
     metrics: dict[str, float]
     object_id: int
-    contacts: list[Vec3]
+    contacts: list[Vec3Json]
     pick: int = Field(description="its object's pick_order (0 = the first pick); -1 = not ordered")
     learned_class: int = Field(description="the learned network's class 1 (worst) .. 5 (best); 0 = not scored by it")
     class_probabilities: list[float] = Field(description="P(class 1) .. P(class 5); empty when not scored")
@@ -252,9 +323,9 @@ class Grasp(BaseModel):
 
 class PlanResponse(BaseModel):
     frame: str
-    objects: list[SceneObject]
-    support_plane: Plane
-    grasps: list[Grasp] = Field(description="ranked, best first")
+    objects: list[SceneObjectJson]
+    support_plane: PlaneJson
+    grasps: list[GraspJson] = Field(description="ranked, best first")
     timings_ms: dict[str, float]
     counts: dict[str, int]
     versions: dict[str, str]
@@ -320,7 +391,7 @@ def _b64(text: str, field: str) -> bytes:
         raise InvalidArgument(field, "is not valid base64") from None
 
 
-def pose_to_domain(pose: Pose | None, field: str = "cloud.camera_pose"):
+def pose_to_domain(pose: Pose | None, field: str = "cloud.camera_pose") -> Transform | None:
     if pose is None:
         return None
     position = pose.position.model_dump() if pose.position is not None else None
@@ -328,7 +399,9 @@ def pose_to_domain(pose: Pose | None, field: str = "cloud.camera_pose"):
     return camera_pose_from_wire(position, orientation, field)
 
 
-def options_to_domain(options: PlanOptions | None, *, frame: str | None = None, camera_pose=None) -> params.PlanOptions:
+def options_to_domain(
+    options: PlanOptions | None, *, frame: str | None = None, camera_pose: Transform | None = None
+) -> params.PlanOptions:
     mapping = options.model_dump(exclude_none=True) if options is not None else {}
     return plan_options_from_wire(mapping, frame=frame, camera_pose=camera_pose)
 
@@ -346,92 +419,12 @@ def request_to_domain(
     return points, rgb, options
 
 
-def _v(values) -> dict[str, float]:
-    x, y, z = (float(v) for v in values)
-    return {"x": x, "y": y, "z": z}
-
-
-def _q(values) -> dict[str, float]:
-    x, y, z, w = (float(v) for v in values)
-    return {"x": x, "y": y, "z": z, "w": w}
-
-
 def plan_to_rest(result: Plan) -> dict[str, Any]:
-    """``Plan`` -> the ``PlanResponse`` JSON (a plain dict; same fields as graspd.v1.PlanResponse)."""
+    """``Plan`` -> the ``PlanResponse`` JSON: the ProtoJSON of the gRPC response, proto field names.
 
-    objects = [
-        {
-            "id": int(obj.id),
-            "point_count": int(obj.point_count),
-            "centroid": _v(obj.centroid),
-            "box": {
-                "center": _v(obj.box.center),
-                "orientation": _q(Rotation.from_matrix(obj.box.rotation).as_quat()),
-                "rotation": [float(v) for v in np.asarray(obj.box.rotation).reshape(9)],
-                "extent": _v(obj.box.extent),
-            },
-            "support_height": float(obj.support_height),
-            "top_height": float(obj.top_height),
-            "shape_class": obj.shape_class,
-            "shape_confidence": float(obj.shape_confidence),
-            "shape_probabilities": {k: float(v) for k, v in obj.shape_probabilities.items()},
-            "size_class": obj.size_class,
-            "relations": [
-                {"other_id": int(r.other_id), "kind": r.kind, "probability": float(r.probability)}
-                for r in obj.relations
-            ],
-            "order_set": obj.order_set,
-            "pick_order": int(obj.pick_order),
-            # absent until the order stage ran, as in the proto (an unset message)
-            **(
-                {}
-                if obj.security is None
-                else {
-                    "security": {
-                        "relation": float(obj.security.relation),
-                        "shape": float(obj.security.shape),
-                        "size": float(obj.security.size),
-                        "total": float(obj.security.total),
-                    }
-                }
-            ),  # fmt: skip
-        }
-        for obj in result.objects
-    ]
-    pick_of = {int(obj.id): int(obj.pick_order) for obj in result.objects}
-    grasps = result.grasps
-    quats = grasps.quats_xyzw
-    grasp_list = []
-    for i in range(len(grasps)):
-        rotation = grasps.rotation_matrices[i]
-        grasp_list.append(
-            {
-                "position": _v(grasps.positions[i]),
-                "orientation": _q(quats[i]),
-                "rotation": [float(v) for v in rotation.reshape(9)],
-                "approach": _v(rotation[:, 0]),
-                "closing": _v(rotation[:, 1]),
-                "width": float(grasps.widths[i]),
-                "depth": float(grasps.depths[i]),
-                "score": float(grasps.scores[i]),
-                "quality_class": int(grasps.quality_classes[i]),
-                "mu_min": float(grasps.mu_min[i]),
-                "metrics": {name: float(v) for name, v in zip(METRIC_NAMES, grasps.metrics[i])},
-                "object_id": int(grasps.object_ids[i]),
-                "contacts": [_v(p) for p in grasps.contacts[i]],
-                "pick": pick_of.get(int(grasps.object_ids[i]), -1),
-                "learned_class": int(grasps.learned_classes[i]),
-                "class_probabilities": grasps.class_probabilities[i].tolist() if grasps.learned_classes[i] > 0 else [],
-            }
-        )
-    a, b, c, d = (float(v) for v in result.support_plane)
-    return {
-        "frame": result.frame,
-        "objects": objects,
-        "support_plane": {"a": a, "b": b, "c": c, "d": d},
-        "grasps": grasp_list,
-        "timings_ms": {k: float(v) for k, v in result.timings_ms.items()},
-        "counts": {k: int(v) for k, v in result.counts.items()},
-        "versions": {k: str(v) for k, v in result.versions.items()},
-        "pick_order": [int(i) for i in result.pick_order],
-    }
+    Fields without presence (numbers, strings, lists, maps) always appear, zeros and
+    empties too; an unset message field (``security`` before ordering) stays absent.
+    """
+    return json_format.MessageToDict(
+        plan_to_response(result), preserving_proto_field_name=True, always_print_fields_with_no_presence=True
+    )
