@@ -1,4 +1,7 @@
-"""In-process tests of the edges: cloud decoding, wire <-> domain conversion, settings, CLI, contract drift."""
+"""In-process tests of the edges: cloud decoding, wire <-> domain conversion, settings, CLI.
+
+The contract itself (proto <-> REST schema <-> params, defaults, error paths) is tests/test_contract.py.
+"""
 
 from __future__ import annotations
 
@@ -9,11 +12,12 @@ import struct
 
 import numpy as np
 import pytest
+from google.protobuf import json_format
 
 from service.core import cloud_io
 from service.core.errors import InvalidArgument, ResourceExhausted
 from service.core.gripper import BAXTER_ELECTRIC
-from service.core.params import FilterParams, PlanOptions, SampleParams, ScoreParams, SegmentParams
+from service.core.params import PlanOptions
 from service.proto import graspd_pb2 as pb
 from service.serving.rest import schema as rest_schema
 from service.serving.settings import Settings, settings_from
@@ -37,8 +41,9 @@ def test_ply_with_colour_faces_and_big_endian() -> None:
     vertex["x"], vertex["y"], vertex["z"] = POINTS.T
     vertex["red"], vertex["green"], vertex["blue"] = RGB.T
     header = (
-        "ply\nformat binary_big_endian 1.0\ncomment made by a test\nelement vertex 40\nproperty float x\nproperty float y\n"
-        "property float z\nproperty uchar red\nproperty uchar green\nproperty uchar blue\n"
+        "ply\nformat binary_big_endian 1.0\ncomment made by a test\nelement vertex 40\n"
+        "property float x\nproperty float y\nproperty float z\n"
+        "property uchar red\nproperty uchar green\nproperty uchar blue\n"
         "element face 1\nproperty list uchar int vertex_indices\nend_header\n"
     )
     decoded = cloud_io.read_ply(header.encode() + vertex.tobytes() + b"\x03" + struct.pack(">3i", 0, 1, 2))
@@ -51,7 +56,10 @@ def test_pcd_binary_with_packed_rgb() -> None:
     table = np.zeros(len(POINTS), dtype=[("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("rgb", "<f4")])
     table["x"], table["y"], table["z"] = POINTS.T
     table["rgb"] = packed.view("<f4")
-    header = f"VERSION .7\nFIELDS x y z rgb\nSIZE 4 4 4 4\nTYPE F F F F\nCOUNT 1 1 1 1\nWIDTH 40\nHEIGHT 1\nPOINTS 40\nDATA binary\n"
+    header = (
+        "VERSION .7\nFIELDS x y z rgb\nSIZE 4 4 4 4\nTYPE F F F F\nCOUNT 1 1 1 1\n"
+        "WIDTH 40\nHEIGHT 1\nPOINTS 40\nDATA binary\n"
+    )
     decoded = cloud_io.read_pcd(header.encode() + table.tobytes())
     np.testing.assert_array_equal(decoded.points, POINTS)
     np.testing.assert_array_equal(decoded.rgb, RGB)
@@ -121,8 +129,6 @@ def test_set_options_reach_the_domain_identically_from_both_wires() -> None:
         "sampling": {"orientations": 4},
         "scoring": {"nms_distance": 0.03},
     }
-    from google.protobuf import json_format
-
     request = pb.PlanRequest(cloud=pb.PointCloud(points=POINTS.tobytes(), frame="camera"))
     json_format.ParseDict(wire, request.options)
     _, _, from_proto = proto_request_to_domain(request)
@@ -143,36 +149,6 @@ def test_set_options_reach_the_domain_identically_from_both_wires() -> None:
         and from_proto.score.nms_distance == 0.03
     )
     assert from_proto.gripper.max_width == 0.08 and from_proto.gripper.min_width == BAXTER_ELECTRIC.min_width
-
-
-def _proto_fields(message) -> set[str]:
-    return {field.name for field in message.DESCRIPTOR.fields}
-
-
-def test_rest_schema_mirrors_the_proto_and_the_proto_maps_onto_params() -> None:
-    pairs = [
-        (pb.PointCloud, rest_schema.PointCloud),
-        (pb.PlanOptions, rest_schema.PlanOptions),
-        (pb.Gripper, rest_schema.Gripper),
-        (pb.GripperGeometry, rest_schema.GripperGeometry),
-        (pb.FilterOptions, rest_schema.FilterOptions),
-        (pb.SegmentationOptions, rest_schema.SegmentationOptions),
-        (pb.SamplingOptions, rest_schema.SamplingOptions),
-        (pb.ScoringOptions, rest_schema.ScoringOptions),
-        (pb.PlanRequest, rest_schema.PlanRequest),
-        (pb.PlanResponse, rest_schema.PlanResponse),
-        (pb.Grasp, rest_schema.Grasp),
-        (pb.SceneObject, rest_schema.SceneObject),
-        (pb.OrientedBox, rest_schema.OrientedBox),
-    ]
-    for message, model in pairs:
-        assert _proto_fields(message) == set(model.model_fields), message.DESCRIPTOR.full_name
-    names = lambda cls: {f.name for f in dataclasses.fields(cls)}  # noqa: E731
-    assert _proto_fields(pb.FilterOptions) <= names(FilterParams)
-    assert _proto_fields(pb.SegmentationOptions) <= names(SegmentParams)
-    assert _proto_fields(pb.SamplingOptions) <= names(SampleParams)
-    assert _proto_fields(pb.ScoringOptions) <= names(ScoreParams)
-    assert _proto_fields(pb.GripperGeometry) == {f.name for f in dataclasses.fields(type(BAXTER_ELECTRIC))}
 
 
 def test_camera_pose_quaternion_order_is_xyzw() -> None:
