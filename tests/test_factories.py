@@ -83,3 +83,27 @@ def test_lifespan_starts_the_warm_up(stack: Stack) -> None:
         assert planner.wait_ready(30)
         assert rest.get("/readyz").json() == {"status": "ready"}
     assert _health(target) == health_pb2.HealthCheckResponse.SERVING
+
+
+def test_grpc_server_graceful_stop_turns_health_off_first() -> None:
+    settings = Settings(host="127.0.0.1", http_port=0, grpc_port=0)
+    planner = Planner.from_settings(settings, Metrics())
+    assert (planner.limits, planner.max_in_flight, planner.retry_after_s) == (
+        settings.limits,
+        settings.max_in_flight,
+        settings.retry_after_s,
+    )
+    grpc_server = create_grpc_server(settings, planner)
+    assert grpc_server.port > 0
+    grpc_server.start()
+    try:
+        planner.warm_up()
+        target = f"127.0.0.1:{grpc_server.port}"
+        assert _health(target) == health_pb2.HealthCheckResponse.SERVING
+        grpc_server.enter_graceful_shutdown()  # still listening, but a balancer now sends nothing new
+        assert _health(target) == health_pb2.HealthCheckResponse.NOT_SERVING
+        assert grpc_server.stop(0.5).wait(5)
+        with pytest.raises(grpc.RpcError):
+            _health(target)
+    finally:
+        grpc_server.shutdown(grace_s=0.5)
