@@ -34,7 +34,8 @@ def server_lines(addresses: list[str]) -> str:
 
 
 def render(template: str, values: dict[str, str]) -> str:
-    """``${NAME}`` -> ``values[NAME]``, like the nginx image's envsubst: only the names given; nginx's own ``$vars`` stay."""
+    """``${NAME}`` -> ``values[NAME]``, like the nginx image's envsubst: only the names given; nginx's own
+    ``$vars`` stay."""
 
     def substitute(match: re.Match) -> str:
         name = match.group(1)
@@ -130,10 +131,13 @@ http {{
     def start(self, timeout_s: float = 15.0) -> NativeBalancer:
         self.check()
         conf = self.folder / "nginx.conf"
-        self.process = subprocess.Popen(
-            [nginx_binary(), "-p", str(self.folder), "-c", str(conf), "-g", "daemon off;"],
-            stdout=subprocess.DEVNULL, stderr=open(self.folder / "nginx.stderr", "wb"),
-        )  # fmt: skip
+        # nginx keeps its own copy of the stderr file: the parent's closes once it has started.
+        with open(self.folder / "nginx.stderr", "wb") as stderr:
+            self.process = subprocess.Popen(
+                [nginx_binary(), "-p", str(self.folder), "-c", str(conf), "-g", "daemon off;"],
+                stdout=subprocess.DEVNULL,
+                stderr=stderr,
+            )
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
             if self.process.poll() is not None:

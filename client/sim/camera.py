@@ -12,8 +12,10 @@ each valid pixel's depth (moving the point along its ray), from a seeded RNG.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
+import pybullet
 
 from service.scenes.synthetic import D415_640X480, Intrinsics
 
@@ -80,9 +82,8 @@ class D415Camera:
         self._projection = projection_matrix(intrinsics)
         self._view = view_matrix(self.T_world_camera)
 
-    def capture(self, client, rng: np.random.Generator, *, renderer: int | None = None) -> Frame:
-        import pybullet
-
+    def capture(self, client: Any, rng: np.random.Generator, *, renderer: int | None = None) -> Frame:
+        """One frame through ``client`` (a ``pybullet_utils.bullet_client.BulletClient``: untyped)."""
         k = self.intrinsics
         _, _, rgba, depth_buffer, segmentation = client.getCameraImage(
             k.width, k.height, viewMatrix=self._view, projectionMatrix=self._projection,

@@ -35,15 +35,19 @@ All point arrays are (N, 3) in one frame (world = the robot base frame for
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, replace
-from typing import Sequence
+from typing import TYPE_CHECKING
 
 import numpy as np
 from scipy.spatial import cKDTree
 
 from client.sim.assets import ObjectSpec
 from service.core.params import PlanOptions, Workspace
-from service.pipeline.run import segment_scene
+from service.pipeline.run import SegmentedScene, segment_scene
+
+if TYPE_CHECKING:  # for the annotations only: this module itself does not need PyBullet
+    from client.sim.simulation import CellConfig, Observation
 
 SHAPE_CLASSES: tuple[str, ...] = ("cube", "cylinder", "pyramid", "other")
 _CLASS_OF_KIND = {"box": "cube", "cylinder": "cylinder", "pyramid": "pyramid"}
@@ -173,7 +177,14 @@ def match_segments(
     return SceneMatch(segments=tuple(segment_matches), bodies=tuple(body_matches), unseen_bodies=unseen)
 
 
-def segment_observation(observation, config, *, seed: int = 0, options=None):
+def _xyz(values: Sequence[float] | np.ndarray) -> tuple[float, float, float]:
+    x, y, z = (float(v) for v in values)
+    return x, y, z
+
+
+def segment_observation(
+    observation: Observation, config: CellConfig, *, seed: int = 0, options: PlanOptions | None = None
+) -> SegmentedScene:
     """The service's own filter / plane / outlier / segmentation stages, in-process,
     on a ``client.sim.simulation.Observation`` (world frame) from a cell with
     ``config`` (``CellConfig``): cropped to ``config.workspace`` (as the benchmark's
@@ -185,12 +196,18 @@ def segment_observation(observation, config, *, seed: int = 0, options=None):
     base = options or PlanOptions()
     options = replace(
         base, seed=seed, camera_pose=observation.T_world_camera,
-        filter=replace(base.filter, workspace=Workspace(tuple(map(float, lower)), tuple(map(float, upper)))),
+        filter=replace(base.filter, workspace=Workspace(_xyz(lower), _xyz(upper))),
     )  # fmt: skip
     return segment_scene(np.asarray(observation.points, dtype=np.float64), options)
 
 
-def match_scene(observation, scene, object_bodies: Sequence[int], *, reference: str = "object_points") -> SceneMatch:
+def match_scene(
+    observation: Observation,
+    scene: SegmentedScene,
+    object_bodies: Sequence[int],
+    *,
+    reference: str = "object_points",
+) -> SceneMatch:
     """``match_segments`` for a ``client.sim.simulation.Observation`` (world frame) and
     the ``service.pipeline.run.SegmentedScene`` of its points (planned in the world frame).
     ``reference``: ``"object_points"`` (what the segmenter saw) or ``"filtered_points"``

@@ -27,7 +27,7 @@ known resting pose; the relation datasets use procedural shapes only).
 
 from __future__ import annotations
 
-from typing import Sequence
+from collections.abc import Sequence
 
 import numpy as np
 from scipy.spatial.transform import Rotation

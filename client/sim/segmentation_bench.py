@@ -30,7 +30,7 @@ import sys
 import time
 from dataclasses import replace
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 from tqdm import tqdm
@@ -40,8 +40,13 @@ from client.sim.ground_truth import match_scene, segment_observation
 from client.sim.simulation import BaxterCell, CellConfig
 from service.core.params import PlanOptions
 
-METHODS = ("convexity", "dbscan")
+METHODS: tuple[Literal["convexity", "dbscan"], ...] = ("convexity", "dbscan")
 FOUND_IOU = 0.5
+COLUMNS = (
+    "method", "objects present / seen / found", "segments", "IoU mean / median / p10",
+    "IoU base / top / leaning (mean)", "merged per scene (total)", "split per scene (total)", "scenes clean",
+    "ms median",
+)  # fmt: skip
 
 
 def role_of(name: str) -> str:
@@ -66,7 +71,6 @@ def _iou_stats(values: list[float]) -> dict[str, float | int]:
 
 
 def run(args: argparse.Namespace) -> dict[str, Any]:
-
     per_scene: list[dict[str, Any]] = []
     config = CellConfig(depth_noise_std=args.depth_noise)
     with BaxterCell(config, ()) as cell:
@@ -80,7 +84,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             keep = np.all((observation.points >= lower) & (observation.points <= upper), axis=1)
             observation = replace(observation, points=observation.points[keep], body_ids=observation.body_ids[keep])
             bodies = cell.object_bodies()
-            names = {b: cell.spec_of(b).name for b in bodies}
+            names = {b: spec.name for b in bodies if (spec := cell.spec_of(b)) is not None}
             row: dict[str, Any] = {"scene": i, "placed": n, "present": len(bodies), "methods": {}}
             for method in METHODS:
                 options = replace(PlanOptions(), segment=replace(PlanOptions().segment, method=method))
@@ -90,8 +94,13 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
                 match = match_scene(observation, scene, bodies)
                 row["methods"][method] = {
                     "segments": len(scene.objects), "seen": len(match.bodies), "unseen": len(match.unseen_bodies),
-                    "found": sum(b.iou >= FOUND_IOU for b in match.bodies), "merged": match.merged, "split": match.split,
-                    "ms": ms, "bodies": [{"body": b.body, "name": names[b.body], "role": role_of(names[b.body]), "iou": b.iou, "points": b.points} for b in match.bodies],
+                    "found": sum(b.iou >= FOUND_IOU for b in match.bodies), "merged": match.merged,
+                    "split": match.split, "ms": ms,
+                    "bodies": [
+                        {"body": b.body, "name": names[b.body], "role": role_of(names[b.body]), "iou": b.iou,
+                         "points": b.points}
+                        for b in match.bodies
+                    ],
                 }  # fmt: skip
             per_scene.append(row)
     summary: dict[str, Any] = {}
@@ -105,8 +114,12 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             "found": sum(r["found"] for r in rows),
             "segments": sum(r["segments"] for r in rows),
             "iou": _iou_stats(ious),
-            "iou_by_role": {role: _iou_stats([b["iou"] for r in rows for b in r["bodies"] if b["role"] == role]) for role in ("base", "top", "lean")},
-            "merged_total": sum(r["merged"] for r in rows), "merged_per_scene": float(np.mean([r["merged"] for r in rows])),
+            "iou_by_role": {
+                role: _iou_stats([b["iou"] for r in rows for b in r["bodies"] if b["role"] == role])
+                for role in ("base", "top", "lean")
+            },
+            "merged_total": sum(r["merged"] for r in rows),
+            "merged_per_scene": float(np.mean([r["merged"] for r in rows])),
             "split_total": sum(r["split"] for r in rows), "split_per_scene": float(np.mean([r["split"] for r in rows])),
             "scenes_without_merge_or_split": sum(r["merged"] == 0 and r["split"] == 0 for r in rows),
             "ms_median": float(np.median([r["ms"] for r in rows])),
@@ -129,19 +142,23 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
 def to_markdown(report: dict[str, Any]) -> str:
     s = report["settings"]
     lines = [
-        f"## graspd bench segmentation: {s['scenes']} stacked scenes, {s['objects']} objects, seed {s['seed']}, depth noise {s['depth_noise_std']} m",
+        f"## graspd bench segmentation: {s['scenes']} stacked scenes, {s['objects']} objects, seed {s['seed']}, "
+        f"depth noise {s['depth_noise_std']} m",
         "",
-        f"`{report['command']}`; the service's segmentation in-process on one D415 view per scene, both methods on the same view, "
-        "against PyBullet's segmentation mask. Found = best segment IoU >= 0.5; merged = a segment holding >= 20 % of two or more "
+        f"`{report['command']}`; the service's segmentation in-process on one D415 view per scene, "
+        "both methods on the same view, "
+        "against PyBullet's segmentation mask. Found = best segment IoU >= 0.5; "
+        "merged = a segment holding >= 20 % of two or more "
         "bodies; split = a body with >= 20 % in each of two or more segments.",
         "",
-        "| method | objects present / seen / found | segments | IoU mean / median / p10 | IoU base / top / leaning (mean) | merged per scene (total) | split per scene (total) | scenes clean | ms median |",
-        "|---|---:|---:|---:|---:|---:|---:|---:|---:|",
+        "| " + " | ".join(COLUMNS) + " |",
+        "|---|" + "---:|" * (len(COLUMNS) - 1),
     ]
     for method, m in report["summary"].items():
         iou, roles = m["iou"], m["iou_by_role"]
         lines.append(
-            f"| {method} | {m['present']} / {m['seen']} / {m['found']} ({m['found'] / max(m['present'], 1):.0%}) | {m['segments']} "
+            f"| {method} | {m['present']} / {m['seen']} / {m['found']} ({m['found'] / max(m['present'], 1):.0%}) "
+            f"| {m['segments']} "
             f"| {iou['mean']:.2f} / {iou['median']:.2f} / {iou['p10']:.2f} "
             f"| {roles['base']['mean']:.2f} / {roles['top']['mean']:.2f} / {roles['lean']['mean']:.2f} "
             f"| {m['merged_per_scene']:.2f} ({m['merged_total']}) | {m['split_per_scene']:.2f} ({m['split_total']}) "
@@ -165,7 +182,6 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-
     argv = list(sys.argv[1:] if argv is None else argv)
     args = build_parser().parse_args(argv)
     args.argv = argv

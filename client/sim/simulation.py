@@ -33,14 +33,17 @@ pre-grasp and the grasp; a pose IK cannot reach within 1 cm / 5 degrees is an
 
 from __future__ import annotations
 
+import contextlib
 import os
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Literal, Sequence
+from typing import Literal
 
 import numpy as np
 import pybullet
+import pybullet_data
 from pybullet_utils import bullet_client
 from scipy.spatial.transform import Rotation
 
@@ -137,8 +140,6 @@ def _has_display() -> bool:
 
 class BaxterCell:
     def __init__(self, config: CellConfig = CellConfig(), objects: Sequence[ObjectSpec] | None = None) -> None:
-        import pybullet_data
-
         self.config = config
         self.objects_pool: tuple[ObjectSpec, ...] = tuple(objects) if objects is not None else assets.object_set("all")
         self.gui = bool(config.gui and _has_display())
@@ -172,10 +173,8 @@ class BaxterCell:
     # ------------------------------------------------------------------ bookkeeping
 
     def close(self) -> None:
-        try:
+        with contextlib.suppress(Exception):  # already gone
             self.p.disconnect()
-        except Exception:  # already gone
-            pass
 
     def __enter__(self) -> BaxterCell:
         return self
@@ -241,6 +240,8 @@ class BaxterCell:
         color = list(spec.color)
         com = [0.0, 0.0, 0.0]
         if spec.kind == "mesh":
+            if spec.path is None:
+                raise ValueError(f"{spec.name}: a mesh object needs a path")
             visual, collision, volume, centre = assets.convex_decomposition(spec.path, self.config.cache_dir)
             scale = [spec.scale] * 3
             com = (centre * spec.scale).tolist()
@@ -270,7 +271,12 @@ class BaxterCell:
         return col, vis, mass, com
 
     def spawn(
-        self, spec: ObjectSpec, position: np.ndarray, orientation_xyzw: np.ndarray, *, bottom_z: float | None = None
+        self,
+        spec: ObjectSpec,
+        position: Sequence[float] | np.ndarray,
+        orientation_xyzw: Sequence[float] | np.ndarray,
+        *,
+        bottom_z: float | None = None,
     ) -> int:
         """Create ``spec`` at a pose; with ``bottom_z`` the body is shifted up or down
         so that its lowest point is there (m, world z)."""
@@ -684,12 +690,14 @@ class ArmHand:
             (mirror * 0.5, -0.6, 0.0, 1.4, 0.0, 0.8, 2.5),
             (mirror * 0.5, -0.6, 0.0, 1.4, 0.0, 0.8, -2.5),
         )
+        joint_ranges = [hi - lo for lo, hi in zip(self.lower, self.upper)]
         for seed in seeds:
             for joint, value in zip(joints, seed):
                 p.resetJointState(self.body, joint, value)
             q = p.calculateInverseKinematics(
-                self.body, self.ee_link(arm), T_world_gripperbase.translation.tolist(), T_world_gripperbase.quat_xyzw().tolist(),
-                lowerLimits=self.lower, upperLimits=self.upper, jointRanges=[u - l for l, u in zip(self.lower, self.upper)],
+                self.body, self.ee_link(arm),
+                T_world_gripperbase.translation.tolist(), T_world_gripperbase.quat_xyzw().tolist(),
+                lowerLimits=self.lower, upperLimits=self.upper, jointRanges=joint_ranges,
                 restPoses=rest, maxNumIterations=200, residualThreshold=1e-5,
             )  # fmt: skip
             q_arm = np.array([q[self.movable.index(j)] for j in joints])
@@ -766,8 +774,10 @@ class ArmHand:
         joints = self.arm_joints()
         current = [p.getJointState(self.body, j)[0] for j in self.movable]
         q = p.calculateInverseKinematics(
-            self.body, self.ee_link(), T_world_gripperbase.translation.tolist(), T_world_gripperbase.quat_xyzw().tolist(),
-            lowerLimits=self.lower, upperLimits=self.upper, jointRanges=[u - l for l, u in zip(self.lower, self.upper)],
+            self.body, self.ee_link(),
+            T_world_gripperbase.translation.tolist(), T_world_gripperbase.quat_xyzw().tolist(),
+            lowerLimits=self.lower, upperLimits=self.upper,
+            jointRanges=[hi - lo for lo, hi in zip(self.lower, self.upper)],
             restPoses=current, currentPositions=current, maxNumIterations=100, residualThreshold=1e-5,
         )  # fmt: skip
         return np.array([q[self.movable.index(j)] for j in joints])
