@@ -12,7 +12,15 @@ import numpy as np
 import pytest
 
 from client.sim.assets import PROCEDURAL, ObjectSpec, object_set
-from client.sim.ground_truth import SHAPE_CLASSES, match_segments, nearest_body, shape_class_of
+from client.sim.ground_truth import (
+    SHAPE_CLASSES,
+    match_scene,
+    match_segments,
+    nearest_body,
+    segment_observation,
+    shape_class_of,
+)
+from client.sim.simulation import BaxterCell, CellConfig
 from service.pipeline.filtering import voxel_downsample
 
 TABLE, A, B = 1, 5, 7
@@ -114,9 +122,6 @@ def test_table_points_lower_purity_and_unseen_bodies(labelled) -> None:
 
 
 def test_real_stacked_scene_through_the_service_segmentation() -> None:
-    from client.sim.ground_truth import match_scene, segment_observation
-    from client.sim.simulation import BaxterCell, CellConfig
-
     with BaxterCell(CellConfig(objects_per_scene=4)) as cell:
         rng = np.random.default_rng(3)
         cell.reset_scene("stacked", rng)

@@ -8,6 +8,7 @@ import time
 import pytest
 
 from client.balancer import render, server_lines
+from client.bench.cli import main
 from client.bench.load import Sample, closed_loop, open_loop, summarize
 
 
@@ -55,8 +56,6 @@ def test_template_rendering_is_envsubst_like() -> None:
 
 
 def test_bench_load_end_to_end_tiny(tmp_path) -> None:
-    from client.bench.cli import main
-
     assert (
         main(
             [

@@ -12,25 +12,29 @@ import json
 
 import numpy as np
 import pytest
+from scipy.spatial.transform import Rotation
 
 # The cell needs the sim extra, which `make test` installs: a missing package
 # is a failure here, not a skip.
+from client import plan_cli
+from client.bench import cli as bench_cli
+from client.graspd_client import PlanError
+from client.planning import PlanningClient, load_cloud
+from client.sim import assets
+from client.sim.assets import MAX_WIDTH, T_gripperbase_grasp
+from client.sim.simulation import BaxterCell, CellConfig
+from service.core.cloud_io import write_pcd, write_ply
+from service.core.transform import Transform
+from service.scenes import synthetic
 
 
 @pytest.fixture(scope="module")
 def cell():
-    from client.sim.simulation import BaxterCell, CellConfig
-
     with BaxterCell(CellConfig(gripper="floating", objects_per_scene=3)) as cell:
         yield cell
 
 
 def test_floating_gripper_puts_its_fingertips_at_the_grasp_frame(cell) -> None:
-    from scipy.spatial.transform import Rotation
-
-    from client.sim.assets import MAX_WIDTH, T_gripperbase_grasp
-    from service.core.transform import Transform
-
     cell.clear()
     approach, closing = np.array([0.0, 0.0, -1.0]), np.array([0.0, 1.0, 0.0])
     T_world_grasp = Transform(
@@ -77,8 +81,6 @@ def test_camera_cloud_is_in_the_base_frame(cell) -> None:
 
 
 def test_held_out_objects_exist_and_are_separate() -> None:
-    from client.sim import assets
-
     names = {s.name for s in assets.all_objects()}
     assert set(assets.HELD_OUT) <= names
     assert {s.name for s in assets.object_set("train")}.isdisjoint(assets.HELD_OUT)
@@ -86,11 +88,10 @@ def test_held_out_objects_exist_and_are_separate() -> None:
 
 
 def test_sim_benchmark_executes_and_measures_grasps(server, tmp_path) -> None:
-    from client.bench.cli import main
-
     out = tmp_path / "sim"
-    code = main(["sim", "--scene", "pile", "--rounds", "1", "--objects-per-scene", "2", "--seed", "1", "--planners", "default,random",
-                 "--grpc", server.grpc_target, "--max-points", "15000", "--images", "1", "--quiet", "--out", str(out)])  # fmt: skip
+    code = bench_cli.main(["sim", "--scene", "pile", "--rounds", "1", "--objects-per-scene", "2", "--seed", "1",
+                           "--planners", "default,random", "--grpc", server.grpc_target, "--max-points", "15000",
+                           "--images", "1", "--quiet", "--out", str(out)])  # fmt: skip
     assert code == 0
     report = json.loads((out / "results.json").read_text())
     attempts = report["attempts"]
@@ -110,11 +111,7 @@ def test_sim_benchmark_executes_and_measures_grasps(server, tmp_path) -> None:
     assert list((out / "images").glob("default_round000_attempt00.png"))
 
 
-def test_planning_client_loads_files_and_retries(tmp_path) -> None:
-    from client.graspd_client import PlanError
-    from client.planning import PlanningClient, load_cloud
-    from service.core.cloud_io import write_pcd, write_ply
-
+def test_planning_client_loads_files_and_retries(server, tmp_path) -> None:
     points = np.random.default_rng(0).uniform(-0.1, 0.1, (50, 3)).astype(np.float32)
     for name, data in (("c.ply", write_ply(points)), ("c.pcd", write_pcd(points))):
         (tmp_path / name).write_bytes(data)
@@ -123,32 +120,30 @@ def test_planning_client_loads_files_and_retries(tmp_path) -> None:
     assert np.allclose(load_cloud(tmp_path / "c.npy")[0], points)
     assert np.allclose(load_cloud(points.astype(np.float64))[0], points)
 
-    sleeps: list[float] = []
-    client = PlanningClient("127.0.0.1:1", retries=2, backoff_s=0.1, sleep=sleeps.append)
-    calls = []
-
-    def flaky(*args, **kwargs):
-        calls.append(1)
-        if len(calls) < 3:
-            raise PlanError("UNAVAILABLE", "warming up")
-        return {"grasps": []}
-
-    client.client.plan = flaky
-    assert client.plan(points) == {"grasps": []}
-    assert sleeps == [0.1, 0.2]
-    client.client.plan = lambda *a, **k: (_ for _ in ()).throw(PlanError("INVALID_ARGUMENT", "cloud.points: bad"))
-    with pytest.raises(PlanError, match="INVALID_ARGUMENT"):
-        client.plan(points)
-    client.close()
+    # Nothing listens on port 1: refused connections are retried with back-off, then UNAVAILABLE.
+    for nowhere in ("127.0.0.1:1", "http://127.0.0.1:1"):
+        sleeps: list[float] = []
+        with (
+            PlanningClient(nowhere, retries=2, backoff_s=0.1, sleep=sleeps.append) as client,
+            pytest.raises(PlanError, match="UNAVAILABLE"),
+        ):
+            client.plan(points)
+        assert sleeps == [0.1, 0.2]
+    # The server's INVALID_ARGUMENT is raised at once.
+    for target in (server.grpc_target, server.http_url):
+        sleeps = []
+        with (
+            PlanningClient(target, retries=2, backoff_s=0.1, sleep=sleeps.append) as client,
+            pytest.raises(PlanError, match="INVALID_ARGUMENT"),
+        ):
+            client.plan(points, {"voxel_size": -1.0})
+        assert sleeps == []
 
 
 def test_plan_cli_prints_and_saves(server, tmp_path, capsys) -> None:
-    from client.plan_cli import main
-    from service.scenes import synthetic
-
     cloud = synthetic.render_point_cloud(synthetic.single_box()).points_world
     np.save(tmp_path / "scene.npy", cloud[:: max(1, len(cloud) // 15000)])
-    code = main(
+    code = plan_cli.main(
         [str(tmp_path / "scene.npy"), "--server", server.http_url, "--json", str(tmp_path / "plan.json"), "--top", "3"]
     )
     assert code == 0

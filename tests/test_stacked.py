@@ -4,13 +4,23 @@ the shipped relation network; and the same plan in-process without it."""
 
 from __future__ import annotations
 
+import argparse
+
 import numpy as np
 import pytest
+from scipy.spatial.transform import Rotation
 
-pytest.importorskip("pybullet", reason="needs the sim extra (pybullet)")
-
-from client.graspd_client import pose_from_transform  # noqa: E402
-from client.sim.planners import first_point_per_voxel  # noqa: E402
+# The sim extra is part of `make test`: without PyBullet these fail, as tests/test_sim.py does.
+from client.graspd_client import pose_from_transform
+from client.sim.assets import ObjectSpec
+from client.sim.benchmark import objects_in_round, parse_objects_per_scene
+from client.sim.planners import PlannedGrasp, choose_grasp, first_point_per_voxel
+from client.sim.relations_truth import body_tilt, scene_relations
+from client.sim.simulation import BaxterCell, CellConfig
+from service.core.params import PlanOptions
+from service.core.transform import Transform
+from service.pipeline.run import plan
+from service.runtime.model_slots import LoadedModels
 
 SHAPE_CLASSES = ("cube", "cylinder", "pyramid", "other")
 
@@ -22,11 +32,6 @@ def stacked_view():
     13 cm away; cropped to 36 x 36 cm around them and thinned to a 3 mm grid (as the
     benchmark's planner thins). (The top box turned on the base keeps the convexity
     segmentation from merging the two at the crease; aligned and flush, it may.)"""
-    from scipy.spatial.transform import Rotation
-
-    from client.sim.assets import ObjectSpec
-    from client.sim.simulation import BaxterCell, CellConfig
-
     with BaxterCell(CellConfig(), ()) as cell:
         c, table = cell.config.center, cell.config.table_top_z
         base = cell.spawn(
@@ -114,10 +119,6 @@ def test_plan_orders_a_box_on_a_box(transport, stacked_view, rest_client, grpc_c
 
 
 def test_without_the_relation_model_nothing_is_ordered(stacked_view):
-    from service.core.params import PlanOptions
-    from service.pipeline.run import plan
-    from service.runtime.model_slots import LoadedModels
-
     points, T_world_camera, _ = stacked_view
     result = plan(points.astype(np.float64), PlanOptions(camera_pose=T_world_camera), models=LoadedModels())
     assert len(result.objects) == 3
@@ -132,12 +133,6 @@ def test_without_the_relation_model_nothing_is_ordered(stacked_view):
 def test_simulator_relation_labels():
     """client.sim.relations_truth on a settled scene: a box on a box, a long box leaning
     on the base's side, a cylinder apart."""
-    from scipy.spatial.transform import Rotation
-
-    from client.sim.assets import ObjectSpec
-    from client.sim.relations_truth import body_tilt, scene_relations
-    from client.sim.simulation import BaxterCell, CellConfig
-
     with BaxterCell(CellConfig(), ()) as cell:
         c, table = cell.config.center, cell.config.table_top_z
         base = cell.spawn(
@@ -180,28 +175,25 @@ def test_simulator_relation_labels():
 
 
 def test_order_strategies_choose_from_the_same_plan():
-    from client.sim.planners import PlannedGrasp, choose_grasp
-    from service.core.transform import Transform
-
     def grasp(object_id: int, rank: int) -> PlannedGrasp:
         return PlannedGrasp(Transform(), 0.03, 1.0 - rank / 10, 5, object_id, rank)
 
+    def rank(chosen: PlannedGrasp | None) -> int:
+        assert chosen is not None
+        return chosen.rank
+
     ranked = [grasp(2, 0), grasp(0, 1), grasp(2, 2), grasp(1, 3)]  # object 3 has no grasp
     rng = np.random.default_rng(0)
-    assert choose_grasp(ranked, [3, 1, 0, 2], "ordered", rng).rank == 3  # 3 has none: 1's best
-    assert choose_grasp(ranked, [0, 1, 2], "ordered", rng).rank == 1
-    assert choose_grasp(ranked, [], "ordered", rng).rank == 0  # no order: the best overall
-    assert choose_grasp(ranked, [3, 1], "best", rng).rank == 0
-    picks = {choose_grasp(ranked, [], "random_object", np.random.default_rng(s)).rank for s in range(40)}
+    assert rank(choose_grasp(ranked, [3, 1, 0, 2], "ordered", rng)) == 3  # 3 has none: 1's best
+    assert rank(choose_grasp(ranked, [0, 1, 2], "ordered", rng)) == 1
+    assert rank(choose_grasp(ranked, [], "ordered", rng)) == 0  # no order: the best overall
+    assert rank(choose_grasp(ranked, [3, 1], "best", rng)) == 0
+    picks = {rank(choose_grasp(ranked, [], "random_object", np.random.default_rng(s))) for s in range(40)}
     assert picks == {0, 1, 3}  # each object's best grasp, never a second-best
     assert choose_grasp([], [0], "ordered", rng) is None
 
 
 def test_objects_per_scene_range_is_drawn_per_round():
-    import argparse
-
-    from client.sim.benchmark import objects_in_round, parse_objects_per_scene
-
     assert parse_objects_per_scene("5-8") == (5, 8) and parse_objects_per_scene("6") == (6, 6)
     for bad in ("8-5", "0", "x"):
         with pytest.raises(argparse.ArgumentTypeError):
