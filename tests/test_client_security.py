@@ -237,3 +237,15 @@ def test_bench_sim_stops_on_a_refused_key(
     assert bench_cli.main(argv) == 1
     line = one_line(capsys.readouterr().err)
     assert line.startswith("graspd bench sim: ") and "UNAUTHENTICATED" in line, line
+
+
+# graspd bench latency -------------------------------------------------------------------
+def test_bench_latency_round_trips_through_the_guarded_server(
+    guarded: LocalServer, certs: Certs, tmp_path: Path
+) -> None:
+    out = tmp_path / "latency"
+    argv = ["latency", "--repeats", "1", "--sizes", "2000", "--scorers", "analytic", "--quiet", "--out", str(out),
+            "--http", guarded.http_url, "--grpc", guarded.grpc_target, "--api-key", KEY, *tls_flags(certs)]  # fmt: skip
+    assert bench_cli.main(argv) == 0
+    round_trips = json.loads((out / "latency.json").read_text())["round_trips"]["2000"]
+    assert all(cell["median_ms"] > 0 for cell in round_trips.values()) and len(round_trips) == 4
