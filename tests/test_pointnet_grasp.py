@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -66,7 +67,7 @@ def write_tiny_dataset(path: Path, seed: int = 0, per_object: int = 40, objects:
     return path
 
 
-TINY = {
+TINY: dict[str, Any] = {
     "global_dim": 32,
     "tnet_conv": (16, 16, 32),
     "tnet_fc": (32, 16),

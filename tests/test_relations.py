@@ -86,7 +86,8 @@ def test_two_separate_boxes_do_not_overlap_and_are_gated():
     assert overlap_degree(a, b) == (0.0, 0.0)
     inside, outside = candidate_pairs([a, b])
     assert inside == [] and outside == [(0, 1)]
-    assert predict_relations([a, b], model=None)[0].kind == "NR"  # gated: the model is never asked
+    # None for the model: a gated pair is NR without asking it (a call would raise).
+    assert predict_relations([a, b], model=None)[0].kind == "NR"  # type: ignore[arg-type]
 
 
 def test_tilted_box_normal_follows_its_top_face():

@@ -107,15 +107,18 @@ def markdown(result: dict[str, Any]) -> str:
     """ablation.md: one table as the paper's Tables 1-3 plus per-class recall, params, time."""
     s = result["settings"]
     head = (
-        "| table | model | accuracy | w/o hard neg. | within one | recall 1 | recall 2 | recall 3 | recall 4 | recall 5 | params | CPU s | wall s |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "| table | model | accuracy | w/o hard neg. | within one | "
+        + " | ".join(f"recall {c}" for c in CLASSES)
+        + " | params | CPU s | wall s |",
+        "|---|---|---|---|---|" + "---|" * len(CLASSES) + "---|---|---|",
     )
     lines = [
         "# PointNet grasp-quality ablation",
         "",
         f"Data: `{s['data']}`; test = the dataset's held-out objects ({result['test_samples']} crops, "
         f"{result['test_hard_negatives']} hard negatives); every row: {s['epochs']} epochs, seed {s['seed']}, "
-        f"{s['train_samples_used']} training crops, base network `{json.dumps(s['base_config'])}`, optimiser `{json.dumps(s['train_config'])}`.",
+        f"{s['train_samples_used']} training crops, base network `{json.dumps(s['base_config'])}`, "
+        f"optimiser `{json.dumps(s['train_config'])}`.",
         "",
         f"Command: `{s['command']}` ({s['machine']}; load average at the start {s['load_at_start']}).",
         "",
@@ -125,20 +128,23 @@ def markdown(result: dict[str, Any]) -> str:
         t = r["test"]
         rec = t["per_class_recall"]
         lines.append(
-            f"| {r['table']} | {r['label']} | {_pct(t['accuracy'])} | {_pct(t['accuracy_without_hard_negatives'])} | {_pct(t['within_one_accuracy'])} | "
+            f"| {r['table']} | {r['label']} | {_pct(t['accuracy'])} | {_pct(t['accuracy_without_hard_negatives'])} "
+            f"| {_pct(t['within_one_accuracy'])} | "
             + " | ".join(_pct(rec[str(c)]) for c in CLASSES)
             + f" | {r['parameters']:,} | {r['train_cpu_seconds']:.0f} | {r['train_seconds']:.0f} |"
         )
     a = result["analytic"]
     lines.append(
-        f"| - | analytic score alone | {_pct(a['accuracy'])} | {_pct(a['accuracy_without_hard_negatives'])} | {_pct(a['within_one_accuracy'])} | "
+        f"| - | analytic score alone | {_pct(a['accuracy'])} | {_pct(a['accuracy_without_hard_negatives'])} "
+        f"| {_pct(a['within_one_accuracy'])} | "
         + " | ".join(_pct(a["per_class_recall"][str(c)]) for c in CLASSES)
         + " | - | - | - |"
     )
     best = result["best"]
     lines += [
         "",
-        f"Best row: **{best['label']}** ({_pct(best['accuracy'])}); its confusion matrix (`confusion_best.png`), rows true, columns predicted:",
+        f"Best row: **{best['label']}** ({_pct(best['accuracy'])}); its confusion matrix (`confusion_best.png`), "
+        "rows true, columns predicted:",
         "",
         confusion_markdown(best["confusion_matrix"]),
         "",
@@ -159,10 +165,13 @@ def ablate(
     train_config: TrainConfig,
     *,
     rows: tuple[str, ...] = DEFAULT_ROWS,
-    base: PointNetConfig = PointNetConfig(),
+    base: PointNetConfig | None = None,
     command: str | None = None,
     progress: bool = True,
 ) -> dict[str, Any]:
+    """Train each of ``rows`` (``ROWS`` names) on ``base`` (default ``PointNetConfig()``)
+    with its changes; write and return the table (see the module docstring)."""
+    base = base or PointNetConfig()
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     if not isinstance(data, GraspQualityData):
@@ -178,7 +187,7 @@ def ablate(
         "train_config": asdict(train_config),
         "base_config": base.to_dict(),
         "command": command,
-        "machine": f"{os.cpu_count()}-core VM, torch {torch.__version__}, {torch.get_num_threads()} thread(s)",
+        "machine": f"{os.cpu_count()} CPUs, torch {torch.__version__}, {torch.get_num_threads()} thread(s)",
         "load_at_start": " ".join(f"{x:.2f}" for x in os.getloadavg()),
         "started": time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime()),
     }

@@ -11,8 +11,8 @@ frame (x approach, y closing), go through
 
 Every per-point layer is a shared linear layer (the paper's 1x1 conv) + BatchNorm +
 ReLU. Features are kept channels-last, (B, N, C), and the layer is an
-``nn.Linear`` on them: on one thread of a 2-core x86_64 CPU that is 1.6x faster
-than ``Conv1d(kernel_size=1)`` on (B, C, N) for the same arithmetic (measured:
+``nn.Linear`` on them: on one CPU thread that is 1.6x faster than
+``Conv1d(kernel_size=1)`` on (B, C, N) for the same arithmetic (measured:
 136 vs 86 ms forward+backward at B=64, N=256, 256 -> 256).
 An attention block (A_c, A_c*, A_n, A_n*, A_cn, A_nc; Sec. 4.2) sits after one
 of the paper's positions I..VI (Table 3): after the layer of width 3 (the
@@ -43,8 +43,8 @@ class PointNetConfig:
     """Architecture. Widths are channels; the paper's values are noted where ours differ.
 
     The paper (and PointNet) use a 1024-wide last layer and 1024-wide T-Nets with
-    FC 512-256; on the 2-core CPU the shipped model was trained on that is too slow
-    for the ablation (MODEL_CARD.md has the measured step times), so the defaults are narrower.
+    FC 512-256; trained on CPU, one thread, that is too slow for the ablation
+    (MODEL_CARD.md has the measured step times), so the defaults are narrower.
     """
 
     num_points: int = 256  # points per grasp crop: the input's N (the dataset's and the server's crop)

@@ -1,30 +1,26 @@
-"""Training curves and confusion-matrix figures (matplotlib, Agg backend, PNG)."""
+"""Training curves and confusion-matrix figures (matplotlib, PNG).
+
+Figures are made with ``matplotlib.figure.Figure`` directly, not pyplot: no GUI
+backend is chosen or needed, and no global figure state is left behind.
+"""
 
 from __future__ import annotations
 
 from pathlib import Path
 from typing import Any
 
-import matplotlib
-import matplotlib.pyplot as plt
 import numpy as np
+from matplotlib.figure import Figure
 
 from models.pointnet_grasp.metrics import CLASSES
 
 
-def _pyplot():
-
-    matplotlib.use("Agg")  # files only, no display on the build machines
-
-    return plt
-
-
 def plot_curves(history: list[dict[str, Any]], path: Path, title: str = "") -> None:
     """Loss (left) and train / test accuracy (right) per epoch."""
-    plt = _pyplot()
     epochs = [h["epoch"] for h in history]
     nan = float("nan")  # epochs without a held-out evaluation (eval_every > 1) are gaps
-    fig, (ax_loss, ax_acc) = plt.subplots(1, 2, figsize=(10, 4))
+    fig = Figure(figsize=(10, 4))
+    ax_loss, ax_acc = fig.subplots(1, 2)
     ax_loss.plot(epochs, [h["train_loss"] for h in history], label="train loss (CE + reg)")
     ax_loss.plot(
         epochs, [nan if h["test_loss"] is None else h["test_loss"] for h in history], "o-", label="test loss (CE)"
@@ -46,16 +42,15 @@ def plot_curves(history: list[dict[str, Any]], path: Path, title: str = "") -> N
     fig.suptitle(title)
     fig.tight_layout()
     fig.savefig(path, dpi=100)
-    plt.close(fig)
 
 
 def plot_confusion(cm: list[list[int]] | np.ndarray, path: Path, title: str = "") -> None:
     """Row-normalised confusion matrix with the counts written in the cells."""
-    plt = _pyplot()
     cm = np.asarray(cm)
     rows = cm.sum(axis=1, keepdims=True)
     share = np.divide(cm, rows, out=np.zeros(cm.shape), where=rows > 0)
-    fig, ax = plt.subplots(figsize=(5.5, 4.5))
+    fig = Figure(figsize=(5.5, 4.5))
+    ax = fig.subplots()
     image = ax.imshow(share, cmap="Blues", vmin=0, vmax=1)
     for i in range(cm.shape[0]):
         for j in range(cm.shape[1]):
@@ -76,4 +71,3 @@ def plot_confusion(cm: list[list[int]] | np.ndarray, path: Path, title: str = ""
     fig.colorbar(image, ax=ax, label="share of the true class")
     fig.tight_layout()
     fig.savefig(path, dpi=100)
-    plt.close(fig)

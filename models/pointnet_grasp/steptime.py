@@ -2,8 +2,8 @@
 
     python -m models.pointnet_grasp.steptime [--batch 32] [--out runs/pointnet_grasp/steptime]
 
-One thread; CPU time of this process (``time.process_time``), so other jobs on the
-shared VM inflate it little; median of ``--repeats`` steps after one warm-up.
+One thread; CPU time of this process (``time.process_time``), which other processes
+on the machine inflate little; median of ``--repeats`` steps after one warm-up.
 Writes ``steptime.json`` and ``steptime.md``.
 """
 
@@ -12,6 +12,7 @@ from __future__ import annotations
 import argparse
 import json
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import torch
@@ -24,10 +25,10 @@ from models.pointnet_grasp.network import (
     orthogonality_loss,
 )
 
-PAPER_WIDTHS = {"global_dim": 1024, "tnet_conv": (64, 128, 1024), "tnet_fc": (512, 256), "head_fc": (512, 256)}
+PAPER_WIDTHS = PointNetConfig(global_dim=1024, tnet_conv=(64, 128, 1024), tnet_fc=(512, 256), head_fc=(512, 256))
 CANDIDATES = {
-    "paper widths (1024), 256 points": PointNetConfig(**PAPER_WIDTHS, point_stride=1),
-    "paper widths (1024), 128 points": PointNetConfig(**PAPER_WIDTHS, point_stride=2),
+    "paper widths (1024), 256 points": replace(PAPER_WIDTHS, point_stride=1),
+    "paper widths (1024), 128 points": replace(PAPER_WIDTHS, point_stride=2),
     "ours (256), 256 points": PointNetConfig(point_stride=1),
     "ours (256), 128 points (default)": PointNetConfig(),
     "ours, no T-Nets, 128 points": PointNetConfig(input_transform=False, feature_transform=False),
@@ -75,8 +76,10 @@ def main(argv: list[str] | None = None) -> int:
                 "config": config.to_dict(),
             }
         )
+        row = rows[-1]
         print(
-            f"{name:36s} {rows[-1]['parameters']:>9,} params  {rows[-1]['step_ms']:7.1f} ms/step  {rows[-1]['per_sample_ms']:.2f} ms/sample",
+            f"{name:36s} {row['parameters']:>9,} params  {row['step_ms']:7.1f} ms/step  "
+            f"{row['per_sample_ms']:.2f} ms/sample",
             flush=True,
         )
     args.out.mkdir(parents=True, exist_ok=True)

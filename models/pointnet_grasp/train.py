@@ -132,8 +132,8 @@ def load_checkpoint(path: Path) -> tuple[PointNetGrasp, dict[str, Any]]:
 def train(
     data: GraspQualityData | Path,
     out: Path,
-    net_config: PointNetConfig = PointNetConfig(),
-    train_config: TrainConfig = TrainConfig(),
+    net_config: PointNetConfig | None = None,
+    train_config: TrainConfig | None = None,
     *,
     resume: bool = True,
     progress: bool = True,
@@ -144,7 +144,10 @@ def train(
 
     ``init_from``: a checkpoint of the same architecture whose weights this run starts
     from (a second stage with its own optimiser and learning rate, e.g. a lower one).
+    ``net_config`` / ``train_config`` default to ``PointNetConfig()`` / ``TrainConfig()``.
     """
+    net_config = net_config or PointNetConfig()
+    train_config = train_config or TrainConfig()
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     if not isinstance(data, GraspQualityData):
@@ -246,9 +249,8 @@ def train(
         lr = optimizer.param_groups[0]["lr"]
         scheduler.step()
         train_seconds = time.perf_counter() - started
-        train_cpu_seconds = (
-            time.process_time() - started_cpu
-        )  # this process's CPU time: what the shared VM's load does not inflate
+        # This process's CPU time: what other processes' load does not inflate.
+        train_cpu_seconds = time.process_time() - started_cpu
         test = (
             evaluate(net, data, data.test, cfg.eval_batch_size)
             if epoch % cfg.eval_every == 0 or epoch == cfg.epochs
@@ -291,9 +293,8 @@ def train(
             checkpoint_path,
         )
         _write_json(log, out / "log.json")
-        if (
-            time.perf_counter() - last_plot > 60 or epoch == cfg.epochs
-        ):  # matplotlib costs ~0.5 s: at most once a minute
+        # matplotlib costs ~0.5 s: at most once a minute, and after the last epoch.
+        if time.perf_counter() - last_plot > 60 or epoch == cfg.epochs:
             plot_curves(history, out / "curves.png", title=out.name)
             last_plot = time.perf_counter()
     test = evaluate(net, data, data.test, cfg.eval_batch_size)  # the final model, also when resumed past the last epoch
@@ -339,7 +340,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--eval-every", type=int, default=1, help="epochs between held-out evaluations (the last always)"
     )
-    parser.add_argument("--threads", type=int, default=1, help="torch threads (1 on the shared VM)")
+    parser.add_argument("--threads", type=int, default=1, help="torch threads (the shipped model: 1)")
     parser.add_argument(
         "--init-from",
         type=Path,

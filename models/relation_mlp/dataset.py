@@ -1,7 +1,8 @@
 """Relation dataset: pair features from the SERVICE's segmentation of simulated scenes,
 labels from PyBullet contacts.
 
-    nice -n 10 .venv/bin/python -m models.relation_mlp.dataset --stacked 480 --pile 40 --packed 30 --out data/relation_mlp
+    nice -n 10 .venv/bin/python -m models.relation_mlp.dataset \\
+        --stacked 480 --pile 40 --packed 30 --out data/relation_mlp
 
 Per scene (seeded: scene i of kind k uses ``default_rng([seed, k, i])``):
 
@@ -46,35 +47,38 @@ import sys
 import time
 from dataclasses import replace
 from pathlib import Path
+from typing import Any, Literal
 
 import numpy as np
 from scipy.spatial.transform import Rotation
 from tqdm import tqdm
 
+from client.sim import assets
+from client.sim.ground_truth import match_scene, nearest_body, segment_observation
+from client.sim.relations_truth import scene_relations
+from client.sim.simulation import BaxterCell, CellConfig
 from service.core.params import PlanOptions
+from service.core.transform import Transform
 from service.pipeline.normals import estimate_normals
 from service.pipeline.objects import ObjectCloud
 from service.pipeline.relations import GATE_DISTANCE, RELATION_CLASSES, features_of, pair_features, rectangle_distance
 
-SCENE_KINDS = ("stacked", "pile", "packed")
+SceneKind = Literal["stacked", "pile", "packed"]
+SCENE_KINDS: tuple[SceneKind, ...] = ("stacked", "pile", "packed")
 MIN_PURITY = 0.8
 
 
-def _true_top_normal(p, body: int, T_table_world) -> np.ndarray:
-    """The simulated body's axis closest to the vertical, turned up, in the table frame."""
-
+def _true_top_normal(p: Any, body: int, T_table_world: Transform) -> np.ndarray:
+    """The simulated body's axis closest to the vertical, turned up, in the table frame
+    (``p``: the cell's pybullet client)."""
     _, quat = p.getBasePositionAndOrientation(body)
     R = T_table_world.rotation.as_matrix() @ Rotation.from_quat(quat).as_matrix()
     n = R[:, int(np.argmax(np.abs(R[2])))]
     return n * (1.0 if n[2] >= 0 else -1.0)
 
 
-def scene_samples(cell, kind: str, index: int, seed: int) -> dict[str, np.ndarray]:
+def scene_samples(cell: BaxterCell, kind: SceneKind, index: int, seed: int) -> dict[str, np.ndarray]:
     """Build, observe, segment, match and label one scene; arrays for its ``.npz``."""
-    from client.sim import assets
-    from client.sim.ground_truth import match_scene, nearest_body, segment_observation
-    from client.sim.relations_truth import scene_relations
-
     rng = np.random.default_rng([seed, SCENE_KINDS.index(kind), index])
     n_objects = int(rng.integers(5, 9))
     cell.config = replace(cell.config, objects_per_scene=n_objects)
@@ -99,10 +103,14 @@ def scene_samples(cell, kind: str, index: int, seed: int) -> dict[str, np.ndarra
     features = features_of(scene.objects)
     matched = sorted((segment, body) for body, (_, segment) in best.items())
     T_table_world = scene.T_table_cloud
+    boxes_and_cylinders = {
+        b for b in bodies if (spec := cell.spec_of(b)) is not None and spec.kind in ("box", "cylinder")
+    }
     normal_error = [
-        float(np.degrees(np.arccos(np.clip(features[s].normal @ _true_top_normal(cell.p, b, T_table_world), -1.0, 1.0))))
-        for s, b in matched if cell.spec_of(b).kind in ("box", "cylinder")
-    ]  # fmt: skip
+        float(np.degrees(np.arccos(np.clip(features[s].normal @ _true_top_normal(cell.p, b, T_table_world), -1, 1))))
+        for s, b in matched
+        if b in boxes_and_cylinders
+    ]
     rows, labels, all_labels = [], [], []
     for x, (si, bi) in enumerate(matched):
         for sj, bj in matched[x + 1 :]:
@@ -142,10 +150,7 @@ def scene_samples(cell, kind: str, index: int, seed: int) -> dict[str, np.ndarra
     }
 
 
-def build(args: argparse.Namespace) -> dict:
-
-    from client.sim.simulation import BaxterCell, CellConfig
-
+def build(args: argparse.Namespace) -> dict[str, Any]:
     out = Path(args.out)
     (out / "scenes").mkdir(parents=True, exist_ok=True)
     jobs = [
@@ -160,7 +165,8 @@ def build(args: argparse.Namespace) -> dict:
             path = out / "scenes" / f"{kind}_{i:05d}.npz"
             if path.exists():
                 continue
-            arrays = scene_samples(cell, kind, i, args.seed)
+            # Any values: numpy's stubs would read a key of ``**arrays`` as savez's ``allow_pickle``.
+            arrays: dict[str, Any] = scene_samples(cell, kind, i, args.seed)
             tmp = path.with_name(path.stem + ".tmp.npz")
             np.savez(tmp, **arrays)
             tmp.replace(path)  # a scene file is complete or absent
@@ -226,7 +232,6 @@ def build(args: argparse.Namespace) -> dict:
 
 
 def main(argv: list[str] | None = None) -> int:
-
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--stacked", type=int, default=480, help="stacked scenes")
     parser.add_argument("--pile", type=int, default=40, help="pile scenes (procedural shapes)")

@@ -93,7 +93,6 @@ def evaluate(probabilities_of: Callable[[np.ndarray], np.ndarray], X: np.ndarray
 
 
 def train(args: argparse.Namespace) -> dict[str, Any]:
-
     torch.set_num_threads(1)
     torch.manual_seed(args.seed)
     data = np.load(args.data)

@@ -46,10 +46,15 @@ import platform
 import time
 from dataclasses import replace
 from pathlib import Path
+from typing import Any, Literal
 
 import numpy as np
 from tqdm import tqdm
 
+from client.sim import assets, ground_truth
+from client.sim.assets import HELD_OUT, ObjectSpec
+from client.sim.camera import D415Camera
+from client.sim.simulation import BaxterCell, CellConfig
 from service.pipeline.shape_classes import (
     INPUT_NAMES,
     SHAPE_CLASSES,
@@ -63,13 +68,16 @@ RECIPES = ("stacked", "procedural", "cluttered")
 RECIPE_WEIGHTS = (0.45, 0.4, 0.15)  # cluttered scenes give many "other" segments (meshes cut at concavities)
 MIN_PURITY = 0.8
 NOISE_LEVELS = (0.0, 0.001, 0.002)  # m, depth noise std
-PROCEDURAL_KIND_WEIGHTS = {"box": 0.2, "cylinder": 0.4, "pyramid": 0.4}
+ARRANGEMENTS: tuple[Literal["pile", "packed"], ...] = ("pile", "packed")  # of the procedural and cluttered recipes
+PROCEDURAL_KIND_WEIGHTS: dict[Literal["box", "cylinder", "pyramid"], float] = {
+    "box": 0.2,
+    "cylinder": 0.4,
+    "pyramid": 0.4,
+}
 
 
-def random_procedural(rng: np.random.Generator, count: int, tag: str) -> list:
+def random_procedural(rng: np.random.Generator, count: int, tag: str) -> list[ObjectSpec]:
     """``count`` boxes / cylinders / pyramids of random sizes (m), each graspable-sized."""
-    from client.sim.assets import ObjectSpec
-
     kinds = list(PROCEDURAL_KIND_WEIGHTS)
     p = np.array(list(PROCEDURAL_KIND_WEIGHTS.values()))
     specs = []
@@ -86,18 +94,14 @@ def random_procedural(rng: np.random.Generator, count: int, tag: str) -> list:
     return specs
 
 
-def _pools(split: str):
-    from client.sim import assets
-
+def _pools(split: str) -> tuple[list[ObjectSpec], list[ObjectSpec]]:
     specs = assets.object_set("all" if split == "test" else "train")
     clutter = [s for s in specs if s.kind in ("mesh", "urdf")]
     named = [s for s in specs if s.kind in ("box", "cylinder", "pyramid")]
     return clutter, named
 
 
-def _set_viewpoint(cell, rng: np.random.Generator, noise: float) -> None:
-    from client.sim.camera import D415Camera
-
+def _set_viewpoint(cell: BaxterCell, rng: np.random.Generator, noise: float) -> None:
     c = cell.config
     eye = synthetic.default_eye(
         c.center, float(rng.uniform(0.55, 0.75)), float(rng.uniform(45.0, 70.0)), float(rng.uniform(-40.0, 80.0))
@@ -105,10 +109,8 @@ def _set_viewpoint(cell, rng: np.random.Generator, noise: float) -> None:
     cell.camera = D415Camera(synthetic.camera_pose_looking_at(eye, c.center), noise_std=noise)
 
 
-def scene_samples(cell, index: int, seed: int) -> tuple[list[dict], dict[str, int]]:
+def scene_samples(cell: BaxterCell, index: int, seed: int) -> tuple[list[dict[str, Any]], dict[str, int]]:
     """Build, observe, segment and label scene ``index``; (samples, drop counts)."""
-    from client.sim.ground_truth import SHAPE_CLASSES, match_scene, segment_observation, shape_class_of
-
     rng = np.random.default_rng([seed, index])
     split = "test" if index % 5 == 4 else "train"
     recipe = RECIPES[int(rng.choice(len(RECIPES), p=RECIPE_WEIGHTS))]
@@ -116,7 +118,7 @@ def scene_samples(cell, index: int, seed: int) -> tuple[list[dict], dict[str, in
     cell.config = replace(cell.config, objects_per_scene=n_objects)
     noise = float(rng.choice(NOISE_LEVELS))
     clutter, named = _pools(split)
-    arrangement = ("pile", "packed")[int(rng.integers(2))]
+    arrangement = ARRANGEMENTS[int(rng.integers(len(ARRANGEMENTS)))]
     if recipe == "stacked":
         cell.reset_scene("stacked", rng)
     elif recipe == "procedural":
@@ -127,10 +129,10 @@ def scene_samples(cell, index: int, seed: int) -> tuple[list[dict], dict[str, in
         cell.reset_scene(arrangement, rng, pool)
     _set_viewpoint(cell, rng, noise)
     observation = cell.observe(rng)
-    scene = segment_observation(observation, cell.config, seed=index)
-    match = match_scene(observation, scene, cell.object_bodies())
+    scene = ground_truth.segment_observation(observation, cell.config, seed=index)
+    match = ground_truth.match_scene(observation, scene, cell.object_bodies())
     samples, drops = [], {"no_body": 0, "impure": 0}
-    for seg, obj in zip(match.segments, scene.objects):
+    for seg, obj in zip(match.segments, scene.objects, strict=True):
         if seg.majority_body < 0:
             drops["no_body"] += 1
             continue
@@ -138,20 +140,31 @@ def scene_samples(cell, index: int, seed: int) -> tuple[list[dict], dict[str, in
             drops["impure"] += 1
             continue
         spec = cell.spec_of(seg.majority_body)
-        samples.append({
-            "points": obj.points.astype(np.float32), "label": SHAPE_CLASSES.index(shape_class_of(spec)),
-            "split": split, "scene": index, "recipe": recipe, "object": spec.name,
-            "purity": seg.purity, "completeness": seg.completeness, "noise": noise,
-        })  # fmt: skip
+        if spec is None:  # match_scene only names the cell's object bodies
+            raise RuntimeError(f"scene {index}: body {seg.majority_body} is not one of the placed objects")
+        samples.append(
+            {
+                "points": obj.points.astype(np.float32),
+                "label": ground_truth.SHAPE_CLASSES.index(ground_truth.shape_class_of(spec)),
+                "split": split,
+                "scene": index,
+                "recipe": recipe,
+                "object": spec.name,
+                "purity": seg.purity,
+                "completeness": seg.completeness,
+                "noise": noise,
+            }
+        )
     return samples, drops
 
 
 _META = ("label", "split", "scene", "recipe", "object", "purity", "completeness", "noise")
 
 
-def _write_shard(path: Path, samples: list[dict], drops: dict[str, int], scenes: int) -> None:
+def _write_shard(path: Path, samples: list[dict[str, Any]], drops: dict[str, int], scenes: int) -> None:
     counts = [len(s["points"]) for s in samples]
-    arrays = {
+    # Any values: numpy's stubs would read a key of ``**arrays`` as savez's ``allow_pickle``.
+    arrays: dict[str, Any] = {
         "points": np.concatenate([s["points"] for s in samples]) if samples else np.zeros((0, 3), np.float32),
         "offsets": np.concatenate([[0], np.cumsum(counts)]).astype(np.int64),
         **{k: np.array([s[k] for s in samples]) for k in _META},
@@ -163,9 +176,6 @@ def _write_shard(path: Path, samples: list[dict], drops: dict[str, int], scenes:
 
 
 def generate_shards(shard_dir: Path, scenes: int, shard_size: int, seed: int, quiet: bool = False) -> list[Path]:
-
-    from client.sim.simulation import BaxterCell, CellConfig
-
     shard_dir.mkdir(parents=True, exist_ok=True)
     paths = [shard_dir / f"shard_{k:04d}.npz" for k in range((scenes + shard_size - 1) // shard_size)]
     todo = [k for k, p in enumerate(paths) if not p.exists()]
@@ -184,49 +194,67 @@ def generate_shards(shard_dir: Path, scenes: int, shard_size: int, seed: int, qu
     return paths
 
 
-def merge(paths: list[Path], out: Path, seed: int, wall_s: float) -> dict:
+def _per_class(meta: dict[str, np.ndarray], key: str, value: str) -> dict[str, int]:
+    """Samples of each class among those whose ``meta[key]`` is ``value``."""
+    return {c: int(((meta[key] == value) & (meta["label"] == i)).sum()) for i, c in enumerate(SHAPE_CLASSES)}
 
+
+def merge(paths: list[Path], out: Path, seed: int, wall_s: float) -> dict[str, Any]:
     shards = [dict(np.load(p, allow_pickle=False)) for p in paths]
-    points, offsets, meta = [], [0], {k: [] for k in _META}
+    point_parts: list[np.ndarray] = []
+    offset_list = [0]
+    meta_parts: dict[str, list[np.ndarray]] = {k: [] for k in _META}
     drops = np.zeros(3, dtype=np.int64)
     for shard in shards:
-        base = offsets[-1]
-        points.append(shard["points"])
-        offsets += (shard["offsets"][1:] + base).tolist()
+        base = offset_list[-1]
+        point_parts.append(shard["points"])
+        offset_list += (shard["offsets"][1:] + base).tolist()
         for k in _META:
-            meta[k].append(shard[k])
+            meta_parts[k].append(shard[k])
         drops += shard["drops"]
-    points = np.concatenate(points)
-    offsets = np.asarray(offsets, dtype=np.int64)
-    meta = {k: np.concatenate(v) for k, v in meta.items()}
+    points = np.concatenate(point_parts)
+    offsets = np.asarray(offset_list, dtype=np.int64)
+    meta = {k: np.concatenate(v) for k, v in meta_parts.items()}
     params = ClassifierInputParams()
     start = time.perf_counter()
-    inputs = stack_inputs([prepare_classifier_input(points[a:b], params) for a, b in zip(offsets[:-1], offsets[1:])])
+    inputs = stack_inputs(
+        [prepare_classifier_input(points[a:b], params) for a, b in zip(offsets[:-1], offsets[1:], strict=True)]
+    )
     prep_ms = (time.perf_counter() - start) * 1e3 / max(len(offsets) - 1, 1)
     out.parent.mkdir(parents=True, exist_ok=True)
-    np.savez_compressed(
-        out,
-        points=points,
-        offsets=offsets,
-        labels=meta["label"].astype(np.int64),
+    # Any values: numpy's stubs would read a key of ``**arrays`` as savez's ``allow_pickle``.
+    arrays: dict[str, Any] = {
+        "points": points,
+        "offsets": offsets,
+        "labels": meta["label"].astype(np.int64),
         **{k: v for k, v in meta.items() if k != "label"},
         **inputs,
-    )
+    }
+    np.savez_compressed(out, **arrays)
 
-    summary = {
-        "command": "python -m models.socn.dataset", "seed": seed, "scenes": int(drops[2]), "samples": int(len(offsets) - 1),
-        "classes": list(SHAPE_CLASSES), "min_purity": MIN_PURITY,
+    held_out = np.isin(meta["object"], list(HELD_OUT))
+    sizes = np.diff(offsets)
+    summary: dict[str, Any] = {
+        "command": "python -m models.socn.dataset",
+        "seed": seed,
+        "scenes": int(drops[2]),
+        "samples": int(len(offsets) - 1),
+        "classes": list(SHAPE_CLASSES),
+        "min_purity": MIN_PURITY,
         "dropped": {"no_object_body": int(drops[0]), "purity_below_min": int(drops[1])},
-        "per_split": {s: {c: int(((meta["split"] == s) & (meta["label"] == i)).sum()) for i, c in enumerate(SHAPE_CLASSES)} for s in ("train", "test")},
-        "per_recipe": {r: {c: int(((meta["recipe"] == r) & (meta["label"] == i)).sum()) for i, c in enumerate(SHAPE_CLASSES)} for r in RECIPES},
-        "held_out_objects_in_test": int(np.isin(meta["object"], _held_out()).sum()),
-        "held_out_objects_in_train": int((np.isin(meta["object"], _held_out()) & (meta["split"] == "train")).sum()),
-        "points_per_segment": {"median": float(np.median(np.diff(offsets))), "min": int(np.diff(offsets).min()), "max": int(np.diff(offsets).max())},
-        "mean_purity": float(meta["purity"].mean()), "mean_completeness": float(meta["completeness"].mean()),
-        "preprocessing": params.to_card(), "inputs": {k: list(inputs[k].shape[1:]) for k in INPUT_NAMES},
-        "preprocess_ms_per_object": round(prep_ms, 3), "wall_s": round(wall_s, 1),
+        "per_split": {s: _per_class(meta, "split", s) for s in ("train", "test")},
+        "per_recipe": {r: _per_class(meta, "recipe", r) for r in RECIPES},
+        "held_out_objects_in_test": int(held_out.sum()),
+        "held_out_objects_in_train": int((held_out & (meta["split"] == "train")).sum()),
+        "points_per_segment": {"median": float(np.median(sizes)), "min": int(sizes.min()), "max": int(sizes.max())},
+        "mean_purity": float(meta["purity"].mean()),
+        "mean_completeness": float(meta["completeness"].mean()),
+        "preprocessing": params.to_card(),
+        "inputs": {k: list(inputs[k].shape[1:]) for k in INPUT_NAMES},
+        "preprocess_ms_per_object": round(prep_ms, 3),
+        "wall_s": round(wall_s, 1),
         "machine": f"{platform.node()} {platform.machine()} cpus={os.cpu_count()}",
-    }  # fmt: skip
+    }
     (out.parent / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     lines = [
         f"# SOCN dataset: {summary['samples']} segments from {summary['scenes']} scenes",
@@ -234,22 +262,20 @@ def merge(paths: list[Path], out: Path, seed: int, wall_s: float) -> dict:
         "| split | " + " | ".join(SHAPE_CLASSES) + " | total |",
         "|---|" + "---|" * (len(SHAPE_CLASSES) + 1),
     ]
-    for s, row in summary["per_split"].items():
-        lines.append(f"| {s} | " + " | ".join(str(row[c]) for c in SHAPE_CLASSES) + f" | {sum(row.values())} |")
+    for split, row in summary["per_split"].items():
+        lines.append(f"| {split} | " + " | ".join(str(row[c]) for c in SHAPE_CLASSES) + f" | {sum(row.values())} |")
     lines += ["", "| recipe | " + " | ".join(SHAPE_CLASSES) + " |", "|---|" + "---|" * len(SHAPE_CLASSES)]
-    for r, row in summary["per_recipe"].items():
-        lines.append(f"| {r} | " + " | ".join(str(row[c]) for c in SHAPE_CLASSES) + " |")
-    lines += ["", f"Dropped: {summary['dropped']}; mean purity {summary['mean_purity']:.3f}, mean completeness {summary['mean_completeness']:.3f}; "
-              f"held-out objects: {summary['held_out_objects_in_test']} test segments, {summary['held_out_objects_in_train']} train.",
-              f"Wall time {summary['wall_s']} s on {summary['machine']}."]  # fmt: skip
+    for recipe, row in summary["per_recipe"].items():
+        lines.append(f"| {recipe} | " + " | ".join(str(row[c]) for c in SHAPE_CLASSES) + " |")
+    lines += [
+        "",
+        f"Dropped: {summary['dropped']}; mean purity {summary['mean_purity']:.3f}, "
+        f"mean completeness {summary['mean_completeness']:.3f}; held-out objects: "
+        f"{summary['held_out_objects_in_test']} test segments, {summary['held_out_objects_in_train']} train.",
+        f"Wall time {summary['wall_s']} s on {summary['machine']}.",
+    ]
     (out.parent / "summary.md").write_text("\n".join(lines) + "\n")
     return summary
-
-
-def _held_out() -> list[str]:
-    from client.sim.assets import HELD_OUT
-
-    return list(HELD_OUT)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -39,14 +39,16 @@ from typing import Literal
 import torch
 from torch import nn
 
+from service.pipeline.shape_classes import SHAPE_CLASSES
+
 V_REF = 1e-5  # m^3: about a 2 cm cube's visible shell; v = log(V_REF / V) is O(1)
 
 
 @dataclass(frozen=True)
 class SOCNConfig:
-    """Widths sized for a shared 2-core CPU (measured: see train.py's log)."""
+    """Widths sized for training on one CPU thread (the times are in train.py's log)."""
 
-    num_classes: int = 4
+    num_classes: int = len(SHAPE_CLASSES)
     num_centroids: int = 64  # M, as the preprocessing's
     feature_mlp: tuple[int, ...] = (16, 32)  # MLP_f widths, input 6
     weight_mlp: tuple[int, ...] = (8, 8)  # MLP_w widths, input 3; the last = C_w
@@ -192,7 +194,7 @@ class SOCN(nn.Module):
 
 @dataclass(frozen=True)
 class PointNetConfig:
-    num_classes: int = 4
+    num_classes: int = len(SHAPE_CLASSES)
     point_mlp: tuple[int, ...] = (32, 64, 128)
     head_mlp: tuple[int, ...] = (64,)
     dropout: float = 0.1

@@ -13,7 +13,7 @@ grid of V commutes with a turn about the vertical through the mean), seeded.
 The test split (scenes i % 5 == 4, held-out objects only there) is used once, at
 the end, on the last epoch's weights; the curve's validation accuracy is on 1/8
 of the TRAINING scenes, held back from training. Single thread
-(``torch.set_num_threads(1)``), the 2-core machine being shared.
+(``torch.set_num_threads(1)``), so the times in the log are one core's.
 
 Writes ``OUT/<model>/checkpoint.pt`` (each epoch; config + weights), ``log.json``,
 ``OUT/results.json`` / ``results.md`` (accuracy, per-class recall, parameters,
@@ -29,11 +29,11 @@ import platform
 import time
 from dataclasses import asdict
 from pathlib import Path
+from typing import Any
 
-import matplotlib
-import matplotlib.pyplot as plt
 import numpy as np
 import torch
+from matplotlib.figure import Figure
 from torch import nn
 from tqdm import tqdm
 
@@ -49,7 +49,7 @@ MODELS: dict[str, str] = {
 VAL_FRACTION_OF_TRAIN_SCENES = 1 / 8
 
 
-def build(name: str) -> nn.Module:
+def build(name: str) -> SOCN | PointNet:
     if name == "socn":
         return SOCN(SOCNConfig())
     if name == "socn_no_volume":
@@ -142,7 +142,7 @@ def train_one(name: str, data: dict[str, np.ndarray], out: Path, epochs: int, ba
     scheduler = torch.optim.lr_scheduler.CosineAnnealingLR(optimizer, T_max=epochs * steps_per_epoch)
     loss_fn = nn.CrossEntropyLoss()
     (out / name).mkdir(parents=True, exist_ok=True)
-    log = {"model": name, "description": MODELS[name], "parameters": parameter_count(net), "epochs": []}
+    log: dict[str, Any] = {"model": name, "description": MODELS[name], "parameters": parameter_count(net), "epochs": []}
     start = time.perf_counter()
     for epoch in tqdm(range(epochs), desc=name, unit="epoch"):
         net.train()
@@ -181,11 +181,11 @@ def train_one(name: str, data: dict[str, np.ndarray], out: Path, epochs: int, ba
     return log
 
 
-def plot(logs: list[dict], path: Path) -> None:
-
-    matplotlib.use("Agg")
-
-    fig, (a, b) = plt.subplots(1, 2, figsize=(10, 4))
+def plot(logs: list[dict[str, Any]], path: Path) -> None:
+    """Training loss and validation accuracy per epoch, one line per model (PNG;
+    ``Figure`` directly, so no GUI backend is involved)."""
+    fig = Figure(figsize=(10, 4))
+    a, b = fig.subplots(1, 2)
     for log in logs:
         e = [x["epoch"] for x in log["epochs"]]
         a.plot(e, [x["loss"] for x in log["epochs"]], label=log["model"])
@@ -195,12 +195,15 @@ def plot(logs: list[dict], path: Path) -> None:
     b.legend()
     fig.tight_layout()
     fig.savefig(path, dpi=100)
-    plt.close(fig)
 
 
-def report(logs: list[dict], out: Path, settings: dict) -> str:
-    lines = ["| model | test accuracy | " + " | ".join(f"recall {c}" for c in SHAPE_CLASSES) + " | parameters | train time (s) |",
-             "|---|---|" + "---|" * len(SHAPE_CLASSES) + "---|---|"]  # fmt: skip
+def report(logs: list[dict[str, Any]], out: Path, settings: dict[str, Any]) -> str:
+    lines = [
+        "| model | test accuracy | "
+        + " | ".join(f"recall {c}" for c in SHAPE_CLASSES)
+        + " | parameters | train time (s) |",
+        "|---|---|" + "---|" * len(SHAPE_CLASSES) + "---|---|",
+    ]
     for log in logs:
         t = log["test"]
         lines.append(
@@ -210,9 +213,15 @@ def report(logs: list[dict], out: Path, settings: dict) -> str:
         )
     socn = next((log for log in logs if log["model"] == "socn"), None)
     if socn is not None:
-        lines += ["", f"SOCN confusion matrix on the test split ({socn['test']['count']} segments; rows = true, columns = predicted):", "",
-                  "| true \\ predicted | " + " | ".join(SHAPE_CLASSES) + " |", "|---|" + "---|" * len(SHAPE_CLASSES)]  # fmt: skip
-        for c, row in zip(SHAPE_CLASSES, socn["test"]["confusion"]):
+        lines += [
+            "",
+            f"SOCN confusion matrix on the test split ({socn['test']['count']} segments; "
+            "rows = true, columns = predicted):",
+            "",
+            "| true \\ predicted | " + " | ".join(SHAPE_CLASSES) + " |",
+            "|---|" + "---|" * len(SHAPE_CLASSES),
+        ]
+        for c, row in zip(SHAPE_CLASSES, socn["test"]["confusion"], strict=True):
             lines.append(f"| {c} | " + " | ".join(str(v) for v in row) + " |")
     lines += ["", f"Settings: {json.dumps(settings)}"]
     text = "\n".join(lines) + "\n"
@@ -234,10 +243,16 @@ def main(argv: list[str] | None = None) -> int:
     data = load(args.data)
     names = [n.strip() for n in args.models.split(",") if n.strip()]
     settings = {
-        "data": str(args.data), "epochs": args.epochs, "batch": args.batch, "lr": args.lr, "seed": args.seed,
-        "train": int(data["is_train"].sum()), "val": int(data["is_val"].sum()), "test": int(data["is_test"].sum()),
+        "data": str(args.data),
+        "epochs": args.epochs,
+        "batch": args.batch,
+        "lr": args.lr,
+        "seed": args.seed,
+        "train": int(data["is_train"].sum()),
+        "val": int(data["is_val"].sum()),
+        "test": int(data["is_test"].sum()),
         "machine": f"{platform.node()} {platform.machine()} cpus={os.cpu_count()}, torch threads 1",
-    }  # fmt: skip
+    }
     args.out.mkdir(parents=True, exist_ok=True)
     logs = []
     for name in names:
