@@ -102,7 +102,7 @@ def test_what_the_fuzzing_found_is_a_clear_400(server) -> None:
             assert (
                 error.value.code == "INVALID_ARGUMENT"
                 and error.value.field == "cloud.points"
-                and "options.workspace" in error.value.message
+                and "workspace option" in error.value.message
             )
             with pytest.raises(PlanError) as error:
                 client.plan(table_scene(), {"voxel_size": 1e-6})

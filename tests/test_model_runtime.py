@@ -125,7 +125,7 @@ def test_learned_scorer_without_the_model_is_the_requests_error() -> None:
     for scorer in ("learned", "combined"):
         with pytest.raises(InvalidArgument) as info:
             plan(table_scene(), PlanOptions(score=ScoreParams(scorer=scorer)), models=LoadedModels())
-        assert info.value.field == "options.scorer" and "has not loaded" in info.value.message
+        assert info.value.field == "score.scorer" and "has not loaded" in info.value.message
     result = plan(table_scene(), PlanOptions(), models=LoadedModels())
     assert result.versions["scorer"] == "analytic"
     for bad in ("best", "auto"):

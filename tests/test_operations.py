@@ -8,10 +8,12 @@ the "a plan past its deadline is not started" ones (a direct servicer call).
 
 from __future__ import annotations
 
+import argparse
 import json
 import os
 import re
 import signal
+import subprocess
 import threading
 import time
 from pathlib import Path
@@ -20,14 +22,23 @@ import grpc
 import httpx
 import numpy as np
 import pytest
+from certs import make_certs
 from loopback import READY_TIMEOUT_S, table_scene
 
-from client.graspd_client import GrpcClient, PlanError, RestClient, npy_bytes
-from client.local_server import LocalServer
+from client.graspd_client import GrpcClient, PlanError, RestClient, npy_bytes, ssl_context
+from client.graspd_client import GrpcClient as Client
+from client.local_server import LocalServer, graspd_command
+from service.core.params import Limits
+from service.proto import graspd_pb2_grpc
+from service.scenes import synthetic
+from service.serving import dataplane
+from service.serving.grpc.server import GraspPlannerServicer
+from service.serving.metrics import Metrics
+from service.serving.settings import Settings, add_arguments, settings_from
 
 KEYS = ("key-one", "key-two")
 # A plan of the standard synthetic view that takes long on purpose (dense voxels, many
-# seeds): ~10 s on a 2-core VM. 400 seeds x 16 orientations took 1.6 s, too close to
+# seeds): ~10 s on two idle cores. 400 seeds x 16 orientations took 1.6 s, too close to
 # the 2 s request timeout these tests rely on being passed. The analytic scorer keeps
 # it at that: the learned one costs ~1 ms CPU a candidate and this plan has ~10^5.
 SLOW = {"voxel_size": 0.002, "sampling": {"seeds_per_object": 1000, "orientations": 32}, "scorer": "analytic"}
@@ -36,7 +47,6 @@ BIG_LIMITS = ["--max-points", "400000", "--max-body-bytes", str(8 << 20)]
 
 @pytest.fixture(scope="module")
 def slow_cloud() -> np.ndarray:
-    from service.scenes import synthetic
 
     return synthetic.render_point_cloud(synthetic.standard_scene(0)).points_world.astype("<f4")
 
@@ -78,7 +88,6 @@ def test_rest_request_id_is_echoed_or_made(server, scene_points) -> None:
 
 
 def test_grpc_request_id_in_initial_and_trailing_metadata(server, scene_points) -> None:
-    from service.proto import graspd_pb2_grpc
 
     with GrpcClient(server.grpc_target) as client:
         request = client.request(scene_points, {"seed": 1})
@@ -228,9 +237,13 @@ def test_grpc_deadline_is_honoured(guarded, slow_cloud) -> None:
     # The server notices too: the answer is dropped and counted as DEADLINE_EXCEEDED.
     wait_for(lambda: in_flight(guarded.http_url, KEYS[0]) == 0, timeout_s=120, what="the plan to finish")
     wait_for(
-        lambda: 'graspd_requests_total{status="DEADLINE_EXCEEDED",transport="grpc"}' in httpx.get(f"{guarded.http_url}/metrics", headers={"x-api-key": KEYS[0]}).text,
-        timeout_s=10, what="the server to count the deadline",
-    )  # fmt: skip
+        lambda: (
+            'graspd_requests_total{status="DEADLINE_EXCEEDED",transport="grpc"}'
+            in httpx.get(f"{guarded.http_url}/metrics", headers={"x-api-key": KEYS[0]}).text
+        ),
+        timeout_s=10,
+        what="the server to count the deadline",
+    )
 
 
 def test_logs_are_json_with_the_request_id(guarded) -> None:
@@ -278,11 +291,6 @@ class _Context:
 
 
 def test_a_plan_past_its_deadline_is_not_started(monkeypatch) -> None:
-    from client.graspd_client import GrpcClient as Client
-    from service.core.params import Limits
-    from service.serving import dataplane
-    from service.serving.grpc.server import GraspPlannerServicer
-    from service.serving.metrics import Metrics
 
     calls = []
     monkeypatch.setattr(dataplane, "plan", lambda *args, **kwargs: calls.append(1))
@@ -304,7 +312,6 @@ def test_a_plan_past_its_deadline_is_not_started(monkeypatch) -> None:
 # TLS and mutual TLS ---------------------------------------------------------------------
 @pytest.fixture(scope="module")
 def certs(tmp_path_factory: pytest.TempPathFactory):
-    from certs import make_certs
 
     return make_certs(tmp_path_factory.mktemp("certs"))
 
@@ -345,7 +352,6 @@ def test_tls_on_both_transports(mutual, certs, tmp_path) -> None:
 
 
 def _context(ca: str):
-    from client.graspd_client import ssl_context
 
     return ssl_context(ca)
 
@@ -361,6 +367,9 @@ def test_sigterm_drains_then_finishes_in_flight_plans(tmp_path, slow_cloud) -> N
             "1.5",
             "--shutdown-grace-s",
             "60",
+            # Two slow plans share the cores; the REST timeout must not end one before the drain is seen.
+            "--request-timeout-s",
+            "120",
             "--log-level",
             "info",
             *BIG_LIMITS,
@@ -419,16 +428,19 @@ def test_sigterm_drains_then_finishes_in_flight_plans(tmp_path, slow_cloud) -> N
 
 # Settings from flags and environment ----------------------------------------------------
 def test_operational_settings_from_env_and_flags(tmp_path) -> None:
-    import argparse
-
-    from service.serving.settings import Settings, add_arguments, settings_from
 
     keys_file = tmp_path / "keys"
     keys_file.write_text("# comment\nfile-key\n\n")
     environ = {
-        "GRASPD_MAX_IN_FLIGHT": "3", "GRASPD_REQUEST_TIMEOUT_S": "2.5", "GRASPD_DRAIN_DELAY_S": "4", "GRASPD_SHUTDOWN_GRACE_S": "9",
-        "GRASPD_API_KEYS": "a, b", "GRASPD_API_KEYS_FILE": str(keys_file), "GRASPD_LOG_FORMAT": "TEXT", "GRASPD_RETRY_AFTER_S": "5",
-    }  # fmt: skip
+        "GRASPD_MAX_IN_FLIGHT": "3",
+        "GRASPD_REQUEST_TIMEOUT_S": "2.5",
+        "GRASPD_DRAIN_DELAY_S": "4",
+        "GRASPD_SHUTDOWN_GRACE_S": "9",
+        "GRASPD_API_KEYS": "a, b",
+        "GRASPD_API_KEYS_FILE": str(keys_file),
+        "GRASPD_LOG_FORMAT": "TEXT",
+        "GRASPD_RETRY_AFTER_S": "5",
+    }
     parser = argparse.ArgumentParser()
     add_arguments(parser)
     settings = settings_from(parser.parse_args(["--max-in-flight", "6"]), environ)
@@ -457,12 +469,12 @@ def test_operational_settings_from_env_and_flags(tmp_path) -> None:
 
 
 def test_serve_refuses_bad_settings_with_a_message(tmp_path) -> None:
-    import subprocess
-
-    from client.local_server import graspd_command
 
     result = subprocess.run(
-        [*graspd_command(), "serve", "--max-in-flight", "0"], capture_output=True, text=True, timeout=60,
+        [*graspd_command(), "serve", "--max-in-flight", "0"],
+        capture_output=True,
+        text=True,
+        timeout=60,
         env={**os.environ, "GRASPD_HTTP_PORT": "0", "GRASPD_GRPC_PORT": "0"},
-    )  # fmt: skip
+    )
     assert result.returncode == 2 and "max_in_flight must be >= 1" in result.stderr and "Traceback" not in result.stderr

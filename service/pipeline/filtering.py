@@ -53,7 +53,7 @@ def voxel_downsample(points: np.ndarray, voxel_size: float) -> np.ndarray:
             "cloud.points",
             f"the cloud spans {extent:.3g} m, more than a {voxel_size} m voxel grid can index "
             f"({voxel_size * (2**31 - 1):.3g} m); "
-            "crop it with options.workspace or drop the far points",
+            "crop it with the workspace option or drop the far points",
         )
     pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
     return np.asarray(pcd.voxel_down_sample(voxel_size).points)
@@ -87,7 +87,7 @@ def filter_cloud(points: np.ndarray, params: FilterParams) -> FilteredCloud:
     ws = params.workspace
     if len(cropped) == 0 and ws is not None:  # without a workspace nothing is cropped
         raise InvalidArgument(
-            "options.workspace",
+            "filter.workspace",
             f"0 finite points after cropping to workspace lower={list(ws.lower)} upper={list(ws.upper)} m "
             f"(cloud spans {finite.min(axis=0).round(3).tolist()} to {finite.max(axis=0).round(3).tolist()})",
         )

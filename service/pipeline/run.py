@@ -145,7 +145,7 @@ def check_scorer(score: ScoreParams, models: LoadedModels) -> None:
     """A learned scorer asked of a server without the grasp-quality model is the request's error."""
     if score.scorer in ("learned", "combined") and models.grasp_quality is None:
         raise InvalidArgument(
-            "options.scorer",
+            "score.scorer",
             f"{score.scorer!r} needs the grasp-quality model, which this server has not loaded; use 'analytic'",
         )
 

@@ -25,13 +25,14 @@ from collections.abc import Callable
 
 import numpy as np
 
-from service.core.errors import DeadlineExceeded, NotReady, Overloaded, ResourceExhausted
+from service.core.errors import DeadlineExceeded, GraspdError, NotReady, Overloaded, ResourceExhausted
 from service.core.params import Limits, PlanOptions, ScoreParams
 from service.core.results import Plan
 from service.pipeline.run import plan
 from service.runtime.model_slots import LoadedModels, smoke_test
 from service.serving.metrics import Metrics
 from service.serving.settings import Settings
+from service.serving.wire import wire_error
 
 log = logging.getLogger("graspd")
 
@@ -171,6 +172,8 @@ class Planner:
             self.metrics.in_flight.set(self._in_flight)
         try:
             result = plan(points, options, limits=self.limits, models=self.models)
+        except GraspdError as exc:  # the pipeline names PlanOptions attributes; the client sent request paths
+            raise wire_error(exc) from None
         except MemoryError:
             raise ResourceExhausted(
                 "", "the plan needed more memory than this replica has; send fewer points or a coarser voxel_size"

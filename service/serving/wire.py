@@ -120,8 +120,7 @@ PARAMS_TO_WIRE: dict[str, str] = {attr: wire for wire, attr in WIRE_TO_PARAMS.it
 def wire_path(field: str) -> str:
     """An attribute path (``order.class_scores.sphere``) -> its request path
     (``options.ordering.class_scores.sphere``). A path the table does not know stays
-    as it is: ``cloud.points``, and the pipeline's own errors, which already name the
-    request path (``options.scorer`` when the learned scorer's model is missing)."""
+    as it is: ``cloud.points`` and the other request-level fields."""
     parts = field.split(".")
     for end in range(len(parts), 0, -1):
         wire = PARAMS_TO_WIRE.get(".".join(parts[:end]))
