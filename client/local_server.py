@@ -7,8 +7,10 @@ checked over both transports with a bounded wait.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import socket
+import ssl
 import subprocess
 import sys
 import time
@@ -16,7 +18,9 @@ from pathlib import Path
 
 import grpc
 import httpx
+from grpc_health.v1 import health_pb2, health_pb2_grpc
 
+from client.credentials import TlsFiles
 from client.graspd_client import grpc_channel, ssl_context
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
@@ -37,13 +41,21 @@ class LocalServer:
     """``with LocalServer(log_path) as server:`` -> ``server.http_url``, ``server.grpc_target``."""
 
     def __init__(
-        self, log_path: Path, *, extra_args: list[str] | None = None, env: dict[str, str] | None = None, ready_timeout_s: float = 90.0,
-        tls_ca: str | None = None, tls_cert: str | None = None, tls_key: str | None = None, command_prefix: list[str] | None = None,
-    ) -> None:  # fmt: skip
-        """``tls_ca`` (+ ``tls_cert``/``tls_key`` for mutual TLS): how the readiness checks talk to a TLS server.
-        ``command_prefix``: e.g. ``["taskset", "-c", "0"]`` to pin the server to a core."""
+        self,
+        log_path: Path,
+        *,
+        extra_args: list[str] | None = None,
+        env: dict[str, str] | None = None,
+        ready_timeout_s: float = 90.0,
+        tls_ca: str | None = None,
+        tls_cert: str | None = None,
+        tls_key: str | None = None,
+        command_prefix: list[str] | None = None,
+    ) -> None:
+        """``tls_ca`` (+ ``tls_cert``/``tls_key`` for mutual TLS): how the readiness checks talk to a TLS
+        server. ``command_prefix``: e.g. ``["taskset", "-c", "0"]`` to pin the server to a core."""
         self.command_prefix = list(command_prefix or [])
-        self.tls = {"tls_ca": tls_ca, "tls_cert": tls_cert, "tls_key": tls_key}
+        self.tls: TlsFiles = {"tls_ca": tls_ca, "tls_cert": tls_cert, "tls_key": tls_key}
         self.log_path = Path(log_path)
         self.extra_args = list(extra_args or [])
         self.env = dict(env or {})
@@ -57,10 +69,8 @@ class LocalServer:
         return self.log_path.read_text(errors="replace")[-5000:] if self.log_path.exists() else ""
 
     def start(self) -> LocalServer:
-        command = self.command_prefix + graspd_command() + [
-            "serve", "--host", "127.0.0.1", "--http-port", str(self.http_port), "--grpc-port", str(self.grpc_port),
-            *self.extra_args,
-        ]  # fmt: skip
+        ports = ["--http-port", str(self.http_port), "--grpc-port", str(self.grpc_port)]
+        command = [*self.command_prefix, *graspd_command(), "serve", "--host", "127.0.0.1", *ports, *self.extra_args]
         env = dict(os.environ, PYTHONPATH=str(REPO_ROOT), **self.env)
         self.log_path.parent.mkdir(parents=True, exist_ok=True)
         with open(self.log_path, "wb") as log_file:
@@ -73,24 +83,19 @@ class LocalServer:
         return self
 
     def wait_ready(self) -> None:
-        from grpc_health.v1 import health_pb2, health_pb2_grpc
-
         assert self.process is not None
         deadline = time.monotonic() + self.ready_timeout_s
         rest_ready = grpc_ready = False
         context = ssl_context(**self.tls)
-        verify = {"verify": context} if context is not None else {}
+        verify: ssl.SSLContext | bool = context if context is not None else True
         with grpc_channel(self.grpc_target, **self.tls) as channel:
             health = health_pb2_grpc.HealthStub(channel)
             while time.monotonic() < deadline:
                 if self.process.poll() is not None:
                     raise RuntimeError(f"graspd serve exited with {self.process.returncode}:\n{self.log()}")
-                try:
-                    rest_ready = (
-                        rest_ready or httpx.get(f"{self.http_url}/readyz", timeout=2.0, **verify).status_code == 200
-                    )
-                except httpx.HTTPError:
-                    pass
+                with contextlib.suppress(httpx.HTTPError):  # not listening yet: try again
+                    ready = httpx.get(f"{self.http_url}/readyz", timeout=2.0, verify=verify).status_code == 200
+                    rest_ready = rest_ready or ready
                 try:
                     status = health.Check(health_pb2.HealthCheckRequest(service=""), timeout=2.0).status
                     grpc_ready = grpc_ready or status == health_pb2.HealthCheckResponse.SERVING

@@ -10,8 +10,22 @@ from client.bench.latency import TRANSPORTS
 
 def test_latency_bench_writes_tables(server, tmp_path) -> None:
     out = tmp_path / "latency"
-    code = main(["latency", "--repeats", "1", "--sizes", "2000,6000", "--out", str(out), "--quiet",
-                 "--http", server.http_url, "--grpc", server.grpc_target])  # fmt: skip
+    code = main(
+        [
+            "latency",
+            "--repeats",
+            "1",
+            "--sizes",
+            "2000,6000",
+            "--out",
+            str(out),
+            "--quiet",
+            "--http",
+            server.http_url,
+            "--grpc",
+            server.grpc_target,
+        ]
+    )
     assert code == 0
     report = json.loads((out / "latency.json").read_text())
     assert {"filter", "plane", "segment", "sample", "score", "total"} <= set(report["stages"])

@@ -42,12 +42,22 @@ def guarded(tmp_path_factory: pytest.TempPathFactory, certs: Certs) -> Iterator[
     """API keys and mutual TLS on both transports."""
     server = LocalServer(
         tmp_path_factory.mktemp("guarded") / "serve.log",
-        extra_args=["--tls-cert-file", certs.server_cert, "--tls-key-file", certs.server_key,
-                    "--tls-client-ca-file", certs.ca, "--log-level", "warning"],
+        extra_args=[
+            "--tls-cert-file",
+            certs.server_cert,
+            "--tls-key-file",
+            certs.server_key,
+            "--tls-client-ca-file",
+            certs.ca,
+            "--log-level",
+            "warning",
+        ],
         env={"GRASPD_API_KEYS": KEY},
         ready_timeout_s=READY_TIMEOUT_S,
-        tls_ca=certs.ca, tls_cert=certs.client_cert, tls_key=certs.client_key,
-    )  # fmt: skip
+        tls_ca=certs.ca,
+        tls_cert=certs.client_cert,
+        tls_key=certs.client_key,
+    )
     with server:
         yield server
 
@@ -218,9 +228,33 @@ def test_planning_client_reads_the_files_when_it_is_made(tmp_path: Path, certs: 
 # graspd bench sim -----------------------------------------------------------------------
 def test_bench_sim_plans_through_the_guarded_server(guarded: LocalServer, certs: Certs, tmp_path: Path) -> None:
     out = tmp_path / "sim"
-    argv = ["sim", "--scene", "pile", "--rounds", "1", "--objects-per-scene", "2", "--seed", "1",
-            "--planners", "default", "--max-attempts", "1", "--max-points", "15000", "--images", "0", "--quiet",
-            "--grpc", guarded.grpc_target, "--api-key", KEY, *tls_flags(certs), "--out", str(out)]  # fmt: skip
+    argv = [
+        "sim",
+        "--scene",
+        "pile",
+        "--rounds",
+        "1",
+        "--objects-per-scene",
+        "2",
+        "--seed",
+        "1",
+        "--planners",
+        "default",
+        "--max-attempts",
+        "1",
+        "--max-points",
+        "15000",
+        "--images",
+        "0",
+        "--quiet",
+        "--grpc",
+        guarded.grpc_target,
+        "--api-key",
+        KEY,
+        *tls_flags(certs),
+        "--out",
+        str(out),
+    ]
     assert bench_cli.main(argv) == 0
     report = json.loads((out / "results.json").read_text())
     assert report["attempts"] and all("outcome" in row and "error" not in row for row in report["attempts"])
@@ -231,9 +265,31 @@ def test_bench_sim_plans_through_the_guarded_server(guarded: LocalServer, certs:
 def test_bench_sim_stops_on_a_refused_key(
     guarded: LocalServer, certs: Certs, tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    argv = ["sim", "--scene", "pile", "--rounds", "1", "--objects-per-scene", "1", "--planners", "default",
-            "--max-points", "15000", "--images", "0", "--quiet", "--transport", "rest", "--http", guarded.http_url,
-            "--api-key", "wrong", *tls_flags(certs), "--out", str(tmp_path / "sim")]  # fmt: skip
+    argv = [
+        "sim",
+        "--scene",
+        "pile",
+        "--rounds",
+        "1",
+        "--objects-per-scene",
+        "1",
+        "--planners",
+        "default",
+        "--max-points",
+        "15000",
+        "--images",
+        "0",
+        "--quiet",
+        "--transport",
+        "rest",
+        "--http",
+        guarded.http_url,
+        "--api-key",
+        "wrong",
+        *tls_flags(certs),
+        "--out",
+        str(tmp_path / "sim"),
+    ]
     assert bench_cli.main(argv) == 1
     line = one_line(capsys.readouterr().err)
     assert line.startswith("graspd bench sim: ") and "UNAUTHENTICATED" in line, line
@@ -244,8 +300,25 @@ def test_bench_latency_round_trips_through_the_guarded_server(
     guarded: LocalServer, certs: Certs, tmp_path: Path
 ) -> None:
     out = tmp_path / "latency"
-    argv = ["latency", "--repeats", "1", "--sizes", "2000", "--scorers", "analytic", "--quiet", "--out", str(out),
-            "--http", guarded.http_url, "--grpc", guarded.grpc_target, "--api-key", KEY, *tls_flags(certs)]  # fmt: skip
+    argv = [
+        "latency",
+        "--repeats",
+        "1",
+        "--sizes",
+        "2000",
+        "--scorers",
+        "analytic",
+        "--quiet",
+        "--out",
+        str(out),
+        "--http",
+        guarded.http_url,
+        "--grpc",
+        guarded.grpc_target,
+        "--api-key",
+        KEY,
+        *tls_flags(certs),
+    ]
     assert bench_cli.main(argv) == 0
     round_trips = json.loads((out / "latency.json").read_text())["round_trips"]["2000"]
     assert all(cell["median_ms"] > 0 for cell in round_trips.values()) and len(round_trips) == 4

@@ -71,7 +71,7 @@ def test_random_bytes_into_grpc_plan_give_no_internal_error(server) -> None:
 
     with GrpcClient(server.grpc_target) as client:
         valid = client.request(table_scene()[:2000], {"seed": 1}).SerializeToString()
-        raw_plan = client.channel.unary_unary(
+        raw_plan: grpc.UnaryUnaryMultiCallable[bytes, bytes] = client.channel.unary_unary(
             "/graspd.v1.GraspPlanner/Plan", request_serializer=None, response_deserializer=None
         )
         codes: dict[str, int] = {}

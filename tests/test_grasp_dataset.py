@@ -34,9 +34,13 @@ def grasps_on_box(closing_angles_deg: list[float], offsets_z: list[float]) -> Gr
         positions.append([0.0, 0.0, dz])  # fingertips; the closing line is 0.01 m above them
     n = len(rotations)
     return GraspBatch.from_parts(
-        positions=np.array(positions), rotations=np.array(rotations), widths=np.full(n, 0.05),
-        depths=np.full(n, 0.01), object_ids=np.zeros(n), contacts=np.zeros((n, 2, 3)),
-    )  # fmt: skip
+        positions=np.array(positions),
+        rotations=np.array(rotations),
+        widths=np.full(n, 0.05),
+        depths=np.full(n, 0.01),
+        object_ids=np.zeros(n),
+        contacts=np.zeros((n, 2, 3)),
+    )
 
 
 def test_mesh_labels_on_a_box() -> None:

@@ -13,17 +13,19 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import onnx
 import pytest
+from loopback import table_scene
+from onnx import TensorProto, helper, numpy_helper
 
 from service.core.errors import InvalidArgument
 from service.core.params import OrderParams, PlanOptions, ScoreParams
 from service.pipeline.run import plan
+from service.proto import graspd_pb2 as pb
 from service.runtime.model_slots import LoadedModels, load_models
 from service.runtime.onnx_model import ModelLoadError, OnnxModel
-from service.serving.wire import plan_options_from_wire
-
-onnx = pytest.importorskip("onnx")
-from onnx import TensorProto, helper, numpy_helper  # noqa: E402
+from service.serving.rest import schema as rest_schema
+from service.serving.wire import plan_options_from_wire, request_to_domain
 
 WEIGHTS = np.arange(12, dtype=np.float32).reshape(4, 3) / 10
 
@@ -45,10 +47,13 @@ def write_tiny_model(directory: Path, *, task: str = "relation", card_inputs: di
     model.ir_version = 8
     onnx.save(model, directory / "model.onnx")
     card = {
-        "name": "tiny", "version": "v0", "task": task,
+        "name": "tiny",
+        "version": "v0",
+        "task": task,
         "inputs": card_inputs if card_inputs is not None else {"features": [-1, 4]},
-        "outputs": {"probabilities": [-1, 3]}, "classes": ["a", "b", "c"],
-    }  # fmt: skip
+        "outputs": {"probabilities": [-1, 3]},
+        "classes": ["a", "b", "c"],
+    }
     (directory / "model.json").write_text(json.dumps(card))
     return directory
 
@@ -109,8 +114,24 @@ def test_server_refuses_to_start_without_its_model(tmp_path: Path, problem: str)
         (directory / "model.onnx").unlink()
     else:
         (directory / "model.onnx").write_bytes(b"\x08\x01garbage")
-    command = [sys.executable, "-m", "client.cli", "serve", "--host", "127.0.0.1", "--http-port", "0", "--grpc-port", "0",
-               "--grasp-quality-model", str(directory), "--shape-model", "none", "--relation-model", "none"]  # fmt: skip
+    command = [
+        sys.executable,
+        "-m",
+        "client.cli",
+        "serve",
+        "--host",
+        "127.0.0.1",
+        "--http-port",
+        "0",
+        "--grpc-port",
+        "0",
+        "--grasp-quality-model",
+        str(directory),
+        "--shape-model",
+        "none",
+        "--relation-model",
+        "none",
+    ]
     done = subprocess.run(
         command, capture_output=True, text=True, timeout=60, cwd=Path(__file__).resolve().parent.parent
     )
@@ -120,7 +141,6 @@ def test_server_refuses_to_start_without_its_model(tmp_path: Path, problem: str)
 
 
 def test_learned_scorer_without_the_model_is_the_requests_error() -> None:
-    from loopback import table_scene
 
     for scorer in ("learned", "combined"):
         with pytest.raises(InvalidArgument) as info:
@@ -148,9 +168,6 @@ def test_ordering_options_from_the_wire() -> None:
 
 
 def test_ordering_options_from_grpc_and_rest_agree() -> None:
-    from service.proto import graspd_pb2 as pb
-    from service.serving.rest import schema as rest_schema
-    from service.serving.wire import request_to_domain
 
     points = np.zeros((3, 3), dtype="<f4")
     request = pb.PlanRequest(cloud=pb.PointCloud(points=points.tobytes()))

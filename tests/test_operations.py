@@ -17,6 +17,7 @@ import subprocess
 import threading
 import time
 from pathlib import Path
+from typing import cast
 
 import grpc
 import httpx
@@ -26,10 +27,9 @@ from certs import make_certs
 from loopback import READY_TIMEOUT_S, table_scene
 
 from client.graspd_client import GrpcClient, PlanError, RestClient, npy_bytes, ssl_context
-from client.graspd_client import GrpcClient as Client
 from client.local_server import LocalServer, graspd_command
-from service.core.params import Limits
-from service.proto import graspd_pb2_grpc
+from service.core.params import Limits, PlanOptions
+from service.proto import graspd_pb2, graspd_pb2_grpc
 from service.scenes import synthetic
 from service.serving import dataplane
 from service.serving.grpc.server import GraspPlannerServicer
@@ -54,7 +54,9 @@ def slow_cloud() -> np.ndarray:
 def in_flight(url: str, api_key: str | None = None, **kwargs) -> int:
     headers = {"x-api-key": api_key} if api_key else {}
     text = httpx.get(f"{url}/metrics", headers=headers, timeout=5, **kwargs).text
-    return int(float(re.search(r"^graspd_plans_in_flight (\S+)$", text, re.M).group(1)))
+    found = re.search(r"^graspd_plans_in_flight (\S+)$", text, re.M)
+    assert found is not None, "graspd_plans_in_flight is missing from /metrics"
+    return int(float(found.group(1)))
 
 
 def wait_for(condition, timeout_s: float = 60.0, what: str = "condition") -> None:
@@ -198,8 +200,8 @@ def test_overload_is_refused_at_once_with_retry_after(guarded, slow_cloud) -> No
         )
         assert raw.status_code == 429 and raw.headers["retry-after"] == "3"
         assert_no_internals(raw.text)
-        with GrpcClient(guarded.grpc_target, api_key=KEYS[0]) as client, pytest.raises(PlanError) as grpc_error:
-            client.plan(table_scene())
+        with GrpcClient(guarded.grpc_target, api_key=KEYS[0]) as grpc_client, pytest.raises(PlanError) as grpc_error:
+            grpc_client.plan(table_scene())
         assert grpc_error.value.code == "RESOURCE_EXHAUSTED" and "in flight" in grpc_error.value.message
         assert time.perf_counter() - start < 5.0  # refused, not queued behind the slow plan
         # Health answers while the replica is saturated.
@@ -264,9 +266,12 @@ def test_logs_are_json_with_the_request_id(guarded) -> None:
 
 # A plan past its deadline is not started (direct servicer call) ---------------------
 class _Context:
+    """The part of ``grpc.ServicerContext`` the servicer uses, recording what it sets."""
+
     def __init__(self, remaining: float | None) -> None:
         self.remaining = remaining
-        self.code = self.details = None
+        self.code: grpc.StatusCode | None = None
+        self.details: str | None = None
 
     def invocation_metadata(self):
         return ()
@@ -290,23 +295,30 @@ class _Context:
         return "test"
 
 
-def test_a_plan_past_its_deadline_is_not_started(monkeypatch) -> None:
+def as_servicer_context(context: _Context) -> grpc.ServicerContext:
+    """The servicer only calls what ``_Context`` has; the cast says so to the type checker."""
+    return cast(grpc.ServicerContext, context)
 
-    calls = []
-    monkeypatch.setattr(dataplane, "plan", lambda *args, **kwargs: calls.append(1))
+
+def test_a_plan_past_its_deadline_is_not_started() -> None:
     planner = dataplane.Planner(Limits(), Metrics(), max_in_flight=2)
-    planner._ready.set()
+    planner.warm_up()
     servicer = GraspPlannerServicer(planner, planner.metrics)
-    request = Client.request(None, table_scene())  # type: ignore[arg-type]  (only builds the message)
+    # A cloud plan() refuses (no finite point): DEADLINE_EXCEEDED rather than INVALID_ARGUMENT
+    # shows the plan was never started.
+    unplannable = np.full((10, 3), np.nan, dtype="<f4")
+    request = graspd_pb2.PlanRequest(cloud=graspd_pb2.PointCloud(points=unplannable.tobytes()))
     context = _Context(remaining=-0.1)
-    servicer.Plan(request.SerializeToString(), context)
-    assert context.code == grpc.StatusCode.DEADLINE_EXCEEDED and "not run" in context.details
+    servicer.Plan(request.SerializeToString(), as_servicer_context(context))
+    assert context.code == grpc.StatusCode.DEADLINE_EXCEEDED and "not run" in str(context.details)
     with pytest.raises(dataplane.DeadlineExceeded):
-        planner.plan(table_scene(), None, deadline=time.monotonic() - 1)  # type: ignore[arg-type]
-    assert calls == []
+        planner.plan(unplannable, PlanOptions(), deadline=time.monotonic() - 1)
+    context = _Context(remaining=30.0)  # with time left the same request reaches plan(), which refuses it
+    servicer.Plan(request.SerializeToString(), as_servicer_context(context))
+    assert context.code == grpc.StatusCode.INVALID_ARGUMENT and str(context.details).startswith("cloud.points")
     context = _Context(remaining=None)
-    servicer.Plan(b"\xff\xff\xff not a protobuf", context)
-    assert context.code == grpc.StatusCode.INVALID_ARGUMENT and context.details.startswith("request:")
+    servicer.Plan(b"\xff\xff\xff not a protobuf", as_servicer_context(context))
+    assert context.code == grpc.StatusCode.INVALID_ARGUMENT and str(context.details).startswith("request:")
 
 
 # TLS and mutual TLS ---------------------------------------------------------------------

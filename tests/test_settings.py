@@ -32,21 +32,57 @@ from service.serving.settings import (
 
 # The public names: scripts, compose files and manifests use them, so they must not drift.
 FLAGS = (
-    "--host", "--http-port", "--grpc-port", "--max-points", "--max-body-bytes", "--max-list-points",
-    "--max-in-flight", "--retry-after-s", "--request-timeout-s", "--drain-delay-s", "--shutdown-grace-s",
-    "--grpc-workers", "--log-level", "--log-format", "--api-keys", "--api-keys-file", "--tls-cert-file",
-    "--tls-key-file", "--tls-client-ca-file", "--models-dir", "--grasp-quality-model", "--shape-model",
-    "--relation-model", "--model-threads",
-)  # fmt: skip
+    "--host",
+    "--http-port",
+    "--grpc-port",
+    "--max-points",
+    "--max-body-bytes",
+    "--max-list-points",
+    "--max-in-flight",
+    "--retry-after-s",
+    "--request-timeout-s",
+    "--drain-delay-s",
+    "--shutdown-grace-s",
+    "--grpc-workers",
+    "--log-level",
+    "--log-format",
+    "--api-keys",
+    "--api-keys-file",
+    "--tls-cert-file",
+    "--tls-key-file",
+    "--tls-client-ca-file",
+    "--models-dir",
+    "--grasp-quality-model",
+    "--shape-model",
+    "--relation-model",
+    "--model-threads",
+)
 DEFAULTS = {
-    "host": "0.0.0.0", "http_port": 8000, "grpc_port": 50051, "max_points": 2_000_000,
-    "max_body_bytes": 64 * 1024 * 1024, "max_list_points": 10_000, "max_in_flight": os.cpu_count() or 1,
-    "retry_after_s": 1, "request_timeout_s": 30.0, "drain_delay_s": 0.0, "shutdown_grace_s": 30.0,
-    "grpc_workers": 0, "log_level": "info", "log_format": "json", "api_keys": (), "api_keys_file": None,
-    "tls_cert_file": None, "tls_key_file": None, "tls_client_ca_file": None, "models_dir": str(REPO_MODELS_DIR),
-    "grasp_quality_model": MODEL_SLOTS["grasp_quality"][1], "shape_model": MODEL_SLOTS["shape_classifier"][1],
-    "relation_model": MODEL_SLOTS["relation"][1], "model_threads": 1,
-}  # fmt: skip
+    "host": "0.0.0.0",
+    "http_port": 8000,
+    "grpc_port": 50051,
+    "max_points": 2_000_000,
+    "max_body_bytes": 64 * 1024 * 1024,
+    "max_list_points": 10_000,
+    "max_in_flight": os.cpu_count() or 1,
+    "retry_after_s": 1,
+    "request_timeout_s": 30.0,
+    "drain_delay_s": 0.0,
+    "shutdown_grace_s": 30.0,
+    "grpc_workers": 0,
+    "log_level": "info",
+    "log_format": "json",
+    "api_keys": (),
+    "api_keys_file": None,
+    "tls_cert_file": None,
+    "tls_key_file": None,
+    "tls_client_ca_file": None,
+    "models_dir": str(REPO_MODELS_DIR),
+    "grasp_quality_model": MODEL_SLOTS["grasp_quality"][1],
+    "shape_model": MODEL_SLOTS["shape_classifier"][1],
+    "relation_model": MODEL_SLOTS["relation"][1],
+    "model_threads": 1,
+}
 SERVE_TIMEOUT_S = 60
 
 
@@ -182,8 +218,11 @@ def test_readme_table_is_the_generated_one() -> None:
 def test_the_markdown_command_prints_the_table() -> None:
     result = subprocess.run(
         [sys.executable, "-m", "service.serving.settings", "--markdown"],
-        cwd=REPO_ROOT, capture_output=True, text=True, timeout=SERVE_TIMEOUT_S,
-    )  # fmt: skip
+        cwd=REPO_ROOT,
+        capture_output=True,
+        text=True,
+        timeout=SERVE_TIMEOUT_S,
+    )
     assert result.returncode == 0 and result.stdout == settings_table_markdown(), result.stderr
 
 
@@ -200,8 +239,11 @@ def test_serve_refuses_a_bad_value_with_exit_code_2(argv: list[str], environ: di
     env = {k: v for k, v in os.environ.items() if not k.startswith("GRASPD_")}
     result = subprocess.run(
         [*graspd_command(), "serve", "--host", "127.0.0.1", *argv],
-        cwd=REPO_ROOT, capture_output=True, text=True, timeout=SERVE_TIMEOUT_S,
+        cwd=REPO_ROOT,
+        capture_output=True,
+        text=True,
+        timeout=SERVE_TIMEOUT_S,
         env={**env, "PYTHONPATH": str(REPO_ROOT), "GRASPD_HTTP_PORT": "0", "GRASPD_GRPC_PORT": "0", **environ},
-    )  # fmt: skip
+    )
     assert result.returncode == 2, result.stderr
     assert message in result.stderr and "Traceback" not in result.stderr, result.stderr

@@ -89,9 +89,30 @@ def test_held_out_objects_exist_and_are_separate() -> None:
 
 def test_sim_benchmark_executes_and_measures_grasps(server, tmp_path) -> None:
     out = tmp_path / "sim"
-    code = bench_cli.main(["sim", "--scene", "pile", "--rounds", "1", "--objects-per-scene", "2", "--seed", "1",
-                           "--planners", "default,random", "--grpc", server.grpc_target, "--max-points", "15000",
-                           "--images", "1", "--quiet", "--out", str(out)])  # fmt: skip
+    code = bench_cli.main(
+        [
+            "sim",
+            "--scene",
+            "pile",
+            "--rounds",
+            "1",
+            "--objects-per-scene",
+            "2",
+            "--seed",
+            "1",
+            "--planners",
+            "default,random",
+            "--grpc",
+            server.grpc_target,
+            "--max-points",
+            "15000",
+            "--images",
+            "1",
+            "--quiet",
+            "--out",
+            str(out),
+        ]
+    )
     assert code == 0
     report = json.loads((out / "results.json").read_text())
     attempts = report["attempts"]

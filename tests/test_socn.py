@@ -143,8 +143,13 @@ def test_tiny_training_step_export_parity_and_serving(tmp_path: Path) -> None:
     clouds = [_partial_shape(k, rng) for k in kinds]
     inputs = stack_inputs([prepare_classifier_input(c) for c in clouds])
     split = np.array(["train"] * 30 + ["test"] * 6)
-    data = {**inputs, "labels": np.array([SHAPE_CLASSES.index(k) for k in kinds]), "is_train": split == "train",
-            "is_val": np.zeros(36, bool) | (np.arange(36) < 3), "is_test": split == "test"}  # fmt: skip
+    data = {
+        **inputs,
+        "labels": np.array([SHAPE_CLASSES.index(k) for k in kinds]),
+        "is_train": split == "train",
+        "is_val": np.zeros(36, bool) | (np.arange(36) < 3),
+        "is_test": split == "test",
+    }
     data["is_train"] &= ~data["is_val"]
     torch.manual_seed(0)
     before = SOCN(SOCNConfig())  # train_one seeds torch the same way: its initial weights

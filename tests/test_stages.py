@@ -176,7 +176,5 @@ def test_degenerate_clouds_get_clear_errors_or_empty_plans() -> None:
 def test_voxel_size_floor() -> None:
     FilterParams(voxel_size=0.0).validate()  # no downsampling is allowed
     FilterParams(voxel_size=0.001).validate()
-    with pytest.raises(
-        InvalidArgument, match=r"filter.voxel_size: must be 0 \(no downsampling\) or in \[0.001, 0.1\]"
-    ):
+    with pytest.raises(InvalidArgument, match=r"filter.voxel_size: must be 0 \(no downsampling\) or in \[0.001, 0.1\]"):
         FilterParams(voxel_size=1e-6).validate()

@@ -8,6 +8,7 @@ from __future__ import annotations
 import base64
 import io
 import math
+from typing import Any
 
 import grpc
 import httpx
@@ -23,7 +24,7 @@ from service.core.params import METRIC_NAMES
 from service.proto import graspd_pb2, graspd_pb2_grpc
 from service.serving.rest.schema import PlanResponse
 
-OPTIONS = {
+OPTIONS: dict[str, Any] = {
     "voxel_size": 0.004,
     "grasps_per_object": 3,
     "max_grasps": 6,

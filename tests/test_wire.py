@@ -14,11 +14,13 @@ import numpy as np
 import pytest
 from google.protobuf import json_format
 
+from client import cli
 from service.core import cloud_io
 from service.core.errors import InvalidArgument, ResourceExhausted
 from service.core.gripper import BAXTER_ELECTRIC
 from service.core.params import PlanOptions
 from service.proto import graspd_pb2 as pb
+from service.serving import cli as serve_cli
 from service.serving.rest import schema as rest_schema
 from service.serving.settings import Settings, settings_from
 from service.serving.wire import request_to_domain as proto_request_to_domain
@@ -138,6 +140,7 @@ def test_set_options_reach_the_domain_identically_from_both_wires() -> None:
     _, _, from_rest = rest_schema.request_to_domain(rest, max_list_points=100)
     assert from_proto == from_rest
     assert from_proto.frame == "camera" and from_proto.seed == 42
+    assert from_proto.filter.workspace is not None
     assert from_proto.filter.workspace.lower == (-1.0, -1.0, -0.1) and from_proto.filter.voxel_size == 0.003
     assert from_proto.filter.outlier_radius == 0.02
     assert from_proto.segment.method == "dbscan" and from_proto.segment.dbscan_eps == 0.02
@@ -161,6 +164,7 @@ def test_camera_pose_quaternion_order_is_xyzw() -> None:
         )
     )
     _, _, options = proto_request_to_domain(request)
+    assert options.camera_pose is not None
     np.testing.assert_allclose(options.camera_pose.as_matrix()[:3, :3], np.diag([1.0, -1.0, -1.0]), atol=1e-12)
     np.testing.assert_allclose(options.camera_pose.translation, [0.1, 0.2, 1.0])
 
@@ -180,18 +184,20 @@ def test_settings_flags_over_env_over_defaults() -> None:
         settings.http_port = 1  # type: ignore[misc]
 
 
-def test_cli_parses_serve_and_dispatches_bench(monkeypatch: pytest.MonkeyPatch) -> None:
-    import sys
-    import types
-
-    from client import cli
-    from service.serving import cli as serve_cli
-
+def test_cli_parses_serve_and_dispatches_every_subcommand(capsys: pytest.CaptureFixture[str]) -> None:
     args = serve_cli.build_parser().parse_args(["--host", "127.0.0.1", "--http-port", "1", "--grpc-port", "2"])
     assert (args.host, args.http_port, args.grpc_port) == ("127.0.0.1", 1, 2)
-    seen: list[list[str]] = []
-    fake = types.ModuleType("client.bench.latency")
-    fake.main = lambda argv: seen.append(argv) or 0  # type: ignore[attr-defined]
-    monkeypatch.setitem(sys.modules, "client.bench.latency", fake)
-    assert cli.main(["bench", "latency", "--n", "3"]) == 0
-    assert seen == [["--n", "3"]]
+    # Each subcommand's own parser takes the rest of the line: its --help names it.
+    for argv, prog in (
+        (["serve", "--help"], "graspd serve"),
+        (["plan", "--help"], "graspd plan"),
+        (["bench", "latency", "--help"], "graspd bench latency"),
+        (["bench", "load", "--help"], "graspd bench load"),
+        (["bench", "sim", "--help"], "graspd bench sim"),
+    ):
+        with pytest.raises(SystemExit) as exit_info:
+            cli.main(argv)
+        assert exit_info.value.code == 0, argv
+        assert f"usage: {prog}" in capsys.readouterr().out, argv
+    assert cli.main(["--version"]) == 0 and "graspd" in capsys.readouterr().out
+    assert cli.main(["bench"]) == 2 and cli.main(["nonsense"]) == 2

@@ -57,9 +57,13 @@ def resample(
         scale = float(np.sqrt(size / len(points))) * 1.02
         base = synthetic.D415_640X480
         finer = synthetic.Intrinsics(
-            width=int(round(base.width * scale)), height=int(round(base.height * scale)),
-            fx=base.fx * scale, fy=base.fy * scale, cx=base.cx * scale, cy=base.cy * scale,
-        )  # fmt: skip
+            width=int(round(base.width * scale)),
+            height=int(round(base.height * scale)),
+            fx=base.fx * scale,
+            fy=base.fy * scale,
+            cx=base.cx * scale,
+            cy=base.cy * scale,
+        )
         points = synthetic.render_point_cloud(scene, rendered.T_world_camera, finer).points_world
     return points[np.sort(rng.choice(len(points), size=size, replace=False))]
 

@@ -193,11 +193,17 @@ def summarize(samples: list[Sample], duration_s: float) -> dict[str, Any]:
     pct = (lambda q: float(np.percentile(ok, q))) if len(ok) else (lambda q: float("nan"))
     retried_codes = sorted({c for s in samples for c in s.retried_codes})
     return {
-        "requests": len(samples), "ok": int(len(ok)), "errors": sum(errors.values()), "errors_by_code": errors,
-        "ok_per_s": len(ok) / duration_s, "p50_ms": pct(50), "p95_ms": pct(95), "p99_ms": pct(99),
+        "requests": len(samples),
+        "ok": int(len(ok)),
+        "errors": sum(errors.values()),
+        "errors_by_code": errors,
+        "ok_per_s": len(ok) / duration_s,
+        "p50_ms": pct(50),
+        "p95_ms": pct(95),
+        "p99_ms": pct(99),
         "retried": sum(1 for s in samples if s.attempts > 1),
         "retried_after": {code: sum(s.retried_codes.count(code) for s in samples) for code in retried_codes},
-    }  # fmt: skip
+    }
 
 
 def probe_health(http_url: str, stop: threading.Event, period_s: float = 0.2) -> list[tuple[float, int]]:
@@ -229,10 +235,13 @@ def run_all(args: argparse.Namespace, log: Callable[[str], None]) -> dict[str, A
     points = rendered.points_world.astype("<f4")
     report: dict[str, Any] = {
         "machine": f"{platform.node()} {platform.machine()} cpus={os.cpu_count()}",
-        "transport": args.transport, "points": int(len(points)), "duration_s": args.duration_s,
-        "max_in_flight": args.max_in_flight, "pin_cores": args.pin_cores,
+        "transport": args.transport,
+        "points": int(len(points)),
+        "duration_s": args.duration_s,
+        "max_in_flight": args.max_in_flight,
+        "pin_cores": args.pin_cores,
         "balancer": f"nginx (docker/nginx/graspd.conf.template), max_fails={MAX_FAILS} fail_timeout={FAIL_TIMEOUT_S}s",
-    }  # fmt: skip
+    }
     with tempfile.TemporaryDirectory(prefix="graspd-load-") as tmp_name:
         tmp = Path(tmp_name)
         serve_args = [
@@ -311,10 +320,12 @@ def run_all(args: argparse.Namespace, log: Callable[[str], None]) -> dict[str, A
             )
             latencies = np.array([ms for ms, _ in health]) if health else np.array([float("nan")])
             overload["health_probes"] = {
-                "n": len(health), "non_200": sum(1 for _, status in health if status != 200),
-                "p50_ms": float(np.percentile(latencies, 50)), "p99_ms": float(np.percentile(latencies, 99)),
+                "n": len(health),
+                "non_200": sum(1 for _, status in health if status != 200),
+                "p50_ms": float(np.percentile(latencies, 50)),
+                "p99_ms": float(np.percentile(latencies, 99)),
                 "max_ms": float(latencies.max()),
-            }  # fmt: skip
+            }
             report["overload"] = overload
 
             # 3. memory: closed-loop load on replica 0 for N minutes
@@ -345,11 +356,15 @@ def run_all(args: argparse.Namespace, log: Callable[[str], None]) -> dict[str, A
                 balancer.stop()
             rss_after = rss_mib(pid)
             report["memory"] = {
-                "minutes": minutes, "plans": sum(1 for s in samples if s.code == "OK"),
+                "minutes": minutes,
+                "plans": sum(1 for s in samples if s.code == "OK"),
                 "rss_after_start_mib": report["rss_after_warm_up_mib"][0],
-                "warm_plans": WARM_PLANS, "rss_after_warm_up_mib": round(rss_warm, 1),
-                "rss_after_load_mib": round(rss_after, 1), "growth_mib": round(rss_after - rss_warm, 1), "curve": curve,
-            }  # fmt: skip
+                "warm_plans": WARM_PLANS,
+                "rss_after_warm_up_mib": round(rss_warm, 1),
+                "rss_after_load_mib": round(rss_after, 1),
+                "growth_mib": round(rss_after - rss_warm, 1),
+                "curve": curve,
+            }
 
             # 4. fault: 2 replicas, kill one halfway, client retries on
             balancer = balancer_for("nginx-fault", replicas)
@@ -417,11 +432,14 @@ def to_markdown(r: dict[str, Any]) -> str:
     s1, s2 = r["sustained"]["1"], r["sustained"]["2"]
     pinned = "; each replica pinned to its own core" if r.get("pin_cores") else ""
     lines = [
-        f"## graspd bench load: {r['transport']}, {r['points']:,}-point standard view, through {r['balancer']}", "",
+        f"## graspd bench load: {r['transport']}, {r['points']:,}-point standard view, through {r['balancer']}",
+        "",
         f"max_in_flight = {r['max_in_flight']} per replica{pinned}; "
-        f"each run {r['duration_s']:g} s. Machine: {r['machine']}", "",
-        "| replicas | clients | ok/s | p50 ms | p95 ms | p99 ms | errors |", "|---:|---:|---:|---:|---:|---:|---|",
-    ]  # fmt: skip
+        f"each run {r['duration_s']:g} s. Machine: {r['machine']}",
+        "",
+        "| replicas | clients | ok/s | p50 ms | p95 ms | p99 ms | errors |",
+        "|---:|---:|---:|---:|---:|---:|---|",
+    ]
     for count, s in (("1", s1), ("2", s2)):
         lines.append(
             f"| {count} | {s['concurrency']} | {s['ok_per_s']:.2f} | {s['p50_ms']:.0f} | {s['p95_ms']:.0f} "

@@ -178,12 +178,28 @@ class ObjectSpec:
 
 # YCB objects the Baxter gripper (5.77 cm opening) can hold in their resting poses.
 YCB_GRASPABLE: tuple[str, ...] = (
-    "011_banana", "012_strawberry", "030_fork", "031_spoon", "032_knife", "037_scissors",
-    "040_large_marker", "042_adjustable_wrench", "043_phillips_screwdriver", "044_flat_screwdriver",
-    "048_hammer", "050_medium_clamp", "058_golf_ball", "063-b_marbles", "070-b_colored_wood_blocks",
-    "072-c_toy_airplane", "072-d_toy_airplane", "073-a_lego_duplo", "073-b_lego_duplo",
-    "073-c_lego_duplo", "073-f_lego_duplo",
-)  # fmt: skip
+    "011_banana",
+    "012_strawberry",
+    "030_fork",
+    "031_spoon",
+    "032_knife",
+    "037_scissors",
+    "040_large_marker",
+    "042_adjustable_wrench",
+    "043_phillips_screwdriver",
+    "044_flat_screwdriver",
+    "048_hammer",
+    "050_medium_clamp",
+    "058_golf_ball",
+    "063-b_marbles",
+    "070-b_colored_wood_blocks",
+    "072-c_toy_airplane",
+    "072-d_toy_airplane",
+    "073-a_lego_duplo",
+    "073-b_lego_duplo",
+    "073-c_lego_duplo",
+    "073-f_lego_duplo",
+)
 # pybullet_data/random_urdfs ids at RANDOM_URDF_SCALE (the needle-like 350 left out).
 RANDOM_URDF_IDS: tuple[int, ...] = (
     0,

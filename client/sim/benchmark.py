@@ -64,9 +64,19 @@ from service.core.gripper import BAXTER_ELECTRIC as g
 
 DISTURBED_DISTANCE = 0.02  # m
 SUMMARY_COLUMNS = (
-    "planner", "rounds", "objects", "attempts", "success rate", "completion rate", "attempts / object",
-    "plan ms median / p90", "round s median", "fell", "disturbed", "unreachable (IK)",
-)  # fmt: skip
+    "planner",
+    "rounds",
+    "objects",
+    "attempts",
+    "success rate",
+    "completion rate",
+    "attempts / object",
+    "plan ms median / p90",
+    "round s median",
+    "fell",
+    "disturbed",
+    "unreachable (IK)",
+)
 
 
 @dataclass
@@ -182,17 +192,34 @@ def run_round(
         target_name = names_by_body.get(target) if target is not None else None
         held_names = [names_by_body[b] for b in outcome.held]
         row = {
-            "planner": planner_name, "scene": scene, "round": round_index, "attempt": result.attempts,
-            "object": target_name, "held": held_names, "success": outcome.success, "outcome": outcome.outcome,
-            "arm": outcome.arm, "score": grasp.score, "quality_class": grasp.quality_class, "rank": grasp.rank,
-            "width": grasp.width, "candidates": planned.candidates, "segmented_objects": planned.objects,
-            "points_sent": planned.points_sent, "plan_ms": planned.plan_ms, "service_ms": planned.service_ms,
-            "execute_s": execute_s, "sim_s": outcome.sim_s, "fell": len(fell), "disturbed": len(disturbed),
-            "remaining": len(cell.placed), "pick": planned.extra.get("pick", -1),
+            "planner": planner_name,
+            "scene": scene,
+            "round": round_index,
+            "attempt": result.attempts,
+            "object": target_name,
+            "held": held_names,
+            "success": outcome.success,
+            "outcome": outcome.outcome,
+            "arm": outcome.arm,
+            "score": grasp.score,
+            "quality_class": grasp.quality_class,
+            "rank": grasp.rank,
+            "width": grasp.width,
+            "candidates": planned.candidates,
+            "segmented_objects": planned.objects,
+            "points_sent": planned.points_sent,
+            "plan_ms": planned.plan_ms,
+            "service_ms": planned.service_ms,
+            "execute_s": execute_s,
+            "sim_s": outcome.sim_s,
+            "fell": len(fell),
+            "disturbed": len(disturbed),
+            "remaining": len(cell.placed),
+            "pick": planned.extra.get("pick", -1),
             "pick_order": planned.extra.get("pick_order", []),
             "position": [float(v) for v in grasp.T_world_grasp.translation],
             "quat_xyzw": [float(v) for v in grasp.T_world_grasp.quat_xyzw()],
-        }  # fmt: skip
+        }
         result.rows.append(row)
         if image_dir is not None:
             save_grasp_image(
@@ -285,7 +312,10 @@ def summarize(rounds: list[RoundResult]) -> dict[str, dict[str, Any]]:
         for r in mine:
             ends[r.end] = ends.get(r.end, 0) + 1
         summary[name] = {
-            "rounds": len(mine), "objects_placed": placed, "objects_cleared": cleared, "attempts": attempts,
+            "rounds": len(mine),
+            "objects_placed": placed,
+            "objects_cleared": cleared,
+            "attempts": attempts,
             "successes": successes,
             "success_rate": successes / attempts if attempts else float("nan"),
             "completion_rate": cleared / placed if placed else float("nan"),
@@ -294,14 +324,16 @@ def summarize(rounds: list[RoundResult]) -> dict[str, dict[str, Any]]:
             "service_ms": _stats([row["service_ms"] for row in rows]),
             "execute_s": _stats([row["execute_s"] for row in rows]),
             "round_s": _stats([r.round_s for r in mine]),
-            "fell": sum(r.fell for r in mine), "disturbed": sum(r.disturbed for r in mine),
+            "fell": sum(r.fell for r in mine),
+            "disturbed": sum(r.disturbed for r in mine),
             "fell_per_attempt": sum(r.fell for r in mine) / attempts if attempts else float("nan"),
             "disturbed_per_attempt": sum(r.disturbed for r in mine) / attempts if attempts else float("nan"),
             "unreachable": sum(r.unreachable for r in mine),
             "unreachable_rate": sum(r.unreachable for r in mine) / attempts if attempts else float("nan"),
-            "outcomes": outcomes, "round_ends": ends,
+            "outcomes": outcomes,
+            "round_ends": ends,
             "per_object": per_object(mine),
-        }  # fmt: skip
+        }
     return summary
 
 
@@ -508,14 +540,23 @@ def run(args: argparse.Namespace, target: str, credentials: creds.Credentials | 
     with PlanningClient(target, timeout=args.timeout, **credentials.client_kwargs()) as client:
         client.check_ready()
         settings = {
-            "scene": args.scene, "rounds": args.rounds, "seed": args.seed, "gripper": args.gripper, "planners": names,
-            "object_set": set_name, "pool_size": len(pool), "objects": [s.name for s in pool],
-            "held_out": list(assets.HELD_OUT), "objects_per_scene": str(lo) if lo == hi else f"{lo}-{hi}",
-            "depth_noise_std": args.depth_noise, "transport": client.transport, "server": client.target,
+            "scene": args.scene,
+            "rounds": args.rounds,
+            "seed": args.seed,
+            "gripper": args.gripper,
+            "planners": names,
+            "object_set": set_name,
+            "pool_size": len(pool),
+            "objects": [s.name for s in pool],
+            "held_out": list(assets.HELD_OUT),
+            "objects_per_scene": str(lo) if lo == hi else f"{lo}-{hi}",
+            "depth_noise_std": args.depth_noise,
+            "transport": client.transport,
+            "server": client.target,
             "max_points": args.max_points,
             "cell": {k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(config).items()},
             "machine": f"{platform.node()} {platform.machine()} cpus={os.cpu_count()}",
-        }  # fmt: skip
+        }
         args.out.mkdir(parents=True, exist_ok=True)
         with BaxterCell(config, pool) as cell, open(args.out / "attempts.jsonl", "w") as jsonl:
             bar = tqdm(total=len(names) * args.rounds, disable=args.quiet, desc=f"sim {args.scene}", unit="round")

@@ -86,9 +86,12 @@ class D415Camera:
         """One frame through ``client`` (a ``pybullet_utils.bullet_client.BulletClient``: untyped)."""
         k = self.intrinsics
         _, _, rgba, depth_buffer, segmentation = client.getCameraImage(
-            k.width, k.height, viewMatrix=self._view, projectionMatrix=self._projection,
+            k.width,
+            k.height,
+            viewMatrix=self._view,
+            projectionMatrix=self._projection,
             renderer=pybullet.ER_TINY_RENDERER if renderer is None else renderer,
-        )  # fmt: skip
+        )
         depth_buffer = np.asarray(depth_buffer, dtype=np.float64).reshape(k.height, k.width)
         depth = FAR * NEAR / (FAR - (FAR - NEAR) * depth_buffer)
         hit = depth_buffer < 1.0 - 1e-7

@@ -155,24 +155,35 @@ def match_segments(
             completeness, seg_iou = inter[s, k] / max(body_size[k], 1), iou[s, k]
         else:
             majority, purity, completeness, seg_iou = -1, 0.0, 0.0, 0.0
-        segment_matches.append(SegmentMatch(
-            segment=s, points=int(seg_size[s]), majority_body=majority, purity=float(purity),
-            completeness=float(completeness), iou=float(seg_iou),
-            body_points={bodies[k]: int(inter[s, k]) for k in np.flatnonzero(inter[s])},
-            merged=bool(covers[s].sum() >= 2),
-        ))  # fmt: skip
+        segment_matches.append(
+            SegmentMatch(
+                segment=s,
+                points=int(seg_size[s]),
+                majority_body=majority,
+                purity=float(purity),
+                completeness=float(completeness),
+                iou=float(seg_iou),
+                body_points={bodies[k]: int(inter[s, k]) for k in np.flatnonzero(inter[s])},
+                merged=bool(covers[s].sum() >= 2),
+            )
+        )
     body_matches = []
     for k, body in enumerate(bodies):
         if body_size[k] == 0:
             continue
         best = int(np.argmax(iou[:, k])) if len(segments) and inter[:, k].max() > 0 else -1
         covering = tuple(int(s) for s in np.flatnonzero(covers[:, k]))
-        body_matches.append(BodyMatch(
-            body=body, points=int(body_size[k]), best_segment=best,
-            iou=float(iou[best, k]) if best >= 0 else 0.0,
-            completeness=float(inter[best, k] / body_size[k]) if best >= 0 else 0.0,
-            covering_segments=covering, split=len(covering) > 1,
-        ))  # fmt: skip
+        body_matches.append(
+            BodyMatch(
+                body=body,
+                points=int(body_size[k]),
+                best_segment=best,
+                iou=float(iou[best, k]) if best >= 0 else 0.0,
+                completeness=float(inter[best, k] / body_size[k]) if best >= 0 else 0.0,
+                covering_segments=covering,
+                split=len(covering) > 1,
+            )
+        )
     unseen = tuple(b for k, b in enumerate(bodies) if body_size[k] == 0)
     return SceneMatch(segments=tuple(segment_matches), bodies=tuple(body_matches), unseen_bodies=unseen)
 
@@ -195,9 +206,11 @@ def segment_observation(
     lower, upper = config.workspace
     base = options or PlanOptions()
     options = replace(
-        base, seed=seed, camera_pose=observation.T_world_camera,
+        base,
+        seed=seed,
+        camera_pose=observation.T_world_camera,
         filter=replace(base.filter, workspace=Workspace(_xyz(lower), _xyz(upper))),
-    )  # fmt: skip
+    )
     return segment_scene(np.asarray(observation.points, dtype=np.float64), options)
 
 

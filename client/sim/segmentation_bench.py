@@ -43,10 +43,16 @@ from service.core.params import PlanOptions
 METHODS: tuple[Literal["convexity", "dbscan"], ...] = ("convexity", "dbscan")
 FOUND_IOU = 0.5
 COLUMNS = (
-    "method", "objects present / seen / found", "segments", "IoU mean / median / p10",
-    "IoU base / top / leaning (mean)", "merged per scene (total)", "split per scene (total)", "scenes clean",
+    "method",
+    "objects present / seen / found",
+    "segments",
+    "IoU mean / median / p10",
+    "IoU base / top / leaning (mean)",
+    "merged per scene (total)",
+    "split per scene (total)",
+    "scenes clean",
     "ms median",
-)  # fmt: skip
+)
 
 
 def role_of(name: str) -> str:
@@ -93,15 +99,24 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
                 ms = (time.perf_counter() - t) * 1e3
                 match = match_scene(observation, scene, bodies)
                 row["methods"][method] = {
-                    "segments": len(scene.objects), "seen": len(match.bodies), "unseen": len(match.unseen_bodies),
-                    "found": sum(b.iou >= FOUND_IOU for b in match.bodies), "merged": match.merged,
-                    "split": match.split, "ms": ms,
+                    "segments": len(scene.objects),
+                    "seen": len(match.bodies),
+                    "unseen": len(match.unseen_bodies),
+                    "found": sum(b.iou >= FOUND_IOU for b in match.bodies),
+                    "merged": match.merged,
+                    "split": match.split,
+                    "ms": ms,
                     "bodies": [
-                        {"body": b.body, "name": names[b.body], "role": role_of(names[b.body]), "iou": b.iou,
-                         "points": b.points}
+                        {
+                            "body": b.body,
+                            "name": names[b.body],
+                            "role": role_of(names[b.body]),
+                            "iou": b.iou,
+                            "points": b.points,
+                        }
                         for b in match.bodies
                     ],
-                }  # fmt: skip
+                }
             per_scene.append(row)
     summary: dict[str, Any] = {}
     for method in METHODS:
@@ -120,10 +135,11 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             },
             "merged_total": sum(r["merged"] for r in rows),
             "merged_per_scene": float(np.mean([r["merged"] for r in rows])),
-            "split_total": sum(r["split"] for r in rows), "split_per_scene": float(np.mean([r["split"] for r in rows])),
+            "split_total": sum(r["split"] for r in rows),
+            "split_per_scene": float(np.mean([r["split"] for r in rows])),
             "scenes_without_merge_or_split": sum(r["merged"] == 0 and r["split"] == 0 for r in rows),
             "ms_median": float(np.median([r["ms"] for r in rows])),
-        }  # fmt: skip
+        }
     return {
         "settings": {
             "scenes": args.scenes,

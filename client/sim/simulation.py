@@ -695,11 +695,17 @@ class ArmHand:
             for joint, value in zip(joints, seed):
                 p.resetJointState(self.body, joint, value)
             q = p.calculateInverseKinematics(
-                self.body, self.ee_link(arm),
-                T_world_gripperbase.translation.tolist(), T_world_gripperbase.quat_xyzw().tolist(),
-                lowerLimits=self.lower, upperLimits=self.upper, jointRanges=joint_ranges,
-                restPoses=rest, maxNumIterations=200, residualThreshold=1e-5,
-            )  # fmt: skip
+                self.body,
+                self.ee_link(arm),
+                T_world_gripperbase.translation.tolist(),
+                T_world_gripperbase.quat_xyzw().tolist(),
+                lowerLimits=self.lower,
+                upperLimits=self.upper,
+                jointRanges=joint_ranges,
+                restPoses=rest,
+                maxNumIterations=200,
+                residualThreshold=1e-5,
+            )
             q_arm = np.array([q[self.movable.index(j)] for j in joints])
             for joint, value in zip(joints, q_arm):
                 p.resetJointState(self.body, joint, value)
@@ -774,12 +780,18 @@ class ArmHand:
         joints = self.arm_joints()
         current = [p.getJointState(self.body, j)[0] for j in self.movable]
         q = p.calculateInverseKinematics(
-            self.body, self.ee_link(),
-            T_world_gripperbase.translation.tolist(), T_world_gripperbase.quat_xyzw().tolist(),
-            lowerLimits=self.lower, upperLimits=self.upper,
+            self.body,
+            self.ee_link(),
+            T_world_gripperbase.translation.tolist(),
+            T_world_gripperbase.quat_xyzw().tolist(),
+            lowerLimits=self.lower,
+            upperLimits=self.upper,
             jointRanges=[hi - lo for lo, hi in zip(self.lower, self.upper)],
-            restPoses=current, currentPositions=current, maxNumIterations=100, residualThreshold=1e-5,
-        )  # fmt: skip
+            restPoses=current,
+            currentPositions=current,
+            maxNumIterations=100,
+            residualThreshold=1e-5,
+        )
         return np.array([q[self.movable.index(j)] for j in joints])
 
     def move_linear(self, T_world_target: Transform, speed: float) -> None:

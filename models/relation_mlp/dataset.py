@@ -129,8 +129,9 @@ def scene_samples(cell: BaxterCell, kind: SceneKind, index: int, seed: int) -> d
     normals = estimate_normals(scene.object_points, PlanOptions().segment.normal_radius, scene.camera_table)
     clouds = [
         ObjectCloud(id=b, points=scene.object_points[point_body == b], normals=normals[point_body == b])
-        for b in bodies if (point_body == b).sum() > PlanOptions().segment.min_points
-    ]  # fmt: skip
+        for b in bodies
+        if (point_body == b).sum() > PlanOptions().segment.min_points
+    ]
     oracle = features_of(clouds)
     for x, fa in enumerate(oracle):
         for fb in oracle[x + 1 :]:

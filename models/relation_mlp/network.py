@@ -29,10 +29,12 @@ class RelationMLP(nn.Module):
         self.register_buffer("mean", torch.zeros(n_features))
         self.register_buffer("std", torch.ones(n_features))
         self.layers = nn.Sequential(
-            nn.Linear(n_features, hidden), nn.ReLU(),
-            nn.Linear(hidden, hidden), nn.ReLU(),
+            nn.Linear(n_features, hidden),
+            nn.ReLU(),
+            nn.Linear(hidden, hidden),
+            nn.ReLU(),
             nn.Linear(hidden, n_classes),
-        )  # fmt: skip
+        )
 
     def forward(self, u: torch.Tensor) -> torch.Tensor:
         """(B, 10) -> (B, 5) log-probabilities (for NLLLoss, Eq. 18)."""

@@ -26,7 +26,7 @@ from service.pipeline.grasp_order import order_scene
 from service.pipeline.normals import estimate_normals
 from service.pipeline.objects import ObjectCloud, describe_objects
 from service.pipeline.relations import features_of, predict_relations
-from service.pipeline.sampling import sample_grasps
+from service.pipeline.sampling import sample_grasps, scene_obstacles
 from service.pipeline.scoring import score_grasps
 from service.pipeline.segmentation import segment_instances
 from service.pipeline.shape_classes import classify_objects
@@ -191,11 +191,7 @@ def plan(
             grasp_objects = complete_scene(objects, scene_table, camera_table, options.filter.voxel_size)
         else:
             grasp_objects = objects
-        # Everything above the table can collide: every object (with its inferred
-        # walls) and the points that belong to no object.
-        inferred = [grasp.points[len(obj.points) :] for grasp, obj in zip(grasp_objects, objects)]
-        obstacles = np.vstack([object_points, *inferred])
-        obstacle_labels = np.concatenate([labels, *[np.full(len(w), obj.id) for w, obj in zip(inferred, objects)]])
+        obstacles, obstacle_labels = scene_obstacles(object_points, labels, objects, grasp_objects)
         candidates = sample_grasps(
             grasp_objects,
             obstacles,

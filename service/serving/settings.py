@@ -79,10 +79,10 @@ def _cpu_cores() -> int:
     return os.cpu_count() or 1
 
 
-class Settings(BaseSettings, frozen=True):  # frozen as a class keyword: type checkers see it too
+class Settings(BaseSettings):
     """Everything ``graspd serve`` can be told; see the module docstring for what the settings do together."""
 
-    model_config = SettingsConfigDict(env_prefix=ENV_PREFIX, extra="forbid")
+    model_config = SettingsConfigDict(env_prefix=ENV_PREFIX, extra="forbid", frozen=True)
 
     host: str = Field(default="0.0.0.0", description="interface both transports bind to")
     http_port: int = Field(default=8000, ge=0, le=65535, description="REST port")

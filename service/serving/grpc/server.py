@@ -98,10 +98,16 @@ class GraspPlannerServicer(graspd_pb2_grpc.GraspPlannerServicer):
             return graspd_pb2.PlanResponse()
         finally:
             access.info(
-                "Plan %s", status,
-                extra={"transport": TRANSPORT, "method": "graspd.v1.GraspPlanner/Plan", "status": status,
-                       "duration_ms": round((time.perf_counter() - start) * 1e3, 2), "client": context.peer()},
-            )  # fmt: skip
+                "Plan %s",
+                status,
+                extra={
+                    "transport": TRANSPORT,
+                    "method": "graspd.v1.GraspPlanner/Plan",
+                    "status": status,
+                    "duration_ms": round((time.perf_counter() - start) * 1e3, 2),
+                    "client": context.peer(),
+                },
+            )
             request_id_var.reset(token)
         self.metrics.observe_request(TRANSPORT, "OK", time.perf_counter() - start)
         return response

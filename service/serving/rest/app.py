@@ -121,11 +121,20 @@ class RequestIdMiddleware:
             # Probes and scrapes every few seconds would drown the plans: debug level, unless they fail.
             level = logging.DEBUG if path in QUIET_PATHS and status["code"] < 400 else logging.INFO
             access.log(
-                level, "%s %s %d", scope.get("method"), path, status["code"],
-                extra={"transport": TRANSPORT, "method": scope.get("method"), "path": scope.get("path"),
-                       "status": status["code"], "duration_ms": round((time.perf_counter() - start) * 1e3, 2),
-                       "client": (scope.get("client") or ("", 0))[0]},
-            )  # fmt: skip
+                level,
+                "%s %s %d",
+                scope.get("method"),
+                path,
+                status["code"],
+                extra={
+                    "transport": TRANSPORT,
+                    "method": scope.get("method"),
+                    "path": scope.get("path"),
+                    "status": status["code"],
+                    "duration_ms": round((time.perf_counter() - start) * 1e3, 2),
+                    "client": (scope.get("client") or ("", 0))[0],
+                },
+            )
             request_id_var.reset(token)
 
 
@@ -276,7 +285,7 @@ def create_app(settings: Settings, planner: Planner) -> FastAPI:
             429: {"model": ErrorBody},
             503: {"model": ErrorBody},
             504: {"model": ErrorBody},
-        },  # fmt: skip
+        },
         openapi_extra={"requestBody": _REQUEST_BODY_DOC},
     )
     async def plan_endpoint(
