@@ -20,9 +20,9 @@ What it does, per object and view (PointNet grasp-quality paper, Sec. 5.1):
    the horizontal, 0.5-0.75 m away, with gaussian depth noise.
 4. The service's own stages on that cloud, exactly as ``plan()`` runs them:
    ``service.pipeline.run.segment_scene`` (filter, RANSAC plane, outliers, normals,
-   segmentation), ``service.pipeline.completion.complete_scene`` and
-   ``service.pipeline.sampling.sample_grasps`` (collision-free antipodal candidates),
-   in the service's table frame.
+   segmentation) and ``service.pipeline.run.sample_scene`` (hidden-side completion,
+   the obstacles, ``sample_grasps``' collision-free antipodal candidates), in the
+   service's table frame.
 5. Perturbed candidates: each candidate, with probability ``--perturb``, moved
    2-6 mm along its approach or z axis or turned 10-30 degrees about its
    approach or closing axis, then placed and collision-checked again by the
@@ -95,14 +95,11 @@ from service.core.grasp import GraspBatch
 from service.core.gripper import GripperGeometry
 from service.core.params import Limits, PlanOptions, SampleParams, ScoreParams
 from service.core.transform import Transform
-from service.pipeline.completion import complete_scene
 from service.pipeline.learned_quality import CROP, closing_region_points
-from service.pipeline.run import segment_scene, validate_points
+from service.pipeline.run import sample_scene, segment_scene, validate_points
 from service.pipeline.sampling import (
     approach_within_limit,
     place_and_check_candidates,
-    sample_grasps,
-    scene_obstacles,
 )
 from service.pipeline.scoring import evaluate_grasps, force_closure_mu, quality_class
 from service.scenes import synthetic
@@ -503,19 +500,9 @@ def view_samples(
     scene = segment_scene(points, options)
     if not scene.objects:
         return None
-    grasp_objects = complete_scene(scene.objects, scene.scene_table, scene.camera_table, options.filter.voxel_size)
-    # As plan() does: everything above the table collides, inferred walls included.
-    obstacles, obstacle_labels = scene_obstacles(scene.object_points, scene.labels, scene.objects, grasp_objects)
-    sample_rng = np.random.default_rng(options.seed)
-    candidates = sample_grasps(
-        grasp_objects,
-        obstacles,
-        obstacle_labels,
-        options.gripper,
-        options.sample,
-        max(options.score.friction_grid),
-        sample_rng,
-    )
+    # The service's own sample stage: the candidates plan() would score, and its obstacles.
+    sampled = sample_scene(scene, options, np.random.default_rng(options.seed))
+    candidates, obstacles, obstacle_labels = sampled.candidates, sampled.obstacles, sampled.obstacle_labels
     if len(candidates) == 0:
         return None
     perturbed = perturbed_grasps(candidates, obstacles, obstacle_labels, options.gripper, options.sample, params, rng)
@@ -528,7 +515,7 @@ def view_samples(
     labels, mu_min, hard = mesh_labels(
         MeshOracle(vertices, np.asarray(mesh.faces), watertight), grasps, options.score.friction_grid
     )
-    analytic = evaluate_grasps(grasps, grasp_objects, options.gripper, ScoreParams()).quality_classes
+    analytic = evaluate_grasps(grasps, sampled.grasp_objects, options.gripper, ScoreParams()).quality_classes
     crops, crop_counts = closing_region_points(scene.object_points, grasps, options.gripper)
     return {
         "points": crops,

@@ -141,6 +141,42 @@ def segment_scene(
     )
 
 
+@dataclass(frozen=True)
+class SampledScene:
+    """``plan()``'s sample stage: the objects grasps are sampled on (with their inferred
+    hidden sides when completion is on), everything that can collide, and the candidates;
+    all in the table frame."""
+
+    grasp_objects: list[ObjectCloud]
+    obstacles: np.ndarray  # (P, 3) every point above the table, inferred walls included
+    obstacle_labels: np.ndarray  # (P,) object id, -1 for points in no object
+    candidates: GraspBatch
+
+
+def sample_scene(scene: SegmentedScene, options: PlanOptions, rng: np.random.Generator) -> SampledScene:
+    """Complete hidden sides (when ``options.sample.complete_hidden_sides``), gather the
+    obstacles and sample candidates on every object: what ``plan()`` does after
+    segmenting, callable on its own (the grasp-quality dataset generator labels exactly
+    the candidates the service would score)."""
+    if options.sample.complete_hidden_sides:
+        grasp_objects = complete_scene(scene.objects, scene.scene_table, scene.camera_table, options.filter.voxel_size)
+    else:
+        grasp_objects = scene.objects
+    # Everything above the table can collide: every object (with its inferred walls)
+    # and the points that belong to no object.
+    obstacles, obstacle_labels = scene_obstacles(scene.object_points, scene.labels, scene.objects, grasp_objects)
+    candidates = sample_grasps(
+        grasp_objects,
+        obstacles,
+        obstacle_labels,
+        options.gripper,
+        options.sample,
+        max(options.score.friction_grid),
+        rng,
+    )
+    return SampledScene(grasp_objects, obstacles, obstacle_labels, candidates)
+
+
 def check_scorer(score: ScoreParams, models: LoadedModels) -> None:
     """A learned scorer asked of a server without the grasp-quality model is the request's error."""
     if score.scorer in ("learned", "combined") and models.grasp_quality is None:
@@ -177,8 +213,7 @@ def plan(
 
     scene = segment_scene(points, options, rng=rng, timer=timer)
     counts = dict(scene.counts)
-    T_table_cloud, scene_table, camera_table = scene.T_table_cloud, scene.scene_table, scene.camera_table
-    object_points, labels, objects, support = scene.object_points, scene.labels, scene.objects, scene.support
+    objects = scene.objects
 
     # Stacked-objects paper: shape class (SOCN), pairwise relations, then the pick order (after describe).
     with timer.stage("classify"):
@@ -187,20 +222,8 @@ def plan(
         edges = predict_relations(features_of(objects), models.relation) if models.relation is not None else None
 
     with timer.stage("sample"):
-        if options.sample.complete_hidden_sides:
-            grasp_objects = complete_scene(objects, scene_table, camera_table, options.filter.voxel_size)
-        else:
-            grasp_objects = objects
-        obstacles, obstacle_labels = scene_obstacles(object_points, labels, objects, grasp_objects)
-        candidates = sample_grasps(
-            grasp_objects,
-            obstacles,
-            obstacle_labels,
-            options.gripper,
-            options.sample,
-            max(options.score.friction_grid),
-            rng,
-        )
+        sampled = sample_scene(scene, options, rng)
+    grasp_objects, candidates = sampled.grasp_objects, sampled.candidates
     counts["candidates"] = len(candidates)
 
     with timer.stage("score"):
@@ -209,13 +232,13 @@ def plan(
             grasp_objects,
             options.gripper,
             options.score,
-            points=object_points,
+            points=scene.object_points,
             model=models.grasp_quality,
             timings=timer.ms,
         )
     counts["grasps"] = len(ranked_table)
 
-    T_cloud_table = T_table_cloud.inverse()
+    T_cloud_table = scene.T_table_cloud.inverse()
     grasps: GraspBatch = ranked_table.transformed(T_cloud_table.rotation.as_matrix(), T_cloud_table.translation)
     described = describe_objects(objects, T_cloud_table)
     with timer.stage("order"):
@@ -226,7 +249,7 @@ def plan(
         objects=described,
         pick_order=pick_order,
         grasps=grasps,
-        support_plane=support.plane,
+        support_plane=scene.support.plane,
         timings_ms=timer.ms,
         counts=counts,
         versions={"graspd": __version__, "scorer": options.score.scorer, **models.versions()},
