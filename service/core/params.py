@@ -64,7 +64,7 @@ class Workspace:
         if lo.shape != (3,) or hi.shape != (3,) or not (np.isfinite(lo).all() and np.isfinite(hi).all()):
             raise InvalidArgument(field_name, "lower and upper must be 3 finite numbers each (m)")
         if (lo >= hi).any():
-            raise InvalidArgument(field_name, f"lower {list(lo)} must be < upper {list(hi)} on every axis")
+            raise InvalidArgument(field_name, f"lower {lo.tolist()} must be < upper {hi.tolist()} on every axis")
 
 
 @dataclass(frozen=True)
