@@ -467,3 +467,29 @@ def test_the_rest_json_is_the_protojson_of_the_grpc_response(plans: dict[str, An
         assert any("security" in obj for obj in objects)
     else:
         assert not any("security" in obj for obj in objects)
+
+
+def _field_order_paths(data: Any, descriptor: Descriptor, path: str) -> list[str]:
+    """Every object in ``data`` whose keys are not in ``descriptor``'s field order."""
+    bad: list[str] = []
+    if not isinstance(data, dict):
+        return bad
+    order = [field.name for field in descriptor.fields]
+    if list(data) != [name for name in order if name in data]:
+        bad.append(path or "<response>")
+    for field in descriptor.fields:
+        nested = field.message_type
+        if field.name not in data or nested is None or nested.GetOptions().map_entry:
+            continue
+        values = data[field.name] if isinstance(data[field.name], list) else [data[field.name]]
+        for i, value in enumerate(values):
+            bad += _field_order_paths(value, wire.sub_message(field), f"{path}.{field.name}[{i}]".lstrip("."))
+    return bad
+
+
+@pytest.mark.parametrize("case", ["models", "no_models"])
+def test_the_rest_json_keys_follow_the_proto_field_order(plans: dict[str, Any], case: str) -> None:
+    """A reader of the JSON finds ``id`` first in every object, zero or not."""
+    rest = rest_schema.plan_to_rest(plans[case])
+    assert rest["objects"] and rest["grasps"], "the case must have objects and grasps to check"
+    assert _field_order_paths(rest, MESSAGES["PlanResponse"], "") == []

@@ -27,6 +27,7 @@ from typing import Any
 
 import numpy as np
 from google.protobuf import json_format
+from google.protobuf.message import Message
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from service.core import params
@@ -425,6 +426,28 @@ def plan_to_rest(result: Plan) -> dict[str, Any]:
     Fields without presence (numbers, strings, lists, maps) always appear, zeros and
     empties too; an unset message field (``security`` before ordering) stays absent.
     """
-    return json_format.MessageToDict(
-        plan_to_response(result), preserving_proto_field_name=True, always_print_fields_with_no_presence=True
+    response = plan_to_response(result)
+    data = json_format.MessageToDict(
+        response, preserving_proto_field_name=True, always_print_fields_with_no_presence=True
     )
+    return _in_field_order(data, response)
+
+
+def _in_field_order(data: dict[str, Any], message: Message) -> dict[str, Any]:
+    """``data`` (``message``'s ProtoJSON) with its keys in the proto's field order, nested
+    messages too. MessageToDict appends the zero-valued fields after the set ones, so a
+    reader of the JSON would find ``id`` last whenever it is 0; the content is the same."""
+    out: dict[str, Any] = {}
+    for field in message.DESCRIPTOR.fields:
+        if field.name not in data:
+            continue
+        value = data[field.name]
+        nested = field.message_type
+        if nested is not None and not nested.GetOptions().map_entry:
+            sub = getattr(message, field.name)
+            if isinstance(value, list):
+                value = [_in_field_order(item, item_message) for item, item_message in zip(value, sub, strict=True)]
+            else:
+                value = _in_field_order(value, sub)
+        out[field.name] = value
+    return out
