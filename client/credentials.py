@@ -8,7 +8,7 @@ clear error before any connection. ``add_arguments(parser)`` declares
 and ``from_arguments(args)`` reads them back (the key from ``$GRASPD_API_KEY``
 when the flag is not given: a flag shows in ``ps`` and the shell's history, the
 environment does not). ``describe_failure`` turns a refused plan into one line
-that says which of them to look at.
+that says which of them to look at, and ``fail`` prints it as the commands do.
 
 TLS is on when ``tls_ca`` (the CA that signed the server certificate) or a client
 certificate is given: without ``tls_ca`` the system's trust store checks the server.
@@ -19,6 +19,7 @@ from __future__ import annotations
 import argparse
 import os
 import ssl
+import sys
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import TypedDict
@@ -64,7 +65,7 @@ class Credentials:
 
     def client_kwargs(self) -> ClientKwargs:
         """The keyword arguments of ``GrpcClient`` / ``RestClient`` / ``PlanningClient``."""
-        return {"api_key": self.api_key, "tls_ca": self.tls_ca, "tls_cert": self.tls_cert, "tls_key": self.tls_key}
+        return {"api_key": self.api_key, **self.tls_files()}
 
     def rest_url(self, url: str) -> str:
         """``url``, on ``https://`` when TLS files are given: they are never sent over plain HTTP."""
@@ -132,6 +133,13 @@ def from_arguments(args: argparse.Namespace, environ: Mapping[str, str] | None =
     env = os.environ if environ is None else environ
     api_key = args.api_key if args.api_key is not None else env.get(API_KEY_ENV)
     return Credentials(api_key or None, args.tls_ca, args.tls_cert, args.tls_key).check()
+
+
+def fail(prog: str, message: str, code: int) -> int:
+    """A client command's failure: one line on stderr, ``prog: message``, not wrapped to the
+    terminal's width (so it greps and logs whole); returns ``code``, the exit status."""
+    print(f"{prog}: {message}", file=sys.stderr)
+    return code
 
 
 def describe_failure(error: PlanError, credentials: Credentials) -> str:

@@ -123,7 +123,6 @@ def points_bytes(points: np.ndarray) -> bytes:
 
 def npy_bytes(points: np.ndarray) -> bytes:
     """(N, 3) points as the bytes of a little-endian float32 ``.npy`` file."""
-
     buffer = io.BytesIO()
     np.save(buffer, np.asarray(points, dtype="<f4"))
     return buffer.getvalue()

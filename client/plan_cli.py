@@ -30,6 +30,8 @@ from client.graspd_client import PlanError
 from client.local_server import LocalServer
 from client.planning import PlanningClient
 
+PROG = "graspd plan"
+
 # The table's columns: the numbers right-aligned, the vectors left.
 NUMBER_COLUMNS = ("#", "object", "score", "class", "mu_min", "width mm")
 VECTOR_COLUMNS = ("position x y z", "approach", "closing")
@@ -63,12 +65,6 @@ def grasp_table(response: dict[str, Any], top: int | None = None) -> Table:
     return table
 
 
-def _fail(message: str, code: int) -> int:
-    """One line on stderr, not wrapped to the terminal's width (rich would), so it greps and logs whole."""
-    print(f"graspd plan: {message}", file=sys.stderr)
-    return code
-
-
 def _parse_json(text: str | None) -> Any:
     if text is None:
         return None
@@ -77,7 +73,7 @@ def _parse_json(text: str | None) -> Any:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
-        prog="graspd plan", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+        prog=PROG, description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     parser.add_argument("cloud", type=Path, help="point cloud file (.npy .npz .ply .pcd .xyz .txt .csv), metres")
     parser.add_argument(
@@ -109,13 +105,13 @@ def main(argv: list[str] | None = None) -> int:
     try:
         options, camera_pose = _parse_json(args.options), _parse_json(args.camera_pose)
     except (ValueError, OSError) as exc:
-        return _fail(f"--options / --camera-pose: {exc}", 2)
+        return creds.fail(PROG, f"--options / --camera-pose: {exc}", 2)
     if not args.cloud.exists():
-        return _fail(f"{args.cloud}: no such file", 2)
+        return creds.fail(PROG, f"{args.cloud}: no such file", 2)
     try:
         credentials = creds.Credentials() if args.local else creds.from_arguments(args)
     except creds.CredentialsError as exc:
-        return _fail(str(exc), 2)
+        return creds.fail(PROG, str(exc), 2)
 
     def run(target: str) -> dict[str, Any]:
         with PlanningClient(
@@ -133,9 +129,9 @@ def main(argv: list[str] | None = None) -> int:
         else:
             response = run(args.server)
     except PlanError as exc:
-        return _fail(creds.describe_failure(exc, credentials), 1)
+        return creds.fail(PROG, creds.describe_failure(exc, credentials), 1)
     except (ValueError, OSError) as exc:  # the cloud file: not a cloud, unreadable
-        return _fail(" ".join(str(exc).split()), 2)
+        return creds.fail(PROG, " ".join(str(exc).split()), 2)
     console = Console()
     console.print(grasp_table(response, args.top))
     total = response.get("timings_ms", {}).get("total")

@@ -32,13 +32,11 @@ def scene_points() -> np.ndarray:
 
 @pytest.fixture()
 def rest_client(server: Server):
-
     with RestClient(server.http_url, timeout=30.0) as client:
         yield client
 
 
 @pytest.fixture()
 def grpc_client(server: Server):
-
     with GrpcClient(server.grpc_target, timeout=30.0) as client:
         yield client

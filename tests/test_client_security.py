@@ -226,34 +226,29 @@ def test_planning_client_reads_the_files_when_it_is_made(tmp_path: Path, certs: 
 
 
 # graspd bench sim -----------------------------------------------------------------------
+# One pile round, one planner, a thinned cloud, no images: the smallest real run.
+TINY_SIM = [
+    "sim",
+    "--scene",
+    "pile",
+    "--rounds",
+    "1",
+    "--planners",
+    "default",
+    "--max-points",
+    "15000",
+    "--images",
+    "0",
+    "--quiet",
+]
+
+
 def test_bench_sim_plans_through_the_guarded_server(guarded: LocalServer, certs: Certs, tmp_path: Path) -> None:
     out = tmp_path / "sim"
     argv = [
-        "sim",
-        "--scene",
-        "pile",
-        "--rounds",
-        "1",
-        "--objects-per-scene",
-        "2",
-        "--seed",
-        "1",
-        "--planners",
-        "default",
-        "--max-attempts",
-        "1",
-        "--max-points",
-        "15000",
-        "--images",
-        "0",
-        "--quiet",
-        "--grpc",
-        guarded.grpc_target,
-        "--api-key",
-        KEY,
-        *tls_flags(certs),
-        "--out",
-        str(out),
+        *TINY_SIM,
+        *["--objects-per-scene", "2", "--seed", "1", "--max-attempts", "1"],
+        *["--grpc", guarded.grpc_target, "--api-key", KEY, *tls_flags(certs), "--out", str(out)],
     ]
     assert bench_cli.main(argv) == 0
     report = json.loads((out / "results.json").read_text())
@@ -266,29 +261,9 @@ def test_bench_sim_stops_on_a_refused_key(
     guarded: LocalServer, certs: Certs, tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     argv = [
-        "sim",
-        "--scene",
-        "pile",
-        "--rounds",
-        "1",
-        "--objects-per-scene",
-        "1",
-        "--planners",
-        "default",
-        "--max-points",
-        "15000",
-        "--images",
-        "0",
-        "--quiet",
-        "--transport",
-        "rest",
-        "--http",
-        guarded.http_url,
-        "--api-key",
-        "wrong",
-        *tls_flags(certs),
-        "--out",
-        str(tmp_path / "sim"),
+        *TINY_SIM,
+        *["--objects-per-scene", "1", "--transport", "rest"],
+        *["--http", guarded.http_url, "--api-key", "wrong", *tls_flags(certs), "--out", str(tmp_path / "sim")],
     ]
     assert bench_cli.main(argv) == 1
     line = one_line(capsys.readouterr().err)

@@ -68,7 +68,6 @@ def _mutations(rng: np.random.Generator, valid: bytes):
 
 
 def test_random_bytes_into_grpc_plan_give_no_internal_error(server) -> None:
-
     with GrpcClient(server.grpc_target) as client:
         valid = client.request(table_scene()[:2000], {"seed": 1}).SerializeToString()
         raw_plan: grpc.UnaryUnaryMultiCallable[bytes, bytes] = client.channel.unary_unary(
@@ -92,7 +91,6 @@ def test_random_bytes_into_grpc_plan_give_no_internal_error(server) -> None:
 def test_what_the_fuzzing_found_is_a_clear_400(server) -> None:
     """Regressions: one stray far point (Open3D's int32 voxel index overflowed: INTERNAL), and a
     microscopic voxel_size (the completion's memory grows as 1/voxel_size^2: OOM-killed server)."""
-
     far = table_scene().copy()
     far[0] = (1e20, 0.0, 0.0)
     with RestClient(server.http_url) as rest, GrpcClient(server.grpc_target) as grpc_client:

@@ -146,13 +146,11 @@ SHIPPED = REPO_MODELS_DIR / "pointnet_grasp" / "v1"
 
 @pytest.fixture(scope="module")
 def shipped_model():
-
     return OnnxModel(SHIPPED)
 
 
 @pytest.fixture(scope="module")
 def standard_view():
-
     scene = synthetic.standard_scene(0)
     rendered = synthetic.render_point_cloud(scene)
     return rendered.points_world, rendered.T_world_camera
@@ -166,7 +164,6 @@ def test_shipped_card_matches_the_crop(shipped_model) -> None:
 
 
 def test_every_scorer_in_process_with_the_shipped_model(shipped_model, standard_view) -> None:
-
     points, T_world_camera = standard_view
     models = LoadedModels(grasp_quality=shipped_model)
     # A third of the default seeds (~350 candidates): the network costs ~1 ms a grasp.
@@ -205,7 +202,6 @@ def test_every_scorer_in_process_with_the_shipped_model(shipped_model, standard_
 
 def test_scorers_through_the_real_server(server, rest_client, grpc_client, scene_points) -> None:
     """The conftest server loads the shipped model: every scorer answers on both transports."""
-
     for scorer in ("analytic", "learned", "combined"):
         rest = rest_client.plan(scene_points, {"scorer": scorer, "seed": 1})
         grpc_response = grpc_client.plan(scene_points, {"scorer": scorer, "seed": 1})

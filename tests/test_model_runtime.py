@@ -141,7 +141,6 @@ def test_server_refuses_to_start_without_its_model(tmp_path: Path, problem: str)
 
 
 def test_learned_scorer_without_the_model_is_the_requests_error() -> None:
-
     for scorer in ("learned", "combined"):
         with pytest.raises(InvalidArgument) as info:
             plan(table_scene(), PlanOptions(score=ScoreParams(scorer=scorer)), models=LoadedModels())
@@ -168,7 +167,6 @@ def test_ordering_options_from_the_wire() -> None:
 
 
 def test_ordering_options_from_grpc_and_rest_agree() -> None:
-
     points = np.zeros((3, 3), dtype="<f4")
     request = pb.PlanRequest(cloud=pb.PointCloud(points=points.tobytes()))
     request.options.scorer = "analytic"

@@ -47,7 +47,6 @@ BIG_LIMITS = ["--max-points", "400000", "--max-body-bytes", str(8 << 20)]
 
 @pytest.fixture(scope="module")
 def slow_cloud() -> np.ndarray:
-
     return synthetic.render_point_cloud(synthetic.standard_scene(0)).points_world.astype("<f4")
 
 
@@ -90,7 +89,6 @@ def test_rest_request_id_is_echoed_or_made(server, scene_points) -> None:
 
 
 def test_grpc_request_id_in_initial_and_trailing_metadata(server, scene_points) -> None:
-
     with GrpcClient(server.grpc_target) as client:
         request = client.request(scene_points, {"seed": 1})
         _response, call = graspd_pb2_grpc.GraspPlannerStub(client.channel).Plan.with_call(
@@ -303,7 +301,7 @@ def as_servicer_context(context: _Context) -> grpc.ServicerContext:
 def test_a_plan_past_its_deadline_is_not_started() -> None:
     planner = dataplane.Planner(Limits(), Metrics(), max_in_flight=2)
     planner.warm_up()
-    servicer = GraspPlannerServicer(planner, planner.metrics)
+    servicer = GraspPlannerServicer(planner)
     # A cloud plan() refuses (no finite point): DEADLINE_EXCEEDED rather than INVALID_ARGUMENT
     # shows the plan was never started.
     unplannable = np.full((10, 3), np.nan, dtype="<f4")
@@ -324,7 +322,6 @@ def test_a_plan_past_its_deadline_is_not_started() -> None:
 # TLS and mutual TLS ---------------------------------------------------------------------
 @pytest.fixture(scope="module")
 def certs(tmp_path_factory: pytest.TempPathFactory):
-
     return make_certs(tmp_path_factory.mktemp("certs"))
 
 
@@ -364,7 +361,6 @@ def test_tls_on_both_transports(mutual, certs, tmp_path) -> None:
 
 
 def _context(ca: str):
-
     return ssl_context(ca)
 
 
@@ -440,7 +436,6 @@ def test_sigterm_drains_then_finishes_in_flight_plans(tmp_path, slow_cloud) -> N
 
 # Settings from flags and environment ----------------------------------------------------
 def test_operational_settings_from_env_and_flags(tmp_path) -> None:
-
     keys_file = tmp_path / "keys"
     keys_file.write_text("# comment\nfile-key\n\n")
     environ = {
@@ -481,7 +476,6 @@ def test_operational_settings_from_env_and_flags(tmp_path) -> None:
 
 
 def test_serve_refuses_bad_settings_with_a_message(tmp_path) -> None:
-
     result = subprocess.run(
         [*graspd_command(), "serve", "--max-in-flight", "0"],
         capture_output=True,

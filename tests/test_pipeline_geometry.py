@@ -150,7 +150,6 @@ def test_completion_is_what_makes_single_view_boxes_graspable() -> None:
 
 
 def _lying_cylinder(radius: float, length: float) -> synthetic.SyntheticScene:
-
     T_table_object = np.eye(4)
     T_table_object[:3, :3] = Rotation.from_euler("y", 90, degrees=True).as_matrix()
     T_table_object[:3, 3] = [-length / 2, 0.0, radius]

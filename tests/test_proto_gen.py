@@ -20,7 +20,6 @@ def test_committed_generated_code_matches_the_proto(tmp_path: Path) -> None:
 
 
 def test_generated_modules_import_from_the_package() -> None:
-
     assert graspd_pb2.DESCRIPTOR.package == "graspd.v1"
     assert graspd_pb2.DESCRIPTOR.name == "graspd/v1/graspd.proto"
     assert hasattr(graspd_pb2_grpc, "GraspPlannerStub")

@@ -31,7 +31,6 @@ def test_transform_algebra() -> None:
 
 
 def test_baxter_preset_matches_the_urdf() -> None:
-
     files = importlib.metadata.files("example-robot-data") or []
     urdf = next(Path(f.locate()) for f in files if str(f).endswith("baxter_description/urdf/baxter.urdf"))
     assert baxter_geometry_from_urdf(urdf) == BAXTER_ELECTRIC
@@ -159,7 +158,6 @@ def test_option_validation_names_the_field(options: PlanOptions, field: str) -> 
 
 
 def test_degenerate_clouds_get_clear_errors_or_empty_plans() -> None:
-
     rng = np.random.default_rng(0)
     table = np.column_stack([rng.uniform(-0.3, 0.3, 3000), rng.uniform(-0.3, 0.3, 3000), np.zeros(3000)])
     empty_table = plan(table)  # a valid scene with nothing on it

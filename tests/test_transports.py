@@ -94,7 +94,6 @@ def test_docs_and_openapi_served(server) -> None:
 
 # Plans -------------------------------------------------------------------------------
 def test_plan_response_shape_and_conventions(reference_plan) -> None:
-
     PlanResponse.model_validate(reference_plan)
     plan = reference_plan
     assert plan["frame"] == "base"
@@ -177,7 +176,6 @@ def test_every_input_form_gives_the_same_plan(form, server, rest_client, scene_p
 
 
 def rest_client_options() -> dict:
-
     return normalize_options(OPTIONS)
 
 
@@ -204,7 +202,6 @@ def _rest_call(server, points: bytes, options: dict | None = None, cloud: dict |
 
 
 def rest_options(options: dict) -> dict:
-
     return normalize_options(options)
 
 
@@ -228,7 +225,6 @@ def _f32(points: np.ndarray) -> bytes:
 
 def _bad_cases() -> dict[str, tuple]:
     """name -> (points bytes, options, cloud extras, expected code, text the detail must contain)."""
-
     good = _f32(table_scene())
     rng = np.random.default_rng(0)
     return {

@@ -20,7 +20,6 @@ import argparse
 import dataclasses
 import os
 import platform
-import sys
 import tempfile
 import time
 from collections.abc import Callable, Iterable
@@ -39,6 +38,8 @@ from service.core.transform import Transform
 from service.pipeline.run import plan
 from service.runtime.model_slots import LoadedModels
 from service.scenes import synthetic
+
+PROG = "graspd bench latency"
 
 DEFAULT_SIZES = (5_000, 20_000, 80_000, 320_000)
 TRANSPORTS = ("in-process", "REST JSON", "REST binary", "gRPC")
@@ -79,7 +80,6 @@ def stage_latency(
 ) -> dict[str, dict[str, dict[str, float]]]:
     """scorer -> stage -> median/p90 of ``plan()`` in process with ``models`` (the
     server's models), the scorers interleaved run by run so machine noise hits all alike."""
-
     base = PlanOptions(camera_pose=Transform.from_matrix(T_world_camera))
     options = {
         scorer: dataclasses.replace(base, score=dataclasses.replace(base.score, scorer=scorer)) for scorer in scorers
@@ -172,14 +172,9 @@ def to_markdown(report: dict[str, Any]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _fail(message: str, code: int) -> int:
-    print(f"graspd bench latency: {message}", file=sys.stderr)
-    return code
-
-
 def main(argv: list[str]) -> int:
     parser = argparse.ArgumentParser(
-        prog="graspd bench latency", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+        prog=PROG, description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     parser.add_argument(
         "--out", type=Path, default=Path("bench-out/latency"), help="folder for latency.json and latency.md"
@@ -211,7 +206,7 @@ def main(argv: list[str]) -> int:
         # A server started here has no keys or TLS: the credential flags are for a given one.
         credentials = creds.from_arguments(args) if args.http else creds.Credentials()
     except creds.CredentialsError as exc:
-        return _fail(str(exc), 2)
+        return creds.fail(PROG, str(exc), 2)
 
     def progress(iterable: Iterable[Any], **kwargs: Any) -> Iterable[Any]:
         return tqdm(iterable, disable=args.quiet, **kwargs)
@@ -246,6 +241,6 @@ def main(argv: list[str]) -> int:
                     clouds, rendered.T_world_camera, server.http_url, server.grpc_target, args.repeats, progress
                 )
     except PlanError as exc:
-        return _fail(creds.describe_failure(exc, credentials), 1)
+        return creds.fail(PROG, creds.describe_failure(exc, credentials), 1)
     write_report(args.out, "latency", report, to_markdown(report))
     return 0

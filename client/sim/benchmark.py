@@ -41,7 +41,6 @@ import argparse
 import json
 import os
 import platform
-import sys
 import time
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field, replace
@@ -61,6 +60,8 @@ from client.sim.assets import ObjectSpec
 from client.sim.planners import PLANNERS, PlannedGrasp, Planner
 from client.sim.simulation import PREGRASP_DISTANCE, SCENES, BaxterCell, CellConfig, Observation, SceneKind
 from service.core.gripper import BAXTER_ELECTRIC as g
+
+PROG = "graspd bench sim"
 
 DISTURBED_DISTANCE = 0.02  # m
 SUMMARY_COLUMNS = (
@@ -457,7 +458,7 @@ def plot(summary: dict[str, dict[str, Any]], rounds: list[RoundResult], out: Pat
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
-        prog="graspd bench sim", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+        prog=PROG, description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     parser.add_argument("--scene", choices=SCENES, default="single", help="scene type")
     parser.add_argument("--rounds", type=int, default=10, help="rounds per planner")
@@ -507,12 +508,6 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     creds.add_arguments(parser)
     return parser
-
-
-def _fail(message: str, code: int) -> int:
-    """One line on stderr: why the run could not go on."""
-    print(f"graspd bench sim: {message}", file=sys.stderr)
-    return code
 
 
 def run(args: argparse.Namespace, target: str, credentials: creds.Credentials | None = None) -> dict[str, Any]:
@@ -610,7 +605,7 @@ def main(argv: list[str] | None = None) -> int:
         # A server started here has no keys or TLS: the credential flags are for a given one.
         credentials = creds.from_arguments(args) if given else creds.Credentials()
     except creds.CredentialsError as exc:
-        return _fail(str(exc), 2)
+        return creds.fail(PROG, str(exc), 2)
     try:
         if given:
             target = args.grpc if (args.grpc and (args.transport == "grpc" or not args.http)) else args.http
@@ -620,5 +615,5 @@ def main(argv: list[str] | None = None) -> int:
         with LocalServer(args.out / "serve.log", extra_args=["--log-level", "warning"]) as server:
             run(args, server.grpc_target if args.transport == "grpc" else server.http_url)
     except PlanError as exc:
-        return _fail(creds.describe_failure(exc, credentials), 1)
+        return creds.fail(PROG, creds.describe_failure(exc, credentials), 1)
     return 0

@@ -202,7 +202,6 @@ def segment_observation(
     planners crop), with the camera pose, default parameters otherwise (or
     ``options``' own, with the workspace and camera pose set). Returns
     ``service.pipeline.run.SegmentedScene`` (objects in the table frame)."""
-
     lower, upper = config.workspace
     base = options or PlanOptions()
     options = replace(

@@ -131,7 +131,6 @@ def metrics(labels: np.ndarray, probabilities: np.ndarray) -> dict:
 
 
 def train_one(name: str, data: dict[str, np.ndarray], out: Path, epochs: int, batch: int, lr: float, seed: int) -> dict:
-
     torch.manual_seed(seed)
     generator = torch.Generator().manual_seed(seed)
     net = build(name)

@@ -53,7 +53,6 @@ def rgb_from_bytes(data: bytes, count: int, field: str = "cloud.rgb") -> np.ndar
 
 def points_from_list(rows: list, max_points: int, field: str = "cloud.points") -> np.ndarray:
     """[[x, y, z], ...] -> (N, 3) float32 (values rounded to float32, as on the wire)."""
-
     if len(rows) == 0:
         raise InvalidArgument(field, "the cloud is empty (0 points)")
     if len(rows) > max_points:

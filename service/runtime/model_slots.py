@@ -46,7 +46,6 @@ class LoadedModels:
 def smoke_test(models: LoadedModels) -> None:
     """Run every loaded model once on zeros of its card's input shapes (dynamic axes = 1):
     a graph that loads but cannot run fails here, before the server calls itself ready."""
-
     for slot in MODEL_SLOTS:
         model = getattr(models, slot)
         if model is None:

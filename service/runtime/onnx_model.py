@@ -44,7 +44,6 @@ class OnnxModel:
     """A loaded ONNX network and its card. ``run`` is thread-safe (onnxruntime sessions are)."""
 
     def __init__(self, directory: Path | str, *, threads: int = 1) -> None:
-
         self.directory = Path(directory)
         onnx_path, card_path = self.directory / MODEL_FILE, self.directory / CARD_FILE
         for path in (onnx_path, card_path):

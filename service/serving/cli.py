@@ -36,7 +36,6 @@ def serve(args: argparse.Namespace) -> int:
     accepting; in-flight plans get ``shutdown_grace_s`` to finish; exit 0.
     A second signal skips the waits.
     """
-
     try:
         settings = settings_from(args)
     except ValueError as exc:

@@ -335,13 +335,13 @@ def request_to_domain(request: pb.PlanRequest) -> tuple[np.ndarray, np.ndarray |
 
 # Plan -> graspd.v1.PlanResponse ---------------------------------------------------
 def _vec3_message(values: Any) -> pb.Vec3:
-    x, y, z = (float(v) for v in values)
-    return pb.Vec3(x=x, y=y, z=z)
+    x, y, z = values
+    return pb.Vec3(x=float(x), y=float(y), z=float(z))
 
 
 def _quat_message(values: Any) -> pb.Quaternion:
-    x, y, z, w = (float(v) for v in values)
-    return pb.Quaternion(x=x, y=y, z=z, w=w)
+    x, y, z, w = values
+    return pb.Quaternion(x=float(x), y=float(y), z=float(z), w=float(w))
 
 
 def _security(obj: SceneObject) -> pb.SecurityScore | None:
@@ -351,7 +351,7 @@ def _security(obj: SceneObject) -> pb.SecurityScore | None:
     return pb.SecurityScore(relation=float(s.relation), shape=float(s.shape), size=float(s.size), total=float(s.total))
 
 
-def _scene_object(obj: SceneObject) -> pb.SceneObject:
+def _scene_object(obj: SceneObject, box_quat_xyzw: list[float]) -> pb.SceneObject:
     rotation = np.asarray(obj.box.rotation, dtype=float)
     return pb.SceneObject(
         id=int(obj.id),
@@ -359,7 +359,7 @@ def _scene_object(obj: SceneObject) -> pb.SceneObject:
         centroid=_vec3_message(obj.centroid),
         box=pb.OrientedBox(
             center=_vec3_message(obj.box.center),
-            orientation=_quat_message(Rotation.from_matrix(obj.box.rotation).as_quat()),
+            orientation=_quat_message(box_quat_xyzw),
             rotation=rotation.reshape(9).tolist(),
             extent=_vec3_message(obj.box.extent),
         ),
@@ -381,32 +381,49 @@ def _scene_object(obj: SceneObject) -> pb.SceneObject:
 def plan_to_response(result: Plan) -> pb.PlanResponse:
     """The one encoding of a ``Plan``: gRPC sends this message, REST its ProtoJSON."""
     response = pb.PlanResponse(frame=result.frame, pick_order=[int(i) for i in result.pick_order])
-    response.objects.extend(_scene_object(obj) for obj in result.objects)
+    if result.objects:  # one scipy call for every box: it costs more per call than per matrix
+        box_quats = Rotation.from_matrix(np.stack([obj.box.rotation for obj in result.objects])).as_quat().tolist()
+        response.objects.extend(_scene_object(obj, q) for obj, q in zip(result.objects, box_quats, strict=True))
     a, b, c, d = (float(v) for v in result.support_plane)
     response.support_plane.CopyFrom(pb.Plane(a=a, b=b, c=c, d=d))
     pick_of = {int(obj.id): int(obj.pick_order) for obj in result.objects}
     grasps = result.grasps
-    quats = grasps.quats_xyzw
+    # Each column to Python numbers once: per-grasp numpy indexing cost more than the messages.
+    rotations = grasps.rotation_matrices
+    positions, quats, flat_rotations = (
+        grasps.positions.tolist(),
+        grasps.quats_xyzw.tolist(),
+        rotations.reshape(-1, 9).tolist(),
+    )
+    approaches, closings = rotations[:, :, 0].tolist(), rotations[:, :, 1].tolist()
+    widths, depths, scores, mu_min = (
+        grasps.widths.tolist(),
+        grasps.depths.tolist(),
+        grasps.scores.tolist(),
+        grasps.mu_min.tolist(),
+    )
+    quality_classes, object_ids = grasps.quality_classes.tolist(), grasps.object_ids.tolist()
+    metrics, contacts = grasps.metrics.tolist(), grasps.contacts.tolist()
+    learned_classes, probabilities = grasps.learned_classes.tolist(), grasps.class_probabilities.tolist()
     for i in range(len(grasps)):
-        rotation = grasps.rotation_matrices[i]
         response.grasps.append(
             pb.Grasp(
-                position=_vec3_message(grasps.positions[i]),
+                position=_vec3_message(positions[i]),
                 orientation=_quat_message(quats[i]),
-                rotation=rotation.reshape(9).tolist(),
-                approach=_vec3_message(rotation[:, 0]),
-                closing=_vec3_message(rotation[:, 1]),
-                width=float(grasps.widths[i]),
-                depth=float(grasps.depths[i]),
-                score=float(grasps.scores[i]),
-                quality_class=int(grasps.quality_classes[i]),
-                mu_min=float(grasps.mu_min[i]),
-                metrics={name: float(v) for name, v in zip(METRIC_NAMES, grasps.metrics[i], strict=True)},
-                object_id=int(grasps.object_ids[i]),
-                contacts=[_vec3_message(p) for p in grasps.contacts[i]],
-                pick=pick_of.get(int(grasps.object_ids[i]), -1),
-                learned_class=int(grasps.learned_classes[i]),
-                class_probabilities=grasps.class_probabilities[i].tolist() if grasps.learned_classes[i] > 0 else [],
+                rotation=flat_rotations[i],
+                approach=_vec3_message(approaches[i]),
+                closing=_vec3_message(closings[i]),
+                width=widths[i],
+                depth=depths[i],
+                score=scores[i],
+                quality_class=quality_classes[i],
+                mu_min=mu_min[i],
+                metrics=dict(zip(METRIC_NAMES, metrics[i], strict=True)),
+                object_id=object_ids[i],
+                contacts=[_vec3_message(p) for p in contacts[i]],
+                pick=pick_of.get(object_ids[i], -1),
+                learned_class=learned_classes[i],
+                class_probabilities=probabilities[i] if learned_classes[i] > 0 else [],
             )
         )
     for key, ms in result.timings_ms.items():

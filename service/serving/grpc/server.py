@@ -36,7 +36,6 @@ from service.proto import graspd_pb2, graspd_pb2_grpc
 from service.serving.auth import check_api_key
 from service.serving.dataplane import Planner
 from service.serving.logs import REQUEST_ID_HEADER, request_id_from, request_id_var
-from service.serving.metrics import Metrics
 from service.serving.settings import Settings
 from service.serving.status import status_for, status_name
 from service.serving.wire import plan_to_response, request_to_domain
@@ -59,9 +58,9 @@ def parse_request(data: bytes | graspd_pb2.PlanRequest) -> graspd_pb2.PlanReques
 
 
 class GraspPlannerServicer(graspd_pb2_grpc.GraspPlannerServicer):
-    def __init__(self, planner: Planner, metrics: Metrics, api_keys: tuple[str, ...] = ()) -> None:
+    def __init__(self, planner: Planner, api_keys: tuple[str, ...] = ()) -> None:
         self.planner = planner
-        self.metrics = metrics
+        self.metrics = planner.metrics  # the planner's: both transports count into one registry
         self.api_keys = api_keys
 
     def Plan(self, request: bytes | graspd_pb2.PlanRequest, context: grpc.ServicerContext) -> graspd_pb2.PlanResponse:  # noqa: N802 (gRPC name)
@@ -176,7 +175,7 @@ def create_grpc_server(settings: Settings, planner: Planner) -> GrpcServer:
         # A hard cap on RPCs admitted at all (grpc-core answers RESOURCE_EXHAUSTED beyond it): no unbounded queue.
         maximum_concurrent_rpcs=settings.grpc_threads * 4,
     )
-    _add_planner(GraspPlannerServicer(planner, planner.metrics, settings.api_keys), server)
+    _add_planner(GraspPlannerServicer(planner, settings.api_keys), server)
 
     health_servicer = health.HealthServicer(experimental_non_blocking=True)
     for name in ("", SERVICE_NAME):

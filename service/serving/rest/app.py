@@ -13,7 +13,7 @@ For the binary forms (everything but JSON) the options travel in query
 parameters: ``options`` = the ``PlanOptions`` JSON object (URL-encoded, same
 schema as ``options`` in the JSON body), ``frame`` = the cloud frame,
 ``camera_pose`` = a ``Pose`` JSON object. Errors: ``{"code", "field",
-"message", "detail"}`` with the status from ``service.core.errors.status_for``;
+"message", "detail"}`` with the status from ``service.serving.status.status_for``;
 413 for a body over ``max_body_bytes``, 429 (with ``Retry-After``) when
 ``max_in_flight`` plans already run, 504 when the plan is not done within
 ``request_timeout_s``, 401 without a valid API key (when keys are configured;
