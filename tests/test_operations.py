@@ -37,11 +37,14 @@ from service.serving.metrics import Metrics
 from service.serving.settings import Settings, add_arguments, settings_from
 
 KEYS = ("key-one", "key-two")
-# A plan of the standard synthetic view that takes long on purpose (dense voxels, many
-# seeds): ~10 s on two idle cores. 400 seeds x 16 orientations took 1.6 s, too close to
-# the 2 s request timeout these tests rely on being passed. The analytic scorer keeps
-# it at that: the learned one costs ~1 ms CPU a candidate and this plan has ~10^5.
-SLOW = {"voxel_size": 0.002, "sampling": {"seeds_per_object": 1000, "orientations": 32}, "scorer": "analytic"}
+# Plans of the standard synthetic view that take long on purpose (dense voxels, many
+# seeds, the analytic scorer so that no model's cost enters). Measured in-process on two
+# idle x86_64 cores: SLOW 8.5 s, well past the 2 s request timeout and long enough to send
+# four refused requests beside it; DRAIN_PLAN 18 s alone, so that two of them are still
+# running ~4 s after SIGTERM even on a machine twice as fast. (1000 seeds x 32 took 38 s
+# alone and two of them outlived a 60 s grace period on a slower CI machine.)
+SLOW = {"voxel_size": 0.002, "sampling": {"seeds_per_object": 400, "orientations": 16}, "scorer": "analytic"}
+DRAIN_PLAN = {"voxel_size": 0.002, "sampling": {"seeds_per_object": 600, "orientations": 24}, "scorer": "analytic"}
 BIG_LIMITS = ["--max-points", "400000", "--max-body-bytes", str(8 << 20)]
 
 
@@ -374,10 +377,10 @@ def test_sigterm_drains_then_finishes_in_flight_plans(tmp_path, slow_cloud) -> N
             "--drain-delay-s",
             "1.5",
             "--shutdown-grace-s",
-            "60",
+            "240",
             # Two slow plans share the cores; the REST timeout must not end one before the drain is seen.
             "--request-timeout-s",
-            "120",
+            "240",
             "--log-level",
             "info",
             *BIG_LIMITS,
@@ -388,15 +391,15 @@ def test_sigterm_drains_then_finishes_in_flight_plans(tmp_path, slow_cloud) -> N
 
     def rest_plan() -> None:
         try:
-            with RestClient(server.http_url, timeout=120) as client:
-                results["rest"] = client.plan(slow_cloud, SLOW)
+            with RestClient(server.http_url, timeout=240) as client:
+                results["rest"] = client.plan(slow_cloud, DRAIN_PLAN)
         except Exception as exc:  # noqa: BLE001 (reported by the assertion below)
             results["rest"] = exc
 
     def grpc_plan() -> None:
         try:
-            with GrpcClient(server.grpc_target, timeout=120) as client:
-                results["grpc"] = client.plan(slow_cloud, SLOW)
+            with GrpcClient(server.grpc_target, timeout=240) as client:
+                results["grpc"] = client.plan(slow_cloud, DRAIN_PLAN)
         except Exception as exc:  # noqa: BLE001
             results["grpc"] = exc
 
@@ -423,7 +426,7 @@ def test_sigterm_drains_then_finishes_in_flight_plans(tmp_path, slow_cloud) -> N
         assert error.value.code == "UNAVAILABLE"
         assert server.process.poll() is None, "exited before its in-flight plans were done"
         for worker in workers:
-            worker.join(120)
+            worker.join(240)
         for transport in ("rest", "grpc"):
             assert isinstance(results.get(transport), dict), f"{transport}: {results.get(transport)!r}"
             assert results[transport]["grasps"]  # type: ignore[index]
