@@ -304,6 +304,42 @@ def objects_from_folder(folder: Path) -> tuple[ObjectSpec, ...]:
     )
 
 
+def random_urdf_mesh(urdf_path: Path) -> tuple[str, float]:
+    """(mesh file, uniform scale) of a pybullet_data random_urdfs blob."""
+    mesh = ET.parse(urdf_path).getroot().find("link/visual/geometry/mesh")
+    if mesh is None:
+        raise ValueError(f"{urdf_path}: no link/visual/geometry/mesh")
+    return str(urdf_path.parent / mesh.get("filename", "")), float(mesh.get("scale", "1").split()[0])
+
+
+def object_trimesh(spec: ObjectSpec) -> trimesh.Trimesh:
+    """The object's surface in its link frame, m (mesh and URDF specs: the mesh file x scale;
+    procedural ones: the exact solid)."""
+    if spec.kind == "urdf":
+        path, scale = random_urdf_mesh(Path(str(spec.path)))
+        mesh = trimesh.load(path, force="mesh")
+        mesh.apply_scale(scale * spec.scale)
+    elif spec.kind == "mesh":
+        mesh = trimesh.load(str(spec.path), force="mesh")
+        mesh.apply_scale(spec.scale)
+    elif spec.kind == "box":
+        mesh = trimesh.creation.box(extents=spec.dims)
+    elif spec.kind == "cylinder":
+        mesh = trimesh.creation.cylinder(radius=spec.dims[0], height=spec.dims[1], sections=48)
+    else:
+        vertices, indices = pyramid_mesh(*spec.dims)
+        mesh = trimesh.Trimesh(np.asarray(vertices), np.asarray(indices).reshape(-1, 3))
+    if not isinstance(mesh, trimesh.Trimesh):
+        raise ValueError(f"{spec.name}: not a triangle mesh")
+    return mesh
+
+
+def narrowest_width(spec: ObjectSpec) -> float:
+    """The smallest extent of the object's oriented bounding box, m: wider than the
+    gripper's opening here means no parallel-jaw grasp can close on it."""
+    return float(np.min(object_trimesh(spec).bounding_box_oriented.primitive.extents))
+
+
 # --------------------------------------------------------------------------- collision shapes
 
 
@@ -331,15 +367,18 @@ def convex_decomposition(mesh_path: str, cache_dir: Path = DEFAULT_CACHE_DIR) ->
         out.mkdir(parents=True, exist_ok=True)
         mesh = trimesh.load(source, force="mesh")
         mesh.export(visual)
-        with _quiet_stdout():
-            pybullet.vhacd(
-                str(visual),
-                str(collision),
-                str(out / "vhacd.log"),
-                resolution=50000,
-                maxNumVerticesPerCH=32,
-                concavity=0.0025,
-            )
+        if mesh.is_watertight and mesh.is_convex:  # already one convex piece: V-HACD would only coarsen it
+            mesh.export(collision)
+        else:
+            with _quiet_stdout():
+                pybullet.vhacd(
+                    str(visual),
+                    str(collision),
+                    str(out / "vhacd.log"),
+                    resolution=50000,
+                    maxNumVerticesPerCH=32,
+                    concavity=0.0025,
+                )
         parts = trimesh.load(collision, force="scene")
         geometries: list[Any] = list(parts.geometry.values()) if hasattr(parts, "geometry") else [parts]
         hulls = [g.convex_hull for g in geometries]

@@ -49,13 +49,14 @@ from typing import Any, Literal
 
 import numpy as np
 from matplotlib.figure import Figure
+from scipy.stats import binomtest
 from tqdm import tqdm
 
 from client import credentials as creds
 from client.graspd_client import PlanError
 from client.local_server import LocalServer
 from client.planning import PlanningClient
-from client.sim import assets
+from client.sim import assets, families
 from client.sim.assets import ObjectSpec
 from client.sim.planners import PLANNERS, PlannedGrasp, Planner
 from client.sim.simulation import PREGRASP_DISTANCE, SCENES, BaxterCell, CellConfig, Observation, SceneKind
@@ -299,7 +300,64 @@ def _stats(values: Sequence[float]) -> dict[str, float]:
     return {"median": float(np.median(a)), "p90": float(np.percentile(a, 90)), "mean": float(a.mean())}
 
 
-def summarize(rounds: list[RoundResult]) -> dict[str, dict[str, Any]]:
+def wilson_ci95(successes: int, trials: int) -> tuple[float, float]:
+    """The Wilson score interval (95%) of a success rate; (nan, nan) with no trials."""
+    if trials == 0:
+        return (float("nan"), float("nan"))
+    interval = binomtest(successes, trials).proportion_ci(confidence_level=0.95, method="wilson")
+    return (float(interval.low), float(interval.high))
+
+
+def split_by_width(rounds: list[RoundResult], widths: dict[str, float], opening: float) -> dict[str, dict[str, Any]]:
+    """The rates on the objects that fit the opening (narrowest width <= ``opening``) and
+    what happened on the ones that do not: attempts aimed at them all fail or are
+    refused, so the figure there is how many rounds offered them an attempt that failed."""
+    fits = {name for name, w in widths.items() if w <= opening}
+    placed = cleared = attempts = successes = 0
+    wide_attempts = wide_failures = wide_rounds = wide_rounds_failed = 0
+    for r in rounds:
+        placed += sum(name in fits for name in r.objects)
+        failed_on_wide = False
+        for row in r.rows:
+            if "outcome" not in row:
+                continue
+            cleared += sum(name in fits for name in row["held"])
+            if row["object"] in fits:
+                attempts += 1
+                successes += bool(row["success"])
+            elif row["object"] is not None:
+                wide_attempts += 1
+                wide_failures += not row["success"]
+                failed_on_wide |= not row["success"]
+        if any(name not in fits for name in r.objects):
+            wide_rounds += 1
+            wide_rounds_failed += failed_on_wide
+    return {
+        "fits": {
+            "objects_placed": placed,
+            "objects_cleared": cleared,
+            "attempts": attempts,
+            "successes": successes,
+            "success_rate": successes / attempts if attempts else float("nan"),
+            "success_ci95": wilson_ci95(successes, attempts),
+            "completion_rate": cleared / placed if placed else float("nan"),
+            "completion_ci95": wilson_ci95(cleared, placed),
+        },
+        "wider": {
+            "rounds": wide_rounds,
+            "attempts": wide_attempts,
+            "failed_attempts": wide_failures,
+            "rounds_with_a_failed_attempt": wide_rounds_failed,
+            "failed_round_rate": wide_rounds_failed / wide_rounds if wide_rounds else float("nan"),
+            "failed_round_ci95": wilson_ci95(wide_rounds_failed, wide_rounds),
+        },
+    }
+
+
+def summarize(
+    rounds: list[RoundResult], widths: dict[str, float] | None = None, opening: float = g.max_width
+) -> dict[str, dict[str, Any]]:
+    """Per planner. ``widths``: object name -> narrowest width (m), for the fits / wider split."""
     summary: dict[str, dict[str, Any]] = {}
     for name in dict.fromkeys(r.planner for r in rounds):
         mine = [r for r in rounds if r.planner == name]
@@ -319,7 +377,9 @@ def summarize(rounds: list[RoundResult]) -> dict[str, dict[str, Any]]:
             "attempts": attempts,
             "successes": successes,
             "success_rate": successes / attempts if attempts else float("nan"),
+            "success_ci95": wilson_ci95(successes, attempts),
             "completion_rate": cleared / placed if placed else float("nan"),
+            "completion_ci95": wilson_ci95(cleared, placed),
             "attempts_per_object": attempts / placed if placed else float("nan"),
             "plan_ms": _stats([row["plan_ms"] for row in rows]),
             "service_ms": _stats([row["service_ms"] for row in rows]),
@@ -335,6 +395,8 @@ def summarize(rounds: list[RoundResult]) -> dict[str, dict[str, Any]]:
             "round_ends": ends,
             "per_object": per_object(mine),
         }
+        if widths:
+            summary[name]["by_width"] = split_by_width(mine, widths, opening)
     return summary
 
 
@@ -356,6 +418,15 @@ def per_object(rounds: list[RoundResult]) -> dict[str, dict[str, int]]:
     return dict(sorted(table.items()))
 
 
+def _pct(value: float) -> str:
+    return "-" if value != value else f"{value:.1%}"
+
+
+def _ci(interval: tuple[float, float] | list[float]) -> str:
+    low, high = interval
+    return "" if low != low else f"[{low:.1%}, {high:.1%}]"
+
+
 def to_markdown(summary: dict[str, dict[str, Any]], settings: dict[str, Any]) -> str:
     s = settings
     lines = [
@@ -366,6 +437,8 @@ def to_markdown(summary: dict[str, dict[str, Any]], settings: dict[str, Any]) ->
         + f", {s['objects_per_scene']} per scene (pile/packed/stacked); "
         f"depth noise {s['depth_noise_std']} m; transport {s['transport']}.",
         "",
+        "Rates with their 95% Wilson intervals.",
+        "",
         "| " + " | ".join(SUMMARY_COLUMNS) + " |",
         "|---|" + "---:|" * (len(SUMMARY_COLUMNS) - 1),
     ]
@@ -375,8 +448,8 @@ def to_markdown(summary: dict[str, dict[str, Any]], settings: dict[str, Any]) ->
             m["rounds"],
             m["objects_placed"],
             m["attempts"],
-            f"{m['success_rate']:.1%} ({m['successes']}/{m['attempts']})",
-            f"{m['completion_rate']:.1%} ({m['objects_cleared']}/{m['objects_placed']})",
+            f"{m['success_rate']:.1%} ({m['successes']}/{m['attempts']}) {_ci(m['success_ci95'])}",
+            f"{m['completion_rate']:.1%} ({m['objects_cleared']}/{m['objects_placed']}) {_ci(m['completion_ci95'])}",
             f"{m['attempts_per_object']:.2f}",
             f"{m['plan_ms']['median']:.0f} / {m['plan_ms']['p90']:.0f}",
             f"{m['round_s']['median']:.1f}",
@@ -385,6 +458,23 @@ def to_markdown(summary: dict[str, dict[str, Any]], settings: dict[str, Any]) ->
             f"{m['unreachable']} ({m['unreachable_rate']:.0%})",
         ]
         lines.append("| " + " | ".join(str(cell) for cell in cells) + " |")
+    if any("by_width" in m for m in summary.values()):
+        lines += [
+            "",
+            f"By the objects' narrowest width (mesh oriented box) against the {g.max_width * 100:.2f} cm opening:",
+            "",
+            "| planner | fits: success | fits: completion | wider: rounds with a failed attempt | wider: attempts |",
+            "|---|---:|---:|---:|---:|",
+        ]
+        for name, m in summary.items():
+            f, w = m["by_width"]["fits"], m["by_width"]["wider"]
+            lines.append(
+                f"| {name} | {_pct(f['success_rate'])} ({f['successes']}/{f['attempts']}) {_ci(f['success_ci95'])} "
+                f"| {_pct(f['completion_rate'])} ({f['objects_cleared']}/{f['objects_placed']}) "
+                f"{_ci(f['completion_ci95'])} | {_pct(w['failed_round_rate'])} "
+                f"({w['rounds_with_a_failed_attempt']}/{w['rounds']}) {_ci(w['failed_round_ci95'])} "
+                f"| {w['attempts']} |"
+            )
     lines += ["", "Outcomes and how rounds ended:", ""]
     for name, m in summary.items():
         outcomes = ", ".join(f"{k} {v}" for k, v in sorted(m["outcomes"].items()))
@@ -492,6 +582,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="built-in objects (default: held_out for single, else all)",
     )
     parser.add_argument(
+        "--family",
+        default=None,
+        help="object families (client.sim.families), comma-separated, or 'held_out' / 'train': "
+        "the generalisation benchmark (held_out = families no model was trained on)",
+    )
+    parser.add_argument(
         "--objects-per-scene",
         type=parse_objects_per_scene,
         default=(5, 5),
@@ -519,8 +615,13 @@ def run(args: argparse.Namespace, target: str, credentials: creds.Credentials | 
     if unknown:
         raise SystemExit(f"--planners: unknown {unknown}; known: {list(PLANNERS)}")
     pool: tuple[ObjectSpec, ...]
+    if sum(x is not None for x in (args.objects, args.object_set, args.family)) > 1:
+        raise SystemExit("--objects, --object-set and --family: give one")
     if args.objects is not None:
         pool, set_name = assets.objects_from_folder(args.objects), str(args.objects)
+    elif args.family is not None:
+        chosen = families.parse_families(args.family)
+        pool, set_name = families.family_objects(chosen), "families " + ", ".join(chosen)
     else:
         which: Literal["held_out", "train", "all"] = args.object_set or (
             "held_out" if args.scene == "single" else "all"
@@ -528,6 +629,7 @@ def run(args: argparse.Namespace, target: str, credentials: creds.Credentials | 
         pool, set_name = assets.object_set(which), which
     if args.scene == "stacked":
         set_name, pool = "procedural boxes, cylinders and pyramids of random sizes", ()
+    widths = {spec.name: assets.narrowest_width(spec) for spec in pool}
     lo, hi = args.objects_per_scene
     config = CellConfig(gripper=args.gripper, gui=args.gui, depth_noise_std=args.depth_noise, objects_per_scene=lo)
     workspace = config.workspace
@@ -543,6 +645,7 @@ def run(args: argparse.Namespace, target: str, credentials: creds.Credentials | 
             "object_set": set_name,
             "pool_size": len(pool),
             "objects": [s.name for s in pool],
+            "narrowest_width": widths,
             "held_out": list(assets.HELD_OUT),
             "objects_per_scene": str(lo) if lo == hi else f"{lo}-{hi}",
             "depth_noise_std": args.depth_noise,
@@ -581,7 +684,7 @@ def run(args: argparse.Namespace, target: str, credentials: creds.Credentials | 
                     bar.set_postfix_str(f"{name}: success {successes}/{attempts}, cleared {cleared}/{placed}")
                     bar.update()
             bar.close()
-    summary = summarize(rounds)
+    summary = summarize(rounds, widths)
     report = {
         "settings": settings,
         "summary": summary,

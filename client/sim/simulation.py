@@ -121,13 +121,15 @@ class Observation:
 @dataclass
 class GraspOutcome:
     """``outcome``: success | slipped (lifted nothing or dropped it) | collision
-    (pre-grasp in contact) | unreachable (IK, arm mode)."""
+    (pre-grasp in contact) | unreachable (IK, arm mode). A slip with nothing in
+    ``closed_on`` closed on air: a miss."""
 
     outcome: str
     held: list[int] = field(default_factory=list)
     target: int | None = None
     sim_s: float = 0.0
     arm: str | None = None
+    closed_on: list[int] = field(default_factory=list)  # objects between both fingers right after closing
 
     @property
     def success(self) -> bool:
@@ -469,21 +471,25 @@ class BaxterCell:
 
     def held_bodies(self) -> list[int]:
         """Objects within HOLD_DISTANCE of both fingers and touching neither table nor floor."""
+        return [
+            obj
+            for obj in self.object_bodies()
+            if self.fingers_touch(obj)
+            and not (self.p.getContactPoints(obj, self.table) or self.p.getContactPoints(obj, self.floor))
+        ]
+
+    def fingers_touch(self, obj: int) -> bool:
+        """Both fingers within HOLD_DISTANCE of ``obj`` (it is between the jaws)."""
         body, left_links, right_links = self.hand.finger_links()
+        return all(
+            any(self.p.getClosestPoints(body, obj, HOLD_DISTANCE, linkIndexA=link) for link in links)
+            for links in (left_links, right_links)
+        )
 
-        def near(obj: int, links: Sequence[int]) -> bool:
-            return any(self.p.getClosestPoints(body, obj, HOLD_DISTANCE, linkIndexA=link) for link in links)
-
-        held = []
-        for obj in self.object_bodies():
-            resting = self.p.getContactPoints(obj, self.table) or self.p.getContactPoints(obj, self.floor)
-            if near(obj, left_links) and near(obj, right_links) and not resting:
-                held.append(obj)
-        return held
-
-    def execute(self, T_world_grasp: Transform, target: int | None = None) -> GraspOutcome:
-        """Pre-grasp, approach, close, lift, carry; then open, drop the held objects
-        out of the scene and let the rest settle. Does not remove fallen objects."""
+    def attempt(self, T_world_grasp: Transform, target: int | None = None) -> GraspOutcome:
+        """Pre-grasp, approach, close, lift, carry, and judge; the scene is left as it
+        is then (the hand closed, what it holds still held): ``execute`` clears up,
+        trial labelling (``models.pointnet_grasp.trials``) restores a saved state instead."""
         start_steps = self.sim_steps
         to_base = T_gripperbase_grasp.inverse()
         arm = None
@@ -503,6 +509,7 @@ class BaxterCell:
             return GraspOutcome(outcome, target=target, sim_s=(self.sim_steps - start_steps) * TIME_STEP, arm=arm)
         self.hand.move_linear(T_world_grasp * to_base, speed=0.05)
         self.hand.close()
+        closed_on = [b for b in self.object_bodies() if self.fingers_touch(b)]
         T_world_lifted = Transform(translation=np.array([0.0, 0.0, LIFT_HEIGHT])) * T_world_grasp
         self.hand.move_linear(T_world_lifted * to_base, speed=0.15)
         side = 1.0 if self.hand.carry_sign(T_world_grasp) > 0 else -1.0
@@ -510,18 +517,29 @@ class BaxterCell:
         self.hand.move_linear(T_world_carried * to_base, speed=0.2)
         self.step(int(0.25 / TIME_STEP))
         held = self.held_bodies()
-        for body in held:
-            self.remove(body)
-        self.hand.open()
-        self.hand.park()
-        self.settle(max_s=1.0, min_s=0.1)
         return GraspOutcome(
             "success" if held else "slipped",
             held=held,
             target=target,
             sim_s=(self.sim_steps - start_steps) * TIME_STEP,
             arm=arm,
+            closed_on=closed_on,
         )
+
+    def execute(self, T_world_grasp: Transform, target: int | None = None) -> GraspOutcome:
+        """``attempt``, then open, drop the held objects out of the scene and let the
+        rest settle. Does not remove fallen objects."""
+        start_steps = self.sim_steps
+        outcome = self.attempt(T_world_grasp, target)
+        if outcome.outcome in ("collision", "unreachable"):
+            return outcome
+        for body in outcome.held:
+            self.remove(body)
+        self.hand.open()
+        self.hand.park()
+        self.settle(max_s=1.0, min_s=0.1)
+        outcome.sim_s = (self.sim_steps - start_steps) * TIME_STEP
+        return outcome
 
 
 class FloatingHand:

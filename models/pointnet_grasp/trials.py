@@ -1,0 +1,502 @@
+"""Grasp labels from executed trials: what happens when the gripper closes.
+
+    python -m models.pointnet_grasp.trials --out data/grasp_trials/train.npz --families train \\
+        [--objects-per-family N] [--views 4] [--trials-per-view 8] [--workers 2] [--seed 0]
+
+The ranking has to predict the outcome of a grasp, so the labels come from
+executing grasps (VGN's and GIGA's self-supervised simulated trials), not only from
+the analytic test on the full mesh. Per object (``client.sim.families``) and view:
+
+1. The object dropped in a random pose on the Baxter cell's table
+   (``BaxterCell.reset_scene("single")``, settled), one D415 view
+   (``BaxterCell.observe``), cropped to the workspace as the benchmark's client does.
+2. The service's own stages on it, in-process, as ``plan()`` runs them:
+   ``segment_scene`` then ``sample_scene`` (hidden-side completion and the sampler's
+   collision-free antipodal candidates). Every candidate is scored analytically
+   (``evaluate_grasps``: class, score) and, with the shipped grasp-quality network,
+   by the learned and combined scorers, so each trial carries what every scorer
+   would have said of it.
+3. Trials: the analytic scorer's top grasp of the view, then up to
+   ``--trials-per-view`` - 1 more drawn at random from the candidates (those the
+   analytic test keeps twice as likely). Each is executed with the benchmark's
+   protocol (``BaxterCell.attempt``: pre-grasp 5 cm back, approach, close, lift
+   15 cm, carry 30 cm, judge), physics only, from a saved state that is restored
+   after it, so every trial of a view starts from the same scene.
+4. Labels: ``success``; ``outcome`` (``OUTCOMES``: success, slip = closed on the
+   object but did not hold it, miss = closed on nothing, collision = the pre-grasp
+   pose touched something); the paper's mu-class from the full mesh as the second
+   label (``dataset.mesh_labels``: the closing line ray cast against the mesh in
+   its simulated pose).
+5. The network's inputs: the closing-region crop of the observed points
+   (``crop_observed``, what the shipped network sees) and of the observed points
+   plus the inferred hidden sides (``crop_completed``, the completed object the
+   sampler uses; neighbours' points included as obstacles see them).
+
+File format (one ``.npz``, rows = trials):
+
+    crop_observed   (M, 256, 3) float32   crop_completed (M, 256, 3) float32
+    success (M,) bool     outcome (M,) int64 index into OUTCOMES
+    mu_class (M,) int64 1..5 from the mesh (1 = also hard negatives)   hard_negative (M,) bool
+    analytic_class (M,) int64 0..5   analytic_score (M,) float32
+    learned_score (M,) float32   combined_score (M,) float32 (NaN without the model)
+    analytic_top (M,) bool  the view's top analytic grasp    width (M,) float32 m
+    approach_z (M,) float32 approach . -z (1 = straight down)  candidates (M,) int64 in the view
+    object_index (M,) int64 into object_names   view_index (M,) int64
+    object_names (K,) str   object_family (K,) str   narrowest_width (K,) float32 m (mesh OBB)
+    meta () str  JSON: parameters, counts, trials per CPU-second, git commit
+
+Resumable: one shard per object under ``<out>.work/<parameter hash>/``, skipped when
+present. Deterministic for a given ``--seed`` and worker count 1 (physics is
+deterministic per process; each object's generator is ``default_rng([seed, family,
+index, view])``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import multiprocessing
+import os
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+from tqdm import tqdm
+
+from client.sim import assets, families
+from client.sim.assets import ObjectSpec
+from client.sim.simulation import BaxterCell, CellConfig
+from models.pointnet_grasp.dataset import MeshOracle, git_commit, mesh_labels
+from service.core.params import Limits, PlanOptions, ScoreParams
+from service.core.transform import Transform
+from service.pipeline.learned_quality import CROP, closing_region_points, expected_quality
+from service.pipeline.run import sample_scene, segment_scene, validate_points
+from service.pipeline.scoring import evaluate_grasps, learned_scores, rank_grasps
+from service.runtime.model_slots import MODEL_SLOTS, REPO_MODELS_DIR
+from service.runtime.onnx_model import OnnxModel
+
+OUTCOMES: tuple[str, ...] = ("success", "slip", "miss", "collision")
+
+
+@dataclass(frozen=True)
+class TrialParams:
+    views: int = 4
+    trials_per_view: int = 8
+    seed: int = 0
+    depth_noise: float = 0.0
+    max_points: int = 100_000
+
+    def digest(self) -> str:
+        return hashlib.sha1(json.dumps(asdict(self), sort_keys=True).encode()).hexdigest()[:12]
+
+
+# --------------------------------------------------------------------------- the object's mesh in the cell
+
+
+def object_mesh(spec: ObjectSpec) -> tuple[np.ndarray, np.ndarray, bool]:
+    """(vertices in the body's link frame, triangles, watertight) of the object's full surface."""
+    mesh = assets.object_trimesh(spec)
+    return np.asarray(mesh.vertices), np.asarray(mesh.faces), bool(mesh.is_watertight)
+
+
+def T_world_link(cell: BaxterCell, body: int) -> Transform:
+    """PyBullet reports a body's inertial frame; the mesh is in its link frame."""
+    position, orientation = cell.p.getBasePositionAndOrientation(body)
+    local_position, local_orientation = cell.p.getDynamicsInfo(body, -1)[3:5]
+    T_world_inertial = Transform(Rotation.from_quat(orientation), np.asarray(position))
+    T_link_inertial = Transform(Rotation.from_quat(local_orientation), np.asarray(local_position))
+    return T_world_inertial * T_link_inertial.inverse()
+
+
+# --------------------------------------------------------------------------- one view
+
+
+@dataclass
+class Scorers:
+    """The shipped grasp-quality network, when it is there (the learned and combined scores)."""
+
+    model: OnnxModel | None
+
+    @classmethod
+    def shipped(cls) -> Scorers:
+        directory = REPO_MODELS_DIR / MODEL_SLOTS["grasp_quality"][1]
+        return cls(OnnxModel(directory) if (directory / "model.onnx").exists() else None)
+
+
+def _view_trials(
+    cell: BaxterCell,
+    spec: ObjectSpec,
+    mesh: tuple[np.ndarray, np.ndarray, bool],
+    scorers: Scorers,
+    params: TrialParams,
+    rng: np.random.Generator,
+) -> dict[str, np.ndarray] | None:
+    placed = cell.reset_scene("single", rng, [spec], index=0)
+    if not placed:
+        return None
+    body = placed[0].body
+    observation = cell.observe(rng)
+    lower, upper = cell.config.workspace
+    points = observation.points[np.all((observation.points >= lower) & (observation.points <= upper), axis=1)]
+    if len(points) > params.max_points:
+        points = points[np.sort(rng.choice(len(points), params.max_points, replace=False))]
+    options = PlanOptions(frame="base", camera_pose=observation.T_world_camera, seed=int(rng.integers(2**31 - 1)))
+    try:
+        scene = segment_scene(validate_points(points, Limits()), options)
+    except ValueError:  # no table found, too few points: nothing the service could plan on
+        return None
+    if not scene.objects:
+        return None
+    sampled = sample_scene(scene, options, np.random.default_rng(options.seed))
+    candidates = sampled.candidates
+    if len(candidates) == 0:
+        return None
+    gripper, score_params = options.gripper, ScoreParams()
+    scored = evaluate_grasps(candidates, sampled.grasp_objects, gripper, score_params)
+    n = len(scored)
+    learned = np.full(n, np.nan, np.float32)
+    combined = np.full(n, np.nan, np.float32)
+    if scorers.model is not None:
+        probabilities, counts = learned_scores(scored, scene.object_points, gripper, scorers.model)
+        learned = np.where(counts > 0, expected_quality(probabilities), np.nan).astype(np.float32)
+        metrics = scored.metrics.copy()
+        metrics[:, 0] = np.nan_to_num(learned)
+        weights = np.asarray(score_params.weights, float)
+        combined = (metrics @ weights / weights.sum()).astype(np.float32)
+
+    # The trials: the analytic top grasp, then a random draw (force-closure ones twice as likely).
+    chosen: list[int] = []
+    top = rank_grasps(scored, score_params)
+    if len(top):
+        matches = np.flatnonzero(np.all(np.isclose(scored.positions, top.positions[0]), axis=1))
+        chosen.append(int(matches[0]))
+    weights_draw = np.where(scored.quality_classes > 0, 2.0, 1.0)
+    weights_draw[chosen] = 0.0
+    extra = min(params.trials_per_view - len(chosen), int((weights_draw > 0).sum()))
+    if extra > 0:
+        chosen += rng.choice(n, extra, replace=False, p=weights_draw / weights_draw.sum()).tolist()
+    rows = np.asarray(chosen, dtype=np.int64)
+    trials = scored[rows]
+
+    T_cloud_table = scene.T_table_cloud.inverse()
+    world = trials.transformed(T_cloud_table.rotation.as_matrix(), T_cloud_table.translation)
+    outcome = np.zeros(len(rows), np.int64)
+    state = cell.p.saveState()
+    for i in range(len(rows)):
+        T_world_grasp = Transform(Rotation.from_matrix(world.rotation_matrices[i]), world.positions[i])
+        result = cell.attempt(T_world_grasp, target=body)
+        if result.outcome == "collision":
+            outcome[i] = OUTCOMES.index("collision")
+        elif result.success:
+            outcome[i] = OUTCOMES.index("success")
+        else:
+            outcome[i] = OUTCOMES.index("slip" if result.closed_on else "miss")
+        cell.p.restoreState(stateId=state)
+        cell.hand.park()
+    cell.p.removeState(state)
+
+    # The second label: the paper's mu-class on the full mesh, where the object lies (table frame).
+    vertices, triangles, watertight = mesh
+    T_table_link = scene.T_table_cloud * T_world_link(cell, body)
+    oracle = MeshOracle(T_table_link.apply(vertices), triangles, watertight)
+    mu_class, _, hard = mesh_labels(oracle, trials, score_params.friction_grid)
+
+    completed = np.concatenate([o.points for o in sampled.grasp_objects])
+    crop_observed, _ = closing_region_points(scene.object_points, trials, gripper)
+    crop_completed, _ = closing_region_points(completed, trials, gripper)
+    return {
+        "crop_observed": crop_observed,
+        "crop_completed": crop_completed,
+        "success": outcome == 0,
+        "outcome": outcome,
+        "mu_class": mu_class,
+        "hard_negative": hard,
+        "analytic_class": trials.quality_classes.astype(np.int64),
+        "analytic_score": trials.scores.astype(np.float32),
+        "learned_score": learned[rows],
+        "combined_score": combined[rows],
+        "analytic_top": np.arange(len(rows)) < (1 if len(top) else 0),
+        "width": trials.widths.astype(np.float32),
+        "approach_z": (-trials.rotation_matrices[:, 2, 0]).astype(np.float32),
+        "candidates": np.full(len(rows), n, np.int64),
+    }
+
+
+FIELDS = (
+    "crop_observed",
+    "crop_completed",
+    "success",
+    "outcome",
+    "mu_class",
+    "hard_negative",
+    "analytic_class",
+    "analytic_score",
+    "learned_score",
+    "combined_score",
+    "analytic_top",
+    "width",
+    "approach_z",
+    "candidates",
+    "view_index",
+)
+
+
+def empty_trials() -> dict[str, np.ndarray]:
+    shapes: dict[str, tuple[tuple[int, ...], Any]] = {
+        "crop_observed": ((0, CROP.num_points, 3), np.float32),
+        "crop_completed": ((0, CROP.num_points, 3), np.float32),
+        "success": ((0,), bool),
+        "hard_negative": ((0,), bool),
+        "analytic_top": ((0,), bool),
+        "analytic_score": ((0,), np.float32),
+        "learned_score": ((0,), np.float32),
+        "combined_score": ((0,), np.float32),
+        "width": ((0,), np.float32),
+        "approach_z": ((0,), np.float32),
+    }
+    return {k: np.zeros(*shapes.get(k, ((0,), np.int64))) for k in FIELDS}
+
+
+# --------------------------------------------------------------------------- one object (a shard)
+
+
+def _object_seed(spec: ObjectSpec) -> list[int]:
+    family, index = families.family_of(spec.name), spec.name.rsplit("/", 1)[1]
+    return [int.from_bytes(hashlib.sha256(f"{family}/{index}".encode()).digest()[:4], "little")]
+
+
+_worker: dict[str, Any] = {}
+
+
+def _worker_state(config: CellConfig) -> tuple[BaxterCell, Scorers]:
+    """One cell and one network per process (making a cell costs ~1 s)."""
+    if _worker.get("config") != config:
+        if "cell" in _worker:
+            _worker["cell"].close()
+        _worker.update(config=config, cell=BaxterCell(config, objects=()), scorers=Scorers.shipped())
+    return _worker["cell"], _worker["scorers"]
+
+
+def object_trials(spec: ObjectSpec, params: TrialParams, cache_dir: Path) -> dict[str, np.ndarray]:
+    cell, scorers = _worker_state(CellConfig(cache_dir=cache_dir, depth_noise_std=params.depth_noise))
+    mesh = object_mesh(spec)
+    parts = []
+    for view in range(params.views):
+        rng = np.random.default_rng([params.seed, *_object_seed(spec), view])
+        trials = _view_trials(cell, spec, mesh, scorers, params, rng)
+        if trials is not None:
+            trials["view_index"] = np.full(len(trials["success"]), view, np.int64)
+            parts.append(trials)
+    cell.clear()
+    narrowest = np.float32(assets.narrowest_width(spec))
+    trials = {k: np.concatenate([p[k] for p in parts]) for k in FIELDS} if parts else empty_trials()
+    return trials | {"narrowest_width": np.asarray(narrowest)}
+
+
+def _shard_job(job: tuple[ObjectSpec, TrialParams, Path, Path]) -> tuple[str, int, float]:
+    spec, params, shard, cache_dir = job
+    start = time.process_time()
+    if not shard.exists():
+        trials: dict[str, Any] = object_trials(spec, params, cache_dir)
+        tmp = shard.with_suffix(f".{os.getpid()}.tmp.npz")
+        np.savez(tmp, **trials)
+        tmp.replace(shard)
+    with np.load(shard) as part:
+        count = len(part["success"])
+    return spec.name, count, time.process_time() - start
+
+
+# --------------------------------------------------------------------------- driver
+
+
+def choose_objects(names: tuple[str, ...], per_family: int | None, cache_dir: Path) -> list[ObjectSpec]:
+    """Every object of the families, or the first ``per_family`` of each in a seeded order."""
+    chosen: list[ObjectSpec] = []
+    for family in names:
+        specs = list(families.family_objects([family], cache_dir))
+        if per_family is not None and per_family < len(specs):
+            order = np.random.default_rng([7, len(family)]).permutation(len(specs))[:per_family]
+            specs = [specs[i] for i in sorted(order)]
+        chosen += specs
+    return chosen
+
+
+def generate(
+    out: Path,
+    family_names: tuple[str, ...],
+    params: TrialParams,
+    *,
+    per_family: int | None = None,
+    workers: int = 1,
+    cache_dir: Path = families.DEFAULT_CACHE_DIR,
+    quiet: bool = False,
+) -> dict[str, Any]:
+    start = time.perf_counter()
+    specs = choose_objects(family_names, per_family, cache_dir)
+    work = out.with_name(out.stem + ".work") / params.digest()
+    work.mkdir(parents=True, exist_ok=True)
+    shards = [work / (s.name.replace("/", "__") + ".npz") for s in specs]
+    jobs = [(s, params, shard, cache_dir) for s, shard in zip(specs, shards)]
+    cpu_s, total = 0.0, 0
+    bar = tqdm(total=len(jobs), desc="grasp trials", unit="object", disable=quiet)
+    if workers > 1:
+        with multiprocessing.get_context("spawn").Pool(workers) as pool:
+            for _, count, seconds in pool.imap_unordered(_shard_job, jobs):
+                cpu_s, total = cpu_s + seconds, total + count
+                bar.update()
+                bar.set_postfix_str(f"{total} trials")
+    else:
+        for job in jobs:
+            _, count, seconds = _shard_job(job)
+            cpu_s, total = cpu_s + seconds, total + count
+            bar.update()
+            bar.set_postfix_str(f"{total} trials")
+    bar.close()
+
+    parts, narrowest = [], []
+    for i, shard in enumerate(shards):
+        with np.load(shard) as part:
+            parts.append({k: part[k] for k in FIELDS} | {"object_index": np.full(len(part["success"]), i, np.int64)})
+            narrowest.append(float(part["narrowest_width"]))
+    data: dict[str, Any] = {k: np.concatenate([p[k] for p in parts]) for k in (*FIELDS, "object_index")}
+    names = [s.name for s in specs]
+    summary = summarize(data, names, time.perf_counter() - start, cpu_s, params, family_names)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_name(out.stem + f".{os.getpid()}.tmp.npz")
+    np.savez_compressed(
+        tmp,
+        **data,
+        object_names=np.asarray(names, dtype=str),
+        object_family=np.asarray([families.family_of(n) for n in names], dtype=str),
+        narrowest_width=np.asarray(narrowest, np.float32),
+        meta=np.asarray(json.dumps(summary | {"git_commit": git_commit(), "crop": CROP.preprocessing()})),
+    )
+    tmp.replace(out)
+    Path(str(out) + ".summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    Path(str(out) + ".summary.md").write_text(summary_markdown(summary, out))
+    return summary
+
+
+def _rate(mask: np.ndarray) -> float:
+    return float(mask.mean()) if len(mask) else float("nan")
+
+
+def summarize(
+    data: dict[str, np.ndarray],
+    names: list[str],
+    wall_s: float,
+    cpu_s: float,
+    params: TrialParams,
+    family_names: tuple[str, ...],
+) -> dict[str, Any]:
+    success, outcome = data["success"], data["outcome"]
+    fc = data["analytic_class"] > 0
+    family_of_row = np.asarray([families.family_of(n) for n in names] or [""])[data["object_index"]]
+    per_family = {}
+    for family in family_names:
+        rows = family_of_row == family
+        per_family[family] = {
+            "trials": int(rows.sum()),
+            "success": _rate(success[rows]),
+            "top_success": _rate(success[rows & data["analytic_top"]]),
+        }
+    return {
+        "trials": int(len(success)),
+        "objects": len(names),
+        "objects_with_trials": int(len(np.unique(data["object_index"]))),
+        "families": list(family_names),
+        "outcomes": {o: int((outcome == i).sum()) for i, o in enumerate(OUTCOMES)},
+        "success_rate": _rate(success),
+        "analytic_top_success": _rate(success[data["analytic_top"]]),
+        "random_candidate_success": _rate(success[~data["analytic_top"]]),
+        # How often the analytic test (force closure on the partial cloud) agrees with what happened.
+        "analytic_fc_agreement": _rate(fc == success),
+        "success_given_fc": _rate(success[fc]),
+        "success_given_not_fc": _rate(success[~fc]),
+        "mesh_fc_agreement": _rate(~data["hard_negative"] == success),
+        "per_family": per_family,
+        "wall_s": round(wall_s, 1),
+        "cpu_s": round(cpu_s, 1),
+        "trials_per_cpu_s": round(len(success) / cpu_s, 3) if cpu_s > 0 else None,
+        "params": asdict(params),
+    }
+
+
+def summary_markdown(summary: dict[str, Any], out: Path) -> str:
+    pct = lambda v: "-" if v != v else f"{v:.1%}"  # noqa: E731 (NaN-safe percent)
+    lines = [
+        f"# Executed grasp trials `{out.name}`",
+        "",
+        f"{summary['trials']} trials on {summary['objects_with_trials']} of {summary['objects']} objects "
+        f"(families: {', '.join(summary['families'])}), {summary['params']['views']} views x up to "
+        f"{summary['params']['trials_per_view']} trials, seed {summary['params']['seed']}; "
+        f"{summary['wall_s']:.0f} s wall, {summary['cpu_s']:.0f} CPU-s in the workers, "
+        f"{summary['trials_per_cpu_s']} trials per CPU-second.",
+        "",
+        "| outcome | " + " | ".join(OUTCOMES) + " |",
+        "|---|" + "---:|" * len(OUTCOMES),
+        "| trials | " + " | ".join(str(summary["outcomes"][o]) for o in OUTCOMES) + " |",
+        "",
+        f"- success: {pct(summary['success_rate'])} of all trials; the analytic top grasp "
+        f"{pct(summary['analytic_top_success'])}, a random candidate {pct(summary['random_candidate_success'])}",
+        f"- analytic force closure (partial cloud) agrees with the executed outcome in "
+        f"{pct(summary['analytic_fc_agreement'])} of trials (success {pct(summary['success_given_fc'])} when it says "
+        f"force closure, {pct(summary['success_given_not_fc'])} when not)",
+        f"- full-mesh force closure agrees with the executed outcome in {pct(summary['mesh_fc_agreement'])}",
+        "",
+        "| family | trials | success | analytic top success |",
+        "|---|---:|---:|---:|",
+    ]
+    lines += [
+        f"| {f} | {v['trials']} | {pct(v['success'])} | {pct(v['top_success'])} |"
+        for f, v in summary["per_family"].items()
+    ]
+    return "\n".join(lines) + "\n"
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="python -m models.pointnet_grasp.trials",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    d = TrialParams()
+    p.add_argument("--out", type=Path, required=True, help="the .npz to write (summaries next to it)")
+    p.add_argument(
+        "--families",
+        default="train",
+        help="comma-separated families, or 'train' / 'held_out' (client.sim.families); default train",
+    )
+    p.add_argument("--objects-per-family", type=int, default=None, help="a seeded subset of each family")
+    p.add_argument("--views", type=int, default=d.views, help="resting poses + camera views per object")
+    p.add_argument("--trials-per-view", type=int, default=d.trials_per_view, help="grasps executed per view")
+    p.add_argument("--depth-noise", type=float, default=d.depth_noise, help="gaussian depth noise std, m")
+    p.add_argument("--seed", type=int, default=d.seed)
+    p.add_argument("--workers", type=int, default=1, help="processes (one cell each)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    params = TrialParams(
+        views=args.views, trials_per_view=args.trials_per_view, seed=args.seed, depth_noise=args.depth_noise
+    )
+    summary = generate(
+        args.out,
+        families.parse_families(args.families),
+        params,
+        per_family=args.objects_per_family,
+        workers=args.workers,
+        quiet=args.quiet,
+    )
+    print(summary_markdown(summary, args.out))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,94 @@
+"""Object families, executed-trial labels and the benchmark's statistics.
+
+The trial run is tiny (one object, one view, two trials) but real: the Baxter
+cell's physics executes each grasp the service's own sampler proposed."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from client.sim import assets, families
+from client.sim.benchmark import RoundResult, split_by_width, wilson_ci95
+from models.pointnet_grasp import trials
+from service.core.gripper import BAXTER_ELECTRIC
+
+
+def test_families_are_deterministic_disjoint_and_keep_the_held_out_objects_out() -> None:
+    first = families.procedural_mesh("blob", 3)
+    again = families.procedural_mesh("blob", 3)
+    assert np.array_equal(first.vertices, again.vertices) and first.is_watertight
+    assert not np.array_equal(families.procedural_mesh("blob", 4).vertices, first.vertices)
+    assert set(families.HELD_OUT_FAMILIES).isdisjoint(families.TRAIN_FAMILIES)
+    assert set(families.HELD_OUT_FAMILIES) | set(families.TRAIN_FAMILIES) == set(families.FAMILIES)
+    # The procedural meshes are written once to the sim cache, as V-HACD's pieces are.
+    names = [s.name for s in families.family_objects(families.FAMILIES)]
+    assert len(names) == len(set(names))
+    assert {families.family_of(n) for n in names} == set(families.FAMILIES)
+    # The built-in held-out objects are in no family, under any name or scale.
+    held_out_blobs = {f"family/random_urdf/{int(n.rsplit('/', 1)[1]):04d}" for n in assets.HELD_OUT if "urdfs" in n}
+    held_out_ycb = {"family/ycb/" + n.split("/", 1)[1] for n in assets.HELD_OUT if n.startswith("ycb/")}
+    assert held_out_blobs and held_out_ycb and not (held_out_blobs | held_out_ycb) & set(names)
+    # The limit family sits at the opening: narrowest width 4.5-6.5 cm.
+    widths = [assets.narrowest_width(s) for s in families.family_objects(["limit_width"])[:10]]
+    assert min(widths) >= 0.045 - 1e-3 and max(widths) <= 0.065 + 1e-3
+    with pytest.raises(SystemExit, match="unknown"):
+        families.parse_families("blob,teapots")
+    assert families.parse_families("held_out") == families.HELD_OUT_FAMILIES
+
+
+def test_a_tiny_executed_trial_run_labels_every_trial_and_resumes(tmp_path) -> None:
+    out = tmp_path / "trials.npz"
+    params = trials.TrialParams(views=1, trials_per_view=3, seed=1)
+    summary = trials.generate(out, ("convex_hull",), params, per_family=1, cache_dir=tmp_path / "cache", quiet=True)
+    data = np.load(out)
+    m = len(data["success"])
+    assert summary["trials"] == m and 1 <= m <= 3
+    assert data["crop_observed"].shape == (m, 256, 3) and data["crop_completed"].shape == (m, 256, 3)
+    assert np.array_equal(data["success"], data["outcome"] == trials.OUTCOMES.index("success"))
+    assert set(data["outcome"]) <= set(range(len(trials.OUTCOMES)))
+    assert set(data["mu_class"]) <= {1, 2, 3, 4, 5}
+    assert data["analytic_top"].sum() <= 1 and data["analytic_top"][0] == (data["analytic_class"][0] > 0)
+    assert np.all(np.isfinite(data["learned_score"]))  # the shipped network scored every trial
+    assert data["object_family"].tolist() == ["convex_hull"] and 0.0 < data["narrowest_width"][0] < 0.2
+    meta = json.loads(str(data["meta"]))
+    assert meta["trials"] == m and meta["trials_per_cpu_s"] > 0
+    assert sum(meta["outcomes"].values()) == m
+    assert "trials per CPU-second" in (tmp_path / "trials.npz.summary.md").read_text()
+    # Resumable: the object's shard is reused, not executed again.
+    (shard,) = (tmp_path / "trials.work").glob("*/*.npz")
+    stamp = shard.stat().st_mtime_ns
+    trials.generate(out, ("convex_hull",), params, per_family=1, cache_dir=tmp_path / "cache", quiet=True)
+    assert shard.stat().st_mtime_ns == stamp
+    assert np.array_equal(np.load(out)["success"], data["success"])
+
+
+def test_wilson_interval_matches_its_formula() -> None:
+    for k, n in ((7, 10), (0, 25), (100, 100), (41, 57)):
+        p, z = k / n, 1.959963984540054
+        centre = (p + z * z / (2 * n)) / (1 + z * z / n)
+        half = z / (1 + z * z / n) * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n))
+        low, high = wilson_ci95(k, n)
+        assert low == pytest.approx(max(0.0, centre - half), abs=1e-9)
+        assert high == pytest.approx(min(1.0, centre + half), abs=1e-9)
+    assert all(math.isnan(v) for v in wilson_ci95(0, 0))
+
+
+def test_the_width_split_counts_fitting_objects_and_failed_rounds_on_wide_ones() -> None:
+    def attempt(obj: str, success: bool) -> dict:
+        outcome = "success" if success else "slipped"
+        return {"outcome": outcome, "success": success, "object": obj, "held": [obj] if success else []}
+
+    rounds = [
+        RoundResult("p", 0, "single", 1, ["narrow"], rows=[attempt("narrow", False), attempt("narrow", True)]),
+        RoundResult("p", 1, "single", 1, ["wide"], rows=[attempt("wide", False)]),
+        RoundResult("p", 2, "single", 1, ["wide"], rows=[]),  # declined: no attempt
+    ]
+    split = split_by_width(rounds, {"narrow": 0.03, "wide": 0.08}, BAXTER_ELECTRIC.max_width)
+    assert split["fits"]["attempts"] == 2 and split["fits"]["successes"] == 1
+    assert split["fits"]["objects_placed"] == 1 and split["fits"]["objects_cleared"] == 1
+    assert split["wider"]["rounds"] == 2 and split["wider"]["rounds_with_a_failed_attempt"] == 1
+    assert split["wider"]["failed_round_rate"] == 0.5
