@@ -4,7 +4,8 @@ Layers, each importing only from the ones above it in this list:
 
 - ``service.core``: the domain types (``Transform``, ``GraspBatch``, gripper
   geometry, per-stage params, results, errors). numpy and scipy only.
-- ``service.runtime``: ONNX model loading (onnxruntime; never torch).
+- ``service.runtime``: ONNX model loading (onnxruntime; never torch) and the
+  success calibration (ranking score -> p_success).
 - ``service.pipeline``: one module per stage, and ``run.plan()``, a pure seeded
   function from a point cloud to a ``Plan``.
 - ``service.serving``: settings, the transport-agnostic dataplane, auth, logs,

@@ -55,6 +55,7 @@ FLAGS = (
     "--grasp-quality-model",
     "--shape-model",
     "--relation-model",
+    "--success-calibration",
     "--model-threads",
 )
 DEFAULTS = {
@@ -81,6 +82,7 @@ DEFAULTS = {
     "grasp_quality_model": MODEL_SLOTS["grasp_quality"][1],
     "shape_model": MODEL_SLOTS["shape_classifier"][1],
     "relation_model": MODEL_SLOTS["relation"][1],
+    "success_calibration": MODEL_SLOTS["grasp_success"][1],
     "model_threads": 1,
 }
 SERVE_TIMEOUT_S = 60

@@ -2,29 +2,51 @@
 
 ``plan()`` takes a ``LoadedModels`` and passes each stage the model it needs;
 ``None`` in a slot means "not loaded" and the stage falls back to what it can do
-without it (the analytic scorer; shape class "unknown"; no relations). Which
-models a server loads is a setting (``service.serving.settings``), by default the
-versions shipped in the repository's ``models/``.
+without it (the analytic scorer; shape class "unknown"; no relations; no
+p_success, so nothing is declined for it). Which models a server loads is a
+setting (``service.serving.settings``), by default the versions shipped in the
+repository's ``models/``.
+
+A slot is of one of two kinds: ``onnx`` (a network: ``model.onnx`` + its
+``model.json`` card, ``service.runtime.onnx_model``) or ``calibration`` (the
+success calibration, a ``calibration.json`` of knots, ``service.runtime.success``).
+Either way the setting names a directory and "none" switches the slot off.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any, Literal, NamedTuple
 
 import numpy as np
 
 from service.runtime.onnx_model import ModelLoadError, OnnxModel
+from service.runtime.success import CALIBRATION_FILE, CALIBRATION_TASK, SuccessCalibration, load_calibration
 
 # The repository's models/ (an editable install keeps it next to service/).
 REPO_MODELS_DIR = Path(__file__).resolve().parents[2] / "models"
 
-# slot -> (task the card must declare, shipped default relative to the models dir)
-MODEL_SLOTS: dict[str, tuple[str, str]] = {
-    "grasp_quality": ("grasp_quality", "pointnet_grasp/v1"),
-    "shape_classifier": ("shape_classification", "socn/v1"),
-    "relation": ("relation", "relation_mlp/v1"),
+SlotKind = Literal["onnx", "calibration"]
+
+
+class ModelSlot(NamedTuple):
+    task: str  # what the card (or calibration file) must declare
+    default: str  # the shipped default, relative to the models dir
+    kind: SlotKind = "onnx"
+    attribute: str = ""  # the ``LoadedModels`` field it fills; "" = the slot's name
+
+
+MODEL_SLOTS: dict[str, ModelSlot] = {
+    "grasp_quality": ModelSlot("grasp_quality", "pointnet_grasp/v1"),
+    "shape_classifier": ModelSlot("shape_classification", "socn/v1"),
+    "relation": ModelSlot("relation", "relation_mlp/v1"),
+    "grasp_success": ModelSlot(CALIBRATION_TASK, "grasp_success/v1", "calibration", "success_calibration"),
 }
+
+
+def slot_attribute(slot: str) -> str:
+    return MODEL_SLOTS[slot].attribute or slot
 
 
 @dataclass(frozen=True)
@@ -32,23 +54,25 @@ class LoadedModels:
     grasp_quality: OnnxModel | None = None
     shape_classifier: OnnxModel | None = None
     relation: OnnxModel | None = None
+    success_calibration: SuccessCalibration | None = None
 
     def versions(self) -> dict[str, str]:
         """slot -> "name/version" for every loaded model (goes into ``Plan.versions``)."""
         out = {}
         for slot in MODEL_SLOTS:
-            model = getattr(self, slot)
+            model = getattr(self, slot_attribute(slot))
             if model is not None:
                 out[slot] = f"{model.name}/{model.version}"
         return out
 
 
 def smoke_test(models: LoadedModels) -> None:
-    """Run every loaded model once on zeros of its card's input shapes (dynamic axes = 1):
-    a graph that loads but cannot run fails here, before the server calls itself ready."""
-    for slot in MODEL_SLOTS:
-        model = getattr(models, slot)
-        if model is None:
+    """Run every loaded network once on zeros of its card's input shapes (dynamic axes = 1):
+    a graph that loads but cannot run fails here, before the server calls itself ready.
+    (A calibration is checked whole when it loads; the warm-up plan applies it.)"""
+    for slot, spec in MODEL_SLOTS.items():
+        model = getattr(models, slot_attribute(slot))
+        if model is None or spec.kind != "onnx":
             continue
         inputs = {
             name: np.zeros([1 if d == -1 else d for d in shape], dtype=np.float32)
@@ -65,6 +89,16 @@ def resolve_model_dir(value: str, models_dir: Path) -> Path | None:
     return path if path.is_absolute() else models_dir / path
 
 
+def _load_onnx(slot: str, directory: Path, threads: int) -> OnnxModel:
+    model = OnnxModel(directory, threads=threads)
+    task = MODEL_SLOTS[slot].task
+    if model.card.get("task") != task:
+        raise ModelLoadError(
+            f"{directory / 'model.json'} declares task {model.card.get('task')!r}, this slot needs {task!r}"
+        )
+    return model
+
+
 def load_models(selection: dict[str, str], models_dir: Path = REPO_MODELS_DIR, *, threads: int = 1) -> LoadedModels:
     """Load the models named by ``selection`` (slot -> directory or "none").
 
@@ -74,24 +108,20 @@ def load_models(selection: dict[str, str], models_dir: Path = REPO_MODELS_DIR, *
     unknown = set(selection) - set(MODEL_SLOTS)
     if unknown:
         raise ModelLoadError(f"unknown model slot(s) {sorted(unknown)}; known: {list(MODEL_SLOTS)}")
-    loaded: dict[str, OnnxModel] = {}
+    loaded: dict[str, Any] = {}  # LoadedModels field -> what its slot's kind loads
     for slot, value in selection.items():
         directory = resolve_model_dir(value, Path(models_dir))
         if directory is None:
             continue
         try:
-            model = OnnxModel(directory, threads=threads)
+            if MODEL_SLOTS[slot].kind == "calibration":
+                loaded[slot_attribute(slot)] = load_calibration(directory / CALIBRATION_FILE)
+            else:
+                loaded[slot_attribute(slot)] = _load_onnx(slot, directory, threads)
         except ModelLoadError as exc:
             raise ModelLoadError(f"{slot} model: {exc}") from None
-        task = MODEL_SLOTS[slot][0]
-        if model.card.get("task") != task:
-            raise ModelLoadError(
-                f"{slot} model: {directory / 'model.json'} declares task {model.card.get('task')!r}, "
-                f"this slot needs {task!r}"
-            )
-        loaded[slot] = model
     return LoadedModels(**loaded)
 
 
 def default_selection() -> dict[str, str]:
-    return {slot: default for slot, (_, default) in MODEL_SLOTS.items()}
+    return {slot: spec.default for slot, spec in MODEL_SLOTS.items()}

@@ -17,9 +17,11 @@ with a message naming the setting (or the variable it came from), which
 
 Models: each ``*_model`` is a model directory (``model.onnx`` + ``model.json``)
 relative to ``models_dir`` or absolute, or ``none`` to run without it (the
-analytic scorer; shape class "unknown"; no relations). Every named model loads
-at start-up; a missing or corrupt one stops ``graspd serve`` with a message
-naming the file. ``model_threads`` is onnxruntime's intra-op thread count per
+analytic scorer; shape class "unknown"; no relations). ``success_calibration``
+is a directory the same way, holding ``calibration.json`` (``service.runtime.success``);
+``none`` runs without it: grasps carry no p_success (0) and nothing is declined
+for a low one. Every named model loads at start-up; a missing or corrupt one
+stops ``graspd serve`` with a message naming the file. ``model_threads`` is onnxruntime's intra-op thread count per
 model (plans already run in parallel up to ``max_in_flight``).
 
 ``max_body_bytes`` caps an HTTP request body and is also the gRPC maximum
@@ -144,11 +146,15 @@ class Settings(BaseSettings):
         json_schema_extra=_shown("the repository's `models/` (`/app/models` in the image)"),
     )
     grasp_quality_model: str = Field(
-        default=MODEL_SLOTS["grasp_quality"][1],
+        default=MODEL_SLOTS["grasp_quality"].default,
         description="grasp-quality network: a directory under the models dir, or `none`",
     )
-    shape_model: str = Field(default=MODEL_SLOTS["shape_classifier"][1], description="shape classifier, or `none`")
-    relation_model: str = Field(default=MODEL_SLOTS["relation"][1], description="relation network, or `none`")
+    shape_model: str = Field(default=MODEL_SLOTS["shape_classifier"].default, description="shape classifier, or `none`")
+    relation_model: str = Field(default=MODEL_SLOTS["relation"].default, description="relation network, or `none`")
+    success_calibration: str = Field(
+        default=MODEL_SLOTS["grasp_success"].default,
+        description="success calibration (score -> p_success): a directory with `calibration.json`, or `none`",
+    )
     model_threads: int = Field(default=1, ge=1, description="onnxruntime threads per model")
 
     @classmethod
@@ -236,6 +242,7 @@ class Settings(BaseSettings):
             "grasp_quality": self.grasp_quality_model,
             "shape_classifier": self.shape_model,
             "relation": self.relation_model,
+            "grasp_success": self.success_calibration,
         }
 
     @property
