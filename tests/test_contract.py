@@ -233,6 +233,16 @@ def test_max_grasps_default_is_the_code_default(schemas: dict[str, Any]) -> None
     assert description.endswith(f"default {PlanOptions().score.max_grasps}")
 
 
+def test_min_p_success_defaults_to_the_calibrations_and_says_so(schemas: dict[str, Any]) -> None:
+    """The one option whose default is not a number in params: the loaded calibration's, 0 = off without one."""
+    assert code_default("options.decline.min_p_success") is None
+    comment = proto_field_comments(PROTO.read_text())[("DeclineOptions", "min_p_success")]
+    description = _rest_property("options.decline.min_p_success", schemas)["description"]
+    for text in (comment, description):
+        assert "unset: the calibration's default_min_p_success" in text.lower(), text
+        assert "0 = off" in text and "[0, 1]" in text, text
+
+
 # Validation errors: attribute path in the core, request path on the wire -------------------
 _BAD = {
     "frame": "x" * 200,
@@ -243,7 +253,11 @@ _BAD = {
     "seed": -1,
     "camera_pose": Transform(translation=np.array([np.nan, 0.0, 0.0])),
 }
-_UNCHECKED = {"gripper.name", "sample.complete_hidden_sides"}  # every value of their type is valid
+_UNCHECKED = {
+    "gripper.name",
+    "sample.complete_hidden_sides",
+    "decline.check_width",
+}  # every value of their type is valid
 
 
 def _with(options: Any, path: str, value: Any) -> Any:
@@ -290,6 +304,8 @@ WIRE_ERRORS = [
     ({"scoring": {"nms_angle_deg": 200}}, "options.scoring.nms_angle_deg", "must be in [0.0, 180.0]"),
     ({"ordering": {"class_scores": {"sphere": 0.5}}}, "options.ordering.class_scores.sphere", "unknown class"),
     ({"ordering": {"small_max_extent": 0.2}}, "options.ordering.medium_max_extent", "must be >= small_max_extent"),
+    ({"decline": {"min_p_success": 1.5}}, "options.decline.min_p_success", "must be in [0.0, 1.0], got 1.5"),
+    ({"decline": {"min_p_success": -0.1}}, "options.decline.min_p_success", "must be in [0.0, 1.0], got -0.1"),
     ({"gripper": {"preset": "robotiq_9000"}}, "options.gripper.preset", "unknown gripper 'robotiq_9000'"),
     ({"gripper": {"geometry": {"min_width": 0.2}}}, "options.gripper.geometry.min_width", "must be < max_width"),
     (
@@ -338,6 +354,7 @@ _JSON_TYPES = {
     FieldDescriptor.CPPTYPE_UINT32: "integer",
     FieldDescriptor.CPPTYPE_BOOL: "boolean",
     FieldDescriptor.CPPTYPE_STRING: "string",
+    FieldDescriptor.CPPTYPE_ENUM: "string",  # ProtoJSON writes an enum's value name
 }
 _INT64 = {FieldDescriptor.CPPTYPE_INT64, FieldDescriptor.CPPTYPE_UINT64}
 # Message fields plan_to_response may leave unset, so absent from the JSON.

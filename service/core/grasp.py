@@ -38,8 +38,11 @@ COLUMNS: dict[str, tuple[int, int]] = {
     # it did not score the grasp.
     "learned_class": (29, 1),  # argmax class 1 (worst) .. 5 (best); 0 = not scored
     "class_probabilities": (30, LEARNED_CLASSES),  # P(class 1) .. P(class 5)
+    # The success calibration's probability that executing the grasp succeeds (service.runtime.success);
+    # 0 when no calibration applied to the plan. Float32 values.
+    "p_success": (35, 1),
 }
-GRASP_COLUMNS = 35
+GRASP_COLUMNS = 36
 
 
 def _column(name: str) -> slice:
@@ -60,6 +63,7 @@ class Grasp:
     object_id: int
     learned_class: int = 0
     class_probabilities: tuple[float, ...] = ()
+    p_success: float = 0.0
 
     @property
     def approach(self) -> np.ndarray:
@@ -134,6 +138,7 @@ class GraspBatch:
                 object_id=int(row[COLUMNS["object_id"][0]]),
                 learned_class=int(row[COLUMNS["learned_class"][0]]),
                 class_probabilities=tuple(row[_column("class_probabilities")].tolist()),
+                p_success=float(row[COLUMNS["p_success"][0]]),
             )
         return GraspBatch(self.array[index])
 
@@ -202,6 +207,10 @@ class GraspBatch:
         return self.array[:, _column("class_probabilities")]
 
     @property
+    def p_success(self) -> np.ndarray:
+        return self._scalar("p_success")
+
+    @property
     def quats_xyzw(self) -> np.ndarray:
         if len(self) == 0:
             return np.zeros((0, 4))
@@ -226,9 +235,19 @@ class GraspBatch:
         array[:, COLUMNS["learned_class"][0]] = probabilities.argmax(axis=1) + 1 if len(self) else 0
         return GraspBatch(array)
 
+    def with_p_success(self, p_success: np.ndarray) -> GraspBatch:
+        """Attach each grasp's calibrated success probability, (N,) in [0, 1]."""
+        array = self.array.copy()
+        array[:, COLUMNS["p_success"][0]] = np.asarray(p_success, dtype=np.float32).reshape(len(self))
+        return GraspBatch(array)
+
     def sort_by_score(self) -> GraspBatch:
         # Stable, so equal scores keep their sampling order (deterministic output).
         return GraspBatch(self.array[np.argsort(-self.scores, kind="stable")])
+
+    def sort_by_p_success(self) -> GraspBatch:
+        # Stable, so equal p_success (a flat stretch of the calibration) keeps the order it had.
+        return GraspBatch(self.array[np.argsort(-self.p_success, kind="stable")])
 
     def transformed(self, rotation: np.ndarray, translation: np.ndarray) -> GraspBatch:
         """Express the batch in another frame: p' = R p + t for poses and contacts."""

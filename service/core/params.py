@@ -246,6 +246,31 @@ class OrderParams:
         )
 
 
+# p_success and its threshold are probabilities.
+P_SUCCESS_RANGE: tuple[float, float] = (0.0, 1.0)
+
+
+@dataclass(frozen=True)
+class DeclineParams:
+    """Stage decline: objects the plan gives no grasps, with the reason on the object.
+
+    ``check_width``: decline an object wider than the gripper's opening in every
+    direction (the narrowest side of its box, hidden sides completed, above
+    ``gripper.max_width``): no grasp the fingers can span exists, and grasps on
+    such objects slipped in execution. Off for objects with a narrow graspable part
+    their box hides (a handle, a rim).
+    ``min_p_success``: decline an object whose best grasp's calibrated success
+    probability is below it (0 = off). None = the loaded success calibration's
+    ``default_min_p_success`` (0 without a calibration, which a value above 0 then needs)."""
+
+    min_p_success: float | None = None
+    check_width: bool = True
+
+    def validate(self) -> None:
+        if self.min_p_success is not None:
+            _check_range("decline.min_p_success", self.min_p_success, *P_SUCCESS_RANGE)
+
+
 @dataclass(frozen=True)
 class Limits:
     """Server-side limits (settings, not request options)."""
@@ -263,6 +288,7 @@ class PlanOptions:
     sample: SampleParams = field(default_factory=SampleParams)
     score: ScoreParams = field(default_factory=ScoreParams)
     order: OrderParams = field(default_factory=OrderParams)
+    decline: DeclineParams = field(default_factory=DeclineParams)
     gripper: GripperGeometry = BAXTER_ELECTRIC
     seed: int = 0
 
@@ -276,6 +302,7 @@ class PlanOptions:
         self.sample.validate()
         self.score.validate()
         self.order.validate()
+        self.decline.validate()
         self.gripper.validate()
         _check_range("seed", self.seed, 0, 2**63 - 1)
 
@@ -289,8 +316,10 @@ __all__ = [
     "FRICTION_GRID",
     "METRIC_NAMES",
     "METRIC_WEIGHTS",
+    "P_SUCCESS_RANGE",
     "SCORERS",
     "SHAPE_CLASS_SCORES",
+    "DeclineParams",
     "FilterParams",
     "Limits",
     "OrderParams",

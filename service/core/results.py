@@ -45,6 +45,13 @@ class SecurityScore:
     total: float  # delta
 
 
+# Why an object gets no grasps (the names are graspd.v1's SceneObject.DeclineCode):
+# WIDER_THAN_OPENING and BELOW_MIN_P_SUCCESS are declines (the service could offer a grasp
+# and chooses not to: ``DeclineParams``); NO_CANDIDATE is not: no grasp was found at all.
+DeclineCode = Literal["NOT_DECLINED", "WIDER_THAN_OPENING", "BELOW_MIN_P_SUCCESS", "NO_CANDIDATE"]
+DECLINES: tuple[DeclineCode, ...] = ("WIDER_THAN_OPENING", "BELOW_MIN_P_SUCCESS")
+
+
 @dataclass(frozen=True)
 class SceneObject:
     id: int
@@ -62,6 +69,10 @@ class SceneObject:
     order_set: str = ""  # discrete (Q_C) | top (Q_D) | bottom (Q_E)
     security: SecurityScore | None = None
     pick_order: int = -1  # 0 = pick first; -1 = not ordered
+    # Stage decline: why the object gets no grasps, in words ("" = it was not declined and
+    # grasps were found), and the same as a code a program can test.
+    declined: str = ""
+    decline_code: DeclineCode = "NOT_DECLINED"
 
 
 @dataclass(frozen=True)

@@ -3,5 +3,5 @@
 filter (``filtering``), plane (``support_plane``), outliers (``filtering``), segment
 (``normals``, ``segmentation``), describe (``objects``), classify (``shape_classes``),
 relate (``relations``), sample (``completion``, ``sampling``), score (``scoring``,
-``learned_quality``), order (``grasp_order``).
+``learned_quality``), decline (``decline``), order (``grasp_order``).
 """

@@ -36,11 +36,17 @@ Predicted relations can form a cycle (a on b on c on a); when every remaining
 object waits for another, the least probable remaining constraint is dropped
 (ties: the one named first in (waiting, blocker) id order), and it is recorded
 in ``GraspOrder.broken``.
+
+Declined objects (``service.pipeline.decline``: no grasps on purpose) are never
+picked, so they are left out of the order, and so is every object that waits for
+one, directly or through others: a support stays put while what rests on it
+cannot be taken off. Their sets, scores and relations are still filled in
+(``GraspOrder.left_out`` lists them).
 """
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Collection, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -58,7 +64,8 @@ SIZE_CLASSES: tuple[str, ...] = ("small", "medium", "large")
 class GraspOrder:
     """Sets Q_C / Q_D / Q_E as frozensets of object ids, per object its set name,
     size class and ``SecurityScore``, the pick ``order`` (object ids, first pick
-    first) and the ``broken`` constraints (waiting, blocker) dropped to undo cycles."""
+    first), the ``broken`` constraints (waiting, blocker) dropped to undo cycles and the
+    objects ``left_out`` of the order (declined, or waiting for a declined one)."""
 
     discrete: frozenset[int]
     top: frozenset[int]
@@ -68,6 +75,7 @@ class GraspOrder:
     scores: dict[int, SecurityScore]
     order: tuple[int, ...]
     broken: tuple[tuple[int, int], ...] = field(default=())
+    left_out: frozenset[int] = field(default=frozenset())
 
     def pick_index(self, object_id: int) -> int:
         """0 = picked first; -1 = not in the order."""
@@ -110,12 +118,14 @@ def plan_order(
     shape_classes: Mapping[int, str],
     largest_extents: Mapping[int, float],
     params: OrderParams | None = None,
+    *,
+    declined: Collection[int] = (),
 ) -> GraspOrder:
     """Sets, scores and pick order (see the module docstring). ``relations``: per object
     id, the relations that count, from that object's view (``Relation.kind`` in
     supports | supported_by | leans_on | leaned_on_by); relations to ids not in
     ``object_ids`` are ignored. ``shape_classes``: cube | cylinder | pyramid | other |
-    unknown (missing = unknown). ``largest_extents``: m."""
+    unknown (missing = unknown). ``largest_extents``: m. ``declined``: ids never picked."""
     params = params if params is not None else OrderParams()
     ids = [int(i) for i in object_ids]
     present = set(ids)
@@ -139,7 +149,13 @@ def plan_order(
         scores[i] = SecurityScore(relation=psi, shape=phi, size=omega, total=psi + phi + omega)
 
     constraints = {k: p for k, p in waits_for(rels).items() if k[0] in present and k[1] in present}
-    remaining, order, broken = set(ids), [], []
+    left_out = set(declined) & present
+    while True:  # whatever waits for a left-out object is left out too
+        waiting = {w for w, b in constraints if b in left_out} - left_out
+        if not waiting:
+            break
+        left_out |= waiting
+    remaining, order, broken = present - left_out, [], []
     while remaining:
         free = [i for i in remaining if not any(w == i and b in remaining for w, b in constraints)]
         if not free:  # a cycle among the remaining: drop its least probable constraint
@@ -160,6 +176,7 @@ def plan_order(
         scores=scores,
         order=tuple(order),
         broken=tuple(broken),
+        left_out=frozenset(left_out),
     )
 
 
@@ -168,6 +185,8 @@ def order_scene(
     shapes: Sequence[ShapeLabel],
     edges: Sequence[RelationEdge] | None,
     params: OrderParams | None = None,
+    *,
+    declined: Collection[int] = (),
 ) -> tuple[tuple[SceneObject, ...], tuple[int, ...]]:
     """The pipeline's classify / relate / order results written into its
     ``SceneObject`` s: ``shapes`` one label per object in order (empty = no
@@ -175,7 +194,8 @@ def order_scene(
     ``edges`` from ``predict_relations`` (None = no relation model: relations are
     unknown, so nothing is ordered, security stays None and pick_order -1, because
     an order that cannot see the stacking is not one a robot should follow).
-    Size classes are always filled. Returns (objects, pick order as object ids)."""
+    Size classes are always filled. ``declined``: object ids never to pick (see the module
+    docstring). Returns (objects, pick order as object ids)."""
     params = params if params is not None else OrderParams()
     out = []
     for k, obj in enumerate(objects):
@@ -198,6 +218,7 @@ def order_scene(
         {o.id: o.shape_class for o in out},
         {o.id: float(np.max(o.box.extent)) for o in out},
         params,
+        declined=declined,
     )
     out = [
         replace(

@@ -10,7 +10,7 @@ from __future__ import annotations
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -18,20 +18,22 @@ from service import __version__
 from service.core.errors import InvalidArgument
 from service.core.grasp import GraspBatch
 from service.core.params import Limits, PlanOptions, ScoreParams, check_point_count
-from service.core.results import Plan
+from service.core.results import DECLINES, Plan
 from service.core.transform import Transform
 from service.pipeline.completion import complete_scene
+from service.pipeline.decline import Decline, decline_after_scoring, decline_wide, min_p_success_for
 from service.pipeline.filtering import filter_cloud, remove_outliers
 from service.pipeline.grasp_order import order_scene
 from service.pipeline.normals import estimate_normals
 from service.pipeline.objects import ObjectCloud, describe_objects
 from service.pipeline.relations import features_of, predict_relations
 from service.pipeline.sampling import sample_grasps, scene_obstacles
-from service.pipeline.scoring import score_grasps
+from service.pipeline.scoring import rank_grasps, score_candidates
 from service.pipeline.segmentation import segment_instances
 from service.pipeline.shape_classes import classify_objects
 from service.pipeline.support_plane import SupportPlane, find_support_plane
 from service.runtime.model_slots import LoadedModels
+from service.runtime.success import p_success
 
 
 class StageTimer:
@@ -197,8 +199,10 @@ def plan(
 
     ``points``: (N, 3) xyz in metres in the frame named by ``options.frame``.
     ``models``: the learned models this server loaded (None = none: analytic
-    scoring, no shape classes or relations).
-    Returns objects and grasps in that same frame, grasps ranked best first.
+    scoring, no shape classes or relations, no p_success).
+    Returns objects and grasps in that same frame, grasps ranked best first (by
+    p_success where the success calibration maps the scorer, else by score); declined
+    objects get none and say why (``service.pipeline.decline``).
     Raises ``InvalidArgument`` / ``ResourceExhausted`` for bad input.
     """
     options = options or PlanOptions()
@@ -208,6 +212,10 @@ def plan(
     points = validate_points(points, limits)
     options.validate()
     check_scorer(options.score, models)
+    scorer = options.score.scorer
+    loaded = models.success_calibration
+    min_p_success = min_p_success_for(options.decline, loaded, scorer)
+    calibration = loaded if loaded is not None and loaded.covers(scorer) else None  # what this plan applies
     rng = np.random.default_rng(options.seed)
     timer = StageTimer()
 
@@ -226,8 +234,15 @@ def plan(
     grasp_objects, candidates = sampled.grasp_objects, sampled.candidates
     counts["candidates"] = len(candidates)
 
+    declines: dict[int, Decline] = {}
+    with timer.stage("decline"):
+        if options.decline.check_width:
+            declines = decline_wide(grasp_objects, options.gripper)
+        if declines:  # sampled all the same: the seeded draws of the other objects stay as they were
+            candidates = candidates[~np.isin(candidates.object_ids, list(declines))]
+
     with timer.stage("score"):
-        ranked_table = score_grasps(
+        scored, keep = score_candidates(
             candidates,
             grasp_objects,
             options.gripper,
@@ -236,14 +251,34 @@ def plan(
             model=models.grasp_quality,
             timings=timer.ms,
         )
+        if calibration is not None:
+            scored = scored.with_p_success(p_success(calibration, scored.scores, scorer))
+    with timer.stage("decline"):
+        undecided = [obj.id for obj in grasp_objects if obj.id not in declines]
+        keep, found = decline_after_scoring(scored, keep, undecided, min_p_success, scorer)
+        declines.update(found)
+    with timer.stage("score"):
+        ranked_table = rank_grasps(scored, options.score, keep)
+        if calibration is not None:  # the map is monotone, so this keeps the score order but for ties
+            ranked_table = ranked_table.sort_by_p_success()
     counts["grasps"] = len(ranked_table)
+    declined = {i for i, decline in declines.items() if decline.code in DECLINES}
+    counts["declined"] = len(declined)
 
     T_cloud_table = scene.T_table_cloud.inverse()
     grasps: GraspBatch = ranked_table.transformed(T_cloud_table.rotation.as_matrix(), T_cloud_table.translation)
-    described = describe_objects(objects, T_cloud_table)
+    described = tuple(
+        replace(obj, declined=declines[obj.id].reason, decline_code=declines[obj.id].code)
+        if obj.id in declines
+        else obj
+        for obj in describe_objects(objects, T_cloud_table)
+    )
     with timer.stage("order"):
-        described, pick_order = order_scene(described, shapes, edges, options.order)
+        described, pick_order = order_scene(described, shapes, edges, options.order, declined=declined)
     timer.ms["total"] = (time.perf_counter() - total_start) * 1e3
+    versions = {"graspd": __version__, "scorer": scorer, **models.versions()}
+    if calibration is None:  # none loaded, or it has no map for this scorer: it gave this plan nothing
+        versions.pop("grasp_success", None)
     return Plan(
         frame=options.frame,
         objects=described,
@@ -252,5 +287,5 @@ def plan(
         support_plane=scene.support.plane,
         timings_ms=timer.ms,
         counts=counts,
-        versions={"graspd": __version__, "scorer": options.score.scorer, **models.versions()},
+        versions=versions,
     )

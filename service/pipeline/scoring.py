@@ -210,7 +210,7 @@ def learned_scores(
     return probabilities, counts
 
 
-def score_grasps(
+def score_candidates(
     candidates: GraspBatch,
     objects: list[ObjectCloud],
     gripper: GripperGeometry,
@@ -219,8 +219,9 @@ def score_grasps(
     points: np.ndarray | None = None,
     model: QualityModel | None = None,
     timings: dict[str, float] | None = None,
-) -> GraspBatch:
-    """Score and rank the candidates with ``params.scorer`` (see the module docstring).
+) -> tuple[GraspBatch, np.ndarray]:
+    """Score every candidate with ``params.scorer`` (see the module docstring): the scored
+    batch (candidate order) and which rows the scorer keeps, for ``rank_grasps``.
 
     ``points``: the observed points the learned scorers crop (table frame, as the
     candidates); ``model``: the loaded grasp-quality network (``OnnxModel``);
@@ -229,7 +230,7 @@ def score_grasps(
     scorer = params.scorer
     scored = evaluate_grasps(candidates, objects, gripper, params)
     if scorer == "analytic" or len(scored) == 0:
-        return rank_grasps(scored, params)
+        return scored, scored.quality_classes > 0
     if model is None or points is None:
         raise ValueError(f"scorer {scorer!r} needs the grasp-quality model and the observed points")
     if scorer not in ("learned", "combined"):
@@ -239,7 +240,7 @@ def score_grasps(
     # ~1 ms per grasp); "learned" needs every candidate.
     rows = np.arange(len(scored)) if scorer == "learned" else np.flatnonzero(scored.quality_classes > 0)
     if len(rows) == 0:
-        return rank_grasps(scored, params)
+        return scored, scored.quality_classes > 0
     probabilities = np.zeros((len(scored), LEARNED_CLASSES))
     counts = np.zeros(len(scored), dtype=np.int64)
     probabilities[rows], counts[rows] = learned_scores(scored[rows], points, gripper, model, timings)
@@ -259,4 +260,4 @@ def score_grasps(
     scored = scored.with_scores(
         scores=scores, mu_min=scored.mu_min, quality_classes=scored.quality_classes, metrics=scored.metrics
     )
-    return rank_grasps(scored, params, keep)
+    return scored, keep

@@ -1,4 +1,5 @@
 from google.protobuf.internal import containers as _containers
+from google.protobuf.internal import enum_type_wrapper as _enum_type_wrapper
 from google.protobuf import descriptor as _descriptor
 from google.protobuf import message as _message
 from collections.abc import Iterable as _Iterable, Mapping as _Mapping
@@ -185,8 +186,16 @@ class OrderingOptions(_message.Message):
     relation_min_probability: float
     def __init__(self, relation_discrete: _Optional[float] = ..., relation_top: _Optional[float] = ..., relation_bottom: _Optional[float] = ..., class_scores: _Optional[_Mapping[str, float]] = ..., size_small: _Optional[float] = ..., size_medium: _Optional[float] = ..., size_large: _Optional[float] = ..., small_max_extent: _Optional[float] = ..., medium_max_extent: _Optional[float] = ..., relation_min_probability: _Optional[float] = ...) -> None: ...
 
+class DeclineOptions(_message.Message):
+    __slots__ = ("min_p_success", "check_width")
+    MIN_P_SUCCESS_FIELD_NUMBER: _ClassVar[int]
+    CHECK_WIDTH_FIELD_NUMBER: _ClassVar[int]
+    min_p_success: float
+    check_width: bool
+    def __init__(self, min_p_success: _Optional[float] = ..., check_width: _Optional[bool] = ...) -> None: ...
+
 class PlanOptions(_message.Message):
-    __slots__ = ("workspace", "voxel_size", "gripper", "grasps_per_object", "max_grasps", "friction_grid", "metric_weights", "seed", "filter", "segmentation", "sampling", "scoring", "scorer", "ordering")
+    __slots__ = ("workspace", "voxel_size", "gripper", "grasps_per_object", "max_grasps", "friction_grid", "metric_weights", "seed", "filter", "segmentation", "sampling", "scoring", "scorer", "ordering", "decline")
     WORKSPACE_FIELD_NUMBER: _ClassVar[int]
     VOXEL_SIZE_FIELD_NUMBER: _ClassVar[int]
     GRIPPER_FIELD_NUMBER: _ClassVar[int]
@@ -201,6 +210,7 @@ class PlanOptions(_message.Message):
     SCORING_FIELD_NUMBER: _ClassVar[int]
     SCORER_FIELD_NUMBER: _ClassVar[int]
     ORDERING_FIELD_NUMBER: _ClassVar[int]
+    DECLINE_FIELD_NUMBER: _ClassVar[int]
     workspace: Workspace
     voxel_size: float
     gripper: Gripper
@@ -215,7 +225,8 @@ class PlanOptions(_message.Message):
     scoring: ScoringOptions
     scorer: str
     ordering: OrderingOptions
-    def __init__(self, workspace: _Optional[_Union[Workspace, _Mapping]] = ..., voxel_size: _Optional[float] = ..., gripper: _Optional[_Union[Gripper, _Mapping]] = ..., grasps_per_object: _Optional[int] = ..., max_grasps: _Optional[int] = ..., friction_grid: _Optional[_Iterable[float]] = ..., metric_weights: _Optional[_Iterable[float]] = ..., seed: _Optional[int] = ..., filter: _Optional[_Union[FilterOptions, _Mapping]] = ..., segmentation: _Optional[_Union[SegmentationOptions, _Mapping]] = ..., sampling: _Optional[_Union[SamplingOptions, _Mapping]] = ..., scoring: _Optional[_Union[ScoringOptions, _Mapping]] = ..., scorer: _Optional[str] = ..., ordering: _Optional[_Union[OrderingOptions, _Mapping]] = ...) -> None: ...
+    decline: DeclineOptions
+    def __init__(self, workspace: _Optional[_Union[Workspace, _Mapping]] = ..., voxel_size: _Optional[float] = ..., gripper: _Optional[_Union[Gripper, _Mapping]] = ..., grasps_per_object: _Optional[int] = ..., max_grasps: _Optional[int] = ..., friction_grid: _Optional[_Iterable[float]] = ..., metric_weights: _Optional[_Iterable[float]] = ..., seed: _Optional[int] = ..., filter: _Optional[_Union[FilterOptions, _Mapping]] = ..., segmentation: _Optional[_Union[SegmentationOptions, _Mapping]] = ..., sampling: _Optional[_Union[SamplingOptions, _Mapping]] = ..., scoring: _Optional[_Union[ScoringOptions, _Mapping]] = ..., scorer: _Optional[str] = ..., ordering: _Optional[_Union[OrderingOptions, _Mapping]] = ..., decline: _Optional[_Union[DeclineOptions, _Mapping]] = ...) -> None: ...
 
 class PlanRequest(_message.Message):
     __slots__ = ("cloud", "options")
@@ -260,7 +271,17 @@ class SecurityScore(_message.Message):
     def __init__(self, relation: _Optional[float] = ..., shape: _Optional[float] = ..., size: _Optional[float] = ..., total: _Optional[float] = ...) -> None: ...
 
 class SceneObject(_message.Message):
-    __slots__ = ("id", "point_count", "centroid", "box", "support_height", "top_height", "shape_class", "shape_confidence", "shape_probabilities", "size_class", "relations", "order_set", "security", "pick_order")
+    __slots__ = ("id", "point_count", "centroid", "box", "support_height", "top_height", "shape_class", "shape_confidence", "shape_probabilities", "size_class", "relations", "order_set", "security", "pick_order", "declined", "decline_code")
+    class DeclineCode(int, metaclass=_enum_type_wrapper.EnumTypeWrapper):
+        __slots__ = ()
+        NOT_DECLINED: _ClassVar[SceneObject.DeclineCode]
+        WIDER_THAN_OPENING: _ClassVar[SceneObject.DeclineCode]
+        BELOW_MIN_P_SUCCESS: _ClassVar[SceneObject.DeclineCode]
+        NO_CANDIDATE: _ClassVar[SceneObject.DeclineCode]
+    NOT_DECLINED: SceneObject.DeclineCode
+    WIDER_THAN_OPENING: SceneObject.DeclineCode
+    BELOW_MIN_P_SUCCESS: SceneObject.DeclineCode
+    NO_CANDIDATE: SceneObject.DeclineCode
     class ShapeProbabilitiesEntry(_message.Message):
         __slots__ = ("key", "value")
         KEY_FIELD_NUMBER: _ClassVar[int]
@@ -282,6 +303,8 @@ class SceneObject(_message.Message):
     ORDER_SET_FIELD_NUMBER: _ClassVar[int]
     SECURITY_FIELD_NUMBER: _ClassVar[int]
     PICK_ORDER_FIELD_NUMBER: _ClassVar[int]
+    DECLINED_FIELD_NUMBER: _ClassVar[int]
+    DECLINE_CODE_FIELD_NUMBER: _ClassVar[int]
     id: int
     point_count: int
     centroid: Vec3
@@ -296,7 +319,9 @@ class SceneObject(_message.Message):
     order_set: str
     security: SecurityScore
     pick_order: int
-    def __init__(self, id: _Optional[int] = ..., point_count: _Optional[int] = ..., centroid: _Optional[_Union[Vec3, _Mapping]] = ..., box: _Optional[_Union[OrientedBox, _Mapping]] = ..., support_height: _Optional[float] = ..., top_height: _Optional[float] = ..., shape_class: _Optional[str] = ..., shape_confidence: _Optional[float] = ..., shape_probabilities: _Optional[_Mapping[str, float]] = ..., size_class: _Optional[str] = ..., relations: _Optional[_Iterable[_Union[Relation, _Mapping]]] = ..., order_set: _Optional[str] = ..., security: _Optional[_Union[SecurityScore, _Mapping]] = ..., pick_order: _Optional[int] = ...) -> None: ...
+    declined: str
+    decline_code: SceneObject.DeclineCode
+    def __init__(self, id: _Optional[int] = ..., point_count: _Optional[int] = ..., centroid: _Optional[_Union[Vec3, _Mapping]] = ..., box: _Optional[_Union[OrientedBox, _Mapping]] = ..., support_height: _Optional[float] = ..., top_height: _Optional[float] = ..., shape_class: _Optional[str] = ..., shape_confidence: _Optional[float] = ..., shape_probabilities: _Optional[_Mapping[str, float]] = ..., size_class: _Optional[str] = ..., relations: _Optional[_Iterable[_Union[Relation, _Mapping]]] = ..., order_set: _Optional[str] = ..., security: _Optional[_Union[SecurityScore, _Mapping]] = ..., pick_order: _Optional[int] = ..., declined: _Optional[str] = ..., decline_code: _Optional[_Union[SceneObject.DeclineCode, str]] = ...) -> None: ...
 
 class Plane(_message.Message):
     __slots__ = ("a", "b", "c", "d")
@@ -311,7 +336,7 @@ class Plane(_message.Message):
     def __init__(self, a: _Optional[float] = ..., b: _Optional[float] = ..., c: _Optional[float] = ..., d: _Optional[float] = ...) -> None: ...
 
 class Grasp(_message.Message):
-    __slots__ = ("position", "orientation", "rotation", "approach", "closing", "width", "depth", "score", "quality_class", "mu_min", "metrics", "object_id", "contacts", "pick", "learned_class", "class_probabilities")
+    __slots__ = ("position", "orientation", "rotation", "approach", "closing", "width", "depth", "score", "p_success", "quality_class", "mu_min", "metrics", "object_id", "contacts", "pick", "learned_class", "class_probabilities")
     class MetricsEntry(_message.Message):
         __slots__ = ("key", "value")
         KEY_FIELD_NUMBER: _ClassVar[int]
@@ -327,6 +352,7 @@ class Grasp(_message.Message):
     WIDTH_FIELD_NUMBER: _ClassVar[int]
     DEPTH_FIELD_NUMBER: _ClassVar[int]
     SCORE_FIELD_NUMBER: _ClassVar[int]
+    P_SUCCESS_FIELD_NUMBER: _ClassVar[int]
     QUALITY_CLASS_FIELD_NUMBER: _ClassVar[int]
     MU_MIN_FIELD_NUMBER: _ClassVar[int]
     METRICS_FIELD_NUMBER: _ClassVar[int]
@@ -343,6 +369,7 @@ class Grasp(_message.Message):
     width: float
     depth: float
     score: float
+    p_success: float
     quality_class: int
     mu_min: float
     metrics: _containers.ScalarMap[str, float]
@@ -351,7 +378,7 @@ class Grasp(_message.Message):
     pick: int
     learned_class: int
     class_probabilities: _containers.RepeatedScalarFieldContainer[float]
-    def __init__(self, position: _Optional[_Union[Vec3, _Mapping]] = ..., orientation: _Optional[_Union[Quaternion, _Mapping]] = ..., rotation: _Optional[_Iterable[float]] = ..., approach: _Optional[_Union[Vec3, _Mapping]] = ..., closing: _Optional[_Union[Vec3, _Mapping]] = ..., width: _Optional[float] = ..., depth: _Optional[float] = ..., score: _Optional[float] = ..., quality_class: _Optional[int] = ..., mu_min: _Optional[float] = ..., metrics: _Optional[_Mapping[str, float]] = ..., object_id: _Optional[int] = ..., contacts: _Optional[_Iterable[_Union[Vec3, _Mapping]]] = ..., pick: _Optional[int] = ..., learned_class: _Optional[int] = ..., class_probabilities: _Optional[_Iterable[float]] = ...) -> None: ...
+    def __init__(self, position: _Optional[_Union[Vec3, _Mapping]] = ..., orientation: _Optional[_Union[Quaternion, _Mapping]] = ..., rotation: _Optional[_Iterable[float]] = ..., approach: _Optional[_Union[Vec3, _Mapping]] = ..., closing: _Optional[_Union[Vec3, _Mapping]] = ..., width: _Optional[float] = ..., depth: _Optional[float] = ..., score: _Optional[float] = ..., p_success: _Optional[float] = ..., quality_class: _Optional[int] = ..., mu_min: _Optional[float] = ..., metrics: _Optional[_Mapping[str, float]] = ..., object_id: _Optional[int] = ..., contacts: _Optional[_Iterable[_Union[Vec3, _Mapping]]] = ..., pick: _Optional[int] = ..., learned_class: _Optional[int] = ..., class_probabilities: _Optional[_Iterable[float]] = ...) -> None: ...
 
 class PlanResponse(_message.Message):
     __slots__ = ("frame", "objects", "support_plane", "grasps", "timings_ms", "counts", "versions", "pick_order")

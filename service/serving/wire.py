@@ -29,6 +29,7 @@ from service.core.errors import GraspdError, InvalidArgument
 from service.core.gripper import DEFAULT_GRIPPER, GripperGeometry, gripper_preset
 from service.core.params import (
     METRIC_NAMES,
+    DeclineParams,
     FilterParams,
     OrderParams,
     PlanOptions,
@@ -60,6 +61,7 @@ OPTION_PATHS: dict[str, str | None] = {
     "options.scorer": "score.scorer",
     "options.scoring.*": "score.*",
     "options.ordering.*": "order.*",
+    "options.decline.*": "decline.*",
     "options.gripper.preset": None,
     "options.gripper.geometry.*": "gripper.*",
     "options.seed": "seed",
@@ -74,6 +76,7 @@ _SECTION_TYPES: dict[str, type] = {
     "sample": SampleParams,
     "score": ScoreParams,
     "order": OrderParams,
+    "decline": DeclineParams,
 }
 _VEC3 = "graspd.v1.Vec3"
 _QUAT = "graspd.v1.Quaternion"
@@ -375,6 +378,8 @@ def _scene_object(obj: SceneObject, box_quat_xyzw: list[float]) -> pb.SceneObjec
         order_set=obj.order_set,
         security=_security(obj),
         pick_order=int(obj.pick_order),
+        declined=obj.declined,
+        decline_code=obj.decline_code,
     )
 
 
@@ -396,10 +401,11 @@ def plan_to_response(result: Plan) -> pb.PlanResponse:
         rotations.reshape(-1, 9).tolist(),
     )
     approaches, closings = rotations[:, :, 0].tolist(), rotations[:, :, 1].tolist()
-    widths, depths, scores, mu_min = (
+    widths, depths, scores, p_success, mu_min = (
         grasps.widths.tolist(),
         grasps.depths.tolist(),
         grasps.scores.tolist(),
+        grasps.p_success.tolist(),
         grasps.mu_min.tolist(),
     )
     quality_classes, object_ids = grasps.quality_classes.tolist(), grasps.object_ids.tolist()
@@ -416,6 +422,7 @@ def plan_to_response(result: Plan) -> pb.PlanResponse:
                 width=widths[i],
                 depth=depths[i],
                 score=scores[i],
+                p_success=p_success[i],
                 quality_class=quality_classes[i],
                 mu_min=mu_min[i],
                 metrics=dict(zip(METRIC_NAMES, metrics[i], strict=True)),

@@ -28,13 +28,14 @@ from typing import Any
 import numpy as np
 from google.protobuf import json_format
 from google.protobuf.message import Message
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+from pydantic_core import PydanticCustomError
 
 from service.core import params
 from service.core.cloud_io import points_from_bytes, points_from_list, rgb_from_bytes
 from service.core.errors import InvalidArgument
 from service.core.params import METRIC_NAMES
-from service.core.results import Plan
+from service.core.results import DeclineCode, Plan
 from service.core.transform import Transform
 from service.serving.settings import Settings
 from service.serving.wire import camera_pose_from_wire, option_default, plan_options_from_wire, plan_to_response
@@ -208,6 +209,32 @@ class OrderingOptions(_Request):
     )
 
 
+class DeclineOptions(_Request):
+    """Objects the plan gives no grasps on purpose; the reason is in SceneObject.declined / decline_code."""
+
+    min_p_success: float | None = Field(
+        None,
+        description="decline an object whose best grasp has a p_success below this, in [0, 1] (0 = off); above 0 "
+        "it needs the server's success calibration for the scorer; unset: the calibration's default_min_p_success "
+        "(0 = off when it has none, or when the server has no calibration)",
+    )
+    check_width: bool | None = _option(
+        "options.decline.check_width",
+        "decline an object wider than the gripper's max_width in every direction (its box's narrowest side, "
+        "hidden sides completed)",
+    )
+
+    @field_validator("min_p_success", mode="before")
+    @classmethod
+    def _a_number(cls, value: Any) -> Any:
+        """A probability comes as a JSON number: say the range for anything else, as for one out of it."""
+        if value is None or (isinstance(value, int | float) and not isinstance(value, bool)):
+            return value
+        low, high = params.P_SUCCESS_RANGE
+        context = {"low": low, "high": high, "value": repr(value)}
+        raise PydanticCustomError("p_success", "must be a number in [{low}, {high}], got {value}", context)
+
+
 class PlanOptions(_Request):
     """All optional; unset = the defaults in service/core/params.py."""
 
@@ -230,6 +257,7 @@ class PlanOptions(_Request):
         '"analytic", "learned" or "combined"; the learned ones need the server\'s grasp-quality model',
     )
     ordering: OrderingOptions | None = None
+    decline: DeclineOptions | None = None
 
 
 class PlanRequest(_Request):
@@ -289,7 +317,16 @@ class SceneObjectJson(BaseModel):
     relations: list[RelationJson]
     order_set: str = Field(description='"discrete" (Q_C), "top" (Q_D) or "bottom" (Q_E)')
     security: SecurityScoreJson | None = Field(None, description="absent until the order stage ran")
-    pick_order: int = Field(description="0 = pick first; -1 = not ordered")
+    pick_order: int = Field(
+        description="0 = pick first; -1 = not ordered (no relation model; declined; or it waits for a declined object)"
+    )
+    declined: str = Field(
+        description='why it got no grasps, in words; "" when it was not declined and grasps were found'
+    )
+    decline_code: DeclineCode = Field(
+        description='"WIDER_THAN_OPENING" and "BELOW_MIN_P_SUCCESS" (declines), "NO_CANDIDATE" (no grasp found), '
+        '"NOT_DECLINED"'
+    )
 
 
 class PlaneJson(BaseModel):
@@ -312,6 +349,10 @@ class GraspJson(BaseModel):
     width: float
     depth: float
     score: float = Field(description="in [0, 1]")
+    p_success: float = Field(
+        description="calibrated probability that executing it succeeds, in [0, 1]; grasps are ranked by it; "
+        '0 when no success calibration applied (versions has no "grasp_success")'
+    )
     quality_class: int = Field(description="1 (worst) .. 5 (best); 0 = not force closure")
     mu_min: float
     metrics: dict[str, float]
