@@ -58,7 +58,7 @@ from client.local_server import LocalServer
 from client.planning import PlanningClient
 from client.sim import assets, families
 from client.sim.assets import ObjectSpec
-from client.sim.planners import PLANNERS, PlannedGrasp, Planner
+from client.sim.planners import PLANNERS, PlannedGrasp, Planner, ServicePlanner
 from client.sim.simulation import PREGRASP_DISTANCE, SCENES, BaxterCell, CellConfig, Observation, SceneKind
 from service.core.gripper import BAXTER_ELECTRIC as g
 
@@ -435,7 +435,9 @@ def to_markdown(summary: dict[str, dict[str, Any]], settings: dict[str, Any]) ->
         f"Objects: {s['object_set']}"
         + (f" ({s['pool_size']} types)" if s["pool_size"] else "")
         + f", {s['objects_per_scene']} per scene (pile/packed/stacked); "
-        f"depth noise {s['depth_noise_std']} m; transport {s['transport']}.",
+        f"depth noise {s['depth_noise_std']} m; transport {s['transport']}"
+        + (f"; options added to every plan: `{json.dumps(s['plan_options'])}`" if s.get("plan_options") else "")
+        + ".",
         "",
         "Rates with their 95% Wilson intervals.",
         "",
@@ -593,6 +595,13 @@ def build_parser() -> argparse.ArgumentParser:
         default=(5, 5),
         help="for pile / packed / stacked: N, or LO-HI drawn per round (the same for every planner)",
     )
+    parser.add_argument(
+        "--plan-options",
+        type=json.loads,
+        default={},
+        help='JSON options added to every planner\'s requests, e.g. \'{"decline": {"min_p_success": 0}}\' '
+        "(a planner's own options win where both set a key)",
+    )
     parser.add_argument("--depth-noise", type=float, default=0.0, help="gaussian depth noise std, m (0 = none)")
     parser.add_argument(
         "--max-points", type=int, default=100_000, help="thin the cloud to at most this many points before sending"
@@ -649,6 +658,7 @@ def run(args: argparse.Namespace, target: str, credentials: creds.Credentials | 
             "held_out": list(assets.HELD_OUT),
             "objects_per_scene": str(lo) if lo == hi else f"{lo}-{hi}",
             "depth_noise_std": args.depth_noise,
+            "plan_options": args.plan_options,
             "transport": client.transport,
             "server": client.target,
             "max_points": args.max_points,
@@ -660,6 +670,8 @@ def run(args: argparse.Namespace, target: str, credentials: creds.Credentials | 
             bar = tqdm(total=len(names) * args.rounds, disable=args.quiet, desc=f"sim {args.scene}", unit="round")
             for name in names:
                 planner = PLANNERS[name][1](client, workspace=workspace, max_points=args.max_points)
+                if isinstance(planner, ServicePlanner):
+                    planner.options = {**args.plan_options, **planner.options}
                 for r in range(args.rounds):
                     image_dir = args.out / "images" if r < args.images else None
                     result = run_round(
