@@ -81,7 +81,10 @@ def _by_role(response: dict, truth: dict) -> dict[str, dict]:
 def test_plan_orders_a_box_on_a_box(transport, stacked_view, rest_client, grpc_client):
     points, T_world_camera, truth = stacked_view
     client = rest_client if transport == "rest" else grpc_client
-    response = client.plan(points, {"seed": 0}, frame="base", camera_pose=pose_from_transform(T_world_camera))
+    # The 6 cm base is wider than the 5.8 cm opening, so by default it is declined and left out of the
+    # order (tests/test_decline.py); the order of all three is what this test is about.
+    options = {"seed": 0, "decline": {"check_width": False, "min_p_success": 0}}
+    response = client.plan(points, options, frame="base", camera_pose=pose_from_transform(T_world_camera))
     assert "relation" in response["versions"], response["versions"]  # the shipped relation_mlp is loaded
     assert len(response["objects"]) == 3
     role = _by_role(response, truth)
