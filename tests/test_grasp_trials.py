@@ -13,8 +13,10 @@ import pytest
 
 from client.sim import assets, families
 from client.sim.benchmark import RoundResult, split_by_width, wilson_ci95
+from models.grasp_success import fit
 from models.pointnet_grasp import trials
 from service.core.gripper import BAXTER_ELECTRIC
+from service.runtime.success import load_calibration, p_success
 
 
 def test_families_are_deterministic_disjoint_and_keep_the_held_out_objects_out() -> None:
@@ -92,3 +94,45 @@ def test_the_width_split_counts_fitting_objects_and_failed_rounds_on_wide_ones()
     assert split["fits"]["objects_placed"] == 1 and split["fits"]["objects_cleared"] == 1
     assert split["wider"]["rounds"] == 2 and split["wider"]["rounds_with_a_failed_attempt"] == 1
     assert split["wider"]["failed_round_rate"] == 0.5
+
+
+def _synthetic_trials(path, rng: np.random.Generator, n_objects: int, family: str) -> None:
+    """A trials file whose success rate rises with the analytic score (p = score)."""
+    per_object = 40
+    n = n_objects * per_object
+    score = rng.uniform(0, 1, n).astype(np.float32)
+    success = rng.uniform(0, 1, n) < score
+    np.savez(
+        path,
+        success=success,
+        analytic_class=np.where(rng.uniform(0, 1, n) < 0.9, 3, 0),
+        analytic_score=score,
+        learned_score=(5 * score).astype(np.float32),
+        combined_score=score,
+        analytic_top=np.tile(np.r_[True, np.zeros(per_object - 1, bool)], n_objects),
+        object_index=np.repeat(np.arange(n_objects), per_object),
+        object_names=np.array([f"family/{family}/{i:04d}" for i in range(n_objects)]),
+        object_family=np.array([family] * n_objects),
+        narrowest_width=np.full(n_objects, 0.03, np.float32),
+    )
+
+
+def test_the_fitted_calibration_is_monotone_and_the_server_reads_it_as_fitted(tmp_path) -> None:
+    rng = np.random.default_rng(3)
+    _synthetic_trials(tmp_path / "train.npz", rng, 40, "convex_hull")
+    _synthetic_trials(tmp_path / "test.npz", rng, 10, "blob")
+    report = fit.fit(tmp_path / "train.npz", tmp_path / "test.npz", tmp_path / "v1")
+    calibration = load_calibration(tmp_path / "v1" / "calibration.json")  # the server's own loader
+    scores = np.linspace(0, 1, 101)
+    for scorer in ("analytic", "learned", "combined"):
+        knots = json.loads((tmp_path / "v1" / "calibration.json").read_text())["scorers"][scorer]
+        scale = 5 if scorer == "learned" else 1  # the learned score is an expected class, 0-5
+        served = p_success(calibration, scores * scale, scorer)
+        assert np.allclose(served, fit.apply((knots["score"], knots["p_success"]), scores * scale), atol=1e-6)
+        assert np.all(np.diff(served) >= 0)
+        # p = score by construction: the fit recovers it to within the noise of 1,600 trials.
+        assert np.abs(served[10:91] - scores[10:91]).max() < 0.2
+        assert report["scorers"][scorer]["held_out_family"]["auc"] > 0.7
+    assert 0.0 <= calibration.default_min_p_success <= 1.0
+    assert (tmp_path / "v1" / "reliability.png").stat().st_size > 0
+    assert "held out family" in (tmp_path / "v1" / "MODEL_CARD.md").read_text()

@@ -299,15 +299,15 @@ def object_trials(spec: ObjectSpec, params: TrialParams, cache_dir: Path) -> dic
 
 def _shard_job(job: tuple[ObjectSpec, TrialParams, Path, Path]) -> tuple[str, int, float]:
     spec, params, shard, cache_dir = job
-    start = time.process_time()
     if not shard.exists():
+        start = time.process_time()
         trials: dict[str, Any] = object_trials(spec, params, cache_dir)
+        trials["cpu_s"] = np.asarray(time.process_time() - start)  # what this shard cost, for trials per CPU-second
         tmp = shard.with_suffix(f".{os.getpid()}.tmp.npz")
         np.savez(tmp, **trials)
         tmp.replace(shard)
     with np.load(shard) as part:
-        count = len(part["success"])
-    return spec.name, count, time.process_time() - start
+        return spec.name, len(part["success"]), float(part["cpu_s"]) if "cpu_s" in part else float("nan")
 
 
 # --------------------------------------------------------------------------- driver
@@ -341,18 +341,22 @@ def generate(
     work.mkdir(parents=True, exist_ok=True)
     shards = [work / (s.name.replace("/", "__") + ".npz") for s in specs]
     jobs = [(s, params, shard, cache_dir) for s, shard in zip(specs, shards)]
-    cpu_s, total = 0.0, 0
+    cpu_s, total, timed = 0.0, 0, 0  # CPU seconds of the shards that recorded them, and their trials
     bar = tqdm(total=len(jobs), desc="grasp trials", unit="object", disable=quiet)
     if workers > 1:
         with multiprocessing.get_context("spawn").Pool(workers) as pool:
             for _, count, seconds in pool.imap_unordered(_shard_job, jobs):
-                cpu_s, total = cpu_s + seconds, total + count
+                total += count
+                if seconds == seconds:
+                    cpu_s, timed = cpu_s + seconds, timed + count
                 bar.update()
                 bar.set_postfix_str(f"{total} trials")
     else:
         for job in jobs:
             _, count, seconds = _shard_job(job)
-            cpu_s, total = cpu_s + seconds, total + count
+            total += count
+            if seconds == seconds:
+                cpu_s, timed = cpu_s + seconds, timed + count
             bar.update()
             bar.set_postfix_str(f"{total} trials")
     bar.close()
@@ -364,7 +368,7 @@ def generate(
             narrowest.append(float(part["narrowest_width"]))
     data: dict[str, Any] = {k: np.concatenate([p[k] for p in parts]) for k in (*FIELDS, "object_index")}
     names = [s.name for s in specs]
-    summary = summarize(data, names, time.perf_counter() - start, cpu_s, params, family_names)
+    summary = summarize(data, names, time.perf_counter() - start, (cpu_s, timed), params, family_names)
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.with_name(out.stem + f".{os.getpid()}.tmp.npz")
     np.savez_compressed(
@@ -389,7 +393,7 @@ def summarize(
     data: dict[str, np.ndarray],
     names: list[str],
     wall_s: float,
-    cpu_s: float,
+    cpu: tuple[float, int],
     params: TrialParams,
     family_names: tuple[str, ...],
 ) -> dict[str, Any]:
@@ -420,8 +424,9 @@ def summarize(
         "mesh_fc_agreement": _rate(~data["hard_negative"] == success),
         "per_family": per_family,
         "wall_s": round(wall_s, 1),
-        "cpu_s": round(cpu_s, 1),
-        "trials_per_cpu_s": round(len(success) / cpu_s, 3) if cpu_s > 0 else None,
+        "cpu_s": round(cpu[0], 1),
+        # Over the shards whose CPU time is recorded (a shard made by an older run has none).
+        "trials_per_cpu_s": round(cpu[1] / cpu[0], 3) if cpu[0] > 0 else None,
         "params": asdict(params),
     }
 
@@ -434,8 +439,8 @@ def summary_markdown(summary: dict[str, Any], out: Path) -> str:
         f"{summary['trials']} trials on {summary['objects_with_trials']} of {summary['objects']} objects "
         f"(families: {', '.join(summary['families'])}), {summary['params']['views']} views x up to "
         f"{summary['params']['trials_per_view']} trials, seed {summary['params']['seed']}; "
-        f"{summary['wall_s']:.0f} s wall, {summary['cpu_s']:.0f} CPU-s in the workers, "
-        f"{summary['trials_per_cpu_s']} trials per CPU-second.",
+        f"{summary['wall_s']:.0f} s wall, {summary['cpu_s']:.0f} CPU-s in the workers for the shards made "
+        f"and timed (any made before are reused), {summary['trials_per_cpu_s']} trials per CPU-second.",
         "",
         "| outcome | " + " | ".join(OUTCOMES) + " |",
         "|---|" + "---:|" * len(OUTCOMES),
