@@ -43,6 +43,7 @@ import contextlib
 import hashlib
 import importlib.metadata
 import os
+import shutil
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass
 from pathlib import Path
@@ -363,28 +364,42 @@ def convex_decomposition(mesh_path: str, cache_dir: Path = DEFAULT_CACHE_DIR) ->
     digest = hashlib.sha1(source.read_bytes()).hexdigest()[:16]
     out = Path(cache_dir) / "meshes" / f"{source.stem}-{digest}"
     visual, collision, volume_file = out / "visual.obj", out / "vhacd.obj", out / "volume.txt"
-    if not (visual.exists() and collision.exists() and volume_file.exists()):
-        out.mkdir(parents=True, exist_ok=True)
+    if not volume_file.exists():  # written last: its presence means the entry is complete
+        # Built in a folder of this process's own, then renamed into place: benchmarks and
+        # trial workers run side by side and must never read a half-written decomposition.
+        work = out.with_name(f"{out.name}.{os.getpid()}.tmp")
+        work.mkdir(parents=True, exist_ok=True)
         mesh = trimesh.load(source, force="mesh")
-        mesh.export(visual)
+        if not isinstance(mesh, trimesh.Trimesh):
+            raise ValueError(f"{source}: not a triangle mesh")
+        mesh.export(work / visual.name)
         if mesh.is_watertight and mesh.is_convex:  # already one convex piece: V-HACD would only coarsen it
-            mesh.export(collision)
+            mesh.export(work / collision.name)
         else:
             with _quiet_stdout():
                 pybullet.vhacd(
-                    str(visual),
-                    str(collision),
-                    str(out / "vhacd.log"),
+                    str(work / visual.name),
+                    str(work / collision.name),
+                    str(work / "vhacd.log"),
                     resolution=50000,
                     maxNumVerticesPerCH=32,
                     concavity=0.0025,
                 )
-        parts = trimesh.load(collision, force="scene")
+        parts = trimesh.load(work / collision.name, force="scene")
         geometries: list[Any] = list(parts.geometry.values()) if hasattr(parts, "geometry") else [parts]
         hulls = [g.convex_hull for g in geometries]
         volumes = np.array([abs(h.volume) for h in hulls])
         centre = (np.array([h.center_mass for h in hulls]) * volumes[:, None]).sum(0) / max(volumes.sum(), 1e-12)
-        volume_file.write_text(" ".join(f"{v:.9g}" for v in (volumes.sum(), *centre)) + "\n")
+        (work / volume_file.name).write_text(" ".join(f"{v:.9g}" for v in (volumes.sum(), *centre)) + "\n")
+        if volume_file.exists():  # another process finished the same entry meanwhile
+            shutil.rmtree(work)
+        else:
+            if out.exists():  # half made, by a run from before these writes were atomic
+                shutil.rmtree(out)
+            try:
+                work.rename(out)
+            except OSError:  # another process renamed its copy first: the same content
+                shutil.rmtree(work)
     volume, *centre = (float(v) for v in volume_file.read_text().split())
     return visual, collision, volume, np.array(centre)
 
