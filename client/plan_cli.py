@@ -33,7 +33,7 @@ from client.planning import PlanningClient
 PROG = "graspd plan"
 
 # The table's columns: the numbers right-aligned, the vectors left.
-NUMBER_COLUMNS = ("#", "object", "score", "class", "mu_min", "width mm")
+NUMBER_COLUMNS = ("#", "object", "score", "p_success", "class", "mu_min", "width mm")
 VECTOR_COLUMNS = ("position x y z", "approach", "closing")
 
 
@@ -55,6 +55,7 @@ def grasp_table(response: dict[str, Any], top: int | None = None) -> Table:
             str(rank),
             str(grasp.get("object_id", "")),
             f"{grasp.get('score', 0.0):.3f}",
+            f"{grasp.get('p_success', 0.0):.2f}",
             str(grasp.get("quality_class", 0)),
             f"{grasp.get('mu_min', 0.0):.1f}",
             f"{1e3 * grasp.get('width', 0.0):.1f}",
@@ -63,6 +64,13 @@ def grasp_table(response: dict[str, Any], top: int | None = None) -> Table:
             _vec(grasp.get("closing"), 2),
         )
     return table
+
+
+def declined_lines(response: dict[str, Any]) -> list[str]:
+    """One line per object the plan gives no grasp, with the service's reason."""
+    return [
+        f"object {obj.get('id', 0)}: {obj['declined']}" for obj in response.get("objects", []) if obj.get("declined")
+    ]
 
 
 def _parse_json(text: str | None) -> Any:
@@ -134,6 +142,8 @@ def main(argv: list[str] | None = None) -> int:
         return creds.fail(PROG, " ".join(str(exc).split()), 2)
     console = Console()
     console.print(grasp_table(response, args.top))
+    for line in declined_lines(response):
+        console.print(line)
     total = response.get("timings_ms", {}).get("total")
     if total is not None:
         console.print(f"service time {total:.1f} ms")

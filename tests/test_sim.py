@@ -171,3 +171,15 @@ def test_plan_cli_prints_and_saves(server, tmp_path, capsys) -> None:
     saved = json.loads((tmp_path / "plan.json").read_text())
     assert saved["grasps"], "the single box gets grasps"
     assert "grasps" in capsys.readouterr().out
+    assert "p_success" in [column.header for column in plan_cli.grasp_table(saved).columns]
+
+
+def test_plan_cli_lists_the_declined_objects_with_their_reasons() -> None:
+    response = {
+        "objects": [
+            {"id": 0, "declined": ""},
+            {"id": 1, "declined": "wider than the gripper opening (9.0 cm narrowest vs 5.8 cm)"},
+        ]
+    }
+    reason = "wider than the gripper opening (9.0 cm narrowest vs 5.8 cm)"
+    assert plan_cli.declined_lines(response) == [f"object 1: {reason}"]
