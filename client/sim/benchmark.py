@@ -308,6 +308,20 @@ def wilson_ci95(successes: int, trials: int) -> tuple[float, float]:
     return (float(interval.low), float(interval.high))
 
 
+def rates(placed: int, cleared: int, attempts: int, successes: int) -> dict[str, Any]:
+    """Counts, success of attempts and completion of placed objects, each with its 95% interval."""
+    return {
+        "objects_placed": placed,
+        "objects_cleared": cleared,
+        "attempts": attempts,
+        "successes": successes,
+        "success_rate": successes / attempts if attempts else float("nan"),
+        "success_ci95": wilson_ci95(successes, attempts),
+        "completion_rate": cleared / placed if placed else float("nan"),
+        "completion_ci95": wilson_ci95(cleared, placed),
+    }
+
+
 def split_by_width(rounds: list[RoundResult], widths: dict[str, float], opening: float) -> dict[str, dict[str, Any]]:
     """The rates on the objects that fit the opening (narrowest width <= ``opening``) and
     what happened on the ones that do not: attempts aimed at them all fail or are
@@ -333,16 +347,7 @@ def split_by_width(rounds: list[RoundResult], widths: dict[str, float], opening:
             wide_rounds += 1
             wide_rounds_failed += failed_on_wide
     return {
-        "fits": {
-            "objects_placed": placed,
-            "objects_cleared": cleared,
-            "attempts": attempts,
-            "successes": successes,
-            "success_rate": successes / attempts if attempts else float("nan"),
-            "success_ci95": wilson_ci95(successes, attempts),
-            "completion_rate": cleared / placed if placed else float("nan"),
-            "completion_ci95": wilson_ci95(cleared, placed),
-        },
+        "fits": rates(placed, cleared, attempts, successes),
         "wider": {
             "rounds": wide_rounds,
             "attempts": wide_attempts,
@@ -372,14 +377,7 @@ def summarize(
             ends[r.end] = ends.get(r.end, 0) + 1
         summary[name] = {
             "rounds": len(mine),
-            "objects_placed": placed,
-            "objects_cleared": cleared,
-            "attempts": attempts,
-            "successes": successes,
-            "success_rate": successes / attempts if attempts else float("nan"),
-            "success_ci95": wilson_ci95(successes, attempts),
-            "completion_rate": cleared / placed if placed else float("nan"),
-            "completion_ci95": wilson_ci95(cleared, placed),
+            **rates(placed, cleared, attempts, successes),
             "attempts_per_object": attempts / placed if placed else float("nan"),
             "plan_ms": _stats([row["plan_ms"] for row in rows]),
             "service_ms": _stats([row["service_ms"] for row in rows]),
