@@ -22,6 +22,7 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
+import httpx
 import numpy as np
 import pytest
 from loopback import READY_TIMEOUT_S, table_scene
@@ -316,8 +317,15 @@ def _grasped(response: dict[str, Any]) -> set[int]:
     return {g["object_id"] for g in response["grasps"]}
 
 
+def declined_count(server: LocalServer, code: str) -> float:
+    text = httpx.get(f"{server.http_url}/metrics", timeout=10).text
+    found = re.search(rf'^graspd_objects_declined_total{{code="{code}"}} (\S+)$', text, re.M)
+    return float(found.group(1)) if found else 0.0
+
+
 def test_a_wide_object_is_declined_on_both_transports_and_the_server_serves_on(calibrated_server, wide_view) -> None:
     points, camera = wide_view
+    declined_before = declined_count(calibrated_server, "WIDER_THAN_OPENING")
     for response in both(calibrated_server, points, camera_pose=pose_from_transform(camera)):
         codes = {o["id"]: o["decline_code"] for o in response["objects"]}
         wide = [o for o in response["objects"] if o["decline_code"] == "WIDER_THAN_OPENING"]
@@ -328,6 +336,7 @@ def test_a_wide_object_is_declined_on_both_transports_and_the_server_serves_on(c
         assert others[0]["declined"] == "" and others[0]["decline_code"] == "NOT_DECLINED"
         assert _grasped(response) == {others[0]["id"]}
         assert response["counts"]["declined"] == 1
+    assert declined_count(calibrated_server, "WIDER_THAN_OPENING") == declined_before + 2  # one per transport
     # still serving: an ordinary plan, and both health checks
     assert all(len(r["grasps"]) > 0 for r in both(calibrated_server, table_scene()))
     with GrpcClient(calibrated_server.grpc_target) as client:

@@ -184,5 +184,6 @@ class Planner:
                 self._in_flight -= 1
                 self.metrics.in_flight.set(self._in_flight)
                 self._idle.notify_all()
-        self.metrics.observe_plan(result.timings_ms, len(result.grasps))
+        declined = [obj.decline_code for obj in result.objects if obj.decline_code != "NOT_DECLINED"]
+        self.metrics.observe_plan(result.timings_ms, len(result.grasps), declined)
         return result

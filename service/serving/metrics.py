@@ -7,12 +7,17 @@
 - ``graspd_request_latency_seconds{transport}``: plan request latency, decode to encode.
 - ``graspd_stage_latency_seconds{stage}``: per pipeline stage, from ``Plan.timings_ms``.
 - ``graspd_grasps_returned``: grasps per successful plan.
+- ``graspd_objects_declined_total{code}``: objects a plan gave no grasp, by
+  ``SceneObject.decline_code`` (WIDER_THAN_OPENING, BELOW_MIN_P_SUCCESS, NO_CANDIDATE):
+  a rise in one says the cell's objects or the threshold need a look.
 - ``graspd_ready``: 1 once warmed up, 0 again while draining.
 - ``graspd_plans_in_flight``: plans running now (at most ``max_in_flight``).
 - ``graspd_overloaded_total``: plans refused because ``max_in_flight`` were running.
 """
 
 from __future__ import annotations
+
+from collections.abc import Iterable
 
 from prometheus_client import CollectorRegistry, Counter, Gauge, Histogram, generate_latest
 from prometheus_client.exposition import CONTENT_TYPE_LATEST
@@ -51,6 +56,12 @@ class Metrics:
             buckets=(0, 1, 2, 5, 10, 20, 50, 100, 1000),
             registry=self.registry,
         )
+        self.objects_declined = Counter(
+            "graspd_objects_declined",
+            "Objects a plan gave no grasp, by decline code",
+            ("code",),
+            registry=self.registry,
+        )
         self.ready = Gauge("graspd_ready", "1 once the pipeline is warmed up, 0 while draining", registry=self.registry)
         self.in_flight = Gauge("graspd_plans_in_flight", "Plans running now", registry=self.registry)
         self.overloaded = Counter(
@@ -63,10 +74,12 @@ class Metrics:
         if error is not None:
             self.errors.labels(transport=transport, error=error).inc()
 
-    def observe_plan(self, timings_ms: dict[str, float], grasps: int) -> None:
+    def observe_plan(self, timings_ms: dict[str, float], grasps: int, decline_codes: Iterable[str] = ()) -> None:
         for stage, ms in timings_ms.items():
             self.stage_latency.labels(stage=stage).observe(ms / 1e3)
         self.grasps_returned.observe(grasps)
+        for code in decline_codes:
+            self.objects_declined.labels(code=code).inc()
 
     def render(self) -> bytes:
         return generate_latest(self.registry)
