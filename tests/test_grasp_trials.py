@@ -14,7 +14,7 @@ import pytest
 from client.sim import assets, families
 from client.sim.benchmark import RoundResult, split_by_width, wilson_ci95
 from models.grasp_success import fit
-from models.pointnet_grasp import trials
+from models.pointnet_grasp import train_success, trials
 from service.core.gripper import BAXTER_ELECTRIC
 from service.runtime.success import load_calibration, p_success
 
@@ -102,8 +102,14 @@ def _synthetic_trials(path, rng: np.random.Generator, n_objects: int, family: st
     n = n_objects * per_object
     score = rng.uniform(0, 1, n).astype(np.float32)
     success = rng.uniform(0, 1, n) < score
+    crops = rng.normal(0, 0.3, (n, 256, 3)).astype(np.float32)
+    crops[success, :, 1] *= 0.3  # something for the network to find: successes are narrower crops
     np.savez(
         path,
+        crop_completed=crops,
+        crop_observed=crops,
+        mu_class=rng.integers(1, 6, n),
+        view_index=np.tile(np.repeat(np.arange(4), per_object // 4), n_objects),
         success=success,
         analytic_class=np.where(rng.uniform(0, 1, n) < 0.9, 3, 0),
         analytic_score=score,
@@ -136,3 +142,16 @@ def test_the_fitted_calibration_is_monotone_and_the_server_reads_it_as_fitted(tm
     assert 0.0 <= calibration.default_min_p_success <= 1.0
     assert (tmp_path / "v1" / "reliability.png").stat().st_size > 0
     assert "held out family" in (tmp_path / "v1" / "MODEL_CARD.md").read_text()
+
+
+def test_the_success_head_trains_on_trials_and_is_measured_against_the_analytic_score(tmp_path) -> None:
+    rng = np.random.default_rng(4)
+    _synthetic_trials(tmp_path / "train.npz", rng, 10, "convex_hull")
+    _synthetic_trials(tmp_path / "test.npz", rng, 4, "blob")
+    config = train_success.SuccessTrainConfig(epochs=2, batch_size=32)
+    summary = train_success.train(tmp_path / "train.npz", tmp_path / "test.npz", tmp_path / "run", config)
+    assert [h["epoch"] for h in summary["history"]] == [1, 2]
+    assert 0.0 <= summary["success_head"]["auc"] <= 1.0 and summary["top1_analytic"][1] > 0
+    assert summary["held_out_kept_trials"] > 0 and 0.0 <= summary["class_accuracy"] <= 1.0
+    assert (tmp_path / "run" / "reliability.png").stat().st_size > 0
+    assert "| success head |" in (tmp_path / "run" / "summary.md").read_text()

@@ -66,6 +66,9 @@ class PointNetConfig:
     attention_position: str = "II"  # Table 3's best
     attention_hidden: int = 8  # A_c / A_c*: hidden width of the per-point single-hidden-layer MLP
     attention_reduction: int = 16  # A_n / A_n*: channel reduction r (CBAM's 16)
+    # A second head beside the 5 classes: the logit of an executed grasp holding
+    # (models/pointnet_grasp/train_success.py); it shares the classifier's FC layers.
+    success_head: bool = False
 
     def __post_init__(self) -> None:
         if self.attention_position not in POSITIONS:
@@ -257,6 +260,7 @@ class PointNetGrasp(nn.Module):
             nn.Dropout(cfg.dropout),
             nn.Linear(head[-1], cfg.num_classes),
         )
+        self.success = nn.Linear(head[-1], 1) if cfg.success_head else None
 
     def _attend(self, position: str, x: torch.Tensor) -> torch.Tensor:
         return self.attention[position](x) if position in self.attention else x
@@ -271,6 +275,19 @@ class PointNetGrasp(nn.Module):
         N/k points; a crop with fewer than N points inside repeats them cyclically,
         and the stride keeps at least half of them.
         """
+        feature, transform = self.global_feature(points)
+        return self.head(feature), transform
+
+    def forward_with_success(self, points: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
+        """(class logits (B, classes), success logit (B,), feature transform): both heads on one trunk."""
+        if self.success is None:
+            raise ValueError("this network has no success head (PointNetConfig.success_head)")
+        feature, transform = self.global_feature(points)
+        hidden = self.head[:-1](feature)
+        return self.head[-1](hidden), self.success(hidden)[:, 0], transform
+
+    def global_feature(self, points: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """The max-pooled per-point feature (B, global_dim) and the feature transform."""
         x = points[:, :: self.config.point_stride] if self.config.point_stride > 1 else points  # (B, N, C) throughout
         if self.input_tnet is not None:
             x = torch.bmm(x, self.input_tnet(x))  # points @ A, as PointNet
@@ -287,7 +304,7 @@ class PointNetGrasp(nn.Module):
         x = self._attend("V", self.conv4(x))
         x = torch.cat([f64, f_mid, x], dim=2) if self.config.skip else x
         x = self._attend("VI", self.conv5(x))
-        return self.head(x.amax(dim=1)), transform
+        return x.amax(dim=1), transform
 
 
 def orthogonality_loss(transform: torch.Tensor) -> torch.Tensor:
