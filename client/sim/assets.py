@@ -313,15 +313,23 @@ def random_urdf_mesh(urdf_path: Path) -> tuple[str, float]:
     return str(urdf_path.parent / mesh.get("filename", "")), float(mesh.get("scale", "1").split()[0])
 
 
+def load_trimesh(path: str | Path, *, process: bool = True) -> trimesh.Trimesh:
+    """One triangle mesh from ``path`` (a scene's meshes concatenated)."""
+    mesh = trimesh.load(path, force="mesh", process=process)
+    if not isinstance(mesh, trimesh.Trimesh):
+        raise ValueError(f"{path}: not a triangle mesh ({type(mesh).__name__})")
+    return mesh
+
+
 def object_trimesh(spec: ObjectSpec) -> trimesh.Trimesh:
     """The object's surface in its link frame, m (mesh and URDF specs: the mesh file x scale;
     procedural ones: the exact solid)."""
     if spec.kind == "urdf":
         path, scale = random_urdf_mesh(Path(str(spec.path)))
-        mesh = trimesh.load(path, force="mesh")
+        mesh = load_trimesh(path)
         mesh.apply_scale(scale * spec.scale)
     elif spec.kind == "mesh":
-        mesh = trimesh.load(str(spec.path), force="mesh")
+        mesh = load_trimesh(str(spec.path))
         mesh.apply_scale(spec.scale)
     elif spec.kind == "box":
         mesh = trimesh.creation.box(extents=spec.dims)
@@ -330,15 +338,18 @@ def object_trimesh(spec: ObjectSpec) -> trimesh.Trimesh:
     else:
         vertices, indices = pyramid_mesh(*spec.dims)
         mesh = trimesh.Trimesh(np.asarray(vertices), np.asarray(indices).reshape(-1, 3))
-    if not isinstance(mesh, trimesh.Trimesh):
-        raise ValueError(f"{spec.name}: not a triangle mesh")
     return mesh
+
+
+def mesh_narrowest_width(mesh: trimesh.Trimesh) -> float:
+    """The smallest extent of the mesh's oriented bounding box, m."""
+    return float(np.min(mesh.bounding_box_oriented.primitive.extents))
 
 
 def narrowest_width(spec: ObjectSpec) -> float:
     """The smallest extent of the object's oriented bounding box, m: wider than the
     gripper's opening here means no parallel-jaw grasp can close on it."""
-    return float(np.min(object_trimesh(spec).bounding_box_oriented.primitive.extents))
+    return mesh_narrowest_width(object_trimesh(spec))
 
 
 # --------------------------------------------------------------------------- collision shapes
@@ -369,9 +380,7 @@ def convex_decomposition(mesh_path: str, cache_dir: Path = DEFAULT_CACHE_DIR) ->
         # trial workers run side by side and must never read a half-written decomposition.
         work = out.with_name(f"{out.name}.{os.getpid()}.tmp")
         work.mkdir(parents=True, exist_ok=True)
-        mesh = trimesh.load(source, force="mesh")
-        if not isinstance(mesh, trimesh.Trimesh):
-            raise ValueError(f"{source}: not a triangle mesh")
+        mesh = load_trimesh(source)
         mesh.export(work / visual.name)
         if mesh.is_watertight and mesh.is_convex:  # already one convex piece: V-HACD would only coarsen it
             mesh.export(work / collision.name)

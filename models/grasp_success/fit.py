@@ -37,10 +37,10 @@ from typing import Any
 import numpy as np
 from matplotlib.figure import Figure
 from scipy.optimize import isotonic_regression
-from scipy.stats import rankdata
+from scipy.stats import mannwhitneyu
 
 from models.pointnet_grasp.dataset import git_commit
-from service.core.gripper import BAXTER_ELECTRIC
+from models.pointnet_grasp.trials import fits_opening
 
 SCORERS = ("analytic", "learned", "combined")
 THRESHOLDS = tuple(round(t, 2) for t in np.arange(0.05, 0.96, 0.05))
@@ -65,7 +65,7 @@ class Trials:
         """The trials on objects that fit the opening: the service declines the others by
         their width (``service.pipeline.decline``) and offers no grasp to calibrate."""
         with np.load(path) as d:
-            fits = d["narrowest_width"][d["object_index"]] <= BAXTER_ELECTRIC.max_width
+            fits = fits_opening(d)
             fc = (d["analytic_class"] > 0) & fits
             learned = d["learned_score"]
             return cls(
@@ -92,10 +92,10 @@ def fit_isotonic(scores: np.ndarray, success: np.ndarray) -> tuple[list[float], 
     """Knots (score, p) of the isotonic fit, blocks merged to at least MIN_BLOCK trials."""
     order = np.argsort(scores, kind="stable")
     x, y = scores[order].astype(float), success[order].astype(float)
-    # Pool into bins of MIN_BLOCK trials first, then isotonic on the bin means (weighted).
-    edges = np.arange(0, len(x) + MIN_BLOCK, MIN_BLOCK)[: max(2, len(x) // MIN_BLOCK + 1)]
-    edges[-1] = len(x)
-    bins = [slice(a, b) for a, b in zip(edges[:-1], edges[1:]) if b > a]
+    # Pool into bins of MIN_BLOCK trials first (the last takes the remainder), then
+    # isotonic on the bin means, weighted by their sizes.
+    starts = np.arange(max(1, len(x) // MIN_BLOCK)) * MIN_BLOCK
+    bins = [slice(a, b) for a, b in zip(starts, [*starts[1:], len(x)])]
     bx = np.array([x[s].mean() for s in bins])
     by = np.array([y[s].mean() for s in bins])
     bw = np.array([s.stop - s.start for s in bins], float)
@@ -115,11 +115,11 @@ def apply(knots: tuple[list[float], list[float]], scores: np.ndarray) -> np.ndar
 
 
 def auc(scores: np.ndarray, labels: np.ndarray) -> float:
-    positives, negatives = int(labels.sum()), int((~labels).sum())
-    if positives == 0 or negatives == 0:
+    """ROC AUC: the Mann-Whitney U of the successes' scores over the failures', normalised."""
+    positives, negatives = scores[labels], scores[~labels]
+    if len(positives) == 0 or len(negatives) == 0:
         return float("nan")
-    ranks = rankdata(scores)
-    return float((ranks[labels].sum() - positives * (positives + 1) / 2) / (positives * negatives))
+    return float(mannwhitneyu(positives, negatives).statistic / (len(positives) * len(negatives)))
 
 
 def calibration_metrics(p: np.ndarray, success: np.ndarray, bins: int = 10) -> dict[str, float]:

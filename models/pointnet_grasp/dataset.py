@@ -89,6 +89,7 @@ from scipy.spatial.transform import Rotation
 from tqdm import tqdm
 
 from client.sim import assets
+from client.sim.assets import load_trimesh
 from models.pointnet_grasp.metrics import CLASSES
 from service.core.grasp import GraspBatch
 from service.core.gripper import GripperGeometry
@@ -153,17 +154,9 @@ def extra_procedural() -> list[DatasetObject]:
     return shapes
 
 
-def load_trimesh(path: str | Path, *, process: bool = True) -> trimesh.Trimesh:
-    """One triangle mesh from ``path`` (a scene's meshes concatenated)."""
-    mesh = trimesh.load(path, force="mesh", process=process)
-    if not isinstance(mesh, trimesh.Trimesh):
-        raise ValueError(f"{path}: not a triangle mesh ({type(mesh).__name__})")
-    return mesh
-
-
 def _fits(mesh: trimesh.Trimesh, opening: float) -> bool:
     """Some oriented-box extent is narrower than the opening."""
-    return float(np.min(mesh.bounding_box_oriented.primitive.extents)) <= opening
+    return assets.mesh_narrowest_width(mesh) <= opening
 
 
 def ycb_fitting(opening: float) -> tuple[str, ...]:

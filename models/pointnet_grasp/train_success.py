@@ -49,7 +49,7 @@ from torch import nn
 from models.grasp_success.fit import auc, calibration_metrics, reliability_plot, validation_objects
 from models.pointnet_grasp.network import PointNetConfig, PointNetGrasp, count_parameters, orthogonality_loss
 from models.pointnet_grasp.train import seed_everything
-from service.core.gripper import BAXTER_ELECTRIC
+from models.pointnet_grasp.trials import fits_opening
 
 
 @dataclass(frozen=True)
@@ -77,7 +77,7 @@ class TrialSet:
     @classmethod
     def load(cls, path: Path, crop: str) -> TrialSet:
         with np.load(path) as d:
-            fits = d["narrowest_width"][d["object_index"]] <= BAXTER_ELECTRIC.max_width
+            fits = fits_opening(d)
             return cls(
                 crops=d[f"crop_{crop}"].astype(np.float32),
                 success=d["success"].astype(bool),

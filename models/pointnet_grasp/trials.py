@@ -59,6 +59,7 @@ import json
 import multiprocessing
 import os
 import time
+from collections.abc import Mapping
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -71,13 +72,13 @@ from client.sim import assets, families
 from client.sim.assets import ObjectSpec
 from client.sim.simulation import BaxterCell, CellConfig
 from models.pointnet_grasp.dataset import MeshOracle, git_commit, mesh_labels
+from service.core.gripper import BAXTER_ELECTRIC
 from service.core.params import Limits, PlanOptions, ScoreParams
 from service.core.transform import Transform
 from service.pipeline.learned_quality import CROP, closing_region_points, expected_quality
 from service.pipeline.run import sample_scene, segment_scene, validate_points
-from service.pipeline.scoring import evaluate_grasps, learned_scores, rank_grasps
-from service.runtime.model_slots import MODEL_SLOTS, REPO_MODELS_DIR
-from service.runtime.onnx_model import OnnxModel
+from service.pipeline.scoring import combined_scores, evaluate_grasps, learned_scores
+from service.runtime.model_slots import MODEL_SLOTS, LoadedModels, load_models
 
 OUTCOMES: tuple[str, ...] = ("success", "slip", "miss", "collision")
 
@@ -115,23 +116,11 @@ def T_world_link(cell: BaxterCell, body: int) -> Transform:
 # --------------------------------------------------------------------------- one view
 
 
-@dataclass
-class Scorers:
-    """The shipped grasp-quality network, when it is there (the learned and combined scores)."""
-
-    model: OnnxModel | None
-
-    @classmethod
-    def shipped(cls) -> Scorers:
-        directory = REPO_MODELS_DIR / MODEL_SLOTS["grasp_quality"][1]
-        return cls(OnnxModel(directory) if (directory / "model.onnx").exists() else None)
-
-
 def _view_trials(
     cell: BaxterCell,
     spec: ObjectSpec,
     mesh: tuple[np.ndarray, np.ndarray, bool],
-    scorers: Scorers,
+    models: LoadedModels,
     params: TrialParams,
     rng: np.random.Generator,
 ) -> dict[str, np.ndarray] | None:
@@ -160,20 +149,18 @@ def _view_trials(
     n = len(scored)
     learned = np.full(n, np.nan, np.float32)
     combined = np.full(n, np.nan, np.float32)
-    if scorers.model is not None:
-        probabilities, counts = learned_scores(scored, scene.object_points, gripper, scorers.model)
-        learned = np.where(counts > 0, expected_quality(probabilities), np.nan).astype(np.float32)
-        metrics = scored.metrics.copy()
-        metrics[:, 0] = np.nan_to_num(learned)
-        weights = np.asarray(score_params.weights, float)
-        combined = (metrics @ weights / weights.sum()).astype(np.float32)
+    if models.grasp_quality is not None:
+        probabilities, counts = learned_scores(scored, scene.object_points, gripper, models.grasp_quality)
+        expected = expected_quality(probabilities)
+        learned = np.where(counts > 0, expected, np.nan).astype(np.float32)  # no crop: the learned scorer drops it
+        combined = combined_scores(scored.metrics, expected, score_params.weights).astype(np.float32)
 
-    # The trials: the analytic top grasp, then a random draw (force-closure ones twice as likely).
+    # The trials: the analytic top grasp (the first of the highest force-closure score, as
+    # rank_grasps orders them), then a random draw (force-closure ones twice as likely).
     chosen: list[int] = []
-    top = rank_grasps(scored, score_params)
-    if len(top):
-        matches = np.flatnonzero(np.all(np.isclose(scored.positions, top.positions[0]), axis=1))
-        chosen.append(int(matches[0]))
+    closing = np.flatnonzero(scored.quality_classes > 0)
+    if len(closing):
+        chosen.append(int(closing[np.argmax(scored.scores[closing])]))
     weights_draw = np.where(scored.quality_classes > 0, 2.0, 1.0)
     weights_draw[chosen] = 0.0
     extra = min(params.trials_per_view - len(chosen), int((weights_draw > 0).sum()))
@@ -219,7 +206,7 @@ def _view_trials(
         "analytic_score": trials.scores.astype(np.float32),
         "learned_score": learned[rows],
         "combined_score": combined[rows],
-        "analytic_top": np.arange(len(rows)) < (1 if len(top) else 0),
+        "analytic_top": np.arange(len(rows)) < (1 if len(closing) else 0),
         "width": trials.widths.astype(np.float32),
         "approach_z": (-trials.rotation_matrices[:, 2, 0]).astype(np.float32),
         "candidates": np.full(len(rows), n, np.int64),
@@ -272,22 +259,23 @@ def _object_seed(spec: ObjectSpec) -> list[int]:
 _worker: dict[str, Any] = {}
 
 
-def _worker_state(config: CellConfig) -> tuple[BaxterCell, Scorers]:
-    """One cell and one network per process (making a cell costs ~1 s)."""
+def _worker_state(config: CellConfig) -> tuple[BaxterCell, LoadedModels]:
+    """One cell and the shipped grasp-quality network per process (making a cell costs ~1 s)."""
     if _worker.get("config") != config:
         if "cell" in _worker:
             _worker["cell"].close()
-        _worker.update(config=config, cell=BaxterCell(config, objects=()), scorers=Scorers.shipped())
-    return _worker["cell"], _worker["scorers"]
+        models = load_models({"grasp_quality": MODEL_SLOTS["grasp_quality"].default})
+        _worker.update(config=config, cell=BaxterCell(config, objects=()), models=models)
+    return _worker["cell"], _worker["models"]
 
 
 def object_trials(spec: ObjectSpec, params: TrialParams, cache_dir: Path) -> dict[str, np.ndarray]:
-    cell, scorers = _worker_state(CellConfig(cache_dir=cache_dir, depth_noise_std=params.depth_noise))
+    cell, models = _worker_state(CellConfig(cache_dir=cache_dir, depth_noise_std=params.depth_noise))
     mesh = object_mesh(spec)
     parts = []
     for view in range(params.views):
         rng = np.random.default_rng([params.seed, *_object_seed(spec), view])
-        trials = _view_trials(cell, spec, mesh, scorers, params, rng)
+        trials = _view_trials(cell, spec, mesh, models, params, rng)
         if trials is not None:
             trials["view_index"] = np.full(len(trials["success"]), view, np.int64)
             parts.append(trials)
@@ -383,6 +371,13 @@ def generate(
     Path(str(out) + ".summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     Path(str(out) + ".summary.md").write_text(summary_markdown(summary, out))
     return summary
+
+
+def fits_opening(data: Mapping[str, np.ndarray]) -> np.ndarray:
+    """Per trial of a trials file: its object's narrowest width (mesh oriented box) is within
+    the Baxter opening. The service declines the others by their width, so fits and
+    evaluations of the grasps it offers use these rows."""
+    return data["narrowest_width"][data["object_index"]] <= BAXTER_ELECTRIC.max_width
 
 
 def _rate(mask: np.ndarray) -> float:

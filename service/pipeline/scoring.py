@@ -59,6 +59,7 @@ crop and the inference times go into the plan's timings as ``score.crop`` and
 from __future__ import annotations
 
 import time
+from collections.abc import Sequence
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -210,6 +211,15 @@ def learned_scores(
     return probabilities, counts
 
 
+def combined_scores(metrics: np.ndarray, learned: np.ndarray, weights: Sequence[float]) -> np.ndarray:
+    """The "combined" score: GraphGrasp's weighted metrics with the network's expected
+    quality E_L in place of S_F (``metrics`` (N, 5) as ``GraspBatch.metrics``)."""
+    metrics = metrics.copy()
+    metrics[:, 0] = learned
+    w = np.asarray(weights, dtype=np.float64)
+    return metrics @ w / w.sum()
+
+
 def score_candidates(
     candidates: GraspBatch,
     objects: list[ObjectCloud],
@@ -252,10 +262,7 @@ def score_candidates(
         scores = learned
         keep = counts > 0
     else:
-        metrics = scored.metrics.copy()
-        metrics[:, 0] = learned  # E_L in place of S_F
-        weights = np.asarray(params.weights, dtype=np.float64)
-        scores = metrics @ weights / weights.sum()
+        scores = combined_scores(scored.metrics, learned, params.weights)
         keep = scored.quality_classes > 0
     scored = scored.with_scores(
         scores=scores, mu_min=scored.mu_min, quality_classes=scored.quality_classes, metrics=scored.metrics
