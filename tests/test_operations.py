@@ -38,11 +38,13 @@ from service.serving.settings import Settings, add_arguments, settings_from
 
 KEYS = ("key-one", "key-two")
 # Plans of the standard synthetic view that take long on purpose (dense voxels, many
-# seeds, the analytic scorer so that no model's cost enters). Measured in-process on two
-# idle x86_64 cores: SLOW 8.5 s, well past the 2 s request timeout and long enough to send
-# four refused requests beside it; DRAIN_PLAN 18 s alone, so that two of them are still
-# running ~4 s after SIGTERM even on a machine twice as fast. (1000 seeds x 32 took 38 s
-# alone and two of them outlived a 60 s grace period on a slower CI machine.)
+# seeds, the analytic scorer so that no model's cost enters). SLOW must outlast the 2 s
+# request timeout and leave time for four refused requests beside it; two DRAIN_PLANs
+# must still be running a few seconds after SIGTERM. `pytest tests/test_operations.py
+# --durations=8` on a 2-core x86_64 VM: the REST timeout test (one SLOW plan, waited
+# out) 8.5 s, the drain test (two DRAIN_PLANs side by side) 30.7 s. The grace period is
+# far above that because 1000 seeds x 32 orientations, two at a time, outlived a 60 s
+# grace on a slower CI machine.
 SLOW = {"voxel_size": 0.002, "sampling": {"seeds_per_object": 400, "orientations": 16}, "scorer": "analytic"}
 DRAIN_PLAN = {"voxel_size": 0.002, "sampling": {"seeds_per_object": 600, "orientations": 24}, "scorer": "analytic"}
 BIG_LIMITS = ["--max-points", "400000", "--max-body-bytes", str(8 << 20)]
