@@ -298,7 +298,7 @@ WIRE_ERRORS = [
     ({"voxel_size": 1e-6}, "options.voxel_size", "must be 0 (no downsampling) or in [0.001, 0.1]"),
     ({"grasps_per_object": 0}, "options.grasps_per_object", "must be in [1, 1000]"),
     ({"max_grasps": 100000}, "options.max_grasps", "must be in [1, 10000]"),
-    ({"scorer": "best"}, "options.scorer", "must be one of ['analytic', 'learned', 'combined']"),
+    ({"scorer": "best"}, "options.scorer", "must be one of ['analytic', 'learned', 'combined', 'success']"),
     ({"filter": {"outlier_radius": 0.0}}, "options.filter.outlier_radius", "must be in (0.0, 0.2]"),
     ({"sampling": {"orientations": 0}}, "options.sampling.orientations", "must be in [1, 64]"),
     ({"scoring": {"nms_angle_deg": 200}}, "options.scoring.nms_angle_deg", "must be in [0.0, 180.0]"),

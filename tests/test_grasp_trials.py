@@ -16,6 +16,7 @@ from client.sim.benchmark import RoundResult, split_by_width, wilson_ci95
 from models.grasp_success import fit
 from models.pointnet_grasp import train_success, trials
 from service.core.gripper import BAXTER_ELECTRIC
+from service.pipeline.success_features import FEATURE_NAMES, features_from
 from service.runtime.success import load_calibration, p_success
 
 
@@ -55,6 +56,18 @@ def test_a_tiny_executed_trial_run_labels_every_trial_and_resumes(tmp_path) -> N
     assert set(data["mu_class"]) <= {1, 2, 3, 4, 5}
     assert data["analytic_top"].sum() <= 1 and data["analytic_top"][0] == (data["analytic_class"][0] > 0)
     assert np.all(np.isfinite(data["learned_score"]))  # the shipped network scored every trial
+    # The success model's features are the service's, rebuilt from the raw pieces stored beside them.
+    rebuilt = features_from(
+        data["metrics"],
+        data["rotation"],
+        data["position"],
+        data["width"],
+        data["object_top"],
+        BAXTER_ELECTRIC.max_width,
+    )
+    assert data["features"].shape == (m, len(FEATURE_NAMES)) and np.allclose(rebuilt, data["features"], atol=1e-6)
+    assert np.allclose(data["features"][:, FEATURE_NAMES.index("approach_down")], data["approach_z"], atol=1e-6)
+    assert data["class_probabilities"].shape == (m, 5) and (data["observed_count"] >= 0).all()
     assert data["object_family"].tolist() == ["convex_hull"] and 0.0 < data["narrowest_width"][0] < 0.2
     meta = json.loads(str(data["meta"]))
     assert meta["trials"] == m and meta["trials_per_cpu_s"] > 0

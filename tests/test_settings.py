@@ -56,6 +56,7 @@ FLAGS = (
     "--shape-model",
     "--relation-model",
     "--success-calibration",
+    "--success-model",
     "--model-threads",
 )
 DEFAULTS = {

@@ -193,8 +193,9 @@ def main(argv: list[str]) -> int:
     parser.add_argument(
         "--scorers",
         type=lambda s: tuple(v for v in s.split(",") if v),
-        default=("analytic", "combined"),
-        help="scorers timed in process, comma separated (analytic, learned, combined) [analytic,combined]",
+        default=("analytic", "combined", "success"),
+        help="scorers timed in process, comma separated (analytic, learned, combined, success) "
+        "[analytic,combined,success]",
     )
     creds.add_arguments(parser)
     args = parser.parse_args(argv)
@@ -215,7 +216,8 @@ def main(argv: list[str]) -> int:
     rng = np.random.default_rng(args.seed)
     clouds = {size: resample(scene, rendered, size, rng) for size in args.sizes}
     models = load_server_models()
-    scorers = tuple(s for s in args.scorers if s == "analytic" or models.grasp_quality is not None)
+    loaded = {"learned": models.grasp_quality, "combined": models.grasp_quality, "success": models.success_model}
+    scorers = tuple(s for s in args.scorers if s == "analytic" or loaded.get(s) is not None)
     by_scorer = stage_latency(
         rendered.points_world, rendered.T_world_camera, args.repeats, progress, models=models, scorers=scorers
     )

@@ -209,6 +209,10 @@ PLANNERS: dict[str, tuple[str, Callable[..., Planner]]] = {
         "graspd's best grasp by the combined scorer (the network's expected quality in place of S_F)",
         lambda client, **kw: ServicePlanner(client, choose="best", options={"scorer": "combined"}, **kw),
     ),
+    "success": (
+        "graspd's best grasp by the success scorer (the executed-success model's p_success)",
+        lambda client, **kw: ServicePlanner(client, choose="best", options={"scorer": "success"}, **kw),
+    ),
     "random": (
         "a random valid candidate of graspd's analytic ranking (max_grasps 50), the round's RNG",
         # pinned to the analytic pool, so it does not change with the server's models

@@ -5,7 +5,8 @@
 
 The ranking has to predict the outcome of a grasp, so the labels come from
 executing grasps (VGN's and GIGA's self-supervised simulated trials), not only from
-the analytic test on the full mesh. Per object (``client.sim.families``) and view:
+the analytic test on the full mesh. (Poses, metrics and the other pieces of the
+success model's features are in the table frame: z up, table at z = 0.) Per object (``client.sim.families``) and view:
 
 1. The object dropped in a random pose on the Baxter cell's table
    (``BaxterCell.reset_scene("single")``, settled), one D415 view
@@ -41,6 +42,10 @@ File format (one ``.npz``, rows = trials):
     learned_score (M,) float32   combined_score (M,) float32 (NaN without the model)
     analytic_top (M,) bool  the view's top analytic grasp    width (M,) float32 m
     approach_z (M,) float32 approach . -z (1 = straight down)  candidates (M,) int64 in the view
+    metrics (M, 5) float32 GraspBatch.metrics   rotation (M, 3, 3) float32   position (M, 3) float32 m
+    object_top (M,) float32 m   features (M, F) float32 service.pipeline.success_features
+    class_probabilities (M, 5) float32 the network's (NaN without it)
+    observed_count (M,) int64 observed points in the closing region (0 without the network)
     object_index (M,) int64 into object_names   view_index (M,) int64
     object_names (K,) str   object_family (K,) str   narrowest_width (K,) float32 m (mesh OBB)
     meta () str  JSON: parameters, counts, trials per CPU-second, git commit
@@ -72,15 +77,19 @@ from client.sim import assets, families
 from client.sim.assets import ObjectSpec
 from client.sim.simulation import BaxterCell, CellConfig
 from models.pointnet_grasp.dataset import MeshOracle, git_commit, mesh_labels
+from service.core.grasp import LEARNED_CLASSES
 from service.core.gripper import BAXTER_ELECTRIC
-from service.core.params import Limits, PlanOptions, ScoreParams
+from service.core.params import METRIC_NAMES, Limits, PlanOptions, ScoreParams
 from service.core.transform import Transform
 from service.pipeline.learned_quality import CROP, closing_region_points, expected_quality
 from service.pipeline.run import sample_scene, segment_scene, validate_points
 from service.pipeline.scoring import combined_scores, evaluate_grasps, learned_scores
+from service.pipeline.success_features import FEATURE_NAMES, grasp_features, object_tops
 from service.runtime.model_slots import MODEL_SLOTS, LoadedModels, load_models
 
 OUTCOMES: tuple[str, ...] = ("success", "slip", "miss", "collision")
+# Bumped when a shard's fields change, so a resumed run does not mix shards of two layouts.
+SHARD_FORMAT = 2
 
 
 @dataclass(frozen=True)
@@ -92,7 +101,8 @@ class TrialParams:
     max_points: int = 100_000
 
     def digest(self) -> str:
-        return hashlib.sha1(json.dumps(asdict(self), sort_keys=True).encode()).hexdigest()[:12]
+        fields = asdict(self) | {"shard_format": SHARD_FORMAT}
+        return hashlib.sha1(json.dumps(fields, sort_keys=True).encode()).hexdigest()[:12]
 
 
 # --------------------------------------------------------------------------- the object's mesh in the cell
@@ -149,6 +159,8 @@ def _view_trials(
     n = len(scored)
     learned = np.full(n, np.nan, np.float32)
     combined = np.full(n, np.nan, np.float32)
+    probabilities = np.full((n, LEARNED_CLASSES), np.nan)
+    counts = np.zeros(n, np.int64)
     if models.grasp_quality is not None:
         probabilities, counts = learned_scores(scored, scene.object_points, gripper, models.grasp_quality)
         expected = expected_quality(probabilities)
@@ -210,6 +222,14 @@ def _view_trials(
         "width": trials.widths.astype(np.float32),
         "approach_z": (-trials.rotation_matrices[:, 2, 0]).astype(np.float32),
         "candidates": np.full(len(rows), n, np.int64),
+        # The raw pieces of the success model's features (table frame), and the features themselves.
+        "metrics": trials.metrics.astype(np.float32),
+        "rotation": trials.rotation_matrices.astype(np.float32),
+        "position": trials.positions.astype(np.float32),
+        "object_top": object_tops(trials, sampled.grasp_objects).astype(np.float32),
+        "features": grasp_features(trials, sampled.grasp_objects, gripper),
+        "class_probabilities": probabilities[rows].astype(np.float32),
+        "observed_count": counts[rows].astype(np.int64),
     }
 
 
@@ -228,6 +248,13 @@ FIELDS = (
     "width",
     "approach_z",
     "candidates",
+    "metrics",
+    "rotation",
+    "position",
+    "object_top",
+    "features",
+    "class_probabilities",
+    "observed_count",
     "view_index",
 )
 
@@ -244,6 +271,12 @@ def empty_trials() -> dict[str, np.ndarray]:
         "combined_score": ((0,), np.float32),
         "width": ((0,), np.float32),
         "approach_z": ((0,), np.float32),
+        "metrics": ((0, len(METRIC_NAMES)), np.float32),
+        "rotation": ((0, 3, 3), np.float32),
+        "position": ((0, 3), np.float32),
+        "object_top": ((0,), np.float32),
+        "features": ((0, len(FEATURE_NAMES)), np.float32),
+        "class_probabilities": ((0, LEARNED_CLASSES), np.float32),
     }
     return {k: np.zeros(*shapes.get(k, ((0,), np.int64))) for k in FIELDS}
 

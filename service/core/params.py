@@ -37,7 +37,10 @@ METRIC_NAMES: tuple[str, ...] = ("force_closure", "flatness", "stability", "cent
 # 2 points of "analytic" in simulated success (single 98.9 vs 100 %, pile 93.0 vs
 # 94.3 %, packed 95.4 vs 96.5 %) and made a plan ~8x slower (987 vs 118 ms median on
 # the standard scene); the learned scorers are one request option away.
-SCORERS: tuple[str, ...] = ("analytic", "learned", "combined")
+# "success" ranks the force-closure candidates by the executed-success model's
+# p_success (``service.pipeline.success_features``, ``models/success_mlp``): the
+# analytic metrics with the grasp's pose against the table and the opening.
+SCORERS: tuple[str, ...] = ("analytic", "learned", "combined", "success")
 # Stacked-objects paper, Sec. 5.3: class security scores (pyramids first, cubes
 # last). The paper has no "other" class: 0.2 (the cylinder's value, the middle of
 # its range) neither promotes nor demotes an irregular object; "unknown" (no

@@ -12,8 +12,10 @@ and one finding, each with a reason in words (``SceneObject.declined``) and a co
   what the object stands on), is more than the gripper's ``max_width``: no
   direction fits between the fingers. Checked before scoring, so its candidates
   cost nothing and leave room in ``max_grasps`` for the others.
-- ``BELOW_MIN_P_SUCCESS``: the best grasp the scorer kept has a calibrated
-  p_success (``service.runtime.success``) below ``min_p_success``. Checked before
+- ``BELOW_MIN_P_SUCCESS``: the best grasp the scorer kept has a p_success below
+  ``min_p_success``: the executed-success model's under the "success" scorer
+  (``service.pipeline.success_features``), the calibrated score's under the others
+  (``service.runtime.success``). Checked before
   the per-object and overall top-k, so the others fill the freed places.
 - ``NO_CANDIDATE`` (not a decline): no collision-free candidate at all, or none
   the scorer kept.
@@ -67,9 +69,15 @@ def decline_wide(objects: Sequence[ObjectCloud], gripper: GripperGeometry) -> di
     return declines
 
 
-def min_p_success_for(params: DeclineParams, calibration: SuccessCalibration | None, scorer: str) -> float:
-    """The threshold a plan applies: the request's, else the calibration's default; 0 (off)
-    where no calibration maps ``scorer``. A request that sets one above 0 there is refused."""
+def min_p_success_for(
+    params: DeclineParams, calibration: SuccessCalibration | None, scorer: str, success_default: float | None = None
+) -> float:
+    """The threshold a plan applies: the request's, else the default of what gives its grasps
+    p_success: the success model's (``success_default``, its card's) under the "success"
+    scorer, which ranks by it; the calibration's otherwise; 0 (off) where no calibration
+    maps ``scorer``. A request that sets one above 0 there is refused."""
+    if scorer == "success" and success_default is not None:
+        return success_default if params.min_p_success is None else float(params.min_p_success)
     if calibration is None or not calibration.covers(scorer):
         if params.min_p_success is not None and params.min_p_success > 0:
             if calibration is None:

@@ -186,6 +186,11 @@ def check_scorer(score: ScoreParams, models: LoadedModels) -> None:
             "score.scorer",
             f"{score.scorer!r} needs the grasp-quality model, which this server has not loaded; use 'analytic'",
         )
+    if score.scorer == "success" and models.success_model is None:
+        raise InvalidArgument(
+            "score.scorer",
+            "'success' needs the executed-success model, which this server has not loaded; use 'analytic'",
+        )
 
 
 def plan(
@@ -201,7 +206,8 @@ def plan(
     ``models``: the learned models this server loaded (None = none: analytic
     scoring, no shape classes or relations, no p_success).
     Returns objects and grasps in that same frame, grasps ranked best first (by
-    p_success where the success calibration maps the scorer, else by score); declined
+    p_success where the success calibration maps the scorer or the scorer is "success",
+    else by score); declined
     objects get none and say why (``service.pipeline.decline``).
     Raises ``InvalidArgument`` / ``ResourceExhausted`` for bad input.
     """
@@ -214,8 +220,12 @@ def plan(
     check_scorer(options.score, models)
     scorer = options.score.scorer
     loaded = models.success_calibration
-    min_p_success = min_p_success_for(options.decline, loaded, scorer)
-    calibration = loaded if loaded is not None and loaded.covers(scorer) else None  # what this plan applies
+    success_default = None
+    if scorer == "success" and models.success_model is not None:
+        success_default = float(models.success_model.card.get("default_min_p_success", 0.0))
+    min_p_success = min_p_success_for(options.decline, loaded, scorer, success_default)
+    # What this plan applies: under "success" the scorer's own p_success, no calibration.
+    calibration = loaded if loaded is not None and loaded.covers(scorer) and scorer != "success" else None
     rng = np.random.default_rng(options.seed)
     timer = StageTimer()
 
@@ -249,6 +259,7 @@ def plan(
             options.score,
             points=scene.object_points,
             model=models.grasp_quality,
+            success_model=models.success_model,
             timings=timer.ms,
         )
         if calibration is not None:
@@ -279,6 +290,8 @@ def plan(
     versions = {"graspd": __version__, "scorer": scorer, **models.versions()}
     if calibration is None:  # none loaded, or it has no map for this scorer: it gave this plan nothing
         versions.pop("grasp_success", None)
+    if scorer != "success":  # loaded, but only the "success" scorer uses it
+        versions.pop("success_model", None)
     return Plan(
         frame=options.frame,
         objects=described,

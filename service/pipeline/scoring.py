@@ -45,6 +45,12 @@ for the measured reason):
   kept: S = (b1 E_L + b2 S_f + b3 S_s + b4 S_g + b5 S_c) / sum(b). Rejection is
   the analytic one (quality class 0 dropped): the network re-ranks the grasps
   the analytic test lets through.
+- ``success``: the executed-success model's p_success
+  (``service.pipeline.success_features``: the five metrics above, the approach
+  against the table, the opening used, the depth on the object), i.e. ranked by
+  how likely the grasp is to hold when executed. Rejection is the analytic one.
+  The score is that p_success and fills the grasp's ``p_success`` too; the
+  feature build and the network's call go into the timings as ``score.success``.
 
 With a learned scorer the candidates are cropped and run through the network in
 one batched onnxruntime call: every candidate under ``learned``, the ones the
@@ -75,6 +81,8 @@ from service.pipeline.learned_quality import (
     predict_quality,
 )
 from service.pipeline.objects import ObjectCloud
+from service.pipeline.success_features import grasp_features, predict_success
+from service.runtime.onnx_model import OnnxModel
 
 
 def quality_class(grid_index: np.ndarray, grid_size: int) -> np.ndarray:
@@ -228,6 +236,7 @@ def score_candidates(
     *,
     points: np.ndarray | None = None,
     model: QualityModel | None = None,
+    success_model: OnnxModel | None = None,
     timings: dict[str, float] | None = None,
 ) -> tuple[GraspBatch, np.ndarray]:
     """Score every candidate with ``params.scorer`` (see the module docstring): the scored
@@ -235,12 +244,27 @@ def score_candidates(
 
     ``points``: the observed points the learned scorers crop (table frame, as the
     candidates); ``model``: the loaded grasp-quality network (``OnnxModel``);
+    ``success_model``: the executed-success network (the "success" scorer);
     ``timings``: the plan's stage timings, which get ``score.crop`` / ``score.inference``.
     """
     scorer = params.scorer
     scored = evaluate_grasps(candidates, objects, gripper, params)
     if scorer == "analytic" or len(scored) == 0:
         return scored, scored.quality_classes > 0
+    if scorer == "success":
+        if success_model is None:
+            raise ValueError("scorer 'success' needs the executed-success model")
+        keep = scored.quality_classes > 0
+        rows = np.flatnonzero(keep)
+        start = time.perf_counter()
+        p = np.zeros(len(scored), dtype=np.float32)
+        p[rows] = predict_success(success_model, grasp_features(scored[rows], objects, gripper))
+        if timings is not None:
+            timings["score.success"] = timings.get("score.success", 0.0) + (time.perf_counter() - start) * 1e3
+        scored = scored.with_scores(
+            scores=p, mu_min=scored.mu_min, quality_classes=scored.quality_classes, metrics=scored.metrics
+        )
+        return scored.with_p_success(p), keep
     if model is None or points is None:
         raise ValueError(f"scorer {scorer!r} needs the grasp-quality model and the observed points")
     if scorer not in ("learned", "combined"):

@@ -3,7 +3,7 @@
 ``plan()`` takes a ``LoadedModels`` and passes each stage the model it needs;
 ``None`` in a slot means "not loaded" and the stage falls back to what it can do
 without it (the analytic scorer; shape class "unknown"; no relations; no
-p_success, so nothing is declined for it). Which models a server loads is a
+p_success, so nothing is declined for it; no "success" scorer). Which models a server loads is a
 setting (``service.serving.settings``), by default the versions shipped in the
 repository's ``models/``.
 
@@ -42,6 +42,7 @@ MODEL_SLOTS: dict[str, ModelSlot] = {
     "shape_classifier": ModelSlot("shape_classification", "socn/v1"),
     "relation": ModelSlot("relation", "relation_mlp/v1"),
     "grasp_success": ModelSlot(CALIBRATION_TASK, "grasp_success/v1", "calibration", "success_calibration"),
+    "success_model": ModelSlot("grasp_success", "success_mlp/v1"),
 }
 
 
@@ -55,6 +56,7 @@ class LoadedModels:
     shape_classifier: OnnxModel | None = None
     relation: OnnxModel | None = None
     success_calibration: SuccessCalibration | None = None
+    success_model: OnnxModel | None = None  # the executed-success network behind the "success" scorer
 
     def versions(self) -> dict[str, str]:
         """slot -> "name/version" for every loaded model (goes into ``Plan.versions``)."""

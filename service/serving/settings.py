@@ -17,7 +17,7 @@ with a message naming the setting (or the variable it came from), which
 
 Models: each ``*_model`` is a model directory (``model.onnx`` + ``model.json``)
 relative to ``models_dir`` or absolute, or ``none`` to run without it (the
-analytic scorer; shape class "unknown"; no relations). ``success_calibration``
+analytic scorer; shape class "unknown"; no relations; no ``success`` scorer). ``success_calibration``
 is a directory the same way, holding ``calibration.json`` (``service.runtime.success``);
 ``none`` runs without it: grasps carry no p_success (0) and nothing is declined
 for a low one. Every named model loads at start-up; a missing or corrupt one
@@ -155,6 +155,10 @@ class Settings(BaseSettings):
         default=MODEL_SLOTS["grasp_success"].default,
         description="success calibration (score -> p_success): a directory with `calibration.json`, or `none`",
     )
+    success_model: str = Field(
+        default=MODEL_SLOTS["success_model"].default,
+        description="executed-success network behind the `success` scorer, or `none`",
+    )
     model_threads: int = Field(default=1, ge=1, description="onnxruntime threads per model")
 
     @classmethod
@@ -243,6 +247,7 @@ class Settings(BaseSettings):
             "shape_classifier": self.shape_model,
             "relation": self.relation_model,
             "grasp_success": self.success_calibration,
+            "success_model": self.success_model,
         }
 
     @property

@@ -254,7 +254,8 @@ class PlanOptions(_Request):
     scoring: ScoringOptions | None = None
     scorer: str | None = _option(
         "options.scorer",
-        '"analytic", "learned" or "combined"; the learned ones need the server\'s grasp-quality model',
+        '"analytic", "learned", "combined" or "success"; "learned" and "combined" need the server\'s '
+        'grasp-quality model, "success" its executed-success model',
     )
     ordering: OrderingOptions | None = None
     decline: DeclineOptions | None = None

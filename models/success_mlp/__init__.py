@@ -1,0 +1,1 @@
+"""The executed-success model: grasp features -> the probability that executing the grasp holds."""

@@ -1,0 +1,376 @@
+"""Train the success MLP on executed grasp trials, evaluate it on a held-out family, export ONNX + card.
+
+    OMP_NUM_THREADS=1 nice .venv/bin/python -m models.success_mlp.train \\
+        --train data/grasp_trials/train.npz --test data/grasp_trials/held_out.npz \\
+        --export models/success_mlp/v1
+
+Data: the trials of ``models.pointnet_grasp.trials`` (the service's own candidates on
+one rendered view, executed with the bench's protocol). It is fitted on the
+trials the scorer will rank: those the analytic test keeps (force closure on the
+observed normals), on every object, those wider than the opening included (they
+are where a wide grasp does not hold, and the opening is a feature). Fitting on
+every trial instead, the rejected ones too, gave a lower validation AUC on the
+offered grasps (0.816 against 0.843 at seed 0) and a worse top-1 (92.1% against
+94.7%, 76 views). The training families are split
+4:1 by object (``models.grasp_success.fit.validation_objects``, a hash of the
+name); the validation objects pick the epoch (early stopping on their log loss)
+and the decline threshold. The held-out family (``--test``) is only evaluated.
+
+Training: full-batch Adam (``--lr`` 0.01, ``--weight-decay`` 1e-3), binary cross
+entropy, up to ``--epochs`` 2000, the epoch with the lowest validation loss kept.
+Seconds on one core.
+
+What it reports, on the validation objects and on the held-out family, over the
+grasps the "success" scorer offers (force closure on the observed normals, the
+analytic veto it keeps) on objects that fit the opening:
+- Brier score, expected calibration error and ROC AUC, against the analytic
+  score through the shipped calibration (``grasp_success/v1``), on the same rows;
+- top-1: per view, the executed trial each ranks first, and how often it held;
+- the ablation: the same network on the five analytic metrics only (what the
+  pose and opening features add).
+The reliability diagram on the held-out family goes into ``reliability.png``.
+
+Decline default: on the validation objects, per view, the grasp the model ranks
+first; the threshold that keeps the most successes minus failures
+(``models.grasp_success.fit.threshold_table``).
+
+Export (``models.onnx_export``): ``model.onnx`` (sigmoid inside, raw features in,
+``p_success`` (B, 1) out), ``model.json`` (task ``grasp_success``, the feature
+names, ``default_min_p_success``), ``MODEL_CARD.md``; onnxruntime against torch on
+the held-out features at batch 1 and 256, latency at one plan's batch.
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import json
+import sys
+import time
+from dataclasses import dataclass
+from functools import partial
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+
+from models.grasp_success.fit import (
+    calibration_metrics,
+    reliability_plot,
+    threshold_table,
+    validation_objects,
+)
+from models.onnx_export import check_parity, export_and_load, time_calls, write_card
+from models.pointnet_grasp.dataset import git_commit
+from models.pointnet_grasp.trials import fits_opening
+from models.success_mlp.network import HIDDEN, Probability, SuccessMLP
+from service.core.params import METRIC_NAMES
+from service.pipeline.success_features import FEATURE_NAMES
+from service.runtime.model_slots import REPO_MODELS_DIR
+from service.runtime.success import CALIBRATION_FILE, load_calibration, p_success
+
+LATENCY_BATCH = 256  # force-closure candidates of a plan of the standard scene, in round numbers
+ANALYTIC_CALIBRATION = "grasp_success/v1"
+
+
+@dataclass(frozen=True)
+class TrialRows:
+    """The columns of a trials file this training reads."""
+
+    features: np.ndarray
+    success: np.ndarray
+    force_closure: np.ndarray  # what the analytic test keeps: the trials the scorer ranks
+    offered: np.ndarray  # what the "success" scorer offers: force closure, object fits the opening
+    analytic_score: np.ndarray
+    view: np.ndarray  # one id per (object, view)
+    object_index: np.ndarray
+    object_names: np.ndarray
+    families: np.ndarray
+
+    @classmethod
+    def load(cls, path: Path) -> TrialRows:
+        with np.load(path) as d:
+            if "features" not in d.files:
+                raise SystemExit(f"{path}: no 'features' (made before the success features; regenerate it)")
+            return cls(
+                features=d["features"].astype(np.float32),
+                success=d["success"].astype(bool),
+                force_closure=d["analytic_class"] > 0,
+                offered=(d["analytic_class"] > 0) & fits_opening(d),
+                analytic_score=d["analytic_score"].astype(np.float64),
+                view=d["object_index"] * 1000 + d["view_index"],
+                object_index=d["object_index"],
+                object_names=d["object_names"],
+                families=d["object_family"],
+            )
+
+
+def fit_network(
+    X: np.ndarray, y: np.ndarray, X_val: np.ndarray, y_val: np.ndarray, args: argparse.Namespace
+) -> tuple[SuccessMLP, dict[str, Any]]:
+    """Full-batch Adam on BCE; the state with the lowest validation loss."""
+    torch.manual_seed(args.seed)
+    net = SuccessMLP(n_features=X.shape[1])
+    net.mean.copy_(torch.from_numpy(X.mean(axis=0)))
+    net.std.copy_(torch.from_numpy(np.maximum(X.std(axis=0), 1e-3)))
+    optimizer = torch.optim.Adam(net.parameters(), lr=args.lr, weight_decay=args.weight_decay)
+    loss_fn = nn.BCEWithLogitsLoss()
+    Xt, yt = torch.from_numpy(X), torch.from_numpy(y.astype(np.float32))
+    Xv, yv = torch.from_numpy(X_val), torch.from_numpy(y_val.astype(np.float32))
+    best = (float("inf"), 0, {k: v.clone() for k, v in net.state_dict().items()})
+    for epoch in range(args.epochs):
+        net.train()
+        optimizer.zero_grad()
+        loss = loss_fn(net(Xt), yt)
+        loss.backward()
+        optimizer.step()
+        net.eval()
+        with torch.no_grad():
+            val = float(loss_fn(net(Xv), yv))
+        if val < best[0]:
+            best = (val, epoch + 1, {k: v.clone() for k, v in net.state_dict().items()})
+    net.load_state_dict(best[2])
+    net.eval()
+    return net, {"best_epoch": best[1], "validation_loss": best[0], "epochs": args.epochs}
+
+
+def predict(net: SuccessMLP, X: np.ndarray) -> np.ndarray:
+    with torch.no_grad():
+        return torch.sigmoid(net(torch.from_numpy(np.ascontiguousarray(X, dtype=np.float32)))).numpy()
+
+
+def top1(scores: np.ndarray, success: np.ndarray, view: np.ndarray) -> dict[str, float]:
+    """Per view, the trial ``scores`` ranks first (first of ties): how often it held."""
+    rows_of: dict[int, list[int]] = collections.defaultdict(list)
+    for i, v in enumerate(view):
+        rows_of[int(v)].append(i)
+    firsts = [rows[int(np.argmax(scores[rows]))] for rows in map(np.asarray, rows_of.values())]
+    return {"views": len(firsts), "success": float(success[firsts].mean()) if firsts else float("nan")}
+
+
+def first_per_view(scores: np.ndarray, view: np.ndarray) -> np.ndarray:
+    """Indices of the first-ranked trial of each view."""
+    rows_of: dict[int, list[int]] = collections.defaultdict(list)
+    for i, v in enumerate(view):
+        rows_of[int(v)].append(i)
+    return np.asarray([rows[int(np.argmax(scores[rows]))] for rows in map(np.asarray, rows_of.values())], int)
+
+
+def evaluate(p: np.ndarray, analytic_p: np.ndarray, rows: TrialRows, mask: np.ndarray) -> dict[str, Any]:
+    """The model's p and the calibrated analytic score on the same offered rows."""
+    y, view = rows.success[mask], rows.view[mask]
+    return {
+        "success_mlp": calibration_metrics(p[mask], y) | {"top1": top1(p[mask], y, view)},
+        "analytic": calibration_metrics(analytic_p[mask], y) | {"top1": top1(rows.analytic_score[mask], y, view)},
+    }
+
+
+def train(args: argparse.Namespace) -> dict[str, Any]:
+    torch.set_num_threads(1)
+    start = time.perf_counter()
+    data = TrialRows.load(args.train)
+    test = TrialRows.load(args.test) if args.test is not None else None
+    is_val = np.isin(data.object_index, validation_objects(data.object_names))
+    calibration = load_calibration(REPO_MODELS_DIR / ANALYTIC_CALIBRATION / CALIBRATION_FILE)
+
+    def analytic_p(rows: TrialRows) -> np.ndarray:
+        return p_success(calibration, rows.analytic_score, "analytic").astype(np.float64)
+
+    X, y = data.features, data.success
+    fit_rows, val_rows = ~is_val & data.force_closure, is_val & data.force_closure
+    net, fit_info = fit_network(X[fit_rows], y[fit_rows], X[val_rows], y[val_rows], args)
+    metrics: dict[str, Any] = {
+        "fit": fit_info,
+        "trials": {"fit": int(fit_rows.sum()), "validation": int(val_rows.sum())},
+    }
+    p_val = predict(net, X)
+    metrics["validation"] = evaluate(p_val, analytic_p(data), data, is_val & data.offered)
+
+    # Ablation: the same network on the five analytic metrics only.
+    metric_columns = [FEATURE_NAMES.index(n) for n in METRIC_NAMES]
+    ablated, _ = fit_network(
+        X[fit_rows][:, metric_columns], y[fit_rows], X[val_rows][:, metric_columns], y[val_rows], args
+    )
+
+    # The decline default: per validation view, the offered grasp the model ranks first.
+    offered_val = np.flatnonzero(is_val & data.offered)
+    firsts = offered_val[first_per_view(p_val[offered_val], data.view[offered_val])]
+    table = threshold_table(p_val[firsts], y[firsts])
+    best = max(table, key=lambda row: (row["net"], -row["threshold"]))
+    metrics["default_min_p_success"] = best["threshold"] if best["net"] > 0 else 0.0
+    metrics["threshold_table_validation"] = table
+
+    if test is not None:
+        p_test = predict(net, test.features)
+        metrics["held_out_family"] = evaluate(p_test, analytic_p(test), test, test.offered)
+        p_ablated = predict(ablated, test.features[:, metric_columns])
+        metrics["held_out_family_metrics_only"] = calibration_metrics(
+            p_ablated[test.offered], test.success[test.offered]
+        ) | {"top1": top1(p_ablated[test.offered], test.success[test.offered], test.view[test.offered])}
+        offered = np.flatnonzero(test.offered)
+        firsts_test = offered[first_per_view(p_test[offered], test.view[offered])]
+        metrics["threshold_table_held_out_family"] = threshold_table(p_test[firsts_test], test.success[firsts_test])
+        metrics["held_out_family_trials"] = int(test.offered.sum())
+        metrics["test_families"] = sorted(set(test.families.tolist()))
+    metrics["train_families"] = sorted(set(data.families.tolist()))
+    metrics["objects"] = {
+        "fit": int(len(data.object_names) - len(validation_objects(data.object_names))),
+        "validation": int(len(validation_objects(data.object_names))),
+        "held_out_family": int(len(test.object_names)) if test is not None else 0,
+    }
+    metrics["train_s"] = round(time.perf_counter() - start, 1)
+    if args.export is not None:
+        out = Path(args.export)
+        out.mkdir(parents=True, exist_ok=True)
+        if test is not None:
+            reliability_plot(
+                out / "reliability.png",
+                {
+                    "success_mlp": (predict(net, test.features)[test.offered], test.success[test.offered]),
+                    f"analytic ({ANALYTIC_CALIBRATION})": (analytic_p(test)[test.offered], test.success[test.offered]),
+                },
+                f"held-out family ({', '.join(metrics['test_families'])})",
+            )
+        metrics["export"] = export(net, test.features if test is not None else X, out, metrics, args)
+    return metrics
+
+
+def export(net: SuccessMLP, X_check: np.ndarray, out: Path, metrics: dict[str, Any], args: argparse.Namespace):
+    graph = Probability(net).eval()
+    example = torch.from_numpy(np.ascontiguousarray(X_check[:4], dtype=np.float32))
+    card: dict[str, Any] = {
+        "name": "success_mlp",
+        "version": out.name,
+        "task": "grasp_success",
+        "inputs": {"features": [-1, len(FEATURE_NAMES)]},
+        "outputs": {"p_success": [-1, 1]},
+        "feature_names": list(FEATURE_NAMES),
+        "preprocessing": {
+            "features": "service.pipeline.success_features.grasp_features (raw, table frame; "
+            "standardisation is inside the graph)",
+        },
+        "default_min_p_success": metrics["default_min_p_success"],
+    }
+    model = export_and_load(graph, (example,), out, card, output_names=("p_success",))
+    parity = check_parity(graph, model, {"features": X_check}, batch_sizes=(1, LATENCY_BATCH))
+    batch = np.ascontiguousarray(np.resize(X_check, (LATENCY_BATCH, X_check.shape[1])), dtype=np.float32)
+    timing = time_calls(partial(model.run, {"features": batch}), runs=200, warmup=20)
+    latency = {"batch": LATENCY_BATCH, "median_ms": timing.median_ms, "p90_ms": timing.p90_ms, "threads": 1}
+    card |= {
+        "metrics": {
+            key: metrics[key]
+            for key in ("validation", "held_out_family", "held_out_family_metrics_only", "held_out_family_trials")
+            if key in metrics
+        }
+        | {"onnx_parity_max_abs": parity, "latency": latency},
+        "parameters": int(sum(p.numel() for p in net.layers.parameters())),
+        "trained": args.command,
+        "git_commit": git_commit(),
+    }
+    write_card(out, card)
+    onnx_bytes = (out / "model.onnx").stat().st_size
+    (out / "MODEL_CARD.md").write_text(model_card(card, metrics, args, onnx_bytes))
+    return {"parity_max_abs": parity, "latency": latency, "onnx_bytes": onnx_bytes}
+
+
+def _pct(value: float | None) -> str:
+    return "-" if value is None or value != value else f"{value:.1%}"
+
+
+def _row(name: str, m: dict[str, Any]) -> str:
+    return (
+        f"| {name} | {m['trials']} | {_pct(m['success_rate'])} | {_pct(m['mean_p_success'])} | {m['brier']:.3f} | "
+        f"{m['ece']:.3f} | {m['auc']:.3f} | {_pct(m['top1']['success'])} ({m['top1']['views']} views) |"
+    )
+
+
+def model_card(card: dict[str, Any], metrics: dict[str, Any], args: argparse.Namespace, onnx_bytes: int) -> str:
+    objects = metrics["objects"]
+    lines = [
+        f"# success_mlp/{card['version']}: the executed-success model",
+        "",
+        "The probability that executing a grasp holds, from the grasp's analytic metrics and its pose "
+        "against the table and the opening (`service.pipeline.success_features`), learned from executed "
+        "grasps in the simulated Baxter cell (`models/pointnet_grasp/trials.py`). The scorer `success` "
+        "ranks the force-closure candidates by it; every grasp carries it as `p_success`, and an object "
+        f"whose best grasp is below `default_min_p_success` = {card['default_min_p_success']} is declined.",
+        "",
+        f"- data: {metrics['trials']['fit']} executed force-closure trials on {objects['fit']} objects of the families "
+        f"{', '.join(metrics['train_families'])} (`{args.train}`), {metrics['trials']['validation']} more on "
+        f"{objects['validation']} validation objects; evaluated on the held-out families "
+        f"{', '.join(metrics.get('test_families', [])) or '-'} ({objects['held_out_family']} objects, `{args.test}`)",
+        f"- command: `{card['trained']}`",
+        f"- network: features {len(FEATURE_NAMES)} ({', '.join(FEATURE_NAMES)}) -> {HIDDEN} -> {HIDDEN} -> 1, "
+        f"{card['parameters']} parameters; best epoch {metrics['fit']['best_epoch']} of {metrics['fit']['epochs']}",
+        f"- size: {onnx_bytes / 1024:.1f} KiB (`model.onnx`); latency: median "
+        f"{card['metrics']['latency']['median_ms']:.3f} ms for {LATENCY_BATCH} grasps (one thread, onnxruntime)",
+        f"- parity: max |torch - onnxruntime| = {card['metrics']['onnx_parity_max_abs']:.2e}",
+        f"- git commit: {card['git_commit']}",
+        "",
+        "Over the grasps the scorer offers (force closure on the observed normals) on objects that fit the "
+        "opening. Top-1: per view, the executed trial ranked first and how often it held (the trials per view "
+        "are the analytic top grasp and a random draw, so this compares the two rankings on those only).",
+        "",
+        "| ranking | trials | success | mean p_success | Brier | ECE | AUC | top-1 success |",
+        "|---|---:|---:|---:|---:|---:|---:|---:|",
+    ]
+    for split in ("validation", "held_out_family"):
+        if split not in metrics:
+            continue
+        lines.append(_row(f"success_mlp, {split.replace('_', ' ')}", metrics[split]["success_mlp"]))
+        lines.append(_row(f"analytic ({ANALYTIC_CALIBRATION}), {split.replace('_', ' ')}", metrics[split]["analytic"]))
+    if "held_out_family_metrics_only" in metrics:
+        lines.append(_row("ablation: the five metrics only, held-out family", metrics["held_out_family_metrics_only"]))
+    lines += [
+        "",
+        "Declining the first-ranked grasp of a view below a threshold, validation objects:",
+        "",
+        "| threshold | declined | successes lost | failures avoided |",
+        "|---:|---:|---:|---:|",
+    ]
+    lines += [
+        f"| {r['threshold']:.2f} | {_pct(r['declined'])} | {r['successes_lost']} | {r['failures_avoided']} |"
+        for r in metrics["threshold_table_validation"]
+    ]
+    lines += [
+        "",
+        "The reliability diagram on the held-out family is `reliability.png`.",
+        "",
+        "Limits: single objects in one camera view of the cell; clutter is not in the trials. The features "
+        "describe the grasp, not the object's shape beyond its height, so what the analytic metrics miss "
+        "about the surface the model misses too.",
+    ]
+    return "\n".join(lines) + "\n"
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(
+        prog="python -m models.success_mlp.train",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    parser.add_argument("--train", type=Path, required=True, help="trials of the training families (.npz)")
+    parser.add_argument("--test", type=Path, default=None, help="trials of the held-out family (.npz)")
+    parser.add_argument("--export", type=Path, default=None, help="model directory to write (models/success_mlp/v1)")
+    parser.add_argument("--epochs", type=int, default=2000)
+    parser.add_argument("--lr", type=float, default=0.01)
+    parser.add_argument("--weight-decay", type=float, default=1e-3)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--report", type=Path, default=None, help="also write the metrics as JSON here")
+    args = parser.parse_args(argv)
+    args.command = "python -m models.success_mlp.train " + " ".join(argv if argv is not None else sys.argv[1:])
+    metrics = train(args)
+    if args.report is not None:
+        args.report.parent.mkdir(parents=True, exist_ok=True)
+        args.report.write_text(json.dumps(metrics, indent=2) + "\n")
+    shown = {
+        k: metrics[k] for k in ("fit", "validation", "held_out_family", "held_out_family_metrics_only") if k in metrics
+    }
+    print(json.dumps(shown | {"default_min_p_success": metrics["default_min_p_success"]}, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

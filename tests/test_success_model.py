@@ -1,0 +1,181 @@
+"""The executed-success model and the "success" scorer.
+
+- ``features_from`` reads the pose against the table as its docstring says, and
+  the service's ``grasp_features`` on a plan's grasps gives the same numbers;
+- ``models.success_mlp.train`` trains on a synthetic trials file, exports a model
+  the server's loader takes, whose onnxruntime output matches torch, and which
+  has learnt what the synthetic labels depend on;
+- the shipped ``success_mlp/v1`` card's metrics and threshold, and its parity on
+  features built from a real plan;
+- the scorer in the pipeline: it ranks by p_success, declines below the card's
+  default, and is the request's error on a server without the model; end to end
+  over REST and gRPC against a real ``graspd serve``.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from loopback import READY_TIMEOUT_S, table_scene
+
+from client.graspd_client import GrpcClient, PlanError, RestClient
+from client.local_server import LocalServer
+from models.success_mlp import train as success_train
+from models.success_mlp.network import Probability, SuccessMLP
+from service.core.errors import InvalidArgument
+from service.core.params import DeclineParams, PlanOptions, ScoreParams
+from service.pipeline.run import plan
+from service.pipeline.success_features import FEATURE_NAMES, features_from, predict_success
+from service.runtime.model_slots import REPO_MODELS_DIR, LoadedModels, load_models
+from service.runtime.onnx_model import OnnxModel
+
+SUCCESS = ScoreParams(scorer="success")
+
+
+def test_features_read_the_pose_against_the_table() -> None:
+    # approach straight down (x = -z), closing along the table's y, 4 cm open, 3 cm up on a 5 cm object
+    down = np.array([[0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0]])  # columns: approach, closing, z
+    side = np.eye(3)  # approach along x: horizontal
+    metrics = np.tile(np.linspace(0.1, 0.5, 5), (2, 1))
+    positions, widths, tops = np.array([[0, 0, 0.03], [0, 0, 0.02]]), np.array([0.04, 0.05]), np.array([0.05, 0.05])
+    f = features_from(metrics, np.stack([down, side]), positions, widths, tops, 0.08)
+    named = [dict(zip(FEATURE_NAMES, row, strict=True)) for row in f.astype(float)]
+    assert f.shape == (2, len(FEATURE_NAMES)) and f.dtype == np.float32
+    assert named[0]["approach_down"] == pytest.approx(1.0) and named[1]["approach_down"] == pytest.approx(0.0)
+    assert named[0]["closing_tilt"] == pytest.approx(0.0) and named[0]["width_ratio"] == pytest.approx(0.5)
+    assert named[0]["below_top"] == pytest.approx(0.02) and named[1]["below_top"] == pytest.approx(0.03)
+    assert named[0]["force_closure"] == pytest.approx(0.1) and named[0]["collision_margin"] == pytest.approx(0.5)
+
+
+def _synthetic_trials(path: Path, rng: np.random.Generator, n_objects: int, family: str) -> None:
+    """Trials whose success depends on the approach: p = 0.9 straight down, 0.2 from the side."""
+    per_object, n = 24, 24 * n_objects
+    features = rng.uniform(0, 1, (n, len(FEATURE_NAMES))).astype(np.float32)
+    down = features[:, FEATURE_NAMES.index("approach_down")]
+    success = rng.uniform(0, 1, n) < np.where(down > 0.5, 0.9, 0.2)
+    np.savez(
+        path,
+        features=features,
+        success=success,
+        analytic_class=np.full(n, 3),
+        analytic_score=rng.uniform(0, 1, n).astype(np.float32),  # says nothing about success here
+        view_index=np.tile(np.repeat(np.arange(4), per_object // 4), n_objects),
+        object_index=np.repeat(np.arange(n_objects), per_object),
+        object_names=np.array([f"family/{family}/{i:04d}" for i in range(n_objects)]),
+        object_family=np.array([family] * n_objects),
+        narrowest_width=np.full(n_objects, 0.03, np.float32),
+    )
+
+
+def test_the_success_mlp_trains_exports_and_the_server_loader_reads_what_it_learnt(tmp_path: Path) -> None:
+    rng = np.random.default_rng(5)
+    _synthetic_trials(tmp_path / "train.npz", rng, 40, "convex_hull")
+    _synthetic_trials(tmp_path / "test.npz", rng, 10, "blob")
+    out = tmp_path / "v1"
+    metrics = success_train.main(
+        ["--train", str(tmp_path / "train.npz"), "--test", str(tmp_path / "test.npz"), "--export", str(out)]
+        + ["--epochs", "300", "--report", str(tmp_path / "report.json")]
+    )
+    assert metrics == 0
+    report = json.loads((tmp_path / "report.json").read_text())
+    held_out = report["held_out_family"]
+    # The labels depend on the approach only: the network finds it, the analytic score cannot.
+    assert held_out["success_mlp"]["auc"] > 0.75 and held_out["analytic"]["auc"] < 0.65
+    assert 0.0 <= report["default_min_p_success"] <= 1.0
+    model = load_models({"success_model": str(out)}).success_model  # the server's own loader and slot
+    assert model is not None and model.card["task"] == "grasp_success"
+    assert model.card["feature_names"] == list(FEATURE_NAMES)
+    assert model.card["metrics"]["onnx_parity_max_abs"] <= 1e-4
+    rows = np.zeros((2, len(FEATURE_NAMES)), np.float32)
+    rows[1, FEATURE_NAMES.index("approach_down")] = 1.0
+    p = predict_success(model, rows)
+    assert p[1] > p[0] + 0.3, p
+    assert (out / "reliability.png").stat().st_size > 0
+    assert "held out family" in (out / "MODEL_CARD.md").read_text()
+
+
+# The shipped model --------------------------------------------------------------------
+SHIPPED = REPO_MODELS_DIR / "success_mlp" / "v1"
+
+
+def test_the_shipped_card_matches_its_graph_and_its_network_on_a_real_plan() -> None:
+    model = OnnxModel(SHIPPED)
+    card = json.loads((SHIPPED / "model.json").read_text())
+    assert card["feature_names"] == list(FEATURE_NAMES) and card["inputs"]["features"] == [-1, len(FEATURE_NAMES)]
+    assert 0.0 <= card["default_min_p_success"] <= 1.0
+    held_out = card["metrics"]["held_out_family"]
+    assert held_out["success_mlp"]["trials"] > 0 and held_out["analytic"]["trials"] == held_out["success_mlp"]["trials"]
+    # The ONNX graph against the same network in torch: the exported state is the card's.
+    assert card["metrics"]["onnx_parity_max_abs"] <= 1e-4
+    result = plan(table_scene(), PlanOptions(score=SUCCESS), models=LoadedModels(success_model=model))
+    assert len(result.grasps) > 0
+    assert np.allclose(result.grasps.p_success, result.grasps.scores, atol=1e-6)
+    assert (np.diff(result.grasps.scores) <= 1e-7).all()
+
+
+def test_the_success_scorer_ranks_by_p_success_and_declines_below_the_cards_default() -> None:
+    models = load_models({"success_model": "success_mlp/v1"})
+    result = plan(table_scene(), PlanOptions(score=SUCCESS), models=models)
+    p = result.grasps.p_success
+    assert len(p) > 0 and ((p > 0) & (p <= 1)).all() and (np.diff(p) <= 1e-7).all()
+    assert result.versions["success_model"] == "success_mlp/v1" and "score.success" in result.timings_ms
+    assert "grasp_success" not in result.versions  # the calibration gave this plan nothing
+    # The card's default applies when the request sets none: an object is declined exactly when
+    # its best p_success is below it.
+    default = float(models.success_model.card["default_min_p_success"])  # type: ignore[union-attr]
+    off = plan(table_scene(), PlanOptions(score=SUCCESS, decline=DeclineParams(min_p_success=0.0)), models=models)
+    best = {i: off.grasps.p_success[off.grasps.object_ids == i].max() for i in set(off.grasps.object_ids.tolist())}
+    declined = {o.id for o in result.objects if o.decline_code == "BELOW_MIN_P_SUCCESS"}
+    assert declined == {i for i, b in best.items() if b < default}
+    everything = plan(
+        table_scene(), PlanOptions(score=SUCCESS, decline=DeclineParams(min_p_success=1.0)), models=models
+    )
+    assert len(everything.grasps) == 0 and all(o.decline_code == "BELOW_MIN_P_SUCCESS" for o in everything.objects)
+    # Other scorers do not name the model they did not use.
+    assert "success_model" not in plan(table_scene(), models=models).versions
+
+
+def test_the_success_scorer_without_the_model_is_the_requests_error() -> None:
+    with pytest.raises(InvalidArgument) as error:
+        plan(table_scene(), PlanOptions(score=SUCCESS))
+    assert error.value.field == "score.scorer" and "executed-success model" in error.value.message
+
+
+def test_the_network_is_the_card_parameters_say() -> None:
+    net = SuccessMLP()
+    assert (
+        sum(p.numel() for p in net.layers.parameters())
+        == json.loads((SHIPPED / "model.json").read_text())["parameters"]
+    )
+    out = Probability(net.eval())(torch.zeros(3, len(FEATURE_NAMES)))
+    assert out.shape == (3, 1) and ((out > 0) & (out < 1)).all()
+
+
+# Both transports ----------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[LocalServer]:
+    log = tmp_path_factory.mktemp("success_server") / "serve.log"
+    args = ["--grasp-quality-model", "none", "--log-level", "warning"]
+    with LocalServer(log, extra_args=args, ready_timeout_s=READY_TIMEOUT_S) as running:
+        yield running
+
+
+def test_the_success_scorer_on_both_transports(server: LocalServer) -> None:
+    options = {"scorer": "success", "decline": {"min_p_success": 0.0}}
+    with RestClient(server.http_url, timeout=60.0) as rest, GrpcClient(server.grpc_target, timeout=60.0) as grpc_:
+        responses = [client.plan(table_scene(), options) for client in (rest, grpc_)]
+        for response in responses:
+            p = [g["p_success"] for g in response["grasps"]]
+            assert p and all(0.0 < v <= 1.0 for v in p) and all(a >= b for a, b in zip(p, p[1:])), p
+            assert response["versions"]["success_model"] == "success_mlp/v1"
+        assert [g["p_success"] for g in responses[0]["grasps"]] == [g["p_success"] for g in responses[1]["grasps"]]
+        for client in (rest, grpc_):  # an unknown scorer names the field and what is known
+            with pytest.raises(PlanError) as error:
+                client.plan(table_scene(), {"scorer": "oracle"})
+            assert error.value.code == "INVALID_ARGUMENT" and "success" in error.value.message
+        assert rest.ready()
