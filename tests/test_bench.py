@@ -29,6 +29,11 @@ def test_latency_bench_writes_tables(server, tmp_path) -> None:
     assert code == 0
     report = json.loads((out / "latency.json").read_text())
     assert {"filter", "plane", "segment", "sample", "score", "total"} <= set(report["stages"])
+    # each stage's CPU time beside its wall time, for every scorer the server has the model for
+    assert {"analytic", "combined", "success"} == set(report["stages_by_scorer"])
+    for stages in report["stages_by_scorer"].values():
+        assert stages["score (CPU)"]["median_ms"] > 0 and "total (CPU)" in stages
+    assert "score.success" in report["stages_by_scorer"]["success"]
     assert report["standard_points"] > 250_000  # the 640x480 view
     for size in ("2000", "6000"):
         assert set(report["round_trips"][size]) == set(TRANSPORTS)

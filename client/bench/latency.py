@@ -35,7 +35,7 @@ from client.graspd_client import GrpcClient, PlanError, RestClient, npy_bytes, p
 from client.local_server import LocalServer
 from service.core.params import PlanOptions
 from service.core.transform import Transform
-from service.pipeline.run import plan
+from service.pipeline.run import StageTimer, plan
 from service.runtime.model_slots import LoadedModels
 from service.scenes import synthetic
 
@@ -79,7 +79,9 @@ def stage_latency(
     scorers: tuple[str, ...] = ("analytic",),
 ) -> dict[str, dict[str, dict[str, float]]]:
     """scorer -> stage -> median/p90 of ``plan()`` in process with ``models`` (the
-    server's models), the scorers interleaved run by run so machine noise hits all alike."""
+    server's models), the scorers interleaved run by run so machine noise hits all alike.
+    Each stage twice: its wall time, and as "<stage> (CPU)" the planning thread's CPU
+    time in it (``StageTimer.cpu_ms``), which other load on the machine does not inflate."""
     base = PlanOptions(camera_pose=Transform.from_matrix(T_world_camera))
     options = {
         scorer: dataclasses.replace(base, score=dataclasses.replace(base.score, scorer=scorer)) for scorer in scorers
@@ -89,9 +91,12 @@ def stage_latency(
     per_stage: dict[str, dict[str, list[float]]] = {scorer: {} for scorer in scorers}
     for _ in progress(range(repeats), desc="plan() per stage"):
         for scorer, scorer_options in options.items():
-            result = plan(points, scorer_options, models=models)
+            timer = StageTimer()
+            result = plan(points, scorer_options, models=models, timer=timer)
             for stage, ms in result.timings_ms.items():
                 per_stage[scorer].setdefault(stage, []).append(ms)
+            for stage, ms in timer.cpu_ms.items():
+                per_stage[scorer].setdefault(f"{stage} (CPU)", []).append(ms)
     return {
         scorer: {stage: summary(values) for stage, values in stages.items()} for scorer, stages in per_stage.items()
     }

@@ -37,16 +37,23 @@ from service.runtime.success import p_success
 
 
 class StageTimer:
+    """Wall time per stage (``ms``, what a plan reports) and the planning thread's CPU
+    time per stage (``cpu_ms``: ``time.thread_time``, so other processes and threads on
+    a shared machine do not count; work a library hands to its own threads does not
+    count either). ``graspd bench latency`` reads both."""
+
     def __init__(self) -> None:
         self.ms: dict[str, float] = {}
+        self.cpu_ms: dict[str, float] = {}
 
     @contextmanager
     def stage(self, name: str) -> Iterator[None]:
-        start = time.perf_counter()
+        start, cpu_start = time.perf_counter(), time.thread_time()
         try:
             yield
         finally:
             self.ms[name] = self.ms.get(name, 0.0) + (time.perf_counter() - start) * 1e3
+            self.cpu_ms[name] = self.cpu_ms.get(name, 0.0) + (time.thread_time() - cpu_start) * 1e3
 
 
 def validate_points(points: np.ndarray, limits: Limits) -> np.ndarray:
@@ -199,6 +206,7 @@ def plan(
     *,
     limits: Limits | None = None,
     models: LoadedModels | None = None,
+    timer: StageTimer | None = None,
 ) -> Plan:
     """Plan grasps for one table-top observation.
 
@@ -209,12 +217,14 @@ def plan(
     p_success where the success calibration maps the scorer or the scorer is "success",
     else by score); declined
     objects get none and say why (``service.pipeline.decline``).
+    ``timer``: where the stage timings go (a fresh one by default; pass one to read
+    its CPU times afterwards).
     Raises ``InvalidArgument`` / ``ResourceExhausted`` for bad input.
     """
     options = options or PlanOptions()
     limits = limits or Limits()
     models = models or LoadedModels()
-    total_start = time.perf_counter()
+    total_start, total_cpu_start = time.perf_counter(), time.thread_time()
     points = validate_points(points, limits)
     options.validate()
     check_scorer(options.score, models)
@@ -227,7 +237,7 @@ def plan(
     # What this plan applies: under "success" the scorer's own p_success, no calibration.
     calibration = loaded if loaded is not None and loaded.covers(scorer) and scorer != "success" else None
     rng = np.random.default_rng(options.seed)
-    timer = StageTimer()
+    timer = timer if timer is not None else StageTimer()
 
     scene = segment_scene(points, options, rng=rng, timer=timer)
     counts = dict(scene.counts)
@@ -287,6 +297,7 @@ def plan(
     with timer.stage("order"):
         described, pick_order = order_scene(described, shapes, edges, options.order, declined=declined)
     timer.ms["total"] = (time.perf_counter() - total_start) * 1e3
+    timer.cpu_ms["total"] = (time.thread_time() - total_cpu_start) * 1e3
     versions = {"graspd": __version__, "scorer": scorer, **models.versions()}
     if calibration is None:  # none loaded, or it has no map for this scorer: it gave this plan nothing
         versions.pop("grasp_success", None)
