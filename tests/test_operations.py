@@ -439,6 +439,40 @@ def test_sigterm_drains_then_finishes_in_flight_plans(tmp_path, slow_cloud) -> N
         server.stop()
 
 
+def test_a_plan_outliving_the_shutdown_grace_gets_503_shutting_down_not_a_500(tmp_path, slow_cloud) -> None:
+    # DRAIN_PLAN takes well over the 2 s grace here (30 s for two at once on a 2-core VM).
+    server = LocalServer(
+        tmp_path / "serve.log",
+        extra_args=["--drain-delay-s", "0", "--shutdown-grace-s", "2", "--request-timeout-s", "240", *BIG_LIMITS],
+        ready_timeout_s=READY_TIMEOUT_S,
+    ).start()
+    results: dict[str, object] = {}
+
+    def rest_plan() -> None:
+        try:
+            with RestClient(server.http_url, timeout=120) as client:
+                results["rest"] = client.plan(slow_cloud, DRAIN_PLAN)
+        except Exception as exc:  # noqa: BLE001 (reported by the assertion below)
+            results["rest"] = exc
+
+    worker = threading.Thread(target=rest_plan)
+    try:
+        worker.start()
+        wait_for(lambda: in_flight(server.http_url) == 1, what="the slow plan to start")
+        assert server.process is not None
+        started = time.monotonic()
+        server.process.send_signal(signal.SIGTERM)
+        worker.join(60)
+        error = results.get("rest")
+        assert isinstance(error, PlanError), f"{error!r}"
+        assert error.http_status == 503 and error.code == "UNAVAILABLE", error
+        assert "shutting down" in error.message and "retry elsewhere" in error.message, error.message
+        assert time.monotonic() - started < 10  # answered at the grace, not when the plan would have ended
+        assert server.process.wait(timeout=60) == 0
+    finally:
+        server.stop()
+
+
 # Settings from flags and environment ----------------------------------------------------
 def test_operational_settings_from_env_and_flags(tmp_path) -> None:
     keys_file = tmp_path / "keys"

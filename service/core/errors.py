@@ -39,6 +39,11 @@ class Overloaded(GraspdError):
     """Too many plans in flight on this replica; retry later or elsewhere."""
 
 
+class ShuttingDown(GraspdError):
+    """The server is stopping and its shutdown grace ran out before the plan was done;
+    retry on another replica (a plan has no side effects)."""
+
+
 class DeadlineExceeded(GraspdError):
     """The request's deadline (gRPC deadline, REST request timeout) passed before its plan was done."""
 

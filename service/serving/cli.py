@@ -27,6 +27,10 @@ from service.serving.metrics import Metrics
 from service.serving.rest.app import create_app
 from service.serving.settings import add_arguments, settings_from
 
+# How long before uvicorn's graceful timeout a REST plan still running gives up and answers
+# 503 "shutting down" (the answer has to be written before uvicorn cancels the request).
+REST_SHUTDOWN_MARGIN_S = 0.5
+
 
 def serve(args: argparse.Namespace) -> int:
     """REST + gRPC until SIGTERM / SIGINT, then a graceful stop.
@@ -107,6 +111,9 @@ def serve(args: argparse.Namespace) -> int:
             planner.start_draining()
 
             def close() -> None:
+                # REST plans still running answer 503 "shutting down" a little before uvicorn's
+                # graceful timeout would cut them off with a bare 500.
+                planner.stopping(max(config.timeout_graceful_shutdown or 1, 1) - REST_SHUTDOWN_MARGIN_S)
                 grpc_server.enter_graceful_shutdown()
                 stop_listeners()
                 uvicorn.Server.handle_exit(self, sig, frame)

@@ -73,6 +73,7 @@ class Planner:
         self._listeners: list[Callable[[], None]] = []
         self._warm_up_thread: threading.Thread | None = None
         self.warm_up_error: str | None = None
+        self._stop_by: float | None = None  # time.monotonic() by which answers must be out; None = not stopping
 
     @classmethod
     def from_settings(cls, settings: Settings, metrics: Metrics, models: LoadedModels | None = None) -> Planner:
@@ -97,6 +98,16 @@ class Planner:
     @property
     def in_flight(self) -> int:
         return self._in_flight
+
+    @property
+    def stop_by(self) -> float | None:
+        """When the listeners stop (``time.monotonic()``), so that a request still waiting for
+        its plan answers "shutting down" before the HTTP server cuts it off; None until then."""
+        return self._stop_by
+
+    def stopping(self, grace_s: float) -> None:
+        """The listeners stop accepting now and cut off what is still open in ``grace_s``."""
+        self._stop_by = time.monotonic() + grace_s
 
     def start_draining(self) -> None:
         """Not ready from now on (readiness 503, gRPC health NOT_SERVING); plans still run."""

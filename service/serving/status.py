@@ -17,6 +17,7 @@ from service.core.errors import (
     NotReady,
     Overloaded,
     ResourceExhausted,
+    ShuttingDown,
     Unauthenticated,
 )
 
@@ -31,6 +32,7 @@ STATUS_BY_ERROR: dict[type[GraspdError], StatusMapping] = {
     InvalidArgument: StatusMapping(400, grpc.StatusCode.INVALID_ARGUMENT),
     ResourceExhausted: StatusMapping(413, grpc.StatusCode.RESOURCE_EXHAUSTED),
     NotReady: StatusMapping(503, grpc.StatusCode.UNAVAILABLE),
+    ShuttingDown: StatusMapping(503, grpc.StatusCode.UNAVAILABLE),
     Overloaded: StatusMapping(429, grpc.StatusCode.RESOURCE_EXHAUSTED),
     DeadlineExceeded: StatusMapping(504, grpc.StatusCode.DEADLINE_EXCEEDED),
     Unauthenticated: StatusMapping(401, grpc.StatusCode.UNAUTHENTICATED),

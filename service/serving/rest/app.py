@@ -46,6 +46,7 @@ from service.core.errors import (
     InvalidArgument,
     Overloaded,
     ResourceExhausted,
+    ShuttingDown,
     Unauthenticated,
 )
 from service.serving.auth import check_api_key
@@ -70,6 +71,8 @@ log = logging.getLogger("graspd.rest")
 access = logging.getLogger("graspd.access")
 QUIET_PATHS = frozenset({"/healthz", "/readyz", "/metrics"})
 TRANSPORT = "rest"
+# How often a REST request waiting for its plan looks whether the server began to stop.
+STOP_POLL_S = 0.25
 FILE_TYPES = (
     "application/octet-stream",
     "application/x-npy",
@@ -203,6 +206,30 @@ _REQUEST_BODY_DOC = {
 }
 
 
+async def _plan_or_give_up(work: asyncio.Future[Any], deadline: float, planner: Planner, settings: Settings) -> Any:
+    """The plan's result, or an error once the request timeout passes (504) or the server's
+    shutdown grace is about to end (503: ``Planner.stop_by``, which can be set while this
+    waits, so it is looked at every ``STOP_POLL_S``). Either way the plan's thread cannot
+    be stopped: it finishes (keeping its in-flight slot) and its answer is dropped."""
+    while True:
+        stop_by = planner.stop_by
+        until = deadline if stop_by is None else min(deadline, stop_by)
+        done, _ = await asyncio.wait({work}, timeout=max(min(until - time.monotonic(), STOP_POLL_S), 0.0))
+        if done:
+            return work.result()
+        now = time.monotonic()
+        if stop_by is not None and now >= stop_by:
+            work.cancel()
+            raise ShuttingDown(
+                "", "the server is shutting down and the plan was not done within its shutdown grace; retry elsewhere"
+            )
+        if now >= deadline:
+            work.cancel()
+            raise DeadlineExceeded(
+                "", f"the plan was not done within the request timeout of {settings.request_timeout_s:g} s"
+            )
+
+
 def create_app(settings: Settings, planner: Planner) -> FastAPI:
     """The REST app around ``planner`` (``Planner.from_settings``; shared with gRPC, and so are its metrics).
 
@@ -327,16 +354,12 @@ def create_app(settings: Settings, planner: Planner) -> FastAPI:
                         f"use application/json, {', '.join(FILE_TYPES)} or multipart/form-data",
                     )
                 points = decode_file(data, content_type=file_type, filename=filename, field=field).points
-            work = anyio.to_thread.run_sync(
-                lambda: planner.plan(points, plan_options, deadline=deadline), abandon_on_cancel=True
+            work = asyncio.ensure_future(
+                anyio.to_thread.run_sync(
+                    lambda: planner.plan(points, plan_options, deadline=deadline), abandon_on_cancel=True
+                )
             )
-            try:
-                # The plan's thread cannot be stopped: it finishes (keeping its in-flight slot), its answer is dropped.
-                result = await asyncio.wait_for(work, timeout=max(deadline - time.monotonic(), 0.0))
-            except TimeoutError:
-                raise DeadlineExceeded(
-                    "", f"the plan was not done within the request timeout of {settings.request_timeout_s:g} s"
-                ) from None
+            result = await _plan_or_give_up(work, deadline, planner, settings)
             content = plan_to_rest(result)
         except GraspdError as exc:
             metrics.observe_request(TRANSPORT, status_name(exc), time.perf_counter() - start, type(exc).__name__)
