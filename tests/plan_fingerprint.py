@@ -92,7 +92,8 @@ def fingerprints() -> dict[str, dict[str, Any]]:
         rendered = synthetic.render_point_cloud(scene)
         camera = Transform.from_matrix(rendered.T_world_camera)
         cases = {
-            "analytic": (PlanOptions(camera_pose=camera), models),
+            "analytic": (PlanOptions(camera_pose=camera, score=ScoreParams(scorer="analytic")), models),
+            "default": (PlanOptions(camera_pose=camera), models),  # the server's default scorer: success
             "combined": (PlanOptions(camera_pose=camera, score=ScoreParams(scorer="combined")), models),
             "no_models": (PlanOptions(camera_pose=camera, seed=7), None),
         }

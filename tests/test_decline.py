@@ -275,9 +275,12 @@ def test_the_pick_order_leaves_out_declined_objects_and_what_waits_for_them() ->
 
 # Both transports against real servers ------------------------------------------------
 def _serve(log: Path, calibration: str) -> LocalServer:
+    # No executed-success model: these servers' default scorer is the analytic one, whose
+    # p_success comes from the calibration under test.
+    args = ["--success-calibration", calibration, "--success-model", "none", "--grasp-quality-model", "none"]
     return LocalServer(
         log,
-        extra_args=["--success-calibration", calibration, "--grasp-quality-model", "none", "--log-level", "warning"],
+        extra_args=[*args, "--log-level", "warning"],
         ready_timeout_s=READY_TIMEOUT_S,
     )
 

@@ -202,14 +202,14 @@ def test_every_scorer_in_process_with_the_shipped_model(shipped_model, standard_
 
 def test_scorers_through_the_real_server(server, rest_client, grpc_client, scene_points) -> None:
     """The conftest server loads the shipped model: every scorer answers on both transports."""
-    for scorer in ("analytic", "learned", "combined"):
+    for scorer in ("analytic", "learned", "combined", "success"):
         rest = rest_client.plan(scene_points, {"scorer": scorer, "seed": 1})
         grpc_response = grpc_client.plan(scene_points, {"scorer": scorer, "seed": 1})
         for response in (rest, grpc_response):
             assert response["versions"]["scorer"] == scorer
             assert response["grasps"], scorer
             for grasp in response["grasps"]:
-                if scorer == "analytic":
+                if scorer in ("analytic", "success"):  # the network ran on none of these
                     assert grasp["learned_class"] == 0 and grasp["class_probabilities"] == []
                 else:
                     assert 1 <= grasp["learned_class"] <= 5
@@ -217,8 +217,9 @@ def test_scorers_through_the_real_server(server, rest_client, grpc_client, scene
         assert [g["score"] for g in rest["grasps"]] == pytest.approx(
             [g["score"] for g in grpc_response["grasps"]], abs=1e-5
         )
-    default = rest_client.plan(scene_points, {"seed": 1})
-    assert default["versions"]["scorer"] == "analytic" and "grasp_quality" in default["versions"]
+    default = rest_client.plan(scene_points, {"seed": 1})  # the server loads the executed-success model
+    assert default["versions"]["scorer"] == "success" and default["versions"]["success_model"] == "success_mlp/v1"
+    assert "grasp_quality" in default["versions"]
     for client in (rest_client, grpc_client):
         with pytest.raises(PlanError) as error:
             client.plan(scene_points, {"scorer": "neural"})

@@ -136,8 +136,12 @@ def test_the_success_scorer_ranks_by_p_success_and_declines_below_the_cards_defa
         table_scene(), PlanOptions(score=SUCCESS, decline=DeclineParams(min_p_success=1.0)), models=models
     )
     assert len(everything.grasps) == 0 and all(o.decline_code == "BELOW_MIN_P_SUCCESS" for o in everything.objects)
-    # Other scorers do not name the model they did not use.
-    assert "success_model" not in plan(table_scene(), models=models).versions
+    # A request that names no scorer gets "success" where the model is loaded, "analytic" where not;
+    # other scorers do not name the model they did not use.
+    assert plan(table_scene(), models=models).versions["scorer"] == "success"
+    assert plan(table_scene()).versions["scorer"] == "analytic"
+    analytic = plan(table_scene(), PlanOptions(score=ScoreParams(scorer="analytic")), models=models)
+    assert "success_model" not in analytic.versions
 
 
 def test_the_success_scorer_without_the_model_is_the_requests_error() -> None:

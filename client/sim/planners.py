@@ -193,7 +193,7 @@ class ServicePlanner:
 # name -> (description, factory(client, workspace, max_points))
 PLANNERS: dict[str, tuple[str, Callable[..., Planner]]] = {
     "default": (
-        "graspd's ranking (analytic scorer: force closure + GraphGrasp metrics), best grasp",
+        "graspd's ranking under the server's default scorer (success where its model is loaded), best grasp",
         lambda client, **kw: ServicePlanner(client, choose="best", **kw),
     ),
     # The same best-grasp choice under each scorer (a request option).

@@ -39,7 +39,11 @@ METRIC_NAMES: tuple[str, ...] = ("force_closure", "flatness", "stability", "cent
 # the standard scene); the learned scorers are one request option away.
 # "success" ranks the force-closure candidates by the executed-success model's
 # p_success (``service.pipeline.success_features``, ``models/success_mlp``): the
-# analytic metrics with the grasp's pose against the table and the opening.
+# analytic metrics with the grasp's pose against the table and the opening. A
+# request that names no scorer gets the server's default
+# (``service.pipeline.run.default_scorer``): "success" where that model is loaded,
+# since it grasped best on the held-out object family in the Baxter simulation
+# (README, "Simulation"), else "analytic".
 SCORERS: tuple[str, ...] = ("analytic", "learned", "combined", "success")
 # Stacked-objects paper, Sec. 5.3: class security scores (pyramids first, cubes
 # last). The paper has no "other" class: 0.2 (the cylinder's value, the middle of
@@ -176,10 +180,10 @@ class ScoreParams:
     nms_angle_deg: float = 30.0
     grasps_per_object: int = 5
     max_grasps: int = 50
-    scorer: str = "analytic"  # one of SCORERS
+    scorer: str | None = None  # one of SCORERS; None = the server's default (service.pipeline.run.default_scorer)
 
     def validate(self) -> None:
-        if self.scorer not in SCORERS:
+        if self.scorer is not None and self.scorer not in SCORERS:
             raise InvalidArgument("score.scorer", f"must be one of {list(SCORERS)}, got {self.scorer!r}")
         grid = np.asarray(self.friction_grid, dtype=float)
         if grid.ndim != 1 or grid.size < 1 or grid.size > 100 or not np.isfinite(grid).all():

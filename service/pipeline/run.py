@@ -186,6 +186,12 @@ def sample_scene(scene: SegmentedScene, options: PlanOptions, rng: np.random.Gen
     return SampledScene(grasp_objects, obstacles, obstacle_labels, candidates)
 
 
+def default_scorer(models: LoadedModels) -> str:
+    """The scorer of a request that names none: "success" where the executed-success model
+    is loaded (it grasped best on the held-out object family in simulation), else "analytic"."""
+    return "success" if models.success_model is not None else "analytic"
+
+
 def check_scorer(score: ScoreParams, models: LoadedModels) -> None:
     """A learned scorer asked of a server without the grasp-quality model is the request's error."""
     if score.scorer in ("learned", "combined") and models.grasp_quality is None:
@@ -227,8 +233,10 @@ def plan(
     total_start, total_cpu_start = time.perf_counter(), time.thread_time()
     points = validate_points(points, limits)
     options.validate()
+    if options.score.scorer is None:
+        options = replace(options, score=replace(options.score, scorer=default_scorer(models)))
     check_scorer(options.score, models)
-    scorer = options.score.scorer
+    scorer = str(options.score.scorer)
     loaded = models.success_calibration
     success_default = None
     if scorer == "success" and models.success_model is not None:

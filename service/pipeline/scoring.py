@@ -27,8 +27,9 @@ Metrics (GraphGrasp, Sec. 3.5), each normalised to [0, 1]:
 S = (b1 S_F + b2 S_f + b3 S_s + b4 S_g + b5 S_c) / sum(b), b = (0.7, 0.05, 0.1,
 0.05, 0.1) by default, so S is in [0, 1].
 
-Scorers (``ScoreParams.scorer``, default "analytic": see ``service.core.params.SCORERS``
-for the measured reason):
+Scorers (``ScoreParams.scorer``; unset, a plan takes the server's default,
+``service.pipeline.run.default_scorer``: see ``service.core.params.SCORERS`` for the
+measured reason):
 
 - ``analytic``: S as above; a grasp that is not force closure on the observed
   normals (quality class 0) is dropped.
@@ -247,7 +248,7 @@ def score_candidates(
     ``success_model``: the executed-success network (the "success" scorer);
     ``timings``: the plan's stage timings, which get ``score.crop`` / ``score.inference``.
     """
-    scorer = params.scorer
+    scorer = params.scorer or "analytic"  # unset here (no server to ask): the scorer that needs no model
     scored = evaluate_grasps(candidates, objects, gripper, params)
     if scorer == "analytic" or len(scored) == 0:
         return scored, scored.quality_classes > 0

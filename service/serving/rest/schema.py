@@ -216,7 +216,8 @@ class DeclineOptions(_Request):
         None,
         description="decline an object whose best grasp has a p_success below this, in [0, 1] (0 = off); above 0 "
         "it needs the server's success calibration for the scorer; unset: the calibration's default_min_p_success "
-        "(0 = off when it has none, or when the server has no calibration)",
+        "(0 = off when it has none, or when the server has no calibration), under the success scorer the "
+        "executed-success model's",
     )
     check_width: bool | None = _option(
         "options.decline.check_width",
@@ -252,10 +253,11 @@ class PlanOptions(_Request):
     segmentation: SegmentationOptions | None = None
     sampling: SamplingOptions | None = None
     scoring: ScoringOptions | None = None
-    scorer: str | None = _option(
-        "options.scorer",
-        '"analytic", "learned", "combined" or "success"; "learned" and "combined" need the server\'s '
-        'grasp-quality model, "success" its executed-success model',
+    scorer: str | None = Field(
+        None,
+        description='"analytic", "learned", "combined" or "success"; "learned" and "combined" need the server\'s '
+        'grasp-quality model, "success" its executed-success model; unset: "success" where that model is '
+        'loaded, else "analytic"',
     )
     ordering: OrderingOptions | None = None
     decline: DeclineOptions | None = None
