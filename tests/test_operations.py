@@ -440,7 +440,7 @@ def test_sigterm_drains_then_finishes_in_flight_plans(tmp_path, slow_cloud) -> N
 
 
 def test_a_plan_outliving_the_shutdown_grace_gets_503_shutting_down_not_a_500(tmp_path, slow_cloud) -> None:
-    # DRAIN_PLAN takes well over the 2 s grace here (30 s for two at once on a 2-core VM).
+    # A SLOW plan takes well over the 2 s grace (8.5 s alone on a 2-core VM).
     server = LocalServer(
         tmp_path / "serve.log",
         extra_args=["--drain-delay-s", "0", "--shutdown-grace-s", "2", "--request-timeout-s", "240", *BIG_LIMITS],
@@ -451,7 +451,7 @@ def test_a_plan_outliving_the_shutdown_grace_gets_503_shutting_down_not_a_500(tm
     def rest_plan() -> None:
         try:
             with RestClient(server.http_url, timeout=120) as client:
-                results["rest"] = client.plan(slow_cloud, DRAIN_PLAN)
+                results["rest"] = client.plan(slow_cloud, SLOW)
         except Exception as exc:  # noqa: BLE001 (reported by the assertion below)
             results["rest"] = exc
 

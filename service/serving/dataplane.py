@@ -142,13 +142,10 @@ class Planner:
         start = time.perf_counter()
         try:
             smoke_test(self.models)
-            # every scorer whose model is loaded, so each has run once before "ready"
-            scorers = ["combined" if self.models.grasp_quality is not None else "analytic"]
-            if self.models.success_model is not None:
-                scorers.append("success")
-            for scorer in scorers:
-                options = PlanOptions(score=ScoreParams(scorer=scorer))
-                plan(warm_up_cloud(), options, limits=Limits(), models=self.models)
+            # the learned scorer too, so its crop and network have run once before "ready" (the
+            # success scorer adds only its small network to the analytic path, and smoke_test ran that)
+            scorer = "combined" if self.models.grasp_quality is not None else "analytic"
+            plan(warm_up_cloud(), PlanOptions(score=ScoreParams(scorer=scorer)), limits=Limits(), models=self.models)
         except Exception as exc:  # a broken pipeline must not look ready
             self.warm_up_error = f"{type(exc).__name__}: {exc}"
             log.exception("warm-up plan failed; staying not ready")
