@@ -16,8 +16,9 @@ import signal
 import subprocess
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
-from typing import cast
+from typing import Any, cast
 
 import grpc
 import httpx
@@ -70,6 +71,22 @@ def wait_for(condition, timeout_s: float = 60.0, what: str = "condition") -> Non
             return
         time.sleep(0.05)
     raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
+
+
+def planning_thread(
+    make_client: Callable[[], Any], cloud: np.ndarray, options: dict, results: dict[str, object], key: str
+) -> threading.Thread:
+    """A thread (not started) that plans once with a client of ``make_client`` and leaves the
+    response, or the exception, in ``results[key]`` for the test to assert on."""
+
+    def run() -> None:
+        try:
+            with make_client() as client:
+                results[key] = client.plan(cloud, options)
+        except Exception as exc:  # noqa: BLE001 (reported by the test's assertions)
+            results[key] = exc
+
+    return threading.Thread(target=run)
 
 
 def assert_no_internals(text: str) -> None:
@@ -390,22 +407,10 @@ def test_sigterm_drains_then_finishes_in_flight_plans(tmp_path, slow_cloud) -> N
         ready_timeout_s=READY_TIMEOUT_S,
     ).start()
     results: dict[str, object] = {}
-
-    def rest_plan() -> None:
-        try:
-            with RestClient(server.http_url, timeout=240) as client:
-                results["rest"] = client.plan(slow_cloud, DRAIN_PLAN)
-        except Exception as exc:  # noqa: BLE001 (reported by the assertion below)
-            results["rest"] = exc
-
-    def grpc_plan() -> None:
-        try:
-            with GrpcClient(server.grpc_target, timeout=240) as client:
-                results["grpc"] = client.plan(slow_cloud, DRAIN_PLAN)
-        except Exception as exc:  # noqa: BLE001
-            results["grpc"] = exc
-
-    workers = [threading.Thread(target=rest_plan), threading.Thread(target=grpc_plan)]
+    workers = [
+        planning_thread(lambda: RestClient(server.http_url, timeout=240), slow_cloud, DRAIN_PLAN, results, "rest"),
+        planning_thread(lambda: GrpcClient(server.grpc_target, timeout=240), slow_cloud, DRAIN_PLAN, results, "grpc"),
+    ]
     try:
         for worker in workers:
             worker.start()
@@ -447,15 +452,7 @@ def test_a_plan_outliving_the_shutdown_grace_gets_503_shutting_down_not_a_500(tm
         ready_timeout_s=READY_TIMEOUT_S,
     ).start()
     results: dict[str, object] = {}
-
-    def rest_plan() -> None:
-        try:
-            with RestClient(server.http_url, timeout=120) as client:
-                results["rest"] = client.plan(slow_cloud, SLOW)
-        except Exception as exc:  # noqa: BLE001 (reported by the assertion below)
-            results["rest"] = exc
-
-    worker = threading.Thread(target=rest_plan)
+    worker = planning_thread(lambda: RestClient(server.http_url, timeout=120), slow_cloud, SLOW, results, "rest")
     try:
         worker.start()
         wait_for(lambda: in_flight(server.http_url) == 1, what="the slow plan to start")

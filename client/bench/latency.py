@@ -33,9 +33,10 @@ from client import credentials as creds
 from client.bench.common import load_server_models, standard_cloud, summary, write_report
 from client.graspd_client import GrpcClient, PlanError, RestClient, npy_bytes, pose_from_transform
 from client.local_server import LocalServer
-from service.core.params import PlanOptions
+from service.core.errors import InvalidArgument
+from service.core.params import PlanOptions, ScoreParams
 from service.core.transform import Transform
-from service.pipeline.run import StageTimer, plan
+from service.pipeline.run import StageTimer, check_scorer, plan
 from service.runtime.model_slots import LoadedModels
 from service.scenes import synthetic
 
@@ -67,6 +68,15 @@ def resample(
         )
         points = synthetic.render_point_cloud(scene, rendered.T_world_camera, finer).points_world
     return points[np.sort(rng.choice(len(points), size=size, replace=False))]
+
+
+def has_models_for(scorer: str, models: LoadedModels) -> bool:
+    """Whether the server's models can run ``scorer`` (the pipeline's own check)."""
+    try:
+        check_scorer(ScoreParams(scorer=scorer), models)
+    except InvalidArgument:
+        return False
+    return True
 
 
 def stage_latency(
@@ -221,8 +231,7 @@ def main(argv: list[str]) -> int:
     rng = np.random.default_rng(args.seed)
     clouds = {size: resample(scene, rendered, size, rng) for size in args.sizes}
     models = load_server_models()
-    loaded = {"learned": models.grasp_quality, "combined": models.grasp_quality, "success": models.success_model}
-    scorers = tuple(s for s in args.scorers if s == "analytic" or loaded.get(s) is not None)
+    scorers = tuple(s for s in args.scorers if has_models_for(s, models))
     by_scorer = stage_latency(
         rendered.points_world, rendered.T_world_camera, args.repeats, progress, models=models, scorers=scorers
     )

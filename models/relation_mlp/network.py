@@ -13,32 +13,21 @@ from __future__ import annotations
 import torch
 from torch import nn
 
+from models.standardised_mlp import StandardisedMLP
 from service.pipeline.relations import FEATURE_SIZE, RELATION_CLASSES
 
 HIDDEN = 64
 
 
-class RelationMLP(nn.Module):
-    mean: torch.Tensor  # buffers (saved with the weights and in the graph, not trained)
-    std: torch.Tensor
-
+class RelationMLP(StandardisedMLP):
     def __init__(
         self, n_features: int = FEATURE_SIZE, n_classes: int = len(RELATION_CLASSES), hidden: int = HIDDEN
     ) -> None:
-        super().__init__()
-        self.register_buffer("mean", torch.zeros(n_features))
-        self.register_buffer("std", torch.ones(n_features))
-        self.layers = nn.Sequential(
-            nn.Linear(n_features, hidden),
-            nn.ReLU(),
-            nn.Linear(hidden, hidden),
-            nn.ReLU(),
-            nn.Linear(hidden, n_classes),
-        )
+        super().__init__(n_features, n_classes, hidden)
 
     def forward(self, u: torch.Tensor) -> torch.Tensor:
         """(B, 10) -> (B, 5) log-probabilities (for NLLLoss, Eq. 18)."""
-        return torch.log_softmax(self.layers((u - self.mean) / self.std), dim=1)
+        return torch.log_softmax(self.standardised_outputs(u), dim=1)
 
 
 class Probabilities(nn.Module):

@@ -141,21 +141,18 @@ def predict(net: SuccessMLP, X: np.ndarray) -> np.ndarray:
         return torch.sigmoid(net(torch.from_numpy(np.ascontiguousarray(X, dtype=np.float32)))).numpy()
 
 
-def top1(scores: np.ndarray, success: np.ndarray, view: np.ndarray) -> dict[str, float]:
-    """Per view, the trial ``scores`` ranks first (first of ties): how often it held."""
-    rows_of: dict[int, list[int]] = collections.defaultdict(list)
-    for i, v in enumerate(view):
-        rows_of[int(v)].append(i)
-    firsts = [rows[int(np.argmax(scores[rows]))] for rows in map(np.asarray, rows_of.values())]
-    return {"views": len(firsts), "success": float(success[firsts].mean()) if firsts else float("nan")}
-
-
 def first_per_view(scores: np.ndarray, view: np.ndarray) -> np.ndarray:
-    """Indices of the first-ranked trial of each view."""
+    """Indices of the trial ``scores`` ranks first (first of ties) in each view."""
     rows_of: dict[int, list[int]] = collections.defaultdict(list)
     for i, v in enumerate(view):
         rows_of[int(v)].append(i)
     return np.asarray([rows[int(np.argmax(scores[rows]))] for rows in map(np.asarray, rows_of.values())], int)
+
+
+def top1(scores: np.ndarray, success: np.ndarray, view: np.ndarray) -> dict[str, float]:
+    """Per view, the trial ``scores`` ranks first: how often it held."""
+    firsts = first_per_view(scores, view)
+    return {"views": len(firsts), "success": float(success[firsts].mean()) if len(firsts) else float("nan")}
 
 
 def evaluate(p: np.ndarray, analytic_p: np.ndarray, rows: TrialRows, mask: np.ndarray) -> dict[str, Any]:
@@ -172,7 +169,8 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
     start = time.perf_counter()
     data = TrialRows.load(args.train)
     test = TrialRows.load(args.test) if args.test is not None else None
-    is_val = np.isin(data.object_index, validation_objects(data.object_names))
+    validation = validation_objects(data.object_names)
+    is_val = np.isin(data.object_index, validation)
     calibration = load_calibration(REPO_MODELS_DIR / ANALYTIC_CALIBRATION / CALIBRATION_FILE)
 
     def analytic_p(rows: TrialRows) -> np.ndarray:
@@ -203,8 +201,8 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
     metrics["threshold_table_validation"] = table
 
     if test is not None:
-        p_test = predict(net, test.features)
-        metrics["held_out_family"] = evaluate(p_test, analytic_p(test), test, test.offered)
+        p_test, analytic_p_test = predict(net, test.features), analytic_p(test)
+        metrics["held_out_family"] = evaluate(p_test, analytic_p_test, test, test.offered)
         p_ablated = predict(ablated, test.features[:, metric_columns])
         metrics["held_out_family_metrics_only"] = calibration_metrics(
             p_ablated[test.offered], test.success[test.offered]
@@ -216,8 +214,8 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
         metrics["test_families"] = sorted(set(test.families.tolist()))
     metrics["train_families"] = sorted(set(data.families.tolist()))
     metrics["objects"] = {
-        "fit": int(len(data.object_names) - len(validation_objects(data.object_names))),
-        "validation": int(len(validation_objects(data.object_names))),
+        "fit": int(len(data.object_names) - len(validation)),
+        "validation": int(len(validation)),
         "held_out_family": int(len(test.object_names)) if test is not None else 0,
     }
     metrics["train_s"] = round(time.perf_counter() - start, 1)
@@ -228,8 +226,8 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
             reliability_plot(
                 out / "reliability.png",
                 {
-                    "success_mlp": (predict(net, test.features)[test.offered], test.success[test.offered]),
-                    f"analytic ({ANALYTIC_CALIBRATION})": (analytic_p(test)[test.offered], test.success[test.offered]),
+                    "success_mlp": (p_test[test.offered], test.success[test.offered]),
+                    f"analytic ({ANALYTIC_CALIBRATION})": (analytic_p_test[test.offered], test.success[test.offered]),
                 },
                 f"held-out family ({', '.join(metrics['test_families'])})",
             )

@@ -233,17 +233,15 @@ def plan(
     total_start, total_cpu_start = time.perf_counter(), time.thread_time()
     points = validate_points(points, limits)
     options.validate()
-    if options.score.scorer is None:
-        options = replace(options, score=replace(options.score, scorer=default_scorer(models)))
+    scorer = options.score.scorer or default_scorer(models)
+    options = replace(options, score=replace(options.score, scorer=scorer))
     check_scorer(options.score, models)
-    scorer = str(options.score.scorer)
     loaded = models.success_calibration
-    success_default = None
+    success_default = None  # under "success" the scorer's own p_success, with its card's threshold
     if scorer == "success" and models.success_model is not None:
         success_default = float(models.success_model.card.get("default_min_p_success", 0.0))
     min_p_success = min_p_success_for(options.decline, loaded, scorer, success_default)
-    # What this plan applies: under "success" the scorer's own p_success, no calibration.
-    calibration = loaded if loaded is not None and loaded.covers(scorer) and scorer != "success" else None
+    calibration = loaded if loaded is not None and loaded.covers(scorer) else None  # what this plan applies
     rng = np.random.default_rng(options.seed)
     timer = timer if timer is not None else StageTimer()
 

@@ -6,7 +6,7 @@ the table. Executed trials (``models/pointnet_grasp/trials.py``) show it plainly
 on the held-out blob family the analytic scorer's top grasp held 97.9% of the time
 when it came straight down (approach . -z >= 0.9, 95 trials) and 67.4% when it came
 from the side (46 trials), at the same force-closure classes. So the success model
-(``models/grasp_success_mlp``) reads the five analytic metrics together with the
+(``models/success_mlp``) reads the five analytic metrics together with the
 pose relative to the table and the opening:
 
 ======================  =========================================================

@@ -34,6 +34,9 @@ from service.core.params import SCORERS
 from service.runtime.onnx_model import ModelLoadError
 
 CALIBRATION_FILE = "calibration.json"
+# The scorers a calibration can map: the "success" scorer's score is already an executed-success
+# probability, so no map applies to it.
+CALIBRATED_SCORERS: tuple[str, ...] = tuple(s for s in SCORERS if s != "success")
 CALIBRATION_TASK = "grasp_success_calibration"
 
 
@@ -118,17 +121,17 @@ def load_calibration(path: Path) -> SuccessCalibration:
         raise ModelLoadError(f"{path}: declares task {data['task']!r}, a success calibration is {CALIBRATION_TASK!r}")
     scorers = data["scorers"]
     if not isinstance(scorers, dict) or not scorers:
-        raise ModelLoadError(f"{path}: 'scorers' must map at least one of {list(SCORERS)} to its knots")
-    unknown = sorted(set(scorers) - set(SCORERS))
+        raise ModelLoadError(f"{path}: 'scorers' must map at least one of {list(CALIBRATED_SCORERS)} to its knots")
+    unknown = sorted(set(scorers) - set(CALIBRATED_SCORERS))
     if unknown:
-        raise ModelLoadError(f"{path}: unknown scorer(s) {unknown} in 'scorers'; known: {list(SCORERS)}")
+        raise ModelLoadError(f"{path}: unknown scorer(s) {unknown} in 'scorers'; known: {list(CALIBRATED_SCORERS)}")
     default = data.get("default_min_p_success", 0.0)
     if isinstance(default, bool) or not isinstance(default, int | float) or not 0.0 <= float(default) <= 1.0:
         raise ModelLoadError(f"{path}: 'default_min_p_success' must be a number in [0, 1], got {default!r}")
     return SuccessCalibration(
         name=data["name"],
         version=data["version"],
-        maps={scorer: _score_map(scorers[scorer], scorer, path) for scorer in SCORERS if scorer in scorers},
+        maps={scorer: _score_map(scorers[scorer], scorer, path) for scorer in CALIBRATED_SCORERS if scorer in scorers},
         fitted_on=data["fitted_on"],
         default_min_p_success=float(default),
         path=path,

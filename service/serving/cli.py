@@ -70,6 +70,7 @@ def serve(args: argparse.Namespace) -> int:
         ssl_options = {"ssl_certfile": settings.tls_cert_file, "ssl_keyfile": settings.tls_key_file}
         if settings.tls_client_ca_file:
             ssl_options.update(ssl_ca_certs=settings.tls_client_ca_file, ssl_cert_reqs=ssl.CERT_REQUIRED)
+    graceful_s = max(int(round(settings.shutdown_grace_s)), 1)  # uvicorn's graceful timeout is whole seconds
     config = uvicorn.Config(
         app,
         host=settings.host,
@@ -77,7 +78,7 @@ def serve(args: argparse.Namespace) -> int:
         log_level=settings.log_level,
         access_log=False,
         log_config=None,
-        timeout_graceful_shutdown=max(int(round(settings.shutdown_grace_s)), 1),
+        timeout_graceful_shutdown=graceful_s,
         **ssl_options,
     )
     grpc_stopped = threading.Event()
@@ -113,7 +114,7 @@ def serve(args: argparse.Namespace) -> int:
             def close() -> None:
                 # REST plans still running answer 503 "shutting down" a little before uvicorn's
                 # graceful timeout would cut them off with a bare 500.
-                planner.stopping(max(config.timeout_graceful_shutdown or 1, 1) - REST_SHUTDOWN_MARGIN_S)
+                planner.stopping(graceful_s - REST_SHUTDOWN_MARGIN_S)
                 grpc_server.enter_graceful_shutdown()
                 stop_listeners()
                 uvicorn.Server.handle_exit(self, sig, frame)
