@@ -427,6 +427,9 @@ def summarize(
 ) -> dict[str, Any]:
     success, outcome = data["success"], data["outcome"]
     fc = data["analytic_class"] > 0
+    top, above = data["analytic_top"], data["approach_z"] >= 0.9
+    scored = np.isfinite(data["class_probabilities"]).all(axis=1)
+    predicted = np.nan_to_num(data["class_probabilities"]).argmax(axis=1) + 1
     family_of_row = np.asarray([families.family_of(n) for n in names] or [""])[data["object_index"]]
     per_family = {}
     for family in family_names:
@@ -450,6 +453,13 @@ def summarize(
         "success_given_fc": _rate(success[fc]),
         "success_given_not_fc": _rate(success[~fc]),
         "mesh_fc_agreement": _rate(~data["hard_negative"] == success),
+        # The analytic top grasp from above (approach . -z >= 0.9) and from the side: what the
+        # success model's pose features are for.
+        "top_from_above": {"trials": int((top & above).sum()), "success": _rate(success[top & above])},
+        "top_from_side": {"trials": int((top & ~above).sum()), "success": _rate(success[top & ~above])},
+        # The shipped network's mu-class (argmax) against the mesh's, where it scored the trial.
+        "network_mu_class_accuracy": _rate(predicted[scored] == data["mu_class"][scored]),
+        "network_mu_class_within_one": _rate(np.abs(predicted[scored] - data["mu_class"][scored]) <= 1),
         "per_family": per_family,
         "wall_s": round(wall_s, 1),
         "cpu_s": round(cpu[0], 1),
@@ -480,6 +490,11 @@ def summary_markdown(summary: dict[str, Any], out: Path) -> str:
         f"{pct(summary['analytic_fc_agreement'])} of trials (success {pct(summary['success_given_fc'])} when it says "
         f"force closure, {pct(summary['success_given_not_fc'])} when not)",
         f"- full-mesh force closure agrees with the executed outcome in {pct(summary['mesh_fc_agreement'])}",
+        f"- the analytic top grasp from above (approach . -z >= 0.9) succeeded "
+        f"{pct(summary['top_from_above']['success'])} of {summary['top_from_above']['trials']} trials, "
+        f"from the side {pct(summary['top_from_side']['success'])} of {summary['top_from_side']['trials']}",
+        f"- the shipped network's mu-class matches the mesh's in {pct(summary['network_mu_class_accuracy'])} "
+        f"of the trials it scored, within one class in {pct(summary['network_mu_class_within_one'])}",
         "",
         "| family | trials | success | analytic top success |",
         "|---|---:|---:|---:|",

@@ -8,10 +8,8 @@ Data: the trials of ``models.pointnet_grasp.trials`` (the service's own candidat
 one rendered view, executed with the bench's protocol). It is fitted on the
 trials the scorer will rank: those the analytic test keeps (force closure on the
 observed normals), on every object, those wider than the opening included (they
-are where a wide grasp does not hold, and the opening is a feature). Fitting on
-every trial instead, the rejected ones too, gave a lower validation AUC on the
-offered grasps (0.816 against 0.843 at seed 0) and a worse top-1 (92.1% against
-94.7%, 76 views). The training families are split
+are where a wide grasp does not hold, and the opening is a feature); the rejected
+ones never reach it, so they are not what it should learn. The training families are split
 4:1 by object (``models.grasp_success.fit.validation_objects``, a hash of the
 name); the validation objects pick the epoch (early stopping on their log loss)
 and the decline threshold. The held-out family (``--test``) is only evaluated.

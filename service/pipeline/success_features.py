@@ -2,10 +2,11 @@
 
 The analytic test judges the contacts on the observed normals; what happens when
 the gripper closes and lifts also depends on how the grasp meets the object and
-the table. Executed trials (``models/pointnet_grasp/trials.py``) show it plainly:
-on the held-out blob family the analytic scorer's top grasp held 97.9% of the time
-when it came straight down (approach . -z >= 0.9, 95 trials) and 67.4% when it came
-from the side (46 trials), at the same force-closure classes. So the success model
+the table. Executed trials show it plainly: in the summary of
+``python -m models.pointnet_grasp.trials --families held_out --objects-per-family 40``
+the analytic scorer's top grasp on the held-out blob family held in 97.9% of 95
+trials when it came from above (approach . -z >= 0.9) and in 67.4% of 46 from the
+side. So the success model
 (``models/success_mlp``) reads the five analytic metrics together with the
 pose relative to the table and the opening:
 
