@@ -37,13 +37,16 @@ def compose_binary() -> str:
     return str(Path(compose.__file__).parent / "docker-compose")
 
 
-def compose_config() -> dict:
+def compose_config(variables: dict[str, str] | None = None) -> dict:
+    """The compose file as compose-go resolves it: its defaults, but for ``variables``."""
+    names = set(re.findall(r"\$\{(\w+)", (DOCKER / "compose.yaml").read_text()))
+    defaults_env = {k: v for k, v in os.environ.items() if k not in names}
     result = subprocess.run(
         [compose_binary(), "-f", str(DOCKER / "compose.yaml"), "config", "--format", "json"],
         capture_output=True,
         text=True,
         timeout=60,
-        env={**os.environ, "DOCKER_HOST": "unix:///nonexistent"},
+        env={**defaults_env, **(variables or {}), "DOCKER_HOST": "unix:///nonexistent"},
     )
     assert result.returncode == 0, result.stderr
     return json.loads(result.stdout)
@@ -52,28 +55,49 @@ def compose_config() -> dict:
 def test_compose_config_passes_and_describes_the_topology() -> None:
     config = compose_config()
     services = config["services"]
-    assert set(services) == {"graspd", "balancer", "prometheus", "sim"}
-    graspd = services["graspd"]
-    assert graspd["build"]["target"] == "server" and graspd["deploy"]["replicas"] >= 2
-    assert graspd["stop_signal"] == "SIGTERM"
+    assert set(services) == {"graspd-1", "graspd-2", "balancer", "prometheus", "sim"}
+    # Host networking only, each container on its own port: no bridge network, no port mapping.
+    assert all(s["network_mode"] == "host" and "ports" not in s for s in services.values())
+    replicas = [services["graspd-1"], services["graspd-2"]]
+    ports = []
+    for replica in replicas:
+        assert replica["build"]["target"] == "server" and replica["image"] == "graspd:server"
+        assert replica["stop_signal"] == "SIGTERM" and replica["read_only"] is True and replica["user"] == "10001:10001"
+        ports += [int(replica["environment"]["GRASPD_HTTP_PORT"]), int(replica["environment"]["GRASPD_GRPC_PORT"])]
     balancer = services["balancer"]
     assert balancer["image"].startswith("nginx")
     mounts = {v["target"]: Path(v["source"]) for v in balancer["volumes"]}
     assert mounts["/etc/nginx/templates/graspd.conf.template"] == TEMPLATE
-    assert {p["target"] for p in balancer["ports"]} == {
-        int(balancer["environment"]["NGINX_REST_LISTEN"]),
-        int(balancer["environment"]["NGINX_GRPC_LISTEN"]),
-    }
-    # The template renders with exactly the compose environment (nothing left unfilled).
-    site = render(TEMPLATE.read_text(), balancer["environment"])
-    assert "server graspd:8000" in site and "grpc_pass grpc://graspd_grpc" in site and "http2" in site
+    env = balancer["environment"]
+    listen = [int(env["NGINX_REST_LISTEN"].rsplit(":", 1)[1]), int(env["NGINX_GRPC_LISTEN"].rsplit(":", 1)[1])]
+    prometheus_port = int(services["prometheus"]["command"][-1].rsplit(":", 1)[1])
+    assert len(set(ports + listen + [prometheus_port])) == 7, "every container on its own port"
+    # The template renders with exactly the compose environment (nothing left unfilled), upstreams = the replicas.
+    site = render(TEMPLATE.read_text(), env)
+    assert f"server 127.0.0.1:{ports[0]}" in site and f"server 127.0.0.1:{ports[2]}" in site
+    assert f"server 127.0.0.1:{ports[1]}" in site and "grpc_pass grpc://graspd_grpc" in site and "http2" in site
     sim = services["sim"]
     assert sim["build"]["target"] == "sim"
     command = " ".join(sim["command"])
-    assert "--http http://balancer:8080" in command and "--grpc balancer:50051" in command
+    assert f"--http=http://127.0.0.1:{listen[0]}" in command and f"--grpc=127.0.0.1:{listen[1]}" in command
     prometheus = yaml.safe_load((DOCKER / "prometheus" / "prometheus.yml").read_text())
     job = next(j for j in prometheus["scrape_configs"] if j["job_name"] == "graspd")
-    assert job["metrics_path"] == "/metrics" and job["dns_sd_configs"][0]["names"] == ["graspd"]
+    assert job["metrics_path"] == "/metrics"
+    assert job["file_sd_configs"][0]["files"] == ["/etc/prometheus/targets/*.json"]
+    mounts = {v["target"]: Path(v["source"]) for v in services["prometheus"]["volumes"]}
+    (targets,) = json.loads((mounts["/etc/prometheus/targets"] / "graspd.json").read_text())
+    assert targets["targets"] == [f"127.0.0.1:{ports[0]}", f"127.0.0.1:{ports[2]}"]
+
+
+def test_compose_images_and_ports_come_from_variables() -> None:
+    config = compose_config(
+        {"GRASPD_IMAGE": "localhost/graspd:server", "NGINX_IMAGE": "localhost/n:1", "BALANCER_HTTP_PORT": "18130"}
+    )
+    services = config["services"]
+    assert services["graspd-1"]["image"] == services["graspd-2"]["image"] == "localhost/graspd:server"
+    assert services["balancer"]["image"] == "localhost/n:1"
+    assert services["balancer"]["environment"]["NGINX_REST_LISTEN"].endswith(":18130")
+    assert "--http=http://127.0.0.1:18130" in services["sim"]["command"]
 
 
 def test_compose_config_rejects_a_broken_file(tmp_path) -> None:

@@ -1,6 +1,7 @@
 # Prometheus for docker/compose.yaml: scrape /metrics on every graspd replica.
-# The compose service name "graspd" resolves to one A record per replica (dns_sd),
-# so scaling the service adds targets without editing this file.
+# The replicas are on the host's network, each on its own port, so the targets are addresses
+# listed in targets/*.json (file_sd, re-read on change): the compose file mounts
+# PROMETHEUS_TARGETS there (docker/prometheus/targets by default: the two default ports).
 global:
   scrape_interval: 5s
   evaluation_interval: 15s
@@ -8,16 +9,10 @@ global:
 scrape_configs:
   - job_name: graspd
     metrics_path: /metrics
-    dns_sd_configs:
-      - names: [graspd]
-        type: A
-        port: 8000
+    file_sd_configs:
+      - files: [/etc/prometheus/targets/*.json]
         refresh_interval: 10s
     # With API keys on (GRASPD_API_KEYS), /metrics needs one:
     # authorization:
     #   type: Bearer
     #   credentials_file: /etc/prometheus/graspd-api-key
-
-  - job_name: prometheus
-    static_configs:
-      - targets: ["localhost:9090"]
