@@ -3,7 +3,7 @@ HTTP_PORT ?= 8000
 GRPC_PORT ?= 50051
 HOST ?= 0.0.0.0
 
-.PHONY: serve test lint proto bench
+.PHONY: serve test lint proto bench containers
 
 serve:
 	scripts/bootstrap.sh
@@ -29,3 +29,11 @@ proto:
 bench:
 	scripts/bootstrap.sh dev
 	.venv/bin/graspd bench latency
+
+# The images and the compose topology for real with podman (scripts/containers.sh: build, run read-only,
+# compose with 2 replicas + nginx + Prometheus + the sim client, podman kube play, a replica killed
+# under load); tests/test_containers.py, which the default test run leaves out.
+containers:
+	scripts/bootstrap.sh dev,sim,train
+	scripts/bootstrap.sh containers
+	.venv/bin/python -m pytest -q -m containers tests/test_containers.py

@@ -15,6 +15,15 @@ system's trust store checks the server (``GrpcClient(..., tls=True)`` asks for
 that with no file at all; ``RestClient`` takes it from an ``https://`` URL).
 ``last_request_id`` is the server's ``x-request-id`` of the last call; pass
 ``request_id=`` to ``plan`` to choose it.
+
+``retry=RetryPolicy()`` (off by default: a refusal is raised at once) retries a plan
+that a replica refused because it was full (HTTP 429 / ``RESOURCE_EXHAUSTED``
+that says when to come back) or that could not be served (``UNAVAILABLE``, HTTP
+502 / 503, a connection refused or reset): it waits the server's ``Retry-After``
+plus a jittered exponential back-off, and never past the call's timeout, which
+bounds the whole call, retries included. A plan has no side effects, so a retry
+is always safe; a ``RESOURCE_EXHAUSTED`` for a request over a server limit
+(points, body size) says no ``retry after`` and is raised at once.
 """
 
 from __future__ import annotations
@@ -22,8 +31,13 @@ from __future__ import annotations
 import base64
 import io
 import json
+import random
+import re
 import ssl
-from typing import Any
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any, TypeVar
 
 import grpc
 import httpx
@@ -35,11 +49,23 @@ from service.core.transform import Transform
 from service.proto import graspd_pb2, graspd_pb2_grpc
 
 DEFAULT_TIMEOUT_S = 30.0
+# graspd's overload refusal over gRPC says when to come back in its message ("... retry after 1 s or on
+# another replica"): the counterpart of REST's Retry-After header, which gRPC has no standard slot for.
+GRPC_RETRY_AFTER = re.compile(r"retry after (\d+(?:\.\d+)?) s")
+RETRY_AFTER_METADATA = "retry-after"
+T = TypeVar("T")
 
 
 class PlanError(Exception):
     def __init__(
-        self, code: str, message: str, *, field: str = "", http_status: int | None = None, request_id: str | None = None
+        self,
+        code: str,
+        message: str,
+        *,
+        field: str = "",
+        http_status: int | None = None,
+        request_id: str | None = None,
+        retry_after_s: float | None = None,
     ) -> None:
         super().__init__(f"{code}: {message}")
         self.code = code
@@ -47,6 +73,102 @@ class PlanError(Exception):
         self.field = field
         self.http_status = http_status
         self.request_id = request_id
+        self.retry_after_s = retry_after_s  # when the server asked to be tried again, s (None: it did not say)
+
+
+def parse_retry_after(value: str | None) -> float | None:
+    """``Retry-After`` in seconds (graspd sends delta-seconds); None when absent or not a number of seconds."""
+    if value is None:
+        return None
+    try:
+        seconds = float(value.strip())
+    except ValueError:
+        return None
+    return seconds if seconds >= 0 else None
+
+
+@dataclass
+class RetryPolicy:
+    """Which failed plans to try again, and when; the call's timeout bounds all tries together.
+
+    Retried: a refusal because the replica is full (HTTP 429, or ``RESOURCE_EXHAUSTED`` with a retry
+    time: over gRPC graspd says "retry after N s"), after the server's retry time plus a back-off; and
+    ``UNAVAILABLE`` / HTTP 502 / 503 / a failed connection (a replica dying, draining or not yet up:
+    the balancer or the next try reaches another one), after the back-off alone. The back-off is "full
+    jitter": uniform in [0, min(max_backoff_s, backoff_s * 2**retry)], so clients refused together do
+    not come back together. A try that could not finish before the deadline is not started.
+    """
+
+    max_attempts: int = 20  # the first try included
+    backoff_s: float = 0.05
+    max_backoff_s: float = 1.0
+    seed: int | None = None
+    rng: random.Random = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        if self.max_attempts < 1 or self.backoff_s < 0 or self.max_backoff_s < 0:
+            raise ValueError(
+                f"RetryPolicy: max_attempts >= 1 and back-offs >= 0, got {self.max_attempts}, "
+                f"{self.backoff_s}, {self.max_backoff_s}"
+            )
+        self.rng = random.Random(self.seed)
+
+    @staticmethod
+    def retryable(error: PlanError) -> bool:
+        if error.http_status == 429 or error.http_status in (502, 503):
+            return True
+        if error.code == "RESOURCE_EXHAUSTED":
+            return error.retry_after_s is not None  # full; without a retry time: over a limit, retrying is useless
+        return error.code == "UNAVAILABLE"
+
+    def delay_s(self, retry: int, error: PlanError) -> float:
+        """Seconds to wait before retry number ``retry`` (0 for the first) after ``error``."""
+        backoff = self.rng.uniform(0.0, min(self.max_backoff_s, self.backoff_s * 2**retry))
+        return (error.retry_after_s or 0.0) + backoff
+
+    def call(
+        self,
+        attempt: Callable[[float], T],
+        timeout_s: float,
+        *,
+        on_retry: Callable[[PlanError], None] | None = None,
+        sleep: Callable[[float], None] = time.sleep,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> T:
+        """``attempt(seconds_left)`` until it returns, raises what is not retryable, runs out of tries or
+        of time (then the last error is raised); ``on_retry(error)`` before each wait."""
+        deadline = clock() + timeout_s
+        tries = 0
+        while True:
+            tries += 1
+            try:
+                return attempt(max(deadline - clock(), 1e-3))
+            except PlanError as error:
+                if not self.retryable(error) or tries >= self.max_attempts:
+                    raise
+                delay = self.delay_s(tries - 1, error)
+                if clock() + delay >= deadline:
+                    raise
+                if on_retry is not None:
+                    on_retry(error)
+                sleep(delay)
+
+
+def grpc_plan_error(exc: grpc.RpcError) -> PlanError:
+    """A failed gRPC call as ``PlanError``: code, detail, the field it names, request id, retry time."""
+    detail = exc.details() or ""
+    trailing = exc.trailing_metadata() if hasattr(exc, "trailing_metadata") else None
+    retry_after = parse_retry_after(_metadata_value(trailing, RETRY_AFTER_METADATA))
+    if retry_after is None and exc.code() == grpc.StatusCode.RESOURCE_EXHAUSTED:
+        match = GRPC_RETRY_AFTER.search(detail)
+        retry_after = float(match.group(1)) if match else None
+    return PlanError(
+        exc.code().name,
+        detail,
+        field=detail.split(":", 1)[0] if ":" in detail else "",
+        request_id=_metadata_value(trailing, "x-request-id"),
+        retry_after_s=retry_after,
+    )
 
 
 def _read(path: str | None) -> bytes | None:
@@ -154,9 +276,11 @@ class GrpcClient:
         tls_ca: str | None = None,
         tls_cert: str | None = None,
         tls_key: str | None = None,
+        retry: RetryPolicy | None = None,
     ) -> None:
         self.timeout = timeout
         self.api_key = api_key
+        self.retry = retry
         self.last_request_id: str | None = None
         self.channel = grpc_channel(
             target,
@@ -208,26 +332,31 @@ class GrpcClient:
         request_id: str | None = None,
         **cloud: Any,
     ) -> dict[str, Any]:
-        try:
-            response, call = self.stub.Plan.with_call(
-                self.request(points, options, **cloud),
-                timeout=timeout or self.timeout,
-                metadata=self.metadata(request_id),
-            )
-            self.last_request_id = _metadata_value(call.initial_metadata(), "x-request-id")
-        except grpc.RpcError as exc:
-            detail = exc.details() or ""
-            trailing = exc.trailing_metadata() if hasattr(exc, "trailing_metadata") else None
-            self.last_request_id = _metadata_value(trailing, "x-request-id")
-            raise PlanError(
-                exc.code().name,
-                detail,
-                field=detail.split(":", 1)[0] if ":" in detail else "",
-                request_id=self.last_request_id,
-            ) from None
+        """Plan over gRPC; ``timeout`` (s, the client's by default) is the deadline of the whole call,
+        retries included."""
+        response = self.plan_message(self.request(points, options, **cloud), timeout=timeout, request_id=request_id)
         return json_format.MessageToDict(
             response, preserving_proto_field_name=True, always_print_fields_with_no_presence=True
         )
+
+    def plan_message(
+        self, request: graspd_pb2.PlanRequest, *, timeout: float | None = None, request_id: str | None = None
+    ) -> graspd_pb2.PlanResponse:
+        """One ``Plan`` RPC with a ready-made request (retried by ``retry``); ``PlanError`` on failure."""
+        metadata = self.metadata(request_id)
+
+        def attempt(seconds_left: float) -> graspd_pb2.PlanResponse:
+            try:
+                response, call = self.stub.Plan.with_call(request, timeout=seconds_left, metadata=metadata)
+            except grpc.RpcError as exc:
+                error = grpc_plan_error(exc)
+                self.last_request_id = error.request_id
+                raise error from None
+            self.last_request_id = _metadata_value(call.initial_metadata(), "x-request-id")
+            return response
+
+        timeout_s = timeout or self.timeout
+        return attempt(timeout_s) if self.retry is None else self.retry.call(attempt, timeout_s)
 
     def health(self, service: str = "", *, timeout: float = 5.0) -> str:
         """SERVING / NOT_SERVING / SERVICE_UNKNOWN from ``grpc.health.v1``."""
@@ -258,7 +387,9 @@ class RestClient:
         tls_ca: str | None = None,
         tls_cert: str | None = None,
         tls_key: str | None = None,
+        retry: RetryPolicy | None = None,
     ) -> None:
+        self.retry = retry
         headers = {"x-api-key": api_key} if api_key else {}
         context = ssl_context(tls_ca, tls_cert, tls_key)
         # Without TLS files httpx's own default: certifi's CAs for an https:// URL.
@@ -289,7 +420,34 @@ class RestClient:
         if options:
             body["options"] = normalize_options(options)
         headers = {"x-request-id": request_id} if request_id else None
-        return self._check(self.http.post("/v1/plan", json=body, timeout=timeout or self.timeout, headers=headers))
+        return self.post_plan(json.dumps(body).encode(), "application/json", timeout=timeout, headers=headers)
+
+    def post_plan(
+        self,
+        content: bytes,
+        content_type: str,
+        *,
+        timeout: float | None = None,
+        params: dict[str, str] | None = None,
+        headers: dict[str, str] | None = None,
+    ) -> dict[str, Any]:
+        """``POST /v1/plan`` with a ready-made body (retried by ``retry``, ``timeout`` bounding all tries)."""
+        all_headers = {"content-type": content_type, **(headers or {})}
+
+        def attempt(seconds_left: float) -> dict[str, Any]:
+            try:
+                response = self.http.post(
+                    "/v1/plan", content=content, params=params, headers=all_headers, timeout=seconds_left
+                )
+            except httpx.TransportError as exc:
+                if self.retry is None or isinstance(exc, httpx.TimeoutException):
+                    raise
+                # Refused or reset: the replica is gone or going; as gRPC's UNAVAILABLE, worth another try.
+                raise PlanError("UNAVAILABLE", f"{self.http.base_url}: {exc}") from exc
+            return self._check(response)
+
+        timeout_s = timeout or self.timeout
+        return attempt(timeout_s) if self.retry is None else self.retry.call(attempt, timeout_s)
 
     def plan_file(
         self,
@@ -319,15 +477,8 @@ class RestClient:
                 files={"file": (filename, data, content_type)},
                 timeout=timeout or self.timeout,
             )
-        else:
-            response = self.http.post(
-                "/v1/plan",
-                params=params or None,
-                content=data,
-                headers={"content-type": content_type},
-                timeout=timeout or self.timeout,
-            )
-        return self._check(response)
+            return self._check(response)
+        return self.post_plan(data, content_type, timeout=timeout, params=params or None)
 
     def ready(self) -> bool:
         return self.http.get("/readyz").status_code == 200
@@ -346,6 +497,7 @@ class RestClient:
             field=body.get("field", ""),
             http_status=response.status_code,
             request_id=self.last_request_id,
+            retry_after_s=parse_retry_after(response.headers.get("retry-after")),
         )
 
     def close(self) -> None:

@@ -19,9 +19,33 @@ if [[ ",$extras," == *",dev,"* ]] && ! command -v nginx >/dev/null && [ ! -x /us
     || { $sudo_cmd apt-get update && $sudo_cmd apt-get install -y --no-install-recommends nginx-light; }
 fi
 
+# `containers` (scripts/containers.sh, make containers; asked for on its own so that make test does not
+# pay for it): podman with runc (this VM refuses crun), debootstrap for the images' base, and catatonit,
+# the pause process of the pods `podman kube play` makes. podman-compose comes from PyPI into .venv:
+# Debian's 1.0.3 attaches a network to services that say network_mode: host, which podman refuses.
+containers=""
+if [[ ",$extras," == *",containers,"* ]]; then
+  containers=1
+  extras=$(echo ",$extras," | sed 's/,containers,/,/; s/^,//; s/,$//')
+  if ! command -v podman >/dev/null || ! command -v runc >/dev/null || ! command -v debootstrap >/dev/null \
+    || ! command -v catatonit >/dev/null; then
+    sudo_cmd=""; [ "$(id -u)" -ne 0 ] && sudo_cmd="sudo"
+    $sudo_cmd apt-get install -y --no-install-recommends podman runc debootstrap catatonit \
+      || { $sudo_cmd apt-get update && $sudo_cmd apt-get install -y --no-install-recommends podman runc debootstrap catatonit; }
+  fi
+fi
+
 python_bin="${PYTHON:-python3.11}"
 command -v "$python_bin" >/dev/null || python_bin=python3
 [ -x .venv/bin/python ] || "$python_bin" -m venv .venv
+
+if [ -n "$containers" ]; then
+  [ -x .venv/bin/podman-compose ] || .venv/bin/python -m pip install --quiet "podman-compose==1.5.0"
+  # Only containers asked for and graspd already installed with some extras: nothing more to do.
+  if [ -z "$extras" ] && compgen -G ".venv/.installed-*" >/dev/null; then
+    exit 0
+  fi
+fi
 
 spec="."
 [ -n "$extras" ] && spec=".[${extras}]"

@@ -265,6 +265,37 @@ print(', '.join(f\"{x['metric']['instance']}={float(x['value'][1]):g}\" for x in
   log "compose: down"
 }
 
+# Replica death under load, in containers: graspd bench load --external against the compose topology.
+step_faults() {
+  compose_up
+  local victim=graspd-ct_graspd-2_1 pm="podman --runtime runc" t0
+  t0=$(now)
+  "$PYTHON" -m client.cli bench load --external --out "$WORK/faults" --duration-s "$FAULT_DURATION_S" \
+    --max-in-flight 2 --retries 50 \
+    --http "http://127.0.0.1:$BALANCER_HTTP_PORT" --grpc "127.0.0.1:$BALANCER_GRPC_PORT" \
+    --one-replica-command "$pm stop -t 40 $victim" --restore-command "$pm start $victim" \
+    --ready-url "http://127.0.0.1:$GRASPD_2_HTTP_PORT/readyz" \
+    --fault "sigkill=$pm kill --signal KILL $victim" --fault "stop=$pm stop -t 40 $victim" \
+    --access-log-command "$pm logs graspd-ct_balancer_1" \
+    --dead-upstreams "127.0.0.1:$GRASPD_2_HTTP_PORT,127.0.0.1:$GRASPD_2_GRPC_PORT" \
+    > "$WORK/faults.log" 2>&1 || { tail -40 "$WORK/faults.log" >&2; fail "faults: graspd bench load --external"; }
+  cp "$WORK/faults/load.json" "$OUT/faults.json"
+  cp "$WORK/faults/load.md" "$OUT/faults.md"
+  cat "$OUT/faults.md" >&2
+  "$PYTHON" - "$OUT/faults.json" <<'EOF' | tee -a "$OUT/containers.log" >&2
+import json, sys
+r = json.load(open(sys.argv[1]))
+s = r["sustained"]
+print(f"faults: ok/s at 1 replica {s['1']['ok_per_s']:.2f}, at 2 {s['2']['ok_per_s']:.2f}, ratio {r['ratio_2_to_1']:.2f}")
+for name, run in r["faults"].items():
+    f = run["fault"]
+    print(f"faults: {name}: {f['requests']} requests, {f['client_visible_failures']} failed, {f['retried']} retried, "
+          f"balancer stopped sending to the victim {f['balancer_stopped_sending_s_after_kill']:.2f} s after it")
+EOF
+  log "faults: $(since "$t0") s"
+  "${COMPOSE[@]}" down -t 45 > "$WORK/compose-down.log" 2>&1 || fail "compose down"
+}
+
 # docker/k8s/deployment.yaml as podman kube play runs it here: one replica, the local image, on the
 # host's network, on loopback ports. Everything else in the pod spec (env, probes, security context, volumes) is the manifest's own.
 kube_manifest() {

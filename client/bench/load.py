@@ -18,6 +18,21 @@ Starts two ``graspd serve`` replicas on loopback and Debian's nginx with
    dead replica (passive checks: ``max_fails=1 fail_timeout=5s``, so it is
    tried again every 5 s, and each such try is retried on the live one).
 
+``--external`` runs against a topology that is already up (the compose file's, in
+containers: ``scripts/containers.sh faults``) instead of starting one: ``--http``
+/ ``--grpc`` are its balancer; sustained load at 2 replicas, then at 1 after
+``--one-replica-command`` took one out (``--restore-command`` brings it back and
+``--ready-url`` says when it is ready again); then one fault run per ``--fault
+NAME=COMMAND`` (e.g. ``sigkill="podman kill --signal KILL graspd-2"``,
+``stop="podman stop graspd-2"``), the command run halfway, client retries on;
+``--access-log-command`` prints the balancer's JSON access log and
+``--dead-upstreams`` names the victim's addresses in it.
+
+Client retries (``--retries``) are ``client.graspd_client.RetryPolicy``: a refused
+plan (429 / ``RESOURCE_EXHAUSTED`` with a retry time) after the server's
+Retry-After plus jitter, ``UNAVAILABLE`` / 502 / 503 / a failed connection after a
+jittered back-off, all within the request timeout.
+
 Every run is bounded by its duration (plus at most one request timeout).
 The cloud is the standard synthetic D415 view (~290k points, base frame), the
 transport gRPC (``--transport rest`` for REST JSON). Writes ``load.json`` and
@@ -32,7 +47,9 @@ import base64
 import json
 import os
 import platform
+import shlex
 import signal
+import subprocess
 import tempfile
 import threading
 import time
@@ -42,21 +59,19 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import grpc
 import httpx
 import numpy as np
 
 from client.balancer import FAIL_TIMEOUT_S, MAX_FAILS, NativeBalancer
 from client.bench.common import standard_cloud, write_report
-from client.graspd_client import GrpcClient
+from client.graspd_client import GrpcClient, PlanError, RestClient, RetryPolicy
 from client.local_server import LocalServer
 
 OVERLOAD_CODES = frozenset({"RESOURCE_EXHAUSTED", "HTTP_429"})
 THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
 WARM_PLANS = 10  # full-size plans before the "after warm-up" RSS reading
-RETRYABLE = frozenset(
-    {"UNAVAILABLE", "RESOURCE_EXHAUSTED", "HTTP_429", "HTTP_502", "HTTP_503", "HTTP_504", "CONNECT", "INTERNAL"}
-)
+COMMAND_TIMEOUT_S = 120.0  # --one-replica-command, --restore-command, --fault commands, each
+READY_TIMEOUT_S = 120.0
 
 
 @dataclass(frozen=True)
@@ -77,61 +92,58 @@ def rss_mib(pid: int) -> float:
     raise RuntimeError(f"no VmRSS for pid {pid}")
 
 
+def _code(error: PlanError) -> str:
+    return f"HTTP_{error.http_status}" if error.http_status is not None else error.code
+
+
 class Caller:
-    """One plan call through the balancer (thread-safe), optionally with client retries."""
+    """One plan call through the balancer (thread-safe), optionally with client retries (``RetryPolicy``
+    with ``retries`` + 1 tries at most, all within ``timeout_s``)."""
 
     def __init__(
         self, transport: str, http_url: str, grpc_target: str, points: np.ndarray, *, timeout_s: float, retries: int = 0
     ) -> None:
-        self.transport, self.timeout_s, self.retries = transport, timeout_s, retries
+        self.transport, self.timeout_s = transport, timeout_s
+        self.policy = RetryPolicy(max_attempts=retries + 1) if retries > 0 else None
         if transport == "grpc":
             self.grpc = GrpcClient(grpc_target, timeout=timeout_s)
             self.request = self.grpc.request(points)
         else:
-            self.http = httpx.Client(
-                base_url=http_url,
-                timeout=timeout_s,
-                limits=httpx.Limits(max_connections=256, max_keepalive_connections=256),
-            )
+            self.rest = RestClient(http_url, timeout=timeout_s)
             self.body = json.dumps(
                 {"cloud": {"points": base64.b64encode(np.asarray(points, "<f4").tobytes()).decode()}}
             ).encode()
 
-    def once(self) -> str:
+    def once(self, timeout_s: float) -> None:
+        """One try; ``PlanError`` on failure (a failed REST connection: ``UNAVAILABLE``, a timeout: ``TIMEOUT``)."""
         if self.transport == "grpc":
-            try:
-                self.grpc.stub.Plan(self.request, timeout=self.timeout_s)
-                return "OK"
-            except grpc.RpcError as exc:
-                return exc.code().name
-
+            self.grpc.plan_message(self.request, timeout=timeout_s)
+            return
         try:
-            response = self.http.post("/v1/plan", content=self.body, headers={"content-type": "application/json"})
-        except httpx.ConnectError:
-            return "CONNECT"
-        except httpx.TimeoutException:
-            return "TIMEOUT"
-        except httpx.HTTPError:
-            return "CONNECT"
-        return "OK" if response.status_code == 200 else f"HTTP_{response.status_code}"
+            self.rest.post_plan(self.body, "application/json", timeout=timeout_s)
+        except httpx.TimeoutException as exc:
+            raise PlanError("TIMEOUT", str(exc)) from exc
+        except httpx.HTTPError as exc:
+            raise PlanError("UNAVAILABLE", f"connection: {exc}") from exc
 
     def __call__(self) -> Sample:
         start = time.monotonic()
-        attempt, code, failed = 0, "OK", []
-        while True:
-            attempt += 1
-            code = self.once()
-            if code == "OK" or code not in RETRYABLE or attempt > self.retries:
-                break
-            failed.append(code)
-            time.sleep(min(0.1 * 2 ** (attempt - 1), 1.0))  # exponential back-off
-        return Sample(start, time.monotonic() - start, code, attempt, tuple(failed))
+        retried: list[str] = []
+        code = "OK"
+        try:
+            if self.policy is None:
+                self.once(self.timeout_s)
+            else:
+                self.policy.call(self.once, self.timeout_s, on_retry=lambda error: retried.append(_code(error)))
+        except PlanError as error:
+            code = _code(error)
+        return Sample(start, time.monotonic() - start, code, len(retried) + 1, tuple(retried))
 
     def close(self) -> None:
         if self.transport == "grpc":
             self.grpc.close()
         else:
-            self.http.close()
+            self.rest.close()
 
 
 def closed_loop(call: Callable[[], Sample], concurrency: int, duration_s: float) -> list[Sample]:
@@ -227,7 +239,67 @@ def probe_health(http_url: str, stop: threading.Event, period_s: float = 0.2) ->
 def access_entries(balancer: NativeBalancer) -> list[dict[str, Any]]:
     if not balancer.access_log.exists():
         return []
-    return [json.loads(line) for line in balancer.access_log.read_text().splitlines() if line.strip()]
+    return json_lines(balancer.access_log.read_text())
+
+
+def json_lines(text: str) -> list[dict[str, Any]]:
+    """The access-log entries in ``text`` (one JSON object a line; other lines, e.g. nginx notices, skipped)."""
+    entries = []
+    for line in text.splitlines():
+        line = line.strip()
+        if line.startswith("{"):
+            try:
+                entry = json.loads(line)
+            except ValueError:
+                continue
+            if "msec" in entry:
+                entries.append(entry)
+    return entries
+
+
+def fault_run(
+    caller: Caller,
+    rate: float,
+    duration_s: float,
+    act: Callable[[], None],
+    entries: Callable[[], list[dict[str, Any]]],
+    dead: set[str],
+) -> dict[str, Any]:
+    """An open loop at ``rate`` for ``duration_s`` with ``act()`` (kill or stop a replica) halfway, and what
+    the client and the balancer's access log saw: failures, retries, when the balancer stopped sending
+    to the replica at ``dead`` (its upstream addresses)."""
+    before = len(entries())
+    acted_at: dict[str, float] = {}
+
+    def on_tick(elapsed: float) -> None:
+        if "t" not in acted_at and elapsed >= duration_s / 2:
+            acted_at["t"] = time.time()
+            acted_at["mono"] = time.monotonic()
+            act()
+
+    samples = open_loop(caller, rate, duration_s, on_tick=on_tick)
+    time.sleep(0.5)
+    after_all = entries()[before:]
+    fault = summarize(samples, duration_s)
+    fault["offered_per_s"] = rate
+    act_t = acted_at.get("t", float("nan"))
+    after = [e for e in after_all if float(e["msec"]) >= act_t]
+    to_dead = [round(float(e["msec"]) - act_t, 3) for e in after if any(addr in e["upstream"] for addr in dead)]
+    fault["requests_after_kill"] = len(after)
+    fault["balancer_tries_to_dead_replica_s_after_kill"] = to_dead
+    fault["balancer_first_try_to_dead_replica_s"] = to_dead[0] if to_dead else None
+    # Passive checks: after a failed try nginx skips the peer for fail_timeout, then tries it once more.
+    burst_end = to_dead[0] if to_dead else 0.0
+    for t in to_dead[1:]:
+        if t - burst_end > 1.0:
+            break
+        burst_end = t
+    fault["balancer_stopped_sending_s_after_kill"] = burst_end if to_dead else 0.0
+    fault["failed_in_flight_at_kill"] = sum(
+        1 for s in samples if s.attempts > 1 and s.start <= acted_at.get("mono", 0) <= s.start + s.latency_s
+    )
+    fault["client_visible_failures"] = fault["errors"]
+    return fault
 
 
 def run_all(args: argparse.Namespace, log: Callable[[str], None]) -> dict[str, Any]:
@@ -378,54 +450,159 @@ def run_all(args: argparse.Namespace, log: Callable[[str], None]) -> dict[str, A
             )
             rate = max(0.5 * rate_2, 0.5)
             victim = replicas[1]
-            dead = {victim.http_url.removeprefix("http://"), victim.grpc_target}
-            killed_at: dict[str, float] = {}
-            before_kill = len(access_entries(balancer))
-
-            def on_tick(elapsed: float) -> None:
-                if "t" not in killed_at and elapsed >= args.duration_s / 2:
-                    victim.process.send_signal(signal.SIGKILL)  # type: ignore[union-attr]
-                    killed_at["t"] = time.time()
-                    killed_at["mono"] = time.monotonic()
-
             log(
                 f"fault: 2 replicas, {rate:.1f} req/s, SIGKILL one at {args.duration_s / 2:g} s, "
                 f"client retries {args.retries}"
             )
             try:
-                samples = open_loop(caller, rate, args.duration_s, on_tick=on_tick)
+                fault = fault_run(
+                    caller,
+                    rate,
+                    args.duration_s,
+                    lambda: victim.process.send_signal(signal.SIGKILL),  # type: ignore[union-attr]
+                    lambda: access_entries(balancer),
+                    {victim.http_url.removeprefix("http://"), victim.grpc_target},
+                )
             finally:
                 caller.close()
-                time.sleep(0.5)
-                entries = access_entries(balancer)[before_kill:]
                 balancer.stop()
-            fault = summarize(samples, args.duration_s)
-            fault["offered_per_s"] = rate
             fault["client_retries"] = args.retries
-            kill_t = killed_at.get("t", float("nan"))
-            after = [e for e in entries if float(e["msec"]) >= kill_t]
-            to_dead = [
-                round(float(e["msec"]) - kill_t, 3) for e in after if any(addr in e["upstream"] for addr in dead)
-            ]
-            fault["requests_after_kill"] = len(after)
-            fault["balancer_tries_to_dead_replica_s_after_kill"] = to_dead
-            fault["balancer_first_try_to_dead_replica_s"] = to_dead[0] if to_dead else None
-            # Passive checks: after a failed try nginx skips the peer for fail_timeout, then tries it once more.
-            burst_end = to_dead[0] if to_dead else 0.0
-            for t in to_dead[1:]:
-                if t - burst_end > 1.0:
-                    break
-                burst_end = t
-            fault["balancer_stopped_sending_s_after_kill"] = burst_end if to_dead else 0.0
-            fault["failed_in_flight_at_kill"] = sum(
-                1 for s in samples if s.attempts > 1 and s.start <= killed_at.get("mono", 0) <= s.start + s.latency_s
-            )
-            fault["client_visible_failures"] = fault["errors"]
             report["fault"] = fault
         finally:
             for replica in replicas:
                 replica.stop()
     return report
+
+
+def run_command(command: str) -> str:
+    """Run a --*-command (split like a shell line, no shell); its stdout; a failure stops the bench."""
+    result = subprocess.run(shlex.split(command), capture_output=True, text=True, timeout=COMMAND_TIMEOUT_S)
+    if result.returncode != 0:
+        raise RuntimeError(f"{command!r} exited with {result.returncode}: {result.stderr[-2000:]}")
+    return result.stdout
+
+
+def wait_ready(url: str, timeout_s: float = READY_TIMEOUT_S) -> float:
+    """Seconds until GET ``url`` answered 200 (at most ``timeout_s``)."""
+    start = time.monotonic()
+    with httpx.Client(timeout=2.0) as http:
+        while time.monotonic() - start < timeout_s:
+            try:
+                if http.get(url).status_code == 200:
+                    return time.monotonic() - start
+            except httpx.HTTPError:
+                pass
+            time.sleep(0.2)
+    raise TimeoutError(f"{url} not ready after {timeout_s:g} s")
+
+
+def run_external(args: argparse.Namespace, log: Callable[[str], None]) -> dict[str, Any]:
+    """Sustained load at 2 and 1 replicas and the fault runs against a running balancer (``--external``)."""
+    _scene, rendered = standard_cloud(args.seed)
+    points = rendered.points_world.astype("<f4")
+    report: dict[str, Any] = {
+        "machine": f"{platform.node()} {platform.machine()} cpus={os.cpu_count()}",
+        "mode": "external",
+        "transport": args.transport,
+        "points": int(len(points)),
+        "duration_s": args.duration_s,
+        "max_in_flight": args.max_in_flight,
+        "balancer": f"{args.http} / {args.grpc}",
+    }
+
+    def restore() -> None:
+        run_command(args.restore_command)
+        ready_s = wait_ready(args.ready_url)
+        # Passive checks: the balancer tries a peer it marked failed again after fail_timeout.
+        time.sleep(FAIL_TIMEOUT_S + 1.0)
+        log(f"restored the replica: ready {ready_s:.1f} s after the restore command")
+
+    sustained: dict[str, Any] = {}
+    caller = Caller(args.transport, args.http, args.grpc, points, timeout_s=args.timeout_s)
+    try:
+        for _ in range(4):
+            caller()  # warm the connections and both replicas
+        for count in (2, 1):
+            if count == 1:
+                run_command(args.one_replica_command)
+            concurrency = count * args.max_in_flight
+            log(f"sustained: {count} replica(s), {concurrency} clients, {args.duration_s:g} s")
+            samples = closed_loop(caller, concurrency, args.duration_s)
+            sustained[str(count)] = {"concurrency": concurrency, **summarize(samples, args.duration_s)}
+    finally:
+        caller.close()
+    restore()
+    rate_1, rate_2 = sustained["1"]["ok_per_s"], sustained["2"]["ok_per_s"]
+    report["sustained"] = sustained
+    report["ratio_2_to_1"] = rate_2 / rate_1 if rate_1 else float("nan")
+
+    faults: dict[str, Any] = {}
+    dead = set(args.dead_upstreams.split(","))
+    for spec in args.fault:
+        name, command = spec.split("=", 1)
+        rate = max(0.5 * rate_2, 0.5)
+        caller = Caller(args.transport, args.http, args.grpc, points, timeout_s=args.timeout_s, retries=args.retries)
+        worker: list[threading.Thread] = []
+
+        def act(command: str = command, worker: list[threading.Thread] = worker) -> None:
+            # podman stop waits out the drain: run it beside the load, not in the loop's way.
+            thread = threading.Thread(target=run_command, args=(command,), daemon=True)
+            thread.start()
+            worker.append(thread)
+
+        log(f"fault {name}: 2 replicas, {rate:.1f} req/s, {command!r} at {args.duration_s / 2:g} s")
+        try:
+            fault = fault_run(
+                caller,
+                rate,
+                args.duration_s,
+                act,
+                lambda: json_lines(run_command(args.access_log_command)),
+                dead,
+            )
+        finally:
+            caller.close()
+            for thread in worker:
+                thread.join(COMMAND_TIMEOUT_S)
+        fault["command"] = command
+        fault["client_retries"] = args.retries
+        faults[name] = {"fault": fault}
+        restore()
+    report["faults"] = faults
+    return report
+
+
+def external_markdown(r: dict[str, Any]) -> str:
+    s1, s2 = r["sustained"]["1"], r["sustained"]["2"]
+    lines = [
+        f"## graspd bench load --external: {r['transport']}, {r['points']:,}-point standard view, "
+        f"through {r['balancer']}",
+        "",
+        f"max_in_flight = {r['max_in_flight']} per replica; each run {r['duration_s']:g} s. Machine: {r['machine']}",
+        "",
+        "| replicas | clients | ok/s | p50 ms | p95 ms | p99 ms | errors |",
+        "|---:|---:|---:|---:|---:|---:|---|",
+    ]
+    for count, s in (("1", s1), ("2", s2)):
+        lines.append(
+            f"| {count} | {s['concurrency']} | {s['ok_per_s']:.2f} | {s['p50_ms']:.0f} | {s['p95_ms']:.0f} "
+            f"| {s['p99_ms']:.0f} | {s['errors']} {s['errors_by_code'] or ''} |"
+        )
+    lines += ["", f"2 : 1 replicas throughput ratio: **{r['ratio_2_to_1']:.2f}**", ""]
+    for name, run in r["faults"].items():
+        f = run["fault"]
+        lines += [
+            f"**Fault {name}** (`{f['command']}` halfway, {f['offered_per_s']:.1f} req/s, "
+            f"client retries {f['client_retries']}): {f['requests']} sent, "
+            f"{f['client_visible_failures']} failed for the client {f['errors_by_code'] or ''}, "
+            f"{f['retried']} needed a client retry (the failed tries got {f['retried_after']}); "
+            f"p99 {f['p99_ms']:.0f} ms. Balancer: {f['requests_after_kill']} requests after the fault, "
+            f"first try to the victim {f['balancer_first_try_to_dead_replica_s']} s after it, "
+            f"stopped sending to it {f['balancer_stopped_sending_s_after_kill']:.2f} s after it; later passive "
+            f"re-tries at {f['balancer_tries_to_dead_replica_s_after_kill'][1:]} s.",
+            "",
+        ]
+    return "\n".join(lines)
 
 
 def to_markdown(r: dict[str, Any]) -> str:
@@ -504,8 +681,25 @@ def main(argv: list[str]) -> int:
         "--retries",
         type=int,
         default=3,
-        help="fault run: client retries (UNAVAILABLE, 429/502/503/504, connection errors)",
+        help="fault runs: client retries (RetryPolicy: 429 / RESOURCE_EXHAUSTED after Retry-After, UNAVAILABLE, "
+        "502/503, connection errors), within --timeout-s",
     )
+    external = parser.add_argument_group("--external: a topology that is already up (scripts/containers.sh faults)")
+    external.add_argument("--external", action="store_true", help="use the balancer below instead of starting one")
+    external.add_argument("--http", help="the balancer's REST base URL")
+    external.add_argument("--grpc", help="the balancer's gRPC host:port")
+    external.add_argument("--one-replica-command", help="takes one of the two replicas out (e.g. podman stop ...)")
+    external.add_argument("--restore-command", help="brings it back (e.g. podman start ...)")
+    external.add_argument("--ready-url", help="its /readyz URL: ready again after --restore-command")
+    external.add_argument(
+        "--fault",
+        action="append",
+        default=[],
+        metavar="NAME=COMMAND",
+        help="a fault run with COMMAND halfway (repeatable), e.g. sigkill='podman kill --signal KILL graspd-2'",
+    )
+    external.add_argument("--access-log-command", help="prints the balancer's JSON access log (e.g. podman logs ...)")
+    external.add_argument("--dead-upstreams", help="the victim's upstream addresses in that log, comma separated")
     parser.add_argument("--timeout-s", type=float, default=30.0, help="per-request timeout, s")
     parser.add_argument("--transport", choices=("grpc", "rest"), default="grpc")
     parser.add_argument(
@@ -523,6 +717,16 @@ def main(argv: list[str]) -> int:
         if not args.quiet:
             print(f"[load] {message}", flush=True)
 
+    if args.external:
+        needed = ("http", "grpc", "one_replica_command", "restore_command", "ready_url", "access_log_command")
+        missing = [f"--{name.replace('_', '-')}" for name in needed if not getattr(args, name)]
+        if missing or not args.dead_upstreams:
+            parser.error(f"--external needs {', '.join(missing + ['--dead-upstreams'] * (not args.dead_upstreams))}")
+        if any("=" not in spec for spec in args.fault):
+            parser.error("--fault takes NAME=COMMAND")
+        report = run_external(args, log)
+        write_report(args.out, "load", report, external_markdown(report))
+        return 0
     report = run_all(args, log)
     write_report(args.out, "load", report, to_markdown(report))
     return 0
