@@ -8,6 +8,16 @@ behaviour leaves every digest as it was: ``tests/data/plan_fingerprints.json``
 holds the digests the tree had when it was written, and
 ``tests/test_plan_identity.py`` compares against them.
 
+Bit for bit holds only on machines that round floats alike. OpenBLAS and numpy pick
+their kernels by CPU (AVX2 or AVX-512 GEMMs and transcendentals), the last bits of a
+float32 GEMM in the sampler move an argmax, and a different candidate wins: the same
+tree gave other digests (and top scores up to 8.7e-4 apart) on an AVX-512 machine than
+on the one that recorded them. So the file records ``float_signature()``, a digest of
+such kernels' outputs, beside the digests. On a machine with the same signature the
+test compares every digest; on another it compares what does not depend on the last
+bit (cases, grasp and object counts, top scores within ``TOP_SCORE_TOLERANCE``) and
+that planning is deterministic there.
+
 Regenerate (only when a change of behaviour is intended, and say so in the commit):
 ``python -m tests.plan_fingerprint --write``.
 """
@@ -23,6 +33,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import open3d as o3d
 
 from service.core.params import PlanOptions, ScoreParams
 from service.core.results import Plan
@@ -34,6 +45,33 @@ from service.serving.rest.schema import plan_to_rest
 from service.serving.wire import plan_to_response
 
 GOLDEN = Path(__file__).parent / "data" / "plan_fingerprints.json"
+# Top scores of the same tree on machines that round differently: seen up to 8.7e-4 apart.
+TOP_SCORE_TOLERANCE = 0.01
+
+
+def float_signature() -> str:
+    """A digest of what CPU-dispatched float kernels return on this machine: float32 and
+    float64 GEMMs of the sampler's shapes (OpenBLAS), numpy's SIMD reductions and
+    transcendentals, and open3d's normals. Two machines with the same signature give
+    the same plans, bit for bit, as far as these kernels go."""
+    rng = np.random.default_rng(2026)
+    seeds = rng.standard_normal((48, 3)).astype(np.float32)
+    points = rng.standard_normal((3, 1500)).astype(np.float32)
+    frames = rng.standard_normal((384, 3))
+    values = rng.uniform(-1.0, 1.0, 4099)
+    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(rng.uniform(0.0, 0.1, (2000, 3))))
+    cloud.estimate_normals(o3d.geometry.KDTreeSearchParamKNN(knn=16))
+    parts = [
+        seeds @ points,
+        frames @ points.astype(np.float64),
+        np.arccos(values),
+        np.arccos(values.astype(np.float32)),
+        np.exp(values.astype(np.float32)),
+        np.sqrt(np.abs(values.astype(np.float32))),
+        np.asarray([values.sum(), values.astype(np.float32).sum(), np.linalg.norm(frames, axis=1).sum()]),
+        np.abs(np.asarray(cloud.normals)),
+    ]
+    return _digest(*(np.ascontiguousarray(part).tobytes() for part in parts))[:16]
 
 
 def _scenes() -> dict[str, synthetic.SyntheticScene]:
@@ -117,7 +155,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--write", action="store_true", help=f"write {GOLDEN} (else print)")
     args = parser.parse_args(argv)
-    prints = fingerprints()
+    prints = {"float_signature": float_signature(), "cases": fingerprints()}
     text = json.dumps(prints, indent=1, sort_keys=True) + "\n"
     if args.write:
         GOLDEN.parent.mkdir(parents=True, exist_ok=True)
