@@ -341,15 +341,42 @@ def object_trimesh(spec: ObjectSpec) -> trimesh.Trimesh:
     return mesh
 
 
+# Directions the narrowest width is searched over besides the hull's face normals: a
+# Fibonacci sphere this dense is within ~0.1 mm of the exact width on objects of 10 cm.
+WIDTH_DIRECTIONS = 4096
+
+
+def _sphere_directions(n: int) -> np.ndarray:
+    """(n, 3) unit vectors spread evenly over the sphere (a Fibonacci lattice)."""
+    i = np.arange(n) + 0.5
+    polar = np.arccos(1.0 - 2.0 * i / n)
+    azimuth = np.pi * (1.0 + np.sqrt(5.0)) * i
+    return np.column_stack([np.cos(azimuth) * np.sin(polar), np.sin(azimuth) * np.sin(polar), np.cos(polar)])
+
+
 def mesh_narrowest_width(mesh: trimesh.Trimesh) -> float:
-    """The smallest extent of the mesh's oriented bounding box, m."""
-    return float(np.min(mesh.bounding_box_oriented.primitive.extents))
+    """The mesh's minimum width, m: the smallest distance between two parallel planes that
+    hold it (its convex hull's extent along the best direction), which is what a parallel
+    jaw must span. The oriented bounding box's smallest side overstates it on rounded
+    shapes (by 5 mm on one blob, enough to call a graspable object too wide); the hull's
+    face normals give the exact width where a face meets a vertex, the sampled directions
+    the rest."""
+    hull = mesh.convex_hull
+    directions = np.vstack([_sphere_directions(WIDTH_DIRECTIONS), hull.face_normals])
+    along = hull.vertices @ directions.T
+    return float((along.max(axis=0) - along.min(axis=0)).min())
 
 
 def narrowest_width(spec: ObjectSpec) -> float:
-    """The smallest extent of the object's oriented bounding box, m: wider than the
-    gripper's opening here means no parallel-jaw grasp can close on it."""
+    """The object's minimum width (``mesh_narrowest_width``), m: wider than the gripper's
+    opening means no parallel-jaw grasp can close on it."""
     return mesh_narrowest_width(object_trimesh(spec))
+
+
+def has_surface(mesh: trimesh.Trimesh) -> bool:
+    """Whether the mesh has faces with finite vertices: one of pybullet_data's
+    random_urdfs (168) is all NaN, which no simulation or width can use."""
+    return len(mesh.faces) > 0 and bool(np.isfinite(mesh.vertices).all())
 
 
 # --------------------------------------------------------------------------- collision shapes

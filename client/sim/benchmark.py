@@ -41,6 +41,7 @@ import argparse
 import json
 import os
 import platform
+import sys
 import time
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field, replace
@@ -97,6 +98,8 @@ class RoundResult:
     end: str = ""
     round_s: float = 0.0
     left: list[str] = field(default_factory=list)  # on the table at the end
+    # a "no_grasp" round's last plan: each object's decline code, or "NO_OBJECT" when none was segmented
+    no_grasp_why: list[str] = field(default_factory=list)
     rows: list[dict[str, Any]] = field(default_factory=list)
 
 
@@ -175,6 +178,9 @@ def run_round(
         planned = planner(observation, rng)
         if planned.grasp is None:
             result.end = "error" if planned.error else "no_grasp"
+            result.no_grasp_why = list(planned.extra.get("decline_codes", [])) or (
+                [] if planned.error or planned.objects else ["NO_OBJECT"]
+            )
             if planned.error:
                 result.rows.append({"planner": planner_name, "round": round_index, "error": planned.error})
             break
@@ -373,8 +379,11 @@ def summarize(
         for row in rows:
             outcomes[row["outcome"]] = outcomes.get(row["outcome"], 0) + 1
         ends: dict[str, int] = {}
+        no_grasp_why: dict[str, int] = {}
         for r in mine:
             ends[r.end] = ends.get(r.end, 0) + 1
+            for code in r.no_grasp_why:
+                no_grasp_why[code] = no_grasp_why.get(code, 0) + 1
         summary[name] = {
             "rounds": len(mine),
             **rates(placed, cleared, attempts, successes),
@@ -391,6 +400,7 @@ def summarize(
             "unreachable_rate": sum(r.unreachable for r in mine) / attempts if attempts else float("nan"),
             "outcomes": outcomes,
             "round_ends": ends,
+            "no_grasp_why": no_grasp_why,
             "per_object": per_object(mine),
         }
         if widths:
@@ -461,7 +471,7 @@ def to_markdown(summary: dict[str, dict[str, Any]], settings: dict[str, Any]) ->
     if any("by_width" in m for m in summary.values()):
         lines += [
             "",
-            f"By the objects' narrowest width (mesh oriented box) against the {g.max_width * 100:.2f} cm opening:",
+            f"By the objects' narrowest width (convex hull, every direction) against the {g.max_width * 100:.2f} cm opening:",
             "",
             "| planner | fits: success | fits: completion | wider: rounds with a failed attempt | wider: attempts |",
             "|---|---:|---:|---:|---:|",
@@ -479,7 +489,10 @@ def to_markdown(summary: dict[str, dict[str, Any]], settings: dict[str, Any]) ->
     for name, m in summary.items():
         outcomes = ", ".join(f"{k} {v}" for k, v in sorted(m["outcomes"].items()))
         ends = ", ".join(f"{k} {v}" for k, v in sorted(m["round_ends"].items()))
-        lines.append(f"- {name}: attempts: {outcomes or 'none'}; rounds: {ends}")
+        why = ", ".join(f"{k} {v}" for k, v in sorted(m.get("no_grasp_why", {}).items()))
+        lines.append(
+            f"- {name}: attempts: {outcomes or 'none'}; rounds: {ends}" + (f" (no grasp: {why})" if why else "")
+        )
     names = list(summary)
     objects = sorted({o for m in summary.values() for o in m["per_object"]})
     if objects and len(objects) <= 60:
@@ -636,7 +649,12 @@ def run(args: argparse.Namespace, target: str, credentials: creds.Credentials | 
         pool, set_name = assets.object_set(which), which
     if args.scene == "stacked":
         set_name, pool = "procedural boxes, cylinders and pyramids of random sizes", ()
-    widths = {spec.name: assets.narrowest_width(spec) for spec in pool}
+    meshes = {spec.name: assets.object_trimesh(spec) for spec in pool}
+    unusable = [name for name, mesh in meshes.items() if not assets.has_surface(mesh)]
+    if unusable:
+        print(f"skipping {len(unusable)} objects whose mesh has no finite surface: {unusable}", file=sys.stderr)
+        pool = tuple(spec for spec in pool if spec.name not in unusable)
+    widths = {spec.name: assets.mesh_narrowest_width(meshes[spec.name]) for spec in pool}
     lo, hi = args.objects_per_scene
     config = CellConfig(gripper=args.gripper, gui=args.gui, depth_noise_std=args.depth_noise, objects_per_scene=lo)
     workspace = config.workspace
@@ -651,6 +669,7 @@ def run(args: argparse.Namespace, target: str, credentials: creds.Credentials | 
             "planners": names,
             "object_set": set_name,
             "pool_size": len(pool),
+            "skipped_objects": unusable,
             "objects": [s.name for s in pool],
             "narrowest_width": widths,
             "held_out": list(assets.HELD_OUT),

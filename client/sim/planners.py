@@ -186,7 +186,16 @@ class ServicePlanner:
             plan_ms=plan_ms,
             service_ms=float(response.get("timings_ms", {}).get("total", 0.0)),
             points_sent=len(points),
-            extra={"pick_order": pick_order, "pick": pick},
+            extra={
+                "pick_order": pick_order,
+                "pick": pick,
+                # why objects got no grasps ("WIDER_THAN_OPENING", ...), for rounds that end with none
+                "decline_codes": [
+                    str(o["decline_code"])
+                    for o in response.get("objects", [])
+                    if o.get("decline_code", "NOT_DECLINED") != "NOT_DECLINED"
+                ],
+            },
         )
 
 

@@ -47,7 +47,7 @@ File format (one ``.npz``, rows = trials):
     class_probabilities (M, 5) float32 the network's (NaN without it)
     observed_count (M,) int64 observed points in the closing region (0 without the network)
     object_index (M,) int64 into object_names   view_index (M,) int64
-    object_names (K,) str   object_family (K,) str   narrowest_width (K,) float32 m (mesh OBB)
+    object_names (K,) str   object_family (K,) str   narrowest_width (K,) float32 m (assets.narrowest_width)
     meta () str  JSON: parameters, counts, trials per CPU-second, git commit
 
 Resumable: one shard per object under ``<out>.work/<parameter hash>/``, skipped when
@@ -407,7 +407,7 @@ def generate(
 
 
 def fits_opening(data: Mapping[str, np.ndarray]) -> np.ndarray:
-    """Per trial of a trials file: its object's narrowest width (mesh oriented box) is within
+    """Per trial of a trials file: its object's narrowest width (``assets.narrowest_width``) is within
     the Baxter opening. The service declines the others by their width, so fits and
     evaluations of the grasps it offers use these rows."""
     return data["narrowest_width"][data["object_index"]] <= BAXTER_ELECTRIC.max_width
