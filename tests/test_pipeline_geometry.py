@@ -7,10 +7,13 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
+from service.core.errors import InvalidArgument
 from service.core.gripper import BAXTER_ELECTRIC
-from service.core.params import PlanOptions, SampleParams, ScoreParams
+from service.core.params import Limits, PlanOptions, SampleParams, ScoreParams
 from service.core.transform import Transform
-from service.pipeline.run import plan
+from service.pipeline.completion import complete_scene
+from service.pipeline.run import plan, segment_scene, validate_points
+from service.pipeline.sampling import candidate_frames
 from service.scenes import synthetic
 
 
@@ -176,3 +179,30 @@ def test_low_objects_get_grasps_clear_of_the_table(scene) -> None:
     top = max(np.asarray(obj.mesh.vertices)[:, 2].max() for obj in scene.objects)
     heights = result.grasps.contacts[..., 2]
     assert (heights > 0.004).all() and (heights < top).all()
+
+
+def test_level_partners_add_grasps_from_above_on_a_rounded_object() -> None:
+    """A seed on a sphere's flank pairs deepest-in-cone with a point below the far side,
+    so its closing line tilts; its most level partner (``level_orientations``) adds frames
+    whose approach comes from nearly straight above, the frames that hold when executed."""
+    scene = synthetic.single_sphere(radius=0.024)
+    rendered = synthetic.render_point_cloud(scene)
+    options = _with_camera(rendered)
+    segmented = segment_scene(validate_points(rendered.points_world, Limits()), options)
+    objects = complete_scene(segmented.objects, segmented.scene_table, segmented.camera_table, 0.005)
+    gripper, mu_max = options.gripper, max(options.score.friction_grid)
+
+    def frames(level: int) -> np.ndarray:
+        params = SampleParams(level_orientations=level)
+        return candidate_frames(objects[0], gripper, params, mu_max, np.random.default_rng(3))[1]
+
+    without, with_level = frames(0), frames(3)
+    # the level frames come after the usual ones, which are the same draws
+    np.testing.assert_allclose(with_level[: len(without)], without)
+    added = with_level[len(without) :]
+    assert len(added) > 0
+    # |closing . z| and approach . -z: rotation columns are approach, closing, z
+    assert np.median(np.abs(added[:, 2, 1])) < np.median(np.abs(without[:, 2, 1]))
+    assert (-added[:, 2, 0] >= 0.9).mean() > (-without[:, 2, 0] >= 0.9).mean()
+    with pytest.raises(InvalidArgument, match="sample.level_orientations"):
+        SampleParams(orientations=4, level_orientations=5).validate()

@@ -155,6 +155,9 @@ class SampleParams:
 
     seeds_per_object: int = 48
     orientations: int = 8
+    # per seed, also its most level partner with this many near-downward approaches; off by
+    # default: it added 37% more frames and no measured success (see the sampling module)
+    level_orientations: int = 0
     max_approach_angle_deg: float = 90.0
     contact_depth: float = 0.02  # contacts this far behind the fingertips (mid-pad on Baxter)
     width_margin: float = 0.006  # opening beyond the object's extent (3 mm a side)
@@ -163,6 +166,7 @@ class SampleParams:
     def validate(self) -> None:
         _check_range("sample.seeds_per_object", self.seeds_per_object, 1, 2000)
         _check_range("sample.orientations", self.orientations, 1, 64)
+        _check_range("sample.level_orientations", self.level_orientations, 0, self.orientations)
         _check_range("sample.max_approach_angle_deg", self.max_approach_angle_deg, 0.0, 180.0)
         _check_range("sample.contact_depth", self.contact_depth, 0.0, 0.2)
         _check_range("sample.width_margin", self.width_margin, 0.0, 0.1)

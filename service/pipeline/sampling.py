@@ -12,6 +12,19 @@ For each object:
    [-pi/2, pi/2) that include the most top-down direction, and kept only when
    it points into the support at most ``max_approach_angle_deg`` from straight
    down (never from under the table).
+   With ``level_orientations`` > 0 (off by default), each seed also gets its
+   most level partner inside both cones (where that is another point), with
+   that many approaches nearest straight down: the deepest-in-cone partner of a
+   seed on a rounded side often lies below it, which tilts the closing line and
+   so every approach about it, while executed trials hold far more often from
+   above (97.9% of 95 top grasps from above against 67.4% of 46 from the side
+   on the held-out family, in ``python -m models.pointnet_grasp.trials``'
+   summary). It did not pay: at 3 it made 37% more frames (15 ms more CPU on
+   the standard scene) and, in ``graspd bench sim --scene single --rounds 100
+   --seed 2026 --planners success``, moved success on objects that fit by -1.0
+   (superquadric + convex_hull), +0.1 (random_urdf) and -1.0 points (the blob
+   family), all well inside the 95% intervals: the objects that fail are those
+   whose every cross-section is near the opening, from above as from the side.
 4. Placement: the fingertips sit ``contact_depth`` beyond the pair's midpoint
    along x, less if the table is in the way (and for low objects the contact
    line moves up instead, so the pads still hold MIN_DEPTH of the object). The object's points between the
@@ -63,8 +76,9 @@ def antipodal_pairs(
     gripper: GripperGeometry,
     params: SampleParams,
     mu_max: float,
-) -> tuple[np.ndarray, np.ndarray]:
-    """Best partner index for each seed and a validity mask (seeds with no pair are False)."""
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """For each seed: the partner deepest inside both cones, the partner whose closing line is
+    most level (also inside both cones), and a validity mask (seeds with no pair are False)."""
     cos_cone = np.cos(np.arctan(mu_max))
     seed_points, seed_normals = points[seeds], normals[seeds]
     # Three (S, M) GEMMs instead of an (S, M, 3) offset array:
@@ -81,7 +95,10 @@ def antipodal_pairs(
     ok &= (cos_1 >= cos_cone) & (cos_2 >= cos_cone)
     quality = np.where(ok, np.minimum(cos_1, cos_2), -np.inf)
     partner = np.argmax(quality, axis=1)
-    return partner, ok.any(axis=1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        rise = np.abs(points[:, 2][None, :] - seed_points[:, 2][:, None]) / distance  # |u . z|
+    level_partner = np.argmax(np.where(ok, -rise, -np.inf), axis=1)
+    return partner, level_partner, ok.any(axis=1)
 
 
 def approach_directions(closing: np.ndarray, orientations: int) -> np.ndarray:
@@ -102,6 +119,22 @@ def approach_directions(closing: np.ndarray, orientations: int) -> np.ndarray:
     return np.cos(phis)[None, :, None] * a[:, None, :] + np.sin(phis)[None, :, None] * b[:, None, :]
 
 
+def _pair_frames(
+    p1: np.ndarray, p2: np.ndarray, orientations: int, keep: int | None = None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(approach (C, 3), closing (C, 3), pair midpoint (C, 3)) for pairs p1 -> p2, each with
+    the ``orientations`` approaches of ``approach_directions``, or only the ``keep`` of them
+    nearest straight down (phi = 0 first, then the closest on either side)."""
+    closing = (p2 - p1) / np.linalg.norm(p2 - p1, axis=1, keepdims=True)
+    approach = approach_directions(closing, orientations)  # (S, K, 3)
+    if keep is not None:
+        phi_index = np.arange(orientations) - orientations // 2
+        nearest = np.argsort(np.abs(phi_index) - 0.5 * (phi_index > 0), kind="stable")[:keep]
+        approach = approach[:, np.sort(nearest)]
+    k = approach.shape[1]
+    return approach.reshape(-1, 3), np.repeat(closing, k, axis=0), np.repeat((p1 + p2) / 2, k, axis=0)
+
+
 def _no_frames() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return np.zeros((0, 3)), np.zeros((0, 3, 3)), np.zeros(0)
 
@@ -120,22 +153,20 @@ def candidate_frames(
     if len(points) < 2:
         return _no_frames()
     seeds = rng.choice(len(points), size=min(params.seeds_per_object, len(points)), replace=False)
-    partner, has_pair = antipodal_pairs(points, normals, seeds, gripper, params, mu_max)
-    seeds, partner = seeds[has_pair], partner[has_pair]
+    partner, level_partner, has_pair = antipodal_pairs(points, normals, seeds, gripper, params, mu_max)
+    seeds, partner, level_partner = seeds[has_pair], partner[has_pair], level_partner[has_pair]
     if len(seeds) == 0:
         return _no_frames()
-    p1, p2 = points[seeds], points[partner]
-    closing = (p2 - p1) / np.linalg.norm(p2 - p1, axis=1, keepdims=True)
-    middle = (p1 + p2) / 2
-
-    # Candidate frames: (C,) with x = approach, y = closing, z = x × y.
-    approach = approach_directions(closing, params.orientations)  # (S, K, 3)
-    k = approach.shape[1]
-    x_axis = approach.reshape(-1, 3)
-    y_axis = np.repeat(closing, k, axis=0)
+    x_axis, y_axis, middle_c = _pair_frames(points[seeds], points[partner], params.orientations)
+    if params.level_orientations > 0:
+        other = level_partner != partner
+        x_level, y_level, middle_level = _pair_frames(
+            points[seeds[other]], points[level_partner[other]], params.orientations, params.level_orientations
+        )
+        x_axis, y_axis = np.vstack([x_axis, x_level]), np.vstack([y_axis, y_level])
+        middle_c = np.vstack([middle_c, middle_level])
     z_axis = np.cross(x_axis, y_axis)
     rotation = np.stack([x_axis, y_axis, z_axis], axis=2)  # columns
-    middle_c = np.repeat(middle, k, axis=0)
     keep = approach_within_limit(rotation, params)
 
     # Depth: as deep as asked, as shallow as the table requires (the lowest

@@ -130,20 +130,22 @@ class SegmentationOptions(_message.Message):
     def __init__(self, method: _Optional[str] = ..., plane_distance: _Optional[float] = ..., plane_iterations: _Optional[int] = ..., min_height: _Optional[float] = ..., patch_size: _Optional[float] = ..., normal_radius: _Optional[float] = ..., concavity_tolerance_deg: _Optional[float] = ..., adjacency_distance: _Optional[float] = ..., dbscan_eps: _Optional[float] = ..., dbscan_min_points: _Optional[int] = ..., min_points: _Optional[int] = ..., max_mean_height: _Optional[float] = ..., step_tolerance: _Optional[float] = ...) -> None: ...
 
 class SamplingOptions(_message.Message):
-    __slots__ = ("seeds_per_object", "orientations", "max_approach_angle_deg", "contact_depth", "width_margin", "complete_hidden_sides")
+    __slots__ = ("seeds_per_object", "orientations", "max_approach_angle_deg", "contact_depth", "width_margin", "complete_hidden_sides", "level_orientations")
     SEEDS_PER_OBJECT_FIELD_NUMBER: _ClassVar[int]
     ORIENTATIONS_FIELD_NUMBER: _ClassVar[int]
     MAX_APPROACH_ANGLE_DEG_FIELD_NUMBER: _ClassVar[int]
     CONTACT_DEPTH_FIELD_NUMBER: _ClassVar[int]
     WIDTH_MARGIN_FIELD_NUMBER: _ClassVar[int]
     COMPLETE_HIDDEN_SIDES_FIELD_NUMBER: _ClassVar[int]
+    LEVEL_ORIENTATIONS_FIELD_NUMBER: _ClassVar[int]
     seeds_per_object: int
     orientations: int
     max_approach_angle_deg: float
     contact_depth: float
     width_margin: float
     complete_hidden_sides: bool
-    def __init__(self, seeds_per_object: _Optional[int] = ..., orientations: _Optional[int] = ..., max_approach_angle_deg: _Optional[float] = ..., contact_depth: _Optional[float] = ..., width_margin: _Optional[float] = ..., complete_hidden_sides: _Optional[bool] = ...) -> None: ...
+    level_orientations: int
+    def __init__(self, seeds_per_object: _Optional[int] = ..., orientations: _Optional[int] = ..., max_approach_angle_deg: _Optional[float] = ..., contact_depth: _Optional[float] = ..., width_margin: _Optional[float] = ..., complete_hidden_sides: _Optional[bool] = ..., level_orientations: _Optional[int] = ...) -> None: ...
 
 class ScoringOptions(_message.Message):
     __slots__ = ("flatness_neighbors", "nms_distance", "nms_angle_deg")

@@ -170,6 +170,9 @@ def _sampling(name: str, text: str = "") -> Any:
 class SamplingOptions(_Request):
     seeds_per_object: int | None = _sampling("seeds_per_object")
     orientations: int | None = _sampling("orientations")
+    level_orientations: int | None = _sampling(
+        "level_orientations", "per seed, also its most level partner with this many near-downward approaches"
+    )
     max_approach_angle_deg: float | None = _sampling("max_approach_angle_deg")
     contact_depth: float | None = _sampling("contact_depth")
     width_margin: float | None = _sampling("width_margin")
