@@ -183,3 +183,18 @@ def test_plan_cli_lists_the_declined_objects_with_their_reasons() -> None:
     }
     reason = "wider than the gripper opening (9.0 cm narrowest vs 5.8 cm)"
     assert plan_cli.declined_lines(response) == [f"object 1: {reason}"]
+
+
+def test_a_round_without_a_grasp_records_why(server, tmp_path) -> None:
+    """Every object declined (no grasp can reach p_success 0.999): the round ends with
+    no grasp, and the round and the summary say it was BELOW_MIN_P_SUCCESS."""
+    out = tmp_path / "declined"
+    argv = ["sim", "--scene", "single", "--rounds", "1", "--seed", "1", "--planners", "default"]
+    argv += ["--grpc", server.grpc_target, "--max-points", "15000", "--quiet", "--out", str(out)]
+    assert bench_cli.main([*argv, "--plan-options", '{"decline": {"min_p_success": 0.999}}']) == 0
+    report = json.loads((out / "results.json").read_text())
+    (round_row,) = report["rounds"]
+    assert round_row["end"] == "no_grasp" and round_row["attempts"] == 0
+    assert round_row["no_grasp_why"] == ["BELOW_MIN_P_SUCCESS"]
+    assert report["summary"]["default"]["no_grasp_why"] == {"BELOW_MIN_P_SUCCESS": 1}
+    assert "(no grasp: BELOW_MIN_P_SUCCESS 1)" in (out / "summary.md").read_text()
