@@ -54,9 +54,10 @@ def test_server_image_is_small_and_holds_no_visualiser(round_trip: Path) -> None
     images = (round_trip / "images.txt").read_text()
     sizes = dict(line.split(" ", 1) for line in images.splitlines() if line.startswith("localhost/"))
     assert _mb(sizes["localhost/graspd:server"]) <= MAX_SERVER_IMAGE_MB, images
-    site_packages = images.split("site-packages", 1)[1]
+    space = images.split("what takes the space", 1)[1]  # "MB<tab>name" lines, site-packages' largest among them
+    assert re.search(r"^\d+\s+open3d$", space, re.M), images
     for left_out in ("dash", "plotly", "jedi", "flask", "ipywidgets", "torch", "pip"):
-        assert not re.search(rf"\s{left_out}$", site_packages, re.M), f"{left_out} in the server image"
+        assert not re.search(rf"^\d+\s+{left_out}$", space, re.M), f"{left_out} in the server image"
 
 
 def test_server_runs_read_only_as_10001_and_plans_on_both_transports(round_trip: Path) -> None:
@@ -72,8 +73,10 @@ def test_compose_topology_serves_the_sim_and_prometheus_scrapes_both(round_trip:
     assert re.search(r"compose \(balancer\): plan through http://127\.0\.0\.1:\d+: [1-9]\d* grasps", log)
     assert re.search(r"compose \(balancer\): plan through 127\.0\.0\.1:\d+: [1-9]\d* grasps", log)
     summary = (round_trip / "sim-summary.md").read_text()
-    rows = [line for line in summary.splitlines() if line.startswith("| ") and "planner" not in line]
-    assert rows and all(int(row.split("|")[4]) > 0 for row in rows), summary  # attempts per planner
+    table = summary.split("| planner | rounds |", 1)[1].split("\n\n", 1)[0]  # the per-planner table
+    rows = [line.split("|") for line in table.splitlines()[2:]]
+    assert {row[1].strip() for row in rows} == {"default", "random"}, summary
+    assert all(int(row[4]) > 0 for row in rows), summary  # attempts per planner, all through the balancer
     targets = json.loads((round_trip / "prometheus-targets.json").read_text())["data"]["activeTargets"]
     graspd = [t for t in targets if t["labels"]["job"] == "graspd"]
     assert len(graspd) == 2 and all(t["health"] == "up" for t in graspd), graspd
@@ -89,11 +92,12 @@ def test_kube_play_runs_the_deployment_spec(round_trip: Path) -> None:
 
 
 def test_no_request_is_lost_when_a_replica_dies(round_trip: Path) -> None:
-    faults = json.loads((round_trip / "faults.json").read_text())
+    report = json.loads((round_trip / "faults.json").read_text())
+    assert report["sustained"]["1"]["ok"] > 0 and report["sustained"]["2"]["ok"] > 0
     for run in ("sigkill", "stop"):
-        fault = faults[run]["fault"]
+        fault = report["faults"][run]["fault"]
         assert fault["requests"] > 10 and fault["client_visible_failures"] == 0, fault
-    assert faults["sigkill"]["fault"]["requests_after_kill"] > 0
+        assert fault["requests_after_kill"] > 0, fault  # load went on after the replica died
 
 
 def test_nothing_is_left_running(round_trip: Path) -> None:

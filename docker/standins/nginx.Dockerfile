@@ -7,7 +7,7 @@ FROM ${BASE_IMAGE}
 # hadolint ignore=DL3008
 RUN apt-get update \
     && apt-get install -y --no-install-recommends nginx-light gettext-base \
-    && rm -rf /var/lib/apt/lists/* /etc/nginx/sites-enabled/* /usr/share/doc/* /usr/share/man/*
+    && rm -rf /var/lib/apt/lists/* /var/cache/apt/*.bin /etc/nginx/sites-enabled/* /usr/share/doc/* /usr/share/man/*
 COPY docker/standins/nginx-entrypoint.sh /usr/local/bin/nginx-entrypoint.sh
 STOPSIGNAL SIGQUIT
 ENTRYPOINT ["/usr/local/bin/nginx-entrypoint.sh"]
