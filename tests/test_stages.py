@@ -15,7 +15,7 @@ from service.core.grasp import GraspBatch
 from service.core.gripper import BAXTER_ELECTRIC, baxter_geometry_from_urdf, gripper_preset
 from service.core.params import FilterParams, PlanOptions, ScoreParams, SegmentParams, Workspace
 from service.core.transform import Transform
-from service.pipeline.filtering import mean_distance_outliers
+from service.pipeline.filtering import drop_non_finite, mean_distance_outliers, voxel_downsample
 from service.pipeline.run import plan
 from service.pipeline.scoring import force_closure_mu, quality_class, rank_grasps, rotation_distance
 from service.pipeline.support_plane import find_support_plane
@@ -176,3 +176,20 @@ def test_voxel_size_floor() -> None:
     FilterParams(voxel_size=0.001).validate()
     with pytest.raises(InvalidArgument, match=r"filter.voxel_size: must be 0 \(no downsampling\) or in \[0.001, 0.1\]"):
         FilterParams(voxel_size=1e-6).validate()
+
+
+def test_filter_drops_non_finite_rows_and_refuses_a_cloud_too_wide_to_voxelise() -> None:
+    rng = np.random.default_rng(1)
+    points = rng.uniform(-0.2, 0.2, (1000, 3))
+    assert drop_non_finite(points) is points  # nothing to drop: no copy
+    bad = points.copy()
+    bad[[3, 500], [0, 2]] = [np.nan, np.inf]
+    bad[700] = [np.inf, -np.inf, 0.0]
+    np.testing.assert_array_equal(drop_non_finite(bad), np.delete(points, [3, 500, 700], axis=0))
+    # one stray point 2e7 m away: more voxels than Open3D's int32 index holds at 5 mm
+    far = np.vstack([points, [[2e7, 0.0, 0.0]]])
+    with pytest.raises(InvalidArgument, match=r"cloud.points: the cloud spans 2e\+07 m, more than a 0.005 m voxel"):
+        voxel_downsample(far, 0.005)
+    # a cloud whose |coordinates| are large but whose extent is not is still downsampled
+    shifted = points + 6e6
+    assert 0 < len(voxel_downsample(shifted, 0.005)) <= len(points)

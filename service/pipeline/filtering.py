@@ -26,12 +26,16 @@ class FilteredCloud:
 
 
 def drop_non_finite(points: np.ndarray) -> np.ndarray:
-    # A NaN or inf coordinate makes the row sum non-finite (inf - inf is NaN):
-    # one pass instead of an (N, 3) mask, and no copy when all are finite.
-    # (Exact for float64 rows of float32-range values: their sum cannot overflow.)
+    # A NaN or inf coordinate makes a sum non-finite (inf - inf is NaN). The whole
+    # array's sum is one contiguous pass (0.3 ms on 294k points, against 4 ms for
+    # the per-row sums), so clouds with no bad point, nearly all of them, pay only
+    # that; the others find their bad rows by the row sums, with no (N, 3) mask.
+    # (Exact for float64 values of float32 range: no sum of them can overflow.)
     with np.errstate(invalid="ignore", over="ignore"):
+        if np.isfinite(points.sum()):
+            return points
         finite = np.isfinite(points.sum(axis=1))
-    return points if finite.all() else points[finite]
+    return points[finite]
 
 
 def crop_to_workspace(points: np.ndarray, params: FilterParams) -> np.ndarray:
@@ -46,9 +50,13 @@ def voxel_downsample(points: np.ndarray, voxel_size: float) -> np.ndarray:
         return points
     # Open3D indexes voxels with int32: a cloud wider than ~2^31 voxels (one stray point far
     # away, no workspace given) makes it throw; say which field to fix instead.
-    # (per column: numpy's axis-0 reduction of an (N, 3) array is ten times slower)
-    extent = max(float(np.ptp(points[:, axis])) for axis in range(3)) if len(points) else 0.0
-    if extent / voxel_size >= 2**31 - 1:
+    # The largest |coordinate| bounds the extent (one flat pass, half the time of three
+    # column ranges; numpy's axis-0 reduction of an (N, 3) array is ten times slower):
+    # only a cloud that might be too wide gets its exact extent.
+    limit = (2**31 - 1) * voxel_size
+    bound = 2.0 * float(np.abs(points).max()) if len(points) else 0.0
+    extent = max(float(np.ptp(points[:, axis])) for axis in range(3)) if bound >= limit else bound
+    if extent >= limit:
         raise InvalidArgument(
             "cloud.points",
             f"the cloud spans {extent:.3g} m, more than a {voxel_size} m voxel grid can index "
