@@ -22,7 +22,8 @@
 # Environment: GRASPD_CONTAINERS_OUT (reports, default bench-out/containers), GRASPD_PODMAN_STORAGE
 # (a separate image store, e.g. an empty folder to time a build from nothing), GRASPD_PORT_BASE
 # (default 18100: the ports used are PORT_BASE .. PORT_BASE+99), PYTHON (the client's python,
-# default .venv/bin/python), GRASPD_SIM_ROUNDS (default 2), GRASPD_FAULT_DURATION_S (default 20).
+# default .venv/bin/python), GRASPD_SIM_ROUNDS (default 2), GRASPD_FAULT_DURATION_S (default 20),
+# GRASPD_FAULT_LOAD (default 0.9), GRASPD_FAULT_RETRIES (default 50).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 REPO=$(pwd)
@@ -40,6 +41,10 @@ NGINX_STANDIN=localhost/graspd-nginx:bookworm
 PROMETHEUS_STANDIN=localhost/graspd-prometheus:bookworm
 SIM_ROUNDS=${GRASPD_SIM_ROUNDS:-2}
 FAULT_DURATION_S=${GRASPD_FAULT_DURATION_S:-20}
+# The fault runs' offered load, x the 2-replica rate: above the 1 : 2 ratio the survivor is overloaded
+# and refuses plans, which the clients then retry.
+FAULT_LOAD=${GRASPD_FAULT_LOAD:-0.9}
+FAULT_RETRIES=${GRASPD_FAULT_RETRIES:-50}  # client retries in the fault runs (0: see what is lost without them)
 
 # This VM refuses crun and ulimit changes: runc, and no default ulimits.
 export CONTAINERS_CONF="$REPO/docker/podman/containers.conf"
@@ -271,7 +276,7 @@ step_faults() {
   local victim=graspd-ct_graspd-2_1 pm="podman --runtime runc" t0
   t0=$(now)
   "$PYTHON" -m client.cli bench load --external --out "$WORK/faults" --duration-s "$FAULT_DURATION_S" \
-    --max-in-flight 2 --retries 50 \
+    --max-in-flight 2 --retries "$FAULT_RETRIES" --fault-load "$FAULT_LOAD" \
     --http "http://127.0.0.1:$BALANCER_HTTP_PORT" --grpc "127.0.0.1:$BALANCER_GRPC_PORT" \
     --one-replica-command "$pm stop -t 40 $victim" --restore-command "$pm start $victim" \
     --ready-url "http://127.0.0.1:$GRASPD_2_HTTP_PORT/readyz" \

@@ -12,8 +12,8 @@ Starts two ``graspd serve`` replicas on loopback and Debian's nginx with
    ``/healthz`` and ``/readyz`` kept answering (their latency while overloaded).
 3. **memory**: RSS of a replica after warm-up, and after ``--memory-minutes`` of
    closed-loop load (sampled along the way).
-4. **fault**: 2 replicas, an open loop at half the 2-replica rate with client
-   retries on; one replica is SIGKILLed halfway: requests that failed for the
+4. **fault**: 2 replicas, an open loop at ``--fault-load`` (half) x the 2-replica
+   rate with client retries on; one replica is SIGKILLed halfway: requests that failed for the
    client, and from nginx's access log when the balancer stopped sending to the
    dead replica (passive checks: ``max_fails=1 fail_timeout=5s``, so it is
    tried again every 5 s, and each such try is retried on the live one).
@@ -448,7 +448,7 @@ def run_all(args: argparse.Namespace, log: Callable[[str], None]) -> dict[str, A
                 timeout_s=args.timeout_s,
                 retries=args.retries,
             )
-            rate = max(0.5 * rate_2, 0.5)
+            rate = max(args.fault_load * rate_2, 0.5)
             victim = replicas[1]
             log(
                 f"fault: 2 replicas, {rate:.1f} req/s, SIGKILL one at {args.duration_s / 2:g} s, "
@@ -540,7 +540,7 @@ def run_external(args: argparse.Namespace, log: Callable[[str], None]) -> dict[s
     dead = set(args.dead_upstreams.split(","))
     for spec in args.fault:
         name, command = spec.split("=", 1)
-        rate = max(0.5 * rate_2, 0.5)
+        rate = max(args.fault_load * rate_2, 0.5)
         caller = Caller(args.transport, args.http, args.grpc, points, timeout_s=args.timeout_s, retries=args.retries)
         worker: list[threading.Thread] = []
 
@@ -680,7 +680,7 @@ def main(argv: list[str]) -> int:
     parser.add_argument(
         "--retries",
         type=int,
-        default=3,
+        default=50,
         help="fault runs: client retries (RetryPolicy: 429 / RESOURCE_EXHAUSTED after Retry-After, UNAVAILABLE, "
         "502/503, connection errors), within --timeout-s",
     )
@@ -700,6 +700,12 @@ def main(argv: list[str]) -> int:
     )
     external.add_argument("--access-log-command", help="prints the balancer's JSON access log (e.g. podman logs ...)")
     external.add_argument("--dead-upstreams", help="the victim's upstream addresses in that log, comma separated")
+    parser.add_argument(
+        "--fault-load",
+        type=float,
+        default=0.5,
+        help="fault runs: offered rate = this x the 2-replica rate (above the 1 : 2 ratio the survivor is overloaded)",
+    )
     parser.add_argument("--timeout-s", type=float, default=30.0, help="per-request timeout, s")
     parser.add_argument("--transport", choices=("grpc", "rest"), default="grpc")
     parser.add_argument(
@@ -710,8 +716,8 @@ def main(argv: list[str]) -> int:
     parser.add_argument("--seed", type=int, default=0, help="standard scene seed")
     parser.add_argument("--quiet", action="store_true")
     args = parser.parse_args(argv)
-    if args.duration_s <= 0 or args.memory_minutes < 0 or args.max_in_flight < 1:
-        parser.error("--duration-s > 0, --memory-minutes >= 0 and --max-in-flight >= 1")
+    if args.duration_s <= 0 or args.memory_minutes < 0 or args.max_in_flight < 1 or args.fault_load <= 0:
+        parser.error("--duration-s > 0, --memory-minutes >= 0, --max-in-flight >= 1 and --fault-load > 0")
 
     def log(message: str) -> None:
         if not args.quiet:
