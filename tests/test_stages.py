@@ -131,6 +131,42 @@ def test_nms_and_top_k() -> None:
     assert ranked.scores.tolist() == [0.95]
 
 
+def _greedy_nms_reference(batch: GraspBatch, params: ScoreParams) -> list[float]:
+    """The plain greedy loop: each candidate, best first, against every grasp kept so far."""
+    order = batch[batch.quality_classes > 0].sort_by_score()
+    kept: list[int] = []
+    per_object: dict[int, int] = {}
+    for i in range(len(order)):
+        obj = int(order.object_ids[i])
+        if per_object.get(obj, 0) >= params.grasps_per_object:
+            continue
+        near = [k for k in kept if np.linalg.norm(order.positions[k] - order.positions[i]) < params.nms_distance]
+        angles = rotation_distance(order.rotation_matrices[i], order.rotation_matrices[near]) if near else []
+        if any(a < np.radians(params.nms_angle_deg) for a in angles):
+            continue
+        kept.append(i)
+        per_object[obj] = per_object.get(obj, 0) + 1
+    return order.scores[kept][: params.max_grasps].tolist()
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_nms_keeps_what_the_plain_greedy_loop_keeps(seed: int) -> None:
+    """Clusters of near-duplicate grasps over three objects: the vectorised NMS keeps the same
+    grasps, in the same order, as checking each candidate against every kept one."""
+    rng = np.random.default_rng(seed)
+    n = 400
+    centres = rng.uniform(-0.05, 0.05, (12, 3))
+    positions = centres[rng.integers(0, 12, n)] + rng.normal(0.0, 0.01, (n, 3))
+    rotations = Rotation.from_rotvec(rng.normal(0.0, 0.6, (n, 3))).as_matrix()
+    batch = _batch(positions, rotations, rng.uniform(0, 1, n), rng.integers(0, 3, n), rng.integers(0, 6, n))
+    for params in (
+        ScoreParams(),
+        ScoreParams(grasps_per_object=2, max_grasps=5),
+        ScoreParams(nms_distance=0.05, nms_angle_deg=90, grasps_per_object=50, max_grasps=50),
+    ):
+        assert rank_grasps(batch, params).scores.tolist() == _greedy_nms_reference(batch, params)
+
+
 def test_batch_transform_round_trip() -> None:
     batch = _batch([[0.1, 0.2, 0.3]], [Rotation.from_euler("z", 0.4).as_matrix()], [0.5], [0], [5])
     T = Transform(Rotation.from_euler("xyz", [0.2, 0.1, 0.3]), [1.0, 2.0, 3.0])

@@ -182,20 +182,29 @@ def rank_grasps(scored: GraspBatch, params: ScoreParams, keep: np.ndarray | None
         return closing
     positions, rotations, object_ids = closing.positions, closing.rotation_matrices, closing.object_ids
     max_angle = np.radians(params.nms_angle_deg)
+    # Greedy, best first: a grasp is kept unless a kept one lies within nms_distance and
+    # nms_angle_deg of it or its object has its grasps_per_object. Each kept grasp
+    # strikes out the later ones it suppresses in one vectorised pass, so the loop runs
+    # once per kept grasp (at most max_grasps), not once per candidate.
+    alive = np.ones(len(closing), dtype=bool)
     kept: list[int] = []
     per_object: dict[int, int] = {}
-    for i in range(len(closing)):
-        object_id = int(object_ids[i])
-        if per_object.get(object_id, 0) >= params.grasps_per_object:
-            continue
-        if kept:
-            k = np.asarray(kept)
-            near = np.linalg.norm(positions[k] - positions[i], axis=1) < params.nms_distance
-            if near.any() and (rotation_distance(rotations[i], rotations[k[near]]) < max_angle).any():
-                continue
+    while len(kept) < params.max_grasps:
+        remaining = np.flatnonzero(alive)
+        if len(remaining) == 0:
+            break
+        i = int(remaining[0])
         kept.append(i)
+        alive[i] = False
+        object_id = int(object_ids[i])
         per_object[object_id] = per_object.get(object_id, 0) + 1
-    return closing[np.asarray(kept)][: params.max_grasps]
+        if per_object[object_id] >= params.grasps_per_object:
+            alive &= object_ids != object_id
+        later = np.flatnonzero(alive)
+        near = later[np.linalg.norm(positions[later] - positions[i], axis=1) < params.nms_distance]
+        if len(near):
+            alive[near[rotation_distance(rotations[i], rotations[near]) < max_angle]] = False
+    return closing[np.asarray(kept)]
 
 
 def learned_scores(
