@@ -15,6 +15,7 @@ from service.core.grasp import GraspBatch
 from service.core.gripper import BAXTER_ELECTRIC, baxter_geometry_from_urdf, gripper_preset
 from service.core.params import FilterParams, PlanOptions, ScoreParams, SegmentParams, Workspace
 from service.core.transform import Transform
+from service.pipeline import completion
 from service.pipeline.filtering import drop_non_finite, mean_distance_outliers, voxel_downsample
 from service.pipeline.run import plan
 from service.pipeline.scoring import force_closure_mu, quality_class, rank_grasps, rotation_distance
@@ -229,3 +230,13 @@ def test_filter_drops_non_finite_rows_and_refuses_a_cloud_too_wide_to_voxelise()
     # a cloud whose |coordinates| are large but whose extent is not is still downsampled
     shifted = points + 6e6
     assert 0 < len(voxel_downsample(shifted, 0.005)) <= len(points)
+
+
+def test_completion_helpers_match_their_loops() -> None:
+    counts = np.array([3, 1, 0, 4])
+    expected = np.concatenate([np.arange(n) for n in counts])
+    np.testing.assert_array_equal(completion._counts_up(counts), expected)
+    values = np.array([0.5, -1.0, 2.0, 0.25, 7.0])
+    lists = np.empty(4, dtype=object)
+    lists[:] = [[0, 3], [], [4, 1, 2], [1]]
+    np.testing.assert_array_equal(completion._max_over_lists(values, lists), [0.5, np.nan, 7.0, -1.0])

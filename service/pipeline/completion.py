@@ -57,6 +57,24 @@ class FreeSpace:
         return known & (self.nearest[where] > ranges + tolerance)
 
 
+def _counts_up(counts: np.ndarray) -> np.ndarray:
+    """0, 1, ..., n - 1 for each n of ``counts``, concatenated (int64)."""
+    starts = np.cumsum(counts) - counts
+    return np.arange(int(counts.sum()), dtype=np.int64) - np.repeat(starts, counts)
+
+
+def _max_over_lists(values: np.ndarray, index_lists: np.ndarray) -> np.ndarray:
+    """(len(index_lists),) the largest of ``values`` at each list's indices; NaN for an empty list."""
+    lengths = np.fromiter((len(idx) for idx in index_lists), dtype=np.int64, count=len(index_lists))
+    out = np.full(len(index_lists), np.nan)
+    filled = lengths > 0
+    if filled.any():
+        flat = np.concatenate([idx for idx in index_lists if idx]).astype(np.int64)
+        starts = (np.cumsum(lengths) - lengths)[filled]
+        out[filled] = np.maximum.reduceat(values[flat], starts)
+    return out
+
+
 def complete_hidden_sides(
     obj: ObjectCloud,
     spacing: float,
@@ -89,15 +107,15 @@ def complete_hidden_sides(
     # Boundary samples every `spacing` along each hull edge, with the edge's outward normal.
     per_edge = np.maximum(1, np.ceil(lengths / spacing).astype(int))
     edge_index = np.repeat(np.arange(len(corners)), per_edge)
-    fraction = np.concatenate([np.arange(n) / n for n in per_edge])
+    fraction = _counts_up(per_edge) / per_edge[edge_index]  # 0, 1/n, ..., (n-1)/n on each edge
     boundary = corners[edge_index] + fraction[:, None] * edges[edge_index]
     outward = np.column_stack([edges[:, 1], -edges[:, 0]]) / lengths[:, None]
     boundary_normals = outward[edge_index]
 
     # The wall's top at each boundary sample: the highest observed point nearby.
     xy_tree = cKDTree(xy)
-    near = xy_tree.query_ball_point(boundary, r=2.5 * spacing)
-    top = np.array([observed[idx, 2].max() if idx else np.nan for idx in near])
+    near = xy_tree.query_ball_point(boundary, r=2.5 * spacing, return_sorted=False)
+    top = _max_over_lists(observed[:, 2], near)
     has_top = np.isfinite(top)
     boundary, boundary_normals, top = boundary[has_top], boundary_normals[has_top], top[has_top]
     bottom = observed[:, 2].min()
@@ -106,7 +124,7 @@ def complete_hidden_sides(
 
     steps = np.maximum(1, np.ceil((top - bottom) / spacing).astype(int))
     column = np.repeat(np.arange(len(boundary)), steps)
-    level = np.concatenate([np.arange(n) for n in steps]) * spacing + bottom
+    level = _counts_up(steps) * spacing + bottom
     walls = np.column_stack([boundary[column], level])
     wall_normals = np.column_stack([boundary_normals[column], np.zeros(len(column))])
 
