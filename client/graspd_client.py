@@ -19,7 +19,8 @@ that with no file at all; ``RestClient`` takes it from an ``https://`` URL).
 ``retry=RetryPolicy()`` (off by default: a refusal is raised at once) retries a plan
 that a replica refused because it was full (HTTP 429 / ``RESOURCE_EXHAUSTED``
 that says when to come back) or that could not be served (``UNAVAILABLE``, HTTP
-502 / 503, a connection refused or reset): it waits the server's ``Retry-After``
+502 / 503, a connection refused or reset, a gRPC stream reset when a replica
+died mid-plan behind a proxy): it waits the server's ``Retry-After``
 plus a jittered exponential back-off, and never past the call's timeout, which
 bounds the whole call, retries included. A plan has no side effects, so a retry
 is always safe; a ``RESOURCE_EXHAUSTED`` for a request over a server limit
@@ -53,6 +54,8 @@ DEFAULT_TIMEOUT_S = 30.0
 # another replica"): the counterpart of REST's Retry-After header, which gRPC has no standard slot for.
 GRPC_RETRY_AFTER = re.compile(r"retry after (\d+(?:\.\d+)?) s")
 RETRY_AFTER_METADATA = "retry-after"
+# grpc-core's detail for a stream the peer reset ("Stream removed (RST_STREAM (Received RST_STREAM ...")
+GRPC_STREAM_RESET = "RST_STREAM"
 T = TypeVar("T")
 
 
@@ -93,8 +96,9 @@ class RetryPolicy:
 
     Retried: a refusal because the replica is full (HTTP 429, or ``RESOURCE_EXHAUSTED`` with a retry
     time: over gRPC graspd says "retry after N s"), after the server's retry time plus a back-off; and
-    ``UNAVAILABLE`` / HTTP 502 / 503 / a failed connection (a replica dying, draining or not yet up:
-    the balancer or the next try reaches another one), after the back-off alone. The back-off is "full
+    ``UNAVAILABLE`` / HTTP 502 / 503 / a failed connection / a gRPC stream reset mid-call (a replica
+    dying, draining or not yet up: the balancer or the next try reaches another one), after the
+    back-off alone. The back-off is "full
     jitter": uniform in [0, min(max_backoff_s, backoff_s * 2**retry)], so clients refused together do
     not come back together. A try that could not finish before the deadline is not started.
     """
@@ -119,6 +123,10 @@ class RetryPolicy:
             return True
         if error.code == "RESOURCE_EXHAUSTED":
             return error.retry_after_s is not None  # full; without a retry time: over a limit, retrying is useless
+        if error.code == "INTERNAL" and GRPC_STREAM_RESET in error.message:
+            # A replica that died mid-plan behind a proxy: graspd sends its response headers when the call
+            # starts, so nginx cannot retry it elsewhere and resets the stream; the plan never ran to the end.
+            return True
         return error.code == "UNAVAILABLE"
 
     def delay_s(self, retry: int, error: PlanError) -> float:

@@ -8,17 +8,21 @@ and failures without a retry policy, are raised at once.
 
 from __future__ import annotations
 
+import contextlib
 import re
+import signal
 import socket
 import threading
 import time
 from collections.abc import Iterator
+from pathlib import Path
 
 import httpx
 import numpy as np
 import pytest
 from loopback import table_scene
 
+from client.balancer import NativeBalancer
 from client.graspd_client import GrpcClient, PlanError, RestClient, RetryPolicy
 from client.local_server import LocalServer
 from service.scenes import synthetic
@@ -184,6 +188,60 @@ def test_a_refused_connection_is_retried_until_the_timeout(transport) -> None:
     assert 0.5 <= elapsed <= timeout_s + 0.5, elapsed  # kept trying (a single try fails in milliseconds)
 
 
+@contextlib.contextmanager
+def _two_replicas_behind_nginx(folder: Path) -> Iterator[tuple[NativeBalancer, list[LocalServer]]]:
+    args = ["--max-points", str(MAX_POINTS), "--max-body-bytes", str(8 << 20), "--log-level", "warning"]
+    replicas: list[LocalServer] = []
+    try:
+        for i in range(2):
+            replicas.append(LocalServer(folder / f"graspd-{i}.log", extra_args=args).start())
+        with NativeBalancer(
+            folder / "nginx",
+            rest=[r.http_url.removeprefix("http://") for r in replicas],
+            grpc=[r.grpc_target for r in replicas],
+        ) as balancer:
+            yield balancer, replicas
+    finally:
+        for replica in replicas:
+            replica.stop()
+
+
+def _kill_mid_plan(folder: Path, cloud: np.ndarray, retry: RetryPolicy | None) -> dict:
+    """A slow gRPC plan through nginx; SIGKILL the replica running it; what the client got."""
+    outcome: dict = {}
+    with _two_replicas_behind_nginx(folder) as (balancer, replicas):
+
+        def plan() -> None:
+            with GrpcClient(balancer.grpc_target, timeout=120, retry=retry) as client:
+                try:
+                    outcome["grasps"] = len(client.plan(cloud, SLOW)["grasps"])
+                except PlanError as error:
+                    outcome["error"] = error
+
+        worker = threading.Thread(target=plan)
+        worker.start()
+        deadline = time.monotonic() + 60
+        busy: list[LocalServer] = []
+        while not busy:
+            assert time.monotonic() < deadline, "the slow plan did not start"
+            busy = [r for r in replicas if _metric(r.http_url, "graspd_plans_in_flight") == 1]
+            time.sleep(0.05)
+        busy[0].process.send_signal(signal.SIGKILL)  # type: ignore[union-attr]
+        worker.join(120)
+    return outcome
+
+
+def test_a_grpc_plan_whose_replica_dies_mid_plan_behind_nginx_is_retried(tmp_path, slow_cloud) -> None:
+    """nginx retries a REST plan whose replica died on the other one, but not a gRPC plan: graspd sends
+    its response headers when the call starts, so nginx can only reset the stream (INTERNAL,
+    RST_STREAM); the client's retry then gets the plan from the survivor."""
+    without = _kill_mid_plan(tmp_path / "without", slow_cloud, None)
+    error = without.get("error")
+    assert isinstance(error, PlanError) and error.code == "INTERNAL" and "RST_STREAM" in error.message, without
+    with_retry = _kill_mid_plan(tmp_path / "with", slow_cloud, RetryPolicy(seed=4))
+    assert with_retry.get("grasps"), with_retry
+
+
 def test_retry_policy_classifies_and_spaces_the_retries() -> None:
     policy = RetryPolicy(backoff_s=0.1, max_backoff_s=0.4, seed=3)
     full = PlanError("RESOURCE_EXHAUSTED", "2 plans are already in flight ...", retry_after_s=1.0)
@@ -191,6 +249,9 @@ def test_retry_policy_classifies_and_spaces_the_retries() -> None:
     assert policy.retryable(full) and not policy.retryable(over_limit)
     assert policy.retryable(PlanError("UNKNOWN", "<html>502</html>", http_status=502))
     assert policy.retryable(PlanError("UNAVAILABLE", "connection refused"))
+    reset = "Stream removed (RST_STREAM (Received RST_STREAM with error code 2))"
+    assert policy.retryable(PlanError("INTERNAL", reset))
+    assert not policy.retryable(PlanError("INTERNAL", "the server failed"))
     assert not policy.retryable(PlanError("INVALID_ARGUMENT", "cloud.points: empty"))
     assert not policy.retryable(PlanError("DEADLINE_EXCEEDED", "deadline"))
     delays = [policy.delay_s(retry, full) for retry in range(8) for _ in range(20)]
