@@ -18,7 +18,8 @@
 # down     removes every container and pod this script started
 #
 # Everything listens on 127.0.0.1 only and every wait is bounded. Install what it needs with
-# `scripts/bootstrap.sh containers` (podman, runc, debootstrap, podman-compose) and `dev` (the client).
+# `scripts/bootstrap.sh containers` (podman, runc, debootstrap, catatonit, podman-compose) and `dev` (the
+# client). A step that fails takes down whatever the script started (its logs are in the output folder).
 # Environment: GRASPD_CONTAINERS_OUT (reports, default bench-out/containers), GRASPD_PODMAN_STORAGE
 # (a separate image store, e.g. an empty folder to time a build from nothing), GRASPD_PORT_BASE
 # (default 18100: the ports used are PORT_BASE .. PORT_BASE+99), PYTHON (the client's python,
@@ -172,9 +173,10 @@ step_run() {
   podman rm -f graspd-single > /dev/null 2>&1 || true
   local t0
   t0=$(now)
-  podman run -d --name graspd-single --network host --read-only --tmpfs /tmp --user 10001:10001 \
+  podman run -d --pull never --name graspd-single --network host --read-only --tmpfs /tmp --user 10001:10001 \
     --security-opt no-new-privileges -e GRASPD_HOST=127.0.0.1 -e GRASPD_HTTP_PORT="$SINGLE_HTTP" \
-    -e GRASPD_GRPC_PORT="$SINGLE_GRPC" "$SERVER_IMAGE" > /dev/null 2> "$WORK/run.err"
+    -e GRASPD_GRPC_PORT="$SINGLE_GRPC" "$SERVER_IMAGE" > /dev/null 2> "$WORK/run.err" \
+    || { grep -v 'systemd connection' "$WORK/run.err" >&2; fail "run: podman run $SERVER_IMAGE"; }
   wait_ready "http://127.0.0.1:$SINGLE_HTTP/readyz" 120 \
     || { podman logs --tail 30 graspd-single >&2; fail "run: not ready within 120 s"; }
   log "run: ready $(since "$t0") s after podman run"
@@ -377,6 +379,13 @@ step_down() {
   log "down: removed the containers and pods"
 }
 
+# On failure, leave nothing running: the next run would find its ports taken.
+cleanup_on_failure() {
+  local rc=$?
+  [ "$rc" -eq 0 ] || step_down > /dev/null 2>&1 || true
+  exit "$rc"
+}
+
 main() {
   local steps=("$@")
   [ ${#steps[@]} -gt 0 ] || steps=(base build run compose kube down)
@@ -388,6 +397,7 @@ main() {
     esac
   done
   command -v podman > /dev/null || fail "podman not found: scripts/bootstrap.sh containers installs it"
+  trap cleanup_on_failure EXIT
   for s in "${steps[@]}"; do "step_$s"; done
   log "done: ${steps[*]}"
 }
