@@ -471,7 +471,8 @@ def to_markdown(summary: dict[str, dict[str, Any]], settings: dict[str, Any]) ->
     if any("by_width" in m for m in summary.values()):
         lines += [
             "",
-            f"By the objects' narrowest width (convex hull, every direction) against the {g.max_width * 100:.2f} cm opening:",
+            f"By the objects' narrowest width (convex hull, every direction) against the "
+            f"{g.max_width * 100:.2f} cm opening:",
             "",
             "| planner | fits: success | fits: completion | wider: rounds with a failed attempt | wider: attempts |",
             "|---|---:|---:|---:|---:|",
