@@ -137,13 +137,13 @@ def _greedy_nms_reference(batch: GraspBatch, params: ScoreParams) -> list[float]
     order = batch[batch.quality_classes > 0].sort_by_score()
     kept: list[int] = []
     per_object: dict[int, int] = {}
+    limit = np.radians(params.nms_angle_deg)
     for i in range(len(order)):
         obj = int(order.object_ids[i])
         if per_object.get(obj, 0) >= params.grasps_per_object:
             continue
         near = [k for k in kept if np.linalg.norm(order.positions[k] - order.positions[i]) < params.nms_distance]
-        angles = rotation_distance(order.rotation_matrices[i], order.rotation_matrices[near]) if near else []
-        if any(a < np.radians(params.nms_angle_deg) for a in angles):
+        if near and (rotation_distance(order.rotation_matrices[i], order.rotation_matrices[near]) < limit).any():
             continue
         kept.append(i)
         per_object[obj] = per_object.get(obj, 0) + 1
