@@ -10,6 +10,8 @@ import math
 
 import numpy as np
 import pytest
+import trimesh
+from scipy.spatial.transform import Rotation
 
 from client.sim import assets, families
 from client.sim.benchmark import RoundResult, split_by_width, wilson_ci95
@@ -107,6 +109,33 @@ def test_the_width_split_counts_fitting_objects_and_failed_rounds_on_wide_ones()
     assert split["fits"]["objects_placed"] == 1 and split["fits"]["objects_cleared"] == 1
     assert split["wider"]["rounds"] == 2 and split["wider"]["rounds_with_a_failed_attempt"] == 1
     assert split["wider"]["failed_round_rate"] == 0.5
+    # no width_from_above recorded (objects without a mesh): no attempt is split by pose
+    assert split["fits_by_pose"]["from_above"]["attempts"] == split["fits_by_pose"]["tilted_only"]["attempts"] == 0
+
+    # the same attempts in poses that fit level jaws (3 cm) or only a tilted closing (7 cm)
+    for row, from_above in zip(rounds[0].rows, (0.07, 0.03), strict=True):
+        row["width_from_above"] = from_above
+    by_pose = split_by_width(rounds, {"narrow": 0.03, "wide": 0.08}, BAXTER_ELECTRIC.max_width)["fits_by_pose"]
+    assert (by_pose["from_above"]["attempts"], by_pose["from_above"]["successes"]) == (1, 1)
+    assert (by_pose["tilted_only"]["attempts"], by_pose["tilted_only"]["successes"]) == (1, 0)
+
+
+def test_narrowest_width_and_width_from_above_of_a_box_by_its_pose() -> None:
+    """A 4 x 6 x 3 cm box: 3 cm narrowest in any direction; lying flat, level jaws span 4 cm;
+    stood on its 4 x 3 face, 3 cm; the convex-hull width is exact where the oriented box's is."""
+    box = trimesh.creation.box(extents=(0.04, 0.06, 0.03))
+    assert assets.mesh_narrowest_width(box) == pytest.approx(0.03, abs=1e-9)
+    hull = box.convex_hull.vertices
+    assert assets.width_from_above(hull, [0, 0, 0, 1]) == pytest.approx(0.04, abs=1e-9)
+    standing = Rotation.from_euler("x", 90, degrees=True).as_quat()  # y (6 cm) turns vertical
+    assert assets.width_from_above(hull, standing) == pytest.approx(0.03, abs=1e-9)
+    yawed = Rotation.from_euler("z", 30, degrees=True).as_quat()  # yaw changes nothing
+    assert assets.width_from_above(hull, yawed) == pytest.approx(0.04, abs=1e-9)
+    # a sphere-like blob: the hull's minimum width is below the oriented box's smallest side
+    blob = trimesh.creation.icosphere(subdivisions=3, radius=0.03)
+    blob.apply_scale((1.0, 0.9, 0.8))
+    assert assets.mesh_narrowest_width(blob) <= float(np.min(blob.bounding_box_oriented.primitive.extents)) + 1e-9
+    assert assets.mesh_narrowest_width(blob) == pytest.approx(0.048, abs=5e-4)
 
 
 def _synthetic_trials(path, rng: np.random.Generator, n_objects: int, family: str) -> None:

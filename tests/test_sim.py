@@ -120,6 +120,7 @@ def test_sim_benchmark_executes_and_measures_grasps(server, tmp_path) -> None:
     for row in attempts:
         assert row["outcome"] in {"success", "slipped", "collision", "unreachable"}
         assert row["plan_ms"] > 0 and row["points_sent"] <= 15000 and row["candidates"] >= 1
+        assert row["object"] is None or 0.0 < row["width_from_above"] < 0.5  # every built-in object has a hull
     assert any(
         row["sim_s"] > 1.0 for row in attempts
     )  # at least one grasp really executed (approach, close, lift, carry)

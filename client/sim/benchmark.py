@@ -43,7 +43,7 @@ import os
 import platform
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any, Literal
@@ -158,6 +158,7 @@ def run_round(
     max_attempts: int | None = None,
     image_dir: Path | None = None,
     objects_per_scene: tuple[int, int] | None = None,
+    hulls: Mapping[str, np.ndarray] | None = None,
 ) -> RoundResult:
     start = time.perf_counter()
     if objects_per_scene is not None:
@@ -187,6 +188,10 @@ def run_round(
         grasp = planned.grasp
         target = target_body(observation, grasp, cell.object_bodies())
         names_by_body = {o.body: o.spec.name for o in cell.placed}
+        target_name = names_by_body.get(target) if target is not None else None
+        from_above = None  # the target's width for level jaws in its pose now (assets.width_from_above)
+        if hulls is not None and target is not None and target_name is not None and target_name in hulls:
+            from_above = assets.width_from_above(hulls[target_name], cell.p.getBasePositionAndOrientation(target)[1])
         before = cell.positions()
         t_exec = time.perf_counter()
         outcome = cell.execute(grasp.T_world_grasp, target)
@@ -197,7 +202,6 @@ def run_round(
         moved = {b: (np.linalg.norm(after[b] - before[b]) if b in after else np.inf) for b in others}
         disturbed = [b for b in others if moved[b] > DISTURBED_DISTANCE]
         fell = [b for b in others if b in fallen or (b in after and before[b][2] - after[b][2] > DISTURBED_DISTANCE)]
-        target_name = names_by_body.get(target) if target is not None else None
         held_names = [names_by_body[b] for b in outcome.held]
         row = {
             "planner": planner_name,
@@ -213,6 +217,7 @@ def run_round(
             "quality_class": grasp.quality_class,
             "rank": grasp.rank,
             "width": grasp.width,
+            "width_from_above": from_above,
             "candidates": planned.candidates,
             "segmented_objects": planned.objects,
             "points_sent": planned.points_sent,
@@ -352,8 +357,25 @@ def split_by_width(rounds: list[RoundResult], widths: dict[str, float], opening:
         if any(name not in fits for name in r.objects):
             wide_rounds += 1
             wide_rounds_failed += failed_on_wide
+    # Attempts on fitting objects by the pose they were in: narrow enough for level jaws
+    # (from above), or only across a tilted line (an object lying on its narrowest side).
+    by_pose: dict[str, list[bool]] = {"from_above": [], "tilted_only": []}
+    for r in rounds:
+        for row in r.rows:
+            if "outcome" in row and row["object"] in fits and row.get("width_from_above") is not None:
+                pose = "from_above" if row["width_from_above"] <= opening else "tilted_only"
+                by_pose[pose].append(bool(row["success"]))
     return {
         "fits": rates(placed, cleared, attempts, successes),
+        "fits_by_pose": {
+            pose: {
+                "attempts": len(outcomes),
+                "successes": sum(outcomes),
+                "success_rate": sum(outcomes) / len(outcomes) if outcomes else float("nan"),
+                "success_ci95": wilson_ci95(sum(outcomes), len(outcomes)),
+            }
+            for pose, outcomes in by_pose.items()
+        },
         "wider": {
             "rounds": wide_rounds,
             "attempts": wide_attempts,
@@ -486,6 +508,20 @@ def to_markdown(summary: dict[str, dict[str, Any]], settings: dict[str, Any]) ->
                 f"({w['rounds_with_a_failed_attempt']}/{w['rounds']}) {_ci(w['failed_round_ci95'])} "
                 f"| {w['attempts']} |"
             )
+        lines += [
+            "",
+            "Attempts on the objects that fit, by their pose at the attempt: narrow enough for level jaws "
+            "(`width_from_above` within the opening), or only across a tilted line:",
+            "",
+            "| planner | fits from above: success | fits only tilted: success |",
+            "|---|---:|---:|",
+        ]
+        for name, m in summary.items():
+            cells = [
+                f"{_pct(x['success_rate'])} ({x['successes']}/{x['attempts']}) {_ci(x['success_ci95'])}"
+                for x in (m["by_width"]["fits_by_pose"][pose] for pose in ("from_above", "tilted_only"))
+            ]
+            lines.append(f"| {name} | {cells[0]} | {cells[1]} |")
     lines += ["", "Outcomes and how rounds ended:", ""]
     for name, m in summary.items():
         outcomes = ", ".join(f"{k} {v}" for k, v in sorted(m["outcomes"].items()))
@@ -651,6 +687,7 @@ def run(args: argparse.Namespace, target: str, credentials: creds.Credentials | 
     if args.scene == "stacked":
         set_name, pool = "procedural boxes, cylinders and pyramids of random sizes", ()
     meshes = {spec.name: assets.object_trimesh(spec) for spec in pool}
+    hulls = {name: mesh.convex_hull.vertices for name, mesh in meshes.items() if assets.has_surface(mesh)}
     unusable = [name for name, mesh in meshes.items() if not assets.has_surface(mesh)]
     if unusable:
         print(f"skipping {len(unusable)} objects whose mesh has no finite surface: {unusable}", file=sys.stderr)
@@ -703,6 +740,7 @@ def run(args: argparse.Namespace, target: str, credentials: creds.Credentials | 
                         max_attempts=args.max_attempts,
                         image_dir=image_dir,
                         objects_per_scene=args.objects_per_scene,
+                        hulls=hulls,
                     )
                     rounds.append(result)
                     for row in result.rows:
