@@ -46,7 +46,7 @@ RUN /opt/graspd/bin/python -m ensurepip \
 FROM ${PYTHON_IMAGE} AS runtime
 # libOpen3D is linked against libEGL.so.1 and libGL.so.1 (libglvnd's dispatch libraries), which
 # only look for a vendor driver when a GL context is made; the server never makes one, so the
-# dispatchers go in without Mesa (libgl1-mesa-dri and LLVM, ~170 MB): downloaded and installed
+# dispatchers go in without Mesa (libgl1-mesa-dri, LLVM and what they pull in, ~200 MB): downloaded and installed
 # with their vendor dependency left unmet on purpose.
 WORKDIR /tmp/debs
 # hadolint ignore=DL3008
