@@ -41,21 +41,14 @@ from schemathesis.generation import GenerationMode
 REPO = Path(__file__).resolve().parent.parent
 sys.path[:0] = [str(REPO), str(REPO / "tests")]
 
-from loopback import table_scene  # noqa: E402  (the suite's two-box table scene)
+from loopback import plan_request_mutations, table_scene  # noqa: E402  (the suite's scene and mutations)
 
-from client.graspd_client import GrpcClient  # noqa: E402  (the repository, not an installed copy)
+from client.bench.load import rss_mib  # noqa: E402  (the repository, not an installed copy)
+from client.graspd_client import GrpcClient  # noqa: E402
 from client.local_server import LocalServer  # noqa: E402
 
 BAD_GRPC = frozenset({"INTERNAL", "UNKNOWN", "DATA_LOSS", "UNAVAILABLE"})
 FINDINGS_KEPT = 20
-
-
-def rss_mib(pid: int) -> float:
-    with open(f"/proc/{pid}/status") as status:
-        for line in status:
-            if line.startswith("VmRSS:"):
-                return int(line.split()[1]) / 1024.0
-    raise RuntimeError(f"no VmRSS for pid {pid}")
 
 
 def fuzz_rest(http_url: str, total: int, log) -> dict[str, Any]:
@@ -138,23 +131,6 @@ def _run(operation, mode, max_examples: int, statuses: Counter, findings: list, 
     return count
 
 
-def mutations(rng: np.random.Generator, valid: bytes, cases: int):
-    for i in range(cases):
-        kind = i % 4
-        if kind == 0:
-            yield rng.bytes(int(rng.integers(0, 2000)))
-        elif kind == 1:
-            yield valid[: int(rng.integers(0, len(valid)))]
-        elif kind == 2:
-            data = bytearray(valid)
-            for _ in range(int(rng.integers(1, 20))):
-                data[int(rng.integers(0, len(data)))] ^= 1 << int(rng.integers(0, 8))
-            yield bytes(data)
-        else:  # field 1 (cloud), length-delimited, random content
-            body = rng.bytes(int(rng.integers(0, 500)))
-            yield b"\x0a" + bytes([len(body) & 0x7F]) + body
-
-
 def fuzz_grpc(target: str, cases: int, seed: int, log) -> dict[str, Any]:
     codes: Counter[str] = Counter()
     findings: list[dict[str, Any]] = []
@@ -163,7 +139,7 @@ def fuzz_grpc(target: str, cases: int, seed: int, log) -> dict[str, Any]:
         raw_plan = client.channel.unary_unary(
             "/graspd.v1.GraspPlanner/Plan", request_serializer=None, response_deserializer=None
         )
-        for i, data in enumerate(mutations(np.random.default_rng(seed), valid, cases)):
+        for i, data in enumerate(plan_request_mutations(np.random.default_rng(seed), valid, cases)):
             try:
                 raw_plan(data, timeout=30)
                 code = "OK"

@@ -1,10 +1,13 @@
-"""Helpers for the loopback tests: the test scene, the test server's limits, starting ``graspd serve``.
+"""Helpers for the loopback tests: the test scene, the test server's limits, starting ``graspd serve``,
+and the mutated gRPC requests of the fuzz test.
 
-Imported by ``conftest.py`` and the test modules (pytest puts ``tests/`` on sys.path).
+Imported by ``conftest.py``, the test modules (pytest puts ``tests/`` on sys.path) and
+``scripts/fuzz.py``.
 """
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -72,3 +75,22 @@ def start_server(log_path: Path) -> LocalServer:
 
 def stop_server(server: LocalServer) -> None:
     server.stop()
+
+
+def plan_request_mutations(rng: np.random.Generator, valid: bytes, cases: int) -> Iterator[bytes]:
+    """``cases`` corrupted copies of a serialised valid request, in turn: random bytes,
+    truncations, bit flips, and protobuf-looking junk in field 1 (the cloud)."""
+    for i in range(cases):
+        kind = i % 4
+        if kind == 0:
+            yield rng.bytes(int(rng.integers(0, 2000)))
+        elif kind == 1:
+            yield valid[: int(rng.integers(0, len(valid)))]
+        elif kind == 2:
+            data = bytearray(valid)
+            for _ in range(int(rng.integers(1, 20))):
+                data[int(rng.integers(0, len(data)))] ^= 1 << int(rng.integers(0, 8))
+            yield bytes(data)
+        else:  # field 1 (cloud), length-delimited, with random content
+            body = rng.bytes(int(rng.integers(0, 500)))
+            yield b"\x0a" + bytes([len(body) & 0x7F]) + body

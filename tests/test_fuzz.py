@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 import schemathesis
 from hypothesis import HealthCheck, given, settings
-from loopback import table_scene
+from loopback import plan_request_mutations, table_scene
 from schemathesis.checks import not_a_server_error
 from schemathesis.core.result import Err, Ok
 
@@ -49,24 +49,6 @@ def test_rest_schema_fuzz_gives_no_server_error(server) -> None:
     assert httpx.get(f"{server.http_url}/readyz").status_code == 200
 
 
-def _mutations(rng: np.random.Generator, valid: bytes):
-    """Random bytes, truncations and bit flips of a valid request, and protobuf-looking junk."""
-    for i in range(GRPC_CASES):
-        kind = i % 4
-        if kind == 0:
-            yield rng.bytes(int(rng.integers(0, 2000)))
-        elif kind == 1:
-            yield valid[: int(rng.integers(0, len(valid)))]
-        elif kind == 2:
-            data = bytearray(valid)
-            for _ in range(int(rng.integers(1, 20))):
-                data[int(rng.integers(0, len(data)))] ^= 1 << int(rng.integers(0, 8))
-            yield bytes(data)
-        else:  # field 1 (cloud), length-delimited, with random content
-            body = rng.bytes(int(rng.integers(0, 500)))
-            yield b"\x0a" + bytes([len(body) & 0x7F]) + body
-
-
 def test_random_bytes_into_grpc_plan_give_no_internal_error(server) -> None:
     with GrpcClient(server.grpc_target) as client:
         valid = client.request(table_scene()[:2000], {"seed": 1}).SerializeToString()
@@ -74,7 +56,7 @@ def test_random_bytes_into_grpc_plan_give_no_internal_error(server) -> None:
             "/graspd.v1.GraspPlanner/Plan", request_serializer=None, response_deserializer=None
         )
         codes: dict[str, int] = {}
-        for data in _mutations(np.random.default_rng(0), valid):
+        for data in plan_request_mutations(np.random.default_rng(0), valid, GRPC_CASES):
             try:
                 raw_plan(data, timeout=30)
                 code = "OK"

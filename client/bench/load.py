@@ -572,23 +572,30 @@ def run_external(args: argparse.Namespace, log: Callable[[str], None]) -> dict[s
     return report
 
 
+def sustained_lines(r: dict[str, Any]) -> list[str]:
+    """The sustained runs' table at 1 and 2 replicas and their throughput ratio (markdown lines)."""
+    lines = [
+        "| replicas | clients | ok/s | p50 ms | p95 ms | p99 ms | errors |",
+        "|---:|---:|---:|---:|---:|---:|---|",
+    ]
+    for count in ("1", "2"):
+        s = r["sustained"][count]
+        lines.append(
+            f"| {count} | {s['concurrency']} | {s['ok_per_s']:.2f} | {s['p50_ms']:.0f} | {s['p95_ms']:.0f} "
+            f"| {s['p99_ms']:.0f} | {s['errors']} {s['errors_by_code'] or ''} |"
+        )
+    return [*lines, "", f"2 : 1 replicas throughput ratio: **{r['ratio_2_to_1']:.2f}**", ""]
+
+
 def external_markdown(r: dict[str, Any]) -> str:
-    s1, s2 = r["sustained"]["1"], r["sustained"]["2"]
     lines = [
         f"## graspd bench load --external: {r['transport']}, {r['points']:,}-point standard view, "
         f"through {r['balancer']}",
         "",
         f"max_in_flight = {r['max_in_flight']} per replica; each run {r['duration_s']:g} s. Machine: {r['machine']}",
         "",
-        "| replicas | clients | ok/s | p50 ms | p95 ms | p99 ms | errors |",
-        "|---:|---:|---:|---:|---:|---:|---|",
+        *sustained_lines(r),
     ]
-    for count, s in (("1", s1), ("2", s2)):
-        lines.append(
-            f"| {count} | {s['concurrency']} | {s['ok_per_s']:.2f} | {s['p50_ms']:.0f} | {s['p95_ms']:.0f} "
-            f"| {s['p99_ms']:.0f} | {s['errors']} {s['errors_by_code'] or ''} |"
-        )
-    lines += ["", f"2 : 1 replicas throughput ratio: **{r['ratio_2_to_1']:.2f}**", ""]
     for name, run in r["faults"].items():
         f = run["fault"]
         lines += [
@@ -606,7 +613,6 @@ def external_markdown(r: dict[str, Any]) -> str:
 
 
 def to_markdown(r: dict[str, Any]) -> str:
-    s1, s2 = r["sustained"]["1"], r["sustained"]["2"]
     pinned = "; each replica pinned to its own core" if r.get("pin_cores") else ""
     lines = [
         f"## graspd bench load: {r['transport']}, {r['points']:,}-point standard view, through {r['balancer']}",
@@ -614,15 +620,8 @@ def to_markdown(r: dict[str, Any]) -> str:
         f"max_in_flight = {r['max_in_flight']} per replica{pinned}; "
         f"each run {r['duration_s']:g} s. Machine: {r['machine']}",
         "",
-        "| replicas | clients | ok/s | p50 ms | p95 ms | p99 ms | errors |",
-        "|---:|---:|---:|---:|---:|---:|---|",
+        *sustained_lines(r),
     ]
-    for count, s in (("1", s1), ("2", s2)):
-        lines.append(
-            f"| {count} | {s['concurrency']} | {s['ok_per_s']:.2f} | {s['p50_ms']:.0f} | {s['p95_ms']:.0f} "
-            f"| {s['p99_ms']:.0f} | {s['errors']} {s['errors_by_code'] or ''} |"
-        )
-    lines += ["", f"2 : 1 replicas throughput ratio: **{r['ratio_2_to_1']:.2f}**", ""]
     o = r["overload"]
     h = o["health_probes"]
     lines += [

@@ -355,6 +355,12 @@ def _sphere_directions(n: int) -> np.ndarray:
     return np.column_stack([np.cos(azimuth) * np.sin(polar), np.sin(azimuth) * np.sin(polar), np.cos(polar)])
 
 
+def _min_extent(points: np.ndarray, directions: np.ndarray) -> float:
+    """The smallest extent of ``points`` (N, D) along any of ``directions`` (K, D), unit rows."""
+    along = points @ directions.T
+    return float((along.max(axis=0) - along.min(axis=0)).min())
+
+
 def mesh_narrowest_width(mesh: trimesh.Trimesh) -> float:
     """The mesh's minimum width, m: the smallest distance between two parallel planes that
     hold it (its convex hull's extent along the best direction), which is what a parallel
@@ -363,9 +369,7 @@ def mesh_narrowest_width(mesh: trimesh.Trimesh) -> float:
     face normals give the exact width where a face meets a vertex, the sampled directions
     the rest."""
     hull = mesh.convex_hull
-    directions = np.vstack([_sphere_directions(WIDTH_DIRECTIONS), hull.face_normals])
-    along = hull.vertices @ directions.T
-    return float((along.max(axis=0) - along.min(axis=0)).min())
+    return _min_extent(hull.vertices, np.vstack([_sphere_directions(WIDTH_DIRECTIONS), hull.face_normals]))
 
 
 def width_from_above(hull_vertices: np.ndarray, orientation_xyzw: Any) -> float:
@@ -385,9 +389,7 @@ def width_from_above(hull_vertices: np.ndarray, orientation_xyzw: Any) -> float:
     edges, lengths = edges[lengths > 1e-12], lengths[lengths > 1e-12]
     if len(edges) == 0:
         return 0.0
-    normals = np.column_stack([-edges[:, 1], edges[:, 0]]) / lengths[:, None]
-    along = corners @ normals.T
-    return float((along.max(axis=0) - along.min(axis=0)).min())
+    return _min_extent(corners, np.column_stack([-edges[:, 1], edges[:, 0]]) / lengths[:, None])
 
 
 def narrowest_width(spec: ObjectSpec) -> float:

@@ -43,6 +43,7 @@ import os
 import platform
 import sys
 import time
+from collections import Counter
 from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
@@ -189,9 +190,10 @@ def run_round(
         target = target_body(observation, grasp, cell.object_bodies())
         names_by_body = {o.body: o.spec.name for o in cell.placed}
         target_name = names_by_body.get(target) if target is not None else None
+        hull = (hulls or {}).get(target_name or "")
         from_above = None  # the target's width for level jaws in its pose now (assets.width_from_above)
-        if hulls is not None and target is not None and target_name is not None and target_name in hulls:
-            from_above = assets.width_from_above(hulls[target_name], cell.p.getBasePositionAndOrientation(target)[1])
+        if hull is not None:
+            from_above = assets.width_from_above(hull, cell.p.getBasePositionAndOrientation(target)[1])
         before = cell.positions()
         t_exec = time.perf_counter()
         outcome = cell.execute(grasp.T_world_grasp, target)
@@ -340,6 +342,9 @@ def split_by_width(rounds: list[RoundResult], widths: dict[str, float], opening:
     fits = {name for name, w in widths.items() if w <= opening}
     placed = cleared = attempts = successes = 0
     wide_attempts = wide_failures = wide_rounds = wide_rounds_failed = 0
+    # Attempts on fitting objects by the pose they were in: narrow enough for level jaws
+    # (from above), or only across a tilted line (an object lying on its narrowest side).
+    by_pose: dict[str, list[bool]] = {"from_above": [], "tilted_only": []}
     for r in rounds:
         placed += sum(name in fits for name in r.objects)
         failed_on_wide = False
@@ -350,6 +355,9 @@ def split_by_width(rounds: list[RoundResult], widths: dict[str, float], opening:
             if row["object"] in fits:
                 attempts += 1
                 successes += bool(row["success"])
+                if row.get("width_from_above") is not None:
+                    pose = "from_above" if row["width_from_above"] <= opening else "tilted_only"
+                    by_pose[pose].append(bool(row["success"]))
             elif row["object"] is not None:
                 wide_attempts += 1
                 wide_failures += not row["success"]
@@ -357,14 +365,6 @@ def split_by_width(rounds: list[RoundResult], widths: dict[str, float], opening:
         if any(name not in fits for name in r.objects):
             wide_rounds += 1
             wide_rounds_failed += failed_on_wide
-    # Attempts on fitting objects by the pose they were in: narrow enough for level jaws
-    # (from above), or only across a tilted line (an object lying on its narrowest side).
-    by_pose: dict[str, list[bool]] = {"from_above": [], "tilted_only": []}
-    for r in rounds:
-        for row in r.rows:
-            if "outcome" in row and row["object"] in fits and row.get("width_from_above") is not None:
-                pose = "from_above" if row["width_from_above"] <= opening else "tilted_only"
-                by_pose[pose].append(bool(row["success"]))
     return {
         "fits": rates(placed, cleared, attempts, successes),
         "fits_by_pose": {
@@ -401,11 +401,9 @@ def summarize(
         for row in rows:
             outcomes[row["outcome"]] = outcomes.get(row["outcome"], 0) + 1
         ends: dict[str, int] = {}
-        no_grasp_why: dict[str, int] = {}
         for r in mine:
             ends[r.end] = ends.get(r.end, 0) + 1
-            for code in r.no_grasp_why:
-                no_grasp_why[code] = no_grasp_why.get(code, 0) + 1
+        no_grasp_why = dict(Counter(code for r in mine for code in r.no_grasp_why))
         summary[name] = {
             "rounds": len(mine),
             **rates(placed, cleared, attempts, successes),
@@ -687,12 +685,12 @@ def run(args: argparse.Namespace, target: str, credentials: creds.Credentials | 
     if args.scene == "stacked":
         set_name, pool = "procedural boxes, cylinders and pyramids of random sizes", ()
     meshes = {spec.name: assets.object_trimesh(spec) for spec in pool}
-    hulls = {name: mesh.convex_hull.vertices for name, mesh in meshes.items() if assets.has_surface(mesh)}
     unusable = [name for name, mesh in meshes.items() if not assets.has_surface(mesh)]
     if unusable:
         print(f"skipping {len(unusable)} objects whose mesh has no finite surface: {unusable}", file=sys.stderr)
         pool = tuple(spec for spec in pool if spec.name not in unusable)
     widths = {spec.name: assets.mesh_narrowest_width(meshes[spec.name]) for spec in pool}
+    hulls = {spec.name: meshes[spec.name].convex_hull.vertices for spec in pool}  # trimesh caches the hull
     lo, hi = args.objects_per_scene
     config = CellConfig(gripper=args.gripper, gui=args.gui, depth_noise_std=args.depth_noise, objects_per_scene=lo)
     workspace = config.workspace

@@ -78,7 +78,8 @@ def antipodal_pairs(
     mu_max: float,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """For each seed: the partner deepest inside both cones, the partner whose closing line is
-    most level (also inside both cones), and a validity mask (seeds with no pair are False)."""
+    most level (also inside both cones; the first one again unless ``params.level_orientations``
+    asks for it), and a validity mask (seeds with no pair are False)."""
     cos_cone = np.cos(np.arctan(mu_max))
     seed_points, seed_normals = points[seeds], normals[seeds]
     # Three (S, M) GEMMs instead of an (S, M, 3) offset array:
@@ -95,9 +96,11 @@ def antipodal_pairs(
     ok &= (cos_1 >= cos_cone) & (cos_2 >= cos_cone)
     quality = np.where(ok, np.minimum(cos_1, cos_2), -np.inf)
     partner = np.argmax(quality, axis=1)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        rise = np.abs(points[:, 2][None, :] - seed_points[:, 2][:, None]) / distance  # |u . z|
-    level_partner = np.argmax(np.where(ok, -rise, -np.inf), axis=1)
+    level_partner = partner  # only searched for when asked: another (S, M) pass
+    if params.level_orientations > 0:
+        with np.errstate(invalid="ignore", divide="ignore"):
+            rise = np.abs(points[:, 2][None, :] - seed_points[:, 2][:, None]) / distance  # |u . z|
+        level_partner = np.argmax(np.where(ok, -rise, -np.inf), axis=1)
     return partner, level_partner, ok.any(axis=1)
 
 

@@ -193,14 +193,15 @@ def rank_grasps(scored: GraspBatch, params: ScoreParams, keep: np.ndarray | None
         remaining = np.flatnonzero(alive)
         if len(remaining) == 0:
             break
-        i = int(remaining[0])
+        i, later = int(remaining[0]), remaining[1:]
         kept.append(i)
         alive[i] = False
         object_id = int(object_ids[i])
         per_object[object_id] = per_object.get(object_id, 0) + 1
         if per_object[object_id] >= params.grasps_per_object:
-            alive &= object_ids != object_id
-        later = np.flatnonzero(alive)
+            full = object_ids[later] == object_id
+            alive[later[full]] = False
+            later = later[~full]
         near = later[np.linalg.norm(positions[later] - positions[i], axis=1) < params.nms_distance]
         if len(near):
             alive[near[rotation_distance(rotations[i], rotations[near]) < max_angle]] = False
