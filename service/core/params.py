@@ -156,7 +156,7 @@ class SampleParams:
     seeds_per_object: int = 48
     orientations: int = 8
     # per seed, also its most level partner with this many near-downward approaches; off by
-    # default: it added 37% more frames and no measured success (see the sampling module)
+    # default: it added frames to check and no measured success (see the sampling module)
     level_orientations: int = 0
     max_approach_angle_deg: float = 90.0
     contact_depth: float = 0.02  # contacts this far behind the fingertips (mid-pad on Baxter)

@@ -19,12 +19,13 @@ For each object:
    so every approach about it, while executed trials hold far more often from
    above (97.9% of 95 top grasps from above against 67.4% of 46 from the side
    on the held-out family, in ``python -m models.pointnet_grasp.trials``'
-   summary). It did not pay: at 3 it made 37% more frames (15 ms more CPU on
-   the standard scene) and, in ``graspd bench sim --scene single --rounds 100
-   --seed 2026 --planners success``, moved success on objects that fit by -1.0
-   (superquadric + convex_hull), +0.1 (random_urdf) and -1.0 points (the blob
-   family), all well inside the 95% intervals: the objects that fail are those
-   whose every cross-section is near the opening, from above as from the side.
+   summary). It did not pay: at 3 it made more frames to check, and in ``graspd
+   bench sim --scene single --rounds 100 --seed 2026 --planners success,random``
+   success on objects that fit went 82.4% [71.6, 89.6] -> 81.4% [70.8, 88.8]
+   on superquadric + convex_hull (random 77.5% -> 70.7%) and 90.5% [82.3,
+   95.1] -> 89.5% [81.3, 94.4] on the held-out blob family (random 81.1% ->
+   77.7%): no gain. The failures are on objects lying on their narrowest side,
+   which no level closing fits (the bench's pose split).
 4. Placement: the fingertips sit ``contact_depth`` beyond the pair's midpoint
    along x, less if the table is in the way (and for low objects the contact
    line moves up instead, so the pads still hold MIN_DEPTH of the object). The object's points between the
