@@ -352,10 +352,7 @@ def run_all(args: argparse.Namespace, log: Callable[[str], None]) -> dict[str, A
                 try:
                     for _ in range(2 * count):
                         caller()  # warm the connections
-                    concurrency = count * args.max_in_flight
-                    log(f"sustained: {count} replica(s), {concurrency} clients, {args.duration_s:g} s")
-                    samples = closed_loop(caller, concurrency, args.duration_s)
-                    sustained[str(count)] = {"concurrency": concurrency, **summarize(samples, args.duration_s)}
+                    sustained[str(count)] = sustained_run(caller, count, args, log)
                 finally:
                     caller.close()
                     balancer.stop()
@@ -525,10 +522,7 @@ def run_external(args: argparse.Namespace, log: Callable[[str], None]) -> dict[s
         for count in (2, 1):
             if count == 1:
                 run_command(args.one_replica_command)
-            concurrency = count * args.max_in_flight
-            log(f"sustained: {count} replica(s), {concurrency} clients, {args.duration_s:g} s")
-            samples = closed_loop(caller, concurrency, args.duration_s)
-            sustained[str(count)] = {"concurrency": concurrency, **summarize(samples, args.duration_s)}
+            sustained[str(count)] = sustained_run(caller, count, args, log)
     finally:
         caller.close()
     restore()
@@ -570,6 +564,16 @@ def run_external(args: argparse.Namespace, log: Callable[[str], None]) -> dict[s
         restore()
     report["faults"] = faults
     return report
+
+
+def sustained_run(
+    caller: Callable[[], Sample], replicas: int, args: argparse.Namespace, log: Callable[[str], None]
+) -> dict[str, Any]:
+    """A closed loop of ``replicas * args.max_in_flight`` clients for ``args.duration_s``, summarised."""
+    concurrency = replicas * args.max_in_flight
+    log(f"sustained: {replicas} replica(s), {concurrency} clients, {args.duration_s:g} s")
+    samples = closed_loop(caller, concurrency, args.duration_s)
+    return {"concurrency": concurrency, **summarize(samples, args.duration_s)}
 
 
 def sustained_lines(r: dict[str, Any]) -> list[str]:
