@@ -64,7 +64,8 @@ ENV PATH=/opt/graspd/bin:$PATH \
     GRASPD_HTTP_PORT=8000 \
     GRASPD_GRPC_PORT=50051 \
     GRASPD_LOG_FORMAT=json \
-    GRASPD_MODELS_DIR=/app/models
+    GRASPD_MODELS_DIR=/app/models \
+    NUMBA_CACHE_DIR=/tmp/numba
 WORKDIR /app
 
 # ---- sim: the Baxter simulation client ----

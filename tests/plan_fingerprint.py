@@ -19,7 +19,9 @@ bit (cases, grasp and object counts, top scores within ``TOP_SCORE_TOLERANCE``) 
 that planning is deterministic there.
 
 Regenerate (only when a change of behaviour is intended, and say so in the commit):
-``python -m tests.plan_fingerprint --write``.
+``python -m tests.plan_fingerprint --write``. To see how far an intended change moved
+the grasps, save them before and after (``--save-grasps before.npz``, in a checkout of
+each tree) and ``--compare before.npz after.npz``.
 """
 
 from __future__ import annotations
@@ -30,15 +32,17 @@ import hashlib
 import json
 import sys
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import open3d as o3d
 
+from service.core.grasp import GraspBatch
 from service.core.params import PlanOptions, ScoreParams
 from service.core.results import Plan
 from service.core.transform import Transform
 from service.pipeline.run import plan
+from service.pipeline.scoring import rotation_distance
 from service.runtime.model_slots import default_selection, load_models
 from service.scenes import synthetic
 from service.serving.rest.schema import plan_to_rest
@@ -122,8 +126,9 @@ def _wire_digests(result: Plan) -> tuple[str, str]:
     return _digest(response.SerializeToString(deterministic=True)), _digest(json.dumps(rest, sort_keys=True).encode())
 
 
-def fingerprints() -> dict[str, dict[str, Any]]:
-    """case name -> {plan, grpc, rest digests, grasps, top score}."""
+def fingerprints(grasp_arrays: dict[str, np.ndarray] | None = None) -> dict[str, dict[str, Any]]:
+    """case name -> {plan, grpc, rest digests, grasps, top score}; each case's grasp array
+    (``GraspBatch.array``) also goes into ``grasp_arrays`` when one is given."""
     models = load_models(default_selection())
     out: dict[str, dict[str, Any]] = {}
     for name, scene in _scenes().items():
@@ -139,6 +144,8 @@ def fingerprints() -> dict[str, dict[str, Any]]:
             cases.pop("combined")  # the learned scorer is the slow case: once per standard scene is enough
         for case, (options, case_models) in cases.items():
             result = plan(rendered.points_world, options, models=case_models)
+            if grasp_arrays is not None:
+                grasp_arrays[f"{name}/{case}"] = result.grasps.array
             grpc_digest, rest_digest = _wire_digests(result)
             out[f"{name}/{case}"] = {
                 "plan": _digest(_plan_bytes(result)),
@@ -151,11 +158,50 @@ def fingerprints() -> dict[str, dict[str, Any]]:
     return out
 
 
+def compare_grasps(before: dict[str, np.ndarray], after: dict[str, np.ndarray]) -> str:
+    """A markdown table of how far each case's grasps moved between two trees (when a change
+    of behaviour is meant, e.g. other float rounding): each grasp after against the nearest
+    grasp before on the same object, by position (mm) and rotation (degrees, the jaws'
+    symmetry counted), and the top grasp's score."""
+    rows = [
+        "| case | grasps before / after | within 1 mm, 1 deg | median, max offset (mm) | top score before / after |",
+        "|---|---|---|---|---|",
+    ]
+    for case in sorted(set(before) & set(after)):
+        a, b = GraspBatch(before[case]), GraspBatch(after[case])
+        offsets, matched = [], 0
+        for i in range(len(b)):
+            same = np.flatnonzero(a.object_ids == b.object_ids[i])
+            if len(same) == 0:
+                continue
+            distance = np.linalg.norm(a.positions[same] - b.positions[i], axis=1)
+            j = same[int(np.argmin(distance))]
+            angle = float(np.degrees(rotation_distance(a.rotation_matrices[j], b.rotation_matrices[i][None])[0]))
+            offsets.append(1e3 * float(distance.min()))
+            matched += int(offsets[-1] <= 1.0 and angle <= 1.0)
+        med, top = (np.median(offsets), np.max(offsets)) if offsets else (float("nan"), float("nan"))
+        score_a = f"{a.scores[0]:.4f}" if len(a) else "-"
+        score_b = f"{b.scores[0]:.4f}" if len(b) else "-"
+        rows.append(f"| {case} | {len(a)} / {len(b)} | {matched} | {med:.2f}, {top:.2f} | {score_a} / {score_b} |")
+    return "\n".join(rows) + "\n"
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--write", action="store_true", help=f"write {GOLDEN} (else print)")
+    parser.add_argument("--save-grasps", type=Path, help="also save each case's grasp array to this .npz")
+    parser.add_argument(
+        "--compare", nargs=2, type=Path, metavar=("BEFORE", "AFTER"), help="compare two --save-grasps files and exit"
+    )
     args = parser.parse_args(argv)
-    prints = {"float_signature": float_signature(), "cases": fingerprints()}
+    if args.compare:
+        before, after = (dict(np.load(path)) for path in args.compare)
+        sys.stdout.write(compare_grasps(before, after))
+        return 0
+    arrays: dict[str, np.ndarray] = {}
+    prints = {"float_signature": float_signature(), "cases": fingerprints(arrays)}
+    if args.save_grasps:
+        np.savez(args.save_grasps, **cast(dict[str, Any], arrays))
     text = json.dumps(prints, indent=1, sort_keys=True) + "\n"
     if args.write:
         GOLDEN.parent.mkdir(parents=True, exist_ok=True)

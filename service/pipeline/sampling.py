@@ -35,7 +35,8 @@ For each object:
    against every observed point above the table (all objects, not just the
    target) and the table plane itself; other objects inside the closing region
    also reject (the grasp would close on two things). A grasp whose pads hold
-   no point of the target closes on nothing and is dropped.
+   no point of the target closes on nothing and is dropped. Steps 4-5 run per
+   candidate in ``service.pipeline.jaw_check`` (compiled).
 
 ``candidate_frames`` makes the frames (steps 1-3 and the depth of step 4);
 ``place_and_check_candidates`` opens and centres them and runs the collision
@@ -56,6 +57,7 @@ import numpy as np
 from service.core.grasp import GraspBatch
 from service.core.gripper import GripperGeometry
 from service.core.params import SampleParams
+from service.pipeline.jaw_check import check_frames
 from service.pipeline.objects import ObjectCloud
 
 TABLE_CLEARANCE = 0.002  # m between the lowest gripper corner and the table plane
@@ -272,16 +274,12 @@ def place_and_check_candidates(
     ``sample_grasps`` runs every candidate it makes through this; the grasp-quality
     dataset runs its perturbed copies through it, so both keep the same grasps.
     """
-    n_cand = len(origins)
-    width = np.full(n_cand, gripper.max_width)
-    shift = np.zeros(n_cand)
-    ok = np.zeros(n_cand, dtype=bool)
-    contacts = np.zeros((n_cand, 2, 3))
-    if n_cand == 0:
-        return PlacedCandidates(ok, origins, rotations, width, depths, contacts, target_id)
+    if len(origins) == 0:
+        empty = np.zeros(0)
+        return PlacedCandidates(np.zeros(0, bool), origins, rotations, empty, depths, np.zeros((0, 2, 3)), target_id)
 
-    # Obstacle points that any candidate's gripper can reach, in every candidate's
-    # grasp frame at once: (C, P, 3). Chunked to bound memory.
+    # Obstacle points that any candidate's gripper can reach (a cheap box about all of
+    # them, which leaves out the far objects before the per-candidate loop).
     reach_x = gripper.finger_length + gripper.palm_depth
     half_y = max(gripper.max_width / 2 + gripper.finger_thickness, gripper.palm_span / 2)
     half_z = max(gripper.finger_breadth, gripper.palm_breadth) / 2
@@ -289,17 +287,23 @@ def place_and_check_candidates(
     centres = origins - (reach_x / 2) * rotations[:, :, 0]
     lo, hi = centres.min(axis=0) - radius, centres.max(axis=0) + radius
     near = np.flatnonzero(((obstacles >= lo) & (obstacles <= hi)).all(axis=1))
-    points_near = obstacles[near].astype(np.float32)
-    is_target = obstacle_labels[near] == target_id
-
-    # ~128k (candidate, point) pairs per chunk keeps the temporaries in cache.
-    chunk = max(1, 131_072 // max(len(points_near), 1))
-    for start in range(0, n_cand, chunk):
-        rows = slice(start, min(start + chunk, n_cand))
-        rows_ok, rows_width, rows_shift, rows_contacts = _place_and_check(
-            points_near, is_target, origins[rows], rotations[rows], depths[rows], gripper, params
-        )
-        ok[rows], width[rows], shift[rows], contacts[rows] = rows_ok, rows_width, rows_shift, rows_contacts
+    ok, width, shift, y_contact = check_frames(
+        obstacles[near],
+        obstacle_labels[near] == target_id,
+        origins,
+        rotations,
+        depths,
+        gripper,
+        params.width_margin,
+        CONTACT_TUBE_RADIUS,
+    )
+    # The contacts on the closing line (where the jaws push), at the local y of the
+    # outermost tube points.
+    contacts = (
+        origins[:, None, :]
+        - depths[:, None, None] * rotations[:, None, :, 0]
+        + y_contact[:, :, None] * rotations[:, None, :, 1]
+    )
     positions = origins + shift[:, None] * rotations[:, :, 1]
 
     # The table, with the actual opening: gripper corners are affine in the width.
@@ -311,74 +315,6 @@ def place_and_check_candidates(
     ).min(axis=1)
     ok &= positions[:, 2] + lowest >= TABLE_CLEARANCE
     return PlacedCandidates(ok, positions, rotations, width, depths, contacts, target_id)
-
-
-def _place_and_check(
-    points: np.ndarray,
-    is_target: np.ndarray,
-    origin: np.ndarray,
-    rotation: np.ndarray,
-    depth: np.ndarray,
-    gripper: GripperGeometry,
-    params: SampleParams,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Opening, centring, collision and contacts for candidates (C,) against points (P,).
-
-    Returns (ok, width, shift along y, contacts (C, 2, 3) in the table frame).
-    Local coordinates are three (C, P) GEMMs; every test after that is one
-    elementwise pass over them (this function is most of the plan's time).
-    """
-    # Put target points first so per-target work runs on a column slice.
-    order = np.argsort(~is_target, kind="stable")
-    pts = points[order]
-    n_t = int(is_target.sum())
-    R = rotation.astype(np.float32)
-    o = origin.astype(np.float32)
-    # (C, P) local coordinates by three GEMMs.
-    lx = R[:, :, 0] @ pts.T - (o * R[:, :, 0]).sum(1, keepdims=True)
-    ly = R[:, :, 1] @ pts.T - (o * R[:, :, 1]).sum(1, keepdims=True)
-    lz = R[:, :, 2] @ pts.T - (o * R[:, :, 2]).sum(1, keepdims=True)
-    np.abs(lz, out=lz)
-    span = (lz <= gripper.finger_breadth / 2) & (lx >= -gripper.finger_length) & (lx <= 0)
-    tx, ty, tz, tspan = lx[:, :n_t], ly[:, :n_t], lz[:, :n_t], span[:, :n_t]
-    pads = tspan & (tx >= -gripper.pad_length) & (np.abs(ty) <= gripper.max_width / 2)
-    y_min = np.where(pads, ty, np.inf).min(axis=1)
-    y_max = np.where(pads, ty, -np.inf).max(axis=1)
-    extent = y_max - y_min
-    ok = np.isfinite(extent) & (extent >= gripper.min_width) & (extent + params.width_margin <= gripper.max_width)
-    width = np.where(ok, np.clip(extent + params.width_margin, gripper.min_width, gripper.max_width), gripper.max_width)
-    with np.errstate(invalid="ignore"):  # inf + -inf where the pads hold nothing
-        shift = np.where(ok, (y_min + y_max) / 2, 0.0)
-    # Contacts: where the closing line through the sampled pair (local x = -depth,
-    # z = 0) meets the target: its outermost points along y within a thin tube
-    # about that line. (The outermost points over the whole pad would pair
-    # opposite corners of a flat face and fake a large friction angle.)
-    along = tx + depth.astype(np.float32)[:, None]
-    tube = pads & (along * along + tz * tz <= CONTACT_TUBE_RADIUS**2)
-    first = np.where(tube, ty, np.inf).argmin(axis=1)
-    last = np.where(tube, ty, -np.inf).argmax(axis=1)
-    ok &= tube.sum(axis=1) >= 2
-    rows = np.arange(len(origin))
-    y_contact = np.stack([ty[rows, first], ty[rows, last]], axis=1).astype(np.float64)
-    half_w = (width / 2).astype(np.float32)[:, None]
-    ly -= shift.astype(np.float32)[:, None]
-    np.abs(ly, out=ly)
-    outer = half_w + gripper.finger_thickness
-    # Target points collide only under the fingers; any other point inside the
-    # finger span (under the fingers or between them) collides.
-    hit_t = tspan & (ly[:, :n_t] > half_w) & (ly[:, :n_t] <= outer)
-    hit_o = span[:, n_t:] & (ly[:, n_t:] <= outer)
-    palm = (lx < -gripper.finger_length) & (lx >= -gripper.finger_length - gripper.palm_depth)
-    palm &= (ly <= gripper.palm_span / 2) & (lz <= gripper.palm_breadth / 2)
-    ok &= ~(hit_t.any(axis=1) | hit_o.any(axis=1) | palm.any(axis=1))
-    # Report the contacts on the closing line (where the jaws push), at the
-    # y of the outermost tube points.
-    contacts = (
-        origin[:, None, :]
-        - depth[:, None, None] * rotation[:, None, :, 0]
-        + y_contact[:, :, None] * rotation[:, None, :, 1]
-    )
-    return ok, width, shift, contacts
 
 
 def scene_obstacles(
