@@ -61,7 +61,15 @@ from client.planning import PlanningClient
 from client.sim import assets, families
 from client.sim.assets import ObjectSpec
 from client.sim.planners import PLANNERS, PlannedGrasp, Planner, ServicePlanner
-from client.sim.simulation import PREGRASP_DISTANCE, SCENES, BaxterCell, CellConfig, Observation, SceneKind
+from client.sim.simulation import (
+    PREGRASP_DISTANCE,
+    SCENES,
+    ArmExecution,
+    BaxterCell,
+    CellConfig,
+    Observation,
+    SceneKind,
+)
 from service.core.gripper import BAXTER_ELECTRIC as g
 
 PROG = "graspd bench sim"
@@ -147,6 +155,25 @@ def parse_objects_per_scene(text: str) -> tuple[int, int]:
     return bounds
 
 
+def execution_columns(execution: ArmExecution | None, names_by_body: Mapping[int, str]) -> dict[str, Any]:
+    """An attempt row's arm columns (None in floating mode, or where the arm never got there):
+    the reached grasp frame against the planned one and the IK solution's residual (mm,
+    degrees), its smallest joint-limit margin (degrees), the objects arm links touched."""
+    pose = execution.pose_error if execution is not None else None
+    ik = execution.ik_residual if execution is not None else None
+    margin = execution.limit_margin_rad if execution is not None else float("nan")
+    return {
+        "pose_error_mm": pose.position_mm if pose is not None else None,
+        "pose_error_deg": pose.angle_deg if pose is not None else None,
+        "ik_residual_mm": ik.position_mm if ik is not None and np.isfinite(ik.position_m) else None,
+        "ik_residual_deg": ik.angle_deg if ik is not None and np.isfinite(ik.angle_rad) else None,
+        "joint_limit_margin_deg": float(np.rad2deg(margin)) if np.isfinite(margin) else None,
+        "arm_contacts": sorted(names_by_body.get(b, str(b)) for b in execution.arm_contacts)
+        if execution is not None
+        else [],
+    }
+
+
 def run_round(
     cell: BaxterCell,
     planner: Planner,
@@ -205,6 +232,8 @@ def run_round(
         disturbed = [b for b in others if moved[b] > DISTURBED_DISTANCE]
         fell = [b for b in others if b in fallen or (b in after and before[b][2] - after[b][2] > DISTURBED_DISTANCE)]
         held_names = [names_by_body[b] for b in outcome.held]
+        execution = outcome.execution
+        arm_touched = execution.arm_contacts if execution is not None else set()
         row = {
             "planner": planner_name,
             "scene": scene,
@@ -229,6 +258,8 @@ def run_round(
             "sim_s": outcome.sim_s,
             "fell": len(fell),
             "disturbed": len(disturbed),
+            **execution_columns(execution, names_by_body),
+            "disturbed_by_arm": sum(b in arm_touched for b in disturbed),
             "remaining": len(cell.placed),
             "pick": planned.extra.get("pick", -1),
             "pick_order": planned.extra.get("pick_order", []),
@@ -418,6 +449,8 @@ def summarize(
             "disturbed_per_attempt": sum(r.disturbed for r in mine) / attempts if attempts else float("nan"),
             "unreachable": sum(r.unreachable for r in mine),
             "unreachable_rate": sum(r.unreachable for r in mine) / attempts if attempts else float("nan"),
+            "unreachable_ci95": wilson_ci95(sum(r.unreachable for r in mine), attempts),
+            "execution": execution_summary(rows),
             "outcomes": outcomes,
             "round_ends": ends,
             "no_grasp_why": no_grasp_why,
@@ -425,6 +458,21 @@ def summarize(
         }
         if widths:
             summary[name]["by_width"] = split_by_width(mine, widths, opening)
+    return summary
+
+
+EXECUTION_COLUMNS = ("pose_error_mm", "pose_error_deg", "ik_residual_mm", "ik_residual_deg", "joint_limit_margin_deg")
+
+
+def execution_summary(rows: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
+    """Arm mode: median / p90 / mean of each execution column over the attempts that have it,
+    how many attempts arm links touched another object in, and the disturbed objects among those."""
+    summary: dict[str, Any] = {
+        column: _stats([row[column] for row in rows if row.get(column) is not None]) for column in EXECUTION_COLUMNS
+    }
+    summary["attempts_at_the_grasp"] = sum(row.get("pose_error_mm") is not None for row in rows)
+    summary["attempts_with_arm_contact"] = sum(bool(row.get("arm_contacts")) for row in rows)
+    summary["disturbed_by_arm"] = sum(int(row.get("disturbed_by_arm", 0)) for row in rows)
     return summary
 
 
@@ -485,7 +533,7 @@ def to_markdown(summary: dict[str, dict[str, Any]], settings: dict[str, Any]) ->
             f"{m['round_s']['median']:.1f}",
             m["fell"],
             m["disturbed"],
-            f"{m['unreachable']} ({m['unreachable_rate']:.0%})",
+            f"{m['unreachable']} ({m['unreachable_rate']:.0%}) {_ci(m['unreachable_ci95'])}",
         ]
         lines.append("| " + " | ".join(str(cell) for cell in cells) + " |")
     if any("by_width" in m for m in summary.values()):
@@ -520,6 +568,26 @@ def to_markdown(summary: dict[str, dict[str, Any]], settings: dict[str, Any]) ->
                 for x in (m["by_width"]["fits_by_pose"][pose] for pose in ("from_above", "tilted_only"))
             ]
             lines.append(f"| {name} | {cells[0]} | {cells[1]} |")
+    measured = {name: m["execution"] for name, m in summary.items() if m["execution"]["attempts_at_the_grasp"]}
+    if measured:
+        lines += [
+            "",
+            "Arm execution (median / p90): the grasp frame the hand reached right before closing against the "
+            "planned one, over the attempts that got there; the IK solution's residual at the grasp and its "
+            "smallest joint-limit margin; attempts in which arm links (shoulder to wrist) touched another object, "
+            "and the disturbed objects among those:",
+            "",
+            "| planner | at the grasp | pose error mm | pose error deg | IK residual mm | IK residual deg "
+            "| joint-limit margin deg | attempts with arm contact | disturbed by the arm |",
+            "|---|---:|---:|---:|---:|---:|---:|---:|---:|",
+        ]
+        for name, e in measured.items():
+            cells = [f"{e[c]['median']:.2f} / {e[c]['p90']:.2f}" for c in EXECUTION_COLUMNS]
+            lines.append(
+                f"| {name} | {e['attempts_at_the_grasp']} | "
+                + " | ".join(cells)
+                + f" | {e['attempts_with_arm_contact']} | {e['disturbed_by_arm']} |"
+            )
     lines += ["", "Outcomes and how rounds ended:", ""]
     for name, m in summary.items():
         outcomes = ", ".join(f"{k} {v}" for k, v in sorted(m["outcomes"].items()))

@@ -50,6 +50,7 @@ from scipy.spatial.transform import Rotation
 from client.sim import assets
 from client.sim.assets import ObjectSpec, T_gripperbase_grasp
 from client.sim.camera import D415Camera, Frame
+from client.sim.kinematics import PoseError, pose_error
 from service.core.transform import Transform
 from service.scenes import synthetic
 
@@ -130,10 +131,40 @@ class GraspOutcome:
     sim_s: float = 0.0
     arm: str | None = None
     closed_on: list[int] = field(default_factory=list)  # objects between both fingers right after closing
+    execution: ArmExecution | None = None  # arm mode, once an arm was chosen
 
     @property
     def success(self) -> bool:
         return self.outcome == "success"
+
+
+@dataclass
+class ArmExecution:
+    """How the arm carried out a grasp (arm mode). ``pose_error``: the grasp frame the
+    hand reached (forward kinematics of the simulated joints, right before closing)
+    against the planned one, None when it never got there; ``ik_residual``: the IK
+    solution's own miss at the grasp; ``limit_margin_rad``: that solution's smallest
+    distance of a joint from its limit; ``arm_contacts``: bodies other than the target
+    that links of the arm (shoulder to wrist, the gripper not included) touched during
+    the attempt."""
+
+    ik_residual: PoseError
+    limit_margin_rad: float
+    pose_error: PoseError | None = None
+    arm_contacts: set[int] = field(default_factory=set)
+
+
+@dataclass
+class ContactWatch:
+    """The bodies that some of a body's links touch, recorded every physics step while
+    the watch is the cell's ``watch``."""
+
+    body: int
+    links: frozenset[int]
+    touched: set[int] = field(default_factory=set)
+
+    def record(self, p: bullet_client.BulletClient) -> None:
+        self.touched.update(c[2] for c in p.getContactPoints(bodyA=self.body) if c[3] in self.links)
 
 
 def _has_display() -> bool:
@@ -153,6 +184,7 @@ class BaxterCell:
         self._shape_cache: dict[ObjectSpec, tuple[int, int, float, list[float]]] = {}
         self.placed: list[PlacedObject] = []
         self.sim_steps = 0
+        self.watch: ContactWatch | None = None
 
         half = np.asarray(config.table_size) / 2
         center = config.center
@@ -187,6 +219,8 @@ class BaxterCell:
     def step(self, n: int = 1) -> None:
         for _ in range(n):
             self.p.stepSimulation()
+            if self.watch is not None:
+                self.watch.record(self.p)
         self.sim_steps += n
         if self.gui:
             time.sleep(TIME_STEP * n * 0.25)
@@ -493,6 +527,7 @@ class BaxterCell:
         start_steps = self.sim_steps
         to_base = T_gripperbase_grasp.inverse()
         arm = None
+        execution = None
         if isinstance(self.hand, ArmHand):
             # The jaws are symmetric: the grasp turned half a turn about its approach is the same grasp.
             for T_candidate in (T_world_grasp, T_world_grasp * T_FLIP):
@@ -502,13 +537,40 @@ class BaxterCell:
                     break
             else:
                 return GraspOutcome("unreachable", target=target)
-        T_world_pregrasp = T_world_grasp * T_grasp_pregrasp
-        self.hand.open()
-        if not self.hand.go_to(T_world_pregrasp * to_base):
-            outcome = "unreachable" if arm is not None else "collision"
-            return GraspOutcome(outcome, target=target, sim_s=(self.sim_steps - start_steps) * TIME_STEP, arm=arm)
-        self.hand.move_linear(T_world_grasp * to_base, speed=0.05)
-        self.hand.close()
+            execution = self.hand.execution(T_world_grasp * to_base)
+            self.watch = ContactWatch(self.hand.body, self.hand.arm_links())
+        try:
+            T_world_pregrasp = T_world_grasp * T_grasp_pregrasp
+            self.hand.open()
+            if not self.hand.go_to(T_world_pregrasp * to_base):
+                outcome = "unreachable" if arm is not None else "collision"
+                return GraspOutcome(
+                    outcome,
+                    target=target,
+                    sim_s=(self.sim_steps - start_steps) * TIME_STEP,
+                    arm=arm,
+                    execution=execution,
+                )
+            self.hand.move_linear(T_world_grasp * to_base, speed=0.05)
+            if execution is not None and isinstance(self.hand, ArmHand):
+                execution.pose_error = pose_error(self.hand.reached() * T_gripperbase_grasp, T_world_grasp)
+            self.hand.close()
+            return self._lift_and_judge(T_world_grasp, target, arm, start_steps, execution)
+        finally:
+            if self.watch is not None and execution is not None:
+                execution.arm_contacts = self.watch.touched - {target, self.table, self.floor}
+            self.watch = None
+
+    def _lift_and_judge(
+        self,
+        T_world_grasp: Transform,
+        target: int | None,
+        arm: str | None,
+        start_steps: int,
+        execution: ArmExecution | None,
+    ) -> GraspOutcome:
+        """Lift and carry what the closed hand holds, and judge."""
+        to_base = T_gripperbase_grasp.inverse()
         closed_on = [b for b in self.object_bodies() if self.fingers_touch(b)]
         T_world_lifted = Transform(translation=np.array([0.0, 0.0, LIFT_HEIGHT])) * T_world_grasp
         self.hand.move_linear(T_world_lifted * to_base, speed=0.15)
@@ -524,6 +586,7 @@ class BaxterCell:
             sim_s=(self.sim_steps - start_steps) * TIME_STEP,
             arm=arm,
             closed_on=closed_on,
+            execution=execution,
         )
 
     def execute(self, T_world_grasp: Transform, target: int | None = None) -> GraspOutcome:
@@ -695,6 +758,11 @@ class ArmHand:
 
     def _ik(self, T_world_gripperbase: Transform, arm: str) -> np.ndarray | None:
         """Joint values of ``arm`` reaching the pose within tolerance, or None."""
+        return self._ik_with_residual(T_world_gripperbase, arm)[0]
+
+    def _ik_with_residual(self, T_world_gripperbase: Transform, arm: str) -> tuple[np.ndarray | None, PoseError]:
+        """``_ik``'s solution and the pose error of the last seed it tried (the one it took,
+        when it found one)."""
         p = self.cell.p
         joints = self.arm_joints(arm)
         saved = [p.getJointState(self.body, j)[0] for j in joints]
@@ -709,6 +777,7 @@ class ArmHand:
             (mirror * 0.5, -0.6, 0.0, 1.4, 0.0, 0.8, -2.5),
         )
         joint_ranges = [hi - lo for lo, hi in zip(self.lower, self.upper)]
+        residual = PoseError(np.inf, np.inf)
         for seed in seeds:
             for joint, value in zip(joints, seed):
                 p.resetJointState(self.body, joint, value)
@@ -727,16 +796,43 @@ class ArmHand:
             q_arm = np.array([q[self.movable.index(j)] for j in joints])
             for joint, value in zip(joints, q_arm):
                 p.resetJointState(self.body, joint, value)
-            state = p.getLinkState(self.body, self.ee_link(arm), computeForwardKinematics=True)
-            reached = Transform.from_quat_xyzw(state[5], state[4])
-            position_error = np.linalg.norm(reached.translation - T_world_gripperbase.translation)
-            angle_error = (reached.rotation.inv() * T_world_gripperbase.rotation).magnitude()
-            if position_error < self.POS_TOL and angle_error < self.ANGLE_TOL:
+            residual = pose_error(self.reached(arm), T_world_gripperbase)
+            if residual.position_m < self.POS_TOL and residual.angle_rad < self.ANGLE_TOL:
                 solution = q_arm
                 break
         for joint, value in zip(joints, saved):
             p.resetJointState(self.body, joint, value)
-        return solution
+        return solution, residual
+
+    def reached(self, arm: str | None = None) -> Transform:
+        """T_world_gripperbase of ``arm`` (default: the chosen one) at its joints now."""
+        state = self.cell.p.getLinkState(self.body, self.ee_link(arm), computeForwardKinematics=True)
+        return Transform.from_quat_xyzw(state[5], state[4])
+
+    def arm_links(self, arm: str | None = None) -> frozenset[int]:
+        """The links of ``arm`` from the shoulder to the wrist: those below its mount,
+        less the gripper's."""
+        arm = arm or self.arm
+        p = self.cell.p
+        parent = {j: p.getJointInfo(self.body, j)[16] for j in range(p.getNumJoints(self.body))}
+
+        def below(link: int, ancestor: int) -> bool:
+            while link != -1:
+                if link == ancestor:
+                    return True
+                link = parent[link]
+            return False
+
+        mount, gripper = self.link_index[f"{arm}_arm_mount"], self.ee_link(arm)
+        return frozenset(j for j in parent if j != mount and below(j, mount) and not below(j, gripper))
+
+    def execution(self, T_world_gripperbase: Transform) -> ArmExecution:
+        """The chosen arm's IK solution at the grasp, as an ``ArmExecution`` to fill in."""
+        q, residual = self._ik_with_residual(T_world_gripperbase, self.arm)
+        lower = np.array([self.lower[self.movable.index(j)] for j in self.arm_joints()])
+        upper = np.array([self.upper[self.movable.index(j)] for j in self.arm_joints()])
+        margin = float(np.min(np.minimum(q - lower, upper - q))) if q is not None else float("nan")
+        return ArmExecution(residual, margin)
 
     def choose_arm(self, *poses: Transform) -> str | None:
         """The arm on the grasp's side first; None when neither reaches every pose."""
