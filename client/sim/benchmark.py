@@ -26,7 +26,10 @@ cleared / objects placed; attempts per object = attempts / objects placed; plan
 time = round trip of one plan call; round time = wall time of a whole round
 (physics, rendering, planning); fell = objects knocked off the table or dropped
 more than 2 cm by a pick; disturbed = other objects moved more than 2 cm by a
-pick; unreachable = planned grasps IK could not reach (arm mode).
+pick; unreachable = attempts (arm mode) in which neither the planner's grasp nor any of
+the fallbacks tried (``--reach-grasps``) had a motion the arm reaches (IK) without sweeping
+through the scene; the arm's execution columns (pose reached at the grasp against the
+plan, IK residual, joint-limit margin, arm contacts) are described in client/sim/README.md.
 
 The server: one started on loopback for the run, or ``--grpc`` / ``--http`` (a
 running one; with API keys or TLS on, ``--api-key`` or ``$GRASPD_API_KEY``,
@@ -67,7 +70,9 @@ from client.sim.simulation import (
     ArmExecution,
     BaxterCell,
     CellConfig,
+    GraspOutcome,
     Observation,
+    Reach,
     SceneKind,
 )
 from service.core.gripper import BAXTER_ELECTRIC as g
@@ -75,6 +80,9 @@ from service.core.gripper import BAXTER_ELECTRIC as g
 PROG = "graspd bench sim"
 
 DISTURBED_DISTANCE = 0.02  # m
+# Arm mode: the most of a plan's grasps tried per attempt until one is reachable; each is
+# up to four motion plans (two jaw orientations, two arms).
+REACH_GRASPS = 10
 SUMMARY_COLUMNS = (
     "planner",
     "rounds",
@@ -174,6 +182,49 @@ def execution_columns(execution: ArmExecution | None, names_by_body: Mapping[int
     }
 
 
+@dataclass(frozen=True)
+class ReachSearch:
+    """Arm mode: the first of a plan's grasps (the planner's choice, then its fallbacks)
+    the arm has a motion for. ``grasp`` / ``target``: that grasp and the body it aims at,
+    or the planner's choice when none was found; ``grasps_tried``; ``ik_tries``: (jaw
+    orientation, arm) pairs planned over them; ``failures``: why those failed, counted."""
+
+    grasp: PlannedGrasp
+    target: int | None
+    reach: Reach | None
+    grasps_tried: int
+    ik_tries: int
+    failures: dict[str, int]
+
+    def columns(self) -> dict[str, Any]:
+        """An attempt row's reach columns; ``fallback``: the executed grasp's place in the
+        order tried (0: the planner's choice; None: none was reachable)."""
+        return {
+            "grasps_tried": self.grasps_tried,
+            "ik_tries": self.ik_tries,
+            "reach_failures": self.failures,
+            "fallback": self.grasps_tried - 1 if self.reach is not None else None,
+        }
+
+
+def first_reachable(
+    cell: BaxterCell, observation: Observation, candidates: Sequence[PlannedGrasp], limit: int
+) -> ReachSearch:
+    """The first of at most ``limit`` ``candidates`` that ``cell.plan_reach`` finds a motion for."""
+    failures: Counter[str] = Counter()
+    tries = 0
+    for i, grasp in enumerate(candidates[:limit]):
+        target = target_body(observation, grasp, cell.object_bodies())
+        plan = cell.plan_reach(grasp.T_world_grasp, target)
+        tries += plan.tries
+        failures.update(plan.failures)
+        if plan.reach is not None:
+            return ReachSearch(grasp, target, plan.reach, i + 1, tries, dict(failures))
+    first = candidates[0]
+    target = target_body(observation, first, cell.object_bodies())
+    return ReachSearch(first, target, None, min(len(candidates), limit), tries, dict(failures))
+
+
 def run_round(
     cell: BaxterCell,
     planner: Planner,
@@ -187,6 +238,7 @@ def run_round(
     image_dir: Path | None = None,
     objects_per_scene: tuple[int, int] | None = None,
     hulls: Mapping[str, np.ndarray] | None = None,
+    reach_grasps: int = REACH_GRASPS,
 ) -> RoundResult:
     start = time.perf_counter()
     if objects_per_scene is not None:
@@ -215,6 +267,10 @@ def run_round(
             break
         grasp = planned.grasp
         target = target_body(observation, grasp, cell.object_bodies())
+        search = None
+        if cell.config.gripper == "arm":
+            search = first_reachable(cell, observation, [grasp, *planned.fallbacks], reach_grasps)
+            grasp, target = search.grasp, search.target
         names_by_body = {o.body: o.spec.name for o in cell.placed}
         target_name = names_by_body.get(target) if target is not None else None
         hull = (hulls or {}).get(target_name or "")
@@ -223,7 +279,10 @@ def run_round(
             from_above = assets.width_from_above(hull, cell.p.getBasePositionAndOrientation(target)[1])
         before = cell.positions()
         t_exec = time.perf_counter()
-        outcome = cell.execute(grasp.T_world_grasp, target)
+        if search is not None and search.reach is None:
+            outcome = GraspOutcome("unreachable", target=target)
+        else:
+            outcome = cell.execute(grasp.T_world_grasp, target, search.reach if search is not None else None)
         fallen = set(cell.remove_fallen())
         execute_s = time.perf_counter() - t_exec
         after = cell.positions()
@@ -260,6 +319,7 @@ def run_round(
             "disturbed": len(disturbed),
             **execution_columns(execution, names_by_body),
             "disturbed_by_arm": sum(b in arm_touched for b in disturbed),
+            **(search.columns() if search is not None else {}),
             "remaining": len(cell.placed),
             "pick": planned.extra.get("pick", -1),
             "pick_order": planned.extra.get("pick_order", []),
@@ -471,8 +531,13 @@ def execution_summary(rows: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
         column: _stats([row[column] for row in rows if row.get(column) is not None]) for column in EXECUTION_COLUMNS
     }
     summary["attempts_at_the_grasp"] = sum(row.get("pose_error_mm") is not None for row in rows)
+    summary["off_pose"] = sum(row.get("outcome") == "off_pose" for row in rows)
     summary["attempts_with_arm_contact"] = sum(bool(row.get("arm_contacts")) for row in rows)
     summary["disturbed_by_arm"] = sum(int(row.get("disturbed_by_arm", 0)) for row in rows)
+    summary["on_a_fallback_grasp"] = sum(bool(row.get("fallback")) for row in rows)
+    summary["grasps_tried"] = _stats([row["grasps_tried"] for row in rows if "grasps_tried" in row])
+    summary["ik_tries_max"] = max((int(row["ik_tries"]) for row in rows if "ik_tries" in row), default=0)
+    summary["reach_failures"] = dict(sum((Counter(row.get("reach_failures", {})) for row in rows), Counter()))
     return summary
 
 
@@ -588,6 +653,14 @@ def to_markdown(summary: dict[str, dict[str, Any]], settings: dict[str, Any]) ->
                 + " | ".join(cells)
                 + f" | {e['attempts_with_arm_contact']} | {e['disturbed_by_arm']} |"
             )
+        lines += [""]
+        for name, e in measured.items():
+            failures = ", ".join(f"{k} {v}" for k, v in sorted(e.get("reach_failures", {}).items())) or "none"
+            lines.append(
+                f"- {name}: {e['on_a_fallback_grasp']} attempts executed a fallback grasp (the planner's choice out "
+                f"of reach); {e['off_pose']} backed off the grasp (off the plan by more than the tolerance); "
+                f"motion plans that failed: {failures}; at most {e['ik_tries_max']} motion plans in one attempt"
+            )
     lines += ["", "Outcomes and how rounds ended:", ""]
     for name, m in summary.items():
         outcomes = ", ".join(f"{k} {v}" for k, v in sorted(m["outcomes"].items()))
@@ -625,7 +698,13 @@ def plot(summary: dict[str, dict[str, Any]], rounds: list[RoundResult], out: Pat
     axes[1].bar(x, [summary[n]["attempts_per_object"] for n in names], 0.5, color="tab:gray")
     axes[1].set_title("attempts per object")
     bottom = np.zeros(len(names))
-    colors = {"success": "tab:green", "slipped": "tab:orange", "collision": "tab:red", "unreachable": "tab:purple"}
+    colors = {
+        "success": "tab:green",
+        "slipped": "tab:orange",
+        "collision": "tab:red",
+        "unreachable": "tab:purple",
+        "off_pose": "tab:brown",
+    }
     for outcome, color in colors.items():
         counts = np.array([summary[n]["outcomes"].get(outcome, 0) / max(summary[n]["attempts"], 1) for n in names])
         axes[2].bar(x, counts, 0.5, bottom=bottom, color=color, label=outcome)
@@ -721,6 +800,13 @@ def build_parser() -> argparse.ArgumentParser:
         "--max-points", type=int, default=100_000, help="thin the cloud to at most this many points before sending"
     )
     parser.add_argument("--max-attempts", type=int, default=None, help="per round (default 2 x objects + 2)")
+    parser.add_argument(
+        "--reach-grasps",
+        type=int,
+        default=REACH_GRASPS,
+        help="arm mode: the most of a plan's grasps (the choice, then its fallbacks) tried per attempt "
+        "until the arm reaches one",
+    )
     parser.add_argument("--images", type=int, default=3, help="rounds per planner to save grasp images for")
     parser.add_argument("--timeout", type=float, default=60.0, help="per plan call, s")
     parser.add_argument("--gui", action="store_true", help="PyBullet GUI (needs a display)")
@@ -783,6 +869,7 @@ def run(args: argparse.Namespace, target: str, credentials: creds.Credentials | 
             "transport": client.transport,
             "server": client.target,
             "max_points": args.max_points,
+            "reach_grasps": args.reach_grasps,
             "cell": {k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(config).items()},
             "machine": f"{platform.node()} {platform.machine()} cpus={os.cpu_count()}",
         }
@@ -807,6 +894,7 @@ def run(args: argparse.Namespace, target: str, credentials: creds.Credentials | 
                         image_dir=image_dir,
                         objects_per_scene=args.objects_per_scene,
                         hulls=hulls,
+                        reach_grasps=args.reach_grasps,
                     )
                     rounds.append(result)
                     for row in result.rows:
@@ -837,6 +925,8 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     if args.rounds < 1:
         raise SystemExit("--rounds must be >= 1")
+    if args.reach_grasps < 1:
+        raise SystemExit("--reach-grasps must be >= 1")
     given = bool(args.http or args.grpc)
     try:
         # A server started here has no keys or TLS: the credential flags are for a given one.

@@ -68,6 +68,8 @@ class PlannerResult:
     points_sent: int = 0
     error: str = ""
     extra: dict[str, Any] = field(default_factory=dict)
+    # the plan's other grasps in the order to try them when ``grasp`` cannot be executed (``fallback_order``)
+    fallbacks: list[PlannedGrasp] = field(default_factory=list)
 
 
 Planner = Callable[[Observation, np.random.Generator], PlannerResult]
@@ -131,6 +133,37 @@ def choose_grasp(
     raise ValueError(f"unknown choice {choose!r}")
 
 
+def fallback_order(
+    grasps: list[PlannedGrasp],
+    chosen: PlannedGrasp,
+    pick_order: list[int],
+    choose: Choice,
+    rng: np.random.Generator,
+) -> list[PlannedGrasp]:
+    """The plan's grasps other than ``chosen``, in the order a robot that cannot execute
+    ``chosen`` (out of its arm's reach) tries them:
+
+    - ``best``: by rank;
+    - ``ordered``: the chosen object's other grasps, then the next objects' in the plan's
+      ``pick_order`` (only objects in it: the others are not safe to take now), each by
+      rank; with no pick order, by rank;
+    - ``random``: a random order, from a child of the round's RNG (``spawn``: the round's
+      own draws are the same as without fallbacks);
+    - ``random_object``: the chosen object's other grasps, then the rest, by rank.
+    """
+    rest = [g for g in grasps if g is not chosen]
+    if choose == "random":
+        child = rng.spawn(1)[0]
+        return [rest[i] for i in child.permutation(len(rest))]
+    if choose == "ordered" and pick_order:
+        place = {object_id: i for i, object_id in enumerate(pick_order)}
+        safe = [g for g in rest if g.object_id in place]
+        return sorted(safe, key=lambda g: (g.object_id != chosen.object_id, place[g.object_id], g.rank))
+    if choose in ("ordered", "random_object"):
+        return sorted(rest, key=lambda g: (g.object_id != chosen.object_id, g.rank))
+    return rest
+
+
 class ServicePlanner:
     """graspd's plan, and one of its grasps chosen by ``choose_grasp``."""
 
@@ -181,6 +214,7 @@ class ServicePlanner:
         pick = pick_order.index(chosen.object_id) if chosen is not None and chosen.object_id in pick_order else -1
         return PlannerResult(
             chosen,
+            fallbacks=fallback_order(grasps, chosen, pick_order, self.choose, rng) if chosen is not None else [],
             candidates=len(grasps),
             objects=len(response.get("objects", [])),
             plan_ms=plan_ms,

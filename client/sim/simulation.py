@@ -26,9 +26,17 @@ Floating-gripper mode: the gripper URDF cut out of Baxter's
 the world whose pose is moved each step (``changeConstraint``), like VGN's
 simulated hand: no arm, no IK. A pre-grasp pose in contact with anything is a
 ``collision`` failure (nothing is executed). Arm mode: the whole Baxter on a fixed
-base; the arm nearer the grasp (then the other) is solved by PyBullet's IK for the
-pre-grasp and the grasp; a pose IK cannot reach within 1 cm / 5 degrees is an
-``unreachable`` outcome, counted separately.
+base. Motions are planned on a kinematic copy of the robot (``client.sim.kinematics``:
+IK iterated to convergence from the current joints and a few fixed seeds): for each jaw
+orientation (as planned, then turned half a turn about the approach) and each arm (the
+one on the grasp's side first), the pre-grasp, the approach's 1 cm waypoints and a
+waypoint 15 cm above the pre-grasp must be reached within ``ArmHand.REACH_TOL``, the
+joint-space path there must keep clear of every object and the table, and the arm
+(shoulder to wrist) must not touch another object on the approach. The motion is then
+executed under joint position control, each segment held until the joints are still;
+right before closing, the grasp frame reached is checked against the plan, and an
+attempt further off than ``ArmHand.EXECUTE_TOL`` backs off (``off_pose``). A grasp
+with no such motion is ``unreachable`` (``plan_reach`` says why per orientation and arm).
 """
 
 from __future__ import annotations
@@ -50,7 +58,7 @@ from scipy.spatial.transform import Rotation
 from client.sim import assets
 from client.sim.assets import ObjectSpec, T_gripperbase_grasp
 from client.sim.camera import D415Camera, Frame
-from client.sim.kinematics import PoseError, pose_error
+from client.sim.kinematics import ARM_JOINTS, ARMS, Arm, ArmKinematics, IKSolution, PoseError, pose_error
 from service.core.transform import Transform
 from service.scenes import synthetic
 
@@ -67,7 +75,6 @@ DISTURBED_DISTANCE = 0.02  # m: an object that moved more than this was disturbe
 T_grasp_pregrasp = Transform(translation=np.array([-PREGRASP_DISTANCE, 0.0, 0.0]))
 T_FLIP = Transform(Rotation.from_euler("x", np.pi))  # half a turn about the approach (grasp x)
 
-ARM_JOINTS = ("s0", "s1", "e0", "e1", "w0", "w1", "w2")
 # Arms out to the sides, hands up: out of the camera's view and off the table.
 HOME = {"left": (0.9, -0.9, 0.0, 1.9, 0.0, 0.6, 0.0), "right": (-0.9, -0.9, 0.0, 1.9, 0.0, 0.6, 0.0)}
 
@@ -122,8 +129,10 @@ class Observation:
 @dataclass
 class GraspOutcome:
     """``outcome``: success | slipped (lifted nothing or dropped it) | collision
-    (pre-grasp in contact) | unreachable (IK, arm mode). A slip with nothing in
-    ``closed_on`` closed on air: a miss."""
+    (pre-grasp in contact) | unreachable (arm mode: no arm has a motion to it that
+    IK reaches and that clears the scene) | off_pose (arm mode: the hand got to the
+    grasp further than ``ArmHand.EXECUTE_TOL`` from it and backed off without closing).
+    A slip with nothing in ``closed_on`` closed on air: a miss."""
 
     outcome: str
     held: list[int] = field(default_factory=list)
@@ -207,6 +216,8 @@ class BaxterCell:
     # ------------------------------------------------------------------ bookkeeping
 
     def close(self) -> None:
+        if isinstance(self.hand, ArmHand):
+            self.hand.close_kinematics()
         with contextlib.suppress(Exception):  # already gone
             self.p.disconnect()
 
@@ -520,45 +531,61 @@ class BaxterCell:
             for links in (left_links, right_links)
         )
 
-    def attempt(self, T_world_grasp: Transform, target: int | None = None) -> GraspOutcome:
+    def plan_reach(self, T_world_grasp: Transform, target: int | None = None) -> ReachPlan:
+        """Arm mode: how the arm would execute the grasp (``ArmHand.plan``): its path to the
+        pre-grasp clear of every object and the table, the arm proper clear of all but
+        ``target`` on the approach."""
+        if not isinstance(self.hand, ArmHand):
+            raise TypeError("plan_reach: the floating gripper has no arm to plan for")
+        objects = self.object_bodies()
+        return self.hand.plan(T_world_grasp, [*objects, self.table], [b for b in objects if b != target] + [self.table])
+
+    def attempt(self, T_world_grasp: Transform, target: int | None = None, reach: Reach | None = None) -> GraspOutcome:
         """Pre-grasp, approach, close, lift, carry, and judge; the scene is left as it
         is then (the hand closed, what it holds still held): ``execute`` clears up,
-        trial labelling (``models.pointnet_grasp.trials``) restores a saved state instead."""
+        trial labelling (``models.pointnet_grasp.trials``) restores a saved state instead.
+        Arm mode: ``reach`` is the motion ``plan_reach`` found (planned here when None)."""
         start_steps = self.sim_steps
-        to_base = T_gripperbase_grasp.inverse()
-        arm = None
-        execution = None
         if isinstance(self.hand, ArmHand):
-            # The jaws are symmetric: the grasp turned half a turn about its approach is the same grasp.
-            for T_candidate in (T_world_grasp, T_world_grasp * T_FLIP):
-                arm = self.hand.choose_arm((T_candidate * T_grasp_pregrasp) * to_base, T_candidate * to_base)
-                if arm is not None:
-                    T_world_grasp = T_candidate
-                    break
-            else:
+            return self._attempt_with_arm(self.hand, T_world_grasp, target, reach, start_steps)
+        to_base = T_gripperbase_grasp.inverse()
+        T_world_pregrasp = T_world_grasp * T_grasp_pregrasp
+        self.hand.open()
+        if not self.hand.go_to(T_world_pregrasp * to_base):
+            return GraspOutcome("collision", target=target, sim_s=(self.sim_steps - start_steps) * TIME_STEP)
+        self.hand.move_linear(T_world_grasp * to_base, speed=0.05)
+        self.hand.close()
+        return self._lift_and_judge(T_world_grasp, target, None, start_steps, None)
+
+    def _attempt_with_arm(
+        self, hand: ArmHand, T_world_grasp: Transform, target: int | None, reach: Reach | None, start_steps: int
+    ) -> GraspOutcome:
+        if reach is None:
+            reach = self.plan_reach(T_world_grasp, target).reach
+            if reach is None:
                 return GraspOutcome("unreachable", target=target)
-            execution = self.hand.execution(T_world_grasp * to_base)
-            self.watch = ContactWatch(self.hand.body, self.hand.arm_links())
+        execution = ArmExecution(reach.ik.residual, reach.ik.limit_margin_rad)
+        watch = self.watch = ContactWatch(hand.body, hand.arm_links(reach.arm))
+        hand.arm = reach.arm  # before opening: the fingers opened are the chosen arm's
         try:
-            T_world_pregrasp = T_world_grasp * T_grasp_pregrasp
-            self.hand.open()
-            if not self.hand.go_to(T_world_pregrasp * to_base):
-                outcome = "unreachable" if arm is not None else "collision"
+            hand.open()
+            hand.go_to(reach)
+            hand.approach(reach, speed=0.05)
+            execution.pose_error = pose_error(hand.reached() * T_gripperbase_grasp, reach.T_world_grasp)
+            if not execution.pose_error.within(hand.EXECUTE_TOL):
+                # Closing off the planned pose would test another grasp than the one planned.
+                hand.retreat(reach, speed=0.05)
                 return GraspOutcome(
-                    outcome,
+                    "off_pose",
                     target=target,
                     sim_s=(self.sim_steps - start_steps) * TIME_STEP,
-                    arm=arm,
+                    arm=reach.arm,
                     execution=execution,
                 )
-            self.hand.move_linear(T_world_grasp * to_base, speed=0.05)
-            if execution is not None and isinstance(self.hand, ArmHand):
-                execution.pose_error = pose_error(self.hand.reached() * T_gripperbase_grasp, T_world_grasp)
-            self.hand.close()
-            return self._lift_and_judge(T_world_grasp, target, arm, start_steps, execution)
+            hand.close()
+            return self._lift_and_judge(reach.T_world_grasp, target, reach.arm, start_steps, execution)
         finally:
-            if self.watch is not None and execution is not None:
-                execution.arm_contacts = self.watch.touched - {target, self.table, self.floor}
+            execution.arm_contacts = watch.touched - {target, self.table, self.floor}
             self.watch = None
 
     def _lift_and_judge(
@@ -589,11 +616,11 @@ class BaxterCell:
             execution=execution,
         )
 
-    def execute(self, T_world_grasp: Transform, target: int | None = None) -> GraspOutcome:
+    def execute(self, T_world_grasp: Transform, target: int | None = None, reach: Reach | None = None) -> GraspOutcome:
         """``attempt``, then open, drop the held objects out of the scene and let the
         rest settle. Does not remove fallen objects."""
         start_steps = self.sim_steps
-        outcome = self.attempt(T_world_grasp, target)
+        outcome = self.attempt(T_world_grasp, target, reach)
         if outcome.outcome in ("collision", "unreachable"):
             return outcome
         for body in outcome.held:
@@ -701,22 +728,67 @@ class FloatingHand:
         return -np.sign(T_world_grasp.translation[1] - self.cell.config.table_center_xy[1]) or 1.0
 
 
-class ArmHand:
-    """Baxter's arms on a fixed base; IK by PyBullet (damped least squares)."""
+@dataclass(frozen=True)
+class Reach:
+    """How the arm will execute one grasp: the arm, the grasp as executed (the planned one
+    or its half-turn twin about the approach), and the joint path (rad, ``ARM_JOINTS``
+    order): above the pre-grasp (None: straight to it), the pre-grasp, then the approach's
+    waypoints, 1 cm apart along the straight line, the last at the grasp, whose IK
+    solution is ``ik``."""
 
-    POS_TOL, ANGLE_TOL = 0.01, np.deg2rad(5.0)
+    arm: Arm
+    T_world_grasp: Transform
+    q_above: np.ndarray | None
+    q_pregrasp: np.ndarray
+    approach: tuple[np.ndarray, ...]
+    ik: IKSolution
+
+
+@dataclass(frozen=True)
+class ReachPlan:
+    """What planning the arm's motion to one grasp found: a ``Reach``, or None and why
+    each (jaw orientation, arm) pair tried failed: ``ik`` (the pre-grasp or a waypoint of
+    the approach out of reach) or ``collision`` (the arm's path would touch another
+    object or the table)."""
+
+    reach: Reach | None
+    failures: tuple[str, ...] = ()
+
+    @property
+    def tries(self) -> int:
+        """(jaw orientation, arm) pairs solved."""
+        return len(self.failures) + (self.reach is not None)
+
+
+class ArmHand:
+    """Baxter's arms on a fixed base. Motions are planned on a kinematic copy of the robot
+    (``client.sim.kinematics``) and executed under joint position control: joint-space
+    lines to the pre-grasp (through a waypoint 15 cm above it), straight Cartesian lines
+    (joint waypoints 1 cm apart) for the approach, lift and carry, each followed by
+    holding the last target until the joints are still."""
+
+    # An IK solution reaches a pose when it is this close; what the controller then
+    # achieves is checked against EXECUTE_TOL before the hand closes.
+    REACH_TOL = PoseError(0.001, np.deg2rad(0.5))
+    EXECUTE_TOL = PoseError(0.005, np.deg2rad(3.0))
+    TRANSIT_CLEARANCE = 0.005  # m: the arm's path to the pre-grasp keeps this far from objects and the table
+    CONTROL_STEPS = 4  # physics steps per joint-target update (60 Hz)
+    JOINT_SPEED = 1.0  # rad/s of the fastest joint in a joint-space move
+    WAYPOINT = 0.01  # m between the waypoints of a Cartesian line
+    MAX_JUMP = 0.25  # rad: a larger change of a joint between two waypoints 1 cm apart is not a straight line
+    FORCE = 150.0  # N m per arm joint
 
     def __init__(self, cell: BaxterCell) -> None:
         self.cell = cell
         p = cell.p
-        self.body = p.loadURDF(str(assets.baxter_urdf(cell.config.cache_dir)), useFixedBase=True)
+        urdf = assets.baxter_urdf(cell.config.cache_dir)
+        self.body = p.loadURDF(str(urdf), useFixedBase=True)
+        self.kinematics = ArmKinematics(urdf)
         info = [p.getJointInfo(self.body, j) for j in range(p.getNumJoints(self.body))]
         self.joint_index = {i[1].decode(): i[0] for i in info}
         self.link_index = {i[12].decode(): i[0] for i in info}
-        self.movable = [i[0] for i in info if i[2] != pybullet.JOINT_FIXED]
-        self.lower = [info[j][8] for j in self.movable]
-        self.upper = [info[j][9] for j in self.movable]
-        self.arm: str = "left"
+        self.arm: Arm = "left"
+        self.command = np.asarray(HOME["left"], float)  # the chosen arm's joint targets
         for prefix in ("l", "r"):
             for link in (
                 f"{prefix}_gripper_l_finger",
@@ -725,7 +797,29 @@ class ArmHand:
                 f"{prefix}_gripper_r_finger_tip",
             ):
                 p.changeDynamics(self.body, self.link_index[link], lateralFriction=cell.config.finger_friction)
+        parent = {j: i[16] for j, i in enumerate(info)}
+        self._arm_links = {arm: self._below(parent, f"{arm}_arm_mount", f"{arm}_gripper_base_link") for arm in ARMS}
+        self._gripper_links = {arm: self._below(parent, f"{arm}_gripper_base_link") for arm in ARMS}
         self.park()
+
+    def _below(self, parent: dict[int, int], top: str, cut: str | None = None) -> frozenset[int]:
+        """The links below link ``top`` (itself too unless it is a mount), less those below ``cut``."""
+
+        def under(link: int, ancestor: int) -> bool:
+            while link != -1:
+                if link == ancestor:
+                    return True
+                link = parent[link]
+            return False
+
+        root = self.link_index[top]
+        links = {j for j in parent if under(j, root) and not (top.endswith("_mount") and j == root)}
+        if cut is not None:
+            links = {j for j in links if not under(j, self.link_index[cut])}
+        return frozenset(links)
+
+    def close_kinematics(self) -> None:
+        self.kinematics.close()
 
     def bodies(self) -> tuple[int, ...]:
         return (self.body,)
@@ -736,6 +830,10 @@ class ArmHand:
     def arm_joints(self, arm: str | None = None) -> list[int]:
         arm = arm or self.arm
         return [self.joint_index[f"{arm}_{j}"] for j in ARM_JOINTS]
+
+    def arm_links(self, arm: Arm | None = None) -> frozenset[int]:
+        """The links of ``arm`` from the shoulder to the wrist (the gripper's not included)."""
+        return self._arm_links[arm or self.arm]
 
     def ee_link(self, arm: str | None = None) -> int:
         return self.link_index[f"{arm or self.arm}_gripper_base_link"]
@@ -749,99 +847,177 @@ class ArmHand:
             (li[f"{x}_gripper_r_finger"], li[f"{x}_gripper_r_finger_tip"]),
         )
 
+    def joints_now(self, arm: str | None = None) -> np.ndarray:
+        return np.array([s[0] for s in self.cell.p.getJointStates(self.body, self.arm_joints(arm))])
+
+    def reached(self, arm: str | None = None) -> Transform:
+        """T_world_gripperbase of ``arm`` (default: the chosen one) at its simulated joints now."""
+        state = self.cell.p.getLinkState(self.body, self.ee_link(arm), computeForwardKinematics=True)
+        return Transform.from_quat_xyzw(state[5], state[4])
+
     def park(self) -> None:
         p = self.cell.p
         for arm, q in HOME.items():
             for joint, value in zip(self.arm_joints(arm), q):
                 p.resetJointState(self.body, joint, value)
-                p.setJointMotorControl2(self.body, joint, pybullet.POSITION_CONTROL, targetPosition=value, force=200.0)
+                p.setJointMotorControl2(
+                    self.body, joint, pybullet.POSITION_CONTROL, targetPosition=value, force=self.FORCE
+                )
+        self.command = np.asarray(HOME[self.arm], float)
 
-    def _ik(self, T_world_gripperbase: Transform, arm: str) -> np.ndarray | None:
-        """Joint values of ``arm`` reaching the pose within tolerance, or None."""
-        return self._ik_with_residual(T_world_gripperbase, arm)[0]
+    # ------------------------------------------------------------------ planning
 
-    def _ik_with_residual(self, T_world_gripperbase: Transform, arm: str) -> tuple[np.ndarray | None, PoseError]:
-        """``_ik``'s solution and the pose error of the last seed it tried (the one it took,
-        when it found one)."""
+    def _seeds(self, arm: Arm) -> tuple[np.ndarray, ...]:
+        """IK seeds: the joints now, home, and elbow-up poses with the wrist either way round."""
+        mirror = 1.0 if arm == "left" else -1.0
+        return tuple(
+            np.asarray(q, float)
+            for q in (
+                self.joints_now(arm),
+                HOME[arm],
+                (0.0, -0.5, 0.0, 1.2, 0.0, 0.9, 0.0),
+                (mirror * 0.5, -0.6, 0.0, 1.4, 0.0, 0.8, 2.5),
+                (mirror * 0.5, -0.6, 0.0, 1.4, 0.0, 0.8, -2.5),
+            )
+        )
+
+    def line(self, arm: Arm, q_start: np.ndarray, T_world_target: Transform) -> list[IKSolution]:
+        """IK along the straight line from the hand's pose at ``q_start`` to ``T_world_target``
+        (gripper base frames), one solution per ``WAYPOINT``, each seeded with the last."""
+        T_start = self.kinematics.fk(arm, q_start)
+        distance = float(np.linalg.norm(T_world_target.translation - T_start.translation))
+        n = max(1, int(np.ceil(distance / self.WAYPOINT)))
+        solutions, q = [], q_start
+        for i in range(1, n + 1):
+            t = i / n
+            T = Transform(T_world_target.rotation, (1 - t) * T_start.translation + t * T_world_target.translation)
+            solution = self.kinematics.solve(arm, T, (q,), max_iterations=50)
+            solutions.append(solution)
+            q = solution.q
+        return solutions
+
+    def plan(self, T_world_grasp: Transform, obstacles: Sequence[int], others: Sequence[int]) -> ReachPlan:
+        """A ``Reach`` for the grasp (grasp frame, world): each jaw orientation (as planned,
+        then turned half a turn about the approach: the jaws are symmetric), each arm (the
+        one on the grasp's side first). ``obstacles``: what the path to the pre-grasp must
+        clear (every object and the table); ``others``: what the arm proper must not touch
+        on the approach (objects other than the target, and the table)."""
+        to_base = T_gripperbase_grasp.inverse()
+        arms: tuple[Arm, Arm] = ("left", "right") if T_world_grasp.translation[1] >= 0 else ("right", "left")
+        failures: list[str] = []
+        for T_candidate in (T_world_grasp, T_world_grasp * T_FLIP):
+            for arm in arms:
+                found = self._plan_one(arm, T_candidate, to_base, obstacles, others)
+                if isinstance(found, Reach):
+                    return ReachPlan(found, tuple(failures))
+                failures.append(found)
+        return ReachPlan(None, tuple(failures))
+
+    def _plan_one(
+        self, arm: Arm, T_world_grasp: Transform, to_base: Transform, obstacles: Sequence[int], others: Sequence[int]
+    ) -> Reach | str:
+        T_pregrasp = (T_world_grasp * T_grasp_pregrasp) * to_base
+        pregrasp = self.kinematics.solve(arm, T_pregrasp, self._seeds(arm))
+        if not pregrasp.converged(self.REACH_TOL):
+            return "ik"
+        approach = self.line(arm, pregrasp.q, T_world_grasp * to_base)
+        path = [pregrasp.q] + [s.q for s in approach]
+        if not all(s.converged(self.REACH_TOL) for s in approach) or any(
+            np.max(np.abs(b - a)) > self.MAX_JUMP for a, b in zip(path, path[1:])
+        ):
+            return "ik"
+        above = self.kinematics.solve(
+            arm, Transform(T_pregrasp.rotation, T_pregrasp.translation + [0.0, 0.0, 0.15]), (pregrasp.q,)
+        )
+        q_above = above.q if above.converged(self.REACH_TOL) else None
+        transit = [q for q in (self.joints_now(arm), q_above, pregrasp.q) if q is not None]
+        links = self._arm_links[arm] | self._gripper_links[arm]
+        if self._touches(arm, _densify(transit), links, obstacles, self.TRANSIT_CLEARANCE) or self._touches(
+            arm, path, self._arm_links[arm], others, 0.0
+        ):
+            return "collision"
+        return Reach(arm, T_world_grasp, q_above, pregrasp.q, tuple(s.q for s in approach), approach[-1])
+
+    def _touches(
+        self, arm: Arm, path: Sequence[np.ndarray], links: frozenset[int], bodies: Sequence[int], clearance: float
+    ) -> bool:
+        """Whether ``links`` come within ``clearance`` (m) of ``bodies`` at any of the arm's
+        joint values in ``path``. The simulated arm is set to each and put back as it was
+        (it is parked and still while grasps are planned); nothing is stepped."""
         p = self.cell.p
         joints = self.arm_joints(arm)
-        saved = [p.getJointState(self.body, j)[0] for j in joints]
-        rest = [p.getJointState(self.body, j)[0] for j in self.movable]
-        solution = None
-        mirror = 1.0 if arm == "left" else -1.0
-        seeds = (
-            saved,
-            HOME[arm],
-            (0.0, -0.5, 0.0, 1.2, 0.0, 0.9, 0.0),
-            (mirror * 0.5, -0.6, 0.0, 1.4, 0.0, 0.8, 2.5),
-            (mirror * 0.5, -0.6, 0.0, 1.4, 0.0, 0.8, -2.5),
-        )
-        joint_ranges = [hi - lo for lo, hi in zip(self.lower, self.upper)]
-        residual = PoseError(np.inf, np.inf)
-        for seed in seeds:
-            for joint, value in zip(joints, seed):
-                p.resetJointState(self.body, joint, value)
-            q = p.calculateInverseKinematics(
-                self.body,
-                self.ee_link(arm),
-                T_world_gripperbase.translation.tolist(),
-                T_world_gripperbase.quat_xyzw().tolist(),
-                lowerLimits=self.lower,
-                upperLimits=self.upper,
-                jointRanges=joint_ranges,
-                restPoses=rest,
-                maxNumIterations=200,
-                residualThreshold=1e-5,
-            )
-            q_arm = np.array([q[self.movable.index(j)] for j in joints])
-            for joint, value in zip(joints, q_arm):
-                p.resetJointState(self.body, joint, value)
-            residual = pose_error(self.reached(arm), T_world_gripperbase)
-            if residual.position_m < self.POS_TOL and residual.angle_rad < self.ANGLE_TOL:
-                solution = q_arm
-                break
-        for joint, value in zip(joints, saved):
-            p.resetJointState(self.body, joint, value)
-        return solution, residual
-
-    def reached(self, arm: str | None = None) -> Transform:
-        """T_world_gripperbase of ``arm`` (default: the chosen one) at its joints now."""
-        state = self.cell.p.getLinkState(self.body, self.ee_link(arm), computeForwardKinematics=True)
-        return Transform.from_quat_xyzw(state[5], state[4])
-
-    def arm_links(self, arm: str | None = None) -> frozenset[int]:
-        """The links of ``arm`` from the shoulder to the wrist: those below its mount,
-        less the gripper's."""
-        arm = arm or self.arm
-        p = self.cell.p
-        parent = {j: p.getJointInfo(self.body, j)[16] for j in range(p.getNumJoints(self.body))}
-
-        def below(link: int, ancestor: int) -> bool:
-            while link != -1:
-                if link == ancestor:
-                    return True
-                link = parent[link]
+        saved = p.getJointStates(self.body, joints)
+        try:
+            for q in path:
+                for joint, value in zip(joints, q):
+                    p.resetJointState(self.body, joint, float(value))
+                for body in bodies:
+                    if any(c[3] in links for c in p.getClosestPoints(self.body, body, clearance)):
+                        return True
             return False
+        finally:
+            for joint, state in zip(joints, saved):
+                p.resetJointState(self.body, joint, state[0], state[1])
 
-        mount, gripper = self.link_index[f"{arm}_arm_mount"], self.ee_link(arm)
-        return frozenset(j for j in parent if j != mount and below(j, mount) and not below(j, gripper))
+    # ------------------------------------------------------------------ motion
 
-    def execution(self, T_world_gripperbase: Transform) -> ArmExecution:
-        """The chosen arm's IK solution at the grasp, as an ``ArmExecution`` to fill in."""
-        q, residual = self._ik_with_residual(T_world_gripperbase, self.arm)
-        lower = np.array([self.lower[self.movable.index(j)] for j in self.arm_joints()])
-        upper = np.array([self.upper[self.movable.index(j)] for j in self.arm_joints()])
-        margin = float(np.min(np.minimum(q - lower, upper - q))) if q is not None else float("nan")
-        return ArmExecution(residual, margin)
+    def _command(self, q: np.ndarray) -> None:
+        self.command = np.asarray(q, float)
+        joints = self.arm_joints()
+        self.cell.p.setJointMotorControlArray(
+            self.body, joints, pybullet.POSITION_CONTROL, targetPositions=list(self.command), forces=[self.FORCE] * 7
+        )
 
-    def choose_arm(self, *poses: Transform) -> str | None:
-        """The arm on the grasp's side first; None when neither reaches every pose."""
-        y = poses[-1].translation[1]
-        for arm in ("left", "right") if y >= 0 else ("right", "left"):
-            if all(self._ik(T, arm) is not None for T in poses):
-                self.arm = arm
-                return arm
-        return None
+    def _follow(self, path: Sequence[np.ndarray], seconds: Sequence[float]) -> None:
+        """Joint targets along ``path`` (linear between its points, from the current
+        command), ``seconds[i]`` to reach point i, a new target every ``CONTROL_STEPS``."""
+        start = self.command
+        for q, duration in zip(path, seconds, strict=True):
+            ticks = max(1, int(np.ceil(duration / (self.CONTROL_STEPS * TIME_STEP))))
+            for i in range(1, ticks + 1):
+                self._command(start + (q - start) * (i / ticks))
+                self.cell.step(self.CONTROL_STEPS)
+            start = np.asarray(q, float)
+
+    def settle(self, max_s: float = 1.0, tol: float = 1e-3, still: float = 0.01) -> None:
+        """Hold the command until every joint of the arm is within ``tol`` rad of it and
+        slower than ``still`` rad/s (or ``max_s``)."""
+        p = self.cell.p
+        joints = self.arm_joints()
+        for _ in range(int(max_s / (self.CONTROL_STEPS * TIME_STEP))):
+            self.cell.step(self.CONTROL_STEPS)
+            states = p.getJointStates(self.body, joints)
+            q = np.array([s[0] for s in states])
+            dq = np.array([s[1] for s in states])
+            if np.max(np.abs(q - self.command)) < tol and np.max(np.abs(dq)) < still:
+                return
+
+    def go_to(self, reach: Reach) -> None:
+        """To the pre-grasp (joint-space lines through the waypoint above it), settled."""
+        self.arm = reach.arm
+        self.command = self.joints_now()
+        targets = [q for q in (reach.q_above, reach.q_pregrasp) if q is not None]
+        previous = [self.command, *targets[:-1]]
+        self._follow(targets, [float(np.max(np.abs(b - a))) / self.JOINT_SPEED for a, b in zip(previous, targets)])
+        self.settle()
+
+    def approach(self, reach: Reach, speed: float) -> None:
+        """Along the planned approach to the grasp at ``speed`` m/s, settled there."""
+        self._follow(reach.approach, [self.WAYPOINT / speed] * len(reach.approach))
+        self.settle()
+
+    def retreat(self, reach: Reach, speed: float) -> None:
+        """Back along the approach to the pre-grasp."""
+        back = [*reversed(reach.approach[:-1]), reach.q_pregrasp]
+        self._follow(back, [self.WAYPOINT / speed] * len(back))
+
+    def move_linear(self, T_world_target: Transform, speed: float) -> None:
+        """A straight line of the hand (gripper base frame) from where its command puts it,
+        at about ``speed`` m/s. Where a waypoint's IK does not converge its closest
+        solution is taken: the hand is already holding something, stopping would drop it."""
+        path = [s.q for s in self.line(self.arm, self.command, T_world_target)]
+        self._follow(path, [self.WAYPOINT / speed] * len(path))
+        self.settle(max_s=0.25)
 
     def _fingers(self, q: float) -> None:
         x = self._prefix()
@@ -863,64 +1039,15 @@ class ArmHand:
         self._fingers(0.0)
         self.cell.step(int(0.5 / TIME_STEP))
 
-    def _drive(self, q_arm: np.ndarray, max_s: float = 1.5, tol: float = 0.01) -> None:
-        p = self.cell.p
-        joints = self.arm_joints()
-        p.setJointMotorControlArray(
-            self.body, joints, pybullet.POSITION_CONTROL, targetPositions=list(q_arm), forces=[150.0] * len(joints)
-        )
-        for _ in range(int(max_s / TIME_STEP / 4)):
-            self.cell.step(4)
-            current = np.array([s[0] for s in p.getJointStates(self.body, joints)])
-            if np.max(np.abs(current - q_arm)) < tol:
-                return
-
-    def go_to(self, T_world_gripperbase: Transform) -> bool:
-        q = self._ik(T_world_gripperbase, self.arm)
-        if q is None:
-            return False
-        # Through a raised waypoint above the pre-grasp, so the hand comes down onto the scene.
-        above = Transform(T_world_gripperbase.rotation, T_world_gripperbase.translation + [0.0, 0.0, 0.15])
-        q_above = self._ik(above, self.arm)
-        if q_above is not None:
-            self._drive(q_above, max_s=3.0, tol=0.03)
-        self._drive(q, max_s=2.0)
-        return True
-
-    def _ik_from_current(self, T_world_gripperbase: Transform) -> np.ndarray:
-        """IK seeded with the arm's current joints, without touching the simulated state
-        (for waypoints while moving; the reach check is ``_ik``)."""
-        p = self.cell.p
-        joints = self.arm_joints()
-        current = [p.getJointState(self.body, j)[0] for j in self.movable]
-        q = p.calculateInverseKinematics(
-            self.body,
-            self.ee_link(),
-            T_world_gripperbase.translation.tolist(),
-            T_world_gripperbase.quat_xyzw().tolist(),
-            lowerLimits=self.lower,
-            upperLimits=self.upper,
-            jointRanges=[hi - lo for lo, hi in zip(self.lower, self.upper)],
-            restPoses=current,
-            currentPositions=current,
-            maxNumIterations=100,
-            residualThreshold=1e-5,
-        )
-        return np.array([q[self.movable.index(j)] for j in joints])
-
-    def move_linear(self, T_world_target: Transform, speed: float) -> None:
-        """Straight line of the hand in 1 cm waypoints, each driven at about ``speed`` m/s."""
-        p = self.cell.p
-        state = p.getLinkState(self.body, self.ee_link(), computeForwardKinematics=True)
-        start = np.asarray(state[4])
-        distance = float(np.linalg.norm(T_world_target.translation - start))
-        n = max(1, int(distance / 0.01))
-        for i in range(1, n + 1):
-            t = i / n
-            waypoint = Transform(T_world_target.rotation, (1 - t) * start + t * T_world_target.translation)
-            self._drive(self._ik_from_current(waypoint), max_s=max(distance / n / speed, 0.05), tol=0.003)
-        self.cell.step(int(0.1 / TIME_STEP))
-
     def carry_sign(self, T_world_grasp: Transform) -> float:
         """Carry towards the arm's own side (its workspace)."""
         return 1.0 if self.arm == "left" else -1.0
+
+
+def _densify(path: Sequence[np.ndarray], step: float = 0.05) -> list[np.ndarray]:
+    """``path``'s joint-space lines sampled at most ``step`` rad apart in any joint."""
+    dense = [path[0]]
+    for a, b in zip(path, path[1:]):
+        n = max(1, int(np.ceil(np.max(np.abs(b - a)) / step)))
+        dense += [a + (b - a) * (i / n) for i in range(1, n + 1)]
+    return dense
