@@ -11,12 +11,15 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numba
 import numpy as np
-import open3d as o3d
 from scipy.spatial import cKDTree
 
 from service.core.errors import InvalidArgument
 from service.core.params import FilterParams
+
+# An empty slot of the voxel hash table (no voxel index is negative).
+_EMPTY = -1
 
 
 @dataclass(frozen=True)
@@ -46,25 +49,127 @@ def crop_to_workspace(points: np.ndarray, params: FilterParams) -> np.ndarray:
 
 
 def voxel_downsample(points: np.ndarray, voxel_size: float) -> np.ndarray:
-    if voxel_size <= 0:
+    """The mean of the points in each ``voxel_size`` cube of a grid anchored half a voxel
+    below the cloud's minimum: Open3D's ``voxel_down_sample``, value for value (the same
+    voxels, each the same sum in the same order over its points), in the order of the
+    voxels' grid indices instead of Open3D's hash-table order."""
+    if voxel_size <= 0 or len(points) == 0:
         return points
-    # Open3D indexes voxels with int32: a cloud wider than ~2^31 voxels (one stray point far
-    # away, no workspace given) makes it throw; say which field to fix instead.
-    # The largest |coordinate| bounds the extent (one flat pass, half the time of three
-    # column ranges; numpy's axis-0 reduction of an (N, 3) array is ten times slower):
-    # only a cloud that might be too wide gets its exact extent.
-    limit = (2**31 - 1) * voxel_size
-    bound = 2.0 * float(np.abs(points).max()) if len(points) else 0.0
-    extent = max(float(np.ptp(points[:, axis])) for axis in range(3)) if bound >= limit else bound
-    if extent >= limit:
+    points = np.ascontiguousarray(points, dtype=np.float64)
+    low, high = _bounds(points)
+    # The grid is indexed with int32 per axis, as Open3D's: a cloud wider than ~2^31
+    # voxels (one stray point far away, no workspace given) cannot be; say which field
+    # to fix.
+    extent = float((high - low).max())
+    if extent >= (2**31 - 1) * voxel_size:
         raise InvalidArgument(
             "cloud.points",
             f"the cloud spans {extent:.3g} m, more than a {voxel_size} m voxel grid can index "
             f"({voxel_size * (2**31 - 1):.3g} m); "
             "crop it with the workspace option or drop the far points",
         )
-    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
-    return np.asarray(pcd.voxel_down_sample(voxel_size).points)
+    low -= voxel_size * 0.5  # Open3D's grid origin
+    means, voxels = _voxel_means(points, low, float(voxel_size))
+    # In the grid's (x, y, z) index order: what comes out does not hang on the order the
+    # points came in (nor does anything after it), so a shuffled cloud plans alike. One
+    # int64 key when the grid's index range packs into one (always but for absurd spans).
+    span = np.floor((high - low) / voxel_size).astype(np.int64) + 1
+    if float(span[0]) * float(span[1]) * float(span[2]) < 2.0**62:
+        order = np.argsort((voxels[:, 0] * span[1] + voxels[:, 1]) * span[2] + voxels[:, 2])
+    else:
+        order = np.lexsort((voxels[:, 2], voxels[:, 1], voxels[:, 0]))
+    return means[order]
+
+
+@numba.njit(cache=True, nogil=True)
+def _bounds(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    # Per-axis min and max in one pass (numpy's axis-0 reductions of an (N, 3) array
+    # take ten times as long).
+    low, high = points[0].copy(), points[0].copy()
+    for p in range(points.shape[0]):
+        for axis in range(3):
+            low[axis] = min(low[axis], points[p, axis])
+            high[axis] = max(high[axis], points[p, axis])
+    return low, high
+
+
+@numba.njit(cache=True, nogil=True)
+def _voxel_means(points: np.ndarray, low: np.ndarray, voxel_size: float) -> tuple[np.ndarray, np.ndarray]:
+    # One pass over the points with an open-addressing hash table from voxel to output
+    # row (Open3D's std::unordered_map is most of its time). No fastmath: the voxel of
+    # a point and the means must be Open3D's to the bit. Returns the means and each
+    # one's voxel indices, in the order the voxels were first met.
+    n = points.shape[0]
+    low_x, low_y, low_z = low[0], low[1], low[2]
+    bits = 12
+    table_key = np.full((1 << bits, 3), _EMPTY, dtype=np.int64)
+    table_row = np.empty(1 << bits, dtype=np.int64)
+    sums = np.empty((n, 3))
+    counts = np.empty(n, dtype=np.int64)
+    voxels = np.empty((n, 3), dtype=np.int64)
+    used = 0
+    last_x, last_y, last_z, row = np.int64(_EMPTY), np.int64(_EMPTY), np.int64(_EMPTY), -1
+    for p in range(n):
+        x, y, z = points[p, 0], points[p, 1], points[p, 2]
+        i = np.int64(np.floor((x - low_x) / voxel_size))
+        j = np.int64(np.floor((y - low_y) / voxel_size))
+        k = np.int64(np.floor((z - low_z) / voxel_size))
+        if i != last_x or j != last_y or k != last_z:  # scans meet the same voxel again and again
+            if 2 * (used + 1) > table_row.shape[0]:  # keep the table at most half full
+                bits += 1
+                table_key, table_row = _grow(table_key, table_row, bits)
+            mask = (1 << bits) - 1
+            slot: np.int64 = _slot(i, j, k, bits)
+            while True:
+                if table_key[slot, 0] == _EMPTY:
+                    row = used
+                    used += 1
+                    table_key[slot, 0], table_key[slot, 1], table_key[slot, 2] = i, j, k
+                    table_row[slot] = row
+                    sums[row, 0], sums[row, 1], sums[row, 2] = 0.0, 0.0, 0.0
+                    voxels[row, 0], voxels[row, 1], voxels[row, 2] = i, j, k
+                    counts[row] = 0
+                    break
+                if table_key[slot, 0] == i and table_key[slot, 1] == j and table_key[slot, 2] == k:
+                    row = int(table_row[slot])
+                    break
+                slot = (slot + 1) & mask
+            last_x, last_y, last_z = i, j, k
+        sums[row, 0] += x
+        sums[row, 1] += y
+        sums[row, 2] += z
+        counts[row] += 1
+    out = np.empty((used, 3))
+    for row in range(used):
+        out[row, 0] = sums[row, 0] / counts[row]
+        out[row, 1] = sums[row, 1] / counts[row]
+        out[row, 2] = sums[row, 2] / counts[row]
+    return out, voxels[:used]
+
+
+@numba.njit(cache=True, nogil=True)
+def _slot(i: np.int64, j: np.int64, k: np.int64, bits: int) -> np.int64:
+    # Multiplicative hashing of the three voxel indices (odd 64-bit constants, wrapping).
+    h = np.uint64(i) * np.uint64(0x9E3779B97F4A7C15)
+    h ^= np.uint64(j) * np.uint64(0xC2B2AE3D27D4EB4F)
+    h ^= np.uint64(k) * np.uint64(0x165667B19E3779F9)
+    return np.int64(h >> np.uint64(64 - bits))
+
+
+@numba.njit(cache=True, nogil=True)
+def _grow(table_key: np.ndarray, table_row: np.ndarray, bits: int) -> tuple[np.ndarray, np.ndarray]:
+    new_key = np.full((1 << bits, 3), _EMPTY, dtype=np.int64)
+    new_row = np.empty(1 << bits, dtype=np.int64)
+    mask = (1 << bits) - 1
+    for old in range(table_row.shape[0]):
+        if table_key[old, 0] == _EMPTY:
+            continue
+        slot = _slot(table_key[old, 0], table_key[old, 1], table_key[old, 2], bits)
+        while new_key[slot, 0] != _EMPTY:
+            slot = (slot + 1) & mask
+        new_key[slot] = table_key[old]
+        new_row[slot] = table_row[old]
+    return new_key, new_row
 
 
 def mean_distance_outliers(
