@@ -20,6 +20,8 @@ def test_latency_bench_writes_tables(server, tmp_path) -> None:
             "--out",
             str(out),
             "--quiet",
+            "--profile",
+            "1",
             "--http",
             server.http_url,
             "--grpc",
@@ -38,4 +40,11 @@ def test_latency_bench_writes_tables(server, tmp_path) -> None:
     for size in ("2000", "6000"):
         assert set(report["round_trips"][size]) == set(TRANSPORTS)
         assert all(cell["median_ms"] > 0 for cell in report["round_trips"][size].values())
-    assert "| 6,000 |" in (out / "latency.md").read_text()
+    markdown = (out / "latency.md").read_text()
+    assert "| 6,000 |" in markdown
+    # the profile: the plan's own functions, heaviest own time first
+    profile = report["profile"]
+    assert report["profile_scorer"] == "analytic" and len(profile) > 5
+    assert [row["own_ms"] for row in profile] == sorted((row["own_ms"] for row in profile), reverse=True)
+    assert any("service/pipeline/" in row["function"] for row in profile)
+    assert "## Profile, scorer=analytic" in markdown

@@ -17,9 +17,11 @@ the markdown. Timings on shared machines are noisy: medians and p90 over
 from __future__ import annotations
 
 import argparse
+import cProfile
 import dataclasses
 import os
 import platform
+import pstats
 import tempfile
 import time
 from collections.abc import Callable, Iterable
@@ -42,7 +44,8 @@ from service.scenes import synthetic
 
 PROG = "graspd bench latency"
 
-DEFAULT_SIZES = (5_000, 20_000, 80_000, 320_000)
+DEFAULT_SIZES = (20_000, 80_000, 320_000, 1_200_000)
+PROFILE_ROWS = 25  # functions in the profile table, by own time
 TRANSPORTS = ("in-process", "REST JSON", "REST binary", "gRPC")
 
 # tqdm, or anything else that wraps an iterable with a description (and passes its items on)
@@ -162,6 +165,34 @@ def round_trips(
     return results
 
 
+def profile_plans(
+    points: np.ndarray, T_world_camera: np.ndarray, repeats: int, scorer: str, models: LoadedModels | None
+) -> list[dict[str, Any]]:
+    """cProfile over ``repeats`` plans of ``points`` (after a warm-up): the functions with
+    the most own time, as rows of ms per plan (own and cumulative) and calls per plan."""
+    base = PlanOptions(camera_pose=Transform.from_matrix(T_world_camera))
+    options = dataclasses.replace(base, score=dataclasses.replace(base.score, scorer=scorer))
+    plan(points, options, models=models)
+    profiler = cProfile.Profile()
+    profiler.enable()
+    for _ in range(repeats):
+        plan(points, options, models=models)
+    profiler.disable()
+    stats = pstats.Stats(profiler).stats  # type: ignore[attr-defined]
+    rows = []
+    for (filename, line, name), (_, calls, own, cumulative, _) in stats.items():
+        where = filename.split("site-packages/")[-1].split(os.getcwd() + os.sep)[-1]
+        rows.append(
+            {
+                "function": f"{where}:{line}({name})" if line else name,
+                "own_ms": own * 1e3 / repeats,
+                "cumulative_ms": cumulative * 1e3 / repeats,
+                "calls": calls / repeats,
+            }
+        )
+    return sorted(rows, key=lambda row: -row["own_ms"])[:PROFILE_ROWS]
+
+
 def to_markdown(report: dict[str, Any]) -> str:
     scorers = list(report["stages_by_scorer"])
     lines = [
@@ -183,6 +214,13 @@ def to_markdown(report: dict[str, Any]) -> str:
     for size, row in report["round_trips"].items():
         cells = [f"{row[t]['median_ms']:.1f} / {row[t]['p90_ms']:.1f}" for t in TRANSPORTS]
         lines.append(f"| {int(size):,} | " + " | ".join(cells) + " |")
+    if report.get("profile"):
+        lines += ["", f"## Profile, scorer={report['profile_scorer']}: own time per plan (cProfile)", ""]
+        lines += ["| function | own ms | cumulative ms | calls |", "|---|---:|---:|---:|"]
+        for row in report["profile"]:
+            lines.append(
+                f"| `{row['function']}` | {row['own_ms']:.2f} | {row['cumulative_ms']:.2f} | {row['calls']:.0f} |"
+            )
     lines += ["", f"Machine: {report['machine']}"]
     return "\n".join(lines) + "\n"
 
@@ -211,6 +249,13 @@ def main(argv: list[str]) -> int:
         default=("analytic", "combined", "success"),
         help="scorers timed in process, comma separated (analytic, learned, combined, success) "
         "[analytic,combined,success]",
+    )
+    parser.add_argument(
+        "--profile",
+        type=int,
+        default=0,
+        metavar="N",
+        help="also profile N plans of the standard scene with the first scorer (cProfile; 0: no) [0]",
     )
     creds.add_arguments(parser)
     args = parser.parse_args(argv)
@@ -243,6 +288,11 @@ def main(argv: list[str]) -> int:
         "stages": by_scorer[scorers[0]],  # the first one asked for (analytic, the default, unless told otherwise)
         "stages_by_scorer": by_scorer,
     }
+    if args.profile > 0:
+        report["profile_scorer"] = scorers[0]
+        report["profile"] = profile_plans(
+            rendered.points_world, rendered.T_world_camera, args.profile, scorers[0], models
+        )
     try:
         if args.http:
             report["round_trips"] = round_trips(
