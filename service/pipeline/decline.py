@@ -33,7 +33,7 @@ from service.core.grasp import GraspBatch
 from service.core.gripper import GripperGeometry
 from service.core.params import DeclineParams
 from service.core.results import DeclineCode
-from service.pipeline.objects import ObjectCloud, oriented_box
+from service.pipeline.objects import ObjectCloud
 from service.runtime.success import SuccessCalibration
 
 
@@ -52,7 +52,7 @@ def _apart(a: float, b: float, decimals: int) -> tuple[str, str]:
 
 def narrowest_width(obj: ObjectCloud) -> float:
     """The smallest side of the object's gravity-aligned box, m."""
-    return float(np.min(oriented_box(obj.points).extent))
+    return float(np.min(obj.box.extent))
 
 
 def decline_wide(objects: Sequence[ObjectCloud], gripper: GripperGeometry) -> dict[int, Decline]:

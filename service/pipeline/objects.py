@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import contextlib
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 from scipy.spatial import ConvexHull, QhullError
@@ -26,6 +27,17 @@ class ObjectCloud:
     def centroid(self) -> np.ndarray:
         return self.points.mean(axis=0)
 
+    @cached_property
+    def rectangle(self) -> BaseGeometry:
+        """``top_view_rectangle`` of the points, computed once: the relations, the
+        response's box and the width decline all ask for it (0.4 ms each)."""
+        return top_view_rectangle(self.points)
+
+    @cached_property
+    def box(self) -> OrientedBox:
+        """``oriented_box`` of the points, computed once."""
+        return oriented_box(self.points, self.rectangle if len(self.points) >= 3 else None)
+
 
 def top_view_rectangle(points: np.ndarray) -> BaseGeometry:
     """Minimum-area rectangle of the points' xy (shapely; a Polygon, or a LineString /
@@ -38,15 +50,16 @@ def top_view_rectangle(points: np.ndarray) -> BaseGeometry:
     return MultiPoint(xy).minimum_rotated_rectangle
 
 
-def oriented_box(points: np.ndarray) -> OrientedBox:
-    """Gravity-aligned box: yaw from the top-view minimum-area rectangle (shapely), z up.
+def oriented_box(points: np.ndarray, rectangle: BaseGeometry | None = None) -> OrientedBox:
+    """Gravity-aligned box: yaw from the top-view minimum-area rectangle (shapely), z up;
+    ``rectangle``: that rectangle, when already known.
 
     Objects rest on the table, so a box aligned with the table normal is what a
     robot wants (a free 3-D OBB tilts on partial, one-sided views).
     """
     x_axis = np.array([1.0, 0.0, 0.0])
     if len(points) >= 3:
-        rectangle = top_view_rectangle(points)
+        rectangle = top_view_rectangle(points) if rectangle is None else rectangle
         if rectangle.geom_type == "Polygon":
             corners = np.asarray(rectangle.exterior.coords)[:3]
             edges = np.diff(corners, axis=0)
@@ -63,7 +76,7 @@ def describe_objects(objects: list[ObjectCloud], T_cloud_table: Transform) -> tu
     described = []
     R = T_cloud_table.rotation.as_matrix()
     for obj in objects:
-        box = oriented_box(obj.points)
+        box = obj.box
         described.append(
             SceneObject(
                 id=obj.id,

@@ -58,7 +58,7 @@ from shapely.geometry import Polygon
 from shapely.geometry.base import BaseGeometry
 
 from service.core.results import Relation, RelationKind
-from service.pipeline.objects import top_view_rectangle
+from service.pipeline.objects import ObjectCloud, top_view_rectangle
 
 if TYPE_CHECKING:  # the serving path loads models through service.runtime.onnx_model; no import needed here
     from service.runtime.onnx_model import OnnxModel
@@ -141,22 +141,25 @@ def top_surface_normal(points: np.ndarray, normals: np.ndarray | None = None) ->
     return n * (1.0 if n[2] >= 0 else -1.0), 0
 
 
-def object_features(object_id: int, points: np.ndarray, normals: np.ndarray | None = None) -> ObjectFeatures:
-    """Features of one object from its (N, 3) table-frame points and (N, 3) outward normals."""
+def object_features(
+    object_id: int, points: np.ndarray, normals: np.ndarray | None = None, rectangle: BaseGeometry | None = None
+) -> ObjectFeatures:
+    """Features of one object from its (N, 3) table-frame points and (N, 3) outward normals
+    (``rectangle``: their ``top_view_rectangle``, when already known)."""
     points = np.asarray(points, dtype=np.float64)
     normal, upper = top_surface_normal(points, normals)
     return ObjectFeatures(
         id=int(object_id),
         normal=normal,
         mean_height=float(points[:, 2].mean()) if len(points) else 0.0,
-        rectangle=top_view_rectangle(points) if len(points) else Polygon(),
+        rectangle=(top_view_rectangle(points) if rectangle is None else rectangle) if len(points) else Polygon(),
         upper_points=upper,
     )
 
 
-def features_of(objects: Sequence) -> list[ObjectFeatures]:
-    """Features of ``service.pipeline.objects.ObjectCloud`` s (``id``, ``points``, ``normals``)."""
-    return [object_features(o.id, o.points, o.normals) for o in objects]
+def features_of(objects: Sequence[ObjectCloud]) -> list[ObjectFeatures]:
+    """Features of the objects (their top-view rectangles as the objects cached them)."""
+    return [object_features(o.id, o.points, o.normals, o.rectangle) for o in objects]
 
 
 def overlap_degree(a: ObjectFeatures, b: ObjectFeatures) -> tuple[float, float]:
