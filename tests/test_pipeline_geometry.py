@@ -3,6 +3,8 @@ synthetic single-view and complete clouds, checked against the meshes."""
 
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
+
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
@@ -147,6 +149,16 @@ def test_the_order_of_the_points_does_not_change_the_plan() -> None:
     first, second = plan(rendered.points_world, PlanOptions(seed=7)), plan(shuffled, PlanOptions(seed=7))
     assert [o.point_count for o in first.objects] == [o.point_count for o in second.objects]
     np.testing.assert_allclose(first.grasps.array, second.grasps.array, rtol=0, atol=1e-9)
+
+
+def test_a_plan_on_threads_is_the_plan_on_one() -> None:
+    rendered = synthetic.render_point_cloud(synthetic.standard_scene(seed=0))
+    options = PlanOptions(camera_pose=Transform.from_matrix(rendered.T_world_camera), seed=3)
+    with ThreadPoolExecutor(2) as executor:
+        threaded = plan(rendered.points_world, options, executor=executor)
+    alone = plan(rendered.points_world, options)
+    assert len(alone.grasps) > 10
+    np.testing.assert_array_equal(threaded.grasps.array, alone.grasps.array)
 
 
 def test_per_object_and_total_limits() -> None:

@@ -20,6 +20,8 @@ are appended after the observed points, so a caller can tell them from measureme
 
 from __future__ import annotations
 
+from concurrent.futures import Executor
+
 import numpy as np
 from scipy.spatial import ConvexHull, QhullError, cKDTree
 
@@ -140,15 +142,24 @@ COMPLETION_MIN_SPACING = 0.003  # m: finer inferred walls add points, not grasps
 
 
 def complete_scene(
-    objects: list[ObjectCloud], scene_points: np.ndarray, camera_position: np.ndarray | None, voxel_size: float
+    objects: list[ObjectCloud],
+    scene_points: np.ndarray,
+    camera_position: np.ndarray | None,
+    voxel_size: float,
+    executor: Executor | None = None,
 ) -> list[ObjectCloud]:
     """Every object with its inferred walls appended after its observed points
     (table frame). With a camera position, walls in the free space it saw
-    through (``scene_points``: the whole filtered scene) are carved away."""
+    through (``scene_points``: the whole filtered scene) are carved away.
+    ``executor``: the objects are completed on its threads (the same result)."""
     spacing = max(voxel_size, COMPLETION_MIN_SPACING)
     free_space = None
     if camera_position is not None:
         # angular bins ~1.5 point spacings wide at the scene's range
         scene_range = float(np.median(np.linalg.norm(scene_points - camera_position, axis=1)))
         free_space = FreeSpace(scene_points, camera_position, bin_rad=1.5 * spacing / max(scene_range, 0.1))
-    return [complete_hidden_sides(obj, spacing, free_space) for obj in objects]
+
+    def complete(obj: ObjectCloud) -> ObjectCloud:
+        return complete_hidden_sides(obj, spacing, free_space)
+
+    return list(executor.map(complete, objects) if executor is not None else map(complete, objects))

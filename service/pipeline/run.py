@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Iterator
+from concurrent.futures import Executor
 from contextlib import contextmanager
 from dataclasses import dataclass, replace
 
@@ -162,13 +163,18 @@ class SampledScene:
     candidates: GraspBatch
 
 
-def sample_scene(scene: SegmentedScene, options: PlanOptions, rng: np.random.Generator) -> SampledScene:
+def sample_scene(
+    scene: SegmentedScene, options: PlanOptions, rng: np.random.Generator, executor: Executor | None = None
+) -> SampledScene:
     """Complete hidden sides (when ``options.sample.complete_hidden_sides``), gather the
     obstacles and sample candidates on every object: what ``plan()`` does after
     segmenting, callable on its own (the grasp-quality dataset generator labels exactly
-    the candidates the service would score)."""
+    the candidates the service would score). ``executor``: objects are completed and
+    sampled on its threads, with the same result."""
     if options.sample.complete_hidden_sides:
-        grasp_objects = complete_scene(scene.objects, scene.scene_table, scene.camera_table, options.filter.voxel_size)
+        grasp_objects = complete_scene(
+            scene.objects, scene.scene_table, scene.camera_table, options.filter.voxel_size, executor
+        )
     else:
         grasp_objects = scene.objects
     # Everything above the table can collide: every object (with its inferred walls)
@@ -182,6 +188,7 @@ def sample_scene(scene: SegmentedScene, options: PlanOptions, rng: np.random.Gen
         options.sample,
         max(options.score.friction_grid),
         rng,
+        executor,
     )
     return SampledScene(grasp_objects, obstacles, obstacle_labels, candidates)
 
@@ -213,6 +220,7 @@ def plan(
     limits: Limits | None = None,
     models: LoadedModels | None = None,
     timer: StageTimer | None = None,
+    executor: Executor | None = None,
 ) -> Plan:
     """Plan grasps for one table-top observation.
 
@@ -224,7 +232,8 @@ def plan(
     else by score); declined
     objects get none and say why (``service.pipeline.decline``).
     ``timer``: where the stage timings go (a fresh one by default; pass one to read
-    its CPU times afterwards).
+    its CPU times afterwards). ``executor``: threads the per-object work of the sample
+    stage runs on (None: this thread); the plan is the same either way.
     Raises ``InvalidArgument`` / ``ResourceExhausted`` for bad input.
     """
     options = options or PlanOptions()
@@ -256,7 +265,7 @@ def plan(
         edges = predict_relations(features_of(objects), models.relation) if models.relation is not None else None
 
     with timer.stage("sample"):
-        sampled = sample_scene(scene, options, rng)
+        sampled = sample_scene(scene, options, rng, executor)
     grasp_objects, candidates = sampled.grasp_objects, sampled.candidates
     counts["candidates"] = len(candidates)
 

@@ -50,6 +50,7 @@ reported on that line (where the jaws push).
 
 from __future__ import annotations
 
+from concurrent.futures import Executor
 from dataclasses import dataclass
 
 import numpy as np
@@ -145,6 +146,15 @@ def _no_frames() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return np.zeros((0, 3)), np.zeros((0, 3, 3)), np.zeros(0)
 
 
+def draw_seeds(obj: ObjectCloud, params: SampleParams, rng: np.random.Generator) -> np.ndarray:
+    """Step 1's draw for one object: ``seeds_per_object`` indices into its points (none
+    for an object of fewer than 2 points). The only use of the generator in sampling, so
+    drawing every object's seeds first, in order, leaves the rest free to run in parallel."""
+    if len(obj.points) < 2:
+        return np.zeros(0, dtype=np.int64)
+    return rng.choice(len(obj.points), size=min(params.seeds_per_object, len(obj.points)), replace=False)
+
+
 def candidate_frames(
     obj: ObjectCloud,
     gripper: GripperGeometry,
@@ -155,10 +165,16 @@ def candidate_frames(
     """Steps 1-3 and the depth of step 4 (module docstring) for one object:
     (origins (C, 3) fingertip centres before centring, rotations (C, 3, 3), depths (C,)),
     the frames ``place_and_check_candidates`` then opens, centres and checks."""
+    return frames_from_seeds(obj, draw_seeds(obj, params, rng), gripper, params, mu_max)
+
+
+def frames_from_seeds(
+    obj: ObjectCloud, seeds: np.ndarray, gripper: GripperGeometry, params: SampleParams, mu_max: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``candidate_frames`` from seeds already drawn (``draw_seeds``)."""
     points, normals = obj.points, obj.normals
-    if len(points) < 2:
+    if len(seeds) == 0:
         return _no_frames()
-    seeds = rng.choice(len(points), size=min(params.seeds_per_object, len(points)), replace=False)
     partner, level_partner, has_pair = antipodal_pairs(points, normals, seeds, gripper, params, mu_max)
     seeds, partner, level_partner = seeds[has_pair], partner[has_pair], level_partner[has_pair]
     if len(seeds) == 0:
@@ -200,18 +216,18 @@ def candidate_frames(
     return origin, rotation, depth
 
 
-def sample_object_grasps(
+def grasps_from_seeds(
     obj: ObjectCloud,
+    seeds: np.ndarray,
     obstacles: np.ndarray,
     obstacle_labels: np.ndarray,
     gripper: GripperGeometry,
     params: SampleParams,
     mu_max: float,
-    rng: np.random.Generator,
 ) -> GraspBatch:
-    """The collision-free candidates on one object: ``candidate_frames`` through
+    """The collision-free candidates on one object: ``frames_from_seeds`` through
     ``place_and_check_candidates``."""
-    origins, rotations, depths = candidate_frames(obj, gripper, params, mu_max, rng)
+    origins, rotations, depths = frames_from_seeds(obj, seeds, gripper, params, mu_max)
     return place_and_check_candidates(
         origins, rotations, depths, obj.id, obstacles, obstacle_labels, gripper, params
     ).grasps()
@@ -344,10 +360,19 @@ def sample_grasps(
     params: SampleParams,
     mu_max: float,
     rng: np.random.Generator,
+    executor: Executor | None = None,
 ) -> GraspBatch:
     """Candidates for every object. ``obstacles`` are all points above the table
-    (table frame) with their object id (-1 for points in no object)."""
+    (table frame) with their object id (-1 for points in no object). ``executor``: the
+    objects are sampled on its threads (the jaw check releases the GIL), with the same
+    result as one after the other: every object's seeds are drawn first, in order."""
     if not objects or len(obstacles) == 0:
         return GraspBatch()
-    batches = [sample_object_grasps(obj, obstacles, obstacle_labels, gripper, params, mu_max, rng) for obj in objects]
+    seeds = [draw_seeds(obj, params, rng) for obj in objects]
+
+    def grasps_on(index: int) -> GraspBatch:
+        return grasps_from_seeds(objects[index], seeds[index], obstacles, obstacle_labels, gripper, params, mu_max)
+
+    indices = range(len(objects))
+    batches = list(executor.map(grasps_on, indices) if executor is not None else map(grasps_on, indices))
     return GraspBatch.concatenate(batches)
