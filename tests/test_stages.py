@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 import open3d as o3d
 import pytest
+from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
 from service.core.errors import InvalidArgument
@@ -254,7 +255,11 @@ def test_completion_helpers_match_their_loops() -> None:
     counts = np.array([3, 1, 0, 4])
     expected = np.concatenate([np.arange(n) for n in counts])
     np.testing.assert_array_equal(completion._counts_up(counts), expected)
-    values = np.array([0.5, -1.0, 2.0, 0.25, 7.0])
-    lists = np.empty(4, dtype=object)
-    lists[:] = [[0, 3], [], [4, 1, 2], [1]]
-    np.testing.assert_array_equal(completion._max_over_lists(values, lists), [0.5, np.nan, 7.0, -1.0])
+    # the highest point within a radius in xy: what a k-d tree's ball query finds
+    rng = np.random.default_rng(4)
+    points = rng.uniform(0.0, 0.1, (400, 3))
+    query = rng.uniform(-0.02, 0.12, (150, 2))
+    near = cKDTree(points[:, :2]).query_ball_point(query, r=0.0125)
+    expected_top = [points[idx, 2].max() if idx else np.nan for idx in near]
+    assert any(not idx for idx in near) and any(idx for idx in near)
+    np.testing.assert_array_equal(completion._highest_within(query, points, 0.0125), expected_top)

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 from concurrent.futures import Executor
 
+import numba
 import numpy as np
 from scipy.spatial import ConvexHull, QhullError, cKDTree
 
@@ -36,10 +37,11 @@ class FreeSpace:
         self.camera = np.asarray(camera_position, dtype=np.float64)
         self.bin_rad = bin_rad
         keys, ranges = self._bins(scene_points)
-        order = np.lexsort((ranges, keys))
-        keys, ranges = keys[order], ranges[order]
-        first = np.r_[True, keys[1:] != keys[:-1]]
-        self.keys, self.nearest = keys[first], ranges[first]
+        # The nearest range per bin: sorted by bin, the minimum over each run.
+        order = np.argsort(keys)
+        keys = keys[order]
+        first = np.flatnonzero(np.r_[True, keys[1:] != keys[:-1]])
+        self.keys, self.nearest = keys[first], np.minimum.reduceat(ranges[order], first)
 
     def _bins(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         rays = points - self.camera
@@ -65,15 +67,21 @@ def _counts_up(counts: np.ndarray) -> np.ndarray:
     return np.arange(int(counts.sum()), dtype=np.int64) - np.repeat(starts, counts)
 
 
-def _max_over_lists(values: np.ndarray, index_lists: np.ndarray) -> np.ndarray:
-    """(len(index_lists),) the largest of ``values`` at each list's indices; NaN for an empty list."""
-    lengths = np.fromiter((len(idx) for idx in index_lists), dtype=np.int64, count=len(index_lists))
-    out = np.full(len(index_lists), np.nan)
-    filled = lengths > 0
-    if filled.any():
-        flat = np.concatenate([idx for idx in index_lists if idx]).astype(np.int64)
-        starts = (np.cumsum(lengths) - lengths)[filled]
-        out[filled] = np.maximum.reduceat(values[flat], starts)
+@numba.njit(cache=True, nogil=True)
+def _highest_within(query: np.ndarray, points: np.ndarray, radius: float) -> np.ndarray:
+    """(Q,) the largest z of the (N, 3) ``points`` whose xy lies within ``radius`` of each
+    (Q, 2) ``query`` point, NaN where none does. A few hundred of each per object: a
+    direct loop beats building a k-d tree and its neighbour lists."""
+    out = np.full(query.shape[0], np.nan)
+    radius_sq = radius * radius
+    for q in range(query.shape[0]):
+        best = -np.inf
+        for p in range(points.shape[0]):
+            dx, dy = points[p, 0] - query[q, 0], points[p, 1] - query[q, 1]
+            if dx * dx + dy * dy <= radius_sq and points[p, 2] > best:
+                best = points[p, 2]
+        if best > -np.inf:
+            out[q] = best
     return out
 
 
@@ -115,9 +123,7 @@ def complete_hidden_sides(
     boundary_normals = outward[edge_index]
 
     # The wall's top at each boundary sample: the highest observed point nearby.
-    xy_tree = cKDTree(xy)
-    near = xy_tree.query_ball_point(boundary, r=2.5 * spacing, return_sorted=False)
-    top = _max_over_lists(observed[:, 2], near)
+    top = _highest_within(np.ascontiguousarray(boundary), np.ascontiguousarray(observed), 2.5 * spacing)
     has_top = np.isfinite(top)
     boundary, boundary_normals, top = boundary[has_top], boundary_normals[has_top], top[has_top]
     bottom = observed[:, 2].min()
