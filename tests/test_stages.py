@@ -246,6 +246,12 @@ def test_filter_drops_non_finite_rows_and_refuses_a_cloud_too_wide_to_voxelise()
     far = np.vstack([points, [[2e7, 0.0, 0.0]]])
     with pytest.raises(InvalidArgument, match=r"cloud.points: the cloud spans 2e\+07 m, more than a 0.005 m voxel"):
         voxel_downsample(far, 0.005)
+    # far in all three directions: each axis indexes, their product does not
+    cube = np.vstack([points, [[3e4, 3e4, 3e4]]])
+    with pytest.raises(InvalidArgument, match=r"cloud.points: the cloud spans \[3.*voxels, more than it can index"):
+        voxel_downsample(cube, 0.005)
+    # a stray point far along one axis only still fits
+    assert len(voxel_downsample(np.vstack([points, [[1e4, 0.0, 0.0]]]), 0.005)) <= len(points) + 1
     # a cloud whose |coordinates| are large but whose extent is not is still downsampled
     shifted = points + 6e6
     assert 0 < len(voxel_downsample(shifted, 0.005)) <= len(points)

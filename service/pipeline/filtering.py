@@ -69,16 +69,19 @@ def voxel_downsample(points: np.ndarray, voxel_size: float) -> np.ndarray:
             "crop it with the workspace option or drop the far points",
         )
     low -= voxel_size * 0.5  # Open3D's grid origin
-    means, voxels = _voxel_means(points, low, float(voxel_size))
-    # In the grid's (x, y, z) index order: what comes out does not hang on the order the
-    # points came in (nor does anything after it), so a shuffled cloud plans alike. One
-    # int64 key when the grid's index range packs into one (always but for absurd spans).
     span = np.floor((high - low) / voxel_size).astype(np.int64) + 1
-    if float(span[0]) * float(span[1]) * float(span[2]) < 2.0**62:
-        order = np.argsort((voxels[:, 0] * span[1] + voxels[:, 1]) * span[2] + voxels[:, 2])
-    else:
-        order = np.lexsort((voxels[:, 2], voxels[:, 1], voxels[:, 0]))
-    return means[order]
+    if float(span[0]) * float(span[1]) * float(span[2]) >= 2.0**62:
+        raise InvalidArgument(
+            "cloud.points",
+            f"the cloud spans {(high - low).round(1).tolist()} m: a {voxel_size} m voxel grid over that has "
+            f"{float(span[0]) * float(span[1]) * float(span[2]):.3g} voxels, more than it can index (2^62); "
+            "crop it with the workspace option or drop the far points",
+        )
+    means, keys = _voxel_means(points, low, float(voxel_size), span[1], span[2])
+    # In the grid's (x, y, z) index order (the keys' order): what comes out does not
+    # hang on the order the points came in (nor does anything after it), so a shuffled
+    # cloud plans alike.
+    return means[np.argsort(keys)]
 
 
 @numba.njit(cache=True, nogil=True)
@@ -94,47 +97,48 @@ def _bounds(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 @numba.njit(cache=True, nogil=True)
-def _voxel_means(points: np.ndarray, low: np.ndarray, voxel_size: float) -> tuple[np.ndarray, np.ndarray]:
+def _voxel_means(
+    points: np.ndarray, low: np.ndarray, voxel_size: float, span_y: int, span_z: int
+) -> tuple[np.ndarray, np.ndarray]:
     # One pass over the points with an open-addressing hash table from voxel to output
-    # row (Open3D's std::unordered_map is most of its time). No fastmath: the voxel of
-    # a point and the means must be Open3D's to the bit. Returns the means and each
-    # one's voxel indices, in the order the voxels were first met.
+    # row (Open3D's std::unordered_map is most of its time), keyed by the voxel's
+    # (i * span_y + j) * span_z + k. No fastmath: the voxel of a point and the means
+    # must be Open3D's to the bit. Returns the means and their keys, in the order the
+    # voxels were first met.
     n = points.shape[0]
     low_x, low_y, low_z = low[0], low[1], low[2]
     bits = 12
-    table_key = np.full((1 << bits, 3), _EMPTY, dtype=np.int64)
-    table_row = np.empty(1 << bits, dtype=np.int64)
+    table_key = np.full(1 << bits, _EMPTY, dtype=np.int64)
+    table_row = np.empty(1 << bits, dtype=np.int32)
     sums = np.empty((n, 3))
     counts = np.empty(n, dtype=np.int64)
-    voxels = np.empty((n, 3), dtype=np.int64)
+    keys = np.empty(n, dtype=np.int64)
     used = 0
-    last_x, last_y, last_z, row = np.int64(_EMPTY), np.int64(_EMPTY), np.int64(_EMPTY), -1
+    last, row = np.int64(_EMPTY), 0
     for p in range(n):
         x, y, z = points[p, 0], points[p, 1], points[p, 2]
         i = np.int64(np.floor((x - low_x) / voxel_size))
         j = np.int64(np.floor((y - low_y) / voxel_size))
         k = np.int64(np.floor((z - low_z) / voxel_size))
-        if i != last_x or j != last_y or k != last_z:  # scans meet the same voxel again and again
-            if 2 * (used + 1) > table_row.shape[0]:  # keep the table at most half full
+        key = (i * span_y + j) * span_z + k
+        if key != last:  # scans meet the same voxel again and again
+            if 2 * (used + 1) > table_key.shape[0]:  # keep the table at most half full
                 bits += 1
                 table_key, table_row = _grow(table_key, table_row, bits)
             mask = (1 << bits) - 1
-            slot: np.int64 = _slot(i, j, k, bits)
+            slot = _slot(key, bits)
             while True:
-                if table_key[slot, 0] == _EMPTY:
+                if table_key[slot] == _EMPTY:
                     row = used
                     used += 1
-                    table_key[slot, 0], table_key[slot, 1], table_key[slot, 2] = i, j, k
-                    table_row[slot] = row
-                    sums[row, 0], sums[row, 1], sums[row, 2] = 0.0, 0.0, 0.0
-                    voxels[row, 0], voxels[row, 1], voxels[row, 2] = i, j, k
-                    counts[row] = 0
+                    table_key[slot], table_row[slot], keys[row] = key, row, key
+                    sums[row, 0], sums[row, 1], sums[row, 2], counts[row] = 0.0, 0.0, 0.0, 0
                     break
-                if table_key[slot, 0] == i and table_key[slot, 1] == j and table_key[slot, 2] == k:
+                if table_key[slot] == key:
                     row = int(table_row[slot])
                     break
                 slot = (slot + 1) & mask
-            last_x, last_y, last_z = i, j, k
+            last = key
         sums[row, 0] += x
         sums[row, 1] += y
         sums[row, 2] += z
@@ -144,28 +148,25 @@ def _voxel_means(points: np.ndarray, low: np.ndarray, voxel_size: float) -> tupl
         out[row, 0] = sums[row, 0] / counts[row]
         out[row, 1] = sums[row, 1] / counts[row]
         out[row, 2] = sums[row, 2] / counts[row]
-    return out, voxels[:used]
+    return out, keys[:used]
 
 
 @numba.njit(cache=True, nogil=True)
-def _slot(i: np.int64, j: np.int64, k: np.int64, bits: int) -> np.int64:
-    # Multiplicative hashing of the three voxel indices (odd 64-bit constants, wrapping).
-    h = np.uint64(i) * np.uint64(0x9E3779B97F4A7C15)
-    h ^= np.uint64(j) * np.uint64(0xC2B2AE3D27D4EB4F)
-    h ^= np.uint64(k) * np.uint64(0x165667B19E3779F9)
-    return np.int64(h >> np.uint64(64 - bits))
+def _slot(key: np.int64, bits: int) -> np.int64:
+    # Fibonacci hashing: the top bits of key * 2^64 / phi (wrapping).
+    return np.int64((np.uint64(key) * np.uint64(0x9E3779B97F4A7C15)) >> np.uint64(64 - bits))
 
 
 @numba.njit(cache=True, nogil=True)
 def _grow(table_key: np.ndarray, table_row: np.ndarray, bits: int) -> tuple[np.ndarray, np.ndarray]:
-    new_key = np.full((1 << bits, 3), _EMPTY, dtype=np.int64)
-    new_row = np.empty(1 << bits, dtype=np.int64)
+    new_key = np.full(1 << bits, _EMPTY, dtype=np.int64)
+    new_row = np.empty(1 << bits, dtype=np.int32)
     mask = (1 << bits) - 1
-    for old in range(table_row.shape[0]):
-        if table_key[old, 0] == _EMPTY:
+    for old in range(table_key.shape[0]):
+        if table_key[old] == _EMPTY:
             continue
-        slot = _slot(table_key[old, 0], table_key[old, 1], table_key[old, 2], bits)
-        while new_key[slot, 0] != _EMPTY:
+        slot = _slot(table_key[old], bits)
+        while new_key[slot] != _EMPTY:
             slot = (slot + 1) & mask
         new_key[slot] = table_key[old]
         new_row[slot] = table_row[old]
