@@ -58,6 +58,7 @@ FLAGS = (
     "--success-calibration",
     "--success-model",
     "--model-threads",
+    "--plan-threads",
 )
 DEFAULTS = {
     "host": "0.0.0.0",
@@ -85,6 +86,7 @@ DEFAULTS = {
     "relation_model": MODEL_SLOTS["relation"][1],
     "success_calibration": MODEL_SLOTS["grasp_success"][1],
     "model_threads": 1,
+    "plan_threads": 1,
 }
 SERVE_TIMEOUT_S = 60
 

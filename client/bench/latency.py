@@ -25,6 +25,7 @@ import pstats
 import tempfile
 import time
 from collections.abc import Callable, Iterable
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
@@ -90,28 +91,43 @@ def stage_latency(
     *,
     models: LoadedModels | None = None,
     scorers: tuple[str, ...] = ("analytic",),
+    plan_threads: tuple[int, ...] = (1,),
 ) -> dict[str, dict[str, dict[str, float]]]:
-    """scorer -> stage -> median/p90 of ``plan()`` in process with ``models`` (the
-    server's models), the scorers interleaved run by run so machine noise hits all alike.
+    """column -> stage -> median/p90 of ``plan()`` in process with ``models`` (the
+    server's models), a column per scorer and per ``plan_threads`` (``plan(executor=...)``
+    with that many threads, as ``graspd serve --plan-threads``; "analytic" or "analytic,
+    2 threads"), the columns interleaved run by run so machine noise hits all alike.
     Each stage twice: its wall time, and as "<stage> (CPU)" the planning thread's CPU
-    time in it (``StageTimer.cpu_ms``), which other load on the machine does not inflate."""
+    time in it (``StageTimer.cpu_ms``), which other load on the machine does not inflate
+    (nor counts what other threads do)."""
     base = PlanOptions(camera_pose=Transform.from_matrix(T_world_camera))
-    options = {
-        scorer: dataclasses.replace(base, score=dataclasses.replace(base.score, scorer=scorer)) for scorer in scorers
+    executors = {n: ThreadPoolExecutor(n) if n > 1 else None for n in plan_threads}
+    columns = {
+        (scorer if n == 1 else f"{scorer}, {n} threads"): (
+            dataclasses.replace(base, score=dataclasses.replace(base.score, scorer=scorer)),
+            executors[n],
+        )
+        for scorer in scorers
+        for n in plan_threads
     }
-    for scorer_options in options.values():
-        plan(points, scorer_options, models=models)  # warm-up: first-call allocations, open3d's lazy init
-    per_stage: dict[str, dict[str, list[float]]] = {scorer: {} for scorer in scorers}
-    for _ in progress(range(repeats), desc="plan() per stage"):
-        for scorer, scorer_options in options.items():
-            timer = StageTimer()
-            result = plan(points, scorer_options, models=models, timer=timer)
-            for stage, ms in result.timings_ms.items():
-                per_stage[scorer].setdefault(stage, []).append(ms)
-            for stage, ms in timer.cpu_ms.items():
-                per_stage[scorer].setdefault(f"{stage} (CPU)", []).append(ms)
+    try:
+        for options, executor in columns.values():
+            plan(points, options, models=models, executor=executor)  # warm-up: first-call allocations, lazy inits
+        per_stage: dict[str, dict[str, list[float]]] = {column: {} for column in columns}
+        for _ in progress(range(repeats), desc="plan() per stage"):
+            for column, (options, executor) in columns.items():
+                timer = StageTimer()
+                result = plan(points, options, models=models, timer=timer, executor=executor)
+                for stage, ms in result.timings_ms.items():
+                    per_stage[column].setdefault(stage, []).append(ms)
+                for stage, ms in timer.cpu_ms.items():
+                    per_stage[column].setdefault(f"{stage} (CPU)", []).append(ms)
+    finally:
+        for executor in executors.values():
+            if executor is not None:
+                executor.shutdown()
     return {
-        scorer: {stage: summary(values) for stage, values in stages.items()} for scorer, stages in per_stage.items()
+        column: {stage: summary(values) for stage, values in stages.items()} for column, stages in per_stage.items()
     }
 
 
@@ -251,6 +267,12 @@ def main(argv: list[str]) -> int:
         "[analytic,combined,success]",
     )
     parser.add_argument(
+        "--plan-threads",
+        type=lambda s: tuple(int(v) for v in s.split(",") if v),
+        default=(1,),
+        help="threads per plan timed in process, comma separated, e.g. 1,2 (plan(executor=...)) [1]",
+    )
+    parser.add_argument(
         "--profile",
         type=int,
         default=0,
@@ -277,15 +299,23 @@ def main(argv: list[str]) -> int:
     clouds = {size: resample(scene, rendered, size, rng) for size in args.sizes}
     models = load_server_models()
     scorers = tuple(s for s in args.scorers if has_models_for(s, models))
+    if not args.plan_threads or min(args.plan_threads) < 1:
+        parser.error("--plan-threads must be positive")
     by_scorer = stage_latency(
-        rendered.points_world, rendered.T_world_camera, args.repeats, progress, models=models, scorers=scorers
+        rendered.points_world,
+        rendered.T_world_camera,
+        args.repeats,
+        progress,
+        models=models,
+        scorers=scorers,
+        plan_threads=args.plan_threads,
     )
     report: dict[str, Any] = {
         "standard_points": int(len(rendered.points_world)),
         "repeats": args.repeats,
         "machine": f"{platform.node()} {platform.machine()} {platform.processor() or ''} cpus={os.cpu_count()}".strip(),
         "models": models.versions(),
-        "stages": by_scorer[scorers[0]],  # the first one asked for (analytic, the default, unless told otherwise)
+        "stages": next(iter(by_scorer.values())),  # the first column: the first scorer asked for, first threads
         "stages_by_scorer": by_scorer,
     }
     if args.profile > 0:

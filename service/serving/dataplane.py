@@ -22,6 +22,7 @@ import logging
 import threading
 import time
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
@@ -58,8 +59,11 @@ class Planner:
         max_in_flight: int | None = None,
         retry_after_s: int = 1,
         models: LoadedModels | None = None,
+        plan_threads: int = 1,
     ) -> None:
         self.limits = limits
+        # One pool for every plan in flight, so the threads stay bounded however many come in.
+        self.executor = ThreadPoolExecutor(plan_threads, thread_name_prefix="graspd-plan") if plan_threads > 1 else None
         self.models = models or LoadedModels()
         self.metrics = metrics
         self.max_in_flight = max_in_flight or 1_000_000
@@ -85,6 +89,7 @@ class Planner:
             max_in_flight=settings.max_in_flight,
             retry_after_s=settings.retry_after_s,
             models=models,
+            plan_threads=settings.plan_threads,
         )
 
     @property
@@ -145,7 +150,13 @@ class Planner:
             # the learned scorer too, so its crop and network have run once before "ready" (the
             # success scorer adds only its small network to the analytic path, and smoke_test ran that)
             scorer = "combined" if self.models.grasp_quality is not None else "analytic"
-            plan(warm_up_cloud(), PlanOptions(score=ScoreParams(scorer=scorer)), limits=Limits(), models=self.models)
+            plan(
+                warm_up_cloud(),
+                PlanOptions(score=ScoreParams(scorer=scorer)),
+                limits=Limits(),
+                models=self.models,
+                executor=self.executor,
+            )
         except Exception as exc:  # a broken pipeline must not look ready
             self.warm_up_error = f"{type(exc).__name__}: {exc}"
             log.exception("warm-up plan failed; staying not ready")
@@ -183,7 +194,7 @@ class Planner:
             self._in_flight += 1
             self.metrics.in_flight.set(self._in_flight)
         try:
-            result = plan(points, options, limits=self.limits, models=self.models)
+            result = plan(points, options, limits=self.limits, models=self.models, executor=self.executor)
         except GraspdError as exc:  # the pipeline names PlanOptions attributes; the client sent request paths
             raise wire_error(exc) from None
         except MemoryError:

@@ -160,6 +160,13 @@ class Settings(BaseSettings):
         description="executed-success network behind the `success` scorer, or `none`",
     )
     model_threads: int = Field(default=1, ge=1, description="onnxruntime threads per model")
+    plan_threads: int = Field(
+        default=1,
+        ge=1,
+        le=64,
+        description="threads a plan's per-object work (hidden-side completion, sampling) runs on, shared by "
+        "the plans in flight; 1: each plan on its own thread",
+    )
 
     @classmethod
     def settings_customise_sources(
