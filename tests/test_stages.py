@@ -17,7 +17,7 @@ from service.core.grasp import GraspBatch
 from service.core.gripper import BAXTER_ELECTRIC, baxter_geometry_from_urdf, gripper_preset
 from service.core.params import FilterParams, PlanOptions, ScoreParams, SegmentParams, Workspace
 from service.core.transform import Transform
-from service.pipeline import completion
+from service.pipeline import completion, filtering
 from service.pipeline.filtering import drop_non_finite, mean_distance_outliers, voxel_downsample
 from service.pipeline.run import plan
 from service.pipeline.scoring import force_closure_mu, quality_class, rank_grasps, rotation_distance
@@ -55,6 +55,21 @@ def test_outlier_rule_drops_isolated_and_far_points() -> None:
     keep = mean_distance_outliers(points, radius=0.015, max_mean_distance=0.011, min_neighbors=4)
     assert keep[: len(grid)].mean() > 0.98
     assert not keep[len(grid) :].any()
+
+
+def test_outlier_neighbours_are_a_k_d_tree_querys() -> None:
+    """Each point's nearest distances within the radius, as cKDTree.query(k=33,
+    distance_upper_bound=radius) returns them (itself dropped), bit for bit: on points
+    closer together than 32 per radius, with duplicates, and on a cloud of 10."""
+    rng = np.random.default_rng(2)
+    dense = rng.uniform(0.0, 0.05, (1500, 3))
+    for points in (dense, np.vstack([dense, dense[:100]]), dense[:10]):
+        k = min(filtering.OUTLIER_NEIGHBOURS, len(points) - 1)
+        ours = filtering._nearest_within(points, cKDTree(points).query_pairs(0.015, output_type="ndarray"), 0.015, k)
+        theirs, _ = cKDTree(points).query(points, k=k + 1, distance_upper_bound=0.015)
+        np.testing.assert_array_equal(ours, theirs[:, 1:])
+        if len(points) > 1000:
+            assert np.isfinite(ours).all(axis=1).any() and np.isinf(ours).any()  # full rows and short ones
 
 
 def test_support_plane_normal_points_at_the_objects() -> None:

@@ -18,6 +18,8 @@ from scipy.spatial import cKDTree
 from service.core.errors import InvalidArgument
 from service.core.params import FilterParams
 
+# Neighbours the outlier rule's mean distance is taken over, at most.
+OUTLIER_NEIGHBOURS = 32
 # An empty slot of the voxel hash table (no voxel index is negative).
 _EMPTY = -1
 
@@ -179,15 +181,48 @@ def mean_distance_outliers(
     """Boolean mask of the points to keep under the paper's mean-neighbour-distance rule."""
     if len(points) == 0:
         return np.zeros(0, dtype=bool)
-    tree = cKDTree(points)
-    # k nearest within the radius is enough to estimate the mean: beyond ~32
-    # neighbours the estimate no longer changes and the query gets slow.
-    distances, _ = tree.query(points, k=min(33, len(points)), distance_upper_bound=radius, workers=-1)
-    distances = distances.reshape(len(points), -1)[:, 1:]  # drop the point itself
-    within = np.isfinite(distances)
+    # The mean over the (at most) OUTLIER_NEIGHBOURS nearest within the radius is enough:
+    # beyond ~32 neighbours the estimate no longer changes. Every pair within the radius
+    # from one k-d tree pass, then each point's nearest by a compiled loop: what a
+    # 33-nearest query with that upper bound returns (tested), at a third of its time.
+    points = np.ascontiguousarray(points, dtype=np.float64)
+    pairs = cKDTree(points).query_pairs(radius, output_type="ndarray")
+    nearest = _nearest_within(points, pairs, radius, min(OUTLIER_NEIGHBOURS, len(points) - 1))
+    within = np.isfinite(nearest)
     count = within.sum(axis=1)
-    mean = np.where(count > 0, np.where(within, distances, 0.0).sum(axis=1) / np.maximum(count, 1), np.inf)
+    mean = np.where(count > 0, np.where(within, nearest, 0.0).sum(axis=1) / np.maximum(count, 1), np.inf)
     return (count >= min_neighbors) & (mean <= max_mean_distance)
+
+
+@numba.njit(cache=True, nogil=True)
+def _nearest_within(points: np.ndarray, pairs: np.ndarray, radius: float, k: int) -> np.ndarray:
+    # (N, k): each point's k smallest distances to the others closer than ``radius``
+    # (strictly, as a k-d tree query's upper bound), ascending, inf-padded. ``pairs``:
+    # every (i, j), i < j, within the radius (inclusive).
+    n = points.shape[0]
+    out = np.full((n, k), np.inf)
+    filled = np.zeros(n, dtype=np.int64)
+    if k == 0:
+        return out
+    for e in range(pairs.shape[0]):
+        i, j = pairs[e, 0], pairs[e, 1]
+        dx, dy, dz = points[i, 0] - points[j, 0], points[i, 1] - points[j, 1], points[i, 2] - points[j, 2]
+        d = np.sqrt(dx * dx + dy * dy + dz * dz)
+        if d >= radius:
+            continue
+        for a in (i, j):
+            # insert into a's ascending row, dropping its largest when full
+            m = filled[a]
+            if m == k and d >= out[a, k - 1]:
+                continue
+            slot = m if m < k else k - 1
+            while slot > 0 and out[a, slot - 1] > d:
+                out[a, slot] = out[a, slot - 1]
+                slot -= 1
+            out[a, slot] = d
+            if m < k:
+                filled[a] = m + 1
+    return out
 
 
 def filter_cloud(points: np.ndarray, params: FilterParams) -> FilteredCloud:
