@@ -12,6 +12,7 @@ import pytest
 from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
+from service.core.arrays import column_bounds, in_box
 from service.core.errors import InvalidArgument
 from service.core.grasp import GraspBatch
 from service.core.gripper import BAXTER_ELECTRIC, baxter_geometry_from_urdf, gripper_preset
@@ -23,6 +24,15 @@ from service.pipeline.run import plan
 from service.pipeline.scoring import force_closure_mu, quality_class, rank_grasps, rotation_distance
 from service.pipeline.support_plane import find_support_plane
 from service.scenes import synthetic
+
+
+def test_array_helpers_are_numpys_reductions() -> None:
+    points = np.random.default_rng(0).normal(size=(5000, 3))
+    lo, hi = column_bounds(points)
+    np.testing.assert_array_equal(lo, points.min(axis=0))
+    np.testing.assert_array_equal(hi, points.max(axis=0))
+    box = (np.array([-1.0, -0.5, 0.0]), np.array([1.0, 0.5, 2.0]))
+    np.testing.assert_array_equal(in_box(points, *box), ((points >= box[0]) & (points <= box[1])).all(axis=1))
 
 
 def test_transform_algebra() -> None:

@@ -15,6 +15,7 @@ import numba
 import numpy as np
 from scipy.spatial import cKDTree
 
+from service.core.arrays import in_box
 from service.core.errors import InvalidArgument
 from service.core.params import FilterParams
 
@@ -47,7 +48,7 @@ def crop_to_workspace(points: np.ndarray, params: FilterParams) -> np.ndarray:
     if params.workspace is None:
         return points
     lower, upper = np.asarray(params.workspace.lower), np.asarray(params.workspace.upper)
-    return points[((points >= lower) & (points <= upper)).all(axis=1)]
+    return points[in_box(points, lower, upper)]
 
 
 def voxel_downsample(points: np.ndarray, voxel_size: float) -> np.ndarray:

@@ -38,6 +38,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from service.core.arrays import in_box
 from service.core.grasp import LEARNED_CLASSES, GraspBatch
 from service.core.gripper import GripperGeometry
 
@@ -149,7 +150,7 @@ _CHUNK_ENTRIES = 262_144  # (grasp, point) pairs per GEMM block: the temporaries
 def _chunks(group: np.ndarray, centres: np.ndarray, points: np.ndarray, radius: float):
     """(grasp indices, indices of the points near them) blocks for one object's grasps."""
     lo, hi = centres[group].min(axis=0) - radius, centres[group].max(axis=0) + radius
-    near = np.flatnonzero(((points >= lo) & (points <= hi)).all(axis=1))
+    near = np.flatnonzero(in_box(points, lo, hi))
     step = max(1, _CHUNK_ENTRIES // max(len(near), 1))
     for start in range(0, len(group), step):
         yield group[start : start + step], near

@@ -11,6 +11,7 @@ from scipy.spatial import ConvexHull, QhullError
 from shapely.geometry import MultiPoint
 from shapely.geometry.base import BaseGeometry
 
+from service.core.arrays import column_bounds
 from service.core.results import OrientedBox, SceneObject
 from service.core.transform import Transform
 
@@ -68,7 +69,7 @@ def oriented_box(points: np.ndarray, rectangle: BaseGeometry | None = None) -> O
                 x_axis = np.array([longest[0], longest[1], 0.0]) / np.linalg.norm(longest)
     rotation = np.column_stack([x_axis, np.cross([0.0, 0.0, 1.0], x_axis), [0.0, 0.0, 1.0]])
     local = points @ rotation
-    lo, hi = local.min(axis=0), local.max(axis=0)
+    lo, hi = column_bounds(local)
     return OrientedBox(center=rotation @ ((lo + hi) / 2), rotation=rotation, extent=hi - lo)
 
 

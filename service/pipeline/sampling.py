@@ -55,6 +55,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from service.core.arrays import in_box
 from service.core.grasp import GraspBatch
 from service.core.gripper import GripperGeometry
 from service.core.params import SampleParams
@@ -302,7 +303,7 @@ def place_and_check_candidates(
     radius = float(np.sqrt((reach_x / 2) ** 2 + half_y**2 + half_z**2))
     centres = origins - (reach_x / 2) * rotations[:, :, 0]
     lo, hi = centres.min(axis=0) - radius, centres.max(axis=0) + radius
-    near = np.flatnonzero(((obstacles >= lo) & (obstacles <= hi)).all(axis=1))
+    near = np.flatnonzero(in_box(obstacles, lo, hi))
     ok, width, shift, y_contact = check_frames(
         obstacles[near],
         obstacle_labels[near] == target_id,

@@ -1,0 +1,24 @@
+"""Reductions over (N, 3) point arrays that numpy does slowly.
+
+numpy reduces a C-ordered (N, 3) array along axis 0 with a strided inner loop over
+rows, and along axis 1 with one tiny loop per row: on 2,000 points ``min(axis=0)``
+plus ``max(axis=0)`` take 160 us where the same on a contiguous transposed copy
+takes 8 us, and a box test ending in ``.all(axis=1)`` is 8x slower than comparing
+the columns. These give the same values (min, max and comparisons are exact).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def column_bounds(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(lo (3,), hi (3,)): the per-column minimum and maximum of (N >= 1, 3) ``points``."""
+    columns = np.ascontiguousarray(points.T)
+    return columns.min(axis=1), columns.max(axis=1)
+
+
+def in_box(points: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """(N,) bool: lo <= point <= hi in every column of (N, 3) ``points``."""
+    x, y, z = points[:, 0], points[:, 1], points[:, 2]
+    return (x >= lo[0]) & (x <= hi[0]) & (y >= lo[1]) & (y <= hi[1]) & (z >= lo[2]) & (z <= hi[2])
