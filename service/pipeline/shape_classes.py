@@ -37,6 +37,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass
 from typing import Any, Protocol
 
+import numba
 import numpy as np
 
 from service.pipeline.objects import ObjectCloud
@@ -104,13 +105,25 @@ def farthest_point_sample(points: np.ndarray, count: int, pair_d2: np.ndarray | 
     point farthest from the mean (deterministic). ``pair_d2``: their (n, n) squared
     distances, when already known."""
     pair_d2 = squared_distances(points, points) if pair_d2 is None else pair_d2
-    count = min(count, len(points))
+    first = int(np.argmax(((points - points.mean(axis=0)) ** 2).sum(axis=1)))
+    return _farthest_from(np.ascontiguousarray(pair_d2), first, min(count, len(points)))
+
+
+@numba.njit(cache=True, nogil=True)
+def _farthest_from(pair_d2: np.ndarray, first: int, count: int) -> np.ndarray:
+    # The farthest-point loop compiled (a Python loop of 64 numpy calls per object before);
+    # argmax takes the first of equal maxima, as numpy's.
     chosen = np.empty(count, dtype=np.int64)
-    chosen[0] = int(np.argmax(((points - points.mean(axis=0)) ** 2).sum(axis=1)))
-    nearest = pair_d2[chosen[0]].copy()
+    chosen[0] = first
+    nearest = pair_d2[first].copy()
     for i in range(1, count):
-        chosen[i] = int(np.argmax(nearest))
-        np.minimum(nearest, pair_d2[chosen[i]], out=nearest)
+        best = 0
+        for j in range(nearest.shape[0]):
+            if nearest[j] > nearest[best]:
+                best = j
+        chosen[i] = best
+        for j in range(nearest.shape[0]):
+            nearest[j] = min(nearest[j], pair_d2[best, j])
     return chosen
 
 
