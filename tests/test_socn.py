@@ -29,7 +29,9 @@ from service.pipeline.shape_classes import (
     VISIBLE_VOLUME_DZ,
     ClassifierInputParams,
     classify_objects,
+    farthest_point_sample,
     prepare_classifier_input,
+    squared_distances,
     stack_inputs,
     visible_volume,
 )
@@ -208,3 +210,15 @@ def test_shipped_model_card_and_clean_synthetic_shapes() -> None:
     # that classifies clean shapes no better than its held-out accuracy fails here
     assert total >= 16
     assert right >= 0.9 * total, f"{right}/{total} clean synthetic boxes / cylinders / pyramids classified right"
+
+
+def test_farthest_point_sample_is_the_greedy_loop() -> None:
+    points = np.random.default_rng(3).normal(size=(300, 3))
+    pair = squared_distances(points, points)
+    expected = [int(np.argmax(((points - points.mean(axis=0)) ** 2).sum(axis=1)))]
+    nearest = pair[expected[0]].copy()
+    while len(expected) < 40:
+        expected.append(int(np.argmax(nearest)))
+        nearest = np.minimum(nearest, pair[expected[-1]])
+    np.testing.assert_array_equal(farthest_point_sample(points, 40, pair), expected)
+    assert len(set(expected)) == 40
