@@ -232,8 +232,8 @@ def plan(
     else by score); declined
     objects get none and say why (``service.pipeline.decline``).
     ``timer``: where the stage timings go (a fresh one by default; pass one to read
-    its CPU times afterwards). ``executor``: threads the per-object work of the sample
-    stage runs on (None: this thread); the plan is the same either way.
+    its CPU times afterwards). ``executor``: threads the per-object work of the classify
+    and sample stages runs on (None: this thread); the plan is the same either way.
     Raises ``InvalidArgument`` / ``ResourceExhausted`` for bad input.
     """
     options = options or PlanOptions()
@@ -260,7 +260,9 @@ def plan(
 
     # Stacked-objects paper: shape class (SOCN), pairwise relations, then the pick order (after describe).
     with timer.stage("classify"):
-        shapes = classify_objects(objects, models.shape_classifier) if models.shape_classifier is not None else []
+        shapes = (
+            classify_objects(objects, models.shape_classifier, executor) if models.shape_classifier is not None else []
+        )
     with timer.stage("relate"):
         edges = predict_relations(features_of(objects), models.relation) if models.relation is not None else None
 

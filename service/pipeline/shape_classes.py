@@ -34,6 +34,7 @@ layer's features); ``grouped_density`` (M, K, 1); ``visible_volume`` (1,) m^3.
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
+from concurrent.futures import Executor
 from dataclasses import asdict, dataclass
 from typing import Any, Protocol
 
@@ -213,13 +214,20 @@ class ShapeModel(Protocol):
     def run(self, inputs: Mapping[str, np.ndarray]) -> np.ndarray: ...
 
 
-def classify_objects(objects: Sequence[ObjectCloud], model: ShapeModel) -> list[ShapeLabel]:
+def classify_objects(
+    objects: Sequence[ObjectCloud], model: ShapeModel, executor: Executor | None = None
+) -> list[ShapeLabel]:
     """Classify every object (table-frame points) in ONE onnxruntime call; one label
-    per object, in order. The preprocessing parameters come from the model's card."""
+    per object, in order. The preprocessing parameters come from the model's card.
+    ``executor``: each object's input is prepared on its threads (the same inputs)."""
     if not objects:
         return []
     params = ClassifierInputParams.from_card(model.preprocessing)
-    batch = stack_inputs([prepare_classifier_input(obj.points, params) for obj in objects])
+
+    def prepare(obj: ObjectCloud) -> dict[str, np.ndarray]:
+        return prepare_classifier_input(obj.points, params)
+
+    batch = stack_inputs(list(executor.map(prepare, objects) if executor is not None else map(prepare, objects)))
     probabilities = np.asarray(model.run(batch), dtype=np.float64)
     classes = model.classes or SHAPE_CLASSES
     labels = []

@@ -164,8 +164,8 @@ class Settings(BaseSettings):
         default=1,
         ge=1,
         le=64,
-        description="threads a plan's per-object work (hidden-side completion, sampling) runs on, shared by "
-        "the plans in flight; 1: each plan on its own thread",
+        description="threads a plan's per-object work (shape-class inputs, hidden-side completion, sampling) "
+        "runs on, shared by the plans in flight; 1: each plan on its own thread",
     )
 
     @classmethod
