@@ -142,6 +142,7 @@ def test_the_arm_benchmark_records_the_execution(server, tmp_path) -> None:
         assert (row["pose_error_mm"] is not None) == reached and (row["arm"] is not None) == reached
         if reached:
             assert row["ik_residual_mm"] < ArmHand.REACH_TOL.position_mm and row["joint_limit_margin_deg"] > 0
+            assert row["target_moved_mm"] >= 0.0
     execution = report["summary"]["default"]["execution"]
     assert execution["attempts_at_the_grasp"] == sum(row["pose_error_mm"] is not None for row in rows)
     assert "| at the grasp | pose error mm |" in (out / "summary.md").read_text()

@@ -317,6 +317,7 @@ def run_round(
             "sim_s": outcome.sim_s,
             "fell": len(fell),
             "disturbed": len(disturbed),
+            "target_moved_mm": outcome.target_moved_m * 1e3 if outcome.target_moved_m is not None else None,
             **execution_columns(execution, names_by_body),
             "disturbed_by_arm": sum(b in arm_touched for b in disturbed),
             **(search.columns() if search is not None else {}),
@@ -511,6 +512,10 @@ def summarize(
             "unreachable_rate": sum(r.unreachable for r in mine) / attempts if attempts else float("nan"),
             "unreachable_ci95": wilson_ci95(sum(r.unreachable for r in mine), attempts),
             "execution": execution_summary(rows),
+            "target_moved_mm": _stats(
+                [row["target_moved_mm"] for row in rows if row.get("target_moved_mm") is not None]
+            ),
+            "target_moved_over_5mm": sum((row.get("target_moved_mm") or 0.0) > 5.0 for row in rows),
             "outcomes": outcomes,
             "round_ends": ends,
             "no_grasp_why": no_grasp_why,
@@ -661,6 +666,18 @@ def to_markdown(summary: dict[str, dict[str, Any]], settings: dict[str, Any]) ->
                 f"of reach); {e['off_pose']} backed off the grasp (off the plan by more than the tolerance); "
                 f"motion plans that failed: {failures}; at most {e['ik_tries_max']} motion plans in one attempt"
             )
+    lines += [
+        "",
+        "How far the target moved between the observation and the closing (centre of mass, mm; "
+        "an object still rolling when observed, or pushed on the way):",
+        "",
+    ]
+    for name, m in summary.items():
+        moved = m["target_moved_mm"]
+        lines.append(
+            f"- {name}: median {moved['median']:.1f}, p90 {moved['p90']:.1f}; "
+            f"{m['target_moved_over_5mm']} attempts more than 5 mm"
+        )
     lines += ["", "Outcomes and how rounds ended:", ""]
     for name, m in summary.items():
         outcomes = ", ".join(f"{k} {v}" for k, v in sorted(m["outcomes"].items()))

@@ -99,6 +99,7 @@ class ArmKinematics:
         self.end_link = {arm: link_index[f"{arm}_{end_link}"] for arm in ARMS}
         self.lower = {arm: np.array([info[j][8] for j in self.joints[arm]]) for arm in ARMS}
         self.upper = {arm: np.array([info[j][9] for j in self.joints[arm]]) for arm in ARMS}
+        self.max_velocity = {arm: np.array([info[j][11] for j in self.joints[arm]]) for arm in ARMS}  # rad/s
         self._q_all = np.zeros(len(self.movable))
 
     def close(self) -> None:

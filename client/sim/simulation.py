@@ -140,6 +140,8 @@ class GraspOutcome:
     sim_s: float = 0.0
     arm: str | None = None
     closed_on: list[int] = field(default_factory=list)  # objects between both fingers right after closing
+    # how far the target's centre of mass moved from the start of the attempt (as observed) to the closing, m
+    target_moved_m: float | None = None
     execution: ArmExecution | None = None  # arm mode, once an arm was chosen
 
     @property
@@ -546,19 +548,36 @@ class BaxterCell:
         trial labelling (``models.pointnet_grasp.trials``) restores a saved state instead.
         Arm mode: ``reach`` is the motion ``plan_reach`` found (planned here when None)."""
         start_steps = self.sim_steps
+        start_position = self._position(target)
         if isinstance(self.hand, ArmHand):
-            return self._attempt_with_arm(self.hand, T_world_grasp, target, reach, start_steps)
+            return self._attempt_with_arm(self.hand, T_world_grasp, target, reach, start_steps, start_position)
         to_base = T_gripperbase_grasp.inverse()
         T_world_pregrasp = T_world_grasp * T_grasp_pregrasp
         self.hand.open()
         if not self.hand.go_to(T_world_pregrasp * to_base):
             return GraspOutcome("collision", target=target, sim_s=(self.sim_steps - start_steps) * TIME_STEP)
         self.hand.move_linear(T_world_grasp * to_base, speed=0.05)
+        moved = self._moved(target, start_position)
         self.hand.close()
-        return self._lift_and_judge(T_world_grasp, target, None, start_steps, None)
+        outcome = self._lift_and_judge(T_world_grasp, target, None, start_steps, None)
+        outcome.target_moved_m = moved
+        return outcome
+
+    def _position(self, body: int | None) -> np.ndarray | None:
+        return np.asarray(self.p.getBasePositionAndOrientation(body)[0]) if body is not None else None
+
+    def _moved(self, body: int | None, start: np.ndarray | None) -> float | None:
+        now = self._position(body)
+        return float(np.linalg.norm(now - start)) if now is not None and start is not None else None
 
     def _attempt_with_arm(
-        self, hand: ArmHand, T_world_grasp: Transform, target: int | None, reach: Reach | None, start_steps: int
+        self,
+        hand: ArmHand,
+        T_world_grasp: Transform,
+        target: int | None,
+        reach: Reach | None,
+        start_steps: int,
+        start_position: np.ndarray | None,
     ) -> GraspOutcome:
         if reach is None:
             reach = self.plan_reach(T_world_grasp, target).reach
@@ -572,6 +591,7 @@ class BaxterCell:
             hand.go_to(reach)
             hand.approach(reach, speed=0.05)
             execution.pose_error = pose_error(hand.reached() * T_gripperbase_grasp, reach.T_world_grasp)
+            moved = self._moved(target, start_position)
             if not execution.pose_error.within(hand.EXECUTE_TOL):
                 # Closing off the planned pose would test another grasp than the one planned.
                 hand.retreat(reach, speed=0.05)
@@ -581,9 +601,12 @@ class BaxterCell:
                     sim_s=(self.sim_steps - start_steps) * TIME_STEP,
                     arm=reach.arm,
                     execution=execution,
+                    target_moved_m=moved,
                 )
             hand.close()
-            return self._lift_and_judge(reach.T_world_grasp, target, reach.arm, start_steps, execution)
+            outcome = self._lift_and_judge(reach.T_world_grasp, target, reach.arm, start_steps, execution)
+            outcome.target_moved_m = moved
+            return outcome
         finally:
             execution.arm_contacts = watch.touched - {target, self.table, self.floor}
             self.watch = None
@@ -773,7 +796,6 @@ class ArmHand:
     EXECUTE_TOL = PoseError(0.005, np.deg2rad(3.0))
     TRANSIT_CLEARANCE = 0.005  # m: the arm's path to the pre-grasp keeps this far from objects and the table
     CONTROL_STEPS = 4  # physics steps per joint-target update (60 Hz)
-    JOINT_SPEED = 1.0  # rad/s of the fastest joint in a joint-space move
     WAYPOINT = 0.01  # m between the waypoints of a Cartesian line
     MAX_JUMP = 0.25  # rad: a larger change of a joint between two waypoints 1 cm apart is not a straight line
     FORCE = 150.0  # N m per arm joint
@@ -789,14 +811,18 @@ class ArmHand:
         self.link_index = {i[12].decode(): i[0] for i in info}
         self.arm: Arm = "left"
         self.command = np.asarray(HOME["left"], float)  # the chosen arm's joint targets
-        for prefix in ("l", "r"):
+        for prefix, arm in (("l", "left"), ("r", "right")):
+            # The floating gripper's contact dynamics, so that both modes hold an object alike.
             for link in (
+                f"{arm}_gripper_base_link",
                 f"{prefix}_gripper_l_finger",
                 f"{prefix}_gripper_l_finger_tip",
                 f"{prefix}_gripper_r_finger",
                 f"{prefix}_gripper_r_finger_tip",
             ):
-                p.changeDynamics(self.body, self.link_index[link], lateralFriction=cell.config.finger_friction)
+                p.changeDynamics(
+                    self.body, self.link_index[link], lateralFriction=cell.config.finger_friction, spinningFriction=1e-3
+                )
         parent = {j: i[16] for j, i in enumerate(info)}
         self._arm_links = {arm: self._below(parent, f"{arm}_arm_mount", f"{arm}_gripper_base_link") for arm in ARMS}
         self._gripper_links = {arm: self._below(parent, f"{arm}_gripper_base_link") for arm in ARMS}
@@ -998,7 +1024,9 @@ class ArmHand:
         self.command = self.joints_now()
         targets = [q for q in (reach.q_above, reach.q_pregrasp) if q is not None]
         previous = [self.command, *targets[:-1]]
-        self._follow(targets, [float(np.max(np.abs(b - a))) / self.JOINT_SPEED for a, b in zip(previous, targets)])
+        # Each joint-space line as fast as the slowest joint for its share allows (the URDF's velocity limits).
+        speeds = self.kinematics.max_velocity[self.arm]
+        self._follow(targets, [float(np.max(np.abs(b - a) / speeds)) for a, b in zip(previous, targets)])
         self.settle()
 
     def approach(self, reach: Reach, speed: float) -> None:
