@@ -22,7 +22,9 @@ import pytest
 
 REPO = Path(__file__).resolve().parent.parent
 SCRIPT = REPO / "scripts" / "containers.sh"
-MAX_SERVER_IMAGE_MB = 800
+# 679 MB before the pipeline's kernels were compiled with numba, whose llvmlite (LLVM, 173 MB)
+# and numba (35 MB) take it to ~870: the price of ~30 ms of a 100 ms plan (README, Dependencies).
+MAX_SERVER_IMAGE_MB = 900
 
 pytestmark = [pytest.mark.containers, pytest.mark.timeout(3600)]
 

@@ -41,13 +41,13 @@ KEYS = ("key-one", "key-two")
 # Plans of the standard synthetic view that take long on purpose (dense voxels, many
 # seeds, the analytic scorer so that no model's cost enters). SLOW must outlast the 2 s
 # request timeout and leave time for four refused requests beside it; two DRAIN_PLANs
-# must still be running a few seconds after SIGTERM. `pytest tests/test_operations.py
-# --durations=8` on a 2-core x86_64 VM: the REST timeout test (one SLOW plan, waited
-# out) 8.5 s, the drain test (two DRAIN_PLANs side by side) 30.7 s. The grace period is
-# far above that because 1000 seeds x 32 orientations, two at a time, outlived a 60 s
-# grace on a slower CI machine.
-SLOW = {"voxel_size": 0.002, "sampling": {"seeds_per_object": 400, "orientations": 16}, "scorer": "analytic"}
-DRAIN_PLAN = {"voxel_size": 0.002, "sampling": {"seeds_per_object": 600, "orientations": 24}, "scorer": "analytic"}
+# must still be running a few seconds after SIGTERM. Alone in process on a 2-core
+# x86_64 VM, SLOW takes 8.6 s and DRAIN_PLAN about twice that (the compiled sampler made
+# the earlier 400 x 16 and 600 x 24 fall under the 2 s timeout: 1.7 and 2.4 s). The grace
+# period is far above that because 1000 seeds x 32 orientations of the slower sampler,
+# two at a time, outlived a 60 s grace on a slower CI machine.
+SLOW = {"voxel_size": 0.002, "sampling": {"seeds_per_object": 2000, "orientations": 32}, "scorer": "analytic"}
+DRAIN_PLAN = {"voxel_size": 0.002, "sampling": {"seeds_per_object": 2000, "orientations": 64}, "scorer": "analytic"}
 BIG_LIMITS = ["--max-points", "400000", "--max-body-bytes", str(8 << 20)]
 
 
@@ -445,7 +445,7 @@ def test_sigterm_drains_then_finishes_in_flight_plans(tmp_path, slow_cloud) -> N
 
 
 def test_a_plan_outliving_the_shutdown_grace_gets_503_shutting_down_not_a_500(tmp_path, slow_cloud) -> None:
-    # A SLOW plan takes well over the 2 s grace (8.5 s alone on a 2-core VM).
+    # A SLOW plan takes well over the 2 s grace (8.6 s alone on a 2-core VM).
     server = LocalServer(
         tmp_path / "serve.log",
         extra_args=["--drain-delay-s", "0", "--shutdown-grace-s", "2", "--request-timeout-s", "240", *BIG_LIMITS],

@@ -18,6 +18,7 @@ from typing import Any
 
 import uvicorn
 
+from service.runtime.compile_cache import seed_compile_cache
 from service.runtime.model_slots import load_models
 from service.runtime.onnx_model import ModelLoadError
 from service.serving import logs
@@ -54,6 +55,7 @@ def serve(args: argparse.Namespace) -> int:
         print(f"graspd serve: cannot start: {exc}", file=sys.stderr)
         return 3
     log.info("models loaded", extra={"models": models.versions()})
+    seed_compile_cache()  # before the warm-up plan compiles anything
     planner = Planner.from_settings(settings, Metrics(), models)
     grpc_server = create_grpc_server(settings, planner)
     app = create_app(settings, planner)
