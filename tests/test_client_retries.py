@@ -20,7 +20,7 @@ from pathlib import Path
 import httpx
 import numpy as np
 import pytest
-from loopback import table_scene
+from loopback import SLOW_PLAN, table_scene
 
 from client.balancer import NativeBalancer
 from client.graspd_client import GrpcClient, PlanError, RestClient, RetryPolicy
@@ -28,9 +28,7 @@ from client.local_server import LocalServer
 from service.scenes import synthetic
 
 RETRY_AFTER_S = 1
-# The standard scene with many seeds and orientations: a plan of several seconds on two cores
-# (tests/test_operations.py uses the same options for its overload test).
-SLOW = {"voxel_size": 0.002, "sampling": {"seeds_per_object": 400, "orientations": 16}, "scorer": "analytic"}
+SLOW = SLOW_PLAN
 MAX_POINTS = 400_000
 
 

@@ -25,7 +25,7 @@ import httpx
 import numpy as np
 import pytest
 from certs import make_certs
-from loopback import READY_TIMEOUT_S, table_scene
+from loopback import READY_TIMEOUT_S, SLOW_PLAN, table_scene
 
 from client.graspd_client import GrpcClient, PlanError, RestClient, npy_bytes, ssl_context
 from client.local_server import LocalServer, graspd_command
@@ -38,15 +38,12 @@ from service.serving.metrics import Metrics
 from service.serving.settings import Settings, add_arguments, settings_from
 
 KEYS = ("key-one", "key-two")
-# Plans of the standard synthetic view that take long on purpose (dense voxels, many
-# seeds, the analytic scorer so that no model's cost enters). SLOW must outlast the 2 s
-# request timeout and leave time for four refused requests beside it; two DRAIN_PLANs
-# must still be running a few seconds after SIGTERM. Alone in process on a 2-core
-# x86_64 VM, SLOW takes 8.6 s and DRAIN_PLAN about twice that (the compiled sampler made
-# the earlier 400 x 16 and 600 x 24 fall under the 2 s timeout: 1.7 and 2.4 s). The grace
-# period is far above that because 1000 seeds x 32 orientations of the slower sampler,
-# two at a time, outlived a 60 s grace on a slower CI machine.
-SLOW = {"voxel_size": 0.002, "sampling": {"seeds_per_object": 2000, "orientations": 32}, "scorer": "analytic"}
+# SLOW (loopback.SLOW_PLAN, 8.6 s alone in process on a 2-core x86_64 VM) must outlast
+# the 2 s request timeout and leave time for four refused requests beside it; two
+# DRAIN_PLANs (about twice as long each) must still be running a few seconds after
+# SIGTERM. The grace period is far above that because 1000 seeds x 32 orientations of
+# the slower sampler of old, two at a time, outlived a 60 s grace on a slower CI machine.
+SLOW = SLOW_PLAN
 DRAIN_PLAN = {"voxel_size": 0.002, "sampling": {"seeds_per_object": 2000, "orientations": 64}, "scorer": "analytic"}
 BIG_LIMITS = ["--max-points", "400000", "--max-body-bytes", str(8 << 20)]
 
