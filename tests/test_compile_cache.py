@@ -22,8 +22,8 @@ from service.pipeline import completion, filtering, jaw_check, shape_classes
 from service.runtime.compile_cache import compile_kernels, seed_compile_cache
 copied = seed_compile_cache()
 compile_kernels(Path("models"))
-kernels = [jaw_check._check_frames, filtering._voxel_means, filtering._nearest_within,
-           completion._highest_within, shape_classes._farthest_from]
+kernels = [jaw_check._check_frames, filtering._nearest_within, completion._highest_within,
+           shape_classes._farthest_from]
 print(json.dumps({"copied": copied, "hits": sum(sum(k.stats.cache_hits.values()) for k in kernels),
                   "misses": sum(sum(k.stats.cache_misses.values()) for k in kernels)}))
 """
@@ -63,7 +63,7 @@ def test_a_seeded_cache_is_loaded_not_compiled(tmp_path) -> None:
     )
     assert "compiled kernels:" in built.stdout
     seeded = run_python(PLAN_AND_COUNT, {**env, "NUMBA_CACHE_DIR": str(empty), SEED_VARIABLE: str(seed)})
-    assert seeded["copied"] > 0 and seeded["hits"] >= 5 and seeded["misses"] == 0
+    assert seeded["copied"] > 0 and seeded["hits"] >= 4 and seeded["misses"] == 0
     # without the seed the same process compiles them
     cold = run_python(PLAN_AND_COUNT, {**env, "NUMBA_CACHE_DIR": str(tmp_path / "cold")})
-    assert cold["copied"] == 0 and cold["hits"] == 0 and cold["misses"] >= 5
+    assert cold["copied"] == 0 and cold["hits"] == 0 and cold["misses"] >= 4

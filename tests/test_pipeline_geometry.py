@@ -140,18 +140,6 @@ def test_same_seed_same_plan_and_seed_changes_sampling() -> None:
     assert not np.array_equal(first.grasps.array, other.grasps.array)
 
 
-def test_the_order_of_the_points_does_not_change_the_plan() -> None:
-    # The voxel grid hands on its voxels in grid order, so nothing after it sees the
-    # order the points came in (only each voxel's sum may round otherwise).
-    rendered = synthetic.render_point_cloud(
-        synthetic.standard_scene(seed=1), noise_std=0.001, rng=np.random.default_rng(3)
-    )
-    shuffled = rendered.points_world[np.random.default_rng(5).permutation(len(rendered.points_world))]
-    first, second = plan(rendered.points_world, PlanOptions(seed=7)), plan(shuffled, PlanOptions(seed=7))
-    assert [o.point_count for o in first.objects] == [o.point_count for o in second.objects]
-    np.testing.assert_allclose(first.grasps.array, second.grasps.array, rtol=0, atol=1e-9)
-
-
 def test_a_plan_on_threads_is_the_plan_on_one() -> None:
     rendered = synthetic.render_point_cloud(synthetic.standard_scene(seed=0))
     options = PlanOptions(camera_pose=Transform.from_matrix(rendered.T_world_camera), seed=3)

@@ -7,7 +7,6 @@ import importlib.metadata
 from pathlib import Path
 
 import numpy as np
-import open3d as o3d
 import pytest
 from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
@@ -23,7 +22,6 @@ from service.pipeline.filtering import drop_non_finite, mean_distance_outliers, 
 from service.pipeline.run import plan
 from service.pipeline.scoring import force_closure_mu, quality_class, rank_grasps, rotation_distance
 from service.pipeline.support_plane import find_support_plane
-from service.scenes import synthetic
 
 
 def test_array_helpers_are_numpys_reductions() -> None:
@@ -243,22 +241,6 @@ def test_voxel_size_floor() -> None:
         FilterParams(voxel_size=1e-6).validate()
 
 
-@pytest.mark.parametrize("order", ["scan", "shuffled"])
-def test_voxel_grid_is_open3ds_voxel_for_voxel(order: str) -> None:
-    """The same voxel means as Open3D's voxel_down_sample, bit for bit, in grid order."""
-    points = synthetic.render_point_cloud(synthetic.standard_scene(seed=0)).points_world.astype(np.float64)
-    if order == "shuffled":
-        points = points[np.random.default_rng(0).permutation(len(points))]
-    for voxel_size, offset in ((0.005, 0.0), (0.003, 0.0), (0.005, 1234.5)):
-        ours = voxel_downsample(points + offset, voxel_size)
-        cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points + offset))
-        theirs = np.asarray(cloud.voxel_down_sample(voxel_size).points)
-        np.testing.assert_array_equal(ours[np.lexsort(ours.T)], theirs[np.lexsort(theirs.T)])
-    # in grid order, whatever order the points came in
-    shuffled = points[np.random.default_rng(1).permutation(len(points))]
-    np.testing.assert_allclose(voxel_downsample(shuffled, 0.005), voxel_downsample(points, 0.005), rtol=0, atol=1e-12)
-
-
 def test_filter_drops_non_finite_rows_and_refuses_a_cloud_too_wide_to_voxelise() -> None:
     rng = np.random.default_rng(1)
     points = rng.uniform(-0.2, 0.2, (1000, 3))
@@ -271,12 +253,6 @@ def test_filter_drops_non_finite_rows_and_refuses_a_cloud_too_wide_to_voxelise()
     far = np.vstack([points, [[2e7, 0.0, 0.0]]])
     with pytest.raises(InvalidArgument, match=r"cloud.points: the cloud spans 2e\+07 m, more than a 0.005 m voxel"):
         voxel_downsample(far, 0.005)
-    # far in all three directions: each axis indexes, their product does not
-    cube = np.vstack([points, [[3e4, 3e4, 3e4]]])
-    with pytest.raises(InvalidArgument, match=r"cloud.points: the cloud spans \[3.*voxels, more than it can index"):
-        voxel_downsample(cube, 0.005)
-    # a stray point far along one axis only still fits
-    assert len(voxel_downsample(np.vstack([points, [[1e4, 0.0, 0.0]]]), 0.005)) <= len(points) + 1
     # a cloud whose |coordinates| are large but whose extent is not is still downsampled
     shifted = points + 6e6
     assert 0 < len(voxel_downsample(shifted, 0.005)) <= len(points)

@@ -13,6 +13,7 @@ from dataclasses import dataclass
 
 import numba
 import numpy as np
+import open3d as o3d
 from scipy.spatial import cKDTree
 
 from service.core.arrays import in_box
@@ -21,8 +22,6 @@ from service.core.params import FilterParams
 
 # Neighbours the outlier rule's mean distance is taken over, at most.
 OUTLIER_NEIGHBOURS = 32
-# An empty slot of the voxel hash table (no voxel index is negative).
-_EMPTY = -1
 
 
 @dataclass(frozen=True)
@@ -52,128 +51,35 @@ def crop_to_workspace(points: np.ndarray, params: FilterParams) -> np.ndarray:
 
 
 def voxel_downsample(points: np.ndarray, voxel_size: float) -> np.ndarray:
-    """The mean of the points in each ``voxel_size`` cube of a grid anchored half a voxel
-    below the cloud's minimum: Open3D's ``voxel_down_sample``, value for value (the same
-    voxels, each the same sum in the same order over its points), in the order of the
-    voxels' grid indices instead of Open3D's hash-table order."""
-    if voxel_size <= 0 or len(points) == 0:
+    """Open3D's voxel grid: the mean of the points in each ``voxel_size`` cube.
+
+    A compiled one-pass grid with the same means to the bit was 1.4-2x faster (8.9 vs
+    12.6 ms on the 294k-point standard view) and was left out: it cannot hand the voxels
+    on in Open3D's (hash-table) order, and any other order re-draws the seeded samples.
+    In ``graspd bench sim --scene single --rounds 100 --family held_out --planners
+    success`` at seeds 2026-2028, the rounds whose first grasp changed under a grid-index
+    order went worse 15 times and better 3 times (success on fitting objects 88.1% ->
+    85.5% pooled), and under a hashed order 7 against 2: not understood, and not a
+    price worth 4 ms."""
+    if voxel_size <= 0:
         return points
-    points = np.ascontiguousarray(points, dtype=np.float64)
-    low, high = _bounds(points)
-    # The grid is indexed with int32 per axis, as Open3D's: a cloud wider than ~2^31
-    # voxels (one stray point far away, no workspace given) cannot be; say which field
-    # to fix.
-    extent = float((high - low).max())
-    if extent >= (2**31 - 1) * voxel_size:
+    # Open3D indexes voxels with int32: a cloud wider than ~2^31 voxels (one stray point far
+    # away, no workspace given) makes it throw; say which field to fix instead.
+    # The largest |coordinate| bounds the extent (one flat pass, half the time of three
+    # column ranges; numpy's axis-0 reduction of an (N, 3) array is ten times slower):
+    # only a cloud that might be too wide gets its exact extent.
+    limit = (2**31 - 1) * voxel_size
+    bound = 2.0 * float(np.abs(points).max()) if len(points) else 0.0
+    extent = max(float(np.ptp(points[:, axis])) for axis in range(3)) if bound >= limit else bound
+    if extent >= limit:
         raise InvalidArgument(
             "cloud.points",
             f"the cloud spans {extent:.3g} m, more than a {voxel_size} m voxel grid can index "
             f"({voxel_size * (2**31 - 1):.3g} m); "
             "crop it with the workspace option or drop the far points",
         )
-    low -= voxel_size * 0.5  # Open3D's grid origin
-    span = np.floor((high - low) / voxel_size).astype(np.int64) + 1
-    if float(span[0]) * float(span[1]) * float(span[2]) >= 2.0**62:
-        raise InvalidArgument(
-            "cloud.points",
-            f"the cloud spans {(high - low).round(1).tolist()} m: a {voxel_size} m voxel grid over that has "
-            f"{float(span[0]) * float(span[1]) * float(span[2]):.3g} voxels, more than it can index (2^62); "
-            "crop it with the workspace option or drop the far points",
-        )
-    means, keys = _voxel_means(points, low, float(voxel_size), span[1], span[2])
-    # In the grid's (x, y, z) index order (the keys' order): what comes out does not
-    # hang on the order the points came in (nor does anything after it), so a shuffled
-    # cloud plans alike.
-    return means[np.argsort(keys)]
-
-
-@numba.njit(cache=True, nogil=True)
-def _bounds(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    # Per-axis min and max in one pass (numpy's axis-0 reductions of an (N, 3) array
-    # take ten times as long).
-    low, high = points[0].copy(), points[0].copy()
-    for p in range(points.shape[0]):
-        for axis in range(3):
-            low[axis] = min(low[axis], points[p, axis])
-            high[axis] = max(high[axis], points[p, axis])
-    return low, high
-
-
-@numba.njit(cache=True, nogil=True)
-def _voxel_means(
-    points: np.ndarray, low: np.ndarray, voxel_size: float, span_y: int, span_z: int
-) -> tuple[np.ndarray, np.ndarray]:
-    # One pass over the points with an open-addressing hash table from voxel to output
-    # row (Open3D's std::unordered_map is most of its time), keyed by the voxel's
-    # (i * span_y + j) * span_z + k. No fastmath: the voxel of a point and the means
-    # must be Open3D's to the bit. Returns the means and their keys, in the order the
-    # voxels were first met.
-    n = points.shape[0]
-    low_x, low_y, low_z = low[0], low[1], low[2]
-    bits = 12
-    table_key = np.full(1 << bits, _EMPTY, dtype=np.int64)
-    table_row = np.empty(1 << bits, dtype=np.int32)
-    sums = np.empty((n, 3))
-    counts = np.empty(n, dtype=np.int64)
-    keys = np.empty(n, dtype=np.int64)
-    used = 0
-    last, row = np.int64(_EMPTY), 0
-    for p in range(n):
-        x, y, z = points[p, 0], points[p, 1], points[p, 2]
-        i = np.int64(np.floor((x - low_x) / voxel_size))
-        j = np.int64(np.floor((y - low_y) / voxel_size))
-        k = np.int64(np.floor((z - low_z) / voxel_size))
-        key = (i * span_y + j) * span_z + k
-        if key != last:  # scans meet the same voxel again and again
-            if 2 * (used + 1) > table_key.shape[0]:  # keep the table at most half full
-                bits += 1
-                table_key, table_row = _grow(table_key, table_row, bits)
-            mask = (1 << bits) - 1
-            slot = _slot(key, bits)
-            while True:
-                if table_key[slot] == _EMPTY:
-                    row = used
-                    used += 1
-                    table_key[slot], table_row[slot], keys[row] = key, row, key
-                    sums[row, 0], sums[row, 1], sums[row, 2], counts[row] = 0.0, 0.0, 0.0, 0
-                    break
-                if table_key[slot] == key:
-                    row = int(table_row[slot])
-                    break
-                slot = (slot + 1) & mask
-            last = key
-        sums[row, 0] += x
-        sums[row, 1] += y
-        sums[row, 2] += z
-        counts[row] += 1
-    out = np.empty((used, 3))
-    for row in range(used):
-        out[row, 0] = sums[row, 0] / counts[row]
-        out[row, 1] = sums[row, 1] / counts[row]
-        out[row, 2] = sums[row, 2] / counts[row]
-    return out, keys[:used]
-
-
-@numba.njit(cache=True, nogil=True)
-def _slot(key: np.int64, bits: int) -> np.int64:
-    # Fibonacci hashing: the top bits of key * 2^64 / phi (wrapping).
-    return np.int64((np.uint64(key) * np.uint64(0x9E3779B97F4A7C15)) >> np.uint64(64 - bits))
-
-
-@numba.njit(cache=True, nogil=True)
-def _grow(table_key: np.ndarray, table_row: np.ndarray, bits: int) -> tuple[np.ndarray, np.ndarray]:
-    new_key = np.full(1 << bits, _EMPTY, dtype=np.int64)
-    new_row = np.empty(1 << bits, dtype=np.int32)
-    mask = (1 << bits) - 1
-    for old in range(table_key.shape[0]):
-        if table_key[old] == _EMPTY:
-            continue
-        slot = _slot(table_key[old], bits)
-        while new_key[slot] != _EMPTY:
-            slot = (slot + 1) & mask
-        new_key[slot] = table_key[old]
-        new_row[slot] = table_row[old]
-    return new_key, new_row
+    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
+    return np.asarray(pcd.voxel_down_sample(voxel_size).points)
 
 
 def mean_distance_outliers(
