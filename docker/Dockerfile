@@ -84,9 +84,9 @@ FROM runtime AS server
 COPY --from=build /opt/graspd /opt/graspd
 COPY --chown=10001:10001 models /app/models
 # The compiled kernels, made once here: each replica copies them into its tmpfs at start
-# (service/runtime/compile_cache.py) instead of compiling them (4-8 s on two cores).
+# (service/serving/compile_cache.py) instead of compiling them (4-8 s on two cores).
 ENV GRASPD_COMPILE_CACHE=/opt/graspd/compile-cache
-RUN NUMBA_CACHE_DIR="$GRASPD_COMPILE_CACHE" python -m service.runtime.compile_cache --models-dir /app/models
+RUN NUMBA_CACHE_DIR="$GRASPD_COMPILE_CACHE" python -m service.serving.compile_cache --models-dir /app/models
 USER 10001:10001
 # Fails the build if a library open3d or onnxruntime links against is missing, or the trim went too far.
 RUN python -c "import open3d, onnxruntime, service.serving.cli, service.pipeline.run" && graspd --version

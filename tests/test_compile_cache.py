@@ -10,7 +10,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from service.runtime.compile_cache import SEED_VARIABLE, seed_compile_cache
+from service.serving.compile_cache import SEED_VARIABLE, seed_compile_cache
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -19,7 +19,7 @@ PLAN_AND_COUNT = """
 import json
 from pathlib import Path
 from service.pipeline import completion, filtering, jaw_check, shape_classes
-from service.runtime.compile_cache import compile_kernels, seed_compile_cache
+from service.serving.compile_cache import compile_kernels, seed_compile_cache
 copied = seed_compile_cache()
 compile_kernels(Path("models"))
 kernels = [jaw_check._check_frames, filtering._nearest_within, completion._highest_within,
@@ -53,7 +53,7 @@ def test_a_seeded_cache_is_loaded_not_compiled(tmp_path) -> None:
     seed, empty = tmp_path / "seed", tmp_path / "tmpfs"
     env = {k: v for k, v in os.environ.items() if k not in (SEED_VARIABLE, "NUMBA_CACHE_DIR")}
     built = subprocess.run(
-        [sys.executable, "-m", "service.runtime.compile_cache", "--models-dir", "models"],
+        [sys.executable, "-m", "service.serving.compile_cache", "--models-dir", "models"],
         cwd=REPO,
         env={**env, "NUMBA_CACHE_DIR": str(seed)},
         capture_output=True,

@@ -18,10 +18,10 @@ from typing import Any
 
 import uvicorn
 
-from service.runtime.compile_cache import seed_compile_cache
 from service.runtime.model_slots import load_models
 from service.runtime.onnx_model import ModelLoadError
 from service.serving import logs
+from service.serving.compile_cache import seed_compile_cache
 from service.serving.dataplane import Planner
 from service.serving.grpc.server import create_grpc_server
 from service.serving.metrics import Metrics

@@ -61,7 +61,7 @@ def compile_kernels(models_dir: Path) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
-        prog="python -m service.runtime.compile_cache",
+        prog="python -m service.serving.compile_cache",
         description="Compile the pipeline's kernels into NUMBA_CACHE_DIR (the server image does, at build time).",
     )
     parser.add_argument("--models-dir", type=Path, required=True, help="the bundled models folder")
