@@ -165,7 +165,7 @@ class Settings(BaseSettings):
         ge=1,
         le=64,
         description="threads a plan's per-object work (shape-class inputs, hidden-side completion, sampling) "
-        "runs on, shared by the plans in flight; 1: each plan on its own thread",
+        "runs on, shared by the plans in flight; 1: each plan on its own thread (2 was slower on 2 cores)",
     )
 
     @classmethod
