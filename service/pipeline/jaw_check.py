@@ -60,7 +60,6 @@ def _check_frames(
     back = -finger_length - palm_depth
     half_max_width = max_width / 2
     tx, ty, tz = target[0], target[1], target[2]
-    ux, uy, uz = other[0], other[1], other[2]
     for c in range(origins.shape[0]):
         ox, oy, oz = origins[c, 0], origins[c, 1], origins[c, 2]
         xx, xy, xz = rotations[c, 0, 0], rotations[c, 1, 0], rotations[c, 2, 0]
@@ -96,35 +95,25 @@ def _check_frames(
         s = (y_min + y_max) / 2
         half_w = w / 2
         outer = half_w + finger_thickness
-        # Pass 2: a target point collides only under a finger, any other point inside
-        # the finger span (under the fingers or between them) collides, and any point
-        # in the palm box does.
-        # In blocks, so that a frame stops at the first block with a hit while each
-        # block's loop still vectorises.
+        # Pass 2: a target point collides only under a finger (|y| beyond half the
+        # opening), any other point inside the finger span (under the fingers or between
+        # them) collides, and any point in the palm box does. In blocks, so that a frame
+        # stops at the first block with a hit while each block's loop still vectorises.
         hits = 0
-        for start in range(0, tx.shape[0], _BLOCK):
-            if hits:
-                break
-            for p in range(start, min(start + _BLOCK, tx.shape[0])):
-                dx, dy, dz = tx[p] - ox, ty[p] - oy, tz[p] - oz
-                lx = dx * xx + dy * xy + dz * xz
-                ly = abs(dx * yx + dy * yy + dz * yz - s)
-                lz = abs(dx * zx + dy * zy + dz * zz)
-                under = (ly > half_w) & (ly <= outer)
-                finger = (lx <= 0.0) & (lx >= -finger_length) & (lz <= half_finger_breadth) & under
-                palm = (lx < -finger_length) & (lx >= back) & (ly <= half_palm_span) & (lz <= half_palm_breadth)
-                hits += 1 if finger | palm else 0
-        for start in range(0, ux.shape[0], _BLOCK):
-            if hits:
-                break
-            for p in range(start, min(start + _BLOCK, ux.shape[0])):
-                dx, dy, dz = ux[p] - ox, uy[p] - oy, uz[p] - oz
-                lx = dx * xx + dy * xy + dz * xz
-                ly = abs(dx * yx + dy * yy + dz * yz - s)
-                lz = abs(dx * zx + dy * zy + dz * zz)
-                finger = (lx <= 0.0) & (lx >= -finger_length) & (lz <= half_finger_breadth) & (ly <= outer)
-                palm = (lx < -finger_length) & (lx >= back) & (ly <= half_palm_span) & (lz <= half_palm_breadth)
-                hits += 1 if finger | palm else 0
+        for points, inner in ((target, half_w), (other, -1.0)):
+            xs, ys, zs = points[0], points[1], points[2]
+            for start in range(0, xs.shape[0], _BLOCK):
+                if hits:
+                    break
+                for p in range(start, min(start + _BLOCK, xs.shape[0])):
+                    dx, dy, dz = xs[p] - ox, ys[p] - oy, zs[p] - oz
+                    lx = dx * xx + dy * xy + dz * xz
+                    ly = abs(dx * yx + dy * yy + dz * yz - s)
+                    lz = abs(dx * zx + dy * zy + dz * zz)
+                    under = (ly > inner) & (ly <= outer)
+                    finger = (lx <= 0.0) & (lx >= -finger_length) & (lz <= half_finger_breadth) & under
+                    palm = (lx < -finger_length) & (lx >= back) & (ly <= half_palm_span) & (lz <= half_palm_breadth)
+                    hits += 1 if finger | palm else 0
         ok[c], width[c], shift[c] = hits == 0, w, s
 
 
