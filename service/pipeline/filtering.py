@@ -54,13 +54,14 @@ def voxel_downsample(points: np.ndarray, voxel_size: float) -> np.ndarray:
     """Open3D's voxel grid: the mean of the points in each ``voxel_size`` cube.
 
     A compiled one-pass grid with the same means to the bit was 1.4-2x faster (8.9 vs
-    12.6 ms on the 294k-point standard view) and was left out: it cannot hand the voxels
-    on in Open3D's (hash-table) order, and any other order re-draws the seeded samples.
-    In ``graspd bench sim --scene single --rounds 100 --family held_out --planners
-    success`` at seeds 2026-2028, the rounds whose first grasp changed under a grid-index
-    order went worse 15 times and better 3 times (success on fitting objects 88.1% ->
-    85.5% pooled), and under a hashed order 7 against 2: not understood, and not a
-    price worth 4 ms."""
+    12.6 ms on the 294k-point standard view) and is not used yet: it cannot hand the
+    voxels on in Open3D's (hash-table) order, and any other order re-draws the seeded
+    samples. In ``graspd bench sim --scene single --rounds 100 --family held_out
+    --planners success`` at seeds 2026-2028, the rounds whose first grasp changed under a
+    grid-index order went worse 15 times and better 3 (success on fitting objects 88.1%
+    -> 85.5% pooled): grid order biases something (not found). Under a hashed order
+    (Fibonacci hash of the voxel key) they went worse 8 times and better 4, 88.1% ->
+    87.5% pooled, which looks safe; more seeds before it goes in."""
     if voxel_size <= 0:
         return points
     # Open3D indexes voxels with int32: a cloud wider than ~2^31 voxels (one stray point far
