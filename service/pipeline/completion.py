@@ -26,7 +26,7 @@ import numba
 import numpy as np
 from scipy.spatial import ConvexHull, QhullError, cKDTree
 
-from service.pipeline.objects import ObjectCloud
+from service.pipeline.objects import ObjectCloud, per_object
 
 
 class FreeSpace:
@@ -168,4 +168,4 @@ def complete_scene(
     def complete(obj: ObjectCloud) -> ObjectCloud:
         return complete_hidden_sides(obj, spacing, free_space)
 
-    return list(executor.map(complete, objects) if executor is not None else map(complete, objects))
+    return per_object(complete, objects, executor)

@@ -8,10 +8,11 @@ three (C, P) GEMMs and some thirty elementwise passes over them, about 30 ms of 
 100 ms plan, nearly all of it on pairs that cannot matter: a point more than a
 finger's breadth off the closing plane, or behind the palm, touches nothing.
 
-Here one loop per candidate does the same tests in float64 and skips such a point
-after its first dot product, and the collision pass stops at the first hit. The
-numbers are the numpy version's up to float32 rounding, which that version used for
-speed (a frame whose test sits within ~1e-7 m of a limit can come out the other way).
+Here one loop per candidate does the same tests in float64 on each point, with
+selects instead of branches so that the compiler vectorises it, and the collision
+pass stops at the first block of points with a hit. The numbers are the numpy
+version's up to float32 rounding, which that version used for speed (a frame whose
+test sits within ~1e-7 m of a limit can come out the other way).
 
 Compiled by numba on first use and cached next to this file (or under
 ``NUMBA_CACHE_DIR``, which the read-only images point at a tmpfs); ``nogil`` so a
@@ -132,9 +133,9 @@ def check_frames(
     ``points`` (P, 3) and ``origins`` (C, 3) fingertip centres in the table frame,
     ``rotations`` (C, 3, 3) grasp frames (columns approach x, closing y, z), ``depths``
     (C,) contact depth behind the fingertips, ``is_target`` (P,) the target's points.
-    Returns (ok (C,), width (C,) the opening (max_width where not ok), shift (C,) along
-    y that centres the jaws on the target, y_contact (C, 2) the contacts' local y
-    before the shift, 0 where the tube holds no point)."""
+    Returns (ok (C,), width (C,) the opening (max_width where the pads hold no fitting
+    pair), shift (C,) along y that centres the jaws on the target, y_contact (C, 2) the
+    contacts' local y before the shift, 0 where the tube holds no point)."""
     n = len(origins)
     ok, width, shift = np.zeros(n, dtype=bool), np.empty(n), np.empty(n)
     y_contact = np.zeros((n, 2))

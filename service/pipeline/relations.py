@@ -152,7 +152,7 @@ def object_features(
         id=int(object_id),
         normal=normal,
         mean_height=float(points[:, 2].mean()) if len(points) else 0.0,
-        rectangle=(top_view_rectangle(points) if rectangle is None else rectangle) if len(points) else Polygon(),
+        rectangle=rectangle if rectangle is not None else top_view_rectangle(points) if len(points) else Polygon(),
         upper_points=upper,
     )
 

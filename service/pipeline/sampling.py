@@ -60,7 +60,7 @@ from service.core.grasp import GraspBatch
 from service.core.gripper import GripperGeometry
 from service.core.params import SampleParams
 from service.pipeline.jaw_check import check_frames
-from service.pipeline.objects import ObjectCloud
+from service.pipeline.objects import ObjectCloud, per_object
 
 TABLE_CLEARANCE = 0.002  # m between the lowest gripper corner and the table plane
 MIN_DEPTH = 0.005  # m: shallower contacts sit on the very edge of the pads
@@ -374,6 +374,4 @@ def sample_grasps(
     def grasps_on(index: int) -> GraspBatch:
         return grasps_from_seeds(objects[index], seeds[index], obstacles, obstacle_labels, gripper, params, mu_max)
 
-    indices = range(len(objects))
-    batches = list(executor.map(grasps_on, indices) if executor is not None else map(grasps_on, indices))
-    return GraspBatch.concatenate(batches)
+    return GraspBatch.concatenate(per_object(grasps_on, range(len(objects)), executor))

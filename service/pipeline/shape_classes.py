@@ -41,7 +41,7 @@ from typing import Any, Protocol
 import numba
 import numpy as np
 
-from service.pipeline.objects import ObjectCloud
+from service.pipeline.objects import ObjectCloud, per_object
 
 SHAPE_CLASSES: tuple[str, ...] = ("cube", "cylinder", "pyramid", "other")
 
@@ -227,7 +227,7 @@ def classify_objects(
     def prepare(obj: ObjectCloud) -> dict[str, np.ndarray]:
         return prepare_classifier_input(obj.points, params)
 
-    batch = stack_inputs(list(executor.map(prepare, objects) if executor is not None else map(prepare, objects)))
+    batch = stack_inputs(per_object(prepare, objects, executor))
     probabilities = np.asarray(model.run(batch), dtype=np.float64)
     classes = model.classes or SHAPE_CLASSES
     labels = []
