@@ -20,10 +20,9 @@ TEST_MAX_BODY_BYTES = 1 << 20  # 1 MiB: also the gRPC max message size
 TEST_MAX_LIST_POINTS = 8_000
 READY_TIMEOUT_S = 90.0
 # A plan of the standard synthetic view that takes long on purpose (dense voxels, many
-# seeds, the analytic scorer so that no model's cost enters): 8.6 s alone in process on a
-# 2-core x86_64 VM. Tests that need a replica busy for seconds (timeouts, overload,
-# retries, a grace period) send it. (The compiled sampler had made 400 seeds x 16
-# orientations, 1.7 s, too quick to outlast a 2 s timeout.)
+# seeds, the analytic scorer so that no model's cost enters). Tests that need a replica
+# busy for seconds (timeouts, overload, retries, a grace period) send it. The compiled
+# sampler had made 400 seeds x 16 orientations too quick to outlast a 2 s timeout.
 SLOW_PLAN = {"voxel_size": 0.002, "sampling": {"seeds_per_object": 2000, "orientations": 32}, "scorer": "analytic"}
 
 

@@ -38,11 +38,12 @@ from service.serving.metrics import Metrics
 from service.serving.settings import Settings, add_arguments, settings_from
 
 KEYS = ("key-one", "key-two")
-# SLOW (loopback.SLOW_PLAN, 8.6 s alone in process on a 2-core x86_64 VM) must outlast
-# the 2 s request timeout and leave time for four refused requests beside it; two
-# DRAIN_PLANs (about twice as long each) must still be running a few seconds after
-# SIGTERM. The grace period is far above that because 1000 seeds x 32 orientations of
-# the slower sampler of old, two at a time, outlived a 60 s grace on a slower CI machine.
+# SLOW (loopback.SLOW_PLAN) must outlast the 2 s request timeout and leave time for four
+# refused requests beside it; two DRAIN_PLANs (twice the orientations) must still be
+# running a few seconds after SIGTERM. `pytest tests/test_operations.py --durations=5`
+# on a 2-core x86_64 VM: the REST timeout test 11.7 s, the drain test 34.9 s. The grace
+# period is far above that because 1000 seeds x 32 orientations of the slower sampler of
+# old, two at a time, outlived a 60 s grace on a slower CI machine.
 SLOW = SLOW_PLAN
 DRAIN_PLAN = {"voxel_size": 0.002, "sampling": {"seeds_per_object": 2000, "orientations": 64}, "scorer": "analytic"}
 BIG_LIMITS = ["--max-points", "400000", "--max-body-bytes", str(8 << 20)]
@@ -442,7 +443,7 @@ def test_sigterm_drains_then_finishes_in_flight_plans(tmp_path, slow_cloud) -> N
 
 
 def test_a_plan_outliving_the_shutdown_grace_gets_503_shutting_down_not_a_500(tmp_path, slow_cloud) -> None:
-    # A SLOW plan takes well over the 2 s grace (8.6 s alone on a 2-core VM).
+    # A SLOW plan takes well over the 2 s grace (this test 13.0 s with --durations, 2-core VM).
     server = LocalServer(
         tmp_path / "serve.log",
         extra_args=["--drain-delay-s", "0", "--shutdown-grace-s", "2", "--request-timeout-s", "240", *BIG_LIMITS],

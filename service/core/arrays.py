@@ -1,10 +1,9 @@
 """Reductions over (N, 3) point arrays that numpy does slowly.
 
 numpy reduces a C-ordered (N, 3) array along axis 0 with a strided inner loop over
-rows, and along axis 1 with one tiny loop per row: on 2,000 points ``min(axis=0)``
-plus ``max(axis=0)`` take 160 us where the same on a contiguous transposed copy
-takes 8 us, and a box test ending in ``.all(axis=1)`` is 8x slower than comparing
-the columns. These give the same values (min, max and comparisons are exact).
+rows, and along axis 1 with one tiny loop per row, both far slower than the same
+reduction over a contiguous transposed copy or over the three columns. These give
+the same values (min, max and comparisons are exact).
 """
 
 from __future__ import annotations

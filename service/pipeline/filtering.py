@@ -53,8 +53,8 @@ def crop_to_workspace(points: np.ndarray, params: FilterParams) -> np.ndarray:
 def voxel_downsample(points: np.ndarray, voxel_size: float) -> np.ndarray:
     """Open3D's voxel grid: the mean of the points in each ``voxel_size`` cube.
 
-    A compiled one-pass grid with the same means to the bit was 1.4-2x faster (8.9 vs
-    12.6 ms on the 294k-point standard view) and is not used yet: it cannot hand the
+    A compiled one-pass grid with the same means to the bit (7503686) was faster in
+    ad-hoc timings and is not used yet: it cannot hand the
     voxels on in Open3D's (hash-table) order, and any other order re-draws the seeded
     samples. In ``graspd bench sim --scene single --rounds 100 --family held_out
     --planners success`` at seeds 2026-2028, the rounds whose first grasp changed under a
