@@ -224,15 +224,25 @@ def _vec(value: Any) -> Any:
     return value
 
 
+def _box(value: Any) -> Any:
+    if not isinstance(value, dict):
+        return value
+    return {key: _vec(v) if key in ("lower", "upper") else v for key, v in value.items()}
+
+
 def normalize_options(options: dict[str, Any] | None) -> dict[str, Any]:
-    """Vectors given as [x, y, z] -> {"x", "y", "z"} (the wire form); copies."""
+    """Vectors given as [x, y, z] -> {"x", "y", "z"} (the wire form): the workspace and the
+    sampling reach limit (``approach_axis``, ``reachable_box``); copies."""
     options = dict(options or {})
-    if isinstance(options.get("workspace"), dict):
-        workspace = dict(options["workspace"])
-        for key in ("lower", "upper"):
-            if key in workspace:
-                workspace[key] = _vec(workspace[key])
-        options["workspace"] = workspace
+    if "workspace" in options:
+        options["workspace"] = _box(options["workspace"])
+    if isinstance(options.get("sampling"), dict):
+        sampling = dict(options["sampling"])
+        if "approach_axis" in sampling:
+            sampling["approach_axis"] = _vec(sampling["approach_axis"])
+        if "reachable_box" in sampling:
+            sampling["reachable_box"] = _box(sampling["reachable_box"])
+        options["sampling"] = sampling
     return options
 
 

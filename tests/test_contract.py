@@ -249,6 +249,8 @@ _BAD = {
     "segment.method": "kmeans",
     "score.scorer": "best",
     "filter.workspace": Workspace((0.0, 0.0, 0.0), (1.0, -1.0, 1.0)),
+    "sample.reachable_box": Workspace((0.0, 0.0, 0.0), (1.0, 1.0, -1.0)),
+    "sample.approach_axis": (0.0, 0.0, 0.0),
     "order.class_scores": {"sphere": 0.5},
     "seed": -1,
     "camera_pose": Transform(translation=np.array([np.nan, 0.0, 0.0])),
@@ -312,6 +314,17 @@ WIRE_ERRORS = [
         {"workspace": {"lower": {"x": 0, "y": 0, "z": 0}, "upper": {"x": 1, "y": -1, "z": 1}}},
         "options.workspace",
         "lower ",  # then lower and upper, "must be < upper" and "on every axis"
+    ),
+    (
+        {"sampling": {"max_approach_angle_deg": 181}},
+        "options.sampling.max_approach_angle_deg",
+        "must be in [0.0, 180.0]",
+    ),
+    ({"sampling": {"approach_axis": {"x": 0, "y": 0, "z": 0}}}, "options.sampling.approach_axis", "must be 3 finite numbers, not all zero"),
+    (
+        {"sampling": {"reachable_box": {"lower": {"x": 0, "y": 0, "z": 1}, "upper": {"x": 1, "y": 1, "z": 0}}}},
+        "options.sampling.reachable_box",
+        "lower [0.0, 0.0, 1.0] must be < upper [1.0, 1.0, 0.0] on every axis",
     ),
 ]
 

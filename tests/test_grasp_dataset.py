@@ -162,7 +162,7 @@ def test_recheck_keeps_what_sample_grasps_keeps() -> None:
     obstacles, labels = scene_obstacles(scene.object_points, scene.labels, scene.objects, objects)
     gripper, params, mu_max = options.gripper, options.sample, max(options.score.friction_grid)
 
-    kept = sample_grasps(objects, obstacles, labels, gripper, params, mu_max, np.random.default_rng(11))
+    kept = sample_grasps(objects, obstacles, labels, gripper, params, mu_max, np.random.default_rng(11)).grasps
     rng = np.random.default_rng(11)  # the same draws, object by object, as sample_grasps makes
     frames = [candidate_frames(obj, gripper, params, mu_max, rng) for obj in objects]
     origins, rotations, depths = (np.concatenate([f[i] for f in frames]) for i in range(3))

@@ -98,7 +98,7 @@ from service.core.transform import Transform
 from service.pipeline.learned_quality import CROP, closing_region_points
 from service.pipeline.run import sample_scene, segment_scene, validate_points
 from service.pipeline.sampling import (
-    approach_within_limit,
+    ReachLimit,
     place_and_check_candidates,
 )
 from service.pipeline.scoring import evaluate_grasps, force_closure_mu, quality_class
@@ -370,7 +370,7 @@ def recheck_candidates(
     demands of its own: the approach limit, then ``place_and_check_candidates`` per
     target object (its points are the target, the rest obstacles). The kept grasps,
     in the order given."""
-    keep = approach_within_limit(rotations, sample_params)
+    keep = ReachLimit.from_params(sample_params).approach_ok(rotations)
     origins, rotations, depths, object_ids = origins[keep], rotations[keep], depths[keep], object_ids[keep]
     n = len(rotations)
     ok, positions, widths, contacts = np.zeros(n, bool), np.zeros((n, 3)), np.zeros(n), np.zeros((n, 2, 3))

@@ -61,7 +61,9 @@ def _check_range(field_name: str, value: float, low: float, high: float, *, low_
 
 @dataclass(frozen=True)
 class Workspace:
-    """Axis-aligned box in the cloud's frame; points outside are dropped (passthrough)."""
+    """Axis-aligned box in the cloud's frame: the passthrough crop of the points
+    (``FilterParams.workspace``) and the reachable box of the grasp positions
+    (``SampleParams.reachable_box``)."""
 
     lower: tuple[float, float, float]
     upper: tuple[float, float, float]
@@ -150,8 +152,12 @@ class SampleParams:
     """Stage 3. Antipodal candidates: ``seeds_per_object`` surface points, each paired
     with an opposing surface point inside the widest friction cone of the grid;
     ``orientations`` gripper rotations about the closing axis (Darboux frame, as
-    GPD), kept only when the approach points into the support plane's half-space
-    by at most ``max_approach_angle_deg`` from straight down."""
+    GPD), kept only when the robot can reach them: the approach never from under the
+    table and at most ``max_approach_angle_deg`` from ``approach_axis`` (in the
+    cloud's frame; None = straight down into the support plane), and the grasp
+    position inside ``reachable_box`` (cloud frame; None = anywhere). A robot
+    mounted at an angle, or one that reaches a table only from one side, sends its
+    own cone and box (``service.pipeline.sampling.ReachLimit``)."""
 
     seeds_per_object: int = 48
     orientations: int = 8
@@ -159,6 +165,8 @@ class SampleParams:
     # default: it added frames to check and no measured success (see the sampling module)
     level_orientations: int = 0
     max_approach_angle_deg: float = 90.0
+    approach_axis: tuple[float, float, float] | None = None  # cloud frame, any length > 0
+    reachable_box: Workspace | None = None
     contact_depth: float = 0.02  # contacts this far behind the fingertips (mid-pad on Baxter)
     width_margin: float = 0.006  # opening beyond the object's extent (3 mm a side)
     complete_hidden_sides: bool = True  # infer unseen side walls (service.pipeline.completion)
@@ -168,6 +176,15 @@ class SampleParams:
         _check_range("sample.orientations", self.orientations, 1, 64)
         _check_range("sample.level_orientations", self.level_orientations, 0, self.orientations)
         _check_range("sample.max_approach_angle_deg", self.max_approach_angle_deg, 0.0, 180.0)
+        if self.approach_axis is not None:
+            axis = np.asarray(self.approach_axis, dtype=float)
+            if axis.shape != (3,) or not np.isfinite(axis).all() or np.linalg.norm(axis) < 1e-6:
+                raise InvalidArgument(
+                    "sample.approach_axis",
+                    f"must be 3 finite numbers, not all zero (a direction in the cloud frame), got {axis.tolist()}",
+                )
+        if self.reachable_box is not None:
+            self.reachable_box.validate("sample.reachable_box")
         _check_range("sample.contact_depth", self.contact_depth, 0.0, 0.2)
         _check_range("sample.width_margin", self.width_margin, 0.0, 0.1)
 

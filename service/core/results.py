@@ -47,8 +47,9 @@ class SecurityScore:
 
 # Why an object gets no grasps (the names are graspd.v1's SceneObject.DeclineCode):
 # WIDER_THAN_OPENING and BELOW_MIN_P_SUCCESS are declines (the service could offer a grasp
-# and chooses not to: ``DeclineParams``); NO_CANDIDATE is not: no grasp was found at all.
-DeclineCode = Literal["NOT_DECLINED", "WIDER_THAN_OPENING", "BELOW_MIN_P_SUCCESS", "NO_CANDIDATE"]
+# and chooses not to: ``DeclineParams``); NO_CANDIDATE and OUT_OF_REACH are not: no grasp
+# was found at all, or none inside the request's reach limit (``SampleParams``).
+DeclineCode = Literal["NOT_DECLINED", "WIDER_THAN_OPENING", "BELOW_MIN_P_SUCCESS", "NO_CANDIDATE", "OUT_OF_REACH"]
 DECLINES: tuple[DeclineCode, ...] = ("WIDER_THAN_OPENING", "BELOW_MIN_P_SUCCESS")
 
 

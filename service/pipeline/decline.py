@@ -19,11 +19,15 @@ and one finding, each with a reason in words (``SceneObject.declined``) and a co
   the per-object and overall top-k, so the others fill the freed places.
 - ``NO_CANDIDATE`` (not a decline): no collision-free candidate at all, or none
   the scorer kept.
+- ``OUT_OF_REACH`` (not a decline either): the sampler found grasp frames or
+  collision-free grasps on it, but none inside the request's reach limit (the
+  approach cone and reachable box of ``SampleParams``): the robot should move, or
+  widen the limit, rather than wait for a better view.
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -93,16 +97,27 @@ def min_p_success_for(
 
 
 def decline_after_scoring(
-    scored: GraspBatch, keep: np.ndarray, object_ids: Sequence[int], min_p_success: float, scorer: str
+    scored: GraspBatch,
+    keep: np.ndarray,
+    object_ids: Sequence[int],
+    min_p_success: float,
+    scorer: str,
+    out_of_reach: Mapping[int, str] | None = None,
 ) -> tuple[np.ndarray, dict[int, Decline]]:
     """The scorer's ``keep`` less the grasps of declined objects, and object id -> decline
-    (or ``NO_CANDIDATE``) for ``object_ids`` (the objects not declined before scoring).
-    ``scored``: every candidate, its p_success column filled when ``min_p_success`` > 0."""
+    (or ``NO_CANDIDATE`` / ``OUT_OF_REACH``) for ``object_ids`` (the objects not declined
+    before scoring). ``scored``: every candidate, its p_success column filled when
+    ``min_p_success`` > 0. ``out_of_reach``: object id -> why the sampler's reach limit
+    left it none (``service.pipeline.sampling.SampledGrasps``)."""
     ids, keep = scored.object_ids, np.asarray(keep, dtype=bool)
+    out_of_reach = out_of_reach or {}
     declines: dict[int, Decline] = {}
     for object_id in object_ids:
         mine = ids == object_id
         candidates = int(mine.sum())
+        if candidates == 0 and object_id in out_of_reach:
+            declines[object_id] = Decline("OUT_OF_REACH", f"out of reach: {out_of_reach[object_id]}")
+            continue
         if candidates == 0:
             declines[object_id] = Decline("NO_CANDIDATE", "no collision-free grasp found")
             continue

@@ -28,7 +28,7 @@ from service.pipeline.grasp_order import order_scene
 from service.pipeline.normals import estimate_normals
 from service.pipeline.objects import ObjectCloud, describe_objects
 from service.pipeline.relations import features_of, predict_relations
-from service.pipeline.sampling import sample_grasps, scene_obstacles
+from service.pipeline.sampling import ReachLimit, sample_grasps, scene_obstacles
 from service.pipeline.scoring import rank_grasps, score_candidates
 from service.pipeline.segmentation import segment_instances
 from service.pipeline.shape_classes import classify_objects
@@ -161,6 +161,7 @@ class SampledScene:
     obstacles: np.ndarray  # (P, 3) every point above the table, inferred walls included
     obstacle_labels: np.ndarray  # (P,) object id, -1 for points in no object
     candidates: GraspBatch
+    out_of_reach: dict[int, str]  # object id -> why the reach limit left it no candidate
 
 
 def sample_scene(
@@ -180,7 +181,7 @@ def sample_scene(
     # Everything above the table can collide: every object (with its inferred walls)
     # and the points that belong to no object.
     obstacles, obstacle_labels = scene_obstacles(scene.object_points, scene.labels, scene.objects, grasp_objects)
-    candidates = sample_grasps(
+    sampled = sample_grasps(
         grasp_objects,
         obstacles,
         obstacle_labels,
@@ -189,8 +190,9 @@ def sample_scene(
         max(options.score.friction_grid),
         rng,
         executor,
+        ReachLimit.from_params(options.sample, scene.T_table_cloud),
     )
-    return SampledScene(grasp_objects, obstacles, obstacle_labels, candidates)
+    return SampledScene(grasp_objects, obstacles, obstacle_labels, sampled.grasps, sampled.out_of_reach)
 
 
 def default_scorer(models: LoadedModels) -> str:
@@ -293,7 +295,7 @@ def plan(
             scored = scored.with_p_success(p_success(calibration, scored.scores, scorer))
     with timer.stage("decline"):
         undecided = [obj.id for obj in grasp_objects if obj.id not in declines]
-        keep, found = decline_after_scoring(scored, keep, undecided, min_p_success, scorer)
+        keep, found = decline_after_scoring(scored, keep, undecided, min_p_success, scorer, sampled.out_of_reach)
         declines.update(found)
     with timer.stage("score"):
         ranked_table = rank_grasps(scored, options.score, keep)

@@ -9,9 +9,10 @@ For each object:
    angle(u, -n1) <= atan(mu_max) and angle(u, n2) <= atan(mu_max).
 3. Orientations: the closing axis is y = u; the approach x is swept about y
    (the Darboux-frame rotation GPD uses) over ``orientations`` angles in
-   [-pi/2, pi/2) that include the most top-down direction, and kept only when
-   it points into the support at most ``max_approach_angle_deg`` from straight
-   down (never from under the table).
+   [-pi/2, pi/2) that include the direction nearest the reach limit's axis
+   (straight down unless the request names one), and kept only inside the reach
+   limit (``ReachLimit``): never from under the table, and at most
+   ``max_approach_angle_deg`` from that axis.
    With ``level_orientations`` > 0 (off by default), each seed also gets its
    most level partner inside both cones (where that is another point), with
    that many approaches nearest straight down: the deepest-in-cone partner of a
@@ -37,13 +38,18 @@ For each object:
    also reject (the grasp would close on two things). A grasp whose pads hold
    no point of the target closes on nothing and is dropped. Steps 4-5 run per
    candidate in ``service.pipeline.jaw_check`` (compiled).
+6. Reach: a grasp whose position falls outside ``reachable_box`` is dropped. An
+   object that had frames (step 3) or grasps (step 5) but lost every one to the
+   reach limit is reported (``SampledGrasps.out_of_reach``), so the plan can say
+   so rather than "no grasp found".
 
 ``candidate_frames`` makes the frames (steps 1-3 and the depth of step 4);
 ``place_and_check_candidates`` opens and centres them and runs the collision
 check (the rest of step 4, step 5), public for callers that make or move
 candidate frames themselves (the grasp-quality dataset's perturbed copies).
 
-Everything is in the table frame (z up, table z = 0). The two contacts are the
+Everything is in the table frame (z up, table z = 0) but the request's reach limit,
+which ``ReachLimit.from_params`` brings in from the cloud's frame. The two contacts are the
 target's outermost points along y in a thin tube about the closing line,
 reported on that line (where the jaws push).
 """
@@ -51,14 +57,15 @@ reported on that line (where the jaws push).
 from __future__ import annotations
 
 from concurrent.futures import Executor
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from service.core.arrays import in_box
 from service.core.grasp import GraspBatch
 from service.core.gripper import GripperGeometry
-from service.core.params import SampleParams
+from service.core.params import SampleParams, Workspace
+from service.core.transform import Transform
 from service.pipeline.jaw_check import check_frames
 from service.pipeline.objects import ObjectCloud, per_object
 
@@ -66,6 +73,51 @@ TABLE_CLEARANCE = 0.002  # m between the lowest gripper corner and the table pla
 MIN_DEPTH = 0.005  # m: shallower contacts sit on the very edge of the pads
 MAX_RAISE = 0.015  # m the contact line may move up from the sampled pair to clear the table
 CONTACT_TUBE_RADIUS = 0.006  # m about the closing line, ~1 voxel
+
+
+DOWN = np.array([0.0, 0.0, -1.0])  # into the support plane, table frame
+
+
+@dataclass(frozen=True)
+class ReachLimit:
+    """Which grasps the robot can reach, in the table frame: the approach (grasp x) at
+    most ``max_angle_deg`` from ``axis`` and never from under the table, and the grasp
+    position inside ``box`` (an axis-aligned box of the cloud's frame, tested there
+    through ``T_cloud_table``). The sampler sweeps each pair's approaches starting from
+    the one nearest ``axis``, so a narrow cone about a tilted axis still gets frames."""
+
+    axis: np.ndarray = field(default_factory=DOWN.copy)  # (3,) unit
+    max_angle_deg: float = 90.0
+    box: Workspace | None = None
+    T_cloud_table: Transform = field(default_factory=Transform.identity)
+
+    @classmethod
+    def from_params(cls, params: SampleParams, T_table_cloud: Transform | None = None) -> ReachLimit:
+        """The request's limit (``params``, cloud frame) in the table frame that
+        ``T_table_cloud`` maps the cloud into (identity: the cloud is the table frame)."""
+        T_table_cloud = T_table_cloud if T_table_cloud is not None else Transform.identity()
+        axis = DOWN.copy()
+        if params.approach_axis is not None:
+            axis = T_table_cloud.rotation.apply(np.asarray(params.approach_axis, dtype=float))
+            axis /= np.linalg.norm(axis)
+        return cls(axis, params.max_approach_angle_deg, params.reachable_box, T_table_cloud.inverse())
+
+    def describe(self) -> str:
+        """The cone, in words, about its axis in the cloud's frame (as the request named it)."""
+        axis = self.T_cloud_table.rotation.apply(self.axis)
+        return f"{self.max_angle_deg:g} deg about ({', '.join(f'{round(v, 2) + 0.0:.2f}' for v in axis)}) in the cloud frame"
+
+    def approach_ok(self, rotations: np.ndarray) -> np.ndarray:
+        """(C,) bool for (C, 3, 3) grasp rotations (columns approach, closing, z)."""
+        approach = rotations[:, :, 0]
+        in_cone = approach @ self.axis >= np.cos(np.radians(self.max_angle_deg)) - 1e-9
+        return in_cone & (approach[:, 2] <= 1e-9)  # into the table's half-space, never up from under it
+
+    def position_ok(self, positions: np.ndarray) -> np.ndarray:
+        """(C,) bool for (C, 3) grasp positions in the table frame."""
+        if self.box is None:
+            return np.ones(len(positions), dtype=bool)
+        return in_box(self.T_cloud_table.apply(positions), np.asarray(self.box.lower), np.asarray(self.box.upper))
 
 
 def _box_corners(boxes: np.ndarray) -> np.ndarray:
@@ -109,11 +161,11 @@ def antipodal_pairs(
     return partner, level_partner, ok.any(axis=1)
 
 
-def approach_directions(closing: np.ndarray, orientations: int) -> np.ndarray:
+def approach_directions(closing: np.ndarray, orientations: int, axis: np.ndarray = DOWN) -> np.ndarray:
     """(S, K, 3) approach axes perpendicular to each closing axis, swept over [-pi/2, pi/2)
-    about it (phi = 0 is the projection of -z: the most downward approach)."""
-    down = np.array([0.0, 0.0, -1.0])
-    a = down - (closing @ down)[:, None] * closing
+    about it (phi = 0 is the projection of ``axis``, by default -z: the most downward
+    approach)."""
+    a = axis - (closing @ axis)[:, None] * closing
     norm = np.linalg.norm(a, axis=1)
     degenerate = norm < 1e-6  # closing axis vertical: any perpendicular will do
     fallback = np.cross(closing, np.array([1.0, 0.0, 0.0]))
@@ -121,20 +173,21 @@ def approach_directions(closing: np.ndarray, orientations: int) -> np.ndarray:
     a /= np.linalg.norm(a, axis=1, keepdims=True)
     b = np.cross(closing, a)
     # A uniform grid over [-pi/2, pi/2) that always holds phi = 0 (straight from
-    # above): tilting a 42 mm wide pad even 13 degrees dips its corner 5 mm,
-    # which is the whole clearance a low object has over the table.
+    # above by default, else nearest the reach limit's axis): tilting a 42 mm wide
+    # pad even 13 degrees dips its corner 5 mm, which is the whole clearance a low
+    # object has over the table.
     phis = (np.arange(orientations) - orientations // 2) * (np.pi / orientations)
     return np.cos(phis)[None, :, None] * a[:, None, :] + np.sin(phis)[None, :, None] * b[:, None, :]
 
 
 def _pair_frames(
-    p1: np.ndarray, p2: np.ndarray, orientations: int, keep: int | None = None
+    p1: np.ndarray, p2: np.ndarray, orientations: int, axis: np.ndarray, keep: int | None = None
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(approach (C, 3), closing (C, 3), pair midpoint (C, 3)) for pairs p1 -> p2, each with
-    the ``orientations`` approaches of ``approach_directions``, or only the ``keep`` of them
-    nearest straight down (phi = 0 first, then the closest on either side)."""
+    the ``orientations`` approaches of ``approach_directions`` about ``axis``, or only the
+    ``keep`` of them nearest it (phi = 0 first, then the closest on either side)."""
     closing = (p2 - p1) / np.linalg.norm(p2 - p1, axis=1, keepdims=True)
-    approach = approach_directions(closing, orientations)  # (S, K, 3)
+    approach = approach_directions(closing, orientations, axis)  # (S, K, 3)
     if keep is not None:
         phi_index = np.arange(orientations) - orientations // 2
         nearest = np.argsort(np.abs(phi_index) - 0.5 * (phi_index > 0), kind="stable")[:keep]
@@ -162,35 +215,62 @@ def candidate_frames(
     params: SampleParams,
     mu_max: float,
     rng: np.random.Generator,
+    reach: ReachLimit | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Steps 1-3 and the depth of step 4 (module docstring) for one object:
     (origins (C, 3) fingertip centres before centring, rotations (C, 3, 3), depths (C,)),
-    the frames ``place_and_check_candidates`` then opens, centres and checks."""
-    return frames_from_seeds(obj, draw_seeds(obj, params, rng), gripper, params, mu_max)
+    the frames ``place_and_check_candidates`` then opens, centres and checks. ``reach``
+    defaults to ``params``' limit with the cloud taken as the table frame."""
+    reach = reach if reach is not None else ReachLimit.from_params(params)
+    return frames_from_seeds(obj, draw_seeds(obj, params, rng), gripper, params, mu_max, reach).frames
+
+
+@dataclass(frozen=True)
+class CandidateFrames:
+    """``frames_from_seeds``' result: the frames, and how many the approach cone dropped."""
+
+    origins: np.ndarray  # (C, 3)
+    rotations: np.ndarray  # (C, 3, 3)
+    depths: np.ndarray  # (C,)
+    outside_cone: int = 0
+
+    @property
+    def frames(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        return self.origins, self.rotations, self.depths
 
 
 def frames_from_seeds(
-    obj: ObjectCloud, seeds: np.ndarray, gripper: GripperGeometry, params: SampleParams, mu_max: float
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    obj: ObjectCloud,
+    seeds: np.ndarray,
+    gripper: GripperGeometry,
+    params: SampleParams,
+    mu_max: float,
+    reach: ReachLimit,
+) -> CandidateFrames:
     """``candidate_frames`` from seeds already drawn (``draw_seeds``)."""
     points, normals = obj.points, obj.normals
     if len(seeds) == 0:
-        return _no_frames()
+        return CandidateFrames(*_no_frames())
     partner, level_partner, has_pair = antipodal_pairs(points, normals, seeds, gripper, params, mu_max)
     seeds, partner, level_partner = seeds[has_pair], partner[has_pair], level_partner[has_pair]
     if len(seeds) == 0:
-        return _no_frames()
-    x_axis, y_axis, middle_c = _pair_frames(points[seeds], points[partner], params.orientations)
+        return CandidateFrames(*_no_frames())
+    x_axis, y_axis, middle_c = _pair_frames(points[seeds], points[partner], params.orientations, reach.axis)
     if params.level_orientations > 0:
         other = level_partner != partner
         x_level, y_level, middle_level = _pair_frames(
-            points[seeds[other]], points[level_partner[other]], params.orientations, params.level_orientations
+            points[seeds[other]],
+            points[level_partner[other]],
+            params.orientations,
+            reach.axis,
+            params.level_orientations,
         )
         x_axis, y_axis = np.vstack([x_axis, x_level]), np.vstack([y_axis, y_level])
         middle_c = np.vstack([middle_c, middle_level])
     z_axis = np.cross(x_axis, y_axis)
     rotation = np.stack([x_axis, y_axis, z_axis], axis=2)  # columns
-    keep = approach_within_limit(rotation, params)
+    keep = reach.approach_ok(rotation)
+    outside_cone = int((~keep).sum())
 
     # Depth: as deep as asked, as shallow as the table requires (the lowest
     # gripper corner is linear in depth along x).
@@ -203,18 +283,27 @@ def frames_from_seeds(
             x_axis[:, 2] < -1e-9, (middle_c[:, 2] + lowest - TABLE_CLEARANCE) / -x_axis[:, 2], np.inf
         )
     table_limit = np.where((x_axis[:, 2] >= -1e-9) & (middle_c[:, 2] + lowest < TABLE_CLEARANCE), -np.inf, table_limit)
-    # `reach`: how far past the pair's midpoint the fingertips go. When the table
+    # `beyond`: how far past the pair's midpoint the fingertips go. When the table
     # leaves less than MIN_DEPTH, the fingertips stop at the clearance and the
     # contact line moves up (back along x) to MIN_DEPTH behind them, at most
     # MAX_RAISE from the sampled pair: what makes low objects graspable at all.
-    reach = np.minimum(preferred, table_limit)
-    depth = np.maximum(reach, MIN_DEPTH)
-    keep &= reach >= MIN_DEPTH - MAX_RAISE
+    beyond = np.minimum(preferred, table_limit)
+    depth = np.maximum(beyond, MIN_DEPTH)
+    keep &= beyond >= MIN_DEPTH - MAX_RAISE
     if not keep.any():
-        return _no_frames()
-    rotation, middle_c, depth, reach = rotation[keep], middle_c[keep], depth[keep], reach[keep]
-    origin = middle_c + reach[:, None] * rotation[:, :, 0]
-    return origin, rotation, depth
+        return CandidateFrames(*_no_frames(), outside_cone=outside_cone)
+    rotation, middle_c, depth, beyond = rotation[keep], middle_c[keep], depth[keep], beyond[keep]
+    origin = middle_c + beyond[:, None] * rotation[:, :, 0]
+    return CandidateFrames(origin, rotation, depth, outside_cone)
+
+
+@dataclass(frozen=True)
+class ObjectGrasps:
+    """``grasps_from_seeds``' result: the collision-free grasps inside the reach limit, and
+    why there are none when the reach limit took every one (else None)."""
+
+    grasps: GraspBatch
+    out_of_reach: str | None = None
 
 
 def grasps_from_seeds(
@@ -225,13 +314,21 @@ def grasps_from_seeds(
     gripper: GripperGeometry,
     params: SampleParams,
     mu_max: float,
-) -> GraspBatch:
-    """The collision-free candidates on one object: ``frames_from_seeds`` through
-    ``place_and_check_candidates``."""
-    origins, rotations, depths = frames_from_seeds(obj, seeds, gripper, params, mu_max)
-    return place_and_check_candidates(
-        origins, rotations, depths, obj.id, obstacles, obstacle_labels, gripper, params
-    ).grasps()
+    reach: ReachLimit,
+) -> ObjectGrasps:
+    """The collision-free candidates on one object inside ``reach``: ``frames_from_seeds``
+    through ``place_and_check_candidates``, then the reachable box (step 6)."""
+    frames = frames_from_seeds(obj, seeds, gripper, params, mu_max, reach)
+    grasps = place_and_check_candidates(*frames.frames, obj.id, obstacles, obstacle_labels, gripper, params).grasps()
+    if len(frames.rotations) == 0 and frames.outside_cone > 0:
+        why = f"all {frames.outside_cone} grasp frames outside the approach cone ({reach.describe()})"
+        return ObjectGrasps(grasps, why)
+    if reach.box is None or len(grasps) == 0:
+        return ObjectGrasps(grasps)
+    inside = reach.position_ok(grasps.positions)
+    if not inside.any():
+        return ObjectGrasps(grasps[inside], f"all {len(grasps)} collision-free grasps outside the reachable box")
+    return ObjectGrasps(grasps[inside])
 
 
 @dataclass(frozen=True)
@@ -259,12 +356,6 @@ class PlacedCandidates:
             object_ids=np.full(len(good), self.object_id),
             contacts=self.contacts[good],
         )
-
-
-def approach_within_limit(rotations: np.ndarray, params: SampleParams) -> np.ndarray:
-    """(C,) bool: the approach axis (rotation column x) points down into the support at most
-    ``params.max_approach_angle_deg`` from straight down."""
-    return -rotations[:, 2, 0] >= np.cos(np.radians(params.max_approach_angle_deg)) - 1e-9
 
 
 def place_and_check_candidates(
@@ -353,6 +444,15 @@ def scene_obstacles(
     return obstacles, obstacle_labels
 
 
+@dataclass(frozen=True)
+class SampledGrasps:
+    """``sample_grasps``' result: every object's candidates, and object id -> why the reach
+    limit left it none (``ObjectGrasps.out_of_reach``)."""
+
+    grasps: GraspBatch
+    out_of_reach: dict[int, str] = field(default_factory=dict)
+
+
 def sample_grasps(
     objects: list[ObjectCloud],
     obstacles: np.ndarray,
@@ -362,16 +462,25 @@ def sample_grasps(
     mu_max: float,
     rng: np.random.Generator,
     executor: Executor | None = None,
-) -> GraspBatch:
+    reach: ReachLimit | None = None,
+) -> SampledGrasps:
     """Candidates for every object. ``obstacles`` are all points above the table
     (table frame) with their object id (-1 for points in no object). ``executor``: the
     objects are sampled on its threads (the jaw check releases the GIL), with the same
-    result as one after the other: every object's seeds are drawn first, in order."""
+    result as one after the other: every object's seeds are drawn first, in order.
+    ``reach`` defaults to ``params``' limit with the cloud taken as the table frame."""
     if not objects or len(obstacles) == 0:
-        return GraspBatch()
+        return SampledGrasps(GraspBatch())
+    reach = reach if reach is not None else ReachLimit.from_params(params)
     seeds = [draw_seeds(obj, params, rng) for obj in objects]
 
-    def grasps_on(index: int) -> GraspBatch:
-        return grasps_from_seeds(objects[index], seeds[index], obstacles, obstacle_labels, gripper, params, mu_max)
+    def grasps_on(index: int) -> ObjectGrasps:
+        return grasps_from_seeds(
+            objects[index], seeds[index], obstacles, obstacle_labels, gripper, params, mu_max, reach
+        )
 
-    return GraspBatch.concatenate(per_object(grasps_on, range(len(objects)), executor))
+    found = per_object(grasps_on, range(len(objects)), executor)
+    return SampledGrasps(
+        GraspBatch.concatenate([o.grasps for o in found]),
+        {obj.id: o.out_of_reach for obj, o in zip(objects, found, strict=True) if o.out_of_reach is not None},
+    )

@@ -130,7 +130,7 @@ class SegmentationOptions(_message.Message):
     def __init__(self, method: _Optional[str] = ..., plane_distance: _Optional[float] = ..., plane_iterations: _Optional[int] = ..., min_height: _Optional[float] = ..., patch_size: _Optional[float] = ..., normal_radius: _Optional[float] = ..., concavity_tolerance_deg: _Optional[float] = ..., adjacency_distance: _Optional[float] = ..., dbscan_eps: _Optional[float] = ..., dbscan_min_points: _Optional[int] = ..., min_points: _Optional[int] = ..., max_mean_height: _Optional[float] = ..., step_tolerance: _Optional[float] = ...) -> None: ...
 
 class SamplingOptions(_message.Message):
-    __slots__ = ("seeds_per_object", "orientations", "max_approach_angle_deg", "contact_depth", "width_margin", "complete_hidden_sides", "level_orientations")
+    __slots__ = ("seeds_per_object", "orientations", "max_approach_angle_deg", "contact_depth", "width_margin", "complete_hidden_sides", "level_orientations", "approach_axis", "reachable_box")
     SEEDS_PER_OBJECT_FIELD_NUMBER: _ClassVar[int]
     ORIENTATIONS_FIELD_NUMBER: _ClassVar[int]
     MAX_APPROACH_ANGLE_DEG_FIELD_NUMBER: _ClassVar[int]
@@ -138,6 +138,8 @@ class SamplingOptions(_message.Message):
     WIDTH_MARGIN_FIELD_NUMBER: _ClassVar[int]
     COMPLETE_HIDDEN_SIDES_FIELD_NUMBER: _ClassVar[int]
     LEVEL_ORIENTATIONS_FIELD_NUMBER: _ClassVar[int]
+    APPROACH_AXIS_FIELD_NUMBER: _ClassVar[int]
+    REACHABLE_BOX_FIELD_NUMBER: _ClassVar[int]
     seeds_per_object: int
     orientations: int
     max_approach_angle_deg: float
@@ -145,7 +147,9 @@ class SamplingOptions(_message.Message):
     width_margin: float
     complete_hidden_sides: bool
     level_orientations: int
-    def __init__(self, seeds_per_object: _Optional[int] = ..., orientations: _Optional[int] = ..., max_approach_angle_deg: _Optional[float] = ..., contact_depth: _Optional[float] = ..., width_margin: _Optional[float] = ..., complete_hidden_sides: _Optional[bool] = ..., level_orientations: _Optional[int] = ...) -> None: ...
+    approach_axis: Vec3
+    reachable_box: Workspace
+    def __init__(self, seeds_per_object: _Optional[int] = ..., orientations: _Optional[int] = ..., max_approach_angle_deg: _Optional[float] = ..., contact_depth: _Optional[float] = ..., width_margin: _Optional[float] = ..., complete_hidden_sides: _Optional[bool] = ..., level_orientations: _Optional[int] = ..., approach_axis: _Optional[_Union[Vec3, _Mapping]] = ..., reachable_box: _Optional[_Union[Workspace, _Mapping]] = ...) -> None: ...
 
 class ScoringOptions(_message.Message):
     __slots__ = ("flatness_neighbors", "nms_distance", "nms_angle_deg")
@@ -280,10 +284,12 @@ class SceneObject(_message.Message):
         WIDER_THAN_OPENING: _ClassVar[SceneObject.DeclineCode]
         BELOW_MIN_P_SUCCESS: _ClassVar[SceneObject.DeclineCode]
         NO_CANDIDATE: _ClassVar[SceneObject.DeclineCode]
+        OUT_OF_REACH: _ClassVar[SceneObject.DeclineCode]
     NOT_DECLINED: SceneObject.DeclineCode
     WIDER_THAN_OPENING: SceneObject.DeclineCode
     BELOW_MIN_P_SUCCESS: SceneObject.DeclineCode
     NO_CANDIDATE: SceneObject.DeclineCode
+    OUT_OF_REACH: SceneObject.DeclineCode
     class ShapeProbabilitiesEntry(_message.Message):
         __slots__ = ("key", "value")
         KEY_FIELD_NUMBER: _ClassVar[int]

@@ -8,7 +8,8 @@
 - ``graspd_stage_latency_seconds{stage}``: per pipeline stage, from ``Plan.timings_ms``.
 - ``graspd_grasps_returned``: grasps per successful plan.
 - ``graspd_objects_declined_total{code}``: objects a plan gave no grasp, by
-  ``SceneObject.decline_code`` (WIDER_THAN_OPENING, BELOW_MIN_P_SUCCESS, NO_CANDIDATE):
+  ``SceneObject.decline_code`` (WIDER_THAN_OPENING, BELOW_MIN_P_SUCCESS, NO_CANDIDATE,
+  OUT_OF_REACH):
   a rise in one says the cell's objects or the threshold need a look.
 - ``graspd_ready``: 1 once warmed up, 0 again while draining.
 - ``graspd_plans_in_flight``: plans running now (at most ``max_in_flight``).

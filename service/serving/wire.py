@@ -201,6 +201,8 @@ def _class_scores(value: Mapping[str, Any], _field: str) -> dict[str, float]:
 # Options whose wire value is not already the attribute's value; the rest pass as they are.
 _CONVERT: dict[str, Callable[[Any, str], Any]] = {
     "options.workspace": _workspace,
+    "options.sampling.reachable_box": _workspace,
+    "options.sampling.approach_axis": _vec3,
     "options.voxel_size": lambda value, _field: float(value),
     "options.grasps_per_object": lambda value, _field: int(value),
     "options.max_grasps": lambda value, _field: int(value),

@@ -173,7 +173,19 @@ class SamplingOptions(_Request):
     level_orientations: int | None = _sampling(
         "level_orientations", "per seed, also its most level partner with this many near-downward approaches"
     )
-    max_approach_angle_deg: float | None = _sampling("max_approach_angle_deg")
+    max_approach_angle_deg: float | None = _sampling(
+        "max_approach_angle_deg", "the approach at most this far from approach_axis, never from under the table"
+    )
+    approach_axis: Vec3 | None = Field(
+        None,
+        description="the approach cone's axis, a direction in the cloud frame (any length > 0); "
+        "unset = straight down into the support plane",
+    )
+    reachable_box: Workspace | None = Field(
+        None,
+        description="grasp positions outside this box (cloud frame) are dropped; unset = anywhere; an object "
+        'with every grasp outside the cone or the box gets decline_code "OUT_OF_REACH"',
+    )
     contact_depth: float | None = _sampling("contact_depth")
     width_margin: float | None = _sampling("width_margin")
     complete_hidden_sides: bool | None = _sampling("complete_hidden_sides", "infer unseen side walls before sampling")
@@ -331,7 +343,7 @@ class SceneObjectJson(BaseModel):
     )
     decline_code: DeclineCode = Field(
         description='"WIDER_THAN_OPENING" and "BELOW_MIN_P_SUCCESS" (declines), "NO_CANDIDATE" (no grasp found), '
-        '"NOT_DECLINED"'
+        '"OUT_OF_REACH" (grasps only outside the sampling reach limit), "NOT_DECLINED"'
     )
 
 
