@@ -320,7 +320,11 @@ WIRE_ERRORS = [
         "options.sampling.max_approach_angle_deg",
         "must be in [0.0, 180.0]",
     ),
-    ({"sampling": {"approach_axis": {"x": 0, "y": 0, "z": 0}}}, "options.sampling.approach_axis", "must be 3 finite numbers, not all zero"),
+    (
+        {"sampling": {"approach_axis": {"x": 0, "y": 0, "z": 0}}},
+        "options.sampling.approach_axis",
+        "must be 3 finite numbers, not all zero",
+    ),
     (
         {"sampling": {"reachable_box": {"lower": {"x": 0, "y": 0, "z": 1}, "upper": {"x": 1, "y": 1, "z": 0}}}},
         "options.sampling.reachable_box",

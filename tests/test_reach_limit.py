@@ -34,7 +34,8 @@ CONE_DEG = 25.0
 # Around the 5 cm cube of ``table_scene`` (centre (-0.12, 0.1)); the 4 x 6 cm box at (0.05, 0) is
 # outside. (The box's one closing that fits is along x, so the cone's axis tilts towards y:
 # about x it would leave that closing no approach within 25 degrees.)
-BOX = {"lower": [-0.2, 0.0, -0.05], "upper": [-0.05, 0.2, 0.3]}
+BOX_LOWER, BOX_UPPER = (-0.2, 0.0, -0.05), (-0.05, 0.2, 0.3)
+BOX = {"lower": list(BOX_LOWER), "upper": list(BOX_UPPER)}
 
 
 def _angles_deg(directions: np.ndarray, axis: np.ndarray) -> np.ndarray:
@@ -73,7 +74,7 @@ def test_a_tilted_cone_in_a_tilted_cloud_frame_holds_for_every_grasp() -> None:
 
 
 def test_the_reachable_box_keeps_grasps_inside_and_names_the_object_outside_out_of_reach() -> None:
-    options = PlanOptions(sample=SampleParams(reachable_box=Workspace(tuple(BOX["lower"]), tuple(BOX["upper"]))))
+    options = PlanOptions(sample=SampleParams(reachable_box=Workspace(BOX_LOWER, BOX_UPPER)))
     result = plan(table_scene(), options)
     positions = result.grasps.positions
     assert len(positions) > 0

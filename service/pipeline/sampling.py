@@ -104,8 +104,8 @@ class ReachLimit:
 
     def describe(self) -> str:
         """The cone, in words, about its axis in the cloud's frame (as the request named it)."""
-        axis = self.T_cloud_table.rotation.apply(self.axis)
-        return f"{self.max_angle_deg:g} deg about ({', '.join(f'{round(v, 2) + 0.0:.2f}' for v in axis)}) in the cloud frame"
+        axis = ", ".join(f"{round(v, 2) + 0.0:.2f}" for v in self.T_cloud_table.rotation.apply(self.axis))
+        return f"{self.max_angle_deg:g} deg about ({axis}) in the cloud frame"
 
     def approach_ok(self, rotations: np.ndarray) -> np.ndarray:
         """(C,) bool for (C, 3, 3) grasp rotations (columns approach, closing, z)."""
