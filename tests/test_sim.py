@@ -80,6 +80,21 @@ def test_camera_cloud_is_in_the_base_frame(cell) -> None:
     assert cell.hand.body not in set(np.unique(observation.body_ids))  # self-filtered
 
 
+def test_a_rolling_object_is_steadied_before_the_next_observation(cell) -> None:
+    cell.clear()
+    box = assets.PROCEDURAL[0]
+    body = cell.spawn(box, [0.65, 0.0, 0.0], [0, 0, 0, 1], bottom_z=cell.config.table_top_z + 0.001)
+    cell.settle()
+    assert cell.moving() == []
+    cell.p.resetBaseVelocity(body, [1.0, 0.0, 0.0], [0.0, 0.0, 0.0])  # pushed: it slides on for ~0.13 s
+    before = cell.steadied
+    cell.settle(max_s=0.05, min_s=0.0)  # too short, and not asked to steady it
+    assert cell.moving() == [body] and cell.steadied == before
+    cell.settle(max_s=0.05, min_s=0.0, steady=True)
+    assert cell.moving() == [] and cell.steadied == before + 1
+    cell.clear()
+
+
 def test_held_out_objects_exist_and_are_separate() -> None:
     names = {s.name for s in assets.all_objects()}
     assert set(assets.HELD_OUT) <= names

@@ -17,10 +17,10 @@ from scipy.spatial.transform import Rotation
 from client.bench import cli as bench_cli
 from client.sim import assets
 from client.sim.assets import ObjectSpec, T_gripperbase_grasp
-from client.sim.benchmark import first_reachable
+from client.sim.benchmark import first_reachable, reach_limit_options, with_reach_limit
 from client.sim.kinematics import CONVERGED, ArmKinematics, pose_error
 from client.sim.planners import PlannedGrasp, fallback_order
-from client.sim.simulation import HOME, ArmHand, BaxterCell, CellConfig
+from client.sim.simulation import BAXTER_REACH, HOME, ArmHand, BaxterCell, CellConfig
 from service.core.transform import Transform
 
 BOX = ObjectSpec("procedural/arm_test_box", "box", dims=(0.04, 0.04, 0.06), color=(0.8, 0.3, 0.2, 1.0))
@@ -146,3 +146,19 @@ def test_the_arm_benchmark_records_the_execution(server, tmp_path) -> None:
     execution = report["summary"]["default"]["execution"]
     assert execution["attempts_at_the_grasp"] == sum(row["pose_error_mm"] is not None for row in rows)
     assert "| at the grasp | pose error mm |" in (out / "summary.md").read_text()
+    # the arm asked for its own reach limit, and every grasp it was given keeps to it
+    assert report["settings"]["reach_limit"] == BAXTER_REACH
+    axis = np.asarray(BAXTER_REACH["approach_axis"], float)
+    for row in rows:
+        approach = Rotation.from_quat(row["quat_xyzw"]).as_matrix()[:, 0]
+        angle = np.degrees(np.arccos(np.clip(approach @ axis / np.linalg.norm(axis), -1, 1)))
+        assert angle <= float(BAXTER_REACH["max_approach_angle_deg"]) + 1e-6, row
+
+
+def test_the_reach_limit_goes_under_sampling_and_the_requests_own_options_win() -> None:
+    assert reach_limit_options("auto", "floating") is None and reach_limit_options("none", "arm") is None
+    assert reach_limit_options("auto", "arm") == reach_limit_options("baxter", "floating") == BAXTER_REACH
+    merged = with_reach_limit({"seed": 3, "sampling": {"max_approach_angle_deg": 20}}, BAXTER_REACH)
+    assert merged["seed"] == 3
+    assert merged["sampling"] == {**BAXTER_REACH, "max_approach_angle_deg": 20}
+    assert with_reach_limit({"seed": 3}, None) == {"seed": 3}

@@ -65,6 +65,7 @@ from client.sim import assets, families
 from client.sim.assets import ObjectSpec
 from client.sim.planners import PLANNERS, PlannedGrasp, Planner, ServicePlanner
 from client.sim.simulation import (
+    BAXTER_REACH,
     PREGRASP_DISTANCE,
     SCENES,
     ArmExecution,
@@ -278,6 +279,7 @@ def run_round(
         if hull is not None:
             from_above = assets.width_from_above(hull, cell.p.getBasePositionAndOrientation(target)[1])
         before = cell.positions()
+        steadied_before = cell.steadied
         t_exec = time.perf_counter()
         if search is not None and search.reach is None:
             outcome = GraspOutcome("unreachable", target=target)
@@ -318,6 +320,7 @@ def run_round(
             "fell": len(fell),
             "disturbed": len(disturbed),
             "target_moved_mm": outcome.target_moved_m * 1e3 if outcome.target_moved_m is not None else None,
+            "steadied": cell.steadied - steadied_before,  # rolling objects stopped after the attempt
             **execution_columns(execution, names_by_body),
             "disturbed_by_arm": sum(b in arm_touched for b in disturbed),
             **(search.columns() if search is not None else {}),
@@ -516,6 +519,7 @@ def summarize(
                 [row["target_moved_mm"] for row in rows if row.get("target_moved_mm") is not None]
             ),
             "target_moved_over_5mm": sum((row.get("target_moved_mm") or 0.0) > 5.0 for row in rows),
+            "steadied": sum(row.get("steadied", 0) for row in rows),
             "outcomes": outcomes,
             "round_ends": ends,
             "no_grasp_why": no_grasp_why,
@@ -676,7 +680,8 @@ def to_markdown(summary: dict[str, dict[str, Any]], settings: dict[str, Any]) ->
         moved = m["target_moved_mm"]
         lines.append(
             f"- {name}: median {moved['median']:.1f}, p90 {moved['p90']:.1f}; "
-            f"{m['target_moved_over_5mm']} attempts more than 5 mm"
+            f"{m['target_moved_over_5mm']} attempts more than 5 mm; "
+            f"{m['steadied']} objects still rolling after an attempt were stopped"
         )
     lines += ["", "Outcomes and how rounds ended:", ""]
     for name, m in summary.items():
@@ -812,6 +817,14 @@ def build_parser() -> argparse.ArgumentParser:
         help='JSON options added to every planner\'s requests, e.g. \'{"decline": {"min_p_success": 0}}\' '
         "(a planner's own options win where both set a key)",
     )
+    parser.add_argument(
+        "--reach-limit",
+        choices=("auto", "baxter", "none"),
+        default="auto",
+        help="the reach limit every plan asks for (options.sampling approach cone and reachable box): "
+        "baxter = the arm's measured one (client.sim.simulation.BAXTER_REACH), auto = baxter with "
+        "--gripper arm and none with the floating gripper",
+    )
     parser.add_argument("--depth-noise", type=float, default=0.0, help="gaussian depth noise std, m (0 = none)")
     parser.add_argument(
         "--max-points", type=int, default=100_000, help="thin the cloud to at most this many points before sending"
@@ -865,6 +878,8 @@ def run(args: argparse.Namespace, target: str, credentials: creds.Credentials | 
     lo, hi = args.objects_per_scene
     config = CellConfig(gripper=args.gripper, gui=args.gui, depth_noise_std=args.depth_noise, objects_per_scene=lo)
     workspace = config.workspace
+    reach = reach_limit_options(args.reach_limit, args.gripper)
+    plan_options = with_reach_limit(args.plan_options, reach)
     rounds: list[RoundResult] = []
     with PlanningClient(target, timeout=args.timeout, **credentials.client_kwargs()) as client:
         client.check_ready()
@@ -883,6 +898,7 @@ def run(args: argparse.Namespace, target: str, credentials: creds.Credentials | 
             "objects_per_scene": str(lo) if lo == hi else f"{lo}-{hi}",
             "depth_noise_std": args.depth_noise,
             "plan_options": args.plan_options,
+            "reach_limit": reach,
             "transport": client.transport,
             "server": client.target,
             "max_points": args.max_points,
@@ -896,7 +912,7 @@ def run(args: argparse.Namespace, target: str, credentials: creds.Credentials | 
             for name in names:
                 planner = PLANNERS[name][1](client, workspace=workspace, max_points=args.max_points)
                 if isinstance(planner, ServicePlanner):
-                    planner.options = {**args.plan_options, **planner.options}
+                    planner.options = {**plan_options, **planner.options}
                 for r in range(args.rounds):
                     image_dir = args.out / "images" if r < args.images else None
                     result = run_round(
@@ -936,6 +952,21 @@ def run(args: argparse.Namespace, target: str, credentials: creds.Credentials | 
     plot(summary, rounds, args.out, args.scene)
     print(markdown)
     return report
+
+
+def reach_limit_options(choice: str, gripper: str) -> dict[str, Any] | None:
+    """The ``options.sampling`` reach limit for ``--reach-limit`` (None: none asked for)."""
+    if choice == "baxter" or (choice == "auto" and gripper == "arm"):
+        return dict(BAXTER_REACH)
+    return None
+
+
+def with_reach_limit(plan_options: Mapping[str, Any], reach: Mapping[str, Any] | None) -> dict[str, Any]:
+    """``plan_options`` with the reach limit under ``sampling`` (what --plan-options sets there wins)."""
+    options = dict(plan_options)
+    if reach is not None:
+        options["sampling"] = {**reach, **options.get("sampling", {})}
+    return options
 
 
 def main(argv: list[str] | None = None) -> int:

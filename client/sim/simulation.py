@@ -72,10 +72,25 @@ LIFT_HEIGHT = 0.15  # m
 CARRY_DISTANCE = 0.30  # m sideways (the paper's criterion)
 HOLD_DISTANCE = 0.005  # m: a finger link this close to an object touches it
 DISTURBED_DISTANCE = 0.02  # m: an object that moved more than this was disturbed
+STILL_SPEED = 2e-3  # m/s: an object slower than this (and spinning slower than STILL_SPIN) is still
+STILL_SPIN = 0.1  # rad/s: a 4 cm ball rolling at 2 mm/s
+STEADY_S = 0.5  # s the scene gets to come to rest after rolling objects were stopped
 T_grasp_pregrasp = Transform(translation=np.array([-PREGRASP_DISTANCE, 0.0, 0.0]))
 T_FLIP = Transform(Rotation.from_euler("x", np.pi))  # half a turn about the approach (grasp x)
 
 # Arms out to the sides, hands up: out of the camera's view and off the table.
+# The reach limit the simulated Baxter asks graspd for (options.sampling, base frame), from
+# `python -m client.sim.reach_map` (client/sim/README.md, "Reach limit"): approaches tilted
+# towards +x (the hand coming from the robot's side) are reachable at every tilt measured,
+# those pointing back at the robot fall to 40% at 30 degrees; the cone about an axis tilted
+# 30 degrees towards +x, 45 degrees wide, keeps straight down and the directions the arms
+# reach. Straight down is reachable over the table up to x = 0.85 m and nowhere at 0.95 m,
+# hence the box (the table is x 0.35-0.95, y -0.5-0.5, top at z = -0.15).
+BAXTER_REACH: dict[str, object] = {
+    "approach_axis": [0.5, 0.0, -0.8660254],
+    "max_approach_angle_deg": 45.0,
+    "reachable_box": {"lower": [0.3, -0.5, -0.18], "upper": [0.82, 0.5, 0.2]},
+}
 HOME = {"left": (0.9, -0.9, 0.0, 1.9, 0.0, 0.6, 0.0), "right": (-0.9, -0.9, 0.0, 1.9, 0.0, 0.6, 0.0)}
 
 
@@ -195,6 +210,7 @@ class BaxterCell:
         self._shape_cache: dict[ObjectSpec, tuple[int, int, float, list[float]]] = {}
         self.placed: list[PlacedObject] = []
         self.sim_steps = 0
+        self.steadied = 0  # objects ``settle(steady=True)`` stopped, over the cell's life
         self.watch: ContactWatch | None = None
 
         half = np.asarray(config.table_size) / 2
@@ -255,15 +271,33 @@ class BaxterCell:
         for o in list(self.placed):
             self.remove(o.body)
 
-    def settle(self, max_s: float = 2.0, min_s: float = 0.2) -> None:
-        """Step until every object is still (or ``max_s`` simulated seconds)."""
+    def moving(self) -> list[int]:
+        """The objects faster than ``STILL_SPEED`` or spinning faster than ``STILL_SPIN``."""
+        moving = []
+        for body in self.object_bodies():
+            linear, angular = self.p.getBaseVelocity(body)
+            if np.linalg.norm(linear) >= STILL_SPEED or np.linalg.norm(angular) >= STILL_SPIN:
+                moving.append(body)
+        return moving
+
+    def settle(self, max_s: float = 2.0, min_s: float = 0.2, *, steady: bool = False) -> None:
+        """Step until every object is still (or ``max_s`` simulated seconds). With ``steady``,
+        objects still moving then are stopped (velocities zeroed, as a person steadies a
+        rolling object before the next trial; counted in ``steadied``) and the scene gets
+        ``STEADY_S`` more to come to rest: a ball dropped by a failed grasp can roll for
+        seconds on the table's low rolling friction, and a robot observing it plans on a
+        scene that is gone by the time it closes (the arm closes ~3 s after observing,
+        the floating gripper ~1 s)."""
         for i in range(int(max_s / TIME_STEP / 10)):
             self.step(10)
-            if i * 10 * TIME_STEP < min_s:
-                continue
-            speeds = [np.linalg.norm(self.p.getBaseVelocity(b)[0]) for b in self.object_bodies()]
-            if not speeds or max(speeds) < 2e-3:
+            if i * 10 * TIME_STEP >= min_s and not self.moving():
                 return
+        if not steady:
+            return
+        for body in self.moving():
+            self.p.resetBaseVelocity(body, [0.0, 0.0, 0.0], [0.0, 0.0, 0.0])
+            self.steadied += 1
+        self.settle(STEADY_S, min_s=0.0)
 
     def on_table(self, body: int) -> bool:
         """Centre of mass above the table top (not fallen off) and within its outline.
@@ -391,7 +425,7 @@ class BaxterCell:
             self._stacked(rng, n)
         else:
             raise ValueError(f"scene must be one of {SCENES}, got {kind!r}")
-        self.settle(max_s=3.0)
+        self.settle(max_s=3.0, steady=True)
         self.remove_fallen()
         return list(self.placed)
 
@@ -650,7 +684,7 @@ class BaxterCell:
             self.remove(body)
         self.hand.open()
         self.hand.park()
-        self.settle(max_s=1.0, min_s=0.1)
+        self.settle(max_s=2.0, min_s=0.1, steady=True)
         outcome.sim_s = (self.sim_steps - start_steps) * TIME_STEP
         return outcome
 
