@@ -47,7 +47,7 @@ import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 import pybullet
@@ -86,7 +86,7 @@ T_FLIP = Transform(Rotation.from_euler("x", np.pi))  # half a turn about the app
 # 30 degrees towards +x, 45 degrees wide, keeps straight down and the directions the arms
 # reach. Straight down is reachable over the table up to x = 0.85 m and nowhere at 0.95 m,
 # hence the box (the table is x 0.35-0.95, y -0.5-0.5, top at z = -0.15).
-BAXTER_REACH: dict[str, object] = {
+BAXTER_REACH: dict[str, Any] = {
     "approach_axis": [0.5, 0.0, -0.8660254],
     "max_approach_angle_deg": 45.0,
     "reachable_box": {"lower": [0.3, -0.5, -0.18], "upper": [0.82, 0.5, 0.2]},
