@@ -246,6 +246,15 @@ def normalize_options(options: dict[str, Any] | None) -> dict[str, Any]:
     return options
 
 
+def wire_target(target: dict[str, Any]) -> dict[str, Any]:
+    """A target ({"point": [x, y, z]} or {"object_id": N}, optionally "max_distance") in the
+    wire form; copies."""
+    target = dict(target)
+    if "point" in target:
+        target["point"] = _vec(target["point"])
+    return target
+
+
 def _wire_pose(camera_pose: dict[str, Any]) -> dict[str, Any]:
     """Position [x, y, z] and orientation [x, y, z, w] -> the wire's {"x", ...} objects; copies."""
     pose = dict(camera_pose)
@@ -329,6 +338,7 @@ class GrpcClient:
         frame: str | None = None,
         camera_pose: dict[str, Any] | None = None,
         rgb: np.ndarray | None = None,
+        target: dict[str, Any] | None = None,
     ) -> graspd_pb2.PlanRequest:
         cloud = graspd_pb2.PointCloud(points=points_bytes(points))
         if rgb is not None:
@@ -339,6 +349,8 @@ class GrpcClient:
             json_format.ParseDict(_wire_pose(camera_pose), cloud.camera_pose)
         request = graspd_pb2.PlanRequest(cloud=cloud)
         json_format.ParseDict(normalize_options(options), request.options)
+        if target is not None:
+            json_format.ParseDict(wire_target(target), request.target)
         return request
 
     def plan(
@@ -426,6 +438,7 @@ class RestClient:
         camera_pose: dict[str, Any] | None = None,
         rgb: np.ndarray | None = None,
         request_id: str | None = None,
+        target: dict[str, Any] | None = None,
     ) -> dict[str, Any]:
         cloud: dict[str, Any] = {"points": base64.b64encode(points_bytes(points)).decode("ascii")}
         if rgb is not None:
@@ -437,6 +450,8 @@ class RestClient:
         body: dict[str, Any] = {"cloud": cloud}
         if options:
             body["options"] = normalize_options(options)
+        if target is not None:
+            body["target"] = wire_target(target)
         headers = {"x-request-id": request_id} if request_id else None
         return self.post_plan(json.dumps(body).encode(), "application/json", timeout=timeout, headers=headers)
 

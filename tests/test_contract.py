@@ -28,7 +28,7 @@ from loopback import table_scene
 from service.core.errors import InvalidArgument
 from service.core.grasp import LEARNED_CLASSES
 from service.core.gripper import DEFAULT_GRIPPER, gripper_preset
-from service.core.params import Limits, PlanOptions, ScoreParams, Workspace
+from service.core.params import Limits, PlanOptions, ScoreParams, Target, Workspace
 from service.core.transform import Transform
 from service.pipeline.run import plan
 from service.proto import graspd_pb2 as pb
@@ -130,7 +130,7 @@ def option_leaves() -> list[str]:
                 walk(field.message_type, path)
 
     walk(MESSAGES["PlanOptions"], "options")
-    return ["cloud.frame", "cloud.camera_pose", *leaves]
+    return ["cloud.frame", "cloud.camera_pose", "target", *leaves]
 
 
 def params_leaves() -> list[str]:
@@ -253,6 +253,7 @@ _BAD = {
     "sample.approach_axis": (0.0, 0.0, 0.0),
     "order.class_scores": {"sphere": 0.5},
     "seed": -1,
+    "target": Target(),  # neither point nor object_id
     "camera_pose": Transform(translation=np.array([np.nan, 0.0, 0.0])),
 }
 _UNCHECKED = {
@@ -375,7 +376,7 @@ _JSON_TYPES = {
 }
 _INT64 = {FieldDescriptor.CPPTYPE_INT64, FieldDescriptor.CPPTYPE_UINT64}
 # Message fields plan_to_response may leave unset, so absent from the JSON.
-MAY_BE_ABSENT = {("graspd.v1.SceneObject", "security")}
+MAY_BE_ABSENT = {("graspd.v1.SceneObject", "security"), ("graspd.v1.PlanResponse", "target_object_id")}
 
 
 def _check_model(message: Descriptor, schema: dict[str, Any], defs: dict[str, Any], seen: set[str]) -> None:

@@ -23,7 +23,7 @@ from scipy.spatial.transform import Rotation
 from client.graspd_client import PlanError
 from service.core.params import PlanOptions, SampleParams, Workspace
 from service.core.transform import Transform
-from service.pipeline.run import plan
+from service.pipeline.run import plan, sample_scene, segment_scene
 from service.pipeline.sampling import ReachLimit
 
 # The cloud's frame tilted against the table: a camera-like frame, so the axis a request
@@ -71,6 +71,22 @@ def test_a_tilted_cone_in_a_tilted_cloud_frame_holds_for_every_grasp() -> None:
     assert (approaches @ up_cloud <= 1e-9).all()  # never from under the table
     # the sweep starts at the axis: tilted grasps found, none of them straight down
     assert (_angles_deg(approaches, -up_cloud) > 5.0).all()
+
+
+def test_a_cone_that_holds_straight_down_only_drops_the_candidates_outside_it() -> None:
+    # a robot that reaches down and towards +x (the simulated Baxter's shape of limit)
+    wide = SampleParams(approach_axis=(0.5, 0.0, -0.8660254), max_approach_angle_deg=45.0)
+    found = {}
+    for name, sample in (("free", SampleParams()), ("limited", wide)):
+        options = PlanOptions(sample=sample)
+        rng = np.random.default_rng(options.seed)
+        scene = segment_scene(table_scene(), options, rng=rng)
+        found[name] = (sample_scene(scene, options, rng).candidates, scene.T_table_cloud)
+    (free, T_table_cloud), (limited, _) = found["free"], found["limited"]
+    axis_table = T_table_cloud.rotation.apply(np.array(wide.approach_axis))
+    inside = _angles_deg(free.approaches, axis_table) <= 45.0 + 1e-6
+    assert 0 < inside.sum() < len(free)  # the cone drops some and keeps others
+    np.testing.assert_array_equal(limited.array, free[inside].array)
 
 
 def test_the_reachable_box_keeps_grasps_inside_and_names_the_object_outside_out_of_reach() -> None:

@@ -308,6 +308,27 @@ class Limits:
 
 
 @dataclass(frozen=True)
+class Target:
+    """What to grasp (``PlanOptions.target``): the object with an observed point within
+    ``max_distance`` of ``point`` (cloud frame; the nearest such), or the object
+    ``object_id`` of an earlier plan of the same cloud, options and seed. Exactly one of
+    the two. ``service.pipeline.targets`` resolves it after segmentation."""
+
+    point: tuple[float, float, float] | None = None
+    object_id: int | None = None
+    max_distance: float = 0.02  # m
+
+    def validate(self) -> None:
+        if (self.point is None) == (self.object_id is None):
+            raise InvalidArgument("target", "give exactly one of point and object_id")
+        if self.point is not None and (len(self.point) != 3 or not np.isfinite(self.point).all()):
+            raise InvalidArgument("target.point", f"must be 3 finite numbers (m), got {list(self.point)}")
+        if self.object_id is not None:
+            _check_range("target.object_id", self.object_id, 0, 2**31 - 1)
+        _check_range("target.max_distance", self.max_distance, 0.0, 1.0, low_open=True)
+
+
+@dataclass(frozen=True)
 class PlanOptions:
     frame: str = "base"
     camera_pose: Transform | None = None  # T_frame_camera: where the camera is, in `frame`
@@ -319,6 +340,7 @@ class PlanOptions:
     decline: DeclineParams = field(default_factory=DeclineParams)
     gripper: GripperGeometry = BAXTER_ELECTRIC
     seed: int = 0
+    target: Target | None = None  # None: grasps on every object
 
     def validate(self) -> None:
         if not self.frame or len(self.frame) > 128:
@@ -333,6 +355,8 @@ class PlanOptions:
         self.decline.validate()
         self.gripper.validate()
         _check_range("seed", self.seed, 0, 2**63 - 1)
+        if self.target is not None:
+            self.target.validate()
 
 
 def check_point_count(count: int, limits: Limits) -> None:
@@ -355,6 +379,7 @@ __all__ = [
     "SampleParams",
     "ScoreParams",
     "SegmentParams",
+    "Target",
     "Workspace",
     "check_point_count",
 ]

@@ -76,6 +76,18 @@ class SceneObject:
     decline_code: DeclineCode = "NOT_DECLINED"
 
 
+# Suspicious input that did not stop the plan (graspd.v1's PlanWarning.Code names).
+WarningCode = Literal[
+    "CLOUD_SPAN_OVER_20M", "MEDIAN_DEPTH_OVER_5M", "NO_SUPPORT_PLANE", "FEW_POINTS_IN_WORKSPACE", "CAMERA_BELOW_TABLE"
+]
+
+
+@dataclass(frozen=True)
+class PlanWarning:
+    code: WarningCode
+    message: str  # one sentence, with the numbers
+
+
 @dataclass(frozen=True)
 class Plan:
     frame: str
@@ -86,3 +98,5 @@ class Plan:
     counts: dict[str, int]  # points and candidates kept at each stage
     versions: dict[str, str] = field(default_factory=dict)
     pick_order: tuple[int, ...] = ()  # object ids, first pick first
+    warnings: tuple[PlanWarning, ...] = ()
+    target_object_id: int | None = None  # the object the request's target selected

@@ -25,6 +25,7 @@ from service.pipeline.completion import complete_scene
 from service.pipeline.decline import Decline, decline_after_scoring, decline_wide, min_p_success_for
 from service.pipeline.filtering import filter_cloud, remove_outliers
 from service.pipeline.grasp_order import order_scene
+from service.pipeline.input_checks import input_warnings
 from service.pipeline.normals import estimate_normals
 from service.pipeline.objects import ObjectCloud, describe_objects
 from service.pipeline.relations import features_of, predict_relations
@@ -33,6 +34,7 @@ from service.pipeline.scoring import rank_grasps, score_candidates
 from service.pipeline.segmentation import segment_instances
 from service.pipeline.shape_classes import classify_objects
 from service.pipeline.support_plane import SupportPlane, find_support_plane
+from service.pipeline.targets import resolve_target
 from service.runtime.model_slots import LoadedModels
 from service.runtime.success import p_success
 
@@ -165,13 +167,18 @@ class SampledScene:
 
 
 def sample_scene(
-    scene: SegmentedScene, options: PlanOptions, rng: np.random.Generator, executor: Executor | None = None
+    scene: SegmentedScene,
+    options: PlanOptions,
+    rng: np.random.Generator,
+    executor: Executor | None = None,
+    only: int | None = None,
 ) -> SampledScene:
     """Complete hidden sides (when ``options.sample.complete_hidden_sides``), gather the
     obstacles and sample candidates on every object: what ``plan()`` does after
     segmenting, callable on its own (the grasp-quality dataset generator labels exactly
     the candidates the service would score). ``executor``: objects are completed and
-    sampled on its threads, with the same result."""
+    sampled on its threads, with the same result. ``only``: sample that object id alone
+    (a request's target), with the candidates it gets in a full plan."""
     if options.sample.complete_hidden_sides:
         grasp_objects = complete_scene(
             scene.objects, scene.scene_table, scene.camera_table, options.filter.voxel_size, executor
@@ -191,6 +198,7 @@ def sample_scene(
         rng,
         executor,
         ReachLimit.from_params(options.sample, scene.T_table_cloud),
+        only=None if only is None else {only},
     )
     return SampledScene(grasp_objects, obstacles, obstacle_labels, sampled.grasps, sampled.out_of_reach)
 
@@ -259,6 +267,10 @@ def plan(
     scene = segment_scene(points, options, rng=rng, timer=timer)
     counts = dict(scene.counts)
     objects = scene.objects
+    warnings = input_warnings(scene.filtered_points, counts, camera_position_in_cloud(options), scene.camera_table)
+    target_id = None if options.target is None else resolve_target(options.target, objects, scene.T_table_cloud)
+    # the objects grasps are planned for: the target alone, else all
+    planned_ids = {obj.id for obj in objects} if target_id is None else {target_id}
 
     # Stacked-objects paper: shape class (SOCN), pairwise relations, then the pick order (after describe).
     with timer.stage("classify"):
@@ -269,14 +281,14 @@ def plan(
         edges = predict_relations(features_of(objects), models.relation) if models.relation is not None else None
 
     with timer.stage("sample"):
-        sampled = sample_scene(scene, options, rng, executor)
+        sampled = sample_scene(scene, options, rng, executor, only=target_id)
     grasp_objects, candidates = sampled.grasp_objects, sampled.candidates
     counts["candidates"] = len(candidates)
 
     declines: dict[int, Decline] = {}
     with timer.stage("decline"):
         if options.decline.check_width:
-            declines = decline_wide(grasp_objects, options.gripper)
+            declines = decline_wide([obj for obj in grasp_objects if obj.id in planned_ids], options.gripper)
         if declines:  # sampled all the same: the seeded draws of the other objects stay as they were
             candidates = candidates[~np.isin(candidates.object_ids, list(declines))]
 
@@ -294,7 +306,7 @@ def plan(
         if calibration is not None:
             scored = scored.with_p_success(p_success(calibration, scored.scores, scorer))
     with timer.stage("decline"):
-        undecided = [obj.id for obj in grasp_objects if obj.id not in declines]
+        undecided = [obj.id for obj in grasp_objects if obj.id not in declines and obj.id in planned_ids]
         keep, found = decline_after_scoring(scored, keep, undecided, min_p_success, scorer, sampled.out_of_reach)
         declines.update(found)
     with timer.stage("score"):
@@ -331,4 +343,6 @@ def plan(
         timings_ms=timer.ms,
         counts=counts,
         versions=versions,
+        warnings=tuple(warnings),
+        target_object_id=target_id,
     )

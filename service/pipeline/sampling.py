@@ -9,10 +9,11 @@ For each object:
    angle(u, -n1) <= atan(mu_max) and angle(u, n2) <= atan(mu_max).
 3. Orientations: the closing axis is y = u; the approach x is swept about y
    (the Darboux-frame rotation GPD uses) over ``orientations`` angles in
-   [-pi/2, pi/2) that include the direction nearest the reach limit's axis
-   (straight down unless the request names one), and kept only inside the reach
-   limit (``ReachLimit``): never from under the table, and at most
-   ``max_approach_angle_deg`` from that axis.
+   [-pi/2, pi/2) that include the most top-down direction (or, when the reach
+   limit's cone does not hold straight down, the direction nearest its axis), and
+   kept only inside the reach limit (``ReachLimit``): never from under the table,
+   and at most ``max_approach_angle_deg`` from the cone's axis (straight down
+   unless the request names one).
    With ``level_orientations`` > 0 (off by default), each seed also gets its
    most level partner inside both cones (where that is another point), with
    that many approaches nearest straight down: the deepest-in-cone partner of a
@@ -84,7 +85,10 @@ class ReachLimit:
     most ``max_angle_deg`` from ``axis`` and never from under the table, and the grasp
     position inside ``box`` (an axis-aligned box of the cloud's frame, tested there
     through ``T_cloud_table``). The sampler sweeps each pair's approaches starting from
-    the one nearest ``axis``, so a narrow cone about a tilted axis still gets frames."""
+    ``sweep_axis``: straight down when the cone holds it, since top-down grasps are the
+    ones that hold best and that arms reach most easily (so a cone that only trims the
+    far tilts leaves the other grasps as they were), else the cone's axis, so that a
+    narrow cone about a tilted axis still gets frames."""
 
     axis: np.ndarray = field(default_factory=DOWN.copy)  # (3,) unit
     max_angle_deg: float = 90.0
@@ -101,6 +105,12 @@ class ReachLimit:
             axis = T_table_cloud.rotation.apply(np.asarray(params.approach_axis, dtype=float))
             axis /= np.linalg.norm(axis)
         return cls(axis, params.max_approach_angle_deg, params.reachable_box, T_table_cloud.inverse())
+
+    @property
+    def sweep_axis(self) -> np.ndarray:
+        """(3,) where each pair's sweep of approaches starts: straight down if the cone holds it."""
+        holds_down = float(DOWN @ self.axis) >= np.cos(np.radians(self.max_angle_deg)) - 1e-9
+        return DOWN if holds_down else self.axis
 
     def describe(self) -> str:
         """The cone, in words, about its axis in the cloud's frame (as the request named it)."""
@@ -173,7 +183,7 @@ def approach_directions(closing: np.ndarray, orientations: int, axis: np.ndarray
     a /= np.linalg.norm(a, axis=1, keepdims=True)
     b = np.cross(closing, a)
     # A uniform grid over [-pi/2, pi/2) that always holds phi = 0 (straight from
-    # above by default, else nearest the reach limit's axis): tilting a 42 mm wide
+    # above, unless the reach limit's cone excludes it): tilting a 42 mm wide
     # pad even 13 degrees dips its corner 5 mm, which is the whole clearance a low
     # object has over the table.
     phis = (np.arange(orientations) - orientations // 2) * (np.pi / orientations)
@@ -255,14 +265,14 @@ def frames_from_seeds(
     seeds, partner, level_partner = seeds[has_pair], partner[has_pair], level_partner[has_pair]
     if len(seeds) == 0:
         return CandidateFrames(*_no_frames())
-    x_axis, y_axis, middle_c = _pair_frames(points[seeds], points[partner], params.orientations, reach.axis)
+    x_axis, y_axis, middle_c = _pair_frames(points[seeds], points[partner], params.orientations, reach.sweep_axis)
     if params.level_orientations > 0:
         other = level_partner != partner
         x_level, y_level, middle_level = _pair_frames(
             points[seeds[other]],
             points[level_partner[other]],
             params.orientations,
-            reach.axis,
+            reach.sweep_axis,
             params.level_orientations,
         )
         x_axis, y_axis = np.vstack([x_axis, x_level]), np.vstack([y_axis, y_level])
@@ -463,18 +473,23 @@ def sample_grasps(
     rng: np.random.Generator,
     executor: Executor | None = None,
     reach: ReachLimit | None = None,
+    only: set[int] | None = None,
 ) -> SampledGrasps:
     """Candidates for every object. ``obstacles`` are all points above the table
     (table frame) with their object id (-1 for points in no object). ``executor``: the
     objects are sampled on its threads (the jaw check releases the GIL), with the same
     result as one after the other: every object's seeds are drawn first, in order.
-    ``reach`` defaults to ``params``' limit with the cloud taken as the table frame."""
+    ``reach`` defaults to ``params``' limit with the cloud taken as the table frame.
+    ``only``: the object ids to sample (None: all); the others' seeds are still drawn,
+    so each sampled object gets the candidates it gets when every object is sampled."""
     if not objects or len(obstacles) == 0:
         return SampledGrasps(GraspBatch())
     reach = reach if reach is not None else ReachLimit.from_params(params)
     seeds = [draw_seeds(obj, params, rng) for obj in objects]
 
     def grasps_on(index: int) -> ObjectGrasps:
+        if only is not None and objects[index].id not in only:
+            return ObjectGrasps(GraspBatch())
         return grasps_from_seeds(
             objects[index], seeds[index], obstacles, obstacle_labels, gripper, params, mu_max, reach
         )

@@ -234,13 +234,25 @@ class PlanOptions(_message.Message):
     decline: DeclineOptions
     def __init__(self, workspace: _Optional[_Union[Workspace, _Mapping]] = ..., voxel_size: _Optional[float] = ..., gripper: _Optional[_Union[Gripper, _Mapping]] = ..., grasps_per_object: _Optional[int] = ..., max_grasps: _Optional[int] = ..., friction_grid: _Optional[_Iterable[float]] = ..., metric_weights: _Optional[_Iterable[float]] = ..., seed: _Optional[int] = ..., filter: _Optional[_Union[FilterOptions, _Mapping]] = ..., segmentation: _Optional[_Union[SegmentationOptions, _Mapping]] = ..., sampling: _Optional[_Union[SamplingOptions, _Mapping]] = ..., scoring: _Optional[_Union[ScoringOptions, _Mapping]] = ..., scorer: _Optional[str] = ..., ordering: _Optional[_Union[OrderingOptions, _Mapping]] = ..., decline: _Optional[_Union[DeclineOptions, _Mapping]] = ...) -> None: ...
 
+class Target(_message.Message):
+    __slots__ = ("point", "object_id", "max_distance")
+    POINT_FIELD_NUMBER: _ClassVar[int]
+    OBJECT_ID_FIELD_NUMBER: _ClassVar[int]
+    MAX_DISTANCE_FIELD_NUMBER: _ClassVar[int]
+    point: Vec3
+    object_id: int
+    max_distance: float
+    def __init__(self, point: _Optional[_Union[Vec3, _Mapping]] = ..., object_id: _Optional[int] = ..., max_distance: _Optional[float] = ...) -> None: ...
+
 class PlanRequest(_message.Message):
-    __slots__ = ("cloud", "options")
+    __slots__ = ("cloud", "options", "target")
     CLOUD_FIELD_NUMBER: _ClassVar[int]
     OPTIONS_FIELD_NUMBER: _ClassVar[int]
+    TARGET_FIELD_NUMBER: _ClassVar[int]
     cloud: PointCloud
     options: PlanOptions
-    def __init__(self, cloud: _Optional[_Union[PointCloud, _Mapping]] = ..., options: _Optional[_Union[PlanOptions, _Mapping]] = ...) -> None: ...
+    target: Target
+    def __init__(self, cloud: _Optional[_Union[PointCloud, _Mapping]] = ..., options: _Optional[_Union[PlanOptions, _Mapping]] = ..., target: _Optional[_Union[Target, _Mapping]] = ...) -> None: ...
 
 class OrientedBox(_message.Message):
     __slots__ = ("center", "orientation", "rotation", "extent")
@@ -388,8 +400,30 @@ class Grasp(_message.Message):
     class_probabilities: _containers.RepeatedScalarFieldContainer[float]
     def __init__(self, position: _Optional[_Union[Vec3, _Mapping]] = ..., orientation: _Optional[_Union[Quaternion, _Mapping]] = ..., rotation: _Optional[_Iterable[float]] = ..., approach: _Optional[_Union[Vec3, _Mapping]] = ..., closing: _Optional[_Union[Vec3, _Mapping]] = ..., width: _Optional[float] = ..., depth: _Optional[float] = ..., score: _Optional[float] = ..., p_success: _Optional[float] = ..., quality_class: _Optional[int] = ..., mu_min: _Optional[float] = ..., metrics: _Optional[_Mapping[str, float]] = ..., object_id: _Optional[int] = ..., contacts: _Optional[_Iterable[_Union[Vec3, _Mapping]]] = ..., pick: _Optional[int] = ..., learned_class: _Optional[int] = ..., class_probabilities: _Optional[_Iterable[float]] = ...) -> None: ...
 
+class PlanWarning(_message.Message):
+    __slots__ = ("code", "message")
+    class Code(int, metaclass=_enum_type_wrapper.EnumTypeWrapper):
+        __slots__ = ()
+        CODE_UNSPECIFIED: _ClassVar[PlanWarning.Code]
+        CLOUD_SPAN_OVER_20M: _ClassVar[PlanWarning.Code]
+        MEDIAN_DEPTH_OVER_5M: _ClassVar[PlanWarning.Code]
+        NO_SUPPORT_PLANE: _ClassVar[PlanWarning.Code]
+        FEW_POINTS_IN_WORKSPACE: _ClassVar[PlanWarning.Code]
+        CAMERA_BELOW_TABLE: _ClassVar[PlanWarning.Code]
+    CODE_UNSPECIFIED: PlanWarning.Code
+    CLOUD_SPAN_OVER_20M: PlanWarning.Code
+    MEDIAN_DEPTH_OVER_5M: PlanWarning.Code
+    NO_SUPPORT_PLANE: PlanWarning.Code
+    FEW_POINTS_IN_WORKSPACE: PlanWarning.Code
+    CAMERA_BELOW_TABLE: PlanWarning.Code
+    CODE_FIELD_NUMBER: _ClassVar[int]
+    MESSAGE_FIELD_NUMBER: _ClassVar[int]
+    code: PlanWarning.Code
+    message: str
+    def __init__(self, code: _Optional[_Union[PlanWarning.Code, str]] = ..., message: _Optional[str] = ...) -> None: ...
+
 class PlanResponse(_message.Message):
-    __slots__ = ("frame", "objects", "support_plane", "grasps", "timings_ms", "counts", "versions", "pick_order")
+    __slots__ = ("frame", "objects", "support_plane", "grasps", "timings_ms", "counts", "versions", "pick_order", "warnings", "target_object_id")
     class TimingsMsEntry(_message.Message):
         __slots__ = ("key", "value")
         KEY_FIELD_NUMBER: _ClassVar[int]
@@ -419,6 +453,8 @@ class PlanResponse(_message.Message):
     COUNTS_FIELD_NUMBER: _ClassVar[int]
     VERSIONS_FIELD_NUMBER: _ClassVar[int]
     PICK_ORDER_FIELD_NUMBER: _ClassVar[int]
+    WARNINGS_FIELD_NUMBER: _ClassVar[int]
+    TARGET_OBJECT_ID_FIELD_NUMBER: _ClassVar[int]
     frame: str
     objects: _containers.RepeatedCompositeFieldContainer[SceneObject]
     support_plane: Plane
@@ -427,4 +463,6 @@ class PlanResponse(_message.Message):
     counts: _containers.ScalarMap[str, int]
     versions: _containers.ScalarMap[str, str]
     pick_order: _containers.RepeatedScalarFieldContainer[int]
-    def __init__(self, frame: _Optional[str] = ..., objects: _Optional[_Iterable[_Union[SceneObject, _Mapping]]] = ..., support_plane: _Optional[_Union[Plane, _Mapping]] = ..., grasps: _Optional[_Iterable[_Union[Grasp, _Mapping]]] = ..., timings_ms: _Optional[_Mapping[str, float]] = ..., counts: _Optional[_Mapping[str, int]] = ..., versions: _Optional[_Mapping[str, str]] = ..., pick_order: _Optional[_Iterable[int]] = ...) -> None: ...
+    warnings: _containers.RepeatedCompositeFieldContainer[PlanWarning]
+    target_object_id: int
+    def __init__(self, frame: _Optional[str] = ..., objects: _Optional[_Iterable[_Union[SceneObject, _Mapping]]] = ..., support_plane: _Optional[_Union[Plane, _Mapping]] = ..., grasps: _Optional[_Iterable[_Union[Grasp, _Mapping]]] = ..., timings_ms: _Optional[_Mapping[str, float]] = ..., counts: _Optional[_Mapping[str, int]] = ..., versions: _Optional[_Mapping[str, str]] = ..., pick_order: _Optional[_Iterable[int]] = ..., warnings: _Optional[_Iterable[_Union[PlanWarning, _Mapping]]] = ..., target_object_id: _Optional[int] = ...) -> None: ...

@@ -36,6 +36,7 @@ from service.core.params import (
     SampleParams,
     ScoreParams,
     SegmentParams,
+    Target,
     Workspace,
 )
 from service.core.results import Plan, SceneObject
@@ -65,6 +66,7 @@ OPTION_PATHS: dict[str, str | None] = {
     "options.gripper.preset": None,
     "options.gripper.geometry.*": "gripper.*",
     "options.seed": "seed",
+    "target": "target",
 }
 # ``PlanOptions`` attributes no request can set; each one is a deliberate choice.
 SERVER_ONLY: frozenset[str] = frozenset()
@@ -189,6 +191,23 @@ def _workspace(value: Mapping[str, Any], field: str) -> Workspace:
     )
 
 
+def target_from_wire(value: Mapping[str, Any] | None, field: str = "target") -> Target | None:
+    """The request's ``target`` mapping (point (x, y, z) or object_id, max_distance) -> ``Target``."""
+    if not value:
+        return None
+    unknown = set(value) - {"point", "object_id", "max_distance"}
+    if unknown:
+        raise InvalidArgument(f"{field}.{sorted(unknown)[0]}", "unknown field; known: point, object_id, max_distance")
+    point = value.get("point")
+    object_id = value.get("object_id")
+    max_distance = value.get("max_distance")
+    return Target(
+        point=_vec3(point, f"{field}.point") if point is not None else None,
+        object_id=int(object_id) if object_id is not None else None,
+        max_distance=float(max_distance) if max_distance is not None else Target().max_distance,
+    )
+
+
 def _floats(value: Any, _field: str) -> tuple[float, ...]:
     return tuple(float(v) for v in value)
 
@@ -256,6 +275,7 @@ def plan_options_from_wire(
     *,
     frame: str | None = None,
     camera_pose: Transform | None = None,
+    target: Target | None = None,
 ) -> PlanOptions:
     """Apply the set options (keyed by the graspd.v1 field names) over the
     ``service.core.params`` defaults, then validate; errors name the request path."""
@@ -284,6 +304,8 @@ def plan_options_from_wire(
         kwargs["frame"] = frame
     if camera_pose is not None:
         kwargs["camera_pose"] = camera_pose
+    if target is not None:
+        kwargs["target"] = target
     plan_options = PlanOptions(**kwargs)
     try:
         # the geometry first: a request with several bad options hears of its gripper before the rest
@@ -334,7 +356,10 @@ def request_to_domain(request: pb.PlanRequest) -> tuple[np.ndarray, np.ndarray |
         )
         camera_pose = camera_pose_from_wire(position, orientation)
     frame = cloud.frame if cloud.HasField("frame") else None
-    options = plan_options_from_wire(_message_to_mapping(request.options), frame=frame, camera_pose=camera_pose)
+    target = target_from_wire(_message_to_mapping(request.target)) if request.HasField("target") else None
+    options = plan_options_from_wire(
+        _message_to_mapping(request.options), frame=frame, camera_pose=camera_pose, target=target
+    )
     return points, rgb, options
 
 
@@ -441,6 +466,9 @@ def plan_to_response(result: Plan) -> pb.PlanResponse:
         response.counts[key] = int(count)
     for key, version in result.versions.items():
         response.versions[key] = str(version)
+    response.warnings.extend(pb.PlanWarning(code=w.code, message=w.message) for w in result.warnings)
+    if result.target_object_id is not None:
+        response.target_object_id = int(result.target_object_id)
     return response
 
 
@@ -455,6 +483,7 @@ __all__ = [
     "plan_options_from_wire",
     "plan_to_response",
     "request_to_domain",
+    "target_from_wire",
     "wire_error",
     "wire_path",
 ]

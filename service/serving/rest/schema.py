@@ -35,10 +35,16 @@ from service.core import params
 from service.core.cloud_io import points_from_bytes, points_from_list, rgb_from_bytes
 from service.core.errors import InvalidArgument
 from service.core.params import METRIC_NAMES
-from service.core.results import DeclineCode, Plan
+from service.core.results import DeclineCode, Plan, WarningCode
 from service.core.transform import Transform
 from service.serving.settings import Settings
-from service.serving.wire import camera_pose_from_wire, option_default, plan_options_from_wire, plan_to_response
+from service.serving.wire import (
+    camera_pose_from_wire,
+    option_default,
+    plan_options_from_wire,
+    plan_to_response,
+    target_from_wire,
+)
 
 
 def _number(value: float) -> str:
@@ -278,9 +284,24 @@ class PlanOptions(_Request):
     decline: DeclineOptions | None = None
 
 
+class Target(_Request):
+    """What to grasp: one of point and object_id (graspd.v1 Target)."""
+
+    point: Vec3 | None = Field(
+        None, description="the object with an observed point nearest this one (cloud frame), within max_distance"
+    )
+    object_id: int | None = Field(
+        None, description="SceneObject.id from an earlier plan of the same cloud with the same options and seed"
+    )
+    max_distance: float | None = Field(
+        None, description=f"for point, m, in (0, 1]; default {_default_text(params.Target().max_distance)}"
+    )
+
+
 class PlanRequest(_Request):
     cloud: PointCloud
     options: PlanOptions | None = None
+    target: Target | None = Field(None, description="unset = grasps on every object")
 
 
 # Response (documentation of plan_to_rest's JSON) ------------------------------------
@@ -381,6 +402,11 @@ class GraspJson(BaseModel):
     class_probabilities: list[float] = Field(description="P(class 1) .. P(class 5); empty when not scored")
 
 
+class PlanWarningJson(BaseModel):
+    code: WarningCode = Field(description="what looks wrong (graspd.v1 PlanWarning.Code)")
+    message: str = Field(description="one sentence, with the numbers")
+
+
 class PlanResponse(BaseModel):
     frame: str
     objects: list[SceneObjectJson]
@@ -390,6 +416,10 @@ class PlanResponse(BaseModel):
     counts: dict[str, int]
     versions: dict[str, str]
     pick_order: list[int] = Field(description="SceneObject ids, the first pick first")
+    warnings: list[PlanWarningJson] = Field(description="suspicious input, in the order found")
+    target_object_id: int | None = Field(
+        None, description="the object the request's target selected; absent without a target"
+    )
 
 
 class ErrorBody(BaseModel):
@@ -460,10 +490,17 @@ def pose_to_domain(pose: Pose | None, field: str = "cloud.camera_pose") -> Trans
 
 
 def options_to_domain(
-    options: PlanOptions | None, *, frame: str | None = None, camera_pose: Transform | None = None
+    options: PlanOptions | None,
+    *,
+    frame: str | None = None,
+    camera_pose: Transform | None = None,
+    target: Target | None = None,
 ) -> params.PlanOptions:
     mapping = options.model_dump(exclude_none=True) if options is not None else {}
-    return plan_options_from_wire(mapping, frame=frame, camera_pose=camera_pose)
+    target_mapping = target.model_dump(exclude_none=True) if target is not None else None
+    return plan_options_from_wire(
+        mapping, frame=frame, camera_pose=camera_pose, target=target_from_wire(target_mapping)
+    )
 
 
 def request_to_domain(
@@ -475,7 +512,9 @@ def request_to_domain(
     else:
         points = points_from_list(cloud.points, max_list_points, "cloud.points")
     rgb = rgb_from_bytes(_b64(cloud.rgb, "cloud.rgb"), len(points), "cloud.rgb") if cloud.rgb else None
-    options = options_to_domain(request.options, frame=cloud.frame, camera_pose=pose_to_domain(cloud.camera_pose))
+    options = options_to_domain(
+        request.options, frame=cloud.frame, camera_pose=pose_to_domain(cloud.camera_pose), target=request.target
+    )
     return points, rgb, options
 
 
