@@ -12,7 +12,9 @@ Thin: decode (``service.serving.rest.schema`` / ``service.core.cloud_io``) -> ``
 For the binary forms (everything but JSON) the options travel in query
 parameters: ``options`` = the ``PlanOptions`` JSON object (URL-encoded, same
 schema as ``options`` in the JSON body), ``frame`` = the cloud frame,
-``camera_pose`` = a ``Pose`` JSON object. Errors: ``{"code", "field",
+``camera_pose`` = a ``Pose`` JSON object. With any body, ``format=graspnet`` answers
+with the grasps as graspnetAPI's (N, 17) ``GraspGroup`` array in a ``.npy`` body
+(``service.serving.formats``) instead of the JSON ``PlanResponse``. Errors: ``{"code", "field",
 "message", "detail"}`` with the status from ``service.serving.status.status_for``;
 413 for a body over ``max_body_bytes``, 429 (with ``Retry-After``) when
 ``max_in_flight`` plans already run, 504 when the plan is not done within
@@ -51,6 +53,14 @@ from service.core.errors import (
 )
 from service.serving.auth import check_api_key
 from service.serving.dataplane import Planner
+from service.serving.formats import (
+    GRASPNET_FORMAT,
+    NPY_MEDIA_TYPE,
+    RESPONSE_FORMATS,
+    graspnet_from_response,
+    npy_bytes,
+    response_format,
+)
 from service.serving.logs import REQUEST_ID_HEADER, request_id_from, request_id_var
 from service.serving.rest.schema import (
     ErrorBody,
@@ -306,6 +316,17 @@ def create_app(settings: Settings, planner: Planner) -> FastAPI:
         summary="Plan grasps for one point cloud",
         response_model=PlanResponse,
         responses={
+            200: {
+                "content": {
+                    NPY_MEDIA_TYPE: {
+                        "schema": {
+                            "type": "string",
+                            "format": "binary",
+                            "description": "format=graspnet: .npy of the (N, 17) float64 GraspGroup array",
+                        }
+                    }
+                }
+            },
             400: {"model": ErrorBody},
             401: {"model": ErrorBody},
             413: {"model": ErrorBody},
@@ -322,11 +343,18 @@ def create_app(settings: Settings, planner: Planner) -> FastAPI:
         ),
         frame: str | None = Query(None, description='binary bodies only: the cloud frame; unset = "base"'),
         camera_pose: str | None = Query(None, description="binary bodies only: T_frame_camera as a Pose JSON object"),
-    ) -> JSONResponse:
+        format_: str | None = Query(
+            None,
+            alias="format",
+            description=f"the response: {' or '.join(RESPONSE_FORMATS)} (graspnetAPI's GraspGroup array as .npy); "
+            "unset = json",
+        ),
+    ) -> Response:
         start = time.perf_counter()
         deadline = time.monotonic() + settings.request_timeout_s
         try:
             check_api_key(request.headers, settings.api_keys)
+            wanted = response_format(format_)
             body = await read_body(request, settings.limits.max_body_bytes)
             content_type = request.headers.get("content-type", "").split(";")[0].strip().lower()
             if content_type == "application/json":
@@ -361,6 +389,11 @@ def create_app(settings: Settings, planner: Planner) -> FastAPI:
             )
             result = await _plan_or_give_up(work, deadline, planner, settings)
             content = plan_to_rest(result)
+            if wanted == GRASPNET_FORMAT:
+                array = graspnet_from_response(content, height=plan_options.gripper.finger_breadth)
+                reply: Response = Response(npy_bytes(array), media_type=NPY_MEDIA_TYPE)
+            else:
+                reply = JSONResponse(content)
         except GraspdError as exc:
             metrics.observe_request(TRANSPORT, status_name(exc), time.perf_counter() - start, type(exc).__name__)
             if isinstance(exc, Overloaded):
@@ -371,7 +404,7 @@ def create_app(settings: Settings, planner: Planner) -> FastAPI:
             metrics.observe_request(TRANSPORT, "INTERNAL", time.perf_counter() - start, "Internal")
             return _internal_response()
         metrics.observe_request(TRANSPORT, "OK", time.perf_counter() - start)
-        return JSONResponse(content)
+        return reply
 
     def openapi() -> dict[str, Any]:
         if app.openapi_schema:
