@@ -6,7 +6,10 @@ default ``$GRASPD_SERVER`` or ``127.0.0.1:50051``), or ``--local`` starts one on
 loopback for this call. A server with API keys or TLS on takes ``--api-key``
 (or ``$GRASPD_API_KEY``), ``--tls-ca``, ``--tls-cert`` and ``--tls-key``
 (``client.credentials``). Prints a table (rich) of the ranked grasps, in the
-cloud's frame, metres; ``--json PATH`` also saves the whole PlanResponse.
+cloud's frame, metres; ``--json PATH`` also saves the whole PlanResponse;
+``--show PATH`` draws the cloud and the best ``--show-grasps`` grasps as gripper
+outlines, coloured by score, from the camera's view and from above, into a PNG
+(``client.show``; matplotlib, which comes with the sim extra).
 
 Exit status: 0 planned; 1 the server refused or could not be reached (one line on
 stderr says why, and which credential to look at); 2 a bad argument or file.
@@ -26,9 +29,11 @@ from rich.console import Console
 from rich.table import Table
 
 from client import credentials as creds
+from client import show
+from client.formats import plan_gripper
 from client.graspd_client import PlanError
 from client.local_server import LocalServer
-from client.planning import PlanningClient
+from client.planning import PlanningClient, load_cloud
 
 PROG = "graspd plan"
 
@@ -103,6 +108,16 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("--top", type=int, default=20, help="rows to print (0: all)")
     parser.add_argument("--json", type=Path, default=None, help="also save the PlanResponse here as JSON")
+    parser.add_argument(
+        "--show",
+        type=Path,
+        default=None,
+        metavar="PNG",
+        help="also draw the cloud and the best grasps (camera view and from above) into this PNG",
+    )
+    parser.add_argument(
+        "--show-grasps", type=int, default=show.DEFAULT_SHOW_GRASPS, help="grasps --show draws, the best first"
+    )
     parser.add_argument("--timeout", type=float, default=30.0, help="per call, seconds")
     parser.add_argument(
         "--retries", type=int, default=3, help="retries on UNAVAILABLE / DEADLINE_EXCEEDED / connection errors"
@@ -116,6 +131,10 @@ def main(argv: list[str] | None = None) -> int:
         return creds.fail(PROG, f"--options / --camera-pose: {exc}", 2)
     if not args.cloud.exists():
         return creds.fail(PROG, f"{args.cloud}: no such file", 2)
+    if args.show is not None and show.MATPLOTLIB_MISSING is not None:
+        return creds.fail(PROG, show.MATPLOTLIB_MISSING, 2)
+    if args.show_grasps < 1:
+        return creds.fail(PROG, f"--show-grasps: must be >= 1, got {args.show_grasps}", 2)
     try:
         credentials = creds.Credentials() if args.local else creds.from_arguments(args)
     except creds.CredentialsError as exc:
@@ -151,6 +170,14 @@ def main(argv: list[str] | None = None) -> int:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(response, indent=2))
         console.print(f"saved {args.json}")
+    if args.show is not None:
+        try:
+            gripper = plan_gripper(response, options)
+        except ValueError as exc:
+            return creds.fail(PROG, f"--options: {exc}", 2)
+        points, _rgb = load_cloud(args.cloud)
+        show.render_plan(args.show, points, response, gripper, camera_pose=camera_pose, top=args.show_grasps)
+        console.print(f"saved {args.show}")
     return 0
 
 
