@@ -278,6 +278,7 @@ def run_round(
         from_above = None  # the target's width for level jaws in its pose now (assets.width_from_above)
         if hull is not None:
             from_above = assets.width_from_above(hull, cell.p.getBasePositionAndOrientation(target)[1])
+        cell.draw_grasp(grasp.T_world_grasp, grasp.width)  # in the GUI only, before it is executed
         before = cell.positions()
         steadied_before = cell.steadied
         t_exec = time.perf_counter()

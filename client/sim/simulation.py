@@ -55,7 +55,7 @@ import pybullet_data
 from pybullet_utils import bullet_client
 from scipy.spatial.transform import Rotation
 
-from client.sim import assets
+from client.sim import assets, gui
 from client.sim.assets import ObjectSpec, T_gripperbase_grasp
 from client.sim.camera import D415Camera, Frame
 from client.sim.kinematics import ARM_JOINTS, ARMS, Arm, ArmKinematics, IKSolution, PoseError, pose_error
@@ -203,6 +203,8 @@ class BaxterCell:
         self.objects_pool: tuple[ObjectSpec, ...] = tuple(objects) if objects is not None else assets.object_set("all")
         self.gui = bool(config.gui and _has_display())
         self.p = bullet_client.BulletClient(connection_mode=pybullet.GUI if self.gui else pybullet.DIRECT)
+        if self.gui:
+            gui.hide_panels(self.p)
         self.p.setAdditionalSearchPath(pybullet_data.getDataPath())
         self.p.setGravity(0.0, 0.0, -9.81)
         self.p.setTimeStep(TIME_STEP)
@@ -230,6 +232,9 @@ class BaxterCell:
         )
         self.camera = D415Camera(synthetic.camera_pose_looking_at(eye, center), noise_std=config.depth_noise_std)
         self.hand: FloatingHand | ArmHand = FloatingHand(self) if config.gripper == "floating" else ArmHand(self)
+        self.grasp_drawing = gui.GraspDrawing(self.p)
+        if self.gui:
+            gui.aim_camera(self.p, center)
 
     # ------------------------------------------------------------------ bookkeeping
 
@@ -253,6 +258,12 @@ class BaxterCell:
         self.sim_steps += n
         if self.gui:
             time.sleep(TIME_STEP * n * 0.25)
+
+    def draw_grasp(self, T_world_grasp: Transform, width: float) -> None:
+        """In the GUI, the gripper at ``T_world_grasp`` (grasp frame, world) opened to
+        ``width`` (m) and its approach, replacing the last grasp drawn; nothing without it."""
+        if self.gui:
+            self.grasp_drawing.draw(T_world_grasp, width)
 
     def object_bodies(self) -> list[int]:
         return [o.body for o in self.placed]
