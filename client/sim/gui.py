@@ -55,8 +55,8 @@ class CameraView:
 
 def hide_panels(p: bullet_client.BulletClient) -> None:
     """Hide the GUI's panels, drop shadows (a second render pass per frame) and stop
-    rendering until ``aim_camera``: with rendering on, loading Baxter redraws the scene
-    for every link."""
+    rendering until ``aim_camera``: with rendering on, loading Baxter is several times
+    slower on a software GL."""
     for flag in PANELS:
         p.configureDebugVisualizer(flag, 0)
     p.configureDebugVisualizer(pybullet.COV_ENABLE_SHADOWS, 0)
