@@ -20,13 +20,15 @@ if [[ ",$extras," == *",dev,"* ]] && ! command -v nginx >/dev/null && [ ! -x /us
 fi
 
 # The sim extra's GUI test (tests/test_sim_gui.py) runs PyBullet's OpenGL window on a virtual X server and
-# screenshots it: Xvfb, ImageMagick's `import`, and Mesa's software GL (llvmpipe) with its GLX client side.
-if [[ ",$extras," == *",sim,"* ]] && { ! command -v Xvfb >/dev/null || [ ! -x /usr/bin/import ] \
-  || ! ls /usr/lib/*/dri/swrast_dri.so >/dev/null 2>&1 || ! ldconfig -p 2>/dev/null | grep -q libGLX_mesa.so.0; }; then
+# screenshots it: Xvfb (and xauth, which xvfb-run needs), ImageMagick's `import`, and Mesa's software GL
+# (llvmpipe) with its GLX client side.
+if [[ ",$extras," == *",sim,"* ]] && { ! command -v Xvfb >/dev/null || ! command -v xauth >/dev/null \
+  || [ ! -x /usr/bin/import ] || ! ls /usr/lib/*/dri/swrast_dri.so >/dev/null 2>&1 \
+  || ! ldconfig -p 2>/dev/null | grep -q libGLX_mesa.so.0; }; then
   sudo_cmd=""; [ "$(id -u)" -ne 0 ] && sudo_cmd="sudo"
-  $sudo_cmd apt-get install -y --no-install-recommends xvfb imagemagick libgl1 libglx-mesa0 libgl1-mesa-dri \
+  $sudo_cmd apt-get install -y --no-install-recommends xvfb xauth imagemagick libgl1 libglx-mesa0 libgl1-mesa-dri \
     || { $sudo_cmd apt-get update \
-      && $sudo_cmd apt-get install -y --no-install-recommends xvfb imagemagick libgl1 libglx-mesa0 libgl1-mesa-dri; }
+      && $sudo_cmd apt-get install -y --no-install-recommends xvfb xauth imagemagick libgl1 libglx-mesa0 libgl1-mesa-dri; }
 fi
 
 # `containers` (scripts/containers.sh, make containers; asked for on its own so that make test does not
