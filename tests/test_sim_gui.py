@@ -76,6 +76,7 @@ def window(shot: np.ndarray) -> np.ndarray:
     """The part of the screen the GUI's window covers: the bounding box of the pixels
     that are not the bare (black) root window."""
     rows, cols = np.nonzero(shot.any(axis=2))
+    assert rows.size, "the screen is all black: the GUI drew no window"
     return shot[rows.min() : rows.max() + 1, cols.min() : cols.max() + 1]
 
 
