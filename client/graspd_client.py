@@ -246,12 +246,63 @@ def normalize_options(options: dict[str, Any] | None) -> dict[str, Any]:
     return options
 
 
+def _b64(data: bytes) -> str:
+    return base64.b64encode(data).decode("ascii")
+
+
+@dataclass(frozen=True)
+class DepthInput:
+    """A depth image to send instead of points: ``image`` (H, W) uint16 (units of
+    ``depth_scale`` m, default the server's 0.001) or float32 (m), ``intrinsics`` (fx, fy,
+    cx, cy in pixels, OpenCV convention: pixel (u, v)'s centre at integer coordinates), an
+    optional registered (H, W, 3) uint8 ``rgb``."""
+
+    image: np.ndarray
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+    depth_scale: float | None = None
+    rgb: np.ndarray | None = None
+
+    def fields(self) -> dict[str, Any]:
+        """The ``DepthImage`` message's fields as ProtoJSON (bytes as base64), for both transports."""
+        image = np.asarray(self.image)
+        if image.ndim != 2 or image.dtype not in (np.uint16, np.float32):
+            raise ValueError(f"depth image must be (H, W) uint16 or float32, got {image.shape} {image.dtype}")
+        encoding = "UINT16" if image.dtype == np.uint16 else "FLOAT32"
+        height, width = image.shape
+        fields: dict[str, Any] = {
+            "data": _b64(image.astype(image.dtype.newbyteorder("<")).tobytes()),
+            "encoding": encoding,
+            "intrinsics": {
+                "fx": self.fx,
+                "fy": self.fy,
+                "cx": self.cx,
+                "cy": self.cy,
+                "width": width,
+                "height": height,
+            },
+        }
+        fields["intrinsics"].update(width=width, height=height)
+        if self.depth_scale is not None:
+            fields["depth_scale"] = self.depth_scale
+        if self.rgb is not None:
+            fields["rgb"] = _b64(np.asarray(self.rgb, dtype=np.uint8).tobytes())
+        return fields
+
+
 def wire_target(target: dict[str, Any]) -> dict[str, Any]:
-    """A target ({"point": [x, y, z]} or {"object_id": N}, optionally "max_distance") in the
-    wire form; copies."""
+    """A target ({"point": [x, y, z]}, {"object_id": N}, {"pixel": [u, v]} or {"mask": (H, W)
+    bool array}, optionally "max_distance") in the wire form (ProtoJSON, bytes as base64); copies."""
     target = dict(target)
     if "point" in target:
         target["point"] = _vec(target["point"])
+    if isinstance(target.get("pixel"), (list, tuple)):
+        u, v = target["pixel"]
+        target["pixel"] = {"u": int(u), "v": int(v)}
+    if isinstance(target.get("mask"), np.ndarray):
+        target["mask"] = _b64(np.asarray(target["mask"]).astype(np.uint8).tobytes())
     return target
 
 
@@ -332,15 +383,20 @@ class GrpcClient:
 
     def request(
         self,
-        points: np.ndarray,
+        points: np.ndarray | None,
         options: dict[str, Any] | None = None,
         *,
         frame: str | None = None,
         camera_pose: dict[str, Any] | None = None,
         rgb: np.ndarray | None = None,
         target: dict[str, Any] | None = None,
+        depth: DepthInput | None = None,
     ) -> graspd_pb2.PlanRequest:
-        cloud = graspd_pb2.PointCloud(points=points_bytes(points))
+        cloud = graspd_pb2.PointCloud()
+        if depth is not None:  # ProtoJSON: bytes fields as base64
+            json_format.ParseDict(depth.fields(), cloud.depth)
+        if points is not None:
+            cloud.points = points_bytes(points)
         if rgb is not None:
             cloud.rgb = np.asarray(rgb, dtype=np.uint8).tobytes()
         if frame is not None:
@@ -430,7 +486,7 @@ class RestClient:
 
     def plan(
         self,
-        points: np.ndarray,
+        points: np.ndarray | None,
         options: dict[str, Any] | None = None,
         *,
         timeout: float | None = None,
@@ -439,10 +495,15 @@ class RestClient:
         rgb: np.ndarray | None = None,
         request_id: str | None = None,
         target: dict[str, Any] | None = None,
+        depth: DepthInput | None = None,
     ) -> dict[str, Any]:
-        cloud: dict[str, Any] = {"points": base64.b64encode(points_bytes(points)).decode("ascii")}
+        cloud: dict[str, Any] = {}
+        if points is not None:
+            cloud["points"] = _b64(points_bytes(points))
+        if depth is not None:
+            cloud["depth"] = depth.fields()
         if rgb is not None:
-            cloud["rgb"] = base64.b64encode(np.asarray(rgb, dtype=np.uint8).tobytes()).decode("ascii")
+            cloud["rgb"] = _b64(np.asarray(rgb, dtype=np.uint8).tobytes())
         if frame is not None:
             cloud["frame"] = frame
         if camera_pose is not None:

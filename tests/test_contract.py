@@ -422,10 +422,15 @@ def test_the_rest_response_models_document_the_proto_field_for_field(schemas: di
 
 # The request: proto3 leaves every field optional; REST insists on these.
 REST_REQUIRED = {
-    ("graspd.v1.PlanRequest", "cloud"),
-    ("graspd.v1.PointCloud", "points"),
+    ("graspd.v1.PlanRequest", "cloud"),  # with points or depth: request_to_domain says which is missing
     ("graspd.v1.Workspace", "lower"),
     ("graspd.v1.Workspace", "upper"),
+    ("graspd.v1.DepthImage", "data"),
+    ("graspd.v1.DepthImage", "encoding"),
+    ("graspd.v1.DepthImage", "intrinsics"),
+    *(("graspd.v1.Intrinsics", name) for name in ("fx", "fy", "cx", "cy", "width", "height")),
+    ("graspd.v1.Pixel", "u"),
+    ("graspd.v1.Pixel", "v"),
 }
 # REST forms beyond ProtoJSON's: cloud.points also takes a nested list of [x, y, z].
 REST_EXTRA_FORMS = {("graspd.v1.PointCloud", "points")}

@@ -68,7 +68,8 @@ def test_a_target_that_selects_nothing_says_what_is_there() -> None:
     assert error.value.message.startswith("no object 7 in this plan (objects [0, 1])")
     with pytest.raises(InvalidArgument) as error:
         plan(table_scene(), PlanOptions(target=Target()))
-    assert (error.value.field, error.value.message) == ("target", "give exactly one of point and object_id")
+    assert error.value.field == "target"
+    assert error.value.message == "give exactly one of point, object_id, pixel and mask"
 
 
 def test_a_clean_scene_has_no_warnings(full_plan) -> None:

@@ -310,19 +310,25 @@ class Limits:
 @dataclass(frozen=True)
 class Target:
     """What to grasp (``PlanOptions.target``): the object with an observed point within
-    ``max_distance`` of ``point`` (cloud frame; the nearest such), or the object
-    ``object_id`` of an earlier plan of the same cloud, options and seed. Exactly one of
-    the two. ``service.pipeline.targets`` resolves it after segmentation."""
+    ``max_distance`` of ``point`` (cloud frame; the nearest such), the object
+    ``object_id`` of an earlier plan of the same cloud, options and seed, or the object
+    holding the most of ``mask_points`` (cloud frame: a depth image's masked pixels)
+    within ``max_distance``. Exactly one of the three; the wire's pixel target arrives
+    as its ``point``. ``service.pipeline.targets`` resolves it after segmentation."""
 
     point: tuple[float, float, float] | None = None
     object_id: int | None = None
+    mask_points: np.ndarray | None = None  # (M, 3)
     max_distance: float = 0.02  # m
 
     def validate(self) -> None:
-        if (self.point is None) == (self.object_id is None):
-            raise InvalidArgument("target", "give exactly one of point and object_id")
+        given = [v is not None for v in (self.point, self.object_id, self.mask_points)]
+        if sum(given) != 1:
+            raise InvalidArgument("target", "give exactly one of point, object_id, pixel and mask")
         if self.point is not None and (len(self.point) != 3 or not np.isfinite(self.point).all()):
             raise InvalidArgument("target.point", f"must be 3 finite numbers (m), got {list(self.point)}")
+        if self.mask_points is not None and len(self.mask_points) == 0:
+            raise InvalidArgument("target.mask", "no pixel of the mask has a valid depth")
         if self.object_id is not None:
             _check_range("target.object_id", self.object_id, 0, 2**31 - 1)
         _check_range("target.max_distance", self.max_distance, 0.0, 1.0, low_open=True)

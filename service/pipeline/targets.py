@@ -1,7 +1,8 @@
 """Stage target: which object a request's ``Target`` selects (``PlanOptions.target``).
 
 Resolved right after segmentation, so an unknown object id or a point on no object is
-the request's error before anything is sampled. A point selects the object with an
+the request's error before anything is sampled. A point (or a pixel of a depth
+image, deprojected by the wire) selects the object with an
 observed point nearest it, when that is within ``max_distance``: the point a user
 clicked on a depth view lies on the object's visible surface, a detector's 3-D hit
 near it, and nearest-surface is what both mean. The plan then samples and scores that
@@ -13,6 +14,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from service.core.errors import InvalidArgument
 from service.core.params import Target
@@ -36,7 +38,9 @@ def resolve_target(target: Target, objects: Sequence[ObjectCloud], T_table_cloud
                 "of the same cloud with the same options and seed",
             )
         return int(target.object_id)
-    assert target.point is not None  # Target.validate: exactly one of the two
+    if target.mask_points is not None:
+        return _mask_target(target, objects, T_table_cloud)
+    assert target.point is not None  # Target.validate: exactly one of the three
     point = T_table_cloud.apply(np.asarray(target.point, dtype=float))
     nearest = [float(np.min(np.linalg.norm(obj.points - point, axis=1))) for obj in objects]
     if not nearest or min(nearest) > target.max_distance:
@@ -49,6 +53,23 @@ def resolve_target(target: Target, objects: Sequence[ObjectCloud], T_table_cloud
             f" ({_ids_text(objects)}{closest})",
         )
     return int(objects[int(np.argmin(nearest))].id)
+
+
+def _mask_target(target: Target, objects: Sequence[ObjectCloud], T_table_cloud: Transform) -> int:
+    """The object holding the most mask points within ``max_distance`` (a detector's mask
+    spills onto the table and neighbours at its edges, so the majority decides)."""
+    assert target.mask_points is not None
+    masked = T_table_cloud.apply(np.asarray(target.mask_points, dtype=float))
+    held = [
+        int(np.isfinite(cKDTree(obj.points).query(masked, distance_upper_bound=target.max_distance)[0]).sum())
+        for obj in objects
+    ]
+    if not held or max(held) == 0:
+        raise InvalidArgument(
+            "target.mask",
+            f"none of its {len(masked)} points is within {target.max_distance:g} m of an object ({_ids_text(objects)})",
+        )
+    return int(objects[int(np.argmax(held))].id)
 
 
 __all__ = ["resolve_target"]

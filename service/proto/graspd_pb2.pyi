@@ -38,16 +38,56 @@ class Pose(_message.Message):
     def __init__(self, position: _Optional[_Union[Vec3, _Mapping]] = ..., orientation: _Optional[_Union[Quaternion, _Mapping]] = ...) -> None: ...
 
 class PointCloud(_message.Message):
-    __slots__ = ("points", "rgb", "frame", "camera_pose")
+    __slots__ = ("points", "rgb", "frame", "camera_pose", "depth")
     POINTS_FIELD_NUMBER: _ClassVar[int]
     RGB_FIELD_NUMBER: _ClassVar[int]
     FRAME_FIELD_NUMBER: _ClassVar[int]
     CAMERA_POSE_FIELD_NUMBER: _ClassVar[int]
+    DEPTH_FIELD_NUMBER: _ClassVar[int]
     points: bytes
     rgb: bytes
     frame: str
     camera_pose: Pose
-    def __init__(self, points: _Optional[bytes] = ..., rgb: _Optional[bytes] = ..., frame: _Optional[str] = ..., camera_pose: _Optional[_Union[Pose, _Mapping]] = ...) -> None: ...
+    depth: DepthImage
+    def __init__(self, points: _Optional[bytes] = ..., rgb: _Optional[bytes] = ..., frame: _Optional[str] = ..., camera_pose: _Optional[_Union[Pose, _Mapping]] = ..., depth: _Optional[_Union[DepthImage, _Mapping]] = ...) -> None: ...
+
+class Intrinsics(_message.Message):
+    __slots__ = ("fx", "fy", "cx", "cy", "width", "height")
+    FX_FIELD_NUMBER: _ClassVar[int]
+    FY_FIELD_NUMBER: _ClassVar[int]
+    CX_FIELD_NUMBER: _ClassVar[int]
+    CY_FIELD_NUMBER: _ClassVar[int]
+    WIDTH_FIELD_NUMBER: _ClassVar[int]
+    HEIGHT_FIELD_NUMBER: _ClassVar[int]
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+    width: int
+    height: int
+    def __init__(self, fx: _Optional[float] = ..., fy: _Optional[float] = ..., cx: _Optional[float] = ..., cy: _Optional[float] = ..., width: _Optional[int] = ..., height: _Optional[int] = ...) -> None: ...
+
+class DepthImage(_message.Message):
+    __slots__ = ("data", "encoding", "depth_scale", "intrinsics", "rgb")
+    class Encoding(int, metaclass=_enum_type_wrapper.EnumTypeWrapper):
+        __slots__ = ()
+        ENCODING_UNSPECIFIED: _ClassVar[DepthImage.Encoding]
+        UINT16: _ClassVar[DepthImage.Encoding]
+        FLOAT32: _ClassVar[DepthImage.Encoding]
+    ENCODING_UNSPECIFIED: DepthImage.Encoding
+    UINT16: DepthImage.Encoding
+    FLOAT32: DepthImage.Encoding
+    DATA_FIELD_NUMBER: _ClassVar[int]
+    ENCODING_FIELD_NUMBER: _ClassVar[int]
+    DEPTH_SCALE_FIELD_NUMBER: _ClassVar[int]
+    INTRINSICS_FIELD_NUMBER: _ClassVar[int]
+    RGB_FIELD_NUMBER: _ClassVar[int]
+    data: bytes
+    encoding: DepthImage.Encoding
+    depth_scale: float
+    intrinsics: Intrinsics
+    rgb: bytes
+    def __init__(self, data: _Optional[bytes] = ..., encoding: _Optional[_Union[DepthImage.Encoding, str]] = ..., depth_scale: _Optional[float] = ..., intrinsics: _Optional[_Union[Intrinsics, _Mapping]] = ..., rgb: _Optional[bytes] = ...) -> None: ...
 
 class Workspace(_message.Message):
     __slots__ = ("lower", "upper")
@@ -235,14 +275,26 @@ class PlanOptions(_message.Message):
     def __init__(self, workspace: _Optional[_Union[Workspace, _Mapping]] = ..., voxel_size: _Optional[float] = ..., gripper: _Optional[_Union[Gripper, _Mapping]] = ..., grasps_per_object: _Optional[int] = ..., max_grasps: _Optional[int] = ..., friction_grid: _Optional[_Iterable[float]] = ..., metric_weights: _Optional[_Iterable[float]] = ..., seed: _Optional[int] = ..., filter: _Optional[_Union[FilterOptions, _Mapping]] = ..., segmentation: _Optional[_Union[SegmentationOptions, _Mapping]] = ..., sampling: _Optional[_Union[SamplingOptions, _Mapping]] = ..., scoring: _Optional[_Union[ScoringOptions, _Mapping]] = ..., scorer: _Optional[str] = ..., ordering: _Optional[_Union[OrderingOptions, _Mapping]] = ..., decline: _Optional[_Union[DeclineOptions, _Mapping]] = ...) -> None: ...
 
 class Target(_message.Message):
-    __slots__ = ("point", "object_id", "max_distance")
+    __slots__ = ("point", "object_id", "pixel", "mask", "max_distance")
     POINT_FIELD_NUMBER: _ClassVar[int]
     OBJECT_ID_FIELD_NUMBER: _ClassVar[int]
+    PIXEL_FIELD_NUMBER: _ClassVar[int]
+    MASK_FIELD_NUMBER: _ClassVar[int]
     MAX_DISTANCE_FIELD_NUMBER: _ClassVar[int]
     point: Vec3
     object_id: int
+    pixel: Pixel
+    mask: bytes
     max_distance: float
-    def __init__(self, point: _Optional[_Union[Vec3, _Mapping]] = ..., object_id: _Optional[int] = ..., max_distance: _Optional[float] = ...) -> None: ...
+    def __init__(self, point: _Optional[_Union[Vec3, _Mapping]] = ..., object_id: _Optional[int] = ..., pixel: _Optional[_Union[Pixel, _Mapping]] = ..., mask: _Optional[bytes] = ..., max_distance: _Optional[float] = ...) -> None: ...
+
+class Pixel(_message.Message):
+    __slots__ = ("u", "v")
+    U_FIELD_NUMBER: _ClassVar[int]
+    V_FIELD_NUMBER: _ClassVar[int]
+    u: int
+    v: int
+    def __init__(self, u: _Optional[int] = ..., v: _Optional[int] = ...) -> None: ...
 
 class PlanRequest(_message.Message):
     __slots__ = ("cloud", "options", "target")

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import dataclasses
 from collections.abc import Callable, Iterator, Mapping
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -25,6 +26,16 @@ from google.protobuf.message import Message
 from scipy.spatial.transform import Rotation
 
 from service.core.cloud_io import points_from_bytes, rgb_from_bytes
+from service.core.depth_io import (
+    Deprojected,
+    DepthImage,
+    Intrinsics,
+    deproject,
+    depth_from_bytes,
+    mask_from_bytes,
+    pixel_point,
+    rgb_image_from_bytes,
+)
 from service.core.errors import GraspdError, InvalidArgument
 from service.core.gripper import DEFAULT_GRIPPER, GripperGeometry, gripper_preset
 from service.core.params import (
@@ -191,20 +202,87 @@ def _workspace(value: Mapping[str, Any], field: str) -> Workspace:
     )
 
 
-def target_from_wire(value: Mapping[str, Any] | None, field: str = "target") -> Target | None:
-    """The request's ``target`` mapping (point (x, y, z) or object_id, max_distance) -> ``Target``."""
+def depth_image_from_wire(value: Mapping[str, Any], field: str = "cloud.depth") -> DepthImage:
+    """The request's ``cloud.depth`` mapping (``data`` and ``rgb`` as bytes, ``encoding`` by
+    name or number) -> a validated ``DepthImage``."""
+    given = value.get("intrinsics")
+    if not given:
+        raise InvalidArgument(f"{field}.intrinsics", "required (fx, fy, cx, cy, width, height in pixels)")
+    intrinsics = Intrinsics(
+        fx=float(given.get("fx", 0.0)),
+        fy=float(given.get("fy", 0.0)),
+        cx=float(given.get("cx", 0.0)),
+        cy=float(given.get("cy", 0.0)),
+        width=int(given.get("width", 0)),
+        height=int(given.get("height", 0)),
+    )
+    encoding = value.get("encoding", "ENCODING_UNSPECIFIED")
+    if isinstance(encoding, int):
+        encoding = pb.DepthImage.Encoding.Name(encoding)
+    if encoding == "ENCODING_UNSPECIFIED":
+        raise InvalidArgument(f"{field}.encoding", "required: UINT16 (units of depth_scale m) or FLOAT32 (m)")
+    depth = depth_from_bytes(bytes(value.get("data", b"")), str(encoding), value.get("depth_scale"), intrinsics, field)
+    rgb = rgb_image_from_bytes(bytes(value.get("rgb", b"")), intrinsics, f"{field}.rgb")
+    return DepthImage(depth, intrinsics, rgb)
+
+
+@dataclass(frozen=True)
+class CloudInput:
+    """The request's cloud as the pipeline takes it, from points or a depth image."""
+
+    points: np.ndarray  # (N, 3) float32, cloud frame
+    rgb: np.ndarray | None  # (N, 3) uint8
+    frame: str | None  # the frame the request named (None: the default)
+    camera_pose: Transform | None  # T_frame_camera; identity for a depth image given without one
+    image: DepthImage | None = None
+    deprojected: Deprojected | None = None
+
+
+def cloud_from_depth(image: DepthImage, frame: str | None, camera_pose: Transform | None) -> CloudInput:
+    """Deproject and map into ``frame`` by ``camera_pose``; without a pose the cloud is the
+    camera's frame ("camera" unless named) and the camera sits at its origin."""
+    deprojected = deproject(image)
+    if camera_pose is None:
+        return CloudInput(
+            deprojected.points, deprojected.rgb, frame or "camera", Transform.identity(), image, deprojected
+        )
+    points = camera_pose.apply(deprojected.points.astype(np.float64)).astype("<f4")
+    return CloudInput(points, deprojected.rgb, frame, camera_pose, image, deprojected)
+
+
+def target_from_wire(
+    value: Mapping[str, Any] | None, cloud: CloudInput | None = None, field: str = "target"
+) -> Target | None:
+    """The request's ``target`` mapping -> ``Target``: ``point`` (x, y, z), ``object_id``, or with
+    a depth image ``pixel`` (u, v) or ``mask`` (bytes), and ``max_distance``."""
     if not value:
         return None
-    unknown = set(value) - {"point", "object_id", "max_distance"}
+    known = ("point", "object_id", "pixel", "mask", "max_distance")
+    unknown = set(value) - set(known)
     if unknown:
-        raise InvalidArgument(f"{field}.{sorted(unknown)[0]}", "unknown field; known: point, object_id, max_distance")
-    point = value.get("point")
-    object_id = value.get("object_id")
+        raise InvalidArgument(f"{field}.{sorted(unknown)[0]}", f"unknown field; known: {', '.join(known)}")
     max_distance = value.get("max_distance")
+    distance = float(max_distance) if max_distance is not None else Target().max_distance
+    point, mask_points = value.get("point"), None
+    for name in ("pixel", "mask"):
+        if value.get(name) is not None and (cloud is None or cloud.image is None):
+            raise InvalidArgument(f"{field}.{name}", "needs a depth image (cloud.depth), not points")
+    if cloud is not None and cloud.image is not None and cloud.deprojected is not None:
+        pose = cloud.camera_pose or Transform.identity()
+        if value.get("pixel") is not None:
+            pixel = value["pixel"]
+            u, v = int(pixel.get("u", 0)), int(pixel.get("v", 0))
+            point = tuple(pose.apply(pixel_point(cloud.image, u, v, field=f"{field}.pixel")))
+        if value.get("mask") is not None:
+            mask = mask_from_bytes(bytes(value["mask"]), cloud.image.intrinsics, f"{field}.mask")
+            inside = mask.reshape(-1)[cloud.deprojected.pixels]
+            mask_points = cloud.points[inside].astype(np.float64)
+    object_id = value.get("object_id")
     return Target(
         point=_vec3(point, f"{field}.point") if point is not None else None,
         object_id=int(object_id) if object_id is not None else None,
-        max_distance=float(max_distance) if max_distance is not None else Target().max_distance,
+        mask_points=mask_points,
+        max_distance=distance,
     )
 
 
@@ -341,10 +419,8 @@ def _message_to_mapping(message: Message) -> dict[str, Any]:
 def request_to_domain(request: pb.PlanRequest) -> tuple[np.ndarray, np.ndarray | None, PlanOptions]:
     """Decode and validate: (points (N, 3) float32, rgb (N, 3) uint8 or None, options)."""
     if not request.HasField("cloud"):
-        raise InvalidArgument("cloud", "required (a PointCloud with points)")
+        raise InvalidArgument("cloud", "required (a PointCloud with points or depth)")
     cloud = request.cloud
-    points = points_from_bytes(cloud.points, "cloud.points")
-    rgb = rgb_from_bytes(cloud.rgb, len(points), "cloud.rgb")
     camera_pose = None
     if cloud.HasField("camera_pose"):
         pose = cloud.camera_pose
@@ -356,11 +432,18 @@ def request_to_domain(request: pb.PlanRequest) -> tuple[np.ndarray, np.ndarray |
         )
         camera_pose = camera_pose_from_wire(position, orientation)
     frame = cloud.frame if cloud.HasField("frame") else None
-    target = target_from_wire(_message_to_mapping(request.target)) if request.HasField("target") else None
+    if cloud.HasField("depth"):
+        if cloud.points or cloud.rgb:
+            raise InvalidArgument("cloud", "give points or depth, not both (colour for depth goes in cloud.depth.rgb)")
+        decoded = cloud_from_depth(depth_image_from_wire(_message_to_mapping(cloud.depth)), frame, camera_pose)
+    else:
+        points = points_from_bytes(cloud.points, "cloud.points")
+        decoded = CloudInput(points, rgb_from_bytes(cloud.rgb, len(points), "cloud.rgb"), frame, camera_pose)
+    target = target_from_wire(_message_to_mapping(request.target), decoded) if request.HasField("target") else None
     options = plan_options_from_wire(
-        _message_to_mapping(request.options), frame=frame, camera_pose=camera_pose, target=target
+        _message_to_mapping(request.options), frame=decoded.frame, camera_pose=decoded.camera_pose, target=target
     )
-    return points, rgb, options
+    return decoded.points, decoded.rgb, options
 
 
 # Plan -> graspd.v1.PlanResponse ---------------------------------------------------
@@ -477,7 +560,10 @@ __all__ = [
     "PARAMS_TO_WIRE",
     "SERVER_ONLY",
     "WIRE_TO_PARAMS",
+    "CloudInput",
     "camera_pose_from_wire",
+    "cloud_from_depth",
+    "depth_image_from_wire",
     "field_at",
     "option_default",
     "plan_options_from_wire",

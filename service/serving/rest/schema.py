@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import base64
 import binascii
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 from google.protobuf import json_format
@@ -33,13 +33,17 @@ from pydantic_core import PydanticCustomError
 
 from service.core import params
 from service.core.cloud_io import points_from_bytes, points_from_list, rgb_from_bytes
+from service.core.depth_io import DEFAULT_DEPTH_SCALE
 from service.core.errors import InvalidArgument
 from service.core.params import METRIC_NAMES
 from service.core.results import DeclineCode, Plan, WarningCode
 from service.core.transform import Transform
 from service.serving.settings import Settings
 from service.serving.wire import (
+    CloudInput,
     camera_pose_from_wire,
+    cloud_from_depth,
+    depth_image_from_wire,
     option_default,
     plan_options_from_wire,
     plan_to_response,
@@ -100,16 +104,42 @@ class Pose(_Request):
 
 
 # Request ---------------------------------------------------------------------------
+class Intrinsics(_Request):
+    """Pinhole intrinsics in pixels (ROS CameraInfo's K)."""
+
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+    width: int
+    height: int
+
+
+class DepthImage(_Request):
+    data: str = Field(description="base64 of height*width little-endian values, row-major; 0 / NaN = no depth")
+    encoding: Literal["UINT16", "FLOAT32"] = Field(description="UINT16: units of depth_scale m; FLOAT32: m")
+    depth_scale: float | None = Field(
+        None, description=f"UINT16 only: m per unit, in (0, 1]; default {_number(DEFAULT_DEPTH_SCALE)}"
+    )
+    intrinsics: Intrinsics
+    rgb: str | None = Field(None, description="base64 of height*width*3 uint8 (r, g, b), registered to the depth")
+
+
 class PointCloud(_Request):
-    points: str | list[list[float]] = Field(
-        ...,
+    points: str | list[list[float]] | None = Field(
+        None,
         description="base64 of 3*N little-endian float32 (x, y, z) in metres, or (small clouds only) "
         "a nested list [[x, y, z], ...] of at most the server's max_list_points "
-        f"(default {Settings.model_fields['max_list_points'].default}) points",
+        f"(default {Settings.model_fields['max_list_points'].default}) points; or give depth instead",
     )
     rgb: str | None = Field(None, description="base64 of 3*N uint8 (r, g, b)")
     frame: str | None = _option("cloud.frame", 'the cloud frame, e.g. "base" or "camera"')
     camera_pose: Pose | None = Field(None, description="T_frame_camera: the camera in the cloud frame")
+    depth: DepthImage | None = Field(
+        None,
+        description="instead of points: a depth image the server deprojects (pinhole, OpenCV optical frame) and "
+        'maps into frame by camera_pose; without a pose the points stay in the camera frame (frame "camera")',
+    )
 
 
 class Workspace(_Request):
@@ -284,8 +314,13 @@ class PlanOptions(_Request):
     decline: DeclineOptions | None = None
 
 
+class Pixel(_Request):
+    u: int = Field(description="column, from the left")
+    v: int = Field(description="row, from the top")
+
+
 class Target(_Request):
-    """What to grasp: one of point and object_id (graspd.v1 Target)."""
+    """What to grasp: one of point, object_id, pixel and mask (graspd.v1 Target)."""
 
     point: Vec3 | None = Field(
         None, description="the object with an observed point nearest this one (cloud frame), within max_distance"
@@ -293,8 +328,15 @@ class Target(_Request):
     object_id: int | None = Field(
         None, description="SceneObject.id from an earlier plan of the same cloud with the same options and seed"
     )
+    pixel: Pixel | None = Field(None, description="with cloud.depth: the point at this pixel, then as point")
+    mask: str | None = Field(
+        None,
+        description="with cloud.depth: base64 of height*width uint8, non-zero = in the mask; the object holding "
+        "the most of its points within max_distance",
+    )
     max_distance: float | None = Field(
-        None, description=f"for point, m, in (0, 1]; default {_default_text(params.Target().max_distance)}"
+        None,
+        description=f"for point, pixel and mask, m, in (0, 1]; default {_default_text(params.Target().max_distance)}",
     )
 
 
@@ -494,28 +536,48 @@ def options_to_domain(
     *,
     frame: str | None = None,
     camera_pose: Transform | None = None,
-    target: Target | None = None,
+    target: params.Target | None = None,
 ) -> params.PlanOptions:
     mapping = options.model_dump(exclude_none=True) if options is not None else {}
-    target_mapping = target.model_dump(exclude_none=True) if target is not None else None
-    return plan_options_from_wire(
-        mapping, frame=frame, camera_pose=camera_pose, target=target_from_wire(target_mapping)
-    )
+    return plan_options_from_wire(mapping, frame=frame, camera_pose=camera_pose, target=target)
 
 
-def request_to_domain(
-    request: PlanRequest, *, max_list_points: int
-) -> tuple[np.ndarray, np.ndarray | None, params.PlanOptions]:
-    cloud = request.cloud
+def target_to_domain(target: Target | None, cloud: CloudInput | None = None) -> params.Target | None:
+    if target is None:
+        return None
+    mapping = target.model_dump(exclude_none=True)
+    if target.mask is not None:
+        mapping["mask"] = _b64(target.mask, "target.mask")
+    return target_from_wire(mapping, cloud)
+
+
+def _cloud_input(cloud: PointCloud, max_list_points: int) -> CloudInput:
+    camera_pose = pose_to_domain(cloud.camera_pose)
+    if cloud.depth is not None:
+        if cloud.points is not None or cloud.rgb:
+            raise InvalidArgument("cloud", "give points or depth, not both (colour for depth goes in cloud.depth.rgb)")
+        depth = cloud.depth.model_dump(exclude_none=True)
+        depth["data"] = _b64(cloud.depth.data, "cloud.depth.data")
+        if cloud.depth.rgb:
+            depth["rgb"] = _b64(cloud.depth.rgb, "cloud.depth.rgb")
+        return cloud_from_depth(depth_image_from_wire(depth), cloud.frame, camera_pose)
+    if cloud.points is None:
+        raise InvalidArgument("cloud", "required: points or depth")
     if isinstance(cloud.points, str):
         points = points_from_bytes(_b64(cloud.points, "cloud.points"), "cloud.points")
     else:
         points = points_from_list(cloud.points, max_list_points, "cloud.points")
     rgb = rgb_from_bytes(_b64(cloud.rgb, "cloud.rgb"), len(points), "cloud.rgb") if cloud.rgb else None
-    options = options_to_domain(
-        request.options, frame=cloud.frame, camera_pose=pose_to_domain(cloud.camera_pose), target=request.target
-    )
-    return points, rgb, options
+    return CloudInput(points, rgb, cloud.frame, camera_pose)
+
+
+def request_to_domain(
+    request: PlanRequest, *, max_list_points: int
+) -> tuple[np.ndarray, np.ndarray | None, params.PlanOptions]:
+    decoded = _cloud_input(request.cloud, max_list_points)
+    target = target_to_domain(request.target, decoded)
+    options = options_to_domain(request.options, frame=decoded.frame, camera_pose=decoded.camera_pose, target=target)
+    return decoded.points, decoded.rgb, options
 
 
 def plan_to_rest(result: Plan) -> dict[str, Any]:
