@@ -7,15 +7,22 @@
 - end to end, against the session's real ``graspd serve`` on loopback: a depth image
   (uint16 and float32) plans exactly as the same scene sent as a cloud, over REST and
   gRPC; a pixel and a mask of one object select it; bad sizes, encodings and
-  intrinsics are INVALID_ARGUMENT naming the field; the server plans on after.
+  intrinsics are INVALID_ARGUMENT naming the field; the server plans on after;
+- REST: a 16-bit PNG (and an (H, W) .npy) uploaded with the intrinsics as a query
+  parameter plans as the JSON depth image, with a target in the query too; a PNG
+  without intrinsics or not 16-bit is a 400 naming the field.
 """
 
 from __future__ import annotations
 
+import io
+import json
 from typing import Any
 
+import httpx
 import numpy as np
 import pytest
+from PIL import Image
 
 from client.graspd_client import DepthInput, PlanError, pose_from_transform
 from service.core.depth_io import DepthImage, Intrinsics, deproject, depth_from_bytes
@@ -147,3 +154,57 @@ def test_pixel_targets_need_a_depth_image_and_points_and_depth_do_not_mix(view, 
             client.plan(None, depth=depth, target={"pixel": [500, 10]})
         assert "target.pixel: (500, 10) is outside the 160 x 120 image" in str(error.value), error.value
         assert client.plan(None, depth=depth)["grasps"]  # serving on
+
+
+def _png(values: np.ndarray) -> bytes:
+    out = io.BytesIO()
+    Image.fromarray(values).save(out, format="PNG")
+    return out.getvalue()
+
+
+def test_a_depth_png_upload_plans_as_the_json_depth_image(view, server, rest_client) -> None:
+    millimetres = np.round(view.depth * 1000).astype(np.uint16)
+    pose = _pose(view)
+    as_json = rest_client.plan(None, depth=_depth_input(view, millimetres, 0.001), camera_pose=pose, frame="base")
+    query = {
+        "intrinsics": json.dumps({"fx": WIRE.fx, "fy": WIRE.fy, "cx": WIRE.cx, "cy": WIRE.cy}),
+        "depth_scale": "0.001",
+        "camera_pose": json.dumps(pose),
+        "frame": "base",
+    }
+    npy = io.BytesIO()
+    np.save(npy, millimetres)
+    for body, content_type in ((_png(millimetres), "image/png"), (npy.getvalue(), "application/octet-stream")):
+        reply = httpx.post(
+            f"{server.http_url}/v1/plan", params=query, content=body, headers={"content-type": content_type}, timeout=60
+        )
+        assert reply.status_code == 200, reply.text
+        assert reply.json()["grasps"] == as_json["grasps"]
+    # a target in the query, as for any binary body
+    label, mask = _largest_object(view)
+    rows, cols = np.nonzero(mask)
+    targeted = httpx.post(
+        f"{server.http_url}/v1/plan",
+        params={**query, "target": json.dumps({"pixel": {"u": int(cols[0]), "v": int(rows[0])}})},
+        content=_png(millimetres),
+        headers={"content-type": "image/png"},
+        timeout=60,
+    ).json()
+    assert {g["object_id"] for g in targeted["grasps"]} <= {targeted["target_object_id"]}
+
+
+def test_a_png_without_intrinsics_or_not_16_bit_is_refused(view, server) -> None:
+    millimetres = np.round(view.depth * 1000).astype(np.uint16)
+    intrinsics = json.dumps({"fx": WIRE.fx, "fy": WIRE.fy, "cx": WIRE.cx, "cy": WIRE.cy})
+    cases = [
+        ({}, _png(millimetres), "intrinsics", "give its intrinsics"),
+        ({"intrinsics": intrinsics}, _png((millimetres // 256).astype(np.uint8)), "body", "must be 16-bit greyscale"),
+        ({"intrinsics": intrinsics}, b"\x89PNG\r\n\x1a\nnot really", "body", "not a readable PNG"),
+    ]
+    for params, body, field, message in cases:
+        reply = httpx.post(
+            f"{server.http_url}/v1/plan", params=params, content=body, headers={"content-type": "image/png"}, timeout=60
+        )
+        assert reply.status_code == 400, reply.text
+        assert reply.json()["field"] == field and message in reply.json()["message"], reply.json()
+    assert httpx.get(f"{server.http_url}/readyz", timeout=10).status_code == 200

@@ -11,9 +11,11 @@ Every decoder raises ``InvalidArgument`` naming the request field.
 
 from __future__ import annotations
 
+import io
 from dataclasses import dataclass
 
 import numpy as np
+from PIL import Image
 
 from service.core.errors import InvalidArgument
 
@@ -137,6 +139,43 @@ def pixel_point(image: DepthImage, u: int, v: int, search: int = 10, field: str 
     return np.array([(pu - k.cx) * z / k.fx, (pv - k.cy) * z / k.fy, z])
 
 
+PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+NPY_MAGIC = b"\x93NUMPY"
+SIXTEEN_BIT_MODES = ("I;16", "I;16B", "I;16L", "I")  # Pillow's modes of a 16-bit grey PNG
+
+
+def depth_from_file(data: bytes, field: str = "body") -> tuple[np.ndarray, str]:
+    """A depth image file -> ((H, W) raw values, encoding): a 16-bit grey PNG (a RealSense's
+    and ROS's depth frames saved as images, in units of a depth scale) or an .npy (H, W)
+    uint16 or float32 array."""
+    if data.startswith(PNG_MAGIC):
+        try:
+            with Image.open(io.BytesIO(data)) as image:
+                mode = image.mode
+                if mode not in SIXTEEN_BIT_MODES:
+                    raise InvalidArgument(
+                        field, f"a depth PNG must be 16-bit greyscale (units of depth_scale), got mode {mode}"
+                    )
+                values = np.asarray(image, dtype=np.int64 if mode == "I" else None)
+        except (OSError, SyntaxError) as exc:  # Pillow's errors for a corrupt or truncated file
+            raise InvalidArgument(field, f"not a readable PNG: {exc}") from None
+        if values.min(initial=0) < 0 or values.max(initial=0) > 65535:
+            raise InvalidArgument(field, "a depth PNG's values must be 16-bit (0 to 65535)")
+        return values.astype("<u2"), "UINT16"
+    if data.startswith(NPY_MAGIC):
+        try:
+            array = np.load(io.BytesIO(data), allow_pickle=False)
+        except ValueError as exc:
+            raise InvalidArgument(field, f"not a readable .npy: {exc}") from None
+        if array.ndim != 2 or array.dtype.kind not in "uf" or array.dtype.itemsize not in (2, 4):
+            raise InvalidArgument(
+                field, f"a depth .npy must be (H, W) uint16 or float32, got {array.shape} {array.dtype}"
+            )
+        encoding = "UINT16" if array.dtype.kind == "u" and array.dtype.itemsize == 2 else "FLOAT32"
+        return array.astype("<u2" if encoding == "UINT16" else "<f4"), encoding
+    raise InvalidArgument(field, "a depth image must be a 16-bit PNG or an (H, W) .npy")
+
+
 def mask_from_bytes(data: bytes, intrinsics: Intrinsics, field: str = "target.mask") -> np.ndarray:
     """H*W uint8 values (non-zero = in the mask) -> (H, W) bool."""
     expected = intrinsics.width * intrinsics.height
@@ -156,6 +195,7 @@ __all__ = [
     "Intrinsics",
     "deproject",
     "depth_from_bytes",
+    "depth_from_file",
     "mask_from_bytes",
     "pixel_point",
     "rgb_image_from_bytes",

@@ -42,6 +42,7 @@ from fastapi.responses import JSONResponse, Response
 
 from service import __version__
 from service.core.cloud_io import decode_file
+from service.core.depth_io import PNG_MAGIC
 from service.core.errors import (
     DeadlineExceeded,
     GraspdError,
@@ -66,16 +67,21 @@ from service.serving.rest.schema import (
     ErrorBody,
     PlanRequest,
     PlanResponse,
+    depth_upload_to_domain,
     options_to_domain,
+    parse_intrinsics_json,
     parse_options_json,
     parse_pose_json,
     parse_request_json,
+    parse_target_json,
     plan_to_rest,
     pose_to_domain,
     request_to_domain,
+    target_to_domain,
 )
 from service.serving.settings import Settings
 from service.serving.status import status_for, status_name
+from service.serving.wire import CloudInput
 
 log = logging.getLogger("graspd.rest")
 access = logging.getLogger("graspd.access")
@@ -83,6 +89,7 @@ QUIET_PATHS = frozenset({"/healthz", "/readyz", "/metrics"})
 TRANSPORT = "rest"
 # How often a REST request waiting for its plan looks whether the server began to stop.
 STOP_POLL_S = 0.25
+PNG_MEDIA_TYPE = "image/png"  # a 16-bit depth image, with the intrinsics query parameter
 FILE_TYPES = (
     "application/octet-stream",
     "application/x-npy",
@@ -204,6 +211,13 @@ _REQUEST_BODY_DOC = {
         },
         "application/x-pcd": {
             "schema": {"type": "string", "format": "binary", "description": "PCD, DATA ascii or binary"}
+        },
+        "image/png": {
+            "schema": {
+                "type": "string",
+                "format": "binary",
+                "description": "a 16-bit grey depth PNG (units of depth_scale m), with the intrinsics query parameter",
+            }
         },
         "multipart/form-data": {
             "schema": {
@@ -343,6 +357,15 @@ def create_app(settings: Settings, planner: Planner) -> FastAPI:
         ),
         frame: str | None = Query(None, description='binary bodies only: the cloud frame; unset = "base"'),
         camera_pose: str | None = Query(None, description="binary bodies only: T_frame_camera as a Pose JSON object"),
+        intrinsics: str | None = Query(
+            None,
+            description='binary bodies only: {"fx", "fy", "cx", "cy"} (pixels, OpenCV convention) as JSON; given, '
+            "the body is a depth image: a 16-bit grey PNG (units of depth_scale) or an (H, W) uint16 / float32 .npy",
+        ),
+        depth_scale: float | None = Query(
+            None, description="with intrinsics, for uint16 depth: metres per unit, in (0, 1]; unset = 0.001"
+        ),
+        target: str | None = Query(None, description="binary bodies only: the Target as JSON (what to grasp)"),
         format_: str | None = Query(
             None,
             alias="format",
@@ -358,30 +381,46 @@ def create_app(settings: Settings, planner: Planner) -> FastAPI:
             body = await read_body(request, settings.limits.max_body_bytes)
             content_type = request.headers.get("content-type", "").split(";")[0].strip().lower()
             if content_type == "application/json":
-                if options or frame or camera_pose:
+                if options or frame or camera_pose or intrinsics or depth_scale is not None or target:
                     raise InvalidArgument(
-                        "options", "with a JSON body put options, frame and camera_pose in the body, not the query"
+                        "options",
+                        "with a JSON body put options, frame, camera_pose, the depth image and the target in the "
+                        "body, not the query",
                     )
                 parsed = parse_request_json(body)
                 points, _rgb, plan_options = request_to_domain(parsed, max_list_points=settings.max_list_points)
             else:
-                plan_options = options_to_domain(
-                    parse_options_json(options),
-                    frame=frame,
-                    camera_pose=pose_to_domain(parse_pose_json(camera_pose), "camera_pose"),
-                )
                 if content_type == "multipart/form-data":
                     data, file_type, filename = await _multipart_file(request, body)
                     field = "file"
-                elif content_type in FILE_TYPES:
+                elif content_type in (*FILE_TYPES, PNG_MEDIA_TYPE):
                     data, file_type, filename, field = body, content_type, None, "body"
                 else:
                     raise InvalidArgument(
                         "content-type",
                         f"{content_type or '(none)'} is not supported; "
-                        f"use application/json, {', '.join(FILE_TYPES)} or multipart/form-data",
+                        f"use application/json, {', '.join(FILE_TYPES)}, {PNG_MEDIA_TYPE} (a depth image, with "
+                        "intrinsics) or multipart/form-data",
                     )
-                points = decode_file(data, content_type=file_type, filename=filename, field=field).points
+                pose = pose_to_domain(parse_pose_json(camera_pose), "camera_pose")
+                if intrinsics:
+                    cloud = depth_upload_to_domain(
+                        data, parse_intrinsics_json(intrinsics), depth_scale, frame, pose, field
+                    )
+                else:
+                    if file_type == PNG_MEDIA_TYPE or data.startswith(PNG_MAGIC):
+                        raise InvalidArgument("intrinsics", "a PNG body is a depth image: give its intrinsics")
+                    if depth_scale is not None:
+                        raise InvalidArgument("depth_scale", "only for a depth image (with intrinsics)")
+                    decoded = decode_file(data, content_type=file_type, filename=filename, field=field).points
+                    cloud = CloudInput(decoded, None, frame, pose)
+                plan_options = options_to_domain(
+                    parse_options_json(options),
+                    frame=cloud.frame,
+                    camera_pose=cloud.camera_pose,
+                    target=target_to_domain(parse_target_json(target), cloud),
+                )
+                points = cloud.points
             work = asyncio.ensure_future(
                 anyio.to_thread.run_sync(
                     lambda: planner.plan(points, plan_options, deadline=deadline), abandon_on_cancel=True

@@ -31,9 +31,8 @@ from google.protobuf.message import Message
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 from pydantic_core import PydanticCustomError
 
-from service.core import params
+from service.core import depth_io, params
 from service.core.cloud_io import points_from_bytes, points_from_list, rgb_from_bytes
-from service.core.depth_io import DEFAULT_DEPTH_SCALE
 from service.core.errors import InvalidArgument
 from service.core.params import METRIC_NAMES
 from service.core.results import DeclineCode, Plan, WarningCode
@@ -119,7 +118,7 @@ class DepthImage(_Request):
     data: str = Field(description="base64 of height*width little-endian values, row-major; 0 / NaN = no depth")
     encoding: Literal["UINT16", "FLOAT32"] = Field(description="UINT16: units of depth_scale m; FLOAT32: m")
     depth_scale: float | None = Field(
-        None, description=f"UINT16 only: m per unit, in (0, 1]; default {_number(DEFAULT_DEPTH_SCALE)}"
+        None, description=f"UINT16 only: m per unit, in (0, 1]; default {_number(depth_io.DEFAULT_DEPTH_SCALE)}"
     )
     intrinsics: Intrinsics
     rgb: str | None = Field(None, description="base64 of height*width*3 uint8 (r, g, b), registered to the depth")
@@ -505,6 +504,49 @@ def parse_options_json(text: str | None, field: str = "options") -> PlanOptions 
         return PlanOptions.model_validate_json(text)
     except ValidationError as exc:
         raise validation_error(exc, field) from None
+
+
+class UploadIntrinsics(_Request):
+    """The ``intrinsics`` query parameter of a depth-image upload: the image gives its size."""
+
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+
+
+def parse_intrinsics_json(text: str, field: str = "intrinsics") -> UploadIntrinsics:
+    try:
+        return UploadIntrinsics.model_validate_json(text)
+    except ValidationError as exc:
+        raise validation_error(exc, field) from None
+
+
+def parse_target_json(text: str | None, field: str = "target") -> Target | None:
+    if not text:
+        return None
+    try:
+        return Target.model_validate_json(text)
+    except ValidationError as exc:
+        raise validation_error(exc, field) from None
+
+
+def depth_upload_to_domain(
+    data: bytes,
+    intrinsics: UploadIntrinsics,
+    depth_scale: float | None,
+    frame: str | None,
+    camera_pose: Transform | None,
+    field: str = "body",
+) -> CloudInput:
+    """A depth-image file (16-bit PNG or (H, W) .npy) and the query's intrinsics -> the cloud."""
+    values, encoding = depth_io.depth_from_file(data, field)
+    height, width = values.shape
+    k = depth_io.Intrinsics(
+        fx=intrinsics.fx, fy=intrinsics.fy, cx=intrinsics.cx, cy=intrinsics.cy, width=width, height=height
+    )
+    depth = depth_io.depth_from_bytes(values.tobytes(), encoding, depth_scale, k, field)
+    return cloud_from_depth(depth_io.DepthImage(depth, k), frame, camera_pose)
 
 
 def parse_pose_json(text: str | None, field: str = "camera_pose") -> Pose | None:
