@@ -427,7 +427,7 @@ def test_malformed_ply_is_a_400_naming_the_field(case, multipart, rest_client, s
             "options.voxel_size",
         ),
         ("not_json", {"content": b"{nope", "headers": {"content-type": "application/json"}}, 400, "body"),
-        ("unsupported_content_type", {"content": b"x", "headers": {"content-type": "image/png"}}, 400, "content-type"),
+        ("unsupported_content_type", {"content": b"x", "headers": {"content-type": "image/jpeg"}}, 400, "content-type"),
         (
             "bad_options_query",
             {

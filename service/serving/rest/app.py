@@ -390,6 +390,11 @@ def create_app(settings: Settings, planner: Planner) -> FastAPI:
                 parsed = parse_request_json(body)
                 points, _rgb, plan_options = request_to_domain(parsed, max_list_points=settings.max_list_points)
             else:
+                # the options first: a request with a bad option and a bad body hears of the option
+                pose = pose_to_domain(parse_pose_json(camera_pose), "camera_pose")
+                given_options = parse_options_json(options)
+                plan_options = options_to_domain(given_options, frame=frame, camera_pose=pose)
+                given_target = parse_target_json(target)
                 if content_type == "multipart/form-data":
                     data, file_type, filename = await _multipart_file(request, body)
                     field = "file"
@@ -402,7 +407,6 @@ def create_app(settings: Settings, planner: Planner) -> FastAPI:
                         f"use application/json, {', '.join(FILE_TYPES)}, {PNG_MEDIA_TYPE} (a depth image, with "
                         "intrinsics) or multipart/form-data",
                     )
-                pose = pose_to_domain(parse_pose_json(camera_pose), "camera_pose")
                 if intrinsics:
                     cloud = depth_upload_to_domain(
                         data, parse_intrinsics_json(intrinsics), depth_scale, frame, pose, field
@@ -414,12 +418,13 @@ def create_app(settings: Settings, planner: Planner) -> FastAPI:
                         raise InvalidArgument("depth_scale", "only for a depth image (with intrinsics)")
                     decoded = decode_file(data, content_type=file_type, filename=filename, field=field).points
                     cloud = CloudInput(decoded, None, frame, pose)
-                plan_options = options_to_domain(
-                    parse_options_json(options),
-                    frame=cloud.frame,
-                    camera_pose=cloud.camera_pose,
-                    target=target_to_domain(parse_target_json(target), cloud),
-                )
+                if intrinsics or given_target is not None:  # the frame, pose and target come from the cloud
+                    plan_options = options_to_domain(
+                        given_options,
+                        frame=cloud.frame,
+                        camera_pose=cloud.camera_pose,
+                        target=target_to_domain(given_target, cloud),
+                    )
                 points = cloud.points
             work = asyncio.ensure_future(
                 anyio.to_thread.run_sync(
