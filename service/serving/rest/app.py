@@ -79,6 +79,7 @@ from service.serving.rest.schema import (
     request_to_domain,
     target_to_domain,
 )
+from service.serving.rest.viewer import create_viewer_router
 from service.serving.settings import Settings
 from service.serving.status import status_for, status_name
 from service.serving.wire import CloudInput
@@ -449,6 +450,8 @@ def create_app(settings: Settings, planner: Planner) -> FastAPI:
             return _internal_response()
         metrics.observe_request(TRANSPORT, "OK", time.perf_counter() - start)
         return reply
+
+    app.include_router(create_viewer_router())
 
     def openapi() -> dict[str, Any]:
         if app.openapi_schema:
