@@ -7,7 +7,8 @@
 //
 // window.graspdViewer holds the page's state for scripts and tests (read it, do not write it):
 // state ("idle", "planning", "drawn" or "error"), error (the text shown), plan (the JSON response),
-// pointCount (points drawn), graspColours ("#rrggbb" per drawn grasp, best first).
+// pointCount (points drawn), graspColours ("#rrggbb" per drawn grasp, best first), scoreRange ({low, high}
+// of the colour ramp).
 // document.body.dataset.state mirrors state.
 
 import * as THREE from './vendor/three.module.js';
@@ -17,20 +18,22 @@ const PLAN_URL = new URL('../../v1/plan', import.meta.url);
 const GRIPPER_URL = new URL('../gripper.json', import.meta.url);
 const CONTENT_TYPES = { npy: 'application/x-npy', ply: 'application/x-ply', pcd: 'application/x-pcd' };
 const BACKGROUND = 0x16181d;
-// Score colour: hue from 0 (red, score 0) to 120 degrees (green, score 1), full saturation, lightness
-// 0.5, in sRGB. The points keep to violet..cyan (height) or blues, purples and greys (objects), so the
-// two never share a colour.
+// Score colour: hue from 0 (red, the lowest score shown) to 120 degrees (green, the highest), full
+// saturation, lightness 0.5, in sRGB; the range is the shown grasps' scores, as `graspd plan --show`
+// scales its colour bar. The points keep to violet..cyan (height) or blues, purples and greys
+// (objects), so the two never share a colour.
 const SCORE_HUE_MAX_DEG = 120;
 const HEIGHT_HUE_LOW_DEG = 270;
 const HEIGHT_HUE_HIGH_DEG = 180;
 const OBJECT_HUES_DEG = [200, 230, 260, 290, 320, 185, 215, 245, 275, 305];
-const UNASSIGNED_COLOUR = new THREE.Color().setHSL(0, 0, 0.45);
+const UNASSIGNED_COLOUR = new THREE.Color().setHSL(0, 0, 0.45, THREE.SRGBColorSpace);
 // An object's points lie in its oriented box, grown by this much (m) for points on its faces.
 const OBJECT_BOX_MARGIN_M = 0.004;
 // The default view: above and in front of the cloud, as the synthetic scenes' default camera.
 const VIEW_ELEVATION_DEG = 50;
 const VIEW_AZIMUTH_DEG = 20;
 const FOV_DEG = 45;
+const VIEW_FILL = 0.8;
 
 const ui = {
   file: document.getElementById('file'),
@@ -44,10 +47,12 @@ const ui = {
   error: document.getElementById('error'),
   summary: document.getElementById('summary'),
   legend: document.getElementById('legend'),
+  scoreLow: document.getElementById('score-low'),
+  scoreHigh: document.getElementById('score-high'),
   grasps: document.getElementById('grasps'),
 };
 
-const viewer = { state: 'idle', error: '', plan: null, pointCount: 0, graspColours: [] };
+const viewer = { state: 'idle', error: '', plan: null, pointCount: 0, graspColours: [], scoreRange: null };
 window.graspdViewer = viewer;
 
 let grippers = null; // GET /viewer/gripper.json: {default, presets}
@@ -226,9 +231,19 @@ function readPoints(bytes, kind) {
 
 // ---------------------------------------------------------------- drawing
 
-function scoreColour(score) {
-  const clipped = Math.min(Math.max(Number(score) || 0, 0), 1);
-  return new THREE.Color().setHSL((clipped * SCORE_HUE_MAX_DEG) / 360, 1, 0.5);
+function scoreRange(grasps) {
+  // The shown grasps' score range, widened a little when they are all equal (client/show.py score_norm).
+  if (!grasps.length) return { low: 0, high: 1 };
+  const scores = grasps.map((g) => g.score);
+  let low = Math.min(...scores);
+  let high = Math.max(...scores);
+  if (high - low < 1e-6) { low -= 0.01; high += 0.01; }
+  return { low, high };
+}
+
+function scoreColour(score, range) {
+  const t = Math.min(Math.max((score - range.low) / (range.high - range.low), 0), 1);
+  return new THREE.Color().setHSL((t * SCORE_HUE_MAX_DEG) / 360, 1, 0.5, THREE.SRGBColorSpace);
 }
 
 function supportFrame(plan) {
@@ -266,7 +281,8 @@ function pointColours(points, plan, colourBy) {
         offset.subVectors(p, b.centre);
         return b.axes.every((axis, k) => Math.abs(offset.dot(axis)) <= b.half[k]);
       });
-      if (box) colour.setHSL(OBJECT_HUES_DEG[box.id % OBJECT_HUES_DEG.length] / 360, 0.65, 0.6);
+      const hue = OBJECT_HUES_DEG[box ? box.id % OBJECT_HUES_DEG.length : 0];
+      if (box) colour.setHSL(hue / 360, 0.65, 0.6, THREE.SRGBColorSpace);
       else colour.copy(UNASSIGNED_COLOUR);
       colour.toArray(colours, i * 3);
     }
@@ -282,7 +298,7 @@ function pointColours(points, plan, colourBy) {
   for (let i = 0; i < n; i++) {
     const t = Math.min(Math.max((heights[i] - low) / span, 0), 1);
     const hue = HEIGHT_HUE_LOW_DEG + t * (HEIGHT_HUE_HIGH_DEG - HEIGHT_HUE_LOW_DEG);
-    colour.setHSL(hue / 360, 0.75, 0.45 + 0.2 * t).toArray(colours, i * 3);
+    colour.setHSL(hue / 360, 0.75, 0.45 + 0.2 * t, THREE.SRGBColorSpace).toArray(colours, i * 3);
   }
   return colours;
 }
@@ -326,12 +342,13 @@ function graspSegments(grasps, gripper) {
   const colours = [];
   const hexes = [];
   const corner = new THREE.Vector3();
+  const range = scoreRange(grasps);
   // Worst first, so where outlines overlap the better grasp is drawn over the worse one.
   for (const grasp of [...grasps].reverse()) {
     const r = grasp.rotation; // row-major, columns = approach, closing, z
     const basis = new THREE.Matrix4().set(r[0], r[1], r[2], grasp.position.x, r[3], r[4], r[5], grasp.position.y,
       r[6], r[7], r[8], grasp.position.z, 0, 0, 0, 1);
-    const colour = scoreColour(grasp.score);
+    const colour = scoreColour(grasp.score, range);
     hexes.unshift(`#${colour.getHexString()}`);
     for (const loop of outline(gripper, grasp.width)) {
       for (let k = 0; k < loop.length; k++) {
@@ -367,7 +384,8 @@ function fitView(points, plan) {
   if (ahead.lengthSq() < 1e-6) ahead = new THREE.Vector3(0, 1, 0).projectOnPlane(up);
   ahead.normalize().applyAxisAngle(up, THREE.MathUtils.degToRad(VIEW_AZIMUTH_DEG));
   const elevation = THREE.MathUtils.degToRad(VIEW_ELEVATION_DEG);
-  const distance = (radius / Math.sin(THREE.MathUtils.degToRad(FOV_DEG) / 2)) * 1.05;
+  // The sphere's radius fills most of the half-height of the view (a flat cloud's sphere is loose).
+  const distance = (radius / Math.tan(THREE.MathUtils.degToRad(FOV_DEG) / 2)) * VIEW_FILL;
   const eye = sphere.center.clone()
     .addScaledVector(ahead, -distance * Math.cos(elevation))
     .addScaledVector(up, distance * Math.sin(elevation));
@@ -403,6 +421,7 @@ function draw(plan, points, fit) {
   render();
   viewer.pointCount = points.length / 3;
   viewer.graspColours = hexes;
+  viewer.scoreRange = scoreRange(shown);
   showGrasps(shown, hexes);
 }
 
@@ -449,6 +468,9 @@ function showSummary(plan, upload, drawNote) {
 
 function showGrasps(grasps, hexes) {
   ui.legend.hidden = grasps.length === 0;
+  const range = scoreRange(grasps);
+  ui.scoreLow.textContent = `score ${range.low.toFixed(3)}`;
+  ui.scoreHigh.textContent = range.high.toFixed(3);
   ui.grasps.replaceChildren(...grasps.map((g, i) => {
     const item = document.createElement('li');
     const swatch = document.createElement('span');
