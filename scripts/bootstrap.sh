@@ -31,6 +31,26 @@ if [[ ",$extras," == *",sim,"* ]] && { ! command -v Xvfb >/dev/null || ! command
       && $sudo_cmd apt-get install -y --no-install-recommends xvfb xauth imagemagick libgl1 libglx-mesa0 libgl1-mesa-dri; }
 fi
 
+# The dev extra's viewer test (tests/test_viewer.py) drives Debian's headless Chromium.
+if [[ ",$extras," == *",dev,"* ]] && ! command -v chromium >/dev/null; then
+  sudo_cmd=""; [ "$(id -u)" -ne 0 ] && sudo_cmd="sudo"
+  $sudo_cmd apt-get install -y --no-install-recommends chromium \
+    || { $sudo_cmd apt-get update && $sudo_cmd apt-get install -y --no-install-recommends chromium; }
+fi
+
+# The browser viewer (GET /viewer) loads three.js from the server: vendored from the npm registry by
+# scripts/vendor_three.sh (npm pack, so the npm client; Debian's when there is none).
+viewer_vendor=service/serving/viewer/vendor
+if [ ! -f "$viewer_vendor/three.module.js" ] || [ ! -f "$viewer_vendor/three.core.js" ] \
+  || [ ! -f "$viewer_vendor/OrbitControls.js" ] || [ ! -f "$viewer_vendor/LICENSE" ]; then
+  if ! command -v npm >/dev/null; then
+    sudo_cmd=""; [ "$(id -u)" -ne 0 ] && sudo_cmd="sudo"
+    $sudo_cmd apt-get install -y --no-install-recommends npm \
+      || { $sudo_cmd apt-get update && $sudo_cmd apt-get install -y --no-install-recommends npm; }
+  fi
+  scripts/vendor_three.sh
+fi
+
 # `containers` (scripts/containers.sh, make containers; asked for on its own so that make test does not
 # pay for it): podman with runc (this VM refuses crun), debootstrap for the images' base, and catatonit,
 # the pause process of the pods `podman kube play` makes. podman-compose comes from PyPI into .venv:
