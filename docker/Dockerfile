@@ -34,6 +34,14 @@ COPY models ./models
 RUN /opt/graspd/bin/pip install --no-cache-dir . --no-deps \
     && /opt/graspd/bin/pip uninstall --yes pip setuptools \
     && find /opt/graspd -depth -type d \( -name tests -o -name __pycache__ \) -path '*/site-packages/*' -exec rm -rf {} +
+# The browser viewer's files (GET /viewer) are no package data, so the wheel lacks them: copied beside the
+# installed package, where service/serving/rest/viewer.py looks. Its vendor/ folder (three.js and its licence)
+# is what scripts/vendor_three.sh left in the checkout: git-ignored but in the build context. Without it the
+# image builds all the same and its /viewer answers 503, saying so.
+RUN purelib="$(/opt/graspd/bin/python -c 'import sysconfig; print(sysconfig.get_paths()["purelib"])')" \
+    && cp -r service/serving/viewer "$purelib/service/serving/" \
+    && { [ -f service/serving/viewer/vendor/three.module.js ] \
+      || echo "warning: three.js not vendored (run scripts/vendor_three.sh first): /viewer will answer 503"; }
 
 # ---- build-sim: the same virtualenv plus the sim extra ----
 FROM build AS build-sim
