@@ -32,9 +32,10 @@ import numpy as np
 import pytest
 from fastapi import FastAPI
 from fastapi.testclient import TestClient
-from loopback import TEST_MAX_POINTS, Server
+from loopback import TEST_MAX_POINTS, Server, table_scene
 from PIL import Image
 
+from service.core.cloud_io import write_pcd, write_ply
 from service.core.gripper import DEFAULT_GRIPPER, PRESETS
 from service.scenes import synthetic
 from service.serving.rest.viewer import (
@@ -310,6 +311,19 @@ def test_viewer_draws_the_cloud_and_the_grasps_of_an_uploaded_file(
     assert cloud_pixels >= MIN_CLOUD_PIXELS, f"{cloud_pixels} pixels of the cloud's colours in the view"
     text = browser.evaluate("document.getElementById('summary').textContent")
     assert f"grasps{len(direct['grasps'])}" in text
+
+
+@pytest.mark.parametrize("suffix, binary", [("ply", True), ("ply", False), ("pcd", True), ("pcd", False)])
+def test_viewer_reads_ply_and_pcd_files(
+    browser: DevTools, server: Server, tmp_path: Path, suffix: str, binary: bool
+) -> None:
+    points = table_scene()
+    path = tmp_path / f"table.{suffix}"
+    path.write_bytes(write_ply(points, binary=binary) if suffix == "ply" else write_pcd(points, binary=binary))
+    open_viewer(browser, server)
+    assert upload(browser, path) == "drawn", browser.evaluate("window.graspdViewer.error")
+    assert browser.evaluate("graspdViewer.pointCount") == len(points)
+    assert browser.evaluate("graspdViewer.plan.grasps.length") > 0
 
 
 def test_viewer_shows_the_servers_error_body(browser: DevTools, server: Server, tmp_path: Path) -> None:

@@ -25,7 +25,8 @@ const BACKGROUND = 0x16181d;
 const SCORE_HUE_MAX_DEG = 120;
 const HEIGHT_HUE_LOW_DEG = 270;
 const HEIGHT_HUE_HIGH_DEG = 180;
-const OBJECT_HUES_DEG = [200, 230, 260, 290, 320, 185, 215, 245, 275, 305];
+// Neighbouring ids far apart in hue.
+const OBJECT_HUES_DEG = [200, 290, 245, 320, 185, 270, 225, 305, 215, 260];
 const UNASSIGNED_COLOUR = new THREE.Color().setHSL(0, 0, 0.45, THREE.SRGBColorSpace);
 // An object's points lie in its oriented box, grown by this much (m) for points on its faces.
 const OBJECT_BOX_MARGIN_M = 0.004;
