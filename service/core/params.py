@@ -125,6 +125,9 @@ class SegmentParams:
     concavity_tolerance_deg: float = 15.0  # LCCP uses 10; 15 keeps flat faces whole under 1-2 mm depth noise
     adjacency_distance: float = 0.012
     step_tolerance: float = 0.005  # LCCP smoothness check: plane offset between adjacent patches beyond curvature
+    # the colour cue (convexity method, clouds with rgb): patches whose mean colours are
+    # further apart than this (RGB in [0, 1], Euclidean) are not joined; 0 = geometry only
+    color_distance: float = 0.25
     dbscan_eps: float = 0.012
     dbscan_min_points: int = 8
     min_points: int = 30
@@ -141,6 +144,7 @@ class SegmentParams:
         _check_range("segment.concavity_tolerance_deg", self.concavity_tolerance_deg, 0.0, 90.0)
         _check_range("segment.adjacency_distance", self.adjacency_distance, 0.0, 0.2, low_open=True)
         _check_range("segment.step_tolerance", self.step_tolerance, 0.0, 0.2, low_open=True)
+        _check_range("segment.color_distance", self.color_distance, 0.0, 2.0)
         _check_range("segment.dbscan_eps", self.dbscan_eps, 0.0, 0.2, low_open=True)
         _check_range("segment.dbscan_min_points", self.dbscan_min_points, 1, 10000)
         _check_range("segment.min_points", self.min_points, 1, 10**7)

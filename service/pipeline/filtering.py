@@ -28,6 +28,7 @@ OUTLIER_NEIGHBOURS = 32
 class FilteredCloud:
     points: np.ndarray  # (M, 3) float64, cloud frame
     counts: dict[str, int]
+    colors: np.ndarray | None = None  # (M, 3) float64 in [0, 1], each voxel's mean, when the cloud had rgb
 
 
 def drop_non_finite(points: np.ndarray) -> np.ndarray:
@@ -50,6 +51,20 @@ def crop_to_workspace(points: np.ndarray, params: FilterParams) -> np.ndarray:
     return points[in_box(points, lower, upper)]
 
 
+def voxel_downsample_colored(
+    points: np.ndarray, colors: np.ndarray, voxel_size: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """``voxel_downsample`` with each voxel's mean colour beside its mean point: Open3D
+    averages both in one pass, and the points are the same as without colours (tested)."""
+    if voxel_size <= 0:
+        return points, colors
+    check_voxel_grid_extent(points, voxel_size)
+    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
+    pcd.colors = o3d.utility.Vector3dVector(colors)
+    down = pcd.voxel_down_sample(voxel_size)
+    return np.asarray(down.points), np.asarray(down.colors)
+
+
 def voxel_downsample(points: np.ndarray, voxel_size: float) -> np.ndarray:
     """Open3D's voxel grid: the mean of the points in each ``voxel_size`` cube.
 
@@ -64,8 +79,14 @@ def voxel_downsample(points: np.ndarray, voxel_size: float) -> np.ndarray:
     87.5% pooled, which looks safe; more seeds before it goes in."""
     if voxel_size <= 0:
         return points
-    # Open3D indexes voxels with int32: a cloud wider than ~2^31 voxels (one stray point far
-    # away, no workspace given) makes it throw; say which field to fix instead.
+    check_voxel_grid_extent(points, voxel_size)
+    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
+    return np.asarray(pcd.voxel_down_sample(voxel_size).points)
+
+
+def check_voxel_grid_extent(points: np.ndarray, voxel_size: float) -> None:
+    """Open3D indexes voxels with int32: a cloud wider than ~2^31 voxels (one stray point far
+    away, no workspace given) makes it throw; say which field to fix instead."""
     # The largest |coordinate| bounds the extent (one flat pass, half the time of three
     # column ranges; numpy's axis-0 reduction of an (N, 3) array is ten times slower):
     # only a cloud that might be too wide gets its exact extent.
@@ -79,8 +100,6 @@ def voxel_downsample(points: np.ndarray, voxel_size: float) -> np.ndarray:
             f"({voxel_size * (2**31 - 1):.3g} m); "
             "crop it with the workspace option or drop the far points",
         )
-    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
-    return np.asarray(pcd.voxel_down_sample(voxel_size).points)
 
 
 def mean_distance_outliers(
@@ -133,7 +152,11 @@ def _nearest_within(points: np.ndarray, pairs: np.ndarray, radius: float, k: int
     return out
 
 
-def filter_cloud(points: np.ndarray, params: FilterParams) -> FilteredCloud:
+def filter_cloud(points: np.ndarray, params: FilterParams, rgb: np.ndarray | None = None) -> FilteredCloud:
+    """Drop non-finite points, crop to the workspace, voxel-grid: the first stage.
+    ``rgb`` (N, 3) uint8, when the cloud has colour, follows its points (each voxel's mean)."""
+    if rgb is not None:
+        return _filter_colored(points, rgb, params)
     counts = {"input": len(points)}
     finite = drop_non_finite(points)
     counts["finite"] = len(finite)
@@ -141,6 +164,35 @@ def filter_cloud(points: np.ndarray, params: FilterParams) -> FilteredCloud:
         raise InvalidArgument("cloud.points", f"0 finite points among {len(points)} (all NaN or inf)")
     cropped = crop_to_workspace(finite, params)
     counts["in_workspace"] = len(cropped)
+    _check_not_all_cropped(cropped, finite, params)
+    down = voxel_downsample(cropped, params.voxel_size)
+    counts["downsampled"] = len(down)
+    return FilteredCloud(points=down, counts=counts)
+
+
+def _filter_colored(points: np.ndarray, rgb: np.ndarray, params: FilterParams) -> FilteredCloud:
+    """``filter_cloud`` with the colours carried along by masks (a cloud with colour pays
+    for the row masks that the colourless path avoids)."""
+    counts = {"input": len(points)}
+    with np.errstate(invalid="ignore", over="ignore"):
+        keep = np.isfinite(points.sum(axis=1))
+    finite, colors = points[keep], rgb[keep].astype(np.float64) / 255.0
+    counts["finite"] = len(finite)
+    if len(finite) == 0:
+        raise InvalidArgument("cloud.points", f"0 finite points among {len(points)} (all NaN or inf)")
+    if params.workspace is not None:
+        inside = in_box(finite, np.asarray(params.workspace.lower), np.asarray(params.workspace.upper))
+        cropped, colors = finite[inside], colors[inside]
+    else:
+        cropped = finite
+    counts["in_workspace"] = len(cropped)
+    _check_not_all_cropped(cropped, finite, params)
+    down, down_colors = voxel_downsample_colored(cropped, colors, params.voxel_size)
+    counts["downsampled"] = len(down)
+    return FilteredCloud(points=down, counts=counts, colors=down_colors)
+
+
+def _check_not_all_cropped(cropped: np.ndarray, finite: np.ndarray, params: FilterParams) -> None:
     ws = params.workspace
     if len(cropped) == 0 and ws is not None:  # without a workspace nothing is cropped
         raise InvalidArgument(
@@ -148,9 +200,6 @@ def filter_cloud(points: np.ndarray, params: FilterParams) -> FilteredCloud:
             f"0 finite points after cropping to workspace lower={list(ws.lower)} upper={list(ws.upper)} m "
             f"(cloud spans {finite.min(axis=0).round(3).tolist()} to {finite.max(axis=0).round(3).tolist()})",
         )
-    down = voxel_downsample(cropped, params.voxel_size)
-    counts["downsampled"] = len(down)
-    return FilteredCloud(points=down, counts=counts)
 
 
 def remove_outliers(points: np.ndarray, params: FilterParams) -> np.ndarray:

@@ -104,19 +104,21 @@ def segment_scene(
     *,
     rng: np.random.Generator | None = None,
     timer: StageTimer | None = None,
+    rgb: np.ndarray | None = None,
 ) -> SegmentedScene:
     """Filter, find the support plane, drop outliers and segment: ``plan()``'s first
     stages, callable on their own (benchmarks and dataset generators use the service's
     own segmentation in-process). ``points``: (N, 3) finite-or-not xyz (m) in the
     cloud's frame, already validated (``validate_points``). ``rng`` defaults to
     ``default_rng(options.seed)``, which is what ``plan()`` passes, so a plan and a
-    ``segment_scene`` call with the same options find the same objects."""
+    ``segment_scene`` call with the same options find the same objects. ``rgb``: (N, 3)
+    uint8 colours of the points, the segmentation's colour cue (``segment.color_distance``)."""
     options = options or PlanOptions()
     rng = rng if rng is not None else np.random.default_rng(options.seed)
     timer = timer or StageTimer()
 
     with timer.stage("filter"):
-        filtered = filter_cloud(points, options.filter)
+        filtered = filter_cloud(points, options.filter, rgb)
     counts = dict(filtered.counts)
 
     camera_cloud = camera_position_in_cloud(options)
@@ -130,9 +132,11 @@ def segment_scene(
     with timer.stage("segment"):
         above = scene_table[:, 2] > options.segment.min_height
         object_points = scene_table[above]
-        object_points = object_points[remove_outliers(object_points, options.filter)]
+        inliers = remove_outliers(object_points, options.filter)
+        object_points = object_points[inliers]
+        colors = filtered.colors[above][inliers] if filtered.colors is not None else None
         normals = estimate_normals(object_points, options.segment.normal_radius, camera_table)
-        labels = segment_instances(object_points, normals, options.segment)
+        labels = segment_instances(object_points, normals, options.segment, colors)
         objects = [
             ObjectCloud(id=int(label), points=object_points[labels == label], normals=normals[labels == label])
             for label in range(int(labels.max(initial=-1)) + 1)
@@ -231,10 +235,12 @@ def plan(
     models: LoadedModels | None = None,
     timer: StageTimer | None = None,
     executor: Executor | None = None,
+    rgb: np.ndarray | None = None,
 ) -> Plan:
     """Plan grasps for one table-top observation.
 
-    ``points``: (N, 3) xyz in metres in the frame named by ``options.frame``.
+    ``points``: (N, 3) xyz in metres in the frame named by ``options.frame``; ``rgb``
+    their (N, 3) uint8 colours, when the sensor gives them (segmentation uses them).
     ``models``: the learned models this server loaded (None = none: analytic
     scoring, no shape classes or relations, no p_success).
     Returns objects and grasps in that same frame, grasps ranked best first (by
@@ -251,6 +257,8 @@ def plan(
     models = models or LoadedModels()
     total_start, total_cpu_start = time.perf_counter(), time.thread_time()
     points = validate_points(points, limits)
+    if rgb is not None and np.shape(rgb) != (len(points), 3):
+        raise InvalidArgument("cloud.rgb", f"must be one (r, g, b) per point, got shape {np.shape(rgb)}")
     options.validate()
     scorer = options.score.scorer or default_scorer(models)
     options = replace(options, score=replace(options.score, scorer=scorer))
@@ -264,7 +272,7 @@ def plan(
     rng = np.random.default_rng(options.seed)
     timer = timer if timer is not None else StageTimer()
 
-    scene = segment_scene(points, options, rng=rng, timer=timer)
+    scene = segment_scene(points, options, rng=rng, timer=timer, rgb=rgb)
     counts = dict(scene.counts)
     objects = scene.objects
     warnings = input_warnings(scene.filtered_points, counts, camera_position_in_cloud(options), scene.camera_table)

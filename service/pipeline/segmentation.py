@@ -39,6 +39,13 @@ while the convex edges of each object keep it whole. Limits, shared with LCCP:
 faces of two objects that are flush (coplanar and adjacent) join them; a
 concave object is cut at its concavities. Normals must point outwards.
 
+Colour, when the cloud has it: an edge between patches whose mean colours (RGB in
+[0, 1]) are more than ``color_distance`` apart joins nothing, so two touching
+objects of different colours part even where their faces are flush. A patch that
+straddles the colour boundary has a colour between the two and parts from both
+sides; as a small segment it then joins its largest neighbour (step 5). Shading and
+sensor noise within one object move a patch's mean colour far less than that.
+
 ``dbscan``: Euclidean clustering (Open3D's DBSCAN, ``dbscan_eps``,
 ``dbscan_min_points``); fine for objects apart, merges objects that touch.
 
@@ -79,12 +86,15 @@ _MAX_PLANE_VARIATION = 0.02
 _MAX_CONVEX_NORMAL_ANGLE_DEG = 120.0
 
 
-def segment_instances(points: np.ndarray, normals: np.ndarray, params: SegmentParams) -> np.ndarray:
+def segment_instances(
+    points: np.ndarray, normals: np.ndarray, params: SegmentParams, colors: np.ndarray | None = None
+) -> np.ndarray:
     """Label (N, 3) points in the table frame (z up, table at z = 0, all above it).
 
-    ``normals`` are unit normals oriented outwards (towards the viewer). Returns
-    (N,) int64 labels, -1 for points in no instance, then the paper's Algorithm 1
-    filters applied (see ``filter_segments``), labels renumbered 0..K-1.
+    ``normals`` are unit normals oriented outwards (towards the viewer); ``colors``
+    (N, 3) in [0, 1], when the cloud has them, for the convexity method's colour cue.
+    Returns (N,) int64 labels, -1 for points in no instance, then the paper's
+    Algorithm 1 filters applied (see ``filter_segments``), labels renumbered 0..K-1.
     """
     points = np.asarray(points, dtype=np.float64)
     if len(points) == 0:
@@ -92,7 +102,7 @@ def segment_instances(points: np.ndarray, normals: np.ndarray, params: SegmentPa
     if params.method == "dbscan":
         labels = dbscan_labels(points, params)
     else:
-        labels = convexity_labels(points, np.asarray(normals, dtype=np.float64), params)
+        labels = convexity_labels(points, np.asarray(normals, dtype=np.float64), params, colors)
     return filter_segments(points, labels, params)
 
 
@@ -238,8 +248,20 @@ def merge_small_segments(labels: np.ndarray, pairs: np.ndarray, min_points: int)
     return labels
 
 
-def convexity_labels(points: np.ndarray, normals: np.ndarray, params: SegmentParams) -> np.ndarray:
-    """(N,) int64 segment labels (not yet filtered or renumbered) by the convexity method."""
+def patch_color_distance(
+    colors: np.ndarray, patch_of_point: np.ndarray, count: np.ndarray, i: np.ndarray, j: np.ndarray
+) -> np.ndarray:
+    """(E,) Euclidean distance between the mean colours (RGB in [0, 1]) of patches i and j."""
+    mean = np.stack([np.bincount(patch_of_point, weights=colors[:, k]) for k in range(3)], axis=1) / count[:, None]
+    return np.linalg.norm(mean[i] - mean[j], axis=1)
+
+
+def convexity_labels(
+    points: np.ndarray, normals: np.ndarray, params: SegmentParams, colors: np.ndarray | None = None
+) -> np.ndarray:
+    """(N,) int64 segment labels (not yet filtered or renumbered) by the convexity method;
+    with ``colors``, patches whose mean colours differ by more than ``params.color_distance``
+    are not joined (module docstring)."""
     patch_of_point, centroids, patch_normals, patch_count = make_patches(points, normals, params.patch_size)
     n_patches = len(centroids)
     patch_normals, planar = patch_planes(
@@ -248,6 +270,8 @@ def convexity_labels(points: np.ndarray, normals: np.ndarray, params: SegmentPar
     pairs = point_pairs(points, params.adjacency_distance)
     i, j = patch_adjacency(pairs, patch_of_point, n_patches)
     convex, concave = classify_edges(centroids, patch_normals, i, j, params)
+    if colors is not None and params.color_distance > 0:
+        convex &= patch_color_distance(colors, patch_of_point, patch_count, i, j) <= params.color_distance
     # Non-planar patches with a concave edge sit on a crease and mix both sides'
     # points and normals: their edges are noise. Grow regions over the convex
     # edges between the other (core) patches only, then hand each crease point

@@ -177,8 +177,16 @@ class Planner:
                 self._warm_up_thread.start()
             return self._warm_up_thread
 
-    def plan(self, points: np.ndarray, options: PlanOptions, *, deadline: float | None = None) -> Plan:
-        """Run one plan if warmed up, a slot is free and ``deadline`` (monotonic s) has not passed."""
+    def plan(
+        self,
+        points: np.ndarray,
+        options: PlanOptions,
+        *,
+        deadline: float | None = None,
+        rgb: np.ndarray | None = None,
+    ) -> Plan:
+        """Run one plan if warmed up, a slot is free and ``deadline`` (monotonic s) has not passed;
+        ``rgb``: the points' colours, when the request had them."""
         if not self._ready.is_set():
             raise NotReady("", "the server is warming up; retry shortly (see /readyz or the gRPC health service)")
         if deadline is not None and time.monotonic() >= deadline:
@@ -194,7 +202,7 @@ class Planner:
             self._in_flight += 1
             self.metrics.in_flight.set(self._in_flight)
         try:
-            result = plan(points, options, limits=self.limits, models=self.models, executor=self.executor)
+            result = plan(points, options, limits=self.limits, models=self.models, executor=self.executor, rgb=rgb)
         except GraspdError as exc:  # the pipeline names PlanOptions attributes; the client sent request paths
             raise wire_error(exc) from None
         except MemoryError:

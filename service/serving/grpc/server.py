@@ -77,8 +77,8 @@ class GraspPlannerServicer(graspd_pb2_grpc.GraspPlannerServicer):
         status = "OK"
         try:
             check_api_key(metadata, self.api_keys)
-            points, _rgb, options = request_to_domain(parse_request(request))
-            result = self.planner.plan(points, options, deadline=deadline)
+            points, rgb, options = request_to_domain(parse_request(request))
+            result = self.planner.plan(points, options, deadline=deadline, rgb=rgb)
             if deadline is not None and time.monotonic() > deadline:
                 raise DeadlineExceeded("", "the deadline passed while the plan ran; the answer was dropped")
             response = plan_to_response(result)

@@ -389,7 +389,7 @@ def create_app(settings: Settings, planner: Planner) -> FastAPI:
                         "body, not the query",
                     )
                 parsed = parse_request_json(body)
-                points, _rgb, plan_options = request_to_domain(parsed, max_list_points=settings.max_list_points)
+                points, rgb, plan_options = request_to_domain(parsed, max_list_points=settings.max_list_points)
             else:
                 # the options first: a request with a bad option and a bad body hears of the option
                 pose = pose_to_domain(parse_pose_json(camera_pose), "camera_pose")
@@ -417,8 +417,8 @@ def create_app(settings: Settings, planner: Planner) -> FastAPI:
                         raise InvalidArgument("intrinsics", "a PNG body is a depth image: give its intrinsics")
                     if depth_scale is not None:
                         raise InvalidArgument("depth_scale", "only for a depth image (with intrinsics)")
-                    decoded = decode_file(data, content_type=file_type, filename=filename, field=field).points
-                    cloud = CloudInput(decoded, None, frame, pose)
+                    decoded = decode_file(data, content_type=file_type, filename=filename, field=field)
+                    cloud = CloudInput(decoded.points, decoded.rgb, frame, pose)
                 if intrinsics or given_target is not None:  # the frame, pose and target come from the cloud
                     plan_options = options_to_domain(
                         given_options,
@@ -426,10 +426,10 @@ def create_app(settings: Settings, planner: Planner) -> FastAPI:
                         camera_pose=cloud.camera_pose,
                         target=target_to_domain(given_target, cloud),
                     )
-                points = cloud.points
+                points, rgb = cloud.points, cloud.rgb
             work = asyncio.ensure_future(
                 anyio.to_thread.run_sync(
-                    lambda: planner.plan(points, plan_options, deadline=deadline), abandon_on_cancel=True
+                    lambda: planner.plan(points, plan_options, deadline=deadline, rgb=rgb), abandon_on_cancel=True
                 )
             )
             result = await _plan_or_give_up(work, deadline, planner, settings)

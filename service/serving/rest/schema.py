@@ -131,7 +131,9 @@ class PointCloud(_Request):
         "a nested list [[x, y, z], ...] of at most the server's max_list_points "
         f"(default {Settings.model_fields['max_list_points'].default}) points; or give depth instead",
     )
-    rgb: str | None = Field(None, description="base64 of 3*N uint8 (r, g, b)")
+    rgb: str | None = Field(
+        None, description="base64 of 3*N uint8 (r, g, b); segmentation uses it (options.segmentation.color_distance)"
+    )
     frame: str | None = _option("cloud.frame", 'the cloud frame, e.g. "base" or "camera"')
     camera_pose: Pose | None = Field(None, description="T_frame_camera: the camera in the cloud frame")
     depth: DepthImage | None = Field(
@@ -195,6 +197,11 @@ class SegmentationOptions(_Request):
     max_mean_height: float | None = _segmentation("max_mean_height")
     step_tolerance: float | None = _segmentation(
         "step_tolerance", "LCCP smoothness: plane offset between adjacent patches, m"
+    )
+    color_distance: float | None = _segmentation(
+        "color_distance",
+        "the colour cue for clouds with rgb: adjacent patches whose mean colours (RGB in [0, 1]) are further "
+        "apart are not joined; 0 = geometry only",
     )
 
 
