@@ -8,9 +8,12 @@ the service's own segmentation in-process) and checks its invariants.
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 
+from client.sim import segmentation_bench
 from client.sim.assets import PROCEDURAL, ObjectSpec, object_set
 from client.sim.ground_truth import (
     SHAPE_CLASSES,
@@ -134,3 +137,10 @@ def test_real_stacked_scene_through_the_service_segmentation() -> None:
         assert 0.0 <= seg.purity <= 1.0 and 0.0 <= seg.iou <= seg.purity + 1e-9
     assert sum(b.points for b in match.bodies) <= len(scene.object_points)
     assert match.mean_iou > 0.5
+
+
+def test_the_segmentation_bench_measures_geometry_colour_and_dbscan(tmp_path) -> None:
+    assert segmentation_bench.main(["--scenes", "1", "--objects", "4", "--out", str(tmp_path), "--quiet"]) == 0
+    report = json.loads((tmp_path / "segmentation.json").read_text())
+    assert list(report["summary"]) == ["convexity", "convexity+colour", "dbscan"]
+    assert "| convexity+colour |" in (tmp_path / "segmentation.md").read_text()

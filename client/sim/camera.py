@@ -56,13 +56,20 @@ class Frame:
     T_world_camera: np.ndarray
     intrinsics: Intrinsics
 
-    def point_cloud(self, exclude_bodies: tuple[int, ...] = ()) -> tuple[np.ndarray, np.ndarray]:
-        """(N, 3) float32 points in the world frame and their (N,) body ids, for pixels with
-        depth, leaving out ``exclude_bodies`` (the robot's own links: a self-filter)."""
+    def _valid(self, exclude_bodies: tuple[int, ...]) -> np.ndarray:
         valid = self.depth > 0
         if exclude_bodies:
             valid &= ~np.isin(self.segmentation, np.asarray(exclude_bodies))
-        rows, cols = np.nonzero(valid)
+        return valid
+
+    def point_colors(self, exclude_bodies: tuple[int, ...] = ()) -> np.ndarray:
+        """(N, 3) uint8 colours of ``point_cloud``'s points, in its order."""
+        return self.rgb[self._valid(exclude_bodies)]
+
+    def point_cloud(self, exclude_bodies: tuple[int, ...] = ()) -> tuple[np.ndarray, np.ndarray]:
+        """(N, 3) float32 points in the world frame and their (N,) body ids, for pixels with
+        depth, leaving out ``exclude_bodies`` (the robot's own links: a self-filter)."""
+        rows, cols = np.nonzero(self._valid(exclude_bodies))
         z = self.depth[rows, cols].astype(np.float64)
         k = self.intrinsics
         points_camera = np.stack([(cols + 0.5 - k.cx) / k.fx * z, (rows + 0.5 - k.cy) / k.fy * z, z], axis=1)

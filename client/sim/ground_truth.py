@@ -194,13 +194,19 @@ def _xyz(values: Sequence[float] | np.ndarray) -> tuple[float, float, float]:
 
 
 def segment_observation(
-    observation: Observation, config: CellConfig, *, seed: int = 0, options: PlanOptions | None = None
+    observation: Observation,
+    config: CellConfig,
+    *,
+    seed: int = 0,
+    options: PlanOptions | None = None,
+    use_color: bool = False,
 ) -> SegmentedScene:
     """The service's own filter / plane / outlier / segmentation stages, in-process,
     on a ``client.sim.simulation.Observation`` (world frame) from a cell with
     ``config`` (``CellConfig``): cropped to ``config.workspace`` (as the benchmark's
     planners crop), with the camera pose, default parameters otherwise (or
-    ``options``' own, with the workspace and camera pose set). Returns
+    ``options``' own, with the workspace and camera pose set); ``use_color``: with the
+    observation's colours (the segmentation's colour cue). Returns
     ``service.pipeline.run.SegmentedScene`` (objects in the table frame)."""
     lower, upper = config.workspace
     base = options or PlanOptions()
@@ -210,7 +216,8 @@ def segment_observation(
         camera_pose=observation.T_world_camera,
         filter=replace(base.filter, workspace=Workspace(_xyz(lower), _xyz(upper))),
     )
-    return segment_scene(np.asarray(observation.points, dtype=np.float64), options)
+    rgb = observation.rgb if use_color else None
+    return segment_scene(np.asarray(observation.points, dtype=np.float64), options, rgb=rgb)
 
 
 def match_scene(

@@ -7,8 +7,8 @@ Scene i (``default_rng([seed, i])``) is a ``stacked`` scene of the Baxter cell
 cylinder leaning on a base) with 5-8 objects (drawn; ``--objects`` fixes it).
 One D415 view each; the service's own filter / plane / outlier / segmentation
 stages run in-process (``client.sim.ground_truth.segment_observation``) once per
-method (``convexity``, the default, and ``dbscan``) on the SAME view, and the
-segments are matched to PyBullet's per-pixel body labels
+method (``convexity``, the default, by geometry alone and with the view's colours,
+and ``dbscan``) on the SAME view, and the segments are matched to PyBullet's per-pixel body labels
 (``ground_truth.match_scene``; reference points: what the segmenter saw, see
 there).
 
@@ -40,7 +40,13 @@ from client.sim.ground_truth import match_scene, segment_observation
 from client.sim.simulation import BaxterCell, CellConfig
 from service.core.params import PlanOptions
 
-METHODS: tuple[Literal["convexity", "dbscan"], ...] = ("convexity", "dbscan")
+# name -> (segment.method, with the colour cue): convexity by geometry alone, the same with
+# the view's colours (every stacked-scene object has a colour of its own), and DBSCAN.
+METHODS: dict[str, tuple[Literal["convexity", "dbscan"], bool]] = {
+    "convexity": ("convexity", False),
+    "convexity+colour": ("convexity", True),
+    "dbscan": ("dbscan", False),
+}
 FOUND_IOU = 0.5
 COLUMNS = (
     "method",
@@ -88,14 +94,22 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             observation = cell.observe(rng)
             lower, upper = cell.config.workspace
             keep = np.all((observation.points >= lower) & (observation.points <= upper), axis=1)
-            observation = replace(observation, points=observation.points[keep], body_ids=observation.body_ids[keep])
+            observation = replace(
+                observation,
+                points=observation.points[keep],
+                body_ids=observation.body_ids[keep],
+                rgb=observation.rgb[keep] if observation.rgb is not None else None,
+            )
             bodies = cell.object_bodies()
             names = {b: spec.name for b in bodies if (spec := cell.spec_of(b)) is not None}
             row: dict[str, Any] = {"scene": i, "placed": n, "present": len(bodies), "methods": {}}
-            for method in METHODS:
-                options = replace(PlanOptions(), segment=replace(PlanOptions().segment, method=method))
+            for method, (segment_method, use_color) in METHODS.items():
+                segment = replace(PlanOptions().segment, method=segment_method, color_distance=args.color_distance)
+                options = replace(PlanOptions(), segment=segment)
                 t = time.perf_counter()
-                scene = segment_observation(observation, cell.config, seed=args.seed, options=options)
+                scene = segment_observation(
+                    observation, cell.config, seed=args.seed, options=options, use_color=use_color
+                )
                 ms = (time.perf_counter() - t) * 1e3
                 match = match_scene(observation, scene, bodies)
                 row["methods"][method] = {
@@ -162,7 +176,7 @@ def to_markdown(report: dict[str, Any]) -> str:
         f"depth noise {s['depth_noise_std']} m",
         "",
         f"`{report['command']}`; the service's segmentation in-process on one D415 view per scene, "
-        "both methods on the same view, "
+        "every method on the same view, "
         "against PyBullet's segmentation mask. Found = best segment IoU >= 0.5; "
         "merged = a segment holding >= 20 % of two or more "
         "bodies; split = a body with >= 20 % in each of two or more segments.",
@@ -192,6 +206,12 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--objects", type=int, default=0, help="objects per scene (0 = drawn from 5-8)")
     parser.add_argument("--depth-noise", type=float, default=0.0, help="gaussian depth noise std, m")
+    parser.add_argument(
+        "--color-distance",
+        type=float,
+        default=PlanOptions().segment.color_distance,
+        help="segment.color_distance for convexity+colour (default: the service's)",
+    )
     parser.add_argument("--out", type=Path, default=Path("bench-out/segmentation"))
     parser.add_argument("--quiet", action="store_true")
     return parser

@@ -133,12 +133,14 @@ class PlacedObject:
 @dataclass
 class Observation:
     """What the planner gets: world-frame points (N, 3) float32, their body ids (for
-    bookkeeping only, never sent), the camera pose and the RGB frame."""
+    bookkeeping only, never sent), the camera pose and the RGB frame, and the points'
+    (N, 3) uint8 colours."""
 
     points: np.ndarray
     body_ids: np.ndarray
     T_world_camera: Transform
     frame: Frame
+    rgb: np.ndarray | None = None
 
 
 @dataclass
@@ -556,7 +558,11 @@ class BaxterCell:
         frame = self.camera.capture(self.p, rng)
         points, body_ids = frame.point_cloud(exclude_bodies=self.hand.bodies())
         return Observation(
-            points=points, body_ids=body_ids, T_world_camera=Transform.from_matrix(frame.T_world_camera), frame=frame
+            points=points,
+            body_ids=body_ids,
+            T_world_camera=Transform.from_matrix(frame.T_world_camera),
+            frame=frame,
+            rgb=frame.point_colors(exclude_bodies=self.hand.bodies()),
         )
 
     # ------------------------------------------------------------------ grasping
