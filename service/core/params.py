@@ -126,8 +126,11 @@ class SegmentParams:
     adjacency_distance: float = 0.012
     step_tolerance: float = 0.005  # LCCP smoothness check: plane offset between adjacent patches beyond curvature
     # the colour cue (convexity method, clouds with rgb): patches whose mean colours are
-    # further apart than this (RGB in [0, 1], Euclidean) are not joined; 0 = geometry only
-    color_distance: float = 0.25
+    # further apart than this (RGB in [0, 1], Euclidean) are not joined; 0 = geometry only.
+    # Chosen on 12 stacked scenes of seed 1 in `graspd bench segmentation` (0.12 split 2.17
+    # objects a scene; 0.25 merged 0.83 a scene and found fewer than 0.18), then measured
+    # on seed 0's 30 (client/sim/README.md)
+    color_distance: float = 0.18
     dbscan_eps: float = 0.012
     dbscan_min_points: int = 8
     min_points: int = 30

@@ -42,9 +42,10 @@ concave object is cut at its concavities. Normals must point outwards.
 Colour, when the cloud has it: an edge between patches whose mean colours (RGB in
 [0, 1]) are more than ``color_distance`` apart joins nothing, so two touching
 objects of different colours part even where their faces are flush. A patch that
-straddles the colour boundary has a colour between the two and parts from both
-sides; as a small segment it then joins its largest neighbour (step 5). Shading and
-sensor noise within one object move a patch's mean colour far less than that.
+straddles the colour boundary (its points' colours spread more than half that about
+their mean) takes no part in region growing, and its points are handed out as a
+crease patch's are (step 4), each to the face it lies on. Shading within one object
+moves colours less than that, though not always (the bench's split objects).
 
 ``dbscan``: Euclidean clustering (Open3D's DBSCAN, ``dbscan_eps``,
 ``dbscan_min_points``); fine for objects apart, merges objects that touch.
@@ -248,12 +249,11 @@ def merge_small_segments(labels: np.ndarray, pairs: np.ndarray, min_points: int)
     return labels
 
 
-def patch_color_distance(
-    colors: np.ndarray, patch_of_point: np.ndarray, count: np.ndarray, i: np.ndarray, j: np.ndarray
-) -> np.ndarray:
-    """(E,) Euclidean distance between the mean colours (RGB in [0, 1]) of patches i and j."""
+def patch_colors(colors: np.ndarray, patch_of_point: np.ndarray, count: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(P, 3) each patch's mean colour (RGB in [0, 1]) and (P,) its points' RMS distance from it."""
     mean = np.stack([np.bincount(patch_of_point, weights=colors[:, k]) for k in range(3)], axis=1) / count[:, None]
-    return np.linalg.norm(mean[i] - mean[j], axis=1)
+    squared = ((colors - mean[patch_of_point]) ** 2).sum(axis=1)
+    return mean, np.sqrt(np.bincount(patch_of_point, weights=squared) / count)
 
 
 def convexity_labels(
@@ -270,8 +270,6 @@ def convexity_labels(
     pairs = point_pairs(points, params.adjacency_distance)
     i, j = patch_adjacency(pairs, patch_of_point, n_patches)
     convex, concave = classify_edges(centroids, patch_normals, i, j, params)
-    if colors is not None and params.color_distance > 0:
-        convex &= patch_color_distance(colors, patch_of_point, patch_count, i, j) <= params.color_distance
     # Non-planar patches with a concave edge sit on a crease and mix both sides'
     # points and normals: their edges are noise. Grow regions over the convex
     # edges between the other (core) patches only, then hand each crease point
@@ -280,6 +278,12 @@ def convexity_labels(
     on_crease[i[concave]] = True
     on_crease[j[concave]] = True
     on_crease &= ~planar
+    if colors is not None and params.color_distance > 0:
+        mean_color, color_spread = patch_colors(colors, patch_of_point, patch_count)
+        convex &= np.linalg.norm(mean_color[i] - mean_color[j], axis=1) <= params.color_distance
+        # A patch straddling a colour boundary mixes both sides' colours as a crease
+        # patch mixes their normals: its points are handed out like a crease's.
+        on_crease |= color_spread > params.color_distance / 2
     core_edge = convex & ~on_crease[i] & ~on_crease[j]
     graph = coo_matrix((np.ones(int(core_edge.sum())), (i[core_edge], j[core_edge])), shape=(n_patches, n_patches))
     _, segment_of_patch = connected_components(graph, directed=False)
