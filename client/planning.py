@@ -51,9 +51,15 @@ T = TypeVar("T")
 
 
 def load_cloud(cloud: Any) -> tuple[np.ndarray, np.ndarray | None]:
-    """(points (N, 3) float32, rgb (N, 3) uint8 or None) from an array, an Open3D cloud or a file."""
+    """(points (N, 3) float32, rgb (N, 3) uint8 or None) from an array, a ``(points, rgb)``
+    pair (rgb uint8 0-255 or floats in [0, 1]), an Open3D cloud or a file."""
     if isinstance(cloud, (str, Path)):
         return load_cloud_file(Path(cloud))
+    if isinstance(cloud, tuple) and len(cloud) == 2:
+        points, rgb = _as_points(cloud[0]), _as_rgb(cloud[1])
+        if rgb is not None and len(rgb) != len(points):
+            raise ValueError(f"cloud: {len(points)} points but {len(rgb)} colours")
+        return points, rgb
     if hasattr(cloud, "point") and hasattr(cloud.point, "positions"):  # open3d.t.geometry.PointCloud
         points = cloud.point.positions.numpy()
         rgb = cloud.point.colors.numpy() if "colors" in cloud.point else None

@@ -25,11 +25,15 @@ Metrics: grasp success rate = successes / attempts; completion rate = objects
 cleared / objects placed; attempts per object = attempts / objects placed; plan
 time = round trip of one plan call; round time = wall time of a whole round
 (physics, rendering, planning); fell = objects knocked off the table or dropped
-more than 2 cm by a pick; disturbed = other objects moved more than 2 cm by a
-pick; unreachable = attempts (arm mode) in which neither the planner's grasp nor any of
+more than 2 cm by a pick, each put down to a cause (``client.sim.falls``: the approach,
+a merged segment, a wrong relation, a support picked knowingly, or the grasp itself);
+rounds with a fall; disturbed = other objects moved more than 2 cm by a pick; unreachable = attempts (arm mode) in which neither the planner's grasp nor any of
 the fallbacks tried (``--reach-grasps``) had a motion the arm reaches (IK) without sweeping
 through the scene; the arm's execution columns (pose reached at the grasp against the
 plan, IK residual, joint-limit margin, arm contacts) are described in client/sim/README.md.
+
+Points only by default; ``--rgb`` sends the view's colours with them (the service's
+segmentation then parts touching objects of different colours).
 
 The server: one started on loopback for the run, or ``--grpc`` / ``--http`` (a
 running one; with API keys or TLS on, ``--api-key`` or ``$GRASPD_API_KEY``,
@@ -61,9 +65,9 @@ from client import credentials as creds
 from client.graspd_client import PlanError
 from client.local_server import LocalServer
 from client.planning import PlanningClient
-from client.sim import assets, families
+from client.sim import assets, falls, families, relations_truth
 from client.sim.assets import ObjectSpec
-from client.sim.planners import PLANNERS, PlannedGrasp, Planner, ServicePlanner
+from client.sim.planners import PLANNERS, PlannedGrasp, Planner, PlannerResult, ServicePlanner
 from client.sim.simulation import (
     BAXTER_REACH,
     PREGRASP_DISTANCE,
@@ -226,6 +230,50 @@ def first_reachable(
     return ReachSearch(first, target, None, min(len(candidates), limit), tries, dict(failures))
 
 
+def scene_truth(cell: BaxterCell) -> dict[tuple[int, int], str]:
+    """The ground-truth relation of every ordered pair of objects on the table now."""
+    bodies = cell.object_bodies()
+    cell.p.performCollisionDetection()
+    return relations_truth.scene_relations(cell.p, bodies, [cell.spec_of(b) for b in bodies])
+
+
+def fall_causes(
+    observation: Observation,
+    planned: PlannerResult,
+    grasp: PlannedGrasp,
+    target: int | None,
+    outcome: GraspOutcome,
+    before: Mapping[int, np.ndarray],
+    fell: Sequence[int],
+    relations_before: Mapping[tuple[int, int], str],
+) -> dict[int, falls.FallCause]:
+    """Each fallen object's cause (``client.sim.falls``)."""
+    if not fell:
+        return {}
+    objects = planned.extra.get("objects", [])
+    segment = next((o for o in objects if int(o["id"]) == grasp.object_id and "box" in o), None)
+    merged = segment is not None and falls.is_merged(
+        falls.body_shares(observation.points, observation.body_ids, list(before), segment["box"])
+    )
+    at_close = outcome.positions_at_close or {}
+    causes: dict[int, falls.FallCause] = {}
+    for body in fell:
+        if outcome.outcome == "collision":
+            moved: float | None = float("inf")  # touched at the pre-grasp: the approach
+        else:
+            moved = float(np.linalg.norm(at_close[body] - before[body])) if body in at_close else None
+        rested = target is not None and relations_before.get((target, body)) in falls.RESTS_ON_TARGET
+        knew = falls.plan_says_rests_on(
+            objects,
+            grasp.object_id,
+            falls.segment_of_body(observation.points, observation.body_ids, body, objects),
+        )
+        causes[body] = falls.fall_cause(
+            moved_before_close=moved, merged=merged, rested_on_target=rested, plan_knew=knew
+        )
+    return causes
+
+
 def run_round(
     cell: BaxterCell,
     planner: Planner,
@@ -279,6 +327,7 @@ def run_round(
         if hull is not None:
             from_above = assets.width_from_above(hull, cell.p.getBasePositionAndOrientation(target)[1])
         cell.draw_grasp(grasp.T_world_grasp, grasp.width)  # in the GUI only, before it is executed
+        relations_before = scene_truth(cell)
         before = cell.positions()
         steadied_before = cell.steadied
         t_exec = time.perf_counter()
@@ -294,6 +343,7 @@ def run_round(
         disturbed = [b for b in others if moved[b] > DISTURBED_DISTANCE]
         fell = [b for b in others if b in fallen or (b in after and before[b][2] - after[b][2] > DISTURBED_DISTANCE)]
         held_names = [names_by_body[b] for b in outcome.held]
+        causes = fall_causes(observation, planned, grasp, target, outcome, before, fell, relations_before)
         execution = outcome.execution
         arm_touched = execution.arm_contacts if execution is not None else set()
         row = {
@@ -319,6 +369,8 @@ def run_round(
             "execute_s": execute_s,
             "sim_s": outcome.sim_s,
             "fell": len(fell),
+            "fell_objects": [names_by_body.get(b, str(b)) for b in fell],
+            "fall_causes": [causes[b] for b in fell],  # client.sim.falls, one per fell_objects
             "disturbed": len(disturbed),
             "target_moved_mm": outcome.target_moved_m * 1e3 if outcome.target_moved_m is not None else None,
             "steadied": cell.steadied - steadied_before,  # rolling objects stopped after the attempt
@@ -509,6 +561,8 @@ def summarize(
             "execute_s": _stats([row["execute_s"] for row in rows]),
             "round_s": _stats([r.round_s for r in mine]),
             "fell": sum(r.fell for r in mine),
+            "rounds_with_a_fall": sum(r.fell > 0 for r in mine),
+            "fall_causes": dict(Counter(cause for row in rows for cause in row.get("fall_causes", []))),
             "disturbed": sum(r.disturbed for r in mine),
             "fell_per_attempt": sum(r.fell for r in mine) / attempts if attempts else float("nan"),
             "disturbed_per_attempt": sum(r.disturbed for r in mine) / attempts if attempts else float("nan"),
@@ -586,7 +640,8 @@ def to_markdown(summary: dict[str, dict[str, Any]], settings: dict[str, Any]) ->
         f"Objects: {s['object_set']}"
         + (f" ({s['pool_size']} types)" if s["pool_size"] else "")
         + f", {s['objects_per_scene']} per scene (pile/packed/stacked); "
-        f"depth noise {s['depth_noise_std']} m; transport {s['transport']}"
+        f"depth noise {s['depth_noise_std']} m; "
+        f"{'colours sent' if s.get('rgb') else 'points only (no colours)'}; transport {s['transport']}"
         + (f"; options added to every plan: `{json.dumps(s['plan_options'])}`" if s.get("plan_options") else "")
         + ".",
         "",
@@ -684,6 +739,13 @@ def to_markdown(summary: dict[str, dict[str, Any]], settings: dict[str, Any]) ->
             f"{m['target_moved_over_5mm']} attempts more than 5 mm; "
             f"{m['steadied']} objects still rolling after an attempt were stopped"
         )
+    if any(m["fell"] for m in summary.values()):
+        lines += ["", "Objects that fell, by cause (client/sim/falls.py), and rounds with a fall:", ""]
+        for name, m in summary.items():
+            causes = ", ".join(f"{c} {m['fall_causes'][c]}" for c in falls.FALL_CAUSES if m["fall_causes"].get(c))
+            lines.append(
+                f"- {name}: {m['fell']} fell ({causes or 'none'}); {m['rounds_with_a_fall']} of {m['rounds']} rounds"
+            )
     lines += ["", "Outcomes and how rounds ended:", ""]
     for name, m in summary.items():
         outcomes = ", ".join(f"{k} {v}" for k, v in sorted(m["outcomes"].items()))
@@ -828,6 +890,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--depth-noise", type=float, default=0.0, help="gaussian depth noise std, m (0 = none)")
     parser.add_argument(
+        "--rgb",
+        action="store_true",
+        help="send the view's colours with the points (the service's segmentation uses them; "
+        "off: geometry only, as the benchmarks were measured before)",
+    )
+    parser.add_argument(
         "--max-points", type=int, default=100_000, help="thin the cloud to at most this many points before sending"
     )
     parser.add_argument("--max-attempts", type=int, default=None, help="per round (default 2 x objects + 2)")
@@ -898,6 +966,7 @@ def run(args: argparse.Namespace, target: str, credentials: creds.Credentials | 
             "held_out": list(assets.HELD_OUT),
             "objects_per_scene": str(lo) if lo == hi else f"{lo}-{hi}",
             "depth_noise_std": args.depth_noise,
+            "rgb": args.rgb,
             "plan_options": args.plan_options,
             "reach_limit": reach,
             "transport": client.transport,
@@ -911,7 +980,7 @@ def run(args: argparse.Namespace, target: str, credentials: creds.Credentials | 
         with BaxterCell(config, pool) as cell, open(args.out / "attempts.jsonl", "w") as jsonl:
             bar = tqdm(total=len(names) * args.rounds, disable=args.quiet, desc=f"sim {args.scene}", unit="round")
             for name in names:
-                planner = PLANNERS[name][1](client, workspace=workspace, max_points=args.max_points)
+                planner = PLANNERS[name][1](client, workspace=workspace, max_points=args.max_points, send_rgb=args.rgb)
                 if isinstance(planner, ServicePlanner):
                     planner.options = {**plan_options, **planner.options}
                 for r in range(args.rounds):

@@ -96,9 +96,14 @@ def first_point_per_voxel(points: np.ndarray, voxel: float) -> np.ndarray:
 
     Not ``service.pipeline.filtering.voxel_downsample`` (the centroid of each cell):
     this only thins what the robot sends, so every point sent is one the camera saw."""
+    return points[first_index_per_voxel(points, voxel)]
+
+
+def first_index_per_voxel(points: np.ndarray, voxel: float) -> np.ndarray:
+    """The indices ``first_point_per_voxel`` keeps, ascending."""
     keys = np.floor(points / voxel).astype(np.int64)
     _, first = np.unique(keys, axis=0, return_index=True)
-    return points[np.sort(first)]
+    return np.sort(first)
 
 
 Choice = Literal["best", "random", "ordered", "random_object"]
@@ -175,31 +180,41 @@ class ServicePlanner:
         options: dict[str, Any] | None = None,
         workspace: tuple[np.ndarray, np.ndarray] | None = None,
         max_points: int = 100_000,
+        send_rgb: bool = False,
     ) -> None:
         self.client = client
         self.choose = choose
         self.options = dict(options or {})
         self.workspace = workspace
         self.max_points = int(max_points)
+        # the view's colours with the points (the segmentation's colour cue); off, the
+        # service sees geometry only
+        self.send_rgb = send_rgb
 
     def prepare(self, points: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        """The indices of the points to send: inside the workspace, thinned to ``max_points``."""
+        keep = np.arange(len(points))
         if self.workspace is not None:
             lower, upper = self.workspace
-            points = points[np.all((points >= lower) & (points <= upper), axis=1)]
+            keep = keep[np.all((points >= lower) & (points <= upper), axis=1)]
         for voxel in (0.003, 0.004, 0.005):  # the service keeps one point per 5 mm voxel anyway
-            if len(points) > self.max_points:
-                points = first_point_per_voxel(points, voxel)
-        if len(points) > self.max_points:
-            points = points[np.sort(rng.choice(len(points), self.max_points, replace=False))]
-        return points
+            if len(keep) > self.max_points:
+                keep = keep[first_index_per_voxel(points[keep], voxel)]
+        if len(keep) > self.max_points:
+            keep = keep[np.sort(rng.choice(len(keep), self.max_points, replace=False))]
+        return keep
 
     def __call__(self, observation: Observation, rng: np.random.Generator) -> PlannerResult:
-        points = self.prepare(observation.points, rng)
+        keep = self.prepare(observation.points, rng)
+        points = observation.points[keep]
+        cloud: Any = points
+        if self.send_rgb and observation.rgb is not None:
+            cloud = (points, observation.rgb[keep])
         options = dict(self.options, seed=int(rng.integers(0, 2**31 - 1)))
         start = time.perf_counter()
         try:
             response = self.client.plan(
-                points, options, frame="base", camera_pose=pose_from_transform(observation.T_world_camera)
+                cloud, options, frame="base", camera_pose=pose_from_transform(observation.T_world_camera)
             )
         except PlanError as exc:
             if exc.code in CREDENTIAL_CODES:
@@ -221,6 +236,7 @@ class ServicePlanner:
             service_ms=float(response.get("timings_ms", {}).get("total", 0.0)),
             points_sent=len(points),
             extra={
+                "objects": response.get("objects", []),  # the segments (boxes, relations), for client.sim.falls
                 "pick_order": pick_order,
                 "pick": pick,
                 # why objects got no grasps ("WIDER_THAN_OPENING", ...), for rounds that end with none

@@ -160,6 +160,9 @@ class GraspOutcome:
     # how far the target's centre of mass moved from the start of the attempt (as observed) to the closing, m
     target_moved_m: float | None = None
     execution: ArmExecution | None = None  # arm mode, once an arm was chosen
+    # every object's position when the fingers began to close (or the approach ended), for
+    # telling what the approach moved from what the grasp moved (client.sim.falls)
+    positions_at_close: dict[int, np.ndarray] | None = None
 
     @property
     def success(self) -> bool:
@@ -606,12 +609,18 @@ class BaxterCell:
         T_world_pregrasp = T_world_grasp * T_grasp_pregrasp
         self.hand.open()
         if not self.hand.go_to(T_world_pregrasp * to_base):
-            return GraspOutcome("collision", target=target, sim_s=(self.sim_steps - start_steps) * TIME_STEP)
+            return GraspOutcome(
+                "collision",
+                target=target,
+                sim_s=(self.sim_steps - start_steps) * TIME_STEP,
+                positions_at_close=self.positions(),
+            )
         self.hand.move_linear(T_world_grasp * to_base, speed=0.05)
         moved = self._moved(target, start_position)
+        at_close = self.positions()
         self.hand.close()
         outcome = self._lift_and_judge(T_world_grasp, target, None, start_steps, None)
-        outcome.target_moved_m = moved
+        outcome.target_moved_m, outcome.positions_at_close = moved, at_close
         return outcome
 
     def _position(self, body: int | None) -> np.ndarray | None:
@@ -643,6 +652,7 @@ class BaxterCell:
             hand.approach(reach, speed=0.05)
             execution.pose_error = pose_error(hand.reached() * T_gripperbase_grasp, reach.T_world_grasp)
             moved = self._moved(target, start_position)
+            at_close = self.positions()
             if not execution.pose_error.within(hand.EXECUTE_TOL):
                 # Closing off the planned pose would test another grasp than the one planned.
                 hand.retreat(reach, speed=0.05)
@@ -653,10 +663,11 @@ class BaxterCell:
                     arm=reach.arm,
                     execution=execution,
                     target_moved_m=moved,
+                    positions_at_close=at_close,
                 )
             hand.close()
             outcome = self._lift_and_judge(reach.T_world_grasp, target, reach.arm, start_steps, execution)
-            outcome.target_moved_m = moved
+            outcome.target_moved_m, outcome.positions_at_close = moved, at_close
             return outcome
         finally:
             execution.arm_contacts = watch.touched - {target, self.table, self.floor}
