@@ -27,8 +27,9 @@ time = round trip of one plan call; round time = wall time of a whole round
 (physics, rendering, planning); fell = objects knocked off the table or dropped
 more than 2 cm by a pick, each put down to a cause (``client.sim.falls``: the approach,
 a merged segment, a wrong relation, a support picked knowingly, or the grasp itself);
-rounds with a fall; disturbed = other objects moved more than 2 cm by a pick; unreachable = attempts (arm mode) in which neither the planner's grasp nor any of
-the fallbacks tried (``--reach-grasps``) had a motion the arm reaches (IK) without sweeping
+rounds with a fall; disturbed = other objects moved more than 2 cm by a pick;
+unreachable = attempts (arm mode) in which neither the planner's grasp nor any of the
+fallbacks tried (``--reach-grasps``) had a motion the arm reaches (IK) without sweeping
 through the scene; the arm's execution columns (pose reached at the grasp against the
 plan, IK residual, joint-limit margin, arm contacts) are described in client/sim/README.md.
 
