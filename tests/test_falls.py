@@ -39,8 +39,10 @@ def picked_from_under(server):
         rng = np.random.default_rng(0)
         observation = cell.observe(rng)
         options = {"max_grasps": 200, "decline": {"min_p_success": 0}}
-        limits = {"workspace": cell.config.workspace, "max_points": TEST_MAX_POINTS}
-        planned = ServicePlanner(client, options=options, send_rgb=True, **limits)(observation, rng)
+        planner = ServicePlanner(
+            client, options=options, workspace=cell.config.workspace, max_points=TEST_MAX_POINTS, send_rgb=True
+        )
+        planned = planner(observation, rng)
         assert not planned.error, planned.error
         on_base = [
             g
