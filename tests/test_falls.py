@@ -1,6 +1,6 @@
 """Why objects fell (``client.sim.falls``): a scripted box on a box in PyBullet, planned by
-the real server on loopback, the base picked from under the tall box on it; and the
-order of the causes on their own."""
+the real server on loopback, the base picked from under the tall box on it; the order of
+the causes on their own; and the ordered planner taking the next safe object after a failure."""
 
 from __future__ import annotations
 
@@ -16,8 +16,9 @@ from scipy.spatial.transform import Rotation
 from client.planning import PlanningClient, load_cloud
 from client.sim import benchmark, falls
 from client.sim.assets import ObjectSpec
-from client.sim.planners import PlannerResult, ServicePlanner
+from client.sim.planners import PlannedGrasp, PlannerResult, ServicePlanner, next_object_after_failure, segment_centroid
 from client.sim.simulation import BaxterCell, CellConfig, GraspOutcome
+from service.core.transform import Transform
 
 RED, BLUE = (0.8, 0.2, 0.2, 1.0), (0.2, 0.3, 0.9, 1.0)
 
@@ -169,3 +170,26 @@ def test_the_bench_records_each_fall_with_its_cause(server, tmp_path: Path) -> N
     assert sum(summary["fall_causes"].values()) == summary["fell"]
     assert set(summary["fall_causes"]) <= set(falls.FALL_CAUSES)
     assert summary["rounds_with_a_fall"] == int(summary["fell"] > 0)
+
+
+def _grasp(object_id: int, rank: int) -> PlannedGrasp:
+    return PlannedGrasp(Transform(), 0.04, 1.0 - rank / 10, 5, object_id, rank)
+
+
+def _plan(chosen: PlannedGrasp, fallbacks: list[PlannedGrasp], centroids: dict[int, list[float]]) -> PlannerResult:
+    objects = [{"id": i, "centroid": dict(zip("xyz", c, strict=True))} for i, c in centroids.items()]
+    return PlannerResult(chosen, fallbacks=fallbacks, extra={"objects": objects})
+
+
+def test_after_a_failure_the_ordered_planner_takes_the_next_safe_object() -> None:
+    # ordered fallbacks: the chosen object's other grasps, then the next object in the pick order
+    next_safe = _grasp(5, 2)
+    plan = _plan(_grasp(2, 0), [_grasp(2, 1), next_safe], {2: [0.60, 0.0, -0.10], 5: [0.70, 0.05, -0.10]})
+    failed_here = np.array([0.61, 0.01, -0.10])  # the failed attempt's segment, seen again 1.4 cm away
+    assert next_object_after_failure(plan, failed_here) is next_safe
+    assert next_object_after_failure(plan, np.array([0.40, 0.0, -0.10])) is None  # another object: as planned
+    assert next_object_after_failure(plan, None) is None  # no failure
+    only_it = _plan(_grasp(2, 0), [_grasp(2, 1)], {2: [0.60, 0.0, -0.10]})
+    assert next_object_after_failure(only_it, failed_here) is None  # nothing else safe: try it again
+    assert segment_centroid(plan, 5) == pytest.approx([0.70, 0.05, -0.10])
+    assert segment_centroid(plan, 9) is None

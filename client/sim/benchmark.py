@@ -68,7 +68,15 @@ from client.local_server import LocalServer
 from client.planning import PlanningClient
 from client.sim import assets, falls, families, relations_truth
 from client.sim.assets import ObjectSpec
-from client.sim.planners import PLANNERS, PlannedGrasp, Planner, PlannerResult, ServicePlanner
+from client.sim.planners import (
+    PLANNERS,
+    PlannedGrasp,
+    Planner,
+    PlannerResult,
+    ServicePlanner,
+    next_object_after_failure,
+    segment_centroid,
+)
 from client.sim.simulation import (
     BAXTER_REACH,
     PREGRASP_DISTANCE,
@@ -298,6 +306,10 @@ def run_round(
     result = RoundResult(planner_name, round_index, scene, len(placed), [o.spec.name for o in placed])
     limit = max_attempts if max_attempts is not None else 2 * len(placed) + 2
     consecutive_failures = 0
+    # ordered: the segment the last failed attempt was planned on; the next plan takes the
+    # next safe object in the order rather than the same one again (planners.next_object_after_failure)
+    failed_centroid: np.ndarray | None = None
+    next_object = isinstance(planner, ServicePlanner) and planner.choose == "ordered"
     while True:
         if not cell.placed:
             result.end = "cleared"
@@ -316,6 +328,9 @@ def run_round(
                 result.rows.append({"planner": planner_name, "round": round_index, "error": planned.error})
             break
         grasp = planned.grasp
+        after_failure = next_object_after_failure(planned, failed_centroid) if next_object else None
+        if after_failure is not None:
+            grasp = after_failure
         target = target_body(observation, grasp, cell.object_bodies())
         search = None
         if cell.config.gripper == "arm":
@@ -380,6 +395,7 @@ def run_round(
             **(search.columns() if search is not None else {}),
             "remaining": len(cell.placed),
             "pick": planned.extra.get("pick", -1),
+            "next_object_after_failure": after_failure is not None,
             "pick_order": planned.extra.get("pick_order", []),
             "position": [float(v) for v in grasp.T_world_grasp.translation],
             "quat_xyzw": [float(v) for v in grasp.T_world_grasp.quat_xyzw()],
@@ -400,8 +416,10 @@ def run_round(
             result.successes += 1
             result.cleared += len(outcome.held)
             consecutive_failures = 0
+            failed_centroid = None
         else:
             consecutive_failures += 1
+            failed_centroid = segment_centroid(planned, grasp.object_id)
             if consecutive_failures >= 2:
                 result.end = "two_failures"
                 break
@@ -563,6 +581,7 @@ def summarize(
             "round_s": _stats([r.round_s for r in mine]),
             "fell": sum(r.fell for r in mine),
             "rounds_with_a_fall": sum(r.fell > 0 for r in mine),
+            "next_object_after_failure": sum(bool(row.get("next_object_after_failure")) for row in rows),
             "fall_causes": dict(Counter(cause for row in rows for cause in row.get("fall_causes", []))),
             "disturbed": sum(r.disturbed for r in mine),
             "fell_per_attempt": sum(r.fell for r in mine) / attempts if attempts else float("nan"),
@@ -747,6 +766,12 @@ def to_markdown(summary: dict[str, dict[str, Any]], settings: dict[str, Any]) ->
             lines.append(
                 f"- {name}: {m['fell']} fell ({causes or 'none'}); {m['rounds_with_a_fall']} of {m['rounds']} rounds"
             )
+    if any(m["next_object_after_failure"] for m in summary.values()):
+        lines += [""] + [
+            f"- {name}: {m['next_object_after_failure']} attempts took the next safe object after a failure"
+            for name, m in summary.items()
+            if m["next_object_after_failure"]
+        ]
     lines += ["", "Outcomes and how rounds ended:", ""]
     for name, m in summary.items():
         outcomes = ", ".join(f"{k} {v}" for k, v in sorted(m["outcomes"].items()))

@@ -169,6 +169,32 @@ def fallback_order(
     return rest
 
 
+# A segment whose centroid is this close to the one a failed attempt was planned on is
+# taken for the same object (the robot has no object identity across views but this).
+SAME_OBJECT_RADIUS = 0.03  # m
+
+
+def segment_centroid(result: PlannerResult, object_id: int) -> np.ndarray | None:
+    """The observed centroid of the plan's object ``object_id`` (None: not in the plan)."""
+    for o in result.extra.get("objects", []):
+        if int(o["id"]) == object_id:
+            return np.array([o["centroid"].get(k, 0.0) for k in "xyz"])
+    return None
+
+
+def next_object_after_failure(result: PlannerResult, failed_centroid: np.ndarray | None) -> PlannedGrasp | None:
+    """``ordered``: when the plan's choice is the object the last attempt failed on (its segment
+    within ``SAME_OBJECT_RADIUS``), the first fallback on another object (``fallback_order``:
+    the next objects in the pick order, so only objects safe to take now); None when the
+    choice stands (a different object, or no other object to take)."""
+    if failed_centroid is None or result.grasp is None:
+        return None
+    chosen = segment_centroid(result, result.grasp.object_id)
+    if chosen is None or np.linalg.norm(chosen - failed_centroid) > SAME_OBJECT_RADIUS:
+        return None
+    return next((g for g in result.fallbacks if g.object_id != result.grasp.object_id), None)
+
+
 class ServicePlanner:
     """graspd's plan, and one of its grasps chosen by ``choose_grasp``."""
 
