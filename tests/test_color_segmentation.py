@@ -4,7 +4,8 @@ Two boxes of the same size side by side, flush (coplanar tops and fronts), which
 geometry alone cannot tell apart (LCCP's stated limit): with colours that differ they
 are two objects, without colour, with one colour for both, or with the cue switched
 off, one. One colour everywhere plans exactly as no colour (the coloured voxel grid
-keeps the same points), so the cue costs geometry nothing. End to end the same over
+keeps the same points), so the cue costs geometry nothing. Shading (the same colour
+darker on faces turned from the light) does not part an object. End to end the same over
 REST and gRPC, with and without rgb on the wire.
 """
 
@@ -70,3 +71,27 @@ def test_rgb_on_both_transports_parts_the_boxes(rest_client, grpc_client) -> Non
         without = client.plan(small.points_world, camera_pose=pose)
         with_rgb = client.plan(small.points_world, camera_pose=pose, rgb=_colors(small))
         assert (len(without["objects"]), len(with_rgb["objects"])) == (1, 2), client
+
+
+def test_shading_does_not_part_one_colour_but_hue_does(view) -> None:
+    """Faces lit differently (tops bright, sides at 55%, as a renderer or a room's light
+    shades them) are one colour to the cue: its chromaticity. Their hue still parts the boxes
+    under sensor-like noise (2% a channel)."""
+    options = PlanOptions(camera_pose=Transform.from_matrix(view.T_world_camera))
+    z = view.points_world[:, 2]
+    tops = np.zeros(len(z), dtype=bool)
+    for label in (0, 1):
+        mine = view.labels == label
+        tops[mine] = z[mine] > z[mine].max() - 0.003
+    light = np.where(tops, 1.0, 0.55)[:, None]
+    noise = np.random.default_rng(0).normal(0.0, 0.02 * 255, (len(z), 3))
+
+    def shaded(colours: np.ndarray) -> np.ndarray:
+        return np.clip(np.round(colours * light + noise), 0, 255).astype(np.uint8)
+
+    one_red = np.full((len(z), 3), PALETTE[0], dtype=np.float64)
+    raw_rgb_distance = np.linalg.norm(np.subtract(PALETTE[0], np.multiply(PALETTE[0], 0.55)) / 255)
+    assert raw_rgb_distance > 2 * SegmentParams().color_distance  # what comparing raw RGB would cut at
+    assert len(plan(view.points_world, options, rgb=shaded(one_red)).objects) == 1
+    two_hues = _colors(view).astype(np.float64)
+    assert len(plan(view.points_world, options, rgb=shaded(two_hues)).objects) == 2

@@ -916,6 +916,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--depth-noise", type=float, default=0.0, help="gaussian depth noise std, m (0 = none)")
     parser.add_argument(
+        "--color-noise", type=float, default=0.0, help="gaussian noise std on each colour channel, [0, 1] units"
+    )
+    parser.add_argument(
         "--rgb",
         action="store_true",
         help="send the view's colours with the points (the service's segmentation uses them; "
@@ -971,7 +974,13 @@ def run(args: argparse.Namespace, target: str, credentials: creds.Credentials | 
     widths = {spec.name: assets.mesh_narrowest_width(meshes[spec.name]) for spec in pool}
     hulls = {spec.name: meshes[spec.name].convex_hull.vertices for spec in pool}  # trimesh caches the hull
     lo, hi = args.objects_per_scene
-    config = CellConfig(gripper=args.gripper, gui=args.gui, depth_noise_std=args.depth_noise, objects_per_scene=lo)
+    config = CellConfig(
+        gripper=args.gripper,
+        gui=args.gui,
+        depth_noise_std=args.depth_noise,
+        color_noise_std=args.color_noise,
+        objects_per_scene=lo,
+    )
     workspace = config.workspace
     reach = reach_limit_options(args.reach_limit, args.gripper)
     plan_options = with_reach_limit(args.plan_options, reach)
@@ -992,6 +1001,7 @@ def run(args: argparse.Namespace, target: str, credentials: creds.Credentials | 
             "held_out": list(assets.HELD_OUT),
             "objects_per_scene": str(lo) if lo == hi else f"{lo}-{hi}",
             "depth_noise_std": args.depth_noise,
+            "color_noise_std": args.color_noise,
             "rgb": args.rgb,
             "plan_options": args.plan_options,
             "reach_limit": reach,

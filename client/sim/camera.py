@@ -81,11 +81,19 @@ class D415Camera:
     """Renders through a PyBullet client (tiny renderer in DIRECT mode, OpenGL with a GUI)."""
 
     def __init__(
-        self, T_world_camera: np.ndarray, intrinsics: Intrinsics = D415_640X480, *, noise_std: float = 0.0
+        self,
+        T_world_camera: np.ndarray,
+        intrinsics: Intrinsics = D415_640X480,
+        *,
+        noise_std: float = 0.0,
+        color_noise_std: float = 0.0,
     ) -> None:
+        """``noise_std``: gaussian depth noise, m; ``color_noise_std``: gaussian noise on each
+        colour channel, in [0, 1] units (a real sensor's; the renderer's colours have none)."""
         self.T_world_camera = np.asarray(T_world_camera, dtype=np.float64)
         self.intrinsics = intrinsics
         self.noise_std = float(noise_std)
+        self.color_noise_std = float(color_noise_std)
         self._projection = projection_matrix(intrinsics)
         self._view = view_matrix(self.T_world_camera)
 
@@ -106,6 +114,9 @@ class D415Camera:
             depth = depth + rng.normal(0.0, self.noise_std, size=depth.shape) * hit
             hit &= depth > NEAR
         rgb = np.asarray(rgba, dtype=np.uint8).reshape(k.height, k.width, 4)[:, :, :3].copy()
+        if self.color_noise_std > 0:  # drawn after the depth noise: depth-noise runs draw as before
+            noisy = rgb + rng.normal(0.0, self.color_noise_std * 255.0, size=rgb.shape)
+            rgb = np.clip(np.round(noisy), 0, 255).astype(np.uint8)
         segmentation = np.asarray(segmentation, dtype=np.int64).reshape(k.height, k.width)
         return Frame(
             rgb=rgb,

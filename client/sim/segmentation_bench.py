@@ -84,7 +84,7 @@ def _iou_stats(values: list[float]) -> dict[str, float | int]:
 
 def run(args: argparse.Namespace) -> dict[str, Any]:
     per_scene: list[dict[str, Any]] = []
-    config = CellConfig(depth_noise_std=args.depth_noise)
+    config = CellConfig(depth_noise_std=args.depth_noise, color_noise_std=args.color_noise)
     with BaxterCell(config, ()) as cell:
         for i in tqdm(range(args.scenes), desc="segmentation", unit="scene", disable=args.quiet):
             rng = np.random.default_rng([args.seed, i])
@@ -160,6 +160,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             "seed": args.seed,
             "objects": args.objects or "5-8",
             "depth_noise_std": args.depth_noise,
+            "color_noise_std": args.color_noise,
             "found_iou": FOUND_IOU,
         },
         "command": "python -m client.sim.segmentation_bench " + " ".join(args.argv),
@@ -173,7 +174,7 @@ def to_markdown(report: dict[str, Any]) -> str:
     s = report["settings"]
     lines = [
         f"## graspd bench segmentation: {s['scenes']} stacked scenes, {s['objects']} objects, seed {s['seed']}, "
-        f"depth noise {s['depth_noise_std']} m",
+        f"depth noise {s['depth_noise_std']} m, colour noise {s.get('color_noise_std', 0.0)} a channel",
         "",
         f"`{report['command']}`; the service's segmentation in-process on one D415 view per scene, "
         "every method on the same view, "
@@ -206,6 +207,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--objects", type=int, default=0, help="objects per scene (0 = drawn from 5-8)")
     parser.add_argument("--depth-noise", type=float, default=0.0, help="gaussian depth noise std, m")
+    parser.add_argument(
+        "--color-noise", type=float, default=0.0, help="gaussian noise std on each colour channel, [0, 1] units"
+    )
     parser.add_argument(
         "--color-distance",
         type=float,

@@ -108,6 +108,7 @@ class CellConfig:
     camera_elevation_deg: float = 55.0
     camera_azimuth_deg: float = 20.0
     depth_noise_std: float = 0.0
+    color_noise_std: float = 0.0  # per RGB channel, [0, 1] units
     objects_per_scene: int = 5
     finger_friction: float = assets.FINGER_FRICTION
     object_friction: float = assets.OBJECT_FRICTION
@@ -235,7 +236,11 @@ class BaxterCell:
         eye = synthetic.default_eye(
             center, config.camera_distance, config.camera_elevation_deg, config.camera_azimuth_deg
         )
-        self.camera = D415Camera(synthetic.camera_pose_looking_at(eye, center), noise_std=config.depth_noise_std)
+        self.camera = D415Camera(
+            synthetic.camera_pose_looking_at(eye, center),
+            noise_std=config.depth_noise_std,
+            color_noise_std=config.color_noise_std,
+        )
         self.hand: FloatingHand | ArmHand = FloatingHand(self) if config.gripper == "floating" else ArmHand(self)
         self.grasp_drawing = gui.GraspDrawing(self.p)
         if self.gui:

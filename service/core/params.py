@@ -125,12 +125,12 @@ class SegmentParams:
     concavity_tolerance_deg: float = 15.0  # LCCP uses 10; 15 keeps flat faces whole under 1-2 mm depth noise
     adjacency_distance: float = 0.012
     step_tolerance: float = 0.005  # LCCP smoothness check: plane offset between adjacent patches beyond curvature
-    # the colour cue (convexity method, clouds with rgb): patches whose mean colours are
-    # further apart than this (RGB in [0, 1], Euclidean) are not joined; 0 = geometry only.
-    # Chosen on 12 stacked scenes of seed 1 in `graspd bench segmentation` (0.12 split 2.17
-    # objects a scene; 0.25 merged 0.83 a scene and found fewer than 0.18), then measured
-    # on seed 0's 30 (client/sim/README.md)
-    color_distance: float = 0.18
+    # the colour cue (convexity method, clouds with rgb): patches whose mean chromaticities
+    # (each colour scaled to unit length, so shading does not count) are further apart than
+    # this are not joined; 0 = geometry only. Chosen on 12 stacked scenes of seed 1 in
+    # `graspd bench segmentation`: 0.03 and 0.05 did as well without colour noise, but with
+    # 0.02 a channel 0.05 began to split objects; then measured on seed 0's 30 (client/sim/README.md)
+    color_distance: float = 0.08
     dbscan_eps: float = 0.012
     dbscan_min_points: int = 8
     min_points: int = 30

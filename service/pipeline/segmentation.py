@@ -39,13 +39,14 @@ while the convex edges of each object keep it whole. Limits, shared with LCCP:
 faces of two objects that are flush (coplanar and adjacent) join them; a
 concave object is cut at its concavities. Normals must point outwards.
 
-Colour, when the cloud has it: an edge between patches whose mean colours (RGB in
-[0, 1]) are more than ``color_distance`` apart joins nothing, so two touching
-objects of different colours part even where their faces are flush. A patch that
-straddles the colour boundary (its points' colours spread more than half that about
-their mean) takes no part in region growing, and its points are handed out as a
-crease patch's are (step 4), each to the face it lies on. Shading within one object
-moves colours less than that, though not always (the bench's split objects).
+Colour, when the cloud has it: each point's colour is scaled to unit length (its
+chromaticity: a face turned from the light is darker, not another hue), and an edge
+between patches whose mean chromaticities are more than ``color_distance`` apart
+joins nothing, so two touching objects of different colours part even where their
+faces are flush. A patch that straddles a colour boundary (its points' chromaticities
+spread more than half that about their mean) takes no part in region growing, and its
+points are handed out as a crease patch's are (step 4), each to the face it lies on.
+Objects that differ only in brightness (two greys) are not told apart by colour.
 
 ``dbscan``: Euclidean clustering (Open3D's DBSCAN, ``dbscan_eps``,
 ``dbscan_min_points``); fine for objects apart, merges objects that touch.
@@ -249,8 +250,20 @@ def merge_small_segments(labels: np.ndarray, pairs: np.ndarray, min_points: int)
     return labels
 
 
+# Colours darker than this (RGB norm, channels in [0, 1]) are not scaled up to unit length:
+# their direction is mostly sensor noise.
+DARK_COLOR_NORM = 0.05
+
+
+def chromaticity(colors: np.ndarray) -> np.ndarray:
+    """(N, 3) each colour scaled to unit length: its direction in RGB, which shading does not
+    change (a face turned from the light is darker, not another hue)."""
+    norm = np.linalg.norm(colors, axis=1, keepdims=True)
+    return colors / np.maximum(norm, DARK_COLOR_NORM)
+
+
 def patch_colors(colors: np.ndarray, patch_of_point: np.ndarray, count: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(P, 3) each patch's mean colour (RGB in [0, 1]) and (P,) its points' RMS distance from it."""
+    """(P, 3) each patch's mean colour and (P,) its points' RMS distance from it."""
     mean = np.stack([np.bincount(patch_of_point, weights=colors[:, k]) for k in range(3)], axis=1) / count[:, None]
     squared = ((colors - mean[patch_of_point]) ** 2).sum(axis=1)
     return mean, np.sqrt(np.bincount(patch_of_point, weights=squared) / count)
@@ -260,7 +273,7 @@ def convexity_labels(
     points: np.ndarray, normals: np.ndarray, params: SegmentParams, colors: np.ndarray | None = None
 ) -> np.ndarray:
     """(N,) int64 segment labels (not yet filtered or renumbered) by the convexity method;
-    with ``colors``, patches whose mean colours differ by more than ``params.color_distance``
+    with ``colors``, patches whose mean chromaticities differ by more than ``params.color_distance``
     are not joined (module docstring)."""
     patch_of_point, centroids, patch_normals, patch_count = make_patches(points, normals, params.patch_size)
     n_patches = len(centroids)
@@ -279,7 +292,7 @@ def convexity_labels(
     on_crease[j[concave]] = True
     on_crease &= ~planar
     if colors is not None and params.color_distance > 0:
-        mean_color, color_spread = patch_colors(colors, patch_of_point, patch_count)
+        mean_color, color_spread = patch_colors(chromaticity(colors), patch_of_point, patch_count)
         convex &= np.linalg.norm(mean_color[i] - mean_color[j], axis=1) <= params.color_distance
         # A patch straddling a colour boundary mixes both sides' colours as a crease
         # patch mixes their normals: its points are handed out like a crease's.
