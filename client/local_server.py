@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import signal
 import socket
 import ssl
 import subprocess
@@ -35,6 +36,17 @@ def free_port(host: str = "127.0.0.1") -> int:
 def graspd_command() -> list[str]:
     script = Path(sys.executable).parent / "graspd"
     return [str(script)] if script.exists() else [sys.executable, "-m", "client.cli"]
+
+
+def exit_on_sigterm() -> None:
+    """For a command that starts servers: SIGTERM (a ``kill``, a job control's stop) exits
+    through ``SystemExit``, so ``with LocalServer(...)`` blocks stop their servers rather
+    than leaving them running without a parent."""
+
+    def handler(signum: int, frame: object) -> None:
+        raise SystemExit(128 + signum)
+
+    signal.signal(signal.SIGTERM, handler)
 
 
 class LocalServer:

@@ -9,6 +9,10 @@ bodies, so the cloud is thinned client-side (``--max-points``).
 from __future__ import annotations
 
 import json
+import signal
+import subprocess
+import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -19,6 +23,7 @@ from scipy.spatial.transform import Rotation
 from client import plan_cli
 from client.bench import cli as bench_cli
 from client.graspd_client import PlanError
+from client.local_server import graspd_command
 from client.planning import PlanningClient, load_cloud
 from client.sim import assets
 from client.sim.assets import MAX_WIDTH, T_gripperbase_grasp
@@ -214,3 +219,25 @@ def test_a_round_without_a_grasp_records_why(server, tmp_path) -> None:
     assert round_row["no_grasp_why"] == ["BELOW_MIN_P_SUCCESS"]
     assert report["summary"]["default"]["no_grasp_why"] == {"BELOW_MIN_P_SUCCESS": 1}
     assert "(no grasp: BELOW_MIN_P_SUCCESS 1)" in (out / "summary.md").read_text()
+
+
+def test_a_terminated_benchmark_stops_the_server_it_started(tmp_path) -> None:
+    command = [*graspd_command(), "bench", "sim", "--rounds", "50", "--images", "0", "--quiet", "--out", str(tmp_path)]
+    bench = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    children: list[int] = []
+    try:
+        deadline = time.monotonic() + 180  # its server ready and a round under way
+        while time.monotonic() < deadline and bench.poll() is None and not (tmp_path / "attempts.jsonl").exists():
+            time.sleep(0.5)
+        assert bench.poll() is None, bench.stderr.read() if bench.stderr else ""
+        children = [int(pid) for pid in Path(f"/proc/{bench.pid}/task/{bench.pid}/children").read_text().split()]
+        assert children, "the benchmark started no server"
+        bench.send_signal(signal.SIGTERM)
+        assert bench.wait(timeout=60) == 128 + signal.SIGTERM
+    finally:
+        if bench.poll() is None:
+            bench.kill()
+    deadline = time.monotonic() + 30
+    while time.monotonic() < deadline and any(Path(f"/proc/{pid}").exists() for pid in children):
+        time.sleep(0.2)
+    assert not [pid for pid in children if Path(f"/proc/{pid}").exists()], "its server outlived it"

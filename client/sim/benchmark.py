@@ -64,7 +64,7 @@ from tqdm import tqdm
 
 from client import credentials as creds
 from client.graspd_client import PlanError
-from client.local_server import LocalServer
+from client.local_server import LocalServer, exit_on_sigterm
 from client.planning import PlanningClient
 from client.sim import assets, falls, families, relations_truth
 from client.sim.assets import ObjectSpec
@@ -1093,6 +1093,7 @@ def main(argv: list[str] | None = None) -> int:
             run(args, target, credentials)
             return 0
         args.out.mkdir(parents=True, exist_ok=True)
+        exit_on_sigterm()
         with LocalServer(args.out / "serve.log", extra_args=["--log-level", "warning"]) as server:
             run(args, server.grpc_target if args.transport == "grpc" else server.http_url)
     except PlanError as exc:
