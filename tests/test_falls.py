@@ -189,6 +189,9 @@ def test_after_a_failure_the_ordered_planner_takes_the_next_safe_object() -> Non
     assert next_object_after_failure(plan, failed_here) is next_safe
     assert next_object_after_failure(plan, np.array([0.40, 0.0, -0.10])) is None  # another object: as planned
     assert next_object_after_failure(plan, None) is None  # no failure
+    holds_up = _plan(_grasp(2, 0), [_grasp(2, 1), next_safe], {2: [0.60, 0.0, -0.10], 5: [0.70, 0.05, -0.10]})
+    holds_up.extra["objects"][1]["relations"] = [{"other_id": 7, "kind": "supports"}]
+    assert next_object_after_failure(holds_up, failed_here) is None  # 5 holds another up: not safe
     only_it = _plan(_grasp(2, 0), [_grasp(2, 1)], {2: [0.60, 0.0, -0.10]})
     assert next_object_after_failure(only_it, failed_here) is None  # nothing else safe: try it again
     assert segment_centroid(plan, 5) == pytest.approx([0.70, 0.05, -0.10])

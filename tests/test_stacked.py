@@ -14,7 +14,7 @@ from scipy.spatial.transform import Rotation
 from client.graspd_client import pose_from_transform
 from client.sim.assets import ObjectSpec
 from client.sim.benchmark import objects_in_round, parse_objects_per_scene
-from client.sim.planners import PlannedGrasp, choose_grasp, first_point_per_voxel
+from client.sim.planners import PlannedGrasp, choose_grasp, first_point_per_voxel, holding_up
 from client.sim.relations_truth import body_tilt, scene_relations
 from client.sim.simulation import BaxterCell, CellConfig
 from service.core.params import PlanOptions
@@ -194,6 +194,21 @@ def test_order_strategies_choose_from_the_same_plan():
     picks = {rank(choose_grasp(ranked, [], "random_object", np.random.default_rng(s))) for s in range(40)}
     assert picks == {0, 1, 3}  # each object's best grasp, never a second-best
     assert choose_grasp([], [0], "ordered", rng) is None
+    # 3 rests on 1 and has no grasp: taking 1 next would drop it, so 0 (free) comes first;
+    # when every object with a grasp holds another up, the order's first of them
+    assert rank(choose_grasp(ranked, [3, 1, 0, 2], "ordered", rng, frozenset({1}))) == 1
+    assert rank(choose_grasp(ranked, [3, 1, 2], "ordered", rng, frozenset({1, 2}))) == 3
+
+
+def test_objects_that_hold_another_up_come_from_the_plans_relations():
+    objects = [
+        {"id": 0, "relations": [{"other_id": 1, "kind": "supports"}]},
+        {"id": 1, "relations": [{"other_id": 0, "kind": "supported_by"}]},
+        {"id": 2, "relations": [{"other_id": 3, "kind": "leaned_on_by"}]},
+        {"id": 3, "relations": [{"other_id": 2, "kind": "leans_on"}]},
+        {"id": 4, "relations": []},
+    ]
+    assert holding_up(objects) == {0, 2}
 
 
 def test_objects_per_scene_range_is_drawn_per_round():

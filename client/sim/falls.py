@@ -32,6 +32,8 @@ from typing import Any, Literal
 
 import numpy as np
 
+from client.sim.planners import HOLDS_UP
+
 FallCause = Literal["approach", "merged_segment", "wrong_relation", "order_ignored", "grasp"]
 FALL_CAUSES: tuple[FallCause, ...] = ("approach", "merged_segment", "wrong_relation", "order_ignored", "grasp")
 
@@ -39,8 +41,6 @@ APPROACH_MOVED = 0.005  # m; target_moved_mm uses the same bound in client/sim/R
 MERGED_SHARE = 0.2  # ground_truth.match_segments' merge criterion
 # (target, other) classes of relations_truth.scene_relations where other rests on target
 RESTS_ON_TARGET = ("UD", "SL")
-# SceneObject.relations kinds from the target's side that say another object rests on it
-PLAN_SUPPORTS = ("supports", "leaned_on_by")
 
 
 def points_in_box(points: np.ndarray, box: Mapping[str, Any]) -> np.ndarray:
@@ -88,7 +88,7 @@ def plan_says_rests_on(objects: Sequence[Mapping[str, Any]], target_segment: int
     for o in objects:
         if int(o["id"]) == target_segment:
             return any(
-                r.get("kind") in PLAN_SUPPORTS and int(r.get("other_id", -1)) == other_segment
+                r.get("kind") in HOLDS_UP and int(r.get("other_id", -1)) == other_segment
                 for r in o.get("relations", [])
             )
     return False

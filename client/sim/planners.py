@@ -19,7 +19,7 @@ recorded as the round's error, since every later plan would be refused alike.
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Literal, Protocol
 
@@ -109,16 +109,32 @@ def first_index_per_voxel(points: np.ndarray, voxel: float) -> np.ndarray:
 Choice = Literal["best", "random", "ordered", "random_object"]
 
 
+HOLDS_UP = ("supports", "leaned_on_by")  # SceneObject.relations kinds of an object others rest on
+
+
+def holding_up(objects: Sequence[Mapping[str, Any]]) -> frozenset[int]:
+    """The plan's objects that support another or are leaned on (their ``relations``): taking
+    one of them first would drop what rests on it."""
+    return frozenset(int(o["id"]) for o in objects if any(r.get("kind") in HOLDS_UP for r in o.get("relations", [])))
+
+
 def choose_grasp(
-    grasps: list[PlannedGrasp], pick_order: list[int], choose: Choice, rng: np.random.Generator
+    grasps: list[PlannedGrasp],
+    pick_order: list[int],
+    choose: Choice,
+    rng: np.random.Generator,
+    holding: frozenset[int] = frozenset(),
 ) -> PlannedGrasp | None:
     """The grasp to execute from a plan's ranked grasps (best first):
 
     - ``best``: the top-ranked grasp (the highest score overall);
     - ``random``: a uniformly random one (the round's RNG);
     - ``ordered``: the best grasp of the first object in the plan's ``pick_order``
-      (stacked-objects paper, Sec. 4.3) that has a grasp; with no pick order
-      (a server without the relation model) the top-ranked grasp;
+      (stacked-objects paper, Sec. 4.3) that has a grasp and holds nothing up
+      (``holding``, from ``holding_up``): where what rests on an object has no grasp,
+      the order would reach that object next, and taking it drops what it holds; only
+      when every object with a grasp holds something up, the first of them. With no
+      pick order (a server without the relation model) the top-ranked grasp;
     - ``random_object``: a uniformly random object among those with a grasp, its best grasp.
     """
     if not grasps:
@@ -131,7 +147,8 @@ def choose_grasp(
     for g in grasps:  # ranked: the first seen is the object's best
         best_of.setdefault(g.object_id, g)
     if choose == "ordered":
-        return next((best_of[i] for i in pick_order if i in best_of), grasps[0])
+        free = (best_of[i] for i in pick_order if i in best_of and i not in holding)
+        return next(free, next((best_of[i] for i in pick_order if i in best_of), grasps[0]))
     if choose == "random_object":
         objects = sorted(best_of)
         return best_of[objects[int(rng.integers(len(objects)))]]
@@ -144,14 +161,15 @@ def fallback_order(
     pick_order: list[int],
     choose: Choice,
     rng: np.random.Generator,
+    holding: frozenset[int] = frozenset(),
 ) -> list[PlannedGrasp]:
     """The plan's grasps other than ``chosen``, in the order a robot that cannot execute
     ``chosen`` (out of its arm's reach) tries them:
 
     - ``best``: by rank;
     - ``ordered``: the chosen object's other grasps, then the next objects' in the plan's
-      ``pick_order`` (only objects in it: the others are not safe to take now), each by
-      rank; with no pick order, by rank;
+      ``pick_order`` (only objects in it: the others are not safe to take now), those
+      that hold nothing up (``holding``) first, each by rank; with no pick order, by rank;
     - ``random``: a random order, from a child of the round's RNG (``spawn``: the round's
       own draws are the same as without fallbacks);
     - ``random_object``: the chosen object's other grasps, then the rest, by rank.
@@ -163,7 +181,10 @@ def fallback_order(
     if choose == "ordered" and pick_order:
         place = {object_id: i for i, object_id in enumerate(pick_order)}
         safe = [g for g in rest if g.object_id in place]
-        return sorted(safe, key=lambda g: (g.object_id != chosen.object_id, place[g.object_id], g.rank))
+        return sorted(
+            safe,
+            key=lambda g: (g.object_id != chosen.object_id, g.object_id in holding, place[g.object_id], g.rank),
+        )
     if choose in ("ordered", "random_object"):
         return sorted(rest, key=lambda g: (g.object_id != chosen.object_id, g.rank))
     return rest
@@ -184,15 +205,18 @@ def segment_centroid(result: PlannerResult, object_id: int) -> np.ndarray | None
 
 def next_object_after_failure(result: PlannerResult, failed_centroid: np.ndarray | None) -> PlannedGrasp | None:
     """``ordered``: when the plan's choice is the object the last attempt failed on (its segment
-    within ``SAME_OBJECT_RADIUS``), the first fallback on another object (``fallback_order``:
-    the next objects in the pick order, so only objects safe to take now); None when the
-    choice stands (a different object, or no other object to take)."""
+    within ``SAME_OBJECT_RADIUS``), the first fallback on another object that holds nothing
+    up (``fallback_order``: the next objects in the pick order); None when the choice stands
+    (a different object, or no other object safe to take)."""
     if failed_centroid is None or result.grasp is None:
         return None
     chosen = segment_centroid(result, result.grasp.object_id)
     if chosen is None or np.linalg.norm(chosen - failed_centroid) > SAME_OBJECT_RADIUS:
         return None
-    return next((g for g in result.fallbacks if g.object_id != result.grasp.object_id), None)
+    holding = holding_up(result.extra.get("objects", []))
+    return next(
+        (g for g in result.fallbacks if g.object_id != result.grasp.object_id and g.object_id not in holding), None
+    )
 
 
 class ServicePlanner:
@@ -251,11 +275,14 @@ class ServicePlanner:
         plan_ms = (time.perf_counter() - start) * 1e3
         grasps = [PlannedGrasp.from_wire(g, rank) for rank, g in enumerate(response.get("grasps", []))]
         pick_order = [int(i) for i in response.get("pick_order", [])]
-        chosen = choose_grasp(grasps, pick_order, self.choose, rng)
+        holding = holding_up(response.get("objects", []))
+        chosen = choose_grasp(grasps, pick_order, self.choose, rng, holding)
         pick = pick_order.index(chosen.object_id) if chosen is not None and chosen.object_id in pick_order else -1
         return PlannerResult(
             chosen,
-            fallbacks=fallback_order(grasps, chosen, pick_order, self.choose, rng) if chosen is not None else [],
+            fallbacks=fallback_order(grasps, chosen, pick_order, self.choose, rng, holding)
+            if chosen is not None
+            else [],
             candidates=len(grasps),
             objects=len(response.get("objects", [])),
             plan_ms=plan_ms,
