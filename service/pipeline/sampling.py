@@ -30,9 +30,7 @@ For each object:
    which no level closing fits (the bench's pose split).
 4. Placement: the fingertips sit ``contact_depth`` beyond the pair's midpoint
    along x, less if the table is in the way (and for low objects the contact
-   line moves up instead, so the pads still hold MIN_DEPTH of the object). For an
-   object resting on another, the other's top under it (``support_floor``) takes
-   the table's place: fingers driven into it only collide. The object's points between the
+   line moves up instead, so the pads still hold MIN_DEPTH of the object). The object's points between the
    pads set the opening (extent + ``width_margin``, within the gripper's
    range) and the gripper is centred on them along y.
 5. Collision: the finger and palm boxes (``GripperGeometry.collision_boxes``)
@@ -72,12 +70,7 @@ from service.core.transform import Transform
 from service.pipeline.jaw_check import check_frames
 from service.pipeline.objects import ObjectCloud, per_object
 
-TABLE_CLEARANCE = 0.002  # m between the lowest gripper corner and the table plane (or the support's top)
-# An object whose lowest point is this far above another object's points under it rests
-# on that object (support_floor); SUPPORT_MIN_HEIGHT keeps what lies on the table as it was.
-SUPPORT_GAP = 0.005  # m
-SUPPORT_MIN_HEIGHT = 0.015  # m above the table
-SUPPORT_MARGIN = 0.01  # m around the object's footprint (the fingers reach past its sides)
+TABLE_CLEARANCE = 0.002  # m between the lowest gripper corner and the table plane
 MIN_DEPTH = 0.005  # m: shallower contacts sit on the very edge of the pads
 MAX_RAISE = 0.015  # m the contact line may move up from the sampled pair to clear the table
 CONTACT_TUBE_RADIUS = 0.006  # m about the closing line, ~1 voxel
@@ -263,10 +256,8 @@ def frames_from_seeds(
     params: SampleParams,
     mu_max: float,
     reach: ReachLimit,
-    floor: float = 0.0,
 ) -> CandidateFrames:
-    """``candidate_frames`` from seeds already drawn (``draw_seeds``); ``floor``: the height
-    (table frame) the fingertips must clear, the table's 0 or a support's top (``support_floor``)."""
+    """``candidate_frames`` from seeds already drawn (``draw_seeds``)."""
     points, normals = obj.points, obj.normals
     if len(seeds) == 0:
         return CandidateFrames(*_no_frames())
@@ -297,10 +288,11 @@ def frames_from_seeds(
     corner_z = np.einsum("cj,nj->cn", rotation[:, 2, :], corners_max)  # z of each corner offset, (C, 8B)
     lowest = corner_z.min(axis=1)
     preferred = min(params.contact_depth, gripper.pad_length)
-    clear = floor + TABLE_CLEARANCE
     with np.errstate(divide="ignore", invalid="ignore"):
-        table_limit = np.where(x_axis[:, 2] < -1e-9, (middle_c[:, 2] + lowest - clear) / -x_axis[:, 2], np.inf)
-    table_limit = np.where((x_axis[:, 2] >= -1e-9) & (middle_c[:, 2] + lowest < clear), -np.inf, table_limit)
+        table_limit = np.where(
+            x_axis[:, 2] < -1e-9, (middle_c[:, 2] + lowest - TABLE_CLEARANCE) / -x_axis[:, 2], np.inf
+        )
+    table_limit = np.where((x_axis[:, 2] >= -1e-9) & (middle_c[:, 2] + lowest < TABLE_CLEARANCE), -np.inf, table_limit)
     # `beyond`: how far past the pair's midpoint the fingertips go. When the table
     # leaves less than MIN_DEPTH, the fingertips stop at the clearance and the
     # contact line moves up (back along x) to MIN_DEPTH behind them, at most
@@ -324,19 +316,6 @@ class ObjectGrasps:
     out_of_reach: str | None = None
 
 
-def support_floor(obj: ObjectCloud, obstacles: np.ndarray, obstacle_labels: np.ndarray) -> float:
-    """The top of what ``obj`` rests on (table frame z): the highest point of the other objects
-    under its footprint (its xy bounds plus SUPPORT_MARGIN) and no higher than SUPPORT_GAP above
-    its lowest point; 0 (the table) when none is higher than SUPPORT_MIN_HEIGHT."""
-    lowest = float(obj.points[:, 2].min())
-    if lowest <= SUPPORT_MIN_HEIGHT:
-        return 0.0
-    lo = np.append(obj.points[:, :2].min(axis=0) - SUPPORT_MARGIN, SUPPORT_MIN_HEIGHT)
-    hi = np.append(obj.points[:, :2].max(axis=0) + SUPPORT_MARGIN, lowest + SUPPORT_GAP)
-    under = in_box(obstacles, lo, hi) & (obstacle_labels != obj.id)
-    return float(obstacles[under, 2].max()) if under.any() else 0.0
-
-
 def grasps_from_seeds(
     obj: ObjectCloud,
     seeds: np.ndarray,
@@ -349,8 +328,7 @@ def grasps_from_seeds(
 ) -> ObjectGrasps:
     """The collision-free candidates on one object inside ``reach``: ``frames_from_seeds``
     through ``place_and_check_candidates``, then the reachable box (step 6)."""
-    floor = support_floor(obj, obstacles, obstacle_labels)
-    frames = frames_from_seeds(obj, seeds, gripper, params, mu_max, reach, floor)
+    frames = frames_from_seeds(obj, seeds, gripper, params, mu_max, reach)
     grasps = place_and_check_candidates(*frames.frames, obj.id, obstacles, obstacle_labels, gripper, params).grasps()
     if len(frames.rotations) == 0 and frames.outside_cone > 0:
         why = f"all {frames.outside_cone} grasp frames outside the approach cone ({reach.describe()})"
