@@ -124,6 +124,7 @@ def test_fallback_order_follows_the_ranking_and_the_pick_order() -> None:
     # ... those that hold nothing up first: 2 supports another, so 3 (later in the order) comes before it
     holding = frozenset({2})
     assert [g.rank for g in fallback_order(grasps, chosen, [1, 2, 3], "ordered", rng, holding)] == [4, 3, 0, 2]
+    assert [g.rank for g in fallback_order(grasps, chosen, [1, 2, 3], "ordered_safe", rng, holding)] == [4, 3]
     # random: every other grasp once, and the round's own draws as without it
     a, b = np.random.default_rng([1, 2]), np.random.default_rng([1, 2])
     shuffled = fallback_order(grasps, grasps[0], [], "random", a)

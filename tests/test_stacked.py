@@ -198,6 +198,10 @@ def test_order_strategies_choose_from_the_same_plan():
     # when every object with a grasp holds another up, the order's first of them
     assert rank(choose_grasp(ranked, [3, 1, 0, 2], "ordered", rng, frozenset({1}))) == 1
     assert rank(choose_grasp(ranked, [3, 1, 2], "ordered", rng, frozenset({1, 2}))) == 3
+    # ordered_safe: the same while a free object has a grasp, and none rather than a support
+    assert rank(choose_grasp(ranked, [3, 1, 0, 2], "ordered_safe", rng, frozenset({1}))) == 1
+    assert choose_grasp(ranked, [3, 1, 2], "ordered_safe", rng, frozenset({1, 2})) is None
+    assert rank(choose_grasp(ranked, [], "ordered_safe", rng, frozenset({1, 2}))) == 0  # no order: the best
 
 
 def test_objects_that_hold_another_up_come_from_the_plans_relations():

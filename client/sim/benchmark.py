@@ -69,6 +69,7 @@ from client.planning import PlanningClient
 from client.sim import assets, falls, families, relations_truth
 from client.sim.assets import ObjectSpec
 from client.sim.planners import (
+    ORDERED,
     PLANNERS,
     PlannedGrasp,
     Planner,
@@ -309,7 +310,7 @@ def run_round(
     # ordered: the segment the last failed attempt was planned on; the next plan takes the
     # next safe object in the order rather than the same one again (planners.next_object_after_failure)
     failed_centroid: np.ndarray | None = None
-    next_object = isinstance(planner, ServicePlanner) and planner.choose == "ordered"
+    next_object = isinstance(planner, ServicePlanner) and planner.choose in ORDERED
     while True:
         if not cell.placed:
             result.end = "cleared"

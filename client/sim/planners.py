@@ -106,7 +106,8 @@ def first_index_per_voxel(points: np.ndarray, voxel: float) -> np.ndarray:
     return np.sort(first)
 
 
-Choice = Literal["best", "random", "ordered", "random_object"]
+Choice = Literal["best", "random", "ordered", "ordered_safe", "random_object"]
+ORDERED: tuple[Choice, ...] = ("ordered", "ordered_safe")  # the choices that follow the pick order
 
 
 HOLDS_UP = ("supports", "leaned_on_by")  # SceneObject.relations kinds of an object others rest on
@@ -135,6 +136,8 @@ def choose_grasp(
       the order would reach that object next, and taking it drops what it holds; only
       when every object with a grasp holds something up, the first of them. With no
       pick order (a server without the relation model) the top-ranked grasp;
+    - ``ordered_safe``: ``ordered``, but never an object that holds another up: when
+      only such objects have grasps, none (the robot stops rather than drop what they hold);
     - ``random_object``: a uniformly random object among those with a grasp, its best grasp.
     """
     if not grasps:
@@ -146,9 +149,11 @@ def choose_grasp(
     best_of: dict[int, PlannedGrasp] = {}
     for g in grasps:  # ranked: the first seen is the object's best
         best_of.setdefault(g.object_id, g)
-    if choose == "ordered":
-        free = (best_of[i] for i in pick_order if i in best_of and i not in holding)
-        return next(free, next((best_of[i] for i in pick_order if i in best_of), grasps[0]))
+    if choose in ORDERED:
+        free = next((best_of[i] for i in pick_order if i in best_of and i not in holding), None)
+        if free is not None or (choose == "ordered_safe" and pick_order):
+            return free
+        return next((best_of[i] for i in pick_order if i in best_of), grasps[0])
     if choose == "random_object":
         objects = sorted(best_of)
         return best_of[objects[int(rng.integers(len(objects)))]]
@@ -178,14 +183,16 @@ def fallback_order(
     if choose == "random":
         child = rng.spawn(1)[0]
         return [rest[i] for i in child.permutation(len(rest))]
-    if choose == "ordered" and pick_order:
+    if choose in ORDERED and pick_order:
         place = {object_id: i for i, object_id in enumerate(pick_order)}
         safe = [g for g in rest if g.object_id in place]
+        if choose == "ordered_safe":
+            safe = [g for g in safe if g.object_id == chosen.object_id or g.object_id not in holding]
         return sorted(
             safe,
             key=lambda g: (g.object_id != chosen.object_id, g.object_id in holding, place[g.object_id], g.rank),
         )
-    if choose in ("ordered", "random_object"):
+    if choose in (*ORDERED, "random_object"):
         return sorted(rest, key=lambda g: (g.object_id != chosen.object_id, g.rank))
     return rest
 
@@ -297,7 +304,8 @@ class ServicePlanner:
                     str(o["decline_code"])
                     for o in response.get("objects", [])
                     if o.get("decline_code", "NOT_DECLINED") != "NOT_DECLINED"
-                ],
+                ]
+                + (["ONLY_SUPPORTS_LEFT"] if chosen is None and grasps else []),
             },
         )
 
@@ -337,6 +345,10 @@ PLANNERS: dict[str, tuple[str, Callable[..., Planner]]] = {
         "the plan's pick order (security score + support constraints): "
         "best grasp of the first object in it that has one",
         lambda client, **kw: ServicePlanner(client, choose="ordered", options={"max_grasps": 200}, **kw),
+    ),
+    "ordered_safe": (
+        "ordered, but never an object that holds another up: none when only such objects have grasps",
+        lambda client, **kw: ServicePlanner(client, choose="ordered_safe", options={"max_grasps": 200}, **kw),
     ),
     "score_first": (
         "the highest-scoring grasp overall, whatever the object (the order ignored)",
