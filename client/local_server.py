@@ -14,6 +14,7 @@ import socket
 import ssl
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -41,12 +42,14 @@ def graspd_command() -> list[str]:
 def exit_on_sigterm() -> None:
     """For a command that starts servers: SIGTERM (a ``kill``, a job control's stop) exits
     through ``SystemExit``, so ``with LocalServer(...)`` blocks stop their servers rather
-    than leaving them running without a parent."""
+    than leaving them running without a parent. Only the main thread may set a handler: called
+    from another (a command run inside a threaded host), it leaves the host's handling alone."""
 
     def handler(signum: int, frame: object) -> None:
         raise SystemExit(128 + signum)
 
-    signal.signal(signal.SIGTERM, handler)
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGTERM, handler)
 
 
 class LocalServer:
