@@ -40,15 +40,15 @@ def graspd_command() -> list[str]:
 
 
 def exit_on_sigterm() -> None:
-    """For a command that starts servers: SIGTERM (a ``kill``, a job control's stop) exits
-    through ``SystemExit``, so ``with LocalServer(...)`` blocks stop their servers rather
-    than leaving them running without a parent. Only the main thread may set a handler: called
-    from another (a command run inside a threaded host), it leaves the host's handling alone."""
+    """SIGTERM (a ``kill``, a job control's stop) exits through ``SystemExit``, so the
+    ``with LocalServer(...)`` blocks and ``finally`` clauses of a process that started servers
+    stop them rather than leaving them running without a parent. ``LocalServer.start`` calls it.
+    It leaves a handler the process set itself alone, and only the main thread may set one."""
 
     def handler(signum: int, frame: object) -> None:
         raise SystemExit(128 + signum)
 
-    if threading.current_thread() is threading.main_thread():
+    if threading.current_thread() is threading.main_thread() and signal.getsignal(signal.SIGTERM) == signal.SIG_DFL:
         signal.signal(signal.SIGTERM, handler)
 
 
@@ -88,6 +88,7 @@ class LocalServer:
         command = [*self.command_prefix, *graspd_command(), "serve", "--host", "127.0.0.1", *ports, *self.extra_args]
         env = dict(os.environ, PYTHONPATH=str(REPO_ROOT), **self.env)
         self.log_path.parent.mkdir(parents=True, exist_ok=True)
+        exit_on_sigterm()
         with open(self.log_path, "wb") as log_file:
             self.process = subprocess.Popen(command, cwd=REPO_ROOT, env=env, stdout=log_file, stderr=subprocess.STDOUT)
         try:

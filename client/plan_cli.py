@@ -32,7 +32,7 @@ from client import credentials as creds
 from client import show
 from client.formats import plan_gripper
 from client.graspd_client import PlanError
-from client.local_server import LocalServer, exit_on_sigterm
+from client.local_server import LocalServer
 from client.planning import PlanningClient, load_cloud
 
 PROG = "graspd plan"
@@ -148,7 +148,6 @@ def main(argv: list[str] | None = None) -> int:
 
     try:
         if args.local:
-            exit_on_sigterm()
             with (
                 tempfile.TemporaryDirectory() as tmp,
                 LocalServer(Path(tmp) / "serve.log", extra_args=["--log-level", "warning"]) as server,

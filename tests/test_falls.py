@@ -16,7 +16,14 @@ from scipy.spatial.transform import Rotation
 from client.planning import PlanningClient, load_cloud
 from client.sim import benchmark, falls
 from client.sim.assets import ObjectSpec
-from client.sim.planners import PlannedGrasp, PlannerResult, ServicePlanner, next_object_after_failure, segment_centroid
+from client.sim.planners import (
+    PlannedGrasp,
+    PlannerResult,
+    ServicePlanner,
+    holding_up,
+    next_object_after_failure,
+    segment_centroid,
+)
 from client.sim.simulation import BaxterCell, CellConfig, GraspOutcome
 from service.core.transform import Transform
 
@@ -51,7 +58,7 @@ def picked_from_under(server):
             if g is not None and benchmark.target_body(observation, g, cell.object_bodies()) == base
         ]
         assert on_base, planned.extra["objects"]
-        truth = benchmark.scene_truth(cell)
+        truth = benchmark.scene_truth(cell, base)
         before = cell.positions()
         outcome = cell.execute(on_base[0].T_world_grasp, base)
         fallen = set(cell.remove_fallen())
@@ -176,9 +183,17 @@ def _grasp(object_id: int, rank: int) -> PlannedGrasp:
     return PlannedGrasp(Transform(), 0.04, 1.0 - rank / 10, 5, object_id, rank)
 
 
-def _plan(chosen: PlannedGrasp, fallbacks: list[PlannedGrasp], centroids: dict[int, list[float]]) -> PlannerResult:
-    objects = [{"id": i, "centroid": dict(zip("xyz", c, strict=True))} for i, c in centroids.items()]
-    return PlannerResult(chosen, fallbacks=fallbacks, extra={"objects": objects})
+def _plan(
+    chosen: PlannedGrasp,
+    fallbacks: list[PlannedGrasp],
+    centroids: dict[int, list[float]],
+    relations: dict[int, list[dict]] | None = None,
+) -> PlannerResult:
+    objects = [
+        {"id": i, "centroid": dict(zip("xyz", c, strict=True)), "relations": (relations or {}).get(i, [])}
+        for i, c in centroids.items()
+    ]
+    return PlannerResult(chosen, fallbacks=fallbacks, extra={"objects": objects}, holding=holding_up(objects))
 
 
 def test_after_a_failure_the_ordered_planner_takes_the_next_safe_object() -> None:
@@ -189,8 +204,12 @@ def test_after_a_failure_the_ordered_planner_takes_the_next_safe_object() -> Non
     assert next_object_after_failure(plan, failed_here) is next_safe
     assert next_object_after_failure(plan, np.array([0.40, 0.0, -0.10])) is None  # another object: as planned
     assert next_object_after_failure(plan, None) is None  # no failure
-    holds_up = _plan(_grasp(2, 0), [_grasp(2, 1), next_safe], {2: [0.60, 0.0, -0.10], 5: [0.70, 0.05, -0.10]})
-    holds_up.extra["objects"][1]["relations"] = [{"other_id": 7, "kind": "supports"}]
+    holds_up = _plan(
+        _grasp(2, 0),
+        [_grasp(2, 1), next_safe],
+        {2: [0.60, 0.0, -0.10], 5: [0.70, 0.05, -0.10]},
+        relations={5: [{"other_id": 7, "kind": "supports"}]},
+    )
     assert next_object_after_failure(holds_up, failed_here) is None  # 5 holds another up: not safe
     only_it = _plan(_grasp(2, 0), [_grasp(2, 1)], {2: [0.60, 0.0, -0.10]})
     assert next_object_after_failure(only_it, failed_here) is None  # nothing else safe: try it again

@@ -35,7 +35,7 @@ from tqdm import tqdm
 from client import credentials as creds
 from client.bench.common import load_server_models, standard_cloud, summary, write_report
 from client.graspd_client import GrpcClient, PlanError, RestClient, npy_bytes, pose_from_transform
-from client.local_server import LocalServer, exit_on_sigterm
+from client.local_server import LocalServer
 from service.core.errors import InvalidArgument
 from service.core.params import PlanOptions, ScoreParams
 from service.core.transform import Transform
@@ -329,7 +329,6 @@ def main(argv: list[str]) -> int:
                 clouds, rendered.T_world_camera, args.http, args.grpc, args.repeats, progress, credentials
             )
         else:
-            exit_on_sigterm()
             with (
                 tempfile.TemporaryDirectory() as tmp,
                 LocalServer(Path(tmp) / "serve.log", extra_args=["--log-level", "warning"]) as server,

@@ -65,7 +65,7 @@ import numpy as np
 from client.balancer import FAIL_TIMEOUT_S, MAX_FAILS, NativeBalancer
 from client.bench.common import standard_cloud, write_report
 from client.graspd_client import GrpcClient, PlanError, RestClient, RetryPolicy
-from client.local_server import LocalServer, exit_on_sigterm
+from client.local_server import LocalServer
 
 OVERLOAD_CODES = frozenset({"RESOURCE_EXHAUSTED", "HTTP_429"})
 THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
@@ -325,7 +325,6 @@ def run_all(args: argparse.Namespace, log: Callable[[str], None]) -> dict[str, A
             str(args.timeout_s),
         ]
         replicas: list[LocalServer] = []
-        exit_on_sigterm()
         try:
             for i in range(2):
                 pin: dict[str, Any] = {}

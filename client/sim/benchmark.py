@@ -64,7 +64,7 @@ from tqdm import tqdm
 
 from client import credentials as creds
 from client.graspd_client import PlanError
-from client.local_server import LocalServer, exit_on_sigterm
+from client.local_server import LocalServer
 from client.planning import PlanningClient
 from client.sim import assets, falls, families, relations_truth
 from client.sim.assets import ObjectSpec
@@ -76,6 +76,7 @@ from client.sim.planners import (
     PlannerResult,
     ServicePlanner,
     next_object_after_failure,
+    plan_object,
     segment_centroid,
 )
 from client.sim.simulation import (
@@ -240,11 +241,17 @@ def first_reachable(
     return ReachSearch(first, target, None, min(len(candidates), limit), tries, dict(failures))
 
 
-def scene_truth(cell: BaxterCell) -> dict[tuple[int, int], str]:
-    """The ground-truth relation of every ordered pair of objects on the table now."""
-    bodies = cell.object_bodies()
+def scene_truth(cell: BaxterCell, target: int | None) -> dict[tuple[int, int], str]:
+    """The ground-truth relation (``relations_truth.pair_relation``) of ``target`` with every
+    other object on the table now, keyed (target, other): all a fall's cause asks of the scene."""
+    if target is None:
+        return {}
     cell.p.performCollisionDetection()
-    return relations_truth.scene_relations(cell.p, bodies, [cell.spec_of(b) for b in bodies])
+    return {
+        (target, b): relations_truth.pair_relation(cell.p, target, b, cell.spec_of(target), cell.spec_of(b))
+        for b in cell.object_bodies()
+        if b != target
+    }
 
 
 def fall_causes(
@@ -261,9 +268,11 @@ def fall_causes(
     if not fell:
         return {}
     objects = planned.extra.get("objects", [])
-    segment = next((o for o in objects if int(o["id"]) == grasp.object_id and "box" in o), None)
-    merged = segment is not None and falls.is_merged(
-        falls.body_shares(observation.points, observation.body_ids, list(before), segment["box"])
+    segment = plan_object(objects, grasp.object_id)
+    merged = (
+        segment is not None
+        and "box" in segment
+        and falls.is_merged(falls.body_shares(observation.points, observation.body_ids, list(before), segment["box"]))
     )
     at_close = outcome.positions_at_close or {}
     causes: dict[int, falls.FallCause] = {}
@@ -344,7 +353,7 @@ def run_round(
         if hull is not None:
             from_above = assets.width_from_above(hull, cell.p.getBasePositionAndOrientation(target)[1])
         cell.draw_grasp(grasp.T_world_grasp, grasp.width)  # in the GUI only, before it is executed
-        relations_before = scene_truth(cell)
+        relations_before = scene_truth(cell, target)
         before = cell.positions()
         steadied_before = cell.steadied
         t_exec = time.perf_counter()
@@ -1094,7 +1103,6 @@ def main(argv: list[str] | None = None) -> int:
             run(args, target, credentials)
             return 0
         args.out.mkdir(parents=True, exist_ok=True)
-        exit_on_sigterm()
         with LocalServer(args.out / "serve.log", extra_args=["--log-level", "warning"]) as server:
             run(args, server.grpc_target if args.transport == "grpc" else server.http_url)
     except PlanError as exc:

@@ -32,23 +32,25 @@ from typing import Any, Literal
 
 import numpy as np
 
-from client.sim.planners import HOLDS_UP
+from client.sim.ground_truth import SPLIT_MERGE_FRACTION
+from client.sim.planners import HOLDS_UP, plan_object
+from service.serving.formats import vec3
 
 FallCause = Literal["approach", "merged_segment", "wrong_relation", "order_ignored", "grasp"]
 FALL_CAUSES: tuple[FallCause, ...] = ("approach", "merged_segment", "wrong_relation", "order_ignored", "grasp")
 
 APPROACH_MOVED = 0.005  # m; target_moved_mm uses the same bound in client/sim/README.md
-MERGED_SHARE = 0.2  # ground_truth.match_segments' merge criterion
-# (target, other) classes of relations_truth.scene_relations where other rests on target
+MERGED_SHARE = SPLIT_MERGE_FRACTION  # ground_truth.match_segments' merge criterion
+# (target, other) classes of relations_truth.pair_relation where other rests on target
 RESTS_ON_TARGET = ("UD", "SL")
 
 
 def points_in_box(points: np.ndarray, box: Mapping[str, Any]) -> np.ndarray:
     """(N,) whether each point lies in a wire ``OrientedBox`` (centre, row-major rotation
     whose columns are the box axes, full extents)."""
-    center = np.array([box["center"].get(k, 0.0) for k in "xyz"])
+    center = np.array(vec3(box["center"]))
     rotation = np.asarray(box["rotation"], dtype=np.float64).reshape(3, 3)
-    half = np.array([box["extent"].get(k, 0.0) for k in "xyz"]) / 2
+    half = np.array(vec3(box["extent"])) / 2
     local = (np.asarray(points, dtype=np.float64) - center) @ rotation
     return np.all(np.abs(local) <= half + 1e-9, axis=1)
 
@@ -83,15 +85,12 @@ def is_merged(shares: Mapping[int, float]) -> bool:
 
 def plan_says_rests_on(objects: Sequence[Mapping[str, Any]], target_segment: int, other_segment: int | None) -> bool:
     """Whether the plan's object ``target_segment`` has a relation saying ``other_segment`` rests on it."""
-    if other_segment is None:
+    target = plan_object(objects, target_segment)
+    if other_segment is None or target is None:
         return False
-    for o in objects:
-        if int(o["id"]) == target_segment:
-            return any(
-                r.get("kind") in HOLDS_UP and int(r.get("other_id", -1)) == other_segment
-                for r in o.get("relations", [])
-            )
-    return False
+    return any(
+        r.get("kind") in HOLDS_UP and int(r.get("other_id", -1)) == other_segment for r in target.get("relations", [])
+    )
 
 
 def fall_cause(

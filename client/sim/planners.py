@@ -28,6 +28,7 @@ import numpy as np
 from client.graspd_client import PlanError, pose_from_transform
 from client.sim.simulation import Observation
 from service.core.transform import Transform
+from service.serving.formats import vec3
 
 
 @dataclass(frozen=True)
@@ -70,6 +71,7 @@ class PlannerResult:
     extra: dict[str, Any] = field(default_factory=dict)
     # the plan's other grasps in the order to try them when ``grasp`` cannot be executed (``fallback_order``)
     fallbacks: list[PlannedGrasp] = field(default_factory=list)
+    holding: frozenset[int] = frozenset()  # the plan's objects that hold another up (``holding_up``)
 
 
 Planner = Callable[[Observation, np.random.Generator], PlannerResult]
@@ -186,8 +188,8 @@ def fallback_order(
     if choose in ORDERED and pick_order:
         place = {object_id: i for i, object_id in enumerate(pick_order)}
         safe = [g for g in rest if g.object_id in place]
-        if choose == "ordered_safe":
-            safe = [g for g in safe if g.object_id == chosen.object_id or g.object_id not in holding]
+        if choose == "ordered_safe":  # its choice holds nothing up, so neither may its fallbacks
+            safe = [g for g in safe if g.object_id not in holding]
         return sorted(
             safe,
             key=lambda g: (g.object_id != chosen.object_id, g.object_id in holding, place[g.object_id], g.rank),
@@ -202,12 +204,15 @@ def fallback_order(
 SAME_OBJECT_RADIUS = 0.03  # m
 
 
+def plan_object(objects: Sequence[Mapping[str, Any]], object_id: int) -> Mapping[str, Any] | None:
+    """The response's ``SceneObject`` with id ``object_id`` (None: not in the plan)."""
+    return next((o for o in objects if int(o["id"]) == object_id), None)
+
+
 def segment_centroid(result: PlannerResult, object_id: int) -> np.ndarray | None:
     """The observed centroid of the plan's object ``object_id`` (None: not in the plan)."""
-    for o in result.extra.get("objects", []):
-        if int(o["id"]) == object_id:
-            return np.array([o["centroid"].get(k, 0.0) for k in "xyz"])
-    return None
+    found = plan_object(result.extra.get("objects", []), object_id)
+    return np.array(vec3(found["centroid"])) if found is not None else None
 
 
 def next_object_after_failure(result: PlannerResult, failed_centroid: np.ndarray | None) -> PlannedGrasp | None:
@@ -220,9 +225,9 @@ def next_object_after_failure(result: PlannerResult, failed_centroid: np.ndarray
     chosen = segment_centroid(result, result.grasp.object_id)
     if chosen is None or np.linalg.norm(chosen - failed_centroid) > SAME_OBJECT_RADIUS:
         return None
-    holding = holding_up(result.extra.get("objects", []))
     return next(
-        (g for g in result.fallbacks if g.object_id != result.grasp.object_id and g.object_id not in holding), None
+        (g for g in result.fallbacks if g.object_id != result.grasp.object_id and g.object_id not in result.holding),
+        None,
     )
 
 
@@ -290,6 +295,7 @@ class ServicePlanner:
             fallbacks=fallback_order(grasps, chosen, pick_order, self.choose, rng, holding)
             if chosen is not None
             else [],
+            holding=holding,
             candidates=len(grasps),
             objects=len(response.get("objects", [])),
             plan_ms=plan_ms,

@@ -44,7 +44,7 @@ from __future__ import annotations
 import contextlib
 import os
 import time
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
@@ -197,6 +197,12 @@ class ContactWatch:
 
     def record(self, p: bullet_client.BulletClient) -> None:
         self.touched.update(c[2] for c in p.getContactPoints(bodyA=self.body) if c[3] in self.links)
+
+
+def _moved(positions: Mapping[int, np.ndarray], body: int | None, start: np.ndarray | None) -> float | None:
+    """How far ``body`` is in ``positions`` from ``start``, m (None: no body or no start)."""
+    now = positions.get(body) if body is not None else None
+    return float(np.linalg.norm(now - start)) if now is not None and start is not None else None
 
 
 def _has_display() -> bool:
@@ -621,19 +627,14 @@ class BaxterCell:
                 positions_at_close=self.positions(),
             )
         self.hand.move_linear(T_world_grasp * to_base, speed=0.05)
-        moved = self._moved(target, start_position)
         at_close = self.positions()
         self.hand.close()
         outcome = self._lift_and_judge(T_world_grasp, target, None, start_steps, None)
-        outcome.target_moved_m, outcome.positions_at_close = moved, at_close
+        outcome.target_moved_m, outcome.positions_at_close = _moved(at_close, target, start_position), at_close
         return outcome
 
     def _position(self, body: int | None) -> np.ndarray | None:
         return np.asarray(self.p.getBasePositionAndOrientation(body)[0]) if body is not None else None
-
-    def _moved(self, body: int | None, start: np.ndarray | None) -> float | None:
-        now = self._position(body)
-        return float(np.linalg.norm(now - start)) if now is not None and start is not None else None
 
     def _attempt_with_arm(
         self,
@@ -656,8 +657,8 @@ class BaxterCell:
             hand.go_to(reach)
             hand.approach(reach, speed=0.05)
             execution.pose_error = pose_error(hand.reached() * T_gripperbase_grasp, reach.T_world_grasp)
-            moved = self._moved(target, start_position)
             at_close = self.positions()
+            moved = _moved(at_close, target, start_position)
             if not execution.pose_error.within(hand.EXECUTE_TOL):
                 # Closing off the planned pose would test another grasp than the one planned.
                 hand.retreat(reach, speed=0.05)

@@ -114,6 +114,11 @@ def dbscan_labels(points: np.ndarray, params: SegmentParams) -> np.ndarray:
     return np.asarray(pcd.cluster_dbscan(eps=params.dbscan_eps, min_points=params.dbscan_min_points), dtype=np.int64)
 
 
+def patch_sums(values: np.ndarray, patch_of_point: np.ndarray) -> np.ndarray:
+    """(P, 3) the sum of each patch's (N, 3) ``values``."""
+    return np.stack([np.bincount(patch_of_point, weights=values[:, k]) for k in range(3)], axis=1)
+
+
 def make_patches(
     points: np.ndarray, normals: np.ndarray, patch_size: float
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -129,8 +134,8 @@ def make_patches(
     _, patch_of_point = np.unique(key, return_inverse=True)
     patch_of_point = patch_of_point.astype(np.int64).ravel()
     count = np.bincount(patch_of_point)
-    centroids = np.stack([np.bincount(patch_of_point, weights=points[:, k]) for k in range(3)], axis=1) / count[:, None]
-    normal_sum = np.stack([np.bincount(patch_of_point, weights=normals[:, k]) for k in range(3)], axis=1)
+    centroids = patch_sums(points, patch_of_point) / count[:, None]
+    normal_sum = patch_sums(normals, patch_of_point)
     norm = np.linalg.norm(normal_sum, axis=1, keepdims=True)
     patch_normals = np.where(
         norm > 1e-12,
@@ -264,7 +269,7 @@ def chromaticity(colors: np.ndarray) -> np.ndarray:
 
 def patch_colors(colors: np.ndarray, patch_of_point: np.ndarray, count: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(P, 3) each patch's mean colour and (P,) its points' RMS distance from it."""
-    mean = np.stack([np.bincount(patch_of_point, weights=colors[:, k]) for k in range(3)], axis=1) / count[:, None]
+    mean = patch_sums(colors, patch_of_point) / count[:, None]
     squared = ((colors - mean[patch_of_point]) ** 2).sum(axis=1)
     return mean, np.sqrt(np.bincount(patch_of_point, weights=squared) / count)
 
