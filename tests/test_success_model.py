@@ -28,9 +28,12 @@ from client.local_server import LocalServer
 from models.success_mlp import train as success_train
 from models.success_mlp.network import Probability, SuccessMLP
 from service.core.errors import InvalidArgument
+from service.core.grasp import GraspBatch
+from service.core.gripper import BAXTER_ELECTRIC
 from service.core.params import DeclineParams, PlanOptions, ScoreParams
+from service.pipeline.objects import ObjectCloud
 from service.pipeline.run import plan
-from service.pipeline.success_features import FEATURE_NAMES, features_from, predict_success
+from service.pipeline.success_features import FEATURE_NAMES, features_from, fingertip_tapers, predict_success
 from service.runtime.model_slots import REPO_MODELS_DIR, LoadedModels, load_models
 from service.runtime.onnx_model import OnnxModel
 
@@ -43,13 +46,61 @@ def test_features_read_the_pose_against_the_table() -> None:
     side = np.eye(3)  # approach along x: horizontal
     metrics = np.tile(np.linspace(0.1, 0.5, 5), (2, 1))
     positions, widths, tops = np.array([[0, 0, 0.03], [0, 0, 0.02]]), np.array([0.04, 0.05]), np.array([0.05, 0.05])
-    f = features_from(metrics, np.stack([down, side]), positions, widths, tops, 0.08)
+    f = features_from(metrics, np.stack([down, side]), positions, widths, tops, 0.08, np.zeros((2, 2)))
     named = [dict(zip(FEATURE_NAMES, row, strict=True)) for row in f.astype(float)]
     assert f.shape == (2, len(FEATURE_NAMES)) and f.dtype == np.float32
     assert named[0]["approach_down"] == pytest.approx(1.0) and named[1]["approach_down"] == pytest.approx(0.0)
     assert named[0]["closing_tilt"] == pytest.approx(0.0) and named[0]["width_ratio"] == pytest.approx(0.5)
     assert named[0]["below_top"] == pytest.approx(0.02) and named[1]["below_top"] == pytest.approx(0.03)
     assert named[0]["force_closure"] == pytest.approx(0.1) and named[0]["collision_margin"] == pytest.approx(0.5)
+
+
+def _cloud(object_id: int, half_width_at: object, depth: float = 0.05) -> ObjectCloud:
+    """A slab's two faces across y, their half-width a function of the height z (m)."""
+    z = np.linspace(0.0, depth, 60)
+    x = np.linspace(-0.02, 0.02, 9)
+    zz, xx = np.meshgrid(z, x)
+    half = half_width_at(zz)  # type: ignore[operator]
+    points = np.concatenate([np.stack([xx, s * half, zz], axis=-1).reshape(-1, 3) for s in (-1.0, 1.0)])
+    return ObjectCloud(object_id, points, np.zeros_like(points))
+
+
+def test_the_tapers_see_an_object_widen_towards_the_fingertips_and_past_them() -> None:
+    # Straight down onto three 5 cm tall slabs, fingertips 1 cm above the table: a straight-sided
+    # one, one that widens downwards (towards the tips and past them) and one that narrows.
+    down = np.array([[0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0]])  # columns: approach, closing, z
+    shapes = {1: lambda z: 0.02 + 0 * z, 2: lambda z: 0.025 - 0.2 * (z - 0.01), 3: lambda z: 0.015 + 0.2 * (z - 0.01)}
+    objects = [_cloud(i, f) for i, f in shapes.items()]
+    batch = GraspBatch.from_parts(
+        positions=np.array([[0.0, 0.0, 0.01]] * 3),
+        rotations=np.stack([down] * 3),
+        widths=np.full(3, 0.05),
+        depths=np.full(3, 0.02),
+        object_ids=np.array([1, 2, 3]),
+        contacts=np.zeros((3, 6)),
+    )
+    tapers = fingertip_tapers(batch, objects, BAXTER_ELECTRIC)
+    assert tapers.shape == (3, 2)
+    assert np.allclose(tapers[0], 0.0, atol=1e-9)  # the same width all the way
+    # Widening downwards: 2 x 0.2 m/m over the pads' half-length between the halves' extents.
+    half = BAXTER_ELECTRIC.pad_length / 2
+    assert tapers[1, 0] > 0.0 and tapers[1, 0] == pytest.approx(2 * 0.2 * half, rel=0.15)
+    assert tapers[1, 1] > 0.0 and tapers[2, 0] < 0.0 and tapers[2, 1] < 0.0
+    # The features are the tapers over the max opening.
+    features = features_from(
+        batch.metrics, batch.rotation_matrices, batch.positions, batch.widths, np.full(3, 0.05), 0.05, tapers
+    )
+    assert np.allclose(features[:, FEATURE_NAMES.index("taper_pad")], tapers[:, 0] / 0.05, atol=1e-6)
+    assert np.allclose(features[:, FEATURE_NAMES.index("taper_beyond")], tapers[:, 1] / 0.05, atol=1e-6)
+
+
+def test_a_model_reads_the_features_its_card_names() -> None:
+    model = OnnxModel(SHIPPED)
+    rows = np.random.default_rng(0).uniform(0, 1, (4, len(FEATURE_NAMES))).astype(np.float32)
+    names = model.card["feature_names"]
+    own = np.ascontiguousarray(rows[:, [FEATURE_NAMES.index(n) for n in names]])
+    expected = np.asarray(model.run({"features": own})).reshape(-1)
+    assert np.allclose(predict_success(model, rows), np.clip(expected, 0, 1), atol=1e-6)
 
 
 def _synthetic_trials(path: Path, rng: np.random.Generator, n_objects: int, family: str) -> None:
@@ -79,7 +130,7 @@ def test_the_success_mlp_trains_exports_and_the_server_loader_reads_what_it_lear
     out = tmp_path / "v1"
     metrics = success_train.main(
         ["--train", str(tmp_path / "train.npz"), "--test", str(tmp_path / "test.npz"), "--export", str(out)]
-        + ["--epochs", "300", "--report", str(tmp_path / "report.json")]
+        + ["--epochs", "300", "--lr", "0.01", "--report", str(tmp_path / "report.json")]
     )
     assert metrics == 0
     report = json.loads((tmp_path / "report.json").read_text())

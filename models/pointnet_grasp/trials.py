@@ -43,7 +43,8 @@ File format (one ``.npz``, rows = trials):
     analytic_top (M,) bool  the view's top analytic grasp    width (M,) float32 m
     approach_z (M,) float32 approach . -z (1 = straight down)  candidates (M,) int64 in the view
     metrics (M, 5) float32 GraspBatch.metrics   rotation (M, 3, 3) float32   position (M, 3) float32 m
-    object_top (M,) float32 m   features (M, F) float32 service.pipeline.success_features
+    object_top (M,) float32 m   tapers (M, 2) float32 m (success_features.fingertip_tapers)
+    features (M, F) float32 service.pipeline.success_features
     class_probabilities (M, 5) float32 the network's (NaN without it)
     observed_count (M,) int64 observed points in the closing region (0 without the network)
     object_index (M,) int64 into object_names   view_index (M,) int64
@@ -87,12 +88,12 @@ from service.core.transform import Transform
 from service.pipeline.learned_quality import CROP, closing_region_points, expected_quality
 from service.pipeline.run import sample_scene, segment_scene, validate_points
 from service.pipeline.scoring import combined_scores, evaluate_grasps, learned_scores
-from service.pipeline.success_features import FEATURE_NAMES, grasp_features, object_tops
+from service.pipeline.success_features import FEATURE_NAMES, fingertip_tapers, grasp_features, object_tops
 from service.runtime.model_slots import MODEL_SLOTS, LoadedModels, load_models
 
 OUTCOMES: tuple[str, ...] = ("success", "slip", "miss", "collision")
 # Bumped when a shard's fields change, so a resumed run does not mix shards of two layouts.
-SHARD_FORMAT = 2
+SHARD_FORMAT = 3
 
 
 @dataclass(frozen=True)
@@ -230,6 +231,7 @@ def _view_trials(
         "rotation": trials.rotation_matrices.astype(np.float32),
         "position": trials.positions.astype(np.float32),
         "object_top": object_tops(trials, sampled.grasp_objects).astype(np.float32),
+        "tapers": fingertip_tapers(trials, sampled.grasp_objects, gripper).astype(np.float32),
         "features": grasp_features(trials, sampled.grasp_objects, gripper),
         "class_probabilities": probabilities[rows].astype(np.float32),
         "observed_count": counts[rows].astype(np.int64),
@@ -255,6 +257,7 @@ FIELDS = (
     "rotation",
     "position",
     "object_top",
+    "tapers",
     "features",
     "class_probabilities",
     "observed_count",
@@ -278,6 +281,7 @@ def empty_trials() -> dict[str, np.ndarray]:
         "rotation": ((0, 3, 3), np.float32),
         "position": ((0, 3), np.float32),
         "object_top": ((0,), np.float32),
+        "tapers": ((0, 2), np.float32),
         "features": ((0, len(FEATURE_NAMES)), np.float32),
         "class_probabilities": ((0, LEARNED_CLASSES), np.float32),
     }

@@ -2,7 +2,7 @@
 
     OMP_NUM_THREADS=1 nice .venv/bin/python -m models.success_mlp.train \\
         --train data/grasp_trials/train.npz --test data/grasp_trials/held_out.npz \\
-        --export models/success_mlp/v1
+        --export models/success_mlp/v2
 
 Data: the trials of ``models.pointnet_grasp.trials`` (the service's own candidates on
 one rendered view, executed with the bench's protocol). It is fitted on the
@@ -14,7 +14,7 @@ ones never reach it, so they are not what it should learn. The training families
 name); the validation objects pick the epoch (early stopping on their log loss)
 and the decline threshold. The held-out family (``--test``) is only evaluated.
 
-Training: full-batch Adam (``--lr`` 0.01, ``--weight-decay`` 1e-3), binary cross
+Training: full-batch Adam (``--lr`` 0.001, ``--weight-decay`` 0.01), binary cross
 entropy, up to ``--epochs`` 2000, the epoch with the lowest validation loss kept.
 Seconds on one core.
 
@@ -24,13 +24,14 @@ analytic veto it keeps) on objects that fit the opening:
 - Brier score, expected calibration error and ROC AUC, against the analytic
   score through the shipped calibration (``grasp_success/v1``), on the same rows;
 - top-1: per view, the executed trial each ranks first, and how often it held;
-- the ablation: the same network on the five analytic metrics only (what the
-  pose and opening features add).
+- the ablations: the same network on the five analytic metrics only (what the
+  pose and opening features add), and on all but the two tapers (what they add).
 The reliability diagram on the held-out family goes into ``reliability.png``.
 
 Decline default: on the validation objects, per view, the grasp the model ranks
 first; the threshold that keeps the most successes minus failures
-(``models.grasp_success.fit.threshold_table``).
+(``models.grasp_success.fit.threshold_table``), or ``--default-min-p-success`` where
+the simulation measured a better one (the card says which).
 
 Export (``models.onnx_export``): ``model.onnx`` (sigmoid inside, raw features in,
 ``p_success`` (B, 1) out), ``model.json`` (task ``grasp_success``, the feature
@@ -184,10 +185,14 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
     p_val = predict(net, X)
     metrics["validation"] = evaluate(p_val, analytic_p(data), data, is_val & data.offered)
 
-    # Ablation: the same network on the five analytic metrics only.
+    # Ablations: the same network on the five analytic metrics only, and without the tapers.
     metric_columns = [FEATURE_NAMES.index(n) for n in METRIC_NAMES]
     ablated, _ = fit_network(
         X[fit_rows][:, metric_columns], y[fit_rows], X[val_rows][:, metric_columns], y[val_rows], args
+    )
+    no_taper_columns = [i for i, n in enumerate(FEATURE_NAMES) if not n.startswith("taper")]
+    no_taper, _ = fit_network(
+        X[fit_rows][:, no_taper_columns], y[fit_rows], X[val_rows][:, no_taper_columns], y[val_rows], args
     )
 
     # The decline default: per validation view, the offered grasp the model ranks first.
@@ -196,6 +201,10 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
     table = threshold_table(p_val[firsts], y[firsts])
     best = max(table, key=lambda row: (row["net"], -row["threshold"]))
     metrics["default_min_p_success"] = best["threshold"] if best["net"] > 0 else 0.0
+    metrics["default_min_p_success_from"] = "validation objects: the threshold table's most successes minus failures"
+    if args.default_min_p_success is not None:
+        metrics["default_min_p_success"] = args.default_min_p_success
+        metrics["default_min_p_success_from"] = "--default-min-p-success (measured in simulation: the README's sweep)"
     metrics["threshold_table_validation"] = table
 
     if test is not None:
@@ -205,6 +214,10 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
         metrics["held_out_family_metrics_only"] = calibration_metrics(
             p_ablated[test.offered], test.success[test.offered]
         ) | {"top1": top1(p_ablated[test.offered], test.success[test.offered], test.view[test.offered])}
+        p_no_taper = predict(no_taper, test.features[:, no_taper_columns])
+        metrics["held_out_family_without_tapers"] = calibration_metrics(
+            p_no_taper[test.offered], test.success[test.offered]
+        ) | {"top1": top1(p_no_taper[test.offered], test.success[test.offered], test.view[test.offered])}
         offered = np.flatnonzero(test.offered)
         firsts_test = offered[first_per_view(p_test[offered], test.view[offered])]
         metrics["threshold_table_held_out_family"] = threshold_table(p_test[firsts_test], test.success[firsts_test])
@@ -257,7 +270,13 @@ def export(net: SuccessMLP, X_check: np.ndarray, out: Path, metrics: dict[str, A
     card |= {
         "metrics": {
             key: metrics[key]
-            for key in ("validation", "held_out_family", "held_out_family_metrics_only", "held_out_family_trials")
+            for key in (
+                "validation",
+                "held_out_family",
+                "held_out_family_metrics_only",
+                "held_out_family_without_tapers",
+                "held_out_family_trials",
+            )
             if key in metrics
         }
         | {"onnx_parity_max_abs": parity, "latency": latency},
@@ -291,7 +310,8 @@ def model_card(card: dict[str, Any], metrics: dict[str, Any], args: argparse.Nam
         "against the table and the opening (`service.pipeline.success_features`), learned from executed "
         "grasps in the simulated Baxter cell (`models/pointnet_grasp/trials.py`). The scorer `success` "
         "ranks the force-closure candidates by it; every grasp carries it as `p_success`, and an object "
-        f"whose best grasp is below `default_min_p_success` = {card['default_min_p_success']} is declined.",
+        f"whose best grasp is below `default_min_p_success` = {card['default_min_p_success']} is declined "
+        f"(chosen by: {metrics['default_min_p_success_from']}).",
         "",
         f"- data: {metrics['trials']['fit']} executed force-closure trials on {objects['fit']} objects of the families "
         f"{', '.join(metrics['train_families'])} (`{args.train}`), {metrics['trials']['validation']} more on "
@@ -319,6 +339,10 @@ def model_card(card: dict[str, Any], metrics: dict[str, Any], args: argparse.Nam
         lines.append(_row(f"analytic ({ANALYTIC_CALIBRATION}), {split.replace('_', ' ')}", metrics[split]["analytic"]))
     if "held_out_family_metrics_only" in metrics:
         lines.append(_row("ablation: the five metrics only, held-out family", metrics["held_out_family_metrics_only"]))
+    if "held_out_family_without_tapers" in metrics:
+        lines.append(
+            _row("ablation: without the two tapers, held-out family", metrics["held_out_family_without_tapers"])
+        )
     lines += [
         "",
         "Declining the first-ranked grasp of a view below a threshold, validation objects:",
@@ -349,11 +373,19 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("--train", type=Path, required=True, help="trials of the training families (.npz)")
     parser.add_argument("--test", type=Path, default=None, help="trials of the held-out family (.npz)")
-    parser.add_argument("--export", type=Path, default=None, help="model directory to write (models/success_mlp/v1)")
+    parser.add_argument("--export", type=Path, default=None, help="model directory to write (models/success_mlp/v2)")
     parser.add_argument("--epochs", type=int, default=2000)
-    parser.add_argument("--lr", type=float, default=0.01)
-    parser.add_argument("--weight-decay", type=float, default=1e-3)
+    # Chosen on the validation objects (ROC AUC, 5 seeds): lr 0.001 / weight decay 0.01 gave
+    # 0.826 +- 0.002 against 0.795 +- 0.017 at 0.01 / 0.001, which stopped after 11-32 epochs.
+    parser.add_argument("--lr", type=float, default=0.001)
+    parser.add_argument("--weight-decay", type=float, default=0.01)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument(
+        "--default-min-p-success",
+        type=float,
+        default=None,
+        help="the card's decline threshold; unset: the validation objects' threshold table picks it",
+    )
     parser.add_argument("--report", type=Path, default=None, help="also write the metrics as JSON here")
     args = parser.parse_args(argv)
     args.command = "python -m models.success_mlp.train " + " ".join(argv if argv is not None else sys.argv[1:])
@@ -362,7 +394,15 @@ def main(argv: list[str] | None = None) -> int:
         args.report.parent.mkdir(parents=True, exist_ok=True)
         args.report.write_text(json.dumps(metrics, indent=2) + "\n")
     shown = {
-        k: metrics[k] for k in ("fit", "validation", "held_out_family", "held_out_family_metrics_only") if k in metrics
+        k: metrics[k]
+        for k in (
+            "fit",
+            "validation",
+            "held_out_family",
+            "held_out_family_metrics_only",
+            "held_out_family_without_tapers",
+        )
+        if k in metrics
     }
     print(json.dumps(shown | {"default_min_p_success": metrics["default_min_p_success"]}, indent=2))
     return 0

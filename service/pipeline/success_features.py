@@ -21,7 +21,22 @@ width_ratio             finger opening / the gripper's max opening
 height                  grasp centre above the table, m
 object_top              the object's highest point above the table, m
 below_top               object_top - height: how deep the fingers reach, m
+taper_pad               the object's extent along the closing axis in the pads'
+                        outer half (towards the fingertips) minus that in their
+                        inner half, / the max opening
+taper_beyond            its extent in the 15 mm past the fingertips minus that
+                        between the pads, / the max opening (0 - the pads'
+                        extent where nothing is there)
 ======================  =========================================================
+
+The two tapers are there for the failure the pose alone does not explain: an
+object that widens towards the fingertips or past them is squeezed out along the
+approach as the jaws close. From above, that pushes it into the table, which
+holds it; from the side it slides away, and the pads touch it for a moment only.
+That is what the executed tilted grasps on the held-out family showed at the
+limit of the opening (an object 5.5-5.7 cm across whose narrow side is tilted).
+They are measured on the grasp's object as the sampler sees it (observed points
+plus the inferred hidden sides), in the grasp frame, over the pads' breadth.
 
 Everything is in the table frame (z up, table at z = 0), where the scoring stage
 works. The trial generator stores the raw pieces (metrics, rotations, positions,
@@ -47,7 +62,12 @@ FEATURE_NAMES: tuple[str, ...] = (
     "height",
     "object_top",
     "below_top",
+    "taper_pad",
+    "taper_beyond",
 )
+# How far past the fingertips ``taper_beyond`` looks, m: about the pads' half-length,
+# the scale on which a rounded object's side turns.
+BEYOND_FINGERTIPS = 0.015
 
 
 def features_from(
@@ -57,10 +77,12 @@ def features_from(
     widths: np.ndarray,
     object_tops: np.ndarray,
     max_width: float,
+    tapers: np.ndarray,
 ) -> np.ndarray:
     """(N, len(FEATURE_NAMES)) float32 from the raw pieces (table frame): ``metrics`` (N, 5),
     ``rotations`` (N, 3, 3) with columns approach, closing, z; ``positions`` (N, 3);
-    ``widths`` (N,) m; ``object_tops`` (N,) m, the top of each grasp's object."""
+    ``widths`` (N,) m; ``object_tops`` (N,) m, the top of each grasp's object; ``tapers``
+    (N, 2) m, ``fingertip_tapers``' (outer half - inner half, past the tips - pads)."""
     rotations = np.asarray(rotations, dtype=np.float64).reshape(-1, 3, 3)
     height = np.asarray(positions, dtype=np.float64).reshape(-1, 3)[:, 2]
     tops = np.asarray(object_tops, dtype=np.float64).reshape(-1)
@@ -72,6 +94,7 @@ def features_from(
         height[:, None],
         tops[:, None],
         (tops - height)[:, None],
+        np.asarray(tapers, dtype=np.float64).reshape(-1, 2) / max_width,
     ]
     return np.concatenate(columns, axis=1).astype(np.float32)
 
@@ -80,6 +103,40 @@ def object_tops(batch: GraspBatch, objects: list[ObjectCloud]) -> np.ndarray:
     """(N,) the highest point (z, table frame) of each grasp's object."""
     top = {obj.id: float(obj.points[:, 2].max()) if len(obj.points) else 0.0 for obj in objects}
     return np.asarray([top[int(i)] for i in batch.object_ids], dtype=np.float64)
+
+
+def _extent(y: np.ndarray, inside: np.ndarray) -> np.ndarray:
+    """(G,) max - min of ``y`` (G, P) over the points ``inside`` (G, P); 0 where none is."""
+    top = np.where(inside, y, -np.inf).max(axis=1)
+    bottom = np.where(inside, y, np.inf).min(axis=1)
+    return np.where(inside.any(axis=1), top - bottom, 0.0)
+
+
+def fingertip_tapers(batch: GraspBatch, objects: list[ObjectCloud], gripper: GripperGeometry) -> np.ndarray:
+    """(N, 2) m per grasp, on its object's points in the grasp frame (x approach, y closing,
+    origin between the fingertips) within the pads' breadth (|z| <= breadth / 2) and the
+    max opening (|y| <= max_width / 2): the extent along y over x in [-pad/2, 0] minus that
+    over [-pad, -pad/2), and over (0, BEYOND_FINGERTIPS] minus that over [-pad, 0]."""
+    tapers = np.zeros((len(batch), 2))
+    points_of = {obj.id: obj.points for obj in objects}
+    ids = batch.object_ids.astype(np.int64)
+    half_breadth, half_opening, pad = gripper.finger_breadth / 2, gripper.max_width / 2, gripper.pad_length
+    for object_id in np.unique(ids):
+        rows = np.flatnonzero(ids == object_id)
+        points = points_of.get(int(object_id))
+        if points is None or len(points) == 0:
+            continue
+        rotations, origins = batch.rotation_matrices[rows], batch.positions[rows]
+        # (G, P, 3): each point in each grasp's frame
+        local = np.einsum("gpk,gkj->gpj", points[None, :, :] - origins[:, None, :], rotations)
+        x, y = local[..., 0], local[..., 1]
+        slab = (np.abs(local[..., 2]) <= half_breadth) & (np.abs(y) <= half_opening)
+        inner = slab & (x >= -pad) & (x < -pad / 2)
+        outer = slab & (x >= -pad / 2) & (x <= 0.0)
+        beyond = slab & (x > 0.0) & (x <= BEYOND_FINGERTIPS)
+        tapers[rows, 0] = _extent(y, outer) - _extent(y, inner)
+        tapers[rows, 1] = _extent(y, beyond) - _extent(y, inner | outer)
+    return tapers
 
 
 def grasp_features(batch: GraspBatch, objects: list[ObjectCloud], gripper: GripperGeometry) -> np.ndarray:
@@ -91,15 +148,37 @@ def grasp_features(batch: GraspBatch, objects: list[ObjectCloud], gripper: Gripp
         batch.widths,
         object_tops(batch, objects),
         gripper.max_width,
+        fingertip_tapers(batch, objects, gripper),
     )
 
 
+def model_columns(model: OnnxModel) -> list[int]:
+    """The columns of ``FEATURE_NAMES`` the model reads, in its order: its card's
+    ``feature_names`` (a model trained before a feature was added reads the ones it knew)."""
+    names = model.card.get("feature_names", list(FEATURE_NAMES))
+    unknown = [n for n in names if n not in FEATURE_NAMES]
+    if unknown:
+        raise ValueError(f"success model reads features this service does not compute: {unknown}")
+    return [FEATURE_NAMES.index(n) for n in names]
+
+
 def predict_success(model: OnnxModel, features: np.ndarray) -> np.ndarray:
-    """(N,) float32 p_success of the rows of ``features`` (the ``success_mlp`` network, one call)."""
+    """(N,) float32 p_success of the rows of ``features`` (all of ``FEATURE_NAMES``; the
+    ``success_mlp`` network, one call, on the columns its card names)."""
     if len(features) == 0:
         return np.zeros(0, np.float32)
+    features = np.asarray(features)[:, model_columns(model)]
     out = model.run({"features": np.ascontiguousarray(features, dtype=np.float32)})
     return np.clip(np.asarray(out, dtype=np.float32).reshape(len(features)), 0.0, 1.0)
 
 
-__all__ = ["FEATURE_NAMES", "features_from", "grasp_features", "object_tops", "predict_success"]
+__all__ = [
+    "BEYOND_FINGERTIPS",
+    "FEATURE_NAMES",
+    "features_from",
+    "fingertip_tapers",
+    "grasp_features",
+    "model_columns",
+    "object_tops",
+    "predict_success",
+]
