@@ -5,7 +5,7 @@
 - ``models.success_mlp.train`` trains on a synthetic trials file, exports a model
   the server's loader takes, whose onnxruntime output matches torch, and which
   has learnt what the synthetic labels depend on;
-- the shipped ``success_mlp/v1`` card's metrics and threshold, and its parity on
+- the shipped ``success_mlp/v2`` card's metrics and threshold, and its parity on
   features built from a real plan;
 - the scorer in the pipeline: it ranks by p_success, declines below the card's
   default, and is the request's error on a server without the model; end to end
@@ -30,10 +30,16 @@ from models.success_mlp.network import Probability, SuccessMLP
 from service.core.errors import InvalidArgument
 from service.core.grasp import GraspBatch
 from service.core.gripper import BAXTER_ELECTRIC
-from service.core.params import DeclineParams, PlanOptions, ScoreParams
+from service.core.params import DeclineParams, Limits, PlanOptions, ScoreParams
 from service.pipeline.objects import ObjectCloud
-from service.pipeline.run import plan
-from service.pipeline.success_features import FEATURE_NAMES, features_from, fingertip_tapers, predict_success
+from service.pipeline.run import plan, sample_scene, segment_scene, validate_points
+from service.pipeline.success_features import (
+    BEYOND_FINGERTIPS,
+    FEATURE_NAMES,
+    features_from,
+    fingertip_tapers,
+    predict_success,
+)
 from service.runtime.model_slots import REPO_MODELS_DIR, LoadedModels, load_models
 from service.runtime.onnx_model import OnnxModel
 
@@ -94,8 +100,43 @@ def test_the_tapers_see_an_object_widen_towards_the_fingertips_and_past_them() -
     assert np.allclose(features[:, FEATURE_NAMES.index("taper_beyond")], tapers[:, 1] / 0.05, atol=1e-6)
 
 
+def _tapers_by_numpy(batch: GraspBatch, objects: list[ObjectCloud], gripper=BAXTER_ELECTRIC) -> np.ndarray:
+    """``fingertip_tapers`` as whole-array numpy: every point in every grasp's frame at once."""
+
+    def extent(y: np.ndarray, inside: np.ndarray) -> np.ndarray:
+        top, bottom = np.where(inside, y, -np.inf).max(axis=1), np.where(inside, y, np.inf).min(axis=1)
+        return np.where(inside.any(axis=1), top - bottom, 0.0)
+
+    tapers = np.zeros((len(batch), 2))
+    pad = gripper.pad_length
+    for obj in objects:
+        rows = np.flatnonzero(batch.object_ids == obj.id)
+        local = np.einsum(
+            "gpk,gkj->gpj", obj.points[None] - batch.positions[rows][:, None], batch.rotation_matrices[rows]
+        )
+        x, y = local[..., 0], local[..., 1]
+        slab = (np.abs(local[..., 2]) <= gripper.finger_breadth / 2) & (np.abs(y) <= gripper.max_width / 2)
+        inner, outer = slab & (x >= -pad) & (x < -pad / 2), slab & (x >= -pad / 2) & (x <= 0.0)
+        past = slab & (x > 0.0) & (x <= BEYOND_FINGERTIPS)
+        tapers[rows, 0] = extent(y, outer) - extent(y, inner)
+        tapers[rows, 1] = extent(y, past) - extent(y, inner | outer)
+    return tapers
+
+
+def test_the_compiled_tapers_are_the_numpy_ones_on_a_real_plans_grasps() -> None:
+    scene = table_scene()
+    options = PlanOptions(score=ScoreParams(scorer="analytic"), decline=DeclineParams(check_width=False))
+    segmented = segment_scene(validate_points(scene, Limits()), options)
+    sampled = sample_scene(segmented, options, np.random.default_rng(0))
+    batch = sampled.candidates
+    assert len(batch) > 50
+    compiled = fingertip_tapers(batch, sampled.grasp_objects, BAXTER_ELECTRIC)
+    reference = _tapers_by_numpy(batch, sampled.grasp_objects)
+    assert np.abs(compiled - reference).max() <= 1e-9 and np.abs(reference).max() > 1e-3
+
+
 def test_a_model_reads_the_features_its_card_names() -> None:
-    model = OnnxModel(SHIPPED)
+    model = OnnxModel(BEFORE_TAPERS)
     rows = np.random.default_rng(0).uniform(0, 1, (4, len(FEATURE_NAMES))).astype(np.float32)
     names = model.card["feature_names"]
     own = np.ascontiguousarray(rows[:, [FEATURE_NAMES.index(n) for n in names]])
@@ -151,7 +192,9 @@ def test_the_success_mlp_trains_exports_and_the_server_loader_reads_what_it_lear
 
 
 # The shipped model --------------------------------------------------------------------
-SHIPPED = REPO_MODELS_DIR / "success_mlp" / "v1"
+SHIPPED = REPO_MODELS_DIR / "success_mlp" / "v2"
+# The model before the tapers: 11 of the features, read by name from its card.
+BEFORE_TAPERS = REPO_MODELS_DIR / "success_mlp" / "v1"
 
 
 def test_the_shipped_card_matches_its_graph_and_its_network_on_a_real_plan() -> None:
@@ -170,11 +213,11 @@ def test_the_shipped_card_matches_its_graph_and_its_network_on_a_real_plan() -> 
 
 
 def test_the_success_scorer_ranks_by_p_success_and_declines_below_the_cards_default() -> None:
-    models = load_models({"success_model": "success_mlp/v1"})
+    models = load_models({"success_model": "success_mlp/v2"})
     result = plan(table_scene(), PlanOptions(score=SUCCESS), models=models)
     p = result.grasps.p_success
     assert len(p) > 0 and ((p > 0) & (p <= 1)).all() and (np.diff(p) <= 1e-7).all()
-    assert result.versions["success_model"] == "success_mlp/v1" and "score.success" in result.timings_ms
+    assert result.versions["success_model"] == "success_mlp/v2" and "score.success" in result.timings_ms
     assert "grasp_success" not in result.versions  # the calibration gave this plan nothing
     # The card's default applies when the request sets none: an object is declined exactly when
     # its best p_success is below it.
@@ -227,7 +270,7 @@ def test_the_success_scorer_on_both_transports(server: LocalServer) -> None:
         for response in responses:
             p = [g["p_success"] for g in response["grasps"]]
             assert p and all(0.0 < v <= 1.0 for v in p) and all(a >= b for a, b in zip(p, p[1:])), p
-            assert response["versions"]["success_model"] == "success_mlp/v1"
+            assert response["versions"]["success_model"] == "success_mlp/v2"
         assert [g["p_success"] for g in responses[0]["grasps"]] == [g["p_success"] for g in responses[1]["grasps"]]
         for client in (rest, grpc_):  # an unknown scorer names the field and what is known
             with pytest.raises(PlanError) as error:

@@ -46,6 +46,7 @@ training and serving compute them with the same code.
 
 from __future__ import annotations
 
+import numba
 import numpy as np
 
 from service.core.grasp import GraspBatch
@@ -105,37 +106,69 @@ def object_tops(batch: GraspBatch, objects: list[ObjectCloud]) -> np.ndarray:
     return np.asarray([top[int(i)] for i in batch.object_ids], dtype=np.float64)
 
 
-def _extent(y: np.ndarray, inside: np.ndarray) -> np.ndarray:
-    """(G,) max - min of ``y`` (G, P) over the points ``inside`` (G, P); 0 where none is."""
-    top = np.where(inside, y, -np.inf).max(axis=1)
-    bottom = np.where(inside, y, np.inf).min(axis=1)
-    return np.where(inside.any(axis=1), top - bottom, 0.0)
+# Sentinels for the kernel's running extremes: finite, since fastmath assumes no infinities.
+_FAR = 1e9
+
+
+# One loop per grasp over its object's points, as the jaw check does (``jaw_check``): a
+# (G, P, 3) numpy version of the same tests cost ~5x the rest of the score stage.
+@numba.njit(cache=True, nogil=True, fastmath=True)
+def _tapers(
+    points: np.ndarray, origins: np.ndarray, rotations: np.ndarray, limits: np.ndarray, out: np.ndarray
+) -> None:
+    half_breadth, half_opening, pad, beyond_length = limits[0], limits[1], limits[2], limits[3]
+    px, py, pz = points[0], points[1], points[2]
+    for c in range(origins.shape[0]):
+        ox, oy, oz = origins[c, 0], origins[c, 1], origins[c, 2]
+        xx, xy, xz = rotations[c, 0, 0], rotations[c, 1, 0], rotations[c, 2, 0]
+        yx, yy, yz = rotations[c, 0, 1], rotations[c, 1, 1], rotations[c, 2, 1]
+        zx, zy, zz = rotations[c, 0, 2], rotations[c, 1, 2], rotations[c, 2, 2]
+        inner_lo, inner_hi, outer_lo, outer_hi, past_lo, past_hi = _FAR, -_FAR, _FAR, -_FAR, _FAR, -_FAR
+        for i in range(px.shape[0]):
+            dx, dy, dz = px[i] - ox, py[i] - oy, pz[i] - oz
+            lx = dx * xx + dy * xy + dz * xz
+            ly = dx * yx + dy * yy + dz * yz
+            lz = abs(dx * zx + dy * zy + dz * zz)
+            slab = (lz <= half_breadth) & (abs(ly) <= half_opening)
+            inner = slab & (lx >= -pad) & (lx < -pad / 2)
+            outer = slab & (lx >= -pad / 2) & (lx <= 0.0)
+            past = slab & (lx > 0.0) & (lx <= beyond_length)
+            inner_lo, inner_hi = min(inner_lo, ly if inner else _FAR), max(inner_hi, ly if inner else -_FAR)
+            outer_lo, outer_hi = min(outer_lo, ly if outer else _FAR), max(outer_hi, ly if outer else -_FAR)
+            past_lo, past_hi = min(past_lo, ly if past else _FAR), max(past_hi, ly if past else -_FAR)
+        inner_extent = inner_hi - inner_lo if inner_hi >= inner_lo else 0.0
+        outer_extent = outer_hi - outer_lo if outer_hi >= outer_lo else 0.0
+        past_extent = past_hi - past_lo if past_hi >= past_lo else 0.0
+        pads_hi, pads_lo = max(inner_hi, outer_hi), min(inner_lo, outer_lo)
+        pads_extent = pads_hi - pads_lo if pads_hi >= pads_lo else 0.0
+        out[c, 0] = outer_extent - inner_extent
+        out[c, 1] = past_extent - pads_extent
 
 
 def fingertip_tapers(batch: GraspBatch, objects: list[ObjectCloud], gripper: GripperGeometry) -> np.ndarray:
     """(N, 2) m per grasp, on its object's points in the grasp frame (x approach, y closing,
     origin between the fingertips) within the pads' breadth (|z| <= breadth / 2) and the
     max opening (|y| <= max_width / 2): the extent along y over x in [-pad/2, 0] minus that
-    over [-pad, -pad/2), and over (0, BEYOND_FINGERTIPS] minus that over [-pad, 0]."""
+    over [-pad, -pad/2), and over (0, BEYOND_FINGERTIPS] minus that over [-pad, 0]
+    (an extent over no point is 0)."""
     tapers = np.zeros((len(batch), 2))
     points_of = {obj.id: obj.points for obj in objects}
     ids = batch.object_ids.astype(np.int64)
-    half_breadth, half_opening, pad = gripper.finger_breadth / 2, gripper.max_width / 2, gripper.pad_length
+    limits = np.array([gripper.finger_breadth / 2, gripper.max_width / 2, gripper.pad_length, BEYOND_FINGERTIPS])
     for object_id in np.unique(ids):
         rows = np.flatnonzero(ids == object_id)
         points = points_of.get(int(object_id))
         if points is None or len(points) == 0:
             continue
-        rotations, origins = batch.rotation_matrices[rows], batch.positions[rows]
-        # (G, P, 3): each point in each grasp's frame
-        local = np.einsum("gpk,gkj->gpj", points[None, :, :] - origins[:, None, :], rotations)
-        x, y = local[..., 0], local[..., 1]
-        slab = (np.abs(local[..., 2]) <= half_breadth) & (np.abs(y) <= half_opening)
-        inner = slab & (x >= -pad) & (x < -pad / 2)
-        outer = slab & (x >= -pad / 2) & (x <= 0.0)
-        beyond = slab & (x > 0.0) & (x <= BEYOND_FINGERTIPS)
-        tapers[rows, 0] = _extent(y, outer) - _extent(y, inner)
-        tapers[rows, 1] = _extent(y, beyond) - _extent(y, inner | outer)
+        out = np.zeros((len(rows), 2))
+        _tapers(
+            np.ascontiguousarray(np.asarray(points, dtype=np.float64).T),
+            np.ascontiguousarray(batch.positions[rows], dtype=np.float64),
+            np.ascontiguousarray(batch.rotation_matrices[rows], dtype=np.float64),
+            limits,
+            out,
+        )
+        tapers[rows] = out
     return tapers
 
 
