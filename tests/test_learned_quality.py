@@ -218,7 +218,7 @@ def test_scorers_through_the_real_server(server, rest_client, grpc_client, scene
             [g["score"] for g in grpc_response["grasps"]], abs=1e-5
         )
     default = rest_client.plan(scene_points, {"seed": 1})  # the server loads the executed-success model
-    assert default["versions"]["scorer"] == "success" and default["versions"]["success_model"] == "success_mlp/v1"
+    assert default["versions"]["scorer"] == "success" and default["versions"]["success_model"] == "success_mlp/v2"
     assert "grasp_quality" in default["versions"]
     for client in (rest_client, grpc_client):
         with pytest.raises(PlanError) as error:
