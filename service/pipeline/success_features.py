@@ -32,9 +32,9 @@ taper_beyond            its extent in the 15 mm past the fingertips minus that
 The two tapers are there for the failure the pose alone does not explain: an
 object that widens towards the fingertips or past them is squeezed out along the
 approach as the jaws close. From above, that pushes it into the table, which
-holds it; from the side it slides away, and the pads touch it for a moment only.
-That is what the executed tilted grasps on the held-out family showed at the
-limit of the opening (an object 5.5-5.7 cm across whose narrow side is tilted).
+holds it; from the side it slides away. The side grasps that fail in the bench
+are on objects at the limit of the opening lying with their narrow side tilted
+(``graspd bench sim`` summary's pose table), where this is the likely mechanism.
 They are measured on the grasp's object as the sampler sees it (observed points
 plus the inferred hidden sides), in the grasp frame, over the pads' breadth.
 
