@@ -111,7 +111,10 @@ _FAR = 1e9
 
 
 # One loop per grasp over its object's points, as the jaw check does (``jaw_check``): a
-# (G, P, 3) numpy version of the same tests cost ~5x the rest of the score stage.
+# (G, P, 3) numpy version of the same tests cost ~5x the rest of the score stage. The
+# regions are 0/1 factors that push a point outside them to +-_FAR rather than selects,
+# which the compiler vectorises (half the time a point of the select form); a point
+# inside adds exactly 0.0, so the extremes are the points' own coordinates.
 @numba.njit(cache=True, nogil=True, fastmath=True)
 def _tapers(
     points: np.ndarray, origins: np.ndarray, rotations: np.ndarray, limits: np.ndarray, out: np.ndarray
@@ -129,13 +132,13 @@ def _tapers(
             lx = dx * xx + dy * xy + dz * xz
             ly = dx * yx + dy * yy + dz * yz
             lz = abs(dx * zx + dy * zy + dz * zz)
-            slab = (lz <= half_breadth) & (abs(ly) <= half_opening)
-            inner = slab & (lx >= -pad) & (lx < -pad / 2)
-            outer = slab & (lx >= -pad / 2) & (lx <= 0.0)
-            past = slab & (lx > 0.0) & (lx <= beyond_length)
-            inner_lo, inner_hi = min(inner_lo, ly if inner else _FAR), max(inner_hi, ly if inner else -_FAR)
-            outer_lo, outer_hi = min(outer_lo, ly if outer else _FAR), max(outer_hi, ly if outer else -_FAR)
-            past_lo, past_hi = min(past_lo, ly if past else _FAR), max(past_hi, ly if past else -_FAR)
+            slab = np.float64((lz <= half_breadth) & (abs(ly) <= half_opening))
+            away_inner = (1.0 - slab * np.float64((lx >= -pad) & (lx < -pad / 2))) * _FAR
+            away_outer = (1.0 - slab * np.float64((lx >= -pad / 2) & (lx <= 0.0))) * _FAR
+            away_past = (1.0 - slab * np.float64((lx > 0.0) & (lx <= beyond_length))) * _FAR
+            inner_lo, inner_hi = min(inner_lo, ly + away_inner), max(inner_hi, ly - away_inner)
+            outer_lo, outer_hi = min(outer_lo, ly + away_outer), max(outer_hi, ly - away_outer)
+            past_lo, past_hi = min(past_lo, ly + away_past), max(past_hi, ly - away_past)
         inner_extent = inner_hi - inner_lo if inner_hi >= inner_lo else 0.0
         outer_extent = outer_hi - outer_lo if outer_hi >= outer_lo else 0.0
         past_extent = past_hi - past_lo if past_hi >= past_lo else 0.0
