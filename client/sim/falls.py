@@ -6,7 +6,7 @@
     to close (or, with the floating gripper, it was touched at the pre-grasp, which
     ends the attempt as a ``collision``): the hand ran into it on the way in.
 ``merged_segment``
-    the segment the grasp was planned on held at least ``MERGED_SHARE`` (20 %) of the
+    the segment the grasp was planned on held at least ``SPLIT_MERGE_FRACTION`` (20 %) of the
     observed points of two or more bodies (the bench's merge criterion): the plan
     took two objects for one, so the order and the grasp were about the wrong shape.
 ``wrong_relation``
@@ -40,7 +40,6 @@ FallCause = Literal["approach", "merged_segment", "wrong_relation", "order_ignor
 FALL_CAUSES: tuple[FallCause, ...] = ("approach", "merged_segment", "wrong_relation", "order_ignored", "grasp")
 
 APPROACH_MOVED = 0.005  # m; target_moved_mm uses the same bound in client/sim/README.md
-MERGED_SHARE = SPLIT_MERGE_FRACTION  # ground_truth.match_segments' merge criterion
 # (target, other) classes of relations_truth.pair_relation where other rests on target
 RESTS_ON_TARGET = ("UD", "SL")
 
@@ -80,7 +79,7 @@ def segment_of_body(
 
 
 def is_merged(shares: Mapping[int, float]) -> bool:
-    return sum(share >= MERGED_SHARE for share in shares.values()) >= 2
+    return sum(share >= SPLIT_MERGE_FRACTION for share in shares.values()) >= 2
 
 
 def plan_says_rests_on(objects: Sequence[Mapping[str, Any]], target_segment: int, other_segment: int | None) -> bool:

@@ -209,6 +209,8 @@ def _view_trials(
     mu_class, _, hard = mesh_labels(oracle, trials, score_params.friction_grid)
 
     completed = np.concatenate([o.points for o in sampled.grasp_objects])
+    tops = object_tops(trials, sampled.grasp_objects)
+    tapers = fingertip_tapers(trials, sampled.grasp_objects, gripper)
     crop_observed, _ = closing_region_points(scene.object_points, trials, gripper)
     crop_completed, _ = closing_region_points(completed, trials, gripper)
     return {
@@ -230,9 +232,9 @@ def _view_trials(
         "metrics": trials.metrics.astype(np.float32),
         "rotation": trials.rotation_matrices.astype(np.float32),
         "position": trials.positions.astype(np.float32),
-        "object_top": object_tops(trials, sampled.grasp_objects).astype(np.float32),
-        "tapers": fingertip_tapers(trials, sampled.grasp_objects, gripper).astype(np.float32),
-        "features": grasp_features(trials, sampled.grasp_objects, gripper),
+        "object_top": tops.astype(np.float32),
+        "tapers": tapers.astype(np.float32),
+        "features": grasp_features(trials, sampled.grasp_objects, gripper, tops, tapers),
         "class_probabilities": probabilities[rows].astype(np.float32),
         "observed_count": counts[rows].astype(np.int64),
     }

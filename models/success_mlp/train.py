@@ -154,11 +154,27 @@ def top1(scores: np.ndarray, success: np.ndarray, view: np.ndarray) -> dict[str,
     return {"views": len(firsts), "success": float(success[firsts].mean()) if len(firsts) else float("nan")}
 
 
+# The ablations: the same network on a subset of the features, on the held-out family
+# (metrics key -> the card's row label, the features it reads).
+ABLATIONS: dict[str, tuple[str, tuple[str, ...]]] = {
+    "held_out_family_metrics_only": ("the five metrics only", METRIC_NAMES),
+    "held_out_family_without_tapers": (
+        "without the two tapers",
+        tuple(n for n in FEATURE_NAMES if not n.startswith("taper")),
+    ),
+}
+
+
+def scored(p: np.ndarray, success: np.ndarray, view: np.ndarray) -> dict[str, Any]:
+    """Calibration and top-1 of probabilities ``p`` on rows with these outcomes and views."""
+    return calibration_metrics(p, success) | {"top1": top1(p, success, view)}
+
+
 def evaluate(p: np.ndarray, analytic_p: np.ndarray, rows: TrialRows, mask: np.ndarray) -> dict[str, Any]:
     """The model's p and the calibrated analytic score on the same offered rows."""
     y, view = rows.success[mask], rows.view[mask]
     return {
-        "success_mlp": calibration_metrics(p[mask], y) | {"top1": top1(p[mask], y, view)},
+        "success_mlp": scored(p[mask], y, view),
         "analytic": calibration_metrics(analytic_p[mask], y) | {"top1": top1(rows.analytic_score[mask], y, view)},
     }
 
@@ -185,16 +201,6 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
     p_val = predict(net, X)
     metrics["validation"] = evaluate(p_val, analytic_p(data), data, is_val & data.offered)
 
-    # Ablations: the same network on the five analytic metrics only, and without the tapers.
-    metric_columns = [FEATURE_NAMES.index(n) for n in METRIC_NAMES]
-    ablated, _ = fit_network(
-        X[fit_rows][:, metric_columns], y[fit_rows], X[val_rows][:, metric_columns], y[val_rows], args
-    )
-    no_taper_columns = [i for i, n in enumerate(FEATURE_NAMES) if not n.startswith("taper")]
-    no_taper, _ = fit_network(
-        X[fit_rows][:, no_taper_columns], y[fit_rows], X[val_rows][:, no_taper_columns], y[val_rows], args
-    )
-
     # The decline default: per validation view, the offered grasp the model ranks first.
     offered_val = np.flatnonzero(is_val & data.offered)
     firsts = offered_val[first_per_view(p_val[offered_val], data.view[offered_val])]
@@ -210,14 +216,11 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
     if test is not None:
         p_test, analytic_p_test = predict(net, test.features), analytic_p(test)
         metrics["held_out_family"] = evaluate(p_test, analytic_p_test, test, test.offered)
-        p_ablated = predict(ablated, test.features[:, metric_columns])
-        metrics["held_out_family_metrics_only"] = calibration_metrics(
-            p_ablated[test.offered], test.success[test.offered]
-        ) | {"top1": top1(p_ablated[test.offered], test.success[test.offered], test.view[test.offered])}
-        p_no_taper = predict(no_taper, test.features[:, no_taper_columns])
-        metrics["held_out_family_without_tapers"] = calibration_metrics(
-            p_no_taper[test.offered], test.success[test.offered]
-        ) | {"top1": top1(p_no_taper[test.offered], test.success[test.offered], test.view[test.offered])}
+        for key, (_, names) in ABLATIONS.items():  # each fit seeds itself: the order does not matter
+            columns = [FEATURE_NAMES.index(n) for n in names]
+            ablated, _ = fit_network(X[fit_rows][:, columns], y[fit_rows], X[val_rows][:, columns], y[val_rows], args)
+            p_ablated = predict(ablated, test.features[:, columns])[test.offered]
+            metrics[key] = scored(p_ablated, test.success[test.offered], test.view[test.offered])
         offered = np.flatnonzero(test.offered)
         firsts_test = offered[first_per_view(p_test[offered], test.view[offered])]
         metrics["threshold_table_held_out_family"] = threshold_table(p_test[firsts_test], test.success[firsts_test])
@@ -270,13 +273,7 @@ def export(net: SuccessMLP, X_check: np.ndarray, out: Path, metrics: dict[str, A
     card |= {
         "metrics": {
             key: metrics[key]
-            for key in (
-                "validation",
-                "held_out_family",
-                "held_out_family_metrics_only",
-                "held_out_family_without_tapers",
-                "held_out_family_trials",
-            )
+            for key in ("validation", "held_out_family", *ABLATIONS, "held_out_family_trials")
             if key in metrics
         }
         | {"onnx_parity_max_abs": parity, "latency": latency},
@@ -337,12 +334,11 @@ def model_card(card: dict[str, Any], metrics: dict[str, Any], args: argparse.Nam
             continue
         lines.append(_row(f"success_mlp, {split.replace('_', ' ')}", metrics[split]["success_mlp"]))
         lines.append(_row(f"analytic ({ANALYTIC_CALIBRATION}), {split.replace('_', ' ')}", metrics[split]["analytic"]))
-    if "held_out_family_metrics_only" in metrics:
-        lines.append(_row("ablation: the five metrics only, held-out family", metrics["held_out_family_metrics_only"]))
-    if "held_out_family_without_tapers" in metrics:
-        lines.append(
-            _row("ablation: without the two tapers, held-out family", metrics["held_out_family_without_tapers"])
-        )
+    lines += [
+        _row(f"ablation: {label}, held-out family", metrics[key])
+        for key, (label, _) in ABLATIONS.items()
+        if key in metrics
+    ]
     lines += [
         "",
         "Declining the first-ranked grasp of a view below a threshold, validation objects:",
@@ -393,17 +389,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.report is not None:
         args.report.parent.mkdir(parents=True, exist_ok=True)
         args.report.write_text(json.dumps(metrics, indent=2) + "\n")
-    shown = {
-        k: metrics[k]
-        for k in (
-            "fit",
-            "validation",
-            "held_out_family",
-            "held_out_family_metrics_only",
-            "held_out_family_without_tapers",
-        )
-        if k in metrics
-    }
+    shown = {k: metrics[k] for k in ("fit", "validation", "held_out_family", *ABLATIONS) if k in metrics}
     print(json.dumps(shown | {"default_min_p_success": metrics["default_min_p_success"]}, indent=2))
     return 0
 

@@ -175,16 +175,24 @@ def fingertip_tapers(batch: GraspBatch, objects: list[ObjectCloud], gripper: Gri
     return tapers
 
 
-def grasp_features(batch: GraspBatch, objects: list[ObjectCloud], gripper: GripperGeometry) -> np.ndarray:
-    """The success model's input for every grasp of a scored batch (table frame)."""
+def grasp_features(
+    batch: GraspBatch,
+    objects: list[ObjectCloud],
+    gripper: GripperGeometry,
+    tops: np.ndarray | None = None,
+    tapers: np.ndarray | None = None,
+) -> np.ndarray:
+    """The success model's input for every grasp of a scored batch (table frame). ``tops``
+    and ``tapers``: ``object_tops`` and ``fingertip_tapers`` of the batch where the caller
+    has them already (computed here otherwise)."""
     return features_from(
         batch.metrics,
         batch.rotation_matrices,
         batch.positions,
         batch.widths,
-        object_tops(batch, objects),
+        object_tops(batch, objects) if tops is None else tops,
         gripper.max_width,
-        fingertip_tapers(batch, objects, gripper),
+        fingertip_tapers(batch, objects, gripper) if tapers is None else tapers,
     )
 
 
