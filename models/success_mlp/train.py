@@ -371,8 +371,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--test", type=Path, default=None, help="trials of the held-out family (.npz)")
     parser.add_argument("--export", type=Path, default=None, help="model directory to write (models/success_mlp/v2)")
     parser.add_argument("--epochs", type=int, default=2000)
-    # Chosen on the validation objects (ROC AUC, 5 seeds): lr 0.001 / weight decay 0.01 gave
-    # 0.826 +- 0.002 against 0.795 +- 0.017 at 0.01 / 0.001, which stopped after 11-32 epochs.
+    # Chosen on the validation objects: on data/grasp_trials_v3, --lr 0.01 --weight-decay 0.001
+    # stopped at epoch 28 with a validation ROC AUC of 0.809; these defaults at epoch 294, 0.828
+    # (the reports' fit.best_epoch and validation.success_mlp.auc).
     parser.add_argument("--lr", type=float, default=0.001)
     parser.add_argument("--weight-decay", type=float, default=0.01)
     parser.add_argument("--seed", type=int, default=0)

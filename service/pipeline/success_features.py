@@ -110,11 +110,12 @@ def object_tops(batch: GraspBatch, objects: list[ObjectCloud]) -> np.ndarray:
 _FAR = 1e9
 
 
-# One loop per grasp over its object's points, as the jaw check does (``jaw_check``): a
-# (G, P, 3) numpy version of the same tests cost ~5x the rest of the score stage. The
-# regions are 0/1 factors that push a point outside them to +-_FAR rather than selects,
-# which the compiler vectorises (half the time a point of the select form); a point
-# inside adds exactly 0.0, so the extremes are the points' own coordinates.
+# One loop per grasp over its object's points, as the jaw check does (``jaw_check``),
+# instead of a (G, P, 3) array of every point in every grasp's frame. The regions are 0/1
+# factors that push a point outside them to +-_FAR rather than selects, which the compiler
+# vectorises (``score.success`` in ``scripts/compare_latency.sh``: 6.0 ms against 8.1 with
+# selects on the standard scene); a point inside adds exactly 0.0, so the extremes are the
+# points' own coordinates.
 @numba.njit(cache=True, nogil=True, fastmath=True)
 def _tapers(
     points: np.ndarray, origins: np.ndarray, rotations: np.ndarray, limits: np.ndarray, out: np.ndarray
