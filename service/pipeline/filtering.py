@@ -19,6 +19,7 @@ from scipy.spatial import cKDTree
 from service.core.arrays import in_box
 from service.core.errors import InvalidArgument
 from service.core.params import FilterParams
+from service.pipeline.voxel_grid import voxel_means
 
 # Neighbours the outlier rule's mean distance is taken over, at most.
 OUTLIER_NEIGHBOURS = 32
@@ -54,11 +55,16 @@ def crop_to_workspace(points: np.ndarray, params: FilterParams) -> np.ndarray:
 def voxel_downsample_colored(
     points: np.ndarray, colors: np.ndarray, voxel_size: float
 ) -> tuple[np.ndarray, np.ndarray]:
-    """``voxel_downsample`` with each voxel's mean colour beside its mean point: Open3D
-    averages both in one pass, and the points are the same as without colours (tested)."""
-    if voxel_size <= 0:
+    """``voxel_downsample`` with each voxel's mean colour beside its mean point, averaged in
+    the same pass; the points are the same as without colours (tested)."""
+    if voxel_size <= 0 or len(points) == 0:
         return points, colors
     check_voxel_grid_extent(points, voxel_size)
+    compiled = voxel_means(points, voxel_size, colors)
+    if compiled is not None:
+        means, mean_colors = compiled
+        assert mean_colors is not None
+        return means, mean_colors
     pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
     pcd.colors = o3d.utility.Vector3dVector(colors)
     down = pcd.voxel_down_sample(voxel_size)
@@ -66,20 +72,15 @@ def voxel_downsample_colored(
 
 
 def voxel_downsample(points: np.ndarray, voxel_size: float) -> np.ndarray:
-    """Open3D's voxel grid: the mean of the points in each ``voxel_size`` cube.
-
-    A compiled one-pass grid with the same means to the bit (7503686) was faster in
-    ad-hoc timings and is not used yet: it cannot hand the
-    voxels on in Open3D's (hash-table) order, and any other order re-draws the seeded
-    samples. In ``graspd bench sim --scene single --rounds 100 --family held_out
-    --planners success`` at seeds 2026-2028, the rounds whose first grasp changed under a
-    grid-index order went worse 15 times and better 3 (success on fitting objects 88.1%
-    -> 85.5% pooled): grid order biases something (not found). Under a hashed order
-    (Fibonacci hash of the voxel key) they went worse 8 times and better 4, 88.1% ->
-    87.5% pooled, which looks safe; more seeds before it goes in."""
-    if voxel_size <= 0:
+    """Open3D's voxel grid: the mean of the points in each ``voxel_size`` cube, in Open3D's
+    order, by the compiled grid of ``service.pipeline.voxel_grid`` (the same array to the
+    bit, at a fraction of the time) where it can replay that order, else by Open3D."""
+    if voxel_size <= 0 or len(points) == 0:
         return points
     check_voxel_grid_extent(points, voxel_size)
+    compiled = voxel_means(points, voxel_size)
+    if compiled is not None:
+        return compiled[0]
     pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
     return np.asarray(pcd.voxel_down_sample(voxel_size).points)
 
