@@ -59,12 +59,12 @@ def voxel_downsample_colored(
     the same pass; the points are the same as without colours (tested)."""
     if voxel_size <= 0 or len(points) == 0:
         return points, colors
-    check_voxel_grid_extent(points, voxel_size)
     compiled = voxel_means(points, voxel_size, colors)
     if compiled is not None:
         means, mean_colors = compiled
         assert mean_colors is not None
         return means, mean_colors
+    check_voxel_grid_extent(points, voxel_size)
     pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
     pcd.colors = o3d.utility.Vector3dVector(colors)
     down = pcd.voxel_down_sample(voxel_size)
@@ -77,10 +77,10 @@ def voxel_downsample(points: np.ndarray, voxel_size: float) -> np.ndarray:
     bit, at a fraction of the time) where it can replay that order, else by Open3D."""
     if voxel_size <= 0 or len(points) == 0:
         return points
-    check_voxel_grid_extent(points, voxel_size)
-    compiled = voxel_means(points, voxel_size)
+    compiled = voxel_means(points, voxel_size)  # None for a grid too wide for it (checked below)
     if compiled is not None:
         return compiled[0]
+    check_voxel_grid_extent(points, voxel_size)
     pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
     return np.asarray(pcd.voxel_down_sample(voxel_size).points)
 

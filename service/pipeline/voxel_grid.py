@@ -96,7 +96,7 @@ def _replayed(
     low, high = _column_bounds(points)
     low -= voxel_size * 0.5
     if float(((high - low) / voxel_size).max()) >= 2**21 - 1:
-        return None  # wider than the table's key packs (10 km at 5 mm voxels)
+        return None  # wider than the table's key packs (10 km at 5 mm voxels; Open3D's int32 grid is checked then)
     with_colors = colors is not None
     values = np.ascontiguousarray(colors, dtype=np.float64) if with_colors else np.zeros((0, 3))
     means, mean_colors, hashes = _voxel_sums(points, values, low, float(voxel_size), with_colors)
@@ -130,7 +130,9 @@ def open3d_order_holds() -> bool:
     return bool(holds)
 
 
-@numba.njit(cache=True, nogil=True)
+# fastmath only lets the min / max reductions vectorise (they are exact either way);
+# the caller's points are finite.
+@numba.njit(cache=True, nogil=True, fastmath=True)
 def _column_bounds(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     # Per-axis minimum and maximum in one pass (numpy's axis-0 reductions of an (N, 3)
     # array are slow).
@@ -158,14 +160,10 @@ def _voxel_sums(
     points: np.ndarray, colors: np.ndarray, low: np.ndarray, voxel_size: float, with_colors: bool
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     # One pass with an open-addressing table from voxel to output row, rows in the order
-    # voxels are first met (the order Open3D's map inserts them). A voxel and a mean are
-    # Open3D's expressions, (p - low) / voxel_size floored to int32, the sum in the
-    # points' order over the count; no fastmath, so they are its values to the bit. The
-    # table holds each voxel as one key, i | j << 21 | k << 42 (the caller keeps every
-    # index below 2^21), slotted by Fibonacci hashing: Open3D's own hash collides for one
-    # voxel in three of a table-top view, and a key beside its row in the table is one
-    # cache line a probe. Returns the means, the mean colours (empty without colours)
-    # and each row's Open3D hash (for the order).
+    # voxels are first met (the order Open3D's map inserts them); ``_fill`` does the
+    # pass until the table is half full, this grows the table and lets it go on (an
+    # array reassigned inside the hot loop made the loop twice as slow). Returns the
+    # means, the mean colours (empty without colours) and each row's Open3D hash.
     n = points.shape[0]
     bits = 12
     table_key = np.full(1 << bits, -1, dtype=np.int64)
@@ -174,21 +172,77 @@ def _voxel_sums(
     sums = np.empty((n, 3))
     color_sums = np.empty((n if with_colors else 0, 3))
     counts = np.empty(n, dtype=np.int64)
-    used, row, last = 0, 0, np.int64(-1)
-    for p in range(n):
+    state = np.array([0, 0, 0, -1], dtype=np.int64)  # next point, rows used, current row, its key
+    while state[0] < n:
+        _fill(
+            points,
+            colors,
+            low,
+            voxel_size,
+            with_colors,
+            table_key,
+            table_row,
+            bits,
+            hashes,
+            sums,
+            color_sums,
+            counts,
+            state,
+        )
+        if state[0] < n:
+            bits += 1
+            table_key, table_row = _regrown(table_key, table_row, bits)
+    used = state[1]
+    means = np.empty((used, 3))
+    mean_colors = np.empty((used if with_colors else 0, 3))
+    for r in range(used):
+        for axis in range(3):
+            means[r, axis] = sums[r, axis] / counts[r]
+            if with_colors:
+                mean_colors[r, axis] = color_sums[r, axis] / counts[r]
+    return means, mean_colors, hashes[:used]
+
+
+@numba.njit(cache=True, nogil=True)
+def _fill(
+    points: np.ndarray,
+    colors: np.ndarray,
+    low: np.ndarray,
+    voxel_size: float,
+    with_colors: bool,
+    table_key: np.ndarray,
+    table_row: np.ndarray,
+    bits: int,
+    hashes: np.ndarray,
+    sums: np.ndarray,
+    color_sums: np.ndarray,
+    counts: np.ndarray,
+    state: np.ndarray,
+) -> None:
+    # The points from state[0] on, until the last or until a new voxel would fill the
+    # table past half. A voxel and a mean are Open3D's expressions, (p - low) /
+    # voxel_size floored to int32, the sum in the points' order over the count; no
+    # fastmath, so they are its values to the bit. The table holds each voxel as one
+    # key, i | j << 21 | k << 42 (the caller keeps every index below 2^21), slotted by
+    # Fibonacci hashing: Open3D's own hash collides for one voxel in three of a
+    # table-top view, and a key beside its row is one cache line a probe.
+    n = points.shape[0]
+    mask = (1 << bits) - 1
+    used, row, last = state[1], state[2], state[3]
+    p = state[0]
+    while p < n:
         i = np.int64(np.int32(np.floor((points[p, 0] - low[0]) / voxel_size)))
         j = np.int64(np.int32(np.floor((points[p, 1] - low[1]) / voxel_size)))
         k = np.int64(np.int32(np.floor((points[p, 2] - low[2]) / voxel_size)))
         key = i | (j << 21) | (k << 42)
         if key != last:  # a scan meets the same voxel again and again
-            if 2 * (used + 1) > table_key.shape[0]:  # keep the table at most half full
-                bits += 1
-                table_key, table_row = _regrown(table_key, table_row, bits)
-            mask = (1 << bits) - 1
             slot = _slot(key, bits)
             while True:
                 held = table_key[slot]
                 if held == -1:
+                    if 2 * (used + 1) > table_key.shape[0]:  # keep the table at most half full
+                        state[0], state[1], state[2], state[3] = p, used, row, last
+                        return
                     row = used
                     used += 1
                     table_key[slot], table_row[slot] = key, row
@@ -210,14 +264,8 @@ def _voxel_sums(
             color_sums[row, 1] += colors[p, 1]
             color_sums[row, 2] += colors[p, 2]
         counts[row] += 1
-    means = np.empty((used, 3))
-    mean_colors = np.empty((used if with_colors else 0, 3))
-    for r in range(used):
-        for axis in range(3):
-            means[r, axis] = sums[r, axis] / counts[r]
-            if with_colors:
-                mean_colors[r, axis] = color_sums[r, axis] / counts[r]
-    return means, mean_colors, hashes[:used]
+        p += 1
+    state[0], state[1], state[2], state[3] = n, used, row, last
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
