@@ -8,16 +8,17 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from scipy.spatial import cKDTree
+from scipy.spatial import ConvexHull, cKDTree
 from scipy.spatial.transform import Rotation
+from shapely.geometry import MultiPoint, Polygon
 
-from service.core.arrays import column_bounds, in_box
+from service.core.arrays import column_bounds, distances_from, in_box
 from service.core.errors import InvalidArgument
 from service.core.grasp import GraspBatch
 from service.core.gripper import BAXTER_ELECTRIC, baxter_geometry_from_urdf, gripper_preset
 from service.core.params import FilterParams, PlanOptions, ScoreParams, SegmentParams, Workspace
 from service.core.transform import Transform
-from service.pipeline import completion, filtering
+from service.pipeline import completion, filtering, objects
 from service.pipeline.filtering import drop_non_finite, mean_distance_outliers, voxel_downsample
 from service.pipeline.run import plan
 from service.pipeline.scoring import force_closure_mu, quality_class, rank_grasps, rotation_distance
@@ -31,6 +32,29 @@ def test_array_helpers_are_numpys_reductions() -> None:
     np.testing.assert_array_equal(hi, points.max(axis=0))
     box = (np.array([-1.0, -0.5, 0.0]), np.array([1.0, 0.5, 2.0]))
     np.testing.assert_array_equal(in_box(points, *box), ((points >= box[0]) & (points <= box[1])).all(axis=1))
+    origin = np.array([0.3, -1.2, 2.5])
+    np.testing.assert_array_equal(distances_from(points, origin), np.linalg.norm(points - origin, axis=1))
+
+
+def test_the_compiled_hull_has_qhulls_corners_and_the_same_rectangles() -> None:
+    rng = np.random.default_rng(3)
+    for trial in range(300):
+        n = int(rng.integers(3, 400))
+        xy = rng.normal(size=(n, 2)) * rng.uniform(0.001, 0.1, 2) + rng.uniform(-1.0, 1.0, 2)
+        if trial % 3 == 1:
+            xy = np.round(xy, 3)  # a grid: duplicates and collinear runs on the hull
+        if trial % 3 == 2:
+            xy[: n // 2, 1] = xy[:, 1].min()  # a flat side of many collinear points
+        corners = ConvexHull(xy).vertices
+        ours = objects.hull_vertices(xy)
+        assert {tuple(c) for c in xy[ours]} == {tuple(c) for c in xy[corners]}  # a duplicate may be either copy
+        assert Polygon(xy[ours]).exterior.is_ccw
+        xyz = np.column_stack([xy, np.zeros(n)])
+        np.testing.assert_array_equal(
+            np.asarray(objects.top_view_rectangle(xyz).exterior.coords),
+            np.asarray(MultiPoint(xy[corners]).minimum_rotated_rectangle.exterior.coords),
+        )
+    assert len(objects.hull_vertices(np.array([[0.0, 0.0], [1.0, 1.0], [2.0, 2.0]]))) == 0  # collinear
 
 
 def test_transform_algebra() -> None:

@@ -21,3 +21,11 @@ def in_box(points: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
     """(N,) bool: lo <= point <= hi in every column of (N, 3) ``points``."""
     x, y, z = points[:, 0], points[:, 1], points[:, 2]
     return (x >= lo[0]) & (x <= hi[0]) & (y >= lo[1]) & (y <= hi[1]) & (z >= lo[2]) & (z <= hi[2])
+
+
+def distances_from(points: np.ndarray, origin: np.ndarray) -> np.ndarray:
+    """(N,) Euclidean distances of (N, 3) ``points`` from ``origin`` (3,): what
+    ``np.linalg.norm(points - origin, axis=1)`` gives, to the bit (the same squares
+    summed in the same order), by columns."""
+    dx, dy, dz = points[:, 0] - origin[0], points[:, 1] - origin[1], points[:, 2] - origin[2]
+    return np.sqrt(dx * dx + dy * dy + dz * dz)

@@ -26,6 +26,7 @@ import numba
 import numpy as np
 from scipy.spatial import ConvexHull, QhullError, cKDTree
 
+from service.core.arrays import distances_from
 from service.pipeline.objects import ObjectCloud, per_object
 
 
@@ -45,7 +46,7 @@ class FreeSpace:
 
     def _bins(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         rays = points - self.camera
-        ranges = np.linalg.norm(rays, axis=1)
+        ranges = distances_from(points, self.camera)
         azimuth = np.arctan2(rays[:, 1], rays[:, 0])
         elevation = np.arcsin(np.clip(rays[:, 2] / np.maximum(ranges, 1e-12), -1.0, 1.0))
         a = np.floor((azimuth + np.pi) / self.bin_rad).astype(np.int64)
@@ -162,7 +163,7 @@ def complete_scene(
     free_space = None
     if camera_position is not None:
         # angular bins ~1.5 point spacings wide at the scene's range
-        scene_range = float(np.median(np.linalg.norm(scene_points - camera_position, axis=1)))
+        scene_range = float(np.median(distances_from(scene_points, camera_position)))
         free_space = FreeSpace(scene_points, camera_position, bin_rad=1.5 * spacing / max(scene_range, 0.1))
 
     def complete(obj: ObjectCloud) -> ObjectCloud:

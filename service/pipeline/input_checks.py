@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from service.core.arrays import column_bounds, distances_from
 from service.core.results import PlanWarning
 
 MAX_SPAN = 20.0  # m: no table-top scene is this big; a cloud in millimetres is
@@ -31,7 +32,8 @@ def input_warnings(
     frames when it is known."""
     found: list[PlanWarning] = []
     if len(filtered_points):
-        span = float(np.max(np.ptp(filtered_points, axis=0)))
+        lo, hi = column_bounds(filtered_points)
+        span = float(np.max(hi - lo))
         if span > MAX_SPAN:
             found.append(
                 PlanWarning(
@@ -40,7 +42,7 @@ def input_warnings(
                 )
             )
         if camera_cloud is not None:
-            depth = float(np.median(np.linalg.norm(filtered_points - camera_cloud, axis=1)))
+            depth = float(np.median(distances_from(filtered_points, camera_cloud)))
             if depth > MAX_MEDIAN_DEPTH:
                 found.append(
                     PlanWarning(

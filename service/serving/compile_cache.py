@@ -52,7 +52,8 @@ def seed_compile_cache(environ: dict[str, str] | None = None) -> int:
 
 def compile_kernels(models_dir: Path) -> None:
     """Plan the standard scene with the bundled models (every compiled kernel runs in it:
-    the outlier rule, completion, the jaw check, the shape classifier's input), so that
+    the voxel grid, the outlier rule, the top-view hull, completion, the jaw check, the
+    shape classifier's input), so that
     numba compiles them into its cache directory."""
     rendered = synthetic.render_point_cloud(synthetic.standard_scene(seed=0))
     models = load_models(default_selection(), models_dir)
