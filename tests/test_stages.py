@@ -12,7 +12,7 @@ from scipy.spatial import ConvexHull, cKDTree
 from scipy.spatial.transform import Rotation
 from shapely.geometry import MultiPoint, Polygon
 
-from service.core.arrays import column_bounds, distances_from, in_box
+from service.core.arrays import column_bounds, cross_rows, distances_from, in_box, row_dots, row_norms
 from service.core.errors import InvalidArgument
 from service.core.grasp import GraspBatch
 from service.core.gripper import BAXTER_ELECTRIC, baxter_geometry_from_urdf, gripper_preset
@@ -34,6 +34,16 @@ def test_array_helpers_are_numpys_reductions() -> None:
     np.testing.assert_array_equal(in_box(points, *box), ((points >= box[0]) & (points <= box[1])).all(axis=1))
     origin = np.array([0.3, -1.2, 2.5])
     np.testing.assert_array_equal(distances_from(points, origin), np.linalg.norm(points - origin, axis=1))
+    # the column forms are numpy's reductions and cross product to the bit, at any scale
+    for scale in (1e-3, 1.0, 1e3):
+        a, b = points * scale, np.random.default_rng(1).normal(size=(5000, 3))
+        np.testing.assert_array_equal(row_dots(a, b), (a * b).sum(axis=1))
+        np.testing.assert_array_equal(row_dots(a, origin), (a * origin).sum(axis=1))
+        np.testing.assert_array_equal(row_norms(a), np.linalg.norm(a, axis=1))
+        pairs = a[:4000].reshape(-1, 2, 3)
+        np.testing.assert_array_equal(row_norms(pairs), np.linalg.norm(pairs, axis=2))
+        np.testing.assert_array_equal(cross_rows(a, b), np.cross(a, b))
+        np.testing.assert_array_equal(cross_rows(a, origin), np.cross(a, origin))
 
 
 def test_the_compiled_hull_has_qhulls_corners_and_the_same_rectangles() -> None:

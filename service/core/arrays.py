@@ -27,5 +27,25 @@ def distances_from(points: np.ndarray, origin: np.ndarray) -> np.ndarray:
     """(N,) Euclidean distances of (N, 3) ``points`` from ``origin`` (3,): what
     ``np.linalg.norm(points - origin, axis=1)`` gives, to the bit (the same squares
     summed in the same order), by columns."""
-    dx, dy, dz = points[:, 0] - origin[0], points[:, 1] - origin[1], points[:, 2] - origin[2]
-    return np.sqrt(dx * dx + dy * dy + dz * dz)
+    return row_norms(points - origin)
+
+
+def row_dots(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(N,) dot products of the rows of (N, 3) ``a`` and ``b`` (either may be one (3,)
+    vector): ``(a * b).sum(axis=1)`` to the bit, by columns."""
+    return a[..., 0] * b[..., 0] + a[..., 1] * b[..., 1] + a[..., 2] * b[..., 2]
+
+
+def row_norms(v: np.ndarray) -> np.ndarray:
+    """(N,) Euclidean lengths of the rows of (N, 3) ``v``: ``np.linalg.norm(v, axis=1)``
+    to the bit, by columns."""
+    return np.sqrt(row_dots(v, v))
+
+
+def cross_rows(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(N, 3) cross products of the rows of (N, 3) ``a`` and ``b`` (either may be one (3,)
+    vector): ``np.cross`` to the bit (the same products and differences), without its
+    axis shuffling, which costs more than the arithmetic on a few thousand rows."""
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-1)

@@ -13,6 +13,8 @@ from __future__ import annotations
 import numpy as np
 import open3d as o3d
 
+from service.core.arrays import row_dots
+
 
 def estimate_normals(
     points: np.ndarray, radius: float, camera_position: np.ndarray | None, max_nn: int = 30
@@ -33,6 +35,6 @@ def estimate_normals(
         outward[mask, :2] = points[mask, :2] - points[mask, :2].mean(axis=0)
     vertical = np.abs(normals[:, 2]) >= 0.5
     reference = np.where(vertical[:, None], np.array([0.0, 0.0, 1.0]), outward)
-    flip = (normals * reference).sum(axis=1) < 0
+    flip = row_dots(normals, reference) < 0
     normals[flip] *= -1
     return normals

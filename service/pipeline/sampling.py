@@ -62,7 +62,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from service.core.arrays import in_box
+from service.core.arrays import cross_rows, in_box, row_dots, row_norms
 from service.core.grasp import GraspBatch
 from service.core.gripper import GripperGeometry
 from service.core.params import SampleParams, Workspace
@@ -151,11 +151,13 @@ def antipodal_pairs(
     seed_points, seed_normals = points[seeds], normals[seeds]
     # Three (S, M) GEMMs instead of an (S, M, 3) offset array:
     # |p_j - p_s|^2, (p_j - p_s) . n_s and (p_j - p_s) . n_j.
-    squared = (points**2).sum(axis=1)[None, :] + (seed_points**2).sum(axis=1)[:, None] - 2 * seed_points @ points.T
+    squared = (
+        row_dots(points, points)[None, :] + row_dots(seed_points, seed_points)[:, None] - 2 * seed_points @ points.T
+    )
     distance = np.sqrt(np.maximum(squared, 0.0))
     along_seed = points @ seed_normals.T
-    along_seed = along_seed.T - (seed_points * seed_normals).sum(axis=1)[:, None]
-    along_partner = (points * normals).sum(axis=1)[None, :] - seed_points @ normals.T
+    along_seed = along_seed.T - row_dots(seed_points, seed_normals)[:, None]
+    along_partner = row_dots(points, normals)[None, :] - seed_points @ normals.T
     with np.errstate(invalid="ignore", divide="ignore"):
         cos_1 = -along_seed / distance
         cos_2 = along_partner / distance
@@ -176,12 +178,12 @@ def approach_directions(closing: np.ndarray, orientations: int, axis: np.ndarray
     about it (phi = 0 is the projection of ``axis``, by default -z: the most downward
     approach)."""
     a = axis - (closing @ axis)[:, None] * closing
-    norm = np.linalg.norm(a, axis=1)
+    norm = row_norms(a)
     degenerate = norm < 1e-6  # closing axis vertical: any perpendicular will do
-    fallback = np.cross(closing, np.array([1.0, 0.0, 0.0]))
+    fallback = cross_rows(closing, np.array([1.0, 0.0, 0.0]))
     a = np.where(degenerate[:, None], fallback, a)
-    a /= np.linalg.norm(a, axis=1, keepdims=True)
-    b = np.cross(closing, a)
+    a /= row_norms(a)[:, None]
+    b = cross_rows(closing, a)
     # A uniform grid over [-pi/2, pi/2) that always holds phi = 0 (straight from
     # above, unless the reach limit's cone excludes it): tilting a 42 mm wide
     # pad even 13 degrees dips its corner 5 mm, which is the whole clearance a low
@@ -196,7 +198,7 @@ def _pair_frames(
     """(approach (C, 3), closing (C, 3), pair midpoint (C, 3)) for pairs p1 -> p2, each with
     the ``orientations`` approaches of ``approach_directions`` about ``axis``, or only the
     ``keep`` of them nearest it (phi = 0 first, then the closest on either side)."""
-    closing = (p2 - p1) / np.linalg.norm(p2 - p1, axis=1, keepdims=True)
+    closing = (p2 - p1) / row_norms(p2 - p1)[:, None]
     approach = approach_directions(closing, orientations, axis)  # (S, K, 3)
     if keep is not None:
         phi_index = np.arange(orientations) - orientations // 2
@@ -277,7 +279,7 @@ def frames_from_seeds(
         )
         x_axis, y_axis = np.vstack([x_axis, x_level]), np.vstack([y_axis, y_level])
         middle_c = np.vstack([middle_c, middle_level])
-    z_axis = np.cross(x_axis, y_axis)
+    z_axis = cross_rows(x_axis, y_axis)
     rotation = np.stack([x_axis, y_axis, z_axis], axis=2)  # columns
     keep = reach.approach_ok(rotation)
     outside_cone = int((~keep).sum())

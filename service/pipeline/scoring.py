@@ -71,6 +71,7 @@ from collections.abc import Sequence
 import numpy as np
 from scipy.spatial import cKDTree
 
+from service.core.arrays import cross_rows, distances_from, row_dots, row_norms
 from service.core.grasp import LEARNED_CLASSES, GraspBatch
 from service.core.gripper import GripperGeometry
 from service.core.params import ScoreParams
@@ -100,8 +101,8 @@ def force_closure_mu(closing: np.ndarray, normals: np.ndarray) -> np.ndarray:
     Returns (N,) tan(max(theta_1, theta_2)); inf when a contact pushes away from its surface.
     """
     u = closing
-    cos_1 = np.clip(-(u * normals[:, 0]).sum(axis=1), -1.0, 1.0)
-    cos_2 = np.clip((u * normals[:, 1]).sum(axis=1), -1.0, 1.0)
+    cos_1 = np.clip(-row_dots(u, normals[:, 0]), -1.0, 1.0)
+    cos_2 = np.clip(row_dots(u, normals[:, 1]), -1.0, 1.0)
     theta = np.arccos(np.minimum(cos_1, cos_2))
     with np.errstate(over="ignore"):
         return np.where(theta < np.pi / 2, np.tan(theta), np.inf)
@@ -134,10 +135,10 @@ def evaluate_grasps(
         flatness[rows] = np.clip((around * own[:, :, None, :]).sum(axis=3).mean(axis=(1, 2)), 0.0, 1.0)
 
         centroid = obj.points.mean(axis=0)
-        radius = max(float(np.linalg.norm(obj.points - centroid, axis=1).max()), 1e-6)
+        radius = max(float(distances_from(obj.points, centroid).max()), 1e-6)
         p_l, p_r = contacts[rows, 0], contacts[rows, 1]
-        cross = np.cross(p_l - centroid, p_r - centroid)
-        distance = np.linalg.norm(cross, axis=1) / np.maximum(np.linalg.norm(p_r - p_l, axis=1), 1e-12)
+        cross = cross_rows(p_l - centroid, p_r - centroid)
+        distance = row_norms(cross) / np.maximum(row_norms(p_r - p_l), 1e-12)
         centroid_score[rows] = np.clip(1.0 - distance / radius, 0.0, 1.0)
 
     mu_needed = force_closure_mu(closing, contact_normals)
@@ -151,7 +152,7 @@ def evaluate_grasps(
 
     half_w = candidates.widths[:, None] / 2
     tips = np.stack([candidates.positions - half_w * closing, candidates.positions + half_w * closing], axis=1)
-    margin = np.linalg.norm(contacts - tips, axis=2).min(axis=1)
+    margin = row_norms(contacts - tips).min(axis=1)
     s_collision = np.clip(margin / gripper.pad_length, 0.0, 1.0)
 
     metrics = np.column_stack([s_force, flatness, s_stability, centroid_score, s_collision])
@@ -202,7 +203,7 @@ def rank_grasps(scored: GraspBatch, params: ScoreParams, keep: np.ndarray | None
             full = object_ids[later] == object_id
             alive[later[full]] = False
             later = later[~full]
-        near = later[np.linalg.norm(positions[later] - positions[i], axis=1) < params.nms_distance]
+        near = later[distances_from(positions[later], positions[i]) < params.nms_distance]
         if len(near):
             alive[near[rotation_distance(rotations[i], rotations[near]) < max_angle]] = False
     return closing[np.asarray(kept)]

@@ -64,6 +64,7 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
+from service.core.arrays import cross_rows, row_dots, row_norms
 from service.core.params import SegmentParams
 
 # Normal bins for the patches: the 6 axis directions. (26 bins, the 3x3x3
@@ -168,7 +169,7 @@ def patch_planes(
             )
     eigenvalues, eigenvectors = np.linalg.eigh(cov)
     plane_normals = eigenvectors[:, :, 0]
-    plane_normals *= np.where((plane_normals * mean_normals).sum(axis=1) < 0, -1.0, 1.0)[:, None]
+    plane_normals *= np.where(row_dots(plane_normals, mean_normals) < 0, -1.0, 1.0)[:, None]
     variation = eigenvalues[:, 0] / np.maximum(eigenvalues.sum(axis=1), 1e-18)
     spread = np.sqrt(np.maximum(eigenvalues[:, 1], 0.0))
     planar = (
@@ -203,22 +204,22 @@ def classify_edges(
     (singular, steps, facing surfaces) join nothing."""
     n_i, n_j = normals[i], normals[j]
     d = centroids[i] - centroids[j]
-    length = np.linalg.norm(d, axis=1)
+    length = row_norms(d)
     d_unit = d / np.maximum(length, 1e-12)[:, None]
-    normal_angle = np.degrees(np.arccos(np.clip((n_i * n_j).sum(axis=1), -1.0, 1.0)))
+    normal_angle = np.degrees(np.arccos(np.clip(row_dots(n_i, n_j), -1.0, 1.0)))
     # Convexity: angle(d, n_i) <= angle(d, n_j)  <=>  (n_i - n_j) . d >= 0.
-    convexity = ((n_i - n_j) * d_unit).sum(axis=1)
+    convexity = row_dots(n_i - n_j, d_unit)
     flat = normal_angle < params.concavity_tolerance_deg
     # Sanity: d nearly along the crease direction n_i x n_j -> undefined.
-    crease = np.cross(n_i, n_j)
-    crease_norm = np.linalg.norm(crease, axis=1)
-    cos_intersect = np.abs((crease * d_unit).sum(axis=1)) / np.maximum(crease_norm, 1e-12)
+    crease = cross_rows(n_i, n_j)
+    crease_norm = row_norms(crease)
+    cos_intersect = np.abs(row_dots(crease, d_unit)) / np.maximum(crease_norm, 1e-12)
     intersect_angle = np.degrees(np.arccos(np.clip(cos_intersect, 0.0, 1.0)))
     intersect_threshold = 60.0 / (1.0 + np.exp(-0.25 * (normal_angle - 25.0)))
     singular = (crease_norm > 1e-6) & (intersect_angle < intersect_threshold)
     # Smoothness: a step between patches with (nearly) parallel normals.
     expected = crease_norm * params.patch_size
-    offset = np.minimum(np.abs((d * n_i).sum(axis=1)), np.abs((d * n_j).sum(axis=1)))
+    offset = np.minimum(np.abs(row_dots(d, n_i)), np.abs(row_dots(d, n_j)))
     step = offset > expected + params.step_tolerance
     facing = normal_angle > _MAX_CONVEX_NORMAL_ANGLE_DEG
     convex = ((convexity >= 0.0) | flat) & ~singular & ~step & ~facing

@@ -41,6 +41,7 @@ from typing import Any, Protocol
 import numba
 import numpy as np
 
+from service.core.arrays import row_dots
 from service.pipeline.objects import ObjectCloud, per_object
 
 SHAPE_CLASSES: tuple[str, ...] = ("cube", "cylinder", "pyramid", "other")
@@ -98,7 +99,7 @@ INPUT_NAMES: tuple[str, ...] = ("grouped_xyz", "grouped_points", "grouped_densit
 
 def squared_distances(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """(len(a), len(b)) squared distances, by one matrix product (clipped at 0)."""
-    return np.maximum((a**2).sum(axis=1)[:, None] + (b**2).sum(axis=1)[None, :] - 2.0 * (a @ b.T), 0.0)
+    return np.maximum(row_dots(a, a)[:, None] + row_dots(b, b)[None, :] - 2.0 * (a @ b.T), 0.0)
 
 
 def farthest_point_sample(points: np.ndarray, count: int, pair_d2: np.ndarray | None = None) -> np.ndarray:
@@ -106,7 +107,8 @@ def farthest_point_sample(points: np.ndarray, count: int, pair_d2: np.ndarray | 
     point farthest from the mean (deterministic). ``pair_d2``: their (n, n) squared
     distances, when already known."""
     pair_d2 = squared_distances(points, points) if pair_d2 is None else pair_d2
-    first = int(np.argmax(((points - points.mean(axis=0)) ** 2).sum(axis=1)))
+    centred = points - points.mean(axis=0)
+    first = int(np.argmax(row_dots(centred, centred)))
     return _farthest_from(np.ascontiguousarray(pair_d2), first, min(count, len(points)))
 
 
@@ -135,7 +137,7 @@ def normalised_sample(points_table: np.ndarray, params: ClassifierInputParams = 
     if len(points) == 0:
         raise ValueError("an object needs at least one point")
     centred = points - points.mean(axis=0)
-    scale = float(np.sqrt((centred**2).sum(axis=1).max()))
+    scale = float(np.sqrt(row_dots(centred, centred).max()))
     normalised = centred / max(scale, 1e-9)
     rng = np.random.default_rng(params.seed)
     n, N = len(normalised), params.num_points

@@ -16,6 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from service.core.arrays import cross_rows, row_dots, row_norms
 from service.core.errors import InvalidArgument
 from service.core.params import SegmentParams
 from service.core.transform import Transform
@@ -55,13 +56,13 @@ def ransac_plane(
     n = len(points)
     triples = rng.integers(0, n, size=(iterations, 3))
     a, b, c = points[triples[:, 0]], points[triples[:, 1]], points[triples[:, 2]]
-    normals = np.cross(b - a, c - a)
-    lengths = np.linalg.norm(normals, axis=1)
+    normals = cross_rows(b - a, c - a)
+    lengths = row_norms(normals)
     valid = lengths > 1e-12
     if not valid.any():
         return None, np.zeros(0, dtype=np.int64)
     normals, a = normals[valid] / lengths[valid, None], a[valid]
-    offsets = -(normals * a).sum(axis=1)
+    offsets = -row_dots(normals, a)
     subset = points if n <= RANSAC_SCORING_POINTS else points[rng.integers(0, n, RANSAC_SCORING_POINTS)]
     support = (np.abs(subset @ normals.T + offsets) <= distance).sum(axis=0)
     best = int(np.argmax(support))  # first of the best: deterministic
