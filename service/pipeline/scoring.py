@@ -132,7 +132,7 @@ def evaluate_grasps(
         own = obj.normals[neighbours[:, :, 0]]  # the contact is a point of the cloud
         contact_normals[rows] = own
         around = obj.normals[neighbours[:, :, 1:]] if k > 1 else obj.normals[neighbours]
-        flatness[rows] = np.clip((around * own[:, :, None, :]).sum(axis=3).mean(axis=(1, 2)), 0.0, 1.0)
+        flatness[rows] = np.clip(row_dots(around, own[:, :, None, :]).mean(axis=(1, 2)), 0.0, 1.0)
 
         centroid = obj.points.mean(axis=0)
         radius = max(float(distances_from(obj.points, centroid).max()), 1e-6)
@@ -147,7 +147,7 @@ def evaluate_grasps(
     mu_min = np.where(closes, grid[np.minimum(grid_index, len(grid) - 1)], 0.0)
     s_force = np.where(closes, grid[0] / np.where(closes, mu_min, 1.0), 0.0)
 
-    s_stability = 0.5 * np.abs((contact_normals * closing[:, None, :]).sum(axis=2)).sum(axis=1)
+    s_stability = 0.5 * np.abs(row_dots(contact_normals, closing[:, None, :])).sum(axis=1)
     s_stability = np.clip(s_stability, 0.0, 1.0)
 
     half_w = candidates.widths[:, None] / 2
