@@ -143,7 +143,7 @@ def test_same_seed_same_plan_and_seed_changes_sampling() -> None:
 def test_a_plan_on_threads_is_the_plan_on_one() -> None:
     rendered = synthetic.render_point_cloud(synthetic.standard_scene(seed=0))
     options = PlanOptions(camera_pose=Transform.from_matrix(rendered.T_world_camera), seed=3)
-    models = load_models(default_selection())  # the shape classifier's inputs are prepared on the threads too
+    models = load_models(default_selection())  # the shape classes and relations run on the executor
     with ThreadPoolExecutor(2) as executor:
         threaded = plan(rendered.points_world, options, models=models, executor=executor)
     alone = plan(rendered.points_world, options, models=models)

@@ -28,11 +28,11 @@ from service.pipeline.grasp_order import order_scene
 from service.pipeline.input_checks import input_warnings
 from service.pipeline.normals import estimate_normals
 from service.pipeline.objects import ObjectCloud, describe_objects
-from service.pipeline.relations import features_of, predict_relations
+from service.pipeline.relations import RelationEdge, features_of, predict_relations
 from service.pipeline.sampling import ReachLimit, sample_grasps, scene_obstacles
 from service.pipeline.scoring import rank_grasps, score_candidates
 from service.pipeline.segmentation import segment_instances
-from service.pipeline.shape_classes import classify_objects
+from service.pipeline.shape_classes import ShapeLabel, classify_objects
 from service.pipeline.support_plane import SupportPlane, find_support_plane
 from service.pipeline.targets import resolve_target
 from service.runtime.model_slots import LoadedModels
@@ -207,6 +207,18 @@ def sample_scene(
     return SampledScene(grasp_objects, obstacles, obstacle_labels, sampled.grasps, sampled.out_of_reach)
 
 
+def classify_and_relate(
+    objects: list[ObjectCloud], models: LoadedModels, timer: StageTimer
+) -> tuple[list[ShapeLabel], list[RelationEdge] | None]:
+    """The stacked-objects paper's per-object shape classes and pairwise relations
+    (empty / None without their models), timed as the classify and relate stages."""
+    with timer.stage("classify"):
+        shapes = classify_objects(objects, models.shape_classifier) if models.shape_classifier is not None else []
+    with timer.stage("relate"):
+        edges = predict_relations(features_of(objects), models.relation) if models.relation is not None else None
+    return shapes, edges
+
+
 def default_scorer(models: LoadedModels) -> str:
     """The scorer of a request that names none: "success" where the executed-success model
     is loaded (it grasped best on the held-out object family in simulation), else "analytic"."""
@@ -248,8 +260,9 @@ def plan(
     else by score); declined
     objects get none and say why (``service.pipeline.decline``).
     ``timer``: where the stage timings go (a fresh one by default; pass one to read
-    its CPU times afterwards). ``executor``: threads the per-object work of the classify
-    and sample stages runs on (None: this thread); the plan is the same either way.
+    its CPU times afterwards). ``executor``: the shape classes and relations run on one of
+    its threads while this one samples (None: one after the other here); the plan is the
+    same either way.
     Raises ``InvalidArgument`` / ``ResourceExhausted`` for bad input.
     """
     options = options or PlanOptions()
@@ -280,16 +293,19 @@ def plan(
     # the objects grasps are planned for: the target alone, else all
     planned_ids = {obj.id for obj in objects} if target_id is None else {target_id}
 
-    # Stacked-objects paper: shape class (SOCN), pairwise relations, then the pick order (after describe).
-    with timer.stage("classify"):
-        shapes = (
-            classify_objects(objects, models.shape_classifier, executor) if models.shape_classifier is not None else []
-        )
-    with timer.stage("relate"):
-        edges = predict_relations(features_of(objects), models.relation) if models.relation is not None else None
-
-    with timer.stage("sample"):
-        sampled = sample_scene(scene, options, rng, executor, only=target_id)
+    # Stacked-objects paper: shape class (SOCN) and pairwise relations, for the pick order
+    # (after describe). They need nothing the sampler makes, so with an executor they run
+    # on one of its threads while this one samples: the sampler's compiled loops release
+    # the GIL, which the per-object maps of either did not leave enough of to pay.
+    if executor is not None:
+        stacking = executor.submit(classify_and_relate, objects, models, timer)
+        with timer.stage("sample"):
+            sampled = sample_scene(scene, options, rng, only=target_id)
+        shapes, edges = stacking.result()
+    else:
+        shapes, edges = classify_and_relate(objects, models, timer)
+        with timer.stage("sample"):
+            sampled = sample_scene(scene, options, rng, only=target_id)
     grasp_objects, candidates = sampled.grasp_objects, sampled.candidates
     counts["candidates"] = len(candidates)
 

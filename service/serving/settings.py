@@ -164,8 +164,8 @@ class Settings(BaseSettings):
         default=1,
         ge=1,
         le=64,
-        description="threads a plan's per-object work (shape-class inputs, hidden-side completion, sampling) "
-        "runs on, shared by the plans in flight; 1: each plan on its own thread (2 was slower on 2 cores)",
+        description="threads shared by the plans in flight: above 1, a plan's shape classes and relations run on "
+        "one of them while its own thread samples grasps (the same plan); 1: each plan on its own thread alone",
     )
 
     @classmethod
