@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import json
 
+import pytest
+
 from client.bench.cli import main
 from client.bench.latency import TRANSPORTS
 
@@ -48,3 +50,20 @@ def test_latency_bench_writes_tables(server, tmp_path) -> None:
     assert [row["own_ms"] for row in profile] == sorted((row["own_ms"] for row in profile), reverse=True)
     assert any("service/pipeline/" in row["function"] for row in profile)
     assert "## Profile, scorer=analytic" in markdown
+
+
+def test_latency_bench_times_plan_options_beside_the_defaults(server, tmp_path, capsys) -> None:
+    out = tmp_path / "latency"
+    options = {"sampling": {"seeds_per_object": 8}}
+    common = ["latency", "--repeats", "1", "--sizes", "2000", "--scorers", "analytic", "--quiet", "--out", str(out)]
+    servers = ["--http", server.http_url, "--grpc", server.grpc_target]
+    assert main([*common, *servers, "--plan-options", json.dumps(options)]) == 0
+    report = json.loads((out / "latency.json").read_text())
+    assert set(report["stages_by_scorer"]) == {"analytic", "analytic, options"}
+    assert report["plan_options"] == options
+    assert "seeds_per_object" in (out / "latency.md").read_text()
+    # an option the wire does not have is the command line's error, named
+    with pytest.raises(SystemExit) as exited:
+        main([*common, *servers, "--plan-options", json.dumps({"sampling": {"seeds": 8}})])
+    assert exited.value.code == 2
+    assert "--plan-options" in capsys.readouterr().err

@@ -19,12 +19,13 @@ from __future__ import annotations
 import argparse
 import cProfile
 import dataclasses
+import json
 import os
 import platform
 import pstats
 import tempfile
 import time
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Mapping
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
@@ -42,6 +43,7 @@ from service.core.transform import Transform
 from service.pipeline.run import StageTimer, check_scorer, plan
 from service.runtime.model_slots import LoadedModels
 from service.scenes import synthetic
+from service.serving.wire import plan_options_from_wire
 
 PROG = "graspd bench latency"
 
@@ -92,6 +94,7 @@ def stage_latency(
     models: LoadedModels | None = None,
     scorers: tuple[str, ...] = ("analytic",),
     plan_threads: tuple[int, ...] = (1,),
+    plan_options: Mapping[str, Any] | None = None,
 ) -> dict[str, dict[str, dict[str, float]]]:
     """column -> stage -> median/p90 of ``plan()`` in process with ``models`` (the
     server's models), a column per scorer and per ``plan_threads`` (``plan(executor=...)``
@@ -99,16 +102,22 @@ def stage_latency(
     2 threads"), the columns interleaved run by run so machine noise hits all alike.
     Each stage twice: its wall time, and as "<stage> (CPU)" the planning thread's CPU
     time in it (``StageTimer.cpu_ms``), which other load on the machine does not inflate
-    (nor counts what other threads do)."""
-    base = PlanOptions(camera_pose=Transform.from_matrix(T_world_camera))
+    (nor counts what other threads do). ``plan_options`` (request options, as the wire's
+    ``options``): each column again with them ("analytic, options"), interleaved too, so
+    what an option costs is measured against the defaults in one run."""
+    camera_pose = Transform.from_matrix(T_world_camera)
+    variants = {"": PlanOptions(camera_pose=camera_pose)}
+    if plan_options:
+        variants[", options"] = plan_options_from_wire(plan_options, camera_pose=camera_pose)
     executors = {n: ThreadPoolExecutor(n) if n > 1 else None for n in plan_threads}
     columns = {
-        (scorer if n == 1 else f"{scorer}, {n} threads"): (
+        (scorer if n == 1 else f"{scorer}, {n} threads") + suffix: (
             dataclasses.replace(base, score=dataclasses.replace(base.score, scorer=scorer)),
             executors[n],
         )
         for scorer in scorers
         for n in plan_threads
+        for suffix, base in variants.items()
     }
     try:
         for options, executor in columns.values():
@@ -217,6 +226,8 @@ def to_markdown(report: dict[str, Any]) -> str:
         "",
     ]
     lines += [f"Models: {report.get('models') or 'none'}", ""]
+    if report.get("plan_options"):
+        lines += [f'Columns "..., options" plan with `{json.dumps(report["plan_options"])}`.', ""]
     lines += ["| stage | " + " | ".join(f"scorer={s}" for s in scorers) + " |", "|---|" + "---:|" * len(scorers)]
     stage_names = list(dict.fromkeys(stage for table in report["stages_by_scorer"].values() for stage in table))
     for stage in stage_names:
@@ -273,6 +284,14 @@ def main(argv: list[str]) -> int:
         help="threads per plan timed in process, comma separated, e.g. 1,2 (plan(executor=...)) [1]",
     )
     parser.add_argument(
+        "--plan-options",
+        type=json.loads,
+        default=None,
+        metavar="JSON",
+        help='request options (the wire\'s options, e.g. \'{"sampling": {"seeds_per_object": 32}}\'): '
+        "every in-process column is timed again with them, interleaved with the defaults",
+    )
+    parser.add_argument(
         "--profile",
         type=int,
         default=0,
@@ -301,6 +320,11 @@ def main(argv: list[str]) -> int:
     scorers = tuple(s for s in args.scorers if has_models_for(s, models))
     if not args.plan_threads or min(args.plan_threads) < 1:
         parser.error("--plan-threads must be positive")
+    if args.plan_options is not None:
+        try:
+            plan_options_from_wire(args.plan_options)
+        except InvalidArgument as exc:  # names the option and what it takes
+            parser.error(f"--plan-options: {exc}")
     by_scorer = stage_latency(
         rendered.points_world,
         rendered.T_world_camera,
@@ -309,6 +333,7 @@ def main(argv: list[str]) -> int:
         models=models,
         scorers=scorers,
         plan_threads=args.plan_threads,
+        plan_options=args.plan_options,
     )
     report: dict[str, Any] = {
         "standard_points": int(len(rendered.points_world)),
@@ -317,6 +342,7 @@ def main(argv: list[str]) -> int:
         "models": models.versions(),
         "stages": next(iter(by_scorer.values())),  # the first column: the first scorer asked for, first threads
         "stages_by_scorer": by_scorer,
+        "plan_options": args.plan_options,
     }
     if args.profile > 0:
         report["profile_scorer"] = scorers[0]
