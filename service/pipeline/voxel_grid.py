@@ -5,8 +5,11 @@
 map's iteration order. Most of its time is the map (a node allocation per voxel and a
 pointer chase per point), and the order matters to everything after it: the seeded
 draws (RANSAC, grasp seeds) index the points, so another order is another plan. A
-grid-index order was tried and changed single-object success in simulation; see the
-README's latency section.
+compiled grid in grid-index order was tried first: in ``graspd bench sim --scene single
+--rounds 100 --family held_out --planners success`` at seeds 2026-2028 the rounds whose
+first grasp changed went worse 15 times and better 3 (success on fitting objects 88.1%
+-> 85.5% pooled), a bias nobody found; the order Open3D gives is the one every figure
+so far was measured with.
 
 So this does the averaging with an open-addressing table (one pass, no allocation per
 voxel; each voxel's sum in the points' order, as Open3D adds them) and then replays
