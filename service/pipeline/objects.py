@@ -59,7 +59,7 @@ def top_view_rectangle(points: np.ndarray) -> BaseGeometry:
     xy = np.asarray(points, dtype=np.float64)[:, :2]
     if len(xy) >= 3:
         # The rectangle only depends on the hull (shapely takes the hull of what it is
-        # given first), and shapely is slow on every point; Qhull's set-up costs ten times
+        # given first), and shapely is slow on every point; Qhull's set-up costs more than
         # this compiled monotone chain on an object's few hundred points.
         hull = hull_vertices(xy)
         if len(hull) >= 3:  # else collinear: use them all

@@ -109,7 +109,7 @@ def _replayed(
 
 @functools.cache
 def open3d_order_holds() -> bool:
-    """Whether the replay gives Open3D's output to the bit on a cloud of ~3,000 voxels
+    """Whether the replay gives Open3D's output to the bit on a cloud of ~4,100 voxels
     (nine rehashes), with colours; checked once per process."""
     schedule = rehash_schedule()
     if schedule is None:
@@ -165,7 +165,7 @@ def _voxel_sums(
     # One pass with an open-addressing table from voxel to output row, rows in the order
     # voxels are first met (the order Open3D's map inserts them); ``_fill`` does the
     # pass until the table is half full, this grows the table and lets it go on (an
-    # array reassigned inside the hot loop made the loop twice as slow). Returns the
+    # array reassigned inside the hot loop kept numba from optimising the loop). Returns the
     # means, the mean colours (empty without colours) and each row's Open3D hash.
     n = points.shape[0]
     bits = 12
