@@ -179,6 +179,10 @@ def test_the_success_mlp_trains_exports_and_the_server_loader_reads_what_it_lear
     # The labels depend on the approach only: the network finds it, the analytic score cannot.
     assert held_out["success_mlp"]["auc"] > 0.75 and held_out["analytic"]["auc"] < 0.65
     assert 0.0 <= report["default_min_p_success"] <= 1.0
+    # the held-out calibration by grasp opening covers every offered trial once
+    by_opening = report["held_out_by_opening"]
+    assert sum(row["trials"] for row in by_opening["offered"]) == held_out["success_mlp"]["trials"]
+    assert sum(row["trials"] for row in by_opening["ranked_first"]) == held_out["success_mlp"]["top1"]["views"]
     model = load_models({"success_model": str(out)}).success_model  # the server's own loader and slot
     assert model is not None and model.card["task"] == "grasp_success"
     assert model.card["feature_names"] == list(FEATURE_NAMES)
@@ -277,3 +281,17 @@ def test_the_success_scorer_on_both_transports(server: LocalServer) -> None:
                 client.plan(table_scene(), {"scorer": "oracle"})
             assert error.value.code == "INVALID_ARGUMENT" and "success" in error.value.message
         assert rest.ready()
+
+
+def test_calibration_by_opening_bins_the_trials_by_their_opening() -> None:
+    max_width = 0.05
+    opening_cm = np.array([2.0, 2.5, 4.2, 5.6, 5.7, 5.75])
+    success = np.array([True, True, False, False, True, False])
+    p = np.array([0.9, 0.7, 0.4, 0.8, 0.6, 0.7])
+    rows = success_train.by_opening(p, 1 - p, success, opening_cm / 100 / max_width, max_width)
+    by_bin = {tuple(row["opening_cm"]): row for row in rows}
+    assert by_bin[(0.0, 3.0)]["trials"] == 2 and by_bin[(0.0, 3.0)]["success"] == 1.0
+    assert by_bin[(4.0, 4.5)]["success"] == 0.0 and by_bin[(4.5, 5.0)]["trials"] == 0
+    limit = by_bin[(5.5, 10.0)]
+    assert limit["trials"] == 3 and abs(limit["success"] - 1 / 3) < 1e-12
+    assert abs(limit["success_mlp_p"] - 0.7) < 1e-12 and abs(limit["analytic_p"] - 0.3) < 1e-12

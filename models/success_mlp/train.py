@@ -65,6 +65,7 @@ from models.onnx_export import check_parity, export_and_load, time_calls, write_
 from models.pointnet_grasp.dataset import git_commit
 from models.pointnet_grasp.trials import fits_opening
 from models.success_mlp.network import HIDDEN, Probability, SuccessMLP
+from service.core.gripper import BAXTER_ELECTRIC
 from service.core.params import METRIC_NAMES
 from service.pipeline.success_features import FEATURE_NAMES
 from service.runtime.model_slots import REPO_MODELS_DIR
@@ -179,6 +180,35 @@ def evaluate(p: np.ndarray, analytic_p: np.ndarray, rows: TrialRows, mask: np.nd
     }
 
 
+# Grasp openings (cm) the held-out calibration is split by: the last bins are the grasps
+# at the gripper's limit (Baxter opens 5.77 cm; the sampler adds 6 mm to an object's
+# extent), where executed grasps slip most.
+OPENING_BINS_CM = (0.0, 3.0, 4.0, 4.5, 5.0, 5.5, 10.0)
+
+
+def by_opening(
+    p: np.ndarray, analytic_p: np.ndarray, success: np.ndarray, width_ratio: np.ndarray, max_width: float
+) -> list[dict[str, Any]]:
+    """Per opening bin (``OPENING_BINS_CM``): trials, the observed success rate and the mean
+    predicted p of the model and of the calibrated analytic score: where either is over-
+    or under-confident. ``width_ratio``: the opening / ``max_width`` (the feature)."""
+    opening_cm = width_ratio * max_width * 100.0
+    rows = []
+    for lo, hi in zip(OPENING_BINS_CM[:-1], OPENING_BINS_CM[1:], strict=True):
+        inside = (opening_cm >= lo) & (opening_cm < hi)
+        n = int(inside.sum())
+        rows.append(
+            {
+                "opening_cm": [lo, hi],
+                "trials": n,
+                "success": float(success[inside].mean()) if n else None,
+                "success_mlp_p": float(p[inside].mean()) if n else None,
+                "analytic_p": float(analytic_p[inside].mean()) if n else None,
+            }
+        )
+    return rows
+
+
 def train(args: argparse.Namespace) -> dict[str, Any]:
     torch.set_num_threads(1)
     start = time.perf_counter()
@@ -224,6 +254,20 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
         offered = np.flatnonzero(test.offered)
         firsts_test = offered[first_per_view(p_test[offered], test.view[offered])]
         metrics["threshold_table_held_out_family"] = threshold_table(p_test[firsts_test], test.success[firsts_test])
+        width_ratio = test.features[:, FEATURE_NAMES.index("width_ratio")].astype(np.float64)
+        max_width = BAXTER_ELECTRIC.max_width  # the trials' gripper
+        metrics["held_out_by_opening"] = {
+            "offered": by_opening(
+                p_test[offered], analytic_p_test[offered], test.success[offered], width_ratio[offered], max_width
+            ),
+            "ranked_first": by_opening(
+                p_test[firsts_test],
+                analytic_p_test[firsts_test],
+                test.success[firsts_test],
+                width_ratio[firsts_test],
+                max_width,
+            ),
+        }
         metrics["held_out_family_trials"] = int(test.offered.sum())
         metrics["test_families"] = sorted(set(test.families.tolist()))
     metrics["train_families"] = sorted(set(data.families.tolist()))
@@ -390,7 +434,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.report is not None:
         args.report.parent.mkdir(parents=True, exist_ok=True)
         args.report.write_text(json.dumps(metrics, indent=2) + "\n")
-    shown = {k: metrics[k] for k in ("fit", "validation", "held_out_family", *ABLATIONS) if k in metrics}
+    keys = ("fit", "validation", "held_out_family", *ABLATIONS, "held_out_by_opening")
+    shown = {k: metrics[k] for k in keys if k in metrics}
     print(json.dumps(shown | {"default_min_p_success": metrics["default_min_p_success"]}, indent=2))
     return 0
 
