@@ -25,7 +25,11 @@ analytic veto it keeps) on objects that fit the opening:
   score through the shipped calibration (``grasp_success/v1``), on the same rows;
 - top-1: per view, the executed trial each ranks first, and how often it held;
 - the ablations: the same network on the five analytic metrics only (what the
-  pose and opening features add), and on all but the two tapers (what they add).
+  pose and opening features add), and on all but the two tapers (what they add);
+- on the held-out family, the calibration by grasp opening (``held_out_by_opening``:
+  per opening bin, the observed success against both mean predictions, over the
+  offered trials and over each view's first-ranked): whether grasps at the limit of
+  the opening hold as often as predicted.
 The reliability diagram on the held-out family goes into ``reliability.png``.
 
 Decline default: on the validation objects, per view, the grasp the model ranks
