@@ -25,7 +25,7 @@ import platform
 import pstats
 import tempfile
 import time
-from collections.abc import Callable, Iterable, Mapping
+from collections.abc import Callable, Iterable
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
@@ -94,7 +94,7 @@ def stage_latency(
     models: LoadedModels | None = None,
     scorers: tuple[str, ...] = ("analytic",),
     plan_threads: tuple[int, ...] = (1,),
-    plan_options: Mapping[str, Any] | None = None,
+    plan_options: PlanOptions | None = None,
 ) -> dict[str, dict[str, dict[str, float]]]:
     """column -> stage -> median/p90 of ``plan()`` in process with ``models`` (the
     server's models), a column per scorer and per ``plan_threads`` (``plan(executor=...)``
@@ -102,13 +102,12 @@ def stage_latency(
     2 threads"), the columns interleaved run by run so machine noise hits all alike.
     Each stage twice: its wall time, and as "<stage> (CPU)" the planning thread's CPU
     time in it (``StageTimer.cpu_ms``), which other load on the machine does not inflate
-    (nor counts what other threads do). ``plan_options`` (request options, as the wire's
-    ``options``): each column again with them ("analytic, options"), interleaved too, so
-    what an option costs is measured against the defaults in one run."""
-    camera_pose = Transform.from_matrix(T_world_camera)
-    variants = {"": PlanOptions(camera_pose=camera_pose)}
-    if plan_options:
-        variants[", options"] = plan_options_from_wire(plan_options, camera_pose=camera_pose)
+    (nor counts what other threads do). ``plan_options`` (a request's options, with the
+    view's camera pose): each column again with them ("analytic, options"), interleaved
+    too, so what an option costs is measured against the defaults in one run."""
+    variants = {"": PlanOptions(camera_pose=Transform.from_matrix(T_world_camera))}
+    if plan_options is not None:
+        variants[", options"] = plan_options
     executors = {n: ThreadPoolExecutor(n) if n > 1 else None for n in plan_threads}
     columns = {
         (scorer if n == 1 else f"{scorer}, {n} threads") + suffix: (
@@ -320,9 +319,11 @@ def main(argv: list[str]) -> int:
     scorers = tuple(s for s in args.scorers if has_models_for(s, models))
     if not args.plan_threads or min(args.plan_threads) < 1:
         parser.error("--plan-threads must be positive")
+    with_options = None
     if args.plan_options is not None:
         try:
-            plan_options_from_wire(args.plan_options)
+            pose = Transform.from_matrix(rendered.T_world_camera)
+            with_options = plan_options_from_wire(args.plan_options, camera_pose=pose)
         except InvalidArgument as exc:  # names the option and what it takes
             parser.error(f"--plan-options: {exc}")
     by_scorer = stage_latency(
@@ -333,7 +334,7 @@ def main(argv: list[str]) -> int:
         models=models,
         scorers=scorers,
         plan_threads=args.plan_threads,
-        plan_options=args.plan_options,
+        plan_options=with_options,
     )
     report: dict[str, Any] = {
         "standard_points": int(len(rendered.points_world)),

@@ -20,42 +20,44 @@ are appended after the observed points, so a caller can tell them from measureme
 
 from __future__ import annotations
 
-from concurrent.futures import Executor
-
 import numba
 import numpy as np
 from scipy.spatial import ConvexHull, QhullError, cKDTree
 
-from service.core.arrays import distances_from
-from service.pipeline.objects import ObjectCloud, per_object
+from service.core.arrays import row_norms
+from service.pipeline.objects import ObjectCloud
 
 
 class FreeSpace:
     """Which points the camera saw through: an angular z-buffer of the observed
-    scene (all points, table included) as seen from the camera position."""
+    scene (all points, table included) as seen from the camera position, in angular
+    bins ~1.5 ``spacing`` wide at the scene's median range."""
 
-    def __init__(self, scene_points: np.ndarray, camera_position: np.ndarray, bin_rad: float) -> None:
+    def __init__(self, scene_points: np.ndarray, camera_position: np.ndarray, spacing: float) -> None:
         self.camera = np.asarray(camera_position, dtype=np.float64)
-        self.bin_rad = bin_rad
-        keys, ranges = self._bins(scene_points)
+        rays = scene_points - self.camera
+        scene_ranges = row_norms(rays)
+        self.bin_rad = 1.5 * spacing / max(float(np.median(scene_ranges)), 0.1)
+        keys = self._bins(rays, scene_ranges)
         # The nearest range per bin: sorted by bin, the minimum over each run.
         order = np.argsort(keys)
         keys = keys[order]
         first = np.flatnonzero(np.r_[True, keys[1:] != keys[:-1]])
-        self.keys, self.nearest = keys[first], np.minimum.reduceat(ranges[order], first)
+        self.keys, self.nearest = keys[first], np.minimum.reduceat(scene_ranges[order], first)
 
-    def _bins(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        rays = points - self.camera
-        ranges = distances_from(points, self.camera)
+    def _bins(self, rays: np.ndarray, ranges: np.ndarray) -> np.ndarray:
+        # The angular bin of each ray (points less the camera position; ``ranges``: their lengths).
         azimuth = np.arctan2(rays[:, 1], rays[:, 0])
         elevation = np.arcsin(np.clip(rays[:, 2] / np.maximum(ranges, 1e-12), -1.0, 1.0))
         a = np.floor((azimuth + np.pi) / self.bin_rad).astype(np.int64)
         e = np.floor((elevation + np.pi / 2) / self.bin_rad).astype(np.int64)
-        return a * 100_000 + e, ranges
+        return a * 100_000 + e
 
     def seen_through(self, points: np.ndarray, tolerance: float) -> np.ndarray:
         """True where the observed surface on the ray lies more than ``tolerance`` behind the point."""
-        keys, ranges = self._bins(points)
+        rays = points - self.camera
+        ranges = row_norms(rays)
+        keys = self._bins(rays, ranges)
         where = np.searchsorted(self.keys, keys)
         where = np.minimum(where, len(self.keys) - 1)
         known = self.keys[where] == keys
@@ -153,20 +155,10 @@ def complete_scene(
     scene_points: np.ndarray,
     camera_position: np.ndarray | None,
     voxel_size: float,
-    executor: Executor | None = None,
 ) -> list[ObjectCloud]:
     """Every object with its inferred walls appended after its observed points
     (table frame). With a camera position, walls in the free space it saw
-    through (``scene_points``: the whole filtered scene) are carved away.
-    ``executor``: the objects are completed on its threads (the same result)."""
+    through (``scene_points``: the whole filtered scene) are carved away."""
     spacing = max(voxel_size, COMPLETION_MIN_SPACING)
-    free_space = None
-    if camera_position is not None:
-        # angular bins ~1.5 point spacings wide at the scene's range
-        scene_range = float(np.median(distances_from(scene_points, camera_position)))
-        free_space = FreeSpace(scene_points, camera_position, bin_rad=1.5 * spacing / max(scene_range, 0.1))
-
-    def complete(obj: ObjectCloud) -> ObjectCloud:
-        return complete_hidden_sides(obj, spacing, free_space)
-
-    return per_object(complete, objects, executor)
+    free_space = FreeSpace(scene_points, camera_position, spacing) if camera_position is not None else None
+    return [complete_hidden_sides(obj, spacing, free_space) for obj in objects]

@@ -57,32 +57,32 @@ def voxel_downsample_colored(
 ) -> tuple[np.ndarray, np.ndarray]:
     """``voxel_downsample`` with each voxel's mean colour beside its mean point, averaged in
     the same pass; the points are the same as without colours (tested)."""
-    if voxel_size <= 0 or len(points) == 0:
-        return points, colors
-    compiled = voxel_means(points, voxel_size, colors)
-    if compiled is not None:
-        means, mean_colors = compiled
-        assert mean_colors is not None
-        return means, mean_colors
-    check_voxel_grid_extent(points, voxel_size)
-    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
-    pcd.colors = o3d.utility.Vector3dVector(colors)
-    down = pcd.voxel_down_sample(voxel_size)
-    return np.asarray(down.points), np.asarray(down.colors)
+    means, mean_colors = _voxel_grid(points, voxel_size, colors)
+    assert mean_colors is not None
+    return means, mean_colors
 
 
 def voxel_downsample(points: np.ndarray, voxel_size: float) -> np.ndarray:
     """Open3D's voxel grid: the mean of the points in each ``voxel_size`` cube, in Open3D's
     order, by the compiled grid of ``service.pipeline.voxel_grid`` (the same array to the
     bit, at a fraction of the time) where it can replay that order, else by Open3D."""
+    return _voxel_grid(points, voxel_size, None)[0]
+
+
+def _voxel_grid(
+    points: np.ndarray, voxel_size: float, colors: np.ndarray | None
+) -> tuple[np.ndarray, np.ndarray | None]:
     if voxel_size <= 0 or len(points) == 0:
-        return points
-    compiled = voxel_means(points, voxel_size)  # None for a grid too wide for it (checked below)
+        return points, colors
+    compiled = voxel_means(points, voxel_size, colors)  # None for a grid too wide for it (checked below)
     if compiled is not None:
-        return compiled[0]
+        return compiled
     check_voxel_grid_extent(points, voxel_size)
     pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
-    return np.asarray(pcd.voxel_down_sample(voxel_size).points)
+    if colors is not None:
+        pcd.colors = o3d.utility.Vector3dVector(colors)
+    down = pcd.voxel_down_sample(voxel_size)
+    return np.asarray(down.points), np.asarray(down.colors) if colors is not None else None
 
 
 def check_voxel_grid_extent(points: np.ndarray, voxel_size: float) -> None:

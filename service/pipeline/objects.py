@@ -2,11 +2,8 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterable
-from concurrent.futures import Executor
 from dataclasses import dataclass
 from functools import cached_property
-from typing import TypeVar
 
 import numba
 import numpy as np
@@ -16,9 +13,6 @@ from shapely.geometry.base import BaseGeometry
 from service.core.arrays import column_bounds
 from service.core.results import OrientedBox, SceneObject
 from service.core.transform import Transform
-
-_Item = TypeVar("_Item")
-_Result = TypeVar("_Result")
 
 
 @dataclass(frozen=True)
@@ -43,14 +37,6 @@ class ObjectCloud:
     def box(self) -> OrientedBox:
         """``oriented_box`` of the points, computed once."""
         return oriented_box(self.points, self.rectangle if len(self.points) >= 3 else None)
-
-
-def per_object(
-    work: Callable[[_Item], _Result], items: Iterable[_Item], executor: Executor | None = None
-) -> list[_Result]:
-    """``work`` on each item, in order: on ``executor``'s threads when there is one
-    (``plan(executor=...)``), else one after the other on this thread."""
-    return list(executor.map(work, items) if executor is not None else map(work, items))
 
 
 def top_view_rectangle(points: np.ndarray) -> BaseGeometry:

@@ -174,19 +174,15 @@ def sample_scene(
     scene: SegmentedScene,
     options: PlanOptions,
     rng: np.random.Generator,
-    executor: Executor | None = None,
     only: int | None = None,
 ) -> SampledScene:
     """Complete hidden sides (when ``options.sample.complete_hidden_sides``), gather the
     obstacles and sample candidates on every object: what ``plan()`` does after
     segmenting, callable on its own (the grasp-quality dataset generator labels exactly
-    the candidates the service would score). ``executor``: objects are completed and
-    sampled on its threads, with the same result. ``only``: sample that object id alone
+    the candidates the service would score). ``only``: sample that object id alone
     (a request's target), with the candidates it gets in a full plan."""
     if options.sample.complete_hidden_sides:
-        grasp_objects = complete_scene(
-            scene.objects, scene.scene_table, scene.camera_table, options.filter.voxel_size, executor
-        )
+        grasp_objects = complete_scene(scene.objects, scene.scene_table, scene.camera_table, options.filter.voxel_size)
     else:
         grasp_objects = scene.objects
     # Everything above the table can collide: every object (with its inferred walls)
@@ -200,7 +196,6 @@ def sample_scene(
         options.sample,
         max(options.score.friction_grid),
         rng,
-        executor,
         ReachLimit.from_params(options.sample, scene.T_table_cloud),
         only=None if only is None else {only},
     )
@@ -297,15 +292,13 @@ def plan(
     # (after describe). They need nothing the sampler makes, so with an executor they run
     # on one of its threads while this one samples: the sampler's compiled loops release
     # the GIL, which the per-object maps of either did not leave enough of to pay.
-    if executor is not None:
-        stacking = executor.submit(classify_and_relate, objects, models, timer)
-        with timer.stage("sample"):
-            sampled = sample_scene(scene, options, rng, only=target_id)
-        shapes, edges = stacking.result()
-    else:
+    stacking = executor.submit(classify_and_relate, objects, models, timer) if executor is not None else None
+    if stacking is None:
         shapes, edges = classify_and_relate(objects, models, timer)
-        with timer.stage("sample"):
-            sampled = sample_scene(scene, options, rng, only=target_id)
+    with timer.stage("sample"):
+        sampled = sample_scene(scene, options, rng, only=target_id)
+    if stacking is not None:
+        shapes, edges = stacking.result()
     grasp_objects, candidates = sampled.grasp_objects, sampled.candidates
     counts["candidates"] = len(candidates)
 

@@ -57,7 +57,6 @@ reported on that line (where the jaws push).
 
 from __future__ import annotations
 
-from concurrent.futures import Executor
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -68,7 +67,7 @@ from service.core.gripper import GripperGeometry
 from service.core.params import SampleParams, Workspace
 from service.core.transform import Transform
 from service.pipeline.jaw_check import check_frames
-from service.pipeline.objects import ObjectCloud, per_object
+from service.pipeline.objects import ObjectCloud
 
 TABLE_CLEARANCE = 0.002  # m between the lowest gripper corner and the table plane
 MIN_DEPTH = 0.005  # m: shallower contacts sit on the very edge of the pads
@@ -215,7 +214,8 @@ def _no_frames() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 def draw_seeds(obj: ObjectCloud, params: SampleParams, rng: np.random.Generator) -> np.ndarray:
     """Step 1's draw for one object: ``seeds_per_object`` indices into its points (none
     for an object of fewer than 2 points). The only use of the generator in sampling, so
-    drawing every object's seeds first, in order, leaves the rest free to run in parallel."""
+    drawing every object's seeds first, in order, gives each object the same candidates
+    whichever objects are then sampled (``sample_grasps``' ``only``)."""
     if len(obj.points) < 2:
         return np.zeros(0, dtype=np.int64)
     return rng.choice(len(obj.points), size=min(params.seeds_per_object, len(obj.points)), replace=False)
@@ -473,15 +473,12 @@ def sample_grasps(
     params: SampleParams,
     mu_max: float,
     rng: np.random.Generator,
-    executor: Executor | None = None,
     reach: ReachLimit | None = None,
     only: set[int] | None = None,
 ) -> SampledGrasps:
     """Candidates for every object. ``obstacles`` are all points above the table
-    (table frame) with their object id (-1 for points in no object). ``executor``: the
-    objects are sampled on its threads (the jaw check releases the GIL), with the same
-    result as one after the other: every object's seeds are drawn first, in order.
-    ``reach`` defaults to ``params``' limit with the cloud taken as the table frame.
+    (table frame) with their object id (-1 for points in no object). Every object's
+    seeds are drawn first, in order. ``reach`` defaults to ``params``' limit with the cloud taken as the table frame.
     ``only``: the object ids to sample (None: all); the others' seeds are still drawn,
     so each sampled object gets the candidates it gets when every object is sampled."""
     if not objects or len(obstacles) == 0:
@@ -489,14 +486,12 @@ def sample_grasps(
     reach = reach if reach is not None else ReachLimit.from_params(params)
     seeds = [draw_seeds(obj, params, rng) for obj in objects]
 
-    def grasps_on(index: int) -> ObjectGrasps:
-        if only is not None and objects[index].id not in only:
-            return ObjectGrasps(GraspBatch())
-        return grasps_from_seeds(
-            objects[index], seeds[index], obstacles, obstacle_labels, gripper, params, mu_max, reach
-        )
-
-    found = per_object(grasps_on, range(len(objects)), executor)
+    found = [
+        grasps_from_seeds(obj, obj_seeds, obstacles, obstacle_labels, gripper, params, mu_max, reach)
+        if only is None or obj.id in only
+        else ObjectGrasps(GraspBatch())
+        for obj, obj_seeds in zip(objects, seeds, strict=True)
+    ]
     return SampledGrasps(
         GraspBatch.concatenate([o.grasps for o in found]),
         {obj.id: o.out_of_reach for obj, o in zip(objects, found, strict=True) if o.out_of_reach is not None},

@@ -34,7 +34,6 @@ layer's features); ``grouped_density`` (M, K, 1); ``visible_volume`` (1,) m^3.
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
-from concurrent.futures import Executor
 from dataclasses import asdict, dataclass
 from typing import Any, Protocol
 
@@ -42,7 +41,7 @@ import numba
 import numpy as np
 
 from service.core.arrays import row_dots
-from service.pipeline.objects import ObjectCloud, per_object
+from service.pipeline.objects import ObjectCloud
 
 SHAPE_CLASSES: tuple[str, ...] = ("cube", "cylinder", "pyramid", "other")
 
@@ -216,20 +215,14 @@ class ShapeModel(Protocol):
     def run(self, inputs: Mapping[str, np.ndarray]) -> np.ndarray: ...
 
 
-def classify_objects(
-    objects: Sequence[ObjectCloud], model: ShapeModel, executor: Executor | None = None
-) -> list[ShapeLabel]:
+def classify_objects(objects: Sequence[ObjectCloud], model: ShapeModel) -> list[ShapeLabel]:
     """Classify every object (table-frame points) in ONE onnxruntime call; one label
-    per object, in order. The preprocessing parameters come from the model's card.
-    ``executor``: each object's input is prepared on its threads (the same inputs)."""
+    per object, in order. The preprocessing parameters come from the model's card."""
     if not objects:
         return []
     params = ClassifierInputParams.from_card(model.preprocessing)
 
-    def prepare(obj: ObjectCloud) -> dict[str, np.ndarray]:
-        return prepare_classifier_input(obj.points, params)
-
-    batch = stack_inputs(per_object(prepare, objects, executor))
+    batch = stack_inputs([prepare_classifier_input(obj.points, params) for obj in objects])
     probabilities = np.asarray(model.run(batch), dtype=np.float64)
     classes = model.classes or SHAPE_CLASSES
     labels = []

@@ -36,6 +36,8 @@ import numba
 import numpy as np
 import open3d as o3d
 
+from service.core.arrays import column_bounds
+
 log = logging.getLogger(__name__)
 
 _EMPTY = -2  # a bucket with no node before it
@@ -96,8 +98,8 @@ def _replayed(
 ) -> tuple[np.ndarray, np.ndarray | None] | None:
     points = np.ascontiguousarray(points, dtype=np.float64)
     # Open3D's grid origin: the bounding box's minimum less half a voxel
-    low, high = _column_bounds(points)
-    low -= voxel_size * 0.5
+    low, high = column_bounds(points)
+    low = low - voxel_size * 0.5
     if float(((high - low) / voxel_size).max()) >= 2**21 - 1:
         return None  # wider than the table's key packs (10 km at 5 mm voxels; Open3D's int32 grid is checked then)
     with_colors = colors is not None
@@ -131,20 +133,6 @@ def open3d_order_holds() -> bool:
     if not holds:
         log.warning("voxel grid: the compiled grid does not give Open3D's order here; using Open3D's")
     return bool(holds)
-
-
-# fastmath only lets the min / max reductions vectorise (they are exact either way);
-# the caller's points are finite.
-@numba.njit(cache=True, nogil=True, fastmath=True)
-def _column_bounds(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    # Per-axis minimum and maximum in one pass (numpy's axis-0 reductions of an (N, 3)
-    # array are slow).
-    low, high = points[0].copy(), points[0].copy()
-    for p in range(points.shape[0]):
-        for axis in range(3):
-            low[axis] = min(low[axis], points[p, axis])
-            high[axis] = max(high[axis], points[p, axis])
-    return low, high
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
