@@ -41,6 +41,7 @@ from service.core.grasp import GraspBatch
 from service.core.params import PlanOptions, ScoreParams
 from service.core.results import Plan
 from service.core.transform import Transform
+from service.pipeline.object_workers import ObjectWorkers
 from service.pipeline.run import plan
 from service.pipeline.scoring import rotation_distance
 from service.runtime.model_slots import default_selection, load_models
@@ -126,9 +127,12 @@ def _wire_digests(result: Plan) -> tuple[str, str]:
     return _digest(response.SerializeToString(deterministic=True)), _digest(json.dumps(rest, sort_keys=True).encode())
 
 
-def fingerprints(grasp_arrays: dict[str, np.ndarray] | None = None) -> dict[str, dict[str, Any]]:
+def fingerprints(
+    grasp_arrays: dict[str, np.ndarray] | None = None, workers: ObjectWorkers | None = None
+) -> dict[str, dict[str, Any]]:
     """case name -> {plan, grpc, rest digests, grasps, top score}; each case's grasp array
-    (``GraspBatch.array``) also goes into ``grasp_arrays`` when one is given."""
+    (``GraspBatch.array``) also goes into ``grasp_arrays`` when one is given. ``workers``:
+    plan with these helper processes."""
     models = load_models(default_selection())
     out: dict[str, dict[str, Any]] = {}
     for name, scene in _scenes().items():
@@ -143,7 +147,7 @@ def fingerprints(grasp_arrays: dict[str, np.ndarray] | None = None) -> dict[str,
         if not name.startswith("standard"):
             cases.pop("combined")  # the learned scorer is the slow case: once per standard scene is enough
         for case, (options, case_models) in cases.items():
-            result = plan(rendered.points_world, options, models=case_models)
+            result = plan(rendered.points_world, options, models=case_models, workers=workers)
             if grasp_arrays is not None:
                 grasp_arrays[f"{name}/{case}"] = result.grasps.array
             grpc_digest, rest_digest = _wire_digests(result)

@@ -3,8 +3,6 @@ synthetic single-view and complete clouds, checked against the meshes."""
 
 from __future__ import annotations
 
-from concurrent.futures import ThreadPoolExecutor
-
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
@@ -16,7 +14,6 @@ from service.core.transform import Transform
 from service.pipeline.completion import complete_scene
 from service.pipeline.run import plan, segment_scene, validate_points
 from service.pipeline.sampling import candidate_frames
-from service.runtime.model_slots import default_selection, load_models
 from service.scenes import synthetic
 
 
@@ -138,20 +135,6 @@ def test_same_seed_same_plan_and_seed_changes_sampling() -> None:
     other = plan(rendered.points_world, PlanOptions(seed=8))
     assert np.array_equal(first.grasps.array, again.grasps.array)
     assert not np.array_equal(first.grasps.array, other.grasps.array)
-
-
-def test_a_plan_on_threads_is_the_plan_on_one() -> None:
-    rendered = synthetic.render_point_cloud(synthetic.standard_scene(seed=0))
-    options = PlanOptions(camera_pose=Transform.from_matrix(rendered.T_world_camera), seed=3)
-    models = load_models(default_selection())  # the shape classes and relations run on the executor
-    with ThreadPoolExecutor(2) as executor:
-        threaded = plan(rendered.points_world, options, models=models, executor=executor)
-    alone = plan(rendered.points_world, options, models=models)
-    assert len(alone.grasps) > 10 and all(obj.shape_class != "unknown" for obj in alone.objects)
-    np.testing.assert_array_equal(threaded.grasps.array, alone.grasps.array)
-    assert [(o.shape_class, o.shape_confidence) for o in threaded.objects] == [
-        (o.shape_class, o.shape_confidence) for o in alone.objects
-    ]
 
 
 def test_per_object_and_total_limits() -> None:

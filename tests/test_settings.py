@@ -58,7 +58,8 @@ FLAGS = (
     "--success-calibration",
     "--success-model",
     "--model-threads",
-    "--plan-threads",
+    "--blas-threads",
+    "--plan-processes",
 )
 DEFAULTS = {
     "host": "0.0.0.0",
@@ -86,7 +87,8 @@ DEFAULTS = {
     "relation_model": MODEL_SLOTS["relation"][1],
     "success_calibration": MODEL_SLOTS["grasp_success"][1],
     "model_threads": 1,
-    "plan_threads": 1,
+    "blas_threads": 1,
+    "plan_processes": 0,
 }
 SERVE_TIMEOUT_S = 60
 

@@ -26,7 +26,6 @@ import pstats
 import tempfile
 import time
 from collections.abc import Callable, Iterable
-from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
@@ -40,9 +39,12 @@ from client.local_server import LocalServer
 from service.core.errors import InvalidArgument
 from service.core.params import PlanOptions, ScoreParams
 from service.core.transform import Transform
+from service.pipeline.object_workers import ObjectWorkers
 from service.pipeline.run import StageTimer, check_scorer, plan
+from service.runtime.blas_threads import blas_threads, limit_blas_threads
 from service.runtime.model_slots import LoadedModels
 from service.scenes import synthetic
+from service.serving.settings import settings_from
 from service.serving.wire import plan_options_from_wire
 
 PROG = "graspd bench latency"
@@ -93,13 +95,14 @@ def stage_latency(
     *,
     models: LoadedModels | None = None,
     scorers: tuple[str, ...] = ("analytic",),
-    plan_threads: tuple[int, ...] = (1,),
+    plan_processes: tuple[int, ...] = (0,),
+    blas_limit: int = 1,
     plan_options: PlanOptions | None = None,
 ) -> dict[str, dict[str, dict[str, float]]]:
     """column -> stage -> median/p90 of ``plan()`` in process with ``models`` (the
-    server's models), a column per scorer and per ``plan_threads`` (``plan(executor=...)``
-    with that many threads, as ``graspd serve --plan-threads``; "analytic" or "analytic,
-    2 threads"), the columns interleaved run by run so machine noise hits all alike.
+    server's models), a column per scorer and per ``plan_processes`` (``plan(workers=...)``
+    with that many helper processes, as ``graspd serve --plan-processes``; "analytic" or
+    "analytic, 1 helper"), the columns interleaved run by run so machine noise hits all alike.
     Each stage twice: its wall time, and as "<stage> (CPU)" the planning thread's CPU
     time in it (``StageTimer.cpu_ms``), which other load on the machine does not inflate
     (nor counts what other threads do). ``plan_options`` (a request's options, with the
@@ -108,32 +111,32 @@ def stage_latency(
     variants = {"": PlanOptions(camera_pose=Transform.from_matrix(T_world_camera))}
     if plan_options is not None:
         variants[", options"] = plan_options
-    executors = {n: ThreadPoolExecutor(n) if n > 1 else None for n in plan_threads}
+    helpers = {n: ObjectWorkers(n, blas_threads=blas_limit) if n > 0 else None for n in plan_processes}
     columns = {
-        (scorer if n == 1 else f"{scorer}, {n} threads") + suffix: (
+        (scorer if n == 0 else f"{scorer}, {n} helper{'s' if n > 1 else ''}") + suffix: (
             dataclasses.replace(base, score=dataclasses.replace(base.score, scorer=scorer)),
-            executors[n],
+            helpers[n],
         )
         for scorer in scorers
-        for n in plan_threads
+        for n in plan_processes
         for suffix, base in variants.items()
     }
     try:
-        for options, executor in columns.values():
-            plan(points, options, models=models, executor=executor)  # warm-up: first-call allocations, lazy inits
+        for options, workers in columns.values():
+            plan(points, options, models=models, workers=workers)  # warm-up: first-call allocations, lazy inits
         per_stage: dict[str, dict[str, list[float]]] = {column: {} for column in columns}
         for _ in progress(range(repeats), desc="plan() per stage"):
-            for column, (options, executor) in columns.items():
+            for column, (options, workers) in columns.items():
                 timer = StageTimer()
-                result = plan(points, options, models=models, timer=timer, executor=executor)
+                result = plan(points, options, models=models, timer=timer, workers=workers)
                 for stage, ms in result.timings_ms.items():
                     per_stage[column].setdefault(stage, []).append(ms)
                 for stage, ms in timer.cpu_ms.items():
                     per_stage[column].setdefault(f"{stage} (CPU)", []).append(ms)
     finally:
-        for executor in executors.values():
-            if executor is not None:
-                executor.shutdown()
+        for helper in helpers.values():
+            if helper is not None:
+                helper.close()
     return {
         column: {stage: summary(values) for stage, values in stages.items()} for column, stages in per_stage.items()
     }
@@ -224,7 +227,7 @@ def to_markdown(report: dict[str, Any]) -> str:
         "median / p90 ms",
         "",
     ]
-    lines += [f"Models: {report.get('models') or 'none'}", ""]
+    lines += [f"Models: {report.get('models') or 'none'}", "", f"BLAS threads: {report.get('blas_threads')}", ""]
     if report.get("plan_options"):
         lines += [f'Columns "..., options" plan with `{json.dumps(report["plan_options"])}`.', ""]
     lines += ["| stage | " + " | ".join(f"scorer={s}" for s in scorers) + " |", "|---|" + "---:|" * len(scorers)]
@@ -277,10 +280,10 @@ def main(argv: list[str]) -> int:
         "[analytic,combined,success]",
     )
     parser.add_argument(
-        "--plan-threads",
+        "--plan-processes",
         type=lambda s: tuple(int(v) for v in s.split(",") if v),
-        default=(1,),
-        help="threads per plan timed in process, comma separated, e.g. 1,2 (plan(executor=...)) [1]",
+        default=(0,),
+        help="helper processes per plan timed in process, comma separated, e.g. 0,1 (plan(workers=...)) [0]",
     )
     parser.add_argument(
         "--plan-options",
@@ -316,9 +319,11 @@ def main(argv: list[str]) -> int:
     rng = np.random.default_rng(args.seed)
     clouds = {size: resample(scene, rendered, size, rng) for size in args.sizes}
     models = load_server_models()
+    blas_limit = settings_from(None).blas_threads
+    limit_blas_threads(blas_limit)  # as graspd serve plans (GRASPD_BLAS_THREADS)
     scorers = tuple(s for s in args.scorers if has_models_for(s, models))
-    if not args.plan_threads or min(args.plan_threads) < 1:
-        parser.error("--plan-threads must be positive")
+    if not args.plan_processes or min(args.plan_processes) < 0:
+        parser.error("--plan-processes must be 0 or more")
     with_options = None
     if args.plan_options is not None:
         try:
@@ -333,7 +338,8 @@ def main(argv: list[str]) -> int:
         progress,
         models=models,
         scorers=scorers,
-        plan_threads=args.plan_threads,
+        plan_processes=args.plan_processes,
+        blas_limit=blas_limit,
         plan_options=with_options,
     )
     report: dict[str, Any] = {
@@ -341,6 +347,7 @@ def main(argv: list[str]) -> int:
         "repeats": args.repeats,
         "machine": f"{platform.node()} {platform.machine()} {platform.processor() or ''} cpus={os.cpu_count()}".strip(),
         "models": models.versions(),
+        "blas_threads": blas_threads(),
         "stages": next(iter(by_scorer.values())),  # the first column: the first scorer asked for, first threads
         "stages_by_scorer": by_scorer,
         "plan_options": args.plan_options,

@@ -150,6 +150,11 @@ def complete_hidden_sides(
 COMPLETION_MIN_SPACING = 0.003  # m: finer inferred walls add points, not grasps
 
 
+def completion_spacing(voxel_size: float) -> float:
+    """The inferred walls' spacing for clouds filtered at ``voxel_size``."""
+    return max(voxel_size, COMPLETION_MIN_SPACING)
+
+
 def complete_scene(
     objects: list[ObjectCloud],
     scene_points: np.ndarray,
@@ -159,6 +164,6 @@ def complete_scene(
     """Every object with its inferred walls appended after its observed points
     (table frame). With a camera position, walls in the free space it saw
     through (``scene_points``: the whole filtered scene) are carved away."""
-    spacing = max(voxel_size, COMPLETION_MIN_SPACING)
+    spacing = completion_spacing(voxel_size)
     free_space = FreeSpace(scene_points, camera_position, spacing) if camera_position is not None else None
     return [complete_hidden_sides(obj, spacing, free_space) for obj in objects]

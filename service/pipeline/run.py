@@ -9,9 +9,9 @@ from __future__ import annotations
 
 import time
 from collections.abc import Iterator
-from concurrent.futures import Executor
 from contextlib import contextmanager
 from dataclasses import dataclass, replace
+from functools import partial
 
 import numpy as np
 
@@ -21,18 +21,25 @@ from service.core.grasp import GraspBatch
 from service.core.params import Limits, PlanOptions, ScoreParams, check_point_count
 from service.core.results import DECLINES, Plan
 from service.core.transform import Transform
-from service.pipeline.completion import complete_scene
+from service.pipeline.completion import FreeSpace, complete_hidden_sides, complete_scene, completion_spacing
 from service.pipeline.decline import Decline, decline_after_scoring, decline_wide, min_p_success_for
 from service.pipeline.filtering import filter_cloud, remove_outliers
 from service.pipeline.grasp_order import order_scene
 from service.pipeline.input_checks import input_warnings
 from service.pipeline.normals import estimate_normals
+from service.pipeline.object_workers import ObjectWorkers
 from service.pipeline.objects import ObjectCloud, describe_objects
-from service.pipeline.relations import RelationEdge, features_of, predict_relations
+from service.pipeline.relations import ObjectFeatures, RelationEdge, features_of, object_features, predict_relations
 from service.pipeline.sampling import ReachLimit, sample_grasps, scene_obstacles
 from service.pipeline.scoring import rank_grasps, score_candidates
 from service.pipeline.segmentation import segment_instances
-from service.pipeline.shape_classes import ShapeLabel, classify_objects
+from service.pipeline.shape_classes import (
+    ClassifierInputParams,
+    ShapeLabel,
+    classify_objects,
+    labels_from_inputs,
+    prepare_classifier_input,
+)
 from service.pipeline.support_plane import SupportPlane, find_support_plane
 from service.pipeline.targets import resolve_target
 from service.runtime.model_slots import LoadedModels
@@ -175,15 +182,20 @@ def sample_scene(
     options: PlanOptions,
     rng: np.random.Generator,
     only: int | None = None,
+    *,
+    grasp_objects: list[ObjectCloud] | None = None,
+    workers: ObjectWorkers | None = None,
 ) -> SampledScene:
     """Complete hidden sides (when ``options.sample.complete_hidden_sides``), gather the
     obstacles and sample candidates on every object: what ``plan()`` does after
     segmenting, callable on its own (the grasp-quality dataset generator labels exactly
     the candidates the service would score). ``only``: sample that object id alone
-    (a request's target), with the candidates it gets in a full plan."""
-    if options.sample.complete_hidden_sides:
+    (a request's target), with the candidates it gets in a full plan. ``grasp_objects``:
+    the objects already completed (``prepare_objects``); ``workers``: helper processes
+    that sample a share of the objects (the same candidates)."""
+    if grasp_objects is None and options.sample.complete_hidden_sides:
         grasp_objects = complete_scene(scene.objects, scene.scene_table, scene.camera_table, options.filter.voxel_size)
-    else:
+    elif grasp_objects is None:
         grasp_objects = scene.objects
     # Everything above the table can collide: every object (with its inferred walls)
     # and the points that belong to no object.
@@ -198,19 +210,83 @@ def sample_scene(
         rng,
         ReachLimit.from_params(options.sample, scene.T_table_cloud),
         only=None if only is None else {only},
+        workers=workers,
     )
     return SampledScene(grasp_objects, obstacles, obstacle_labels, sampled.grasps, sampled.out_of_reach)
 
 
+@dataclass(frozen=True)
+class PreparedObject:
+    """The per-object work before sampling, for one object: the object as observed and
+    with its inferred hidden sides (or as observed), each with its top-view rectangle
+    and box worked out (``ObjectCloud`` caches them: the response, the relations and
+    the width decline read them), the shape classifier's input and the relation
+    features (None without their models)."""
+
+    observed: ObjectCloud
+    completed: ObjectCloud
+    classifier_input: dict[str, np.ndarray] | None
+    features: ObjectFeatures | None
+
+
+def prepare_object(
+    obj: ObjectCloud,
+    completion: tuple[float, FreeSpace | None] | None,
+    classifier: ClassifierInputParams | None,
+    relations: bool,
+) -> PreparedObject:
+    """``PreparedObject`` of one object. ``completion``: (spacing, free space) to infer
+    its hidden sides, None to leave it as observed; ``classifier``: the shape
+    classifier's input parameters (None: no classifier); ``relations``: make its relation
+    features. A task for ``ObjectWorkers``: it depends on this object alone."""
+    completed = complete_hidden_sides(obj, *completion) if completion is not None else obj
+    _ = obj.box, completed.box  # cached on the objects, which go back to the plan with them
+    return PreparedObject(
+        obj,
+        completed,
+        prepare_classifier_input(obj.points, classifier) if classifier is not None else None,
+        object_features(obj.id, obj.points, obj.normals, obj.rectangle) if relations else None,
+    )
+
+
+def prepare_objects(
+    scene: SegmentedScene, options: PlanOptions, models: LoadedModels, workers: ObjectWorkers
+) -> list[PreparedObject]:
+    """Every object's ``prepare_object``, a share of them in the helper processes."""
+    completion = None
+    if options.sample.complete_hidden_sides:
+        spacing = completion_spacing(options.filter.voxel_size)
+        camera = scene.camera_table
+        completion = (spacing, FreeSpace(scene.scene_table, camera, spacing) if camera is not None else None)
+    shape_model = models.shape_classifier
+    classifier = ClassifierInputParams.from_card(shape_model.preprocessing) if shape_model is not None else None
+    tasks = [partial(prepare_object, obj, completion, classifier, models.relation is not None) for obj in scene.objects]
+    # The classifier's input costs about the same on any object (a fixed sample); completion
+    # grows with the points.
+    return workers.run(tasks, [len(obj.points) + 1500 for obj in scene.objects])
+
+
 def classify_and_relate(
-    objects: list[ObjectCloud], models: LoadedModels, timer: StageTimer
+    objects: list[ObjectCloud],
+    models: LoadedModels,
+    timer: StageTimer,
+    prepared: list[PreparedObject] | None = None,
 ) -> tuple[list[ShapeLabel], list[RelationEdge] | None]:
     """The stacked-objects paper's per-object shape classes and pairwise relations
-    (empty / None without their models), timed as the classify and relate stages."""
+    (empty / None without their models), timed as the classify and relate stages;
+    from ``prepared``'s inputs and features when given (``prepare_objects``)."""
     with timer.stage("classify"):
-        shapes = classify_objects(objects, models.shape_classifier) if models.shape_classifier is not None else []
+        shapes: list[ShapeLabel] = []
+        if models.shape_classifier is not None and prepared is None:
+            shapes = classify_objects(objects, models.shape_classifier)
+        elif models.shape_classifier is not None and prepared is not None:
+            inputs = [p.classifier_input for p in prepared if p.classifier_input is not None]
+            shapes = labels_from_inputs(inputs, models.shape_classifier)
     with timer.stage("relate"):
-        edges = predict_relations(features_of(objects), models.relation) if models.relation is not None else None
+        edges = None
+        if models.relation is not None:
+            features = features_of(objects) if prepared is None else [p.features for p in prepared if p.features]
+            edges = predict_relations(features, models.relation)
     return shapes, edges
 
 
@@ -241,7 +317,7 @@ def plan(
     limits: Limits | None = None,
     models: LoadedModels | None = None,
     timer: StageTimer | None = None,
-    executor: Executor | None = None,
+    workers: ObjectWorkers | None = None,
     rgb: np.ndarray | None = None,
 ) -> Plan:
     """Plan grasps for one table-top observation.
@@ -255,9 +331,8 @@ def plan(
     else by score); declined
     objects get none and say why (``service.pipeline.decline``).
     ``timer``: where the stage timings go (a fresh one by default; pass one to read
-    its CPU times afterwards). ``executor``: the shape classes and relations run on one of
-    its threads while this one samples (None: one after the other here); the plan is the
-    same either way.
+    its CPU times afterwards). ``workers``: helper processes that take a share of the
+    per-object work (``service.pipeline.object_workers``); the plan is the same either way.
     Raises ``InvalidArgument`` / ``ResourceExhausted`` for bad input.
     """
     options = options or PlanOptions()
@@ -289,16 +364,18 @@ def plan(
     planned_ids = {obj.id for obj in objects} if target_id is None else {target_id}
 
     # Stacked-objects paper: shape class (SOCN) and pairwise relations, for the pick order
-    # (after describe). They need nothing the sampler makes, so with an executor they run
-    # on one of its threads while this one samples: the sampler's compiled loops release
-    # the GIL, which the per-object maps of either did not leave enough of to pay.
-    stacking = executor.submit(classify_and_relate, objects, models, timer) if executor is not None else None
-    if stacking is None:
-        shapes, edges = classify_and_relate(objects, models, timer)
+    # (after describe). With helper processes, the per-object part of these and of
+    # completion runs first, shared out (timed as classify), then sampling is.
+    prepared = None
+    if workers is not None:
+        with timer.stage("classify"):
+            prepared = prepare_objects(scene, options, models, workers)
+        objects = [p.observed for p in prepared]  # the same objects, with their boxes worked out
+        scene = replace(scene, objects=objects)
+    shapes, edges = classify_and_relate(objects, models, timer, prepared)
     with timer.stage("sample"):
-        sampled = sample_scene(scene, options, rng, only=target_id)
-    if stacking is not None:
-        shapes, edges = stacking.result()
+        completed = [p.completed for p in prepared] if prepared is not None else None
+        sampled = sample_scene(scene, options, rng, only=target_id, grasp_objects=completed, workers=workers)
     grasp_objects, candidates = sampled.grasp_objects, sampled.candidates
     counts["candidates"] = len(candidates)
 

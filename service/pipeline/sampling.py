@@ -58,6 +58,7 @@ reported on that line (where the jaws push).
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import partial
 
 import numpy as np
 
@@ -67,6 +68,7 @@ from service.core.gripper import GripperGeometry
 from service.core.params import SampleParams, Workspace
 from service.core.transform import Transform
 from service.pipeline.jaw_check import check_frames
+from service.pipeline.object_workers import ObjectWorkers
 from service.pipeline.objects import ObjectCloud
 
 TABLE_CLEARANCE = 0.002  # m between the lowest gripper corner and the table plane
@@ -475,23 +477,31 @@ def sample_grasps(
     rng: np.random.Generator,
     reach: ReachLimit | None = None,
     only: set[int] | None = None,
+    workers: ObjectWorkers | None = None,
 ) -> SampledGrasps:
     """Candidates for every object. ``obstacles`` are all points above the table
     (table frame) with their object id (-1 for points in no object). Every object's
     seeds are drawn first, in order. ``reach`` defaults to ``params``' limit with the cloud taken as the table frame.
     ``only``: the object ids to sample (None: all); the others' seeds are still drawn,
-    so each sampled object gets the candidates it gets when every object is sampled."""
+    so each sampled object gets the candidates it gets when every object is sampled.
+    ``workers``: helper processes that sample a share of the objects (the same grasps)."""
     if not objects or len(obstacles) == 0:
         return SampledGrasps(GraspBatch())
     reach = reach if reach is not None else ReachLimit.from_params(params)
     seeds = [draw_seeds(obj, params, rng) for obj in objects]
 
-    found = [
-        grasps_from_seeds(obj, obj_seeds, obstacles, obstacle_labels, gripper, params, mu_max, reach)
-        if only is None or obj.id in only
-        else ObjectGrasps(GraspBatch())
-        for obj, obj_seeds in zip(objects, seeds, strict=True)
+    wanted = [i for i, obj in enumerate(objects) if only is None or obj.id in only]
+    tasks = [
+        partial(grasps_from_seeds, objects[i], seeds[i], obstacles, obstacle_labels, gripper, params, mu_max, reach)
+        for i in wanted
     ]
+    if workers is None:
+        results = [task() for task in tasks]
+    else:  # the jaw check dominates: frames (per seed) times the points near the object
+        results = workers.run(tasks, [len(seeds[i]) * (len(objects[i].points) + 500) for i in wanted])
+    found = [ObjectGrasps(GraspBatch()) for _ in objects]
+    for i, result in zip(wanted, results, strict=True):
+        found[i] = result
     return SampledGrasps(
         GraspBatch.concatenate([o.grasps for o in found]),
         {obj.id: o.out_of_reach for obj, o in zip(objects, found, strict=True) if o.out_of_reach is not None},

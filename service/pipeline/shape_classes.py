@@ -218,12 +218,16 @@ class ShapeModel(Protocol):
 def classify_objects(objects: Sequence[ObjectCloud], model: ShapeModel) -> list[ShapeLabel]:
     """Classify every object (table-frame points) in ONE onnxruntime call; one label
     per object, in order. The preprocessing parameters come from the model's card."""
-    if not objects:
-        return []
     params = ClassifierInputParams.from_card(model.preprocessing)
+    return labels_from_inputs([prepare_classifier_input(obj.points, params) for obj in objects], model)
 
-    batch = stack_inputs([prepare_classifier_input(obj.points, params) for obj in objects])
-    probabilities = np.asarray(model.run(batch), dtype=np.float64)
+
+def labels_from_inputs(inputs: Sequence[Mapping[str, np.ndarray]], model: ShapeModel) -> list[ShapeLabel]:
+    """``classify_objects`` from the objects' ``prepare_classifier_input`` results (made
+    with the card's ``ClassifierInputParams``), in one onnxruntime call."""
+    if not inputs:
+        return []
+    probabilities = np.asarray(model.run(stack_inputs(inputs)), dtype=np.float64)
     classes = model.classes or SHAPE_CLASSES
     labels = []
     for row in probabilities:

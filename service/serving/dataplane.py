@@ -22,13 +22,13 @@ import logging
 import threading
 import time
 from collections.abc import Callable
-from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
 from service.core.errors import DeadlineExceeded, GraspdError, NotReady, Overloaded, ResourceExhausted
 from service.core.params import Limits, PlanOptions, ScoreParams
 from service.core.results import Plan
+from service.pipeline.object_workers import ObjectWorkers
 from service.pipeline.run import plan
 from service.runtime.model_slots import LoadedModels, smoke_test
 from service.serving.metrics import Metrics
@@ -59,11 +59,12 @@ class Planner:
         max_in_flight: int | None = None,
         retry_after_s: int = 1,
         models: LoadedModels | None = None,
-        plan_threads: int = 1,
+        plan_processes: int = 0,
+        blas_threads: int = 1,
     ) -> None:
         self.limits = limits
-        # One pool for every plan in flight, so the threads stay bounded however many come in.
-        self.executor = ThreadPoolExecutor(plan_threads, thread_name_prefix="graspd-plan") if plan_threads > 1 else None
+        # One set of helpers for every plan in flight, so the processes stay bounded however many come in.
+        self.workers = ObjectWorkers(plan_processes, blas_threads=blas_threads) if plan_processes > 0 else None
         self.models = models or LoadedModels()
         self.metrics = metrics
         self.max_in_flight = max_in_flight or 1_000_000
@@ -89,7 +90,8 @@ class Planner:
             max_in_flight=settings.max_in_flight,
             retry_after_s=settings.retry_after_s,
             models=models,
-            plan_threads=settings.plan_threads,
+            plan_processes=settings.plan_processes,
+            blas_threads=settings.blas_threads,
         )
 
     @property
@@ -147,6 +149,8 @@ class Planner:
         start = time.perf_counter()
         try:
             smoke_test(self.models)
+            if self.workers is not None:  # started (and the stages' modules loaded) before "ready"
+                self.workers.start()
             # the learned scorer too, so its crop and network have run once before "ready" (the
             # success scorer adds only its small network to the analytic path, and smoke_test ran that)
             scorer = "combined" if self.models.grasp_quality is not None else "analytic"
@@ -155,7 +159,7 @@ class Planner:
                 PlanOptions(score=ScoreParams(scorer=scorer)),
                 limits=Limits(),
                 models=self.models,
-                executor=self.executor,
+                workers=self.workers,
             )
         except Exception as exc:  # a broken pipeline must not look ready
             self.warm_up_error = f"{type(exc).__name__}: {exc}"
@@ -202,7 +206,7 @@ class Planner:
             self._in_flight += 1
             self.metrics.in_flight.set(self._in_flight)
         try:
-            result = plan(points, options, limits=self.limits, models=self.models, executor=self.executor, rgb=rgb)
+            result = plan(points, options, limits=self.limits, models=self.models, workers=self.workers, rgb=rgb)
         except GraspdError as exc:  # the pipeline names PlanOptions attributes; the client sent request paths
             raise wire_error(exc) from None
         except MemoryError:

@@ -160,12 +160,20 @@ class Settings(BaseSettings):
         description="executed-success network behind the `success` scorer, or `none`",
     )
     model_threads: int = Field(default=1, ge=1, description="onnxruntime threads per model")
-    plan_threads: int = Field(
+    blas_threads: int = Field(
         default=1,
         ge=1,
         le=64,
-        description="threads shared by the plans in flight: above 1, a plan's shape classes and relations run on "
-        "one of them while its own thread samples grasps (the same plan); 1: each plan on its own thread alone",
+        description="OpenBLAS threads (numpy's and scipy's matrix products); more only keep a core busy-waiting "
+        "(service/runtime/blas_threads.py)",
+    )
+    plan_processes: int = Field(
+        default=0,
+        ge=0,
+        le=64,
+        description="helper processes that take a share of each plan's per-object work (completion, shape-classifier "
+        "input, relation features, grasp sampling; the same plan), shared by the plans in flight; 0: each plan on "
+        "its own thread alone",
     )
 
     @classmethod

@@ -1,0 +1,30 @@
+"""OpenBLAS's thread count in a process that plans.
+
+numpy and scipy each bring an OpenBLAS, which starts one thread per core. A plan's
+matrix products are small (a few thousand rows by 3) or one at a time, so those
+threads add nothing to it; but OpenBLAS's threads busy-wait between calls, so each
+plan kept a second core busy: 1.85 cores of CPU per plan against 1.03 with one
+thread, at no lower latency (the standard scene, in process, on two cores). On a
+replica that plans concurrently, or beside another replica, that core is what the
+other plans need. Plans use the cores by running side by side (``max_in_flight``,
+replicas), not inside a matrix product.
+"""
+
+from __future__ import annotations
+
+from threadpoolctl import threadpool_info, threadpool_limits
+
+
+def limit_blas_threads(threads: int) -> None:
+    """Every BLAS loaded so far (call it after the pipeline's imports: scipy's loads with
+    ``scipy.linalg``) runs on at most ``threads`` threads, for the rest of the process."""
+    threadpool_limits(limits=threads, user_api="blas")
+
+
+def blas_threads() -> dict[str, int]:
+    """Each loaded BLAS library's file name -> its thread count (what the limit left)."""
+    return {
+        info["filepath"].rsplit("/", 1)[-1]: int(info["num_threads"])
+        for info in threadpool_info()
+        if info["user_api"] == "blas"
+    }
