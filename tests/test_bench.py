@@ -67,3 +67,17 @@ def test_latency_bench_times_plan_options_beside_the_defaults(server, tmp_path, 
         main([*common, *servers, "--plan-options", json.dumps({"sampling": {"seeds": 8}})])
     assert exited.value.code == 2
     assert "--plan-options" in capsys.readouterr().err
+
+
+def test_latency_bench_times_plans_with_helpers_beside_plans_without(server, tmp_path) -> None:
+    out = tmp_path / "latency"
+    common = ["latency", "--repeats", "1", "--sizes", "2000", "--scorers", "analytic", "--quiet", "--out", str(out)]
+    servers = ["--http", server.http_url, "--grpc", server.grpc_target]
+    assert main([*common, *servers, "--plan-processes", "0,1"]) == 0
+    report = json.loads((out / "latency.json").read_text())
+    assert set(report["stages_by_scorer"]) == {"analytic", "analytic, 1 helper"}
+    for stages in report["stages_by_scorer"].values():
+        assert stages["total (process CPU)"]["median_ms"] > 0
+    assert len(report["blas_threads"]) >= 2 and set(report["blas_threads"].values()) == {1}  # as graspd serve
+    with pytest.raises(SystemExit):
+        main([*common, *servers, "--plan-processes", "-1"])

@@ -105,9 +105,11 @@ def stage_latency(
     "analytic, 1 helper"), the columns interleaved run by run so machine noise hits all alike.
     Each stage twice: its wall time, and as "<stage> (CPU)" the planning thread's CPU
     time in it (``StageTimer.cpu_ms``), which other load on the machine does not inflate
-    (nor counts what other threads do). ``plan_options`` (a request's options, with the
-    view's camera pose): each column again with them ("analytic, options"), interleaved
-    too, so what an option costs is measured against the defaults in one run."""
+    (nor counts what other threads do); and "total (process CPU)", the CPU time of every
+    thread of this process during the plan (a library's threads that spin show there).
+    ``plan_options`` (a request's options, with the view's camera pose): each column again
+    with them ("analytic, options"), interleaved too, so what an option costs is measured
+    against the defaults in one run."""
     variants = {"": PlanOptions(camera_pose=Transform.from_matrix(T_world_camera))}
     if plan_options is not None:
         variants[", options"] = plan_options
@@ -121,6 +123,9 @@ def stage_latency(
         for n in plan_processes
         for suffix, base in variants.items()
     }
+    for helper in helpers.values():
+        if helper is not None:
+            helper.start()  # ready before the first plan
     try:
         for options, workers in columns.values():
             plan(points, options, models=models, workers=workers)  # warm-up: first-call allocations, lazy inits
@@ -128,7 +133,12 @@ def stage_latency(
         for _ in progress(range(repeats), desc="plan() per stage"):
             for column, (options, workers) in columns.items():
                 timer = StageTimer()
+                process_start = time.process_time()
                 result = plan(points, options, models=models, timer=timer, workers=workers)
+                # every thread of this process (a library's own threads too; not the helpers)
+                per_stage[column].setdefault("total (process CPU)", []).append(
+                    (time.process_time() - process_start) * 1e3
+                )
                 for stage, ms in result.timings_ms.items():
                     per_stage[column].setdefault(stage, []).append(ms)
                 for stage, ms in timer.cpu_ms.items():

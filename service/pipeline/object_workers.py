@@ -28,6 +28,7 @@ import importlib
 import logging
 import multiprocessing
 import os
+import signal
 import threading
 from collections.abc import Callable, Sequence
 from multiprocessing.connection import Connection
@@ -53,7 +54,9 @@ PRELOAD = ("service.pipeline.run",)  # every stage's module, so no plan pays a h
 def _helper_main(connection: Connection, blas_threads: int, preload: tuple[str, ...]) -> None:
     """A helper process: set up, say "ready", then run each share it is sent and send
     back (True, results), or (False, what went wrong) so the plan runs the share itself
-    and raises there. Ends when the server closes its end of the pipe."""
+    and raises there. Ends when the server closes its end of the pipe; a Ctrl-C in the
+    terminal is the server's to handle (it closes the pipe), not the helper's."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     os.environ["OPENBLAS_NUM_THREADS"] = str(blas_threads)  # before numpy loads OpenBLAS
     libc_name = ctypes.util.find_library("c")
     if libc_name:
