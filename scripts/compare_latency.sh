@@ -16,7 +16,13 @@ rounds=${2:-2}
 OUT=${OUT:-bench-out/compare-latency}
 COMMON_ARGS=${COMMON_ARGS:---repeats 15 --sizes 20000,80000,320000,1200000 --scorers analytic,success --quiet}
 HEAD_ARGS=${HEAD_ARGS:-}
-export OMP_NUM_THREADS=${OMP_NUM_THREADS:-1}
+# One OpenMP/OpenBLAS thread unless told otherwise; OMP_NUM_THREADS=unset runs both sides with no thread
+# variable at all, as `make serve` and the images do (OpenBLAS then starts a thread per core).
+if [ "${OMP_NUM_THREADS:-1}" = unset ]; then
+  unset OMP_NUM_THREADS OPENBLAS_NUM_THREADS
+else
+  export OMP_NUM_THREADS=${OMP_NUM_THREADS:-1}
+fi
 mkdir -p "$OUT"
 OUT=$(realpath "$OUT")
 tree="$OUT/base-tree"

@@ -52,6 +52,17 @@ def test_run_returns_results_in_task_order(workers: ObjectWorkers) -> None:
         workers.run(tasks, [1.0, 2.0])
 
 
+def test_a_helper_that_cannot_start_leaves_plans_to_run_alone() -> None:
+    helpers = ObjectWorkers(1, preload=("service.no_such_module",))  # its import fails: it never says ready
+    try:
+        helpers.start()
+        assert helpers.idle() == 0
+        tasks = [partial(np.arange, n) for n in (3, 5)]
+        assert [len(r) for r in helpers.run(tasks, [3, 5])] == [3, 5]
+    finally:
+        helpers.close()
+
+
 def test_every_fingerprinted_plan_is_the_same_with_helpers(workers: ObjectWorkers) -> None:
     # Every case of the plan fingerprints (default, analytic, combined and no-model scorers on
     # several scenes): digests of the whole plan and of both transports' bytes.

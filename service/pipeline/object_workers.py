@@ -140,7 +140,10 @@ class ObjectWorkers:
                 if ready and not self._closed:
                     self._idle.append(helper)
                     return
-            log.warning("a plan helper process did not start; plans run without it")
+                if helper in self._all:
+                    self._all.remove(helper)
+            if not self._closed:
+                log.warning("a plan helper process did not start; plans run without it")
             self._stop(helper)
 
         thread = threading.Thread(target=wait_ready, name="graspd-plan-helper-start", daemon=True)
@@ -149,8 +152,10 @@ class ObjectWorkers:
 
     def start(self) -> None:
         """Wait until every helper is ready (they start in the background)."""
-        for thread in self._starting:
+        for thread in list(self._starting):
             thread.join()
+        with self._lock:
+            self._starting = [thread for thread in self._starting if thread.is_alive()]
 
     def idle(self) -> int:
         """Helpers ready and not working for a plan now."""
@@ -207,7 +212,8 @@ class ObjectWorkers:
             if self._closed:
                 return
             log.warning("a plan helper process died; its share ran on the plan's thread, starting another")
-            self._all.remove(helper)
+            if helper in self._all:
+                self._all.remove(helper)
             self._starting.append(self._start_helper())
         self._stop(helper)
 
