@@ -5,3 +5,7 @@ filter (``filtering``), plane (``support_plane``), outliers (``filtering``), seg
 relate (``relations``), sample (``completion``, ``sampling``), score (``scoring``,
 ``learned_quality``), decline (``decline``), order (``grasp_order``).
 """
+
+# numba's CPU features are fixed when its first kernel is decorated: set them before any
+# stage module below is imported.
+from service.pipeline import kernel_target as _kernel_target  # noqa: F401
