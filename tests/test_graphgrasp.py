@@ -1,0 +1,382 @@
+"""GraphGrasp (models/graphgrasp): each module's shapes, the sparse adjacency against
+the dense one, permutation equivariance, the loss (finite, masked, decreasing in a
+tiny training run on synthetic boxes) and the ONNX export's parity, output by
+output. Real torch and onnxruntime, a small config (N = 256) so the file runs in
+seconds on one core."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+import torch
+
+from models.graphgrasp.export import (
+    OUTPUT_NAMES,
+    GraphGraspInference,
+    OutputOf,
+    check_output_parity,
+    export_graphgrasp,
+)
+from models.graphgrasp.loss import GraphGraspLabels, LossWeights, graphgrasp_loss, masked_mean
+from models.graphgrasp.network import (
+    GraphAdjacency,
+    GraphGrasp,
+    GraphGraspConfig,
+    approach_views,
+    dense_adjacency,
+    gather_points,
+    knn,
+    paper_scale_config,
+    parameter_count,
+)
+from models.onnx_export import PARITY_TOLERANCE
+from service.core.gripper import BAXTER_ELECTRIC
+from service.runtime.onnx_model import CARD_FILE, MODEL_FILE
+
+# knn_chunk 100 does not divide 256: the shorter last block is exercised too.
+SMALL = GraphGraspConfig(
+    num_points=256,
+    neighbors=16,
+    knn_chunk=100,
+    point_mlp=(16, 32),
+    hop_dim=32,
+    global_mlp=(32,),
+    position_mlp=(16,),
+    edge_mlp=(64,),
+    attention_heads=2,
+    head_dim=16,
+    object_mlp=(64,),
+    object_nodes=128,
+    gcn_widths=(64, 64, 64),
+    head_hidden=32,
+    grasp_nodes=16,
+    num_views=60,
+)
+
+
+# permutation checks: sums over the points run in another order, so not bit-equal
+ATOL, RTOL = 2e-5, 1e-4
+
+
+@pytest.fixture(autouse=True)
+def one_thread() -> None:
+    torch.set_num_threads(1)
+
+
+def small_net(seed: int = 0, **changes: Any) -> GraphGrasp:
+    torch.manual_seed(seed)
+    return GraphGrasp(replace(SMALL, **changes)).eval()
+
+
+def random_points(batch: int, seed: int = 0, n: int = SMALL.num_points) -> torch.Tensor:
+    return torch.from_numpy(np.random.default_rng(seed).uniform(0.0, 0.3, (batch, n, 3)).astype(np.float32))
+
+
+def test_knn_is_the_brute_force_nearest_others() -> None:
+    points = random_points(2, seed=1)
+    index = knn(points, 8, chunk=100).numpy()
+    p = points.numpy().astype(np.float64)
+    distances = ((p[:, :, None, :] - p[:, None, :, :]) ** 2).sum(-1)
+    distances[:, np.arange(256), np.arange(256)] = np.inf
+    np.testing.assert_array_equal(index, np.argsort(distances, axis=-1, kind="stable")[:, :, :8])
+
+
+def test_sparse_adjacency_powers_equal_the_dense_symmetric_normalised_ones() -> None:
+    points = random_points(2, seed=2)
+    index = knn(points, 8, chunk=64)
+    graph = GraphAdjacency.from_knn(index)
+    dense = dense_adjacency(index)
+    torch.testing.assert_close(dense, dense.transpose(1, 2))  # symmetric
+    assert torch.linalg.eigvalsh(dense.double()).abs().max() <= 1.0 + 1e-6  # normalised: a hop never grows
+    x = torch.randn(2, 256, 5)
+    sparse_x, dense_x = x, x
+    for _ in range(3):  # Â^h F for h = 1, 2, 3 without forming Â^h
+        sparse_x, dense_x = graph.propagate(sparse_x), dense @ dense_x
+        torch.testing.assert_close(sparse_x, dense_x, atol=1e-5, rtol=1e-5)
+
+
+def test_module_output_shapes_and_ranges() -> None:
+    net = small_net()
+    b, n, cfg = 2, SMALL.num_points, SMALL
+    points = random_points(b)
+    graph = GraphAdjacency.from_knn(knn(points, cfg.neighbors, cfg.knn_chunk))
+    assert graph.index.shape == (b, n, cfg.neighbors) and graph.inv_sqrt_degree.shape == (b, n, 1)
+    with torch.no_grad():
+        scene = net.scene(points, None, graph)
+        assert scene.features.shape == (b, n, cfg.scene_dim) and scene.global_feature.shape == (b, cfg.hop_dim)
+        obj = net.object(scene.features)
+        assert obj.features.shape == (b, n, cfg.scene_dim) and obj.object_logits.shape == (b, n)
+        assert obj.attention_map.shape == (b, cfg.head_dim, cfg.head_dim)
+        out = net(points)
+    m, k = cfg.object_nodes, cfg.grasp_nodes
+    assert out.object_index.shape == (b, m) and out.node_grasp_score.shape == (b, m)
+    assert out.node_hop_level.shape == (b, m) and out.grasp_index.shape == (b, k)
+    assert torch.equal(out.pose_index, out.grasp_index)
+    assert out.pose.view_logits.shape == (b, k, cfg.num_views)
+    assert out.pose.angle_logits.shape == (b, k, cfg.num_angles)
+    assert out.pose.depth_logits.shape == (b, k, len(cfg.depths)) and out.pose.width.shape == (b, k)
+    assert bool(((out.node_grasp_score >= 0) & (out.node_grasp_score <= 1)).all())
+    assert bool(((out.node_hop_level >= 0) & (out.node_hop_level <= cfg.max_hop_level)).all())
+    width = out.pose.width
+    assert bool(((width >= BAXTER_ELECTRIC.min_width) & (width <= BAXTER_ELECTRIC.max_width)).all())
+    # the object-graph nodes are the M highest object logits; the grasp nodes are among them, highest S first
+    top = torch.topk(out.object_logits, m, dim=1).indices
+    assert torch.equal(out.object_index, top)
+    node_of_grasp = (out.grasp_index[:, :, None] == out.object_index[:, None, :]).float().argmax(-1)
+    chosen = torch.gather(out.node_grasp_score, 1, node_of_grasp)
+    assert bool((chosen[:, :-1] >= chosen[:, 1:]).all()) and bool((chosen[:, -1:] >= out.node_grasp_score).any())
+    with torch.no_grad():
+        everywhere = net(points, pose_at_all_nodes=True)
+    assert torch.equal(everywhere.pose_index, everywhere.object_index)
+    assert everywhere.pose.view_logits.shape == (b, m, cfg.num_views)
+
+    with_normals = small_net(use_normals=True)
+    normals = torch.nn.functional.normalize(torch.randn(b, n, 3), dim=-1)
+    with torch.no_grad():
+        assert with_normals(points, normals).object_logits.shape == (b, n)
+    with pytest.raises(ValueError, match="normals"):
+        with_normals(points)
+    with pytest.raises(ValueError, match="num_points"):
+        net(random_points(1, n=200))
+
+
+def test_permuting_the_points_permutes_the_outputs() -> None:
+    """Per-point outputs follow the permutation, the chosen nodes are the same points,
+    and the pooled outputs (F_gl, the attention map α, the top-K pose outputs) do not change.
+
+    A_rand, the one random piece, is no exception: it connects feature channels (it is
+    d x d x d), not points, so it commutes with any reordering of the points. What would
+    break equivariance is the paper's random connection of *points* in Sec. 3.3's initial
+    graph; the kNN graph here has none. Sums over the points are taken in another order,
+    hence a tolerance rather than equality."""
+    net = small_net()
+    points = random_points(2, seed=3)
+    perm = torch.from_numpy(np.random.default_rng(4).permutation(SMALL.num_points))
+    with torch.no_grad():
+        a, b = net(points), net(points[:, perm])
+        served_a, served_b = GraphGraspInference(net)(points), GraphGraspInference(net)(points[:, perm])
+    torch.testing.assert_close(b.object_logits, a.object_logits[:, perm], atol=ATOL, rtol=RTOL)
+    assert torch.equal(perm[b.object_index], a.object_index)  # the same points, in the same order
+    assert torch.equal(perm[b.grasp_index], a.grasp_index)
+    torch.testing.assert_close(b.node_grasp_score, a.node_grasp_score, atol=ATOL, rtol=RTOL)
+    torch.testing.assert_close(b.node_hop_level, a.node_hop_level, atol=ATOL, rtol=RTOL)
+    for name in ("view_logits", "angle_logits", "depth_logits", "width"):
+        torch.testing.assert_close(getattr(b.pose, name), getattr(a.pose, name), atol=ATOL, rtol=RTOL)
+    torch.testing.assert_close(b.global_feature, a.global_feature, atol=ATOL, rtol=RTOL)
+    torch.testing.assert_close(b.attention_map, a.attention_map, atol=ATOL, rtol=RTOL)
+    for i, name in enumerate(OUTPUT_NAMES):
+        if name in ("object_probability", "grasp_score", "hop_level"):  # per input point
+            torch.testing.assert_close(served_b[i], served_a[i][:, perm], atol=ATOL, rtol=RTOL)
+        elif name == "grasp_index":
+            assert torch.equal(perm[served_b[i]], served_a[i])
+        else:  # per grasp node, in score order
+            torch.testing.assert_close(served_b[i], served_a[i], atol=ATOL, rtol=RTOL)
+
+
+def test_random_adjacency_is_a_fixed_seeded_buffer() -> None:
+    first, second = small_net(seed=0), small_net(seed=1)  # different initial weights
+    assert torch.equal(first.object.random_adjacency, second.object.random_adjacency)  # same config, same A_rand
+    other = small_net(random_adjacency_seed=1)
+    assert not torch.equal(first.object.random_adjacency, other.object.random_adjacency)
+    assert "object.random_adjacency" in first.state_dict()  # a checkpoint carries it
+    values = torch.unique(first.object.random_adjacency)
+    assert len(values) == 2 and float(values[0]) == 0.0  # a 0/1 graph, scaled
+    assert parameter_count(first) == sum(p.numel() for p in first.parameters())  # a buffer, not a weight
+
+
+def test_parameter_counts_are_the_documented_ones() -> None:
+    # the numbers the network docstring states (the paper's model: 3.2 M)
+    assert parameter_count(GraphGrasp()) == 239_872
+    assert parameter_count(GraphGrasp(paper_scale_config())) == 913_600
+
+
+def test_approach_views_are_unit_and_spread() -> None:
+    views = approach_views(300)
+    np.testing.assert_allclose(np.linalg.norm(views, axis=1), 1.0, atol=1e-12)
+    assert np.abs(views.mean(axis=0)).max() < 0.01  # the lattice covers the sphere evenly
+
+
+def box_scene(rng: np.random.Generator, cfg: GraphGraspConfig) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    """A table plane with one or two boxes on it (m) and labels by a fixed rule: box
+    points are objects; a top-face point scores by its nearness to the face's centre,
+    a side point 0.2; the hop level is the paper's floor((S - S_min) / (S_max - S_min) H_S);
+    the pose labels (top faces only, some left out) approach from above and close across
+    the box's short side."""
+    n = cfg.num_points
+    views = approach_views(cfg.num_views)
+    points = np.zeros((n, 3))
+    labels = {
+        "object_mask": np.zeros(n),
+        "grasp_score": np.zeros(n),
+        "view": np.zeros(n, dtype=np.int64),
+        "angle": np.zeros(n, dtype=np.int64),
+        "depth": np.ones(n, dtype=np.int64),
+        "width": np.zeros(n),
+        "pose_valid": np.zeros(n, dtype=bool),
+    }
+    boxes = int(rng.integers(1, 3))
+    on_boxes = n // 2
+    background = n - on_boxes
+    points[:background, :2] = rng.uniform(-0.15, 0.15, (background, 2))
+    points[:background, 2] = rng.normal(0.0, 0.001, background)
+    start = background
+    for b in range(boxes):
+        count = on_boxes // boxes if b < boxes - 1 else n - start
+        size = rng.uniform([0.03, 0.02, 0.03], [0.06, 0.04, 0.08])
+        centre = np.array([-0.07 + 0.14 * b, rng.uniform(-0.05, 0.05)])
+        yaw = rng.uniform(0.0, np.pi)
+        top = rng.random(count) < 0.6
+        local = rng.uniform(-0.5, 0.5, (count, 3)) * size
+        local[top, 2] = size[2] / 2
+        side = ~top
+        axis = rng.integers(0, 2, side.sum())
+        sign = rng.choice([-0.5, 0.5], side.sum())
+        local[np.flatnonzero(side), axis] = sign * size[axis]
+        rotation = np.array([[np.cos(yaw), -np.sin(yaw)], [np.sin(yaw), np.cos(yaw)]])
+        block = slice(start, start + count)
+        points[block, :2] = local[:, :2] @ rotation.T + centre
+        points[block, 2] = local[:, 2] + size[2] / 2
+        labels["object_mask"][block] = 1.0
+        nearness = 1.0 - np.linalg.norm(local[:, :2] / size[:2], axis=1) / np.sqrt(0.5)
+        labels["grasp_score"][block] = np.where(top, np.clip(nearness, 0.0, 1.0), 0.2)
+        labels["view"][block] = int(np.argmax(views[:, 2]))  # the view above: approach straight down
+        closing = (yaw + np.pi / 2) % np.pi if size[1] < size[0] else yaw % np.pi  # across the short side
+        labels["angle"][block] = int(closing / np.pi * cfg.num_angles) % cfg.num_angles
+        labels["width"][block] = np.clip(size[:2].min() + 0.005, cfg.min_width, cfg.max_width)
+        labels["pose_valid"][block] = top & (rng.random(count) < 0.8)
+        start += count
+    s = labels["grasp_score"]
+    labels["hop_level"] = np.floor((s - s.min()) / (s.max() - s.min()) * cfg.max_hop_level)
+    return points, labels
+
+
+def box_batch(scenes: int, seed: int, cfg: GraphGraspConfig) -> tuple[torch.Tensor, GraphGraspLabels]:
+    rng = np.random.default_rng(seed)
+    made = [box_scene(rng, cfg) for _ in range(scenes)]
+    points = torch.from_numpy(np.stack([p for p, _ in made]).astype(np.float32))
+
+    def stacked(key: str, dtype: torch.dtype) -> torch.Tensor:
+        return torch.from_numpy(np.stack([labels[key] for _, labels in made])).to(dtype)
+
+    every = torch.ones(points.shape[:2], dtype=torch.bool)
+    return points, GraphGraspLabels(
+        object_mask=stacked("object_mask", torch.float32),
+        object_valid=every,
+        grasp_score=stacked("grasp_score", torch.float32),
+        hop_level=stacked("hop_level", torch.float32),
+        score_valid=every,
+        view=stacked("view", torch.int64),
+        angle=stacked("angle", torch.int64),
+        depth=stacked("depth", torch.int64),
+        width=stacked("width", torch.float32),
+        pose_valid=stacked("pose_valid", torch.bool),
+    )
+
+
+def test_the_loss_is_finite_and_falls_in_a_tiny_training_run() -> None:
+    net = small_net(seed=0).train()
+    points, labels = box_batch(3, seed=5, cfg=SMALL)
+    optimiser = torch.optim.Adam(net.parameters(), lr=3e-3)
+    history = []
+    for _ in range(40):
+        terms = graphgrasp_loss(net(points, pose_at_all_nodes=True), labels, SMALL)
+        optimiser.zero_grad()
+        terms.total.backward()
+        optimiser.step()
+        history.append(terms.as_floats())
+    assert all(np.isfinite(list(h.values())).all() for h in history)
+    first, last = history[0], history[-1]
+    assert last["total"] < 0.3 * first["total"], [round(h["total"], 3) for h in history]
+    # the object head, the score heads and a pose head each learn their rule
+    assert last["mask"] < 0.3 * first["mask"] and last["grasp"] < 0.6 * first["grasp"]
+    assert last["view"] < 0.1 * first["view"]
+    weights = LossWeights()
+    expected = (
+        weights.mask * last["mask"]
+        + weights.grasp * last["grasp"]
+        + weights.level * last["level"]
+        + weights.width * last["width"]
+        + weights.angle * (last["angle"] + last["depth"])
+        + weights.view * last["view"]
+    )
+    assert last["total"] == pytest.approx(expected, rel=1e-5)
+
+
+def test_missing_labels_contribute_nothing() -> None:
+    net = small_net(seed=0)
+    points, labels = box_batch(2, seed=6, cfg=SMALL)
+    with torch.no_grad():
+        out = net(points, pose_at_all_nodes=True)
+    rng = torch.Generator().manual_seed(0)
+    hidden = torch.rand(points.shape[:2], generator=rng) < 0.5
+
+    def masked(clean: GraphGraspLabels, garbage: bool) -> GraphGraspLabels:
+        """Half the labels marked missing; with ``garbage`` their values become NaN or invalid classes."""
+
+        def f(x: torch.Tensor) -> torch.Tensor:
+            return torch.where(hidden, torch.full_like(x, float("nan")), x) if garbage else x
+
+        def c(x: torch.Tensor) -> torch.Tensor:
+            return torch.where(hidden, torch.full_like(x, 9999), x) if garbage else x
+
+        return GraphGraspLabels(
+            object_mask=f(clean.object_mask),
+            object_valid=clean.object_valid & ~hidden,
+            grasp_score=f(clean.grasp_score),
+            hop_level=f(clean.hop_level),
+            score_valid=clean.score_valid & ~hidden,
+            view=c(clean.view),
+            angle=c(clean.angle) - 10000 * hidden.long() if garbage else clean.angle,  # negative classes too
+            depth=c(clean.depth),
+            width=f(clean.width),
+            pose_valid=clean.pose_valid & ~hidden,
+        )
+
+    plain = graphgrasp_loss(out, masked(labels, garbage=False), SMALL).as_floats()
+    spoiled = graphgrasp_loss(out, masked(labels, garbage=True), SMALL).as_floats()
+    assert plain == pytest.approx(spoiled, rel=1e-6) and np.isfinite(list(spoiled.values())).all()
+    full = graphgrasp_loss(out, labels, SMALL).as_floats()
+    assert full["mask"] != pytest.approx(plain["mask"])  # the mask did take points out
+
+    nothing = torch.zeros(points.shape[:2], dtype=torch.bool)
+    unlabelled = replace(labels, object_valid=nothing, score_valid=nothing, pose_valid=nothing)
+    live = small_net(seed=0).train()
+    terms = graphgrasp_loss(live(points), unlabelled, SMALL)
+    assert float(terms.total.detach()) == 0.0
+    terms.total.backward()  # no labels: a zero loss, and gradients that are zero, not NaN
+    assert all(p.grad is None or bool(torch.isfinite(p.grad).all()) for p in live.parameters())
+    assert float(masked_mean(torch.ones(3), torch.zeros(3, dtype=torch.bool))) == 0.0
+
+
+def test_onnx_export_parity_output_by_output(tmp_path: Path) -> None:
+    net = small_net(seed=0)
+    model = export_graphgrasp(net, tmp_path / "graphgrasp", version="test")
+    assert {p.name for p in (tmp_path / "graphgrasp").iterdir()} == {MODEL_FILE, CARD_FILE}
+    card = json.loads((tmp_path / "graphgrasp" / CARD_FILE).read_text())
+    assert card["name"] == "graphgrasp" and list(card["inputs"]) == ["points"]
+    assert list(card["outputs"]) == list(OUTPUT_NAMES) and card["inputs"]["points"] == [-1, SMALL.num_points, 3]
+    assert len(card["preprocessing"]["views"]) == SMALL.num_views and card["parameters"] == parameter_count(net)
+    assert card["preprocessing"]["max_width"] == BAXTER_ELECTRIC.max_width
+    assert GraphGraspConfig.from_dict(card["network"]) == SMALL
+
+    points, _ = box_batch(3, seed=7, cfg=SMALL)
+    feed = {"points": points.numpy()}
+    # batch 1 and 3: neither is the traced batch of 2, so the batch axis is really dynamic
+    worst = check_output_parity(net, tmp_path / "graphgrasp", feed, batch_sizes=(1, 3))
+    assert set(worst) == set(OUTPUT_NAMES) and max(worst.values()) <= PARITY_TOLERANCE
+    assert worst["grasp_index"] == 0.0  # the same K points chosen
+
+    with torch.no_grad():
+        expected = GraphGraspInference(net)(points)
+    np.testing.assert_allclose(model.run(feed), expected[0].numpy(), atol=PARITY_TOLERANCE)  # first: object_probability
+    widths = OutputOf(tmp_path / "graphgrasp", "width").run(feed)
+    assert widths.shape == (3, SMALL.grasp_nodes)
+    assert ((widths >= BAXTER_ELECTRIC.min_width - 1e-6) & (widths <= BAXTER_ELECTRIC.max_width + 1e-6)).all()
+    grasp_points = OutputOf(tmp_path / "graphgrasp", "grasp_points").run(feed)
+    index = OutputOf(tmp_path / "graphgrasp", "grasp_index").run(feed)
+    np.testing.assert_array_equal(grasp_points, gather_points(points, torch.from_numpy(index)).numpy())
