@@ -119,6 +119,11 @@ def _plan_bytes(result: Plan) -> bytes:
     return b"".join(_digest(p).encode() for p in parts)
 
 
+def plan_digest(result: Plan) -> str:
+    """One digest of everything a plan says (timings excluded): the fingerprints' "plan"."""
+    return _digest(_plan_bytes(result))
+
+
 def _wire_digests(result: Plan) -> tuple[str, str]:
     response = plan_to_response(result)
     response.ClearField("timings_ms")
@@ -152,7 +157,7 @@ def fingerprints(
                 grasp_arrays[f"{name}/{case}"] = result.grasps.array
             grpc_digest, rest_digest = _wire_digests(result)
             out[f"{name}/{case}"] = {
-                "plan": _digest(_plan_bytes(result)),
+                "plan": plan_digest(result),
                 "grpc": grpc_digest,
                 "rest": rest_digest,
                 "grasps": len(result.grasps),

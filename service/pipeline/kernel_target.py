@@ -8,7 +8,8 @@ faster at the full width: on a 2-core Ice Lake VM the sample stage took 35.9 ms 
 plan against 45.4 with the preference, and the whole plan 91.4 against 101.5 (``COMMON_ARGS=
 "--repeats 15 --sizes 20000,320000 --scorers analytic,success --quiet"
 scripts/compare_latency.sh BASE 2``, medians of two turns), the plans the same to the bit
-(the plan fingerprints). So the host's own features are used with that preference taken off. A core without
+(every digest of ``python -m tests.plan_fingerprint`` the same with ``NUMBA_CPU_FEATURES`` set to
+the host's own features, on that VM). So the host's own features are used with that preference taken off. A core without
 AVX-512 has no wider vector to use, and gets exactly its own features.
 
 numba reads the features once, when its CPU target is set up (at the first ``@njit`` a
