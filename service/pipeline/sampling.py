@@ -60,6 +60,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from functools import partial
 
+import numba
 import numpy as np
 
 from service.core.arrays import cross_rows, in_box, row_dots, row_norms
@@ -137,6 +138,51 @@ def _box_corners(boxes: np.ndarray) -> np.ndarray:
     return np.concatenate([np.where(signs == 0, box[0], box[1]) for box in boxes])
 
 
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _best_partners(
+    seed_sq: np.ndarray,
+    point_sq: np.ndarray,
+    seed_dot_points: np.ndarray,
+    points_dot_seed_normals: np.ndarray,
+    seed_dot_own_normal: np.ndarray,
+    point_dot_own_normal: np.ndarray,
+    seed_dot_normals: np.ndarray,
+    seed_z: np.ndarray,
+    point_z: np.ndarray,
+    min_width: float,
+    max_width: float,
+    cos_cone: float,
+    level: bool,
+    partner: np.ndarray,
+    level_partner: np.ndarray,
+    has_pair: np.ndarray,
+) -> None:
+    # One pass over each seed's row of the three products, with the same operations in
+    # the same order as the whole-array form it replaced (no fastmath: IEEE sqrt and
+    # division, so the same bits), instead of some fifteen numpy passes over (S, M) arrays.
+    for s in range(seed_sq.shape[0]):
+        best, best_index = -np.inf, 0
+        most_level, level_index = -np.inf, 0
+        found = False
+        for j in range(point_sq.shape[0]):
+            squared = (point_sq[j] + seed_sq[s]) - 2.0 * seed_dot_points[s, j]
+            distance = np.sqrt(max(squared, 0.0))
+            cos_1 = -(points_dot_seed_normals[j, s] - seed_dot_own_normal[s]) / distance
+            cos_2 = (point_dot_own_normal[j] - seed_dot_normals[s, j]) / distance
+            if distance >= min_width and distance <= max_width and cos_1 >= cos_cone and cos_2 >= cos_cone:
+                found = True
+                quality = min(cos_1, cos_2)
+                if quality > best:  # the first of equals, as argmax
+                    best, best_index = quality, j
+                if level:
+                    rise = -(abs(point_z[j] - seed_z[s]) / distance)  # -|u . z|
+                    if rise > most_level:
+                        most_level, level_index = rise, j
+        partner[s] = best_index
+        level_partner[s] = level_index if level else best_index
+        has_pair[s] = found
+
+
 def antipodal_pairs(
     points: np.ndarray,
     normals: np.ndarray,
@@ -148,30 +194,32 @@ def antipodal_pairs(
     """For each seed: the partner deepest inside both cones, the partner whose closing line is
     most level (also inside both cones; the first one again unless ``params.level_orientations``
     asks for it), and a validity mask (seeds with no pair are False)."""
-    cos_cone = np.cos(np.arctan(mu_max))
+    cos_cone = float(np.cos(np.arctan(mu_max)))
     seed_points, seed_normals = points[seeds], normals[seeds]
-    # Three (S, M) GEMMs instead of an (S, M, 3) offset array:
-    # |p_j - p_s|^2, (p_j - p_s) . n_s and (p_j - p_s) . n_j.
-    squared = (
-        row_dots(points, points)[None, :] + row_dots(seed_points, seed_points)[:, None] - 2 * seed_points @ points.T
+    # Three (S, M) GEMMs instead of an (S, M, 3) offset array, for |p_j - p_s|^2 =
+    # |p_j|^2 + |p_s|^2 - 2 p_s . p_j, (p_j - p_s) . n_s and (p_j - p_s) . n_j.
+    n = len(seeds)
+    partner, level_partner = np.zeros(n, dtype=np.int64), np.zeros(n, dtype=np.int64)
+    has_pair = np.zeros(n, dtype=bool)
+    _best_partners(
+        row_dots(seed_points, seed_points),
+        row_dots(points, points),
+        seed_points @ points.T,
+        points @ seed_normals.T,
+        row_dots(seed_points, seed_normals),
+        row_dots(points, normals),
+        seed_points @ normals.T,
+        np.ascontiguousarray(seed_points[:, 2]),
+        np.ascontiguousarray(points[:, 2]),
+        float(gripper.min_width),
+        float(gripper.max_width - params.width_margin),
+        cos_cone,
+        params.level_orientations > 0,
+        partner,
+        level_partner,
+        has_pair,
     )
-    distance = np.sqrt(np.maximum(squared, 0.0))
-    along_seed = points @ seed_normals.T
-    along_seed = along_seed.T - row_dots(seed_points, seed_normals)[:, None]
-    along_partner = row_dots(points, normals)[None, :] - seed_points @ normals.T
-    with np.errstate(invalid="ignore", divide="ignore"):
-        cos_1 = -along_seed / distance
-        cos_2 = along_partner / distance
-    ok = (distance >= gripper.min_width) & (distance <= gripper.max_width - params.width_margin)
-    ok &= (cos_1 >= cos_cone) & (cos_2 >= cos_cone)
-    quality = np.where(ok, np.minimum(cos_1, cos_2), -np.inf)
-    partner = np.argmax(quality, axis=1)
-    level_partner = partner  # only searched for when asked: another (S, M) pass
-    if params.level_orientations > 0:
-        with np.errstate(invalid="ignore", divide="ignore"):
-            rise = np.abs(points[:, 2][None, :] - seed_points[:, 2][:, None]) / distance  # |u . z|
-        level_partner = np.argmax(np.where(ok, -rise, -np.inf), axis=1)
-    return partner, level_partner, ok.any(axis=1)
+    return partner, level_partner, has_pair
 
 
 def approach_directions(closing: np.ndarray, orientations: int, axis: np.ndarray = DOWN) -> np.ndarray:
