@@ -41,3 +41,6 @@ def test_the_server_plans_with_one_blas_thread(tmp_path) -> None:
     assert lines, log
     threads = ast.literal_eval(lines[-1]["blas_threads"])  # the JSON log writes a dict as its repr
     assert len(threads) >= 2 and set(threads.values()) == {1}, threads
+    # and the jaw check's split over two threads, the default (service/pipeline/jaw_check.py)
+    jaw = [json.loads(line) for line in log.splitlines() if '"jaw-check threads"' in line]
+    assert jaw and int(jaw[-1]["jaw_check_threads"]) == 2, log

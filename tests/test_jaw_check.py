@@ -3,13 +3,17 @@ version it replaced, on the frames the sampler really makes on the synthetic sce
 
 from __future__ import annotations
 
+import threading
+from collections.abc import Callable, Iterator
+
 import numpy as np
 import pytest
 
 from service.core.gripper import BAXTER_ELECTRIC, GripperGeometry
 from service.core.params import Limits, PlanOptions
 from service.core.transform import Transform
-from service.pipeline.jaw_check import check_frames
+from service.pipeline import jaw_check
+from service.pipeline.jaw_check import MIN_FRAMES_TO_SPLIT, check_frames, jaw_check_threads, set_jaw_check_threads
 from service.pipeline.run import segment_scene, validate_points
 from service.pipeline.sampling import CONTACT_TUBE_RADIUS, candidate_frames, scene_obstacles
 from service.scenes import synthetic
@@ -144,3 +148,49 @@ def test_a_point_in_the_palm_or_under_a_finger_rejects_the_frame() -> None:
     assert not check(in_palm, True)[0]
     behind_palm = np.array([[0.0, 0.0, gripper.finger_length + gripper.palm_depth + 0.01]])
     assert check(behind_palm, False)[0]
+
+
+def check(case: tuple[np.ndarray, ...]) -> tuple[np.ndarray, ...]:
+    points, is_target, origins, rotations, depths = case
+    return check_frames(points, is_target, origins, rotations, depths, BAXTER_ELECTRIC, MARGIN, CONTACT_TUBE_RADIUS)
+
+
+@pytest.fixture
+def jaw_threads() -> Iterator[Callable[[int], None]]:
+    """``set_jaw_check_threads`` for one test, back to one thread after it."""
+    yield set_jaw_check_threads
+    set_jaw_check_threads(1)
+
+
+@pytest.mark.parametrize("threads", [2, 3])
+def test_frames_split_over_threads_give_the_same_results(frames, jaw_threads, threads: int) -> None:
+    alone = [check(case) for case in frames]
+    jaw_threads(threads)
+    assert jaw_check_threads() == threads
+    split = [check(case) for case in frames]
+    assert sum(len(case[2]) >= MIN_FRAMES_TO_SPLIT for case in frames) >= 3  # some calls did split
+    for a, b in zip(alone, split, strict=True):
+        for x, y in zip(a, b, strict=True):
+            np.testing.assert_array_equal(x, y)
+
+
+def test_a_share_the_busy_pool_has_not_started_runs_on_the_callers_thread(frames, jaw_threads) -> None:
+    jaw_threads(2)
+    case = max(frames, key=lambda c: len(c[2]))
+    want = check(case)
+    _, pool = jaw_check._SPLIT.pool()
+    assert pool is not None
+    release = threading.Event()
+    blocker = pool.submit(release.wait, 60.0)  # the pool's one thread, busy with another plan's share
+    try:
+        got = check(case)
+        assert not blocker.done()  # the call did not wait for the pool
+    finally:
+        release.set()
+    for x, y in zip(want, got, strict=True):
+        np.testing.assert_array_equal(x, y)
+
+
+def test_jaw_check_threads_must_be_positive(jaw_threads) -> None:
+    with pytest.raises(ValueError, match="at least 1"):
+        jaw_threads(0)

@@ -59,6 +59,7 @@ FLAGS = (
     "--success-model",
     "--model-threads",
     "--blas-threads",
+    "--jaw-check-threads",
     "--plan-processes",
 )
 DEFAULTS = {

@@ -39,6 +39,7 @@ from client.local_server import LocalServer
 from service.core.errors import InvalidArgument
 from service.core.params import PlanOptions, ScoreParams
 from service.core.transform import Transform
+from service.pipeline.jaw_check import set_jaw_check_threads
 from service.pipeline.object_workers import ObjectWorkers
 from service.pipeline.run import StageTimer, check_scorer, plan
 from service.runtime.blas_threads import blas_threads, limit_blas_threads
@@ -96,6 +97,7 @@ def stage_latency(
     models: LoadedModels | None = None,
     scorers: tuple[str, ...] = ("analytic",),
     plan_processes: tuple[int, ...] = (0,),
+    jaw_check_threads: tuple[int, ...] = (1,),
     blas_limit: int = 1,
     plan_options: PlanOptions | None = None,
 ) -> dict[str, dict[str, dict[str, float]]]:
@@ -109,29 +111,40 @@ def stage_latency(
     thread of this process during the plan (a library's threads that spin show there).
     ``plan_options`` (a request's options, with the view's camera pose): each column again
     with them ("analytic, options"), interleaved too, so what an option costs is measured
-    against the defaults in one run."""
+    against the defaults in one run. ``jaw_check_threads``: with more than one value, a
+    column for each ("analytic, 2 jaw-check threads"), set before each of its plans
+    (``set_jaw_check_threads``, as ``graspd serve --jaw-check-threads``); the count in force
+    afterwards is the last one."""
     variants = {"": PlanOptions(camera_pose=Transform.from_matrix(T_world_camera))}
     if plan_options is not None:
         variants[", options"] = plan_options
     helpers = {n: ObjectWorkers(n, blas_threads=blas_limit) if n > 0 else None for n in plan_processes}
+
+    def jaw_label(threads: int) -> str:
+        return f", {threads} jaw-check thread{'s' if threads > 1 else ''}" if len(jaw_check_threads) > 1 else ""
+
     columns = {
-        (scorer if n == 0 else f"{scorer}, {n} helper{'s' if n > 1 else ''}") + suffix: (
+        (scorer if n == 0 else f"{scorer}, {n} helper{'s' if n > 1 else ''}") + jaw_label(jaw) + suffix: (
             dataclasses.replace(base, score=dataclasses.replace(base.score, scorer=scorer)),
             helpers[n],
+            jaw,
         )
         for scorer in scorers
         for n in plan_processes
+        for jaw in jaw_check_threads
         for suffix, base in variants.items()
     }
     for helper in helpers.values():
         if helper is not None:
             helper.start()  # ready before the first plan
     try:
-        for options, workers in columns.values():
+        for options, workers, jaw in columns.values():
+            set_jaw_check_threads(jaw)
             plan(points, options, models=models, workers=workers)  # warm-up: first-call allocations, lazy inits
         per_stage: dict[str, dict[str, list[float]]] = {column: {} for column in columns}
         for _ in progress(range(repeats), desc="plan() per stage"):
-            for column, (options, workers) in columns.items():
+            for column, (options, workers, jaw) in columns.items():
+                set_jaw_check_threads(jaw)
                 timer = StageTimer()
                 process_start = time.process_time()
                 result = plan(points, options, models=models, timer=timer, workers=workers)
@@ -238,6 +251,7 @@ def to_markdown(report: dict[str, Any]) -> str:
         "",
     ]
     lines += [f"Models: {report.get('models') or 'none'}", "", f"BLAS threads: {report.get('blas_threads')}", ""]
+    lines += [f"Jaw-check threads: {report.get('jaw_check_threads')}", ""]
     if report.get("plan_options"):
         lines += [f'Columns "..., options" plan with `{json.dumps(report["plan_options"])}`.', ""]
     lines += ["| stage | " + " | ".join(f"scorer={s}" for s in scorers) + " |", "|---|" + "---:|" * len(scorers)]
@@ -296,6 +310,13 @@ def main(argv: list[str]) -> int:
         help="helper processes per plan timed in process, comma separated, e.g. 0,1 (plan(workers=...)) [0]",
     )
     parser.add_argument(
+        "--jaw-check-threads",
+        type=lambda s: tuple(int(v) for v in s.split(",") if v),
+        default=None,
+        help="jaw-check threads timed in process, comma separated, e.g. 1,2 (a column each, interleaved) "
+        "[GRASPD_JAW_CHECK_THREADS, as graspd serve]",
+    )
+    parser.add_argument(
         "--plan-options",
         type=json.loads,
         default=None,
@@ -329,8 +350,12 @@ def main(argv: list[str]) -> int:
     rng = np.random.default_rng(args.seed)
     clouds = {size: resample(scene, rendered, size, rng) for size in args.sizes}
     models = load_server_models()
-    blas_limit = settings_from(None).blas_threads
+    serve_settings = settings_from(None)
+    blas_limit = serve_settings.blas_threads
     limit_blas_threads(blas_limit)  # as graspd serve plans (GRASPD_BLAS_THREADS)
+    jaw_threads = args.jaw_check_threads or (serve_settings.jaw_check_threads,)  # GRASPD_JAW_CHECK_THREADS
+    if min(jaw_threads) < 1:
+        parser.error("--jaw-check-threads must be 1 or more")
     scorers = tuple(s for s in args.scorers if has_models_for(s, models))
     if not args.plan_processes or min(args.plan_processes) < 0:
         parser.error("--plan-processes must be 0 or more")
@@ -349,6 +374,7 @@ def main(argv: list[str]) -> int:
         models=models,
         scorers=scorers,
         plan_processes=args.plan_processes,
+        jaw_check_threads=jaw_threads,
         blas_limit=blas_limit,
         plan_options=with_options,
     )
@@ -358,10 +384,12 @@ def main(argv: list[str]) -> int:
         "machine": f"{platform.node()} {platform.machine()} {platform.processor() or ''} cpus={os.cpu_count()}".strip(),
         "models": models.versions(),
         "blas_threads": blas_threads(),
+        "jaw_check_threads": list(jaw_threads),
         "stages": next(iter(by_scorer.values())),  # the first column: the first scorer asked for, first threads
         "stages_by_scorer": by_scorer,
         "plan_options": args.plan_options,
     }
+    set_jaw_check_threads(serve_settings.jaw_check_threads)  # the profile plans as graspd serve does
     if args.profile > 0:
         report["profile_scorer"] = scorers[0]
         report["profile"] = profile_plans(

@@ -17,9 +17,19 @@ test sits within ~1e-7 m of a limit can come out the other way).
 Compiled by numba on first use and cached next to this file (or under
 ``NUMBA_CACHE_DIR``, which the read-only images point at a tmpfs); ``nogil`` so a
 plan on one thread does not hold up the server's others.
+
+The frames are independent, so with ``set_jaw_check_threads(n)`` (``graspd serve
+--jaw-check-threads``) a call splits them into n runs of the same kernel, n - 1 on
+a pool's threads and one on the caller's: the same results to the bit, in about half
+the time when the second core is free. A share that no pool thread has started when
+the caller finishes its own, because the pool is busy with another plan's, the
+caller runs itself, so a busy pool costs a plan nothing over running alone.
 """
 
 from __future__ import annotations
+
+import threading
+from concurrent.futures import Future, ThreadPoolExecutor
 
 import numba
 import numpy as np
@@ -28,6 +38,55 @@ from service.core.gripper import GripperGeometry
 
 # Points per block of the collision pass.
 _BLOCK = 64
+# Fewer frames than this run on the caller's thread alone: a share handed to another
+# thread costs some tens of microseconds, about what 30 frames of a small object take.
+MIN_FRAMES_TO_SPLIT = 64
+
+
+class _SplitPool:
+    """The threads that take shares of a call's frames: none until more than one thread is
+    asked for; then a pool that only grows, so that changing the count between plans (the
+    latency benchmark's columns) starts no threads once they exist."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._threads = 1
+        self._pool: ThreadPoolExecutor | None = None
+        self._pool_size = 0
+
+    def configure(self, threads: int) -> None:
+        if threads < 1:
+            raise ValueError(f"jaw-check threads must be at least 1, got {threads}")
+        with self._lock:
+            self._threads = threads
+            if threads - 1 <= self._pool_size:
+                return
+            old, self._pool_size = self._pool, threads - 1
+            self._pool = ThreadPoolExecutor(self._pool_size, thread_name_prefix="graspd-jaw-check")
+        if old is not None:
+            old.shutdown(wait=False)  # its shares in flight finish; their callers wait for them
+
+    @property
+    def threads(self) -> int:
+        return self._threads
+
+    def pool(self) -> tuple[int, ThreadPoolExecutor | None]:
+        with self._lock:
+            return self._threads, (self._pool if self._threads > 1 else None)
+
+
+_SPLIT = _SplitPool()
+
+
+def set_jaw_check_threads(threads: int) -> None:
+    """Split each ``check_frames`` call over ``threads`` threads, the caller's among them
+    (1: the caller's alone, the default), for the rest of the process."""
+    _SPLIT.configure(threads)
+
+
+def jaw_check_threads() -> int:
+    """The threads a ``check_frames`` call uses (``set_jaw_check_threads``)."""
+    return _SPLIT.threads
 
 
 # fastmath lets LLVM vectorise the loops below (min/max and count reductions, selects
@@ -157,16 +216,42 @@ def check_frames(
     # Coordinates as rows (3, P), target and other points apart: contiguous loops the
     # compiler can vectorise, with no per-point branch on the label.
     points = np.asarray(points, dtype=np.float64)
-    _check_frames(
-        np.ascontiguousarray(points[is_target].T),
-        np.ascontiguousarray(points[~is_target].T),
-        np.ascontiguousarray(origins, dtype=np.float64),
-        np.ascontiguousarray(rotations, dtype=np.float64),
-        np.ascontiguousarray(depths, dtype=np.float64),
-        limits,
-        ok,
-        width,
-        shift,
-        y_contact,
-    )
+    target = np.ascontiguousarray(points[is_target].T)
+    other = np.ascontiguousarray(points[~is_target].T)
+    origins = np.ascontiguousarray(origins, dtype=np.float64)
+    rotations = np.ascontiguousarray(rotations, dtype=np.float64)
+    depths = np.ascontiguousarray(depths, dtype=np.float64)
+
+    def run(lo: int, hi: int) -> None:  # frames lo..hi-1, into their rows of the outputs
+        rows = slice(lo, hi)
+        _check_frames(
+            target,
+            other,
+            origins[rows],
+            rotations[rows],
+            depths[rows],
+            limits,
+            ok[rows],
+            width[rows],
+            shift[rows],
+            y_contact[rows],
+        )
+
+    threads, pool = _SPLIT.pool()
+    if pool is None or n < MIN_FRAMES_TO_SPLIT:
+        run(0, n)
+        return ok, width, shift, y_contact
+    bounds = [int(b) for b in np.linspace(0, n, threads + 1)]
+    shares: list[tuple[Future[None] | None, int, int]] = []
+    for lo, hi in zip(bounds[1:-1], bounds[2:]):
+        try:
+            shares.append((pool.submit(run, lo, hi), lo, hi))
+        except RuntimeError:  # the pool was replaced (set_jaw_check_threads) since this call took it
+            shares.append((None, lo, hi))
+    run(0, bounds[1])
+    for future, lo, hi in shares:
+        if future is None or future.cancel():  # not started (the pool is busy elsewhere): run it here
+            run(lo, hi)
+        else:
+            future.result()
     return ok, width, shift, y_contact

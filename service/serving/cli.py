@@ -18,6 +18,7 @@ from typing import Any
 
 import uvicorn
 
+from service.pipeline.jaw_check import jaw_check_threads, set_jaw_check_threads
 from service.runtime.blas_threads import blas_threads, limit_blas_threads
 from service.runtime.model_slots import load_models
 from service.runtime.onnx_model import ModelLoadError
@@ -58,6 +59,8 @@ def serve(args: argparse.Namespace) -> int:
     log.info("models loaded", extra={"models": models.versions()})
     limit_blas_threads(settings.blas_threads)  # numpy's and scipy's OpenBLAS are both loaded by now
     log.info("BLAS threads", extra={"blas_threads": blas_threads()})
+    set_jaw_check_threads(settings.jaw_check_threads)
+    log.info("jaw-check threads", extra={"jaw_check_threads": jaw_check_threads()})
     seed_compile_cache()  # before the warm-up plan compiles anything
     planner = Planner.from_settings(settings, Metrics(), models)
     grpc_server = create_grpc_server(settings, planner)

@@ -167,6 +167,14 @@ class Settings(BaseSettings):
         description="OpenBLAS threads (numpy's and scipy's matrix products); more only keep a core busy-waiting "
         "(service/runtime/blas_threads.py)",
     )
+    jaw_check_threads: int = Field(
+        default=2,
+        ge=1,
+        le=64,
+        description="threads the sampler's jaw check splits a plan's candidate frames over, the plan's own among "
+        "them (the same grasps; a share the busy pool has not started, the plan runs itself) "
+        "(service/pipeline/jaw_check.py)",
+    )
     plan_processes: int = Field(
         default=0,
         ge=0,
