@@ -20,7 +20,7 @@ from models.pointnet_grasp.data import load_dataset
 from models.pointnet_grasp.export import export, random_crops
 from models.pointnet_grasp.metrics import CLASSES, analytic_prediction
 from models.pointnet_grasp.network import PointNetConfig, ProbabilityModel
-from models.pointnet_grasp.train import TrainConfig, load_checkpoint, train
+from models.pointnet_grasp.train import TrainConfig, load_checkpoint, parse_config, train
 from service.core.grasp import LEARNED_CLASSES
 from service.pipeline.learned_quality import CROP, predict_quality
 from service.runtime.onnx_model import OnnxModel
@@ -197,3 +197,12 @@ def test_ablation_table_rows_and_analytic_baseline(tmp_path: Path) -> None:
         progress=False,
     )
     assert again["rows"][0]["test"] == result["rows"][0]["test"] and checkpoint.stat().st_mtime_ns == written
+
+
+def test_config_overrides_come_inline_or_from_a_file(tmp_path: Path) -> None:
+    long_inline = json.dumps({"note": "x" * 300, "dropout": 0.2})  # longer than a file name may be
+    assert parse_config(long_inline)["dropout"] == 0.2
+    path = tmp_path / "config.json"
+    path.write_text(json.dumps({"dropout": 0.1}))
+    assert parse_config(str(path)) == {"dropout": 0.1}
+    assert parse_config(None) == {} and parse_config("") == {}

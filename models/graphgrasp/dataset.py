@@ -111,6 +111,7 @@ from client.sim.planners import PlannedGrasp
 from client.sim.simulation import BaxterCell, CellConfig, GraspOutcome
 from models.graphgrasp.network import GraphGraspConfig, approach_views
 from models.pointnet_grasp.dataset import git_commit
+from models.pointnet_grasp.train import parse_config
 from models.pointnet_grasp.trials import OUTCOMES
 from service.core.grasp import GraspBatch
 from service.core.gripper import gripper_preset
@@ -667,12 +668,8 @@ def read_meta(path: Path) -> dict[str, Any]:
 
 
 def network_config(text: str | None) -> GraphGraspConfig:
-    """``--config-json``: GraphGraspConfig overrides as inline JSON (an object) or a JSON file's path.
-    Inline text is tried first: a long JSON string is no file name (``os.stat`` refuses it)."""
-    if not text:
-        return GraphGraspConfig()
-    overrides = json.loads(text if text.lstrip().startswith("{") else Path(text).read_text())
-    return GraphGraspConfig.from_dict({**GraphGraspConfig().to_dict(), **overrides})
+    """``--config-json``: GraphGraspConfig overrides as inline JSON (an object) or a JSON file's path."""
+    return GraphGraspConfig.from_dict({**GraphGraspConfig().to_dict(), **parse_config(text)})
 
 
 def command_line(prog: str, doc: str | None) -> argparse.ArgumentParser:

@@ -318,11 +318,12 @@ def train(
 
 
 def parse_config(text: str | None) -> dict[str, Any]:
-    """``--config``: inline JSON or a path to a JSON file."""
+    """``--config``: inline JSON (an object) or a path to a JSON file. Inline text is told by
+    its brace, not by asking the file system: a long JSON string is no file name (``os.stat``
+    raises on it)."""
     if not text:
         return {}
-    path = Path(text)
-    return json.loads(path.read_text() if path.exists() else text)
+    return dict(json.loads(text if text.lstrip().startswith("{") else Path(text).read_text()))
 
 
 def main(argv: list[str] | None = None) -> int:
