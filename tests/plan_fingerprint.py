@@ -18,8 +18,16 @@ test compares every digest; on another it compares what does not depend on the l
 bit (cases, grasp and object counts, top scores within ``TOP_SCORE_TOLERANCE``) and
 that planning is deterministic there.
 
+Digests of other machines can sit beside the recording one's (``other_machines``,
+signature -> cases), so that the bit-for-bit check holds on each kind of machine the
+project runs on: ``python -m tests.plan_fingerprint --add-machine`` records this
+machine's, only when the tree agrees with the recording machine's fingerprints in
+everything that does not hang on the last bit (add it at a tree whose plans are the
+recorded ones).
+
 Regenerate (only when a change of behaviour is intended, and say so in the commit):
-``python -m tests.plan_fingerprint --write``. To see how far an intended change moved
+``python -m tests.plan_fingerprint --write``, which records this machine's digests as
+the only ones (the other machines' no longer hold). To see how far an intended change moved
 the grasps, save them before and after (``--save-grasps before.npz``, in a checkout of
 each tree) and ``--compare before.npz after.npz``.
 """
@@ -167,6 +175,34 @@ def fingerprints(
     return out
 
 
+def loose_differences(expected: dict[str, dict[str, Any]], actual: dict[str, dict[str, Any]]) -> dict[str, Any]:
+    """case -> what differs between two machines' fingerprints beyond the last bit: the
+    grasp and object counts, and top scores beyond ``TOP_SCORE_TOLERANCE`` (empty: none)."""
+    differences: dict[str, Any] = {}
+    for case in sorted(set(expected) | set(actual)):
+        if case not in expected or case not in actual:
+            differences[case] = "only in one of them"
+            continue
+        was, now = expected[case], actual[case]
+        diff = {key: (was[key], now[key]) for key in ("grasps", "objects") if was[key] != now[key]}
+        top_was, top_now = was["top_score"], now["top_score"]
+        if (top_was is None) != (top_now is None) or (
+            top_was is not None and abs(top_was - top_now) > TOP_SCORE_TOLERANCE
+        ):
+            diff["top_score"] = (top_was, top_now)
+        if diff:
+            differences[case] = diff
+    return differences
+
+
+def recorded_for(golden: dict[str, Any], signature: str) -> dict[str, dict[str, Any]] | None:
+    """The cases recorded for a machine with ``signature`` (None: no such machine)."""
+    if golden["float_signature"] == signature:
+        return cast(dict[str, dict[str, Any]], golden["cases"])
+    other = golden.get("other_machines", {}).get(signature)
+    return None if other is None else cast(dict[str, dict[str, Any]], other)
+
+
 def compare_grasps(before: dict[str, np.ndarray], after: dict[str, np.ndarray]) -> str:
     """A markdown table of how far each case's grasps moved between two trees (when a change
     of behaviour is meant, e.g. other float rounding): each grasp after against the nearest
@@ -197,7 +233,13 @@ def compare_grasps(before: dict[str, np.ndarray], after: dict[str, np.ndarray]) 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--write", action="store_true", help=f"write {GOLDEN} (else print)")
+    parser.add_argument("--write", action="store_true", help=f"write {GOLDEN}, this machine's alone (else print)")
+    parser.add_argument(
+        "--add-machine",
+        action="store_true",
+        help=f"add this machine's digests to {GOLDEN} beside the recorded ones "
+        "(refused where the plans differ beyond the last bit)",
+    )
     parser.add_argument("--save-grasps", type=Path, help="also save each case's grasp array to this .npz")
     parser.add_argument(
         "--compare", nargs=2, type=Path, metavar=("BEFORE", "AFTER"), help="compare two --save-grasps files and exit"
@@ -208,9 +250,19 @@ def main(argv: list[str] | None = None) -> int:
         sys.stdout.write(compare_grasps(before, after))
         return 0
     arrays: dict[str, np.ndarray] = {}
-    prints = {"float_signature": float_signature(), "cases": fingerprints(arrays)}
+    prints: dict[str, Any] = {"float_signature": float_signature(), "cases": fingerprints(arrays)}
     if args.save_grasps:
         np.savez(args.save_grasps, **cast(dict[str, Any], arrays))
+    if args.add_machine:
+        golden = json.loads(GOLDEN.read_text())
+        differences = loose_differences(golden["cases"], prints["cases"])
+        if differences:
+            sys.stderr.write(f"not added: this tree's plans differ from the recorded ones: {json.dumps(differences)}\n")
+            return 1
+        if prints["float_signature"] != golden["float_signature"]:
+            golden.setdefault("other_machines", {})[prints["float_signature"]] = prints["cases"]
+        GOLDEN.write_text(json.dumps(golden, indent=1, sort_keys=True) + "\n")
+        return 0
     text = json.dumps(prints, indent=1, sort_keys=True) + "\n"
     if args.write:
         GOLDEN.parent.mkdir(parents=True, exist_ok=True)
