@@ -16,11 +16,16 @@ import pytest
 import torch
 
 from models.graphgrasp.export import (
+    EXACT,
     OUTPUT_NAMES,
+    TIE_AWARE,
     GraphGraspInference,
     OutputOf,
     check_output_parity,
+    compare_outputs,
+    example_inputs,
     export_graphgrasp,
+    measure_output_parity,
 )
 from models.graphgrasp.loss import GraphGraspLabels, LossWeights, graphgrasp_loss, masked_mean
 from models.graphgrasp.network import (
@@ -34,7 +39,7 @@ from models.graphgrasp.network import (
     paper_scale_config,
     parameter_count,
 )
-from models.onnx_export import PARITY_TOLERANCE
+from models.onnx_export import PARITY_TOLERANCE, ParityError
 from service.core.gripper import BAXTER_ELECTRIC
 from service.runtime.onnx_model import CARD_FILE, MODEL_FILE
 
@@ -367,9 +372,11 @@ def test_onnx_export_parity_output_by_output(tmp_path: Path) -> None:
     points, _ = box_batch(3, seed=7, cfg=SMALL)
     feed = {"points": points.numpy()}
     # batch 1 and 3: neither is the traced batch of 2, so the batch axis is really dynamic
-    worst = check_output_parity(net, tmp_path / "graphgrasp", feed, batch_sizes=(1, 3))
-    assert set(worst) == set(OUTPUT_NAMES) and max(worst.values()) <= PARITY_TOLERANCE
-    assert worst["grasp_index"] == 0.0  # the same K points chosen
+    report = check_output_parity(net, tmp_path / "graphgrasp", feed, batch_sizes=(1, 3), rule=EXACT)
+    assert [o.name for o in report.outputs] == list(OUTPUT_NAMES) and not report.failures
+    assert max(o.max_difference for o in report.outputs) <= PARITY_TOLERANCE
+    assert report["grasp_index"].overlap == 1.0 and report["grasp_index"].fraction_over_tolerance == 0.0
+    assert json.loads(json.dumps(report.as_dict()))["rule"]["same_order"] is True  # card-ready
 
     with torch.no_grad():
         expected = GraphGraspInference(net)(points)
@@ -380,3 +387,107 @@ def test_onnx_export_parity_output_by_output(tmp_path: Path) -> None:
     grasp_points = OutputOf(tmp_path / "graphgrasp", "grasp_points").run(feed)
     index = OutputOf(tmp_path / "graphgrasp", "grasp_index").run(feed)
     np.testing.assert_array_equal(grasp_points, gather_points(points, torch.from_numpy(index)).numpy())
+
+
+def grid_cloud(spacing: float, jitter: float = 0.0, seed: int = 0) -> np.ndarray:
+    """(1, 256, 3) a 16 x 16 grid on a plane (m), a camera raster's tied distances; ``jitter``
+    the standard deviation of a normal offset per coordinate."""
+    i, j = np.meshgrid(np.arange(16), np.arange(16), indexing="ij")
+    grid = np.stack([i.ravel() * spacing, j.ravel() * spacing, np.zeros(256)], axis=-1) + [0.013, 0.021, 0.0]
+    grid += np.random.default_rng(seed).normal(0.0, jitter, grid.shape)
+    return grid[None].astype(np.float32)
+
+
+@pytest.fixture(scope="module")
+def exported(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    """The tests' network (seed 0) and one with other weights (seed 1), exported once."""
+    root = tmp_path_factory.mktemp("graphgrasp_parity")
+    for seed in (0, 1):
+        export_graphgrasp(small_net(seed=seed), root / f"seed{seed}", version="test")
+    return {"same": root / "seed0", "other": root / "seed1"}
+
+
+def test_tie_aware_parity_on_random_clouds_and_ties(exported: dict[str, Path]) -> None:
+    net = small_net(seed=0)
+    clouds = {"points": example_inputs(net, batch=3, seed=1)[0].numpy()}
+    for rule in (EXACT, TIE_AWARE):  # where nothing ties the tie-aware rule has nothing to allow
+        report = check_output_parity(net, exported["same"], clouds, batch_sizes=(1, 3), rule=rule)
+        assert report["object_probability"].max_difference <= PARITY_TOLERANCE
+        assert report["grasp_index"].overlap == 1.0 and report["grasp_index"].near_ties == 0
+
+    # An exact grid: nearly every point's k-th neighbour ties, and torch and onnxruntime break
+    # exact ties by their own TopK policy, not by rounding. Every value stays within the
+    # swap bound, but far more points than the swap fraction differ: the rule's stated limit.
+    exact = measure_output_parity(net, exported["same"], {"points": grid_cloud(1 / 128)}, batch_sizes=(1,))
+    assert exact["object_probability"].max_difference <= TIE_AWARE.swap_bound
+    assert exact["object_probability"].fraction_over_tolerance > 0.1
+    assert any(f.startswith("output 'object_probability': swap fraction") for f in exact.failures)
+    with pytest.raises(ParityError, match="'object_probability': swap fraction"):
+        check_output_parity(net, exported["same"], {"points": grid_cloud(1 / 128)}, batch_sizes=(1,))
+
+
+def test_parity_fails_against_a_network_with_other_weights(exported: dict[str, Path]) -> None:
+    points, _ = box_batch(1, seed=7, cfg=SMALL)
+    with pytest.raises(ParityError, match="output 'object_probability': swap"):
+        check_output_parity(small_net(seed=0), exported["other"], {"points": points.numpy()}, batch_sizes=(1,))
+
+
+def hand_made_outputs() -> dict[str, np.ndarray]:
+    """One cloud of N = 8 points, M = 4 object nodes (0-3), K = 3 grasp rows, highest S first."""
+    rng = np.random.default_rng(0)
+    points = rng.uniform(0.0, 0.3, (1, 8, 3)).astype(np.float32)
+    score = np.array([[0.9, 0.8, 0.7, 0.2, 0, 0, 0, 0]], dtype=np.float32)
+    index = np.array([[0, 1, 2]])
+    return {
+        "object_probability": np.array([[0.9, 0.8, 0.7, 0.6, 0.3, 0.2, 0.1, 0.05]], dtype=np.float32),
+        "grasp_score": score,
+        "hop_level": 10 * score,
+        "grasp_index": index,
+        "grasp_points": points[:, index[0]],
+        "view_probabilities": rng.dirichlet(np.ones(5), (1, 3)).astype(np.float32),
+        "angle_probabilities": rng.dirichlet(np.ones(4), (1, 3)).astype(np.float32),
+        "depth_probabilities": rng.dirichlet(np.ones(2), (1, 3)).astype(np.float32),
+        "width": np.array([[0.02, 0.03, 0.04]], dtype=np.float32),
+    }
+
+
+def test_top_k_rows_are_matched_by_point_index() -> None:
+    ours = hand_made_outputs()
+    theirs = {k: v.copy() for k, v in ours.items()}
+    for name in OUTPUT_NAMES[3:]:  # rows 0 and 2 swapped in every top-K output: the same grasps
+        theirs[name][0, [0, 2]] = theirs[name][0, [2, 0]]
+    report = compare_outputs(ours, theirs, object_nodes=4)
+    assert not report.failures and report["grasp_index"].overlap == 1.0
+    assert report["grasp_index"].fraction_over_tolerance == pytest.approx(2 / 3)  # two rows moved
+    assert report["width"].max_difference == 0.0 and report["grasp_points"].max_difference == 0.0
+    assert compare_outputs(ours, theirs, object_nodes=4, rule=EXACT).failures == (
+        "output 'grasp_index': same order: 66.7% of a cloud's rows hold another index",
+    )
+
+    def fails(changed: dict[str, np.ndarray], wanted: str) -> None:
+        failures = compare_outputs(ours, changed, object_nodes=4).failures
+        assert failures and failures[0].startswith(wanted), failures
+
+    wider = {k: v.copy() for k, v in theirs.items()}
+    wider["width"][0, 0] += 1e-3  # the row now at 0 is point 2's: matched by index, it differs
+    fails(wider, "output 'width': tolerance")
+    moved = {k: v.copy() for k, v in theirs.items()}
+    moved["grasp_points"][0, 1] += 1e-6
+    fails(moved, "output 'grasp_points': same points")
+    other = {k: v.copy() for k, v in theirs.items()}
+    other["grasp_index"][0, 2] = 3  # point 3 for point 0: its S (0.2) is no near-tie of our K-th (0.7)
+    failures = compare_outputs(ours, other, object_nodes=4).failures
+    assert failures[0].startswith("output 'grasp_index': K-th tie: point 3 of cloud 0")
+    assert any(f.startswith("output 'grasp_index': overlap: a cloud's two top 3 share 66.7%") for f in failures)
+    swapped = {k: v.copy() for k, v in theirs.items()}
+    swapped["object_probability"][0, 5] += 2e-4  # 1 of 8 points over the tolerance, within the bound
+    fails(swapped, "output 'object_probability': swap fraction: 12.50%")
+    far = {k: v.copy() for k, v in theirs.items()}
+    far["hop_level"][0, 1] += 0.01
+    failures = compare_outputs(ours, far, object_nodes=4).failures
+    assert failures[1] == "output 'hop_level': swap bound: a point differs by 0.01 (allowed 0.001)"
+    # point 0 left out of one side's object graph although its probability is 0.3 above the cut (0.6)
+    outside = {k: v.copy() for k, v in theirs.items()}
+    outside["grasp_score"][0, 0] = outside["hop_level"][0, 0] = 0.0
+    failures = compare_outputs(ours, outside, object_nodes=4).failures
+    assert any(f.startswith("output 'grasp_score': object-node tie: point 0 of cloud 0") for f in failures)

@@ -21,7 +21,7 @@ succeeded (``top1_executed_success``) against the executed success rate (what a 
 choice among them gets).
 
 ``--export DIR``: the ONNX and card (``export.export_graphgrasp``), every output's parity
-checked on random clouds and measured on held-out scenes (``export``: why not enforced there),
+enforced, exactly on random clouds and by the tie-aware rule on held-out scenes (``export``),
 the held-out metrics and the training's provenance added to the card. Nothing is written under
 ``models/graphgrasp/v1``.
 """
@@ -44,7 +44,7 @@ import torch
 from tqdm import tqdm
 
 from models.graphgrasp.dataset import SceneParams, command_line, network_config, read_meta
-from models.graphgrasp.export import check_output_parity, example_inputs, export_graphgrasp
+from models.graphgrasp.export import EXACT, TIE_AWARE, check_output_parity, example_inputs, export_graphgrasp
 from models.graphgrasp.loss import GraphGraspLabels, LossWeights, graphgrasp_loss
 from models.graphgrasp.network import GraphGrasp, GraphGraspConfig, parameter_count
 from models.grasp_success.fit import auc
@@ -298,23 +298,23 @@ def export(net: GraphGrasp, directory: Path, test_path: Path, log: dict[str, Any
     """The ONNX + card of ``net`` in ``directory``, the card extended with the held-out metrics,
     the training's provenance and the parity. Returns the card.
 
-    Parity is enforced (``check_output_parity``, every output within ``PARITY_TOLERANCE``) on
-    random clouds (``export.example_inputs``, batches of 1 and 3: neither is the traced 2), and
-    only measured on up to three held-out scenes: a camera's pixel raster puts many points at
-    tied distances, where float32 rounding picks another of the k nearest in onnxruntime than in
-    torch, and one swapped neighbour moves the object probability ~1e-4 (so does moving the
-    input 1e-7 m, or running torch in float64). That is the kNN graph's discontinuity, not the
-    conversion, which the random clouds check."""
+    Parity is enforced (``check_output_parity``) twice: ``EXACT`` on random clouds
+    (``export.example_inputs``, batches of 1 and 3: neither is the traced 2), where nothing
+    ties, so the conversion alone must give every output within ``PARITY_TOLERANCE`` and the
+    same K points in the same order; ``TIE_AWARE`` on up to three held-out scenes, whose
+    camera raster ties kNN distances, so that a swapped neighbour (~1e-4 on a probability)
+    and top-K rows reordered among near-tied scores are allowed, within the rule's bounds
+    (``export``'s docstring). Both reports go on the card."""
     directory = Path(directory).resolve()
     if directory == SHIPPED_DIRECTORY or SHIPPED_DIRECTORY in directory.parents:
         raise ValueError(f"--export {directory}: a training run does not write the shipped {SHIPPED_DIRECTORY}")
     export_graphgrasp(net, directory, version=version)
     random_clouds = {"points": example_inputs(net, batch=3, seed=1)[0].numpy()}
-    parity = check_output_parity(net, directory, random_clouds, batch_sizes=(1, 3))
+    exact = check_output_parity(net, directory, random_clouds, batch_sizes=(1, 3), rule=EXACT)
     with np.load(test_path) as data:
         scenes = {"points": data["points"][:3].astype(np.float32)}
-    # one batch of all of them: 9 outputs x a session and a forward pass each already cost ~40 s at N = 2,048
-    measured = check_output_parity(net, directory, scenes, batch_sizes=(len(scenes["points"]),), tolerance=np.inf)
+    # every output comes from one run a batch, so two batch sizes cost two forward passes each side
+    held_out = check_output_parity(net, directory, scenes, batch_sizes=(1, len(scenes["points"])), rule=TIE_AWARE)
     card = json.loads((directory / CARD_FILE).read_text())
     test_meta = log["data"]["test"]
     card["preprocessing"]["network_box"] = test_meta["network_box"]  # the crop the points were drawn from
@@ -329,7 +329,7 @@ def export(net: GraphGrasp, directory: Path, test_path: Path, log: dict[str, Any
         "command": log["command"],
         "git_commit": log["git_commit"],
     }
-    card["parity"] = {"random_clouds": parity, "held_out_scenes_measured": measured}
+    card["parity"] = {"random_clouds": exact.as_dict(), "held_out_scenes": held_out.as_dict()}
     write_card(directory, card)
     return card
 
