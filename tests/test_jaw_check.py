@@ -181,10 +181,12 @@ def test_a_share_the_busy_pool_has_not_started_runs_on_the_callers_thread(frames
     _, pool = jaw_check._SPLIT.pool()
     assert pool is not None
     release = threading.Event()
-    blocker = pool.submit(release.wait, 60.0)  # the pool's one thread, busy with another plan's share
+    # Every thread of the pool busy with other plans' shares (an earlier test may have grown
+    # it past one thread): the call's own share can only run if the call takes it back.
+    blockers = [pool.submit(release.wait, 60.0) for _ in range(pool._max_workers)]
     try:
         got = check(case)
-        assert not blocker.done()  # the call did not wait for the pool
+        assert not any(blocker.done() for blocker in blockers)  # the call did not wait for the pool
     finally:
         release.set()
     for x, y in zip(want, got, strict=True):
