@@ -72,8 +72,10 @@ def test_the_kernels_compile_for_this_host_at_full_width() -> None:
 
 
 def test_numbas_own_variables_win() -> None:
-    host = llvm.get_host_cpu_features().flatten()
-    assert compiled_features({"NUMBA_CPU_FEATURES": host}) == host
+    # A feature string that is neither the host's nor ours, on any CPU (nothing is compiled
+    # here: the process only reads what its codegen was set up with).
+    asked = llvm.get_host_cpu_features().flatten() + ",+prefer-256-bit"
+    assert compiled_features({"NUMBA_CPU_FEATURES": asked}) == asked
 
 
 @pytest.mark.skipif(
