@@ -39,6 +39,7 @@ from client.local_server import LocalServer
 from service.core.errors import InvalidArgument
 from service.core.params import PlanOptions, ScoreParams
 from service.core.transform import Transform
+from service.pipeline.jaw_check import jaw_check_threads as jaw_check_threads_now
 from service.pipeline.jaw_check import set_jaw_check_threads
 from service.pipeline.object_workers import ObjectWorkers
 from service.pipeline.run import StageTimer, check_scorer, plan
@@ -113,8 +114,8 @@ def stage_latency(
     with them ("analytic, options"), interleaved too, so what an option costs is measured
     against the defaults in one run. ``jaw_check_threads``: with more than one value, a
     column for each ("analytic, 2 jaw-check threads"), set before each of its plans
-    (``set_jaw_check_threads``, as ``graspd serve --jaw-check-threads``); the count in force
-    afterwards is the last one."""
+    (``set_jaw_check_threads``, as ``graspd serve --jaw-check-threads``), and the count in
+    force before put back afterwards."""
     variants = {"": PlanOptions(camera_pose=Transform.from_matrix(T_world_camera))}
     if plan_options is not None:
         variants[", options"] = plan_options
@@ -137,6 +138,7 @@ def stage_latency(
     for helper in helpers.values():
         if helper is not None:
             helper.start()  # ready before the first plan
+    jaw_before = jaw_check_threads_now()
     try:
         for options, workers, jaw in columns.values():
             set_jaw_check_threads(jaw)
@@ -157,6 +159,7 @@ def stage_latency(
                 for stage, ms in timer.cpu_ms.items():
                     per_stage[column].setdefault(f"{stage} (CPU)", []).append(ms)
     finally:
+        set_jaw_check_threads(jaw_before)
         for helper in helpers.values():
             if helper is not None:
                 helper.close()
@@ -353,7 +356,8 @@ def main(argv: list[str]) -> int:
     serve_settings = settings_from(None)
     blas_limit = serve_settings.blas_threads
     limit_blas_threads(blas_limit)  # as graspd serve plans (GRASPD_BLAS_THREADS)
-    jaw_threads = args.jaw_check_threads or (serve_settings.jaw_check_threads,)  # GRASPD_JAW_CHECK_THREADS
+    set_jaw_check_threads(serve_settings.jaw_check_threads)  # as graspd serve plans (GRASPD_JAW_CHECK_THREADS)
+    jaw_threads = args.jaw_check_threads or (serve_settings.jaw_check_threads,)
     if min(jaw_threads) < 1:
         parser.error("--jaw-check-threads must be 1 or more")
     scorers = tuple(s for s in args.scorers if has_models_for(s, models))
@@ -389,7 +393,6 @@ def main(argv: list[str]) -> int:
         "stages_by_scorer": by_scorer,
         "plan_options": args.plan_options,
     }
-    set_jaw_check_threads(serve_settings.jaw_check_threads)  # the profile plans as graspd serve does
     if args.profile > 0:
         report["profile_scorer"] = scorers[0]
         report["profile"] = profile_plans(

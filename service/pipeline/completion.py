@@ -150,9 +150,14 @@ def complete_hidden_sides(
 COMPLETION_MIN_SPACING = 0.003  # m: finer inferred walls add points, not grasps
 
 
-def completion_spacing(voxel_size: float) -> float:
-    """The inferred walls' spacing for clouds filtered at ``voxel_size``."""
-    return max(voxel_size, COMPLETION_MIN_SPACING)
+def scene_completion(
+    scene_points: np.ndarray, camera_position: np.ndarray | None, voxel_size: float
+) -> tuple[float, FreeSpace | None]:
+    """What ``complete_hidden_sides`` takes besides the object, the same for every object of
+    a scene: the inferred walls' spacing for clouds filtered at ``voxel_size``, and with a
+    camera position the free space it saw through (``scene_points``: the whole filtered scene)."""
+    spacing = max(voxel_size, COMPLETION_MIN_SPACING)
+    return spacing, FreeSpace(scene_points, camera_position, spacing) if camera_position is not None else None
 
 
 def complete_scene(
@@ -164,6 +169,5 @@ def complete_scene(
     """Every object with its inferred walls appended after its observed points
     (table frame). With a camera position, walls in the free space it saw
     through (``scene_points``: the whole filtered scene) are carved away."""
-    spacing = completion_spacing(voxel_size)
-    free_space = FreeSpace(scene_points, camera_position, spacing) if camera_position is not None else None
+    spacing, free_space = scene_completion(scene_points, camera_position, voxel_size)
     return [complete_hidden_sides(obj, spacing, free_space) for obj in objects]

@@ -27,7 +27,6 @@ import ctypes.util
 import importlib
 import logging
 import multiprocessing
-import os
 import signal
 import threading
 from collections.abc import Callable, Sequence
@@ -57,7 +56,6 @@ def _helper_main(connection: Connection, blas_threads: int, preload: tuple[str, 
     and raises there. Ends when the server closes its end of the pipe; a Ctrl-C in the
     terminal is the server's to handle (it closes the pipe), not the helper's."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    os.environ["OPENBLAS_NUM_THREADS"] = str(blas_threads)  # before numpy loads OpenBLAS
     libc_name = ctypes.util.find_library("c")
     if libc_name:
         libc = ctypes.CDLL(libc_name)

@@ -21,7 +21,7 @@ from service.core.grasp import GraspBatch
 from service.core.params import Limits, PlanOptions, ScoreParams, check_point_count
 from service.core.results import DECLINES, Plan
 from service.core.transform import Transform
-from service.pipeline.completion import FreeSpace, complete_hidden_sides, complete_scene, completion_spacing
+from service.pipeline.completion import FreeSpace, complete_hidden_sides, complete_scene, scene_completion
 from service.pipeline.decline import Decline, decline_after_scoring, decline_wide, min_p_success_for
 from service.pipeline.filtering import filter_cloud, remove_outliers
 from service.pipeline.grasp_order import order_scene
@@ -255,9 +255,7 @@ def prepare_objects(
     """Every object's ``prepare_object``, a share of them in the helper processes."""
     completion = None
     if options.sample.complete_hidden_sides:
-        spacing = completion_spacing(options.filter.voxel_size)
-        camera = scene.camera_table
-        completion = (spacing, FreeSpace(scene.scene_table, camera, spacing) if camera is not None else None)
+        completion = scene_completion(scene.scene_table, scene.camera_table, options.filter.voxel_size)
     shape_model = models.shape_classifier
     classifier = ClassifierInputParams.from_card(shape_model.preprocessing) if shape_model is not None else None
     tasks = [partial(prepare_object, obj, completion, classifier, models.relation is not None) for obj in scene.objects]
