@@ -3,8 +3,10 @@
 numpy and scipy each bring an OpenBLAS, which starts one thread per core. A plan's
 matrix products are small (a few thousand rows by 3) or one at a time, so those
 threads add nothing to it; but OpenBLAS's threads busy-wait between calls, so each
-plan kept a second core busy: 1.85 cores of CPU per plan against 1.03 with one
-thread, at no lower latency (the standard scene, in process, on two cores). On a
+plan kept a second core busy: 234 and 228 ms of CPU across the process's threads for
+plans of 124.8 and 115.3 ms, against 92 and 87 ms for plans of 88.0 and 83.4 with one
+thread (``graspd bench latency --repeats 15 --sizes 20000 --scorers analytic``, its
+"total (process CPU)", no thread variables, two turns on a 2-core AMD VM). On a
 replica that plans concurrently, or beside another replica, that core is what the
 other plans need. Plans use the cores by running side by side (``max_in_flight``,
 replicas), not inside a matrix product.
