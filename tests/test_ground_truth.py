@@ -13,7 +13,7 @@ import json
 import numpy as np
 import pytest
 
-from client.sim import segmentation_bench
+from client.sim import families, segmentation_bench
 from client.sim.assets import PROCEDURAL, ObjectSpec, object_set
 from client.sim.ground_truth import (
     SHAPE_CLASSES,
@@ -142,5 +142,26 @@ def test_real_stacked_scene_through_the_service_segmentation() -> None:
 def test_the_segmentation_bench_measures_geometry_colour_and_dbscan(tmp_path) -> None:
     assert segmentation_bench.main(["--scenes", "1", "--objects", "4", "--out", str(tmp_path), "--quiet"]) == 0
     report = json.loads((tmp_path / "segmentation.json").read_text())
-    assert list(report["summary"]) == ["convexity", "convexity+colour", "dbscan"]
+    assert list(report["summary"]) == segmentation_bench.DEFAULT_METHODS
     assert "| convexity+colour |" in (tmp_path / "segmentation.md").read_text()
+
+
+def test_the_segmentation_bench_counts_split_objects_by_family_in_the_sim_benchs_scenes(tmp_path) -> None:
+    """Single scenes of a family: scene i is the sim bench's round i (object i of the pool)."""
+    args = ["--scene", "single", "--family", "superquadric", "--scenes", "2", "--out", str(tmp_path), "--quiet"]
+    methods = ["convexity", "convexity without step", "convexity+colour without normals"]
+    assert segmentation_bench.main([*args, "--methods", ",".join(methods)]) == 0
+    report = json.loads((tmp_path / "segmentation.json").read_text())
+    assert report["settings"]["scene"] == "single" and list(report["summary"]) == methods
+    pool = families.family_objects(("superquadric",))
+    for i, scene in enumerate(report["scenes"]):
+        assert scene["placed"] == 1
+        for method in methods:
+            assert {b["name"] for b in scene["methods"][method]["bodies"]} <= {pool[i].name}
+    family = report["summary"]["convexity"]["by_family"]["superquadric"]
+    assert family["seen"] == 2 and 0 <= family["split"] <= family["seen"]
+    assert "| convexity without step |" in (tmp_path / "segmentation.md").read_text()
+    with pytest.raises(SystemExit, match="--methods: unknown"):
+        segmentation_bench.main([*args, "--methods", "convexity,watershed"])
+    with pytest.raises(SystemExit, match="--family and --object-set are for"):
+        segmentation_bench.main(["--family", "blob", "--scenes", "1", "--out", str(tmp_path)])

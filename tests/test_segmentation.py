@@ -22,7 +22,7 @@ from service.core.errors import InvalidArgument
 from service.core.params import FilterParams, SegmentMethod, SegmentParams
 from service.pipeline.filtering import remove_outliers, voxel_downsample
 from service.pipeline.normals import estimate_normals
-from service.pipeline.segmentation import filter_segments, segment_instances
+from service.pipeline.segmentation import filter_segments, meeting_depth, segment_instances
 from service.scenes import synthetic
 
 PARAMS = SegmentParams()
@@ -165,6 +165,71 @@ def test_contact_scene_variants() -> None:
             count, completeness, purity = instance_scores(truth, segment_instances(points, normals, PARAMS))
             assert count == len(scene.objects), scene.name
             assert min(completeness, purity) >= MIN_SCORE, (scene.name, completeness, purity)
+
+
+# --------------------------------------------------------------------------- concave objects
+
+NO_MERGE = replace(PARAMS, merge_concave_depth=0.0)
+
+
+@pytest.mark.parametrize("noise", [0.0, 0.001])
+def test_a_concave_object_is_kept_whole(noise: float) -> None:
+    """Two overlapping spheres (a waist 4.4 mm under the lobes' hull) meet at a crease
+    whose normals are 65 degrees apart: the convexity test cuts the object there, and
+    the concave-piece merge puts it back together."""
+    points, normals, truth = single_view(synthetic.peanut(), noise_std=noise)
+    assert instance_scores(truth, segment_instances(points, normals, NO_MERGE))[0] == 2
+    count, completeness, purity = instance_scores(truth, segment_instances(points, normals, PARAMS))
+    assert count == 1
+    assert completeness >= 0.99 and purity == 1.0
+
+
+def test_a_concave_object_deeper_than_the_merge_depth_stays_in_pieces() -> None:
+    """Lobes further apart: a 6.6 mm waist is more than the depth the merge forgives
+    (``merge_concave_depth``), so the pieces stay apart, and a deeper setting joins them."""
+    points, normals, truth = single_view(synthetic.peanut(separation=0.036))
+    assert instance_scores(truth, segment_instances(points, normals, PARAMS))[0] == 2
+    deeper = replace(PARAMS, merge_concave_depth=0.01)
+    assert instance_scores(truth, segment_instances(points, normals, deeper))[0] == 1
+
+
+@pytest.mark.parametrize("name", ["two_spheres_touching", *sorted(CONTACT_SCENES)])
+@pytest.mark.parametrize("noise", [0.0, 0.002])
+def test_touching_convex_objects_are_not_merged_as_pieces(name: str, noise: float) -> None:
+    """Two objects meet at a deep groove or a step, which the merge leaves alone."""
+    scene = getattr(synthetic, name)()
+    points, normals, truth = single_view(scene, noise_std=noise)
+    count, completeness, purity = instance_scores(truth, segment_instances(points, normals, PARAMS))
+    assert count == len(scene.objects)
+    assert min(completeness, purity) >= MIN_SCORE
+
+
+def test_pieces_of_different_colours_are_not_merged() -> None:
+    """The peanut's lobes painted red and blue are two objects by colour, whatever the
+    shape says; one colour keeps it whole."""
+    points, normals, truth = single_view(synthetic.peanut())
+    center_x = synthetic.peanut().objects[0].T_world_object[0, 3]
+    two = np.where((points[:, 0] < center_x)[:, None], [0.8, 0.1, 0.1], [0.1, 0.1, 0.8])
+    assert segment_instances(points, normals, PARAMS, colors=two).max() == 1
+    one = np.tile([0.8, 0.1, 0.1], (len(points), 1))
+    assert segment_instances(points, normals, PARAMS, colors=one).max() == 0
+
+
+def test_meeting_depth_is_the_dent_under_the_hull() -> None:
+    """Points on a sphere lie on their hull (depth 0); the bottom of a V-groove seen from
+    its open side lies under the hull's top, though on the flanks' facets behind it; a
+    flat patch has no hull (inf)."""
+    rng = np.random.default_rng(0)
+    sphere = rng.normal(size=(400, 3))
+    sphere /= np.linalg.norm(sphere, axis=1, keepdims=True)
+    assert meeting_depth(0.03 * sphere, 0.03 * sphere[:40], sphere[:40]) < 1e-9
+    x, y = np.meshgrid(np.linspace(-0.03, 0.03, 31), np.linspace(0.0, 0.02, 11))
+    groove = np.stack([x.ravel(), y.ravel(), 0.5 * np.abs(x.ravel())], axis=1)  # flanks rise 1.5 cm
+    bottom = groove[np.abs(groove[:, 0]) < 1e-9]
+    up = np.tile([0.0, 0.0, 1.0], (len(bottom), 1))
+    assert meeting_depth(groove, bottom, up) == pytest.approx(0.015)
+    flat = np.stack([x.ravel(), y.ravel(), np.zeros(x.size)], axis=1)
+    assert meeting_depth(flat, flat[:5], up[:5]) == float("inf")
 
 
 # --------------------------------------------------------------------------- objects apart

@@ -131,6 +131,9 @@ class SegmentParams:
     # `graspd bench segmentation`: 0.03 and 0.05 did as well without colour noise, but with
     # 0.02 a channel 0.05 began to split objects; then measured on seed 0's 30 (client/sim/README.md)
     color_distance: float = 0.08
+    # adjacent convexity segments whose meeting points lie within this of their union's
+    # convex hull are one concave object's pieces and are merged; 0 = off (segmentation.py)
+    merge_concave_depth: float = 0.005
     dbscan_eps: float = 0.012
     dbscan_min_points: int = 8
     min_points: int = 30
@@ -148,6 +151,7 @@ class SegmentParams:
         _check_range("segment.adjacency_distance", self.adjacency_distance, 0.0, 0.2, low_open=True)
         _check_range("segment.step_tolerance", self.step_tolerance, 0.0, 0.2, low_open=True)
         _check_range("segment.color_distance", self.color_distance, 0.0, 2.0)
+        _check_range("segment.merge_concave_depth", self.merge_concave_depth, 0.0, 0.2)
         _check_range("segment.dbscan_eps", self.dbscan_eps, 0.0, 0.2, low_open=True)
         _check_range("segment.dbscan_min_points", self.dbscan_min_points, 1, 10000)
         _check_range("segment.min_points", self.min_points, 1, 10**7)

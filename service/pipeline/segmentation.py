@@ -48,6 +48,17 @@ spread more than half that about their mean) takes no part in region growing, an
 points are handed out as a crease patch's are (step 4), each to the face it lies on.
 Objects that differ only in brightness (two greys) are not told apart by colour.
 
+Pieces of one concave object (a blob cut along a dent, a bowl's rim from its wall) meet
+at a concave crease too, as two touching objects do. What tells them apart is the
+depth of the crease at the gripper's scale: the points where the two pieces meet lie
+on, or just under, the convex hull of the pair when they are one object with a shallow
+dent, and deep under it when they are two objects (the hull bridges the groove between
+two spheres, or the step from a small box down to the base it stands on). So, last,
+adjacent segments whose meeting points lie within ``merge_concave_depth`` of their
+union's hull (the 90th percentile of those points' depths, so that depth noise does not
+decide) are merged, the shallowest pair first, until no pair is that shallow (0 = off).
+Pieces of different colours (when the cloud has them) are never merged.
+
 ``dbscan``: Euclidean clustering (Open3D's DBSCAN, ``dbscan_eps``,
 ``dbscan_min_points``); fine for objects apart, merges objects that touch.
 
@@ -62,7 +73,7 @@ import numpy as np
 import open3d as o3d
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
-from scipy.spatial import cKDTree
+from scipy.spatial import ConvexHull, QhullError, cKDTree
 
 from service.core.arrays import cross_rows, row_dots, row_norms
 from service.core.params import SegmentParams
@@ -256,6 +267,103 @@ def merge_small_segments(labels: np.ndarray, pairs: np.ndarray, min_points: int)
     return labels
 
 
+# Two segments must meet at this many point pairs (within ``adjacency_distance``) for
+# the concave-piece merge to consider them: a touch at a point or two says nothing of
+# the crease between them.
+_MIN_MEETING_PAIRS = 8
+# The depth of a meeting is this percentile of its points' depths under the pair's hull.
+_MEETING_DEPTH_PERCENTILE = 90.0
+
+
+def meeting_depth(points: np.ndarray, meeting: np.ndarray, meeting_normals: np.ndarray) -> float:
+    """How far the ``meeting`` points (M, 3), with outward unit normals (M, 3), lie under
+    the convex hull of ``points`` (N, 3) (the two pieces together, ``meeting`` among them):
+    the ``_MEETING_DEPTH_PERCENTILE`` of their distances to the nearest hull facet that
+    faces the way their surface does (m). Only those facets: a view sees one side of
+    the objects, and the hull's facets behind that surface (the flanks of a groove seen
+    from its open side) pass through the very points a groove is made of. inf when the
+    hull is degenerate (flat or too few points: nothing can be said) or no facet faces
+    the points' way."""
+    try:
+        hull = ConvexHull(points)
+    except QhullError:
+        return float("inf")
+    # Qhull's facet equations: unit outward normal n and offset d, n . p + d <= 0 inside.
+    normal, offset = hull.equations[:, :3], hull.equations[:, 3]
+    depth = -(meeting @ normal.T + offset)
+    depth[meeting_normals @ normal.T <= 0.0] = np.inf
+    nearest = np.maximum(depth.min(axis=1), 0.0)
+    return float(np.percentile(nearest, _MEETING_DEPTH_PERCENTILE))
+
+
+def merge_concave_pieces(
+    points: np.ndarray,
+    normals: np.ndarray,
+    labels: np.ndarray,
+    pairs: np.ndarray,
+    max_depth: float,
+    colors: np.ndarray | None = None,
+    color_distance: float = 0.0,
+) -> np.ndarray:
+    """Merge adjacent segments that are one concave object's pieces (module docstring;
+    ``normals`` (N, 3) the points' outward unit normals):
+    while some pair of segments meets at ``_MIN_MEETING_PAIRS`` or more point ``pairs``
+    and its meeting points lie within ``max_depth`` (m) of the pair's convex hull, merge
+    the shallowest such pair. ``colors`` (N, 3) with ``color_distance`` > 0: pieces whose
+    mean chromaticities are further apart than that are not merged. Returns the labels,
+    the merged segment taking the smaller label."""
+    labels = labels.copy()
+    if max_depth <= 0 or len(pairs) == 0:
+        return labels
+    mean_color = None
+    if colors is not None and color_distance > 0:
+        mean_color = chromaticity(colors)
+    # depth of each pair of segments, computed once and again only for a merged one's pairs
+    depth: dict[tuple[int, int], float] = {}
+    while True:
+        a, b = labels[pairs[:, 0]], labels[pairs[:, 1]]
+        across = a != b
+        crossing = pairs[across]
+        lo, hi = np.minimum(a[across], b[across]), np.maximum(a[across], b[across])
+        n_labels = int(labels.max()) + 1
+        pair_key = lo * n_labels + hi
+        key, count = np.unique(pair_key, return_counts=True)
+        best: tuple[float, int, int] | None = None
+        for k in key[count >= _MIN_MEETING_PAIRS]:
+            i, j = int(k // n_labels), int(k % n_labels)
+            if (i, j) not in depth:
+                meeting = crossing[pair_key == k]
+                depth[(i, j)] = _pair_depth(points, normals, labels, meeting, i, j, mean_color, color_distance)
+            if depth[(i, j)] <= max_depth and (best is None or depth[(i, j)] < best[0]):
+                best = (depth[(i, j)], i, j)
+        if best is None:
+            return labels
+        _, i, j = best
+        labels[labels == j] = i
+        depth = {pair: d for pair, d in depth.items() if i not in pair and j not in pair}
+
+
+def _pair_depth(
+    points: np.ndarray,
+    normals: np.ndarray,
+    labels: np.ndarray,
+    meeting_pairs: np.ndarray,
+    i: int,
+    j: int,
+    mean_color: np.ndarray | None,
+    color_distance: float,
+) -> float:
+    """``meeting_depth`` of segments i and j (inf when their colours differ)."""
+    in_i, in_j = labels == i, labels == j
+    if (
+        mean_color is not None
+        and np.linalg.norm(mean_color[in_i].mean(axis=0) - mean_color[in_j].mean(axis=0)) > color_distance
+    ):
+        return float("inf")
+    meeting = np.unique(meeting_pairs)
+    return meeting_depth(points[in_i | in_j], points[meeting], normals[meeting])
+
+
 # Colours darker than this (RGB norm, channels in [0, 1]) are not scaled up to unit length:
 # their direction is mostly sensor noise.
 DARK_COLOR_NORM = 0.05
@@ -313,7 +421,16 @@ def convexity_labels(
         labels[~core_point] = _closest_surface_labels(
             points[~core_point], points[core_point], patch_normals[patch_of_point[core_point]], labels[core_point]
         )
-    return merge_small_segments(labels, pairs, params.min_points)
+    labels = merge_small_segments(labels, pairs, params.min_points)
+    return merge_concave_pieces(
+        points,
+        normals,
+        labels,
+        pairs,
+        params.merge_concave_depth,
+        colors if params.color_distance > 0 else None,
+        params.color_distance,
+    )
 
 
 def _closest_surface_labels(

@@ -166,13 +166,28 @@ def make_pyramid(base: float, height: float, T_world_object: np.ndarray | None =
     return _finish(mesh, np.eye(4) if T_world_object is None else T_world_object)
 
 
+def make_peanut(
+    radius: float, separation: float, T_world_object: np.ndarray | None = None, resolution: int = 24
+) -> o3d.geometry.TriangleMesh:
+    """Two spheres of ``radius`` whose centres are ``separation`` apart along x, as one
+    mesh: a concave object (a waist between two lobes) when ``separation`` < 2 x
+    ``radius``. Own frame at the lowest point between the lobes. The spheres' surfaces
+    inside each other are kept (no boolean union): a view never sees them."""
+    mesh = o3d.geometry.TriangleMesh()
+    for x in (-separation / 2, separation / 2):
+        lobe = o3d.geometry.TriangleMesh.create_sphere(radius=radius, resolution=resolution)
+        lobe.translate((x, 0.0, radius))
+        mesh += lobe
+    return _finish(mesh, np.eye(4) if T_world_object is None else T_world_object)
+
+
 # --------------------------------------------------------------------------- scenes
 
 
 @dataclass
 class SyntheticObject:
     """One object: ``id`` (0..K-1 within its scene), a name, its primitive ``kind``
-    ("box", "cylinder", "sphere", "pyramid"), its dimensions (m, as the ``make_*``
+    ("box", "cylinder", "sphere", "pyramid", "peanut"), its dimensions (m, as the ``make_*``
     function takes them), its pose and its mesh in the world frame."""
 
     id: int
@@ -262,6 +277,7 @@ def _scene(
         "cylinder": lambda d, T: make_cylinder(d["radius"], d["height"], T),
         "sphere": lambda d, T: make_sphere(d["radius"], T),
         "pyramid": lambda d, T: make_pyramid(d["base"], d["height"], T),
+        "peanut": lambda d, T: make_peanut(d["radius"], d["separation"], T),
     }
     objects = []
     for object_id, (obj_name, kind, dims, T_table_object) in enumerate(specs):
@@ -298,6 +314,29 @@ def single_sphere(
 ) -> SyntheticScene:
     """One sphere resting on the table centre."""
     return _scene("single_sphere", [("sphere", "sphere", {"radius": radius}, pose())], table_height, center_xy)
+
+
+def peanut(
+    radius: float = 0.028,
+    separation: float = 0.030,
+    table_height: float = 0.0,
+    center_xy: tuple[float, float] = DEFAULT_CENTER_XY,
+) -> SyntheticScene:
+    """One concave object: two overlapping spheres (``make_peanut``) lying along the
+    camera's line of sight at the table centre."""
+    dims = {"radius": radius, "separation": separation}
+    return _scene("peanut", [("peanut", "peanut", dims, pose())], table_height, center_xy)
+
+
+def two_spheres_touching(
+    radius: float = 0.028, table_height: float = 0.0, center_xy: tuple[float, float] = DEFAULT_CENTER_XY
+) -> SyntheticScene:
+    """Two spheres of ``radius`` side by side along x, touching at one point: two convex
+    objects that meet at a deep groove."""
+    specs = [
+        (f"sphere_{k}", "sphere", {"radius": radius}, pose((x, 0.0, 0.0))) for k, x in enumerate((-radius, radius))
+    ]
+    return _scene("two_spheres_touching", specs, table_height, center_xy)
 
 
 def two_boxes_touching(

@@ -203,6 +203,11 @@ class SegmentationOptions(_Request):
         "the colour cue for clouds with rgb: adjacent patches whose mean colours (RGB in [0, 1]) are further "
         "apart are not joined; 0 = geometry only",
     )
+    merge_concave_depth: float | None = _segmentation(
+        "merge_concave_depth",
+        "adjacent segments whose meeting points lie within this of their union's convex hull are one concave "
+        "object's pieces and are merged, m; 0 = off",
+    )
 
 
 def _sampling(name: str, text: str = "") -> Any:
