@@ -153,6 +153,29 @@ def test_points_in_a_turned_box() -> None:
     assert falls.points_in_box(np.array([along_axis, across, [1.0, 0.0, 0.0]]), box).tolist() == [True, False, True]
 
 
+def test_a_body_in_two_boxes_is_in_pieces() -> None:
+    """A body whose observed points the plan's boxes hold 60 / 40: two segments cover it;
+    a box with 10% of them does not count (the bench's 20% split criterion)."""
+    points = np.stack([np.linspace(0.0, 0.1, 100), np.zeros(100), np.zeros(100)], axis=1)
+    body_ids = np.full(100, 7)
+
+    def box(lo: float, hi: float) -> dict:
+        center = {"x": (lo + hi) / 2, "y": 0.0, "z": 0.0}
+        return {
+            "center": center,
+            "rotation": np.eye(3).ravel().tolist(),
+            "extent": {"x": hi - lo, "y": 0.01, "z": 0.01},
+        }
+
+    whole = [{"id": 0, "box": box(-0.001, 0.101)}]
+    pieces = [{"id": 0, "box": box(-0.001, 0.0595)}, {"id": 1, "box": box(0.0605, 0.101)}]
+    sliver = [{"id": 0, "box": box(-0.001, 0.0895)}, {"id": 1, "box": box(0.0905, 0.101)}]
+    assert falls.segments_covering(points, body_ids, 7, whole) == 1
+    assert falls.segments_covering(points, body_ids, 7, pieces) == 2
+    assert falls.segments_covering(points, body_ids, 7, sliver) == 1
+    assert falls.segments_covering(points, body_ids, 8, whole) == 0
+
+
 def test_the_bench_records_each_fall_with_its_cause(server, tmp_path: Path) -> None:
     out = tmp_path / "stacked"
     argv = ["--scene", "stacked", "--rounds", "1", "--objects-per-scene", "5", "--planners", "score_first"]
@@ -177,6 +200,8 @@ def test_the_bench_records_each_fall_with_its_cause(server, tmp_path: Path) -> N
     assert sum(summary["fall_causes"].values()) == summary["fell"]
     assert set(summary["fall_causes"]) <= set(falls.FALL_CAUSES)
     assert summary["rounds_with_a_fall"] == int(summary["fell"] > 0)
+    attempts = [row for row in rows if "outcome" in row]
+    assert attempts and all(row["target_segments"] >= (row["object"] is not None) for row in attempts)
 
 
 def _grasp(object_id: int, rank: int) -> PlannedGrasp:

@@ -120,6 +120,13 @@ def test_the_width_split_counts_fitting_objects_and_failed_rounds_on_wide_ones()
     assert (by_pose["from_above"]["attempts"], by_pose["from_above"]["successes"]) == (1, 1)
     assert (by_pose["tilted_only"]["attempts"], by_pose["tilted_only"]["successes"]) == (1, 0)
 
+    # the failed attempt's plan cut the target in two, the successful one saw it whole
+    for row, segments in zip(rounds[0].rows, (2, 1), strict=True):
+        row["target_segments"] = segments
+    by_segments = split_by_width(rounds, {"narrow": 0.03, "wide": 0.08}, BAXTER_ELECTRIC.max_width)["fits_by_segments"]
+    assert (by_segments["whole"]["attempts"], by_segments["whole"]["successes"]) == (1, 1)
+    assert (by_segments["in_pieces"]["attempts"], by_segments["in_pieces"]["successes"]) == (1, 0)
+
 
 def test_narrowest_width_and_width_from_above_of_a_box_by_its_pose() -> None:
     """A 4 x 6 x 3 cm box: 3 cm narrowest in any direction; lying flat, level jaws span 4 cm;

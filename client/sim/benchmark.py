@@ -389,6 +389,14 @@ def run_round(
             "width_from_above": from_above,
             "candidates": planned.candidates,
             "segmented_objects": planned.objects,
+            # segments holding >= 20% of the target's observed points: 2 or more, it was cut into pieces
+            "target_segments": (
+                falls.segments_covering(
+                    observation.points, observation.body_ids, target, planned.extra.get("objects", [])
+                )
+                if target is not None
+                else 0
+            ),
             "points_sent": planned.points_sent,
             "plan_ms": planned.plan_ms,
             "service_ms": planned.service_ms,
@@ -512,6 +520,16 @@ def rates(placed: int, cleared: int, attempts: int, successes: int) -> dict[str,
     }
 
 
+def _success_of(outcomes: Sequence[bool]) -> dict[str, Any]:
+    """Attempts, successes, their rate and its 95% Wilson interval."""
+    return {
+        "attempts": len(outcomes),
+        "successes": sum(outcomes),
+        "success_rate": sum(outcomes) / len(outcomes) if outcomes else float("nan"),
+        "success_ci95": wilson_ci95(sum(outcomes), len(outcomes)),
+    }
+
+
 def split_by_width(rounds: list[RoundResult], widths: dict[str, float], opening: float) -> dict[str, dict[str, Any]]:
     """The rates on the objects that fit the opening (narrowest width <= ``opening``) and
     what happened on the ones that do not: attempts aimed at them all fail or are
@@ -522,6 +540,8 @@ def split_by_width(rounds: list[RoundResult], widths: dict[str, float], opening:
     # Attempts on fitting objects by the pose they were in: narrow enough for level jaws
     # (from above), or only across a tilted line (an object lying on its narrowest side).
     by_pose: dict[str, list[bool]] = {"from_above": [], "tilted_only": []}
+    # ... and by whether the plan saw the target whole (one segment) or cut into pieces
+    by_segments: dict[str, list[bool]] = {"whole": [], "in_pieces": []}
     for r in rounds:
         placed += sum(name in fits for name in r.objects)
         failed_on_wide = False
@@ -535,6 +555,8 @@ def split_by_width(rounds: list[RoundResult], widths: dict[str, float], opening:
                 if row.get("width_from_above") is not None:
                     pose = "from_above" if row["width_from_above"] <= opening else "tilted_only"
                     by_pose[pose].append(bool(row["success"]))
+                if row.get("target_segments"):
+                    by_segments["whole" if row["target_segments"] == 1 else "in_pieces"].append(bool(row["success"]))
             elif row["object"] is not None:
                 wide_attempts += 1
                 wide_failures += not row["success"]
@@ -544,15 +566,8 @@ def split_by_width(rounds: list[RoundResult], widths: dict[str, float], opening:
             wide_rounds_failed += failed_on_wide
     return {
         "fits": rates(placed, cleared, attempts, successes),
-        "fits_by_pose": {
-            pose: {
-                "attempts": len(outcomes),
-                "successes": sum(outcomes),
-                "success_rate": sum(outcomes) / len(outcomes) if outcomes else float("nan"),
-                "success_ci95": wilson_ci95(sum(outcomes), len(outcomes)),
-            }
-            for pose, outcomes in by_pose.items()
-        },
+        "fits_by_pose": {pose: _success_of(outcomes) for pose, outcomes in by_pose.items()},
+        "fits_by_segments": {kind: _success_of(outcomes) for kind, outcomes in by_segments.items()},
         "wider": {
             "rounds": wide_rounds,
             "attempts": wide_attempts,
@@ -562,6 +577,22 @@ def split_by_width(rounds: list[RoundResult], widths: dict[str, float], opening:
             "failed_round_ci95": wilson_ci95(wide_rounds_failed, wide_rounds),
         },
     }
+
+
+def _attempt_split_table(
+    summary: Mapping[str, Mapping[str, Any]], caption: str, key: str, columns: Mapping[str, str]
+) -> list[str]:
+    """Markdown lines: each planner's success on the fitting objects' attempts, split by
+    ``by_width[key]``'s groups (``columns``: group -> header)."""
+    lines = ["", caption, "", "| planner | " + " | ".join(f"{h}: success" for h in columns.values()) + " |"]
+    lines.append("|---|" + "---:|" * len(columns))
+    for name, m in summary.items():
+        cells = [
+            f"{_pct(x['success_rate'])} ({x['successes']}/{x['attempts']}) {_ci(x['success_ci95'])}"
+            for x in (m["by_width"][key][group] for group in columns)
+        ]
+        lines.append(f"| {name} | " + " | ".join(cells) + " |")
+    return lines
 
 
 def summarize(
@@ -714,20 +745,20 @@ def to_markdown(summary: dict[str, dict[str, Any]], settings: dict[str, Any]) ->
                 f"({w['rounds_with_a_failed_attempt']}/{w['rounds']}) {_ci(w['failed_round_ci95'])} "
                 f"| {w['attempts']} |"
             )
-        lines += [
-            "",
+        lines += _attempt_split_table(
+            summary,
             "Attempts on the objects that fit, by their pose at the attempt: narrow enough for level jaws "
             "(`width_from_above` within the opening), or only across a tilted line:",
-            "",
-            "| planner | fits from above: success | fits only tilted: success |",
-            "|---|---:|---:|",
-        ]
-        for name, m in summary.items():
-            cells = [
-                f"{_pct(x['success_rate'])} ({x['successes']}/{x['attempts']}) {_ci(x['success_ci95'])}"
-                for x in (m["by_width"]["fits_by_pose"][pose] for pose in ("from_above", "tilted_only"))
-            ]
-            lines.append(f"| {name} | {cells[0]} | {cells[1]} |")
+            "fits_by_pose",
+            {"from_above": "fits from above", "tilted_only": "fits only tilted"},
+        )
+        lines += _attempt_split_table(
+            summary,
+            "Attempts on the objects that fit, by how the plan segmented the target: whole (one segment holds "
+            "20% or more of its observed points) or in pieces (two or more do):",
+            "fits_by_segments",
+            {"whole": "whole", "in_pieces": "in pieces"},
+        )
     measured = {name: m["execution"] for name, m in summary.items() if m["execution"]["attempts_at_the_grasp"]}
     if measured:
         lines += [

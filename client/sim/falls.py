@@ -78,6 +78,16 @@ def segment_of_body(
     return best[1] if best[0] > 0 else None
 
 
+def segments_covering(points: np.ndarray, body_ids: np.ndarray, body: int, objects: Sequence[Mapping[str, Any]]) -> int:
+    """How many of the plan's objects hold ``SPLIT_MERGE_FRACTION`` or more of ``body``'s
+    observed points in their boxes: 1 for a body segmented whole, 2 or more for one cut
+    into pieces (the bench's split criterion), 0 for one no segment holds."""
+    mine = points[body_ids == body]
+    if len(mine) == 0:
+        return 0
+    return int(sum(points_in_box(mine, o["box"]).mean() >= SPLIT_MERGE_FRACTION for o in objects if "box" in o))
+
+
 def is_merged(shares: Mapping[int, float]) -> bool:
     return sum(share >= SPLIT_MERGE_FRACTION for share in shares.values()) >= 2
 
