@@ -8,6 +8,7 @@ from __future__ import annotations
 import json
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -15,8 +16,10 @@ import torch
 from scipy.spatial import cKDTree
 
 from models.onnx_export import PARITY_TOLERANCE, check_parity
-from models.socn.export import base_card, export_graph, load_checkpoint
+from models.socn.export import base_card, choose, export_graph, load_checkpoint, seed_summary
+from models.socn.export import main as export_main
 from models.socn.network import SOCN, SOCNConfig, WithSoftmax
+from models.socn.train import main as train_main
 from models.socn.train import train_one
 from service.core.params import PlanOptions
 from service.core.transform import Transform
@@ -180,6 +183,75 @@ def test_tiny_training_step_export_parity_and_serving(tmp_path: Path) -> None:
             and tuple(label.probabilities) == SHAPE_CLASSES
         )
     assert len(classify_objects(objects[:1], model)) == 1  # the batch axis is dynamic
+
+
+def _tiny_dataset(path: Path, rng: np.random.Generator) -> None:
+    """A dataset file as ``models.socn.dataset`` writes it (and its summary.json), from
+    crude partial shapes: 12 scenes of 3 segments, scenes 4 and 9 the test split."""
+    kinds = ["cube", "cylinder", "pyramid"] * 12
+    clouds = [_partial_shape(k, rng).astype(np.float32) for k in kinds]
+    scene = np.repeat(np.arange(12), 3)
+    split = np.where(scene % 5 == 4, "test", "train")
+    arrays: dict[str, Any] = {
+        "points": np.concatenate(clouds),
+        "offsets": np.cumsum([0] + [len(c) for c in clouds]),
+        "labels": np.array([SHAPE_CLASSES.index(k) for k in kinds]),
+        "split": split,
+        "scene": scene,
+        "recipe": np.full(len(kinds), "procedural"),
+        "object": np.array([f"procedural/{k}" for k in kinds]),
+        "noise": np.full(len(kinds), 0.001),
+    }
+    arrays |= stack_inputs([prepare_classifier_input(c.astype(np.float64)) for c in clouds])
+    np.savez(path, **arrays)
+    per_split = {
+        name: {c: int(((split == name) & (np.array(kinds) == c)).sum()) for c in SHAPE_CLASSES}
+        for name in ("train", "test")
+    }
+    summary = {"command": "python -m models.socn.dataset", "scenes": 12, "samples": len(kinds), "dropped": {}}
+    (path.parent / "summary.json").write_text(json.dumps(summary | {"per_split": per_split}))
+
+
+def test_seeds_are_summarised_and_the_better_head_by_validation_is_shipped(tmp_path: Path) -> None:
+    """Two seeds of SOCN and its PointConv pool head, one epoch each, exported: the card
+    gives each model's accuracy by seed with mean and sd, ships the head whose mean
+    validation accuracy is higher (from its best seed), and the pool head, which reads no
+    visible volume, exports a graph without that input that the server still runs."""
+    torch.set_num_threads(1)
+    data = tmp_path / "data" / "tiny.npz"
+    data.parent.mkdir()
+    _tiny_dataset(data, np.random.default_rng(0))
+    runs = [tmp_path / f"seed{seed}" for seed in (0, 1)]
+    for seed, run in enumerate(runs):
+        argv = ["--data", str(data), "--out", str(run), "--models", "socn,pointconv", "--epochs", "1", "--batch", "8"]
+        assert train_main([*argv, "--seed", str(seed)]) == 0
+    results = [json.loads((run / "results.json").read_text()) for run in runs]
+    summary = seed_summary(results)
+    assert set(summary) == {"socn", "pointconv"}
+    for name, row in summary.items():
+        test = [r["models"][name]["test"]["accuracy"] for r in results]
+        assert row["test"] == test and row["test_mean"] == pytest.approx(np.mean(test))
+        assert row["test_sd"] == pytest.approx(np.std(test, ddof=1)) and row["seeds"] == [0, 1]
+    shipped, index = choose(summary, "auto")
+    assert summary[shipped]["val_mean"] == max(summary[n]["val_mean"] for n in ("socn", "pointconv"))
+    assert index == int(np.argmax(summary[shipped]["val"]))
+
+    for ship in ("pointconv", "socn"):
+        argv = [*sum((["--run", str(r)] for r in runs), []), "--data", str(data), "--ship", ship]
+        assert export_main([*argv, "--version", ship, "--models-dir", str(tmp_path / "models")]) == 0
+        directory = tmp_path / "models" / ship
+        card = json.loads((directory / "model.json").read_text())
+        assert card["architecture"] == ship
+        # as JSON: the tiny set has no "other" segment, so that recall is NaN, which equals nothing
+        assert json.dumps(card["metrics"]["seeds"], sort_keys=True) == json.dumps(summary, sort_keys=True)
+        assert list(card["inputs"]) == list(INPUT_NAMES if ship == "socn" else INPUT_NAMES[:3])
+        model = OnnxModel(directory)  # the server's loader checks the card against the graph
+        clouds = [_partial_shape(k, np.random.default_rng(1)) for k in ("cube", "pyramid")]
+        objects = [ObjectCloud(id=i, points=c, normals=np.zeros_like(c)) for i, c in enumerate(clouds)]
+        assert [label.shape_class in SHAPE_CLASSES for label in classify_objects(objects, model)] == [True, True]
+        assert " ± " in (directory / "MODEL_CARD.md").read_text()
+    with pytest.raises(SystemExit, match="not trained in every run"):
+        choose({"socn": summary["socn"]}, "pointconv")
 
 
 @pytest.mark.skipif(not (SHIPPED / "model.onnx").exists(), reason="models/socn/v1 not shipped yet")

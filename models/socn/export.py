@@ -1,7 +1,13 @@
-"""Export a trained SOCN to ``models/socn/<version>/``: ONNX + model.json + MODEL_CARD.md.
+"""Export a trained shape classifier to ``models/socn/<version>/``: ONNX + model.json + MODEL_CARD.md.
 
     OMP_NUM_THREADS=1 nice -n 10 .venv/bin/python -m models.socn.export \\
-        --run runs/socn --data data/socn/full.npz --version v1
+        --run runs/socn_seed0 --run runs/socn_seed1 --run runs/socn_seed2 --data data/socn/full.npz --version v2
+
+Each ``--run`` is one ``models.socn.train`` output, one training seed. The card gives
+every model's test accuracy as mean ± sd over the seeds. ``--ship auto`` ships the
+better of SOCN and its PointConv pool head (``pointconv``) by mean VALIDATION accuracy
+(the training scenes held back; the test split picks nothing), from the seed whose
+validation accuracy was highest.
 
 The graph (``models.onnx_export``: ``torch.onnx.export(..., dynamo=False)``, opset
 17, one file, the ONNX checker, loaded back by the server's ``OnnxModel``) takes
@@ -30,7 +36,7 @@ import torch
 
 from client.sim.assets import HELD_OUT
 from models.onnx_export import PARITY_TOLERANCE, Timing, check_parity, export_and_load, time_calls, write_card
-from models.socn.network import SOCN, SOCNConfig, WithSoftmax, parameter_count
+from models.socn.network import SOCN, SOCNConfig, WithSoftmax, parameter_count, used_inputs
 from service.pipeline.objects import ObjectCloud
 from service.pipeline.shape_classes import (
     INPUT_NAMES,
@@ -54,8 +60,9 @@ def load_checkpoint(path: Path) -> SOCN:
     return net.eval()
 
 
-def input_shapes(params: ClassifierInputParams) -> dict[str, list[int]]:
-    """The card's ``inputs``, in ``INPUT_NAMES`` order (the network's argument order)."""
+def input_shapes(params: ClassifierInputParams, config: SOCNConfig | None = None) -> dict[str, list[int]]:
+    """The card's ``inputs``, in ``INPUT_NAMES`` order (the network's argument order): the
+    ones a network of ``config`` (default ``SOCNConfig()``) reads (``used_inputs``)."""
     M, K = params.num_centroids, params.neighbors
     shapes = {
         "grouped_xyz": [-1, M, K, 3],
@@ -63,18 +70,21 @@ def input_shapes(params: ClassifierInputParams) -> dict[str, list[int]]:
         "grouped_density": [-1, M, K, 1],
         "visible_volume": [-1, 1],
     }
-    return {name: shapes[name] for name in INPUT_NAMES}
+    return {name: shapes[name] for name in used_inputs(config or SOCNConfig())}
 
 
-def base_card(version: str, params: ClassifierInputParams | None = None) -> dict[str, Any]:
+def base_card(
+    version: str, params: ClassifierInputParams | None = None, config: SOCNConfig | None = None
+) -> dict[str, Any]:
     """What the server needs of ``model.json`` (``params``: the preprocessing, default
-    ``ClassifierInputParams()``); ``main`` adds the metrics and provenance."""
+    ``ClassifierInputParams()``; ``config``: the network's, for the inputs it reads);
+    ``main`` adds the metrics and provenance."""
     params = params or ClassifierInputParams()
     return {
         "name": "socn",
         "version": version,
         "task": "shape_classification",
-        "inputs": input_shapes(params),
+        "inputs": input_shapes(params, config),
         "outputs": {"probabilities": [-1, len(SHAPE_CLASSES)]},
         "classes": list(SHAPE_CLASSES),
         "preprocessing": params.to_card(),
@@ -131,21 +141,67 @@ def latency_ms(model: OnnxModel, clouds: list[np.ndarray], repeats: int = LATENC
     }
 
 
+def seed_summary(results: list[dict[str, Any]]) -> dict[str, dict[str, Any]]:
+    """Per model trained in every run: its test and validation accuracies by seed, and
+    their mean and sample sd (0 for one seed)."""
+    names = [n for n in results[0]["models"] if all(n in r["models"] for r in results)]
+    summary = {}
+    for name in names:
+        test = [r["models"][name]["test"]["accuracy"] for r in results]
+        val = [r["models"][name].get("val_accuracy", float("nan")) for r in results]
+        summary[name] = {
+            "description": results[0]["models"][name]["description"],
+            "parameters": results[0]["models"][name]["parameters"],
+            "seeds": [r["settings"]["seed"] for r in results],
+            "test": test,
+            "val": val,
+            "test_mean": float(np.mean(test)),
+            "test_sd": float(np.std(test, ddof=1)) if len(test) > 1 else 0.0,
+            "val_mean": float(np.mean(val)),
+            "train_s_mean": float(np.mean([r["models"][name]["train_s"] for r in results])),
+            "recall_mean": {
+                c: float(np.mean([r["models"][name]["test"]["recall"][c] for r in results])) for c in SHAPE_CLASSES
+            },
+        }
+    return summary
+
+
+SHIPPABLE = ("socn", "pointconv")  # the paper's network, and its PointConv pool head
+
+
+def choose(summary: dict[str, dict[str, Any]], ship: str) -> tuple[str, int]:
+    """(model, index of the run) to ship: ``ship`` or, for ``auto``, the one of
+    ``SHIPPABLE`` with the higher mean validation accuracy; the run whose validation
+    accuracy for it was highest."""
+    if ship == "auto":
+        candidates = [n for n in SHIPPABLE if n in summary]
+        if not candidates:
+            raise SystemExit(f"--ship auto: the runs trained none of {SHIPPABLE}")
+        ship = max(candidates, key=lambda n: summary[n]["val_mean"])
+    if ship not in summary:
+        raise SystemExit(f"--ship {ship}: not trained in every run (trained: {sorted(summary)})")
+    return ship, int(np.argmax(summary[ship]["val"]))
+
+
 def _table_row(*cells: object) -> str:
     return "| " + " | ".join(str(c) for c in cells) + " |"
 
 
-def model_card_md(card: dict[str, Any], results: dict[str, Any]) -> str:
+def model_card_md(card: dict[str, Any]) -> str:
     m = card["metrics"]
-    socn = results["models"]["socn"]
     data = card["data"]
+    seeds = m["seeds"]
+    shipped = card["architecture"]
     lines = [
-        f"# socn/{card['version']}: stacked-object shape classifier (SOCN)",
+        f"# socn/{card['version']}: stacked-object shape classifier ({shipped})",
         "",
-        "The stacked-objects paper's SOCN (Sec. 3.2): PointConvSSN (PointConv whose inverse density is adjusted by "
-        "the object's visible volume V, Eq. 3-5) and TransformerSSN (Eq. 6-9), classifying one segmented object's "
-        f"points into {', '.join(SHAPE_CLASSES)}. Serving: `service.pipeline.shape_classes.classify_objects` "
-        "(numpy preprocessing, then this graph through onnxruntime, one call per request).",
+        "The stacked-objects paper's shape classifier (Sec. 3.2), classifying one segmented object's points into "
+        f"{', '.join(SHAPE_CLASSES)}. SOCN is PointConvSSN (PointConv whose inverse density is adjusted by the "
+        "object's visible volume V, Eq. 3-5) and TransformerSSN (Eq. 6-9); `pointconv` is PointConv with its own "
+        f"max-pool classifier. This card ships **{shipped}** ({seeds[shipped]['description']}): of the two, the one "
+        "with the higher mean validation accuracy over the training seeds. Serving: "
+        "`service.pipeline.shape_classes.classify_objects` (numpy preprocessing, then this graph through "
+        "onnxruntime, one call per request).",
         "",
         "## Data",
         "",
@@ -154,7 +210,7 @@ def model_card_md(card: dict[str, Any], results: dict[str, Any]) -> str:
         "own stages in-process (`client.sim.ground_truth.segment_observation`), each labelled with its majority "
         "body's class (box of any aspect ratio = cube; meshes and URDFs = other); segments with purity < 0.8 dropped "
         f"({data['dropped']}). Split by scene 4:1; the held-out objects (`client.sim.assets.HELD_OUT`) appear in "
-        "test scenes only.",
+        "test scenes only. Validation: 1/8 of the training scenes, held back from training.",
         "",
         _table_row("split", *SHAPE_CLASSES),
         "|---|" + "---|" * len(SHAPE_CLASSES),
@@ -163,70 +219,76 @@ def model_card_md(card: dict[str, Any], results: dict[str, Any]) -> str:
         "## Network and training",
         "",
         f"Config: `{json.dumps(card['network'])}`; {card['parameters']} parameters; ONNX {card['onnx_bytes']} bytes "
-        f"(sha256 {card['onnx_sha256'][:16]}...). Preprocessing (model.json `preprocessing`): "
-        f"`{json.dumps(card['preprocessing'])}`. Trained with `{card['trained']}`: {results['settings']}.",
+        f"(sha256 {card['onnx_sha256'][:16]}...); graph inputs {list(card['inputs'])}. Preprocessing (model.json "
+        f"`preprocessing`): `{json.dumps(card['preprocessing'])}`. Trained with "
+        f"{'; '.join(f'`{t}`' for t in card['trained'])} "
+        f"({card['training_settings']}); the shipped weights are seed {m['shipped_seed']}'s.",
         "",
         "## Held-out results (test split)",
         "",
-        _table_row("model", "accuracy", *(f"recall {c}" for c in SHAPE_CLASSES), "parameters", "train s"),
-        "|---|---|" + "---|" * len(SHAPE_CLASSES) + "---|---|",
+        f"Mean ± sd over seeds {seeds[shipped]['seeds']} (per seed in brackets); validation accuracy picks, the test "
+        "split only reports:",
+        "",
+        _table_row(
+            "model",
+            "test accuracy",
+            "per seed",
+            "validation (mean)",
+            *(f"recall {c}" for c in SHAPE_CLASSES),
+            "parameters",
+            "train s (mean)",
+        ),
+        "|---|---|---|---|" + "---|" * len(SHAPE_CLASSES) + "---|---|",
     ]
-    for name, r in results["models"].items():
-        t = r["test"]
+    for name, r in seeds.items():
         lines.append(
             _table_row(
                 f"{name} ({r['description']})",
-                f"{t['accuracy']:.3f}",
-                *(f"{t['recall'][c]:.3f}" for c in SHAPE_CLASSES),
+                f"{r['test_mean']:.3f} ± {r['test_sd']:.3f}",
+                ", ".join(f"{a:.3f}" for a in r["test"]),
+                f"{r['val_mean']:.3f}",
+                *(f"{r['recall_mean'][c]:.3f}" for c in SHAPE_CLASSES),
                 r["parameters"],
-                f"{r['train_s']:.0f}",
+                f"{r['train_s_mean']:.0f}",
             )
+        )
+    count = m["test_samples"]
+    acc = m["held_out_accuracy"]
+    notes = [
+        f"The shipped weights: test accuracy {acc:.3f} on {count} segments (binomial standard error "
+        f"{float(np.sqrt(acc * (1 - acc) / count)):.3f})."
+    ]
+    if "socn" in seeds and "socn_no_volume" in seeds:
+        notes.append(
+            "The visible-volume term (socn against socn_no_volume, the same network otherwise) changes the mean "
+            f"test accuracy by {seeds['socn']['test_mean'] - seeds['socn_no_volume']['test_mean']:+.3f}."
         )
     lines += [
         "",
-        "SOCN's test accuracy by group: "
+        " ".join(notes),
+        "",
+        "The paper: SOCN 90.3 %, PointConv 87.1 % (real Azure Kinect data, 3 classes, 300 test samples).",
+        "",
+        "The shipped weights' test accuracy by group: "
         + "; ".join(
             f"{g}: " + ", ".join(f"{v} {r['accuracy']:.3f} (n={r['n']})" for v, r in values.items())
             for g, values in m["test_breakdown"].items()
         )
         + ".",
         "",
-    ]
-    acc = {k: v["test"]["accuracy"] for k, v in results["models"].items()}
-    count = socn["test"]["count"]
-    se = float(np.sqrt(acc["socn"] * (1 - acc["socn"]) / count))
-    notes = [
-        "Reading it: one training seed; the binomial standard error of an accuracy near SOCN's on "
-        f"{count} samples is {se:.3f}."
-    ]
-    if "socn_no_volume" in acc:
-        notes.append(
-            "The visible-volume term (socn vs socn_no_volume, same network otherwise) changes the test accuracy by "
-            f"{acc['socn'] - acc['socn_no_volume']:+.3f}."
-        )
-    better = [k for k, a in acc.items() if k != "socn" and a > acc["socn"]]
-    if better:
-        notes.append(
-            f"Higher than SOCN here: {', '.join(f'{k} ({acc[k]:.3f})' for k in better)}; "
-            "this card ships SOCN, the paper's network."
-        )
-    lines += [" ".join(notes), ""]
-    lines += [
-        "The paper: SOCN 90.3 %, PointConv 87.1 % (real Azure Kinect data, 3 classes, 300 test samples).",
-        "",
-        f"SOCN confusion matrix ({count} test segments; rows = true, columns = predicted):",
+        f"Their confusion matrix ({count} test segments; rows = true, columns = predicted):",
         "",
         _table_row("true \\ predicted", *SHAPE_CLASSES),
         "|---|" + "---|" * len(SHAPE_CLASSES),
     ]
-    for c, row in zip(SHAPE_CLASSES, socn["test"]["confusion"], strict=True):
+    for c, row in zip(SHAPE_CLASSES, m["confusion"], strict=True):
         lines.append(_table_row(c, *row))
     latency = card["latency"]
     lines += [
         "",
         "## Parity and latency",
         "",
-        f"torch vs onnxruntime, max abs difference of the probabilities over the {m['test_samples']} test samples "
+        f"torch vs onnxruntime, max abs difference of the probabilities over the {count} test samples "
         f"(batch {' and '.join(map(str, PARITY_BATCHES))}): {m['parity_max_abs_diff']:.2e} "
         f"(tolerance {PARITY_TOLERANCE}).",
         "",
@@ -254,35 +316,44 @@ def model_card_md(card: dict[str, Any], results: dict[str, Any]) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m models.socn.export", description=__doc__.split("\n\n")[0])
-    parser.add_argument("--run", type=Path, default=Path("runs/socn"))
+    parser.add_argument(
+        "--run", type=Path, action="append", help="a models.socn.train output (default runs/socn); once per seed"
+    )
+    parser.add_argument("--ship", choices=("auto", *SHIPPABLE), default="auto")
     parser.add_argument("--data", type=Path, default=Path("data/socn/full.npz"))
     parser.add_argument("--version", default="v1")
     parser.add_argument("--models-dir", type=Path, default=Path("models/socn"))
     args = parser.parse_args(argv)
+    runs: list[Path] = args.run or [Path("runs/socn")]
     torch.set_num_threads(1)
-    net = load_checkpoint(args.run / "socn" / "checkpoint.pt")
+    results = [json.loads((run / "results.json").read_text()) for run in runs]
+    seeds = seed_summary(results)
+    shipped, index = choose(seeds, args.ship)
+    run = runs[index]
+    net = load_checkpoint(run / shipped / "checkpoint.pt")
     out = args.models_dir / args.version
-    card = base_card(args.version)
+    card = base_card(args.version, config=net.config)
     model = export_graph(net, out, card)
     data = dict(np.load(args.data, allow_pickle=False))
     test = data["split"] == "test"
     worst = check_parity(
         WithSoftmax(net).eval(), model, {k: data[k][test] for k in INPUT_NAMES}, batch_sizes=PARITY_BATCHES
     )
-    results = json.loads((args.run / "results.json").read_text())
     summary = json.loads((args.data.parent / "summary.json").read_text())
-    settings = results["settings"]
-    socn = results["models"]["socn"]["test"]
+    settings = results[index]["settings"]
+    chosen = results[index]["models"][shipped]["test"]
     onnx_path = out / "model.onnx"
     card |= {
+        "architecture": shipped,
         "metrics": {
-            "held_out_accuracy": socn["accuracy"],
-            "held_out_recall": socn["recall"],
-            "test_samples": socn["count"],
-            "confusion": socn["confusion"],
+            "held_out_accuracy": chosen["accuracy"],
+            "held_out_recall": chosen["recall"],
+            "test_samples": chosen["count"],
+            "confusion": chosen["confusion"],
             "parity_max_abs_diff": worst,
             "test_breakdown": breakdown(net, data, test),
-            "baselines": {k: v["test"]["accuracy"] for k, v in results["models"].items() if k != "socn"},
+            "shipped_seed": settings["seed"],
+            "seeds": seeds,
         },
         "network": {k: list(v) if isinstance(v, tuple) else v for k, v in vars(net.config).items()},
         "parameters": parameter_count(net),
@@ -293,9 +364,16 @@ def main(argv: list[str] | None = None) -> int:
             "per_split": summary["per_split"],
             "dropped": summary["dropped"],
         },
-        "trained": f"python -m models.socn.train --data {args.data} --out {args.run} --epochs {settings['epochs']} "
-        f"--batch {settings['batch']} --lr {settings['lr']} --seed {settings['seed']}",
-        "exported": f"python -m models.socn.export --run {args.run} --data {args.data} --version {args.version}",
+        "trained": [
+            f"python -m models.socn.train --data {args.data} --out {r} --models {','.join(seeds)} "
+            f"--epochs {res['settings']['epochs']} --batch {res['settings']['batch']} --lr {res['settings']['lr']} "
+            f"--seed {res['settings']['seed']}"
+            for r, res in zip(runs, results, strict=True)
+        ],
+        "training_settings": {k: settings[k] for k in ("train", "val", "test", "machine")},
+        "exported": "python -m models.socn.export "
+        + " ".join(f"--run {r}" for r in runs)
+        + f" --ship {args.ship} --data {args.data} --version {args.version}",
         "onnx_bytes": onnx_path.stat().st_size,
         "onnx_sha256": hashlib.sha256(onnx_path.read_bytes()).hexdigest(),
     }
@@ -310,8 +388,8 @@ def main(argv: list[str] | None = None) -> int:
         f"load average {os.getloadavg()[0]:.2f}",
     }
     write_card(out, card)
-    (out / "MODEL_CARD.md").write_text(model_card_md(card, results))
-    print(json.dumps({k: card[k] for k in ("metrics", "onnx_bytes", "latency")}, indent=2))
+    (out / "MODEL_CARD.md").write_text(model_card_md(card))
+    print(json.dumps({k: card[k] for k in ("architecture", "metrics", "onnx_bytes", "latency")}, indent=2))
     return 0
 
 

@@ -39,7 +39,7 @@ from typing import Literal
 import torch
 from torch import nn
 
-from service.pipeline.shape_classes import SHAPE_CLASSES
+from service.pipeline.shape_classes import INPUT_NAMES, SHAPE_CLASSES
 
 V_REF = 1e-5  # m^3: about a 2 cm cube's visible shell; v = log(V_REF / V) is O(1)
 
@@ -217,14 +217,24 @@ class PointNet(nn.Module):
         return self.head(self.point(points).max(dim=1).values)
 
 
+def used_inputs(config: SOCNConfig) -> tuple[str, ...]:
+    """The inputs (``shape_classes.INPUT_NAMES`` order) the network reads. Without the
+    visible-volume term it reads no ``visible_volume``, and an ONNX export keeps no
+    input that nothing reads, so that graph (and its card) has the other three."""
+    return INPUT_NAMES if config.use_volume else tuple(n for n in INPUT_NAMES if n != "visible_volume")
+
+
 class WithSoftmax(nn.Module):
-    """The exported graph: probabilities, not logits (docs/INTERFACES-learned.md)."""
+    """The exported graph: probabilities, not logits (docs/INTERFACES-learned.md), from
+    the network's ``used_inputs`` (a network without V is handed a zero volume it ignores)."""
 
     def __init__(self, net: nn.Module) -> None:
         super().__init__()
         self.net = net
 
     def forward(self, *inputs: torch.Tensor) -> torch.Tensor:
+        if len(inputs) == len(INPUT_NAMES) - 1:  # visible_volume, the last, left out
+            inputs = (*inputs, inputs[0].new_zeros((inputs[0].shape[0], 1)))
         return torch.softmax(self.net(*inputs), dim=-1)
 
 

@@ -262,6 +262,8 @@ def main(argv: list[str] | None = None) -> int:
                     "settings": settings,
                     "models": {
                         log["model"]: {k: log[k] for k in ("description", "parameters", "train_s", "test")}
+                        # the last epoch's, on the training scenes held back: what picks a model, never the test split
+                        | {"val_accuracy": log["epochs"][-1]["val_accuracy"] if log["epochs"] else float("nan")}
                         for log in logs
                     },
                 },
