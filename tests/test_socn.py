@@ -1,6 +1,7 @@
 """SOCN: the visible volume (Eq. 4), the shared numpy preprocessing, a tiny training
-step with export parity (real torch, real onnxruntime through OnnxModel), and the
-shipped models/socn/v1 on clean synthetic clouds rendered by service.scenes.synthetic and
+step with export parity (real torch, real onnxruntime through OnnxModel), training
+over seeds and the export that picks between SOCN and its pool head, and the shipped
+models/socn on clean synthetic clouds rendered by service.scenes.synthetic and
 segmented by the service's own stages."""
 
 from __future__ import annotations
@@ -38,10 +39,12 @@ from service.pipeline.shape_classes import (
     stack_inputs,
     visible_volume,
 )
+from service.runtime.model_slots import MODEL_SLOTS
 from service.runtime.onnx_model import OnnxModel
 from service.scenes import synthetic
 
-SHIPPED = Path(__file__).resolve().parent.parent / "models" / "socn" / "v1"
+MODELS_DIR = Path(__file__).resolve().parent.parent / "models"
+SHIPPED = MODELS_DIR / MODEL_SLOTS["shape_classifier"].default  # what graspd serve loads
 DS, DZ = VISIBLE_VOLUME_DS, VISIBLE_VOLUME_DZ
 
 
@@ -245,6 +248,10 @@ def test_seeds_are_summarised_and_the_better_head_by_validation_is_shipped(tmp_p
         # as JSON: the tiny set has no "other" segment, so that recall is NaN, which equals nothing
         assert json.dumps(card["metrics"]["seeds"], sort_keys=True) == json.dumps(summary, sort_keys=True)
         assert list(card["inputs"]) == list(INPUT_NAMES if ship == "socn" else INPUT_NAMES[:3])
+        # the paper's setting (three classes, no "other"): counted from the confusion and re-predicted
+        metrics, best_seed = card["metrics"], choose(summary, ship)[1]
+        assert metrics["paper_classes_accuracy"] == pytest.approx(summary[ship]["paper_classes_test"][best_seed])
+        assert 0.0 <= metrics["three_way_accuracy"] <= 1.0 and metrics["other_taken_for_a_shape"] == {}
         model = OnnxModel(directory)  # the server's loader checks the card against the graph
         clouds = [_partial_shape(k, np.random.default_rng(1)) for k in ("cube", "pyramid")]
         objects = [ObjectCloud(id=i, points=c, normals=np.zeros_like(c)) for i, c in enumerate(clouds)]
@@ -254,12 +261,14 @@ def test_seeds_are_summarised_and_the_better_head_by_validation_is_shipped(tmp_p
         choose({"socn": summary["socn"]}, "pointconv")
 
 
-@pytest.mark.skipif(not (SHIPPED / "model.onnx").exists(), reason="models/socn/v1 not shipped yet")
-def test_shipped_model_card_and_clean_synthetic_shapes() -> None:
-    model = OnnxModel(SHIPPED)
-    card = json.loads((SHIPPED / "model.json").read_text())
+@pytest.mark.parametrize("version", sorted({"socn/v1", SHIPPED.relative_to(MODELS_DIR).as_posix()}))
+def test_shipped_model_card_and_clean_synthetic_shapes(version: str) -> None:
+    """Every shape classifier in the tree (the default and the one it replaced)."""
+    directory = MODELS_DIR / version
+    model = OnnxModel(directory)
+    card = json.loads((directory / "model.json").read_text())
     assert card["name"] == "socn" and card["task"] == "shape_classification" and model.classes == SHAPE_CLASSES
-    assert card["metrics"]["parity_max_abs_diff"] <= 1e-4 and (SHIPPED / "model.onnx").stat().st_size < 10 * 2**20
+    assert card["metrics"]["parity_max_abs_diff"] <= 1e-4 and (directory / "model.onnx").stat().st_size < 10 * 2**20
     expected = {"box": "cube", "cylinder": "cylinder", "pyramid": "pyramid"}
     right, total = 0, 0
     for seed in (0, 1, 2, 3):
@@ -278,8 +287,9 @@ def test_shipped_model_card_and_clean_synthetic_shapes() -> None:
             if kind in expected:
                 total += 1
                 right += label.shape_class == expected[kind]
-    # v1 gets 19 of these 20 (a short cylinder, 6 cm tall, seen as a cube); a model
+    # v1 gets 19 of these 20 (a short cylinder, 6 cm tall, seen as a cube), v2 all 20; a model
     # that classifies clean shapes no better than its held-out accuracy fails here
+    print(f"\n{version}: {right}/{total} clean synthetic shapes right")
     assert total >= 16
     assert right >= 0.9 * total, f"{right}/{total} clean synthetic boxes / cylinders / pyramids classified right"
 

@@ -121,6 +121,48 @@ def breakdown(net: SOCN, data: dict[str, np.ndarray], mask: np.ndarray) -> dict[
     }
 
 
+# The paper's three classes (its real-data test set has no "other"). Our "other" is every
+# mesh, box-like ones (YCB's duplo bricks) and round ones among them, so some of its
+# segments are a shape class in all but name.
+PAPER_CLASSES = ("cube", "cylinder", "pyramid")
+
+
+def paper_classes_accuracy(confusion: list[list[int]]) -> float:
+    """From a 4-class confusion matrix: the share of the segments of the paper's three
+    classes that were given their class (an "other" answer counts as wrong)."""
+    rows = [SHAPE_CLASSES.index(c) for c in PAPER_CLASSES]
+    return float(sum(confusion[i][i] for i in rows) / max(sum(sum(confusion[i]) for i in rows), 1))
+
+
+def three_way_accuracy(net: SOCN, data: dict[str, np.ndarray], mask: np.ndarray) -> float:
+    """The paper's setting: on the ``mask`` segments of its three classes, the arg max
+    over those three classes' probabilities only."""
+    columns = [SHAPE_CLASSES.index(c) for c in PAPER_CLASSES]
+    mask = mask & np.isin(data["labels"], columns)
+    net.eval()
+    with torch.no_grad():
+        logits = net(
+            *[torch.from_numpy(np.ascontiguousarray(data[k][mask], dtype=np.float32)) for k in INPUT_NAMES]
+        ).numpy()
+    predicted = np.asarray(columns)[logits[:, columns].argmax(axis=1)]
+    return float((predicted == data["labels"][mask]).mean())
+
+
+def other_taken_for_a_shape(net: SOCN, data: dict[str, np.ndarray], mask: np.ndarray, top: int = 8) -> dict[str, int]:
+    """The ``top`` objects whose "other" segments (of ``mask``) the network most often gave
+    one of the paper's classes: {object name: segments}."""
+    other = SHAPE_CLASSES.index("other")
+    mask = mask & (data["labels"] == other)
+    net.eval()
+    with torch.no_grad():
+        logits = net(
+            *[torch.from_numpy(np.ascontiguousarray(data[k][mask], dtype=np.float32)) for k in INPUT_NAMES]
+        ).numpy()
+    names, counts = np.unique(data["object"][mask][logits.argmax(axis=1) != other], return_counts=True)
+    order = np.argsort(-counts, kind="stable")[:top]
+    return {str(names[i]): int(counts[i]) for i in order}
+
+
 def latency_ms(model: OnnxModel, clouds: list[np.ndarray], repeats: int = LATENCY_REPEATS) -> dict[str, float]:
     """Median ms of ``classify_objects`` (preprocessing + one run) and of the run alone:
     wall time, and this process's CPU time for ``classify_objects`` (the wall time
@@ -148,6 +190,7 @@ def seed_summary(results: list[dict[str, Any]]) -> dict[str, dict[str, Any]]:
     summary = {}
     for name in names:
         test = [r["models"][name]["test"]["accuracy"] for r in results]
+        paper = [paper_classes_accuracy(r["models"][name]["test"]["confusion"]) for r in results]
         val = [r["models"][name].get("val_accuracy", float("nan")) for r in results]
         summary[name] = {
             "description": results[0]["models"][name]["description"],
@@ -158,6 +201,9 @@ def seed_summary(results: list[dict[str, Any]]) -> dict[str, dict[str, Any]]:
             "test_mean": float(np.mean(test)),
             "test_sd": float(np.std(test, ddof=1)) if len(test) > 1 else 0.0,
             "val_mean": float(np.mean(val)),
+            "paper_classes_test": paper,
+            "paper_classes_test_mean": float(np.mean(paper)),
+            "paper_classes_test_sd": float(np.std(paper, ddof=1)) if len(paper) > 1 else 0.0,
             "train_s_mean": float(np.mean([r["models"][name]["train_s"] for r in results])),
             "recall_mean": {
                 c: float(np.mean([r["models"][name]["test"]["recall"][c] for r in results])) for c in SHAPE_CLASSES
@@ -226,19 +272,19 @@ def model_card_md(card: dict[str, Any]) -> str:
         "",
         "## Held-out results (test split)",
         "",
-        f"Mean ± sd over seeds {seeds[shipped]['seeds']} (per seed in brackets); validation accuracy picks, the test "
-        "split only reports:",
+        f"Mean ± sd over seeds {seeds[shipped]['seeds']}; validation accuracy picks, the test split only reports:",
         "",
         _table_row(
             "model",
             "test accuracy",
             "per seed",
+            "cube / cylinder / pyramid segments right",
             "validation (mean)",
             *(f"recall {c}" for c in SHAPE_CLASSES),
             "parameters",
             "train s (mean)",
         ),
-        "|---|---|---|---|" + "---|" * len(SHAPE_CLASSES) + "---|---|",
+        "|---|---|---|---|---|" + "---|" * len(SHAPE_CLASSES) + "---|---|",
     ]
     for name, r in seeds.items():
         lines.append(
@@ -246,6 +292,7 @@ def model_card_md(card: dict[str, Any]) -> str:
                 f"{name} ({r['description']})",
                 f"{r['test_mean']:.3f} ± {r['test_sd']:.3f}",
                 ", ".join(f"{a:.3f}" for a in r["test"]),
+                f"{r['paper_classes_test_mean']:.3f} ± {r['paper_classes_test_sd']:.3f}",
                 f"{r['val_mean']:.3f}",
                 *(f"{r['recall_mean'][c]:.3f}" for c in SHAPE_CLASSES),
                 r["parameters"],
@@ -256,7 +303,12 @@ def model_card_md(card: dict[str, Any]) -> str:
     acc = m["held_out_accuracy"]
     notes = [
         f"The shipped weights: test accuracy {acc:.3f} on {count} segments (binomial standard error "
-        f"{float(np.sqrt(acc * (1 - acc) / count)):.3f})."
+        f"{float(np.sqrt(acc * (1 - acc) / count)):.3f}); on the test segments of the paper's three classes, "
+        f"{m['paper_classes_accuracy']:.3f} right among four classes and {m['three_way_accuracy']:.3f} with the "
+        'arg max over those three only, the paper\'s setting. Our "other" class is every mesh, box-like and '
+        'round ones among them; the objects whose "other" segments it most often gave a shape class: '
+        + ", ".join(f"{name} {n}" for name, n in m["other_taken_for_a_shape"].items())
+        + "."
     ]
     if "socn" in seeds and "socn_no_volume" in seeds:
         notes.append(
@@ -353,6 +405,9 @@ def main(argv: list[str] | None = None) -> int:
             "parity_max_abs_diff": worst,
             "test_breakdown": breakdown(net, data, test),
             "shipped_seed": settings["seed"],
+            "paper_classes_accuracy": paper_classes_accuracy(chosen["confusion"]),
+            "three_way_accuracy": three_way_accuracy(net, data, test),
+            "other_taken_for_a_shape": other_taken_for_a_shape(net, data, test),
             "seeds": seeds,
         },
         "network": {k: list(v) if isinstance(v, tuple) else v for k, v in vars(net.config).items()},

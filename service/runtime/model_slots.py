@@ -39,7 +39,7 @@ class ModelSlot(NamedTuple):
 
 MODEL_SLOTS: dict[str, ModelSlot] = {
     "grasp_quality": ModelSlot("grasp_quality", "pointnet_grasp/v1"),
-    "shape_classifier": ModelSlot("shape_classification", "socn/v1"),
+    "shape_classifier": ModelSlot("shape_classification", "socn/v2"),
     "relation": ModelSlot("relation", "relation_mlp/v1"),
     "grasp_success": ModelSlot(CALIBRATION_TASK, "grasp_success/v1", "calibration", "success_calibration"),
     "success_model": ModelSlot("grasp_success", "success_mlp/v2"),
