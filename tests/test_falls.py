@@ -194,6 +194,7 @@ def test_the_bench_records_each_fall_with_its_cause(server, tmp_path: Path) -> N
     assert benchmark.main(argv) == 0
     report = json.loads((out / "results.json").read_text())
     assert report["settings"]["rgb"] is True
+    assert set(report["settings"]["model_versions"]["score_first"]) >= {"graspd", "scorer", "shape_classifier"}
     summary = report["summary"]["score_first"]
     rows = report["attempts"]
     assert sum(len(row["fall_causes"]) for row in rows if "fall_causes" in row) == summary["fell"]

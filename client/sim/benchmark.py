@@ -1085,6 +1085,8 @@ def run(args: argparse.Namespace, target: str, credentials: creds.Credentials | 
                     cleared, placed = sum(x.cleared for x in done), sum(x.placed for x in done)
                     bar.set_postfix_str(f"{name}: success {successes}/{attempts}, cleared {cleared}/{placed}")
                     bar.update()
+                if isinstance(planner, ServicePlanner):
+                    settings.setdefault("model_versions", {})[name] = planner.model_versions
             bar.close()
     summary = summarize(rounds, widths)
     report = {

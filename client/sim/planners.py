@@ -252,6 +252,8 @@ class ServicePlanner:
         # the view's colours with the points (the segmentation's colour cue); off, the
         # service sees geometry only
         self.send_rgb = send_rgb
+        # the server's models, as its last plan named them (the bench's record of what ran)
+        self.model_versions: dict[str, str] = {}
 
     def prepare(self, points: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         """The indices of the points to send: inside the workspace, thinned to ``max_points``."""
@@ -285,6 +287,7 @@ class ServicePlanner:
                 None, plan_ms=(time.perf_counter() - start) * 1e3, points_sent=len(points), error=str(exc)
             )
         plan_ms = (time.perf_counter() - start) * 1e3
+        self.model_versions = {str(k): str(v) for k, v in response.get("versions", {}).items()}
         grasps = [PlannedGrasp.from_wire(g, rank) for rank, g in enumerate(response.get("grasps", []))]
         pick_order = [int(i) for i in response.get("pick_order", [])]
         holding = holding_up(response.get("objects", []))
