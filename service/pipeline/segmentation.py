@@ -315,9 +315,7 @@ def merge_concave_pieces(
     labels = labels.copy()
     if max_depth <= 0 or len(pairs) == 0:
         return labels
-    mean_color = None
-    if colors is not None and color_distance > 0:
-        mean_color = chromaticity(colors)
+    chroma = chromaticity(colors) if colors is not None and color_distance > 0 else None
     # depth of each pair of segments, computed once and again only for a merged one's pairs
     depth: dict[tuple[int, int], float] = {}
     while True:
@@ -333,7 +331,7 @@ def merge_concave_pieces(
             i, j = int(k // n_labels), int(k % n_labels)
             if (i, j) not in depth:
                 meeting = crossing[pair_key == k]
-                depth[(i, j)] = _pair_depth(points, normals, labels, meeting, i, j, mean_color, color_distance)
+                depth[(i, j)] = _pair_depth(points, normals, labels, meeting, i, j, chroma, color_distance)
             if depth[(i, j)] <= max_depth and (best is None or depth[(i, j)] < best[0]):
                 best = (depth[(i, j)], i, j)
         if best is None:
@@ -350,15 +348,13 @@ def _pair_depth(
     meeting_pairs: np.ndarray,
     i: int,
     j: int,
-    mean_color: np.ndarray | None,
+    chroma: np.ndarray | None,
     color_distance: float,
 ) -> float:
-    """``meeting_depth`` of segments i and j (inf when their colours differ)."""
+    """``meeting_depth`` of segments i and j; inf when their mean chromaticities (of the
+    points' ``chroma``, when the cloud has colours) are more than ``color_distance`` apart."""
     in_i, in_j = labels == i, labels == j
-    if (
-        mean_color is not None
-        and np.linalg.norm(mean_color[in_i].mean(axis=0) - mean_color[in_j].mean(axis=0)) > color_distance
-    ):
+    if chroma is not None and np.linalg.norm(chroma[in_i].mean(axis=0) - chroma[in_j].mean(axis=0)) > color_distance:
         return float("inf")
     meeting = np.unique(meeting_pairs)
     return meeting_depth(points[in_i | in_j], points[meeting], normals[meeting])
