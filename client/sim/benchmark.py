@@ -55,7 +55,7 @@ from collections import Counter
 from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any
 
 import numpy as np
 from matplotlib.figure import Figure
@@ -997,14 +997,8 @@ def run(args: argparse.Namespace, target: str, credentials: creds.Credentials | 
         raise SystemExit("--objects, --object-set and --family: give one")
     if args.objects is not None:
         pool, set_name = assets.objects_from_folder(args.objects), str(args.objects)
-    elif args.family is not None:
-        chosen = families.parse_families(args.family)
-        pool, set_name = families.family_objects(chosen), "families " + ", ".join(chosen)
     else:
-        which: Literal["held_out", "train", "all"] = args.object_set or (
-            "held_out" if args.scene == "single" else "all"
-        )
-        pool, set_name = assets.object_set(which), which
+        pool, set_name = families.object_pool(args.family, args.object_set, args.scene)
     if args.scene == "stacked":
         set_name, pool = "procedural boxes, cylinders and pyramids of random sizes", ()
     meshes = {spec.name: assets.object_trimesh(spec) for spec in pool}

@@ -38,6 +38,7 @@ from __future__ import annotations
 import functools
 import hashlib
 from pathlib import Path
+from typing import Literal
 
 import numpy as np
 import pybullet_data
@@ -226,3 +227,16 @@ def _family(family: str, cache_dir: Path) -> tuple[ObjectSpec, ...]:
 def family_objects(names: tuple[str, ...] | list[str], cache_dir: Path = DEFAULT_CACHE_DIR) -> tuple[ObjectSpec, ...]:
     """Every object of the named families, in family then index order."""
     return tuple(spec for family in names for spec in _family(family, Path(cache_dir)))
+
+
+def object_pool(
+    family: str | None, object_set: Literal["held_out", "train", "all"] | None, scene: str
+) -> tuple[tuple[ObjectSpec, ...], str]:
+    """The objects a benchmark's scenes draw from and the set's name: the families named
+    (``parse_families``: names, ``held_out`` or ``train``), else a built-in set
+    (``assets.object_set``; by default ``held_out`` for single scenes, else ``all``)."""
+    if family is not None:
+        chosen = parse_families(family)
+        return family_objects(chosen), "families " + ", ".join(chosen)
+    which: Literal["held_out", "train", "all"] = object_set or ("held_out" if scene == "single" else "all")
+    return assets.object_set(which), which

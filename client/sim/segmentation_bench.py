@@ -36,13 +36,13 @@ import sys
 import time
 from dataclasses import replace
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any
 
 import numpy as np
 from tqdm import tqdm
 
 from client.bench.common import write_report
-from client.sim import assets, families
+from client.sim import families
 from client.sim.assets import ObjectSpec
 from client.sim.ground_truth import match_scene, segment_observation
 from client.sim.simulation import BaxterCell, CellConfig, Observation
@@ -99,12 +99,6 @@ def _iou_stats(values: list[float]) -> dict[str, float | int]:
     }
 
 
-def family_of(name: str) -> str:
-    """An object's family from its name (``family/<family>/<id>``); ``built-in`` for the rest."""
-    parts = name.split("/")
-    return parts[1] if len(parts) >= 3 and parts[0] == "family" else "built-in"
-
-
 def scene_pool(args: argparse.Namespace) -> tuple[tuple[ObjectSpec, ...], str]:
     """The objects of single / pile / packed scenes, as ``graspd bench sim`` picks them."""
     if args.scene == "stacked":
@@ -113,11 +107,7 @@ def scene_pool(args: argparse.Namespace) -> tuple[tuple[ObjectSpec, ...], str]:
         return (), "procedural boxes, cylinders and pyramids of random sizes"
     if args.family is not None and args.object_set is not None:
         raise SystemExit("--family and --object-set: give one")
-    if args.family is not None:
-        chosen = families.parse_families(args.family)
-        return families.family_objects(chosen), "families " + ", ".join(chosen)
-    which: Literal["held_out", "train", "all"] = args.object_set or ("held_out" if args.scene == "single" else "all")
-    return assets.object_set(which), which
+    return families.object_pool(args.family, args.object_set, args.scene)
 
 
 def build_scene(cell: BaxterCell, args: argparse.Namespace, i: int, pool: tuple[ObjectSpec, ...]) -> Observation:
@@ -176,7 +166,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
                             "body": b.body,
                             "name": names[b.body],
                             "role": role_of(names[b.body]) if args.scene == "stacked" else "object",
-                            "family": family_of(names[b.body]),
+                            "family": families.family_of(names[b.body]),
                             "iou": b.iou,
                             "points": b.points,
                             "split": b.split,

@@ -98,15 +98,22 @@ def export_graph(net: SOCN, directory: Path, card: dict[str, Any]) -> OnnxModel:
     return export_and_load(WithSoftmax(net).eval(), dummy, directory, card)
 
 
-def breakdown(net: SOCN, data: dict[str, np.ndarray], mask: np.ndarray) -> dict[str, dict[str, dict[str, float]]]:
-    """SOCN's accuracy on the ``mask`` samples by scene recipe, depth noise and
-    held-out object (``client.sim.assets.HELD_OUT``): {group: {value: accuracy, n}}."""
+def test_logits(net: SOCN, data: dict[str, np.ndarray], mask: np.ndarray) -> np.ndarray:
+    """(S, classes) the network's logits for the ``mask`` samples, one forward pass that the
+    card's breakdowns below all read."""
     net.eval()
     with torch.no_grad():
-        probabilities = torch.softmax(
-            net(*[torch.from_numpy(np.ascontiguousarray(data[k][mask], dtype=np.float32)) for k in INPUT_NAMES]), -1
+        return net(
+            *[torch.from_numpy(np.ascontiguousarray(data[k][mask], dtype=np.float32)) for k in INPUT_NAMES]
         ).numpy()
-    right = probabilities.argmax(1) == data["labels"][mask]
+
+
+def breakdown(
+    logits: np.ndarray, data: dict[str, np.ndarray], mask: np.ndarray
+) -> dict[str, dict[str, dict[str, float]]]:
+    """The accuracy of ``logits`` (``test_logits`` of the ``mask`` samples) by scene recipe,
+    depth noise and held-out object (``client.sim.assets.HELD_OUT``): {group: {value: accuracy, n}}."""
+    right = logits.argmax(1) == data["labels"][mask]
     groups = {
         "recipe": data["recipe"][mask],
         "noise_m": data["noise"][mask].astype(str),
@@ -134,31 +141,23 @@ def paper_classes_accuracy(confusion: list[list[int]]) -> float:
     return float(sum(confusion[i][i] for i in rows) / max(sum(sum(confusion[i]) for i in rows), 1))
 
 
-def three_way_accuracy(net: SOCN, data: dict[str, np.ndarray], mask: np.ndarray) -> float:
-    """The paper's setting: on the ``mask`` segments of its three classes, the arg max
-    over those three classes' probabilities only."""
+def three_way_accuracy(logits: np.ndarray, labels: np.ndarray) -> float:
+    """The paper's setting: on the samples of its three classes (``logits`` and ``labels``
+    row for row), the arg max over those three classes only."""
     columns = [SHAPE_CLASSES.index(c) for c in PAPER_CLASSES]
-    mask = mask & np.isin(data["labels"], columns)
-    net.eval()
-    with torch.no_grad():
-        logits = net(
-            *[torch.from_numpy(np.ascontiguousarray(data[k][mask], dtype=np.float32)) for k in INPUT_NAMES]
-        ).numpy()
-    predicted = np.asarray(columns)[logits[:, columns].argmax(axis=1)]
-    return float((predicted == data["labels"][mask]).mean())
+    mine = np.isin(labels, columns)
+    predicted = np.asarray(columns)[logits[mine][:, columns].argmax(axis=1)]
+    return float((predicted == labels[mine]).mean())
 
 
-def other_taken_for_a_shape(net: SOCN, data: dict[str, np.ndarray], mask: np.ndarray, top: int = 8) -> dict[str, int]:
-    """The ``top`` objects whose "other" segments (of ``mask``) the network most often gave
-    one of the paper's classes: {object name: segments}."""
+def other_taken_for_a_shape(
+    logits: np.ndarray, labels: np.ndarray, objects: np.ndarray, top: int = 8
+) -> dict[str, int]:
+    """The ``top`` objects whose "other" samples (``logits``, ``labels`` and ``objects`` row
+    for row) the network most often gave one of the paper's classes: {object name: samples}."""
     other = SHAPE_CLASSES.index("other")
-    mask = mask & (data["labels"] == other)
-    net.eval()
-    with torch.no_grad():
-        logits = net(
-            *[torch.from_numpy(np.ascontiguousarray(data[k][mask], dtype=np.float32)) for k in INPUT_NAMES]
-        ).numpy()
-    names, counts = np.unique(data["object"][mask][logits.argmax(axis=1) != other], return_counts=True)
+    taken = (labels == other) & (logits.argmax(axis=1) != other)
+    names, counts = np.unique(objects[taken], return_counts=True)
     order = np.argsort(-counts, kind="stable")[:top]
     return {str(names[i]): int(counts[i]) for i in order}
 
@@ -391,6 +390,7 @@ def main(argv: list[str] | None = None) -> int:
     worst = check_parity(
         WithSoftmax(net).eval(), model, {k: data[k][test] for k in INPUT_NAMES}, batch_sizes=PARITY_BATCHES
     )
+    logits = test_logits(net, data, test)
     summary = json.loads((args.data.parent / "summary.json").read_text())
     settings = results[index]["settings"]
     chosen = results[index]["models"][shipped]["test"]
@@ -403,11 +403,11 @@ def main(argv: list[str] | None = None) -> int:
             "test_samples": chosen["count"],
             "confusion": chosen["confusion"],
             "parity_max_abs_diff": worst,
-            "test_breakdown": breakdown(net, data, test),
+            "test_breakdown": breakdown(logits, data, test),
             "shipped_seed": settings["seed"],
             "paper_classes_accuracy": paper_classes_accuracy(chosen["confusion"]),
-            "three_way_accuracy": three_way_accuracy(net, data, test),
-            "other_taken_for_a_shape": other_taken_for_a_shape(net, data, test),
+            "three_way_accuracy": three_way_accuracy(logits, data["labels"][test]),
+            "other_taken_for_a_shape": other_taken_for_a_shape(logits, data["labels"][test], data["object"][test]),
             "seeds": seeds,
         },
         "network": {k: list(v) if isinstance(v, tuple) else v for k, v in vars(net.config).items()},

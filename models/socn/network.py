@@ -92,13 +92,15 @@ class PointConvSSN(nn.Module):
         grouped_xyz: torch.Tensor,
         grouped_points: torch.Tensor,
         grouped_density: torch.Tensor,
-        visible_volume: torch.Tensor,
+        visible_volume: torch.Tensor | None = None,
     ) -> torch.Tensor:
-        """-> (B, M, conv_out) neighbourhood features."""
+        """-> (B, M, conv_out) neighbourhood features (``visible_volume`` needed only with ``use_volume``)."""
         features = self.feature(torch.cat([grouped_xyz, grouped_points], dim=-1))  # (B, M, K, Cf)
         weights = self.weight(grouped_xyz)  # (B, M, K, Cw)
         density_in = grouped_density
         if self.config.use_volume:
+            if visible_volume is None:
+                raise ValueError("this network reads the visible volume: pass visible_volume")
             v = torch.log(self.config.volume_ref / torch.clamp(visible_volume, min=1e-9))  # (B, 1)
             density_in = torch.cat([grouped_density, v[:, :, None, None].expand_as(grouped_density)], dim=-1)
         scaled = features * self.density(density_in)  # (B, M, K, Cf)
@@ -187,7 +189,7 @@ class SOCN(nn.Module):
         grouped_xyz: torch.Tensor,
         grouped_points: torch.Tensor,
         grouped_density: torch.Tensor,
-        visible_volume: torch.Tensor,
+        visible_volume: torch.Tensor | None = None,
     ) -> torch.Tensor:
         return self.classifier(self.pointconv(grouped_xyz, grouped_points, grouped_density, visible_volume))
 
@@ -219,22 +221,21 @@ class PointNet(nn.Module):
 
 def used_inputs(config: SOCNConfig) -> tuple[str, ...]:
     """The inputs (``shape_classes.INPUT_NAMES`` order) the network reads. Without the
-    visible-volume term it reads no ``visible_volume``, and an ONNX export keeps no
-    input that nothing reads, so that graph (and its card) has the other three."""
+    visible-volume term it reads no ``visible_volume`` (``SOCN`` takes it as optional), and
+    an ONNX export keeps no input that nothing reads, so that graph (and its card) has the
+    other three."""
     return INPUT_NAMES if config.use_volume else tuple(n for n in INPUT_NAMES if n != "visible_volume")
 
 
 class WithSoftmax(nn.Module):
     """The exported graph: probabilities, not logits (docs/INTERFACES-learned.md), from
-    the network's ``used_inputs`` (a network without V is handed a zero volume it ignores)."""
+    the network's ``used_inputs``."""
 
     def __init__(self, net: nn.Module) -> None:
         super().__init__()
         self.net = net
 
     def forward(self, *inputs: torch.Tensor) -> torch.Tensor:
-        if len(inputs) == len(INPUT_NAMES) - 1:  # visible_volume, the last, left out
-            inputs = (*inputs, inputs[0].new_zeros((inputs[0].shape[0], 1)))
         return torch.softmax(self.net(*inputs), dim=-1)
 
 

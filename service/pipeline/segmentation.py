@@ -238,16 +238,20 @@ def classify_edges(
     return convex, concave
 
 
+def segment_pair_keys(labels: np.ndarray, pairs: np.ndarray, n_labels: int) -> tuple[np.ndarray, np.ndarray]:
+    """The point ``pairs`` whose two points are in different segments, and for each the
+    key ``lo * n_labels + hi`` of its two segments' labels (lo < hi)."""
+    a, b = labels[pairs[:, 0]], labels[pairs[:, 1]]
+    across = a != b
+    return pairs[across], np.minimum(a[across], b[across]) * n_labels + np.maximum(a[across], b[across])
+
+
 def merge_small_segments(labels: np.ndarray, pairs: np.ndarray, min_points: int) -> np.ndarray:
     """Merge each segment of ``min_points`` points or fewer into the largest bigger
     segment it touches (point ``pairs``), as LCCP merges segments below its
     minimum size; segments that touch no bigger one are kept as they are."""
-    label_a, label_b = labels[pairs[:, 0]], labels[pairs[:, 1]]
-    across = label_a != label_b
     n_labels = int(labels.max()) + 1
-    touching = np.unique(
-        np.minimum(label_a[across], label_b[across]) * n_labels + np.maximum(label_a[across], label_b[across])
-    )
+    touching = np.unique(segment_pair_keys(labels, pairs, n_labels)[1])
     a = np.concatenate([touching // n_labels, touching % n_labels])
     b = np.concatenate([touching % n_labels, touching // n_labels])
     for _ in range(_MERGE_ROUNDS):
@@ -302,29 +306,24 @@ def merge_concave_pieces(
     labels: np.ndarray,
     pairs: np.ndarray,
     max_depth: float,
-    colors: np.ndarray | None = None,
+    chroma: np.ndarray | None = None,
     color_distance: float = 0.0,
 ) -> np.ndarray:
     """Merge adjacent segments that are one concave object's pieces (module docstring;
     ``normals`` (N, 3) the points' outward unit normals):
     while some pair of segments meets at ``_MIN_MEETING_PAIRS`` or more point ``pairs``
     and its meeting points lie within ``max_depth`` (m) of the pair's convex hull, merge
-    the shallowest such pair. ``colors`` (N, 3) with ``color_distance`` > 0: pieces whose
-    mean chromaticities are further apart than that are not merged. Returns the labels,
-    the merged segment taking the smaller label."""
+    the shallowest such pair. ``chroma`` (N, 3), the points' ``chromaticity``: pieces whose
+    mean chromaticities are further apart than ``color_distance`` are not merged. Returns
+    the labels, the merged segment taking the smaller label."""
     labels = labels.copy()
     if max_depth <= 0 or len(pairs) == 0:
         return labels
-    chroma = chromaticity(colors) if colors is not None and color_distance > 0 else None
     # depth of each pair of segments, computed once and again only for a merged one's pairs
     depth: dict[tuple[int, int], float] = {}
     while True:
-        a, b = labels[pairs[:, 0]], labels[pairs[:, 1]]
-        across = a != b
-        crossing = pairs[across]
-        lo, hi = np.minimum(a[across], b[across]), np.maximum(a[across], b[across])
         n_labels = int(labels.max()) + 1
-        pair_key = lo * n_labels + hi
+        crossing, pair_key = segment_pair_keys(labels, pairs, n_labels)
         key, count = np.unique(pair_key, return_counts=True)
         best: tuple[float, int, int] | None = None
         for k in key[count >= _MIN_MEETING_PAIRS]:
@@ -401,8 +400,9 @@ def convexity_labels(
     on_crease[i[concave]] = True
     on_crease[j[concave]] = True
     on_crease &= ~planar
-    if colors is not None and params.color_distance > 0:
-        mean_color, color_spread = patch_colors(chromaticity(colors), patch_of_point, patch_count)
+    chroma = chromaticity(colors) if colors is not None and params.color_distance > 0 else None
+    if chroma is not None:
+        mean_color, color_spread = patch_colors(chroma, patch_of_point, patch_count)
         convex &= np.linalg.norm(mean_color[i] - mean_color[j], axis=1) <= params.color_distance
         # A patch straddling a colour boundary mixes both sides' colours as a crease
         # patch mixes their normals: its points are handed out like a crease's.
@@ -419,13 +419,7 @@ def convexity_labels(
         )
     labels = merge_small_segments(labels, pairs, params.min_points)
     return merge_concave_pieces(
-        points,
-        normals,
-        labels,
-        pairs,
-        params.merge_concave_depth,
-        colors if params.color_distance > 0 else None,
-        params.color_distance,
+        points, normals, labels, pairs, params.merge_concave_depth, chroma, params.color_distance
     )
 
 
