@@ -222,6 +222,20 @@ def test_label_rules_on_hand_made_grasps() -> None:
     np.testing.assert_array_equal(empty["score_valid"], ~mask)
     assert not empty["pose_valid"].any() and (empty["hop_level"] == 0).all()
 
+    # an object no candidate reaches (points 2-3, 5 cm off) is S = 0 and labelled; one some
+    # candidate reaches (points 0-1) keeps its unreached points unlabelled
+    instance = np.array([0, 0, 1, 1, -1])
+    spread = np.array([[0.0, 0.0, 0.0], [0.02, 0.0, 0.0], [0.1, 0.0, 0.0], [0.11, 0.0, 0.0], [0.3, 0.0, 0.0]])
+    ungraspable = ds.objects_without_candidates(spread, instance, candidates[:1])
+    np.testing.assert_array_equal(ungraspable, [False, False, True, True, False])
+    assert ds.objects_without_candidates(spread, instance, GraspBatch()).tolist() == [True] * 4 + [False]
+    mask5 = instance >= 0
+    none5 = (np.zeros(0, np.int64), np.zeros(0, np.int64))
+    unreached = ds.point_labels(mask5, none5, np.zeros((0, 2), np.int64), GraspBatch(), none, none, PARAMS, ungraspable)
+    np.testing.assert_array_equal(unreached["score_valid"], [False, False, True, True, True])
+    np.testing.assert_array_equal(unreached["ungraspable"], ungraspable)
+    assert (unreached["grasp_score"] == 0).all()
+
 
 def test_inplane_angles_invert_graspnets_frame_and_the_split_is_by_family() -> None:
     rng = np.random.default_rng(0)

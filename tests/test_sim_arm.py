@@ -17,7 +17,7 @@ from scipy.spatial.transform import Rotation
 from client.bench import cli as bench_cli
 from client.sim import assets
 from client.sim.assets import ObjectSpec, T_gripperbase_grasp
-from client.sim.benchmark import first_reachable, reach_limit_options, with_reach_limit
+from client.sim.benchmark import first_reachable, merged_options, reach_limit_options, with_reach_limit
 from client.sim.kinematics import CONVERGED, ArmKinematics, pose_error
 from client.sim.planners import PlannedGrasp, fallback_order
 from client.sim.simulation import BAXTER_REACH, HOME, ArmHand, BaxterCell, CellConfig
@@ -166,3 +166,9 @@ def test_the_reach_limit_goes_under_sampling_and_the_requests_own_options_win() 
     assert merged["seed"] == 3
     assert merged["sampling"] == {**BAXTER_REACH, "max_approach_angle_deg": 20}
     assert with_reach_limit({"seed": 3}, None) == {"seed": 3}
+    # a planner's own options over these: its own win, a group both set is merged key by key
+    own = {"scorer": "success", "sampling": {"proposal_weight": 0.7, "max_approach_angle_deg": 30}}
+    planner = merged_options(merged, own)
+    assert planner["seed"] == 3 and planner["scorer"] == "success"
+    assert planner["sampling"] == {**BAXTER_REACH, "max_approach_angle_deg": 30, "proposal_weight": 0.7}
+    assert merged["sampling"]["max_approach_angle_deg"] == 20  # the bench's options are left as they were

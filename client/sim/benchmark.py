@@ -1053,7 +1053,7 @@ def run(args: argparse.Namespace, target: str, credentials: creds.Credentials | 
             for name in names:
                 planner = PLANNERS[name][1](client, workspace=workspace, max_points=args.max_points, send_rgb=args.rgb)
                 if isinstance(planner, ServicePlanner):
-                    planner.options = {**plan_options, **planner.options}
+                    planner.options = merged_options(plan_options, planner.options)
                 for r in range(args.rounds):
                     image_dir = args.out / "images" if r < args.images else None
                     result = run_round(
@@ -1102,6 +1102,16 @@ def reach_limit_options(choice: str, gripper: str) -> dict[str, Any] | None:
     if choice == "baxter" or (choice == "auto" and gripper == "arm"):
         return dict(BAXTER_REACH)
     return None
+
+
+def merged_options(base: Mapping[str, Any], own: Mapping[str, Any]) -> dict[str, Any]:
+    """A planner's request options over the bench's (``--plan-options``, the reach limit): its
+    own win, and a group both set (``sampling``, ``decline``, ...) is merged key by key."""
+    merged = dict(base)
+    for key, value in own.items():
+        both = isinstance(value, Mapping) and isinstance(merged.get(key), Mapping)
+        merged[key] = {**merged[key], **value} if both else value
+    return merged
 
 
 def with_reach_limit(plan_options: Mapping[str, Any], reach: Mapping[str, Any] | None) -> dict[str, Any]:

@@ -319,6 +319,9 @@ class ServicePlanner:
         )
 
 
+# The "proposed" planner's share of seeds placed by the grasp-proposal network.
+PROPOSAL_WEIGHT = 0.7
+
 # name -> (description, factory(client, workspace, max_points))
 PLANNERS: dict[str, tuple[str, Callable[..., Planner]]] = {
     "default": (
@@ -341,6 +344,16 @@ PLANNERS: dict[str, tuple[str, Callable[..., Planner]]] = {
     "success": (
         "graspd's best grasp by the success scorer (the executed-success model's p_success)",
         lambda client, **kw: ServicePlanner(client, choose="best", options={"scorer": "success"}, **kw),
+    ),
+    "proposed": (
+        "the success scorer's best grasp, with GraphGrasp placing the sampler's seeds "
+        f"(sampling.proposal_weight {PROPOSAL_WEIGHT}; needs a server with the proposal model)",
+        lambda client, **kw: ServicePlanner(
+            client,
+            choose="best",
+            options={"scorer": "success", "sampling": {"proposal_weight": PROPOSAL_WEIGHT}},
+            **kw,
+        ),
     ),
     "random": (
         "a random valid candidate of graspd's analytic ranking (max_grasps 50), the round's RNG",

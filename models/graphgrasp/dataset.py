@@ -48,8 +48,13 @@ Labels per point (``point_labels``; the rules and why):
   failed grasp lowers a nearby point only where no other grasp through it scores higher. The
   outcome is confined to the touched points because a failed top-down grasp says nothing of a
   side grasp through the point a centimetre away. Background points are S = 0 and labelled
-  (nothing on the table can be grasped); an object point with no candidate near it is
-  unlabelled (``score_valid`` False): the sampler's budget missing it says nothing about it.
+  (nothing on the table can be grasped). An object the service found no grasp on at all (no
+  candidate's contact or centre within ``OBJECT_REACH`` of any of its points: wider than the
+  opening, a plate flat on the table) is S = 0 at every point and labelled: that no grasp exists
+  is what the network should say of it (without this, 80% of the training families' object
+  points went unlabelled in a toy run, most of them on such objects). An object point with no
+  candidate near it on an object that has some is unlabelled (``score_valid`` False): the
+  sampler's budget missing it says nothing about it.
 - ``hop_level`` S_h: Sec. 3.5 exactly, S_h = floor((S - S_min) / (S_max - S_min) H_S) over the
   scene's labelled points (H_S = ``max_hop_level``; 0 where S_max = S_min). The formula needs
   only the scores, not the graph, so no kNN graph is built for it.
@@ -67,6 +72,7 @@ File format (one ``.npz``; S scenes, N = ``num_points``, T executed trials):
 
     points (S, N, 3) float32 m, table frame      instance (S, N) int64 object of the pile (-1 background)
     object_mask (S, N) bool      grasp_score (S, N) float32 in [0, 1]    score_valid (S, N) bool
+    ungraspable (S, N) bool on an object with no candidate at all (scored S = 0)
     hop_level (S, N) float32 in {0 .. H_S}       analytic_score (S, N) float32 (NaN: no candidate)
     executed (S, N) bool an executed grasp touched the point   success (S, N) bool and one of those held
     view, angle, depth (S, N) int64   width (S, N) float32 m   pose_valid (S, N) bool
@@ -117,12 +123,17 @@ from service.core.grasp import GraspBatch
 from service.core.gripper import gripper_preset
 from service.core.params import Limits, PlanOptions, ScoreParams
 from service.core.transform import Transform
+from service.pipeline.grasp_proposal import view_frame
 from service.pipeline.run import sample_scene, segment_scene, validate_points
 from service.pipeline.scoring import evaluate_grasps
 
 # Bumped when a shard's fields change, so a resumed run does not mix shards of two layouts.
-SHARD_FORMAT = 2
+SHARD_FORMAT = 3
 POOL_SIZE = 256  # family-balanced draws a pile picks from (see the module docstring)
+# m: a candidate whose contacts or centre lie this close to one of an object's points is on that
+# object. Generous (the contacts of a grasp on a hidden side are a few cm from the seen points),
+# since it only decides whether an object had any candidate at all.
+OBJECT_REACH = 0.03
 
 
 @dataclass(frozen=True)
@@ -194,16 +205,6 @@ def split_of(family_names: Sequence[str]) -> str:
 # --------------------------------------------------------------------------- pose bins (GraspNet's)
 
 
-def view_frame(approaches: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """GraspNet's reference axes about each approach (``batch_viewpoint_params_to_matrix``):
-    y0 = (-a_y, a_x, 0) normalised ((0, 1, 0) for a vertical approach), z0 = a x y0. The closing
-    axis at in-plane angle θ is cos θ y0 + sin θ z0; (M, 3) each."""
-    y0 = np.stack([-approaches[:, 1], approaches[:, 0], np.zeros(len(approaches))], axis=1)
-    norm = np.linalg.norm(y0, axis=1, keepdims=True)
-    y0 = np.where(norm > 1e-9, y0 / np.maximum(norm, 1e-12), [0.0, 1.0, 0.0])
-    return y0, np.cross(approaches, y0)
-
-
 def inplane_angles(approaches: np.ndarray, closings: np.ndarray) -> np.ndarray:
     """(M,) the closing axes' angles about the approaches in [0, π) (a jaw turned half a turn
     is the same grasp); a closing axis off the plane normal to its approach (a quantised view)
@@ -269,6 +270,19 @@ def points_near_contacts(
     return pairs[0], pairs[1]
 
 
+def objects_without_candidates(
+    points: np.ndarray, instance: np.ndarray, candidates: GraspBatch, reach: float = OBJECT_REACH
+) -> np.ndarray:
+    """(N,) bool: the points of every object (``instance`` >= 0) with no candidate's contact or
+    centre (the contacts' midpoint) within ``reach`` of any of its points."""
+    if len(candidates) == 0:
+        return instance >= 0
+    anchors = np.concatenate([candidates.contacts.reshape(-1, 3), candidates.contacts.mean(axis=1)])
+    distance, _ = cKDTree(anchors).query(points)
+    reached = np.unique(instance[(distance <= reach) & (instance >= 0)])
+    return (instance >= 0) & ~np.isin(instance, reached)
+
+
 def point_labels(
     object_mask: np.ndarray,
     near: tuple[np.ndarray, np.ndarray],
@@ -277,10 +291,13 @@ def point_labels(
     executed: np.ndarray,
     success: np.ndarray,
     params: SceneParams,
+    ungraspable: np.ndarray | None = None,
 ) -> dict[str, np.ndarray]:
     """The per-point labels of one view (the module docstring's rules). ``near``: the (point,
     candidate) pairs of ``points_near_contacts``; ``contact_points`` (C, 2): ``assign_contacts``;
-    ``candidates`` scored, in the points' frame; ``executed`` / ``success`` (C,) per candidate."""
+    ``candidates`` scored, in the points' frame; ``executed`` / ``success`` (C,) per candidate;
+    ``ungraspable`` (N,) bool: the points of objects with no candidate at all
+    (``objects_without_candidates``), labelled S = 0."""
     n = len(object_mask)
     ran = np.flatnonzero(executed)
     touched = contact_points[ran].reshape(-1)  # the points an executed grasp's contacts are nearest
@@ -299,7 +316,8 @@ def point_labels(
     labels: dict[str, np.ndarray] = {
         "object_mask": object_mask.copy(),
         "grasp_score": np.zeros(n, np.float32),
-        "score_valid": ~object_mask,  # background: S = 0, labelled; object points only with a candidate
+        # background and objects without a candidate: S = 0, labelled; other object points only with one
+        "score_valid": ~object_mask | (ungraspable if ungraspable is not None else False),
         "analytic_score": np.full(n, np.nan, np.float32),
         "executed": np.zeros(n, bool),
         "success": np.zeros(n, bool),
@@ -312,6 +330,7 @@ def point_labels(
         "closing": np.full((n, 3), np.nan, np.float32),
         "grasp_depth": np.full(n, np.nan, np.float32),
     }
+    labels["ungraspable"] = ungraspable.copy() if ungraspable is not None else np.zeros(n, bool)
     np.fmax.at(labels["analytic_score"], pair_point, candidates.scores[pair_candidate].astype(np.float32))
     labels["executed"][points] = at_contact[deciding]
     labels["success"][points] = at_contact[deciding] & success[best]
@@ -441,7 +460,8 @@ def scene_labels(
     executed[rows], success[rows] = True, outcome == OUTCOMES.index("success")
     assigned = assign_contacts(net_points, object_mask, scored.contacts, params.contact_radius)
     near = points_near_contacts(net_points, object_mask, scored.contacts, params.contact_radius)
-    labels = point_labels(object_mask, near, assigned, scored, executed, success, params)
+    ungraspable = objects_without_candidates(net_points, instance, scored)
+    labels = point_labels(object_mask, near, assigned, scored, executed, success, params, ungraspable)
     return labels | {
         "points": net_points.astype(np.float32),
         "instance": instance,
@@ -463,6 +483,7 @@ SCENE_FIELDS = (
     "object_mask",
     "grasp_score",
     "score_valid",
+    "ungraspable",
     "hop_level",
     "analytic_score",
     "executed",
@@ -620,6 +641,8 @@ def summarize(
         "candidates_per_scene": _mean(data["scene_candidates"]),
         # of the object points: with a score label (a candidate's contact), with a pose label
         "object_points_scored": _mean(data["score_valid"][mask]),
+        # of the object points: on an object with no candidate at all (scored S = 0)
+        "object_points_ungraspable": _mean(data["ungraspable"][mask]),
         "object_points_posed": _mean(data["pose_valid"][mask]),
         "executed_points": int(data["executed"].sum()),
         "trials": len(outcome),
@@ -649,10 +672,12 @@ def summary_markdown(summary: Mapping[str, Any], out: Path) -> str:
         f"{summary['shards_reused']} reused; {summary['cpu_s']} CPU-s, {summary['scenes_per_cpu_s']} scenes per "
         f"CPU-second, {summary['wall_s']} s wall.",
         "",
-        "| objects/scene | object fraction | object points scored | posed | trials | success | top success |",
-        "|---:|---:|---:|---:|---:|---:|---:|",
+        "| objects/scene | object fraction | object points scored | on objects without a candidate "
+        "| posed | trials | success | top success |",
+        "|---:|---:|---:|---:|---:|---:|---:|---:|",
         f"| {fmt(summary['objects_per_scene'])} | {fmt(summary['object_fraction'])} | "
-        f"{fmt(summary['object_points_scored'])} | {fmt(summary['object_points_posed'])} | {summary['trials']} | "
+        f"{fmt(summary['object_points_scored'])} | {fmt(summary['object_points_ungraspable'])} | "
+        f"{fmt(summary['object_points_posed'])} | {summary['trials']} | "
         f"{fmt(summary['trial_success_rate'])} | {fmt(summary['top_success_rate'])} |",
         "",
         "Outcomes: " + ", ".join(f"{k} {v}" for k, v in summary["outcomes"].items()),

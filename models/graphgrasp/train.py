@@ -43,6 +43,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from client.sim.simulation import CellConfig
 from models.graphgrasp.dataset import SceneParams, command_line, network_config, read_meta
 from models.graphgrasp.export import EXACT, TIE_AWARE, check_output_parity, example_inputs, export_graphgrasp
 from models.graphgrasp.loss import GraphGraspLabels, LossWeights, graphgrasp_loss
@@ -294,6 +295,30 @@ def train(
     return net.eval(), log
 
 
+def serving_crop(train_path: Path, meta: dict[str, Any]) -> dict[str, float]:
+    """The training crop in the table frame, as serving draws the network's points
+    (``service.pipeline.grasp_proposal``): the world box about the cell's table centre
+    (``dataset.network_box``) becomes |x - center_x|, |y - center_y| <= half_extent_xy and
+    z in [z_min, z_max], where (center_x, center_y) is where the table centre lay in the
+    table frame, on average over the training scenes (the table frame's origin lies under
+    the view's centroid, a few cm from it), and z is measured from the table top."""
+    half = meta["params"].get("crop_half_extent")
+    if half is None:
+        raise ValueError(f"{train_path}: scenes drawn from the whole workspace have no crop serving can repeat")
+    lower, upper = (np.asarray(meta["network_box"][k], dtype=float) for k in ("lower", "upper"))
+    center_world = np.array([*(lower[:2] + upper[:2]) / 2, CellConfig().table_top_z, 1.0])
+    with np.load(train_path) as data:
+        T_table_world = data["T_table_world"].astype(np.float64)
+    center_table = (T_table_world @ center_world)[:, :2].mean(axis=0)
+    return {
+        "center_x": float(center_table[0]),
+        "center_y": float(center_table[1]),
+        "half_extent_xy": float(half),
+        "z_min": float(lower[2] - CellConfig().table_top_z),
+        "z_max": float(upper[2] - CellConfig().table_top_z),
+    }
+
+
 def export(net: GraphGrasp, directory: Path, test_path: Path, log: dict[str, Any], version: str) -> dict[str, Any]:
     """The ONNX + card of ``net`` in ``directory``, the card extended with the held-out metrics,
     the training's provenance and the parity. Returns the card.
@@ -318,6 +343,7 @@ def export(net: GraphGrasp, directory: Path, test_path: Path, log: dict[str, Any
     card = json.loads((directory / CARD_FILE).read_text())
     test_meta = log["data"]["test"]
     card["preprocessing"]["network_box"] = test_meta["network_box"]  # the crop the points were drawn from
+    card["preprocessing"]["crop"] = serving_crop(Path(log["data"]["train"]["path"]), log["data"]["train"])
     card["metrics"] = {"held_out": log["held_out"], "held_out_families": test_meta["families"]}
     card["trained"] = {
         "epochs": len(log["history"]),

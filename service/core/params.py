@@ -45,6 +45,8 @@ METRIC_NAMES: tuple[str, ...] = ("force_closure", "flatness", "stability", "cent
 # since it grasped best on the held-out object family in the Baxter simulation
 # (README, "Simulation"), else "analytic".
 SCORERS: tuple[str, ...] = ("analytic", "learned", "combined", "success")
+# sample.candidates: the antipodal sampler, or the grasp-proposal network's poses (GraphGrasp)
+CANDIDATE_SOURCES: tuple[str, ...] = ("antipodal", "graph")
 # Stacked-objects paper, Sec. 5.3: class security scores (pyramids first, cubes
 # last). The paper has no "other" class: 0.2 (the cylinder's value, the middle of
 # its range) neither promotes nor demotes an irregular object; "unknown" (no
@@ -181,6 +183,12 @@ class SampleParams:
     contact_depth: float = 0.02  # contacts this far behind the fingertips (mid-pad on Baxter)
     width_margin: float = 0.006  # opening beyond the object's extent (3 mm a side)
     complete_hidden_sides: bool = True  # infer unseen side walls (service.pipeline.completion)
+    # share of each object's seed draw placed where the grasp-proposal network (GraphGrasp)
+    # scores its points graspable, the rest uniform; 0 = off (service.pipeline.grasp_proposal)
+    proposal_weight: float = 0.0
+    # where the candidates come from: "antipodal" (seeded pairs, steps 1-3) or "graph" (the
+    # grasp-proposal network's poses at its grasp nodes, through the same checks and scorer)
+    candidates: str = "antipodal"
 
     def validate(self) -> None:
         _check_range("sample.seeds_per_object", self.seeds_per_object, 1, 2000)
@@ -198,6 +206,11 @@ class SampleParams:
             self.reachable_box.validate("sample.reachable_box")
         _check_range("sample.contact_depth", self.contact_depth, 0.0, 0.2)
         _check_range("sample.width_margin", self.width_margin, 0.0, 0.1)
+        _check_range("sample.proposal_weight", self.proposal_weight, 0.0, 1.0)
+        if self.candidates not in CANDIDATE_SOURCES:
+            raise InvalidArgument(
+                "sample.candidates", f"must be one of {', '.join(CANDIDATE_SOURCES)}, got {self.candidates!r}"
+            )
 
 
 @dataclass(frozen=True)
@@ -382,6 +395,7 @@ def check_point_count(count: int, limits: Limits) -> None:
 
 
 __all__ = [
+    "CANDIDATE_SOURCES",
     "FRICTION_GRID",
     "METRIC_NAMES",
     "METRIC_WEIGHTS",

@@ -18,19 +18,20 @@ import numpy as np
 from service import __version__
 from service.core.errors import InvalidArgument
 from service.core.grasp import GraspBatch
-from service.core.params import Limits, PlanOptions, ScoreParams, check_point_count
+from service.core.params import Limits, PlanOptions, SampleParams, ScoreParams, check_point_count
 from service.core.results import DECLINES, Plan
 from service.core.transform import Transform
 from service.pipeline.completion import FreeSpace, complete_hidden_sides, complete_scene, scene_completion
 from service.pipeline.decline import Decline, decline_after_scoring, decline_wide, min_p_success_for
 from service.pipeline.filtering import filter_cloud, remove_outliers
 from service.pipeline.grasp_order import order_scene
+from service.pipeline.grasp_proposal import GraspProposal, propose, proposed_grasps
 from service.pipeline.input_checks import input_warnings
 from service.pipeline.normals import estimate_normals
 from service.pipeline.object_workers import ObjectWorkers
 from service.pipeline.objects import ObjectCloud, describe_objects
 from service.pipeline.relations import ObjectFeatures, RelationEdge, features_of, object_features, predict_relations
-from service.pipeline.sampling import ReachLimit, sample_grasps, scene_obstacles
+from service.pipeline.sampling import ReachLimit, SampledGrasps, sample_grasps, scene_obstacles
 from service.pipeline.scoring import rank_grasps, score_candidates
 from service.pipeline.segmentation import segment_instances
 from service.pipeline.shape_classes import (
@@ -44,6 +45,8 @@ from service.pipeline.support_plane import SupportPlane, find_support_plane
 from service.pipeline.targets import resolve_target
 from service.runtime.model_slots import LoadedModels
 from service.runtime.success import p_success
+
+PROPOSAL_STREAM = 1  # the grasp-proposal stage's generator: default_rng([options.seed, this])
 
 
 class StageTimer:
@@ -185,6 +188,7 @@ def sample_scene(
     *,
     grasp_objects: list[ObjectCloud] | None = None,
     workers: ObjectWorkers | None = None,
+    proposal: GraspProposal | None = None,
 ) -> SampledScene:
     """Complete hidden sides (when ``options.sample.complete_hidden_sides``), gather the
     obstacles and sample candidates on every object: what ``plan()`` does after
@@ -192,7 +196,9 @@ def sample_scene(
     the candidates the service would score). ``only``: sample that object id alone
     (a request's target), with the candidates it gets in a full plan. ``grasp_objects``:
     the objects already completed (``prepare_objects``); ``workers``: helper processes
-    that sample a share of the objects (the same candidates)."""
+    that sample a share of the objects (the same candidates). ``proposal``: the grasp-proposal
+    network's output, which places ``options.sample.proposal_weight`` of each object's seeds,
+    or, with ``options.sample.candidates`` "graph", proposes the candidates themselves."""
     if grasp_objects is None and options.sample.complete_hidden_sides:
         grasp_objects = complete_scene(scene.objects, scene.scene_table, scene.camera_table, options.filter.voxel_size)
     elif grasp_objects is None:
@@ -200,18 +206,35 @@ def sample_scene(
     # Everything above the table can collide: every object (with its inferred walls)
     # and the points that belong to no object.
     obstacles, obstacle_labels = scene_obstacles(scene.object_points, scene.labels, scene.objects, grasp_objects)
-    sampled = sample_grasps(
-        grasp_objects,
-        obstacles,
-        obstacle_labels,
-        options.gripper,
-        options.sample,
-        max(options.score.friction_grid),
-        rng,
-        ReachLimit.from_params(options.sample, scene.T_table_cloud),
-        only=None if only is None else {only},
-        workers=workers,
-    )
+    reach = ReachLimit.from_params(options.sample, scene.T_table_cloud)
+    wanted = None if only is None else {only}
+    if options.sample.candidates == "graph":
+        if proposal is None and grasp_objects:
+            raise ValueError("sample.candidates 'graph' needs the grasp proposal (propose(..., poses=True))")
+        sampled = (
+            SampledGrasps(GraspBatch())
+            if proposal is None
+            else proposed_grasps(
+                proposal, grasp_objects, obstacles, obstacle_labels, options.gripper, options.sample, reach, wanted
+            )
+        )
+    else:
+        weights = None
+        if proposal is not None and options.sample.proposal_weight > 0:
+            weights = proposal.seed_weights(grasp_objects, options.sample.proposal_weight)
+        sampled = sample_grasps(
+            grasp_objects,
+            obstacles,
+            obstacle_labels,
+            options.gripper,
+            options.sample,
+            max(options.score.friction_grid),
+            rng,
+            reach,
+            only=wanted,
+            workers=workers,
+            seed_weights=weights,
+        )
     return SampledScene(grasp_objects, obstacles, obstacle_labels, sampled.grasps, sampled.out_of_reach)
 
 
@@ -308,6 +331,22 @@ def check_scorer(score: ScoreParams, models: LoadedModels) -> None:
         )
 
 
+def check_proposal(sample: SampleParams, models: LoadedModels) -> None:
+    """Seeds or candidates from the grasp-proposal network, asked of a server without it, are the request's error."""
+    if models.grasp_proposal is not None:
+        return
+    if sample.proposal_weight > 0:
+        raise InvalidArgument(
+            "sample.proposal_weight",
+            f"{sample.proposal_weight} needs the grasp-proposal model, which this server has not loaded; use 0",
+        )
+    if sample.candidates == "graph":
+        raise InvalidArgument(
+            "sample.candidates",
+            "'graph' needs the grasp-proposal model, which this server has not loaded; use 'antipodal'",
+        )
+
+
 def plan(
     points: np.ndarray,
     options: PlanOptions | None = None,
@@ -344,6 +383,7 @@ def plan(
     scorer = options.score.scorer or default_scorer(models)
     options = replace(options, score=replace(options.score, scorer=scorer))
     check_scorer(options.score, models)
+    check_proposal(options.sample, models)
     loaded = models.success_calibration
     success_default = None  # under "success" the scorer's own p_success, with its card's threshold
     if scorer == "success" and models.success_model is not None:
@@ -371,9 +411,18 @@ def plan(
         objects = [p.observed for p in prepared]  # the same objects, with their boxes worked out
         scene = replace(scene, objects=objects)
     shapes, edges = classify_and_relate(objects, models, timer, prepared)
+    proposal = None
+    graph = options.sample.candidates == "graph"
+    if (options.sample.proposal_weight > 0 or graph) and models.grasp_proposal is not None and objects:
+        with timer.stage("propose"):
+            # its own generator, so the other stages draw what they draw without it
+            propose_rng = np.random.default_rng([options.seed, PROPOSAL_STREAM])
+            proposal = propose(models.grasp_proposal, points, scene.T_table_cloud, propose_rng, poses=graph)
     with timer.stage("sample"):
         completed = [p.completed for p in prepared] if prepared is not None else None
-        sampled = sample_scene(scene, options, rng, only=target_id, grasp_objects=completed, workers=workers)
+        sampled = sample_scene(
+            scene, options, rng, only=target_id, grasp_objects=completed, workers=workers, proposal=proposal
+        )
     grasp_objects, candidates = sampled.grasp_objects, sampled.candidates
     counts["candidates"] = len(candidates)
 

@@ -57,6 +57,7 @@ reported on that line (where the jaws push).
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from functools import partial
 
@@ -261,14 +262,17 @@ def _no_frames() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return np.zeros((0, 3)), np.zeros((0, 3, 3)), np.zeros(0)
 
 
-def draw_seeds(obj: ObjectCloud, params: SampleParams, rng: np.random.Generator) -> np.ndarray:
+def draw_seeds(
+    obj: ObjectCloud, params: SampleParams, rng: np.random.Generator, weights: np.ndarray | None = None
+) -> np.ndarray:
     """Step 1's draw for one object: ``seeds_per_object`` indices into its points (none
-    for an object of fewer than 2 points). The only use of the generator in sampling, so
+    for an object of fewer than 2 points), uniform, or with ``weights`` (a probability per
+    point: ``grasp_proposal``'s). The only use of the generator in sampling, so
     drawing every object's seeds first, in order, gives each object the same candidates
     whichever objects are then sampled (``sample_grasps``' ``only``)."""
     if len(obj.points) < 2:
         return np.zeros(0, dtype=np.int64)
-    return rng.choice(len(obj.points), size=min(params.seeds_per_object, len(obj.points)), replace=False)
+    return rng.choice(len(obj.points), size=min(params.seeds_per_object, len(obj.points)), replace=False, p=weights)
 
 
 def candidate_frames(
@@ -329,6 +333,21 @@ def frames_from_seeds(
         )
         x_axis, y_axis = np.vstack([x_axis, x_level]), np.vstack([y_axis, y_level])
         middle_c = np.vstack([middle_c, middle_level])
+    return frames_at(x_axis, y_axis, middle_c, gripper, params.contact_depth, reach)
+
+
+def frames_at(
+    x_axis: np.ndarray,
+    y_axis: np.ndarray,
+    middle_c: np.ndarray,
+    gripper: GripperGeometry,
+    contact_depth: float | np.ndarray,
+    reach: ReachLimit,
+) -> CandidateFrames:
+    """Frames from approach (``x_axis``) and closing (``y_axis``) unit axes (C, 3) and the
+    contact line's midpoints (C, 3): those inside the reach limit's cone, at the depth of
+    step 4 (``contact_depth``, one for all or one per frame, as shallow as the table requires).
+    The antipodal pairs' frames and the grasp-proposal network's poses both come through here."""
     z_axis = cross_rows(x_axis, y_axis)
     rotation = np.stack([x_axis, y_axis, z_axis], axis=2)  # columns
     keep = reach.approach_ok(rotation)
@@ -339,7 +358,7 @@ def frames_from_seeds(
     corners_max = _box_corners(gripper.collision_boxes(gripper.max_width))
     corner_z = np.einsum("cj,nj->cn", rotation[:, 2, :], corners_max)  # z of each corner offset, (C, 8B)
     lowest = corner_z.min(axis=1)
-    preferred = min(params.contact_depth, gripper.pad_length)
+    preferred = np.minimum(contact_depth, gripper.pad_length)
     with np.errstate(divide="ignore", invalid="ignore"):
         table_limit = np.where(
             x_axis[:, 2] < -1e-9, (middle_c[:, 2] + lowest - TABLE_CLEARANCE) / -x_axis[:, 2], np.inf
@@ -368,6 +387,29 @@ class ObjectGrasps:
     out_of_reach: str | None = None
 
 
+def grasps_from_frames(
+    obj: ObjectCloud,
+    frames: CandidateFrames,
+    obstacles: np.ndarray,
+    obstacle_labels: np.ndarray,
+    gripper: GripperGeometry,
+    params: SampleParams,
+    reach: ReachLimit,
+) -> ObjectGrasps:
+    """The collision-free grasps on ``obj`` among ``frames`` (``place_and_check_candidates``)
+    inside ``reach``'s box (step 6), and why there are none when the reach limit took every one."""
+    grasps = place_and_check_candidates(*frames.frames, obj.id, obstacles, obstacle_labels, gripper, params).grasps()
+    if len(frames.rotations) == 0 and frames.outside_cone > 0:
+        why = f"all {frames.outside_cone} grasp frames outside the approach cone ({reach.describe()})"
+        return ObjectGrasps(grasps, why)
+    if reach.box is None or len(grasps) == 0:
+        return ObjectGrasps(grasps)
+    inside = reach.position_ok(grasps.positions)
+    if not inside.any():
+        return ObjectGrasps(grasps[inside], f"all {len(grasps)} collision-free grasps outside the reachable box")
+    return ObjectGrasps(grasps[inside])
+
+
 def grasps_from_seeds(
     obj: ObjectCloud,
     seeds: np.ndarray,
@@ -381,16 +423,7 @@ def grasps_from_seeds(
     """The collision-free candidates on one object inside ``reach``: ``frames_from_seeds``
     through ``place_and_check_candidates``, then the reachable box (step 6)."""
     frames = frames_from_seeds(obj, seeds, gripper, params, mu_max, reach)
-    grasps = place_and_check_candidates(*frames.frames, obj.id, obstacles, obstacle_labels, gripper, params).grasps()
-    if len(frames.rotations) == 0 and frames.outside_cone > 0:
-        why = f"all {frames.outside_cone} grasp frames outside the approach cone ({reach.describe()})"
-        return ObjectGrasps(grasps, why)
-    if reach.box is None or len(grasps) == 0:
-        return ObjectGrasps(grasps)
-    inside = reach.position_ok(grasps.positions)
-    if not inside.any():
-        return ObjectGrasps(grasps[inside], f"all {len(grasps)} collision-free grasps outside the reachable box")
-    return ObjectGrasps(grasps[inside])
+    return grasps_from_frames(obj, frames, obstacles, obstacle_labels, gripper, params, reach)
 
 
 @dataclass(frozen=True)
@@ -526,17 +559,20 @@ def sample_grasps(
     reach: ReachLimit | None = None,
     only: set[int] | None = None,
     workers: ObjectWorkers | None = None,
+    seed_weights: Sequence[np.ndarray] | None = None,
 ) -> SampledGrasps:
     """Candidates for every object. ``obstacles`` are all points above the table
     (table frame) with their object id (-1 for points in no object). Every object's
     seeds are drawn first, in order. ``reach`` defaults to ``params``' limit with the cloud taken as the table frame.
     ``only``: the object ids to sample (None: all); the others' seeds are still drawn,
     so each sampled object gets the candidates it gets when every object is sampled.
-    ``workers``: helper processes that sample a share of the objects (the same grasps)."""
+    ``workers``: helper processes that sample a share of the objects (the same grasps).
+    ``seed_weights``: per object, its points' seed probabilities (``draw_seeds``); None: uniform."""
     if not objects or len(obstacles) == 0:
         return SampledGrasps(GraspBatch())
     reach = reach if reach is not None else ReachLimit.from_params(params)
-    seeds = [draw_seeds(obj, params, rng) for obj in objects]
+    weights = seed_weights if seed_weights is not None else [None] * len(objects)
+    seeds = [draw_seeds(obj, params, rng, w) for obj, w in zip(objects, weights, strict=True)]
 
     wanted = [i for i, obj in enumerate(objects) if only is None or obj.id in only]
     tasks = [

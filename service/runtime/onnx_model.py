@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import json
 import threading
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -114,6 +114,16 @@ class OnnxModel:
     def run(self, inputs: Mapping[str, np.ndarray]) -> np.ndarray:
         """Run the graph; returns its first output. Inputs are cast to float32 and
         checked against the card (names, rank, fixed dimensions)."""
+        return self.session.run(self.output_names[:1], self._feed(inputs))[0]
+
+    def run_outputs(self, inputs: Mapping[str, np.ndarray], names: Sequence[str]) -> dict[str, np.ndarray]:
+        """Run the graph for the named outputs (each one the card lists), as ``run`` checks the inputs."""
+        unknown = [name for name in names if name not in self.output_names]
+        if unknown:
+            raise ValueError(f"{self.name}: no output {unknown}, the card lists {self.output_names}")
+        return dict(zip(names, self.session.run(list(names), self._feed(inputs)), strict=True))
+
+    def _feed(self, inputs: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
         feed: dict[str, np.ndarray] = {}
         for name, shape in self.input_shapes.items():
             if name not in inputs:
@@ -122,4 +132,4 @@ class OnnxModel:
             if array.ndim != len(shape) or any(want not in (-1, have) for want, have in zip(shape, array.shape)):
                 raise ValueError(f"{self.name}: input {name!r} must be {shape} (-1 = any), got {list(array.shape)}")
             feed[name] = array
-        return self.session.run(self.output_names[:1], feed)[0]
+        return feed

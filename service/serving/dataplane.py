@@ -26,7 +26,7 @@ from collections.abc import Callable
 import numpy as np
 
 from service.core.errors import DeadlineExceeded, GraspdError, NotReady, Overloaded, ResourceExhausted
-from service.core.params import Limits, PlanOptions, ScoreParams
+from service.core.params import Limits, PlanOptions, SampleParams, ScoreParams
 from service.core.results import Plan
 from service.pipeline.object_workers import ObjectWorkers
 from service.pipeline.run import plan
@@ -154,9 +154,11 @@ class Planner:
             # the learned scorer too, so its crop and network have run once before "ready" (the
             # success scorer adds only its small network to the analytic path, and smoke_test ran that)
             scorer = "combined" if self.models.grasp_quality is not None else "analytic"
+            # and the grasp proposal, so a card it cannot read stops the server here, not a request
+            proposal_weight = 0.5 if self.models.grasp_proposal is not None else 0.0
             plan(
                 warm_up_cloud(),
-                PlanOptions(score=ScoreParams(scorer=scorer)),
+                PlanOptions(score=ScoreParams(scorer=scorer), sample=SampleParams(proposal_weight=proposal_weight)),
                 limits=Limits(),
                 models=self.models,
                 workers=self.workers,

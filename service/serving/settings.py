@@ -159,6 +159,10 @@ class Settings(BaseSettings):
         default=MODEL_SLOTS["success_model"].default,
         description="executed-success network behind the `success` scorer, or `none`",
     )
+    proposal_model: str = Field(
+        default=MODEL_SLOTS["grasp_proposal"].default,
+        description="grasp-proposal network (GraphGrasp) behind `sample.proposal_weight`, or `none`",
+    )
     model_threads: int = Field(default=1, ge=1, description="onnxruntime threads per model")
     blas_threads: int = Field(
         default=1,
@@ -271,6 +275,7 @@ class Settings(BaseSettings):
             "relation": self.relation_model,
             "grasp_success": self.success_calibration,
             "success_model": self.success_model,
+            "grasp_proposal": self.proposal_model,
         }
 
     @property

@@ -236,6 +236,16 @@ class SamplingOptions(_Request):
     contact_depth: float | None = _sampling("contact_depth")
     width_margin: float | None = _sampling("width_margin")
     complete_hidden_sides: bool | None = _sampling("complete_hidden_sides", "infer unseen side walls before sampling")
+    proposal_weight: float | None = _sampling(
+        "proposal_weight",
+        "share of each object's seeds placed where the grasp-proposal network scores it graspable "
+        "(0 = off; above 0 needs the server's proposal model)",
+    )
+    candidates: str | None = _sampling(
+        "candidates",
+        '"antipodal" (the seeded antipodal sampler) or "graph" (the grasp-proposal network\'s poses, '
+        "through the same checks and scorer; needs the server's proposal model)",
+    )
 
 
 def _scoring(name: str, text: str = "") -> Any:
