@@ -42,6 +42,7 @@ from models.graphgrasp.network import (
 from models.onnx_export import PARITY_TOLERANCE, ParityError
 from service.core.gripper import BAXTER_ELECTRIC
 from service.runtime.onnx_model import CARD_FILE, MODEL_FILE
+from service.scenes import synthetic
 
 # knn_chunk 100 does not divide 256: the shorter last block is exercised too.
 SMALL = GraphGraspConfig(
@@ -82,6 +83,18 @@ def random_points(batch: int, seed: int = 0, n: int = SMALL.num_points) -> torch
     return torch.from_numpy(np.random.default_rng(seed).uniform(0.0, 0.3, (batch, n, 3)).astype(np.float32))
 
 
+def camera_like_points(n: int = 2048) -> np.ndarray:
+    """(1, n, 3) float32: a rendered D415 view of the standard scene, the 30 x 30 cm about the
+    table centre, n points drawn at random (the network's input as the dataset draws it)."""
+    scene = synthetic.standard_scene(seed=0)
+    points = synthetic.render_point_cloud(scene).points_world
+    centre = np.array([*synthetic.DEFAULT_CENTER_XY, 0.0])
+    local = points - centre
+    inside = local[(np.abs(local[:, 0]) <= 0.15) & (np.abs(local[:, 1]) <= 0.15) & (local[:, 2] > -0.03)]
+    drawn = np.random.default_rng(0).choice(len(inside), n, replace=False)
+    return inside[drawn][None].astype(np.float32)
+
+
 def test_knn_is_the_brute_force_nearest_others() -> None:
     points = random_points(2, seed=1)
     index = knn(points, 8, chunk=100).numpy()
@@ -93,23 +106,40 @@ def test_knn_is_the_brute_force_nearest_others() -> None:
 
 def test_sparse_adjacency_powers_equal_the_dense_symmetric_normalised_ones() -> None:
     points = random_points(2, seed=2)
-    index = knn(points, 8, chunk=64)
-    graph = GraphAdjacency.from_knn(index)
-    dense = dense_adjacency(index)
+    dense = dense_adjacency(points, 8)
     torch.testing.assert_close(dense, dense.transpose(1, 2))  # symmetric
     assert torch.linalg.eigvalsh(dense.double()).abs().max() <= 1.0 + 1e-6  # normalised: a hop never grows
+    # every pair a candidate: the neighbour lists are the dense matrix exactly
+    graph = GraphAdjacency.from_points(points, 8, chunk=64, candidates=255)
     x = torch.randn(2, 256, 5)
     sparse_x, dense_x = x, x
     for _ in range(3):  # Â^h F for h = 1, 2, 3 without forming Â^h
         sparse_x, dense_x = graph.propagate(sparse_x), dense @ dense_x
         torch.testing.assert_close(sparse_x, dense_x, atol=1e-5, rtol=1e-5)
+    # the 2k nearest as candidates (the network's): A^T's edges beyond them are the only loss
+    default = GraphAdjacency.from_points(points, 8, chunk=64)
+    assert default.candidates.shape == (2, 256, 16) and default.index.shape == (2, 256, 8)
+    dense_edges = int((dense > 0).sum()) - 2 * 256
+    kept = int((default.weight > 0).sum())
+    assert kept <= dense_edges and kept >= 0.97 * dense_edges, (kept, dense_edges)
+
+
+def test_the_adjacency_keeps_nearly_every_edge_of_a_camera_view() -> None:
+    """On a real view of the cell (a table-top pile, the 2,048 points the network sees), the
+    default lists keep every edge of the symmetric graph but a few: the loss is bounded."""
+    points = torch.from_numpy(camera_like_points())
+    dense = dense_adjacency(points, 32)
+    graph = GraphAdjacency.from_points(points, 32, chunk=1024)
+    dense_edges = int((dense > 0).sum()) - points.shape[1]
+    kept = int((graph.weight > 0).sum())
+    assert kept >= 0.99 * dense_edges, (kept, dense_edges)
 
 
 def test_module_output_shapes_and_ranges() -> None:
     net = small_net()
     b, n, cfg = 2, SMALL.num_points, SMALL
     points = random_points(b)
-    graph = GraphAdjacency.from_knn(knn(points, cfg.neighbors, cfg.knn_chunk))
+    graph = GraphAdjacency.from_points(points, cfg.neighbors, cfg.knn_chunk)
     assert graph.index.shape == (b, n, cfg.neighbors) and graph.inv_sqrt_degree.shape == (b, n, 1)
     with torch.no_grad():
         scene = net.scene(points, None, graph)

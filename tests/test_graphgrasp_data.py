@@ -253,6 +253,26 @@ def test_inplane_angles_invert_graspnets_frame_and_the_split_is_by_family() -> N
         ds.split_of(("blob", "ycb"))
 
 
+def test_scenes_of_more_points_give_the_network_a_random_n_of_them(files: dict[str, Any]) -> None:
+    fewer = replace(SMALL, num_points=128, object_nodes=64, grasp_nodes=16)
+    data = load_scenes(files["root"] / "train.npz", fewer, "train")
+    with pytest.raises(ValueError, match="num_points"):  # fewer points than the network takes: refused
+        load_scenes(files["root"] / "train.npz", replace(SMALL, num_points=512, object_nodes=256), "train")
+    rows = np.arange(len(data))
+    points, labels, arrays = data.batch(rows, np.random.default_rng(0))
+    assert points.shape == (len(rows), 128, 3) and labels.grasp_score.shape == (len(rows), 128)
+    for row in rows:  # each drawn point is one of the scene's, with its own labels
+        stored = data.points[row]
+        where = [int(np.flatnonzero((stored == p).all(axis=1))[0]) for p in points[row].numpy()]
+        assert len(set(where)) == 128
+        np.testing.assert_array_equal(arrays["grasp_score"][row], data.arrays["grasp_score"][row][where])
+        score, valid = arrays["grasp_score"][row], arrays["score_valid"][row]
+        np.testing.assert_array_equal(arrays["hop_level"][row], ds.hop_levels(score, valid, SMALL.max_hop_level))
+    again, _, _ = data.batch(rows, np.random.default_rng(0))
+    other, _, _ = data.batch(rows, np.random.default_rng(1))
+    assert torch.equal(again, points) and not torch.equal(other, points)  # the generator decides
+
+
 def test_tiny_training_checkpoints_resumes_and_exports_with_parity(files: dict[str, Any], tmp_path: Path) -> None:
     root = files["root"]
     train_path, test_path = root / "train.npz", root / "held_out.npz"
@@ -292,6 +312,13 @@ def test_tiny_training_checkpoints_resumes_and_exports_with_parity(files: dict[s
     on_card = json.loads((tmp_path / "onnx" / CARD_FILE).read_text())
     assert on_card["metrics"]["held_out"] == log["held_out"] and on_card["trained"]["epochs"] == 2
     assert on_card["metrics"]["held_out_families"] == ["blob"] and "network_box" in on_card["preprocessing"]
+    assert on_card["latency_ms"]["256"]["median_ms"] > 0 and on_card["onnx_bytes"] > 0
+    markdown = (tmp_path / "onnx" / "MODEL_CARD.md").read_text()
+    assert "| 256 |" in markdown and "blob" in markdown and "Trained 2 epochs" in markdown
+    crop = on_card["preprocessing"]["crop"]
+    assert crop["half_extent_xy"] == PARAMS.crop_half_extent and crop["z_min"] < 0 < crop["z_max"]
     with pytest.raises(ValueError, match="shipped"):
         export(net, SHIPPED_DIRECTORY / "sub", test_path, log, version="test")
+    with pytest.raises(ValueError, match="shipped"):
+        export(net, SHIPPED_DIRECTORY.parent / "v9", test_path, log, version="test")
     assert not SHIPPED_DIRECTORY.exists() or not (SHIPPED_DIRECTORY / "sub").exists()

@@ -355,6 +355,13 @@ PLANNERS: dict[str, tuple[str, Callable[..., Planner]]] = {
             **kw,
         ),
     ),
+    "graph": (
+        "the success scorer's best grasp among GraphGrasp's own poses (sampling.candidates graph: no antipodal "
+        "search; needs a server with the proposal model)",
+        lambda client, **kw: ServicePlanner(
+            client, choose="best", options={"scorer": "success", "sampling": {"candidates": "graph"}}, **kw
+        ),
+    ),
     "random": (
         "a random valid candidate of graspd's analytic ranking (max_grasps 50), the round's RNG",
         # pinned to the analytic pool, so it does not change with the server's models

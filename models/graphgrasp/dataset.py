@@ -172,11 +172,16 @@ class SceneParams:
         return cls(**{name: getattr(config, name) for name in cls.LABEL_FIELDS}, **changes)
 
     def mismatches(self, config: GraphGraspConfig) -> list[str]:
-        """The label fields in which ``config`` differs from these labels."""
+        """The label fields in which ``config`` differs from these labels. Scenes of more points
+        than the network takes fit it (the trainer draws ``num_points`` of them, ``subset``)."""
         return [
             f"{name}: data {getattr(self, name)!r}, network {getattr(config, name)!r}"
             for name in self.LABEL_FIELDS
-            if getattr(self, name) != getattr(config, name)
+            if (
+                self.num_points < config.num_points
+                if name == "num_points"
+                else getattr(self, name) != getattr(config, name)
+            )
         ]
 
     def digest(self, family_names: Sequence[str]) -> str:

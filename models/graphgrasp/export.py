@@ -62,6 +62,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass, replace
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -70,7 +71,7 @@ import torch
 from torch import nn
 
 from models.graphgrasp.network import PAPER_PARAMETERS, GraphGrasp, approach_views, parameter_count
-from models.onnx_export import PARITY_TOLERANCE, ParityError, export_and_load
+from models.onnx_export import PARITY_TOLERANCE, ParityError, export_and_load, time_calls
 from service.runtime.onnx_model import ModelLoadError, OnnxModel
 
 OUTPUT_NAMES = (
@@ -425,3 +426,41 @@ def check_output_parity(
         more = f" (and {len(report.failures) - 1} more)" if len(report.failures) > 1 else ""
         raise ParityError(f"{directory}: {report.failures[0]}{more}")
     return report
+
+
+def latency_by_points(
+    net: GraphGrasp,
+    sizes: Sequence[int],
+    directory: Path,
+    *,
+    runs: int = 5,
+    threads: int = 1,
+) -> dict[str, dict[str, Any]]:
+    """onnxruntime's time for one cloud at each N of ``sizes`` (a graph fixes N, so each is
+    exported again into ``directory/n<N>`` with the same weights: nothing in the network
+    depends on N but the node counts, kept in the shipped config's proportion, the grasp nodes
+    at most the paper's 1,024), uniform points in a 30 cm cube; median and p90 ms (``time_calls``)."""
+    cfg = net.config
+    out: dict[str, dict[str, Any]] = {}
+    for n in sizes:
+        objects = max(cfg.neighbors + 1, round(cfg.object_nodes * n / cfg.num_points))
+        sized = replace(
+            cfg,
+            num_points=n,
+            object_nodes=objects,
+            grasp_nodes=min(objects, max(1, round(cfg.grasp_nodes * n / cfg.num_points)), 1024),
+        )
+        copy = GraphGrasp(sized)
+        copy.load_state_dict(net.state_dict())
+        export_graphgrasp(copy, directory / f"n{n}")
+        model = OnnxModel(directory / f"n{n}", threads=threads)
+        points = np.random.default_rng(0).uniform(0.0, 0.3, (1, n, 3)).astype(np.float32)
+        timing = time_calls(partial(model.run, {"points": points}), runs=runs, warmup=1)
+        out[str(n)] = {
+            "num_points": n,
+            "object_nodes": sized.object_nodes,
+            "grasp_nodes": sized.grasp_nodes,
+            "threads": threads,
+            **asdict(timing),
+        }
+    return out

@@ -9,11 +9,12 @@ Scene graph (Sec. 3.3), ``SceneGraph``:
     kNN graph          ``knn``: the k nearest other points (k = ``neighbors``, the
                        paper's 32), squared distances block by block then
                        ``torch.topk``, which export to ONNX as MatMul + TopK.
-    adjacency          A_ij = 1 if j is one of i's k nearest; a kNN graph is not
-                       symmetric, so S = I + (A + A^T)/2 (mutual neighbours weigh 1,
-                       one-sided ones 1/2) and Â = D^-1/2 S D^-1/2, D = diag(sum_j S_ij):
-                       the symmetric normalisation of A + I (the paper prints
-                       D^-1/2 A D^1/2; with D^+1/2 it would not be symmetric).
+    adjacency          A_ij = 1 if j is one of i's k nearest (d_ij <= r_i, the k-th
+                       distance); a kNN graph is not symmetric, so S = I + (A + A^T)/2
+                       (mutual neighbours weigh 1, one-sided ones 1/2) and
+                       Â = D^-1/2 S D^-1/2, D = diag(sum_j S_ij): the symmetric
+                       normalisation of A + I (the paper prints D^-1/2 A D^1/2; with
+                       D^+1/2 it would not be symmetric).
     F                  per point: max over the k neighbours of MLP([p_j - p_i, n_j])
                        (``LocalEncoder``): PointNet++'s set abstraction with every
                        point a centroid and the kNN group as its ball, since the
@@ -62,11 +63,11 @@ depth logits over the ``depths`` bins and the opening width, min_width +
 
 Memory at the paper's N = 15,000 (float32, per scene): a dense N x N matrix is
 900 MB, and its powers Â^h are dense too (kNN graphs fill in after a few hops),
-so ``GraphAdjacency`` keeps the graph as its (B, N, k) neighbour indices and
-applies Â by a gather (the k out-neighbours) plus a scatter-add (the in-
-neighbours): Â^h F is h such products, O(N k d) each (at d = 64: 123 MB for the
-gathered (N, k, d) block, as much again for the scatter's source and twice that
-for its int64 index once exported), and Â^h itself is never formed. ``knn`` computes
+so ``GraphAdjacency`` keeps the graph as each point's 2k nearest with their weights
+in S and applies Â by one gather (A^T's edges found by comparing d_ij with r_j, so
+no scatter-add, which onnxruntime runs slowly): Â^h F is h such products, O(N 2k d)
+each (at d = 64: 246 MB for the gathered (N, 2k, d) block), and Â^h itself is never
+formed. ``knn`` computes
 distances ``knn_chunk`` rows at a time (1,024 x 15,000 x 4 B = 61 MB a block).
 ``dense_adjacency`` (the N x N form) is kept as the reference the tests compare with.
 
@@ -97,14 +98,16 @@ PAPER_PARAMETERS = 3_200_000  # Sec. 4.3, Table 2: GraphGrasp's size as the pape
 class GraphGraspConfig:
     """Architecture, sized for training on one CPU thread; the paper's values are noted."""
 
-    num_points: int = 2048  # N, the input cloud (the paper: 15,000)
+    # Sized for a plan on two CPU cores (the paper: a GPU). At N = 2,048, k = 32 one onnxruntime
+    # run took ~0.5 s on the loaded 2-core VM; these sizes ~0.1 s (the card has the figure).
+    num_points: int = 1024  # N, the input cloud (the paper: 15,000)
     # Network units per metre: coordinates enter the MLPs in decimetres, so a table-top
     # scene spans a few units. In metres the centimetre steps that tell a box from the
     # table are too small for these unnormalised layers (measured on the tests' box
     # scenes, 40 Adam steps: L_mask 0.69 -> 0.69 in metres, 0.69 -> 0.07 in decimetres).
     input_scale: float = 10.0
     use_normals: bool = False  # a second input (B, N, 3) of unit normals feeds the local encoder
-    neighbors: int = 32  # k of every kNN graph (Sec. 4.2: 32)
+    neighbors: int = 16  # k of every kNN graph (Sec. 4.2: 32)
     knn_chunk: int = 1024  # query rows per pairwise-distance block: bounds memory at large N
     point_mlp: tuple[int, ...] = (32, 64)  # LocalEncoder widths; the last is d (F's width)
     hops: int = 3  # h = 1..hops of Â^h F
@@ -117,11 +120,11 @@ class GraphGraspConfig:
     random_edge_probability: float = 0.5  # edge density of A_rand
     random_adjacency_seed: int = 0  # A_rand's generator seed
     object_mlp: tuple[int, ...] = (128,)  # hidden widths of MLP(F_f) (its output is D)
-    object_nodes: int = 1024  # object-graph nodes kept (the paper: 7,000 of 15,000)
+    object_nodes: int = 512  # object-graph nodes kept (the paper: 7,000 of 15,000)
     gcn_widths: tuple[int, int, int] = (128, 128, 128)  # the three graph convolutions
     head_hidden: int = 64  # hidden width of every per-node head
     max_hop_level: int = 10  # H_S
-    grasp_nodes: int = 128  # K of Eq. 4's Top (the paper: 1,024)
+    grasp_nodes: int = 64  # K of Eq. 4's Top (the paper: 1,024)
     num_views: int = 300  # approach views (GraspNet's 300)
     num_angles: int = 12  # in-plane angle bins over [0, π) (GraspNet's 12)
     depths: tuple[float, ...] = (0.01, 0.02, 0.03, 0.04)  # m, depth bins (GraspNet's 4)
@@ -238,42 +241,60 @@ def gather_points(x: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
 
 @dataclass(frozen=True)
 class GraphAdjacency:
-    """Â = D^-1/2 (I + (A + A^T)/2) D^-1/2 of a kNN graph, kept as indices.
+    """Â = D^-1/2 S D^-1/2 of the symmetric kNN graph, kept as neighbour lists.
 
-    ``index`` (B, N, k): i's k out-neighbours; ``inv_sqrt_degree`` (B, N, 1):
-    D_ii^-1/2, D_ii = 1 + k/2 + (in-degree of i)/2."""
+    S_ij = [i = j] + ([d_ij <= r_i] + [d_ij <= r_j]) / 2, r_i the distance to i's k-th nearest
+    other point: j among i's k nearest weighs 1/2, i among j's k nearest another 1/2 (mutual
+    neighbours 1), D_ii = sum_j S_ij. Row i is kept over its ``K = 2k``
+    nearest (``candidates``, ``weight`` = S_ij there), so the in-neighbours (the j with i among
+    their k nearest) come from a gather of r_j rather than a scatter-add: onnxruntime's
+    ScatterElements with a reduction took 950 of 1,300 ms of a forward pass at N = 2,048 (its
+    profiler, the default config, one thread). Exact wherever every point that counts i among
+    its k nearest lies among i's K nearest; elsewhere such an edge is dropped on i's side
+    (``tests/test_graphgrasp.py`` measures how often on a camera view).
+
+    ``index`` (B, N, k): i's k nearest (the encoders' groups); ``candidates`` and ``weight``
+    (B, N, K); ``inv_sqrt_degree`` (B, N, 1): D_ii^-1/2."""
 
     index: torch.Tensor
+    candidates: torch.Tensor
+    weight: torch.Tensor
     inv_sqrt_degree: torch.Tensor
 
     @classmethod
-    def from_knn(cls, index: torch.Tensor) -> GraphAdjacency:
-        batch, n, k = index.shape
-        flat = index.reshape(batch, n * k)
-        in_degree = torch.zeros(batch, n, dtype=torch.float32, device=index.device).scatter_add(
-            1, flat, torch.ones(flat.shape, dtype=torch.float32, device=index.device)
-        )
-        degree = 1.0 + 0.5 * k + 0.5 * in_degree
-        return cls(index=index, inv_sqrt_degree=degree.rsqrt()[:, :, None])
+    def from_points(cls, points: torch.Tensor, k: int, chunk: int, candidates: int | None = None) -> GraphAdjacency:
+        """``candidates``: K, by default 2k (at most N - 1; the network passes it, from its config,
+        so that a trace does not read N off the tensor)."""
+        count = candidates if candidates is not None else min(2 * k, points.shape[1] - 1)
+        index = knn(points, count, chunk)
+        # Recomputed as |p_j - p_i|^2, which is d_ji^2 to the bit (the matrix-product form is not),
+        # so that "i is j's k-th nearest" compares a distance with itself, in torch as in onnxruntime.
+        squared = ((gather_neighbors(points, index) - points[:, :, None, :]) ** 2).sum(dim=-1)
+        radius = torch.topk(squared, k, dim=-1, largest=False).values[:, :, k - 1]  # (B, N): r_i^2
+        radius_j = gather_neighbors(radius[:, :, None], index)[..., 0]  # (B, N, K): r_j^2
+        weight = 0.5 * ((squared <= radius[:, :, None]).float() + (squared <= radius_j).float())
+        degree = 1.0 + weight.sum(dim=-1)
+        return cls(index[:, :, :k], index, weight, degree.rsqrt()[:, :, None])
 
     def propagate(self, x: torch.Tensor) -> torch.Tensor:
-        """Â x for x (B, N, C): the self-loop, the out-neighbours by a gather and the
-        in-neighbours (edges j -> i of A^T) by a scatter-add, each edge weighing 1/2."""
-        batch, n, k = self.index.shape
+        """Â x for x (B, N, C): the self-loop plus the weighted neighbours, one gather."""
         y = x * self.inv_sqrt_degree
-        out_neighbors = gather_neighbors(y, self.index).sum(dim=2)
-        source = y[:, :, None, :].expand(-1, -1, k, -1).reshape(batch, n * k, y.shape[-1])
-        target = self.index.reshape(batch, n * k, 1).expand(-1, -1, y.shape[-1])
-        in_neighbors = torch.zeros_like(y).scatter_add(1, target, source)
-        return (y + 0.5 * (out_neighbors + in_neighbors)) * self.inv_sqrt_degree
+        neighbors = (gather_neighbors(y, self.candidates) * self.weight[..., None]).sum(dim=2)
+        return (y + neighbors) * self.inv_sqrt_degree
 
 
-def dense_adjacency(index: torch.Tensor) -> torch.Tensor:
-    """The same Â as a dense (B, N, N) matrix: the reference ``GraphAdjacency`` is
-    tested against (fine at small N; 900 MB a scene at N = 15,000)."""
-    batch, n, _ = index.shape
-    a = torch.zeros(batch, n, n, dtype=torch.float32, device=index.device).scatter(2, index, 1.0)
-    s = torch.eye(n, device=index.device) + 0.5 * (a + a.transpose(1, 2))
+def dense_adjacency(points: torch.Tensor, k: int) -> torch.Tensor:
+    """The exact Â of ``GraphAdjacency`` as a dense (B, N, N) matrix, every pair considered:
+    the reference the neighbour lists are tested against (fine at small N; 900 MB a scene at
+    N = 15,000)."""
+    n = points.shape[1]
+    squared = (points * points).sum(-1)
+    distances = squared[:, :, None] + squared[:, None, :] - 2.0 * points @ points.transpose(1, 2)
+    distances = distances.masked_fill(torch.eye(n, dtype=torch.bool, device=points.device), float("inf"))
+    radius = torch.topk(distances, k, dim=-1, largest=False).values[:, :, k - 1]
+    s = torch.eye(n, device=points.device) + 0.5 * (
+        (distances <= radius[:, :, None]).float() + (distances <= radius[:, None, :]).float()
+    )
     inv_sqrt = s.sum(-1).rsqrt()
     return inv_sqrt[:, :, None] * s * inv_sqrt[:, None, :]
 
@@ -487,12 +508,16 @@ class GraphGrasp(nn.Module):
         if not torch.jit.is_tracing() and points.shape[1] != cfg.num_points:
             raise ValueError(f"points: {points.shape[1]} points, the config's num_points is {cfg.num_points}")
         points = points * cfg.input_scale  # every index below is into the caller's points all the same
-        scene_graph = GraphAdjacency.from_knn(knn(points, cfg.neighbors, cfg.knn_chunk))
+        scene_graph = GraphAdjacency.from_points(
+            points, cfg.neighbors, cfg.knn_chunk, min(2 * cfg.neighbors, cfg.num_points - 1)
+        )
         scene = self.scene(points, normals, scene_graph)
         obj = self.object(scene.features)
         object_index = torch.topk(obj.object_logits, cfg.object_nodes, dim=1).indices
         node_points = gather_points(points, object_index)
-        node_graph = GraphAdjacency.from_knn(knn(node_points, cfg.neighbors, cfg.knn_chunk))
+        node_graph = GraphAdjacency.from_points(
+            node_points, cfg.neighbors, cfg.knn_chunk, min(2 * cfg.neighbors, cfg.object_nodes - 1)
+        )
         node_features, score, level = self.grasp(gather_points(obj.features, object_index), node_graph)
         grasp_node = torch.topk(score, cfg.grasp_nodes, dim=1).indices  # into the M nodes
         grasp_index = torch.gather(object_index, 1, grasp_node)

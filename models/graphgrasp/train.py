@@ -2,7 +2,7 @@
 
     python -m models.graphgrasp.train --train data/graphgrasp/train.npz --test data/graphgrasp/held_out.npz \\
         --out runs/graphgrasp/NAME [--epochs E] [--config-json '{"num_points": 2048}'] [--batch-size 2] \\
-        [--lr 0.001] [--seed 0] [--threads 1] [--no-resume] [--export DIR]
+        [--lr 0.001] [--seed 0] [--threads 1] [--no-resume] [--export DIR] [--ship VERSION]
 
 Adam (lr 1e-3, GraspNet-baseline's: the paper gives none), the paper's loss and weights
 (``loss.graphgrasp_loss``, ``LossWeights``: γ = 0.5, 0.2, 0.2, 0.2, 0.2, 0.3), the pose heads
@@ -22,8 +22,13 @@ choice among them gets).
 
 ``--export DIR``: the ONNX and card (``export.export_graphgrasp``), every output's parity
 enforced, exactly on random clouds and by the tie-aware rule on held-out scenes (``export``),
-the held-out metrics and the training's provenance added to the card. Nothing is written under
-``models/graphgrasp/v1``.
+the held-out metrics, the training's provenance and onnxruntime's latency at ``--latency-sizes``
+(the network's N and the paper's 15,000) added to the card, and MODEL_CARD.md. ``--ship VERSION``
+does the same into ``models/graphgrasp/VERSION``, the only way anything is written there; a run
+that already has its epochs is exported from its checkpoint without training.
+
+A scene file of more points than the network's N trains it on N of each scene's points drawn
+afresh every epoch (``SceneSet.subset``; the held-out metrics on one fixed draw).
 """
 
 from __future__ import annotations
@@ -32,8 +37,9 @@ import json
 import os
 import shlex
 import sys
+import tempfile
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass
 from functools import partial
 from pathlib import Path
@@ -44,17 +50,25 @@ import torch
 from tqdm import tqdm
 
 from client.sim.simulation import CellConfig
-from models.graphgrasp.dataset import SceneParams, command_line, network_config, read_meta
-from models.graphgrasp.export import EXACT, TIE_AWARE, check_output_parity, example_inputs, export_graphgrasp
+from models.graphgrasp.dataset import SceneParams, command_line, hop_levels, network_config, read_meta
+from models.graphgrasp.export import (
+    EXACT,
+    TIE_AWARE,
+    check_output_parity,
+    example_inputs,
+    export_graphgrasp,
+    latency_by_points,
+)
 from models.graphgrasp.loss import GraphGraspLabels, LossWeights, graphgrasp_loss
 from models.graphgrasp.network import GraphGrasp, GraphGraspConfig, parameter_count
 from models.grasp_success.fit import auc
 from models.onnx_export import write_card
 from models.pointnet_grasp.dataset import git_commit
 from models.pointnet_grasp.train import seed_everything
-from service.runtime.onnx_model import CARD_FILE
+from service.runtime.onnx_model import CARD_FILE, MODEL_FILE
 
-SHIPPED_DIRECTORY = Path(__file__).resolve().parent / "v1"  # no model is shipped from a training run
+SHIPPED_DIRECTORY = Path(__file__).resolve().parent / "v1"  # written only by --ship
+PAPER_POINTS = 15_000  # the paper's N (Sec. 4.2), where the card times the network too
 LABEL_ARRAYS = (
     "object_mask",
     "grasp_score",
@@ -87,6 +101,8 @@ class SceneSet:
     points: np.ndarray
     arrays: dict[str, np.ndarray]
     meta: dict[str, Any]
+    num_points: int  # the network's N: a scene of more points gives a random N of them a batch
+    max_hop_level: int
 
     def __len__(self) -> int:
         return len(self.points)
@@ -95,21 +111,44 @@ class SceneSet:
     def params(self) -> SceneParams:
         return SceneParams.from_dict(self.meta["params"])
 
-    def batch(self, rows: np.ndarray) -> tuple[torch.Tensor, GraphGraspLabels]:
-        """Points (B, N, 3) and the loss's labels of scenes ``rows``."""
-        a = {k: torch.from_numpy(v[rows]) for k, v in self.arrays.items()}
-        return torch.from_numpy(self.points[rows]), GraphGraspLabels(
-            object_mask=a["object_mask"].float(),
-            object_valid=torch.ones_like(a["object_mask"]),  # the segmentation labels every point
-            grasp_score=a["grasp_score"].float(),
-            hop_level=a["hop_level"].float(),
-            score_valid=a["score_valid"],
-            view=a["view"],
-            angle=a["angle"],
-            depth=a["depth"],
-            width=a["width"].float(),
-            pose_valid=a["pose_valid"],
+    def subset(self, rows: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+        """Points (B, N, 3) and label arrays of scenes ``rows``: all their points, or, where the
+        scenes hold more than the network's N, N of them drawn from ``rng`` (Sec. 3.3's random
+        downsampling, a new draw each epoch), with S_h recomputed over the points drawn."""
+        stored = self.points.shape[1]
+        if stored == self.num_points:
+            return self.points[rows], {k: v[rows] for k, v in self.arrays.items()}
+        take = np.stack([np.sort(rng.choice(stored, self.num_points, replace=False)) for _ in rows])
+        picked = rows[:, None], take
+        arrays = {k: v[picked] for k, v in self.arrays.items()}
+        arrays["hop_level"] = np.stack(
+            [hop_levels(s, v, self.max_hop_level) for s, v in zip(arrays["grasp_score"], arrays["score_valid"])]
         )
+        return self.points[picked], arrays
+
+    def batch(
+        self, rows: np.ndarray, rng: np.random.Generator
+    ) -> tuple[torch.Tensor, GraphGraspLabels, dict[str, np.ndarray]]:
+        """Points (B, N, 3), the loss's labels and the label arrays of scenes ``rows`` (``subset``)."""
+        points, arrays = self.subset(rows, rng)
+        a = {k: torch.from_numpy(v) for k, v in arrays.items()}
+        return torch.from_numpy(points), labels_of(a), arrays
+
+
+def labels_of(a: dict[str, torch.Tensor]) -> GraphGraspLabels:
+    """The loss's labels from a batch's label arrays."""
+    return GraphGraspLabels(
+        object_mask=a["object_mask"].float(),
+        object_valid=torch.ones_like(a["object_mask"]),  # the segmentation labels every point
+        grasp_score=a["grasp_score"].float(),
+        hop_level=a["hop_level"].float(),
+        score_valid=a["score_valid"],
+        view=a["view"],
+        angle=a["angle"],
+        depth=a["depth"],
+        width=a["width"].float(),
+        pose_valid=a["pose_valid"],
+    )
 
 
 def load_scenes(path: Path, config: GraphGraspConfig, split: str) -> SceneSet:
@@ -123,7 +162,7 @@ def load_scenes(path: Path, config: GraphGraspConfig, split: str) -> SceneSet:
     with np.load(path) as data:
         points = data["points"].astype(np.float32)
         arrays = {k: data[k] for k in LABEL_ARRAYS}
-    return SceneSet(Path(path), points, arrays, meta)
+    return SceneSet(Path(path), points, arrays, meta, config.num_points, config.max_hop_level)
 
 
 def _batches(rows: np.ndarray, size: int) -> list[np.ndarray]:
@@ -146,21 +185,23 @@ def evaluate(net: GraphGrasp, data: SceneSet, batch_size: int = 4) -> dict[str, 
     """Held-out metrics (the module docstring's): loss terms, mask accuracy / IoU, executed-point ranking."""
     net.eval()
     terms: dict[str, float] = {}
-    correct = intersection = union = 0
+    correct = intersection = union = points_seen = 0
     scores, successes, top1 = [], [], []
+    draw = np.random.default_rng(0)  # the same points of every scene at every epoch
     for rows in _batches(np.arange(len(data)), batch_size):
-        points, labels = data.batch(rows)
+        points, labels, arrays = data.batch(rows, draw)
         out = net(points, pose_at_all_nodes=True)
         for name, value in graphgrasp_loss(out, labels, net.config).as_floats().items():
             terms[name] = terms.get(name, 0.0) + value * len(rows)
         predicted = out.object_logits > 0
         truth = labels.object_mask > 0.5
         correct += int((predicted == truth).sum())
+        points_seen += truth.numel()
         intersection += int((predicted & truth).sum())
         union += int((predicted | truth).sum())
         # S per input point as GraphGraspInference serves it: at the object-graph nodes, 0 elsewhere
         grasp_score = torch.zeros_like(out.object_logits).scatter(1, out.object_index, out.node_grasp_score).numpy()
-        executed, success = data.arrays["executed"][rows], data.arrays["success"][rows]
+        executed, success = arrays["executed"], arrays["success"]
         for scene in range(len(rows)):
             where = np.flatnonzero(executed[scene])
             scores.append(grasp_score[scene, where])
@@ -171,7 +212,7 @@ def evaluate(net: GraphGrasp, data: SceneSet, batch_size: int = 4) -> dict[str, 
     score_auc = auc(executed_scores, executed_success)  # NaN without both a success and a failure
     return {
         "loss": {k: v / len(data) for k, v in terms.items()},
-        "mask_accuracy": correct / data.points[..., 0].size,
+        "mask_accuracy": correct / points_seen,
         "mask_iou": intersection / union if union else None,
         "executed_points": len(executed_scores),
         "executed_success_rate": float(executed_success.mean()) if len(executed_success) else None,
@@ -250,10 +291,11 @@ def train(
         net.train()
         # Per-epoch generator from (seed, epoch): a resumed run shuffles as an uninterrupted one.
         order = np.random.default_rng((cfg.seed, epoch)).permutation(len(train_data))
+        draw = np.random.default_rng((cfg.seed, epoch, 1))  # the points each scene gives this epoch
         started, started_cpu = time.perf_counter(), time.process_time()
         sums: dict[str, float] = {}
         for rows in _batches(order, cfg.batch_size):
-            points, labels = train_data.batch(rows)
+            points, labels, _ = train_data.batch(rows, draw)
             terms = graphgrasp_loss(net(points, pose_at_all_nodes=True), labels, net_config, weights)
             optimizer.zero_grad(set_to_none=True)
             terms.total.backward()
@@ -319,7 +361,16 @@ def serving_crop(train_path: Path, meta: dict[str, Any]) -> dict[str, float]:
     }
 
 
-def export(net: GraphGrasp, directory: Path, test_path: Path, log: dict[str, Any], version: str) -> dict[str, Any]:
+def export(
+    net: GraphGrasp,
+    directory: Path,
+    test_path: Path,
+    log: dict[str, Any],
+    version: str,
+    *,
+    latency_sizes: Sequence[int] | None = None,
+    ship: bool = False,
+) -> dict[str, Any]:
     """The ONNX + card of ``net`` in ``directory``, the card extended with the held-out metrics,
     the training's provenance and the parity. Returns the card.
 
@@ -329,15 +380,18 @@ def export(net: GraphGrasp, directory: Path, test_path: Path, log: dict[str, Any
     same K points in the same order; ``TIE_AWARE`` on up to three held-out scenes, whose
     camera raster ties kNN distances, so that a swapped neighbour (~1e-4 on a probability)
     and top-K rows reordered among near-tied scores are allowed, within the rule's bounds
-    (``export``'s docstring). Both reports go on the card."""
+    (``export``'s docstring). Both reports go on the card, with onnxruntime's latency at each
+    N of ``latency_sizes`` (default: the network's own), and MODEL_CARD.md beside it.
+    ``ship``: the one way to write under ``models/graphgrasp/`` (``--ship``)."""
     directory = Path(directory).resolve()
-    if directory == SHIPPED_DIRECTORY or SHIPPED_DIRECTORY in directory.parents:
+    shipped = directory.parent == SHIPPED_DIRECTORY.parent or SHIPPED_DIRECTORY.parent in directory.parents
+    if shipped and not ship:
         raise ValueError(f"--export {directory}: a training run does not write the shipped {SHIPPED_DIRECTORY}")
     export_graphgrasp(net, directory, version=version)
     random_clouds = {"points": example_inputs(net, batch=3, seed=1)[0].numpy()}
     exact = check_output_parity(net, directory, random_clouds, batch_sizes=(1, 3), rule=EXACT)
-    with np.load(test_path) as data:
-        scenes = {"points": data["points"][:3].astype(np.float32)}
+    test_data = load_scenes(test_path, net.config, "held_out")
+    scenes = {"points": test_data.subset(np.arange(min(3, len(test_data))), np.random.default_rng(0))[0]}
     # every output comes from one run a batch, so two batch sizes cost two forward passes each side
     held_out = check_output_parity(net, directory, scenes, batch_sizes=(1, len(scenes["points"])), rule=TIE_AWARE)
     card = json.loads((directory / CARD_FILE).read_text())
@@ -356,8 +410,82 @@ def export(net: GraphGrasp, directory: Path, test_path: Path, log: dict[str, Any
         "git_commit": log["git_commit"],
     }
     card["parity"] = {"random_clouds": exact.as_dict(), "held_out_scenes": held_out.as_dict()}
+    card["onnx_bytes"] = (directory / MODEL_FILE).stat().st_size
+    with tempfile.TemporaryDirectory() as scratch:
+        card["latency_ms"] = latency_by_points(net, latency_sizes or (net.config.num_points,), Path(scratch))
     write_card(directory, card)
+    (directory / "MODEL_CARD.md").write_text(model_card_markdown(card))
     return card
+
+
+def model_card_markdown(card: dict[str, Any]) -> str:
+    """MODEL_CARD.md: the card's figures for a reader (model.json is what the server reads)."""
+    cfg, held, trained = card["network"], card["metrics"]["held_out"], card["trained"]
+
+    def pct(v: float | None) -> str:
+        return "-" if v is None else f"{100 * v:.1f}%"
+
+    def num(v: float | None) -> str:
+        return "-" if v is None else f"{v:.3f}"
+
+    latency = "\n".join(
+        f"| {t['num_points']} | {t['object_nodes']} | {t['grasp_nodes']} | {t['threads']} | "
+        f"{t['median_ms']:.1f} | {t['p90_ms']:.1f} |"
+        for t in card["latency_ms"].values()
+    )
+    crop = json.dumps(card["preprocessing"]["crop"])
+    held_row = " | ".join(
+        [
+            pct(held["mask_accuracy"]),
+            num(held["mask_iou"]),
+            str(held["executed_points"]),
+            pct(held["executed_success_rate"]),
+            num(held["score_auc_executed"]),
+            pct(held["top1_executed_success"]),
+            str(held["scenes_with_executed_points"]),
+        ]
+    )
+    held_row = f"| {held_row} |"
+    parity = card["parity"]
+    worst = max(o["max_difference"] for o in parity["random_clouds"]["outputs"].values())
+    return f"""# GraphGrasp `{card["name"]}/{card["version"]}`: grasp proposal (the GraphGrasp paper, Sec. 3.3-3.6)
+
+Task `{card["task"]}`: per point of a table-top view, object vs background and a grasp score S
+in [0, 1]; at its {cfg["grasp_nodes"]} grasp nodes an approach view ({cfg["num_views"]}), in-plane
+angle ({cfg["num_angles"]} bins), depth ({len(cfg["depths"])} bins) and opening. Served by
+`service/pipeline/grasp_proposal.py` (`sample.proposal_weight`, `sample.candidates = "graph"`).
+
+## Data
+- Training: {trained["train_scenes"]} piles of the families {", ".join(trained["train_families"])}
+  (`models/graphgrasp/dataset.py`: PyBullet's segmentation buffer for the masks, the service's own
+  candidates valued by executed trials where one ran and by the paper's multi-metric S elsewhere).
+- Held out: {trained["held_out_scenes"]} piles of the family {", ".join(card["metrics"]["held_out_families"])},
+  which no training scene holds.
+- Input: {cfg["num_points"]} points drawn at random from the crop (table frame) `{crop}`.
+
+## Network
+{card["parameters"]:,} parameters (the paper: {card["paper_parameters"]:,}); k = {cfg["neighbors"]},
+{cfg["hops"]} hops, {cfg["object_nodes"]} object-graph nodes, {cfg["grasp_nodes"]} grasp nodes;
+{card["onnx_bytes"] / 1e6:.2f} MB of ONNX.
+Trained {trained["epochs"]} epochs: `{trained["command"]}` (commit {trained["git_commit"]}).
+
+## Held-out family (after the last epoch)
+| mask accuracy | mask IoU | executed points | their success rate | AUC of S on them | top-1 executed success | scenes |
+|---:|---:|---:|---:|---:|---:|---:|
+{held_row}
+
+Top-1: per scene, whether the executed point the network scores highest held, against the
+executed success rate (what a random choice among them gets).
+
+## Latency (onnxruntime, one cloud, uniform points; the machine that exported it)
+| N | object nodes | grasp nodes | threads | median ms | p90 ms |
+|---:|---:|---:|---:|---:|---:|
+{latency}
+
+## Parity (torch against onnxruntime)
+Random clouds, exact rule: largest difference {worst:.1e}. Held-out scenes, the tie-aware rule:
+{"passed" if not parity["held_out_scenes"]["failures"] else "FAILED"}.
+"""
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -374,6 +502,17 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--threads", type=int, default=1, help="torch threads")
     parser.add_argument("--no-resume", action="store_true", help="start afresh even if --out has a checkpoint")
     parser.add_argument("--export", type=Path, default=None, help="write the ONNX + card here after training")
+    parser.add_argument(
+        "--ship",
+        metavar="VERSION",
+        default=None,
+        help="after training (or from the run's checkpoint, if it has its epochs), write models/graphgrasp/VERSION",
+    )
+    parser.add_argument(
+        "--latency-sizes",
+        default=f"{GraphGraspConfig.num_points},{PAPER_POINTS}",
+        help="N at which the export times onnxruntime (comma-separated; the network's own and the paper's)",
+    )
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     args = parser.parse_args(argv)
     torch.set_num_threads(args.threads)
@@ -391,9 +530,14 @@ def main(argv: list[str] | None = None) -> int:
         command=command,
     )
     report: dict[str, Any] = {"held_out": log["held_out"], "epochs": len(log["history"])}
+    sizes = tuple(int(n) for n in args.latency_sizes.split(",") if n.strip())
     if args.export is not None:
-        card = export(net, args.export, args.test, log, version=args.out.name)
+        card = export(net, args.export, args.test, log, version=args.out.name, latency_sizes=sizes)
         report["export"] = {"directory": str(args.export), "parity": card["parity"]}
+    if args.ship is not None:
+        directory = SHIPPED_DIRECTORY.parent / args.ship
+        card = export(net, directory, args.test, log, version=args.ship, latency_sizes=sizes, ship=True)
+        report["shipped"] = {"directory": str(directory), "latency_ms": card["latency_ms"]}
     print(json.dumps(report, indent=2))
     return 0
 
