@@ -388,6 +388,7 @@ def run_round(
             "width": grasp.width,
             "width_from_above": from_above,
             "candidates": planned.candidates,
+            "candidates_scored": planned.extra.get("candidates_scored"),
             "segmented_objects": planned.objects,
             # segments holding >= 20% of the target's observed points: 2 or more, it was cut into pieces
             "target_segments": (
@@ -618,6 +619,9 @@ def summarize(
             "attempts_per_object": attempts / placed if placed else float("nan"),
             "plan_ms": _stats([row["plan_ms"] for row in rows]),
             "service_ms": _stats([row["service_ms"] for row in rows]),
+            "candidates_scored": _stats(
+                [row["candidates_scored"] for row in rows if row.get("candidates_scored") is not None]
+            ),
             "execute_s": _stats([row["execute_s"] for row in rows]),
             "round_s": _stats([r.round_s for r in mine]),
             "fell": sum(r.fell for r in mine),
@@ -727,6 +731,18 @@ def to_markdown(summary: dict[str, dict[str, Any]], settings: dict[str, Any]) ->
             f"{m['unreachable']} ({m['unreachable_rate']:.0%}) {_ci(m['unreachable_ci95'])}",
         ]
         lines.append("| " + " | ".join(str(cell) for cell in cells) + " |")
+    scored = {name: m["candidates_scored"] for name, m in summary.items() if "candidates_scored" in m}
+    if any(np.isfinite(c["median"]) for c in scored.values()):
+        lines += [
+            "",
+            "Candidates the service checked and scored per plan, and its own plan time (ms), medians / p90:",
+            "",
+        ]
+        lines += [
+            f"- {name}: {c['median']:.0f} / {c['p90']:.0f} candidates; "
+            f"{summary[name]['service_ms']['median']:.0f} / {summary[name]['service_ms']['p90']:.0f} ms"
+            for name, c in scored.items()
+        ]
     if any("by_width" in m for m in summary.values()):
         lines += [
             "",

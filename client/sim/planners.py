@@ -308,6 +308,8 @@ class ServicePlanner:
                 "objects": response.get("objects", []),  # the segments (boxes, relations), for client.sim.falls
                 "pick_order": pick_order,
                 "pick": pick,
+                # the candidates the service checked and scored (its counts), not those it returned
+                "candidates_scored": int(response.get("counts", {}).get("candidates", 0)),
                 # why objects got no grasps ("WIDER_THAN_OPENING", ...), for rounds that end with none
                 "decline_codes": [
                     str(o["decline_code"])
