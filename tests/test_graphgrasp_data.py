@@ -305,9 +305,9 @@ def test_tiny_training_checkpoints_resumes_and_exports_with_parity(files: dict[s
     card = export(net, tmp_path / "onnx", test_path, log, version="test")
     # both enforced (export raises otherwise): exactly on random clouds, tie-aware on the held-out scenes
     exact, held_out = card["parity"]["random_clouds"], card["parity"]["held_out_scenes"]
-    assert exact["rule"]["same_order"] and not exact["failures"] and not held_out["failures"]
+    assert exact["rule"]["tie_margin"] == PARITY_TOLERANCE and not exact["failures"] and not held_out["failures"]
     assert max(o["max_difference"] for o in exact["outputs"].values()) <= PARITY_TOLERANCE
-    assert exact["outputs"]["grasp_index"]["overlap"] == 1.0
+    assert exact["outputs"]["grasp_index"]["overlap"] >= exact["rule"]["min_overlap"]
     assert set(held_out["outputs"]) == set(exact["outputs"]) and held_out["outputs"]["grasp_index"]["overlap"] >= 0.95
     on_card = json.loads((tmp_path / "onnx" / CARD_FILE).read_text())
     assert on_card["metrics"]["held_out"] == log["held_out"] and on_card["trained"]["epochs"] == 2

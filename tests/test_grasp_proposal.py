@@ -48,7 +48,7 @@ from service.pipeline.grasp_proposal import (
 from service.pipeline.objects import ObjectCloud
 from service.pipeline.run import plan, segment_scene, validate_points
 from service.pipeline.sampling import ReachLimit, draw_seeds, scene_obstacles
-from service.runtime.model_slots import LoadedModels
+from service.runtime.model_slots import MODEL_SLOTS, REPO_MODELS_DIR, LoadedModels, load_models
 from service.runtime.onnx_model import CARD_FILE, ModelLoadError, OnnxModel
 
 ANALYTIC = ScoreParams(scorer="analytic")
@@ -214,6 +214,23 @@ def test_the_graph_candidates_in_a_plan(models: LoadedModels) -> None:
     with pytest.raises(InvalidArgument) as error:
         plan(table_scene(), PlanOptions(sample=SampleParams(candidates="oracle")), models=models)
     assert error.value.field == "sample.candidates" and "antipodal" in error.value.message
+
+
+def test_the_shipped_model_loads_and_serves_both_ways() -> None:
+    shipped = REPO_MODELS_DIR / MODEL_SLOTS["grasp_proposal"].default
+    model = load_models({"grasp_proposal": str(shipped)}).grasp_proposal
+    assert model is not None and model.name == "graphgrasp" and model.card["task"] == "grasp_proposal"
+    crop = check_model(model)
+    assert crop.half_extent_xy == 0.15 and int(model.preprocessing["num_points"]) == model.input_shapes["points"][1]
+    card = model.card
+    assert card["parameters"] < card["paper_parameters"] and set(card["latency_ms"]) == {"1024", "15000"}
+    assert card["metrics"]["held_out_families"] == ["blob"] and not card["parity"]["held_out_scenes"]["failures"]
+    models = LoadedModels(grasp_proposal=model)
+    seeded = plan(table_scene(), PlanOptions(score=ANALYTIC, sample=SampleParams(proposal_weight=0.7)), models=models)
+    graph = plan(table_scene(), PlanOptions(score=ANALYTIC, sample=SampleParams(candidates="graph")), models=models)
+    for result in (seeded, graph):
+        assert result.versions["grasp_proposal"] == "graphgrasp/v1" and "propose" in result.timings_ms
+    assert len(seeded.grasps) > 0  # the uniform share alone finds the boxes' grasps
 
 
 def test_without_the_model_or_out_of_range_it_is_the_requests_error(models: LoadedModels) -> None:

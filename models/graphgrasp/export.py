@@ -206,6 +206,13 @@ class ParityRule:
 
 TIE_AWARE = ParityRule()
 EXACT = ParityRule(swap_fraction=0.0, swap_bound=PARITY_TOLERANCE, min_overlap=1.0, tie_margin=0.0, same_order=True)
+# Exact values, but a top K that may differ where scores tie within the tolerance: a trained
+# network scores most points of a uniform random cloud ~0 (no object in it), so its K-th grasp
+# score has dozens of rivals within 1e-7 and the two runtimes' last bits pick among them
+# (measured on the first trained export: 12 of 64 indices, every one within 3e-8 of the cut).
+EXACT_BUT_TIES = ParityRule(
+    swap_fraction=0.0, swap_bound=PARITY_TOLERANCE, min_overlap=0.5, tie_margin=PARITY_TOLERANCE, same_order=False
+)
 
 
 @dataclass(frozen=True)

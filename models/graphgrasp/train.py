@@ -52,7 +52,7 @@ from tqdm import tqdm
 from client.sim.simulation import CellConfig
 from models.graphgrasp.dataset import SceneParams, command_line, hop_levels, network_config, read_meta
 from models.graphgrasp.export import (
-    EXACT,
+    EXACT_BUT_TIES,
     TIE_AWARE,
     check_output_parity,
     example_inputs,
@@ -258,6 +258,7 @@ def train(
     history: list[dict[str, Any]] = []
     checkpoint_path = out / "checkpoint.pt"
     start_epoch = 1
+    trained_at = git_commit()  # the commit of the last epoch trained (a resumed run's own, if none is now)
     if resume and checkpoint_path.exists():
         state = torch.load(checkpoint_path, map_location="cpu", weights_only=False)
         # More epochs may continue a run; anything else would mix two trainings.
@@ -271,9 +272,12 @@ def train(
         history = state["history"]
         start_epoch = state["epoch"] + 1
         torch.set_rng_state(state["torch_rng"])
+        if start_epoch > cfg.epochs:
+            trained_at = state["git_commit"]
     log: dict[str, Any] = {
         "command": command,
         "git_commit": git_commit(),
+        "trained_git_commit": trained_at,
         "net_config": net_config.to_dict(),
         "train_config": asdict(cfg),
         "loss_weights": asdict(weights),
@@ -374,10 +378,11 @@ def export(
     """The ONNX + card of ``net`` in ``directory``, the card extended with the held-out metrics,
     the training's provenance and the parity. Returns the card.
 
-    Parity is enforced (``check_output_parity``) twice: ``EXACT`` on random clouds
-    (``export.example_inputs``, batches of 1 and 3: neither is the traced 2), where nothing
-    ties, so the conversion alone must give every output within ``PARITY_TOLERANCE`` and the
-    same K points in the same order; ``TIE_AWARE`` on up to three held-out scenes, whose
+    Parity is enforced (``check_output_parity``) twice: ``EXACT_BUT_TIES`` on random clouds
+    (``export.example_inputs``, batches of 1 and 3: neither is the traced 2), where no kNN
+    distance ties, so the conversion alone must give every output within ``PARITY_TOLERANCE``
+    and the same K points but those whose grasp scores tie within it (a trained network scores
+    a random cloud ~0 nearly everywhere); ``TIE_AWARE`` on up to three held-out scenes, whose
     camera raster ties kNN distances, so that a swapped neighbour (~1e-4 on a probability)
     and top-K rows reordered among near-tied scores are allowed, within the rule's bounds
     (``export``'s docstring). Both reports go on the card, with onnxruntime's latency at each
@@ -389,7 +394,7 @@ def export(
         raise ValueError(f"--export {directory}: a training run does not write the shipped {SHIPPED_DIRECTORY}")
     export_graphgrasp(net, directory, version=version)
     random_clouds = {"points": example_inputs(net, batch=3, seed=1)[0].numpy()}
-    exact = check_output_parity(net, directory, random_clouds, batch_sizes=(1, 3), rule=EXACT)
+    exact = check_output_parity(net, directory, random_clouds, batch_sizes=(1, 3), rule=EXACT_BUT_TIES)
     test_data = load_scenes(test_path, net.config, "held_out")
     scenes = {"points": test_data.subset(np.arange(min(3, len(test_data))), np.random.default_rng(0))[0]}
     # every output comes from one run a batch, so two batch sizes cost two forward passes each side
@@ -407,7 +412,7 @@ def export(
         "train_families": log["data"]["train"]["families"],
         "held_out_scenes": test_meta["scenes"],
         "command": log["command"],
-        "git_commit": log["git_commit"],
+        "git_commit": log.get("trained_git_commit", log["git_commit"]),
     }
     card["parity"] = {"random_clouds": exact.as_dict(), "held_out_scenes": held_out.as_dict()}
     card["onnx_bytes"] = (directory / MODEL_FILE).stat().st_size

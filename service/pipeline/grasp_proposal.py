@@ -237,9 +237,9 @@ def propose(
     its grasp nodes' poses too (``sample.candidates`` = "graph")."""
     crop = check_model(model)
     num_points = int(model.preprocessing["num_points"])
-    finite = points[np.isfinite(points).all(axis=1)]
-    table = T_table_cloud.apply(finite)
-    table = table[crop.inside(table)]
+    table = T_table_cloud.apply(points)
+    with np.errstate(invalid="ignore"):  # a non-finite point compares False: outside the crop
+        table = table[crop.inside(table)]
     if len(table) == 0:
         return GraspProposal(np.zeros((0, 3)), np.zeros(0), _no_poses(model) if poses else None)
     drawn = table[rng.choice(len(table), num_points, replace=len(table) < num_points)]

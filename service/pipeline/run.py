@@ -475,6 +475,8 @@ def plan(
         versions.pop("grasp_success", None)
     if scorer != "success":  # loaded, but only the "success" scorer uses it
         versions.pop("success_model", None)
+    if proposal is None:  # loaded, but this plan asked nothing of it
+        versions.pop("grasp_proposal", None)
     return Plan(
         frame=options.frame,
         objects=described,

@@ -43,7 +43,7 @@ MODEL_SLOTS: dict[str, ModelSlot] = {
     "relation": ModelSlot("relation", "relation_mlp/v1"),
     "grasp_success": ModelSlot(CALIBRATION_TASK, "grasp_success/v1", "calibration", "success_calibration"),
     "success_model": ModelSlot("grasp_success", "success_mlp/v2"),
-    "grasp_proposal": ModelSlot("grasp_proposal", "none"),
+    "grasp_proposal": ModelSlot("grasp_proposal", "graphgrasp/v1"),
 }
 
 

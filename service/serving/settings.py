@@ -161,7 +161,8 @@ class Settings(BaseSettings):
     )
     proposal_model: str = Field(
         default=MODEL_SLOTS["grasp_proposal"].default,
-        description="grasp-proposal network (GraphGrasp) behind `sample.proposal_weight`, or `none`",
+        description="grasp-proposal network (GraphGrasp) behind `sample.proposal_weight` and "
+        "`sample.candidates` graph, or `none`",
     )
     model_threads: int = Field(default=1, ge=1, description="onnxruntime threads per model")
     blas_threads: int = Field(
