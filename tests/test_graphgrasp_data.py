@@ -20,7 +20,15 @@ from client.sim import families
 from client.sim.simulation import BaxterCell, CellConfig
 from models.graphgrasp import dataset as ds
 from models.graphgrasp.network import approach_views
-from models.graphgrasp.train import SHIPPED_DIRECTORY, TrainConfig, export, load_checkpoint, load_scenes, train
+from models.graphgrasp.train import (
+    SHIPPED_DIRECTORY,
+    TrainConfig,
+    export,
+    load_checkpoint,
+    load_scenes,
+    train,
+    with_grasp_nodes,
+)
 from models.onnx_export import PARITY_TOLERANCE
 from models.pointnet_grasp.trials import OUTCOMES
 from service.core.grasp import GraspBatch
@@ -317,6 +325,13 @@ def test_tiny_training_checkpoints_resumes_and_exports_with_parity(files: dict[s
     assert "| 256 |" in markdown and "blob" in markdown and "Trained 2 epochs" in markdown
     crop = on_card["preprocessing"]["crop"]
     assert crop["half_extent_xy"] == PARAMS.crop_half_extent and crop["z_min"] < 0 < crop["z_max"]
+    # another K of grasp nodes: the same weights, the card says both
+    fewer = with_grasp_nodes(net, 8)
+    assert fewer.config.grasp_nodes == 8 and torch.equal(
+        fewer.state_dict()["pose.view.weight"], net.state_dict()["pose.view.weight"]
+    )
+    card_k = export(fewer, tmp_path / "onnx_k8", test_path, log, version="test")
+    assert card_k["network"]["grasp_nodes"] == 8 and card_k["trained"]["net_config"]["grasp_nodes"] == SMALL.grasp_nodes
     with pytest.raises(ValueError, match="shipped"):
         export(net, SHIPPED_DIRECTORY / "sub", test_path, log, version="test")
     with pytest.raises(ValueError, match="shipped"):

@@ -40,7 +40,7 @@ import sys
 import tempfile
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from functools import partial
 from pathlib import Path
 from typing import Any
@@ -408,6 +408,7 @@ def export(
         "epochs": len(log["history"]),
         "train_config": log["train_config"],
         "loss_weights": log["loss_weights"],
+        "net_config": log["net_config"],  # as trained (an export may keep another K of grasp nodes)
         "train_scenes": log["data"]["train"]["scenes"],
         "train_families": log["data"]["train"]["families"],
         "held_out_scenes": test_meta["scenes"],
@@ -421,6 +422,14 @@ def export(
     write_card(directory, card)
     (directory / "MODEL_CARD.md").write_text(model_card_markdown(card))
     return card
+
+
+def with_grasp_nodes(net: GraphGrasp, grasp_nodes: int) -> GraphGrasp:
+    """``net`` with another K (Eq. 4's Top): the same weights, since nothing learnt depends on K
+    (the pose heads train at every object-graph node, ``pose_at_all_nodes``)."""
+    copy = GraphGrasp(replace(net.config, grasp_nodes=grasp_nodes))
+    copy.load_state_dict(net.state_dict())
+    return copy.eval()
 
 
 def model_card_markdown(card: dict[str, Any]) -> str:
@@ -439,6 +448,7 @@ def model_card_markdown(card: dict[str, Any]) -> str:
         for t in card["latency_ms"].values()
     )
     crop = json.dumps(card["preprocessing"]["crop"])
+    trained_k = trained.get("net_config", cfg)["grasp_nodes"]
     held_row = " | ".join(
         [
             pct(held["mask_accuracy"]),
@@ -472,7 +482,8 @@ angle ({cfg["num_angles"]} bins), depth ({len(cfg["depths"])} bins) and opening.
 {card["parameters"]:,} parameters (the paper: {card["paper_parameters"]:,}); k = {cfg["neighbors"]},
 {cfg["hops"]} hops, {cfg["object_nodes"]} object-graph nodes, {cfg["grasp_nodes"]} grasp nodes;
 {card["onnx_bytes"] / 1e6:.2f} MB of ONNX.
-Trained {trained["epochs"]} epochs: `{trained["command"]}` (commit {trained["git_commit"]}).
+Grasp nodes as trained: {trained_k} (K is the served graph's choice: the pose heads train at
+every object node). Trained {trained["epochs"]} epochs: `{trained["command"]}` (commit {trained["git_commit"]}).
 
 ## Held-out family (after the last epoch)
 | mask accuracy | mask IoU | executed points | their success rate | AUC of S on them | top-1 executed success | scenes |
@@ -514,6 +525,13 @@ def main(argv: list[str] | None = None) -> int:
         help="after training (or from the run's checkpoint, if it has its epochs), write models/graphgrasp/VERSION",
     )
     parser.add_argument(
+        "--grasp-nodes",
+        type=int,
+        default=None,
+        help="K, the grasp nodes the exported graph gives poses at (default: the run's); training "
+        "supervises the pose heads at every object node, so K is the served graph's choice",
+    )
+    parser.add_argument(
         "--latency-sizes",
         default=f"{GraphGraspConfig.num_points},{PAPER_POINTS}",
         help="N at which the export times onnxruntime (comma-separated; the network's own and the paper's)",
@@ -536,6 +554,8 @@ def main(argv: list[str] | None = None) -> int:
     )
     report: dict[str, Any] = {"held_out": log["held_out"], "epochs": len(log["history"])}
     sizes = tuple(int(n) for n in args.latency_sizes.split(",") if n.strip())
+    if args.grasp_nodes is not None:
+        net = with_grasp_nodes(net, args.grasp_nodes)
     if args.export is not None:
         card = export(net, args.export, args.test, log, version=args.out.name, latency_sizes=sizes)
         report["export"] = {"directory": str(args.export), "parity": card["parity"]}
