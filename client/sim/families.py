@@ -37,6 +37,7 @@ from __future__ import annotations
 
 import functools
 import hashlib
+import os
 from pathlib import Path
 from typing import Literal
 
@@ -173,7 +174,8 @@ def _procedural_spec(family: str, index: int, cache_dir: Path) -> ObjectSpec:
     path = Path(cache_dir) / "families" / family / f"{index:04d}.obj"
     if not path.exists():
         path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_suffix(".tmp.obj")
+        # one name per process: workers making the same scenes write the same mesh at once
+        tmp = path.with_suffix(f".{os.getpid()}.tmp.obj")
         procedural_mesh(family, index).export(tmp)
         tmp.replace(path)
     return ObjectSpec(f"family/{family}/{index:04d}", "mesh", path=str(path), color=_color(_rng(family, index)))
