@@ -17,6 +17,7 @@ import torch
 
 from models.graphgrasp.export import (
     EXACT,
+    EXACT_BUT_TIES,
     OUTPUT_NAMES,
     TIE_AWARE,
     GraphGraspInference,
@@ -230,6 +231,44 @@ def test_parameter_counts_are_the_documented_ones() -> None:
     assert parameter_count(GraphGrasp(paper_scale_config())) == 913_600
 
 
+ABLATIONS = ({"local_global": False}, {"graph_transformer": False}, {"local_global": False, "graph_transformer": False})
+
+
+@pytest.mark.parametrize("switches", ABLATIONS, ids=lambda c: ",".join(f"no_{k}" for k in c))
+def test_ablated_networks_keep_the_outputs_equivariance_and_export_parity(
+    switches: dict[str, bool], tmp_path: Path
+) -> None:
+    """Table 3's variants: the same outputs (the pooled piece they drop is None), still equivariant
+    to a permutation of the points, fewer weights, and an ONNX graph with every output in parity."""
+    net = small_net(**switches)
+    assert parameter_count(net) < parameter_count(small_net())
+    points = random_points(2, seed=3)
+    perm = torch.from_numpy(np.random.default_rng(4).permutation(SMALL.num_points))
+    with torch.no_grad():
+        a, b = net(points), net(points[:, perm])
+    assert (a.global_feature is None) == (not switches.get("local_global", True))
+    assert (a.attention_map is None) == (not switches.get("graph_transformer", True))
+    assert a.node_grasp_score.shape == (2, SMALL.object_nodes) and a.grasp_index.shape == (2, SMALL.grasp_nodes)
+    torch.testing.assert_close(b.object_logits, a.object_logits[:, perm], atol=ATOL, rtol=RTOL)
+    assert torch.equal(perm[b.object_index], a.object_index)
+    torch.testing.assert_close(b.node_grasp_score, a.node_grasp_score, atol=ATOL, rtol=RTOL)
+
+    export_graphgrasp(net, tmp_path / "ablated", version="test")
+    card = json.loads((tmp_path / "ablated" / CARD_FILE).read_text())
+    assert GraphGraspConfig.from_dict(card["network"]) == GraphGraspConfig.from_dict(SMALL.to_dict() | switches)
+    # random clouds, which tie no kNN distance, under the rule the export enforces on them
+    feed = {"points": random_points(3, seed=9).numpy()}
+    assert not check_output_parity(net, tmp_path / "ablated", feed, batch_sizes=(1, 3), rule=EXACT_BUT_TIES).failures
+
+
+def test_the_ablation_switches_leave_the_shipped_network_as_it_was() -> None:
+    # the default config builds every module in the order it did before the switches existed,
+    # so a seed's initial weights, and the shipped card's config, are unchanged
+    assert GraphGraspConfig.from_dict({k: v for k, v in SMALL.to_dict().items() if k not in ABLATIONS[2]}) == SMALL
+    assert parameter_count(GraphGrasp(GraphGraspConfig(local_global=False))) == 206_848
+    assert parameter_count(GraphGrasp(GraphGraspConfig(graph_transformer=False))) == 215_104
+
+
 def test_approach_views_are_unit_and_spread() -> None:
     views = approach_views(300)
     np.testing.assert_allclose(np.linalg.norm(views, axis=1), 1.0, atol=1e-12)
@@ -340,6 +379,34 @@ def test_the_loss_is_finite_and_falls_in_a_tiny_training_run() -> None:
         + weights.view * last["view"]
     )
     assert last["total"] == pytest.approx(expected, rel=1e-5)
+
+
+def test_graspable_labels_train_s_as_a_classifier_without_the_hop_level() -> None:
+    """Table 3's row without E: S learns by cross-entropy whether a point's best grasp is a
+    positive (the pose label), and the hop level is not trained."""
+    net = small_net(seed=0).train()
+    points, labels = box_batch(3, seed=5, cfg=SMALL)
+    # a rule of the geometry alone (the centres of the top faces), not box_batch's pose labels, a
+    # random 80% of the tops, which no network can learn beyond their rate
+    labels = replace(labels, pose_valid=labels.grasp_score > 0.5)
+    optimiser = torch.optim.Adam(net.parameters(), lr=3e-3)
+    history = []
+    for _ in range(60):
+        terms = graphgrasp_loss(net(points, pose_at_all_nodes=True), labels, SMALL, score_labels="graspable")
+        optimiser.zero_grad()
+        terms.total.backward()
+        optimiser.step()
+        history.append(terms.as_floats())
+    assert all(h["level"] == 0.0 for h in history)
+    late = np.mean([h["grasp"] for h in history[-10:]])
+    assert late < 0.93 * history[0]["grasp"], [round(h["grasp"], 3) for h in history]
+    out = net(points, pose_at_all_nodes=True)
+    graspable = torch.gather(labels.pose_valid, 1, out.object_index)
+    expected = torch.nn.functional.binary_cross_entropy(out.node_grasp_score, graspable.float())
+    got = graphgrasp_loss(out, labels, SMALL, score_labels="graspable").grasp
+    torch.testing.assert_close(got, expected, atol=1e-5, rtol=1e-5)  # every node labelled in box_batch
+    with pytest.raises(ValueError, match="score_labels"):
+        graphgrasp_loss(out, labels, SMALL, score_labels="graspness")
 
 
 def test_missing_labels_contribute_nothing() -> None:

@@ -18,6 +18,7 @@ from test_graphgrasp import SMALL  # the network tests' small config (N = 256)
 
 from client.sim import families
 from client.sim.simulation import BaxterCell, CellConfig
+from models.graphgrasp import ablation
 from models.graphgrasp import dataset as ds
 from models.graphgrasp.network import approach_views
 from models.graphgrasp.train import (
@@ -337,3 +338,41 @@ def test_tiny_training_checkpoints_resumes_and_exports_with_parity(files: dict[s
     with pytest.raises(ValueError, match="shipped"):
         export(net, SHIPPED_DIRECTORY.parent / "v9", test_path, log, version="test")
     assert not SHIPPED_DIRECTORY.exists() or not (SHIPPED_DIRECTORY / "sub").exists()
+
+
+def test_the_ablation_trains_each_variant_alike_and_tabulates_them(files: dict[str, Any], tmp_path: Path) -> None:
+    """``models.graphgrasp.ablation``'s own command on the tiny scenes: the four variants of
+    Table 3 trained into their folders with the same epochs and seed, then a second call over
+    all of them only reads what they left (no epoch trained again) and writes the table."""
+    root = files["root"]
+    common = [
+        "--train", str(root / "train.npz"), "--test", str(root / "held_out.npz"), "--out", str(tmp_path),
+        "--config-json", json.dumps(SMALL.to_dict()), "--epochs", "1", "--lr", "3e-3", "--quiet", "--tail", "2",
+    ]  # fmt: skip
+    assert ablation.main([*common, "--variants", "no_multi_metric"]) == 0
+    trained = json.loads((tmp_path / "no_multi_metric" / "log.json").read_text())
+    assert trained["train_config"]["score_labels"] == "graspable" and trained["history"][0]["train_loss"]["level"] == 0
+    assert ablation.main(common) == 0
+    again = json.loads((tmp_path / "no_multi_metric" / "log.json").read_text())
+    assert again["history"] == trained["history"]  # resumed, not retrained
+    table = json.loads((tmp_path / "ablation.json").read_text())
+    rows = {r["variant"]: r for r in table["rows"]}
+    assert list(rows) == list(ablation.VARIANTS)
+    assert (rows["full"]["L"], rows["full"]["G"], rows["full"]["E"]) == (True, True, True)
+    assert not rows["no_local_global"]["L"] and not rows["no_graph_transformer"]["G"]
+    assert not rows["no_multi_metric"]["E"]
+    logs = {name: json.loads((tmp_path / name / "log.json").read_text()) for name in rows}
+    assert logs["no_local_global"]["net_config"]["local_global"] is False
+    assert logs["no_graph_transformer"]["net_config"]["graph_transformer"] is False
+    assert {log["train_config"]["seed"] for log in logs.values()} == {0}
+    assert rows["full"]["parameters"] > rows["no_local_global"]["parameters"]
+    for row in rows.values():
+        assert row["epochs"] == 1 and row["tail_epochs"] == 1 and row["score_auc_executed_tail_sd"] is None
+        # an untrained network's nodes may miss every labelled object point of the one held-out scene
+        assert isinstance(row["held_out"]["graspable_node_points"], int)
+    assert any(row["held_out"]["graspable_node_points"] > 0 for row in rows.values())
+    markdown = (tmp_path / "ablation.md").read_text()
+    assert sum(line.startswith("|") for line in markdown.splitlines()) == 2 + len(rows)
+    assert "no_graph_transformer" in markdown
+    with pytest.raises(SystemExit):
+        ablation.main([*common, "--variants", "no_such_thing"])

@@ -17,6 +17,12 @@
   operation network predicts them together), are counted with it.
 - L_v: cross-entropy over the approach views (GraspNet's view classification).
 
+Table 3's row without the multi-metric evaluation (``score_labels = "graspable"``): the
+paper replaces it by "a classification module to determine graspable points", so S is
+trained by binary cross-entropy to say whether the point's best grasp is a positive (the
+pose label's rule: executed and held, or not executed and force closure) and the hop
+level S_h, part of that evaluation, is not trained (its term is 0).
+
 Every term is a mean over the entries whose label is present (``*_valid``); a
 missing label contributes nothing, not even through a NaN or an out-of-range class
 index at its place (they are replaced before the arithmetic), and a term with no
@@ -34,6 +40,9 @@ import torch.nn.functional as F
 from models.graphgrasp.network import GraphGraspConfig, GraphGraspOutput
 
 HUBER_DELTA = 1.0  # torch's default; the targets of the Huber terms are all in [0, 1]
+# What S learns: the paper's multi-metric score and hop level, or (Table 3's ablation) graspable or not
+SCORE_LABELS = ("multi_metric", "graspable")
+GRASPABLE_EPS = 1e-6  # keeps the cross-entropy of a saturated sigmoid finite
 
 
 @dataclass(frozen=True)
@@ -111,8 +120,13 @@ def graphgrasp_loss(
     labels: GraphGraspLabels,
     config: GraphGraspConfig,
     weights: LossWeights | None = None,
+    *,
+    score_labels: str = "multi_metric",
 ) -> LossTerms:
-    """Sec. 3.6's L for one batch; ``config`` is the network's (H_S and the width range)."""
+    """Sec. 3.6's L for one batch; ``config`` is the network's (H_S and the width range);
+    ``score_labels`` one of ``SCORE_LABELS`` (the module docstring)."""
+    if score_labels not in SCORE_LABELS:
+        raise ValueError(f"score_labels: {score_labels!r}, not one of {SCORE_LABELS}")
     weights = weights or LossWeights()
     object_target = torch.where(labels.object_valid, labels.object_mask, torch.zeros_like(labels.object_mask))
     mask = masked_mean(
@@ -122,12 +136,18 @@ def graphgrasp_loss(
 
     nodes = output.object_index
     score_valid = _at(labels.score_valid, nodes)
-    grasp = _huber(output.node_grasp_score, _at(labels.grasp_score, nodes), score_valid)
-    level = _huber(
-        output.node_hop_level / config.max_hop_level,
-        _at(labels.hop_level, nodes) / config.max_hop_level,
-        score_valid,
-    )
+    if score_labels == "graspable":
+        graspable = _at(labels.pose_valid, nodes).to(output.node_grasp_score.dtype)
+        score = output.node_grasp_score.clamp(GRASPABLE_EPS, 1.0 - GRASPABLE_EPS)  # S is a sigmoid already
+        grasp = masked_mean(F.binary_cross_entropy(score, graspable, reduction="none"), score_valid)
+        level = (output.node_hop_level * 0.0).sum()  # not trained; a zero with the graph's gradient path
+    else:
+        grasp = _huber(output.node_grasp_score, _at(labels.grasp_score, nodes), score_valid)
+        level = _huber(
+            output.node_hop_level / config.max_hop_level,
+            _at(labels.hop_level, nodes) / config.max_hop_level,
+            score_valid,
+        )
 
     where = output.pose_index
     pose_valid = _at(labels.pose_valid, where)

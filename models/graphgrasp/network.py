@@ -71,6 +71,11 @@ formed. ``knn`` computes
 distances ``knn_chunk`` rows at a time (1,024 x 15,000 x 4 B = 61 MB a block).
 ``dense_adjacency`` (the N x N form) is kept as the reference the tests compare with.
 
+Ablations (Table 3): ``local_global = False`` drops Sec. 3.3's multi-hop features and
+Eq. 1-3 (F_scene = EdgeConv([λ(F), F_e])), ``graph_transformer = False`` Sec. 3.4's attention
+and random-adjacency branch (F_obj = MLP(F_scene) + F_scene); the third row, without the
+multi-metric labels, is a training choice (``loss.SCORE_LABELS``).
+
 Parameters: the paper reports 3.2 M (``PAPER_PARAMETERS``); ours are
 ``parameter_count(GraphGrasp())`` = 239,872 at the default (CPU) config and 913,600
 at ``paper_scale_config()`` (the paper does not give its widths: those are our
@@ -129,6 +134,12 @@ class GraphGraspConfig:
     num_angles: int = 12  # in-plane angle bins over [0, π) (GraspNet's 12)
     depths: tuple[float, ...] = (0.01, 0.02, 0.03, 0.04)  # m, depth bins (GraspNet's 4)
     gripper: str = BAXTER_ELECTRIC.name  # service.core.gripper preset: the width range
+    # Table 3's ablation switches (both on in the paper's network and in every shipped one):
+    # off, the scene graph is the local encoder, the position embedding and EdgeConv alone
+    # (no multi-hop features, no B_loc, no global self-enhancement) ...
+    local_global: bool = True
+    # ... and the object graph a residual MLP on F_scene without the attention and A_rand.
+    graph_transformer: bool = True
 
     def __post_init__(self) -> None:
         if not self.neighbors < self.object_nodes <= self.num_points:
@@ -333,7 +344,7 @@ class EdgeConv(nn.Module):
 @dataclass
 class SceneGraphOutput:
     features: torch.Tensor  # (B, N, D) F_scene
-    global_feature: torch.Tensor  # (B, d_h) F_gl of Eq. 2
+    global_feature: torch.Tensor | None  # (B, d_h) F_gl of Eq. 2; None without the local-global embedding
 
 
 class SceneGraph(nn.Module):
@@ -344,13 +355,21 @@ class SceneGraph(nn.Module):
         self.config = config
         d, d_h = config.point_mlp[-1], config.hop_dim
         self.local = LocalEncoder(config)
-        self.hop_maps = nn.ModuleList(nn.Linear(d, d_h) for _ in range(config.hops))  # λ_h
-        self.global_mlp = nn.Sequential(mlp(config.global_mlp, d_h), nn.Linear(config.global_mlp[-1], d_h))
+        # built in this order so that a seed draws the same initial weights as before the switches
+        if config.local_global:
+            self.hop_maps = nn.ModuleList(nn.Linear(d, d_h) for _ in range(config.hops))  # λ_h
+            self.global_mlp = nn.Sequential(mlp(config.global_mlp, d_h), nn.Linear(config.global_mlp[-1], d_h))
+        else:  # the ablation: F mapped to d_h beside the position embedding
+            self.local_map = nn.Linear(d, d_h)
         self.position = nn.Sequential(mlp(config.position_mlp, 3), nn.Linear(config.position_mlp[-1], d_h))
-        self.edge = EdgeConv(3 * d_h, config.edge_mlp)
+        self.edge = EdgeConv((3 if config.local_global else 2) * d_h, config.edge_mlp)
 
     def forward(self, points: torch.Tensor, normals: torch.Tensor | None, graph: GraphAdjacency) -> SceneGraphOutput:
         features = self.local(points, normals, graph.index)  # F (B, N, d)
+        f_position = self.position(points)  # F_e
+        if not self.config.local_global:
+            scene = self.edge(torch.cat([self.local_map(features), f_position], dim=-1), graph.index)
+            return SceneGraphOutput(features=scene, global_feature=None)
         hops = []
         propagated = features
         for hop_map in self.hop_maps:
@@ -365,7 +384,6 @@ class SceneGraph(nn.Module):
         f_global = self.global_mlp(mean_hop.mean(dim=1))  # Eq. 2: (B, d_h)
         similarity = F.cosine_similarity(mean_hop, f_global[:, None, :], dim=-1, eps=1e-6)  # N(F̄ F_gl^T)
         f_enhanced = mean_hop + similarity[:, :, None] * f_global[:, None, :]  # Eq. 3
-        f_position = self.position(points)  # F_e
         scene = self.edge(torch.cat([f_loc, f_enhanced, f_position], dim=-1), graph.index)
         return SceneGraphOutput(features=scene, global_feature=f_global)
 
@@ -374,7 +392,7 @@ class SceneGraph(nn.Module):
 class ObjectGraphOutput:
     features: torch.Tensor  # (B, N, D) F_obj
     object_logits: torch.Tensor  # (B, N) object (> 0) vs background
-    attention_map: torch.Tensor  # (B, d, d) α = einsum(k, v)
+    attention_map: torch.Tensor | None  # (B, d, d) α = einsum(k, v); None without the graph transformer
 
 
 class ObjectGraph(nn.Module):
@@ -387,6 +405,10 @@ class ObjectGraph(nn.Module):
         super().__init__()
         self.config = config
         dim, heads, d = config.scene_dim, config.attention_heads, config.head_dim
+        if not config.graph_transformer:  # the ablation: MLP(F_scene) + F_scene
+            self.mlp = nn.Sequential(mlp(config.object_mlp, dim), nn.Linear(config.object_mlp[-1], dim))
+            self.head = nn.Sequential(mlp((config.head_hidden,), dim), nn.Linear(config.head_hidden, 1))
+            return
         self.query = nn.Linear(dim, heads * d)
         self.key = nn.Linear(dim, d)
         self.value = nn.Linear(dim, d)
@@ -399,6 +421,9 @@ class ObjectGraph(nn.Module):
         self.head = nn.Sequential(mlp((config.head_hidden,), dim), nn.Linear(config.head_hidden, 1))
 
     def forward(self, scene: torch.Tensor) -> ObjectGraphOutput:
+        if not self.config.graph_transformer:
+            features = self.mlp(scene) + scene
+            return ObjectGraphOutput(features=features, object_logits=self.head(features)[..., 0], attention_map=None)
         batch, n, _ = scene.shape
         heads, d = self.config.attention_heads, self.config.head_dim
         q = F.normalize(self.query(scene).reshape(batch, n, heads, d), dim=-1)
@@ -477,8 +502,8 @@ class GraphGraspOutput:
     grasp_index: torch.Tensor  # (B, K) the grasp-graph nodes (Eq. 4), highest S first
     pose_index: torch.Tensor  # (B, P) where ``pose`` is: grasp_index, or object_index (all nodes)
     pose: PoseOutput
-    global_feature: torch.Tensor  # (B, d_h) F_gl (Eq. 2)
-    attention_map: torch.Tensor  # (B, d, d) α of the object graph
+    global_feature: torch.Tensor | None  # (B, d_h) F_gl (Eq. 2); None without the local-global embedding
+    attention_map: torch.Tensor | None  # (B, d, d) α of the object graph; None without the graph transformer
 
 
 class GraphGrasp(nn.Module):

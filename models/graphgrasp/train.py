@@ -59,7 +59,7 @@ from models.graphgrasp.export import (
     export_graphgrasp,
     latency_by_points,
 )
-from models.graphgrasp.loss import GraphGraspLabels, LossWeights, graphgrasp_loss
+from models.graphgrasp.loss import SCORE_LABELS, GraphGraspLabels, LossWeights, graphgrasp_loss
 from models.graphgrasp.network import GraphGrasp, GraphGraspConfig, parameter_count
 from models.grasp_success.fit import auc
 from models.onnx_export import write_card
@@ -91,6 +91,7 @@ class TrainConfig:
     lr: float = 1e-3  # Adam; GraspNet-baseline's rate (the paper gives none)
     seed: int = 0
     eval_batch_size: int = 4
+    score_labels: str = "multi_metric"  # loss.SCORE_LABELS: "graspable" is Table 3's row without E
 
 
 @dataclass(frozen=True)
@@ -181,17 +182,20 @@ def _write_json(obj: Any, path: Path) -> None:
 
 
 @torch.no_grad()
-def evaluate(net: GraphGrasp, data: SceneSet, batch_size: int = 4) -> dict[str, Any]:
+def evaluate(
+    net: GraphGrasp, data: SceneSet, batch_size: int = 4, score_labels: str = "multi_metric"
+) -> dict[str, Any]:
     """Held-out metrics (the module docstring's): loss terms, mask accuracy / IoU, executed-point ranking."""
     net.eval()
     terms: dict[str, float] = {}
     correct = intersection = union = points_seen = 0
     scores, successes, top1 = [], [], []
+    node_scores, node_graspable = [], []
     draw = np.random.default_rng(0)  # the same points of every scene at every epoch
     for rows in _batches(np.arange(len(data)), batch_size):
         points, labels, arrays = data.batch(rows, draw)
         out = net(points, pose_at_all_nodes=True)
-        for name, value in graphgrasp_loss(out, labels, net.config).as_floats().items():
+        for name, value in graphgrasp_loss(out, labels, net.config, score_labels=score_labels).as_floats().items():
             terms[name] = terms.get(name, 0.0) + value * len(rows)
         predicted = out.object_logits > 0
         truth = labels.object_mask > 0.5
@@ -201,6 +205,11 @@ def evaluate(net: GraphGrasp, data: SceneSet, batch_size: int = 4) -> dict[str, 
         union += int((predicted | truth).sum())
         # S per input point as GraphGraspInference serves it: at the object-graph nodes, 0 elsewhere
         grasp_score = torch.zeros_like(out.object_logits).scatter(1, out.object_index, out.node_grasp_score).numpy()
+        # the object points among the nodes with a label: does S tell those with a positive grasp?
+        nodes = out.object_index.numpy()
+        labelled = np.take_along_axis(arrays["score_valid"] & arrays["object_mask"], nodes, axis=1)
+        node_scores.append(out.node_grasp_score.numpy()[labelled])
+        node_graspable.append(np.take_along_axis(arrays["pose_valid"], nodes, axis=1)[labelled])
         executed, success = arrays["executed"], arrays["success"]
         for scene in range(len(rows)):
             where = np.flatnonzero(executed[scene])
@@ -210,6 +219,7 @@ def evaluate(net: GraphGrasp, data: SceneSet, batch_size: int = 4) -> dict[str, 
                 top1.append(bool(success[scene, where[np.argmax(grasp_score[scene, where])]]))
     executed_scores, executed_success = np.concatenate(scores), np.concatenate(successes)
     score_auc = auc(executed_scores, executed_success)  # NaN without both a success and a failure
+    graspable_auc = auc(np.concatenate(node_scores), np.concatenate(node_graspable))
     return {
         "loss": {k: v / len(data) for k, v in terms.items()},
         "mask_accuracy": correct / points_seen,
@@ -217,6 +227,8 @@ def evaluate(net: GraphGrasp, data: SceneSet, batch_size: int = 4) -> dict[str, 
         "executed_points": len(executed_scores),
         "executed_success_rate": float(executed_success.mean()) if len(executed_success) else None,
         "score_auc_executed": None if np.isnan(score_auc) else score_auc,
+        "graspable_node_points": int(sum(len(v) for v in node_scores)),
+        "score_auc_graspable": None if np.isnan(graspable_auc) else graspable_auc,
         "top1_executed_success": float(np.mean(top1)) if top1 else None,
         "scenes_with_executed_points": len(top1),
         "scenes": len(data),
@@ -245,6 +257,8 @@ def train(
     """Train, evaluating on the held-out file after every epoch; (the network, the log's dict)."""
     net_config = net_config or GraphGraspConfig()
     cfg = train_config or TrainConfig()
+    if cfg.score_labels not in SCORE_LABELS:
+        raise ValueError(f"score_labels: {cfg.score_labels!r}, not one of {SCORE_LABELS}")
     weights = LossWeights()
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -300,14 +314,16 @@ def train(
         sums: dict[str, float] = {}
         for rows in _batches(order, cfg.batch_size):
             points, labels, _ = train_data.batch(rows, draw)
-            terms = graphgrasp_loss(net(points, pose_at_all_nodes=True), labels, net_config, weights)
+            terms = graphgrasp_loss(
+                net(points, pose_at_all_nodes=True), labels, net_config, weights, score_labels=cfg.score_labels
+            )
             optimizer.zero_grad(set_to_none=True)
             terms.total.backward()
             optimizer.step()
             for name, value in terms.as_floats().items():
                 sums[name] = sums.get(name, 0.0) + value * len(rows)
         train_seconds, train_cpu_seconds = time.perf_counter() - started, time.process_time() - started_cpu
-        held_out = evaluate(net, test_data, cfg.eval_batch_size)
+        held_out = evaluate(net, test_data, cfg.eval_batch_size, cfg.score_labels)
         history.append(
             {
                 "epoch": epoch,
@@ -449,6 +465,16 @@ def model_card_markdown(card: dict[str, Any]) -> str:
     )
     crop = json.dumps(card["preprocessing"]["crop"])
     trained_k = trained.get("net_config", cfg)["grasp_nodes"]
+    dropped = [
+        label
+        for label, kept in (
+            ("the local-global embedding", cfg.get("local_global", True)),
+            ("the graph transformer", cfg.get("graph_transformer", True)),
+            ("the multi-metric labels", trained["train_config"].get("score_labels", "multi_metric") == "multi_metric"),
+        )
+        if not kept
+    ]
+    ablated = f"\nAn ablation (Table 3): without {' and '.join(dropped)}." if dropped else ""
     held_row = " | ".join(
         [
             pct(held["mask_accuracy"]),
@@ -483,7 +509,8 @@ angle ({cfg["num_angles"]} bins), depth ({len(cfg["depths"])} bins) and opening.
 {cfg["hops"]} hops, {cfg["object_nodes"]} object-graph nodes, {cfg["grasp_nodes"]} grasp nodes;
 {card["onnx_bytes"] / 1e6:.2f} MB of ONNX.
 Grasp nodes as trained: {trained_k} (K is the served graph's choice: the pose heads train at
-every object node). Trained {trained["epochs"]} epochs: `{trained["command"]}` (commit {trained["git_commit"]}).
+every object node). Trained {trained["epochs"]} epochs: `{trained["command"]}`
+(commit {trained["git_commit"]}).{ablated}
 
 ## Held-out family (after the last epoch)
 | mask accuracy | mask IoU | executed points | their success rate | AUC of S on them | top-1 executed success | scenes |
@@ -516,6 +543,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--lr", type=float, default=d.lr)
     parser.add_argument("--seed", type=int, default=d.seed)
     parser.add_argument("--threads", type=int, default=1, help="torch threads")
+    parser.add_argument(
+        "--score-labels",
+        choices=SCORE_LABELS,
+        default=d.score_labels,
+        help="what S learns: the paper's multi-metric score, or graspable or not (Table 3's row without E)",
+    )
     parser.add_argument("--no-resume", action="store_true", help="start afresh even if --out has a checkpoint")
     parser.add_argument("--export", type=Path, default=None, help="write the ONNX + card here after training")
     parser.add_argument(
@@ -540,7 +573,9 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     torch.set_num_threads(args.threads)
     net_config = network_config(args.config_json)
-    train_config = TrainConfig(epochs=args.epochs, batch_size=args.batch_size, lr=args.lr, seed=args.seed)
+    train_config = TrainConfig(
+        epochs=args.epochs, batch_size=args.batch_size, lr=args.lr, seed=args.seed, score_labels=args.score_labels
+    )
     command = "python -m models.graphgrasp.train " + shlex.join(sys.argv[1:] if argv is None else argv)
     net, log = train(
         args.train,
