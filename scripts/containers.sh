@@ -24,7 +24,7 @@
 # (a separate image store, e.g. an empty folder to time a build from nothing), GRASPD_PORT_BASE
 # (default 18100: the ports used are PORT_BASE .. PORT_BASE+99), PYTHON (the client's python,
 # default .venv/bin/python), GRASPD_SIM_ROUNDS (default 2), GRASPD_FAULT_DURATION_S (default 20),
-# GRASPD_FAULT_LOAD (default 0.9), GRASPD_FAULT_RETRIES (default 50).
+# GRASPD_FAULT_LOAD (default 0.8), GRASPD_FAULT_RETRIES (default 50).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 REPO=$(pwd)
@@ -42,9 +42,11 @@ NGINX_STANDIN=localhost/graspd-nginx:bookworm
 PROMETHEUS_STANDIN=localhost/graspd-prometheus:bookworm
 SIM_ROUNDS=${GRASPD_SIM_ROUNDS:-2}
 FAULT_DURATION_S=${GRASPD_FAULT_DURATION_S:-20}
-# The fault runs' offered load, x the 2-replica rate: above the 1 : 2 ratio the survivor is overloaded
-# and refuses plans, which the clients then retry.
-FAULT_LOAD=${GRASPD_FAULT_LOAD:-0.9}
+# The fault runs' offered load, x the 1-replica rate: below 1 the survivor alone can carry it, so a
+# failed request is a fault the failover did not hide. At 0.9 x the 2-replica rate (the old setting:
+# 1.1-1.2 x the survivor's rate here) the survivor was overloaded by design, and the clients' retries
+# ran out in two of the last three runs (12 and 31 requests failed).
+FAULT_LOAD=${GRASPD_FAULT_LOAD:-0.8}
 FAULT_RETRIES=${GRASPD_FAULT_RETRIES:-50}  # client retries in the fault runs (0: see what is lost without them)
 
 # This VM refuses crun and ulimit changes: runc, and no default ulimits.

@@ -12,8 +12,10 @@ Starts two ``graspd serve`` replicas on loopback and Debian's nginx with
    ``/healthz`` and ``/readyz`` kept answering (their latency while overloaded).
 3. **memory**: RSS of a replica after warm-up, and after ``--memory-minutes`` of
    closed-loop load (sampled along the way).
-4. **fault**: 2 replicas, an open loop at ``--fault-load`` (half) x the 2-replica
-   rate with client retries on; one replica is SIGKILLed halfway: requests that failed for the
+4. **fault**: 2 replicas, an open loop at ``--fault-load`` (0.8) x the 1-replica
+   rate with client retries on, so that the survivor alone has room for the load (how a
+   deployment is sized for the loss of a replica; the overload run above is where refusals are
+   measured); one replica is SIGKILLed halfway: requests that failed for the
    client, and from nginx's access log when the balancer stopped sending to the
    dead replica (passive checks: ``max_fails=1 fail_timeout=5s``, so it is
    tried again every 5 s, and each such try is retried on the live one).
@@ -445,7 +447,7 @@ def run_all(args: argparse.Namespace, log: Callable[[str], None]) -> dict[str, A
                 timeout_s=args.timeout_s,
                 retries=args.retries,
             )
-            rate = max(args.fault_load * rate_2, 0.5)
+            rate = max(args.fault_load * rate_1, 0.5)
             victim = replicas[1]
             log(
                 f"fault: 2 replicas, {rate:.1f} req/s, SIGKILL one at {args.duration_s / 2:g} s, "
@@ -534,7 +536,7 @@ def run_external(args: argparse.Namespace, log: Callable[[str], None]) -> dict[s
     dead = set(args.dead_upstreams.split(","))
     for spec in args.fault:
         name, command = spec.split("=", 1)
-        rate = max(args.fault_load * rate_2, 0.5)
+        rate = max(args.fault_load * rate_1, 0.5)
         caller = Caller(args.transport, args.http, args.grpc, points, timeout_s=args.timeout_s, retries=args.retries)
         worker: list[threading.Thread] = []
 
@@ -706,8 +708,9 @@ def main(argv: list[str]) -> int:
     parser.add_argument(
         "--fault-load",
         type=float,
-        default=0.5,
-        help="fault runs: offered rate = this x the 2-replica rate (above the 1 : 2 ratio the survivor is overloaded)",
+        default=0.8,
+        help="fault runs: offered rate = this x the 1-replica rate (above 1 the survivor is overloaded and refuses "
+        "plans, which the client's retries may not outlast)",
     )
     parser.add_argument("--timeout-s", type=float, default=30.0, help="per-request timeout, s")
     parser.add_argument("--transport", choices=("grpc", "rest"), default="grpc")
