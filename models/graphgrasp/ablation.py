@@ -1,7 +1,7 @@
 """GraphGrasp's ablation in the manner of the paper's Table 3: each variant trained alike, side by side.
 
-    python -m models.graphgrasp.ablation --train data/graphgrasp/v1/train.npz \\
-        --test data/graphgrasp/v1/held_out.npz --out runs/graphgrasp/ablation --epochs 12 \\
+    python -m models.graphgrasp.ablation --train data/graphgrasp/n1024/train.npz \\
+        --test data/graphgrasp/n1024/held_out.npz --out runs/graphgrasp/ablation --epochs 12 \\
         [--variants full,no_local_global,no_graph_transformer,no_multi_metric] [--seed 0] [--threads 1]
 
 Variants (``VARIANTS``): the network as shipped (L, G and E), without the local-global embedding
@@ -14,7 +14,7 @@ and resumes there, so variants can be trained by separate invocations side by si
 table: ``ablation.json`` and ``ablation.md`` in ``--out``.
 
 The table gives the last epoch's held-out metrics and, because one epoch's executed-point AUC
-moves by several points from the next (748 executed points on the held-out blobs), the mean and
+moves by several points from the next (~750 executed points on the held-out blobs), the mean and
 standard deviation of the last ``--tail`` epochs' values too: a difference between variants
 inside that spread is not one.
 """

@@ -426,6 +426,8 @@ def export(
         "loss_weights": log["loss_weights"],
         "net_config": log["net_config"],  # as trained (an export may keep another K of grasp nodes)
         "train_scenes": log["data"]["train"]["scenes"],
+        # the points a training scene stores: more than the network's N gives a fresh draw of N each epoch
+        "train_points_per_scene": log["data"]["train"]["params"]["num_points"],
         "train_families": log["data"]["train"]["families"],
         "held_out_scenes": test_meta["scenes"],
         "command": log["command"],
@@ -474,6 +476,12 @@ def model_card_markdown(card: dict[str, Any]) -> str:
         )
         if not kept
     ]
+    stored_points = trained.get("train_points_per_scene")
+    stored = (
+        f"; each training pile stores {stored_points} and every epoch draws {cfg['num_points']} of them afresh"
+        if stored_points and stored_points > cfg["num_points"]
+        else ""
+    )
     ablated = f"\nAn ablation (Table 3): without {' and '.join(dropped)}." if dropped else ""
     held_row = " | ".join(
         [
@@ -502,7 +510,7 @@ angle ({cfg["num_angles"]} bins), depth ({len(cfg["depths"])} bins) and opening.
   candidates valued by executed trials where one ran and by the paper's multi-metric S elsewhere).
 - Held out: {trained["held_out_scenes"]} piles of the family {", ".join(card["metrics"]["held_out_families"])},
   which no training scene holds.
-- Input: {cfg["num_points"]} points drawn at random from the crop (table frame) `{crop}`.
+- Input: {cfg["num_points"]} points drawn at random from the crop (table frame) `{crop}`{stored}.
 
 ## Network
 {card["parameters"]:,} parameters (the paper: {card["paper_parameters"]:,}); k = {cfg["neighbors"]},
