@@ -23,6 +23,7 @@ from models.graphgrasp import dataset as ds
 from models.graphgrasp.network import approach_views
 from models.graphgrasp.train import (
     SHIPPED_DIRECTORY,
+    SceneScores,
     TrainConfig,
     export,
     load_checkpoint,
@@ -371,8 +372,35 @@ def test_the_ablation_trains_each_variant_alike_and_tabulates_them(files: dict[s
         # an untrained network's nodes may miss every labelled object point of the one held-out scene
         assert isinstance(row["held_out"]["graspable_node_points"], int)
     assert any(row["held_out"]["graspable_node_points"] > 0 for row in rows.values())
+    for name, row in rows.items():
+        assert row["intervals"]["rounds"] == 1000
+        assert (row["intervals"]["top1_executed_success_minus_full_ci"] is None) == (name == "full")
     markdown = (tmp_path / "ablation.md").read_text()
     assert sum(line.startswith("|") for line in markdown.splitlines()) == 2 + len(rows)
     assert "no_graph_transformer" in markdown
     with pytest.raises(SystemExit):
         ablation.main([*common, "--variants", "no_such_thing"])
+
+
+def test_scene_bootstrap_intervals_and_paired_differences() -> None:
+    """A ranker that orders every scene's points right against one that orders them at random:
+    the paired difference's interval excludes 0, a variant equal to full differs by exactly 0."""
+    rng = np.random.default_rng(0)
+    perfect, noisy = [], []
+    for _ in range(40):
+        success = rng.random(12) < 0.5
+        graspable = rng.random(30) < 0.4
+        perfect.append(
+            SceneScores(success + 0.1 * rng.random(12), success, graspable + 0.1 * rng.random(30), graspable)
+        )
+        noisy.append(SceneScores(rng.random(12), success, rng.random(30), graspable))
+    intervals = ablation.scene_bootstrap({"full": perfect, "no_graph_transformer": noisy, "same": perfect}, 200)
+    assert (
+        intervals["full"]["score_auc_executed_ci"][0] > 0.99
+        and intervals["full"]["score_auc_executed_minus_full_ci"] is None
+    )
+    low, high = intervals["no_graph_transformer"]["score_auc_graspable_minus_full_ci"]
+    assert high < 0 and 0.3 < -low < 0.7  # about the gap between an AUC of 1 and one of 0.5
+    assert intervals["same"]["top1_executed_success_minus_full_ci"] == [0.0, 0.0]
+    with pytest.raises(ValueError, match="same held-out scenes"):
+        ablation.scene_bootstrap({"full": perfect, "other": noisy[:10]}, 10)

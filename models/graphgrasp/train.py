@@ -181,16 +181,53 @@ def _write_json(obj: Any, path: Path) -> None:
     _atomic(path, lambda tmp: tmp.write_text(json.dumps(obj, indent=2) + "\n"))
 
 
+@dataclass(frozen=True)
+class SceneScores:
+    """One held-out scene's grasp scores where its labels can judge them."""
+
+    executed_score: np.ndarray  # S at the points an executed grasp touched
+    executed_success: np.ndarray  # bool, whether that grasp held
+    node_score: np.ndarray  # S at the object-graph nodes on labelled object points
+    node_graspable: np.ndarray  # bool, whether the point's best grasp is a positive
+
+
+def ranking_metrics(scenes: Sequence[SceneScores]) -> dict[str, Any]:
+    """How well S ranks, over ``scenes``: the AUC at the executed points (successes against
+    failures), per scene whether its top executed point held, and the AUC over the labelled
+    object nodes (graspable or not). An AUC without both classes is None."""
+    executed_score = np.concatenate([s.executed_score for s in scenes]) if scenes else np.zeros(0)
+    executed_success = np.concatenate([s.executed_success for s in scenes]) if scenes else np.zeros(0, bool)
+    top1 = [bool(s.executed_success[np.argmax(s.executed_score)]) for s in scenes if len(s.executed_score)]
+    node_score = np.concatenate([s.node_score for s in scenes]) if scenes else np.zeros(0)
+    node_graspable = np.concatenate([s.node_graspable for s in scenes]) if scenes else np.zeros(0, bool)
+    score_auc = auc(executed_score, executed_success)
+    graspable_auc = auc(node_score, node_graspable)
+    return {
+        "executed_points": len(executed_score),
+        "executed_success_rate": float(executed_success.mean()) if len(executed_success) else None,
+        "score_auc_executed": None if np.isnan(score_auc) else score_auc,
+        "graspable_node_points": len(node_score),
+        "score_auc_graspable": None if np.isnan(graspable_auc) else graspable_auc,
+        "top1_executed_success": float(np.mean(top1)) if top1 else None,
+        "scenes_with_executed_points": len(top1),
+    }
+
+
 @torch.no_grad()
 def evaluate(
-    net: GraphGrasp, data: SceneSet, batch_size: int = 4, score_labels: str = "multi_metric"
+    net: GraphGrasp,
+    data: SceneSet,
+    batch_size: int = 4,
+    score_labels: str = "multi_metric",
+    per_scene: list[SceneScores] | None = None,
 ) -> dict[str, Any]:
-    """Held-out metrics (the module docstring's): loss terms, mask accuracy / IoU, executed-point ranking."""
+    """Held-out metrics (the module docstring's): loss terms, mask accuracy / IoU, and
+    ``ranking_metrics``; ``per_scene``, when given, receives each scene's ``SceneScores`` in
+    the file's order (for intervals by resampling scenes)."""
     net.eval()
     terms: dict[str, float] = {}
     correct = intersection = union = points_seen = 0
-    scores, successes, top1 = [], [], []
-    node_scores, node_graspable = [], []
+    scenes: list[SceneScores] = []
     draw = np.random.default_rng(0)  # the same points of every scene at every epoch
     for rows in _batches(np.arange(len(data)), batch_size):
         points, labels, arrays = data.batch(rows, draw)
@@ -205,32 +242,28 @@ def evaluate(
         union += int((predicted | truth).sum())
         # S per input point as GraphGraspInference serves it: at the object-graph nodes, 0 elsewhere
         grasp_score = torch.zeros_like(out.object_logits).scatter(1, out.object_index, out.node_grasp_score).numpy()
-        # the object points among the nodes with a label: does S tell those with a positive grasp?
         nodes = out.object_index.numpy()
+        # the object points among the nodes with a label: does S tell those with a positive grasp?
         labelled = np.take_along_axis(arrays["score_valid"] & arrays["object_mask"], nodes, axis=1)
-        node_scores.append(out.node_grasp_score.numpy()[labelled])
-        node_graspable.append(np.take_along_axis(arrays["pose_valid"], nodes, axis=1)[labelled])
-        executed, success = arrays["executed"], arrays["success"]
+        graspable = np.take_along_axis(arrays["pose_valid"], nodes, axis=1)
+        node_score = out.node_grasp_score.numpy()
         for scene in range(len(rows)):
-            where = np.flatnonzero(executed[scene])
-            scores.append(grasp_score[scene, where])
-            successes.append(success[scene, where])
-            if len(where):
-                top1.append(bool(success[scene, where[np.argmax(grasp_score[scene, where])]]))
-    executed_scores, executed_success = np.concatenate(scores), np.concatenate(successes)
-    score_auc = auc(executed_scores, executed_success)  # NaN without both a success and a failure
-    graspable_auc = auc(np.concatenate(node_scores), np.concatenate(node_graspable))
+            where = np.flatnonzero(arrays["executed"][scene])
+            scenes.append(
+                SceneScores(
+                    executed_score=grasp_score[scene, where],
+                    executed_success=arrays["success"][scene, where],
+                    node_score=node_score[scene][labelled[scene]],
+                    node_graspable=graspable[scene][labelled[scene]],
+                )
+            )
+    if per_scene is not None:
+        per_scene.extend(scenes)
     return {
         "loss": {k: v / len(data) for k, v in terms.items()},
         "mask_accuracy": correct / points_seen,
         "mask_iou": intersection / union if union else None,
-        "executed_points": len(executed_scores),
-        "executed_success_rate": float(executed_success.mean()) if len(executed_success) else None,
-        "score_auc_executed": None if np.isnan(score_auc) else score_auc,
-        "graspable_node_points": int(sum(len(v) for v in node_scores)),
-        "score_auc_graspable": None if np.isnan(graspable_auc) else graspable_auc,
-        "top1_executed_success": float(np.mean(top1)) if top1 else None,
-        "scenes_with_executed_points": len(top1),
+        **ranking_metrics(scenes),
         "scenes": len(data),
     }
 
