@@ -34,7 +34,15 @@ import torch
 
 from models.graphgrasp.dataset import command_line, network_config
 from models.graphgrasp.network import GraphGraspConfig
-from models.graphgrasp.train import SceneScores, TrainConfig, evaluate, load_scenes, ranking_metrics, train
+from models.graphgrasp.train import (
+    SceneScores,
+    TrainConfig,
+    add_training_arguments,
+    evaluate,
+    load_scenes,
+    ranking_metrics,
+    train,
+)
 
 
 @dataclass(frozen=True)
@@ -179,17 +187,11 @@ def markdown(rows: list[dict[str, Any]], settings: dict[str, Any]) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     parser = command_line("python -m models.graphgrasp.ablation", __doc__)
-    d = TrainConfig()
     parser.add_argument("--train", type=Path, required=True, help="training-family scenes (.npz)")
     parser.add_argument("--test", type=Path, required=True, help="held-out-family scenes (.npz)")
     parser.add_argument("--out", type=Path, required=True, help="folder of the variants' runs and the table")
     parser.add_argument("--variants", default=",".join(VARIANTS), help=f"comma-separated, of {', '.join(VARIANTS)}")
-    parser.add_argument("--config-json", help="GraphGraspConfig overrides every variant starts from")
-    parser.add_argument("--epochs", type=int, default=d.epochs)
-    parser.add_argument("--batch-size", type=int, default=d.batch_size)
-    parser.add_argument("--lr", type=float, default=d.lr)
-    parser.add_argument("--seed", type=int, default=d.seed)
-    parser.add_argument("--threads", type=int, default=1, help="torch threads")
+    add_training_arguments(parser)  # --config-json is what every variant starts from
     parser.add_argument("--tail", type=int, default=3, help="epochs the spread column averages")
     parser.add_argument("--bootstrap", type=int, default=1000, help="resamplings of the held-out scenes")
     parser.add_argument("--quiet", action="store_true", help="no progress bars")

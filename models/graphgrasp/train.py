@@ -33,6 +33,7 @@ afresh every epoch (``SceneSet.subset``; the held-out metrics on one fixed draw)
 
 from __future__ import annotations
 
+import argparse
 import json
 import os
 import shlex
@@ -572,18 +573,24 @@ Random clouds, exact rule: largest difference {worst:.1e}. Held-out scenes, the 
 """
 
 
-def main(argv: list[str] | None = None) -> int:
-    parser = command_line("python -m models.graphgrasp.train", __doc__)
+def add_training_arguments(parser: argparse.ArgumentParser) -> None:
+    """The network and optimiser options every training command here takes (``TrainConfig``'s defaults)."""
     d = TrainConfig()
-    parser.add_argument("--train", type=Path, required=True, help="training-family scenes (.npz)")
-    parser.add_argument("--test", type=Path, required=True, help="held-out-family scenes (.npz)")
-    parser.add_argument("--out", type=Path, required=True, help="run folder (checkpoint, log.json)")
     parser.add_argument("--config-json", help="GraphGraspConfig overrides: JSON text or a JSON file")
     parser.add_argument("--epochs", type=int, default=d.epochs)
     parser.add_argument("--batch-size", type=int, default=d.batch_size, help="scenes a step")
     parser.add_argument("--lr", type=float, default=d.lr)
     parser.add_argument("--seed", type=int, default=d.seed)
     parser.add_argument("--threads", type=int, default=1, help="torch threads")
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = command_line("python -m models.graphgrasp.train", __doc__)
+    d = TrainConfig()
+    parser.add_argument("--train", type=Path, required=True, help="training-family scenes (.npz)")
+    parser.add_argument("--test", type=Path, required=True, help="held-out-family scenes (.npz)")
+    parser.add_argument("--out", type=Path, required=True, help="run folder (checkpoint, log.json)")
+    add_training_arguments(parser)
     parser.add_argument(
         "--score-labels",
         choices=SCORE_LABELS,
