@@ -261,9 +261,8 @@ def test_ablated_networks_keep_the_outputs_equivariance_and_export_parity(
     assert not check_output_parity(net, tmp_path / "ablated", feed, batch_sizes=(1, 3), rule=EXACT_BUT_TIES).failures
 
 
-def test_the_ablation_switches_leave_the_shipped_network_as_it_was() -> None:
-    # the default config builds every module in the order it did before the switches existed,
-    # so a seed's initial weights, and the shipped card's config, are unchanged
+def test_a_config_without_the_switches_is_the_full_network_and_the_ablations_are_smaller() -> None:
+    # a card written before the switches existed (the shipped v1's) reads as the full network
     assert GraphGraspConfig.from_dict({k: v for k, v in SMALL.to_dict().items() if k not in ABLATIONS[2]}) == SMALL
     assert parameter_count(GraphGrasp(GraphGraspConfig(local_global=False))) == 206_848
     assert parameter_count(GraphGrasp(GraphGraspConfig(graph_transformer=False))) == 215_104
