@@ -209,6 +209,8 @@ def main(argv: list[str] | None = None) -> int:
     rows: list[dict[str, Any]] = []
     log: dict[str, Any] = {}
     scenes: dict[str, list[SceneScores]] = {}
+    # the switches change no label field, so one read of the held-out file serves every variant
+    held_out = load_scenes(args.test, base_net, "held_out")
     for name in names:
         net_config, train_config = VARIANTS[name].configs(base_net, base_train)
         net, log = train(
@@ -223,7 +225,7 @@ def main(argv: list[str] | None = None) -> int:
         rows.append(summarise(name, log, args.tail))
         # the last epoch's network once more, keeping each scene's scores for the intervals
         scenes[name] = []
-        evaluate(net, load_scenes(args.test, net_config, "held_out"), per_scene=scenes[name])
+        evaluate(net, held_out, per_scene=scenes[name])
     intervals = scene_bootstrap(scenes, args.bootstrap, args.seed)
     for row in rows:
         row["intervals"] = intervals[row["variant"]]

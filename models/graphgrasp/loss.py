@@ -140,7 +140,7 @@ def graphgrasp_loss(
         graspable = _at(labels.pose_valid, nodes).to(output.node_grasp_score.dtype)
         score = output.node_grasp_score.clamp(GRASPABLE_EPS, 1.0 - GRASPABLE_EPS)  # S is a sigmoid already
         grasp = masked_mean(F.binary_cross_entropy(score, graspable, reduction="none"), score_valid)
-        level = (output.node_hop_level * 0.0).sum()  # not trained; a zero with the graph's gradient path
+        level = output.node_hop_level.new_zeros(())  # not trained
     else:
         grasp = _huber(output.node_grasp_score, _at(labels.grasp_score, nodes), score_valid)
         level = _huber(

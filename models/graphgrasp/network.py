@@ -103,8 +103,8 @@ PAPER_PARAMETERS = 3_200_000  # Sec. 4.3, Table 2: GraphGrasp's size as the pape
 class GraphGraspConfig:
     """Architecture, sized for training on one CPU thread; the paper's values are noted."""
 
-    # Sized for a plan on two CPU cores (the paper: a GPU). At N = 2,048, k = 32 one onnxruntime
-    # run took ~0.5 s on the loaded 2-core VM; these sizes ~0.1 s (the card has the figure).
+    # Sized for a plan on two CPU cores (the paper: a GPU): the cost grows with N and k (the kNN
+    # distance blocks and the gathers over each point's 2k nearest); the card times this N and the paper's.
     num_points: int = 1024  # N, the input cloud (the paper: 15,000)
     # Network units per metre: coordinates enter the MLPs in decimetres, so a table-top
     # scene spans a few units. In metres the centimetre steps that tell a box from the

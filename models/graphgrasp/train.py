@@ -196,11 +196,13 @@ def ranking_metrics(scenes: Sequence[SceneScores]) -> dict[str, Any]:
     """How well S ranks, over ``scenes``: the AUC at the executed points (successes against
     failures), per scene whether its top executed point held, and the AUC over the labelled
     object nodes (graspable or not). An AUC without both classes is None."""
-    executed_score = np.concatenate([s.executed_score for s in scenes]) if scenes else np.zeros(0)
-    executed_success = np.concatenate([s.executed_success for s in scenes]) if scenes else np.zeros(0, bool)
+
+    def joined(field: str, dtype: type) -> np.ndarray:
+        return np.concatenate([np.zeros(0, dtype), *(getattr(s, field) for s in scenes)])
+
+    executed_score, executed_success = joined("executed_score", float), joined("executed_success", bool)
+    node_score, node_graspable = joined("node_score", float), joined("node_graspable", bool)
     top1 = [bool(s.executed_success[np.argmax(s.executed_score)]) for s in scenes if len(s.executed_score)]
-    node_score = np.concatenate([s.node_score for s in scenes]) if scenes else np.zeros(0)
-    node_graspable = np.concatenate([s.node_graspable for s in scenes]) if scenes else np.zeros(0, bool)
     score_auc = auc(executed_score, executed_success)
     graspable_auc = auc(node_score, node_graspable)
     return {
