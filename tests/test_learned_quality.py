@@ -15,7 +15,7 @@ from service.core.params import PlanOptions, SampleParams, ScoreParams
 from service.core.transform import Transform
 from service.pipeline.learned_quality import CROP, CropParams, closing_region_points, expected_quality, input_name
 from service.pipeline.run import plan
-from service.runtime.model_slots import REPO_MODELS_DIR, LoadedModels
+from service.runtime.model_slots import MODEL_SLOTS, REPO_MODELS_DIR, LoadedModels
 from service.runtime.onnx_model import OnnxModel
 from service.scenes import synthetic
 
@@ -218,7 +218,8 @@ def test_scorers_through_the_real_server(server, rest_client, grpc_client, scene
             [g["score"] for g in grpc_response["grasps"]], abs=1e-5
         )
     default = rest_client.plan(scene_points, {"seed": 1})  # the server loads the executed-success model
-    assert default["versions"]["scorer"] == "success" and default["versions"]["success_model"] == "success_mlp/v2"
+    assert default["versions"]["scorer"] == "success"
+    assert default["versions"]["success_model"] == MODEL_SLOTS["success_model"].default
     assert "grasp_quality" in default["versions"]
     for client in (rest_client, grpc_client):
         with pytest.raises(PlanError) as error:

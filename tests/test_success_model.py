@@ -5,7 +5,7 @@
 - ``models.success_mlp.train`` trains on a synthetic trials file, exports a model
   the server's loader takes, whose onnxruntime output matches torch, and which
   has learnt what the synthetic labels depend on;
-- the shipped ``success_mlp/v2`` card's metrics and threshold, and its parity on
+- the shipped success model's (the slot's default) card metrics and threshold, and its parity on
   features built from a real plan;
 - the scorer in the pipeline: it ranks by p_success, declines below the card's
   default, and is the request's error on a server without the model; end to end
@@ -40,7 +40,7 @@ from service.pipeline.success_features import (
     fingertip_tapers,
     predict_success,
 )
-from service.runtime.model_slots import REPO_MODELS_DIR, LoadedModels, load_models
+from service.runtime.model_slots import MODEL_SLOTS, REPO_MODELS_DIR, LoadedModels, load_models
 from service.runtime.onnx_model import OnnxModel
 
 SUCCESS = ScoreParams(scorer="success")
@@ -144,8 +144,9 @@ def test_a_model_reads_the_features_its_card_names() -> None:
     assert np.allclose(predict_success(model, rows), np.clip(expected, 0, 1), atol=1e-6)
 
 
-def _synthetic_trials(path: Path, rng: np.random.Generator, n_objects: int, family: str) -> None:
-    """Trials whose success depends on the approach: p = 0.9 straight down, 0.2 from the side."""
+def _synthetic_trials(path: Path, rng: np.random.Generator, n_objects: int, *families: str) -> None:
+    """Trials whose success depends on the approach: p = 0.9 straight down, 0.2 from the side.
+    The objects are dealt to ``families`` in turn."""
     per_object, n = 24, 24 * n_objects
     features = rng.uniform(0, 1, (n, len(FEATURE_NAMES))).astype(np.float32)
     down = features[:, FEATURE_NAMES.index("approach_down")]
@@ -158,20 +159,21 @@ def _synthetic_trials(path: Path, rng: np.random.Generator, n_objects: int, fami
         analytic_score=rng.uniform(0, 1, n).astype(np.float32),  # says nothing about success here
         view_index=np.tile(np.repeat(np.arange(4), per_object // 4), n_objects),
         object_index=np.repeat(np.arange(n_objects), per_object),
-        object_names=np.array([f"family/{family}/{i:04d}" for i in range(n_objects)]),
-        object_family=np.array([family] * n_objects),
+        object_names=np.array([f"family/{families[i % len(families)]}/{i:04d}" for i in range(n_objects)]),
+        object_family=np.array([families[i % len(families)] for i in range(n_objects)]),
         narrowest_width=np.full(n_objects, 0.03, np.float32),
     )
 
 
 def test_the_success_mlp_trains_exports_and_the_server_loader_reads_what_it_learnt(tmp_path: Path) -> None:
     rng = np.random.default_rng(5)
-    _synthetic_trials(tmp_path / "train.npz", rng, 40, "convex_hull")
+    _synthetic_trials(tmp_path / "train.npz", rng, 40, "convex_hull", "superquadric")
     _synthetic_trials(tmp_path / "test.npz", rng, 10, "blob")
     out = tmp_path / "v1"
     metrics = success_train.main(
         ["--train", str(tmp_path / "train.npz"), "--test", str(tmp_path / "test.npz"), "--export", str(out)]
         + ["--epochs", "300", "--lr", "0.01", "--report", str(tmp_path / "report.json")]
+        + ["--cross-family", "--compare", str(SHIPPED)]
     )
     assert metrics == 0
     report = json.loads((tmp_path / "report.json").read_text())
@@ -179,6 +181,15 @@ def test_the_success_mlp_trains_exports_and_the_server_loader_reads_what_it_lear
     # The labels depend on the approach only: the network finds it, the analytic score cannot.
     assert held_out["success_mlp"]["auc"] > 0.75 and held_out["analytic"]["auc"] < 0.65
     assert 0.0 <= report["default_min_p_success"] <= 1.0
+    # Each training family left out in turn: the approach rule holds in both, so either is learnt
+    # from the other; every offered trial of the family is scored once.
+    cross = report["cross_family"]
+    assert sorted(cross) == ["convex_hull", "superquadric"]
+    assert sum(m["success_mlp"]["trials"] for m in cross.values()) == 40 * 24
+    assert all(m["success_mlp"]["auc"] > 0.75 and m["analytic"]["auc"] < 0.65 for m in cross.values())
+    # a model exported before, on the same held-out rows (it never saw these labels)
+    compared = report["held_out_family_compare"][str(SHIPPED)]
+    assert compared["trials"] == held_out["success_mlp"]["trials"] and 0.0 <= compared["brier"] <= 1.0
     # the held-out calibration by grasp opening covers every offered trial once
     by_opening = report["held_out_by_opening"]
     assert sum(row["trials"] for row in by_opening["offered"]) == held_out["success_mlp"]["trials"]
@@ -192,11 +203,13 @@ def test_the_success_mlp_trains_exports_and_the_server_loader_reads_what_it_lear
     p = predict_success(model, rows)
     assert p[1] > p[0] + 0.3, p
     assert (out / "reliability.png").stat().st_size > 0
-    assert "held out family" in (out / "MODEL_CARD.md").read_text()
+    card = (out / "MODEL_CARD.md").read_text()
+    assert "held out family" in card and "| superquadric | 20 |" in card and "(exported before)" in card
 
 
 # The shipped model --------------------------------------------------------------------
-SHIPPED = REPO_MODELS_DIR / "success_mlp" / "v2"
+SHIPPED_NAME = MODEL_SLOTS["success_model"].default
+SHIPPED = REPO_MODELS_DIR / SHIPPED_NAME
 # The model before the tapers: 11 of the features, read by name from its card.
 BEFORE_TAPERS = REPO_MODELS_DIR / "success_mlp" / "v1"
 
@@ -217,11 +230,11 @@ def test_the_shipped_card_matches_its_graph_and_its_network_on_a_real_plan() -> 
 
 
 def test_the_success_scorer_ranks_by_p_success_and_declines_below_the_cards_default() -> None:
-    models = load_models({"success_model": "success_mlp/v2"})
+    models = load_models({"success_model": SHIPPED_NAME})
     result = plan(table_scene(), PlanOptions(score=SUCCESS), models=models)
     p = result.grasps.p_success
     assert len(p) > 0 and ((p > 0) & (p <= 1)).all() and (np.diff(p) <= 1e-7).all()
-    assert result.versions["success_model"] == "success_mlp/v2" and "score.success" in result.timings_ms
+    assert result.versions["success_model"] == SHIPPED_NAME and "score.success" in result.timings_ms
     assert "grasp_success" not in result.versions  # the calibration gave this plan nothing
     # The card's default applies when the request sets none: an object is declined exactly when
     # its best p_success is below it.
@@ -274,7 +287,7 @@ def test_the_success_scorer_on_both_transports(server: LocalServer) -> None:
         for response in responses:
             p = [g["p_success"] for g in response["grasps"]]
             assert p and all(0.0 < v <= 1.0 for v in p) and all(a >= b for a, b in zip(p, p[1:])), p
-            assert response["versions"]["success_model"] == "success_mlp/v2"
+            assert response["versions"]["success_model"] == SHIPPED_NAME
         assert [g["p_success"] for g in responses[0]["grasps"]] == [g["p_success"] for g in responses[1]["grasps"]]
         for client in (rest, grpc_):  # an unknown scorer names the field and what is known
             with pytest.raises(PlanError) as error:

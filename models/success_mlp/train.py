@@ -29,7 +29,14 @@ analytic veto it keeps) on objects that fit the opening:
 - on the held-out family, the calibration by grasp opening (``held_out_by_opening``:
   per opening bin, the observed success against both mean predictions, over the
   offered trials and over each view's first-ranked): whether grasps at the limit of
-  the opening hold as often as predicted.
+  the opening hold as often as predicted;
+- with ``--cross-family``, each training family held out in turn (``cross_family``):
+  the network fitted on the other families alone (their own validation objects
+  pick the epoch) and scored on every offered trial of the one left out. One
+  held-out family is one draw of what "a family nobody trained on" means; this
+  gives one per training family;
+- with ``--compare MODEL_DIR`` (repeatable), an exported model (a shipped one)
+  scored on the same held-out rows, on the features its card names.
 The reliability diagram on the held-out family goes into ``reliability.png``.
 
 Decline default: on the validation objects, per view, the grasp the model ranks
@@ -71,8 +78,9 @@ from models.pointnet_grasp.trials import fits_opening
 from models.success_mlp.network import HIDDEN, Probability, SuccessMLP
 from service.core.gripper import BAXTER_ELECTRIC
 from service.core.params import METRIC_NAMES
-from service.pipeline.success_features import FEATURE_NAMES
+from service.pipeline.success_features import FEATURE_NAMES, predict_success
 from service.runtime.model_slots import REPO_MODELS_DIR
+from service.runtime.onnx_model import OnnxModel
 from service.runtime.success import CALIBRATION_FILE, load_calibration, p_success
 
 LATENCY_BATCH = 256  # force-closure candidates of a plan of the standard scene, in round numbers
@@ -91,7 +99,12 @@ class TrialRows:
     view: np.ndarray  # one id per (object, view)
     object_index: np.ndarray
     object_names: np.ndarray
-    families: np.ndarray
+    families: np.ndarray  # per object
+
+    @property
+    def row_families(self) -> np.ndarray:
+        """(M,) each trial's family."""
+        return self.families[self.object_index]
 
     @classmethod
     def load(cls, path: Path) -> TrialRows:
@@ -167,6 +180,12 @@ ABLATIONS: dict[str, tuple[str, tuple[str, ...]]] = {
         "without the two tapers",
         tuple(n for n in FEATURE_NAMES if not n.startswith("taper")),
     ),
+    # Heights above the table in metres are a family's sizes as much as the grasp's pose:
+    # without them, only the depth below the object's top (below_top) says where the grasp is.
+    "held_out_family_without_heights": (
+        "without the two heights (grasp centre, object top)",
+        tuple(n for n in FEATURE_NAMES if n not in ("height", "object_top")),
+    ),
 }
 
 
@@ -211,6 +230,36 @@ def by_opening(
             }
         )
     return rows
+
+
+def cross_family(
+    data: TrialRows, is_val: np.ndarray, analytic_p: np.ndarray, args: argparse.Namespace
+) -> dict[str, dict[str, Any]]:
+    """Per training family: the network and each ablation fitted on the other families (their
+    validation objects pick the epoch), evaluated on all of its offered trials, beside the
+    calibrated analytic score there."""
+    family = data.row_families
+    results: dict[str, dict[str, Any]] = {}
+    for left_out in sorted(set(family.tolist())):
+        others = (family != left_out) & data.force_closure
+        fit_rows, val_rows = others & ~is_val, others & is_val
+        test = (family == left_out) & data.offered
+        if not fit_rows.any() or not val_rows.any() or not test.any():
+            continue  # a single family, or nothing of it the scorer would rank
+        y, view = data.success[test], data.view[test]
+        variants = {"full": ("all features", FEATURE_NAMES), **ABLATIONS}
+        scores: dict[str, Any] = {}
+        for key, (_, names) in variants.items():
+            X = data.features[:, [FEATURE_NAMES.index(n) for n in names]]
+            net, info = fit_network(X[fit_rows], data.success[fit_rows], X[val_rows], data.success[val_rows], args)
+            scores[key] = scored(predict(net, X[test]), y, view) | {"best_epoch": info["best_epoch"]}
+        results[left_out] = {
+            "objects": int(len(np.unique(data.object_index[test]))),
+            "success_mlp": scores.pop("full"),
+            "analytic": calibration_metrics(analytic_p[test], y) | {"top1": top1(data.analytic_score[test], y, view)},
+            "ablations": scores,
+        }
+    return results
 
 
 def train(args: argparse.Namespace) -> dict[str, Any]:
@@ -273,8 +322,18 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
             ),
         }
         metrics["held_out_family_trials"] = int(test.offered.sum())
+        metrics["held_out_family_compare"] = {
+            str(path): scored(
+                predict_success(OnnxModel(path), test.features).astype(np.float64)[test.offered],
+                test.success[test.offered],
+                test.view[test.offered],
+            )
+            for path in args.compare
+        }
         metrics["test_families"] = sorted(set(test.families.tolist()))
     metrics["train_families"] = sorted(set(data.families.tolist()))
+    if args.cross_family:
+        metrics["cross_family"] = cross_family(data, is_val, analytic_p(data), args)
     metrics["objects"] = {
         "fit": int(len(data.object_names) - len(validation)),
         "validation": int(len(validation)),
@@ -388,6 +447,30 @@ def model_card(card: dict[str, Any], metrics: dict[str, Any], args: argparse.Nam
         if key in metrics
     ]
     lines += [
+        _row(f"`{Path(path).parent.name}/{Path(path).name}` (exported before), held-out family", m)
+        for path, m in metrics.get("held_out_family_compare", {}).items()
+    ]
+    if metrics.get("cross_family"):
+        lines += [
+            "",
+            "Each training family left out in turn (`--cross-family`): fitted on the others, scored on every "
+            "offered trial of the one left out (the analytic score's calibration saw every training family; its "
+            "AUC and top-1 are its ranking's). AUC, then top-1 success:",
+            "",
+            "| family left out | objects | trials | success | success_mlp | "
+            + " | ".join(label for label, _ in ABLATIONS.values())
+            + " | analytic |",
+            "|---|---:|---:|---:|---|" + "---|" * len(ABLATIONS) + "---|",
+        ]
+        for name, m in metrics["cross_family"].items():
+            mlp = m["success_mlp"]
+            cells = [mlp, *(m["ablations"][key] for key in ABLATIONS), m["analytic"]]
+            lines.append(
+                f"| {name} | {m['objects']} | {mlp['trials']} | {_pct(mlp['success_rate'])} | "
+                + " | ".join(f"{c['auc']:.3f}, {_pct(c['top1']['success'])}" for c in cells)
+                + " |"
+            )
+    lines += [
         "",
         "Declining the first-ranked grasp of a view below a threshold, validation objects:",
         "",
@@ -432,13 +515,32 @@ def main(argv: list[str] | None = None) -> int:
         help="the card's decline threshold; unset: the validation objects' threshold table picks it",
     )
     parser.add_argument("--report", type=Path, default=None, help="also write the metrics as JSON here")
+    parser.add_argument(
+        "--cross-family", action="store_true", help="also fit without each training family and score on it"
+    )
+    parser.add_argument(
+        "--compare",
+        type=Path,
+        action="append",
+        default=[],
+        metavar="MODEL_DIR",
+        help="an exported success model to score on the same held-out trials (repeatable)",
+    )
     args = parser.parse_args(argv)
     args.command = "python -m models.success_mlp.train " + " ".join(argv if argv is not None else sys.argv[1:])
     metrics = train(args)
     if args.report is not None:
         args.report.parent.mkdir(parents=True, exist_ok=True)
         args.report.write_text(json.dumps(metrics, indent=2) + "\n")
-    keys = ("fit", "validation", "held_out_family", *ABLATIONS, "held_out_by_opening")
+    keys = (
+        "fit",
+        "validation",
+        "held_out_family",
+        *ABLATIONS,
+        "held_out_family_compare",
+        "held_out_by_opening",
+        "cross_family",
+    )
     shown = {k: metrics[k] for k in keys if k in metrics}
     print(json.dumps(shown | {"default_min_p_success": metrics["default_min_p_success"]}, indent=2))
     return 0
