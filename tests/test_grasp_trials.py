@@ -9,6 +9,7 @@ import json
 import math
 
 import numpy as np
+import pybullet
 import pytest
 import trimesh
 from scipy.spatial.transform import Rotation
@@ -72,6 +73,10 @@ def test_a_tiny_executed_trial_run_labels_every_trial_and_resumes(tmp_path) -> N
     assert np.allclose(data["features"][:, FEATURE_NAMES.index("approach_down")], data["approach_z"], atol=1e-6)
     assert data["class_probabilities"].shape == (m, 5) and (data["observed_count"] >= 0).all()
     assert data["object_family"].tolist() == ["convex_hull"] and 0.0 < data["narrowest_width"][0] < 0.2
+    # the mass the cell gave the object, from its convex pieces' volume
+    (spec,) = trials.choose_objects(("convex_hull",), 1, tmp_path / "cache")
+    assert data["object_mass"][0] == pytest.approx(assets.object_mass(spec, tmp_path / "cache"), rel=1e-6)
+    assert assets.MASS_RANGE[0] <= data["object_mass"][0] <= assets.MASS_RANGE[1]
     meta = json.loads(str(data["meta"]))
     assert meta["trials"] == m and meta["trials_per_cpu_s"] > 0
     assert sum(meta["outcomes"].values()) == m
@@ -126,6 +131,21 @@ def test_the_width_split_counts_fitting_objects_and_failed_rounds_on_wide_ones()
     by_segments = split_by_width(rounds, {"narrow": 0.03, "wide": 0.08}, BAXTER_ELECTRIC.max_width)["fits_by_segments"]
     assert (by_segments["whole"]["attempts"], by_segments["whole"]["successes"]) == (1, 1)
     assert (by_segments["in_pieces"]["attempts"], by_segments["in_pieces"]["successes"]) == (1, 0)
+
+
+def test_object_mass_is_what_pybullet_gives_a_urdf_at_any_scale() -> None:
+    # loadURDF scales the geometry, not the file's masses: the cell's random_urdf objects weigh
+    # what their URDF says, which the trials record as they are
+    spec = families.family_objects(["random_urdf"])[3]
+    client = pybullet.connect(pybullet.DIRECT)
+    try:
+        for scale in (spec.scale, 2 * spec.scale):
+            body = pybullet.loadURDF(spec.path, globalScaling=scale, physicsClientId=client)
+            assert pybullet.getDynamicsInfo(body, -1, physicsClientId=client)[0] == pytest.approx(
+                assets.object_mass(spec)
+            )
+    finally:
+        pybullet.disconnect(client)
 
 
 def test_narrowest_width_and_width_from_above_of_a_box_by_its_pose() -> None:

@@ -162,6 +162,7 @@ def _synthetic_trials(path: Path, rng: np.random.Generator, n_objects: int, *fam
         object_names=np.array([f"family/{families[i % len(families)]}/{i:04d}" for i in range(n_objects)]),
         object_family=np.array([families[i % len(families)] for i in range(n_objects)]),
         narrowest_width=np.full(n_objects, 0.03, np.float32),
+        object_mass=np.linspace(0.02, 0.5, n_objects).astype(np.float32),
     )
 
 
@@ -187,6 +188,11 @@ def test_the_success_mlp_trains_exports_and_the_server_loader_reads_what_it_lear
     assert sorted(cross) == ["convex_hull", "superquadric"]
     assert sum(m["success_mlp"]["trials"] for m in cross.values()) == 40 * 24
     assert all(m["success_mlp"]["auc"] > 0.75 and m["analytic"]["auc"] < 0.65 for m in cross.values())
+    # ... and by the objects' mass: every offered trial in one bin (the masses span 0.02-0.5 kg)
+    for m in cross.values():
+        assert sum(row["trials"] for row in m["by_mass"]) == m["success_mlp"]["trials"]
+        assert all(row["trials"] > 0 for row in m["by_mass"])
+    assert sum(row["trials"] for row in report["held_out_by_mass"]) == held_out["success_mlp"]["trials"]
     # a model exported before, on the same held-out rows (it never saw these labels)
     compared = report["held_out_family_compare"][str(SHIPPED)]
     assert compared["trials"] == held_out["success_mlp"]["trials"] and 0.0 <= compared["brier"] <= 1.0
@@ -205,6 +211,7 @@ def test_the_success_mlp_trains_exports_and_the_server_loader_reads_what_it_lear
     assert (out / "reliability.png").stat().st_size > 0
     card = (out / "MODEL_CARD.md").read_text()
     assert "held out family" in card and "| superquadric | 20 |" in card and "(exported before)" in card
+    assert "0.3-1 kg" in card
 
 
 # The shipped model --------------------------------------------------------------------

@@ -481,6 +481,20 @@ def mass_for(volume: float) -> float:
     return float(np.clip(DENSITY * volume, *MASS_RANGE))
 
 
+def object_mass(spec: ObjectSpec, cache_dir: Path = DEFAULT_CACHE_DIR) -> float:
+    """The mass the cell gives the object, kg: ``mass_for`` its volume (a mesh's convex
+    pieces at its scale, a procedural shape's exact volume); a URDF's own links' masses,
+    which PyBullet keeps whatever the scale it is loaded at."""
+    if spec.kind == "urdf":
+        return float(sum(float(m.get("value", 0.0)) for m in ET.parse(str(spec.path)).getroot().iter("mass")))
+    if spec.kind == "mesh":
+        if spec.path is None:
+            raise ValueError(f"{spec.name}: a mesh object needs a path")
+        volume = convex_decomposition(spec.path, cache_dir)[2]
+        return mass_for(volume * spec.scale**3)
+    return mass_for(shape_volume(spec))
+
+
 def pyramid_mesh(base: float, height: float) -> tuple[list[list[float]], list[int]]:
     """Vertices and triangle indices of a square pyramid, base centre at the origin."""
     h = base / 2

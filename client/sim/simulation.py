@@ -352,31 +352,28 @@ class BaxterCell:
         if spec.kind == "mesh":
             if spec.path is None:
                 raise ValueError(f"{spec.name}: a mesh object needs a path")
-            visual, collision, volume, centre = assets.convex_decomposition(spec.path, self.config.cache_dir)
+            visual, collision, _, centre = assets.convex_decomposition(spec.path, self.config.cache_dir)
             scale = [spec.scale] * 3
             com = (centre * spec.scale).tolist()
             col = self.p.createCollisionShape(pybullet.GEOM_MESH, fileName=str(collision), meshScale=scale)
             vis = self.p.createVisualShape(pybullet.GEOM_MESH, fileName=str(visual), meshScale=scale, rgbaColor=color)
-            mass = assets.mass_for(volume * spec.scale**3)
         elif spec.kind == "box":
             half = [d / 2 for d in spec.dims]
             col = self.p.createCollisionShape(pybullet.GEOM_BOX, halfExtents=half)
             vis = self.p.createVisualShape(pybullet.GEOM_BOX, halfExtents=half, rgbaColor=color)
-            mass = assets.mass_for(assets.shape_volume(spec))
         elif spec.kind == "cylinder":
             radius, height = spec.dims
             col = self.p.createCollisionShape(pybullet.GEOM_CYLINDER, radius=radius, height=height)
             vis = self.p.createVisualShape(pybullet.GEOM_CYLINDER, radius=radius, length=height, rgbaColor=color)
-            mass = assets.mass_for(assets.shape_volume(spec))
         elif spec.kind == "pyramid":
             vertices, indices = assets.pyramid_mesh(*spec.dims)
             centroid_z = spec.dims[1] / 4  # the body frame at the centroid; shapes offset to match
             shifted = [[x, y, z - centroid_z] for x, y, z in vertices]
             col = self.p.createCollisionShape(pybullet.GEOM_MESH, vertices=shifted)
             vis = self.p.createVisualShape(pybullet.GEOM_MESH, vertices=shifted, indices=indices, rgbaColor=color)
-            mass = assets.mass_for(assets.shape_volume(spec))
         else:
             raise ValueError(f"no shapes for kind {spec.kind!r}")
+        mass = assets.object_mass(spec, self.config.cache_dir)
         self._shape_cache[spec] = (col, vis, mass, com)
         return col, vis, mass, com
 

@@ -49,6 +49,7 @@ File format (one ``.npz``, rows = trials):
     observed_count (M,) int64 observed points in the closing region (0 without the network)
     object_index (M,) int64 into object_names   view_index (M,) int64
     object_names (K,) str   object_family (K,) str   narrowest_width (K,) float32 m (assets.narrowest_width)
+    object_mass (K,) float32 kg, the cell's (assets.object_mass; recorded when the file is put together)
     meta () str  JSON: parameters, counts, trials per CPU-second, git commit
 
 Resumable: one shard per object under ``<out>.work/<parameter hash>/``, skipped when
@@ -407,6 +408,7 @@ def generate(
         object_names=np.asarray(names, dtype=str),
         object_family=np.asarray([families.family_of(n) for n in names], dtype=str),
         narrowest_width=np.asarray(narrowest, np.float32),
+        object_mass=np.asarray([assets.object_mass(s, cache_dir) for s in specs], np.float32),
         meta=np.asarray(json.dumps(summary | {"git_commit": git_commit(), "crop": CROP.preprocessing()})),
     )
     tmp.replace(out)

@@ -34,7 +34,9 @@ analytic veto it keeps) on objects that fit the opening:
   the network fitted on the other families alone (their own validation objects
   pick the epoch) and scored on every offered trial of the one left out. One
   held-out family is one draw of what "a family nobody trained on" means; this
-  gives one per training family;
+  gives one per training family. With the objects' masses in the trials file, each
+  left-out family's calibration by object mass too (``by_mass``), and the held-out
+  family's (``held_out_by_mass``);
 - with ``--compare MODEL_DIR`` (repeatable), an exported model (a shipped one)
   scored on the same held-out rows, on the features its card names.
 The reliability diagram on the held-out family goes into ``reliability.png``.
@@ -100,6 +102,7 @@ class TrialRows:
     object_index: np.ndarray
     object_names: np.ndarray
     families: np.ndarray  # per object
+    masses: np.ndarray | None  # per object, kg (files made before they were recorded: None)
 
     @property
     def row_families(self) -> np.ndarray:
@@ -121,6 +124,7 @@ class TrialRows:
                 object_index=d["object_index"],
                 object_names=d["object_names"],
                 families=d["object_family"],
+                masses=d["object_mass"].astype(np.float64) if "object_mass" in d.files else None,
             )
 
 
@@ -209,20 +213,24 @@ def evaluate(p: np.ndarray, analytic_p: np.ndarray, rows: TrialRows, mask: np.nd
 OPENING_BINS_CM = (0.0, 3.0, 4.0, 4.5, 5.0, 5.5, 10.0)
 
 
-def by_opening(
-    p: np.ndarray, analytic_p: np.ndarray, success: np.ndarray, width_ratio: np.ndarray, max_width: float
+def binned_calibration(
+    values: np.ndarray,
+    edges: tuple[float, ...],
+    key: str,
+    p: np.ndarray,
+    analytic_p: np.ndarray,
+    success: np.ndarray,
 ) -> list[dict[str, Any]]:
-    """Per opening bin (``OPENING_BINS_CM``): trials, the observed success rate and the mean
-    predicted p of the model and of the calibrated analytic score: where either is over-
-    or under-confident. ``width_ratio``: the opening / ``max_width`` (the feature)."""
-    opening_cm = width_ratio * max_width * 100.0
+    """Per bin of ``values`` between consecutive ``edges`` (named ``key`` in each row):
+    trials, the observed success rate and the mean predicted p of the model and of the
+    calibrated analytic score: where either is over- or under-confident."""
     rows = []
-    for lo, hi in zip(OPENING_BINS_CM[:-1], OPENING_BINS_CM[1:], strict=True):
-        inside = (opening_cm >= lo) & (opening_cm < hi)
+    for lo, hi in zip(edges[:-1], edges[1:], strict=True):
+        inside = (values >= lo) & (values < hi)
         n = int(inside.sum())
         rows.append(
             {
-                "opening_cm": [lo, hi],
+                key: [lo, hi],
                 "trials": n,
                 "success": float(success[inside].mean()) if n else None,
                 "success_mlp_p": float(p[inside].mean()) if n else None,
@@ -230,6 +238,20 @@ def by_opening(
             }
         )
     return rows
+
+
+def by_opening(
+    p: np.ndarray, analytic_p: np.ndarray, success: np.ndarray, width_ratio: np.ndarray, max_width: float
+) -> list[dict[str, Any]]:
+    """``binned_calibration`` by grasp opening (``OPENING_BINS_CM``); ``width_ratio``: the
+    opening / ``max_width`` (the feature)."""
+    return binned_calibration(width_ratio * max_width * 100.0, OPENING_BINS_CM, "opening_cm", p, analytic_p, success)
+
+
+# Object masses (kg) the calibration is split by. The cell weighs an object by its volume
+# (``client.sim.assets.object_mass``, 0.02-0.5 kg) and the grip is the same for all, so a
+# heavy object slips where a light one holds; no feature says how heavy an object is.
+MASS_BINS_KG = (0.0, 0.05, 0.15, 0.3, 1.0)
 
 
 def cross_family(
@@ -247,14 +269,22 @@ def cross_family(
         if not fit_rows.any() or not val_rows.any() or not test.any():
             continue  # a single family, or nothing of it the scorer would rank
         y, view = data.success[test], data.view[test]
-        variants = {"full": ("all features", FEATURE_NAMES), **ABLATIONS}
+        variants = {"full": ("all features", FEATURE_NAMES), **ABLATIONS}  # "full" first: by_mass reads it
+        full_p = np.zeros(0)
         scores: dict[str, Any] = {}
         for key, (_, names) in variants.items():
             X = data.features[:, [FEATURE_NAMES.index(n) for n in names]]
             net, info = fit_network(X[fit_rows], data.success[fit_rows], X[val_rows], data.success[val_rows], args)
-            scores[key] = scored(predict(net, X[test]), y, view) | {"best_epoch": info["best_epoch"]}
+            p = predict(net, X[test])
+            full_p = p if key == "full" else full_p
+            scores[key] = scored(p, y, view) | {"best_epoch": info["best_epoch"]}
+        by_mass = None
+        if data.masses is not None:
+            mass = data.masses[data.object_index[test]]
+            by_mass = binned_calibration(mass, MASS_BINS_KG, "mass_kg", full_p, analytic_p[test], y)
         results[left_out] = {
             "objects": int(len(np.unique(data.object_index[test]))),
+            "by_mass": by_mass,
             "success_mlp": scores.pop("full"),
             "analytic": calibration_metrics(analytic_p[test], y) | {"top1": top1(data.analytic_score[test], y, view)},
             "ablations": scores,
@@ -321,6 +351,15 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
                 max_width,
             ),
         }
+        if test.masses is not None:
+            metrics["held_out_by_mass"] = binned_calibration(
+                test.masses[test.object_index[offered]],
+                MASS_BINS_KG,
+                "mass_kg",
+                p_test[offered],
+                analytic_p_test[offered],
+                test.success[offered],
+            )
         metrics["held_out_family_trials"] = int(test.offered.sum())
         metrics["held_out_family_compare"] = {
             str(path): scored(
@@ -470,6 +509,26 @@ def model_card(card: dict[str, Any], metrics: dict[str, Any], args: argparse.Nam
                 + " | ".join(f"{c['auc']:.3f}, {_pct(c['top1']['success'])}" for c in cells)
                 + " |"
             )
+        with_mass = {name: m["by_mass"] for name, m in metrics["cross_family"].items() if m.get("by_mass")}
+        if with_mass:
+            bins = [f"{lo:g}-{hi:g} kg" for lo, hi in zip(MASS_BINS_KG[:-1], MASS_BINS_KG[1:], strict=True)]
+            lines += [
+                "",
+                "The same left-out families by the object's mass in the cell: observed success / the network's "
+                "mean p_success (offered trials):",
+                "",
+                "| family left out | " + " | ".join(bins) + " |",
+                "|---|" + "---|" * len(bins),
+            ]
+            for name, rows in with_mass.items():
+                lines.append(
+                    f"| {name} | "
+                    + " | ".join(
+                        f"{_pct(r['success'])} / {_pct(r['success_mlp_p'])} ({r['trials']})" if r["trials"] else "-"
+                        for r in rows
+                    )
+                    + " |"
+                )
     lines += [
         "",
         "Declining the first-ranked grasp of a view below a threshold, validation objects:",
@@ -539,6 +598,7 @@ def main(argv: list[str] | None = None) -> int:
         *ABLATIONS,
         "held_out_family_compare",
         "held_out_by_opening",
+        "held_out_by_mass",
         "cross_family",
     )
     shown = {k: metrics[k] for k in keys if k in metrics}
