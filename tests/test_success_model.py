@@ -38,6 +38,7 @@ from service.pipeline.success_features import (
     FEATURE_NAMES,
     features_from,
     fingertip_tapers,
+    height_map_volume,
     predict_success,
 )
 from service.runtime.model_slots import MODEL_SLOTS, REPO_MODELS_DIR, LoadedModels, load_models
@@ -52,13 +53,34 @@ def test_features_read_the_pose_against_the_table() -> None:
     side = np.eye(3)  # approach along x: horizontal
     metrics = np.tile(np.linspace(0.1, 0.5, 5), (2, 1))
     positions, widths, tops = np.array([[0, 0, 0.03], [0, 0, 0.02]]), np.array([0.04, 0.05]), np.array([0.05, 0.05])
-    f = features_from(metrics, np.stack([down, side]), positions, widths, tops, 0.08, np.zeros((2, 2)))
+    volumes = np.array([0.1, 0.25])
+    f = features_from(metrics, np.stack([down, side]), positions, widths, tops, 0.08, np.zeros((2, 2)), volumes)
     named = [dict(zip(FEATURE_NAMES, row, strict=True)) for row in f.astype(float)]
     assert f.shape == (2, len(FEATURE_NAMES)) and f.dtype == np.float32
     assert named[0]["approach_down"] == pytest.approx(1.0) and named[1]["approach_down"] == pytest.approx(0.0)
     assert named[0]["closing_tilt"] == pytest.approx(0.0) and named[0]["width_ratio"] == pytest.approx(0.5)
     assert named[0]["below_top"] == pytest.approx(0.02) and named[1]["below_top"] == pytest.approx(0.03)
     assert named[0]["force_closure"] == pytest.approx(0.1) and named[0]["collision_margin"] == pytest.approx(0.5)
+    assert named[1]["object_volume"] == pytest.approx(0.25)
+
+
+def test_the_volume_under_a_box_and_a_dome_as_a_camera_above_sees_them() -> None:
+    # A 4 x 6 x 5 cm box: its top face seen, its sides as completion infers them (walls of points).
+    x, y = np.meshgrid(np.arange(0.0, 0.04, 0.002), np.arange(0.0, 0.06, 0.002))
+    top = np.column_stack([x.ravel(), y.ravel(), np.full(x.size, 0.05)])
+    z = np.arange(0.0, 0.05, 0.002)
+    walls = [np.column_stack([np.full(z.size, 0.0), np.full(z.size, 0.03), z])]
+    box = np.concatenate([top, *walls])
+    # cells of 5 mm over the face's 4 x 6 cm, each 5 cm tall (the edge cells partly covered count whole)
+    assert height_map_volume(box) == pytest.approx(0.04 * 0.06 * 0.05 * 1000, rel=0.25)
+    # A hemisphere of radius 3 cm seen from above: its volume, 2/3 pi r^3, less the excess of each
+    # cell's highest point over its mean on the slope (about a fifth here, 5 mm cells on a 6 cm dome)
+    r = 0.03
+    gx, gy = np.meshgrid(np.linspace(-r, r, 61), np.linspace(-r, r, 61))
+    inside = gx**2 + gy**2 <= r**2
+    dome = np.column_stack([gx[inside], gy[inside], np.sqrt(r**2 - gx[inside] ** 2 - gy[inside] ** 2)])
+    assert 1.0 <= height_map_volume(dome) / (2 / 3 * np.pi * r**3 * 1000) <= 1.25
+    assert height_map_volume(np.zeros((0, 3))) == 0.0
 
 
 def _cloud(object_id: int, half_width_at: object, depth: float = 0.05) -> ObjectCloud:
@@ -94,7 +116,14 @@ def test_the_tapers_see_an_object_widen_towards_the_fingertips_and_past_them() -
     assert tapers[1, 1] > 0.0 and tapers[2, 0] < 0.0 and tapers[2, 1] < 0.0
     # The features are the tapers over the max opening.
     features = features_from(
-        batch.metrics, batch.rotation_matrices, batch.positions, batch.widths, np.full(3, 0.05), 0.05, tapers
+        batch.metrics,
+        batch.rotation_matrices,
+        batch.positions,
+        batch.widths,
+        np.full(3, 0.05),
+        0.05,
+        tapers,
+        np.ones(3),
     )
     assert np.allclose(features[:, FEATURE_NAMES.index("taper_pad")], tapers[:, 0] / 0.05, atol=1e-6)
     assert np.allclose(features[:, FEATURE_NAMES.index("taper_beyond")], tapers[:, 1] / 0.05, atol=1e-6)
@@ -174,7 +203,7 @@ def test_the_success_mlp_trains_exports_and_the_server_loader_reads_what_it_lear
     metrics = success_train.main(
         ["--train", str(tmp_path / "train.npz"), "--test", str(tmp_path / "test.npz"), "--export", str(out)]
         + ["--epochs", "300", "--lr", "0.01", "--report", str(tmp_path / "report.json")]
-        + ["--cross-family", "--compare", str(SHIPPED)]
+        + ["--cross-family", "--cross-object", "--compare", str(SHIPPED)]
     )
     assert metrics == 0
     report = json.loads((tmp_path / "report.json").read_text())
@@ -193,6 +222,11 @@ def test_the_success_mlp_trains_exports_and_the_server_loader_reads_what_it_lear
         assert sum(row["trials"] for row in m["by_mass"]) == m["success_mlp"]["trials"]
         assert all(row["trials"] > 0 for row in m["by_mass"])
     assert sum(row["trials"] for row in report["held_out_by_mass"]) == held_out["success_mlp"]["trials"]
+    # half of each family's objects left out in turn: about half of its trials, none twice
+    halves = report["cross_object"]
+    assert sorted(halves) == ["convex_hull", "superquadric"]
+    assert 0 < sum(m["success_mlp"]["trials"] for m in halves.values()) < 40 * 24
+    assert all(m["success_mlp"]["auc"] > 0.75 for m in halves.values())
     # a model exported before, on the same held-out rows (it never saw these labels)
     compared = report["held_out_family_compare"][str(SHIPPED)]
     assert compared["trials"] == held_out["success_mlp"]["trials"] and 0.0 <= compared["brier"] <= 1.0
@@ -211,7 +245,7 @@ def test_the_success_mlp_trains_exports_and_the_server_loader_reads_what_it_lear
     assert (out / "reliability.png").stat().st_size > 0
     card = (out / "MODEL_CARD.md").read_text()
     assert "held out family" in card and "| superquadric | 20 |" in card and "(exported before)" in card
-    assert "0.3-1 kg" in card
+    assert "0.3-1 kg" in card and "| half left out |" in card
 
 
 # The shipped model --------------------------------------------------------------------
@@ -224,7 +258,10 @@ BEFORE_TAPERS = REPO_MODELS_DIR / "success_mlp" / "v1"
 def test_the_shipped_card_matches_its_graph_and_its_network_on_a_real_plan() -> None:
     model = OnnxModel(SHIPPED)
     card = json.loads((SHIPPED / "model.json").read_text())
-    assert card["feature_names"] == list(FEATURE_NAMES) and card["inputs"]["features"] == [-1, len(FEATURE_NAMES)]
+    # the features it reads, by name, all of them the service's (a model trained before a feature
+    # was added reads the ones it knew, in the service's order)
+    names = card["feature_names"]
+    assert names == [n for n in FEATURE_NAMES if n in names] and card["inputs"]["features"] == [-1, len(names)]
     assert 0.0 <= card["default_min_p_success"] <= 1.0
     held_out = card["metrics"]["held_out_family"]
     assert held_out["success_mlp"]["trials"] > 0 and held_out["analytic"]["trials"] == held_out["success_mlp"]["trials"]
@@ -269,12 +306,10 @@ def test_the_success_scorer_without_the_model_is_the_requests_error() -> None:
 
 
 def test_the_network_is_the_card_parameters_say() -> None:
-    net = SuccessMLP()
-    assert (
-        sum(p.numel() for p in net.layers.parameters())
-        == json.loads((SHIPPED / "model.json").read_text())["parameters"]
-    )
-    out = Probability(net.eval())(torch.zeros(3, len(FEATURE_NAMES)))
+    card = json.loads((SHIPPED / "model.json").read_text())
+    net = SuccessMLP(n_features=len(card["feature_names"]))
+    assert sum(p.numel() for p in net.layers.parameters()) == card["parameters"]
+    out = Probability(net.eval())(torch.zeros(3, len(card["feature_names"])))
     assert out.shape == (3, 1) and ((out > 0) & (out < 1)).all()
 
 

@@ -37,6 +37,9 @@ analytic veto it keeps) on objects that fit the opening:
   gives one per training family. With the objects' masses in the trials file, each
   left-out family's calibration by object mass too (``by_mass``), and the held-out
   family's (``held_out_by_mass``);
+- with ``--cross-object``, the same with half of each training family's objects left
+  out in turn (``cross_object``; the family's other half stays in the fit): unseen
+  objects of a family the network has seen;
 - with ``--compare MODEL_DIR`` (repeatable), an exported model (a shipped one)
   scored on the same held-out rows, on the features its card names.
 The reliability diagram on the held-out family goes into ``reliability.png``.
@@ -56,6 +59,7 @@ from __future__ import annotations
 
 import argparse
 import collections
+import hashlib
 import json
 import sys
 import time
@@ -190,6 +194,10 @@ ABLATIONS: dict[str, tuple[str, tuple[str, ...]]] = {
         "without the two heights (grasp centre, object top)",
         tuple(n for n in FEATURE_NAMES if n not in ("height", "object_top")),
     ),
+    "held_out_family_without_volume": (
+        "without the object's volume",
+        tuple(n for n in FEATURE_NAMES if n != "object_volume"),
+    ),
 }
 
 
@@ -254,42 +262,66 @@ def by_opening(
 MASS_BINS_KG = (0.0, 0.05, 0.15, 0.3, 1.0)
 
 
+def left_out_scores(
+    data: TrialRows, is_val: np.ndarray, analytic_p: np.ndarray, args: argparse.Namespace, left_out: np.ndarray
+) -> dict[str, Any] | None:
+    """The network and each ablation fitted on the trials outside ``left_out`` (their
+    validation objects pick the epoch), evaluated on the offered trials inside it, beside the
+    calibrated analytic score there; None where there is nothing to fit or to score."""
+    kept = ~left_out & data.force_closure
+    fit_rows, val_rows = kept & ~is_val, kept & is_val
+    test = left_out & data.offered
+    if not fit_rows.any() or not val_rows.any() or not test.any():
+        return None
+    y, view = data.success[test], data.view[test]
+    variants = {"full": ("all features", FEATURE_NAMES), **ABLATIONS}
+    predictions: dict[str, np.ndarray] = {}
+    scores: dict[str, Any] = {}
+    for key, (_, names) in variants.items():
+        X = data.features[:, [FEATURE_NAMES.index(n) for n in names]]
+        net, info = fit_network(X[fit_rows], data.success[fit_rows], X[val_rows], data.success[val_rows], args)
+        predictions[key] = predict(net, X[test])
+        scores[key] = scored(predictions[key], y, view) | {"best_epoch": info["best_epoch"]}
+    by_mass = None
+    if data.masses is not None:
+        mass = data.masses[data.object_index[test]]
+        by_mass = binned_calibration(mass, MASS_BINS_KG, "mass_kg", predictions["full"], analytic_p[test], y)
+    return {
+        "objects": int(len(np.unique(data.object_index[test]))),
+        "by_mass": by_mass,
+        "success_mlp": scores.pop("full"),
+        "analytic": calibration_metrics(analytic_p[test], y) | {"top1": top1(data.analytic_score[test], y, view)},
+        "ablations": scores,
+    }
+
+
 def cross_family(
     data: TrialRows, is_val: np.ndarray, analytic_p: np.ndarray, args: argparse.Namespace
 ) -> dict[str, dict[str, Any]]:
-    """Per training family: the network and each ablation fitted on the other families (their
-    validation objects pick the epoch), evaluated on all of its offered trials, beside the
-    calibrated analytic score there."""
+    """``left_out_scores`` with each training family left out in turn."""
     family = data.row_families
-    results: dict[str, dict[str, Any]] = {}
-    for left_out in sorted(set(family.tolist())):
-        others = (family != left_out) & data.force_closure
-        fit_rows, val_rows = others & ~is_val, others & is_val
-        test = (family == left_out) & data.offered
-        if not fit_rows.any() or not val_rows.any() or not test.any():
-            continue  # a single family, or nothing of it the scorer would rank
-        y, view = data.success[test], data.view[test]
-        variants = {"full": ("all features", FEATURE_NAMES), **ABLATIONS}  # "full" first: by_mass reads it
-        full_p = np.zeros(0)
-        scores: dict[str, Any] = {}
-        for key, (_, names) in variants.items():
-            X = data.features[:, [FEATURE_NAMES.index(n) for n in names]]
-            net, info = fit_network(X[fit_rows], data.success[fit_rows], X[val_rows], data.success[val_rows], args)
-            p = predict(net, X[test])
-            full_p = p if key == "full" else full_p
-            scores[key] = scored(p, y, view) | {"best_epoch": info["best_epoch"]}
-        by_mass = None
-        if data.masses is not None:
-            mass = data.masses[data.object_index[test]]
-            by_mass = binned_calibration(mass, MASS_BINS_KG, "mass_kg", full_p, analytic_p[test], y)
-        results[left_out] = {
-            "objects": int(len(np.unique(data.object_index[test]))),
-            "by_mass": by_mass,
-            "success_mlp": scores.pop("full"),
-            "analytic": calibration_metrics(analytic_p[test], y) | {"top1": top1(data.analytic_score[test], y, view)},
-            "ablations": scores,
-        }
-    return results
+    results = {f: left_out_scores(data, is_val, analytic_p, args, family == f) for f in sorted(set(family.tolist()))}
+    return {f: r for f, r in results.items() if r is not None}
+
+
+def half_of_objects(names: np.ndarray) -> np.ndarray:
+    """Indices of half the objects, by a hash of the name (salted: not the validation fifth's)."""
+    digest = np.array([int(hashlib.sha256(f"half/{n}".encode()).hexdigest()[:8], 16) for n in names])
+    return np.flatnonzero(digest % 2 == 1)
+
+
+def cross_object(
+    data: TrialRows, is_val: np.ndarray, analytic_p: np.ndarray, args: argparse.Namespace
+) -> dict[str, dict[str, Any]]:
+    """``left_out_scores`` with half of each training family's objects left out in turn (the
+    family's other half stays in the fit): unseen objects of a family it has seen."""
+    family = data.row_families
+    in_half = np.isin(data.object_index, half_of_objects(data.object_names))
+    results = {
+        f: left_out_scores(data, is_val, analytic_p, args, (family == f) & in_half)
+        for f in sorted(set(family.tolist()))
+    }
+    return {f: r for f, r in results.items() if r is not None}
 
 
 def train(args: argparse.Namespace) -> dict[str, Any]:
@@ -373,6 +405,8 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
     metrics["train_families"] = sorted(set(data.families.tolist()))
     if args.cross_family:
         metrics["cross_family"] = cross_family(data, is_val, analytic_p(data), args)
+    if args.cross_object:
+        metrics["cross_object"] = cross_object(data, is_val, analytic_p(data), args)
     metrics["objects"] = {
         "fit": int(len(data.object_names) - len(validation)),
         "validation": int(len(validation)),
@@ -444,6 +478,52 @@ def _row(name: str, m: dict[str, Any]) -> str:
     )
 
 
+def _left_out_tables(results: dict[str, dict[str, Any]], title: str, first_column: str) -> list[str]:
+    """The card's tables of a left-out evaluation (``left_out_scores`` by name): AUC and
+    top-1 of the network, its ablations and the analytic score; then by object mass."""
+    if not results:
+        return []
+    lines = [
+        "",
+        f"{title} (the analytic score's calibration saw every training family; its AUC and top-1 are its "
+        "ranking's). AUC, then top-1 success:",
+        "",
+        f"| {first_column} | objects | trials | success | success_mlp | "
+        + " | ".join(label for label, _ in ABLATIONS.values())
+        + " | analytic |",
+        "|---|---:|---:|---:|---|" + "---|" * len(ABLATIONS) + "---|",
+    ]
+    for name, m in results.items():
+        mlp = m["success_mlp"]
+        cells = [mlp, *(m["ablations"][key] for key in ABLATIONS), m["analytic"]]
+        lines.append(
+            f"| {name} | {m['objects']} | {mlp['trials']} | {_pct(mlp['success_rate'])} | "
+            + " | ".join(f"{c['auc']:.3f}, {_pct(c['top1']['success'])}" for c in cells)
+            + " |"
+        )
+    with_mass = {name: m["by_mass"] for name, m in results.items() if m.get("by_mass")}
+    if with_mass:
+        bins = [f"{lo:g}-{hi:g} kg" for lo, hi in zip(MASS_BINS_KG[:-1], MASS_BINS_KG[1:], strict=True)]
+        lines += [
+            "",
+            "The same by the object's mass in the cell: observed success / the network's mean p_success "
+            "(offered trials):",
+            "",
+            f"| {first_column} | " + " | ".join(bins) + " |",
+            "|---|" + "---|" * len(bins),
+        ]
+        for name, rows in with_mass.items():
+            lines.append(
+                f"| {name} | "
+                + " | ".join(
+                    f"{_pct(r['success'])} / {_pct(r['success_mlp_p'])} ({r['trials']})" if r["trials"] else "-"
+                    for r in rows
+                )
+                + " |"
+            )
+    return lines
+
+
 def model_card(card: dict[str, Any], metrics: dict[str, Any], args: argparse.Namespace, onnx_bytes: int) -> str:
     objects = metrics["objects"]
     lines = [
@@ -489,46 +569,18 @@ def model_card(card: dict[str, Any], metrics: dict[str, Any], args: argparse.Nam
         _row(f"`{Path(path).parent.name}/{Path(path).name}` (exported before), held-out family", m)
         for path, m in metrics.get("held_out_family_compare", {}).items()
     ]
-    if metrics.get("cross_family"):
-        lines += [
-            "",
-            "Each training family left out in turn (`--cross-family`): fitted on the others, scored on every "
-            "offered trial of the one left out (the analytic score's calibration saw every training family; its "
-            "AUC and top-1 are its ranking's). AUC, then top-1 success:",
-            "",
-            "| family left out | objects | trials | success | success_mlp | "
-            + " | ".join(label for label, _ in ABLATIONS.values())
-            + " | analytic |",
-            "|---|---:|---:|---:|---|" + "---|" * len(ABLATIONS) + "---|",
-        ]
-        for name, m in metrics["cross_family"].items():
-            mlp = m["success_mlp"]
-            cells = [mlp, *(m["ablations"][key] for key in ABLATIONS), m["analytic"]]
-            lines.append(
-                f"| {name} | {m['objects']} | {mlp['trials']} | {_pct(mlp['success_rate'])} | "
-                + " | ".join(f"{c['auc']:.3f}, {_pct(c['top1']['success'])}" for c in cells)
-                + " |"
-            )
-        with_mass = {name: m["by_mass"] for name, m in metrics["cross_family"].items() if m.get("by_mass")}
-        if with_mass:
-            bins = [f"{lo:g}-{hi:g} kg" for lo, hi in zip(MASS_BINS_KG[:-1], MASS_BINS_KG[1:], strict=True)]
-            lines += [
-                "",
-                "The same left-out families by the object's mass in the cell: observed success / the network's "
-                "mean p_success (offered trials):",
-                "",
-                "| family left out | " + " | ".join(bins) + " |",
-                "|---|" + "---|" * len(bins),
-            ]
-            for name, rows in with_mass.items():
-                lines.append(
-                    f"| {name} | "
-                    + " | ".join(
-                        f"{_pct(r['success'])} / {_pct(r['success_mlp_p'])} ({r['trials']})" if r["trials"] else "-"
-                        for r in rows
-                    )
-                    + " |"
-                )
+    lines += _left_out_tables(
+        metrics.get("cross_family", {}),
+        "Each training family left out in turn (`--cross-family`): fitted on the others, scored on every "
+        "offered trial of the one left out",
+        "family left out",
+    )
+    lines += _left_out_tables(
+        metrics.get("cross_object", {}),
+        "Half of each training family's objects left out in turn (`--cross-object`; the other half stays in "
+        "the fit): unseen objects of a family it has seen",
+        "half left out",
+    )
     lines += [
         "",
         "Declining the first-ranked grasp of a view below a threshold, validation objects:",
@@ -578,6 +630,11 @@ def main(argv: list[str] | None = None) -> int:
         "--cross-family", action="store_true", help="also fit without each training family and score on it"
     )
     parser.add_argument(
+        "--cross-object",
+        action="store_true",
+        help="also fit without half of each training family's objects and score on that half",
+    )
+    parser.add_argument(
         "--compare",
         type=Path,
         action="append",
@@ -600,6 +657,7 @@ def main(argv: list[str] | None = None) -> int:
         "held_out_by_opening",
         "held_out_by_mass",
         "cross_family",
+        "cross_object",
     )
     shown = {k: metrics[k] for k in keys if k in metrics}
     print(json.dumps(shown | {"default_min_p_success": metrics["default_min_p_success"]}, indent=2))

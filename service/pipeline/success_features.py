@@ -27,6 +27,8 @@ taper_pad               the object's extent along the closing axis in the pads'
 taper_beyond            its extent in the 15 mm past the fingertips minus that
                         between the pads, / the max opening (0 - the pads'
                         extent where nothing is there)
+object_volume           the object's volume under its surface, litres: per 5 mm
+                        cell of its top view, its highest point above its lowest
 ======================  =========================================================
 
 The two tapers are there for the failure the pose alone does not explain: an
@@ -37,6 +39,14 @@ are on objects at the limit of the opening lying with their narrow side tilted
 (``graspd bench sim`` summary's pose table), where this is the likely mechanism.
 They are measured on the grasp's object as the sampler sees it (observed points
 plus the inferred hidden sides), in the grasp frame, over the pads' breadth.
+
+``object_volume`` is there for how heavy the object is: the gripper squeezes every
+object alike, so a grasp that holds a light object lets a heavy one slip. On executed
+trials of a training family left out of the fit, grasps on objects of 0.15-0.3 kg held
+far less often than the network without it said (``models.success_mlp.train
+--cross-family``, the card's split by mass). A camera sees no mass; the volume under
+the seen surface is the visual stand-in (the simulated cell weighs objects by their
+volume, so there it is nearly the mass; real densities vary).
 
 Everything is in the table frame (z up, table at z = 0), where the scoring stage
 works. The trial generator stores the raw pieces (metrics, rotations, positions,
@@ -65,10 +75,14 @@ FEATURE_NAMES: tuple[str, ...] = (
     "below_top",
     "taper_pad",
     "taper_beyond",
+    "object_volume",
 )
 # How far past the fingertips ``taper_beyond`` looks, m: about the pads' half-length,
 # the scale on which a rounded object's side turns.
 BEYOND_FINGERTIPS = 0.015
+# The top-view cells ``object_volume`` sums over, m: about the voxel grid's spacing, so
+# a cell holds a point or two of the seen surface.
+VOLUME_CELL = 0.005
 
 
 def features_from(
@@ -79,11 +93,13 @@ def features_from(
     object_tops: np.ndarray,
     max_width: float,
     tapers: np.ndarray,
+    volumes: np.ndarray,
 ) -> np.ndarray:
     """(N, len(FEATURE_NAMES)) float32 from the raw pieces (table frame): ``metrics`` (N, 5),
     ``rotations`` (N, 3, 3) with columns approach, closing, z; ``positions`` (N, 3);
     ``widths`` (N,) m; ``object_tops`` (N,) m, the top of each grasp's object; ``tapers``
-    (N, 2) m, ``fingertip_tapers``' (outer half - inner half, past the tips - pads)."""
+    (N, 2) m, ``fingertip_tapers``' (outer half - inner half, past the tips - pads);
+    ``volumes`` (N,) litres, ``object_volumes``'."""
     rotations = np.asarray(rotations, dtype=np.float64).reshape(-1, 3, 3)
     height = np.asarray(positions, dtype=np.float64).reshape(-1, 3)[:, 2]
     tops = np.asarray(object_tops, dtype=np.float64).reshape(-1)
@@ -96,6 +112,7 @@ def features_from(
         tops[:, None],
         (tops - height)[:, None],
         np.asarray(tapers, dtype=np.float64).reshape(-1, 2) / max_width,
+        np.asarray(volumes, dtype=np.float64).reshape(-1, 1),
     ]
     return np.concatenate(columns, axis=1).astype(np.float32)
 
@@ -104,6 +121,27 @@ def object_tops(batch: GraspBatch, objects: list[ObjectCloud]) -> np.ndarray:
     """(N,) the highest point (z, table frame) of each grasp's object."""
     top = {obj.id: float(obj.points[:, 2].max()) if len(obj.points) else 0.0 for obj in objects}
     return np.asarray([top[int(i)] for i in batch.object_ids], dtype=np.float64)
+
+
+def height_map_volume(points: np.ndarray, cell: float = VOLUME_CELL) -> float:
+    """Litres under the points' surface: per ``cell`` x ``cell`` column of their top view
+    (table frame), the highest point above the lowest of them all, summed. What a camera
+    above sees of a solid resting on its lowest point; the inferred hidden sides close
+    it where the camera did not look."""
+    if len(points) == 0:
+        return 0.0
+    columns = np.floor(points[:, :2] / cell).astype(np.int64)
+    columns -= columns.min(axis=0)
+    keys = columns[:, 0] * (int(columns[:, 1].max()) + 1) + columns[:, 1]
+    tops = np.zeros(int(keys.max()) + 1)
+    np.maximum.at(tops, keys, points[:, 2] - points[:, 2].min())
+    return float(tops.sum() * cell * cell * 1000.0)
+
+
+def object_volumes(batch: GraspBatch, objects: list[ObjectCloud]) -> np.ndarray:
+    """(N,) litres: ``height_map_volume`` of each grasp's object."""
+    volume = {obj.id: height_map_volume(np.asarray(obj.points, dtype=np.float64)) for obj in objects}
+    return np.asarray([volume.get(int(i), 0.0) for i in batch.object_ids], dtype=np.float64)
 
 
 # Sentinels for the kernel's running extremes: finite, since fastmath assumes no infinities.
@@ -182,10 +220,11 @@ def grasp_features(
     gripper: GripperGeometry,
     tops: np.ndarray | None = None,
     tapers: np.ndarray | None = None,
+    volumes: np.ndarray | None = None,
 ) -> np.ndarray:
-    """The success model's input for every grasp of a scored batch (table frame). ``tops``
-    and ``tapers``: ``object_tops`` and ``fingertip_tapers`` of the batch where the caller
-    has them already (computed here otherwise)."""
+    """The success model's input for every grasp of a scored batch (table frame). ``tops``,
+    ``tapers`` and ``volumes``: ``object_tops``, ``fingertip_tapers`` and ``object_volumes``
+    of the batch where the caller has them already (computed here otherwise)."""
     return features_from(
         batch.metrics,
         batch.rotation_matrices,
@@ -194,6 +233,7 @@ def grasp_features(
         object_tops(batch, objects) if tops is None else tops,
         gripper.max_width,
         fingertip_tapers(batch, objects, gripper) if tapers is None else tapers,
+        object_volumes(batch, objects) if volumes is None else volumes,
     )
 
 
@@ -223,7 +263,9 @@ __all__ = [
     "features_from",
     "fingertip_tapers",
     "grasp_features",
+    "height_map_volume",
     "model_columns",
     "object_tops",
+    "object_volumes",
     "predict_success",
 ]
