@@ -248,6 +248,37 @@ def test_the_success_mlp_trains_exports_and_the_server_loader_reads_what_it_lear
     assert "0.3-1 kg" in card and "| half left out |" in card
 
 
+def test_a_model_fitted_without_half_a_familys_objects_names_them(tmp_path: Path) -> None:
+    rng = np.random.default_rng(6)
+    _synthetic_trials(tmp_path / "train.npz", rng, 40, "convex_hull", "superquadric")
+    args = ["--train", str(tmp_path / "train.npz"), "--epochs", "50", "--report", str(tmp_path / "report.json")]
+    assert success_train.main([*args, "--leave-out-half", "superquadric"]) == 0
+    left_out = json.loads((tmp_path / "report.json").read_text())["left_out_half"]
+    names = np.array([f"family/{('convex_hull', 'superquadric')[i % 2]}/{i:04d}" for i in range(40)])
+    expected = sorted(str(n) for n in names[success_train.half_of_objects(names)] if "superquadric" in n)
+    assert left_out == {"family": "superquadric", "objects": expected} and 0 < len(expected) < 20
+    with pytest.raises(SystemExit, match="blob"):
+        success_train.main([*args, "--leave-out-half", "blob"])
+
+
+def test_a_model_fitted_without_a_feature_says_so_on_its_card_and_the_server_feeds_it_the_rest(
+    tmp_path: Path,
+) -> None:
+    rng = np.random.default_rng(7)
+    _synthetic_trials(tmp_path / "train.npz", rng, 20, "convex_hull")
+    out = tmp_path / "model"
+    args = ["--train", str(tmp_path / "train.npz"), "--epochs", "50", "--export", str(out)]
+    assert success_train.main([*args, "--without-features", "object_volume,taper_pad"]) == 0
+    model = load_models({"success_model": str(out)}).success_model
+    assert model is not None
+    names = [n for n in FEATURE_NAMES if n not in ("object_volume", "taper_pad")]
+    assert model.card["feature_names"] == names and model.card["inputs"]["features"] == [-1, len(names)]
+    p = predict_success(model, np.zeros((3, len(FEATURE_NAMES)), np.float32))  # the service's full rows
+    assert p.shape == (3,) and ((p >= 0) & (p <= 1)).all()
+    with pytest.raises(SystemExit):
+        success_train.main([*args, "--without-features", "mass"])
+
+
 # The shipped model --------------------------------------------------------------------
 SHIPPED_NAME = MODEL_SLOTS["success_model"].default
 SHIPPED = REPO_MODELS_DIR / SHIPPED_NAME

@@ -40,6 +40,9 @@ analytic veto it keeps) on objects that fit the opening:
 - with ``--cross-object``, the same with half of each training family's objects left
   out in turn (``cross_object``; the family's other half stays in the fit): unseen
   objects of a family the network has seen;
+- with ``--leave-out-half FAMILY``, a model fitted without half of that family's objects
+  (``--cross-object``'s half), whose names the report lists (``left_out_half``), for a
+  simulation on objects of a seen family that the model has not seen;
 - with ``--compare MODEL_DIR`` (repeatable), an exported model (a shipped one)
   scored on the same held-out rows, on the features its card names.
 The reliability diagram on the held-out family goes into ``reliability.png``.
@@ -118,6 +121,11 @@ class TrialRows:
         with np.load(path) as d:
             if "features" not in d.files:
                 raise SystemExit(f"{path}: no 'features' (made before the success features; regenerate it)")
+            if d["features"].shape[1] != len(FEATURE_NAMES):
+                raise SystemExit(
+                    f"{path}: {d['features'].shape[1]} feature columns, the service computes {len(FEATURE_NAMES)} "
+                    f"({', '.join(FEATURE_NAMES)}): made before the last was added; regenerate it"
+                )
             return cls(
                 features=d["features"].astype(np.float32),
                 success=d["success"].astype(bool),
@@ -262,6 +270,16 @@ def by_opening(
 MASS_BINS_KG = (0.0, 0.05, 0.15, 0.3, 1.0)
 
 
+def columns_of(names: tuple[str, ...], among: tuple[str, ...] = FEATURE_NAMES) -> list[int]:
+    """Where ``names`` sit in ``among`` (a trials file's columns are ``FEATURE_NAMES``)."""
+    return [among.index(n) for n in names if n in among]
+
+
+def fitted_names(args: argparse.Namespace) -> tuple[str, ...]:
+    """The features the network is fitted on: all but ``--without-features``."""
+    return tuple(n for n in FEATURE_NAMES if n not in args.without_features)
+
+
 def left_out_scores(
     data: TrialRows, is_val: np.ndarray, analytic_p: np.ndarray, args: argparse.Namespace, left_out: np.ndarray
 ) -> dict[str, Any] | None:
@@ -274,11 +292,12 @@ def left_out_scores(
     if not fit_rows.any() or not val_rows.any() or not test.any():
         return None
     y, view = data.success[test], data.view[test]
-    variants = {"full": ("all features", FEATURE_NAMES), **ABLATIONS}
+    fitted = fitted_names(args)
+    variants = {"full": ("all features", fitted), **ABLATIONS}
     predictions: dict[str, np.ndarray] = {}
     scores: dict[str, Any] = {}
     for key, (_, names) in variants.items():
-        X = data.features[:, [FEATURE_NAMES.index(n) for n in names]]
+        X = data.features[:, columns_of(tuple(n for n in names if n in fitted))]
         net, info = fit_network(X[fit_rows], data.success[fit_rows], X[val_rows], data.success[val_rows], args)
         predictions[key] = predict(net, X[test])
         scores[key] = scored(predictions[key], y, view) | {"best_epoch": info["best_epoch"]}
@@ -336,8 +355,20 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
     def analytic_p(rows: TrialRows) -> np.ndarray:
         return p_success(calibration, rows.analytic_score, "analytic").astype(np.float64)
 
-    X, y = data.features, data.success
-    fit_rows, val_rows = ~is_val & data.force_closure, is_val & data.force_closure
+    names = fitted_names(args)
+    X, y = data.features[:, columns_of(names)], data.success
+    X_test = test.features[:, columns_of(names)] if test is not None else None
+    # --leave-out-half F: half of family F's objects (``half_of_objects``) kept out of the fit and the
+    # validation, so that the simulation can try the model on them (their names go in the report)
+    left_out = np.zeros(len(data.success), dtype=bool)
+    if args.leave_out_half is not None:
+        left_out = (data.row_families == args.leave_out_half) & np.isin(
+            data.object_index, half_of_objects(data.object_names)
+        )
+        if not left_out.any():
+            raise SystemExit(f"--leave-out-half {args.leave_out_half}: no trial of that family in {args.train}")
+    fit_rows = ~is_val & data.force_closure & ~left_out
+    val_rows = is_val & data.force_closure & ~left_out
     net, fit_info = fit_network(X[fit_rows], y[fit_rows], X[val_rows], y[val_rows], args)
     metrics: dict[str, Any] = {
         "fit": fit_info,
@@ -358,13 +389,13 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
         metrics["default_min_p_success_from"] = "--default-min-p-success (measured in simulation: the README's sweep)"
     metrics["threshold_table_validation"] = table
 
-    if test is not None:
-        p_test, analytic_p_test = predict(net, test.features), analytic_p(test)
+    if test is not None and X_test is not None:
+        p_test, analytic_p_test = predict(net, X_test), analytic_p(test)
         metrics["held_out_family"] = evaluate(p_test, analytic_p_test, test, test.offered)
-        for key, (_, names) in ABLATIONS.items():  # each fit seeds itself: the order does not matter
-            columns = [FEATURE_NAMES.index(n) for n in names]
+        for key, (_, ablated_names) in ABLATIONS.items():  # each fit seeds itself: the order does not matter
+            columns = columns_of(ablated_names, among=names)
             ablated, _ = fit_network(X[fit_rows][:, columns], y[fit_rows], X[val_rows][:, columns], y[val_rows], args)
-            p_ablated = predict(ablated, test.features[:, columns])[test.offered]
+            p_ablated = predict(ablated, X_test[:, columns])[test.offered]
             metrics[key] = scored(p_ablated, test.success[test.offered], test.view[test.offered])
         offered = np.flatnonzero(test.offered)
         firsts_test = offered[first_per_view(p_test[offered], test.view[offered])]
@@ -403,6 +434,11 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
         }
         metrics["test_families"] = sorted(set(test.families.tolist()))
     metrics["train_families"] = sorted(set(data.families.tolist()))
+    if args.leave_out_half is not None:
+        metrics["left_out_half"] = {
+            "family": args.leave_out_half,
+            "objects": sorted({str(data.object_names[i]) for i in data.object_index[left_out]}),
+        }
     if args.cross_family:
         metrics["cross_family"] = cross_family(data, is_val, analytic_p(data), args)
     if args.cross_object:
@@ -425,7 +461,7 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
                 },
                 f"held-out family ({', '.join(metrics['test_families'])})",
             )
-        metrics["export"] = export(net, test.features if test is not None else X, out, metrics, args)
+        metrics["export"] = export(net, X_test if X_test is not None else X, out, metrics, args)
     return metrics
 
 
@@ -436,9 +472,9 @@ def export(net: SuccessMLP, X_check: np.ndarray, out: Path, metrics: dict[str, A
         "name": "success_mlp",
         "version": out.name,
         "task": "grasp_success",
-        "inputs": {"features": [-1, len(FEATURE_NAMES)]},
+        "inputs": {"features": [-1, len(fitted_names(args))]},
         "outputs": {"p_success": [-1, 1]},
-        "feature_names": list(FEATURE_NAMES),
+        "feature_names": list(fitted_names(args)),
         "preprocessing": {
             "features": "service.pipeline.success_features.grasp_features (raw, table frame; "
             "standardisation is inside the graph)",
@@ -541,7 +577,8 @@ def model_card(card: dict[str, Any], metrics: dict[str, Any], args: argparse.Nam
         f"{objects['validation']} validation objects; evaluated on the held-out families "
         f"{', '.join(metrics.get('test_families', [])) or '-'} ({objects['held_out_family']} objects, `{args.test}`)",
         f"- command: `{card['trained']}`",
-        f"- network: features {len(FEATURE_NAMES)} ({', '.join(FEATURE_NAMES)}) -> {HIDDEN} -> {HIDDEN} -> 1, "
+        f"- network: features {len(card['feature_names'])} ({', '.join(card['feature_names'])}) -> {HIDDEN} -> "
+        f"{HIDDEN} -> 1, "
         f"{card['parameters']} parameters; best epoch {metrics['fit']['best_epoch']} of {metrics['fit']['epochs']}",
         f"- size: {onnx_bytes / 1024:.1f} KiB (`model.onnx`); latency: median "
         f"{card['metrics']['latency']['median_ms']:.3f} ms for {LATENCY_BATCH} grasps (one thread, onnxruntime)",
@@ -630,6 +667,19 @@ def main(argv: list[str] | None = None) -> int:
         "--cross-family", action="store_true", help="also fit without each training family and score on it"
     )
     parser.add_argument(
+        "--without-features",
+        type=lambda text: tuple(n for n in text.split(",") if n),
+        default=(),
+        metavar="NAMES",
+        help="comma-separated features to fit without (the card lists what the model reads)",
+    )
+    parser.add_argument(
+        "--leave-out-half",
+        metavar="FAMILY",
+        default=None,
+        help="keep half of FAMILY's objects (--cross-object's halves) out of the fit; the report names them",
+    )
+    parser.add_argument(
         "--cross-object",
         action="store_true",
         help="also fit without half of each training family's objects and score on that half",
@@ -643,6 +693,9 @@ def main(argv: list[str] | None = None) -> int:
         help="an exported success model to score on the same held-out trials (repeatable)",
     )
     args = parser.parse_args(argv)
+    unknown = [n for n in args.without_features if n not in FEATURE_NAMES]
+    if unknown:
+        parser.error(f"--without-features: unknown {unknown}; the features are {', '.join(FEATURE_NAMES)}")
     args.command = "python -m models.success_mlp.train " + " ".join(argv if argv is not None else sys.argv[1:])
     metrics = train(args)
     if args.report is not None:
