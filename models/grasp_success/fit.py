@@ -82,10 +82,15 @@ class Trials:
         return np.isin(self.object_index, objects)
 
 
+def name_digests(names: np.ndarray, salt: str = "") -> np.ndarray:
+    """(K,) int per object name: its salted SHA-256, first 32 bits. Splits by these do not
+    depend on the objects' order, and two salts give two independent splits."""
+    return np.array([int(hashlib.sha256(f"{salt}{n}".encode()).hexdigest()[:8], 16) for n in names])
+
+
 def validation_objects(names: np.ndarray) -> np.ndarray:
     """Indices of the validation objects: a fixed fifth by a hash of the name (not by position)."""
-    digest = np.array([int(hashlib.sha256(str(n).encode()).hexdigest()[:8], 16) for n in names])
-    return np.flatnonzero(digest % 1000 < VALIDATION_FRACTION * 1000)
+    return np.flatnonzero(name_digests(names) % 1000 < VALIDATION_FRACTION * 1000)
 
 
 def fit_isotonic(scores: np.ndarray, success: np.ndarray) -> tuple[list[float], list[float]]:

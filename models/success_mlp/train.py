@@ -62,7 +62,6 @@ from __future__ import annotations
 
 import argparse
 import collections
-import hashlib
 import json
 import sys
 import time
@@ -77,6 +76,7 @@ from torch import nn
 
 from models.grasp_success.fit import (
     calibration_metrics,
+    name_digests,
     reliability_plot,
     threshold_table,
     validation_objects,
@@ -266,7 +266,7 @@ def by_opening(
 
 # Object masses (kg) the calibration is split by. The cell weighs an object by its volume
 # (``client.sim.assets.object_mass``, 0.02-0.5 kg) and the grip is the same for all, so a
-# heavy object slips where a light one holds; no feature says how heavy an object is.
+# heavy object slips where a light one holds; only ``object_volume`` stands in for the mass.
 MASS_BINS_KG = (0.0, 0.05, 0.15, 0.3, 1.0)
 
 
@@ -293,11 +293,12 @@ def left_out_scores(
         return None
     y, view = data.success[test], data.view[test]
     fitted = fitted_names(args)
+    X_fitted = data.features[:, columns_of(fitted)]
     variants = {"full": ("all features", fitted), **ABLATIONS}
     predictions: dict[str, np.ndarray] = {}
     scores: dict[str, Any] = {}
     for key, (_, names) in variants.items():
-        X = data.features[:, columns_of(tuple(n for n in names if n in fitted))]
+        X = X_fitted[:, columns_of(names, among=fitted)]
         net, info = fit_network(X[fit_rows], data.success[fit_rows], X[val_rows], data.success[val_rows], args)
         predictions[key] = predict(net, X[test])
         scores[key] = scored(predictions[key], y, view) | {"best_epoch": info["best_epoch"]}
@@ -314,31 +315,21 @@ def left_out_scores(
     }
 
 
-def cross_family(
-    data: TrialRows, is_val: np.ndarray, analytic_p: np.ndarray, args: argparse.Namespace
-) -> dict[str, dict[str, Any]]:
-    """``left_out_scores`` with each training family left out in turn."""
-    family = data.row_families
-    results = {f: left_out_scores(data, is_val, analytic_p, args, family == f) for f in sorted(set(family.tolist()))}
-    return {f: r for f, r in results.items() if r is not None}
-
-
 def half_of_objects(names: np.ndarray) -> np.ndarray:
     """Indices of half the objects, by a hash of the name (salted: not the validation fifth's)."""
-    digest = np.array([int(hashlib.sha256(f"half/{n}".encode()).hexdigest()[:8], 16) for n in names])
-    return np.flatnonzero(digest % 2 == 1)
+    return np.flatnonzero(name_digests(names, salt="half/") % 2 == 1)
 
 
-def cross_object(
-    data: TrialRows, is_val: np.ndarray, analytic_p: np.ndarray, args: argparse.Namespace
+def left_out_by_family(
+    data: TrialRows, is_val: np.ndarray, analytic_p: np.ndarray, args: argparse.Namespace, *, halves: bool
 ) -> dict[str, dict[str, Any]]:
-    """``left_out_scores`` with half of each training family's objects left out in turn (the
-    family's other half stays in the fit): unseen objects of a family it has seen."""
+    """``left_out_scores`` with each training family left out in turn (``--cross-family``), or
+    with half of each family's objects (``halves``, ``--cross-object``: the family's other
+    half stays in the fit, so these are unseen objects of a family it has seen)."""
     family = data.row_families
-    in_half = np.isin(data.object_index, half_of_objects(data.object_names))
+    within = np.isin(data.object_index, half_of_objects(data.object_names)) if halves else np.ones(len(family), bool)
     results = {
-        f: left_out_scores(data, is_val, analytic_p, args, (family == f) & in_half)
-        for f in sorted(set(family.tolist()))
+        f: left_out_scores(data, is_val, analytic_p, args, (family == f) & within) for f in sorted(set(family.tolist()))
     }
     return {f: r for f, r in results.items() if r is not None}
 
@@ -440,9 +431,9 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
             "objects": sorted({str(data.object_names[i]) for i in data.object_index[left_out]}),
         }
     if args.cross_family:
-        metrics["cross_family"] = cross_family(data, is_val, analytic_p(data), args)
+        metrics["cross_family"] = left_out_by_family(data, is_val, analytic_p(data), args, halves=False)
     if args.cross_object:
-        metrics["cross_object"] = cross_object(data, is_val, analytic_p(data), args)
+        metrics["cross_object"] = left_out_by_family(data, is_val, analytic_p(data), args, halves=True)
     metrics["objects"] = {
         "fit": int(len(data.object_names) - len(validation)),
         "validation": int(len(validation)),
