@@ -69,6 +69,7 @@ def test_a_tiny_executed_trial_run_labels_every_trial_and_resumes(tmp_path) -> N
         BAXTER_ELECTRIC.max_width,
         data["tapers"],
         data["object_volume"],
+        data["object_centroid"],
     )
     assert data["features"].shape == (m, len(FEATURE_NAMES)) and np.allclose(rebuilt, data["features"], atol=1e-6)
     assert np.allclose(data["features"][:, FEATURE_NAMES.index("approach_down")], data["approach_z"], atol=1e-6)

@@ -38,6 +38,7 @@ from service.pipeline.success_features import (
     FEATURE_NAMES,
     features_from,
     fingertip_tapers,
+    height_map_solid,
     height_map_volume,
     predict_success,
 )
@@ -54,7 +55,11 @@ def test_features_read_the_pose_against_the_table() -> None:
     metrics = np.tile(np.linspace(0.1, 0.5, 5), (2, 1))
     positions, widths, tops = np.array([[0, 0, 0.03], [0, 0, 0.02]]), np.array([0.04, 0.05]), np.array([0.05, 0.05])
     volumes = np.array([0.1, 0.25])
-    f = features_from(metrics, np.stack([down, side]), positions, widths, tops, 0.08, np.zeros((2, 2)), volumes)
+    # both close along y: the first object's centroid 3 cm along x from the grasp (across the
+    # closing), the second's 2 cm along x and 1 cm along the closing axis, which turns nothing
+    centroids = np.array([[0.03, 0.0, 0.02], [0.02, 0.01, 0.01]])
+    rotations = np.stack([down, side])
+    f = features_from(metrics, rotations, positions, widths, tops, 0.08, np.zeros((2, 2)), volumes, centroids)
     named = [dict(zip(FEATURE_NAMES, row, strict=True)) for row in f.astype(float)]
     assert f.shape == (2, len(FEATURE_NAMES)) and f.dtype == np.float32
     assert named[0]["approach_down"] == pytest.approx(1.0) and named[1]["approach_down"] == pytest.approx(0.0)
@@ -62,6 +67,11 @@ def test_features_read_the_pose_against_the_table() -> None:
     assert named[0]["below_top"] == pytest.approx(0.02) and named[1]["below_top"] == pytest.approx(0.03)
     assert named[0]["force_closure"] == pytest.approx(0.1) and named[0]["collision_margin"] == pytest.approx(0.5)
     assert named[1]["object_volume"] == pytest.approx(0.25)
+    # The weight turns the object about the closing axis by its offset across it.
+    assert named[0]["gravity_lever"] == pytest.approx(0.03, rel=1e-5)
+    assert named[1]["gravity_lever"] == pytest.approx(0.02, rel=1e-5)
+    assert named[0]["gravity_torque"] == pytest.approx(0.003, rel=1e-5)
+    assert named[1]["gravity_torque"] == pytest.approx(0.005, rel=1e-5)
 
 
 def test_the_volume_under_a_box_and_a_dome_as_a_camera_above_sees_them() -> None:
@@ -81,6 +91,38 @@ def test_the_volume_under_a_box_and_a_dome_as_a_camera_above_sees_them() -> None
     dome = np.column_stack([gx[inside], gy[inside], np.sqrt(r**2 - gx[inside] ** 2 - gy[inside] ** 2)])
     assert 1.0 <= height_map_volume(dome) / (2 / 3 * np.pi * r**3 * 1000) <= 1.25
     assert height_map_volume(np.zeros((0, 3))) == 0.0
+    # The solids' centroids: the box's middle, the dome's axis at 3/8 r (the columns' heights
+    # weigh it, so the slope's cells that count whole lift it a little).
+    _, box_centroid = height_map_solid(box)
+    assert box_centroid == pytest.approx([0.02, 0.03, 0.025], abs=0.003)
+    _, dome_centroid = height_map_solid(dome)
+    assert dome_centroid[:2] == pytest.approx([0.0, 0.0], abs=0.002)
+    assert dome_centroid[2] == pytest.approx(3 / 8 * r, abs=0.003)
+
+
+def test_a_grasp_off_a_long_objects_middle_reads_its_weights_lever() -> None:
+    # A 20 x 2 x 2 cm bar along x, its right end heavier (taller): grasps across it (closing
+    # along y, from above) at its middle and near its left end.
+    x, y = np.meshgrid(np.arange(0.0, 0.2, 0.002), np.arange(-0.01, 0.01, 0.002))
+    z = np.where(x > 0.1, 0.04, 0.02)
+    bar = np.column_stack([x.ravel(), y.ravel(), z.ravel()])
+    volume, centroid = height_map_solid(bar)
+    assert centroid[0] > 0.11  # pulled towards the taller end
+    down = np.array([[0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0]])
+    positions = np.array([[centroid[0], 0.0, 0.01], [0.01, 0.0, 0.01]])
+    f = features_from(
+        np.zeros((2, 5)),
+        np.stack([down, down]),
+        positions,
+        np.full(2, 0.02),
+        np.full(2, 0.04),
+        0.05,
+        np.zeros((2, 2)),
+        np.full(2, volume),
+        np.tile(centroid, (2, 1)),
+    )
+    lever = f[:, FEATURE_NAMES.index("gravity_lever")]
+    assert lever[0] == pytest.approx(0.0, abs=1e-6) and lever[1] == pytest.approx(centroid[0] - 0.01, abs=1e-6)
 
 
 def _cloud(object_id: int, half_width_at: object, depth: float = 0.05) -> ObjectCloud:
@@ -124,6 +166,7 @@ def test_the_tapers_see_an_object_widen_towards_the_fingertips_and_past_them() -
         0.05,
         tapers,
         np.ones(3),
+        batch.positions,
     )
     assert np.allclose(features[:, FEATURE_NAMES.index("taper_pad")], tapers[:, 0] / 0.05, atol=1e-6)
     assert np.allclose(features[:, FEATURE_NAMES.index("taper_beyond")], tapers[:, 1] / 0.05, atol=1e-6)
@@ -279,6 +322,27 @@ def test_a_model_fitted_without_a_feature_says_so_on_its_card_and_the_server_fee
         success_train.main([*args, "--without-features", "mass"])
 
 
+def test_a_decreasing_feature_only_ever_lowers_p_success_past_the_training_range(tmp_path: Path) -> None:
+    # The synthetic labels do not depend on gravity_torque at all: whatever the fit makes of it,
+    # the exported graph must not raise p_success as the torque grows, far past the fitted [0, 1].
+    rng = np.random.default_rng(8)
+    _synthetic_trials(tmp_path / "train.npz", rng, 20, "convex_hull")
+    out = tmp_path / "model"
+    args = ["--train", str(tmp_path / "train.npz"), "--epochs", "80", "--export", str(out)]
+    assert success_train.main([*args, "--without-features", "gravity_lever", "--decreasing", "gravity_torque"]) == 0
+    model = load_models({"success_model": str(out)}).success_model
+    assert model is not None and "gravity_lever" not in model.card["feature_names"]
+    slopes = model.card["decreasing_features"]
+    assert list(slopes) == ["gravity_torque"] and slopes["gravity_torque"] >= 0.0
+    assert model.card["metrics"]["onnx_parity_max_abs"] <= 1e-4
+    rows = np.tile(rng.uniform(0, 1, (1, len(FEATURE_NAMES))).astype(np.float32), (6, 1))
+    rows[:, FEATURE_NAMES.index("gravity_torque")] = [0.0, 0.5, 1.0, 3.0, 10.0, 30.0]
+    p = predict_success(model, rows)
+    assert np.all(np.diff(p) <= 1e-7), p
+    with pytest.raises(SystemExit):  # only a fitted feature can be decreasing
+        success_train.main([*args, "--without-features", "gravity_torque", "--decreasing", "gravity_torque"])
+
+
 # The shipped model --------------------------------------------------------------------
 SHIPPED_NAME = MODEL_SLOTS["success_model"].default
 SHIPPED = REPO_MODELS_DIR / SHIPPED_NAME
@@ -338,8 +402,10 @@ def test_the_success_scorer_without_the_model_is_the_requests_error() -> None:
 
 def test_the_network_is_the_card_parameters_say() -> None:
     card = json.loads((SHIPPED / "model.json").read_text())
-    net = SuccessMLP(n_features=len(card["feature_names"]))
-    assert sum(p.numel() for p in net.layers.parameters()) == card["parameters"]
+    names = card["feature_names"]
+    decreasing = tuple(names.index(n) for n in card.get("decreasing_features", {}))
+    net = SuccessMLP(n_features=len(names), decreasing=decreasing)
+    assert sum(p.numel() for p in net.parameters()) == card["parameters"]
     out = Probability(net.eval())(torch.zeros(3, len(card["feature_names"])))
     assert out.shape == (3, 1) and ((out > 0) & (out < 1)).all()
 

@@ -44,7 +44,7 @@ File format (one ``.npz``, rows = trials):
     approach_z (M,) float32 approach . -z (1 = straight down)  candidates (M,) int64 in the view
     metrics (M, 5) float32 GraspBatch.metrics   rotation (M, 3, 3) float32   position (M, 3) float32 m
     object_top (M,) float32 m   tapers (M, 2) float32 m (success_features.fingertip_tapers)
-    object_volume (M,) float32 litres (success_features.object_volumes)
+    object_volume (M,) float32 litres   object_centroid (M, 3) float32 m (success_features.object_solids)
     features (M, F) float32 service.pipeline.success_features
     class_probabilities (M, 5) float32 the network's (NaN without it)
     observed_count (M,) int64 observed points in the closing region (0 without the network)
@@ -94,14 +94,14 @@ from service.pipeline.success_features import (
     FEATURE_NAMES,
     fingertip_tapers,
     grasp_features,
+    object_solids,
     object_tops,
-    object_volumes,
 )
 from service.runtime.model_slots import MODEL_SLOTS, LoadedModels, load_models
 
 OUTCOMES: tuple[str, ...] = ("success", "slip", "miss", "collision")
 # Bumped when a shard's fields change, so a resumed run does not mix shards of two layouts.
-SHARD_FORMAT = 4
+SHARD_FORMAT = 5
 
 
 @dataclass(frozen=True)
@@ -219,7 +219,7 @@ def _view_trials(
     completed = np.concatenate([o.points for o in sampled.grasp_objects])
     tops = object_tops(trials, sampled.grasp_objects)
     tapers = fingertip_tapers(trials, sampled.grasp_objects, gripper)
-    volumes = object_volumes(trials, sampled.grasp_objects)
+    volumes, centroids = object_solids(trials, sampled.grasp_objects)
     crop_observed, _ = closing_region_points(scene.object_points, trials, gripper)
     crop_completed, _ = closing_region_points(completed, trials, gripper)
     return {
@@ -244,7 +244,8 @@ def _view_trials(
         "object_top": tops.astype(np.float32),
         "tapers": tapers.astype(np.float32),
         "object_volume": volumes.astype(np.float32),
-        "features": grasp_features(trials, sampled.grasp_objects, gripper, tops, tapers, volumes),
+        "object_centroid": centroids.astype(np.float32),
+        "features": grasp_features(trials, sampled.grasp_objects, gripper, tops, tapers, (volumes, centroids)),
         "class_probabilities": probabilities[rows].astype(np.float32),
         "observed_count": counts[rows].astype(np.int64),
     }
@@ -271,6 +272,7 @@ FIELDS = (
     "object_top",
     "tapers",
     "object_volume",
+    "object_centroid",
     "features",
     "class_probabilities",
     "observed_count",
@@ -295,6 +297,8 @@ def empty_trials() -> dict[str, np.ndarray]:
         "position": ((0, 3), np.float32),
         "object_top": ((0,), np.float32),
         "tapers": ((0, 2), np.float32),
+        "object_volume": ((0,), np.float32),
+        "object_centroid": ((0, 3), np.float32),
         "features": ((0, len(FEATURE_NAMES)), np.float32),
         "class_probabilities": ((0, LEARNED_CLASSES), np.float32),
     }

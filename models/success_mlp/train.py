@@ -141,11 +141,20 @@ class TrialRows:
 
 
 def fit_network(
-    X: np.ndarray, y: np.ndarray, X_val: np.ndarray, y_val: np.ndarray, args: argparse.Namespace
+    X: np.ndarray,
+    y: np.ndarray,
+    X_val: np.ndarray,
+    y_val: np.ndarray,
+    args: argparse.Namespace,
+    names: tuple[str, ...],
 ) -> tuple[SuccessMLP, dict[str, Any]]:
-    """Full-batch Adam on BCE; the state with the lowest validation loss."""
+    """Full-batch Adam on BCE; the state with the lowest validation loss. ``names``: the
+    features the columns of ``X`` are; ``--decreasing``'s lower the logit outside the MLP."""
     torch.manual_seed(args.seed)
-    net = SuccessMLP(n_features=X.shape[1])
+    if len(names) != X.shape[1]:
+        raise ValueError(f"{X.shape[1]} feature columns, {len(names)} names: {names}")
+    decreasing = tuple(names.index(n) for n in args.decreasing if n in names)
+    net = SuccessMLP(n_features=X.shape[1], decreasing=decreasing)
     net.mean.copy_(torch.from_numpy(X.mean(axis=0)))
     net.std.copy_(torch.from_numpy(np.maximum(X.std(axis=0), 1e-3)))
     optimizer = torch.optim.Adam(net.parameters(), lr=args.lr, weight_decay=args.weight_decay)
@@ -205,6 +214,10 @@ ABLATIONS: dict[str, tuple[str, tuple[str, ...]]] = {
     "held_out_family_without_volume": (
         "without the object's volume",
         tuple(n for n in FEATURE_NAMES if n != "object_volume"),
+    ),
+    "held_out_family_without_gravity": (
+        "without the weight's lever and torque",
+        tuple(n for n in FEATURE_NAMES if not n.startswith("gravity")),
     ),
 }
 
@@ -266,13 +279,19 @@ def by_opening(
 
 # Object masses (kg) the calibration is split by. The cell weighs an object by its volume
 # (``client.sim.assets.object_mass``, 0.02-0.5 kg) and the grip is the same for all, so a
-# heavy object slips where a light one holds; only ``object_volume`` stands in for the mass.
+# heavy object slips where a light one holds; only ``object_volume`` stands in for the mass
+# (and ``gravity_torque``, its product with the lever).
 MASS_BINS_KG = (0.0, 0.05, 0.15, 0.3, 1.0)
 
 
 def columns_of(names: tuple[str, ...], among: tuple[str, ...] = FEATURE_NAMES) -> list[int]:
     """Where ``names`` sit in ``among`` (a trials file's columns are ``FEATURE_NAMES``)."""
     return [among.index(n) for n in names if n in among]
+
+
+def feature_list(text: str) -> tuple[str, ...]:
+    """``a,b,c`` on the command line -> ("a", "b", "c")."""
+    return tuple(n for n in text.split(",") if n)
 
 
 def fitted_names(args: argparse.Namespace) -> tuple[str, ...]:
@@ -297,9 +316,10 @@ def left_out_scores(
     variants = {"full": ("all features", fitted), **ABLATIONS}
     predictions: dict[str, np.ndarray] = {}
     scores: dict[str, Any] = {}
-    for key, (_, names) in variants.items():
+    for key, (_, listed) in variants.items():
+        names = tuple(n for n in listed if n in fitted)
         X = X_fitted[:, columns_of(names, among=fitted)]
-        net, info = fit_network(X[fit_rows], data.success[fit_rows], X[val_rows], data.success[val_rows], args)
+        net, info = fit_network(X[fit_rows], data.success[fit_rows], X[val_rows], data.success[val_rows], args, names)
         predictions[key] = predict(net, X[test])
         scores[key] = scored(predictions[key], y, view) | {"best_epoch": info["best_epoch"]}
     by_mass = None
@@ -360,7 +380,7 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
             raise SystemExit(f"--leave-out-half {args.leave_out_half}: no trial of that family in {args.train}")
     fit_rows = ~is_val & data.force_closure & ~left_out
     val_rows = is_val & data.force_closure & ~left_out
-    net, fit_info = fit_network(X[fit_rows], y[fit_rows], X[val_rows], y[val_rows], args)
+    net, fit_info = fit_network(X[fit_rows], y[fit_rows], X[val_rows], y[val_rows], args, names)
     metrics: dict[str, Any] = {
         "fit": fit_info,
         "trials": {"fit": int(fit_rows.sum()), "validation": int(val_rows.sum())},
@@ -383,9 +403,12 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
     if test is not None and X_test is not None:
         p_test, analytic_p_test = predict(net, X_test), analytic_p(test)
         metrics["held_out_family"] = evaluate(p_test, analytic_p_test, test, test.offered)
-        for key, (_, ablated_names) in ABLATIONS.items():  # each fit seeds itself: the order does not matter
+        for key, (_, listed) in ABLATIONS.items():  # each fit seeds itself: the order does not matter
+            ablated_names = tuple(n for n in listed if n in names)
             columns = columns_of(ablated_names, among=names)
-            ablated, _ = fit_network(X[fit_rows][:, columns], y[fit_rows], X[val_rows][:, columns], y[val_rows], args)
+            ablated, _ = fit_network(
+                X[fit_rows][:, columns], y[fit_rows], X[val_rows][:, columns], y[val_rows], args, ablated_names
+            )
             p_ablated = predict(ablated, X_test[:, columns])[test.offered]
             metrics[key] = scored(p_ablated, test.success[test.offered], test.view[test.offered])
         offered = np.flatnonzero(test.offered)
@@ -466,6 +489,11 @@ def export(net: SuccessMLP, X_check: np.ndarray, out: Path, metrics: dict[str, A
         "inputs": {"features": [-1, len(fitted_names(args))]},
         "outputs": {"p_success": [-1, 1]},
         "feature_names": list(fitted_names(args)),
+        # the columns that only lower p_success (outside the MLP), and their slopes per std
+        "decreasing_features": {
+            fitted_names(args)[int(i)]: slope
+            for i, slope in zip(net.decreasing.tolist(), net.slopes().tolist(), strict=True)
+        },
         "preprocessing": {
             "features": "service.pipeline.success_features.grasp_features (raw, table frame; "
             "standardisation is inside the graph)",
@@ -484,7 +512,7 @@ def export(net: SuccessMLP, X_check: np.ndarray, out: Path, metrics: dict[str, A
             if key in metrics
         }
         | {"onnx_parity_max_abs": parity, "latency": latency},
-        "parameters": int(sum(p.numel() for p in net.layers.parameters())),
+        "parameters": int(sum(p.numel() for p in net.parameters())),
         "trained": args.command,
         "git_commit": git_commit(),
     }
@@ -569,8 +597,12 @@ def model_card(card: dict[str, Any], metrics: dict[str, Any], args: argparse.Nam
         f"{', '.join(metrics.get('test_families', [])) or '-'} ({objects['held_out_family']} objects, `{args.test}`)",
         f"- command: `{card['trained']}`",
         f"- network: features {len(card['feature_names'])} ({', '.join(card['feature_names'])}) -> {HIDDEN} -> "
-        f"{HIDDEN} -> 1, "
-        f"{card['parameters']} parameters; best epoch {metrics['fit']['best_epoch']} of {metrics['fit']['epochs']}",
+        f"{HIDDEN} -> 1"
+        + "".join(
+            f"; minus {name} x {slope:.3f} per std on the logit (outside the MLP)"
+            for name, slope in card["decreasing_features"].items()
+        )
+        + f", {card['parameters']} parameters; best epoch {metrics['fit']['best_epoch']} of {metrics['fit']['epochs']}",
         f"- size: {onnx_bytes / 1024:.1f} KiB (`model.onnx`); latency: median "
         f"{card['metrics']['latency']['median_ms']:.3f} ms for {LATENCY_BATCH} grasps (one thread, onnxruntime)",
         f"- parity: max |torch - onnxruntime| = {card['metrics']['onnx_parity_max_abs']:.2e}",
@@ -659,10 +691,17 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument(
         "--without-features",
-        type=lambda text: tuple(n for n in text.split(",") if n),
+        type=feature_list,
         default=(),
         metavar="NAMES",
         help="comma-separated features to fit without (the card lists what the model reads)",
+    )
+    parser.add_argument(
+        "--decreasing",
+        type=feature_list,
+        default=(),
+        metavar="NAMES",
+        help="comma-separated features that may only lower p_success, outside the MLP (the network's docstring)",
     )
     parser.add_argument(
         "--leave-out-half",
@@ -687,6 +726,9 @@ def main(argv: list[str] | None = None) -> int:
     unknown = [n for n in args.without_features if n not in FEATURE_NAMES]
     if unknown:
         parser.error(f"--without-features: unknown {unknown}; the features are {', '.join(FEATURE_NAMES)}")
+    unfitted = [n for n in args.decreasing if n not in fitted_names(args)]
+    if unfitted:
+        parser.error(f"--decreasing: {unfitted} not among the fitted features")
     args.command = "python -m models.success_mlp.train " + " ".join(argv if argv is not None else sys.argv[1:])
     metrics = train(args)
     if args.report is not None:

@@ -29,6 +29,12 @@ taper_beyond            its extent in the 15 mm past the fingertips minus that
                         extent where nothing is there)
 object_volume           the object's volume under its surface, litres: per 5 mm
                         cell of its top view, its highest point above its lowest
+gravity_lever           how far, m, the object's weight pulls round the closing
+                        axis: the horizontal offset of its centroid (of that
+                        same solid) from the grasp centre, across the closing
+                        direction: abs((centroid - centre) x z . closing)
+gravity_torque          gravity_lever x object_volume, litre-metres: the turning
+                        moment of the weight at one density
 ======================  =========================================================
 
 The two tapers are there for the failure the pose alone does not explain: an
@@ -47,6 +53,14 @@ far less often than the network without it said (``models.success_mlp.train
 --cross-family``, the card's split by mass). A camera sees no mass; the volume under
 the seen surface is the visual stand-in (the simulated cell weighs objects by their
 volume, so there it is nearly the mass; real densities vary).
+
+The two gravity features are there for how heavy objects slip: the pads squeeze the
+object at one small patch each, and the weight of an object held off its centre of
+mass turns it about the line between the pads, the one axis a parallel-jaw grip
+resists only by the pads' torsional friction. A hammer held by the handle swings
+out of the grip where the same grasp on a light stick holds. The centroid is
+``height_map_solid``'s: of the columns under the seen surface, each weighed by
+its height.
 
 Everything is in the table frame (z up, table at z = 0), where the scoring stage
 works. The trial generator stores the raw pieces (metrics, rotations, positions,
@@ -76,6 +90,8 @@ FEATURE_NAMES: tuple[str, ...] = (
     "taper_pad",
     "taper_beyond",
     "object_volume",
+    "gravity_lever",
+    "gravity_torque",
 )
 # How far past the fingertips ``taper_beyond`` looks, m: about the pads' half-length,
 # the scale on which a rounded object's side turns.
@@ -94,15 +110,22 @@ def features_from(
     max_width: float,
     tapers: np.ndarray,
     volumes: np.ndarray,
+    centroids: np.ndarray,
 ) -> np.ndarray:
     """(N, len(FEATURE_NAMES)) float32 from the raw pieces (table frame): ``metrics`` (N, 5),
     ``rotations`` (N, 3, 3) with columns approach, closing, z; ``positions`` (N, 3);
     ``widths`` (N,) m; ``object_tops`` (N,) m, the top of each grasp's object; ``tapers``
     (N, 2) m, ``fingertip_tapers``' (outer half - inner half, past the tips - pads);
-    ``volumes`` (N,) litres, ``object_volumes``'."""
+    ``volumes`` (N,) litres and ``centroids`` (N, 3) m, ``object_solids``'."""
     rotations = np.asarray(rotations, dtype=np.float64).reshape(-1, 3, 3)
-    height = np.asarray(positions, dtype=np.float64).reshape(-1, 3)[:, 2]
+    positions = np.asarray(positions, dtype=np.float64).reshape(-1, 3)
+    height = positions[:, 2]
     tops = np.asarray(object_tops, dtype=np.float64).reshape(-1)
+    volumes = np.asarray(volumes, dtype=np.float64).reshape(-1)
+    offset = np.asarray(centroids, dtype=np.float64).reshape(-1, 3) - positions
+    closing = rotations[:, :, 1]
+    # (offset x z) . closing: the weight's moment arm about the closing axis.
+    lever = np.abs(offset[:, 1] * closing[:, 0] - offset[:, 0] * closing[:, 1])
     columns = [
         np.asarray(metrics, dtype=np.float64).reshape(-1, len(METRIC_NAMES)),
         -rotations[:, 2, 0:1],
@@ -112,7 +135,9 @@ def features_from(
         tops[:, None],
         (tops - height)[:, None],
         np.asarray(tapers, dtype=np.float64).reshape(-1, 2) / max_width,
-        np.asarray(volumes, dtype=np.float64).reshape(-1, 1),
+        volumes[:, None],
+        lever[:, None],
+        (lever * volumes)[:, None],
     ]
     return np.concatenate(columns, axis=1).astype(np.float32)
 
@@ -123,25 +148,44 @@ def object_tops(batch: GraspBatch, objects: list[ObjectCloud]) -> np.ndarray:
     return np.asarray([top[int(i)] for i in batch.object_ids], dtype=np.float64)
 
 
-def height_map_volume(points: np.ndarray, cell: float = VOLUME_CELL) -> float:
-    """Litres under the points' surface: per ``cell`` x ``cell`` column of their top view
-    (table frame), the highest point above the lowest of them all, summed. What a camera
-    above sees of a solid resting on its lowest point; the inferred hidden sides close
-    it where the camera did not look."""
+def height_map_solid(points: np.ndarray, cell: float = VOLUME_CELL) -> tuple[float, np.ndarray]:
+    """The solid under the points' surface: per ``cell`` x ``cell`` column of their top
+    view (table frame), from the lowest point of them all up to the column's highest.
+    What a camera above sees of a solid resting on its lowest point; the inferred hidden
+    sides close it where the camera did not look. Returns its volume, litres, and its
+    centroid (3,), m (the columns' centres weighed by their heights; zeros for no points)."""
     if len(points) == 0:
-        return 0.0
+        return 0.0, np.zeros(3)
     columns = np.floor(points[:, :2] / cell).astype(np.int64)
-    columns -= columns.min(axis=0)
-    keys = columns[:, 0] * (int(columns[:, 1].max()) + 1) + columns[:, 1]
+    corner = columns.min(axis=0)
+    columns -= corner
+    rows = int(columns[:, 1].max()) + 1
+    keys = columns[:, 0] * rows + columns[:, 1]
+    bottom = float(points[:, 2].min())
     tops = np.zeros(int(keys.max()) + 1)
-    np.maximum.at(tops, keys, points[:, 2] - points[:, 2].min())
-    return float(tops.sum() * cell * cell * 1000.0)
+    np.maximum.at(tops, keys, points[:, 2] - bottom)
+    total = float(tops.sum())
+    if total <= 0.0:  # flat: no height anywhere, the points' own mean stands in
+        return 0.0, points.mean(axis=0)
+    key = np.arange(len(tops))
+    centres = (np.stack([key // rows, key % rows], axis=1) + corner + 0.5) * cell
+    centroid = np.concatenate([tops @ centres / total, [bottom + float(tops @ tops) / (2 * total)]])
+    return total * cell * cell * 1000.0, centroid
 
 
-def object_volumes(batch: GraspBatch, objects: list[ObjectCloud]) -> np.ndarray:
-    """(N,) litres: ``height_map_volume`` of each grasp's object."""
-    volume = {obj.id: height_map_volume(np.asarray(obj.points, dtype=np.float64)) for obj in objects}
-    return np.asarray([volume.get(int(i), 0.0) for i in batch.object_ids], dtype=np.float64)
+def height_map_volume(points: np.ndarray, cell: float = VOLUME_CELL) -> float:
+    """Litres: ``height_map_solid``'s volume."""
+    return height_map_solid(points, cell)[0]
+
+
+def object_solids(batch: GraspBatch, objects: list[ObjectCloud]) -> tuple[np.ndarray, np.ndarray]:
+    """``height_map_solid`` of each grasp's object: (N,) litres and (N, 3) centroids, m."""
+    solid = {obj.id: height_map_solid(np.asarray(obj.points, dtype=np.float64)) for obj in objects}
+    empty = (0.0, np.zeros(3))
+    found = [solid.get(int(i), empty) for i in batch.object_ids]
+    volumes = np.asarray([v for v, _ in found], dtype=np.float64)
+    centroids = np.asarray([c for _, c in found], dtype=np.float64).reshape(-1, 3)
+    return volumes, centroids
 
 
 # Sentinels for the kernel's running extremes: finite, since fastmath assumes no infinities.
@@ -220,11 +264,12 @@ def grasp_features(
     gripper: GripperGeometry,
     tops: np.ndarray | None = None,
     tapers: np.ndarray | None = None,
-    volumes: np.ndarray | None = None,
+    solids: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> np.ndarray:
     """The success model's input for every grasp of a scored batch (table frame). ``tops``,
-    ``tapers`` and ``volumes``: ``object_tops``, ``fingertip_tapers`` and ``object_volumes``
+    ``tapers`` and ``solids``: ``object_tops``, ``fingertip_tapers`` and ``object_solids``
     of the batch where the caller has them already (computed here otherwise)."""
+    volumes, centroids = object_solids(batch, objects) if solids is None else solids
     return features_from(
         batch.metrics,
         batch.rotation_matrices,
@@ -233,7 +278,8 @@ def grasp_features(
         object_tops(batch, objects) if tops is None else tops,
         gripper.max_width,
         fingertip_tapers(batch, objects, gripper) if tapers is None else tapers,
-        object_volumes(batch, objects) if volumes is None else volumes,
+        volumes,
+        centroids,
     )
 
 
@@ -263,9 +309,10 @@ __all__ = [
     "features_from",
     "fingertip_tapers",
     "grasp_features",
+    "height_map_solid",
     "height_map_volume",
     "model_columns",
+    "object_solids",
     "object_tops",
-    "object_volumes",
     "predict_success",
 ]
