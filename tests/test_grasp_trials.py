@@ -28,8 +28,9 @@ def test_families_are_deterministic_disjoint_and_keep_the_held_out_objects_out()
     again = families.procedural_mesh("blob", 3)
     assert np.array_equal(first.vertices, again.vertices) and first.is_watertight
     assert not np.array_equal(families.procedural_mesh("blob", 4).vertices, first.vertices)
-    assert set(families.HELD_OUT_FAMILIES).isdisjoint(families.TRAIN_FAMILIES)
-    assert set(families.HELD_OUT_FAMILIES) | set(families.TRAIN_FAMILIES) == set(families.FAMILIES)
+    assert set(families.UNTRAINED_FAMILIES).isdisjoint(families.TRAIN_FAMILIES)
+    assert set(families.HELD_OUT_FAMILIES) <= set(families.UNTRAINED_FAMILIES)
+    assert set(families.UNTRAINED_FAMILIES) | set(families.TRAIN_FAMILIES) == set(families.FAMILIES)
     # The procedural meshes are written once to the sim cache, as V-HACD's pieces are.
     names = [s.name for s in families.family_objects(families.FAMILIES)]
     assert len(names) == len(set(names))
@@ -44,6 +45,13 @@ def test_families_are_deterministic_disjoint_and_keep_the_held_out_objects_out()
     with pytest.raises(SystemExit, match="unknown"):
         families.parse_families("blob,teapots")
     assert families.parse_families("held_out") == families.HELD_OUT_FAMILIES
+    # The mallets are heavy at one end: the head outweighs the handle, so the centre of mass
+    # sits towards it, away from the handle's middle where a grasp across the handle lands.
+    mallet = families.procedural_mesh("mallet", 0)
+    assert mallet.is_watertight and families.family_objects(["mallet"])
+    assert mallet.center_mass[0] > 0.02 and all(
+        assets.object_mass(s) >= 0.1 for s in families.family_objects(["mallet"])[:5]
+    )
 
 
 def test_a_tiny_executed_trial_run_labels_every_trial_and_resumes(tmp_path) -> None:

@@ -23,13 +23,19 @@ Families (``FAMILIES``; object names ``family/<family>/<id>``):
 - ``thin_plate``: boxes and discs 0.4-1.5 cm thick, 5-14 cm across.
 - ``limit_width``: boxes, cylinders and superquadrics whose narrowest width is
   4.5-6.5 cm, at the limit of the 5.77 cm Baxter opening.
+- ``mallet``: a handle 2-3.2 cm thick and 14-24 cm long with a box or cylinder head
+  4.5-7 cm thick at one end: heavy at one end (0.1-0.35 kg, most of it in the head),
+  the shape on which a grasp off the centre of mass lets the weight turn the object
+  out of the grip (the YCB hammer). A test family only (``TEST_ONLY_FAMILIES``).
 
 Every procedural mesh is written once, as OBJ, under the cache folder and then
 handled as the YCB meshes are (``client.sim.assets.convex_decomposition``: mass
 from volume, collision from the convex pieces). ``assets.HELD_OUT`` objects are not
 in any family, so no training set built from these families includes them.
 
-``HELD_OUT_FAMILIES`` are the families no training run may use; the benchmark's
+``HELD_OUT_FAMILIES`` are the held-out set (``--families held_out``), and with
+``TEST_ONLY_FAMILIES`` (families made to test one thing on their own, outside that set)
+the families no training run may use (``UNTRAINED_FAMILIES``); the benchmark's
 ``--family`` takes any family (``graspd bench sim --family blob``).
 """
 
@@ -57,12 +63,17 @@ FAMILIES: tuple[str, ...] = (
     "blob",
     "thin_plate",
     "limit_width",
+    "mallet",
 )
 # Organic blobs resemble the unseen meshes the service struggles on; no model sees them.
 HELD_OUT_FAMILIES: tuple[str, ...] = ("blob",)
-TRAIN_FAMILIES: tuple[str, ...] = tuple(f for f in FAMILIES if f not in HELD_OUT_FAMILIES)
+# Heavy at one end, unlike any training family but YCB's few tools: where the weight's
+# turning moment decides, tested on its own so that the held-out set's figures stay as they were.
+TEST_ONLY_FAMILIES: tuple[str, ...] = ("mallet",)
+UNTRAINED_FAMILIES: tuple[str, ...] = HELD_OUT_FAMILIES + TEST_ONLY_FAMILIES
+TRAIN_FAMILIES: tuple[str, ...] = tuple(f for f in FAMILIES if f not in UNTRAINED_FAMILIES)
 
-FAMILY_SIZES = {"superquadric": 80, "convex_hull": 80, "blob": 80, "thin_plate": 40, "limit_width": 60}
+FAMILY_SIZES = {"superquadric": 80, "convex_hull": 80, "blob": 80, "thin_plate": 40, "limit_width": 60, "mallet": 40}
 RANDOM_URDF_SCALES = (0.3, 1.2)  # x the URDF's own 0.015 mesh scale: ~2.5-11 cm across
 FAMILY_SEED = 2026  # the objects themselves; runs draw poses from their own seeds
 
@@ -151,6 +162,25 @@ def limit_width_mesh(rng: np.random.Generator) -> trimesh.Trimesh:
     return superquadric_mesh(semi, e1=rng.uniform(0.3, 1.0), e2=rng.uniform(0.3, 1.0))
 
 
+def mallet_mesh(rng: np.random.Generator) -> trimesh.Trimesh:
+    """A handle along x with a head across it at the +x end (along y): a box or a cylinder.
+    The two overlap by the head's thickness, one surface soup (V-HACD voxelises it whole)."""
+    radius, length = rng.uniform(0.010, 0.016), rng.uniform(0.14, 0.24)
+    thick, across = rng.uniform(0.045, 0.07), rng.uniform(0.08, 0.14)
+    handle = trimesh.creation.cylinder(radius=radius, height=length, sections=32)
+    handle.apply_transform(trimesh.transformations.rotation_matrix(np.pi / 2, [0.0, 1.0, 0.0]))
+    if rng.uniform() < 0.5:
+        head = trimesh.creation.box(extents=(thick, across, thick))
+    else:
+        head = trimesh.creation.cylinder(radius=thick / 2, height=across, sections=40)
+        head.apply_transform(trimesh.transformations.rotation_matrix(np.pi / 2, [1.0, 0.0, 0.0]))
+    head.apply_translation([length / 2 - thick / 2, 0.0, 0.0])
+    mallet = trimesh.util.concatenate([handle, head])
+    if not isinstance(mallet, trimesh.Trimesh):
+        raise TypeError(f"a mallet's two parts made a {type(mallet).__name__}")
+    return mallet
+
+
 def procedural_mesh(family: str, index: int) -> trimesh.Trimesh:
     """Object ``index`` of a procedural family, centred, in metres (deterministic)."""
     rng = _rng(family, index)
@@ -164,6 +194,8 @@ def procedural_mesh(family: str, index: int) -> trimesh.Trimesh:
         mesh = thin_plate_mesh(rng)
     elif family == "limit_width":
         mesh = limit_width_mesh(rng)
+    elif family == "mallet":
+        mesh = mallet_mesh(rng)
     else:
         raise ValueError(f"{family!r} is not a procedural family")
     mesh.apply_translation(-mesh.bounds.mean(axis=0))

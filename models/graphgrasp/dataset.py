@@ -195,14 +195,15 @@ class SceneParams:
 
 
 def split_of(family_names: Sequence[str]) -> str:
-    """``held_out`` if every family is held out, ``train`` if none is; a mix is refused."""
-    held = [f in families.HELD_OUT_FAMILIES for f in family_names]
+    """``held_out`` if no family may be trained on (``UNTRAINED_FAMILIES``), ``train`` if
+    every one may; a mix is refused."""
+    held = [f in families.UNTRAINED_FAMILIES for f in family_names]
     if all(held):
         return "held_out"
     if not any(held):
         return "train"
     raise ValueError(
-        f"families: {list(family_names)} mixes held-out families {list(families.HELD_OUT_FAMILIES)} "
+        f"families: {list(family_names)} mixes held-out families {list(families.UNTRAINED_FAMILIES)} "
         "with training ones; write them to separate files"
     )
 
