@@ -64,8 +64,10 @@ its height.
 
 Everything is in the table frame (z up, table at z = 0), where the scoring stage
 works. The trial generator stores the raw pieces (metrics, rotations, positions,
-widths, object tops) and builds the features with ``features_from`` too, so
-training and serving compute them with the same code.
+widths, object tops, tapers, the object's volume and centroid) and builds the
+features with ``features_from`` too, so training and serving compute them with the
+same code. A model reads the features its card names (``model_columns``), so adding
+one changes no shipped model's plans.
 """
 
 from __future__ import annotations
