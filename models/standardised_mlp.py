@@ -29,6 +29,10 @@ class StandardisedMLP(nn.Module):
             nn.Linear(hidden, n_outputs),
         )
 
+    def standardise(self, features: torch.Tensor) -> torch.Tensor:
+        """(B, n_features) raw -> the same standardised."""
+        return (features - self.mean) / self.std
+
     def standardised_outputs(self, features: torch.Tensor) -> torch.Tensor:
         """(B, n_features) raw -> (B, n_outputs) of the last linear layer."""
-        return self.layers((features - self.mean) / self.std)
+        return self.layers(self.standardise(features))

@@ -39,7 +39,6 @@ from service.pipeline.success_features import (
     features_from,
     fingertip_tapers,
     height_map_solid,
-    height_map_volume,
     predict_success,
 )
 from service.runtime.model_slots import MODEL_SLOTS, REPO_MODELS_DIR, LoadedModels, load_models
@@ -82,15 +81,15 @@ def test_the_volume_under_a_box_and_a_dome_as_a_camera_above_sees_them() -> None
     walls = [np.column_stack([np.full(z.size, 0.0), np.full(z.size, 0.03), z])]
     box = np.concatenate([top, *walls])
     # cells of 5 mm over the face's 4 x 6 cm, each 5 cm tall (the edge cells partly covered count whole)
-    assert height_map_volume(box) == pytest.approx(0.04 * 0.06 * 0.05 * 1000, rel=0.25)
+    assert height_map_solid(box)[0] == pytest.approx(0.04 * 0.06 * 0.05 * 1000, rel=0.25)
     # A hemisphere of radius 3 cm seen from above: its volume, 2/3 pi r^3, less the excess of each
     # cell's highest point over its mean on the slope (about a fifth here, 5 mm cells on a 6 cm dome)
     r = 0.03
     gx, gy = np.meshgrid(np.linspace(-r, r, 61), np.linspace(-r, r, 61))
     inside = gx**2 + gy**2 <= r**2
     dome = np.column_stack([gx[inside], gy[inside], np.sqrt(r**2 - gx[inside] ** 2 - gy[inside] ** 2)])
-    assert 1.0 <= height_map_volume(dome) / (2 / 3 * np.pi * r**3 * 1000) <= 1.25
-    assert height_map_volume(np.zeros((0, 3))) == 0.0
+    assert 1.0 <= height_map_solid(dome)[0] / (2 / 3 * np.pi * r**3 * 1000) <= 1.25
+    assert height_map_solid(np.zeros((0, 3)))[0] == 0.0
     # The solids' centroids: the box's middle, the dome's axis at 3/8 r (the columns' heights
     # weigh it, so the slope's cells that count whole lift it a little).
     _, box_centroid = height_map_solid(box)

@@ -52,7 +52,7 @@ class SuccessMLP(StandardisedMLP):
         """(B, F) -> (B,) logits."""
         if not self.any_decreasing:
             return self.standardised_outputs(features).squeeze(1)
-        z = (features - self.mean) / self.std
+        z = self.standardise(features)
         logits = self.layers(z.index_select(1, self.rest)).squeeze(1)
         return logits - (z.index_select(1, self.decreasing) * self.slopes()).sum(1)
 

@@ -299,6 +299,11 @@ def fitted_names(args: argparse.Namespace) -> tuple[str, ...]:
     return tuple(n for n in FEATURE_NAMES if n not in args.without_features)
 
 
+def ablation_names(listed: tuple[str, ...], fitted: tuple[str, ...]) -> tuple[str, ...]:
+    """An ablation's features (``ABLATIONS``) among those the fit reads, in its order."""
+    return tuple(n for n in listed if n in fitted)
+
+
 def left_out_scores(
     data: TrialRows, is_val: np.ndarray, analytic_p: np.ndarray, args: argparse.Namespace, left_out: np.ndarray
 ) -> dict[str, Any] | None:
@@ -313,25 +318,27 @@ def left_out_scores(
     y, view = data.success[test], data.view[test]
     fitted = fitted_names(args)
     X_fitted = data.features[:, columns_of(fitted)]
-    variants = {"full": ("all features", fitted), **ABLATIONS}
-    predictions: dict[str, np.ndarray] = {}
-    scores: dict[str, Any] = {}
-    for key, (_, listed) in variants.items():
-        names = tuple(n for n in listed if n in fitted)
+
+    def fitted_scores(names: tuple[str, ...]) -> tuple[np.ndarray, dict[str, Any]]:
         X = X_fitted[:, columns_of(names, among=fitted)]
         net, info = fit_network(X[fit_rows], data.success[fit_rows], X[val_rows], data.success[val_rows], args, names)
-        predictions[key] = predict(net, X[test])
-        scores[key] = scored(predictions[key], y, view) | {"best_epoch": info["best_epoch"]}
+        p = predict(net, X[test])
+        return p, scored(p, y, view) | {"best_epoch": info["best_epoch"]}
+
+    full_p, full = fitted_scores(fitted)
+    ablations: dict[str, Any] = {}
+    for key, (_, listed) in ABLATIONS.items():
+        ablations[key] = fitted_scores(ablation_names(listed, fitted))[1]
     by_mass = None
     if data.masses is not None:
         mass = data.masses[data.object_index[test]]
-        by_mass = binned_calibration(mass, MASS_BINS_KG, "mass_kg", predictions["full"], analytic_p[test], y)
+        by_mass = binned_calibration(mass, MASS_BINS_KG, "mass_kg", full_p, analytic_p[test], y)
     return {
         "objects": int(len(np.unique(data.object_index[test]))),
         "by_mass": by_mass,
-        "success_mlp": scores.pop("full"),
+        "success_mlp": full,
         "analytic": calibration_metrics(analytic_p[test], y) | {"top1": top1(data.analytic_score[test], y, view)},
-        "ablations": scores,
+        "ablations": ablations,
     }
 
 
@@ -404,7 +411,7 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
         p_test, analytic_p_test = predict(net, X_test), analytic_p(test)
         metrics["held_out_family"] = evaluate(p_test, analytic_p_test, test, test.offered)
         for key, (_, listed) in ABLATIONS.items():  # each fit seeds itself: the order does not matter
-            ablated_names = tuple(n for n in listed if n in names)
+            ablated_names = ablation_names(listed, names)
             columns = columns_of(ablated_names, among=names)
             ablated, _ = fit_network(
                 X[fit_rows][:, columns], y[fit_rows], X[val_rows][:, columns], y[val_rows], args, ablated_names
@@ -481,18 +488,18 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
 
 def export(net: SuccessMLP, X_check: np.ndarray, out: Path, metrics: dict[str, Any], args: argparse.Namespace):
     graph = Probability(net).eval()
+    names = fitted_names(args)
     example = torch.from_numpy(np.ascontiguousarray(X_check[:4], dtype=np.float32))
     card: dict[str, Any] = {
         "name": "success_mlp",
         "version": out.name,
         "task": "grasp_success",
-        "inputs": {"features": [-1, len(fitted_names(args))]},
+        "inputs": {"features": [-1, len(names)]},
         "outputs": {"p_success": [-1, 1]},
-        "feature_names": list(fitted_names(args)),
+        "feature_names": list(names),
         # the columns that only lower p_success (outside the MLP), and their slopes per std
         "decreasing_features": {
-            fitted_names(args)[int(i)]: slope
-            for i, slope in zip(net.decreasing.tolist(), net.slopes().tolist(), strict=True)
+            names[int(i)]: slope for i, slope in zip(net.decreasing.tolist(), net.slopes().tolist(), strict=True)
         },
         "preprocessing": {
             "features": "service.pipeline.success_features.grasp_features (raw, table frame; "

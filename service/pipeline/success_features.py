@@ -72,6 +72,9 @@ one changes no shipped model's plans.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from typing import TypeVar
+
 import numba
 import numpy as np
 
@@ -144,10 +147,22 @@ def features_from(
     return np.concatenate(columns, axis=1).astype(np.float32)
 
 
+T = TypeVar("T")
+
+
+def _per_grasp(batch: GraspBatch, objects: list[ObjectCloud], of_points: Callable[[np.ndarray], T]) -> list[T]:
+    """``of_points`` of each grasp's object's points, once per object the batch grasps."""
+    points_of = {obj.id: obj.points for obj in objects}
+    value = {
+        i: of_points(np.asarray(points_of[i], dtype=np.float64)) for i in set(batch.object_ids.astype(int).tolist())
+    }
+    return [value[int(i)] for i in batch.object_ids]
+
+
 def object_tops(batch: GraspBatch, objects: list[ObjectCloud]) -> np.ndarray:
     """(N,) the highest point (z, table frame) of each grasp's object."""
-    top = {obj.id: float(obj.points[:, 2].max()) if len(obj.points) else 0.0 for obj in objects}
-    return np.asarray([top[int(i)] for i in batch.object_ids], dtype=np.float64)
+    tops = _per_grasp(batch, objects, lambda points: float(points[:, 2].max()) if len(points) else 0.0)
+    return np.asarray(tops, dtype=np.float64)
 
 
 def height_map_solid(points: np.ndarray, cell: float = VOLUME_CELL) -> tuple[float, np.ndarray]:
@@ -175,16 +190,9 @@ def height_map_solid(points: np.ndarray, cell: float = VOLUME_CELL) -> tuple[flo
     return total * cell * cell * 1000.0, centroid
 
 
-def height_map_volume(points: np.ndarray, cell: float = VOLUME_CELL) -> float:
-    """Litres: ``height_map_solid``'s volume."""
-    return height_map_solid(points, cell)[0]
-
-
 def object_solids(batch: GraspBatch, objects: list[ObjectCloud]) -> tuple[np.ndarray, np.ndarray]:
     """``height_map_solid`` of each grasp's object: (N,) litres and (N, 3) centroids, m."""
-    solid = {obj.id: height_map_solid(np.asarray(obj.points, dtype=np.float64)) for obj in objects}
-    empty = (0.0, np.zeros(3))
-    found = [solid.get(int(i), empty) for i in batch.object_ids]
+    found = _per_grasp(batch, objects, height_map_solid)
     volumes = np.asarray([v for v, _ in found], dtype=np.float64)
     centroids = np.asarray([c for _, c in found], dtype=np.float64).reshape(-1, 3)
     return volumes, centroids
@@ -312,7 +320,6 @@ __all__ = [
     "fingertip_tapers",
     "grasp_features",
     "height_map_solid",
-    "height_map_volume",
     "model_columns",
     "object_solids",
     "object_tops",
