@@ -5,17 +5,19 @@ cell's physics executes each grasp the service's own sampler proposed."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
+from pathlib import Path
 
 import numpy as np
-import pybullet
 import pytest
 import trimesh
 from scipy.spatial.transform import Rotation
 
 from client.sim import assets, families
 from client.sim.benchmark import RoundResult, split_by_width, wilson_ci95
+from client.sim.simulation import BaxterCell, CellConfig
 from models.grasp_success import fit
 from models.pointnet_grasp import train_success, trials
 from service.core.gripper import BAXTER_ELECTRIC
@@ -143,19 +145,34 @@ def test_the_width_split_counts_fitting_objects_and_failed_rounds_on_wide_ones()
     assert (by_segments["in_pieces"]["attempts"], by_segments["in_pieces"]["successes"]) == (1, 0)
 
 
-def test_object_mass_is_what_pybullet_gives_a_urdf_at_any_scale() -> None:
-    # loadURDF scales the geometry, not the file's masses: the cell's random_urdf objects weigh
-    # what their URDF says, which the trials record as they are
+def test_a_random_urdf_weighs_its_volume_in_the_cell_and_another_urdf_its_file(tmp_path) -> None:
+    # The random URDF blobs' files all say 0.1 kg whatever their size: the cell weighs them
+    # by volume, as every other object, at the scale they are loaded at (8x the volume at 2x
+    # the scale), with inertia to match; a URDF of somebody else's keeps its declared mass.
     spec = families.family_objects(["random_urdf"])[3]
-    client = pybullet.connect(pybullet.DIRECT)
+    solid = assets.object_trimesh(spec)
+    assert assets.is_random_urdf(spec)
+    assert assets.object_mass(spec) == pytest.approx(assets.mass_for(abs(solid.volume)), rel=1e-6)
+    larger = dataclasses.replace(spec, scale=2 * spec.scale)
+    assert assets.object_mass(larger) == pytest.approx(assets.mass_for(8 * abs(solid.volume)), rel=1e-6)
+    cell = BaxterCell(CellConfig(cache_dir=tmp_path / "cache"), objects=[spec, larger])
     try:
-        for scale in (spec.scale, 2 * spec.scale):
-            body = pybullet.loadURDF(spec.path, globalScaling=scale, physicsClientId=client)
-            assert pybullet.getDynamicsInfo(body, -1, physicsClientId=client)[0] == pytest.approx(
-                assets.object_mass(spec)
-            )
+        for s in (spec, larger):
+            body = cell.spawn(s, [0.65, 0.0, 0.0], [0.0, 0.0, 0.0, 1.0])
+            mass, _, inertia = cell.p.getDynamicsInfo(body, -1)[:3]
+            assert mass == pytest.approx(assets.object_mass(s))
+            # A body inside a sphere of radius R turns no more sluggishly than m R^2 about
+            # any axis; the file's inertia_scaling of 3 would make it (the shape's inertia x 3).
+            radius = solid.bounding_sphere.primitive.radius * s.scale / spec.scale
+            assert math.sqrt(max(inertia) / mass) <= radius
     finally:
-        pybullet.disconnect(client)
+        cell.close()
+    own, source = tmp_path / "own.urdf", Path(str(spec.path))
+    own.write_text(
+        source.read_text().replace('value="0.1"', 'value="0.35"').replace('filename="', f'filename="{source.parent}/')
+    )
+    mine = assets.ObjectSpec("folder/own", "urdf", path=str(own))
+    assert not assets.is_random_urdf(mine) and assets.object_mass(mine) == pytest.approx(0.35)
 
 
 def test_narrowest_width_and_width_from_above_of_a_box_by_its_pose() -> None:

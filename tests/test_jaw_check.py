@@ -13,7 +13,13 @@ from service.core.gripper import BAXTER_ELECTRIC, GripperGeometry
 from service.core.params import Limits, PlanOptions
 from service.core.transform import Transform
 from service.pipeline import jaw_check
-from service.pipeline.jaw_check import MIN_FRAMES_TO_SPLIT, check_frames, jaw_check_threads, set_jaw_check_threads
+from service.pipeline.jaw_check import (
+    APPROACH_DISTANCE,
+    MIN_FRAMES_TO_SPLIT,
+    check_frames,
+    jaw_check_threads,
+    set_jaw_check_threads,
+)
 from service.pipeline.run import segment_scene, validate_points
 from service.pipeline.sampling import CONTACT_TUBE_RADIUS, candidate_frames, scene_obstacles
 from service.scenes import synthetic
@@ -146,8 +152,14 @@ def test_a_point_in_the_palm_or_under_a_finger_rejects_the_frame() -> None:
     assert check(between, True)[0]  # the target's own point between the jaws is what it grasps
     in_palm = np.array([[0.0, 0.03, gripper.finger_length + gripper.palm_depth / 2]])
     assert not check(in_palm, True)[0]
+    # The hand comes in fully open from APPROACH_DISTANCE back: what lies on that way, or
+    # beside the jaws within the full opening, blocks it; what lies beyond does not.
     behind_palm = np.array([[0.0, 0.0, gripper.finger_length + gripper.palm_depth + 0.01]])
-    assert check(behind_palm, False)[0]
+    assert not check(behind_palm, False)[0]
+    beyond = np.array([[0.0, 0.0, gripper.finger_length + gripper.palm_depth + APPROACH_DISTANCE + 0.01]])
+    assert check(beyond, False)[0]
+    beside = np.array([[0.0, gripper.max_width / 2 - 0.002, 0.01]])
+    assert not check(beside, False)[0]
 
 
 def check(case: tuple[np.ndarray, ...]) -> tuple[np.ndarray, ...]:

@@ -40,6 +40,7 @@ scenes only) and the ``single`` benchmark runs on. ``split(name)`` says which si
 from __future__ import annotations
 
 import contextlib
+import functools
 import hashlib
 import importlib.metadata
 import os
@@ -306,6 +307,12 @@ def objects_from_folder(folder: Path) -> tuple[ObjectSpec, ...]:
     )
 
 
+def is_random_urdf(spec: ObjectSpec) -> bool:
+    """Whether ``spec`` is one of pybullet_data's random_urdfs blobs."""
+    root = Path(pybullet_data.getDataPath()).resolve() / "random_urdfs"
+    return spec.kind == "urdf" and Path(str(spec.path)).resolve().is_relative_to(root)
+
+
 def random_urdf_mesh(urdf_path: Path) -> tuple[str, float]:
     """(mesh file, uniform scale) of a pybullet_data random_urdfs blob."""
     mesh = ET.parse(urdf_path).getroot().find("link/visual/geometry/mesh")
@@ -477,16 +484,43 @@ def shape_volume(spec: ObjectSpec) -> float:
     raise ValueError(spec.kind)
 
 
+@functools.lru_cache(maxsize=4096)
+def _random_urdf_volume(path: str, scale: float) -> float | None:
+    """m^3 of the solid a random URDF blob's mesh bounds at ``scale`` (its hull's when the
+    mesh is not closed), None for a mesh with no solid (one of the files is empty); cached,
+    since every spawn weighs its object."""
+    mesh = object_trimesh(ObjectSpec("", "urdf", path=path, scale=scale))
+    if len(mesh.vertices) < 4:
+        return None
+    return float(abs(mesh.volume) if mesh.is_watertight else mesh.convex_hull.volume)
+
+
 def mass_for(volume: float) -> float:
     return float(np.clip(DENSITY * volume, *MASS_RANGE))
 
 
+def urdf_file_mass(spec: ObjectSpec) -> float:
+    """The mass a URDF's links declare, kg (PyBullet keeps it whatever the scale it loads at)."""
+    return float(sum(float(m.get("value", 0.0)) for m in ET.parse(str(spec.path)).getroot().iter("mass")))
+
+
+def urdf_inertia_scaling(spec: ObjectSpec) -> float:
+    """The ``inertia_scaling`` a URDF's contact block sets (1 without one): PyBullet multiplies
+    the link's inertia by it."""
+    element = ET.parse(str(spec.path)).getroot().find("link/contact/inertia_scaling")
+    return 1.0 if element is None else float(element.get("value", "1"))
+
+
 def object_mass(spec: ObjectSpec, cache_dir: Path = DEFAULT_CACHE_DIR) -> float:
     """The mass the cell gives the object, kg: ``mass_for`` its volume (a mesh's convex
-    pieces at its scale, a procedural shape's exact volume); a URDF's own links' masses,
-    which PyBullet keeps whatever the scale it is loaded at."""
+    pieces at its scale, a procedural shape's exact volume, a pybullet_data random URDF
+    blob's mesh at the scale it is loaded at: the solid when the mesh is closed, else its
+    hull). The blobs' files all say 0.1 kg, a placeholder that at the sizes the families load
+    them (2.5 to 11 cm) makes a pebble as heavy as a fist-sized stone; any other URDF keeps
+    the mass its links declare."""
     if spec.kind == "urdf":
-        return float(sum(float(m.get("value", 0.0)) for m in ET.parse(str(spec.path)).getroot().iter("mass")))
+        volume = _random_urdf_volume(str(spec.path), spec.scale) if is_random_urdf(spec) else None
+        return urdf_file_mass(spec) if volume is None else mass_for(volume)
     if spec.kind == "mesh":
         if spec.path is None:
             raise ValueError(f"{spec.name}: a mesh object needs a path")

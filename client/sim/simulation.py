@@ -391,6 +391,7 @@ class BaxterCell:
             body = self.p.loadURDF(
                 spec.path, basePosition=list(position), baseOrientation=list(orientation_xyzw), globalScaling=spec.scale
             )
+            self._weigh_urdf(body, spec)
         else:
             col, vis, mass, com = self._shapes(spec)
             body = self.p.createMultiBody(
@@ -411,6 +412,17 @@ class BaxterCell:
             self.p.resetBasePositionAndOrientation(body, shifted.tolist(), orientation)
         self.placed.append(PlacedObject(body, spec))
         return body
+
+    def _weigh_urdf(self, body: int, spec: ObjectSpec) -> None:
+        """Give a URDF body the mass ``assets.object_mass`` says where that is not its file's,
+        with the inertia PyBullet computed from its shape scaled to match and the file's own
+        ``inertia_scaling`` taken out (no other object turns that sluggishly)."""
+        mass = assets.object_mass(spec, self.config.cache_dir)
+        file_mass, _, inertia = self.p.getDynamicsInfo(body, -1)[:3]
+        if file_mass <= 0 or mass == file_mass:
+            return
+        factor = mass / file_mass / assets.urdf_inertia_scaling(spec)
+        self.p.changeDynamics(body, -1, mass=mass, localInertiaDiagonal=[factor * i for i in inertia])
 
     def _aabb_free(self, body: int, margin: float = 0.004) -> bool:
         lower, upper = (np.asarray(v) for v in self.p.getAABB(body))

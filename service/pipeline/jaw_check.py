@@ -3,7 +3,10 @@
 ``service.pipeline.sampling`` (steps 4-5 of its docstring) asks, for every candidate
 frame on a target object and every obstacle point near it, where the point sits in
 the grasp frame: between the pads (it sets the opening), on the closing line (a
-contact), under a finger or in the palm (a collision). As whole-array numpy that was
+contact), under a finger or in the palm (a collision). The finger and palm boxes are
+swept as a hand comes in: fully open, from ``APPROACH_DISTANCE`` back along the
+approach, then closing to the contacts; a point anywhere on that way blocks the grasp,
+since the hand would push it (or the object) on the way in. As whole-array numpy that was
 three (C, P) GEMMs and some thirty elementwise passes over them, about 30 ms of a
 100 ms plan, nearly all of it on pairs that cannot matter: a point more than a
 finger's breadth off the closing plane, or behind the palm, touches nothing.
@@ -38,6 +41,8 @@ from service.core.gripper import GripperGeometry
 
 # Points per block of the collision pass.
 _BLOCK = 64
+# How far back along the approach the hand starts, fully open (the simulated cell's pre-grasp).
+APPROACH_DISTANCE = 0.05
 # Fewer frames than this run on the caller's thread alone: a share handed to another
 # thread costs some tens of microseconds, about what 30 frames of a small object take.
 MIN_FRAMES_TO_SPLIT = 64
@@ -116,6 +121,7 @@ def _check_frames(
         half_palm_span,
         half_palm_breadth,
         tube_radius_sq,
+        approach_distance,
     ) = limits
     back = -finger_length - palm_depth
     half_max_width = max_width / 2
@@ -154,7 +160,9 @@ def _check_frames(
         w = min(max(extent + width_margin, min_width), max_width)
         s = (y_min + y_max) / 2
         half_w = w / 2
-        outer = half_w + finger_thickness
+        # The hand comes in fully open from approach_distance back along x, then closes:
+        # the fingers sweep out to the full opening and back by that distance, the palm too.
+        outer = half_max_width + finger_thickness
         # Pass 2: a target point collides only under a finger (|y| beyond half the
         # opening), any other point inside the finger span (under the fingers or between
         # them) collides, and any point in the palm box does. In blocks, so that a frame
@@ -171,8 +179,15 @@ def _check_frames(
                     ly = abs(dx * yx + dy * yy + dz * yz - s)
                     lz = abs(dx * zx + dy * zy + dz * zz)
                     under = (ly > inner) & (ly <= outer)
-                    finger = (lx <= 0.0) & (lx >= -finger_length) & (lz <= half_finger_breadth) & under
-                    palm = (lx < -finger_length) & (lx >= back) & (ly <= half_palm_span) & (lz <= half_palm_breadth)
+                    finger = (
+                        (lx <= 0.0) & (lx >= -finger_length - approach_distance) & (lz <= half_finger_breadth) & under
+                    )
+                    palm = (
+                        (lx < -finger_length)
+                        & (lx >= back - approach_distance)
+                        & (ly <= half_palm_span)
+                        & (lz <= half_palm_breadth)
+                    )
                     hits += 1 if finger | palm else 0
         ok[c], width[c], shift[c] = hits == 0, w, s
 
@@ -211,6 +226,7 @@ def check_frames(
             gripper.palm_span / 2,
             gripper.palm_breadth / 2,
             tube_radius**2,
+            APPROACH_DISTANCE,
         ]
     )
     # Coordinates as rows (3, P), target and other points apart: contiguous loops the

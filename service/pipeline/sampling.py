@@ -34,7 +34,9 @@ For each object:
    pads set the opening (extent + ``width_margin``, within the gripper's
    range) and the gripper is centred on them along y.
 5. Collision: the finger and palm boxes (``GripperGeometry.collision_boxes``)
-   against every observed point above the table (all objects, not just the
+   swept as the hand comes in, fully open, from ``APPROACH_DISTANCE`` back along
+   the approach (a real hand's pre-grasp; the simulated cell's), against every
+   observed point above the table (all objects, not just the
    target) and the table plane itself; other objects inside the closing region
    also reject (the grasp would close on two things). A grasp whose pads hold
    no point of the target closes on nothing and is dropped. Steps 4-5 run per
@@ -69,7 +71,7 @@ from service.core.grasp import GraspBatch
 from service.core.gripper import GripperGeometry
 from service.core.params import SampleParams, Workspace
 from service.core.transform import Transform
-from service.pipeline.jaw_check import check_frames
+from service.pipeline.jaw_check import APPROACH_DISTANCE, check_frames
 from service.pipeline.object_workers import ObjectWorkers
 from service.pipeline.objects import ObjectCloud
 
@@ -483,7 +485,7 @@ def place_and_check_candidates(
 
     # Obstacle points that any candidate's gripper can reach (a cheap box about all of
     # them, which leaves out the far objects before the per-candidate loop).
-    reach_x = gripper.finger_length + gripper.palm_depth
+    reach_x = gripper.finger_length + gripper.palm_depth + APPROACH_DISTANCE
     half_y = max(gripper.max_width / 2 + gripper.finger_thickness, gripper.palm_span / 2)
     half_z = max(gripper.finger_breadth, gripper.palm_breadth) / 2
     radius = float(np.sqrt((reach_x / 2) ** 2 + half_y**2 + half_z**2))
