@@ -42,7 +42,7 @@ MODEL_SLOTS: dict[str, ModelSlot] = {
     "shape_classifier": ModelSlot("shape_classification", "socn/v2"),
     "relation": ModelSlot("relation", "relation_mlp/v1"),
     "grasp_success": ModelSlot(CALIBRATION_TASK, "grasp_success/v1", "calibration", "success_calibration"),
-    "success_model": ModelSlot("grasp_success", "success_mlp/v6"),
+    "success_model": ModelSlot("grasp_success", "success_mlp/v5"),
     "grasp_proposal": ModelSlot("grasp_proposal", "graphgrasp/v1"),
 }
 
