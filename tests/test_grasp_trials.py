@@ -145,6 +145,31 @@ def test_the_width_split_counts_fitting_objects_and_failed_rounds_on_wide_ones()
     assert (by_segments["in_pieces"]["attempts"], by_segments["in_pieces"]["successes"]) == (1, 0)
 
 
+def test_the_hardest_objects_are_the_fitting_ones_that_fail_most_with_their_grasps_medians() -> None:
+    # four objects: two that fit with enough trials (4 of 16 held, 18 of 20), one with too few
+    # trials and one wider than the opening; the held grasps of the first sit lower and open wider
+    counts, held = (16, 20, 10, 16), (4, 18, 0, 0)
+    index = np.concatenate([np.full(n, k) for k, n in enumerate(counts)])
+    success = np.concatenate([np.arange(n) < h for n, h in zip(counts, held, strict=True)])
+    width = np.where(success, 0.04, 0.03)
+    position = np.zeros((len(index), 3))
+    position[:, 2] = np.where(success, 0.002, 0.01)
+    data = {
+        "object_index": index,
+        "success": success,
+        "width": width,
+        "position": position,
+        "approach_z": np.where(success, 1.0, 0.9),
+        "narrowest_width": np.array([0.02, 0.03, 0.02, 0.08]),
+    }
+    rows = trials.hardest_objects(data, ["scissors", "spoon", "few", "wide"])
+    assert [r["object"] for r in rows] == ["scissors", "spoon"]
+    assert rows[0]["trials"] == 16 and rows[0]["success"] == pytest.approx(0.25)
+    assert rows[0]["width"] == {"held": pytest.approx(0.04), "failed": pytest.approx(0.03)}
+    assert rows[0]["height"] == {"held": pytest.approx(0.002), "failed": pytest.approx(0.01)}
+    assert rows[0]["approach_z"]["failed"] == pytest.approx(0.9)
+
+
 def test_a_random_urdf_weighs_its_volume_in_the_cell_and_another_urdf_its_file(tmp_path) -> None:
     # The random URDF blobs' files all say 0.1 kg whatever their size: the cell weighs them
     # by volume, as every other object, at the scale they are loaded at (8x the volume at 2x

@@ -412,6 +412,7 @@ def generate(
             parts.append({k: part[k] for k in FIELDS} | {"object_index": np.full(len(part["success"]), i, np.int64)})
             narrowest.append(float(part["narrowest_width"]))
     data: dict[str, Any] = {k: np.concatenate([p[k] for p in parts]) for k in (*FIELDS, "object_index")}
+    data["narrowest_width"] = np.asarray(narrowest, np.float32)
     names = [s.name for s in specs]
     summary = summarize(data, names, time.perf_counter() - start, (cpu_s, timed), params, family_names)
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -421,7 +422,6 @@ def generate(
         **data,
         object_names=np.asarray(names, dtype=str),
         object_family=np.asarray([families.family_of(n) for n in names], dtype=str),
-        narrowest_width=np.asarray(narrowest, np.float32),
         object_mass=np.asarray([assets.object_mass(s, cache_dir) for s in specs], np.float32),
         meta=np.asarray(json.dumps(summary | {"git_commit": git_commit(), "crop": CROP.preprocessing()})),
     )
@@ -440,6 +440,43 @@ def fits_opening(data: Mapping[str, np.ndarray]) -> np.ndarray:
 
 def _rate(mask: np.ndarray) -> float:
     return float(mask.mean()) if len(mask) else float("nan")
+
+
+# The summary's table of the objects whose trials fail most: objects that fit the opening with at
+# least this many trials, this many of them, lowest success first.
+HARDEST_MIN_TRIALS = 16
+HARDEST_OBJECTS = 10
+
+
+def _median(values: np.ndarray) -> float:
+    return float(np.median(values)) if len(values) else float("nan")
+
+
+def hardest_objects(data: Mapping[str, np.ndarray], names: list[str]) -> list[dict[str, Any]]:
+    """The objects that fit the opening whose trials fail most (``HARDEST_MIN_TRIALS`` or more
+    trials, the ``HARDEST_OBJECTS`` lowest success rates), each with the medians of what
+    the success model reads of a grasp's pose, over the trials that held and those that did
+    not: the opening, the grasp centre's height above the table and the approach against it."""
+    fits = fits_opening(data)
+    rows = []
+    for index in np.unique(data["object_index"][fits]):
+        mine = fits & (data["object_index"] == index)
+        if mine.sum() < HARDEST_MIN_TRIALS:
+            continue
+        held, failed = mine & data["success"], mine & ~data["success"]
+        row: dict[str, Any] = {
+            "object": names[int(index)],
+            "trials": int(mine.sum()),
+            "success": _rate(data["success"][mine]),
+        }
+        for name, values in (
+            ("width", data["width"]),
+            ("height", data["position"][:, 2]),
+            ("approach_z", data["approach_z"]),
+        ):
+            row[name] = {"held": _median(values[held]), "failed": _median(values[failed])}
+        rows.append(row)
+    return sorted(rows, key=lambda r: (r["success"], r["object"]))[:HARDEST_OBJECTS]
 
 
 def summarize(
@@ -486,6 +523,7 @@ def summarize(
         "network_mu_class_accuracy": _rate(predicted[scored] == data["mu_class"][scored]),
         "network_mu_class_within_one": _rate(np.abs(predicted[scored] - data["mu_class"][scored]) <= 1),
         "per_family": per_family,
+        "hardest_objects": hardest_objects(data, names),
         "wall_s": round(wall_s, 1),
         "cpu_s": round(cpu[0], 1),
         # Over the shards whose CPU time is recorded (a shard made by an older run has none).
@@ -528,6 +566,24 @@ def summary_markdown(summary: dict[str, Any], out: Path) -> str:
         f"| {f} | {v['trials']} | {pct(v['success'])} | {pct(v['top_success'])} |"
         for f, v in summary["per_family"].items()
     ]
+    if summary.get("hardest_objects"):
+        mm = lambda v: "-" if v != v else f"{1000 * v:.0f}"  # noqa: E731 (NaN-safe millimetres)
+        num = lambda v: "-" if v != v else f"{v:.2f}"  # noqa: E731
+        lines += [
+            "",
+            f"Objects that fit the opening whose trials fail most ({HARDEST_MIN_TRIALS} trials or more), with the "
+            "medians over the trials that held / those that did not: the opening and the grasp centre's height "
+            "above the table (mm), the approach against the table (approach . -z):",
+            "",
+            "| object | trials | success | opening | height | approach |",
+            "|---|---:|---:|---:|---:|---:|",
+        ]
+        lines += [
+            f"| {r['object']} | {r['trials']} | {pct(r['success'])} | {mm(r['width']['held'])} / "
+            f"{mm(r['width']['failed'])} | {mm(r['height']['held'])} / {mm(r['height']['failed'])} | "
+            f"{num(r['approach_z']['held'])} / {num(r['approach_z']['failed'])} |"
+            for r in summary["hardest_objects"]
+        ]
     return "\n".join(lines) + "\n"
 
 
