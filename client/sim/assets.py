@@ -485,11 +485,11 @@ def shape_volume(spec: ObjectSpec) -> float:
 
 
 @functools.lru_cache(maxsize=4096)
-def _random_urdf_volume(path: str, scale: float) -> float | None:
-    """m^3 of the solid a random URDF blob's mesh bounds at ``scale`` (its hull's when the
+def _random_urdf_volume(spec: ObjectSpec) -> float | None:
+    """m^3 of the solid a random URDF blob's mesh bounds at its scale (its hull's when the
     mesh is not closed), None for a mesh with no solid (one of the files is empty); cached,
     since every spawn weighs its object."""
-    mesh = object_trimesh(ObjectSpec("", "urdf", path=path, scale=scale))
+    mesh = object_trimesh(spec)
     if len(mesh.vertices) < 4:
         return None
     return float(abs(mesh.volume) if mesh.is_watertight else mesh.convex_hull.volume)
@@ -519,7 +519,7 @@ def object_mass(spec: ObjectSpec, cache_dir: Path = DEFAULT_CACHE_DIR) -> float:
     them (2.5 to 11 cm) makes a pebble as heavy as a fist-sized stone; any other URDF keeps
     the mass its links declare."""
     if spec.kind == "urdf":
-        volume = _random_urdf_volume(str(spec.path), spec.scale) if is_random_urdf(spec) else None
+        volume = _random_urdf_volume(spec) if is_random_urdf(spec) else None
         return urdf_file_mass(spec) if volume is None else mass_for(volume)
     if spec.kind == "mesh":
         if spec.path is None:

@@ -60,6 +60,7 @@ from client.sim.assets import ObjectSpec, T_gripperbase_grasp
 from client.sim.camera import D415Camera, Frame
 from client.sim.kinematics import ARM_JOINTS, ARMS, Arm, ArmKinematics, IKSolution, PoseError, pose_error
 from service.core.transform import Transform
+from service.pipeline.jaw_check import APPROACH_DISTANCE
 from service.scenes import synthetic
 
 GripperMode = Literal["floating", "arm"]
@@ -67,7 +68,8 @@ SceneKind = Literal["single", "pile", "packed", "stacked"]
 SCENES: tuple[str, ...] = ("single", "pile", "packed", "stacked")
 
 TIME_STEP = 1.0 / 240.0
-PREGRASP_DISTANCE = 0.05  # m back along the approach
+# m back along the approach: where the service's collision check sweeps the hand in from
+PREGRASP_DISTANCE = APPROACH_DISTANCE
 LIFT_HEIGHT = 0.15  # m
 CARRY_DISTANCE = 0.30  # m sideways (the paper's criterion)
 HOLD_DISTANCE = 0.005  # m: a finger link this close to an object touches it

@@ -461,12 +461,13 @@ def hardest_objects(data: Mapping[str, np.ndarray], names: list[str]) -> list[di
     rows = []
     for index in np.unique(data["object_index"][fits]):
         mine = fits & (data["object_index"] == index)
-        if mine.sum() < HARDEST_MIN_TRIALS:
+        trials = int(mine.sum())
+        if trials < HARDEST_MIN_TRIALS:
             continue
         held, failed = mine & data["success"], mine & ~data["success"]
         row: dict[str, Any] = {
             "object": names[int(index)],
-            "trials": int(mine.sum()),
+            "trials": trials,
             "success": _rate(data["success"][mine]),
         }
         for name, values in (

@@ -41,7 +41,8 @@ from service.core.gripper import GripperGeometry
 
 # Points per block of the collision pass.
 _BLOCK = 64
-# How far back along the approach the hand starts, fully open (the simulated cell's pre-grasp).
+# How far back along the approach the hand starts, fully open, m (a pre-grasp pose; the
+# simulated cell's ``PREGRASP_DISTANCE`` is this).
 APPROACH_DISTANCE = 0.05
 # Fewer frames than this run on the caller's thread alone: a share handed to another
 # thread costs some tens of microseconds, about what 30 frames of a small object take.
@@ -123,8 +124,12 @@ def _check_frames(
         tube_radius_sq,
         approach_distance,
     ) = limits
-    back = -finger_length - palm_depth
     half_max_width = max_width / 2
+    # The hand comes in fully open from approach_distance back along x, then closes: the
+    # fingers sweep out to the full opening and back by that distance, the palm too.
+    outer = half_max_width + finger_thickness
+    finger_end = -finger_length - approach_distance
+    palm_end = -finger_length - palm_depth - approach_distance
     tx, ty, tz = target[0], target[1], target[2]
     for c in range(origins.shape[0]):
         ox, oy, oz = origins[c, 0], origins[c, 1], origins[c, 2]
@@ -160,9 +165,6 @@ def _check_frames(
         w = min(max(extent + width_margin, min_width), max_width)
         s = (y_min + y_max) / 2
         half_w = w / 2
-        # The hand comes in fully open from approach_distance back along x, then closes:
-        # the fingers sweep out to the full opening and back by that distance, the palm too.
-        outer = half_max_width + finger_thickness
         # Pass 2: a target point collides only under a finger (|y| beyond half the
         # opening), any other point inside the finger span (under the fingers or between
         # them) collides, and any point in the palm box does. In blocks, so that a frame
@@ -179,15 +181,8 @@ def _check_frames(
                     ly = abs(dx * yx + dy * yy + dz * yz - s)
                     lz = abs(dx * zx + dy * zy + dz * zz)
                     under = (ly > inner) & (ly <= outer)
-                    finger = (
-                        (lx <= 0.0) & (lx >= -finger_length - approach_distance) & (lz <= half_finger_breadth) & under
-                    )
-                    palm = (
-                        (lx < -finger_length)
-                        & (lx >= back - approach_distance)
-                        & (ly <= half_palm_span)
-                        & (lz <= half_palm_breadth)
-                    )
+                    finger = (lx <= 0.0) & (lx >= finger_end) & (lz <= half_finger_breadth) & under
+                    palm = (lx < -finger_length) & (lx >= palm_end) & (ly <= half_palm_span) & (lz <= half_palm_breadth)
                     hits += 1 if finger | palm else 0
         ok[c], width[c], shift[c] = hits == 0, w, s
 
