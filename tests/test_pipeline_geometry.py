@@ -206,3 +206,16 @@ def test_level_partners_add_grasps_from_above_on_a_rounded_object() -> None:
     assert (-added[:, 2, 0] >= 0.9).mean() > (-without[:, 2, 0] >= 0.9).mean()
     with pytest.raises(InvalidArgument, match="sample.level_orientations"):
         SampleParams(orientations=4, level_orientations=5).validate()
+
+
+def test_the_pieces_of_a_split_object_are_one_body_for_the_success_scorer() -> None:
+    """A peanut with a deep waist (lobes 4.6 cm apart) comes out of the plan's
+    segmentation as two objects and one rigid body, whose weight the success scorer's
+    features read; the analytic scorer reads no body, so none is worked out."""
+    rendered = synthetic.render_point_cloud(synthetic.peanut(separation=0.046))
+    points = validate_points(rendered.points_world, Limits())
+    success = segment_scene(points, _with_camera(rendered, score=ScoreParams(scorer="success")))
+    assert len(success.objects) == 2
+    assert success.bodies is not None and success.bodies.tolist() == [0, 0]
+    analytic = segment_scene(points, _with_camera(rendered, score=ScoreParams(scorer="analytic")))
+    assert len(analytic.objects) == 2 and analytic.bodies is None

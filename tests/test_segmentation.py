@@ -22,7 +22,7 @@ from service.core.errors import InvalidArgument
 from service.core.params import FilterParams, SegmentMethod, SegmentParams
 from service.pipeline.filtering import remove_outliers, voxel_downsample
 from service.pipeline.normals import estimate_normals
-from service.pipeline.segmentation import filter_segments, meeting_depth, segment_instances
+from service.pipeline.segmentation import body_labels, filter_segments, meeting_depth, segment_instances
 from service.scenes import synthetic
 
 PARAMS = SegmentParams()
@@ -202,6 +202,31 @@ def test_touching_convex_objects_are_not_merged_as_pieces(name: str, noise: floa
     count, completeness, purity = instance_scores(truth, segment_instances(points, normals, PARAMS))
     assert count == len(scene.objects)
     assert min(completeness, purity) >= MIN_SCORE
+
+
+def test_pieces_deeper_than_the_merge_are_one_body() -> None:
+    """The deeper peanut stays two segments (above) but is one rigid body at the body depth:
+    what the success model weighs; each piece its own body with the grouping off."""
+    points, normals, _ = single_view(synthetic.peanut(separation=0.036))
+    labels = segment_instances(points, normals, PARAMS)
+    assert labels.max() == 1
+    assert body_labels(points, normals, labels, PARAMS).tolist() == [0, 0]
+    assert body_labels(points, normals, labels, replace(PARAMS, body_depth=0.0)).tolist() == [0, 1]
+    # the painted lobes are two objects by colour, two bodies too
+    center_x = synthetic.peanut(separation=0.036).objects[0].T_world_object[0, 3]
+    two = np.where((points[:, 0] < center_x)[:, None], [0.8, 0.1, 0.1], [0.1, 0.1, 0.8])
+    painted = segment_instances(points, normals, PARAMS, colors=two)
+    assert body_labels(points, normals, painted, PARAMS, colors=two).tolist() == [0, 1]
+
+
+@pytest.mark.parametrize("name", sorted(CONTACT_SCENES))
+def test_objects_touching_at_a_step_are_separate_bodies(name: str) -> None:
+    """A box beside or on another, a cylinder leaning on one: their meeting lies deeper
+    under the pair's hull than the body depth, so each stays its own body."""
+    scene = CONTACT_SCENES[name]()
+    points, normals, _ = single_view(scene)
+    labels = segment_instances(points, normals, PARAMS)
+    assert len(set(body_labels(points, normals, labels, PARAMS).tolist())) == len(scene.objects)
 
 
 def test_pieces_of_different_colours_are_not_merged() -> None:

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import json
 from collections.abc import Iterator
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -30,7 +31,9 @@ from models.success_mlp.network import Probability, SuccessMLP
 from service.core.errors import InvalidArgument
 from service.core.grasp import GraspBatch
 from service.core.gripper import BAXTER_ELECTRIC
-from service.core.params import DeclineParams, Limits, PlanOptions, ScoreParams
+from service.core.params import DeclineParams, Limits, PlanOptions, ScoreParams, SegmentParams
+from service.core.results import Plan
+from service.core.transform import Transform
 from service.pipeline.objects import ObjectCloud
 from service.pipeline.run import plan, sample_scene, segment_scene, validate_points
 from service.pipeline.success_features import (
@@ -38,11 +41,15 @@ from service.pipeline.success_features import (
     FEATURE_NAMES,
     features_from,
     fingertip_tapers,
+    grasp_features,
     height_map_solid,
+    object_solids,
     predict_success,
+    reads_bodies,
 )
 from service.runtime.model_slots import MODEL_SLOTS, REPO_MODELS_DIR, LoadedModels, load_models
 from service.runtime.onnx_model import OnnxModel
+from service.scenes import synthetic
 
 SUCCESS = ScoreParams(scorer="success")
 
@@ -122,6 +129,48 @@ def test_a_grasp_off_a_long_objects_middle_reads_its_weights_lever() -> None:
     )
     lever = f[:, FEATURE_NAMES.index("gravity_lever")]
     assert lever[0] == pytest.approx(0.0, abs=1e-6) and lever[1] == pytest.approx(centroid[0] - 0.01, abs=1e-6)
+
+
+def test_a_grasp_on_one_piece_of_a_body_reads_the_whole_bodys_weight() -> None:
+    """A hammer in two segments, a handle and a head (taller, so heavier): a grasp on the
+    handle reads the handle's own small solid centred under it without ``bodies``, and the
+    two pieces' solid together, centred towards the head, with them."""
+    x, y = np.meshgrid(np.arange(0.0, 0.1, 0.002), np.arange(-0.01, 0.01, 0.002))
+    handle = np.column_stack([x.ravel(), y.ravel(), np.full(x.size, 0.02)])
+    head = handle + [0.1, 0.0, 0.04]
+    objects = [ObjectCloud(0, handle, np.zeros_like(handle)), ObjectCloud(1, head, np.zeros_like(head))]
+    down = np.array([[0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0]])
+    batch = GraspBatch.from_parts(
+        positions=np.array([[0.05, 0.0, 0.01]]),
+        rotations=down[None],
+        widths=np.array([0.03]),
+        depths=np.array([0.02]),
+        object_ids=np.array([0]),
+        contacts=np.zeros((1, 6)),
+    )
+    alone_volume, alone_centroid = object_solids(batch, objects)
+    one_body = np.array([0, 0])
+    volume, centroid = object_solids(batch, objects, one_body)
+    both = height_map_solid(np.concatenate([handle, head]))
+    assert alone_volume[0] == pytest.approx(height_map_solid(handle)[0])
+    assert alone_centroid[0, 0] == pytest.approx(0.05, abs=0.003)
+    assert volume[0] == pytest.approx(both[0]) and centroid[0] == pytest.approx(both[1])
+    assert centroid[0, 0] > 0.1  # the head pulls the centroid past the handle's end
+    # each piece its own body: the pieces' own solids, as without bodies
+    apart = object_solids(batch, objects, np.array([0, 1]))
+    assert np.array_equal(apart[0], alone_volume) and np.array_equal(apart[1], alone_centroid)
+    # the features: the piece's own lever and torque as before, the body's beside them
+    features = dict(
+        zip(FEATURE_NAMES, grasp_features(batch, objects, BAXTER_ELECTRIC, bodies=one_body)[0], strict=True)
+    )
+    assert features["gravity_lever"] == pytest.approx(abs(alone_centroid[0, 0] - 0.05), abs=1e-5)
+    assert features["body_volume"] == pytest.approx(volume[0], rel=1e-5)
+    assert features["body_lever"] == pytest.approx(centroid[0, 0] - 0.05, abs=1e-5)
+    assert features["body_torque"] == pytest.approx((centroid[0, 0] - 0.05) * volume[0], rel=1e-4)
+    alone = grasp_features(batch, objects, BAXTER_ELECTRIC)[0]
+    for name in ("volume", "lever", "torque"):  # no bodies: each object its own
+        gravity = {"volume": "object_volume", "lever": "gravity_lever", "torque": "gravity_torque"}[name]
+        assert alone[FEATURE_NAMES.index(f"body_{name}")] == alone[FEATURE_NAMES.index(gravity)]
 
 
 def _cloud(object_id: int, half_width_at: object, depth: float = 0.05) -> ObjectCloud:
@@ -365,6 +414,36 @@ def test_the_shipped_card_matches_its_graph_and_its_network_on_a_real_plan() -> 
     assert len(result.grasps) > 0
     assert np.allclose(result.grasps.p_success, result.grasps.scores, atol=1e-6)
     assert (np.diff(result.grasps.scores) <= 1e-7).all()
+
+
+# The model that reads the object's rigid body (its volume and turning moment).
+BODY_MODEL = REPO_MODELS_DIR / "success_mlp" / "v7"
+
+
+def test_a_model_that_reads_the_body_weighs_the_pieces_of_a_split_object_together() -> None:
+    """A peanut with a deep waist comes out as two objects and one body. The model that reads
+    the body gives its grasps other p_success than with each piece its own body
+    (``segment.body_depth`` 0), on the same grasps; the default model reads no body, so the
+    depth changes nothing of its plan."""
+    rendered = synthetic.render_point_cloud(synthetic.peanut(separation=0.046))
+    camera = Transform.from_matrix(rendered.T_world_camera)
+    body_model, default = OnnxModel(BODY_MODEL), OnnxModel(SHIPPED)
+    assert reads_bodies(body_model) and not reads_bodies(default)
+
+    def planned(model: OnnxModel, body_depth: float) -> Plan:
+        options = PlanOptions(
+            camera_pose=camera,
+            score=SUCCESS,
+            decline=DeclineParams(min_p_success=0.0),
+            segment=replace(SegmentParams(), body_depth=body_depth),
+        )
+        return plan(rendered.points_world, options, models=LoadedModels(success_model=model))
+
+    whole, pieces = planned(body_model, 0.02), planned(body_model, 0.0)
+    assert len(whole.objects) == 2 and len(whole.grasps) > 0
+    assert np.array_equal(whole.grasps.positions, pieces.grasps.positions)
+    assert not np.allclose(whole.grasps.p_success, pieces.grasps.p_success)
+    assert np.array_equal(planned(default, 0.02).grasps.array, planned(default, 0.0).grasps.array)
 
 
 def test_the_success_scorer_ranks_by_p_success_and_declines_below_the_cards_default() -> None:

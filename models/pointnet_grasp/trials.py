@@ -45,6 +45,8 @@ File format (one ``.npz``, rows = trials):
     metrics (M, 5) float32 GraspBatch.metrics   rotation (M, 3, 3) float32   position (M, 3) float32 m
     object_top (M,) float32 m   tapers (M, 2) float32 m (success_features.fingertip_tapers)
     object_volume (M,) float32 litres   object_centroid (M, 3) float32 m (success_features.object_solids)
+    body_volume (M,) float32 litres   body_centroid (M, 3) float32 m (the same of the object's rigid body:
+        object_solids with the scene's bodies, segmentation.body_labels)
     features (M, F) float32 service.pipeline.success_features
     class_probabilities (M, 5) float32 the network's (NaN without it)
     observed_count (M,) int64 observed points in the closing region (0 without the network)
@@ -101,7 +103,7 @@ from service.runtime.model_slots import MODEL_SLOTS, LoadedModels, load_models
 
 OUTCOMES: tuple[str, ...] = ("success", "slip", "miss", "collision")
 # Bumped when a shard's fields change, so a resumed run does not mix shards of two layouts.
-SHARD_FORMAT = 5
+SHARD_FORMAT = 6
 
 
 @dataclass(frozen=True)
@@ -220,6 +222,7 @@ def _view_trials(
     tops = object_tops(trials, sampled.grasp_objects)
     tapers = fingertip_tapers(trials, sampled.grasp_objects, gripper)
     volumes, centroids = object_solids(trials, sampled.grasp_objects)
+    body_volumes, body_centroids = object_solids(trials, sampled.grasp_objects, scene.bodies)
     crop_observed, _ = closing_region_points(scene.object_points, trials, gripper)
     crop_completed, _ = closing_region_points(completed, trials, gripper)
     return {
@@ -245,7 +248,17 @@ def _view_trials(
         "tapers": tapers.astype(np.float32),
         "object_volume": volumes.astype(np.float32),
         "object_centroid": centroids.astype(np.float32),
-        "features": grasp_features(trials, sampled.grasp_objects, gripper, tops, tapers, (volumes, centroids)),
+        "body_volume": body_volumes.astype(np.float32),
+        "body_centroid": body_centroids.astype(np.float32),
+        "features": grasp_features(
+            trials,
+            sampled.grasp_objects,
+            gripper,
+            tops,
+            tapers,
+            (volumes, centroids),
+            body_solids=(body_volumes, body_centroids),
+        ),
         "class_probabilities": probabilities[rows].astype(np.float32),
         "observed_count": counts[rows].astype(np.int64),
     }
@@ -273,6 +286,8 @@ FIELDS = (
     "tapers",
     "object_volume",
     "object_centroid",
+    "body_volume",
+    "body_centroid",
     "features",
     "class_probabilities",
     "observed_count",
@@ -299,6 +314,8 @@ def empty_trials() -> dict[str, np.ndarray]:
         "tapers": ((0, 2), np.float32),
         "object_volume": ((0,), np.float32),
         "object_centroid": ((0, 3), np.float32),
+        "body_volume": ((0,), np.float32),
+        "body_centroid": ((0, 3), np.float32),
         "features": ((0, len(FEATURE_NAMES)), np.float32),
         "class_probabilities": ((0, LEARNED_CLASSES), np.float32),
     }

@@ -211,13 +211,14 @@ ABLATIONS: dict[str, tuple[str, tuple[str, ...]]] = {
         "without the two heights (grasp centre, object top)",
         tuple(n for n in FEATURE_NAMES if n not in ("height", "object_top")),
     ),
+    # the object's and its rigid body's alike: a model reads one or the other
     "held_out_family_without_volume": (
-        "without the object's volume",
-        tuple(n for n in FEATURE_NAMES if n != "object_volume"),
+        "without the volume",
+        tuple(n for n in FEATURE_NAMES if n not in ("object_volume", "body_volume")),
     ),
     "held_out_family_without_gravity": (
         "without the weight's lever and torque",
-        tuple(n for n in FEATURE_NAMES if not n.startswith("gravity")),
+        tuple(n for n in FEATURE_NAMES if not n.startswith("gravity") and n not in ("body_lever", "body_torque")),
     ),
 }
 

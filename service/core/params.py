@@ -136,6 +136,11 @@ class SegmentParams:
     # adjacent convexity segments whose meeting points lie within this of their union's
     # convex hull are one concave object's pieces and are merged; 0 = off (segmentation.py)
     merge_concave_depth: float = 0.005
+    # segments joined at this depth (as merge_concave_depth joins them) are taken as one
+    # rigid body by the success model's weight features (its volume and centroid), and
+    # only there; deeper, since a wrong join there moves two features, not the grasps
+    # (segmentation.body_labels); 0 = each segment its own body
+    body_depth: float = 0.02
     dbscan_eps: float = 0.012
     dbscan_min_points: int = 8
     min_points: int = 30
@@ -154,6 +159,7 @@ class SegmentParams:
         _check_range("segment.step_tolerance", self.step_tolerance, 0.0, 0.2, low_open=True)
         _check_range("segment.color_distance", self.color_distance, 0.0, 2.0)
         _check_range("segment.merge_concave_depth", self.merge_concave_depth, 0.0, 0.2)
+        _check_range("segment.body_depth", self.body_depth, 0.0, 0.2)
         _check_range("segment.dbscan_eps", self.dbscan_eps, 0.0, 0.2, low_open=True)
         _check_range("segment.dbscan_min_points", self.dbscan_min_points, 1, 10000)
         _check_range("segment.min_points", self.min_points, 1, 10**7)

@@ -33,7 +33,7 @@ from service.pipeline.objects import ObjectCloud, describe_objects
 from service.pipeline.relations import ObjectFeatures, RelationEdge, features_of, object_features, predict_relations
 from service.pipeline.sampling import ReachLimit, SampledGrasps, sample_grasps, scene_obstacles
 from service.pipeline.scoring import rank_grasps, score_candidates
-from service.pipeline.segmentation import segment_instances
+from service.pipeline.segmentation import body_labels, segment_instances
 from service.pipeline.shape_classes import (
     ClassifierInputParams,
     ShapeLabel,
@@ -41,6 +41,7 @@ from service.pipeline.shape_classes import (
     labels_from_inputs,
     prepare_classifier_input,
 )
+from service.pipeline.success_features import reads_bodies
 from service.pipeline.support_plane import SupportPlane, find_support_plane
 from service.pipeline.targets import resolve_target
 from service.runtime.model_slots import LoadedModels
@@ -106,6 +107,9 @@ class SegmentedScene:
     labels: np.ndarray  # (K,) int64
     objects: list[ObjectCloud]
     counts: dict[str, int]
+    # (len(objects),) int64: the rigid body each object is taken to be part of, for what
+    # its weight does to a grasp (segmentation.body_labels); None: each object its own
+    bodies: np.ndarray | None = None
 
 
 def segment_scene(
@@ -115,6 +119,7 @@ def segment_scene(
     rng: np.random.Generator | None = None,
     timer: StageTimer | None = None,
     rgb: np.ndarray | None = None,
+    bodies: bool | None = None,
 ) -> SegmentedScene:
     """Filter, find the support plane, drop outliers and segment: ``plan()``'s first
     stages, callable on their own (benchmarks and dataset generators use the service's
@@ -122,7 +127,10 @@ def segment_scene(
     cloud's frame, already validated (``validate_points``). ``rng`` defaults to
     ``default_rng(options.seed)``, which is what ``plan()`` passes, so a plan and a
     ``segment_scene`` call with the same options find the same objects. ``rgb``: (N, 3)
-    uint8 colours of the points, the segmentation's colour cue (``segment.color_distance``)."""
+    uint8 colours of the points, the segmentation's colour cue (``segment.color_distance``).
+    ``bodies``: work out the objects' rigid bodies (``SegmentedScene.bodies``), which only
+    the success scorer's body features read; None: when the scorer is unset or "success"
+    (a dataset generator that scores the trials itself gets them)."""
     options = options or PlanOptions()
     rng = rng if rng is not None else np.random.default_rng(options.seed)
     timer = timer or StageTimer()
@@ -147,6 +155,9 @@ def segment_scene(
         colors = filtered.colors[above][inliers] if filtered.colors is not None else None
         normals = estimate_normals(object_points, options.segment.normal_radius, camera_table)
         labels = segment_instances(object_points, normals, options.segment, colors)
+        if bodies is None:
+            bodies = options.score.scorer in (None, "success")
+        rigid_bodies = body_labels(object_points, normals, labels, options.segment, colors) if bodies else None
         objects = [
             ObjectCloud(id=int(label), points=object_points[labels == label], normals=normals[labels == label])
             for label in range(int(labels.max(initial=-1)) + 1)
@@ -164,6 +175,7 @@ def segment_scene(
         labels=labels,
         objects=objects,
         counts=counts,
+        bodies=rigid_bodies,
     )
 
 
@@ -393,7 +405,8 @@ def plan(
     rng = np.random.default_rng(options.seed)
     timer = timer if timer is not None else StageTimer()
 
-    scene = segment_scene(points, options, rng=rng, timer=timer, rgb=rgb)
+    bodies = scorer == "success" and reads_bodies(models.success_model)
+    scene = segment_scene(points, options, rng=rng, timer=timer, rgb=rgb, bodies=bodies)
     counts = dict(scene.counts)
     objects = scene.objects
     warnings = input_warnings(scene.filtered_points, counts, camera_position_in_cloud(options), scene.camera_table)
@@ -443,6 +456,7 @@ def plan(
             model=models.grasp_quality,
             success_model=models.success_model,
             timings=timer.ms,
+            bodies=scene.bodies,
         )
         if calibration is not None:
             scored = scored.with_p_success(p_success(calibration, scored.scores, scorer))

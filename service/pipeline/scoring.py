@@ -250,6 +250,7 @@ def score_candidates(
     model: QualityModel | None = None,
     success_model: OnnxModel | None = None,
     timings: dict[str, float] | None = None,
+    bodies: np.ndarray | None = None,
 ) -> tuple[GraspBatch, np.ndarray]:
     """Score every candidate with ``params.scorer`` (see the module docstring): the scored
     batch (candidate order) and which rows the scorer keeps, for ``rank_grasps``.
@@ -257,7 +258,9 @@ def score_candidates(
     ``points``: the observed points the learned scorers crop (table frame, as the
     candidates); ``model``: the loaded grasp-quality network (``OnnxModel``);
     ``success_model``: the executed-success network (the "success" scorer);
-    ``timings``: the plan's stage timings, which get ``score.crop`` / ``score.inference``.
+    ``timings``: the plan's stage timings, which get ``score.crop`` / ``score.inference``;
+    ``bodies``: the rigid body of each object id (``SegmentedScene.bodies``), whose weight
+    the success model's features weigh.
     """
     scorer = params.scorer or "analytic"  # unset here (no server to ask): the scorer that needs no model
     scored = evaluate_grasps(candidates, objects, gripper, params)
@@ -270,7 +273,7 @@ def score_candidates(
         rows = np.flatnonzero(keep)
         start = time.perf_counter()
         p = np.zeros(len(scored), dtype=np.float32)
-        p[rows] = predict_success(success_model, grasp_features(scored[rows], objects, gripper))
+        p[rows] = predict_success(success_model, grasp_features(scored[rows], objects, gripper, bodies=bodies))
         if timings is not None:
             timings["score.success"] = timings.get("score.success", 0.0) + (time.perf_counter() - start) * 1e3
         scored = scored.with_scores(

@@ -423,6 +423,35 @@ def convexity_labels(
     )
 
 
+def body_labels(
+    points: np.ndarray, normals: np.ndarray, labels: np.ndarray, params: SegmentParams, colors: np.ndarray | None = None
+) -> np.ndarray:
+    """(K,) int64, for each segment 0..K-1 of ``labels`` (``segment_instances``' output,
+    -1 = in no segment), the rigid body it is taken to be part of, numbered 0..B-1 in the
+    order of their first segments: the segments joined by ``merge_concave_pieces`` at
+    ``params.body_depth`` instead of ``merge_concave_depth`` (colours kept apart as there).
+
+    Why a second, deeper grouping: a merge at the segmentation's own depth decides which
+    points a grasp may close on, so a wrong one (two touching objects taken for one) costs
+    grasps, and it is kept shallow. What the weight of the object does to a grasp is a
+    property of the whole rigid body, though: a hammer's handle, a bottle's neck or a
+    lid's knob comes out of a one-sided view as a segment of its own, and its own small
+    volume, centred under the pads, says nothing of the head or the body that hangs from
+    it. Only the success model's weight features read the body, so a deeper join there
+    moves two features, not the grasps (``success_features.object_solids``)."""
+    n_segments = int(labels.max(initial=-1)) + 1
+    if n_segments <= 1 or params.body_depth <= 0:
+        return np.arange(n_segments, dtype=np.int64)
+    kept = labels >= 0
+    points, normals, labels = points[kept], normals[kept], labels[kept]
+    chroma = chromaticity(colors[kept]) if colors is not None and params.color_distance > 0 else None
+    pairs = point_pairs(points, params.adjacency_distance)
+    merged = merge_concave_pieces(points, normals, labels, pairs, params.body_depth, chroma, params.color_distance)
+    body = np.empty(n_segments, dtype=np.int64)
+    body[labels] = merged  # a merge relabels whole segments, so each segment has one
+    return np.unique(body, return_inverse=True)[1].astype(np.int64)
+
+
 def _closest_surface_labels(
     query: np.ndarray, reference: np.ndarray, reference_normals: np.ndarray, reference_labels: np.ndarray, k: int = 24
 ) -> np.ndarray:

@@ -35,6 +35,9 @@ gravity_lever           how far, m, the object's weight pulls round the closing
                         direction: abs((centroid - centre) x z . closing)
 gravity_torque          gravity_lever x object_volume, litre-metres: the turning
                         moment of the weight at one density
+body_volume,            the same three of the object's rigid body: every segment
+body_lever,             that ``segmentation.body_labels`` joins to the grasp's
+body_torque             object (``segment.body_depth``), together
 ======================  =========================================================
 
 The two tapers are there for the failure the pose alone does not explain: an
@@ -62,11 +65,19 @@ out of the grip where the same grasp on a light stick holds. The centroid is
 ``height_map_solid``'s: of the columns under the seen surface, each weighed by
 its height.
 
+The body's three are there because a one-sided view cuts many objects at their
+creases, and the piece a grasp is on is often the light part of something heavy: a
+hammer's or a mallet's handle, a bottle's neck, a lid's knob. The piece's own solid,
+centred under the pads, says the grasp turns nothing; the body's says what hangs from
+it. The segmentation keeps such pieces apart (a deeper merge there would join touching
+objects and offer grasps across them); the body is a second, deeper grouping that only
+these features read.
+
 Everything is in the table frame (z up, table at z = 0), where the scoring stage
 works. The trial generator stores the raw pieces (metrics, rotations, positions,
 widths, object tops, tapers, the object's volume and centroid) and builds the
-features with ``features_from`` too, so training and serving compute them with the
-same code. A model reads the features its card names (``model_columns``), so adding
+features with ``features_from`` too (and the body's volume and centroid), so training
+and serving compute them with the same code. A model reads the features its card names (``model_columns``), so adding
 one changes no shipped model's plans.
 """
 
@@ -97,6 +108,9 @@ FEATURE_NAMES: tuple[str, ...] = (
     "object_volume",
     "gravity_lever",
     "gravity_torque",
+    "body_volume",
+    "body_lever",
+    "body_torque",
 )
 # How far past the fingertips ``taper_beyond`` looks, m: about the pads' half-length,
 # the scale on which a rounded object's side turns.
@@ -116,21 +130,25 @@ def features_from(
     tapers: np.ndarray,
     volumes: np.ndarray,
     centroids: np.ndarray,
+    body_volumes: np.ndarray | None = None,
+    body_centroids: np.ndarray | None = None,
 ) -> np.ndarray:
     """(N, len(FEATURE_NAMES)) float32 from the raw pieces (table frame): ``metrics`` (N, 5),
     ``rotations`` (N, 3, 3) with columns approach, closing, z; ``positions`` (N, 3);
     ``widths`` (N,) m; ``object_tops`` (N,) m, the top of each grasp's object; ``tapers``
     (N, 2) m, ``fingertip_tapers``' (outer half - inner half, past the tips - pads);
-    ``volumes`` (N,) litres and ``centroids`` (N, 3) m, ``object_solids``'."""
+    ``volumes`` (N,) litres and ``centroids`` (N, 3) m, ``object_solids``', and
+    ``body_volumes`` / ``body_centroids`` the same of each grasp's object's rigid body
+    (``object_solids`` with the bodies; None: each object its own body)."""
     rotations = np.asarray(rotations, dtype=np.float64).reshape(-1, 3, 3)
     positions = np.asarray(positions, dtype=np.float64).reshape(-1, 3)
     height = positions[:, 2]
     tops = np.asarray(object_tops, dtype=np.float64).reshape(-1)
     volumes = np.asarray(volumes, dtype=np.float64).reshape(-1)
-    offset = np.asarray(centroids, dtype=np.float64).reshape(-1, 3) - positions
     closing = rotations[:, :, 1]
-    # (offset x z) . closing: the weight's moment arm about the closing axis.
-    lever = np.abs(offset[:, 1] * closing[:, 0] - offset[:, 0] * closing[:, 1])
+    lever = _lever(centroids, positions, closing)
+    body_volumes = volumes if body_volumes is None else np.asarray(body_volumes, dtype=np.float64).reshape(-1)
+    body_lever = lever if body_centroids is None else _lever(body_centroids, positions, closing)
     columns = [
         np.asarray(metrics, dtype=np.float64).reshape(-1, len(METRIC_NAMES)),
         -rotations[:, 2, 0:1],
@@ -143,16 +161,26 @@ def features_from(
         volumes[:, None],
         lever[:, None],
         (lever * volumes)[:, None],
+        body_volumes[:, None],
+        body_lever[:, None],
+        (body_lever * body_volumes)[:, None],
     ]
     return np.concatenate(columns, axis=1).astype(np.float32)
+
+
+def _lever(centroids: np.ndarray, positions: np.ndarray, closing: np.ndarray) -> np.ndarray:
+    """(N,) abs((centroid - position) x z . closing): the weight's moment arm about the
+    closing axis, m."""
+    offset = np.asarray(centroids, dtype=np.float64).reshape(-1, 3) - positions
+    return np.abs(offset[:, 1] * closing[:, 0] - offset[:, 0] * closing[:, 1])
 
 
 T = TypeVar("T")
 
 
-def _per_grasp(batch: GraspBatch, objects: list[ObjectCloud], of_points: Callable[[np.ndarray], T]) -> list[T]:
-    """``of_points`` of each grasp's object's points, once per object the batch grasps."""
-    points_of = {obj.id: obj.points for obj in objects}
+def _per_grasp(batch: GraspBatch, points_of: dict[int, np.ndarray], of_points: Callable[[np.ndarray], T]) -> list[T]:
+    """``of_points`` of each grasp's object's points (``points_of``: object id -> points),
+    once per object the batch grasps."""
     value = {
         i: of_points(np.asarray(points_of[i], dtype=np.float64)) for i in set(batch.object_ids.astype(int).tolist())
     }
@@ -161,7 +189,8 @@ def _per_grasp(batch: GraspBatch, objects: list[ObjectCloud], of_points: Callabl
 
 def object_tops(batch: GraspBatch, objects: list[ObjectCloud]) -> np.ndarray:
     """(N,) the highest point (z, table frame) of each grasp's object."""
-    tops = _per_grasp(batch, objects, lambda points: float(points[:, 2].max()) if len(points) else 0.0)
+    points_of = {obj.id: obj.points for obj in objects}
+    tops = _per_grasp(batch, points_of, lambda points: float(points[:, 2].max()) if len(points) else 0.0)
     return np.asarray(tops, dtype=np.float64)
 
 
@@ -190,9 +219,21 @@ def height_map_solid(points: np.ndarray, cell: float = VOLUME_CELL) -> tuple[flo
     return total * cell * cell * 1000.0, centroid
 
 
-def object_solids(batch: GraspBatch, objects: list[ObjectCloud]) -> tuple[np.ndarray, np.ndarray]:
-    """``height_map_solid`` of each grasp's object: (N,) litres and (N, 3) centroids, m."""
-    found = _per_grasp(batch, objects, height_map_solid)
+def object_solids(
+    batch: GraspBatch, objects: list[ObjectCloud], bodies: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """``height_map_solid`` of each grasp's object: (N,) litres and (N, 3) centroids, m.
+    ``bodies``: the rigid body of each object id (``segmentation.body_labels``); the solid
+    is then that of all the objects of the grasp's object's body together, since the
+    weight that pulls on the pads is the whole body's."""
+    points_of = {obj.id: obj.points for obj in objects}
+    if bodies is not None:
+        body_of = {obj.id: int(bodies[obj.id]) if 0 <= obj.id < len(bodies) else -1 - obj.id for obj in objects}
+        members: dict[int, list[np.ndarray]] = {}
+        for obj in objects:
+            members.setdefault(body_of[obj.id], []).append(obj.points)
+        points_of = {i: np.concatenate(members[body]) for i, body in body_of.items()}
+    found = _per_grasp(batch, points_of, height_map_solid)
     volumes = np.asarray([v for v, _ in found], dtype=np.float64)
     centroids = np.asarray([c for _, c in found], dtype=np.float64).reshape(-1, 3)
     return volumes, centroids
@@ -275,11 +316,18 @@ def grasp_features(
     tops: np.ndarray | None = None,
     tapers: np.ndarray | None = None,
     solids: tuple[np.ndarray, np.ndarray] | None = None,
+    bodies: np.ndarray | None = None,
+    body_solids: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> np.ndarray:
     """The success model's input for every grasp of a scored batch (table frame). ``tops``,
-    ``tapers`` and ``solids``: ``object_tops``, ``fingertip_tapers`` and ``object_solids``
-    of the batch where the caller has them already (computed here otherwise)."""
+    ``tapers``, ``solids`` and ``body_solids``: ``object_tops``, ``fingertip_tapers``,
+    ``object_solids`` and ``object_solids`` with the ``bodies`` (the rigid body of each
+    object id, ``segmentation.body_labels``; None: each object its own) of the batch where
+    the caller has them already (computed here otherwise)."""
     volumes, centroids = object_solids(batch, objects) if solids is None else solids
+    if body_solids is None:
+        one_each = bodies is None or len(np.unique(bodies)) == len(bodies)
+        body_solids = (volumes, centroids) if one_each else object_solids(batch, objects, bodies)
     return features_from(
         batch.metrics,
         batch.rotation_matrices,
@@ -290,6 +338,7 @@ def grasp_features(
         fingertip_tapers(batch, objects, gripper) if tapers is None else tapers,
         volumes,
         centroids,
+        *body_solids,
     )
 
 
@@ -301,6 +350,16 @@ def model_columns(model: OnnxModel) -> list[int]:
     if unknown:
         raise ValueError(f"success model reads features this service does not compute: {unknown}")
     return [FEATURE_NAMES.index(n) for n in names]
+
+
+# The features that read the object's rigid body (``segmentation.body_labels``): a plan
+# works the bodies out only for a model that reads one of them.
+BODY_FEATURES = ("body_volume", "body_lever", "body_torque")
+
+
+def reads_bodies(model: OnnxModel | None) -> bool:
+    """Whether the success ``model`` reads any of ``BODY_FEATURES``."""
+    return model is not None and any(FEATURE_NAMES[i] in BODY_FEATURES for i in model_columns(model))
 
 
 def predict_success(model: OnnxModel, features: np.ndarray) -> np.ndarray:
@@ -315,6 +374,7 @@ def predict_success(model: OnnxModel, features: np.ndarray) -> np.ndarray:
 
 __all__ = [
     "BEYOND_FINGERTIPS",
+    "BODY_FEATURES",
     "FEATURE_NAMES",
     "features_from",
     "fingertip_tapers",
@@ -324,4 +384,5 @@ __all__ = [
     "object_solids",
     "object_tops",
     "predict_success",
+    "reads_bodies",
 ]

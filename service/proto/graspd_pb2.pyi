@@ -140,7 +140,7 @@ class FilterOptions(_message.Message):
     def __init__(self, outlier_radius: _Optional[float] = ..., outlier_mean_distance: _Optional[float] = ..., outlier_min_neighbors: _Optional[int] = ...) -> None: ...
 
 class SegmentationOptions(_message.Message):
-    __slots__ = ("method", "plane_distance", "plane_iterations", "min_height", "patch_size", "normal_radius", "concavity_tolerance_deg", "adjacency_distance", "dbscan_eps", "dbscan_min_points", "min_points", "max_mean_height", "step_tolerance", "color_distance", "merge_concave_depth")
+    __slots__ = ("method", "plane_distance", "plane_iterations", "min_height", "patch_size", "normal_radius", "concavity_tolerance_deg", "adjacency_distance", "dbscan_eps", "dbscan_min_points", "min_points", "max_mean_height", "step_tolerance", "color_distance", "merge_concave_depth", "body_depth")
     METHOD_FIELD_NUMBER: _ClassVar[int]
     PLANE_DISTANCE_FIELD_NUMBER: _ClassVar[int]
     PLANE_ITERATIONS_FIELD_NUMBER: _ClassVar[int]
@@ -156,6 +156,7 @@ class SegmentationOptions(_message.Message):
     STEP_TOLERANCE_FIELD_NUMBER: _ClassVar[int]
     COLOR_DISTANCE_FIELD_NUMBER: _ClassVar[int]
     MERGE_CONCAVE_DEPTH_FIELD_NUMBER: _ClassVar[int]
+    BODY_DEPTH_FIELD_NUMBER: _ClassVar[int]
     method: str
     plane_distance: float
     plane_iterations: int
@@ -171,7 +172,8 @@ class SegmentationOptions(_message.Message):
     step_tolerance: float
     color_distance: float
     merge_concave_depth: float
-    def __init__(self, method: _Optional[str] = ..., plane_distance: _Optional[float] = ..., plane_iterations: _Optional[int] = ..., min_height: _Optional[float] = ..., patch_size: _Optional[float] = ..., normal_radius: _Optional[float] = ..., concavity_tolerance_deg: _Optional[float] = ..., adjacency_distance: _Optional[float] = ..., dbscan_eps: _Optional[float] = ..., dbscan_min_points: _Optional[int] = ..., min_points: _Optional[int] = ..., max_mean_height: _Optional[float] = ..., step_tolerance: _Optional[float] = ..., color_distance: _Optional[float] = ..., merge_concave_depth: _Optional[float] = ...) -> None: ...
+    body_depth: float
+    def __init__(self, method: _Optional[str] = ..., plane_distance: _Optional[float] = ..., plane_iterations: _Optional[int] = ..., min_height: _Optional[float] = ..., patch_size: _Optional[float] = ..., normal_radius: _Optional[float] = ..., concavity_tolerance_deg: _Optional[float] = ..., adjacency_distance: _Optional[float] = ..., dbscan_eps: _Optional[float] = ..., dbscan_min_points: _Optional[int] = ..., min_points: _Optional[int] = ..., max_mean_height: _Optional[float] = ..., step_tolerance: _Optional[float] = ..., color_distance: _Optional[float] = ..., merge_concave_depth: _Optional[float] = ..., body_depth: _Optional[float] = ...) -> None: ...
 
 class SamplingOptions(_message.Message):
     __slots__ = ("seeds_per_object", "orientations", "max_approach_angle_deg", "contact_depth", "width_margin", "complete_hidden_sides", "level_orientations", "approach_axis", "reachable_box", "proposal_weight", "candidates")

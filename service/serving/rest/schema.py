@@ -208,6 +208,11 @@ class SegmentationOptions(_Request):
         "adjacent segments whose meeting points lie within this of their union's convex hull are one concave "
         "object's pieces and are merged, m; 0 = off",
     )
+    body_depth: float | None = _segmentation(
+        "body_depth",
+        "segments joined at this depth (as merge_concave_depth joins them) are one rigid body for the success "
+        "scorer's weight features; they stay separate objects with their own grasps, m; 0 = each its own body",
+    )
 
 
 def _sampling(name: str, text: str = "") -> Any:
