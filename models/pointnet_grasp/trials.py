@@ -98,6 +98,7 @@ from service.pipeline.success_features import (
     grasp_features,
     object_solids,
     object_tops,
+    solids_by_body,
 )
 from service.runtime.model_slots import MODEL_SLOTS, LoadedModels, load_models
 
@@ -222,7 +223,7 @@ def _view_trials(
     tops = object_tops(trials, sampled.grasp_objects)
     tapers = fingertip_tapers(trials, sampled.grasp_objects, gripper)
     volumes, centroids = object_solids(trials, sampled.grasp_objects)
-    body_volumes, body_centroids = object_solids(trials, sampled.grasp_objects, scene.bodies)
+    body_volumes, body_centroids = solids_by_body(trials, sampled.grasp_objects, scene.bodies, (volumes, centroids))
     crop_observed, _ = closing_region_points(scene.object_points, trials, gripper)
     crop_completed, _ = closing_region_points(completed, trials, gripper)
     return {

@@ -33,7 +33,7 @@ from service.pipeline.objects import ObjectCloud, describe_objects
 from service.pipeline.relations import ObjectFeatures, RelationEdge, features_of, object_features, predict_relations
 from service.pipeline.sampling import ReachLimit, SampledGrasps, sample_grasps, scene_obstacles
 from service.pipeline.scoring import rank_grasps, score_candidates
-from service.pipeline.segmentation import body_labels, segment_instances
+from service.pipeline.segmentation import body_labels, point_pairs, segment_instances
 from service.pipeline.shape_classes import (
     ClassifierInputParams,
     ShapeLabel,
@@ -154,10 +154,12 @@ def segment_scene(
         object_points = object_points[inliers]
         colors = filtered.colors[above][inliers] if filtered.colors is not None else None
         normals = estimate_normals(object_points, options.segment.normal_radius, camera_table)
-        labels = segment_instances(object_points, normals, options.segment, colors)
         if bodies is None:
             bodies = options.score.scorer in (None, "success")
-        rigid_bodies = body_labels(object_points, normals, labels, options.segment, colors) if bodies else None
+        # the bodies read the same point pairs as the segmentation: one neighbour search for both
+        pairs = point_pairs(object_points, options.segment.adjacency_distance) if bodies else None
+        labels = segment_instances(object_points, normals, options.segment, colors, pairs)
+        rigid_bodies = body_labels(object_points, normals, labels, options.segment, colors, pairs) if bodies else None
         objects = [
             ObjectCloud(id=int(label), points=object_points[labels == label], normals=normals[labels == label])
             for label in range(int(labels.max(initial=-1)) + 1)

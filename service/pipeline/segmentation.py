@@ -101,12 +101,18 @@ _MAX_CONVEX_NORMAL_ANGLE_DEG = 120.0
 
 
 def segment_instances(
-    points: np.ndarray, normals: np.ndarray, params: SegmentParams, colors: np.ndarray | None = None
+    points: np.ndarray,
+    normals: np.ndarray,
+    params: SegmentParams,
+    colors: np.ndarray | None = None,
+    pairs: np.ndarray | None = None,
 ) -> np.ndarray:
     """Label (N, 3) points in the table frame (z up, table at z = 0, all above it).
 
     ``normals`` are unit normals oriented outwards (towards the viewer); ``colors``
-    (N, 3) in [0, 1], when the cloud has them, for the convexity method's colour cue.
+    (N, 3) in [0, 1], when the cloud has them, for the convexity method's colour cue;
+    ``pairs``: ``point_pairs`` of the points at ``params.adjacency_distance``, where the
+    caller has them (``body_labels`` reads the same).
     Returns (N,) int64 labels, -1 for points in no instance, then the paper's
     Algorithm 1 filters applied (see ``filter_segments``), labels renumbered 0..K-1.
     """
@@ -116,7 +122,7 @@ def segment_instances(
     if params.method == "dbscan":
         labels = dbscan_labels(points, params)
     else:
-        labels = convexity_labels(points, np.asarray(normals, dtype=np.float64), params, colors)
+        labels = convexity_labels(points, np.asarray(normals, dtype=np.float64), params, colors, pairs)
     return filter_segments(points, labels, params)
 
 
@@ -379,17 +385,21 @@ def patch_colors(colors: np.ndarray, patch_of_point: np.ndarray, count: np.ndarr
 
 
 def convexity_labels(
-    points: np.ndarray, normals: np.ndarray, params: SegmentParams, colors: np.ndarray | None = None
+    points: np.ndarray,
+    normals: np.ndarray,
+    params: SegmentParams,
+    colors: np.ndarray | None = None,
+    pairs: np.ndarray | None = None,
 ) -> np.ndarray:
     """(N,) int64 segment labels (not yet filtered or renumbered) by the convexity method;
     with ``colors``, patches whose mean chromaticities differ by more than ``params.color_distance``
-    are not joined (module docstring)."""
+    are not joined (module docstring); ``pairs``: the points' ``point_pairs`` when known."""
     patch_of_point, centroids, patch_normals, patch_count = make_patches(points, normals, params.patch_size)
     n_patches = len(centroids)
     patch_normals, planar = patch_planes(
         points, patch_of_point, centroids, patch_normals, patch_count, params.patch_size
     )
-    pairs = point_pairs(points, params.adjacency_distance)
+    pairs = point_pairs(points, params.adjacency_distance) if pairs is None else pairs
     i, j = patch_adjacency(pairs, patch_of_point, n_patches)
     convex, concave = classify_edges(centroids, patch_normals, i, j, params)
     # Non-planar patches with a concave edge sit on a crease and mix both sides'
@@ -424,12 +434,18 @@ def convexity_labels(
 
 
 def body_labels(
-    points: np.ndarray, normals: np.ndarray, labels: np.ndarray, params: SegmentParams, colors: np.ndarray | None = None
+    points: np.ndarray,
+    normals: np.ndarray,
+    labels: np.ndarray,
+    params: SegmentParams,
+    colors: np.ndarray | None = None,
+    pairs: np.ndarray | None = None,
 ) -> np.ndarray:
     """(K,) int64, for each segment 0..K-1 of ``labels`` (``segment_instances``' output,
     -1 = in no segment), the rigid body it is taken to be part of, numbered 0..B-1 in the
     order of their first segments: the segments joined by ``merge_concave_pieces`` at
     ``params.body_depth`` instead of ``merge_concave_depth`` (colours kept apart as there).
+    ``pairs``: ``point_pairs`` of all the points, as ``segment_instances`` took them.
 
     Why a second, deeper grouping: a merge at the segmentation's own depth decides which
     points a grasp may close on, so a wrong one (two touching objects taken for one) costs
@@ -443,9 +459,13 @@ def body_labels(
     if n_segments <= 1 or params.body_depth <= 0:
         return np.arange(n_segments, dtype=np.int64)
     kept = labels >= 0
+    if pairs is None:
+        pairs = point_pairs(points, params.adjacency_distance)
+    # the pairs between points in segments, numbered among those points
+    index = np.cumsum(kept) - 1
+    pairs = index[pairs[kept[pairs[:, 0]] & kept[pairs[:, 1]]]]
     points, normals, labels = points[kept], normals[kept], labels[kept]
     chroma = chromaticity(colors[kept]) if colors is not None and params.color_distance > 0 else None
-    pairs = point_pairs(points, params.adjacency_distance)
     merged = merge_concave_pieces(points, normals, labels, pairs, params.body_depth, chroma, params.color_distance)
     body = np.empty(n_segments, dtype=np.int64)
     body[labels] = merged  # a merge relabels whole segments, so each segment has one

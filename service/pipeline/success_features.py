@@ -83,7 +83,7 @@ one changes no shipped model's plans.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from typing import TypeVar
 
 import numba
@@ -178,13 +178,18 @@ def _lever(centroids: np.ndarray, positions: np.ndarray, closing: np.ndarray) ->
 T = TypeVar("T")
 
 
-def _per_grasp(batch: GraspBatch, points_of: dict[int, np.ndarray], of_points: Callable[[np.ndarray], T]) -> list[T]:
-    """``of_points`` of each grasp's object's points (``points_of``: object id -> points),
-    once per object the batch grasps."""
-    value = {
-        i: of_points(np.asarray(points_of[i], dtype=np.float64)) for i in set(batch.object_ids.astype(int).tolist())
-    }
-    return [value[int(i)] for i in batch.object_ids]
+def _per_grasp(
+    batch: GraspBatch,
+    points_of: Mapping[int, np.ndarray],
+    of_points: Callable[[np.ndarray], T],
+    group: Mapping[int, int] | None = None,
+) -> list[T]:
+    """``of_points`` of each grasp's object's points: ``points_of`` by object id, or by
+    ``group[object id]`` (points shared by a group of objects); once per key the batch grasps."""
+    ids = batch.object_ids.astype(int).tolist()
+    keys = ids if group is None else [group[i] for i in ids]
+    value = {k: of_points(np.asarray(points_of[k], dtype=np.float64)) for k in set(keys)}
+    return [value[k] for k in keys]
 
 
 def object_tops(batch: GraspBatch, objects: list[ObjectCloud]) -> np.ndarray:
@@ -225,18 +230,32 @@ def object_solids(
     """``height_map_solid`` of each grasp's object: (N,) litres and (N, 3) centroids, m.
     ``bodies``: the rigid body of each object id (``segmentation.body_labels``); the solid
     is then that of all the objects of the grasp's object's body together, since the
-    weight that pulls on the pads is the whole body's."""
-    points_of = {obj.id: obj.points for obj in objects}
-    if bodies is not None:
-        body_of = {obj.id: int(bodies[obj.id]) if 0 <= obj.id < len(bodies) else -1 - obj.id for obj in objects}
+    weight that pulls on the pads is the whole body's (once per body)."""
+    if bodies is None:
+        found = _per_grasp(batch, {obj.id: obj.points for obj in objects}, height_map_solid)
+    else:
+        body_of = {obj.id: int(bodies[obj.id]) for obj in objects}
         members: dict[int, list[np.ndarray]] = {}
         for obj in objects:
             members.setdefault(body_of[obj.id], []).append(obj.points)
-        points_of = {i: np.concatenate(members[body]) for i, body in body_of.items()}
-    found = _per_grasp(batch, points_of, height_map_solid)
+        points_of = {body: parts[0] if len(parts) == 1 else np.concatenate(parts) for body, parts in members.items()}
+        found = _per_grasp(batch, points_of, height_map_solid, body_of)
     volumes = np.asarray([v for v, _ in found], dtype=np.float64)
     centroids = np.asarray([c for _, c in found], dtype=np.float64).reshape(-1, 3)
     return volumes, centroids
+
+
+def solids_by_body(
+    batch: GraspBatch,
+    objects: list[ObjectCloud],
+    bodies: np.ndarray | None,
+    solids: tuple[np.ndarray, np.ndarray],
+) -> tuple[np.ndarray, np.ndarray]:
+    """``object_solids`` with the ``bodies``, where ``solids`` are the batch's without
+    them: those again when every object is a body of its own (nothing to add up)."""
+    if bodies is None or len(np.unique(bodies)) == len(bodies):
+        return solids
+    return object_solids(batch, objects, bodies)
 
 
 # Sentinels for the kernel's running extremes: finite, since fastmath assumes no infinities.
@@ -324,10 +343,10 @@ def grasp_features(
     ``object_solids`` and ``object_solids`` with the ``bodies`` (the rigid body of each
     object id, ``segmentation.body_labels``; None: each object its own) of the batch where
     the caller has them already (computed here otherwise)."""
-    volumes, centroids = object_solids(batch, objects) if solids is None else solids
+    solids = object_solids(batch, objects) if solids is None else solids
+    volumes, centroids = solids
     if body_solids is None:
-        one_each = bodies is None or len(np.unique(bodies)) == len(bodies)
-        body_solids = (volumes, centroids) if one_each else object_solids(batch, objects, bodies)
+        body_solids = solids_by_body(batch, objects, bodies, solids)
     return features_from(
         batch.metrics,
         batch.rotation_matrices,
@@ -385,4 +404,5 @@ __all__ = [
     "object_tops",
     "predict_success",
     "reads_bodies",
+    "solids_by_body",
 ]
