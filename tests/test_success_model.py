@@ -352,6 +352,29 @@ def test_a_model_fitted_without_half_a_familys_objects_names_them(tmp_path: Path
         success_train.main([*args, "--leave-out-half", "blob"])
 
 
+def test_two_trials_files_fit_as_one_with_an_object_in_both_one_object(tmp_path: Path) -> None:
+    rng = np.random.default_rng(8)
+    _synthetic_trials(tmp_path / "a.npz", rng, 40, "convex_hull", "superquadric")
+    # more views of the first 10 objects (the same names), as a second trials run makes them
+    _synthetic_trials(tmp_path / "b.npz", rng, 10, "convex_hull", "superquadric")
+    one, more = success_train.TrialRows.load(tmp_path / "a.npz"), success_train.TrialRows.load(tmp_path / "b.npz")
+    both = success_train.TrialRows.load_all([tmp_path / "a.npz", tmp_path / "b.npz"])
+    assert len(both.success) == len(one.success) + len(more.success)
+    assert list(both.object_names) == list(one.object_names)  # b's objects are a's first ten
+    assert np.array_equal(both.object_index[len(one.success) :], more.object_index)
+    assert list(both.families) == list(one.families)
+    # each file's views stay apart: 4 a view in a, 4 more of the same objects in b
+    assert len(np.unique(both.view)) == len(np.unique(one.view)) + len(np.unique(more.view))
+    report = tmp_path / "report.json"
+    args = ["--train", str(tmp_path / "a.npz"), "--train", str(tmp_path / "b.npz"), "--epochs", "50"]
+    assert success_train.main([*args, "--leave-out-half", "superquadric", "--report", str(report)]) == 0
+    metrics = json.loads(report.read_text())
+    # the half left out goes by name, so none of b's trials of those objects is fitted either
+    left_rows = np.isin(both.object_names[both.object_index], metrics["left_out_half"]["objects"])
+    fitted = ~left_rows & both.force_closure
+    assert metrics["trials"]["fit"] + metrics["trials"]["validation"] == int(fitted.sum())
+
+
 def test_a_model_fitted_without_a_feature_says_so_on_its_card_and_the_server_feeds_it_the_rest(
     tmp_path: Path,
 ) -> None:

@@ -5,7 +5,9 @@
         --export models/success_mlp/v2
 
 Data: the trials of ``models.pointnet_grasp.trials`` (the service's own candidates on
-one rendered view, executed with the bench's protocol). It is fitted on the
+one rendered view, executed with the bench's protocol); ``--train`` may be given
+more than once, e.g. a second run of one family with more views and another seed
+(``TrialRows.load_all``: an object in two files is one object). It is fitted on the
 trials the scorer will rank: those the analytic test keeps (force closure on the
 observed normals), on every object, those wider than the opening included (they
 are where a wide grasp does not hold, and the opening is a feature); the rejected
@@ -65,6 +67,7 @@ import collections
 import json
 import sys
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import partial
 from pathlib import Path
@@ -94,6 +97,9 @@ from service.runtime.success import CALIBRATION_FILE, load_calibration, p_succes
 
 LATENCY_BATCH = 256  # force-closure candidates of a plan of the standard scene, in round numbers
 ANALYTIC_CALIBRATION = "grasp_success/v1"
+# Views a trials file may hold per object (trials.py numbers them from 0): room for each
+# file's own under one object's view ids when several files are fitted together.
+VIEWS_PER_FILE = 100
 
 
 @dataclass(frozen=True)
@@ -138,6 +144,40 @@ class TrialRows:
                 families=d["object_family"],
                 masses=d["object_mass"].astype(np.float64) if "object_mass" in d.files else None,
             )
+
+    @classmethod
+    def load_all(cls, paths: Sequence[Path]) -> TrialRows:
+        """The trials of several files as one: an object named in two files is one object
+        (the validation fifth and the halves go by name), and each file's views stay apart."""
+        parts = [cls.load(path) for path in paths]
+        if len(parts) == 1:
+            return parts[0]
+        names = list(dict.fromkeys(str(n) for part in parts for n in part.object_names))
+        index_of = {name: i for i, name in enumerate(names)}
+        families = [""] * len(names)
+        masses = np.full(len(names), np.nan) if all(part.masses is not None for part in parts) else None
+        object_index, view = [], []
+        for file_number, part in enumerate(parts):
+            remap = np.asarray([index_of[str(n)] for n in part.object_names], dtype=np.int64)
+            for i, family in zip(remap, part.families):
+                families[i] = str(family)
+            if masses is not None and part.masses is not None:
+                masses[remap] = part.masses
+            object_index.append(remap[part.object_index])
+            # a view id is object * 1000 + view; a file's own views are < VIEWS_PER_FILE
+            view.append(remap[part.object_index] * 1000 + file_number * VIEWS_PER_FILE + part.view % 1000)
+        return cls(
+            features=np.concatenate([part.features for part in parts]),
+            success=np.concatenate([part.success for part in parts]),
+            force_closure=np.concatenate([part.force_closure for part in parts]),
+            offered=np.concatenate([part.offered for part in parts]),
+            analytic_score=np.concatenate([part.analytic_score for part in parts]),
+            view=np.concatenate(view),
+            object_index=np.concatenate(object_index),
+            object_names=np.asarray(names),
+            families=np.asarray(families),
+            masses=masses,
+        )
 
 
 def fit_network(
@@ -343,6 +383,10 @@ def left_out_scores(
     }
 
 
+def train_files(args: argparse.Namespace) -> str:
+    return ", ".join(str(path) for path in args.train)
+
+
 def half_of_objects(names: np.ndarray) -> np.ndarray:
     """Indices of half the objects, by a hash of the name (salted: not the validation fifth's)."""
     return np.flatnonzero(name_digests(names, salt="half/") % 2 == 1)
@@ -365,7 +409,7 @@ def left_out_by_family(
 def train(args: argparse.Namespace) -> dict[str, Any]:
     torch.set_num_threads(1)
     start = time.perf_counter()
-    data = TrialRows.load(args.train)
+    data = TrialRows.load_all(args.train)
     test = TrialRows.load(args.test) if args.test is not None else None
     validation = validation_objects(data.object_names)
     is_val = np.isin(data.object_index, validation)
@@ -385,7 +429,7 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
             data.object_index, half_of_objects(data.object_names)
         )
         if not left_out.any():
-            raise SystemExit(f"--leave-out-half {args.leave_out_half}: no trial of that family in {args.train}")
+            raise SystemExit(f"--leave-out-half {args.leave_out_half}: no trial of that family in {train_files(args)}")
     fit_rows = ~is_val & data.force_closure & ~left_out
     val_rows = is_val & data.force_closure & ~left_out
     net, fit_info = fit_network(X[fit_rows], y[fit_rows], X[val_rows], y[val_rows], args, names)
@@ -600,7 +644,7 @@ def model_card(card: dict[str, Any], metrics: dict[str, Any], args: argparse.Nam
         f"(chosen by: {metrics['default_min_p_success_from']}).",
         "",
         f"- data: {metrics['trials']['fit']} executed force-closure trials on {objects['fit']} objects of the families "
-        f"{', '.join(metrics['train_families'])} (`{args.train}`), {metrics['trials']['validation']} more on "
+        f"{', '.join(metrics['train_families'])} (`{train_files(args)}`), {metrics['trials']['validation']} more on "
         f"{objects['validation']} validation objects; evaluated on the held-out families "
         f"{', '.join(metrics.get('test_families', [])) or '-'} ({objects['held_out_family']} objects, `{args.test}`)",
         f"- command: `{card['trained']}`",
@@ -677,7 +721,13 @@ def main(argv: list[str] | None = None) -> int:
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    parser.add_argument("--train", type=Path, required=True, help="trials of the training families (.npz)")
+    parser.add_argument(
+        "--train",
+        type=Path,
+        action="append",
+        required=True,
+        help="trials of the training families (.npz; repeatable: the files' trials together)",
+    )
     parser.add_argument("--test", type=Path, default=None, help="trials of the held-out family (.npz)")
     parser.add_argument("--export", type=Path, default=None, help="model directory to write (models/success_mlp/v2)")
     parser.add_argument("--epochs", type=int, default=2000)
