@@ -80,6 +80,7 @@ def test_a_tiny_executed_trial_run_labels_every_trial_and_resumes(tmp_path) -> N
         data["tapers"],
         data["object_volume"],
         data["object_centroid"],
+        pad_fills=data["pad_fills"],
     )
     assert data["features"].shape == (m, len(FEATURE_NAMES)) and np.allclose(rebuilt, data["features"], atol=1e-6)
     assert np.allclose(data["features"][:, FEATURE_NAMES.index("approach_down")], data["approach_z"], atol=1e-6)
@@ -168,6 +169,22 @@ def test_the_hardest_objects_are_the_fitting_ones_that_fail_most_with_their_gras
     assert rows[0]["width"] == {"held": pytest.approx(0.04), "failed": pytest.approx(0.03)}
     assert rows[0]["height"] == {"held": pytest.approx(0.002), "failed": pytest.approx(0.01)}
     assert rows[0]["approach_z"]["failed"] == pytest.approx(0.9)
+
+
+def test_the_pad_fill_split_counts_each_force_closure_trial_once() -> None:
+    # 10 force-closure trials on thin contacts (fill 0.1, 2 held), 10 on full ones (fill 1.0,
+    # the last bin's closed edge, 9 held) and 5 the analytic test rejected (left out)
+    fill = np.concatenate([np.full(10, 0.1), np.full(10, 1.0), np.full(5, 0.5)])
+    data = {
+        "pad_fills": np.column_stack([fill, fill]),
+        "analytic_class": np.concatenate([np.full(20, 3), np.zeros(5, int)]),
+        "success": np.concatenate([np.arange(10) < 2, np.arange(10) < 9, np.ones(5, bool)]),
+    }
+    table = trials.by_pad_fill(data)
+    for rows in table.values():
+        assert [r["trials"] for r in rows] == [10, 0, 0, 10]
+        assert rows[0]["success"] == pytest.approx(0.2) and rows[-1]["success"] == pytest.approx(0.9)
+    assert trials.by_pad_fill({k: v for k, v in data.items() if k != "pad_fills"}) == {}
 
 
 def test_a_random_urdf_weighs_its_volume_in_the_cell_and_another_urdf_its_file(tmp_path) -> None:

@@ -38,8 +38,10 @@ from service.pipeline.objects import ObjectCloud
 from service.pipeline.run import plan, sample_scene, segment_scene, validate_points
 from service.pipeline.success_features import (
     BEYOND_FINGERTIPS,
+    CONTACT_BAND,
     FEATURE_NAMES,
     features_from,
+    fingertip_contact,
     fingertip_tapers,
     grasp_features,
     height_map_solid,
@@ -65,7 +67,18 @@ def test_features_read_the_pose_against_the_table() -> None:
     # closing), the second's 2 cm along x and 1 cm along the closing axis, which turns nothing
     centroids = np.array([[0.03, 0.0, 0.02], [0.02, 0.01, 0.01]])
     rotations = np.stack([down, side])
-    f = features_from(metrics, rotations, positions, widths, tops, 0.08, np.zeros((2, 2)), volumes, centroids)
+    f = features_from(
+        metrics,
+        rotations,
+        positions,
+        widths,
+        tops,
+        0.08,
+        np.zeros((2, 2)),
+        volumes,
+        centroids,
+        pad_fills=np.zeros((2, 2)),
+    )
     named = [dict(zip(FEATURE_NAMES, row, strict=True)) for row in f.astype(float)]
     assert f.shape == (2, len(FEATURE_NAMES)) and f.dtype == np.float32
     assert named[0]["approach_down"] == pytest.approx(1.0) and named[1]["approach_down"] == pytest.approx(0.0)
@@ -126,6 +139,7 @@ def test_a_grasp_off_a_long_objects_middle_reads_its_weights_lever() -> None:
         np.zeros((2, 2)),
         np.full(2, volume),
         np.tile(centroid, (2, 1)),
+        pad_fills=np.zeros((2, 2)),
     )
     lever = f[:, FEATURE_NAMES.index("gravity_lever")]
     assert lever[0] == pytest.approx(0.0, abs=1e-6) and lever[1] == pytest.approx(centroid[0] - 0.01, abs=1e-6)
@@ -215,9 +229,39 @@ def test_the_tapers_see_an_object_widen_towards_the_fingertips_and_past_them() -
         tapers,
         np.ones(3),
         batch.positions,
+        pad_fills=np.full((3, 2), 0.5),
     )
     assert np.allclose(features[:, FEATURE_NAMES.index("taper_pad")], tapers[:, 0] / 0.05, atol=1e-6)
     assert np.allclose(features[:, FEATURE_NAMES.index("taper_beyond")], tapers[:, 1] / 0.05, atol=1e-6)
+    assert np.allclose(features[:, FEATURE_NAMES.index("pad_depth_fill")], 0.5)
+
+
+def test_the_pad_fills_see_a_broad_face_fill_the_pads_and_a_thin_edge_not() -> None:
+    # Straight down, fingertips 2 mm above the table: across a 5 cm tall slab 4 cm broad, and
+    # across a plate lying flat, 8 mm thick; a grasp opened wider than the slab touches nothing.
+    down = np.array([[0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0]])
+    slab, plate = _cloud(1, lambda z: 0.02 + 0 * z), _cloud(2, lambda z: 0.02 + 0 * z, depth=0.008)
+    batch = GraspBatch.from_parts(
+        positions=np.array([[0.0, 0.0, 0.002]] * 3),
+        rotations=np.stack([down] * 3),
+        widths=np.array([0.046, 0.046, 0.057]),
+        depths=np.full(3, 0.02),
+        object_ids=np.array([1, 2, 1]),
+        contacts=np.zeros((3, 6)),
+    )
+    slab_wide = ObjectCloud(1, slab.points * np.array([1.0, 0.75, 1.0]), slab.normals)  # 3 cm across
+    _, fills = fingertip_contact(batch, [slab, plate], BAXTER_ELECTRIC)
+    pad, breadth = BAXTER_ELECTRIC.pad_length, BAXTER_ELECTRIC.finger_breadth
+    # the slab fills the whole pad length (it is taller; its rows are 0.85 mm apart) and its 4 cm
+    # of the 4.2 cm breadth; the plate only its 6 mm above the fingertips
+    assert fills[0, 0] == pytest.approx(1.0, abs=0.002 / pad) and fills[0, 1] == pytest.approx(0.04 / breadth)
+    assert fills[1, 0] == pytest.approx((0.008 - 0.002) / pad, abs=0.001 / pad)
+    assert fills[1, 1] == pytest.approx(0.04 / breadth)
+    _, fills = fingertip_contact(batch[np.array([2])], [slab_wide], BAXTER_ELECTRIC)
+    assert np.allclose(fills, 0.0)  # its faces are 13 mm inside the pads: nothing near them
+    assert np.allclose(
+        fingertip_contact(batch, [slab, plate], BAXTER_ELECTRIC)[1], _fills_by_numpy(batch, [slab, plate])
+    )
 
 
 def _tapers_by_numpy(batch: GraspBatch, objects: list[ObjectCloud], gripper=BAXTER_ELECTRIC) -> np.ndarray:
@@ -243,6 +287,30 @@ def _tapers_by_numpy(batch: GraspBatch, objects: list[ObjectCloud], gripper=BAXT
     return tapers
 
 
+def _fills_by_numpy(batch: GraspBatch, objects: list[ObjectCloud], gripper=BAXTER_ELECTRIC) -> np.ndarray:
+    """``fingertip_contact``'s pad fills as whole-array numpy."""
+
+    def extent(v: np.ndarray, inside: np.ndarray) -> np.ndarray:
+        top, bottom = np.where(inside, v, -np.inf).max(axis=1), np.where(inside, v, np.inf).min(axis=1)
+        return np.where(inside.any(axis=1), top - bottom, 0.0)
+
+    fills = np.zeros((len(batch), 2))
+    pad, band = gripper.pad_length, CONTACT_BAND
+    for obj in objects:
+        rows = np.flatnonzero(batch.object_ids == obj.id)
+        local = np.einsum(
+            "gpk,gkj->gpj", obj.points[None] - batch.positions[rows][:, None], batch.rotation_matrices[rows]
+        )
+        x, y, z = local[..., 0], local[..., 1], local[..., 2]
+        half_w = batch.widths[rows][:, None] / 2
+        on = (np.abs(z) <= gripper.finger_breadth / 2) & (np.abs(y) <= gripper.max_width / 2)
+        on &= (x >= -pad) & (x <= 0.0) & (np.abs(y) <= half_w)
+        pos, neg = on & (y >= half_w - band), on & (y <= band - half_w)
+        fills[rows, 0] = np.minimum(extent(x, pos), extent(x, neg)) / pad
+        fills[rows, 1] = np.minimum(extent(z, pos), extent(z, neg)) / gripper.finger_breadth
+    return fills
+
+
 def test_the_compiled_tapers_are_the_numpy_ones_on_a_real_plans_grasps() -> None:
     scene = table_scene()
     options = PlanOptions(score=ScoreParams(scorer="analytic"), decline=DeclineParams(check_width=False))
@@ -250,9 +318,12 @@ def test_the_compiled_tapers_are_the_numpy_ones_on_a_real_plans_grasps() -> None
     sampled = sample_scene(segmented, options, np.random.default_rng(0))
     batch = sampled.candidates
     assert len(batch) > 50
-    compiled = fingertip_tapers(batch, sampled.grasp_objects, BAXTER_ELECTRIC)
+    compiled, fills = fingertip_contact(batch, sampled.grasp_objects, BAXTER_ELECTRIC)
     reference = _tapers_by_numpy(batch, sampled.grasp_objects)
     assert np.abs(compiled - reference).max() <= 1e-9 and np.abs(reference).max() > 1e-3
+    assert np.array_equal(fingertip_tapers(batch, sampled.grasp_objects, BAXTER_ELECTRIC), compiled)
+    fills_reference = _fills_by_numpy(batch, sampled.grasp_objects)
+    assert np.abs(fills - fills_reference).max() <= 1e-9 and 0.0 < fills.mean() < 1.0
 
 
 def test_a_model_reads_the_features_its_card_names() -> None:

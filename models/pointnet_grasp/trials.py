@@ -43,7 +43,7 @@ File format (one ``.npz``, rows = trials):
     analytic_top (M,) bool  the view's top analytic grasp    width (M,) float32 m
     approach_z (M,) float32 approach . -z (1 = straight down)  candidates (M,) int64 in the view
     metrics (M, 5) float32 GraspBatch.metrics   rotation (M, 3, 3) float32   position (M, 3) float32 m
-    object_top (M,) float32 m   tapers (M, 2) float32 m (success_features.fingertip_tapers)
+    object_top (M,) float32 m   tapers (M, 2) float32 m, pad_fills (M, 2) float32 (success_features.fingertip_contact)
     object_volume (M,) float32 litres   object_centroid (M, 3) float32 m (success_features.object_solids)
     body_volume (M,) float32 litres   body_centroid (M, 3) float32 m (the same of the object's rigid body:
         object_solids with the scene's bodies, segmentation.body_labels)
@@ -94,7 +94,7 @@ from service.pipeline.run import sample_scene, segment_scene, validate_points
 from service.pipeline.scoring import combined_scores, evaluate_grasps, learned_scores
 from service.pipeline.success_features import (
     FEATURE_NAMES,
-    fingertip_tapers,
+    fingertip_contact,
     grasp_features,
     object_solids,
     object_tops,
@@ -104,7 +104,7 @@ from service.runtime.model_slots import MODEL_SLOTS, LoadedModels, load_models
 
 OUTCOMES: tuple[str, ...] = ("success", "slip", "miss", "collision")
 # Bumped when a shard's fields change, so a resumed run does not mix shards of two layouts.
-SHARD_FORMAT = 6
+SHARD_FORMAT = 7
 
 
 @dataclass(frozen=True)
@@ -221,7 +221,7 @@ def _view_trials(
 
     completed = np.concatenate([o.points for o in sampled.grasp_objects])
     tops = object_tops(trials, sampled.grasp_objects)
-    tapers = fingertip_tapers(trials, sampled.grasp_objects, gripper)
+    tapers, pad_fills = fingertip_contact(trials, sampled.grasp_objects, gripper)
     volumes, centroids = object_solids(trials, sampled.grasp_objects)
     body_volumes, body_centroids = solids_by_body(trials, sampled.grasp_objects, scene.bodies, (volumes, centroids))
     crop_observed, _ = closing_region_points(scene.object_points, trials, gripper)
@@ -247,6 +247,7 @@ def _view_trials(
         "position": trials.positions.astype(np.float32),
         "object_top": tops.astype(np.float32),
         "tapers": tapers.astype(np.float32),
+        "pad_fills": pad_fills.astype(np.float32),
         "object_volume": volumes.astype(np.float32),
         "object_centroid": centroids.astype(np.float32),
         "body_volume": body_volumes.astype(np.float32),
@@ -256,7 +257,7 @@ def _view_trials(
             sampled.grasp_objects,
             gripper,
             tops,
-            tapers,
+            (tapers, pad_fills),
             (volumes, centroids),
             body_solids=(body_volumes, body_centroids),
         ),
@@ -285,6 +286,7 @@ FIELDS = (
     "position",
     "object_top",
     "tapers",
+    "pad_fills",
     "object_volume",
     "object_centroid",
     "body_volume",
@@ -313,6 +315,7 @@ def empty_trials() -> dict[str, np.ndarray]:
         "position": ((0, 3), np.float32),
         "object_top": ((0,), np.float32),
         "tapers": ((0, 2), np.float32),
+        "pad_fills": ((0, 2), np.float32),
         "object_volume": ((0,), np.float32),
         "object_centroid": ((0, 3), np.float32),
         "body_volume": ((0,), np.float32),
@@ -498,6 +501,29 @@ def hardest_objects(data: Mapping[str, np.ndarray], names: list[str]) -> list[di
     return sorted(rows, key=lambda r: (r["success"], r["object"]))[:HARDEST_OBJECTS]
 
 
+# The summary's split of the force-closure trials by how much of the pads their object fills
+# (success_features.fingertip_contact): bin edges, as fractions of the pad's length / breadth.
+PAD_FILL_BINS = (0.0, 0.2, 0.4, 0.6, 1.0)
+
+
+def by_pad_fill(data: Mapping[str, np.ndarray]) -> dict[str, list[dict[str, Any]]]:
+    """Success of the force-closure trials by their pad fills (depth, breadth), per
+    ``PAD_FILL_BINS`` bin (the last closed); empty for files made before they were recorded."""
+    if "pad_fills" not in data:
+        return {}
+    fc = data["analytic_class"] > 0
+    table: dict[str, list[dict[str, Any]]] = {}
+    for column, name in enumerate(("depth", "breadth")):
+        fill = data["pad_fills"][:, column]
+        rows = []
+        for i, (lo, hi) in enumerate(zip(PAD_FILL_BINS[:-1], PAD_FILL_BINS[1:], strict=True)):
+            last = i == len(PAD_FILL_BINS) - 2
+            inside = fc & (fill >= lo) & ((fill <= hi) if last else (fill < hi))
+            rows.append({"bin": [lo, hi], "trials": int(inside.sum()), "success": _rate(data["success"][inside])})
+        table[name] = rows
+    return table
+
+
 def summarize(
     data: dict[str, np.ndarray],
     names: list[str],
@@ -543,6 +569,7 @@ def summarize(
         "network_mu_class_within_one": _rate(np.abs(predicted[scored] - data["mu_class"][scored]) <= 1),
         "per_family": per_family,
         "hardest_objects": hardest_objects(data, names),
+        "by_pad_fill": by_pad_fill(data),
         "wall_s": round(wall_s, 1),
         "cpu_s": round(cpu[0], 1),
         # Over the shards whose CPU time is recorded (a shard made by an older run has none).
@@ -585,6 +612,21 @@ def summary_markdown(summary: dict[str, Any], out: Path) -> str:
         f"| {f} | {v['trials']} | {pct(v['success'])} | {pct(v['top_success'])} |"
         for f, v in summary["per_family"].items()
     ]
+    if summary.get("by_pad_fill"):
+        fills = summary["by_pad_fill"]
+        lines += [
+            "",
+            "Force-closure trials by how much of the pads their object fills where it meets them "
+            "(success_features.fingertip_contact; the smaller pad's extent along the approach / the pad length, "
+            "and across the breadth / the finger breadth): success (trials)",
+            "",
+            "| fill | " + " | ".join(f"{r['bin'][0]:.1f}-{r['bin'][1]:.1f}" for r in fills["depth"]) + " |",
+            "|---|" + "---:|" * len(fills["depth"]),
+        ]
+        lines += [
+            f"| {name} | " + " | ".join(f"{pct(r['success'])} ({r['trials']})" for r in rows) + " |"
+            for name, rows in fills.items()
+        ]
     if summary.get("hardest_objects"):
         mm = lambda v: "-" if v != v else f"{1000 * v:.0f}"  # noqa: E731 (NaN-safe millimetres)
         num = lambda v: "-" if v != v else f"{v:.2f}"  # noqa: E731

@@ -260,6 +260,10 @@ ABLATIONS: dict[str, tuple[str, tuple[str, ...]]] = {
         "without the weight's lever and torque",
         tuple(n for n in FEATURE_NAMES if not n.startswith("gravity") and n not in ("body_lever", "body_torque")),
     ),
+    "held_out_family_without_pad_fills": (
+        "without the two pad fills",
+        tuple(n for n in FEATURE_NAMES if not n.startswith("pad_")),
+    ),
 }
 
 

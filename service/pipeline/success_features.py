@@ -38,6 +38,11 @@ gravity_torque          gravity_lever x object_volume, litre-metres: the turning
 body_volume,            the same three of the object's rigid body: every segment
 body_lever,             that ``segmentation.body_labels`` joins to the grasp's
 body_torque             object (``segment.body_depth``), together
+pad_depth_fill          how much of the pads' length the object fills where it
+                        meets them: the extent along the approach of its points
+                        within ``CONTACT_BAND`` of each pad's face, the smaller
+                        side's, / the pad length
+pad_breadth_fill        the same across the pads' breadth, / the finger breadth
 ======================  =========================================================
 
 The two tapers are there for the failure the pose alone does not explain: an
@@ -73,9 +78,18 @@ it. The segmentation keeps such pieces apart (a deeper merge there would join to
 objects and offer grasps across them); the body is a second, deeper grouping that only
 these features read.
 
+The two pad fills are there for how a grip on a small patch lets go: the pads resist
+the object turning, about the line between them or across them, by friction spread
+over where they touch it, so an object held across a thin edge (a flat tool's handle,
+a plate's rim, the tip of a cone) turns out of the grip on the lift or the carry where
+the same squeeze on a broad face holds. The trials summary splits the force-closure
+trials by them: in ``models.pointnet_grasp.trials --families train --objects-per-family 80``
+(``data/grasp_trials_v10``) those whose object filled under a fifth of the pads' length held
+in 59.8% of 1,503, against 87.5-92.4% above that; on the held-out blob family 56.1% of 139.
+
 Everything is in the table frame (z up, table at z = 0), where the scoring stage
 works. The trial generator stores the raw pieces (metrics, rotations, positions,
-widths, object tops, tapers, the object's volume and centroid) and builds the
+widths, object tops, tapers, pad fills, the object's volume and centroid) and builds the
 features with ``features_from`` too (and the body's volume and centroid), so training
 and serving compute them with the same code. A model reads the features its card names (``model_columns``), so adding
 one changes no shipped model's plans.
@@ -111,6 +125,8 @@ FEATURE_NAMES: tuple[str, ...] = (
     "body_volume",
     "body_lever",
     "body_torque",
+    "pad_depth_fill",
+    "pad_breadth_fill",
 )
 # How far past the fingertips ``taper_beyond`` looks, m: about the pads' half-length,
 # the scale on which a rounded object's side turns.
@@ -118,6 +134,10 @@ BEYOND_FINGERTIPS = 0.015
 # The top-view cells ``object_volume`` sums over, m: about the voxel grid's spacing, so
 # a cell holds a point or two of the seen surface.
 VOLUME_CELL = 0.005
+# How far inside a pad's face the pad fills look for the object's surface, m: at the
+# planned opening the surface is the sampler's width margin (3 mm a side) inside the
+# face; 8 mm also takes in a few millimetres of noise and curvature.
+CONTACT_BAND = 0.008
 
 
 def features_from(
@@ -132,14 +152,17 @@ def features_from(
     centroids: np.ndarray,
     body_volumes: np.ndarray | None = None,
     body_centroids: np.ndarray | None = None,
+    *,
+    pad_fills: np.ndarray,
 ) -> np.ndarray:
     """(N, len(FEATURE_NAMES)) float32 from the raw pieces (table frame): ``metrics`` (N, 5),
     ``rotations`` (N, 3, 3) with columns approach, closing, z; ``positions`` (N, 3);
     ``widths`` (N,) m; ``object_tops`` (N,) m, the top of each grasp's object; ``tapers``
-    (N, 2) m, ``fingertip_tapers``' (outer half - inner half, past the tips - pads);
+    (N, 2) m, ``fingertip_contact``'s (outer half - inner half, past the tips - pads);
     ``volumes`` (N,) litres and ``centroids`` (N, 3) m, ``object_solids``', and
     ``body_volumes`` / ``body_centroids`` the same of each grasp's object's rigid body
-    (``object_solids`` with the bodies; None: each object its own body)."""
+    (``object_solids`` with the bodies; None: each object its own body); ``pad_fills``
+    (N, 2), ``fingertip_contact``'s (depth, breadth), fractions of the pads'."""
     rotations = np.asarray(rotations, dtype=np.float64).reshape(-1, 3, 3)
     positions = np.asarray(positions, dtype=np.float64).reshape(-1, 3)
     height = positions[:, 2]
@@ -164,6 +187,7 @@ def features_from(
         body_volumes[:, None],
         body_lever[:, None],
         (body_lever * body_volumes)[:, None],
+        np.asarray(pad_fills, dtype=np.float64).reshape(-1, 2),
     ]
     return np.concatenate(columns, axis=1).astype(np.float32)
 
@@ -269,22 +293,32 @@ _FAR = 1e9
 # selects on the standard scene); a point inside adds exactly 0.0, so the extremes are the
 # points' own coordinates.
 @numba.njit(cache=True, nogil=True, fastmath=True)
-def _tapers(
-    points: np.ndarray, origins: np.ndarray, rotations: np.ndarray, limits: np.ndarray, out: np.ndarray
+def _fingertip_region(
+    points: np.ndarray,
+    origins: np.ndarray,
+    rotations: np.ndarray,
+    half_widths: np.ndarray,
+    limits: np.ndarray,
+    out: np.ndarray,
 ) -> None:
-    half_breadth, half_opening, pad, beyond_length = limits[0], limits[1], limits[2], limits[3]
+    half_breadth, half_opening, pad, beyond_length, band = limits[0], limits[1], limits[2], limits[3], limits[4]
     px, py, pz = points[0], points[1], points[2]
     for c in range(origins.shape[0]):
         ox, oy, oz = origins[c, 0], origins[c, 1], origins[c, 2]
         xx, xy, xz = rotations[c, 0, 0], rotations[c, 1, 0], rotations[c, 2, 0]
         yx, yy, yz = rotations[c, 0, 1], rotations[c, 1, 1], rotations[c, 2, 1]
         zx, zy, zz = rotations[c, 0, 2], rotations[c, 1, 2], rotations[c, 2, 2]
+        half_w = half_widths[c]
         inner_lo, inner_hi, outer_lo, outer_hi, past_lo, past_hi = _FAR, -_FAR, _FAR, -_FAR, _FAR, -_FAR
+        # per pad (+y, -y): the extremes along x and z of the points near its face
+        px_lo, px_hi, pz_lo, pz_hi = _FAR, -_FAR, _FAR, -_FAR
+        nx_lo, nx_hi, nz_lo, nz_hi = _FAR, -_FAR, _FAR, -_FAR
         for i in range(px.shape[0]):
             dx, dy, dz = px[i] - ox, py[i] - oy, pz[i] - oz
             lx = dx * xx + dy * xy + dz * xz
             ly = dx * yx + dy * yy + dz * yz
-            lz = abs(dx * zx + dy * zy + dz * zz)
+            sz = dx * zx + dy * zy + dz * zz
+            lz = abs(sz)
             slab = np.float64((lz <= half_breadth) & (abs(ly) <= half_opening))
             away_inner = (1.0 - slab * np.float64((lx >= -pad) & (lx < -pad / 2))) * _FAR
             away_outer = (1.0 - slab * np.float64((lx >= -pad / 2) & (lx <= 0.0))) * _FAR
@@ -292,6 +326,13 @@ def _tapers(
             inner_lo, inner_hi = min(inner_lo, ly + away_inner), max(inner_hi, ly - away_inner)
             outer_lo, outer_hi = min(outer_lo, ly + away_outer), max(outer_hi, ly - away_outer)
             past_lo, past_hi = min(past_lo, ly + away_past), max(past_hi, ly - away_past)
+            on_pads = slab * np.float64((lx >= -pad) & (lx <= 0.0) & (abs(ly) <= half_w))
+            away_pos = (1.0 - on_pads * np.float64(ly >= half_w - band)) * _FAR
+            away_neg = (1.0 - on_pads * np.float64(ly <= band - half_w)) * _FAR
+            px_lo, px_hi = min(px_lo, lx + away_pos), max(px_hi, lx - away_pos)
+            pz_lo, pz_hi = min(pz_lo, sz + away_pos), max(pz_hi, sz - away_pos)
+            nx_lo, nx_hi = min(nx_lo, lx + away_neg), max(nx_hi, lx - away_neg)
+            nz_lo, nz_hi = min(nz_lo, sz + away_neg), max(nz_hi, sz - away_neg)
         inner_extent = inner_hi - inner_lo if inner_hi >= inner_lo else 0.0
         outer_extent = outer_hi - outer_lo if outer_hi >= outer_lo else 0.0
         past_extent = past_hi - past_lo if past_hi >= past_lo else 0.0
@@ -299,33 +340,55 @@ def _tapers(
         pads_extent = pads_hi - pads_lo if pads_hi >= pads_lo else 0.0
         out[c, 0] = outer_extent - inner_extent
         out[c, 1] = past_extent - pads_extent
+        depth_pos = px_hi - px_lo if px_hi >= px_lo else 0.0
+        depth_neg = nx_hi - nx_lo if nx_hi >= nx_lo else 0.0
+        breadth_pos = pz_hi - pz_lo if pz_hi >= pz_lo else 0.0
+        breadth_neg = nz_hi - nz_lo if nz_hi >= nz_lo else 0.0
+        out[c, 2] = min(depth_pos, depth_neg) / pad
+        out[c, 3] = min(breadth_pos, breadth_neg) / (2.0 * half_breadth)
 
 
-def fingertip_tapers(batch: GraspBatch, objects: list[ObjectCloud], gripper: GripperGeometry) -> np.ndarray:
-    """(N, 2) m per grasp, on its object's points in the grasp frame (x approach, y closing,
-    origin between the fingertips) within the pads' breadth (|z| <= breadth / 2) and the
-    max opening (|y| <= max_width / 2): the extent along y over x in [-pad/2, 0] minus that
-    over [-pad, -pad/2), and over (0, BEYOND_FINGERTIPS] minus that over [-pad, 0]
-    (an extent over no point is 0)."""
-    tapers = np.zeros((len(batch), 2))
+def fingertip_contact(
+    batch: GraspBatch, objects: list[ObjectCloud], gripper: GripperGeometry
+) -> tuple[np.ndarray, np.ndarray]:
+    """Per grasp, on its object's points in the grasp frame (x approach, y closing, origin
+    between the fingertips) within the pads' breadth (|z| <= breadth / 2) and the max
+    opening (|y| <= max_width / 2):
+
+    - tapers (N, 2) m: the extent along y over x in [-pad/2, 0] minus that over
+      [-pad, -pad/2), and over (0, BEYOND_FINGERTIPS] minus that over [-pad, 0] (an extent
+      over no point is 0);
+    - pad fills (N, 2): over the points on the pads (x in [-pad, 0], |y| within the
+      grasp's half-width) and within ``CONTACT_BAND`` of each pad's face, their extent
+      along x / the pad length and along z / the finger breadth, the smaller of the two
+      pads' (0 where a pad has no point near it)."""
+    tapers, fills = np.zeros((len(batch), 2)), np.zeros((len(batch), 2))
     points_of = {obj.id: obj.points for obj in objects}
     ids = batch.object_ids.astype(np.int64)
-    limits = np.array([gripper.finger_breadth / 2, gripper.max_width / 2, gripper.pad_length, BEYOND_FINGERTIPS])
+    limits = np.array(
+        [gripper.finger_breadth / 2, gripper.max_width / 2, gripper.pad_length, BEYOND_FINGERTIPS, CONTACT_BAND]
+    )
     for object_id in np.unique(ids):
         rows = np.flatnonzero(ids == object_id)
         points = points_of.get(int(object_id))
         if points is None or len(points) == 0:
             continue
-        out = np.zeros((len(rows), 2))
-        _tapers(
+        out = np.zeros((len(rows), 4))
+        _fingertip_region(
             np.ascontiguousarray(np.asarray(points, dtype=np.float64).T),
             np.ascontiguousarray(batch.positions[rows], dtype=np.float64),
             np.ascontiguousarray(batch.rotation_matrices[rows], dtype=np.float64),
+            np.ascontiguousarray(batch.widths[rows], dtype=np.float64) / 2,
             limits,
             out,
         )
-        tapers[rows] = out
-    return tapers
+        tapers[rows], fills[rows] = out[:, :2], out[:, 2:]
+    return tapers, fills
+
+
+def fingertip_tapers(batch: GraspBatch, objects: list[ObjectCloud], gripper: GripperGeometry) -> np.ndarray:
+    """(N, 2) m, ``fingertip_contact``'s tapers alone."""
+    return fingertip_contact(batch, objects, gripper)[0]
 
 
 def grasp_features(
@@ -333,17 +396,18 @@ def grasp_features(
     objects: list[ObjectCloud],
     gripper: GripperGeometry,
     tops: np.ndarray | None = None,
-    tapers: np.ndarray | None = None,
+    contact: tuple[np.ndarray, np.ndarray] | None = None,
     solids: tuple[np.ndarray, np.ndarray] | None = None,
     bodies: np.ndarray | None = None,
     body_solids: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> np.ndarray:
     """The success model's input for every grasp of a scored batch (table frame). ``tops``,
-    ``tapers``, ``solids`` and ``body_solids``: ``object_tops``, ``fingertip_tapers``,
+    ``contact``, ``solids`` and ``body_solids``: ``object_tops``, ``fingertip_contact``,
     ``object_solids`` and ``object_solids`` with the ``bodies`` (the rigid body of each
     object id, ``segmentation.body_labels``; None: each object its own) of the batch where
     the caller has them already (computed here otherwise)."""
     solids = object_solids(batch, objects) if solids is None else solids
+    tapers, pad_fills = fingertip_contact(batch, objects, gripper) if contact is None else contact
     volumes, centroids = solids
     if body_solids is None:
         body_solids = solids_by_body(batch, objects, bodies, solids)
@@ -354,10 +418,11 @@ def grasp_features(
         batch.widths,
         object_tops(batch, objects) if tops is None else tops,
         gripper.max_width,
-        fingertip_tapers(batch, objects, gripper) if tapers is None else tapers,
+        tapers,
         volumes,
         centroids,
         *body_solids,
+        pad_fills=pad_fills,
     )
 
 
@@ -394,8 +459,10 @@ def predict_success(model: OnnxModel, features: np.ndarray) -> np.ndarray:
 __all__ = [
     "BEYOND_FINGERTIPS",
     "BODY_FEATURES",
+    "CONTACT_BAND",
     "FEATURE_NAMES",
     "features_from",
+    "fingertip_contact",
     "fingertip_tapers",
     "grasp_features",
     "height_map_solid",
