@@ -41,13 +41,14 @@ from service.pipeline.success_features import (
     CONTACT_BAND,
     FEATURE_NAMES,
     features_from,
-    fingertip_contact,
     fingertip_tapers,
     grasp_features,
     height_map_solid,
     object_solids,
+    pad_fills,
     predict_success,
     reads_bodies,
+    reads_pad_fills,
 )
 from service.runtime.model_slots import MODEL_SLOTS, REPO_MODELS_DIR, LoadedModels, load_models
 from service.runtime.onnx_model import OnnxModel
@@ -250,18 +251,20 @@ def test_the_pad_fills_see_a_broad_face_fill_the_pads_and_a_thin_edge_not() -> N
         contacts=np.zeros((3, 6)),
     )
     slab_wide = ObjectCloud(1, slab.points * np.array([1.0, 0.75, 1.0]), slab.normals)  # 3 cm across
-    _, fills = fingertip_contact(batch, [slab, plate], BAXTER_ELECTRIC)
+    fills = pad_fills(batch, [slab, plate], BAXTER_ELECTRIC)
     pad, breadth = BAXTER_ELECTRIC.pad_length, BAXTER_ELECTRIC.finger_breadth
     # the slab fills the whole pad length (it is taller; its rows are 0.85 mm apart) and its 4 cm
     # of the 4.2 cm breadth; the plate only its 6 mm above the fingertips
     assert fills[0, 0] == pytest.approx(1.0, abs=0.002 / pad) and fills[0, 1] == pytest.approx(0.04 / breadth)
     assert fills[1, 0] == pytest.approx((0.008 - 0.002) / pad, abs=0.001 / pad)
     assert fills[1, 1] == pytest.approx(0.04 / breadth)
-    _, fills = fingertip_contact(batch[np.array([2])], [slab_wide], BAXTER_ELECTRIC)
+    fills = pad_fills(batch[np.array([2])], [slab_wide], BAXTER_ELECTRIC)
     assert np.allclose(fills, 0.0)  # its faces are 13 mm inside the pads: nothing near them
-    assert np.allclose(
-        fingertip_contact(batch, [slab, plate], BAXTER_ELECTRIC)[1], _fills_by_numpy(batch, [slab, plate])
-    )
+    # left out for a model that does not read them: not a number, so no model reads a made-up one
+    features = grasp_features(batch, [slab, plate], BAXTER_ELECTRIC, with_pad_fills=False)
+    columns = [FEATURE_NAMES.index(n) for n in ("pad_depth_fill", "pad_breadth_fill")]
+    assert np.isnan(features[:, columns]).all() and np.isfinite(np.delete(features, columns, axis=1)).all()
+    assert np.allclose(pad_fills(batch, [slab, plate], BAXTER_ELECTRIC), _fills_by_numpy(batch, [slab, plate]))
 
 
 def _tapers_by_numpy(batch: GraspBatch, objects: list[ObjectCloud], gripper=BAXTER_ELECTRIC) -> np.ndarray:
@@ -288,7 +291,7 @@ def _tapers_by_numpy(batch: GraspBatch, objects: list[ObjectCloud], gripper=BAXT
 
 
 def _fills_by_numpy(batch: GraspBatch, objects: list[ObjectCloud], gripper=BAXTER_ELECTRIC) -> np.ndarray:
-    """``fingertip_contact``'s pad fills as whole-array numpy."""
+    """``pad_fills`` as whole-array numpy."""
 
     def extent(v: np.ndarray, inside: np.ndarray) -> np.ndarray:
         top, bottom = np.where(inside, v, -np.inf).max(axis=1), np.where(inside, v, np.inf).min(axis=1)
@@ -318,10 +321,10 @@ def test_the_compiled_tapers_are_the_numpy_ones_on_a_real_plans_grasps() -> None
     sampled = sample_scene(segmented, options, np.random.default_rng(0))
     batch = sampled.candidates
     assert len(batch) > 50
-    compiled, fills = fingertip_contact(batch, sampled.grasp_objects, BAXTER_ELECTRIC)
+    compiled = fingertip_tapers(batch, sampled.grasp_objects, BAXTER_ELECTRIC)
     reference = _tapers_by_numpy(batch, sampled.grasp_objects)
     assert np.abs(compiled - reference).max() <= 1e-9 and np.abs(reference).max() > 1e-3
-    assert np.array_equal(fingertip_tapers(batch, sampled.grasp_objects, BAXTER_ELECTRIC), compiled)
+    fills = pad_fills(batch, sampled.grasp_objects, BAXTER_ELECTRIC)
     fills_reference = _fills_by_numpy(batch, sampled.grasp_objects)
     assert np.abs(fills - fills_reference).max() <= 1e-9 and 0.0 < fills.mean() < 1.0
 
@@ -404,6 +407,11 @@ def test_the_success_mlp_trains_exports_and_the_server_loader_reads_what_it_lear
     rows[1, FEATURE_NAMES.index("approach_down")] = 1.0
     p = predict_success(model, rows)
     assert p[1] > p[0] + 0.3, p
+    # it reads every feature, the pad fills too: a plan must work them out for it
+    assert reads_pad_fills(model)
+    rows[:, FEATURE_NAMES.index("pad_depth_fill")] = np.nan
+    with pytest.raises(ValueError, match="not finite"):
+        predict_success(model, rows)
     assert (out / "reliability.png").stat().st_size > 0
     card = (out / "MODEL_CARD.md").read_text()
     assert "held out family" in card and "| superquadric | 20 |" in card and "(exported before)" in card
@@ -507,6 +515,8 @@ def test_the_shipped_card_matches_its_graph_and_its_network_on_a_real_plan() -> 
     result = plan(table_scene(), PlanOptions(score=SUCCESS), models=LoadedModels(success_model=model))
     assert len(result.grasps) > 0
     assert np.allclose(result.grasps.p_success, result.grasps.scores, atol=1e-6)
+    # a plan works the pad fills out only for a model that reads them
+    assert reads_pad_fills(model) == any(n.startswith("pad_") for n in names)
     assert (np.diff(result.grasps.scores) <= 1e-7).all()
 
 

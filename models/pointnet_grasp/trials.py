@@ -43,7 +43,7 @@ File format (one ``.npz``, rows = trials):
     analytic_top (M,) bool  the view's top analytic grasp    width (M,) float32 m
     approach_z (M,) float32 approach . -z (1 = straight down)  candidates (M,) int64 in the view
     metrics (M, 5) float32 GraspBatch.metrics   rotation (M, 3, 3) float32   position (M, 3) float32 m
-    object_top (M,) float32 m   tapers (M, 2) float32 m, pad_fills (M, 2) float32 (success_features.fingertip_contact)
+    object_top (M,) float32 m   tapers (M, 2) float32 m, pad_fills (M, 2) float32 (success_features.pad_fills)
     object_volume (M,) float32 litres   object_centroid (M, 3) float32 m (success_features.object_solids)
     body_volume (M,) float32 litres   body_centroid (M, 3) float32 m (the same of the object's rigid body:
         object_solids with the scene's bodies, segmentation.body_labels)
@@ -94,10 +94,11 @@ from service.pipeline.run import sample_scene, segment_scene, validate_points
 from service.pipeline.scoring import combined_scores, evaluate_grasps, learned_scores
 from service.pipeline.success_features import (
     FEATURE_NAMES,
-    fingertip_contact,
+    fingertip_tapers,
     grasp_features,
     object_solids,
     object_tops,
+    pad_fills,
     solids_by_body,
 )
 from service.runtime.model_slots import MODEL_SLOTS, LoadedModels, load_models
@@ -221,7 +222,8 @@ def _view_trials(
 
     completed = np.concatenate([o.points for o in sampled.grasp_objects])
     tops = object_tops(trials, sampled.grasp_objects)
-    tapers, pad_fills = fingertip_contact(trials, sampled.grasp_objects, gripper)
+    tapers = fingertip_tapers(trials, sampled.grasp_objects, gripper)
+    fills = pad_fills(trials, sampled.grasp_objects, gripper)
     volumes, centroids = object_solids(trials, sampled.grasp_objects)
     body_volumes, body_centroids = solids_by_body(trials, sampled.grasp_objects, scene.bodies, (volumes, centroids))
     crop_observed, _ = closing_region_points(scene.object_points, trials, gripper)
@@ -247,7 +249,7 @@ def _view_trials(
         "position": trials.positions.astype(np.float32),
         "object_top": tops.astype(np.float32),
         "tapers": tapers.astype(np.float32),
-        "pad_fills": pad_fills.astype(np.float32),
+        "pad_fills": fills.astype(np.float32),
         "object_volume": volumes.astype(np.float32),
         "object_centroid": centroids.astype(np.float32),
         "body_volume": body_volumes.astype(np.float32),
@@ -257,9 +259,10 @@ def _view_trials(
             sampled.grasp_objects,
             gripper,
             tops,
-            (tapers, pad_fills),
+            tapers,
             (volumes, centroids),
             body_solids=(body_volumes, body_centroids),
+            fills=fills,
         ),
         "class_probabilities": probabilities[rows].astype(np.float32),
         "observed_count": counts[rows].astype(np.int64),
@@ -502,7 +505,7 @@ def hardest_objects(data: Mapping[str, np.ndarray], names: list[str]) -> list[di
 
 
 # The summary's split of the force-closure trials by how much of the pads their object fills
-# (success_features.fingertip_contact): bin edges, as fractions of the pad's length / breadth.
+# (success_features.pad_fills): bin edges, as fractions of the pad's length / breadth.
 PAD_FILL_BINS = (0.0, 0.2, 0.4, 0.6, 1.0)
 
 
@@ -617,7 +620,7 @@ def summary_markdown(summary: dict[str, Any], out: Path) -> str:
         lines += [
             "",
             "Force-closure trials by how much of the pads their object fills where it meets them "
-            "(success_features.fingertip_contact; the smaller pad's extent along the approach / the pad length, "
+            "(success_features.pad_fills; the smaller pad's extent along the approach / the pad length, "
             "and across the breadth / the finger breadth): success (trials)",
             "",
             "| fill | " + " | ".join(f"{r['bin'][0]:.1f}-{r['bin'][1]:.1f}" for r in fills["depth"]) + " |",

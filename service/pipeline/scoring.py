@@ -83,7 +83,7 @@ from service.pipeline.learned_quality import (
     predict_quality,
 )
 from service.pipeline.objects import ObjectCloud
-from service.pipeline.success_features import grasp_features, predict_success
+from service.pipeline.success_features import grasp_features, predict_success, reads_pad_fills
 from service.runtime.onnx_model import OnnxModel
 
 
@@ -273,7 +273,10 @@ def score_candidates(
         rows = np.flatnonzero(keep)
         start = time.perf_counter()
         p = np.zeros(len(scored), dtype=np.float32)
-        p[rows] = predict_success(success_model, grasp_features(scored[rows], objects, gripper, bodies=bodies))
+        features = grasp_features(
+            scored[rows], objects, gripper, bodies=bodies, with_pad_fills=reads_pad_fills(success_model)
+        )
+        p[rows] = predict_success(success_model, features)
         if timings is not None:
             timings["score.success"] = timings.get("score.success", 0.0) + (time.perf_counter() - start) * 1e3
         scored = scored.with_scores(

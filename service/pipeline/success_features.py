@@ -158,11 +158,11 @@ def features_from(
     """(N, len(FEATURE_NAMES)) float32 from the raw pieces (table frame): ``metrics`` (N, 5),
     ``rotations`` (N, 3, 3) with columns approach, closing, z; ``positions`` (N, 3);
     ``widths`` (N,) m; ``object_tops`` (N,) m, the top of each grasp's object; ``tapers``
-    (N, 2) m, ``fingertip_contact``'s (outer half - inner half, past the tips - pads);
+    (N, 2) m, ``fingertip_tapers``' (outer half - inner half, past the tips - pads);
     ``volumes`` (N,) litres and ``centroids`` (N, 3) m, ``object_solids``', and
     ``body_volumes`` / ``body_centroids`` the same of each grasp's object's rigid body
     (``object_solids`` with the bodies; None: each object its own body); ``pad_fills``
-    (N, 2), ``fingertip_contact``'s (depth, breadth), fractions of the pads'."""
+    (N, 2), ``pad_fills``' (depth, breadth), fractions of the pads'."""
     rotations = np.asarray(rotations, dtype=np.float64).reshape(-1, 3, 3)
     positions = np.asarray(positions, dtype=np.float64).reshape(-1, 3)
     height = positions[:, 2]
@@ -293,32 +293,27 @@ _FAR = 1e9
 # selects on the standard scene); a point inside adds exactly 0.0, so the extremes are the
 # points' own coordinates.
 @numba.njit(cache=True, nogil=True, fastmath=True)
-def _fingertip_region(
+def _tapers(
     points: np.ndarray,
     origins: np.ndarray,
     rotations: np.ndarray,
-    half_widths: np.ndarray,
+    _half_widths: np.ndarray,  # not read: the pad fills' signature, so one driver runs both
     limits: np.ndarray,
     out: np.ndarray,
 ) -> None:
-    half_breadth, half_opening, pad, beyond_length, band = limits[0], limits[1], limits[2], limits[3], limits[4]
+    half_breadth, half_opening, pad, beyond_length = limits[0], limits[1], limits[2], limits[3]
     px, py, pz = points[0], points[1], points[2]
     for c in range(origins.shape[0]):
         ox, oy, oz = origins[c, 0], origins[c, 1], origins[c, 2]
         xx, xy, xz = rotations[c, 0, 0], rotations[c, 1, 0], rotations[c, 2, 0]
         yx, yy, yz = rotations[c, 0, 1], rotations[c, 1, 1], rotations[c, 2, 1]
         zx, zy, zz = rotations[c, 0, 2], rotations[c, 1, 2], rotations[c, 2, 2]
-        half_w = half_widths[c]
         inner_lo, inner_hi, outer_lo, outer_hi, past_lo, past_hi = _FAR, -_FAR, _FAR, -_FAR, _FAR, -_FAR
-        # per pad (+y, -y): the extremes along x and z of the points near its face
-        px_lo, px_hi, pz_lo, pz_hi = _FAR, -_FAR, _FAR, -_FAR
-        nx_lo, nx_hi, nz_lo, nz_hi = _FAR, -_FAR, _FAR, -_FAR
         for i in range(px.shape[0]):
             dx, dy, dz = px[i] - ox, py[i] - oy, pz[i] - oz
             lx = dx * xx + dy * xy + dz * xz
             ly = dx * yx + dy * yy + dz * yz
-            sz = dx * zx + dy * zy + dz * zz
-            lz = abs(sz)
+            lz = abs(dx * zx + dy * zy + dz * zz)
             slab = np.float64((lz <= half_breadth) & (abs(ly) <= half_opening))
             away_inner = (1.0 - slab * np.float64((lx >= -pad) & (lx < -pad / 2))) * _FAR
             away_outer = (1.0 - slab * np.float64((lx >= -pad / 2) & (lx <= 0.0))) * _FAR
@@ -326,13 +321,6 @@ def _fingertip_region(
             inner_lo, inner_hi = min(inner_lo, ly + away_inner), max(inner_hi, ly - away_inner)
             outer_lo, outer_hi = min(outer_lo, ly + away_outer), max(outer_hi, ly - away_outer)
             past_lo, past_hi = min(past_lo, ly + away_past), max(past_hi, ly - away_past)
-            on_pads = slab * np.float64((lx >= -pad) & (lx <= 0.0) & (abs(ly) <= half_w))
-            away_pos = (1.0 - on_pads * np.float64(ly >= half_w - band)) * _FAR
-            away_neg = (1.0 - on_pads * np.float64(ly <= band - half_w)) * _FAR
-            px_lo, px_hi = min(px_lo, lx + away_pos), max(px_hi, lx - away_pos)
-            pz_lo, pz_hi = min(pz_lo, sz + away_pos), max(pz_hi, sz - away_pos)
-            nx_lo, nx_hi = min(nx_lo, lx + away_neg), max(nx_hi, lx - away_neg)
-            nz_lo, nz_hi = min(nz_lo, sz + away_neg), max(nz_hi, sz - away_neg)
         inner_extent = inner_hi - inner_lo if inner_hi >= inner_lo else 0.0
         outer_extent = outer_hi - outer_lo if outer_hi >= outer_lo else 0.0
         past_extent = past_hi - past_lo if past_hi >= past_lo else 0.0
@@ -340,29 +328,53 @@ def _fingertip_region(
         pads_extent = pads_hi - pads_lo if pads_hi >= pads_lo else 0.0
         out[c, 0] = outer_extent - inner_extent
         out[c, 1] = past_extent - pads_extent
+
+
+@numba.njit(cache=True, nogil=True, fastmath=True)
+def _pad_fills(
+    points: np.ndarray,
+    origins: np.ndarray,
+    rotations: np.ndarray,
+    half_widths: np.ndarray,
+    limits: np.ndarray,
+    out: np.ndarray,
+) -> None:
+    # The same frame and 0/1-factor extremes as ``_tapers``, over the points near each pad's face.
+    half_breadth, pad, band = limits[0], limits[2], limits[4]
+    px, py, pz = points[0], points[1], points[2]
+    for c in range(origins.shape[0]):
+        ox, oy, oz = origins[c, 0], origins[c, 1], origins[c, 2]
+        xx, xy, xz = rotations[c, 0, 0], rotations[c, 1, 0], rotations[c, 2, 0]
+        yx, yy, yz = rotations[c, 0, 1], rotations[c, 1, 1], rotations[c, 2, 1]
+        zx, zy, zz = rotations[c, 0, 2], rotations[c, 1, 2], rotations[c, 2, 2]
+        half_w = half_widths[c]
+        px_lo, px_hi, pz_lo, pz_hi = _FAR, -_FAR, _FAR, -_FAR  # the +y pad's
+        nx_lo, nx_hi, nz_lo, nz_hi = _FAR, -_FAR, _FAR, -_FAR  # the -y pad's
+        for i in range(px.shape[0]):
+            dx, dy, dz = px[i] - ox, py[i] - oy, pz[i] - oz
+            lx = dx * xx + dy * xy + dz * xz
+            ly = dx * yx + dy * yy + dz * yz
+            lz = dx * zx + dy * zy + dz * zz
+            on_pads = np.float64((abs(lz) <= half_breadth) & (lx >= -pad) & (lx <= 0.0) & (abs(ly) <= half_w))
+            away_pos = (1.0 - on_pads * np.float64(ly >= half_w - band)) * _FAR
+            away_neg = (1.0 - on_pads * np.float64(ly <= band - half_w)) * _FAR
+            px_lo, px_hi = min(px_lo, lx + away_pos), max(px_hi, lx - away_pos)
+            pz_lo, pz_hi = min(pz_lo, lz + away_pos), max(pz_hi, lz - away_pos)
+            nx_lo, nx_hi = min(nx_lo, lx + away_neg), max(nx_hi, lx - away_neg)
+            nz_lo, nz_hi = min(nz_lo, lz + away_neg), max(nz_hi, lz - away_neg)
         depth_pos = px_hi - px_lo if px_hi >= px_lo else 0.0
         depth_neg = nx_hi - nx_lo if nx_hi >= nx_lo else 0.0
         breadth_pos = pz_hi - pz_lo if pz_hi >= pz_lo else 0.0
         breadth_neg = nz_hi - nz_lo if nz_hi >= nz_lo else 0.0
-        out[c, 2] = min(depth_pos, depth_neg) / pad
-        out[c, 3] = min(breadth_pos, breadth_neg) / (2.0 * half_breadth)
+        out[c, 0] = min(depth_pos, depth_neg) / pad
+        out[c, 1] = min(breadth_pos, breadth_neg) / (2.0 * half_breadth)
 
 
-def fingertip_contact(
-    batch: GraspBatch, objects: list[ObjectCloud], gripper: GripperGeometry
-) -> tuple[np.ndarray, np.ndarray]:
-    """Per grasp, on its object's points in the grasp frame (x approach, y closing, origin
-    between the fingertips) within the pads' breadth (|z| <= breadth / 2) and the max
-    opening (|y| <= max_width / 2):
-
-    - tapers (N, 2) m: the extent along y over x in [-pad/2, 0] minus that over
-      [-pad, -pad/2), and over (0, BEYOND_FINGERTIPS] minus that over [-pad, 0] (an extent
-      over no point is 0);
-    - pad fills (N, 2): over the points on the pads (x in [-pad, 0], |y| within the
-      grasp's half-width) and within ``CONTACT_BAND`` of each pad's face, their extent
-      along x / the pad length and along z / the finger breadth, the smaller of the two
-      pads' (0 where a pad has no point near it)."""
-    tapers, fills = np.zeros((len(batch), 2)), np.zeros((len(batch), 2))
+def _per_object(
+    kernel: Callable[..., None], batch: GraspBatch, objects: list[ObjectCloud], gripper: GripperGeometry
+) -> np.ndarray:
+    """(N, 2): ``kernel`` run on each object's grasps against that object's points."""
+    result = np.zeros((len(batch), 2))
     points_of = {obj.id: obj.points for obj in objects}
     ids = batch.object_ids.astype(np.int64)
     limits = np.array(
@@ -373,8 +385,8 @@ def fingertip_contact(
         points = points_of.get(int(object_id))
         if points is None or len(points) == 0:
             continue
-        out = np.zeros((len(rows), 4))
-        _fingertip_region(
+        out = np.zeros((len(rows), 2))
+        kernel(
             np.ascontiguousarray(np.asarray(points, dtype=np.float64).T),
             np.ascontiguousarray(batch.positions[rows], dtype=np.float64),
             np.ascontiguousarray(batch.rotation_matrices[rows], dtype=np.float64),
@@ -382,13 +394,25 @@ def fingertip_contact(
             limits,
             out,
         )
-        tapers[rows], fills[rows] = out[:, :2], out[:, 2:]
-    return tapers, fills
+        result[rows] = out
+    return result
 
 
 def fingertip_tapers(batch: GraspBatch, objects: list[ObjectCloud], gripper: GripperGeometry) -> np.ndarray:
-    """(N, 2) m, ``fingertip_contact``'s tapers alone."""
-    return fingertip_contact(batch, objects, gripper)[0]
+    """(N, 2) m per grasp, on its object's points in the grasp frame (x approach, y closing,
+    origin between the fingertips) within the pads' breadth (|z| <= breadth / 2) and the
+    max opening (|y| <= max_width / 2): the extent along y over x in [-pad/2, 0] minus that
+    over [-pad, -pad/2), and over (0, BEYOND_FINGERTIPS] minus that over [-pad, 0]
+    (an extent over no point is 0)."""
+    return _per_object(_tapers, batch, objects, gripper)
+
+
+def pad_fills(batch: GraspBatch, objects: list[ObjectCloud], gripper: GripperGeometry) -> np.ndarray:
+    """(N, 2) per grasp, on its object's points in the grasp frame on the pads (x in
+    [-pad, 0], |z| <= breadth / 2, |y| within the grasp's half-width) and within
+    ``CONTACT_BAND`` of each pad's face: their extent along x / the pad length and along z
+    / the finger breadth, the smaller of the two pads' (0 where a pad has no point near it)."""
+    return _per_object(_pad_fills, batch, objects, gripper)
 
 
 def grasp_features(
@@ -396,21 +420,27 @@ def grasp_features(
     objects: list[ObjectCloud],
     gripper: GripperGeometry,
     tops: np.ndarray | None = None,
-    contact: tuple[np.ndarray, np.ndarray] | None = None,
+    tapers: np.ndarray | None = None,
     solids: tuple[np.ndarray, np.ndarray] | None = None,
     bodies: np.ndarray | None = None,
     body_solids: tuple[np.ndarray, np.ndarray] | None = None,
+    fills: np.ndarray | None = None,
+    *,
+    with_pad_fills: bool = True,
 ) -> np.ndarray:
     """The success model's input for every grasp of a scored batch (table frame). ``tops``,
-    ``contact``, ``solids`` and ``body_solids``: ``object_tops``, ``fingertip_contact``,
-    ``object_solids`` and ``object_solids`` with the ``bodies`` (the rigid body of each
-    object id, ``segmentation.body_labels``; None: each object its own) of the batch where
-    the caller has them already (computed here otherwise)."""
+    ``tapers``, ``solids``, ``body_solids`` and ``fills``: ``object_tops``,
+    ``fingertip_tapers``, ``object_solids``, ``object_solids`` with the ``bodies`` (the rigid
+    body of each object id, ``segmentation.body_labels``; None: each object its own) and
+    ``pad_fills`` of the batch where the caller has them already (computed here otherwise).
+    ``with_pad_fills`` False: the pad fills are not worked out (NaN), for a model that does
+    not read them (``reads_pad_fills``; they cost as much as the tapers)."""
     solids = object_solids(batch, objects) if solids is None else solids
-    tapers, pad_fills = fingertip_contact(batch, objects, gripper) if contact is None else contact
     volumes, centroids = solids
     if body_solids is None:
         body_solids = solids_by_body(batch, objects, bodies, solids)
+    if fills is None:
+        fills = pad_fills(batch, objects, gripper) if with_pad_fills else np.full((len(batch), 2), np.nan)
     return features_from(
         batch.metrics,
         batch.rotation_matrices,
@@ -418,11 +448,11 @@ def grasp_features(
         batch.widths,
         object_tops(batch, objects) if tops is None else tops,
         gripper.max_width,
-        tapers,
+        fingertip_tapers(batch, objects, gripper) if tapers is None else tapers,
         volumes,
         centroids,
         *body_solids,
-        pad_fills=pad_fills,
+        pad_fills=fills,
     )
 
 
@@ -446,12 +476,22 @@ def reads_bodies(model: OnnxModel | None) -> bool:
     return model is not None and any(FEATURE_NAMES[i] in BODY_FEATURES for i in model_columns(model))
 
 
+PAD_FILL_FEATURES = ("pad_depth_fill", "pad_breadth_fill")
+
+
+def reads_pad_fills(model: OnnxModel | None) -> bool:
+    """Whether the success ``model`` reads either of ``PAD_FILL_FEATURES``."""
+    return model is not None and any(FEATURE_NAMES[i] in PAD_FILL_FEATURES for i in model_columns(model))
+
+
 def predict_success(model: OnnxModel, features: np.ndarray) -> np.ndarray:
     """(N,) float32 p_success of the rows of ``features`` (all of ``FEATURE_NAMES``; the
     ``success_mlp`` network, one call, on the columns its card names)."""
     if len(features) == 0:
         return np.zeros(0, np.float32)
     features = np.asarray(features)[:, model_columns(model)]
+    if not np.isfinite(features).all():  # a feature the caller did not work out (grasp_features)
+        raise ValueError("success features the model reads are not finite")
     out = model.run({"features": np.ascontiguousarray(features, dtype=np.float32)})
     return np.clip(np.asarray(out, dtype=np.float32).reshape(len(features)), 0.0, 1.0)
 
@@ -461,15 +501,17 @@ __all__ = [
     "BODY_FEATURES",
     "CONTACT_BAND",
     "FEATURE_NAMES",
+    "PAD_FILL_FEATURES",
     "features_from",
-    "fingertip_contact",
     "fingertip_tapers",
     "grasp_features",
     "height_map_solid",
     "model_columns",
     "object_solids",
     "object_tops",
+    "pad_fills",
     "predict_success",
     "reads_bodies",
+    "reads_pad_fills",
     "solids_by_body",
 ]
