@@ -550,6 +550,19 @@ def test_a_model_that_reads_the_body_weighs_the_pieces_of_a_split_object_togethe
     assert np.array_equal(planned(default, 0.02).grasps.array, planned(default, 0.0).grasps.array)
 
 
+# The model that reads the pad fills.
+PAD_FILL_MODEL = REPO_MODELS_DIR / "success_mlp" / "v8"
+
+
+def test_a_model_that_reads_the_pad_fills_plans_on_them_and_the_default_never_needs_them() -> None:
+    fills_model, default = OnnxModel(PAD_FILL_MODEL), OnnxModel(SHIPPED)
+    assert reads_pad_fills(fills_model) and not reads_pad_fills(default)
+    options = PlanOptions(score=SUCCESS, decline=DeclineParams(min_p_success=0.0))
+    result = plan(table_scene(), options, models=LoadedModels(success_model=fills_model))
+    p = result.grasps.p_success
+    assert len(p) > 0 and np.isfinite(p).all() and ((p > 0) & (p <= 1)).all() and (np.diff(p) <= 1e-7).all()
+
+
 def test_the_success_scorer_ranks_by_p_success_and_declines_below_the_cards_default() -> None:
     models = load_models({"success_model": SHIPPED_NAME})
     result = plan(table_scene(), PlanOptions(score=SUCCESS), models=models)
