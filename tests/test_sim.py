@@ -148,8 +148,19 @@ def test_sim_benchmark_executes_and_measures_grasps(server, tmp_path) -> None:
         summary = report["summary"][name]
         assert summary["attempts"] >= 1 and 0.0 <= summary["success_rate"] <= 1.0 and summary["objects_placed"] >= 1
     assert len((out / "attempts.jsonl").read_text().splitlines()) == len(attempts)
-    assert "| default |" in (out / "summary.md").read_text()
+    markdown = (out / "summary.md").read_text()
+    assert "| default |" in markdown
     assert (out / "summary.png").stat().st_size > 0 and (out / "timing.png").stat().st_size > 0
+    # the fitting objects' attempts by the grasp's opening: each counted once
+    for name in ("default", "random"):
+        by_width = report["summary"][name]["by_width"]
+        split = by_width["fits_by_opening"]
+        assert sum(x["attempts"] for x in split.values()) == by_width["fits"]["attempts"]
+    assert "by the grasp's planned opening" in markdown
+    # rewritten from results.json alone, running nothing: the same summary
+    (out / "summary.md").unlink()
+    assert bench_cli.main(["sim", "--resummarize", "--out", str(out)]) == 0
+    assert (out / "summary.md").read_text() == markdown
     assert list((out / "images").glob("default_round000_attempt00.png"))
 
 

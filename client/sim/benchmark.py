@@ -531,6 +531,15 @@ def _success_of(outcomes: Sequence[bool]) -> dict[str, Any]:
     }
 
 
+# The attempts' split by the grasp's planned opening (m): label -> upper edge (the last open).
+OPENING_BINS: dict[str, float] = {"under 5.2 cm": 0.052, "5.2-5.5 cm": 0.055, "5.5 cm or more": float("inf")}
+
+
+def opening_bin(width: float) -> str:
+    """The ``OPENING_BINS`` label of a grasp opening (m)."""
+    return next(label for label, upper in OPENING_BINS.items() if width < upper)
+
+
 def split_by_width(rounds: list[RoundResult], widths: dict[str, float], opening: float) -> dict[str, dict[str, Any]]:
     """The rates on the objects that fit the opening (narrowest width <= ``opening``) and
     what happened on the ones that do not: attempts aimed at them all fail or are
@@ -543,6 +552,8 @@ def split_by_width(rounds: list[RoundResult], widths: dict[str, float], opening:
     by_pose: dict[str, list[bool]] = {"from_above": [], "tilted_only": []}
     # ... and by whether the plan saw the target whole (one segment) or cut into pieces
     by_segments: dict[str, list[bool]] = {"whole": [], "in_pieces": []}
+    # ... and by the grasp's opening: how near the limit of the gripper it was planned
+    by_opening: dict[str, list[bool]] = {label: [] for label in OPENING_BINS}
     for r in rounds:
         placed += sum(name in fits for name in r.objects)
         failed_on_wide = False
@@ -558,6 +569,8 @@ def split_by_width(rounds: list[RoundResult], widths: dict[str, float], opening:
                     by_pose[pose].append(bool(row["success"]))
                 if row.get("target_segments"):
                     by_segments["whole" if row["target_segments"] == 1 else "in_pieces"].append(bool(row["success"]))
+                if row.get("width") is not None:
+                    by_opening[opening_bin(row["width"])].append(bool(row["success"]))
             elif row["object"] is not None:
                 wide_attempts += 1
                 wide_failures += not row["success"]
@@ -569,6 +582,7 @@ def split_by_width(rounds: list[RoundResult], widths: dict[str, float], opening:
         "fits": rates(placed, cleared, attempts, successes),
         "fits_by_pose": {pose: _success_of(outcomes) for pose, outcomes in by_pose.items()},
         "fits_by_segments": {kind: _success_of(outcomes) for kind, outcomes in by_segments.items()},
+        "fits_by_opening": {label: _success_of(outcomes) for label, outcomes in by_opening.items()},
         "wider": {
             "rounds": wide_rounds,
             "attempts": wide_attempts,
@@ -775,6 +789,14 @@ def to_markdown(summary: dict[str, dict[str, Any]], settings: dict[str, Any]) ->
             "fits_by_segments",
             {"whole": "whole", "in_pieces": "in pieces"},
         )
+        if all("fits_by_opening" in m["by_width"] for m in summary.values()):
+            lines += _attempt_split_table(
+                summary,
+                f"Attempts on the objects that fit, by the grasp's planned opening (the gripper opens "
+                f"{100 * g.max_width:.2f} cm):",
+                "fits_by_opening",
+                {label: label for label in OPENING_BINS},
+            )
     measured = {name: m["execution"] for name, m in summary.items() if m["execution"]["attempts_at_the_grasp"]}
     if measured:
         lines += [
@@ -996,6 +1018,11 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--timeout", type=float, default=60.0, help="per plan call, s")
     parser.add_argument("--gui", action="store_true", help="PyBullet GUI (needs a display)")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
+    parser.add_argument(
+        "--resummarize",
+        action="store_true",
+        help="rewrite --out's summary.md, results.json summary and plots from its results.json; runs nothing",
+    )
     creds.add_arguments(parser)
     return parser
 
@@ -1113,6 +1140,29 @@ def run(args: argparse.Namespace, target: str, credentials: creds.Credentials | 
     return report
 
 
+def rounds_from_report(report: Mapping[str, Any]) -> list[RoundResult]:
+    """The rounds of a ``results.json``, each with its attempt rows again."""
+    rows: dict[tuple[str, int], list[dict[str, Any]]] = {}
+    for row in report["attempts"]:
+        rows.setdefault((row["planner"], int(row["round"])), []).append(row)
+    return [RoundResult(**r, rows=rows.get((r["planner"], int(r["round"])), [])) for r in report["rounds"]]
+
+
+def resummarize(out: Path) -> str:
+    """Rewrite ``out``'s summary (``summary.md``, ``results.json``'s summary, the plots) from
+    its ``results.json``, running nothing: a run made before a table was added gets it."""
+    report = json.loads((out / "results.json").read_text())
+    rounds = rounds_from_report(report)
+    settings = report["settings"]
+    summary = summarize(rounds, settings.get("narrowest_width"))
+    report["summary"] = summary
+    (out / "results.json").write_text(json.dumps(report, indent=2, default=float))
+    markdown = to_markdown(summary, settings)
+    (out / "summary.md").write_text(markdown)
+    plot(summary, rounds, out, settings["scene"])
+    return markdown
+
+
 def reach_limit_options(choice: str, gripper: str) -> dict[str, Any] | None:
     """The ``options.sampling`` reach limit for ``--reach-limit`` (None: none asked for)."""
     if choice == "baxter" or (choice == "auto" and gripper == "arm"):
@@ -1140,6 +1190,11 @@ def with_reach_limit(plan_options: Mapping[str, Any], reach: Mapping[str, Any] |
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    if args.resummarize:
+        if not (args.out / "results.json").is_file():
+            raise SystemExit(f"--resummarize: no {args.out / 'results.json'}")
+        print(resummarize(args.out))
+        return 0
     if args.rounds < 1:
         raise SystemExit("--rounds must be >= 1")
     if args.reach_grasps < 1:
