@@ -789,14 +789,13 @@ def to_markdown(summary: dict[str, dict[str, Any]], settings: dict[str, Any]) ->
             "fits_by_segments",
             {"whole": "whole", "in_pieces": "in pieces"},
         )
-        if all("fits_by_opening" in m["by_width"] for m in summary.values()):
-            lines += _attempt_split_table(
-                summary,
-                f"Attempts on the objects that fit, by the grasp's planned opening (the gripper opens "
-                f"{100 * g.max_width:.2f} cm):",
-                "fits_by_opening",
-                {label: label for label in OPENING_BINS},
-            )
+        lines += _attempt_split_table(
+            summary,
+            f"Attempts on the objects that fit, by the grasp's planned opening (the gripper opens "
+            f"{100 * g.max_width:.2f} cm):",
+            "fits_by_opening",
+            {label: label for label in OPENING_BINS},
+        )
     measured = {name: m["execution"] for name, m in summary.items() if m["execution"]["attempts_at_the_grasp"]}
     if measured:
         lines += [
@@ -1125,19 +1124,26 @@ def run(args: argparse.Namespace, target: str, credentials: creds.Credentials | 
                 if isinstance(planner, ServicePlanner):
                     settings.setdefault("model_versions", {})[name] = planner.model_versions
             bar.close()
-    summary = summarize(rounds, widths)
+    report, markdown = write_outputs(args.out, rounds, settings)
+    print(markdown)
+    return report
+
+
+def write_outputs(out: Path, rounds: list[RoundResult], settings: dict[str, Any]) -> tuple[dict[str, Any], str]:
+    """Summarise ``rounds`` and write ``results.json``, ``summary.md`` and the plots to
+    ``out``; the report and the markdown."""
+    summary = summarize(rounds, settings["narrowest_width"])
     report = {
         "settings": settings,
         "summary": summary,
         "rounds": [{k: v for k, v in asdict(r).items() if k != "rows"} for r in rounds],
         "attempts": [row for r in rounds for row in r.rows],
     }
-    (args.out / "results.json").write_text(json.dumps(report, indent=2, default=float))
+    (out / "results.json").write_text(json.dumps(report, indent=2, default=float))
     markdown = to_markdown(summary, settings)
-    (args.out / "summary.md").write_text(markdown)
-    plot(summary, rounds, args.out, args.scene)
-    print(markdown)
-    return report
+    (out / "summary.md").write_text(markdown)
+    plot(summary, rounds, out, settings["scene"])
+    return report, markdown
 
 
 def rounds_from_report(report: Mapping[str, Any]) -> list[RoundResult]:
@@ -1152,15 +1158,7 @@ def resummarize(out: Path) -> str:
     """Rewrite ``out``'s summary (``summary.md``, ``results.json``'s summary, the plots) from
     its ``results.json``, running nothing: a run made before a table was added gets it."""
     report = json.loads((out / "results.json").read_text())
-    rounds = rounds_from_report(report)
-    settings = report["settings"]
-    summary = summarize(rounds, settings.get("narrowest_width"))
-    report["summary"] = summary
-    (out / "results.json").write_text(json.dumps(report, indent=2, default=float))
-    markdown = to_markdown(summary, settings)
-    (out / "summary.md").write_text(markdown)
-    plot(summary, rounds, out, settings["scene"])
-    return markdown
+    return write_outputs(out, rounds_from_report(report), report["settings"])[1]
 
 
 def reach_limit_options(choice: str, gripper: str) -> dict[str, Any] | None:

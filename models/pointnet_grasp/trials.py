@@ -517,11 +517,11 @@ def by_pad_fill(data: Mapping[str, np.ndarray]) -> dict[str, list[dict[str, Any]
     fc = data["analytic_class"] > 0
     table: dict[str, list[dict[str, Any]]] = {}
     for column, name in enumerate(("depth", "breadth")):
-        fill = data["pad_fills"][:, column]
+        # fills lie in [0, 1], so the inner edges alone place them (1.0 in the last bin)
+        bins = np.digitize(data["pad_fills"][:, column], PAD_FILL_BINS[1:-1])
         rows = []
         for i, (lo, hi) in enumerate(zip(PAD_FILL_BINS[:-1], PAD_FILL_BINS[1:], strict=True)):
-            last = i == len(PAD_FILL_BINS) - 2
-            inside = fc & (fill >= lo) & ((fill <= hi) if last else (fill < hi))
+            inside = fc & (bins == i)
             rows.append({"bin": [lo, hi], "trials": int(inside.sum()), "success": _rate(data["success"][inside])})
         table[name] = rows
     return table

@@ -259,9 +259,11 @@ def object_solids(
         found = _per_grasp(batch, {obj.id: obj.points for obj in objects}, height_map_solid)
     else:
         body_of = {obj.id: int(bodies[obj.id]) for obj in objects}
+        grasped = {body_of[int(i)] for i in batch.object_ids}
         members: dict[int, list[np.ndarray]] = {}
         for obj in objects:
-            members.setdefault(body_of[obj.id], []).append(obj.points)
+            if body_of[obj.id] in grasped:  # only the bodies the batch grasps are added up
+                members.setdefault(body_of[obj.id], []).append(obj.points)
         points_of = {body: parts[0] if len(parts) == 1 else np.concatenate(parts) for body, parts in members.items()}
         found = _per_grasp(batch, points_of, height_map_solid, body_of)
     volumes = np.asarray([v for v, _ in found], dtype=np.float64)
@@ -471,17 +473,22 @@ def model_columns(model: OnnxModel) -> list[int]:
 BODY_FEATURES = ("body_volume", "body_lever", "body_torque")
 
 
+# The pad fills cost a plan as much as the tapers: worked out only for a model that reads them.
+PAD_FILL_FEATURES = ("pad_depth_fill", "pad_breadth_fill")
+
+
+def _reads_any(model: OnnxModel | None, names: tuple[str, ...]) -> bool:
+    return model is not None and any(FEATURE_NAMES[i] in names for i in model_columns(model))
+
+
 def reads_bodies(model: OnnxModel | None) -> bool:
     """Whether the success ``model`` reads any of ``BODY_FEATURES``."""
-    return model is not None and any(FEATURE_NAMES[i] in BODY_FEATURES for i in model_columns(model))
-
-
-PAD_FILL_FEATURES = ("pad_depth_fill", "pad_breadth_fill")
+    return _reads_any(model, BODY_FEATURES)
 
 
 def reads_pad_fills(model: OnnxModel | None) -> bool:
     """Whether the success ``model`` reads either of ``PAD_FILL_FEATURES``."""
-    return model is not None and any(FEATURE_NAMES[i] in PAD_FILL_FEATURES for i in model_columns(model))
+    return _reads_any(model, PAD_FILL_FEATURES)
 
 
 def predict_success(model: OnnxModel, features: np.ndarray) -> np.ndarray:
