@@ -12,8 +12,8 @@ three (C, P) GEMMs and some thirty elementwise passes over them, about 30 ms of 
 finger's breadth off the closing plane, or behind the palm, touches nothing.
 
 Here one loop per candidate does the same tests in float64 on each point, with
-selects instead of branches so that the compiler vectorises it, and the collision
-pass stops at the first block of points with a hit. The numbers are the numpy
+selects instead of branches so that the compiler vectorises them; the collision pass
+skips the other objects' points once the target's own hit. The numbers are the numpy
 version's up to float32 rounding, which that version used for speed (a frame whose
 test sits within ~1e-7 m of a limit can come out the other way).
 
@@ -38,9 +38,8 @@ import numba
 import numpy as np
 
 from service.core.gripper import GripperGeometry
+from service.pipeline.kernel_math import FAR, maximum, minimum
 
-# Points per block of the collision pass.
-_BLOCK = 64
 # How far back along the approach the hand starts, fully open, m (a pre-grasp pose; the
 # simulated cell's ``PREGRASP_DISTANCE`` is this).
 APPROACH_DISTANCE = 0.05
@@ -95,8 +94,47 @@ def jaw_check_threads() -> int:
     return _SPLIT.threads
 
 
-# fastmath lets LLVM vectorise the loops below (min/max and count reductions, selects
-# instead of branches); every input is finite, which is all it assumes.
+# The collision count of one frame, a function of its own rather than a loop inside
+# ``_check_frames``: there (whole, or in blocks that stopped at the first hit) LLVM left
+# it scalar, and on its own it vectorises. Stopping early went with the blocks: four
+# frames in five on the standard scene are collision free and so ran every point anyway.
+@numba.njit(cache=True, nogil=True, fastmath=True)
+def _hits(
+    points: np.ndarray,
+    ox: float,
+    oy: float,
+    oz: float,
+    xx: float,
+    xy: float,
+    xz: float,
+    yx: float,
+    yy: float,
+    yz: float,
+    zx: float,
+    zy: float,
+    zz: float,
+    s: float,
+    inner: float,
+    boxes: tuple[float, float, float, float, float, float, float],
+) -> int:
+    outer, finger_end, finger_length, palm_end, half_finger_breadth, half_palm_span, half_palm_breadth = boxes
+    xs, ys, zs = points[0], points[1], points[2]
+    hits = 0
+    for p in range(xs.shape[0]):
+        dx, dy, dz = xs[p] - ox, ys[p] - oy, zs[p] - oz
+        lx = dx * xx + dy * xy + dz * xz
+        ly = abs(dx * yx + dy * yy + dz * yz - s)
+        lz = abs(dx * zx + dy * zy + dz * zz)
+        under = (ly > inner) & (ly <= outer)
+        finger = (lx <= 0.0) & (lx >= finger_end) & (lz <= half_finger_breadth) & under
+        palm = (lx < -finger_length) & (lx >= palm_end) & (ly <= half_palm_span) & (lz <= half_palm_breadth)
+        hits += 1 if finger | palm else 0
+    return hits
+
+
+# fastmath lets LLVM vectorise the loops below (the counts, the frame arithmetic, with
+# ``kernel_math``'s minimum and maximum the running extremes); every input is finite,
+# which is all it assumes.
 @numba.njit(cache=True, nogil=True, fastmath=True)
 def _check_frames(
     target: np.ndarray,
@@ -130,6 +168,7 @@ def _check_frames(
     outer = half_max_width + finger_thickness
     finger_end = -finger_length - approach_distance
     palm_end = -finger_length - palm_depth - approach_distance
+    boxes = (outer, finger_end, finger_length, palm_end, half_finger_breadth, half_palm_span, half_palm_breadth)
     tx, ty, tz = target[0], target[1], target[2]
     for c in range(origins.shape[0]):
         ox, oy, oz = origins[c, 0], origins[c, 1], origins[c, 2]
@@ -140,8 +179,8 @@ def _check_frames(
         # Pass 1, target points: the extent between the pads, and the contacts: the
         # outermost points along y in a thin tube about the closing line (local x =
         # -depth, z = 0).
-        y_min, y_max = np.inf, -np.inf
-        first_y, last_y = np.inf, -np.inf
+        y_min, y_max = FAR, -FAR
+        first_y, last_y = FAR, -FAR
         in_tube = 0
         for p in range(tx.shape[0]):
             dx, dy, dz = tx[p] - ox, ty[p] - oy, tz[p] - oz
@@ -149,13 +188,17 @@ def _check_frames(
             ly = dx * yx + dy * yy + dz * yz
             lz = abs(dx * zx + dy * zy + dz * zz)
             pad = (lz <= half_finger_breadth) & (lx <= 0.0) & (lx >= -pad_length) & (abs(ly) <= half_max_width)
-            y_min = min(y_min, ly if pad else np.inf)
-            y_max = max(y_max, ly if pad else -np.inf)
             along = lx + depth
             tube = pad & (along * along + lz * lz <= tube_radius_sq)
             in_tube += 1 if tube else 0
-            first_y = min(first_y, ly if tube else np.inf)
-            last_y = max(last_y, ly if tube else -np.inf)
+            # A point outside the pads (the tube) is pushed FAR away rather than selected
+            # out, which keeps the loop in vector registers; a point inside adds 0.0.
+            off_pads = (1.0 - np.float64(pad)) * FAR
+            off_tube = (1.0 - np.float64(tube)) * FAR
+            y_min = minimum(y_min, ly + off_pads)
+            y_max = maximum(y_max, ly - off_pads)
+            first_y = minimum(first_y, ly + off_tube)
+            last_y = maximum(last_y, ly - off_tube)
         if in_tube > 0:
             y_contact[c, 0], y_contact[c, 1] = first_y, last_y
         extent = y_max - y_min
@@ -167,23 +210,11 @@ def _check_frames(
         half_w = w / 2
         # Pass 2: a target point collides only under a finger (|y| beyond half the
         # opening), any other point inside the finger span (under the fingers or between
-        # them) collides, and any point in the palm box does. In blocks, so that a frame
-        # stops at the first block with a hit while each block's loop still vectorises.
-        hits = 0
-        for points, inner in ((target, half_w), (other, -1.0)):
-            xs, ys, zs = points[0], points[1], points[2]
-            for start in range(0, xs.shape[0], _BLOCK):
-                if hits:
-                    break
-                for p in range(start, min(start + _BLOCK, xs.shape[0])):
-                    dx, dy, dz = xs[p] - ox, ys[p] - oy, zs[p] - oz
-                    lx = dx * xx + dy * xy + dz * xz
-                    ly = abs(dx * yx + dy * yy + dz * yz - s)
-                    lz = abs(dx * zx + dy * zy + dz * zz)
-                    under = (ly > inner) & (ly <= outer)
-                    finger = (lx <= 0.0) & (lx >= finger_end) & (lz <= half_finger_breadth) & under
-                    palm = (lx < -finger_length) & (lx >= palm_end) & (ly <= half_palm_span) & (lz <= half_palm_breadth)
-                    hits += 1 if finger | palm else 0
+        # them) collides, and any point in the palm box does. The other points are not
+        # looked at once a target point hits.
+        hits = _hits(target, ox, oy, oz, xx, xy, xz, yx, yy, yz, zx, zy, zz, s, half_w, boxes)
+        if hits == 0:
+            hits = _hits(other, ox, oy, oz, xx, xy, xz, yx, yy, yz, zx, zy, zz, s, -1.0, boxes)
         ok[c], width[c], shift[c] = hits == 0, w, s
 
 

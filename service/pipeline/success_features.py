@@ -106,6 +106,7 @@ import numpy as np
 from service.core.grasp import GraspBatch
 from service.core.gripper import GripperGeometry
 from service.core.params import METRIC_NAMES
+from service.pipeline.kernel_math import FAR, maximum, minimum
 from service.pipeline.objects import ObjectCloud
 from service.runtime.onnx_model import OnnxModel
 
@@ -284,16 +285,12 @@ def solids_by_body(
     return object_solids(batch, objects, bodies)
 
 
-# Sentinels for the kernel's running extremes: finite, since fastmath assumes no infinities.
-_FAR = 1e9
-
-
 # One loop per grasp over its object's points, as the jaw check does (``jaw_check``),
 # instead of a (G, P, 3) array of every point in every grasp's frame. The regions are 0/1
-# factors that push a point outside them to +-_FAR rather than selects, which the compiler
-# vectorises (``score.success`` in ``scripts/compare_latency.sh``: 6.0 ms against 8.1 with
-# selects on the standard scene); a point inside adds exactly 0.0, so the extremes are the
-# points' own coordinates.
+# factors that push a point outside them to +-FAR rather than selects, and the running
+# extremes ``kernel_math``'s minimum and maximum, which the compiler keeps in vector
+# registers (a select there leaves the loop scalar); a point inside adds exactly 0.0, so
+# the extremes are the points' own coordinates.
 @numba.njit(cache=True, nogil=True, fastmath=True)
 def _tapers(
     points: np.ndarray,
@@ -310,19 +307,19 @@ def _tapers(
         xx, xy, xz = rotations[c, 0, 0], rotations[c, 1, 0], rotations[c, 2, 0]
         yx, yy, yz = rotations[c, 0, 1], rotations[c, 1, 1], rotations[c, 2, 1]
         zx, zy, zz = rotations[c, 0, 2], rotations[c, 1, 2], rotations[c, 2, 2]
-        inner_lo, inner_hi, outer_lo, outer_hi, past_lo, past_hi = _FAR, -_FAR, _FAR, -_FAR, _FAR, -_FAR
+        inner_lo, inner_hi, outer_lo, outer_hi, past_lo, past_hi = FAR, -FAR, FAR, -FAR, FAR, -FAR
         for i in range(px.shape[0]):
             dx, dy, dz = px[i] - ox, py[i] - oy, pz[i] - oz
             lx = dx * xx + dy * xy + dz * xz
             ly = dx * yx + dy * yy + dz * yz
             lz = abs(dx * zx + dy * zy + dz * zz)
             slab = np.float64((lz <= half_breadth) & (abs(ly) <= half_opening))
-            away_inner = (1.0 - slab * np.float64((lx >= -pad) & (lx < -pad / 2))) * _FAR
-            away_outer = (1.0 - slab * np.float64((lx >= -pad / 2) & (lx <= 0.0))) * _FAR
-            away_past = (1.0 - slab * np.float64((lx > 0.0) & (lx <= beyond_length))) * _FAR
-            inner_lo, inner_hi = min(inner_lo, ly + away_inner), max(inner_hi, ly - away_inner)
-            outer_lo, outer_hi = min(outer_lo, ly + away_outer), max(outer_hi, ly - away_outer)
-            past_lo, past_hi = min(past_lo, ly + away_past), max(past_hi, ly - away_past)
+            away_inner = (1.0 - slab * np.float64((lx >= -pad) & (lx < -pad / 2))) * FAR
+            away_outer = (1.0 - slab * np.float64((lx >= -pad / 2) & (lx <= 0.0))) * FAR
+            away_past = (1.0 - slab * np.float64((lx > 0.0) & (lx <= beyond_length))) * FAR
+            inner_lo, inner_hi = minimum(inner_lo, ly + away_inner), maximum(inner_hi, ly - away_inner)
+            outer_lo, outer_hi = minimum(outer_lo, ly + away_outer), maximum(outer_hi, ly - away_outer)
+            past_lo, past_hi = minimum(past_lo, ly + away_past), maximum(past_hi, ly - away_past)
         inner_extent = inner_hi - inner_lo if inner_hi >= inner_lo else 0.0
         outer_extent = outer_hi - outer_lo if outer_hi >= outer_lo else 0.0
         past_extent = past_hi - past_lo if past_hi >= past_lo else 0.0
@@ -350,20 +347,20 @@ def _pad_fills(
         yx, yy, yz = rotations[c, 0, 1], rotations[c, 1, 1], rotations[c, 2, 1]
         zx, zy, zz = rotations[c, 0, 2], rotations[c, 1, 2], rotations[c, 2, 2]
         half_w = half_widths[c]
-        px_lo, px_hi, pz_lo, pz_hi = _FAR, -_FAR, _FAR, -_FAR  # the +y pad's
-        nx_lo, nx_hi, nz_lo, nz_hi = _FAR, -_FAR, _FAR, -_FAR  # the -y pad's
+        px_lo, px_hi, pz_lo, pz_hi = FAR, -FAR, FAR, -FAR  # the +y pad's
+        nx_lo, nx_hi, nz_lo, nz_hi = FAR, -FAR, FAR, -FAR  # the -y pad's
         for i in range(px.shape[0]):
             dx, dy, dz = px[i] - ox, py[i] - oy, pz[i] - oz
             lx = dx * xx + dy * xy + dz * xz
             ly = dx * yx + dy * yy + dz * yz
             lz = dx * zx + dy * zy + dz * zz
             on_pads = np.float64((abs(lz) <= half_breadth) & (lx >= -pad) & (lx <= 0.0) & (abs(ly) <= half_w))
-            away_pos = (1.0 - on_pads * np.float64(ly >= half_w - band)) * _FAR
-            away_neg = (1.0 - on_pads * np.float64(ly <= band - half_w)) * _FAR
-            px_lo, px_hi = min(px_lo, lx + away_pos), max(px_hi, lx - away_pos)
-            pz_lo, pz_hi = min(pz_lo, lz + away_pos), max(pz_hi, lz - away_pos)
-            nx_lo, nx_hi = min(nx_lo, lx + away_neg), max(nx_hi, lx - away_neg)
-            nz_lo, nz_hi = min(nz_lo, lz + away_neg), max(nz_hi, lz - away_neg)
+            away_pos = (1.0 - on_pads * np.float64(ly >= half_w - band)) * FAR
+            away_neg = (1.0 - on_pads * np.float64(ly <= band - half_w)) * FAR
+            px_lo, px_hi = minimum(px_lo, lx + away_pos), maximum(px_hi, lx - away_pos)
+            pz_lo, pz_hi = minimum(pz_lo, lz + away_pos), maximum(pz_hi, lz - away_pos)
+            nx_lo, nx_hi = minimum(nx_lo, lx + away_neg), maximum(nx_hi, lx - away_neg)
+            nz_lo, nz_hi = minimum(nz_lo, lz + away_neg), maximum(nz_hi, lz - away_neg)
         depth_pos = px_hi - px_lo if px_hi >= px_lo else 0.0
         depth_neg = nx_hi - nx_lo if nx_hi >= nx_lo else 0.0
         breadth_pos = pz_hi - pz_lo if pz_hi >= pz_lo else 0.0
