@@ -303,4 +303,16 @@ def test_completion_helpers_match_their_loops() -> None:
     near = cKDTree(points[:, :2]).query_ball_point(query, r=0.0125)
     expected_top = [points[idx, 2].max() if idx else np.nan for idx in near]
     assert any(not idx for idx in near) and any(idx for idx in near)
-    np.testing.assert_array_equal(completion._highest_within(query, points, 0.0125), expected_top)
+    by_x = np.ascontiguousarray(points[np.argsort(points[:, 0])])  # as complete_hidden_sides hands them over
+    np.testing.assert_array_equal(completion._highest_within(query, by_x, 0.0125), expected_top)
+    # a point closer than the wall spacing: what a k-d tree's nearest query with that upper
+    # bound finds, at the bound too (lattice points exactly one spacing apart are not closer)
+    spacing = 0.005
+    lattice = np.stack(np.meshgrid(*[np.arange(8) * spacing] * 3, indexing="ij"), axis=-1).reshape(-1, 3)
+    cloud = np.vstack([points, lattice[rng.random(len(lattice)) < 0.5]])
+    walls = np.vstack([rng.uniform(-0.02, 0.12, (300, 3)), lattice + [spacing, 0.0, 0.0], lattice + 1e-4])
+    distance, _ = cKDTree(cloud).query(walls, k=1, distance_upper_bound=spacing)
+    expected_close = np.isfinite(distance)
+    assert expected_close.any() and not expected_close.all()
+    by_x = np.ascontiguousarray(cloud[np.argsort(cloud[:, 0], kind="stable")])
+    np.testing.assert_array_equal(completion._any_closer(walls, by_x, spacing), expected_close)

@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import numba
 import numpy as np
-from scipy.spatial import ConvexHull, QhullError, cKDTree
+from scipy.spatial import ConvexHull, QhullError
 
 from service.core.arrays import row_norms
 from service.pipeline.objects import ObjectCloud
@@ -72,20 +72,51 @@ def _counts_up(counts: np.ndarray) -> np.ndarray:
 
 @numba.njit(cache=True, nogil=True)
 def _highest_within(query: np.ndarray, points: np.ndarray, radius: float) -> np.ndarray:
-    """(Q,) the largest z of the (N, 3) ``points`` whose xy lies within ``radius`` of each
-    (Q, 2) ``query`` point, NaN where none does. A few hundred of each per object: a
-    direct loop beats building a k-d tree and its neighbour lists."""
+    """(Q,) the largest z of the (N, 3) ``points`` (sorted by x) whose xy lies within
+    ``radius`` of each (Q, 2) ``query`` point, NaN where none does."""
     out = np.full(query.shape[0], np.nan)
     radius_sq = radius * radius
+    xs = points[:, 0]
     for q in range(query.shape[0]):
         best = -np.inf
-        for p in range(points.shape[0]):
+        start, stop = _x_window(xs, query[q, 0], radius)
+        for p in range(start, stop):
             dx, dy = points[p, 0] - query[q, 0], points[p, 1] - query[q, 1]
             if dx * dx + dy * dy <= radius_sq and points[p, 2] > best:
                 best = points[p, 2]
         if best > -np.inf:
             out[q] = best
     return out
+
+
+@numba.njit(cache=True, nogil=True)
+def _any_closer(query: np.ndarray, points: np.ndarray, radius: float) -> np.ndarray:
+    """(Q,) whether any of the (N, 3) ``points`` (sorted by x) lies closer than ``radius``
+    to each (Q, 3) ``query`` point: a k-d tree's nearest-neighbour query with that upper
+    bound finds one (its squared distance, summed x, y, z in that order, below the
+    bound's square)."""
+    out = np.zeros(query.shape[0], dtype=np.bool_)
+    radius_sq = radius * radius
+    xs = points[:, 0]
+    for q in range(query.shape[0]):
+        start, stop = _x_window(xs, query[q, 0], radius)
+        for p in range(start, stop):
+            dx, dy, dz = query[q, 0] - points[p, 0], query[q, 1] - points[p, 1], query[q, 2] - points[p, 2]
+            if dx * dx + dy * dy + dz * dz < radius_sq:
+                out[q] = True
+                break
+    return out
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _x_window(xs: np.ndarray, x: float, radius: float) -> tuple[int, int]:
+    # The run of the sorted ``xs`` within ``radius`` of ``x``, a little wider than that so
+    # that rounding in x +- radius drops no point; the callers' own tests decide. Objects
+    # are some centimetres across and the radius millimetres, so a query looks at a few
+    # points of the hundreds (a direct loop over all of them, or a k-d tree's set-up and
+    # calls, cost more).
+    reach = radius * (1.0 + 1e-9)
+    return int(np.searchsorted(xs, x - reach, side="left")), int(np.searchsorted(xs, x + reach, side="right"))
 
 
 def complete_hidden_sides(
@@ -126,7 +157,8 @@ def complete_hidden_sides(
     boundary_normals = outward[edge_index]
 
     # The wall's top at each boundary sample: the highest observed point nearby.
-    top = _highest_within(np.ascontiguousarray(boundary), np.ascontiguousarray(observed), 2.5 * spacing)
+    by_x = np.ascontiguousarray(observed[np.argsort(observed[:, 0], kind="stable")], dtype=np.float64)
+    top = _highest_within(np.ascontiguousarray(boundary), by_x, 2.5 * spacing)
     has_top = np.isfinite(top)
     boundary, boundary_normals, top = boundary[has_top], boundary_normals[has_top], top[has_top]
     bottom = observed[:, 2].min()
@@ -139,8 +171,7 @@ def complete_hidden_sides(
     walls = np.column_stack([boundary[column], level])
     wall_normals = np.column_stack([boundary_normals[column], np.zeros(len(column))])
 
-    distance, _ = cKDTree(observed).query(walls, k=1, distance_upper_bound=spacing)
-    new = ~np.isfinite(distance)
+    new = ~_any_closer(walls, by_x, spacing)
     if free_space is not None:
         new &= ~free_space.seen_through(walls, tolerance=2 * spacing)
     walls, wall_normals = walls[new], wall_normals[new]
