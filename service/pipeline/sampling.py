@@ -72,6 +72,7 @@ from service.core.gripper import GripperGeometry
 from service.core.params import SampleParams, Workspace
 from service.core.transform import Transform
 from service.pipeline.jaw_check import APPROACH_DISTANCE, check_frames
+from service.pipeline.kernel_math import FAR, maximum, minimum
 from service.pipeline.object_workers import ObjectWorkers
 from service.pipeline.objects import ObjectCloud
 
@@ -160,30 +161,48 @@ def _best_partners(
     level_partner: np.ndarray,
     has_pair: np.ndarray,
 ) -> None:
-    # One pass over each seed's row of the three products, with the same operations in
-    # the same order as the whole-array form it replaced (no fastmath: IEEE sqrt and
-    # division, so the same bits), instead of some fifteen numpy passes over (S, M) arrays.
+    # Per seed, one pass over its row of the three products that works out every point's
+    # quality (and rise) and their maxima, then a search for the first point at each
+    # maximum, instead of some fifteen numpy passes over (S, M) arrays. The first pass
+    # keeps no index, so the compiler runs it a vector of points a step (an argmax carried
+    # through the loop kept it scalar); the search finds what argmax would, the first of
+    # equals. The same operations in the same order as the whole-array form it replaced
+    # (no fastmath: IEEE sqrt and division, so the same bits). A point outside the cones
+    # or the width range is not counted and its quality is pushed to -FAR, or to NaN
+    # where it was infinite or NaN (the seed itself, at distance 0), which maximum passes
+    # over and no maximum equals; inside, times 1 less 0, a quality is its own bits.
+    m = point_sq.shape[0]
+    quality = np.empty(m)
+    rise = np.empty(m)
     for s in range(seed_sq.shape[0]):
-        best, best_index = -np.inf, 0
-        most_level, level_index = -np.inf, 0
-        found = False
-        for j in range(point_sq.shape[0]):
+        best, most_level = -FAR, -FAR
+        valid = 0
+        for j in range(m):
             squared = (point_sq[j] + seed_sq[s]) - 2.0 * seed_dot_points[s, j]
             distance = np.sqrt(max(squared, 0.0))
             cos_1 = -(points_dot_seed_normals[j, s] - seed_dot_own_normal[s]) / distance
             cos_2 = (point_dot_own_normal[j] - seed_dot_normals[s, j]) / distance
-            if distance >= min_width and distance <= max_width and cos_1 >= cos_cone and cos_2 >= cos_cone:
-                found = True
-                quality = min(cos_1, cos_2)
-                if quality > best:  # the first of equals, as argmax
-                    best, best_index = quality, j
-                if level:
-                    rise = -(abs(point_z[j] - seed_z[s]) / distance)  # -|u . z|
-                    if rise > most_level:
-                        most_level, level_index = rise, j
+            ok = (distance >= min_width) & (distance <= max_width) & (cos_1 >= cos_cone) & (cos_2 >= cos_cone)
+            inside = np.float64(ok)
+            off = (1.0 - inside) * FAR
+            valid += ok
+            quality[j] = minimum(cos_1, cos_2) * inside - off
+            best = maximum(best, quality[j])
+            if level:
+                rise[j] = -(abs(point_z[j] - seed_z[s]) / distance) * inside - off  # -|u . z|
+                most_level = maximum(most_level, rise[j])
+        best_index = _first_at(quality, best) if valid else 0
         partner[s] = best_index
-        level_partner[s] = level_index if level else best_index
-        has_pair[s] = found
+        level_partner[s] = (_first_at(rise, most_level) if valid else 0) if level else best_index
+        has_pair[s] = valid > 0
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _first_at(values: np.ndarray, target: float) -> int:
+    for j in range(values.shape[0]):
+        if values[j] == target:
+            return j
+    return 0
 
 
 def antipodal_pairs(
