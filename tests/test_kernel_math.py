@@ -6,7 +6,7 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-from service.pipeline.kernel_math import FAR, maximum, minimum
+from service.pipeline.kernel_math import FAR, fused_multiply_add, maximum, minimum
 
 
 @numba.njit
@@ -46,3 +46,15 @@ def test_two_numbers_and_infinities_and_nan() -> None:
     assert _pair(np.inf, 1.0) == (1.0, np.inf)
     assert _pair(-np.inf, 1.0) == (-np.inf, 1.0)
     assert _pair(np.nan, 1.0) == (1.0, 1.0)  # a NaN gives the other number
+
+
+@numba.njit
+def _fma(a: float, b: float, c: float) -> float:
+    return fused_multiply_add(a, b, c)
+
+
+def test_fused_multiply_add_rounds_once() -> None:
+    # (1 + 2^-30)^2 - 1 = 2^-29 + 2^-60: a product rounded first loses the 2^-60
+    x = 1.0 + 2.0**-30
+    assert _fma(x, x, -1.0) == 2.0**-29 + 2.0**-60
+    assert x * x - 1.0 == 2.0**-29

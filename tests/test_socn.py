@@ -304,3 +304,16 @@ def test_farthest_point_sample_is_the_greedy_loop() -> None:
         nearest = np.minimum(nearest, pair[expected[-1]])
     np.testing.assert_array_equal(farthest_point_sample(points, 40, pair), expected)
     assert len(set(expected)) == 40
+
+
+def test_squared_distances_are_the_whole_array_form() -> None:
+    rng = np.random.default_rng(5)
+    a, b = rng.normal(size=(256, 3)) * 0.05, rng.normal(size=(40, 3)) * 0.05
+    for x, y in ((a, a), (a, b)):
+        whole = np.maximum(
+            (x * x).sum(axis=1)[:, None] + (y * y).sum(axis=1)[None, :] - 2.0 * (x @ y.T), 0.0
+        )  # BLAS's product: bit for bit where it chains fused multiply-adds (the plans' fingerprints check that)
+        got = squared_distances(x, y)
+        assert got.shape == whole.shape and (got >= 0.0).all()
+        np.testing.assert_allclose(got, whole, rtol=0, atol=1e-15)
+    assert (np.diag(squared_distances(a, a)) <= 1e-15).all()  # a point from itself

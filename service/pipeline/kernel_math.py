@@ -1,4 +1,4 @@
-"""Min and max for the compiled kernels' running extremes, in a form LLVM vectorises.
+"""Min, max and fused multiply-add for the compiled kernels, in forms LLVM vectorises.
 
 numba turns ``min(a, b)`` and ``max(a, b)`` on floats into a compare and a select, and
 LLVM's loop vectoriser leaves a loop that carries such a select from one point to the
@@ -13,6 +13,10 @@ argument gives the other one. Infinities are fine (no fast-math flag is set on t
 call), so ``np.inf`` still starts a running minimum. Of two zeros of opposite sign
 either may come back, which no caller here tells apart (the extremes are subtracted
 or compared).
+
+``fused_multiply_add(a, b, c)`` is a * b + c rounded once (LLVM's ``fma``), the step
+with which OpenBLAS's kernels on x86 with FMA accumulate a dot product: a compiled loop
+that chains it the same way gives a matrix product's bits without a call into BLAS.
 
 For use inside ``numba.njit`` functions only.
 """
@@ -50,3 +54,23 @@ FAR = 1e9
 
 minimum = _two_double_intrinsic("llvm.minnum")
 maximum = _two_double_intrinsic("llvm.maxnum")
+
+
+def _fma_intrinsic() -> Any:
+    @intrinsic
+    def call(typingctx: Any, a: Any, b: Any, c: Any) -> Any:
+        if not all(x == types.float64 for x in (a, b, c)):
+            return None
+        signature = types.float64(types.float64, types.float64, types.float64)
+
+        def codegen(context: Any, builder: Any, sig: Any, args: Any) -> Any:
+            double = ir.DoubleType()
+            fn = builder.module.declare_intrinsic("llvm.fma", [double], ir.FunctionType(double, [double] * 3))
+            return builder.call(fn, args)
+
+        return signature, codegen
+
+    return call
+
+
+fused_multiply_add = _fma_intrinsic()
