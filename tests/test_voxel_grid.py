@@ -63,3 +63,12 @@ def test_a_grid_too_wide_for_the_packed_key_goes_to_open3d() -> None:
     assert voxel_grid.voxel_means(points, 0.005) is None
     reference, _ = open3d_grid(points, 0.005)
     np.testing.assert_array_equal(voxel_downsample(points, 0.005), reference)
+
+
+def test_the_compiled_bounds_are_numpys() -> None:
+    rng = np.random.default_rng(3)
+    for n in (1, 2, 7, 1000):
+        points = rng.normal(size=(n, 3)) * rng.uniform(0.01, 10, 3) + rng.uniform(-5, 5, 3)
+        low, high = voxel_grid._column_bounds(points.reshape(-1))
+        np.testing.assert_array_equal(low, points.min(axis=0))
+        np.testing.assert_array_equal(high, points.max(axis=0))

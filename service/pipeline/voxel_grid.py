@@ -36,7 +36,7 @@ import numba
 import numpy as np
 import open3d as o3d
 
-from service.core.arrays import column_bounds
+from service.pipeline.kernel_math import maximum, minimum
 
 log = logging.getLogger(__name__)
 
@@ -84,7 +84,7 @@ def rehash_schedule() -> tuple[np.ndarray, np.ndarray] | None:
 def voxel_means(
     points: np.ndarray, voxel_size: float, colors: np.ndarray | None = None
 ) -> tuple[np.ndarray, np.ndarray | None] | None:
-    """Open3D's ``voxel_down_sample`` of (N >= 1, 3) float64 ``points`` (and their (N, 3)
+    """Open3D's ``voxel_down_sample`` of (N >= 1, 3) finite float64 ``points`` (and their (N, 3)
     ``colors``): (means (M, 3), mean colours (M, 3) or None) in Open3D's order, or None
     where that order cannot be replayed here (``voxel_downsample`` then asks Open3D)."""
     schedule = rehash_schedule()
@@ -98,7 +98,7 @@ def _replayed(
 ) -> tuple[np.ndarray, np.ndarray | None] | None:
     points = np.ascontiguousarray(points, dtype=np.float64)
     # Open3D's grid origin: the bounding box's minimum less half a voxel
-    low, high = column_bounds(points)
+    low, high = _column_bounds(points.reshape(-1))
     low = low - voxel_size * 0.5
     if float(((high - low) / voxel_size).max()) >= 2**21 - 1:
         return None  # wider than the table's key packs (10 km at 5 mm voxels; Open3D's int32 grid is checked then)
@@ -135,6 +135,21 @@ def open3d_order_holds() -> bool:
     return bool(holds)
 
 
+@numba.njit(cache=True, nogil=True)
+def _column_bounds(flat: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    # (lo (3,), hi (3,)) of the (N, 3) points given flat, (3N,): the per-column minimum
+    # and maximum (exact, so core.arrays.column_bounds's values) in one pass that LLVM
+    # vectorises, without the transposed copy numpy's fast reduction needs. The points
+    # are finite (the filter drops the others first): minnum would skip a NaN.
+    lo0 = lo1 = lo2 = np.inf
+    hi0 = hi1 = hi2 = -np.inf
+    for p in range(flat.shape[0] // 3):
+        x, y, z = flat[3 * p], flat[3 * p + 1], flat[3 * p + 2]
+        lo0, lo1, lo2 = minimum(lo0, x), minimum(lo1, y), minimum(lo2, z)
+        hi0, hi1, hi2 = maximum(hi0, x), maximum(hi1, y), maximum(hi2, z)
+    return np.array([lo0, lo1, lo2]), np.array([hi0, hi1, hi2])
+
+
 @numba.njit(cache=True, nogil=True, inline="always")
 def _eigen_hash(i: np.int64, j: np.int64, k: np.int64) -> np.uint64:
     # Open3D's utility::hash_eigen<Eigen::Vector3i>: seed ^= std::hash<int>(v) +
@@ -163,7 +178,7 @@ def _voxel_sums(
     sums = np.empty((n, 3))
     color_sums = np.empty((n if with_colors else 0, 3))
     counts = np.empty(n, dtype=np.int64)
-    state = np.array([0, 0, 0, -1], dtype=np.int64)  # next point, rows used, current row, its key
+    state = np.array([0, 0, -1, -1], dtype=np.int64)  # next point, rows used, current row (none yet), its key
     while state[0] < n:
         _fill(
             points,
@@ -216,11 +231,20 @@ def _fill(
     # fastmath, so they are its values to the bit. The table holds each voxel as one
     # key, i | j << 21 | k << 42 (the caller keeps every index below 2^21), slotted by
     # Fibonacci hashing: Open3D's own hash collides for one voxel in three of a
-    # table-top view, and a key beside its row is one cache line a probe.
+    # table-top view, and a key beside its row is one cache line a probe. The current
+    # voxel's sums are kept in registers while a scan stays in it (a few points in a
+    # row) and written back when it leaves: the same additions in the same order,
+    # without a store and reload of each sum per point.
     n = points.shape[0]
     mask = (1 << bits) - 1
     used, row, last = state[1], state[2], state[3]
     p = state[0]
+    s0 = s1 = s2 = c0 = c1 = c2 = 0.0
+    count = 0
+    if row >= 0:
+        s0, s1, s2, count = sums[row, 0], sums[row, 1], sums[row, 2], counts[row]
+        if with_colors:
+            c0, c1, c2 = color_sums[row, 0], color_sums[row, 1], color_sums[row, 2]
     while p < n:
         i = np.int64(np.int32(np.floor((points[p, 0] - low[0]) / voxel_size)))
         j = np.int64(np.int32(np.floor((points[p, 1] - low[1]) / voxel_size)))
@@ -228,35 +252,42 @@ def _fill(
         key = i | (j << 21) | (k << 42)
         if key != last:  # a scan meets the same voxel again and again
             slot = _slot(key, bits)
-            while True:
-                held = table_key[slot]
-                if held == -1:
-                    if 2 * (used + 1) > table_key.shape[0]:  # keep the table at most half full
-                        state[0], state[1], state[2], state[3] = p, used, row, last
-                        return
-                    row = used
-                    used += 1
-                    table_key[slot], table_row[slot] = key, row
-                    hashes[row] = _eigen_hash(i, j, k)
-                    sums[row, 0], sums[row, 1], sums[row, 2], counts[row] = 0.0, 0.0, 0.0, 0
-                    if with_colors:
-                        color_sums[row, 0], color_sums[row, 1], color_sums[row, 2] = 0.0, 0.0, 0.0
-                    break
-                if held == key:
-                    row = table_row[slot]
-                    break
+            while table_key[slot] != -1 and table_key[slot] != key:
                 slot = (slot + 1) & mask
+            fresh = table_key[slot] == -1
+            if fresh and 2 * (used + 1) > table_key.shape[0]:
+                break  # it would pass half full: the caller grows the table and goes on from this point
+            if row >= 0:  # the voxel the scan leaves
+                sums[row, 0], sums[row, 1], sums[row, 2], counts[row] = s0, s1, s2, count
+                if with_colors:
+                    color_sums[row, 0], color_sums[row, 1], color_sums[row, 2] = c0, c1, c2
+            if fresh:
+                row = used
+                used += 1
+                table_key[slot], table_row[slot] = key, row
+                hashes[row] = _eigen_hash(i, j, k)
+                s0 = s1 = s2 = c0 = c1 = c2 = 0.0
+                count = 0
+            else:
+                row = table_row[slot]
+                s0, s1, s2, count = sums[row, 0], sums[row, 1], sums[row, 2], counts[row]
+                if with_colors:
+                    c0, c1, c2 = color_sums[row, 0], color_sums[row, 1], color_sums[row, 2]
             last = key
-        sums[row, 0] += points[p, 0]
-        sums[row, 1] += points[p, 1]
-        sums[row, 2] += points[p, 2]
+        s0 += points[p, 0]
+        s1 += points[p, 1]
+        s2 += points[p, 2]
         if with_colors:
-            color_sums[row, 0] += colors[p, 0]
-            color_sums[row, 1] += colors[p, 1]
-            color_sums[row, 2] += colors[p, 2]
-        counts[row] += 1
+            c0 += colors[p, 0]
+            c1 += colors[p, 1]
+            c2 += colors[p, 2]
+        count += 1
         p += 1
-    state[0], state[1], state[2], state[3] = n, used, row, last
+    if row >= 0:
+        sums[row, 0], sums[row, 1], sums[row, 2], counts[row] = s0, s1, s2, count
+        if with_colors:
+            color_sums[row, 0], color_sums[row, 1], color_sums[row, 2] = c0, c1, c2
+    state[0], state[1], state[2], state[3] = p, used, row, last
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
