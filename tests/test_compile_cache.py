@@ -18,13 +18,13 @@ REPO = Path(__file__).resolve().parents[1]
 PLAN_AND_COUNT = """
 import json
 from pathlib import Path
-from service.pipeline import completion, filtering, jaw_check, objects, shape_classes, voxel_grid
+from service.pipeline import completion, filtering, jaw_check, objects, shape_classes, support_plane, voxel_grid
 from service.serving.compile_cache import compile_kernels, seed_compile_cache
 copied = seed_compile_cache()
 compile_kernels(Path("models"))
 kernels = [jaw_check._check_frames, filtering._nearest_within, completion._highest_within,
            completion._any_closer, shape_classes._farthest_from, shape_classes._squared_distances,
-           voxel_grid._voxel_sums,
+           support_plane._support_counts, voxel_grid._voxel_sums,
            voxel_grid._unordered_map_order, objects._monotone_chain]
 print(json.dumps({"copied": copied, "hits": sum(sum(k.stats.cache_hits.values()) for k in kernels),
                   "misses": sum(sum(k.stats.cache_misses.values()) for k in kernels)}))
@@ -65,7 +65,7 @@ def test_a_seeded_cache_is_loaded_not_compiled(tmp_path) -> None:
     )
     assert "compiled kernels:" in built.stdout
     seeded = run_python(PLAN_AND_COUNT, {**env, "NUMBA_CACHE_DIR": str(empty), SEED_VARIABLE: str(seed)})
-    assert seeded["copied"] > 0 and seeded["hits"] >= 9 and seeded["misses"] == 0
+    assert seeded["copied"] > 0 and seeded["hits"] >= 10 and seeded["misses"] == 0
     # without the seed the same process compiles them
     cold = run_python(PLAN_AND_COUNT, {**env, "NUMBA_CACHE_DIR": str(tmp_path / "cold")})
-    assert cold["copied"] == 0 and cold["hits"] == 0 and cold["misses"] >= 9
+    assert cold["copied"] == 0 and cold["hits"] == 0 and cold["misses"] >= 10

@@ -18,7 +18,7 @@ from service.core.grasp import GraspBatch
 from service.core.gripper import BAXTER_ELECTRIC, baxter_geometry_from_urdf, gripper_preset
 from service.core.params import FilterParams, PlanOptions, ScoreParams, SegmentParams, Workspace
 from service.core.transform import Transform
-from service.pipeline import completion, filtering, objects
+from service.pipeline import completion, filtering, objects, support_plane
 from service.pipeline.filtering import drop_non_finite, mean_distance_outliers, voxel_downsample
 from service.pipeline.run import plan
 from service.pipeline.scoring import force_closure_mu, quality_class, rank_grasps, rotation_distance
@@ -112,6 +112,22 @@ def test_outlier_neighbours_are_a_k_d_tree_querys() -> None:
         np.testing.assert_array_equal(ours, theirs[:, 1:])
         if len(points) > 1000:
             assert np.isfinite(ours).all(axis=1).any() and np.isinf(ours).any()  # full rows and short ones
+
+
+def test_ransac_support_counts_are_the_whole_array_forms() -> None:
+    # every hypothesis's inlier count on the scoring subset, against the (S, H) product's
+    # form (BLAS's product: the same bits where it chains fused multiply-adds, which the
+    # plans' fingerprints check); points placed on and about the band's edge
+    rng = np.random.default_rng(4)
+    for _ in range(10):
+        subset = rng.normal(size=(1024, 3)) * rng.uniform(0.01, 1.0, 3) + rng.uniform(-1.0, 1.0, 3)
+        normals = rng.normal(size=(300, 3))
+        normals /= row_norms(normals)[:, None]
+        offsets = -row_dots(normals, subset[rng.integers(0, 1024, 300)]) + rng.choice([0.0, 0.006, -0.006], 300)
+        whole = (np.abs(subset @ normals.T + offsets) <= 0.006).sum(axis=0)
+        counts = support_plane._support_counts(subset, normals, offsets, 0.006)
+        assert whole.max() > whole.min()
+        np.testing.assert_array_equal(counts, whole)
 
 
 def test_support_plane_normal_points_at_the_objects() -> None:

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 from scipy.spatial.transform import Rotation
 
@@ -20,6 +21,7 @@ from service.core.arrays import cross_rows, row_dots, row_norms
 from service.core.errors import InvalidArgument
 from service.core.params import SegmentParams
 from service.core.transform import Transform
+from service.pipeline.kernel_math import fused_multiply_add
 
 
 @dataclass(frozen=True)
@@ -64,7 +66,7 @@ def ransac_plane(
     normals, a = normals[valid] / lengths[valid, None], a[valid]
     offsets = -row_dots(normals, a)
     subset = points if n <= RANSAC_SCORING_POINTS else points[rng.integers(0, n, RANSAC_SCORING_POINTS)]
-    support = (np.abs(subset @ normals.T + offsets) <= distance).sum(axis=0)
+    support = _support_counts(np.ascontiguousarray(subset, dtype=np.float64), normals, offsets, distance)
     best = int(np.argmax(support))  # first of the best: deterministic
     normal, offset = normals[best], offsets[best]
     inliers = np.flatnonzero(np.abs(points @ normal + offset) <= distance)
@@ -79,6 +81,24 @@ def ransac_plane(
     if not np.isfinite(normal).all():
         return None, np.zeros(0, dtype=np.int64)
     return np.append(normal, offset), inliers
+
+
+@numba.njit(cache=True, nogil=True)
+def _support_counts(subset: np.ndarray, normals: np.ndarray, offsets: np.ndarray, distance: float) -> np.ndarray:
+    # (H,) how many of the (S, 3) ``subset`` lie within ``distance`` of each hypothesis:
+    # what (np.abs(subset @ normals.T + offsets) <= distance).sum(axis=0) counts, without
+    # the (S, H) products (a BLAS call and three temporaries, most of RANSAC's time). Each
+    # dot product is the chain of fused multiply-adds OpenBLAS's x86 kernels use, so the
+    # same counts on such a machine (the plans' fingerprints hold on it).
+    out = np.zeros(normals.shape[0], dtype=np.int64)
+    for h in range(normals.shape[0]):
+        n0, n1, n2, offset = normals[h, 0], normals[h, 1], normals[h, 2], offsets[h]
+        count = 0
+        for p in range(subset.shape[0]):
+            value = fused_multiply_add(subset[p, 2], n2, fused_multiply_add(subset[p, 1], n1, subset[p, 0] * n0))
+            count += abs(value + offset) <= distance
+        out[h] = count
+    return out
 
 
 def find_support_plane(
