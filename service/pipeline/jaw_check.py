@@ -38,7 +38,7 @@ import numba
 import numpy as np
 
 from service.core.gripper import GripperGeometry
-from service.pipeline.kernel_math import FAR, maximum, minimum
+from service.pipeline.kernel_math import FAR, frame_axes, maximum, minimum
 
 # How far back along the approach the hand starts, fully open, m (a pre-grasp pose; the
 # simulated cell's ``PREGRASP_DISTANCE`` is this).
@@ -171,10 +171,7 @@ def _check_frames(
     boxes = (outer, finger_end, finger_length, palm_end, half_finger_breadth, half_palm_span, half_palm_breadth)
     tx, ty, tz = target[0], target[1], target[2]
     for c in range(origins.shape[0]):
-        ox, oy, oz = origins[c, 0], origins[c, 1], origins[c, 2]
-        xx, xy, xz = rotations[c, 0, 0], rotations[c, 1, 0], rotations[c, 2, 0]
-        yx, yy, yz = rotations[c, 0, 1], rotations[c, 1, 1], rotations[c, 2, 1]
-        zx, zy, zz = rotations[c, 0, 2], rotations[c, 1, 2], rotations[c, 2, 2]
+        ox, oy, oz, xx, xy, xz, yx, yy, yz, zx, zy, zz = frame_axes(origins, rotations, c)
         depth = depths[c]
         # Pass 1, target points: the extent between the pads, and the contacts: the
         # outermost points along y in a thin tube about the closing line (local x =

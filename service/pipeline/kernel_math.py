@@ -1,4 +1,5 @@
-"""Min, max and fused multiply-add for the compiled kernels, in forms LLVM vectorises.
+"""Min, max and fused multiply-add for the compiled kernels, in forms LLVM vectorises,
+and the pieces several kernels share: a grasp frame's axes, a BLAS-ordered dot product.
 
 numba turns ``min(a, b)`` and ``max(a, b)`` on floats into a compare and a select, and
 LLVM's loop vectoriser leaves a loop that carries such a select from one point to the
@@ -15,8 +16,9 @@ either may come back, which no caller here tells apart (the extremes are subtrac
 or compared).
 
 ``fused_multiply_add(a, b, c)`` is a * b + c rounded once (LLVM's ``fma``), the step
-with which OpenBLAS's kernels on x86 with FMA accumulate a dot product: a compiled loop
-that chains it the same way gives a matrix product's bits without a call into BLAS.
+with which OpenBLAS's kernels on x86 with FMA accumulate a dot product: ``blas_dot3``
+chains it the same way, so a compiled loop gets a matrix product's bits without a call
+into BLAS.
 
 For use inside ``numba.njit`` functions only.
 """
@@ -25,6 +27,8 @@ from __future__ import annotations
 
 from typing import Any
 
+import numba
+import numpy as np
 from llvmlite import ir
 from numba import types
 from numba.core.extending import intrinsic
@@ -74,3 +78,33 @@ def _fma_intrinsic() -> Any:
 
 
 fused_multiply_add = _fma_intrinsic()
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def blas_dot3(a0: float, a1: float, a2: float, b0: float, b1: float, b2: float) -> float:
+    """a . b of two 3-vectors as OpenBLAS's x86 FMA kernels accumulate a product of
+    3-column matrices: k = 0, 1, 2 in turn, each step rounded once. On a machine whose BLAS
+    sums otherwise the last bit may differ from its product."""
+    return fused_multiply_add(a2, b2, fused_multiply_add(a1, b1, a0 * b0))
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def frame_axes(
+    origins: np.ndarray, rotations: np.ndarray, c: int
+) -> tuple[float, float, float, float, float, float, float, float, float, float, float, float]:
+    """Frame ``c`` of (C, 3) ``origins`` and (C, 3, 3) ``rotations`` (columns: the x, y and z
+    axes) as twelve floats: the origin's x, y, z, then each axis's three components."""
+    return (
+        origins[c, 0],
+        origins[c, 1],
+        origins[c, 2],
+        rotations[c, 0, 0],
+        rotations[c, 1, 0],
+        rotations[c, 2, 0],
+        rotations[c, 0, 1],
+        rotations[c, 1, 1],
+        rotations[c, 2, 1],
+        rotations[c, 0, 2],
+        rotations[c, 1, 2],
+        rotations[c, 2, 2],
+    )

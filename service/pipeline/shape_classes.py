@@ -41,7 +41,7 @@ import numba
 import numpy as np
 
 from service.core.arrays import row_dots
-from service.pipeline.kernel_math import fused_multiply_add
+from service.pipeline.kernel_math import blas_dot3
 from service.pipeline.objects import ObjectCloud
 
 SHAPE_CLASSES: tuple[str, ...] = ("cube", "cylinder", "pyramid", "other")
@@ -109,14 +109,13 @@ def squared_distances(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 def _squared_distances(a: np.ndarray, b: np.ndarray, a_sq: np.ndarray, b_sq: np.ndarray) -> np.ndarray:
     # What np.maximum(a_sq[:, None] + b_sq[None, :] - 2.0 * (a @ b.T), 0.0) gives, in one
     # pass: the product of two 3-column matrices was most of the classifier input's time
-    # in BLAS's set-up and the four (n, m) temporaries. Each dot product is the chain of
-    # fused multiply-adds OpenBLAS's x86 kernels use, so the same bits on such a machine
-    # (the plans' fingerprints hold on it); elsewhere the last bit may differ.
+    # in BLAS's set-up and the four (n, m) temporaries. ``blas_dot3`` gives its bits
+    # (the plans' fingerprints hold).
     out = np.empty((a.shape[0], b.shape[0]))
     for i in range(a.shape[0]):
         a0, a1, a2 = a[i, 0], a[i, 1], a[i, 2]
         for j in range(b.shape[0]):
-            dot = fused_multiply_add(a2, b[j, 2], fused_multiply_add(a1, b[j, 1], a0 * b[j, 0]))
+            dot = blas_dot3(a0, a1, a2, b[j, 0], b[j, 1], b[j, 2])
             value = (a_sq[i] + b_sq[j]) - 2.0 * dot
             out[i, j] = value if value >= 0.0 else 0.0
     return out

@@ -106,7 +106,7 @@ import numpy as np
 from service.core.grasp import GraspBatch
 from service.core.gripper import GripperGeometry
 from service.core.params import METRIC_NAMES
-from service.pipeline.kernel_math import FAR, maximum, minimum
+from service.pipeline.kernel_math import FAR, frame_axes, maximum, minimum
 from service.pipeline.objects import ObjectCloud
 from service.runtime.onnx_model import OnnxModel
 
@@ -303,10 +303,7 @@ def _tapers(
     half_breadth, half_opening, pad, beyond_length = limits[0], limits[1], limits[2], limits[3]
     px, py, pz = points[0], points[1], points[2]
     for c in range(origins.shape[0]):
-        ox, oy, oz = origins[c, 0], origins[c, 1], origins[c, 2]
-        xx, xy, xz = rotations[c, 0, 0], rotations[c, 1, 0], rotations[c, 2, 0]
-        yx, yy, yz = rotations[c, 0, 1], rotations[c, 1, 1], rotations[c, 2, 1]
-        zx, zy, zz = rotations[c, 0, 2], rotations[c, 1, 2], rotations[c, 2, 2]
+        ox, oy, oz, xx, xy, xz, yx, yy, yz, zx, zy, zz = frame_axes(origins, rotations, c)
         inner_lo, inner_hi, outer_lo, outer_hi, past_lo, past_hi = FAR, -FAR, FAR, -FAR, FAR, -FAR
         for i in range(px.shape[0]):
             dx, dy, dz = px[i] - ox, py[i] - oy, pz[i] - oz
@@ -342,10 +339,7 @@ def _pad_fills(
     half_breadth, pad, band = limits[0], limits[2], limits[4]
     px, py, pz = points[0], points[1], points[2]
     for c in range(origins.shape[0]):
-        ox, oy, oz = origins[c, 0], origins[c, 1], origins[c, 2]
-        xx, xy, xz = rotations[c, 0, 0], rotations[c, 1, 0], rotations[c, 2, 0]
-        yx, yy, yz = rotations[c, 0, 1], rotations[c, 1, 1], rotations[c, 2, 1]
-        zx, zy, zz = rotations[c, 0, 2], rotations[c, 1, 2], rotations[c, 2, 2]
+        ox, oy, oz, xx, xy, xz, yx, yy, yz, zx, zy, zz = frame_axes(origins, rotations, c)
         half_w = half_widths[c]
         px_lo, px_hi, pz_lo, pz_hi = FAR, -FAR, FAR, -FAR  # the +y pad's
         nx_lo, nx_hi, nz_lo, nz_hi = FAR, -FAR, FAR, -FAR  # the -y pad's

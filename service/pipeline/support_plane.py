@@ -21,7 +21,7 @@ from service.core.arrays import cross_rows, row_dots, row_norms
 from service.core.errors import InvalidArgument
 from service.core.params import SegmentParams
 from service.core.transform import Transform
-from service.pipeline.kernel_math import fused_multiply_add
+from service.pipeline.kernel_math import blas_dot3
 
 
 @dataclass(frozen=True)
@@ -87,15 +87,14 @@ def ransac_plane(
 def _support_counts(subset: np.ndarray, normals: np.ndarray, offsets: np.ndarray, distance: float) -> np.ndarray:
     # (H,) how many of the (S, 3) ``subset`` lie within ``distance`` of each hypothesis:
     # what (np.abs(subset @ normals.T + offsets) <= distance).sum(axis=0) counts, without
-    # the (S, H) products (a BLAS call and three temporaries, most of RANSAC's time). Each
-    # dot product is the chain of fused multiply-adds OpenBLAS's x86 kernels use, so the
-    # same counts on such a machine (the plans' fingerprints hold on it).
+    # the (S, H) products (a BLAS call and three temporaries, most of RANSAC's time);
+    # ``blas_dot3`` gives the product's bits, so the same counts.
     out = np.zeros(normals.shape[0], dtype=np.int64)
     for h in range(normals.shape[0]):
         n0, n1, n2, offset = normals[h, 0], normals[h, 1], normals[h, 2], offsets[h]
         count = 0
         for p in range(subset.shape[0]):
-            value = fused_multiply_add(subset[p, 2], n2, fused_multiply_add(subset[p, 1], n1, subset[p, 0] * n0))
+            value = blas_dot3(subset[p, 0], subset[p, 1], subset[p, 2], n0, n1, n2)
             count += abs(value + offset) <= distance
         out[h] = count
     return out
