@@ -285,6 +285,12 @@ def solids_by_body(
     return object_solids(batch, objects, bodies)
 
 
+@numba.njit(cache=True, nogil=True, inline="always")
+def _extent(lo: float, hi: float) -> float:
+    # A running minimum and maximum's span; 0 over no point (they stayed at +-FAR).
+    return hi - lo if hi >= lo else 0.0
+
+
 # One loop per grasp over its object's points, as the jaw check does (``jaw_check``),
 # instead of a (G, P, 3) array of every point in every grasp's frame. The regions are 0/1
 # factors that push a point outside them to +-FAR rather than selects, and the running
@@ -317,11 +323,11 @@ def _tapers(
             inner_lo, inner_hi = minimum(inner_lo, ly + away_inner), maximum(inner_hi, ly - away_inner)
             outer_lo, outer_hi = minimum(outer_lo, ly + away_outer), maximum(outer_hi, ly - away_outer)
             past_lo, past_hi = minimum(past_lo, ly + away_past), maximum(past_hi, ly - away_past)
-        inner_extent = inner_hi - inner_lo if inner_hi >= inner_lo else 0.0
-        outer_extent = outer_hi - outer_lo if outer_hi >= outer_lo else 0.0
-        past_extent = past_hi - past_lo if past_hi >= past_lo else 0.0
+        inner_extent = _extent(inner_lo, inner_hi)
+        outer_extent = _extent(outer_lo, outer_hi)
+        past_extent = _extent(past_lo, past_hi)
         pads_hi, pads_lo = max(inner_hi, outer_hi), min(inner_lo, outer_lo)
-        pads_extent = pads_hi - pads_lo if pads_hi >= pads_lo else 0.0
+        pads_extent = _extent(pads_lo, pads_hi)
         out[c, 0] = outer_extent - inner_extent
         out[c, 1] = past_extent - pads_extent
 
@@ -355,10 +361,10 @@ def _pad_fills(
             pz_lo, pz_hi = minimum(pz_lo, lz + away_pos), maximum(pz_hi, lz - away_pos)
             nx_lo, nx_hi = minimum(nx_lo, lx + away_neg), maximum(nx_hi, lx - away_neg)
             nz_lo, nz_hi = minimum(nz_lo, lz + away_neg), maximum(nz_hi, lz - away_neg)
-        depth_pos = px_hi - px_lo if px_hi >= px_lo else 0.0
-        depth_neg = nx_hi - nx_lo if nx_hi >= nx_lo else 0.0
-        breadth_pos = pz_hi - pz_lo if pz_hi >= pz_lo else 0.0
-        breadth_neg = nz_hi - nz_lo if nz_hi >= nz_lo else 0.0
+        depth_pos = _extent(px_lo, px_hi)
+        depth_neg = _extent(nx_lo, nx_hi)
+        breadth_pos = _extent(pz_lo, pz_hi)
+        breadth_neg = _extent(nz_lo, nz_hi)
         out[c, 0] = min(depth_pos, depth_neg) / pad
         out[c, 1] = min(breadth_pos, breadth_neg) / (2.0 * half_breadth)
 
