@@ -181,6 +181,33 @@ def test_low_objects_get_grasps_clear_of_the_table(scene) -> None:
     assert (heights > 0.004).all() and (heights < top).all()
 
 
+def test_a_short_box_on_a_box_is_grasped_shallower_and_only_it() -> None:
+    """A 2.6 cm box on a 7 cm one (told apart by colour): at the full contact depth the
+    fingertips would reach into the base, so the top has no grasp; the shallow retry
+    (``sample.shallow_contact_depth``) gives it grasps at that depth, clear of the base,
+    and leaves the base's own grasps as they were."""
+    scene = synthetic.box_on_box(
+        lower=(0.045, 0.07, 0.07), upper=(0.04, 0.045, 0.026), offset_xy=(0.0, 0.0), yaw_upper=0.2
+    )
+    rendered = synthetic.render_point_cloud(scene)
+    rgb = np.where((rendered.labels == 1)[:, None], [30, 30, 200], [200, 30, 30]).astype(np.uint8)
+    off = plan(rendered.points_world, _with_camera(rendered, sample=SampleParams(shallow_contact_depth=0.0)), rgb=rgb)
+    on = plan(rendered.points_world, _with_camera(rendered), rgb=rgb)
+    assert len(off.objects) == len(on.objects) == 2
+    top_off, top_on = (max(result.objects, key=lambda o: o.top_height) for result in (off, on))
+    assert top_off.decline_code == "NO_CANDIDATE"
+    shallow = on.grasps[on.grasps.object_ids == top_on.id]
+    assert len(shallow) >= 1 and top_on.decline_code == "NOT_DECLINED"
+    np.testing.assert_allclose(shallow.depths, SampleParams().shallow_contact_depth)
+    assert (shallow.positions[:, 2] > 0.07).all()  # the fingertips stop above the base's top face
+    base_off, base_on = (
+        result.grasps[result.grasps.object_ids != top.id] for result, top in ((off, top_off), (on, top_on))
+    )
+    np.testing.assert_array_equal(base_off.array, base_on.array)
+    with pytest.raises(InvalidArgument, match="sample.shallow_contact_depth"):
+        SampleParams(shallow_contact_depth=-0.01).validate()
+
+
 def test_level_partners_add_grasps_from_above_on_a_rounded_object() -> None:
     """A seed on a sphere's flank pairs deepest-in-cone with a point below the far side,
     so its closing line tilts; its most level partner (``level_orientations``) adds frames

@@ -187,6 +187,10 @@ class SampleParams:
     approach_axis: tuple[float, float, float] | None = None  # cloud frame, any length > 0
     reachable_box: Workspace | None = None
     contact_depth: float = 0.02  # contacts this far behind the fingertips (mid-pad on Baxter)
+    # an object with no collision-free grasp at contact_depth is sampled again with its
+    # contacts this far behind the fingertips (0 = off): a short object resting on another,
+    # whose support the fingertips would reach at the full depth (see the sampling module)
+    shallow_contact_depth: float = 0.009
     width_margin: float = 0.006  # opening beyond the object's extent (3 mm a side)
     complete_hidden_sides: bool = True  # infer unseen side walls (service.pipeline.completion)
     # share of each object's seed draw placed where the grasp-proposal network (GraphGrasp)
@@ -211,6 +215,7 @@ class SampleParams:
         if self.reachable_box is not None:
             self.reachable_box.validate("sample.reachable_box")
         _check_range("sample.contact_depth", self.contact_depth, 0.0, 0.2)
+        _check_range("sample.shallow_contact_depth", self.shallow_contact_depth, 0.0, 0.2)
         _check_range("sample.width_margin", self.width_margin, 0.0, 0.1)
         _check_range("sample.proposal_weight", self.proposal_weight, 0.0, 1.0)
         if self.candidates not in CANDIDATE_SOURCES:

@@ -33,6 +33,14 @@ For each object:
    line moves up instead, so the pads still hold MIN_DEPTH of the object). The object's points between the
    pads set the opening (extent + ``width_margin``, within the gripper's
    range) and the gripper is centred on them along y.
+4b. Shallow retry: an object none of whose frames clears step 5 at ``contact_depth``
+   is tried again from the same seeds with the contacts ``shallow_contact_depth``
+   behind the fingertips. A short object resting on another (a 3 cm box or a pyramid
+   on a box) has no grasp at the full depth, whose fingertips reach into its support;
+   its only grasps are shallower. The retry runs only for objects that need it, so
+   every other object keeps the deeper grasps, which hold better where both exist.
+   Executed on such tops in the simulated cell, the shallower grasps held where the
+   deep ones could not be placed (``client/sim/README.md``, *Stacked scenes*).
 5. Collision: the finger and palm boxes (``GripperGeometry.collision_boxes``)
    swept as the hand comes in, fully open, from ``APPROACH_DISTANCE`` back along
    the approach (a real hand's pre-grasp; the simulated cell's), against every
@@ -60,7 +68,7 @@ reported on that line (where the jaws push).
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from functools import partial
 
 import numba
@@ -442,9 +450,17 @@ def grasps_from_seeds(
     reach: ReachLimit,
 ) -> ObjectGrasps:
     """The collision-free candidates on one object inside ``reach``: ``frames_from_seeds``
-    through ``place_and_check_candidates``, then the reachable box (step 6)."""
+    through ``place_and_check_candidates``, then the reachable box (step 6); when none
+    clears at ``params.contact_depth``, the same seeds again at ``shallow_contact_depth``
+    (step 4b)."""
     frames = frames_from_seeds(obj, seeds, gripper, params, mu_max, reach)
-    return grasps_from_frames(obj, frames, obstacles, obstacle_labels, gripper, params, reach)
+    found = grasps_from_frames(obj, frames, obstacles, obstacle_labels, gripper, params, reach)
+    shallow = params.shallow_contact_depth
+    if len(found.grasps) or found.out_of_reach is not None or not 0.0 < shallow < params.contact_depth:
+        return found
+    shallow_params = replace(params, contact_depth=shallow)
+    frames = frames_from_seeds(obj, seeds, gripper, shallow_params, mu_max, reach)
+    return grasps_from_frames(obj, frames, obstacles, obstacle_labels, gripper, shallow_params, reach)
 
 
 @dataclass(frozen=True)

@@ -176,7 +176,7 @@ class SegmentationOptions(_message.Message):
     def __init__(self, method: _Optional[str] = ..., plane_distance: _Optional[float] = ..., plane_iterations: _Optional[int] = ..., min_height: _Optional[float] = ..., patch_size: _Optional[float] = ..., normal_radius: _Optional[float] = ..., concavity_tolerance_deg: _Optional[float] = ..., adjacency_distance: _Optional[float] = ..., dbscan_eps: _Optional[float] = ..., dbscan_min_points: _Optional[int] = ..., min_points: _Optional[int] = ..., max_mean_height: _Optional[float] = ..., step_tolerance: _Optional[float] = ..., color_distance: _Optional[float] = ..., merge_concave_depth: _Optional[float] = ..., body_depth: _Optional[float] = ...) -> None: ...
 
 class SamplingOptions(_message.Message):
-    __slots__ = ("seeds_per_object", "orientations", "max_approach_angle_deg", "contact_depth", "width_margin", "complete_hidden_sides", "level_orientations", "approach_axis", "reachable_box", "proposal_weight", "candidates")
+    __slots__ = ("seeds_per_object", "orientations", "max_approach_angle_deg", "contact_depth", "width_margin", "complete_hidden_sides", "level_orientations", "approach_axis", "reachable_box", "proposal_weight", "candidates", "shallow_contact_depth")
     SEEDS_PER_OBJECT_FIELD_NUMBER: _ClassVar[int]
     ORIENTATIONS_FIELD_NUMBER: _ClassVar[int]
     MAX_APPROACH_ANGLE_DEG_FIELD_NUMBER: _ClassVar[int]
@@ -188,6 +188,7 @@ class SamplingOptions(_message.Message):
     REACHABLE_BOX_FIELD_NUMBER: _ClassVar[int]
     PROPOSAL_WEIGHT_FIELD_NUMBER: _ClassVar[int]
     CANDIDATES_FIELD_NUMBER: _ClassVar[int]
+    SHALLOW_CONTACT_DEPTH_FIELD_NUMBER: _ClassVar[int]
     seeds_per_object: int
     orientations: int
     max_approach_angle_deg: float
@@ -199,7 +200,8 @@ class SamplingOptions(_message.Message):
     reachable_box: Workspace
     proposal_weight: float
     candidates: str
-    def __init__(self, seeds_per_object: _Optional[int] = ..., orientations: _Optional[int] = ..., max_approach_angle_deg: _Optional[float] = ..., contact_depth: _Optional[float] = ..., width_margin: _Optional[float] = ..., complete_hidden_sides: _Optional[bool] = ..., level_orientations: _Optional[int] = ..., approach_axis: _Optional[_Union[Vec3, _Mapping]] = ..., reachable_box: _Optional[_Union[Workspace, _Mapping]] = ..., proposal_weight: _Optional[float] = ..., candidates: _Optional[str] = ...) -> None: ...
+    shallow_contact_depth: float
+    def __init__(self, seeds_per_object: _Optional[int] = ..., orientations: _Optional[int] = ..., max_approach_angle_deg: _Optional[float] = ..., contact_depth: _Optional[float] = ..., width_margin: _Optional[float] = ..., complete_hidden_sides: _Optional[bool] = ..., level_orientations: _Optional[int] = ..., approach_axis: _Optional[_Union[Vec3, _Mapping]] = ..., reachable_box: _Optional[_Union[Workspace, _Mapping]] = ..., proposal_weight: _Optional[float] = ..., candidates: _Optional[str] = ..., shallow_contact_depth: _Optional[float] = ...) -> None: ...
 
 class ScoringOptions(_message.Message):
     __slots__ = ("flatness_neighbors", "nms_distance", "nms_angle_deg")

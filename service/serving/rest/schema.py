@@ -239,6 +239,10 @@ class SamplingOptions(_Request):
         'with every grasp outside the cone or the box gets decline_code "OUT_OF_REACH"',
     )
     contact_depth: float | None = _sampling("contact_depth")
+    shallow_contact_depth: float | None = _sampling(
+        "shallow_contact_depth",
+        "an object with no collision-free grasp at contact_depth is sampled again this shallow (0 = off)",
+    )
     width_margin: float | None = _sampling("width_margin")
     complete_hidden_sides: bool | None = _sampling("complete_hidden_sides", "infer unseen side walls before sampling")
     proposal_weight: float | None = _sampling(
