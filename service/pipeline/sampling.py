@@ -33,12 +33,14 @@ For each object:
    line moves up instead, so the pads still hold MIN_DEPTH of the object). The object's points between the
    pads set the opening (extent + ``width_margin``, within the gripper's
    range) and the gripper is centred on them along y.
-4b. Shallow retry: an object none of whose frames clears step 5 at ``contact_depth``
-   is tried again from the same seeds with the contacts ``shallow_contact_depth``
-   behind the fingertips. A short object resting on another (a 3 cm box or a pyramid
-   on a box) has no grasp at the full depth, whose fingertips reach into its support;
-   its only grasps are shallower. The retry runs only for objects that need it, so
-   every other object keeps the deeper grasps, which hold better where both exist.
+4b. Shallow retry: an object that rests on another (its lowest point, hidden sides
+   completed, ``RESTS_ON_OBJECT`` above the table) and none of whose frames clears
+   step 5 at ``contact_depth`` is tried again from the same seeds with the contacts
+   ``shallow_contact_depth`` behind the fingertips. A short object on another (a 3 cm
+   box or a pyramid on a box) has no grasp at the full depth, whose fingertips reach
+   into its support; its only grasps are shallower. The table needs no retry: step 4
+   keeps the fingertips off its plane. The retry runs only for objects that need it,
+   so every other object keeps the deeper grasps, which hold better where both exist.
    Executed on such tops in the simulated cell, the shallower grasps held where the
    deep ones could not be placed (``client/sim/README.md``, *Stacked scenes*).
 5. Collision: the finger and palm boxes (``GripperGeometry.collision_boxes``)
@@ -87,6 +89,9 @@ from service.pipeline.objects import ObjectCloud
 TABLE_CLEARANCE = 0.002  # m between the lowest gripper corner and the table plane
 MIN_DEPTH = 0.005  # m: shallower contacts sit on the very edge of the pads
 MAX_RAISE = 0.015  # m the contact line may move up from the sampled pair to clear the table
+# m: an object whose lowest point (hidden sides completed) is this far above the table
+# rests on another object, and only such an object gets the shallow retry (step 4b)
+RESTS_ON_OBJECT = 0.01
 CONTACT_TUBE_RADIUS = 0.006  # m about the closing line, ~1 voxel
 
 
@@ -458,6 +463,8 @@ def grasps_from_seeds(
     shallow = params.shallow_contact_depth
     if len(found.grasps) or found.out_of_reach is not None or not 0.0 < shallow < params.contact_depth:
         return found
+    if len(obj.points) == 0 or float(obj.points[:, 2].min()) < RESTS_ON_OBJECT:
+        return found  # on the table, whose plane step 4 already keeps the fingertips off
     shallow_params = replace(params, contact_depth=shallow)
     frames = frames_from_seeds(obj, seeds, gripper, shallow_params, mu_max, reach)
     return grasps_from_frames(obj, frames, obstacles, obstacle_labels, gripper, shallow_params, reach)
