@@ -5,6 +5,7 @@ the shipped relation network; and the same plan in-process without it."""
 from __future__ import annotations
 
 import argparse
+import json
 
 import numpy as np
 import pytest
@@ -12,12 +13,13 @@ from scipy.spatial.transform import Rotation
 
 # The sim extra is part of `make test`: without PyBullet these fail, as tests/test_sim.py does.
 from client.graspd_client import pose_from_transform
+from client.sim import stack_tops
 from client.sim.assets import ObjectSpec
 from client.sim.benchmark import objects_in_round, parse_objects_per_scene
 from client.sim.planners import PlannedGrasp, choose_grasp, first_point_per_voxel, holding_up
 from client.sim.relations_truth import body_tilt, scene_relations
 from client.sim.simulation import BaxterCell, CellConfig
-from service.core.params import PlanOptions
+from service.core.params import PlanOptions, SampleParams
 from service.core.transform import Transform
 from service.pipeline.run import plan
 from service.runtime.model_slots import LoadedModels
@@ -224,3 +226,22 @@ def test_objects_per_scene_range_is_drawn_per_round():
     assert set(counts) == {5, 6, 7, 8}
     assert counts == [objects_in_round((5, 8), 0, r) for r in range(40)]  # the same for every planner
     assert objects_in_round((6, 6), 0, 3) == 6
+
+
+def test_the_stack_tops_trials_execute_each_tops_grasps(tmp_path) -> None:
+    """``client.sim.stack_tops`` end to end on three scenes: a plan per view, the top's
+    grasps executed from one saved state, the summary's counts adding up."""
+    assert stack_tops.main(["--scenes", "3", "--grasps", "2", "--out", str(tmp_path)]) == 0
+    report = json.loads((tmp_path / "stack_tops.json").read_text())
+    scenes, summary = report["scenes"], {row["kind"]: row for row in report["summary"]}
+    assert len(scenes) == 3 and summary["all"]["scenes"] == 3
+    assert sum(summary[kind]["scenes"] for kind in stack_tops.KINDS) == 3
+    for scene in scenes:
+        assert scene["kind"] in stack_tops.KINDS and len(scene["trials"]) <= 2
+        for trial in scene["trials"]:
+            assert trial["outcome"] in {"success", "slipped", "collision"}
+            assert 0.0 <= trial["p_success"] <= 1.0 and 0.0 < trial["depth_m"] <= SampleParams().contact_depth + 1e-9
+    tried = [s for s in scenes if s["trials"]]
+    assert summary["all"]["best_tried"] == len(tried)
+    assert summary["all"]["best_success"] == sum(s["trials"][0]["outcome"] == "success" for s in tried)
+    assert "| all | 3 |" in (tmp_path / "stack_tops.md").read_text()

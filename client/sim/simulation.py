@@ -211,6 +211,35 @@ def _has_display() -> bool:
     return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
 
 
+def stack_base_spec(rng: np.random.Generator, index: int) -> ObjectSpec:
+    """A stacked scene's base box ``procedural/stack_base_{index}``: 3.5-5 x 5-8 cm, 6-9 cm tall."""
+    dims = (rng.uniform(0.035, 0.05), rng.uniform(0.05, 0.08), rng.uniform(0.06, 0.09))
+    return ObjectSpec(
+        f"procedural/stack_base_{index}",
+        "box",
+        dims=tuple(float(d) for d in dims),
+        color=(*rng.uniform(0.2, 0.9, 3), 1.0),
+    )
+
+
+def stack_top_spec(rng: np.random.Generator, index: int) -> ObjectSpec:
+    """What a stacked scene puts on a base, ``procedural/stack_top_{index}``: a box 2.5-4.5 cm
+    tall, a cylinder or a square pyramid, each about as wide as a base's short side."""
+    kind = ("box", "cylinder", "pyramid")[int(rng.integers(3))]
+    color = (*rng.uniform(0.2, 0.9, 3), 1.0)
+    name = f"procedural/stack_top_{index}"
+    if kind == "box":
+        dims = (float(rng.uniform(0.03, 0.045)), float(rng.uniform(0.03, 0.05)), float(rng.uniform(0.025, 0.045)))
+        return ObjectSpec(name, "box", dims=dims, color=color)
+    if kind == "cylinder":
+        return ObjectSpec(
+            name, "cylinder", dims=(float(rng.uniform(0.015, 0.022)), float(rng.uniform(0.03, 0.05))), color=color
+        )
+    return ObjectSpec(
+        name, "pyramid", dims=(float(rng.uniform(0.035, 0.045)), float(rng.uniform(0.03, 0.05))), color=color
+    )
+
+
 class BaxterCell:
     def __init__(self, config: CellConfig = CellConfig(), objects: Sequence[ObjectSpec] | None = None) -> None:
         self.config = config
@@ -504,13 +533,8 @@ class BaxterCell:
         n_base = 2 if n <= 5 else 3
         bases: list[tuple[int, np.ndarray, float, float]] = []  # body, xy, height, yaw
         for i in range(n_base):
-            dims = (rng.uniform(0.035, 0.05), rng.uniform(0.05, 0.08), rng.uniform(0.06, 0.09))
-            spec = ObjectSpec(
-                f"procedural/stack_base_{i}",
-                "box",
-                dims=tuple(float(d) for d in dims),
-                color=(*rng.uniform(0.2, 0.9, 3), 1.0),
-            )
+            spec = stack_base_spec(rng, i)
+            dims = spec.dims
             yaw = float(rng.uniform(-0.4, 0.4))
             angle = 2 * np.pi * i / n_base + rng.uniform(-0.3, 0.3)
             xy = np.asarray(self.config.table_center_xy) + 0.07 * np.array([np.cos(angle), np.sin(angle)])
@@ -539,33 +563,7 @@ class BaxterCell:
         k = 0
         while remaining > 0:  # on top of the bases, in turn
             body, xy, height, yaw = bases[k % n_base]
-            kind = ("box", "cylinder", "pyramid")[int(rng.integers(3))]
-            color = (*rng.uniform(0.2, 0.9, 3), 1.0)
-            if kind == "box":
-                spec = ObjectSpec(
-                    f"procedural/stack_top_{k}",
-                    "box",
-                    dims=(
-                        float(rng.uniform(0.03, 0.045)),
-                        float(rng.uniform(0.03, 0.05)),
-                        float(rng.uniform(0.025, 0.045)),
-                    ),
-                    color=color,
-                )
-            elif kind == "cylinder":
-                spec = ObjectSpec(
-                    f"procedural/stack_top_{k}",
-                    "cylinder",
-                    dims=(float(rng.uniform(0.015, 0.022)), float(rng.uniform(0.03, 0.05))),
-                    color=color,
-                )
-            else:
-                spec = ObjectSpec(
-                    f"procedural/stack_top_{k}",
-                    "pyramid",
-                    dims=(float(rng.uniform(0.035, 0.045)), float(rng.uniform(0.03, 0.05))),
-                    color=color,
-                )
+            spec = stack_top_spec(rng, k)
             support_top = self.p.getAABB(body)[1][2]
             self.spawn(
                 spec,

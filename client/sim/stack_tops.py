@@ -1,0 +1,190 @@
+"""Grasp trials on one object resting on a base box: what the stacked scenes' tops need.
+
+    nice .venv/bin/python -m client.sim.stack_tops --scenes 120 --seed 2 --out bench-out/stack-tops
+
+Scene i (``default_rng([seed, i])``) is one base box of the stacked scenes
+(``simulation.stack_base_spec``) on the table and one of their tops
+(``simulation.stack_top_spec``: a box, a cylinder or a pyramid) on it, each its own
+colour, seen once by the cell's camera. The service plans in process on the view with
+its colours (the models ``graspd serve`` loads, ``--shallow-contact-depth`` as the
+request's ``sample.shallow_contact_depth``, no decline so every object's grasps come
+back), and the top's best ``--grasps`` grasps (the segment nearest the top body) are
+executed one by one from the same saved state with the floating gripper, as
+``graspd bench sim`` executes them. Per kind of top: scenes, tops with no grasp, the
+success of the top's best grasp (what a pick executes) with its 95% Wilson interval,
+and of all the grasps tried; per grasp its outcome, ``p_success``, approach z and
+contact depth. Writes ``OUT/stack_tops.json`` and ``OUT/stack_tops.md``.
+
+The tops' grasps are the part of a stack's order that the order cannot fix: when the
+top has no grasp or its grasp slips, the base under it can only be left or taken with
+the top still on it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from client.bench.common import load_server_models
+from client.sim.benchmark import wilson_ci95
+from client.sim.simulation import BaxterCell, CellConfig, stack_base_spec, stack_top_spec
+from service.core.params import DeclineParams, PlanOptions, SampleParams, ScoreParams
+from service.core.transform import Transform
+from service.pipeline.run import plan
+
+KINDS = ("box", "cylinder", "pyramid")
+
+
+def run_scene(cell: BaxterCell, models: Any, rng: np.random.Generator, shallow: float, grasps: int) -> dict[str, Any]:
+    """One base with one top on it: plan, then execute the top's best ``grasps`` grasps."""
+    cell.clear()
+    base_spec, top_spec = stack_base_spec(rng, 0), stack_top_spec(rng, 0)
+    xy = np.asarray(cell.config.table_center_xy) + rng.uniform(-0.03, 0.03, 2)
+    yaw = float(rng.uniform(-0.4, 0.4))
+    base = cell.spawn(
+        base_spec, [*xy, 0.3], Rotation.from_euler("z", yaw).as_quat(), bottom_z=cell.config.table_top_z + 0.001
+    )
+    support_top = cell.p.getAABB(base)[1][2]
+    top = cell.spawn(
+        top_spec,
+        [*(xy + rng.uniform(-0.005, 0.005, 2)), 0.4],
+        Rotation.from_euler("z", yaw + rng.uniform(-0.3, 0.3)).as_quat(),
+        bottom_z=support_top + 0.002,
+    )
+    cell.settle(2.0)
+    observation = cell.observe(rng)
+    lower, upper = cell.config.workspace
+    keep = np.all((observation.points >= lower) & (observation.points <= upper), axis=1)
+    options = PlanOptions(
+        camera_pose=observation.T_world_camera,
+        sample=SampleParams(shallow_contact_depth=shallow),
+        score=ScoreParams(grasps_per_object=grasps),
+        decline=DeclineParams(min_p_success=0.0),
+    )
+    rgb = observation.rgb[keep] if observation.rgb is not None else None  # the cell's camera always has colours
+    result = plan(observation.points[keep], options, models=models, rgb=rgb)
+    row: dict[str, Any] = {"kind": top_spec.kind, "dims_cm": [round(d * 100, 2) for d in top_spec.dims]}
+    row["segments"], row["trials"] = len(result.objects), []
+    if not result.objects:
+        return row
+    top_position = np.asarray(cell.p.getBasePositionAndOrientation(top)[0])
+    centroids = np.array([obj.centroid for obj in result.objects])
+    target = result.objects[int(np.argmin(np.linalg.norm(centroids - top_position, axis=1)))]
+    row["decline_code"] = target.decline_code
+    found = result.grasps[result.grasps.object_ids == target.id]
+    state = cell.p.saveState()
+    for i in range(len(found)):
+        outcome = cell.attempt(
+            Transform(Rotation.from_matrix(found.rotation_matrices[i]), found.positions[i]), target=top
+        )
+        row["trials"].append(
+            {
+                "outcome": outcome.outcome,
+                "p_success": round(float(found.p_success[i]), 3),
+                "approach_z": round(float(found.approaches[i][2]), 3),
+                "depth_m": round(float(found.depths[i]), 4),
+                "width_m": round(float(found.widths[i]), 4),
+            }
+        )
+        cell.p.restoreState(stateId=state)
+        cell.hand.park()
+    cell.p.removeState(state)
+    return row
+
+
+def summarise(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Per kind of top (and all): scenes, no grasp, best-grasp and all-grasp success."""
+    out = []
+    for kind in (*KINDS, "all"):
+        mine = [r for r in rows if kind in ("all", r["kind"])]
+        tried = [r for r in mine if r["trials"]]
+        first = sum(r["trials"][0]["outcome"] == "success" for r in tried)
+        every = [t["outcome"] == "success" for r in tried for t in r["trials"]]
+        shallow = [r for r in tried if r["trials"][0]["depth_m"] < SampleParams().contact_depth - 1e-9]
+        out.append(
+            {
+                "kind": kind,
+                "scenes": len(mine),
+                "no_grasp": len(mine) - len(tried),
+                "best_success": first,
+                "best_tried": len(tried),
+                "best_ci95": wilson_ci95(first, len(tried)),
+                "all_success": int(sum(every)),
+                "all_tried": len(every),
+                "best_shallow": len(shallow),
+                "best_shallow_success": sum(r["trials"][0]["outcome"] == "success" for r in shallow),
+            }
+        )
+    return out
+
+
+def markdown(summary: list[dict[str, Any]], settings: dict[str, Any]) -> str:
+    lines = [
+        f"## Grasps on a top resting on a base box: {settings['scenes']} scenes, seed {settings['seed']}, "
+        f"shallow_contact_depth {settings['shallow_contact_depth']} m",
+        "",
+        "| top | scenes | no grasp | best grasp held [95% CI] | of them shallow: held | every grasp tried held |",
+        "|---|---:|---:|---|---:|---:|",
+    ]
+    for s in summary:
+        low, high = s["best_ci95"]
+        held = "-"
+        if s["best_tried"]:
+            held = f"{100 * s['best_success'] / s['best_tried']:.1f}% ({s['best_success']}/{s['best_tried']}) "
+            held += f"[{100 * low:.1f}, {100 * high:.1f}]"
+        lines.append(
+            f"| {s['kind']} | {s['scenes']} | {s['no_grasp']} | {held} | "
+            f"{s['best_shallow_success']}/{s['best_shallow']} | "
+            f"{s['all_success']}/{s['all_tried']} |"
+        )
+    lines += ["", f"Machine: {settings['machine']}", ""]
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--scenes", type=int, default=120)
+    parser.add_argument("--seed", type=int, default=2)
+    parser.add_argument(
+        "--grasps", type=int, default=6, help="the top's best grasps to execute, each from the same state"
+    )
+    parser.add_argument(
+        "--shallow-contact-depth", type=float, default=SampleParams().shallow_contact_depth, help="0 = no shallow retry"
+    )
+    parser.add_argument("--out", type=Path, default=Path("bench-out/stack-tops"))
+    args = parser.parse_args(argv)
+    models = load_server_models()
+    rows = []
+    with BaxterCell(CellConfig()) as cell:
+        for i in range(args.scenes):
+            rows.append(
+                run_scene(cell, models, np.random.default_rng([args.seed, i]), args.shallow_contact_depth, args.grasps)
+            )
+    settings = {
+        "scenes": args.scenes,
+        "seed": args.seed,
+        "grasps": args.grasps,
+        "shallow_contact_depth": args.shallow_contact_depth,
+        "machine": f"{platform.machine()} cpus={len(os.sched_getaffinity(0))}",
+    }
+    summary = summarise(rows)
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / "stack_tops.json").write_text(
+        json.dumps({"settings": settings, "summary": summary, "scenes": rows}, indent=1)
+    )
+    text = markdown(summary, settings)
+    (args.out / "stack_tops.md").write_text(text)
+    sys.stdout.write(text)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
