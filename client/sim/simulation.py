@@ -56,7 +56,7 @@ from pybullet_utils import bullet_client
 from scipy.spatial.transform import Rotation
 
 from client.sim import assets, gui
-from client.sim.assets import ObjectSpec, T_gripperbase_grasp
+from client.sim.assets import ObjectKind, ObjectSpec, T_gripperbase_grasp
 from client.sim.camera import D415Camera, Frame
 from client.sim.kinematics import ARM_JOINTS, ARMS, Arm, ArmKinematics, IKSolution, PoseError, pose_error
 from service.core.transform import Transform
@@ -222,22 +222,21 @@ def stack_base_spec(rng: np.random.Generator, index: int) -> ObjectSpec:
     )
 
 
+STACK_TOP_KINDS: tuple[ObjectKind, ...] = ("box", "cylinder", "pyramid")
+
+
 def stack_top_spec(rng: np.random.Generator, index: int) -> ObjectSpec:
     """What a stacked scene puts on a base, ``procedural/stack_top_{index}``: a box 2.5-4.5 cm
     tall, a cylinder or a square pyramid, each about as wide as a base's short side."""
-    kind = ("box", "cylinder", "pyramid")[int(rng.integers(3))]
+    kind = STACK_TOP_KINDS[int(rng.integers(3))]
     color = (*rng.uniform(0.2, 0.9, 3), 1.0)
-    name = f"procedural/stack_top_{index}"
-    if kind == "box":
-        dims = (float(rng.uniform(0.03, 0.045)), float(rng.uniform(0.03, 0.05)), float(rng.uniform(0.025, 0.045)))
-        return ObjectSpec(name, "box", dims=dims, color=color)
-    if kind == "cylinder":
-        return ObjectSpec(
-            name, "cylinder", dims=(float(rng.uniform(0.015, 0.022)), float(rng.uniform(0.03, 0.05))), color=color
-        )
-    return ObjectSpec(
-        name, "pyramid", dims=(float(rng.uniform(0.035, 0.045)), float(rng.uniform(0.03, 0.05))), color=color
-    )
+    ranges = {
+        "box": ((0.03, 0.045), (0.03, 0.05), (0.025, 0.045)),  # x, y, height
+        "cylinder": ((0.015, 0.022), (0.03, 0.05)),  # radius, height
+        "pyramid": ((0.035, 0.045), (0.03, 0.05)),  # base side, height
+    }[kind]
+    dims = tuple(float(rng.uniform(low, high)) for low, high in ranges)
+    return ObjectSpec(f"procedural/stack_top_{index}", kind, dims=dims, color=color)
 
 
 class BaxterCell:
@@ -563,16 +562,20 @@ class BaxterCell:
         k = 0
         while remaining > 0:  # on top of the bases, in turn
             body, xy, height, yaw = bases[k % n_base]
-            spec = stack_top_spec(rng, k)
-            support_top = self.p.getAABB(body)[1][2]
-            self.spawn(
-                spec,
-                [*(xy + rng.uniform(-0.005, 0.005, 2)), 0.4],
-                Rotation.from_euler("z", yaw + rng.uniform(-0.3, 0.3)).as_quat(),
-                bottom_z=support_top + 0.002,
-            )
+            self.place_on(stack_top_spec(rng, k), body, xy, yaw, rng)
             remaining -= 1
             k += 1
+
+    def place_on(self, spec: ObjectSpec, support: int, xy: np.ndarray, yaw: float, rng: np.random.Generator) -> int:
+        """Spawn ``spec`` resting on the body ``support``, within 5 mm of ``xy`` and 0.3 rad
+        of ``yaw``: a stacked scene's top on its base."""
+        support_top = self.p.getAABB(support)[1][2]
+        return self.spawn(
+            spec,
+            [*(xy + rng.uniform(-0.005, 0.005, 2)), 0.4],
+            Rotation.from_euler("z", yaw + rng.uniform(-0.3, 0.3)).as_quat(),
+            bottom_z=support_top + 0.002,
+        )
 
     # ------------------------------------------------------------------ perception
 
@@ -641,6 +644,21 @@ class BaxterCell:
         outcome = self._lift_and_judge(T_world_grasp, target, None, start_steps, None)
         outcome.target_moved_m, outcome.positions_at_close = _moved(at_close, target, start_position), at_close
         return outcome
+
+    def attempt_each(self, T_world_grasps: Sequence[Transform], targets: Sequence[int | None]) -> list[GraspOutcome]:
+        """``attempt`` each grasp on its target from the scene as it is now, which is
+        restored (and the hand parked) after each: executed trials of several grasps on
+        one scene, each from the same start."""
+        state = self.p.saveState()
+        outcomes = []
+        try:
+            for T_world_grasp, target in zip(T_world_grasps, targets, strict=True):
+                outcomes.append(self.attempt(T_world_grasp, target=target))
+                self.p.restoreState(stateId=state)
+                self.hand.park()
+        finally:
+            self.p.removeState(state)
+        return outcomes
 
     def _position(self, body: int | None) -> np.ndarray | None:
         return np.asarray(self.p.getBasePositionAndOrientation(body)[0]) if body is not None else None

@@ -35,12 +35,13 @@ from scipy.spatial.transform import Rotation
 
 from client.bench.common import load_server_models
 from client.sim.benchmark import wilson_ci95
-from client.sim.simulation import BaxterCell, CellConfig, stack_base_spec, stack_top_spec
+from client.sim.simulation import STACK_TOP_KINDS, BaxterCell, CellConfig, stack_base_spec, stack_top_spec
+from service.core.arrays import in_box
 from service.core.params import DeclineParams, PlanOptions, SampleParams, ScoreParams
 from service.core.transform import Transform
 from service.pipeline.run import plan
 
-KINDS = ("box", "cylinder", "pyramid")
+KINDS = STACK_TOP_KINDS
 
 
 def run_scene(cell: BaxterCell, models: Any, rng: np.random.Generator, shallow: float, grasps: int) -> dict[str, Any]:
@@ -52,17 +53,10 @@ def run_scene(cell: BaxterCell, models: Any, rng: np.random.Generator, shallow: 
     base = cell.spawn(
         base_spec, [*xy, 0.3], Rotation.from_euler("z", yaw).as_quat(), bottom_z=cell.config.table_top_z + 0.001
     )
-    support_top = cell.p.getAABB(base)[1][2]
-    top = cell.spawn(
-        top_spec,
-        [*(xy + rng.uniform(-0.005, 0.005, 2)), 0.4],
-        Rotation.from_euler("z", yaw + rng.uniform(-0.3, 0.3)).as_quat(),
-        bottom_z=support_top + 0.002,
-    )
+    top = cell.place_on(top_spec, base, xy, yaw, rng)
     cell.settle(2.0)
     observation = cell.observe(rng)
-    lower, upper = cell.config.workspace
-    keep = np.all((observation.points >= lower) & (observation.points <= upper), axis=1)
+    keep = in_box(observation.points, *cell.config.workspace)
     options = PlanOptions(
         camera_pose=observation.T_world_camera,
         sample=SampleParams(shallow_contact_depth=shallow),
@@ -80,11 +74,8 @@ def run_scene(cell: BaxterCell, models: Any, rng: np.random.Generator, shallow: 
     target = result.objects[int(np.argmin(np.linalg.norm(centroids - top_position, axis=1)))]
     row["decline_code"] = target.decline_code
     found = result.grasps[result.grasps.object_ids == target.id]
-    state = cell.p.saveState()
-    for i in range(len(found)):
-        outcome = cell.attempt(
-            Transform(Rotation.from_matrix(found.rotation_matrices[i]), found.positions[i]), target=top
-        )
+    poses = [Transform(Rotation.from_matrix(found.rotation_matrices[i]), found.positions[i]) for i in range(len(found))]
+    for i, outcome in enumerate(cell.attempt_each(poses, [top] * len(found))):
         row["trials"].append(
             {
                 "outcome": outcome.outcome,
@@ -94,9 +85,6 @@ def run_scene(cell: BaxterCell, models: Any, rng: np.random.Generator, shallow: 
                 "width_m": round(float(found.widths[i]), 4),
             }
         )
-        cell.p.restoreState(stateId=state)
-        cell.hand.park()
-    cell.p.removeState(state)
     return row
 
 

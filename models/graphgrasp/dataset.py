@@ -452,14 +452,16 @@ def scene_labels(
     outcome = np.zeros(len(rows), np.int64)
     T_world_table = T_table_world.inverse()
     world = scored[rows].transformed(T_world_table.rotation.as_matrix(), T_world_table.translation)
-    state = cell.p.saveState()
-    for i in range(len(rows)):
-        T_world_grasp = Transform(Rotation.from_matrix(world.rotation_matrices[i]), world.positions[i])
-        planned = PlannedGrasp(T_world_grasp, float(world.widths[i]), float(world.scores[i]), 0, 0, 0)
-        outcome[i] = outcome_index(cell.attempt(T_world_grasp, target_body(observation, planned, cell.object_bodies())))
-        cell.p.restoreState(stateId=state)
-        cell.hand.park()
-    cell.p.removeState(state)
+    grasps = [Transform(Rotation.from_matrix(world.rotation_matrices[i]), world.positions[i]) for i in range(len(rows))]
+    object_bodies = cell.object_bodies()
+    targets = [
+        target_body(
+            observation, PlannedGrasp(T, float(world.widths[i]), float(world.scores[i]), 0, 0, 0), object_bodies
+        )
+        for i, T in enumerate(grasps)
+    ]
+    for i, result in enumerate(cell.attempt_each(grasps, targets)):
+        outcome[i] = outcome_index(result)
 
     executed = np.zeros(len(scored), bool)
     success = np.zeros(len(scored), bool)

@@ -200,19 +200,14 @@ def _view_trials(
     T_cloud_table = scene.T_table_cloud.inverse()
     world = trials.transformed(T_cloud_table.rotation.as_matrix(), T_cloud_table.translation)
     outcome = np.zeros(len(rows), np.int64)
-    state = cell.p.saveState()
-    for i in range(len(rows)):
-        T_world_grasp = Transform(Rotation.from_matrix(world.rotation_matrices[i]), world.positions[i])
-        result = cell.attempt(T_world_grasp, target=body)
+    grasps = [Transform(Rotation.from_matrix(world.rotation_matrices[i]), world.positions[i]) for i in range(len(rows))]
+    for i, result in enumerate(cell.attempt_each(grasps, [body] * len(rows))):
         if result.outcome == "collision":
             outcome[i] = OUTCOMES.index("collision")
         elif result.success:
             outcome[i] = OUTCOMES.index("success")
         else:
             outcome[i] = OUTCOMES.index("slip" if result.closed_on else "miss")
-        cell.p.restoreState(stateId=state)
-        cell.hand.park()
-    cell.p.removeState(state)
 
     # The second label: the paper's mu-class on the full mesh, where the object lies (table frame).
     vertices, triangles, watertight = mesh

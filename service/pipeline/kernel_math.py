@@ -34,50 +34,46 @@ from numba import types
 from numba.core.extending import intrinsic
 
 
-def _two_double_intrinsic(name: str) -> Any:
-    @intrinsic
-    def call(typingctx: Any, a: Any, b: Any) -> Any:
-        if a != types.float64 or b != types.float64:
-            return None  # no match: numba reports the argument types
-        signature = types.float64(types.float64, types.float64)
+def _lowered(name: str, *args: Any) -> Any:
+    """The typing answer for LLVM's intrinsic ``name`` on ``args``: (signature, codegen)
+    for doubles (a double comes back), None for any other types (numba then reports them)."""
+    if any(a != types.float64 for a in args):
+        return None
 
-        def codegen(context: Any, builder: Any, sig: Any, args: Any) -> Any:
-            double = ir.DoubleType()
-            fn = builder.module.declare_intrinsic(name, [double], ir.FunctionType(double, [double, double]))
-            return builder.call(fn, args)
+    def codegen(context: Any, builder: Any, sig: Any, values: Any) -> Any:
+        double = ir.DoubleType()
+        fn = builder.module.declare_intrinsic(name, [double], ir.FunctionType(double, [double] * len(args)))
+        return builder.call(fn, values)
 
-        return signature, codegen
+    return types.float64(*args), codegen
 
-    return call
+
+@intrinsic
+def _minnum(typingctx: Any, a: Any, b: Any) -> Any:
+    return _lowered("llvm.minnum", a, b)
+
+
+@intrinsic
+def _maxnum(typingctx: Any, a: Any, b: Any) -> Any:
+    return _lowered("llvm.maxnum", a, b)
+
+
+@intrinsic
+def _fma(typingctx: Any, a: Any, b: Any, c: Any) -> Any:
+    return _lowered("llvm.fma", a, b, c)
+
+
+# Typed Any: what a kernel calls takes the doubles alone, not the typing context that
+# the functions above are written with.
+minimum: Any = _minnum
+maximum: Any = _maxnum
+fused_multiply_add: Any = _fma
 
 
 # A finite stand-in for infinity in running extremes that a 0/1 factor pushes a point
 # out of (``x + (1 - inside) * FAR``): fastmath code may assume no infinities, and
 # 0 * inf would be NaN.
 FAR = 1e9
-
-minimum = _two_double_intrinsic("llvm.minnum")
-maximum = _two_double_intrinsic("llvm.maxnum")
-
-
-def _fma_intrinsic() -> Any:
-    @intrinsic
-    def call(typingctx: Any, a: Any, b: Any, c: Any) -> Any:
-        if not all(x == types.float64 for x in (a, b, c)):
-            return None
-        signature = types.float64(types.float64, types.float64, types.float64)
-
-        def codegen(context: Any, builder: Any, sig: Any, args: Any) -> Any:
-            double = ir.DoubleType()
-            fn = builder.module.declare_intrinsic("llvm.fma", [double], ir.FunctionType(double, [double] * 3))
-            return builder.call(fn, args)
-
-        return signature, codegen
-
-    return call
-
-
-fused_multiply_add = _fma_intrinsic()
 
 
 @numba.njit(cache=True, nogil=True, inline="always")

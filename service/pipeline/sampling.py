@@ -70,7 +70,7 @@ reported on that line (where the jaws push).
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from functools import partial
 
 import numba
@@ -322,12 +322,15 @@ def candidate_frames(
     the frames ``place_and_check_candidates`` then opens, centres and checks. ``reach``
     defaults to ``params``' limit with the cloud taken as the table frame."""
     reach = reach if reach is not None else ReachLimit.from_params(params)
-    return frames_from_seeds(obj, draw_seeds(obj, params, rng), gripper, params, mu_max, reach).frames
+    axes = pair_axes(obj, draw_seeds(obj, params, rng), gripper, params, mu_max, reach)
+    if axes is None:
+        return _no_frames()
+    return frames_at(*axes, gripper, params.contact_depth, reach).frames
 
 
 @dataclass(frozen=True)
 class CandidateFrames:
-    """``frames_from_seeds``' result: the frames, and how many the approach cone dropped."""
+    """``frames_at``'s result: the frames, and how many the approach cone dropped."""
 
     origins: np.ndarray  # (C, 3)
     rotations: np.ndarray  # (C, 3, 3)
@@ -339,22 +342,23 @@ class CandidateFrames:
         return self.origins, self.rotations, self.depths
 
 
-def frames_from_seeds(
+def pair_axes(
     obj: ObjectCloud,
     seeds: np.ndarray,
     gripper: GripperGeometry,
     params: SampleParams,
     mu_max: float,
     reach: ReachLimit,
-) -> CandidateFrames:
-    """``candidate_frames`` from seeds already drawn (``draw_seeds``)."""
+) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """Steps 2-3 for seeds already drawn: (approach (C, 3), closing (C, 3), contact-line
+    midpoints (C, 3)), which ``frames_at`` places at a depth; None where no seed has a pair."""
     points, normals = obj.points, obj.normals
     if len(seeds) == 0:
-        return CandidateFrames(*_no_frames())
+        return None
     partner, level_partner, has_pair = antipodal_pairs(points, normals, seeds, gripper, params, mu_max)
     seeds, partner, level_partner = seeds[has_pair], partner[has_pair], level_partner[has_pair]
     if len(seeds) == 0:
-        return CandidateFrames(*_no_frames())
+        return None
     x_axis, y_axis, middle_c = _pair_frames(points[seeds], points[partner], params.orientations, reach.sweep_axis)
     if params.level_orientations > 0:
         other = level_partner != partner
@@ -367,7 +371,7 @@ def frames_from_seeds(
         )
         x_axis, y_axis = np.vstack([x_axis, x_level]), np.vstack([y_axis, y_level])
         middle_c = np.vstack([middle_c, middle_level])
-    return frames_at(x_axis, y_axis, middle_c, gripper, params.contact_depth, reach)
+    return x_axis, y_axis, middle_c
 
 
 def frames_at(
@@ -454,20 +458,23 @@ def grasps_from_seeds(
     mu_max: float,
     reach: ReachLimit,
 ) -> ObjectGrasps:
-    """The collision-free candidates on one object inside ``reach``: ``frames_from_seeds``
-    through ``place_and_check_candidates``, then the reachable box (step 6); when none
-    clears at ``params.contact_depth``, the same seeds again at ``shallow_contact_depth``
-    (step 4b)."""
-    frames = frames_from_seeds(obj, seeds, gripper, params, mu_max, reach)
+    """The collision-free candidates on one object inside ``reach``: the seeds' pairs
+    (``pair_axes``) placed by ``frames_at``, through ``place_and_check_candidates``, then
+    the reachable box (step 6); when none clears at ``params.contact_depth``, the same
+    pairs placed again at ``shallow_contact_depth`` (step 4b)."""
+    axes = pair_axes(obj, seeds, gripper, params, mu_max, reach)
+    if axes is None:
+        return ObjectGrasps(GraspBatch())  # no seed with a pair: no frame, none out of reach
+    frames = frames_at(*axes, gripper, params.contact_depth, reach)
     found = grasps_from_frames(obj, frames, obstacles, obstacle_labels, gripper, params, reach)
     shallow = params.shallow_contact_depth
     if len(found.grasps) or found.out_of_reach is not None or not 0.0 < shallow < params.contact_depth:
         return found
-    if len(obj.points) == 0 or float(obj.points[:, 2].min()) < RESTS_ON_OBJECT:
+    if float(obj.points[:, 2].min()) < RESTS_ON_OBJECT:
         return found  # on the table, whose plane step 4 already keeps the fingertips off
-    shallow_params = replace(params, contact_depth=shallow)
-    frames = frames_from_seeds(obj, seeds, gripper, shallow_params, mu_max, reach)
-    return grasps_from_frames(obj, frames, obstacles, obstacle_labels, gripper, shallow_params, reach)
+    # the same pairs and approaches, placed shallower: only the depth of step 4 changes
+    frames = frames_at(*axes, gripper, shallow, reach)
+    return grasps_from_frames(obj, frames, obstacles, obstacle_labels, gripper, params, reach)
 
 
 @dataclass(frozen=True)
