@@ -244,4 +244,9 @@ def test_the_stack_tops_trials_execute_each_tops_grasps(tmp_path) -> None:
     tried = [s for s in scenes if s["trials"]]
     assert summary["all"]["best_tried"] == len(tried)
     assert summary["all"]["best_success"] == sum(s["trials"][0]["outcome"] == "success" for s in tried)
+    # the random valid candidate, one attempt per scene where the top has one
+    baseline = [s["random"] for s in scenes if s.get("random") is not None]
+    assert summary["all"]["random_tried"] == len(baseline) and summary["all"]["random_success"] == baseline.count(
+        "success"
+    )
     assert "| all | 3 |" in (tmp_path / "stack_tops.md").read_text()

@@ -12,8 +12,10 @@ back), and the top's best ``--grasps`` grasps (the segment nearest the top body)
 executed one by one from the same saved state with the floating gripper, as
 ``graspd bench sim`` executes them. Per kind of top: scenes, tops with no grasp, the
 success of the top's best grasp (what a pick executes) with its 95% Wilson interval,
-and of all the grasps tried; per grasp its outcome, ``p_success``, approach z and
-contact depth. Writes ``OUT/stack_tops.json`` and ``OUT/stack_tops.md``.
+and of all the grasps tried, beside a random valid candidate on the top (drawn as
+``graspd bench sim``'s ``random`` planner draws, from its own ``default_rng([seed, i,
+1])``); per grasp its outcome, ``p_success``, approach z and contact depth. Writes
+``OUT/stack_tops.json`` and ``OUT/stack_tops.md``.
 
 The tops' grasps are the part of a stack's order that the order cannot fix: when the
 top has no grasp or its grasp slips, the base under it can only be left or taken with
@@ -27,6 +29,7 @@ import json
 import os
 import platform
 import sys
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -42,10 +45,19 @@ from service.core.transform import Transform
 from service.pipeline.run import plan
 
 KINDS = STACK_TOP_KINDS
+# The plan ``graspd bench sim``'s random planner draws from: up to 50 of the analytic
+# ranking's valid candidates (its decline left on, as the server's default is).
+RANDOM_OPTIONS: dict[str, Any] = {
+    "score": ScoreParams(scorer="analytic", grasps_per_object=50, max_grasps=50),
+    "decline": DeclineParams(),
+}
 
 
-def run_scene(cell: BaxterCell, models: Any, rng: np.random.Generator, shallow: float, grasps: int) -> dict[str, Any]:
-    """One base with one top on it: plan, then execute the top's best ``grasps`` grasps."""
+def run_scene(
+    cell: BaxterCell, models: Any, rng: np.random.Generator, pick_rng: np.random.Generator, shallow: float, grasps: int
+) -> dict[str, Any]:
+    """One base with one top on it: plan, then execute the top's best ``grasps`` grasps, and
+    a random valid candidate on it (``RANDOM_OPTIONS``' plan, drawn with ``pick_rng``)."""
     cell.clear()
     base_spec, top_spec = stack_base_spec(rng, 0), stack_top_spec(rng, 0)
     xy = np.asarray(cell.config.table_center_xy) + rng.uniform(-0.03, 0.03, 2)
@@ -75,7 +87,15 @@ def run_scene(cell: BaxterCell, models: Any, rng: np.random.Generator, shallow: 
     row["decline_code"] = target.decline_code
     found = result.grasps[result.grasps.object_ids == target.id]
     poses = [Transform(Rotation.from_matrix(found.rotation_matrices[i]), found.positions[i]) for i in range(len(found))]
-    for i, outcome in enumerate(cell.attempt_each(poses, [top] * len(found))):
+    # the baseline: the bench's random valid candidate (``planners``' ``random``), on the top
+    candidates = plan(observation.points[keep], replace(options, **RANDOM_OPTIONS), models=models, rgb=rgb)
+    on_top = candidates.grasps[candidates.grasps.object_ids == target.id]
+    if len(on_top):
+        pick = int(pick_rng.integers(len(on_top)))
+        poses.append(Transform(Rotation.from_matrix(on_top.rotation_matrices[pick]), on_top.positions[pick]))
+    outcomes = cell.attempt_each(poses, [top] * len(poses))
+    row["random"] = outcomes.pop().outcome if len(on_top) else None
+    for i, outcome in enumerate(outcomes):
         row["trials"].append(
             {
                 "outcome": outcome.outcome,
@@ -97,6 +117,7 @@ def summarise(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
         first = sum(r["trials"][0]["outcome"] == "success" for r in tried)
         every = [t["outcome"] == "success" for r in tried for t in r["trials"]]
         shallow = [r for r in tried if r["trials"][0]["depth_m"] < SampleParams().contact_depth - 1e-9]
+        random = [r["random"] == "success" for r in mine if r.get("random") is not None]
         out.append(
             {
                 "kind": kind,
@@ -109,9 +130,18 @@ def summarise(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
                 "all_tried": len(every),
                 "best_shallow": len(shallow),
                 "best_shallow_success": sum(r["trials"][0]["outcome"] == "success" for r in shallow),
+                "random_success": int(sum(random)),
+                "random_tried": len(random),
             }
         )
     return out
+
+
+def _held(success: int, tried: int) -> str:
+    if not tried:
+        return "-"
+    low, high = wilson_ci95(success, tried)
+    return f"{100 * success / tried:.1f}% ({success}/{tried}) [{100 * low:.1f}, {100 * high:.1f}]"
 
 
 def markdown(summary: list[dict[str, Any]], settings: dict[str, Any]) -> str:
@@ -119,19 +149,18 @@ def markdown(summary: list[dict[str, Any]], settings: dict[str, Any]) -> str:
         f"## Grasps on a top resting on a base box: {settings['scenes']} scenes, seed {settings['seed']}, "
         f"shallow_contact_depth {settings['shallow_contact_depth']} m",
         "",
-        "| top | scenes | no grasp | best grasp held [95% CI] | of them shallow: held | every grasp tried held |",
-        "|---|---:|---:|---|---:|---:|",
+        "Held, with 95% Wilson intervals: the top's best grasp; of those, the ones placed shallower than "
+        "contact_depth; every grasp tried; a random valid candidate (the analytic ranking's, up to 50).",
+        "",
+        "| top | scenes | no grasp | best grasp held | of them shallow: held | every grasp tried held "
+        "| a random valid candidate held |",
+        "|---|---:|---:|---|---|---|---|",
     ]
     for s in summary:
-        low, high = s["best_ci95"]
-        held = "-"
-        if s["best_tried"]:
-            held = f"{100 * s['best_success'] / s['best_tried']:.1f}% ({s['best_success']}/{s['best_tried']}) "
-            held += f"[{100 * low:.1f}, {100 * high:.1f}]"
         lines.append(
-            f"| {s['kind']} | {s['scenes']} | {s['no_grasp']} | {held} | "
-            f"{s['best_shallow_success']}/{s['best_shallow']} | "
-            f"{s['all_success']}/{s['all_tried']} |"
+            f"| {s['kind']} | {s['scenes']} | {s['no_grasp']} | {_held(s['best_success'], s['best_tried'])} | "
+            f"{_held(s['best_shallow_success'], s['best_shallow'])} | {_held(s['all_success'], s['all_tried'])} | "
+            f"{_held(s['random_success'], s['random_tried'])} |"
         )
     lines += ["", f"Machine: {settings['machine']}", ""]
     return "\n".join(lines)
@@ -154,7 +183,14 @@ def main(argv: list[str] | None = None) -> int:
     with BaxterCell(CellConfig()) as cell:
         for i in range(args.scenes):
             rows.append(
-                run_scene(cell, models, np.random.default_rng([args.seed, i]), args.shallow_contact_depth, args.grasps)
+                run_scene(
+                    cell,
+                    models,
+                    np.random.default_rng([args.seed, i]),
+                    np.random.default_rng([args.seed, i, 1]),
+                    args.shallow_contact_depth,
+                    args.grasps,
+                )
             )
     settings = {
         "scenes": args.scenes,
