@@ -23,6 +23,11 @@ Families (``FAMILIES``; object names ``family/<family>/<id>``):
 - ``thin_plate``: boxes and discs 0.4-1.5 cm thick, 5-14 cm across.
 - ``limit_width``: boxes, cylinders and superquadrics whose narrowest width is
   4.5-6.5 cm, at the limit of the 5.77 cm Baxter opening.
+- ``tapered``: square and many-sided pyramids, cones and their frusta, 3-6 cm
+  across the bottom and 2.5-7 cm tall, their sides 8-40 degrees off the vertical.
+  A parallel jaw squeezes a sloped side down and out of its grip, more the flatter
+  the slope: the stacked scenes' pyramids slip off their bases that way, and no
+  other family has flat, sloped sides to learn it from.
 - ``mallet``: a handle 2-3.2 cm thick and 14-24 cm long with a box or cylinder head
   4.5-7 cm thick at one end: heavy at one end (0.1-0.35 kg, most of it in the head),
   the shape on which a grasp off the centre of mass lets the weight turn the object
@@ -63,6 +68,7 @@ FAMILIES: tuple[str, ...] = (
     "blob",
     "thin_plate",
     "limit_width",
+    "tapered",
     "mallet",
 )
 # Organic blobs resemble the unseen meshes the service struggles on; no model sees them.
@@ -73,7 +79,15 @@ TEST_ONLY_FAMILIES: tuple[str, ...] = ("mallet",)
 UNTRAINED_FAMILIES: tuple[str, ...] = HELD_OUT_FAMILIES + TEST_ONLY_FAMILIES
 TRAIN_FAMILIES: tuple[str, ...] = tuple(f for f in FAMILIES if f not in UNTRAINED_FAMILIES)
 
-FAMILY_SIZES = {"superquadric": 80, "convex_hull": 80, "blob": 80, "thin_plate": 40, "limit_width": 60, "mallet": 40}
+FAMILY_SIZES = {
+    "superquadric": 80,
+    "convex_hull": 80,
+    "blob": 80,
+    "thin_plate": 40,
+    "limit_width": 60,
+    "tapered": 60,
+    "mallet": 40,
+}
 RANDOM_URDF_SCALES = (0.3, 1.2)  # x the URDF's own 0.015 mesh scale: ~2.5-11 cm across
 FAMILY_SEED = 2026  # the objects themselves; runs draw poses from their own seeds
 
@@ -162,6 +176,29 @@ def limit_width_mesh(rng: np.random.Generator) -> trimesh.Trimesh:
     return superquadric_mesh(semi, e1=rng.uniform(0.3, 1.0), e2=rng.uniform(0.3, 1.0))
 
 
+TAPER_SLOPES_DEG = (8.0, 40.0)  # the sides' angle off the vertical
+
+
+def tapered_mesh(rng: np.random.Generator) -> trimesh.Trimesh:
+    """A pyramid (3, 4 or 6 sides) or a cone (48 sides), up to its apex or cut flat part
+    way up: the bottom 3-6 cm across, the sides ``TAPER_SLOPES_DEG`` off the vertical,
+    at most 7 cm tall. One whose apex would be higher is cut below it."""
+    sides = int(rng.choice([3, 4, 6, 48]))
+    slope = np.radians(rng.uniform(*TAPER_SLOPES_DEG))
+    bottom = rng.uniform(0.015, 0.03)  # the bottom's circumradius
+    apex = bottom / np.tan(slope)
+    whole = rng.uniform() < 0.5 and apex <= 0.07
+    height = apex if whole else min(rng.uniform(0.025, 0.07), 0.85 * apex)
+    angles = np.arange(sides) * 2 * np.pi / sides
+    ring = np.column_stack([np.cos(angles), np.sin(angles)])
+    lower = np.column_stack([ring * bottom, np.zeros(sides)])
+    if whole:
+        upper = np.array([[0.0, 0.0, height]])
+    else:
+        upper = np.column_stack([ring * (bottom - height * np.tan(slope)), np.full(sides, height)])
+    return trimesh.convex.convex_hull(np.vstack([lower, upper]))
+
+
 def mallet_mesh(rng: np.random.Generator) -> trimesh.Trimesh:
     """A handle along x with a head across it at the +x end (along y): a box or a cylinder.
     The two overlap by the head's thickness, one surface soup (V-HACD voxelises it whole)."""
@@ -194,6 +231,8 @@ def procedural_mesh(family: str, index: int) -> trimesh.Trimesh:
         mesh = thin_plate_mesh(rng)
     elif family == "limit_width":
         mesh = limit_width_mesh(rng)
+    elif family == "tapered":
+        mesh = tapered_mesh(rng)
     elif family == "mallet":
         mesh = mallet_mesh(rng)
     else:
