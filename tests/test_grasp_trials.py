@@ -44,6 +44,16 @@ def test_families_are_deterministic_disjoint_and_keep_the_held_out_objects_out()
     # The limit family sits at the opening: narrowest width 4.5-6.5 cm.
     widths = [assets.narrowest_width(s) for s in families.family_objects(["limit_width"])[:10]]
     assert min(widths) >= 0.045 - 1e-3 and max(widths) <= 0.065 + 1e-3
+    # The tapered family's sides lean 8-40 degrees off the vertical, its bottom flat and
+    # every object narrow enough somewhere for the opening.
+    for index in range(20):
+        mesh = families.procedural_mesh("tapered", index)
+        assert mesh.is_watertight
+        sides = np.abs(mesh.face_normals[:, 2]) < 0.99  # neither the bottom nor a cut top
+        off_vertical = np.degrees(np.arcsin(np.abs(mesh.face_normals[sides, 2])))
+        lo, hi = families.TAPER_SLOPES_DEG
+        assert off_vertical.min() >= lo - 0.5 and off_vertical.max() <= hi + 0.5
+        assert mesh.extents[2] <= 0.07 + 1e-9 and min(mesh.extents[:2]) < assets.MAX_WIDTH
     with pytest.raises(SystemExit, match="unknown"):
         families.parse_families("blob,teapots")
     assert families.parse_families("held_out") == families.HELD_OUT_FAMILIES

@@ -186,7 +186,9 @@ def tapered_mesh(rng: np.random.Generator) -> trimesh.Trimesh:
     sides = int(rng.choice([3, 4, 6, 48]))
     slope = np.radians(rng.uniform(*TAPER_SLOPES_DEG))
     bottom = rng.uniform(0.015, 0.03)  # the bottom's circumradius
-    apex = bottom / np.tan(slope)
+    # The faces' slope is the apothem's: the corners lean further, by 1 / cos(pi / sides).
+    shrink = np.tan(slope) / np.cos(np.pi / sides)  # the corners' radius lost per metre up
+    apex = bottom / shrink
     whole = rng.uniform() < 0.5 and apex <= 0.07
     height = apex if whole else min(rng.uniform(0.025, 0.07), 0.85 * apex)
     angles = np.arange(sides) * 2 * np.pi / sides
@@ -195,7 +197,7 @@ def tapered_mesh(rng: np.random.Generator) -> trimesh.Trimesh:
     if whole:
         upper = np.array([[0.0, 0.0, height]])
     else:
-        upper = np.column_stack([ring * (bottom - height * np.tan(slope)), np.full(sides, height)])
+        upper = np.column_stack([ring * (bottom - height * shrink), np.full(sides, height)])
     return trimesh.convex.convex_hull(np.vstack([lower, upper]))
 
 
