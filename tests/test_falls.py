@@ -203,6 +203,12 @@ def test_the_bench_records_each_fall_with_its_cause(server, tmp_path: Path) -> N
     assert summary["rounds_with_a_fall"] == int(summary["fell"] > 0)
     attempts = [row for row in rows if "outcome" in row]
     assert attempts and all(row["target_segments"] >= (row["object"] is not None) for row in attempts)
+    # What fell and what was aimed at, by kind: the stacked scenes hold boxes, cylinders and pyramids only.
+    assert all(len(row["fell_kinds"]) == len(row["fell_objects"]) for row in attempts)
+    assert sum(summary["fell_by_kind"].values()) == summary["fell"]
+    assert sum(summary["attempts_by_kind"].values()) == sum(row["object"] is not None for row in attempts)
+    assert set(summary["attempts_by_kind"]) <= {"box", "cylinder", "pyramid"}
+    assert summary["successes_by_kind"].keys() <= summary["attempts_by_kind"].keys()
 
 
 def _grasp(object_id: int, rank: int) -> PlannedGrasp:

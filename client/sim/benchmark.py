@@ -347,6 +347,7 @@ def run_round(
             search = first_reachable(cell, observation, [grasp, *planned.fallbacks], reach_grasps)
             grasp, target = search.grasp, search.target
         names_by_body = {o.body: o.spec.name for o in cell.placed}
+        kinds_by_body = {o.body: o.spec.kind for o in cell.placed}
         target_name = names_by_body.get(target) if target is not None else None
         hull = (hulls or {}).get(target_name or "")
         from_above = None  # the target's width for level jaws in its pose now (assets.width_from_above)
@@ -378,6 +379,7 @@ def run_round(
             "round": round_index,
             "attempt": result.attempts,
             "object": target_name,
+            "object_kind": kinds_by_body.get(target) if target is not None else None,
             "held": held_names,
             "success": outcome.success,
             "outcome": outcome.outcome,
@@ -405,6 +407,7 @@ def run_round(
             "sim_s": outcome.sim_s,
             "fell": len(fell),
             "fell_objects": [names_by_body.get(b, str(b)) for b in fell],
+            "fell_kinds": [kinds_by_body.get(b, "") for b in fell],  # a stacked scene's tops: box, cylinder, pyramid
             "fall_causes": [causes[b] for b in fell],  # client.sim.falls, one per fell_objects
             "disturbed": len(disturbed),
             "target_moved_mm": outcome.target_moved_m * 1e3 if outcome.target_moved_m is not None else None,
@@ -642,6 +645,11 @@ def summarize(
             "rounds_with_a_fall": sum(r.fell > 0 for r in mine),
             "next_object_after_failure": sum(bool(row.get("next_object_after_failure")) for row in rows),
             "fall_causes": dict(Counter(cause for row in rows for cause in row.get("fall_causes", []))),
+            "fell_by_kind": dict(Counter(kind for row in rows for kind in row.get("fell_kinds", []))),
+            "attempts_by_kind": dict(Counter(row["object_kind"] for row in rows if row.get("object_kind"))),
+            "successes_by_kind": dict(
+                Counter(row["object_kind"] for row in rows if row.get("object_kind") and row["success"])
+            ),
             "disturbed": sum(r.disturbed for r in mine),
             "fell_per_attempt": sum(r.fell for r in mine) / attempts if attempts else float("nan"),
             "disturbed_per_attempt": sum(r.disturbed for r in mine) / attempts if attempts else float("nan"),
@@ -841,8 +849,10 @@ def to_markdown(summary: dict[str, dict[str, Any]], settings: dict[str, Any]) ->
         lines += ["", "Objects that fell, by cause (client/sim/falls.py), and rounds with a fall:", ""]
         for name, m in summary.items():
             causes = ", ".join(f"{c} {m['fall_causes'][c]}" for c in falls.FALL_CAUSES if m["fall_causes"].get(c))
+            kinds = ", ".join(f"{k} {n}" for k, n in sorted(m.get("fell_by_kind", {}).items()))
             lines.append(
-                f"- {name}: {m['fell']} fell ({causes or 'none'}); {m['rounds_with_a_fall']} of {m['rounds']} rounds"
+                f"- {name}: {m['fell']} fell ({causes or 'none'}; what fell: {kinds or 'none'}); "
+                f"{m['rounds_with_a_fall']} of {m['rounds']} rounds"
             )
     if any(m["next_object_after_failure"] for m in summary.values()):
         lines += [""] + [
@@ -850,6 +860,11 @@ def to_markdown(summary: dict[str, dict[str, Any]], settings: dict[str, Any]) ->
             for name, m in summary.items()
             if m["next_object_after_failure"]
         ]
+    lines += ["", "Successes / attempts by the target's kind (`client.sim.assets.ObjectKind`):", ""]
+    for name, m in summary.items():
+        by_kind = m.get("attempts_by_kind", {})
+        kinds = ", ".join(f"{k} {m['successes_by_kind'].get(k, 0)}/{n}" for k, n in sorted(by_kind.items()))
+        lines.append(f"- {name}: {kinds or 'none'}")
     lines += ["", "Outcomes and how rounds ended:", ""]
     for name, m in summary.items():
         outcomes = ", ".join(f"{k} {v}" for k, v in sorted(m["outcomes"].items()))

@@ -64,8 +64,8 @@ from service.pipeline.jaw_check import APPROACH_DISTANCE
 from service.scenes import synthetic
 
 GripperMode = Literal["floating", "arm"]
-SceneKind = Literal["single", "pile", "packed", "stacked"]
-SCENES: tuple[str, ...] = ("single", "pile", "packed", "stacked")
+SceneKind = Literal["single", "pile", "packed", "stacked", "on_base"]
+SCENES: tuple[str, ...] = ("single", "pile", "packed", "stacked", "on_base")
 
 TIME_STEP = 1.0 / 240.0
 # m back along the approach: where the service's collision check sweeps the hand in from
@@ -489,6 +489,8 @@ class BaxterCell:
             self._packed(pool, rng, n)
         elif kind == "stacked":
             self._stacked(rng, n)
+        elif kind == "on_base":
+            self._on_base(pool, rng, index)
         else:
             raise ValueError(f"scene must be one of {SCENES}, got {kind!r}")
         self.settle(max_s=3.0, steady=True)
@@ -504,6 +506,32 @@ class BaxterCell:
         quat = Rotation.random(random_state=rng).as_quat()
         self.spawn(
             spec, [*self._xy(rng, self.config.scene_radius * 0.7), 0.2], quat, bottom_z=self.config.table_top_z + 0.03
+        )
+
+    def _on_base(self, pool: Sequence[ObjectSpec], rng: np.random.Generator, index: int | None = None) -> None:
+        """One object resting on another: a stacked scene's base box (``stack_base_spec``)
+        on the table and a pool object (``index`` as in ``_single``) dropped on its top in
+        a random pose from 5 mm above it. One wider than the top may fall off onto the
+        table; ``resting_on`` tells."""
+        base_spec = stack_base_spec(rng, 0)
+        yaw = float(rng.uniform(-0.4, 0.4))
+        xy = self._xy(rng, self.config.scene_radius * 0.4)
+        base = self.spawn(
+            base_spec, [*xy, 0.3], Rotation.from_euler("z", yaw).as_quat(), bottom_z=self.config.table_top_z + 0.001
+        )
+        spec = pool[index % len(pool)] if index is not None else pool[int(rng.integers(len(pool)))]
+        support_top = self.p.getAABB(base)[1][2]
+        self.spawn(
+            spec,
+            [*(np.asarray(xy) + rng.uniform(-0.005, 0.005, 2)), support_top + 0.1],
+            Rotation.random(random_state=rng).as_quat(),
+            bottom_z=support_top + 0.005,
+        )
+
+    def resting_on(self, body: int, support: int) -> bool:
+        """``body`` touches ``support`` and neither the table nor the floor: it rests on it alone."""
+        return bool(self.p.getContactPoints(body, support)) and not (
+            self.p.getContactPoints(body, self.table) or self.p.getContactPoints(body, self.floor)
         )
 
     def _pile(self, pool: Sequence[ObjectSpec], rng: np.random.Generator, n: int) -> None:

@@ -75,7 +75,7 @@ import time
 from collections.abc import Mapping
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 from scipy.spatial.transform import Rotation
@@ -85,6 +85,7 @@ from client.sim import assets, families
 from client.sim.assets import ObjectSpec
 from client.sim.simulation import BaxterCell, CellConfig
 from models.pointnet_grasp.dataset import MeshOracle, git_commit, mesh_labels
+from service.core.arrays import in_box
 from service.core.grasp import LEARNED_CLASSES
 from service.core.gripper import BAXTER_ELECTRIC
 from service.core.params import METRIC_NAMES, Limits, PlanOptions, ScoreParams
@@ -104,6 +105,8 @@ from service.pipeline.success_features import (
 from service.runtime.model_slots import MODEL_SLOTS, LoadedModels, load_models
 
 OUTCOMES: tuple[str, ...] = ("success", "slip", "miss", "collision")
+TrialScene = Literal["single", "on_base"]
+TRIAL_SCENES: tuple[TrialScene, ...] = ("single", "on_base")
 # Bumped when a shard's fields change, so a resumed run does not mix shards of two layouts.
 SHARD_FORMAT = 7
 
@@ -115,9 +118,14 @@ class TrialParams:
     seed: int = 0
     depth_noise: float = 0.0
     max_points: int = 100_000
+    # "single": the object alone on the table; "on_base": resting on a stacked scene's base
+    # box (BaxterCell's scene of that name), its grasps sampled with the base as an obstacle.
+    scene: TrialScene = "single"
 
     def digest(self) -> str:
         fields = asdict(self) | {"shard_format": SHARD_FORMAT}
+        if self.scene == "single":  # the hash trials had before there was a choice, so their shards resume
+            del fields["scene"]
         return hashlib.sha1(json.dumps(fields, sort_keys=True).encode()).hexdigest()[:12]
 
 
@@ -150,23 +158,33 @@ def _view_trials(
     params: TrialParams,
     rng: np.random.Generator,
 ) -> dict[str, np.ndarray] | None:
-    placed = cell.reset_scene("single", rng, [spec], index=0)
-    if not placed:
+    placed = cell.reset_scene(params.scene, rng, [spec], index=0)
+    body = next((o.body for o in placed if o.spec.name == spec.name), None)
+    if body is None:
         return None
-    body = placed[0].body
+    on_base = params.scene == "on_base"
+    if on_base and not cell.resting_on(body, next(o.body for o in placed if o.body != body)):
+        return None  # it fell off the base: not the case these trials are for
     observation = cell.observe(rng)
-    lower, upper = cell.config.workspace
-    points = observation.points[np.all((observation.points >= lower) & (observation.points <= upper), axis=1)]
-    if len(points) > params.max_points:
-        points = points[np.sort(rng.choice(len(points), params.max_points, replace=False))]
+    keep = np.flatnonzero(in_box(observation.points, *cell.config.workspace))
+    if len(keep) > params.max_points:
+        keep = keep[np.sort(rng.choice(len(keep), params.max_points, replace=False))]
+    points = observation.points[keep]
+    # On a base the colours part the object from the base, as they do for the bench's
+    # stacked scenes (--rgb); alone on the table the trials stay geometry-only, as they were.
+    rgb = observation.rgb[keep] if on_base and observation.rgb is not None else None
     options = PlanOptions(frame="base", camera_pose=observation.T_world_camera, seed=int(rng.integers(2**31 - 1)))
     try:
-        scene = segment_scene(validate_points(points, Limits()), options)
+        scene = segment_scene(validate_points(points, Limits()), options, rgb=rgb)
     except ValueError:  # no table found, too few points: nothing the service could plan on
         return None
     if not scene.objects:
         return None
-    sampled = sample_scene(scene, options, np.random.default_rng(options.seed))
+    only = None
+    if on_base:  # the segment nearest the object's centre of mass; the base's grasps are not these trials'
+        position = scene.T_table_cloud.apply(np.asarray(cell.p.getBasePositionAndOrientation(body)[0])[None])[0]
+        only = min(scene.objects, key=lambda o: float(np.linalg.norm(o.centroid - position))).id
+    sampled = sample_scene(scene, options, np.random.default_rng(options.seed), only=only)
     candidates = sampled.candidates
     if len(candidates) == 0:
         return None
@@ -664,6 +682,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--trials-per-view", type=int, default=d.trials_per_view, help="grasps executed per view")
     p.add_argument("--depth-noise", type=float, default=d.depth_noise, help="gaussian depth noise std, m")
     p.add_argument("--seed", type=int, default=d.seed)
+    p.add_argument(
+        "--scene",
+        choices=TRIAL_SCENES,
+        default=d.scene,
+        help="single: alone on the table; on_base: on a stacked scene's base box (a view where it falls off: skipped)",
+    )
     p.add_argument("--workers", type=int, default=1, help="processes (one cell each)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     return p
@@ -672,7 +696,11 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     params = TrialParams(
-        views=args.views, trials_per_view=args.trials_per_view, seed=args.seed, depth_noise=args.depth_noise
+        views=args.views,
+        trials_per_view=args.trials_per_view,
+        seed=args.seed,
+        depth_noise=args.depth_noise,
+        scene=args.scene,
     )
     summary = generate(
         args.out,
