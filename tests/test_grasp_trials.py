@@ -112,6 +112,30 @@ def test_a_tiny_executed_trial_run_labels_every_trial_and_resumes(tmp_path) -> N
     assert np.array_equal(np.load(out)["success"], data["success"])
 
 
+def test_trials_on_a_base_box_execute_grasps_on_the_object_not_the_base(tmp_path) -> None:
+    # The trials made before there was a choice of scene keep their shards' hash.
+    assert trials.TrialParams().digest() == trials.TrialParams(scene="single").digest()
+    assert trials.TrialParams(scene="on_base").digest() != trials.TrialParams().digest()
+    params = trials.TrialParams(views=2, trials_per_view=3, seed=0, scene="on_base")
+    out = tmp_path / "on_base.npz"
+    summary = trials.generate(out, ("tapered",), params, per_family=2, cache_dir=tmp_path / "cache", quiet=True)
+    data = np.load(out)
+    m = len(data["success"])
+    assert summary["trials"] == m and m >= 1
+    # Every grasp is on the object resting on the base: centred over the base's top (the base
+    # boxes stand 6-9 cm tall), never on the base's sides near the table.
+    assert (data["position"][:, 2] > 0.06).all()
+    assert (data["features"][:, FEATURE_NAMES.index("height")] > 0.06).all()
+    # The cell's scene: the object touches the base and not the table, or the view is skipped.
+    with BaxterCell(CellConfig(cache_dir=tmp_path / "cache")) as cell:
+        (spec,) = trials.choose_objects(("tapered",), 1, tmp_path / "cache")
+        placed = cell.reset_scene("on_base", np.random.default_rng(3), [spec], index=0)
+        assert [o.spec.name for o in placed] == ["procedural/stack_base_0", spec.name]
+        base, body = (o.body for o in placed)
+        assert cell.resting_on(body, base) == (cell.p.getAABB(body)[0][2] > cell.p.getAABB(base)[1][2] - 0.01)
+        assert not cell.resting_on(base, body)  # the base stands on the table
+
+
 def test_wilson_interval_matches_its_formula() -> None:
     for k, n in ((7, 10), (0, 25), (100, 100), (41, 57)):
         p, z = k / n, 1.959963984540054
@@ -138,6 +162,11 @@ def test_the_width_split_counts_fitting_objects_and_failed_rounds_on_wide_ones()
     assert split["fits"]["objects_placed"] == 1 and split["fits"]["objects_cleared"] == 1
     assert split["wider"]["rounds"] == 2 and split["wider"]["rounds_with_a_failed_attempt"] == 1
     assert split["wider"]["failed_round_rate"] == 0.5
+    # an on_base scene's base box has no width (it is not the pool's): in neither split
+    with_base = [RoundResult("p", 3, "on_base", 2, ["base", "wide"], rows=[attempt("base", False)])]
+    on_base = split_by_width(rounds + with_base, {"narrow": 0.03, "wide": 0.08}, BAXTER_ELECTRIC.max_width)
+    assert on_base["fits"] == split["fits"] and on_base["wider"]["attempts"] == split["wider"]["attempts"]
+    assert on_base["wider"]["rounds"] == 3 and on_base["wider"]["rounds_with_a_failed_attempt"] == 1
     # no width_from_above recorded (objects without a mesh): no attempt is split by pose
     assert split["fits_by_pose"]["from_above"]["attempts"] == split["fits_by_pose"]["tilted_only"]["attempts"] == 0
 

@@ -548,6 +548,8 @@ def split_by_width(rounds: list[RoundResult], widths: dict[str, float], opening:
     what happened on the ones that do not: attempts aimed at them all fail or are
     refused, so the figure there is how many rounds offered them an attempt that failed."""
     fits = {name for name, w in widths.items() if w <= opening}
+    # Only the pool's objects have a width: an on_base scene's base box is in neither split.
+    wide = {name for name, w in widths.items() if w > opening}
     placed = cleared = attempts = successes = 0
     wide_attempts = wide_failures = wide_rounds = wide_rounds_failed = 0
     # Attempts on fitting objects by the pose they were in: narrow enough for level jaws
@@ -574,11 +576,11 @@ def split_by_width(rounds: list[RoundResult], widths: dict[str, float], opening:
                     by_segments["whole" if row["target_segments"] == 1 else "in_pieces"].append(bool(row["success"]))
                 if row.get("width") is not None:
                     by_opening[opening_bin(row["width"])].append(bool(row["success"]))
-            elif row["object"] is not None:
+            elif row["object"] in wide:
                 wide_attempts += 1
                 wide_failures += not row["success"]
                 failed_on_wide |= not row["success"]
-        if any(name not in fits for name in r.objects):
+        if any(name in wide for name in r.objects):
             wide_rounds += 1
             wide_rounds_failed += failed_on_wide
     return {
