@@ -364,11 +364,12 @@ def test_the_success_mlp_trains_exports_and_the_server_loader_reads_what_it_lear
     rng = np.random.default_rng(5)
     _synthetic_trials(tmp_path / "train.npz", rng, 40, "convex_hull", "superquadric")
     _synthetic_trials(tmp_path / "test.npz", rng, 10, "blob")
+    _synthetic_trials(tmp_path / "other.npz", rng, 6, "blob")  # more held-out trials (on a base box, say)
     out = tmp_path / "v1"
     metrics = success_train.main(
         ["--train", str(tmp_path / "train.npz"), "--test", str(tmp_path / "test.npz"), "--export", str(out)]
         + ["--epochs", "300", "--lr", "0.01", "--report", str(tmp_path / "report.json")]
-        + ["--cross-family", "--cross-object", "--compare", str(SHIPPED)]
+        + ["--cross-family", "--cross-object", "--compare", str(SHIPPED), "--also-test", str(tmp_path / "other.npz")]
     )
     assert metrics == 0
     report = json.loads((tmp_path / "report.json").read_text())
@@ -395,6 +396,10 @@ def test_the_success_mlp_trains_exports_and_the_server_loader_reads_what_it_lear
     # a model exported before, on the same held-out rows (it never saw these labels)
     compared = report["held_out_family_compare"][str(SHIPPED)]
     assert compared["trials"] == held_out["success_mlp"]["trials"] and 0.0 <= compared["brier"] <= 1.0
+    # the other held-out file: the fit, the analytic score and the model exported before, on its rows
+    other = report["also_tested"][str(tmp_path / "other.npz")]
+    assert other["families"] == ["blob"] and other["success_mlp"]["auc"] > 0.75 and other["analytic"]["auc"] < 0.65
+    assert other["compare"][str(SHIPPED)]["trials"] == other["success_mlp"]["trials"] == 6 * 24
     # the held-out calibration by grasp opening covers every offered trial once
     by_opening = report["held_out_by_opening"]
     assert sum(row["trials"] for row in by_opening["offered"]) == held_out["success_mlp"]["trials"]
@@ -415,6 +420,7 @@ def test_the_success_mlp_trains_exports_and_the_server_loader_reads_what_it_lear
     assert (out / "reliability.png").stat().st_size > 0
     card = (out / "MODEL_CARD.md").read_text()
     assert "held out family" in card and "| superquadric | 20 |" in card and "(exported before)" in card
+    assert f"success_mlp, `{tmp_path / 'other.npz'}` (blob)" in card
     assert "0.3-1 kg" in card and "| half left out |" in card
 
 

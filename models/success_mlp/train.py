@@ -503,6 +503,24 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
             for path in args.compare
         }
         metrics["test_families"] = sorted(set(test.families.tolist()))
+    # Other held-out trials (the held-out family resting on a base box, say): the same rows as the
+    # held-out family's first table, without the ablations.
+    metrics["also_tested"] = {}
+    for path in args.also_test:
+        other = TrialRows.load(path)
+        p_other = predict(net, other.features[:, columns_of(names)])
+        metrics["also_tested"][str(path)] = {
+            **evaluate(p_other, analytic_p(other), other, other.offered),
+            "compare": {
+                str(model): scored(
+                    predict_success(OnnxModel(model), other.features).astype(np.float64)[other.offered],
+                    other.success[other.offered],
+                    other.view[other.offered],
+                )
+                for model in args.compare
+            },
+            "families": sorted(set(other.families.tolist())),
+        }
     metrics["train_families"] = sorted(set(data.families.tolist()))
     if args.leave_out_half is not None:
         metrics["left_out_half"] = {
@@ -685,6 +703,14 @@ def model_card(card: dict[str, Any], metrics: dict[str, Any], args: argparse.Nam
         _row(f"`{Path(path).parent.name}/{Path(path).name}` (exported before), held-out family", m)
         for path, m in metrics.get("held_out_family_compare", {}).items()
     ]
+    for path, other in metrics.get("also_tested", {}).items():  # --also-test
+        where = f"`{path}` ({', '.join(other['families'])})"
+        lines.append(_row(f"success_mlp, {where}", other["success_mlp"]))
+        lines.append(_row(f"analytic ({ANALYTIC_CALIBRATION}), {where}", other["analytic"]))
+        lines += [
+            _row(f"`{Path(model).parent.name}/{Path(model).name}` (exported before), {where}", m)
+            for model, m in other["compare"].items()
+        ]
     lines += _left_out_tables(
         metrics.get("cross_family", {}),
         "Each training family left out in turn (`--cross-family`): fitted on the others, scored on every "
@@ -733,6 +759,14 @@ def main(argv: list[str] | None = None) -> int:
         help="trials of the training families (.npz; repeatable: the files' trials together)",
     )
     parser.add_argument("--test", type=Path, default=None, help="trials of the held-out family (.npz)")
+    parser.add_argument(
+        "--also-test",
+        type=Path,
+        action="append",
+        default=[],
+        metavar="NPZ",
+        help="more held-out trials to score the fit, the analytic score and --compare models on (repeatable)",
+    )
     parser.add_argument("--export", type=Path, default=None, help="model directory to write (models/success_mlp/v2)")
     parser.add_argument("--epochs", type=int, default=2000)
     # Chosen on the validation objects: on data/grasp_trials_v3, --lr 0.01 --weight-decay 0.001
@@ -802,6 +836,7 @@ def main(argv: list[str] | None = None) -> int:
         "held_out_family",
         *ABLATIONS,
         "held_out_family_compare",
+        "also_tested",
         "held_out_by_opening",
         "held_out_by_mass",
         "cross_family",
