@@ -32,7 +32,10 @@ def test_families_are_deterministic_disjoint_and_keep_the_held_out_objects_out()
     assert not np.array_equal(families.procedural_mesh("blob", 4).vertices, first.vertices)
     assert set(families.UNTRAINED_FAMILIES).isdisjoint(families.TRAIN_FAMILIES)
     assert set(families.HELD_OUT_FAMILIES) <= set(families.UNTRAINED_FAMILIES)
-    assert set(families.UNTRAINED_FAMILIES) | set(families.TRAIN_FAMILIES) == set(families.FAMILIES)
+    assert set(families.UNTRAINED_FAMILIES) | set(families.TRAIN_FAMILIES) | set(families.SCENE_FAMILIES) == set(
+        families.FAMILIES
+    )
+    assert not set(families.SCENE_FAMILIES) & set(families.TRAIN_FAMILIES)
     # The procedural meshes are written once to the sim cache, as V-HACD's pieces are.
     names = [s.name for s in families.family_objects(families.FAMILIES)]
     assert len(names) == len(set(names))

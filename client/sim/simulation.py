@@ -511,8 +511,9 @@ class BaxterCell:
     def _on_base(self, pool: Sequence[ObjectSpec], rng: np.random.Generator, index: int | None = None) -> None:
         """One object resting on another: a stacked scene's base box (``stack_base_spec``)
         on the table and a pool object (``index`` as in ``_single``) dropped on its top in
-        a random pose from 5 mm above it. One wider than the top may fall off onto the
-        table; ``resting_on`` tells."""
+        a random pose from 5 mm above it, or, a box, cylinder or pyramid, put on it upright
+        (``place_on``) as the stacked scenes put their tops. One wider than the top may fall
+        off onto the table; ``resting_on`` tells."""
         base_spec = stack_base_spec(rng, 0)
         yaw = float(rng.uniform(-0.4, 0.4))
         xy = self._xy(rng, self.config.scene_radius * 0.4)
@@ -520,6 +521,9 @@ class BaxterCell:
             base_spec, [*xy, 0.3], Rotation.from_euler("z", yaw).as_quat(), bottom_z=self.config.table_top_z + 0.001
         )
         spec = pool[index % len(pool)] if index is not None else pool[int(rng.integers(len(pool)))]
+        if spec.kind in STACK_TOP_KINDS:  # a stacked scene's kind of top: upright, as those scenes place it
+            self.place_on(spec, base, xy, yaw, rng)
+            return
         support_top = self.p.getAABB(base)[1][2]
         self.spawn(
             spec,
