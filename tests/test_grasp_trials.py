@@ -17,7 +17,7 @@ from scipy.spatial.transform import Rotation
 
 from client.sim import assets, families
 from client.sim.benchmark import RoundResult, split_by_width, wilson_ci95
-from client.sim.simulation import BaxterCell, CellConfig
+from client.sim.simulation import STACK_TOP_KINDS, BaxterCell, CellConfig
 from models.grasp_success import fit
 from models.pointnet_grasp import train_success, trials
 from service.core.gripper import BAXTER_ELECTRIC
@@ -137,6 +137,14 @@ def test_trials_on_a_base_box_execute_grasps_on_the_object_not_the_base(tmp_path
         base, body = (o.body for o in placed)
         assert cell.resting_on(body, base) == (cell.p.getAABB(body)[0][2] > cell.p.getAABB(base)[1][2] - 0.01)
         assert not cell.resting_on(base, body)  # the base stands on the table
+        # The stacked scenes' tops as a family: put on the base upright, as those scenes do.
+        tops = families.family_objects(["stack_top"])
+        assert {s.kind for s in tops} == set(STACK_TOP_KINDS) and tops[0].name == "family/stack_top/0000"
+        for spec in tops[:3]:
+            placed = cell.reset_scene("on_base", np.random.default_rng(4), [spec], index=0)
+            base, body = (o.body for o in placed)
+            up = Rotation.from_quat(cell.p.getBasePositionAndOrientation(body)[1]).apply([0.0, 0.0, 1.0])
+            assert up[2] > 0.99 and cell.resting_on(body, base), spec
 
 
 def test_wilson_interval_matches_its_formula() -> None:
