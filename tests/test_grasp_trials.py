@@ -267,6 +267,21 @@ def test_a_random_urdf_weighs_its_volume_in_the_cell_and_another_urdf_its_file(t
     assert not assets.is_random_urdf(mine) and assets.object_mass(mine) == pytest.approx(0.35)
 
 
+def test_the_full_surface_of_a_procedural_object_is_where_the_cell_puts_its_body(tmp_path) -> None:
+    # The trials' mesh labels cast the closing line against this surface in the body's pose:
+    # a pyramid's body sits around its centroid, a quarter of its height above its base.
+    with BaxterCell(CellConfig(cache_dir=tmp_path / "cache")) as cell:
+        specs = families.family_objects(["stack_top"])[:9]
+        assert "pyramid" in {s.kind for s in specs}
+        for spec in specs:
+            # upright: PyBullet's box round a turned hull is looser than the hull
+            body = cell.spawn(spec, [0.65, 0.0, 0.3], [0.0, 0.0, 0.0, 1.0])
+            solid = trials.T_world_link(cell, body).apply(np.asarray(assets.object_trimesh(spec).vertices))
+            lower, upper = (np.asarray(corner) for corner in cell.p.getAABB(body))
+            assert solid[:, 2].min() == pytest.approx(lower[2], abs=3e-3), spec
+            assert solid[:, 2].max() == pytest.approx(upper[2], abs=3e-3), spec
+
+
 def test_narrowest_width_and_width_from_above_of_a_box_by_its_pose() -> None:
     """A 4 x 6 x 3 cm box: 3 cm narrowest in any direction; lying flat, level jaws span 4 cm;
     stood on its 4 x 3 face, 3 cm; the convex-hull width is exact where the oriented box's is."""

@@ -346,6 +346,9 @@ def object_trimesh(spec: ObjectSpec) -> trimesh.Trimesh:
     else:
         vertices, indices = pyramid_mesh(*spec.dims)
         mesh = trimesh.Trimesh(np.asarray(vertices), np.asarray(indices).reshape(-1, 3))
+        # The cell builds a pyramid's body around its centroid, a quarter of its height up
+        # from the base (``BaxterCell._shapes``); its link frame is there, so the solid is too.
+        mesh.apply_translation([0.0, 0.0, -spec.dims[1] / 4])
     return mesh
 
 

@@ -397,7 +397,7 @@ class BaxterCell:
             vis = self.p.createVisualShape(pybullet.GEOM_CYLINDER, radius=radius, length=height, rgbaColor=color)
         elif spec.kind == "pyramid":
             vertices, indices = assets.pyramid_mesh(*spec.dims)
-            centroid_z = spec.dims[1] / 4  # the body frame at the centroid; shapes offset to match
+            centroid_z = spec.dims[1] / 4  # the body frame at the centroid (assets.object_trimesh's too)
             shifted = [[x, y, z - centroid_z] for x, y, z in vertices]
             col = self.p.createCollisionShape(pybullet.GEOM_MESH, vertices=shifted)
             vis = self.p.createVisualShape(pybullet.GEOM_MESH, vertices=shifted, indices=indices, rgbaColor=color)
