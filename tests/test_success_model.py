@@ -569,6 +569,51 @@ def test_a_model_that_reads_the_pad_fills_plans_on_them_and_the_default_never_ne
     assert len(p) > 0 and np.isfinite(p).all() and ((p > 0) & (p <= 1)).all() and (np.diff(p) <= 1e-7).all()
 
 
+# The model for objects that rest on another object.
+STACKED = REPO_MODELS_DIR / MODEL_SLOTS["stacked_success_model"].default
+
+
+def test_the_grasps_on_an_object_resting_on_another_are_the_stacked_models_to_score() -> None:
+    """A 2.6 cm box on a 7 cm one, told apart by colour. Under "success" with both models
+    loaded, the top's grasps get the stacked model's p_success and the base's the table
+    model's, on the very grasps each model alone gives its object; ``versions`` names the
+    stacked model. A scene with every object on the table never asks it: its plan is the
+    one the table model alone gives."""
+    scene = synthetic.box_on_box(
+        lower=(0.045, 0.07, 0.07), upper=(0.04, 0.045, 0.026), offset_xy=(0.0, 0.0), yaw_upper=0.2
+    )
+    rendered = synthetic.render_point_cloud(scene)
+    rgb = np.where((rendered.labels == 1)[:, None], [30, 30, 200], [200, 30, 30]).astype(np.uint8)
+    # no pose NMS and no cap, so that one object's scores cannot strike out the other's grasps
+    score = replace(SUCCESS, nms_distance=0.0, grasps_per_object=1000, max_grasps=10000)
+    camera = Transform.from_matrix(rendered.T_world_camera)
+    options = PlanOptions(camera_pose=camera, score=score, decline=DeclineParams(min_p_success=0.0))
+    table_model, stacked_model = OnnxModel(SHIPPED), OnnxModel(STACKED)
+    both = LoadedModels(success_model=table_model, stacked_success_model=stacked_model)
+    mixed = plan(rendered.points_world, options, rgb=rgb, models=both)
+    alone = {
+        name: plan(rendered.points_world, options, rgb=rgb, models=LoadedModels(success_model=model))
+        for name, model in (("table", table_model), ("stacked", stacked_model))
+    }
+    top = max(mixed.objects, key=lambda o: o.top_height)
+    assert len(mixed.objects) == 2 and top.decline_code == "NOT_DECLINED"
+
+    def rows(result: Plan, on_top: bool) -> np.ndarray:
+        grasps = result.grasps[(result.grasps.object_ids == top.id) == on_top]
+        return np.unique(grasps.array, axis=0)  # as a set: the order across objects differs
+
+    for on_top, name in ((True, "stacked"), (False, "table")):
+        assert len(rows(mixed, on_top)) > 0
+        np.testing.assert_array_equal(rows(mixed, on_top), rows(alone[name], on_top))
+    assert not np.array_equal(rows(mixed, True), rows(alone["table"], True))  # the top's p_success moved
+    assert mixed.versions["stacked_success_model"] == MODEL_SLOTS["stacked_success_model"].default
+    assert "stacked_success_model" not in alone["table"].versions
+    on_table = plan(table_scene(), PlanOptions(score=SUCCESS), models=both)
+    table_alone = plan(table_scene(), PlanOptions(score=SUCCESS), models=LoadedModels(success_model=table_model))
+    assert "stacked_success_model" not in on_table.versions
+    np.testing.assert_array_equal(on_table.grasps.array, table_alone.grasps.array)
+
+
 def test_the_success_scorer_ranks_by_p_success_and_declines_below_the_cards_default() -> None:
     models = load_models({"success_model": SHIPPED_NAME})
     result = plan(table_scene(), PlanOptions(score=SUCCESS), models=models)

@@ -14,6 +14,11 @@ from service.core.arrays import column_bounds
 from service.core.results import OrientedBox, SceneObject
 from service.core.transform import Transform
 
+# m: an object whose lowest point (hidden sides completed) is this far above the table
+# rests on another object: the sampler's shallow retry and the success scorer's model for
+# such objects go by it
+RESTS_ON_OBJECT = 0.01
+
 
 @dataclass(frozen=True)
 class ObjectCloud:
@@ -26,6 +31,12 @@ class ObjectCloud:
     @property
     def centroid(self) -> np.ndarray:
         return self.points.mean(axis=0)
+
+    @property
+    def rests_on_object(self) -> bool:
+        """Whether it rests on another object rather than the table (``RESTS_ON_OBJECT``;
+        meaningful on the completed cloud, whose hidden sides reach down to its support)."""
+        return len(self.points) > 0 and float(self.points[:, 2].min()) >= RESTS_ON_OBJECT
 
     @cached_property
     def rectangle(self) -> BaseGeometry:

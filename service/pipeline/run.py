@@ -32,7 +32,7 @@ from service.pipeline.object_workers import ObjectWorkers
 from service.pipeline.objects import ObjectCloud, describe_objects
 from service.pipeline.relations import ObjectFeatures, RelationEdge, features_of, object_features, predict_relations
 from service.pipeline.sampling import ReachLimit, SampledGrasps, sample_grasps, scene_obstacles
-from service.pipeline.scoring import rank_grasps, score_candidates
+from service.pipeline.scoring import rank_grasps, score_candidates, stacked_rows
 from service.pipeline.segmentation import body_labels, point_pairs, segment_instances
 from service.pipeline.shape_classes import (
     ClassifierInputParams,
@@ -407,7 +407,7 @@ def plan(
     rng = np.random.default_rng(options.seed)
     timer = timer if timer is not None else StageTimer()
 
-    bodies = scorer == "success" and reads_bodies(models.success_model)
+    bodies = scorer == "success" and (reads_bodies(models.success_model) or reads_bodies(models.stacked_success_model))
     scene = segment_scene(points, options, rng=rng, timer=timer, rgb=rgb, bodies=bodies)
     counts = dict(scene.counts)
     objects = scene.objects
@@ -457,9 +457,12 @@ def plan(
             points=scene.object_points,
             model=models.grasp_quality,
             success_model=models.success_model,
+            stacked_success_model=models.stacked_success_model,
             timings=timer.ms,
             bodies=scene.bodies,
         )
+        scored_stacked = scorer == "success" and models.stacked_success_model is not None
+        scored_stacked = scored_stacked and bool(stacked_rows(scored.object_ids[keep], grasp_objects).any())
         if calibration is not None:
             scored = scored.with_p_success(p_success(calibration, scored.scores, scorer))
     with timer.stage("decline"):
@@ -489,8 +492,10 @@ def plan(
     versions = {"graspd": __version__, "scorer": scorer, **models.versions()}
     if calibration is None:  # none loaded, or it has no map for this scorer: it gave this plan nothing
         versions.pop("grasp_success", None)
-    if scorer != "success":  # loaded, but only the "success" scorer uses it
+    if scorer != "success":  # loaded, but only the "success" scorer uses them
         versions.pop("success_model", None)
+    if not scored_stacked:  # loaded, but no grasp of this plan was its to score
+        versions.pop("stacked_success_model", None)
     if proposal is None:  # loaded, but this plan asked nothing of it
         versions.pop("grasp_proposal", None)
     return Plan(

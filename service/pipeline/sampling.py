@@ -34,7 +34,7 @@ For each object:
    pads set the opening (extent + ``width_margin``, within the gripper's
    range) and the gripper is centred on them along y.
 4b. Shallow retry: an object that rests on another (its lowest point, hidden sides
-   completed, ``RESTS_ON_OBJECT`` above the table) and none of whose frames clears
+   completed, ``objects.RESTS_ON_OBJECT`` above the table) and none of whose frames clears
    step 5 at ``contact_depth`` is tried again from the same seeds with the contacts
    ``shallow_contact_depth`` behind the fingertips. A short object on another (a 3 cm
    box or a pyramid on a box) has no grasp at the full depth, whose fingertips reach
@@ -89,9 +89,6 @@ from service.pipeline.objects import ObjectCloud
 TABLE_CLEARANCE = 0.002  # m between the lowest gripper corner and the table plane
 MIN_DEPTH = 0.005  # m: shallower contacts sit on the very edge of the pads
 MAX_RAISE = 0.015  # m the contact line may move up from the sampled pair to clear the table
-# m: an object whose lowest point (hidden sides completed) is this far above the table
-# rests on another object, and only such an object gets the shallow retry (step 4b)
-RESTS_ON_OBJECT = 0.01
 CONTACT_TUBE_RADIUS = 0.006  # m about the closing line, ~1 voxel
 
 
@@ -470,7 +467,7 @@ def grasps_from_seeds(
     shallow = params.shallow_contact_depth
     if len(found.grasps) or found.out_of_reach is not None or not 0.0 < shallow < params.contact_depth:
         return found
-    if float(obj.points[:, 2].min()) < RESTS_ON_OBJECT:
+    if not obj.rests_on_object:
         return found  # on the table, whose plane step 4 already keeps the fingertips off
     # the same pairs and approaches, placed shallower: only the depth of step 4 changes
     frames = frames_at(*axes, gripper, shallow, reach)

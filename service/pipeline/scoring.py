@@ -52,6 +52,13 @@ measured reason):
   how likely the grasp is to hold when executed. Rejection is the analytic one.
   The score is that p_success and fills the grasp's ``p_success`` too; the
   feature build and the network's call go into the timings as ``score.success``.
+  A second network may score the grasps on objects that rest on another object
+  (``ObjectCloud.rests_on_object``): one trained with executed trials of objects
+  on a base and of stacked scenes' tops, which the first network's trials (objects
+  on the table) hold none of. On the stacked benchmark that model alone cut the
+  falls from 22 to 9 in 50 rounds, but on the held-out family's objects on the
+  table it did worse than the table model (``models/README.md``), so each model
+  scores the objects it was trained for.
 
 With a learned scorer the candidates are cropped and run through the network in
 one batched onnxruntime call: every candidate under ``learned``, the ones the
@@ -231,6 +238,13 @@ def learned_scores(
     return probabilities, counts
 
 
+def stacked_rows(object_ids: np.ndarray, objects: list[ObjectCloud]) -> np.ndarray:
+    """(N,) bool: which of the grasps on ``object_ids`` are on an object that rests on
+    another (``ObjectCloud.rests_on_object`` of the completed clouds ``objects``)."""
+    resting = [obj.id for obj in objects if obj.rests_on_object]
+    return np.isin(object_ids, resting)
+
+
 def combined_scores(metrics: np.ndarray, learned: np.ndarray, weights: Sequence[float]) -> np.ndarray:
     """The "combined" score: GraphGrasp's weighted metrics with the network's expected
     quality E_L in place of S_F (``metrics`` (N, 5) as ``GraspBatch.metrics``)."""
@@ -249,6 +263,7 @@ def score_candidates(
     points: np.ndarray | None = None,
     model: QualityModel | None = None,
     success_model: OnnxModel | None = None,
+    stacked_success_model: OnnxModel | None = None,
     timings: dict[str, float] | None = None,
     bodies: np.ndarray | None = None,
 ) -> tuple[GraspBatch, np.ndarray]:
@@ -258,6 +273,8 @@ def score_candidates(
     ``points``: the observed points the learned scorers crop (table frame, as the
     candidates); ``model``: the loaded grasp-quality network (``OnnxModel``);
     ``success_model``: the executed-success network (the "success" scorer);
+    ``stacked_success_model``: the one for the grasps on objects that rest on another
+    (``None``: ``success_model`` scores those too);
     ``timings``: the plan's stage timings, which get ``score.crop`` / ``score.inference``;
     ``bodies``: the rigid body of each object id (``SegmentedScene.bodies``), whose weight
     the success model's features weigh.
@@ -273,10 +290,16 @@ def score_candidates(
         rows = np.flatnonzero(keep)
         start = time.perf_counter()
         p = np.zeros(len(scored), dtype=np.float32)
+        stacked = np.zeros(len(rows), dtype=bool)  # rows the second model scores
+        if stacked_success_model is not None:
+            stacked = stacked_rows(scored.object_ids[rows], objects)
+        models = [success_model, stacked_success_model] if stacked.any() else [success_model]
         features = grasp_features(
-            scored[rows], objects, gripper, bodies=bodies, with_pad_fills=reads_pad_fills(success_model)
+            scored[rows], objects, gripper, bodies=bodies, with_pad_fills=any(map(reads_pad_fills, models))
         )
-        p[rows] = predict_success(success_model, features)
+        p[rows[~stacked]] = predict_success(success_model, features[~stacked])
+        if stacked_success_model is not None and stacked.any():
+            p[rows[stacked]] = predict_success(stacked_success_model, features[stacked])
         if timings is not None:
             timings["score.success"] = timings.get("score.success", 0.0) + (time.perf_counter() - start) * 1e3
         scored = scored.with_scores(

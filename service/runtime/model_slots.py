@@ -43,6 +43,7 @@ MODEL_SLOTS: dict[str, ModelSlot] = {
     "relation": ModelSlot("relation", "relation_mlp/v1"),
     "grasp_success": ModelSlot(CALIBRATION_TASK, "grasp_success/v1", "calibration", "success_calibration"),
     "success_model": ModelSlot("grasp_success", "success_mlp/v5"),
+    "stacked_success_model": ModelSlot("grasp_success", "success_mlp/v10"),
     "grasp_proposal": ModelSlot("grasp_proposal", "graphgrasp/v1"),
 }
 
@@ -58,6 +59,8 @@ class LoadedModels:
     relation: OnnxModel | None = None
     success_calibration: SuccessCalibration | None = None
     success_model: OnnxModel | None = None  # the executed-success network behind the "success" scorer
+    # the one that scores objects resting on another object under "success" (None: success_model does)
+    stacked_success_model: OnnxModel | None = None
     grasp_proposal: OnnxModel | None = None  # GraphGrasp: where the sampler's seeds go (sample.proposal_weight)
 
     def versions(self) -> dict[str, str]:

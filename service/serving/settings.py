@@ -159,6 +159,11 @@ class Settings(BaseSettings):
         default=MODEL_SLOTS["success_model"].default,
         description="executed-success network behind the `success` scorer, or `none`",
     )
+    stacked_success_model: str = Field(
+        default=MODEL_SLOTS["stacked_success_model"].default,
+        description="executed-success network for objects resting on another object, or `none` (then the "
+        "success model scores them too)",
+    )
     proposal_model: str = Field(
         default=MODEL_SLOTS["grasp_proposal"].default,
         description="grasp-proposal network (GraphGrasp) behind `sample.proposal_weight` and "
@@ -276,6 +281,7 @@ class Settings(BaseSettings):
             "relation": self.relation_model,
             "grasp_success": self.success_calibration,
             "success_model": self.success_model,
+            "stacked_success_model": self.stacked_success_model,
             "grasp_proposal": self.proposal_model,
         }
 
