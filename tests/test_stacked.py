@@ -241,7 +241,18 @@ def test_the_stack_tops_trials_execute_each_tops_grasps(tmp_path) -> None:
         for trial in scene["trials"]:
             assert trial["outcome"] in {"success", "slipped", "collision"}
             assert 0.0 <= trial["p_success"] <= 1.0 and 0.0 < trial["depth_m"] <= SampleParams().contact_depth + 1e-9
+            assert 0.0 <= trial["approach_tilt_deg"] <= 180.0 and 0.0 <= trial["closing_tilt_deg"] <= 90.0
+            off_sides = trial["closing_off_sides_deg"]
+            assert (off_sides is None) == (scene["kind"] == "cylinder")
+            assert off_sides is None or 0.0 <= off_sides <= 45.0
+            # the grasps close above the base, or at most a fingertip's reach below its top from the side
+            assert trial["fingertips_above_base_mm"] > -100.0
     tried = [s for s in scenes if s["trials"]]
+    # every grasp tried is in exactly one pose class
+    by_pose = summary["all"]["by_pose"]
+    assert set(by_pose) == set(stack_tops.POSE_CLASSES)
+    assert sum(c["tried"] for c in by_pose.values()) == summary["all"]["all_tried"]
+    assert sum(c["success"] for c in by_pose.values()) == summary["all"]["all_success"]
     assert summary["all"]["best_tried"] == len(tried)
     assert summary["all"]["best_success"] == sum(s["trials"][0]["outcome"] == "success" for s in tried)
     # the random valid candidate, one attempt per scene where the top has one

@@ -14,8 +14,11 @@ executed one by one from the same saved state with the floating gripper, as
 success of the top's best grasp (what a pick executes) with its 95% Wilson interval,
 and of all the grasps tried, beside a random valid candidate on the top (drawn as
 ``graspd bench sim``'s ``random`` planner draws, from its own ``default_rng([seed, i,
-1])``); per grasp its outcome, ``p_success``, approach z and contact depth. Writes
-``OUT/stack_tops.json`` and ``OUT/stack_tops.md``.
+1])``); per grasp its outcome, ``p_success``, approach z, contact depth and how it sits on
+the top (``grasp_geometry``: the approach's and the closing axis's tilts, the fingertips'
+height above the base, the closing axis's angle from the top's sides), and every grasp
+tried by its pose class (``POSE_CLASSES``). Writes ``OUT/stack_tops.json`` and
+``OUT/stack_tops.md``.
 
 The tops' grasps are the part of a stack's order that the order cannot fix: when the
 top has no grasp or its grasp slips, the base under it can only be left or taken with
@@ -93,9 +96,13 @@ def run_scene(
     if len(on_top):
         pick = int(pick_rng.integers(len(on_top)))
         poses.append(Transform(Rotation.from_matrix(on_top.rotation_matrices[pick]), on_top.positions[pick]))
+    # the poses as the cell settled them, before any attempt: what each grasp is measured against
+    base_top_z = float(cell.p.getAABB(base)[1][2])
+    R_world_top = Rotation.from_quat(cell.p.getBasePositionAndOrientation(top)[1]).as_matrix()
     outcomes = cell.attempt_each(poses, [top] * len(poses))
     row["random"] = outcomes.pop().outcome if len(on_top) else None
     for i, outcome in enumerate(outcomes):
+        closing = found.rotation_matrices[i][:, 1]
         row["trials"].append(
             {
                 "outcome": outcome.outcome,
@@ -103,9 +110,56 @@ def run_scene(
                 "approach_z": round(float(found.approaches[i][2]), 3),
                 "depth_m": round(float(found.depths[i]), 4),
                 "width_m": round(float(found.widths[i]), 4),
+                **grasp_geometry(
+                    found.approaches[i],
+                    closing,
+                    found.positions[i],
+                    R_world_top,
+                    base_top_z,
+                    top_spec.kind != "cylinder",
+                ),
             }
         )
     return row
+
+
+# A pose class of the grasps tried (``pose_class``): approach within this of straight down ...
+DOWN_WITHIN_DEG = 10.0
+# ... and, on a box or pyramid top, a closing axis within this of a side's normal (about the vertical)
+ACROSS_SIDES_WITHIN_DEG = 8.0
+POSE_CLASSES = ("down, across sides", "down, other", "tilted, across sides", "tilted, other")
+
+
+def grasp_geometry(
+    approach: np.ndarray,
+    closing: np.ndarray,
+    position: np.ndarray,
+    R_world_top: np.ndarray,
+    base_top_z: float,
+    has_sides: bool,
+) -> dict[str, float | None]:
+    """How one grasp sits on its top (world frame, as the cell placed them): its approach's
+    angle from straight down, its closing axis's angle from level, the height of the point
+    between the fingertips above the base's top face, and the closing axis's angle about the
+    vertical from the nearest normal of the top's sides (0: squarely across two sides, 45:
+    across two corners; the boxes' and square pyramids' sides are the body's x and y faces;
+    ``None`` for a top with no flat sides, ``has_sides`` false)."""
+    c = R_world_top.T @ np.asarray(closing, dtype=np.float64)
+    about_vertical = float(np.degrees(np.arctan2(c[1], c[0]))) % 90.0
+    return {
+        "approach_tilt_deg": round(float(np.degrees(np.arccos(np.clip(-approach[2], -1.0, 1.0)))), 1),
+        "closing_tilt_deg": round(float(np.degrees(np.arcsin(np.clip(abs(closing[2]), 0.0, 1.0)))), 1),
+        "fingertips_above_base_mm": round(1e3 * (float(position[2]) - base_top_z), 1),
+        "closing_off_sides_deg": round(min(about_vertical, 90.0 - about_vertical), 1) if has_sides else None,
+    }
+
+
+def pose_class(trial: dict[str, Any]) -> str:
+    """Which of ``POSE_CLASSES`` a trial's grasp is (``grasp_geometry``'s angles)."""
+    down = "down" if trial["approach_tilt_deg"] <= DOWN_WITHIN_DEG else "tilted"
+    off_sides = trial["closing_off_sides_deg"]
+    across = "across sides" if off_sides is not None and off_sides <= ACROSS_SIDES_WITHIN_DEG else "other"
+    return f"{down}, {across}"
 
 
 def summarise(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
@@ -132,6 +186,15 @@ def summarise(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
                 "best_shallow_success": sum(r["trials"][0]["outcome"] == "success" for r in shallow),
                 "random_success": int(sum(random)),
                 "random_tried": len(random),
+                "by_pose": {
+                    name: {
+                        "success": sum(
+                            t["outcome"] == "success" for r in tried for t in r["trials"] if pose_class(t) == name
+                        ),
+                        "tried": sum(pose_class(t) == name for r in tried for t in r["trials"]),
+                    }
+                    for name in POSE_CLASSES
+                },
             }
         )
     return out
@@ -162,6 +225,18 @@ def markdown(summary: list[dict[str, Any]], settings: dict[str, Any]) -> str:
             f"{_held(s['best_shallow_success'], s['best_shallow'])} | {_held(s['all_success'], s['all_tried'])} | "
             f"{_held(s['random_success'], s['random_tried'])} |"
         )
+    lines += [
+        "",
+        f"Every grasp tried, by its pose (approach within {DOWN_WITHIN_DEG:g} deg of straight down or tilted; "
+        f"closing within {ACROSS_SIDES_WITHIN_DEG:g} deg of a side's normal, i.e. squarely across two sides, or not; "
+        "a cylinder's sides are all 'other'):",
+        "",
+        "| top | " + " | ".join(POSE_CLASSES) + " |",
+        "|---|" + "---|" * len(POSE_CLASSES),
+    ]
+    for s in summary:
+        cells = [_held(s["by_pose"][name]["success"], s["by_pose"][name]["tried"]) for name in POSE_CLASSES]
+        lines.append(f"| {s['kind']} | " + " | ".join(cells) + " |")
     lines += ["", f"Machine: {settings['machine']}", ""]
     return "\n".join(lines)
 
