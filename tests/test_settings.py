@@ -57,6 +57,7 @@ FLAGS = (
     "--relation-model",
     "--success-calibration",
     "--success-model",
+    "--stacked-success-model",
     "--proposal-model",
     "--model-threads",
     "--blas-threads",
