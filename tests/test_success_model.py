@@ -24,7 +24,7 @@ import pytest
 import torch
 from loopback import READY_TIMEOUT_S, table_scene
 
-from client.graspd_client import GrpcClient, PlanError, RestClient
+from client.graspd_client import GrpcClient, PlanError, RestClient, pose_from_transform
 from client.local_server import LocalServer
 from models.success_mlp import train as success_train
 from models.success_mlp.network import Probability, SuccessMLP
@@ -679,6 +679,30 @@ def test_the_success_scorer_on_both_transports(server: LocalServer) -> None:
                 client.plan(table_scene(), {"scorer": "oracle"})
             assert error.value.code == "INVALID_ARGUMENT" and "success" in error.value.message
         assert rest.ready()
+
+
+def test_a_top_on_a_base_is_scored_by_the_stacked_model_on_both_transports(server: LocalServer) -> None:
+    """The server loads both success models by default. A short box on a box, with colours:
+    both transports name the stacked model in ``versions`` and give the same p_success, and
+    the top's grasps are there."""
+    scene = synthetic.box_on_box(
+        lower=(0.045, 0.07, 0.07), upper=(0.04, 0.045, 0.026), offset_xy=(0.0, 0.0), yaw_upper=0.2
+    )
+    rendered = synthetic.render_point_cloud(scene)
+    rgb = np.where((rendered.labels == 1)[:, None], [30, 30, 200], [200, 30, 30]).astype(np.uint8)
+    pose = pose_from_transform(rendered.T_world_camera)
+    options = {"scorer": "success", "decline": {"min_p_success": 0.0}}
+    with RestClient(server.http_url, timeout=60.0) as rest, GrpcClient(server.grpc_target, timeout=60.0) as grpc_:
+        responses = [
+            client.plan(rendered.points_world.astype("<f4"), options, camera_pose=pose, rgb=rgb)
+            for client in (rest, grpc_)
+        ]
+    for response in responses:
+        assert response["versions"]["stacked_success_model"] == MODEL_SLOTS["stacked_success_model"].default
+        assert response["versions"]["success_model"] == SHIPPED_NAME
+        top = max(response["objects"], key=lambda o: o["top_height"])
+        assert any(g["object_id"] == top["id"] for g in response["grasps"])
+    assert [g["p_success"] for g in responses[0]["grasps"]] == [g["p_success"] for g in responses[1]["grasps"]]
 
 
 def test_calibration_by_opening_bins_the_trials_by_their_opening() -> None:
