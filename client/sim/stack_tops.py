@@ -162,6 +162,16 @@ def pose_class(trial: dict[str, Any]) -> str:
     return f"{down}, {across}"
 
 
+def by_pose(trials: list[dict[str, Any]]) -> dict[str, dict[str, int]]:
+    """Per ``POSE_CLASSES`` name, the trials of that pose class and how many held."""
+    out = {name: {"success": 0, "tried": 0} for name in POSE_CLASSES}
+    for trial in trials:
+        counts = out[pose_class(trial)]
+        counts["tried"] += 1
+        counts["success"] += int(trial["outcome"] == "success")
+    return out
+
+
 def summarise(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
     """Per kind of top (and all): scenes, no grasp, best-grasp and all-grasp success."""
     out = []
@@ -186,15 +196,7 @@ def summarise(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
                 "best_shallow_success": sum(r["trials"][0]["outcome"] == "success" for r in shallow),
                 "random_success": int(sum(random)),
                 "random_tried": len(random),
-                "by_pose": {
-                    name: {
-                        "success": sum(
-                            t["outcome"] == "success" for r in tried for t in r["trials"] if pose_class(t) == name
-                        ),
-                        "tried": sum(pose_class(t) == name for r in tried for t in r["trials"]),
-                    }
-                    for name in POSE_CLASSES
-                },
+                "by_pose": by_pose([t for r in tried for t in r["trials"]]),
             }
         )
     return out

@@ -272,6 +272,19 @@ def scored(p: np.ndarray, success: np.ndarray, view: np.ndarray) -> dict[str, An
     return calibration_metrics(p, success) | {"top1": top1(p, success, view)}
 
 
+def scored_by_models(models: dict[str, OnnxModel], rows: TrialRows) -> dict[str, dict[str, Any]]:
+    """``scored`` of each exported model's p_success (``--compare``) on ``rows``' offered trials."""
+    offered = rows.offered
+    return {
+        name: scored(
+            predict_success(model, rows.features).astype(np.float64)[offered],
+            rows.success[offered],
+            rows.view[offered],
+        )
+        for name, model in models.items()
+    }
+
+
 def evaluate(p: np.ndarray, analytic_p: np.ndarray, rows: TrialRows, mask: np.ndarray) -> dict[str, Any]:
     """The model's p and the calibrated analytic score on the same offered rows."""
     y, view = rows.success[mask], rows.view[mask]
@@ -418,6 +431,7 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
     validation = validation_objects(data.object_names)
     is_val = np.isin(data.object_index, validation)
     calibration = load_calibration(REPO_MODELS_DIR / ANALYTIC_CALIBRATION / CALIBRATION_FILE)
+    compared = {str(path): OnnxModel(path) for path in args.compare}  # loaded once for every trials file
 
     def analytic_p(rows: TrialRows) -> np.ndarray:
         return p_success(calibration, rows.analytic_score, "analytic").astype(np.float64)
@@ -494,14 +508,7 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
                 test.success[offered],
             )
         metrics["held_out_family_trials"] = int(test.offered.sum())
-        metrics["held_out_family_compare"] = {
-            str(path): scored(
-                predict_success(OnnxModel(path), test.features).astype(np.float64)[test.offered],
-                test.success[test.offered],
-                test.view[test.offered],
-            )
-            for path in args.compare
-        }
+        metrics["held_out_family_compare"] = scored_by_models(compared, test)
         metrics["test_families"] = sorted(set(test.families.tolist()))
     # Other held-out trials (the held-out family resting on a base box, say): the same rows as the
     # held-out family's first table, without the ablations.
@@ -511,14 +518,7 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
         p_other = predict(net, other.features[:, columns_of(names)])
         metrics["also_tested"][str(path)] = {
             **evaluate(p_other, analytic_p(other), other, other.offered),
-            "compare": {
-                str(model): scored(
-                    predict_success(OnnxModel(model), other.features).astype(np.float64)[other.offered],
-                    other.success[other.offered],
-                    other.view[other.offered],
-                )
-                for model in args.compare
-            },
+            "compare": scored_by_models(compared, other),
             "families": sorted(set(other.families.tolist())),
         }
     metrics["train_families"] = sorted(set(data.families.tolist()))

@@ -32,10 +32,11 @@ class ObjectCloud:
     def centroid(self) -> np.ndarray:
         return self.points.mean(axis=0)
 
-    @property
+    @cached_property
     def rests_on_object(self) -> bool:
         """Whether it rests on another object rather than the table (``RESTS_ON_OBJECT``;
-        meaningful on the completed cloud, whose hidden sides reach down to its support)."""
+        meaningful on the completed cloud, whose hidden sides reach down to its support).
+        Computed once: the sampler's retry, the scorer and the plan's ``versions`` all ask."""
         return len(self.points) > 0 and float(self.points[:, 2].min()) >= RESTS_ON_OBJECT
 
     @cached_property

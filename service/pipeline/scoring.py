@@ -293,10 +293,8 @@ def score_candidates(
         stacked = np.zeros(len(rows), dtype=bool)  # rows the second model scores
         if stacked_success_model is not None:
             stacked = stacked_rows(scored.object_ids[rows], objects)
-        models = [success_model, stacked_success_model] if stacked.any() else [success_model]
-        features = grasp_features(
-            scored[rows], objects, gripper, bodies=bodies, with_pad_fills=any(map(reads_pad_fills, models))
-        )
+        fills = reads_pad_fills(success_model) or (bool(stacked.any()) and reads_pad_fills(stacked_success_model))
+        features = grasp_features(scored[rows], objects, gripper, bodies=bodies, with_pad_fills=fills)
         p[rows[~stacked]] = predict_success(success_model, features[~stacked])
         if stacked_success_model is not None and stacked.any():
             p[rows[stacked]] = predict_success(stacked_success_model, features[stacked])
