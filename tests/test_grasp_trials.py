@@ -94,6 +94,7 @@ def test_a_tiny_executed_trial_run_labels_every_trial_and_resumes(tmp_path) -> N
         data["object_volume"],
         data["object_centroid"],
         pad_fills=data["pad_fills"],
+        object_bottoms=data["object_bottom"],
     )
     assert data["features"].shape == (m, len(FEATURE_NAMES)) and np.allclose(rebuilt, data["features"], atol=1e-6)
     assert np.allclose(data["features"][:, FEATURE_NAMES.index("approach_down")], data["approach_z"], atol=1e-6)

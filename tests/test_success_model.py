@@ -79,6 +79,7 @@ def test_features_read_the_pose_against_the_table() -> None:
         volumes,
         centroids,
         pad_fills=np.zeros((2, 2)),
+        object_bottoms=np.array([0.0, 0.015]),  # the second rests on something 1.5 cm tall
     )
     named = [dict(zip(FEATURE_NAMES, row, strict=True)) for row in f.astype(float)]
     assert f.shape == (2, len(FEATURE_NAMES)) and f.dtype == np.float32
@@ -87,6 +88,7 @@ def test_features_read_the_pose_against_the_table() -> None:
     assert named[0]["below_top"] == pytest.approx(0.02) and named[1]["below_top"] == pytest.approx(0.03)
     assert named[0]["force_closure"] == pytest.approx(0.1) and named[0]["collision_margin"] == pytest.approx(0.5)
     assert named[1]["object_volume"] == pytest.approx(0.25)
+    assert named[0]["above_bottom"] == pytest.approx(0.03) and named[1]["above_bottom"] == pytest.approx(0.005)
     # The weight turns the object about the closing axis by its offset across it.
     assert named[0]["gravity_lever"] == pytest.approx(0.03, rel=1e-5)
     assert named[1]["gravity_lever"] == pytest.approx(0.02, rel=1e-5)
@@ -141,6 +143,7 @@ def test_a_grasp_off_a_long_objects_middle_reads_its_weights_lever() -> None:
         np.full(2, volume),
         np.tile(centroid, (2, 1)),
         pad_fills=np.zeros((2, 2)),
+        object_bottoms=np.zeros(2),
     )
     lever = f[:, FEATURE_NAMES.index("gravity_lever")]
     assert lever[0] == pytest.approx(0.0, abs=1e-6) and lever[1] == pytest.approx(centroid[0] - 0.01, abs=1e-6)
@@ -231,6 +234,7 @@ def test_the_tapers_see_an_object_widen_towards_the_fingertips_and_past_them() -
         np.ones(3),
         batch.positions,
         pad_fills=np.full((3, 2), 0.5),
+        object_bottoms=np.zeros(3),
     )
     assert np.allclose(features[:, FEATURE_NAMES.index("taper_pad")], tapers[:, 0] / 0.05, atol=1e-6)
     assert np.allclose(features[:, FEATURE_NAMES.index("taper_beyond")], tapers[:, 1] / 0.05, atol=1e-6)

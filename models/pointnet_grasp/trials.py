@@ -43,7 +43,8 @@ File format (one ``.npz``, rows = trials):
     analytic_top (M,) bool  the view's top analytic grasp    width (M,) float32 m
     approach_z (M,) float32 approach . -z (1 = straight down)  candidates (M,) int64 in the view
     metrics (M, 5) float32 GraspBatch.metrics   rotation (M, 3, 3) float32   position (M, 3) float32 m
-    object_top (M,) float32 m   tapers (M, 2) float32 m, pad_fills (M, 2) float32 (success_features.pad_fills)
+    object_top (M,) float32 m   object_bottom (M,) float32 m (success_features.object_bottoms)
+    tapers (M, 2) float32 m, pad_fills (M, 2) float32 (success_features.pad_fills)
     object_volume (M,) float32 litres   object_centroid (M, 3) float32 m (success_features.object_solids)
     body_volume (M,) float32 litres   body_centroid (M, 3) float32 m (the same of the object's rigid body:
         object_solids with the scene's bodies, segmentation.body_labels)
@@ -97,6 +98,7 @@ from service.pipeline.success_features import (
     FEATURE_NAMES,
     fingertip_tapers,
     grasp_features,
+    object_bottoms,
     object_solids,
     object_tops,
     pad_fills,
@@ -108,7 +110,7 @@ OUTCOMES: tuple[str, ...] = ("success", "slip", "miss", "collision")
 TrialScene = Literal["single", "on_base"]
 TRIAL_SCENES: tuple[TrialScene, ...] = ("single", "on_base")
 # Bumped when a shard's fields change, so a resumed run does not mix shards of two layouts.
-SHARD_FORMAT = 7
+SHARD_FORMAT = 8
 
 
 @dataclass(frozen=True)
@@ -235,6 +237,7 @@ def _view_trials(
 
     completed = np.concatenate([o.points for o in sampled.grasp_objects])
     tops = object_tops(trials, sampled.grasp_objects)
+    bottoms = object_bottoms(trials, sampled.grasp_objects)
     tapers = fingertip_tapers(trials, sampled.grasp_objects, gripper)
     fills = pad_fills(trials, sampled.grasp_objects, gripper)
     volumes, centroids = object_solids(trials, sampled.grasp_objects)
@@ -261,6 +264,7 @@ def _view_trials(
         "rotation": trials.rotation_matrices.astype(np.float32),
         "position": trials.positions.astype(np.float32),
         "object_top": tops.astype(np.float32),
+        "object_bottom": bottoms.astype(np.float32),
         "tapers": tapers.astype(np.float32),
         "pad_fills": fills.astype(np.float32),
         "object_volume": volumes.astype(np.float32),
@@ -276,6 +280,7 @@ def _view_trials(
             (volumes, centroids),
             body_solids=(body_volumes, body_centroids),
             fills=fills,
+            bottoms=bottoms,
         ),
         "class_probabilities": probabilities[rows].astype(np.float32),
         "observed_count": counts[rows].astype(np.int64),
@@ -301,6 +306,7 @@ FIELDS = (
     "rotation",
     "position",
     "object_top",
+    "object_bottom",
     "tapers",
     "pad_fills",
     "object_volume",
@@ -330,6 +336,7 @@ def empty_trials() -> dict[str, np.ndarray]:
         "rotation": ((0, 3, 3), np.float32),
         "position": ((0, 3), np.float32),
         "object_top": ((0,), np.float32),
+        "object_bottom": ((0,), np.float32),
         "tapers": ((0, 2), np.float32),
         "pad_fills": ((0, 2), np.float32),
         "object_volume": ((0,), np.float32),

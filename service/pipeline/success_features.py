@@ -43,6 +43,8 @@ pad_depth_fill          how much of the pads' length the object fills where it
                         within ``CONTACT_BAND`` of each pad's face, the smaller
                         side's, / the pad length
 pad_breadth_fill        the same across the pads' breadth, / the finger breadth
+above_bottom            height - the object's lowest point: how high above its
+                        own bottom (hidden sides completed) the fingertips close, m
 ======================  =========================================================
 
 The two tapers are there for the failure the pose alone does not explain: an
@@ -87,6 +89,16 @@ trials by them: in ``models.pointnet_grasp.trials --families train --objects-per
 (``data/grasp_trials_v10``) those whose object filled under a fifth of the pads' length held
 in 59.8% of 1,503, against 87.5-92.4% above that; on the held-out blob family 56.1% of 139.
 
+``above_bottom`` is there for objects that rest on another. On the table it is nearly
+``height``, so a model fitted on table trials alone learns nothing new from it; on a
+base, ``height`` and ``object_top`` count the base's height too, and without it a model
+cannot tell a grasp at its object's foot from one halfway up. Executed trials show the
+difference is large there: on the stacked scenes' square pyramids upright on a base box
+(``models.pointnet_grasp.trials --families stack_top --scene on_base``), tilted grasps
+closing within 5 mm of the pyramid's foot held far more often than the same tilt higher
+up or straight down at the foot, and ``success_mlp/v10``, which sees only the heights
+above the table, scored the straight-down ones at the foot highest.
+
 Everything is in the table frame (z up, table at z = 0), where the scoring stage
 works. The trial generator stores the raw pieces (metrics, rotations, positions,
 widths, object tops, tapers, pad fills, the object's volume and centroid) and builds the
@@ -128,6 +140,7 @@ FEATURE_NAMES: tuple[str, ...] = (
     "body_torque",
     "pad_depth_fill",
     "pad_breadth_fill",
+    "above_bottom",
 )
 # How far past the fingertips ``taper_beyond`` looks, m: about the pads' half-length,
 # the scale on which a rounded object's side turns.
@@ -155,6 +168,7 @@ def features_from(
     body_centroids: np.ndarray | None = None,
     *,
     pad_fills: np.ndarray,
+    object_bottoms: np.ndarray,
 ) -> np.ndarray:
     """(N, len(FEATURE_NAMES)) float32 from the raw pieces (table frame): ``metrics`` (N, 5),
     ``rotations`` (N, 3, 3) with columns approach, closing, z; ``positions`` (N, 3);
@@ -163,7 +177,8 @@ def features_from(
     ``volumes`` (N,) litres and ``centroids`` (N, 3) m, ``object_solids``', and
     ``body_volumes`` / ``body_centroids`` the same of each grasp's object's rigid body
     (``object_solids`` with the bodies; None: each object its own body); ``pad_fills``
-    (N, 2), ``pad_fills``' (depth, breadth), fractions of the pads'."""
+    (N, 2), ``pad_fills``' (depth, breadth), fractions of the pads'; ``object_bottoms``
+    (N,) m, ``object_bottoms``'."""
     rotations = np.asarray(rotations, dtype=np.float64).reshape(-1, 3, 3)
     positions = np.asarray(positions, dtype=np.float64).reshape(-1, 3)
     height = positions[:, 2]
@@ -189,6 +204,7 @@ def features_from(
         body_lever[:, None],
         (body_lever * body_volumes)[:, None],
         np.asarray(pad_fills, dtype=np.float64).reshape(-1, 2),
+        (height - np.asarray(object_bottoms, dtype=np.float64).reshape(-1))[:, None],
     ]
     return np.concatenate(columns, axis=1).astype(np.float32)
 
@@ -217,11 +233,21 @@ def _per_grasp(
     return [value[k] for k in keys]
 
 
+def _heights(batch: GraspBatch, objects: list[ObjectCloud], extreme: Callable[[np.ndarray], float]) -> np.ndarray:
+    points_of = {obj.id: obj.points for obj in objects}
+    found = _per_grasp(batch, points_of, lambda points: float(extreme(points[:, 2])) if len(points) else 0.0)
+    return np.asarray(found, dtype=np.float64)
+
+
 def object_tops(batch: GraspBatch, objects: list[ObjectCloud]) -> np.ndarray:
     """(N,) the highest point (z, table frame) of each grasp's object."""
-    points_of = {obj.id: obj.points for obj in objects}
-    tops = _per_grasp(batch, points_of, lambda points: float(points[:, 2].max()) if len(points) else 0.0)
-    return np.asarray(tops, dtype=np.float64)
+    return _heights(batch, objects, np.max)
+
+
+def object_bottoms(batch: GraspBatch, objects: list[ObjectCloud]) -> np.ndarray:
+    """(N,) the lowest point (z, table frame) of each grasp's object: on the completed
+    cloud, about where it rests (the table, 0, or the top of what it rests on)."""
+    return _heights(batch, objects, np.min)
 
 
 def height_map_solid(points: np.ndarray, cell: float = VOLUME_CELL) -> tuple[float, np.ndarray]:
@@ -426,10 +452,11 @@ def grasp_features(
     fills: np.ndarray | None = None,
     *,
     with_pad_fills: bool = True,
+    bottoms: np.ndarray | None = None,
 ) -> np.ndarray:
     """The success model's input for every grasp of a scored batch (table frame). ``tops``,
-    ``tapers``, ``solids``, ``body_solids`` and ``fills``: ``object_tops``,
-    ``fingertip_tapers``, ``object_solids``, ``object_solids`` with the ``bodies`` (the rigid
+    ``bottoms``, ``tapers``, ``solids``, ``body_solids`` and ``fills``: ``object_tops``,
+    ``object_bottoms``, ``fingertip_tapers``, ``object_solids``, ``object_solids`` with the ``bodies`` (the rigid
     body of each object id, ``segmentation.body_labels``; None: each object its own) and
     ``pad_fills`` of the batch where the caller has them already (computed here otherwise).
     ``with_pad_fills`` False: the pad fills are not worked out (NaN), for a model that does
@@ -452,6 +479,7 @@ def grasp_features(
         centroids,
         *body_solids,
         pad_fills=fills,
+        object_bottoms=object_bottoms(batch, objects) if bottoms is None else bottoms,
     )
 
 
@@ -511,6 +539,7 @@ __all__ = [
     "grasp_features",
     "height_map_solid",
     "model_columns",
+    "object_bottoms",
     "object_solids",
     "object_tops",
     "pad_fills",
