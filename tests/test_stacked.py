@@ -253,6 +253,12 @@ def test_the_stack_tops_trials_execute_each_tops_grasps(tmp_path) -> None:
     assert set(by_pose) == set(stack_tops.POSE_CLASSES)
     assert sum(c["tried"] for c in by_pose.values()) == summary["all"]["all_tried"]
     assert sum(c["success"] for c in by_pose.values()) == summary["all"]["all_success"]
+    for name, pose in by_pose.items():  # the ranking's figures of each class, from its own trials
+        mine = [t for s in tried for t in s["trials"] if stack_tops.pose_class(t) == name]
+        held = [t["p_success"] for t in mine if t["outcome"] == "success"]
+        assert pose["mean_p_held"] == (round(float(np.mean(held)), 3) if held else None)
+        heights = [t["fingertips_above_base_mm"] for t in mine]
+        assert pose["median_fingertips_above_base_mm"] == (round(float(np.median(heights)), 1) if heights else None)
     assert summary["all"]["best_tried"] == len(tried)
     assert summary["all"]["best_success"] == sum(s["trials"][0]["outcome"] == "success" for s in tried)
     # the random valid candidate, one attempt per scene where the top has one

@@ -162,13 +162,26 @@ def pose_class(trial: dict[str, Any]) -> str:
     return f"{down}, {across}"
 
 
-def by_pose(trials: list[dict[str, Any]]) -> dict[str, dict[str, int]]:
-    """Per ``POSE_CLASSES`` name, the trials of that pose class and how many held."""
-    out = {name: {"success": 0, "tried": 0} for name in POSE_CLASSES}
+def by_pose(trials: list[dict[str, Any]]) -> dict[str, dict[str, Any]]:
+    """Per ``POSE_CLASSES`` name, the trials of that pose class and how many held; the mean
+    ``p_success`` of those that held and of those that did not (None where there are none),
+    which shows whether the ranking tells them apart; and the median height of the
+    fingertips above the base, mm."""
+    grouped: dict[str, list[dict[str, Any]]] = {name: [] for name in POSE_CLASSES}
     for trial in trials:
-        counts = out[pose_class(trial)]
-        counts["tried"] += 1
-        counts["success"] += int(trial["outcome"] == "success")
+        grouped[pose_class(trial)].append(trial)
+    out: dict[str, dict[str, Any]] = {}
+    for name, mine in grouped.items():
+        held = [t["p_success"] for t in mine if t["outcome"] == "success"]
+        failed = [t["p_success"] for t in mine if t["outcome"] != "success"]
+        heights = [t["fingertips_above_base_mm"] for t in mine]
+        out[name] = {
+            "success": len(held),
+            "tried": len(mine),
+            "mean_p_held": round(float(np.mean(held)), 3) if held else None,
+            "mean_p_failed": round(float(np.mean(failed)), 3) if failed else None,
+            "median_fingertips_above_base_mm": round(float(np.median(heights)), 1) if heights else None,
+        }
     return out
 
 
@@ -209,6 +222,13 @@ def _held(success: int, tried: int) -> str:
     return f"{100 * success / tried:.1f}% ({success}/{tried}) [{100 * low:.1f}, {100 * high:.1f}]"
 
 
+def _ranked(pose: dict[str, Any]) -> str:
+    if not pose["tried"]:
+        return "-"
+    held, failed = (f"{p:.2f}" if p is not None else "-" for p in (pose["mean_p_held"], pose["mean_p_failed"]))
+    return f"{held} / {failed}; {pose['median_fingertips_above_base_mm']:g} mm"
+
+
 def markdown(summary: list[dict[str, Any]], settings: dict[str, Any]) -> str:
     lines = [
         f"## Grasps on a top resting on a base box: {settings['scenes']} scenes, seed {settings['seed']}, "
@@ -238,6 +258,17 @@ def markdown(summary: list[dict[str, Any]], settings: dict[str, Any]) -> str:
     ]
     for s in summary:
         cells = [_held(s["by_pose"][name]["success"], s["by_pose"][name]["tried"]) for name in POSE_CLASSES]
+        lines.append(f"| {s['kind']} | " + " | ".join(cells) + " |")
+    lines += [
+        "",
+        "The same grasps: mean p_success of those that held / of those that did not; the median height of the "
+        "fingertips above the base's top, mm:",
+        "",
+        "| top | " + " | ".join(POSE_CLASSES) + " |",
+        "|---|" + "---|" * len(POSE_CLASSES),
+    ]
+    for s in summary:
+        cells = [_ranked(s["by_pose"][name]) for name in POSE_CLASSES]
         lines.append(f"| {s['kind']} | " + " | ".join(cells) + " |")
     lines += ["", f"Machine: {settings['machine']}", ""]
     return "\n".join(lines)
