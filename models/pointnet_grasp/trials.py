@@ -547,6 +547,45 @@ def by_pad_fill(data: Mapping[str, np.ndarray]) -> dict[str, list[dict[str, Any]
     return table
 
 
+# The summary's split of every trial by where the fingertips close on the object: their
+# height above its lowest point (success_features' above_bottom), bin edges in m; the approach
+# straight down (within 10 deg, client.sim.stack_tops' pose classes), tilted but from above
+# (approach . -z >= 0.9, as elsewhere in the summary) or from the side; sloped sides are an object that widens
+# towards the fingertips (taper_pad, the outer half's extent minus the inner half's) by more
+# than SLOPED_SIDES, m.
+FOOT_BINS = (-np.inf, 0.005, 0.012, np.inf)
+SLOPED_SIDES = 0.001
+STRAIGHT_DOWN = float(np.cos(np.radians(10.0)))
+
+
+def by_foot(data: Mapping[str, np.ndarray]) -> list[dict[str, Any]]:
+    """Success of every trial by the approach (straight down, from above, from the side), whether its object
+    has sloped sides where the pads meet it, and the fingertips' height above the object's
+    bottom (``FOOT_BINS``): the rows of the summary's table; empty for files made before
+    ``object_bottom`` was recorded."""
+    if "object_bottom" not in data:
+        return []
+    above_bottom = data["position"][:, 2] - data["object_bottom"]
+    foot = np.digitize(above_bottom, FOOT_BINS[1:-1])
+    sloped = data["tapers"][:, 0] > SLOPED_SIDES
+    rows = []
+    down = data["approach_z"]
+    approaches = (
+        ("straight down", down >= STRAIGHT_DOWN),
+        ("tilted, from above", (down >= 0.9) & (down < STRAIGHT_DOWN)),
+        ("from the side", down < 0.9),
+    )
+    for approach, of_approach in approaches:
+        for sides, slope in (("sloped", True), ("not sloped", False)):
+            chosen = of_approach & (sloped == slope)
+            cells = []
+            for i in range(len(FOOT_BINS) - 1):
+                inside = chosen & (foot == i)
+                cells.append({"trials": int(inside.sum()), "success": _rate(data["success"][inside])})
+            rows.append({"approach": approach, "sides": sides, "bins": cells})
+    return rows
+
+
 def summarize(
     data: dict[str, np.ndarray],
     names: list[str],
@@ -593,6 +632,7 @@ def summarize(
         "per_family": per_family,
         "hardest_objects": hardest_objects(data, names),
         "by_pad_fill": by_pad_fill(data),
+        "by_foot": by_foot(data),
         "wall_s": round(wall_s, 1),
         "cpu_s": round(cpu[0], 1),
         # Over the shards whose CPU time is recorded (a shard made by an older run has none).
@@ -649,6 +689,27 @@ def summary_markdown(summary: dict[str, Any], out: Path) -> str:
         lines += [
             f"| {name} | " + " | ".join(f"{pct(r['success'])} ({r['trials']})" for r in rows) + " |"
             for name, rows in fills.items()
+        ]
+    if summary.get("by_foot"):
+        edges = [f"{1000 * e:.0f}" for e in FOOT_BINS[1:-1]]
+        spans = [f"{a}-{b} mm" for a, b in zip(edges, edges[1:], strict=False)]
+        heads = [f"under {edges[0]} mm", *spans, f"{edges[-1]} mm and up"]
+        lines += [
+            "",
+            "Every trial by where the fingertips close: their height above the object's lowest point "
+            "(success_features' above_bottom); the approach within 10 deg of straight down, tilted but from above "
+            "(approach . -z >= 0.9) or from the side; on an object "
+            f"with sloped sides where the pads meet it (widening towards the fingertips by more than "
+            f"{1000 * SLOPED_SIDES:.0f} mm, taper_pad) or not: success (trials)",
+            "",
+            "| approach | sides | " + " | ".join(heads) + " |",
+            "|---|---|" + "---:|" * len(heads),
+        ]
+        lines += [
+            f"| {r['approach']} | {r['sides']} | "
+            + " | ".join(f"{pct(c['success'])} ({c['trials']})" for c in r["bins"])
+            + " |"
+            for r in summary["by_foot"]
         ]
     if summary.get("hardest_objects"):
         mm = lambda v: "-" if v != v else f"{1000 * v:.0f}"  # noqa: E731 (NaN-safe millimetres)

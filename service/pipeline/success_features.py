@@ -90,14 +90,16 @@ trials by them: in ``models.pointnet_grasp.trials --families train --objects-per
 in 59.8% of 1,503, against 87.5-92.4% above that; on the held-out blob family 56.1% of 139.
 
 ``above_bottom`` is there for objects that rest on another. On the table it is nearly
-``height``, so a model fitted on table trials alone learns nothing new from it; on a
-base, ``height`` and ``object_top`` count the base's height too, and without it a model
-cannot tell a grasp at its object's foot from one halfway up. Executed trials show the
-difference is large there: on the stacked scenes' square pyramids upright on a base box
-(``models.pointnet_grasp.trials --families stack_top --scene on_base``), tilted grasps
-closing within 5 mm of the pyramid's foot held far more often than the same tilt higher
-up or straight down at the foot, and ``success_mlp/v10``, which sees only the heights
-above the table, scored the straight-down ones at the foot highest.
+``height``; on a base, ``height`` and ``object_top`` count the base's height too, so
+without it a model cannot tell a grasp at its object's foot from one halfway up. The
+trials summary splits every trial by it (``models.pointnet_grasp.trials``' ``by_foot``).
+In ``--families stack_top --scene on_base`` (``data/grasp_trials_v12``), the stacked
+scenes' tops on a base box, grasps straight down within 5 mm of the foot of a top with
+sloped sides (the square pyramids) held in 51.9% of 54 trials, tilted ones there in
+95.9% of 49; on the training families upright on a base, straight down at the foot of
+sloped sides held in 94.7% of 150, and on the table in 89.6% of 1,652. So what fails is
+the pyramids' flat sloped faces more than the support; no shipped model reads it (a fit
+with it ranked those grasps no better: ``models/README.md``).
 
 Everything is in the table frame (z up, table at z = 0), where the scoring stage
 works. The trial generator stores the raw pieces (metrics, rotations, positions,
