@@ -17,7 +17,8 @@ and of all the grasps tried, beside a random valid candidate on the top (drawn a
 1])``); per grasp its outcome, ``p_success``, approach z, contact depth and how it sits on
 the top (``grasp_geometry``: the approach's and the closing axis's tilts, the fingertips'
 height above the base, the closing axis's angle from the top's sides), and every grasp
-tried by its pose class (``POSE_CLASSES``). Writes ``OUT/stack_tops.json`` and
+tried by its pose class (``POSE_CLASSES``), with the mean ``p_success`` of those that held
+and of those that did not and the fingertips' median height above the base. Writes ``OUT/stack_tops.json`` and
 ``OUT/stack_tops.md``.
 
 The tops' grasps are the part of a stack's order that the order cannot fix: when the
