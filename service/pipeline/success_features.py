@@ -97,9 +97,10 @@ In ``--families stack_top --scene on_base`` (``data/grasp_trials_v12``), the sta
 scenes' tops on a base box, grasps straight down within 5 mm of the foot of a top with
 sloped sides (the square pyramids) held in 51.9% of 54 trials, tilted ones there in
 95.9% of 49; on the training families upright on a base, straight down at the foot of
-sloped sides held in 94.7% of 150, and on the table in 89.6% of 1,652. So what fails is
-the pyramids' flat sloped faces more than the support; no shipped model reads it (a fit
-with it ranked those grasps no better: ``models/README.md``).
+sloped sides held in 94.7% of 150, and on the table in 89.6% of 1,652; the same tops on
+the table (``--families stack_top``) straight down at the foot held in 69.0% of 116. So what
+fails is the pyramids' flat sloped faces first, the support second; no shipped model reads
+it (a fit with it ranked those grasps no better: ``models/README.md``).
 
 Everything is in the table frame (z up, table at z = 0), where the scoring stage
 works. The trial generator stores the raw pieces (metrics, rotations, positions,
