@@ -565,11 +565,12 @@ def by_foot(data: Mapping[str, np.ndarray]) -> list[dict[str, Any]]:
     ``object_bottom`` was recorded."""
     if "object_bottom" not in data:
         return []
-    above_bottom = data["position"][:, 2] - data["object_bottom"]
-    foot = np.digitize(above_bottom, FOOT_BINS[1:-1])
+    # from the stored pieces rather than the feature column: many grasps close exactly at the
+    # sampler's 5 mm clearance, on the first edge, and the two roundings place some of them apart
+    foot = np.digitize(data["position"][:, 2] - data["object_bottom"], FOOT_BINS[1:-1])
     sloped = data["tapers"][:, 0] > SLOPED_SIDES
-    rows = []
     down = data["approach_z"]
+    rows = []
     approaches = (
         ("straight down", down >= STRAIGHT_DOWN),
         ("tilted, from above", (down >= 0.9) & (down < STRAIGHT_DOWN)),

@@ -33,11 +33,18 @@ class ObjectCloud:
         return self.points.mean(axis=0)
 
     @cached_property
+    def bottom(self) -> float:
+        """Its lowest point's height above the table, m (0 with no points); on the completed
+        cloud, about where it rests. Computed once: ``rests_on_object`` and the success
+        features' ``above_bottom`` both read it."""
+        return float(self.points[:, 2].min()) if len(self.points) else 0.0
+
+    @cached_property
     def rests_on_object(self) -> bool:
         """Whether it rests on another object rather than the table (``RESTS_ON_OBJECT``;
         meaningful on the completed cloud, whose hidden sides reach down to its support).
         Computed once: the sampler's retry, the scorer and the plan's ``versions`` all ask."""
-        return len(self.points) > 0 and float(self.points[:, 2].min()) >= RESTS_ON_OBJECT
+        return len(self.points) > 0 and self.bottom >= RESTS_ON_OBJECT
 
     @cached_property
     def rectangle(self) -> BaseGeometry:

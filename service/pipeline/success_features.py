@@ -236,21 +236,18 @@ def _per_grasp(
     return [value[k] for k in keys]
 
 
-def _heights(batch: GraspBatch, objects: list[ObjectCloud], extreme: Callable[[np.ndarray], float]) -> np.ndarray:
-    points_of = {obj.id: obj.points for obj in objects}
-    found = _per_grasp(batch, points_of, lambda points: float(extreme(points[:, 2])) if len(points) else 0.0)
-    return np.asarray(found, dtype=np.float64)
-
-
 def object_tops(batch: GraspBatch, objects: list[ObjectCloud]) -> np.ndarray:
     """(N,) the highest point (z, table frame) of each grasp's object."""
-    return _heights(batch, objects, np.max)
+    points_of = {obj.id: obj.points for obj in objects}
+    tops = _per_grasp(batch, points_of, lambda points: float(points[:, 2].max()) if len(points) else 0.0)
+    return np.asarray(tops, dtype=np.float64)
 
 
 def object_bottoms(batch: GraspBatch, objects: list[ObjectCloud]) -> np.ndarray:
-    """(N,) the lowest point (z, table frame) of each grasp's object: on the completed
-    cloud, about where it rests (the table, 0, or the top of what it rests on)."""
-    return _heights(batch, objects, np.min)
+    """(N,) the lowest point (z, table frame) of each grasp's object (``ObjectCloud.bottom``):
+    on the completed cloud, about where it rests (the table, 0, or the top of what it rests on)."""
+    bottom_of = {obj.id: obj.bottom for obj in objects}
+    return np.asarray([bottom_of[int(i)] for i in batch.object_ids], dtype=np.float64)
 
 
 def height_map_solid(points: np.ndarray, cell: float = VOLUME_CELL) -> tuple[float, np.ndarray]:
