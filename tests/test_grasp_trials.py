@@ -110,6 +110,7 @@ def test_a_tiny_executed_trial_run_labels_every_trial_and_resumes(tmp_path) -> N
     assert "trials per CPU-second" in (tmp_path / "trials.npz.summary.md").read_text()
     # where the fingertips close: every trial in exactly one cell, the heights the features' own
     assert sum(c["trials"] for r in meta["by_foot"] for c in r["bins"]) == m
+    assert sum(c["held"] for r in meta["by_foot"] for c in r["bins"]) == int(data["success"].sum())
     above_bottom = data["features"][:, FEATURE_NAMES.index("above_bottom")]
     assert np.allclose(above_bottom, data["position"][:, 2] - data["object_bottom"], atol=1e-6)
     # Resumable: the object's shard is reused, not executed again.

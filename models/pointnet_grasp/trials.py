@@ -84,6 +84,7 @@ from tqdm import tqdm
 
 from client.sim import assets, families
 from client.sim.assets import ObjectSpec
+from client.sim.benchmark import wilson_ci95
 from client.sim.simulation import BaxterCell, CellConfig
 from models.pointnet_grasp.dataset import MeshOracle, git_commit, mesh_labels
 from service.core.arrays import in_box
@@ -582,7 +583,8 @@ def by_foot(data: Mapping[str, np.ndarray]) -> list[dict[str, Any]]:
             cells = []
             for i in range(len(FOOT_BINS) - 1):
                 inside = chosen & (foot == i)
-                cells.append({"trials": int(inside.sum()), "success": _rate(data["success"][inside])})
+                held = data["success"][inside]
+                cells.append({"trials": int(inside.sum()), "held": int(held.sum()), "success": _rate(held)})
             rows.append({"approach": approach, "sides": sides, "bins": cells})
     return rows
 
@@ -640,6 +642,14 @@ def summarize(
         "trials_per_cpu_s": round(cpu[1] / cpu[0], 3) if cpu[0] > 0 else None,
         "params": asdict(params),
     }
+
+
+def _rate_with_interval(held: int, trials: int) -> str:
+    """``held`` of ``trials`` as "51.9% (28/54) [38.9, 64.6]", the 95% Wilson interval ("- (0)": none)."""
+    if not trials:
+        return "- (0)"
+    low, high = wilson_ci95(held, trials)
+    return f"{100 * held / trials:.1f}% ({held}/{trials}) [{100 * low:.1f}, {100 * high:.1f}]"
 
 
 def summary_markdown(summary: dict[str, Any], out: Path) -> str:
@@ -701,14 +711,14 @@ def summary_markdown(summary: dict[str, Any], out: Path) -> str:
             "(success_features' above_bottom); the approach within 10 deg of straight down, tilted but from above "
             "(approach . -z >= 0.9) or from the side; on an object "
             f"with sloped sides where the pads meet it (widening towards the fingertips by more than "
-            f"{1000 * SLOPED_SIDES:.0f} mm, taper_pad) or not: success (trials)",
+            f"{1000 * SLOPED_SIDES:.0f} mm, taper_pad) or not: success (held/trials) [95% Wilson interval]",
             "",
             "| approach | sides | " + " | ".join(heads) + " |",
             "|---|---|" + "---:|" * len(heads),
         ]
         lines += [
             f"| {r['approach']} | {r['sides']} | "
-            + " | ".join(f"{pct(c['success'])} ({c['trials']})" for c in r["bins"])
+            + " | ".join(_rate_with_interval(c["held"], c["trials"]) for c in r["bins"])
             + " |"
             for r in summary["by_foot"]
         ]
