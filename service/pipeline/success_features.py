@@ -95,10 +95,11 @@ without it a model cannot tell a grasp at its object's foot from one halfway up.
 trials summary splits every trial by it (``models.pointnet_grasp.trials``' ``by_foot``).
 In ``--families stack_top --scene on_base`` (``data/grasp_trials_v12``), the stacked
 scenes' tops on a base box, grasps straight down within 5 mm of the foot of a top with
-sloped sides (the square pyramids) held in 51.9% of 54 trials, tilted ones there in
-95.9% of 49; on the training families upright on a base, straight down at the foot of
-sloped sides held in 94.7% of 150, and on the table in 89.6% of 1,652; the same tops on
-the table (``--families stack_top``) straight down at the foot held in 69.0% of 116. So what
+sloped sides (the square pyramids) held in 51.9% (28/54) [38.9, 64.6], tilted ones there
+in 95.9% (47/49) [86.3, 98.9]; on the training families upright on a base, straight down at
+the foot of sloped sides held in 94.7% (142/150) [89.8, 97.3], and on the table in 89.6%
+(1480/1652) [88.0, 91.0]; the same tops on the table (``--families stack_top``) straight down
+at the foot held in 69.0% (80/116) [60.1, 76.7] (95% Wilson intervals). So what
 fails is the pyramids' flat sloped faces first, the support second; no shipped model reads
 it (a fit with it ranked those grasps no better: ``models/README.md``).
 
