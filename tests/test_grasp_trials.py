@@ -282,7 +282,7 @@ def test_the_full_surface_of_a_procedural_object_is_where_the_cell_puts_its_body
         for spec in specs:
             # upright: PyBullet's box round a turned hull is looser than the hull
             body = cell.spawn(spec, [0.65, 0.0, 0.3], [0.0, 0.0, 0.0, 1.0])
-            solid = trials.T_world_link(cell, body).apply(np.asarray(assets.object_trimesh(spec).vertices))
+            solid = cell.link_pose(body).apply(np.asarray(assets.object_trimesh(spec).vertices))
             lower, upper = (np.asarray(corner) for corner in cell.p.getAABB(body))
             assert solid[:, 2].min() == pytest.approx(lower[2], abs=3e-3), spec
             assert solid[:, 2].max() == pytest.approx(upper[2], abs=3e-3), spec

@@ -1,4 +1,4 @@
-"""``graspd bench {latency,sim,load,segmentation}``: each subcommand parses the rest of the line."""
+"""``graspd bench {latency,sim,load,segmentation,completion}``: each subcommand parses the rest of the line."""
 
 from __future__ import annotations
 
@@ -12,6 +12,7 @@ COMMANDS: dict[str, str] = {
     "sim": "client.sim.benchmark",
     "load": "client.bench.load",
     "segmentation": "client.sim.segmentation_bench",
+    "completion": "client.sim.completion_bench",
 }
 
 

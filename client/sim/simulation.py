@@ -317,6 +317,15 @@ class BaxterCell:
     def spec_of(self, body: int) -> ObjectSpec | None:
         return next((o.spec for o in self.placed if o.body == body), None)
 
+    def link_pose(self, body: int) -> Transform:
+        """The body's link frame in the world, where its mesh (``assets.object_trimesh``)
+        lies: PyBullet reports the inertial frame, offset to the centre of mass."""
+        position, orientation = self.p.getBasePositionAndOrientation(body)
+        local_position, local_orientation = self.p.getDynamicsInfo(body, -1)[3:5]
+        T_world_inertial = Transform(Rotation.from_quat(orientation), np.asarray(position))
+        T_link_inertial = Transform(Rotation.from_quat(local_orientation), np.asarray(local_position))
+        return T_world_inertial * T_link_inertial.inverse()
+
     def positions(self) -> dict[int, np.ndarray]:
         return {o.body: np.asarray(self.p.getBasePositionAndOrientation(o.body)[0]) for o in self.placed}
 

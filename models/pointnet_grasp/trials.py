@@ -141,15 +141,6 @@ def object_mesh(spec: ObjectSpec) -> tuple[np.ndarray, np.ndarray, bool]:
     return np.asarray(mesh.vertices), np.asarray(mesh.faces), bool(mesh.is_watertight)
 
 
-def T_world_link(cell: BaxterCell, body: int) -> Transform:
-    """PyBullet reports a body's inertial frame; the mesh is in its link frame."""
-    position, orientation = cell.p.getBasePositionAndOrientation(body)
-    local_position, local_orientation = cell.p.getDynamicsInfo(body, -1)[3:5]
-    T_world_inertial = Transform(Rotation.from_quat(orientation), np.asarray(position))
-    T_link_inertial = Transform(Rotation.from_quat(local_orientation), np.asarray(local_position))
-    return T_world_inertial * T_link_inertial.inverse()
-
-
 # --------------------------------------------------------------------------- one view
 
 
@@ -232,7 +223,7 @@ def _view_trials(
 
     # The second label: the paper's mu-class on the full mesh, where the object lies (table frame).
     vertices, triangles, watertight = mesh
-    T_table_link = scene.T_table_cloud * T_world_link(cell, body)
+    T_table_link = scene.T_table_cloud * cell.link_pose(body)
     oracle = MeshOracle(T_table_link.apply(vertices), triangles, watertight)
     mu_class, _, hard = mesh_labels(oracle, trials, score_params.friction_grid)
 
