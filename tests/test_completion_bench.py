@@ -71,4 +71,8 @@ def test_the_bench_measures_a_boxs_walls_as_exact_and_a_pyramids_as_tilted(tmp_p
     family = report["families"]["stack_top"]
     assert family["views"] == len(views) and family["inferred_points"] == sum(v["inferred"] for v in views)
     assert 0.0 < family["hidden_covered"] < 1.0
-    assert "| stack_top |" in (tmp_path / "completion.md").read_text()
+    by_kind = report["kinds"]
+    assert set(by_kind) == {"box", "pyramid", "all"}
+    assert by_kind["pyramid"]["normal_error_median_deg"] > 10.0 > 5.0 > by_kind["box"]["normal_error_median_deg"]
+    text = (tmp_path / "completion.md").read_text()
+    assert "| stack_top |" in text and "| pyramid |" in text

@@ -77,6 +77,7 @@ class ViewResult:
 
     family: str
     name: str
+    kind: str  # ObjectSpec.kind: mesh, urdf, or a procedural box, cylinder, pyramid
     observed: int
     inferred: int
     distances: np.ndarray  # (inferred,) m, unsigned
@@ -184,6 +185,7 @@ def view_result(
     return ViewResult(
         families.family_of(spec.name),
         spec.name,
+        spec.kind,
         len(observed),
         len(inferred),
         distances,
@@ -198,11 +200,12 @@ def _share(mask: np.ndarray) -> float:
     return float(mask.mean()) if mask.size else float("nan")
 
 
-def summarize(views: list[ViewResult]) -> dict[str, dict[str, Any]]:
-    """Per family (and ``all``): the module docstring's figures over the pooled points."""
+def summarize(views: list[ViewResult], by: str = "family") -> dict[str, dict[str, Any]]:
+    """Per family (``by="kind"``: per ``ObjectSpec.kind``) and ``all``: the module
+    docstring's figures over the pooled points."""
     groups: dict[str, list[ViewResult]] = defaultdict(list)
     for v in views:
-        groups[v.family].append(v)
+        groups[getattr(v, by)].append(v)
     groups["all"] = list(views)
     out: dict[str, dict[str, Any]] = {}
     for family, rows in groups.items():
@@ -247,16 +250,25 @@ def markdown(report: dict[str, Any]) -> str:
         f"(mesh samples no observed point is within {1000 * NEAR:.0f} mm of) they come within "
         f"{1000 * NEAR:.0f} mm of. Views without a result: {skipped or 'none'}.",
         "",
-        "| family | views | observed / inferred points | distance median mm | on surface | outside | inside "
-        "| normal error median deg | normals off | hidden covered |",
-        "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
-    for family, r in report["families"].items():
-        lines.append(
-            f"| {family} | {r['views']} | {r['observed_points']} / {r['inferred_points']} | "
-            f"{num(r['distance_median_mm'])} | {pct(r['on_surface'])} | {pct(r['outside'])} | {pct(r['inside'])} | "
-            f"{num(r['normal_error_median_deg'])} | {pct(r['normal_off'])} | {pct(r['hidden_covered'])} |"
-        )
+    columns = (
+        "views | observed / inferred points | distance median mm | on surface | outside | inside "
+        "| normal error median deg | normals off | hidden covered |"
+    )
+    for table, title in (("families", "family"), ("kinds", "kind")):
+        if table == "kinds":
+            lines += [
+                "",
+                "The same by the objects' kind (`ObjectSpec.kind`: meshes, URDFs, the procedural shapes):",
+                "",
+            ]
+        lines += [f"| {title} | {columns}", "|---|" + "---:|" * 9]
+        for group, r in report[table].items():
+            lines.append(
+                f"| {group} | {r['views']} | {r['observed_points']} / {r['inferred_points']} | "
+                f"{num(r['distance_median_mm'])} | {pct(r['on_surface'])} | {pct(r['outside'])} | {pct(r['inside'])} | "
+                f"{num(r['normal_error_median_deg'])} | {pct(r['normal_off'])} | {pct(r['hidden_covered'])} |"
+            )
     return "\n".join(lines) + "\n"
 
 
@@ -290,10 +302,12 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         },
         "views_skipped": skipped,
         "families": summarize(views),
+        "kinds": summarize(views, by="kind"),
         "views": [
             {
                 "family": v.family,
                 "object": v.name,
+                "kind": v.kind,
                 "observed": v.observed,
                 "inferred": v.inferred,
                 "distance_median_mm": float(np.median(v.distances) * 1e3) if v.inferred else None,
