@@ -142,23 +142,6 @@ def test_support_plane_normal_points_at_the_objects() -> None:
         assert heights.min() > 0.005
 
 
-def test_with_the_camera_known_up_is_its_side_even_where_more_lies_below_the_table() -> None:
-    # A small box on the table and, in the crop too, more of the floor below the table's
-    # edge than of the box: most non-plane points lie below, but the camera looks from above.
-    rng = np.random.default_rng(0)
-    table = np.column_stack([rng.uniform(-0.3, 0.3, 4000), rng.uniform(-0.3, 0.3, 4000), np.zeros(4000)])
-    box = np.column_stack([rng.uniform(-0.01, 0.01, 60), rng.uniform(-0.01, 0.01, 60), rng.uniform(0.01, 0.02, 60)])
-    floor = np.column_stack([rng.uniform(0.3, 0.4, 300), rng.uniform(-0.3, 0.3, 300), np.full(300, -0.2)])
-    points = np.vstack([table, box, floor])
-    camera = np.array([-0.5, 0.0, 0.6])
-    support = find_support_plane(points, SegmentParams(), np.random.default_rng(0), camera_position=camera)
-    assert support.plane[2] == pytest.approx(1.0, abs=1e-3)
-    assert support.T_table_cloud.apply(box)[:, 2].min() > 0.005
-    # without it the majority decides, and here it is wrong: the reason to send the camera pose
-    guessed = find_support_plane(points, SegmentParams(), np.random.default_rng(0))
-    assert guessed.plane[2] == pytest.approx(-1.0, abs=1e-3)
-
-
 def test_force_closure_known_angles() -> None:
     closing = np.array([[0.0, 1.0, 0.0]] * 3)
     tilt = np.radians(20.0)

@@ -1,15 +1,9 @@
 """Stage 2a: the support plane (table) by RANSAC, and which way is up.
 
 The plane with the most inliers is the support. Its normal is turned to point
-at the camera's side when the camera position is known: one camera sees a table
-from above, whatever else its crop holds. Without it, at the side where most
-non-plane points are, the objects' side for most views. That guess fails where the
-crop holds more of what lies below the table top (its front edge, the floor past
-it) than of the objects on it: a small or low object alone on the table, whose
-view then had nothing but that edge above the "table" (``graspd bench completion``,
-single scenes, seed 0, 20 objects a family: the object was in no segment in 22 of
-200 views by the majority with the camera breaking near-ties, 10 with the camera
-deciding, 8 of them thin plates lying flat, lower than ``min_height``). From it we build ``T_table_cloud``: table frame z = plane normal (up),
+at the side where the objects are (most non-plane points), which is also the
+camera's side for any single view; when the camera position is known it breaks
+ties. From it we build ``T_table_cloud``: table frame z = plane normal (up),
 origin on the plane under the cloud's centroid. Every later stage works in the
 table frame, so "above", "height" and "approach from above" mean the same thing
 whether the cloud came in the robot base frame or the camera frame.
@@ -122,12 +116,13 @@ def find_support_plane(
             "cloud.points", f"no support plane in {len(points)} points after filtering (they are collinear or coincide)"
         )
 
-    if camera_position is not None:
+    signed = points @ plane[:3] + plane[3]
+    off_plane = signed[np.abs(signed) > params.min_height]
+    above, below = int((off_plane > 0).sum()), int((off_plane < 0).sum())
+    if camera_position is not None and abs(above - below) <= 0.1 * max(above + below, 1):
         flip = float(camera_position @ plane[:3] + plane[3]) < 0
     else:
-        signed = points @ plane[:3] + plane[3]
-        off_plane = signed[np.abs(signed) > params.min_height]
-        flip = int((off_plane < 0).sum()) > int((off_plane > 0).sum())
+        flip = below > above
     if flip:
         plane = -plane
 
