@@ -130,6 +130,21 @@ def test_ransac_support_counts_are_the_whole_array_forms() -> None:
         np.testing.assert_array_equal(counts, whole)
 
 
+def test_up_is_where_the_objects_over_the_table_are_not_the_floor_past_its_edge() -> None:
+    # A small box on the table and, in the crop too, more of the floor past the table's edge
+    # than of the box: most non-plane points lie below, but none of them under the table.
+    rng = np.random.default_rng(0)
+    table = np.column_stack([rng.uniform(-0.3, 0.3, 4000), rng.uniform(-0.3, 0.3, 4000), np.zeros(4000)])
+    box = np.column_stack([rng.uniform(-0.01, 0.01, 60), rng.uniform(-0.01, 0.01, 60), rng.uniform(0.01, 0.02, 60)])
+    floor = np.column_stack([rng.uniform(0.32, 0.4, 300), rng.uniform(-0.3, 0.3, 300), np.full(300, -0.2)])
+    for flip in (1.0, -1.0):  # upside down too: "up" follows the box, with or without a camera
+        points = np.vstack([table, box, floor]) * np.array([1.0, 1.0, flip])
+        for camera in (None, np.array([-0.5, 0.0, 0.6 * flip])):
+            support = find_support_plane(points, SegmentParams(), np.random.default_rng(0), camera_position=camera)
+            assert support.plane[2] == pytest.approx(flip, abs=1e-3)
+            assert support.T_table_cloud.apply(points[4000:4060])[:, 2].min() > 0.005
+
+
 def test_support_plane_normal_points_at_the_objects() -> None:
     rng = np.random.default_rng(0)
     table = np.column_stack([rng.uniform(-0.3, 0.3, 4000), rng.uniform(-0.3, 0.3, 4000), np.zeros(4000)])

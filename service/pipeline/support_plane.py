@@ -1,9 +1,16 @@
 """Stage 2a: the support plane (table) by RANSAC, and which way is up.
 
 The plane with the most inliers is the support. Its normal is turned to point
-at the side where the objects are (most non-plane points), which is also the
-camera's side for any single view; when the camera position is known it breaks
-ties. From it we build ``T_table_cloud``: table frame z = plane normal (up),
+at the side where the objects are: where most of the non-plane points over the
+plane's own inliers (inside their convex hull, seen along the normal) lie, which is
+also the camera's side for any single view; when the camera position is known it
+breaks ties. Only those over the table count: a camera above a table sees nothing
+under its top, but past its edge it may see the table's front and the floor below,
+and under a small or low object alone those outnumbered the object and turned the
+table over (``graspd bench completion``, single scenes, seed 0, 20 objects a family:
+the object was in no segment in 22 of 200 views counting every non-plane point, 10
+counting those over the table, 8 of them thin plates lying flat, lower than
+``min_height``). From it we build ``T_table_cloud``: table frame z = plane normal (up),
 origin on the plane under the cloud's centroid. Every later stage works in the
 table frame, so "above", "height" and "approach from above" mean the same thing
 whether the cloud came in the robot base frame or the camera frame.
@@ -22,6 +29,7 @@ from service.core.errors import InvalidArgument
 from service.core.params import SegmentParams
 from service.core.transform import Transform
 from service.pipeline.kernel_math import blas_dot3
+from service.pipeline.objects import hull_vertices
 
 
 @dataclass(frozen=True)
@@ -100,6 +108,28 @@ def _support_counts(subset: np.ndarray, normals: np.ndarray, offsets: np.ndarray
     return out
 
 
+# m: a point counts as over the table this far inside its inliers' hull, so that the
+# table's own front face, seen just under its edge, does not
+OVER_TABLE_MARGIN = 0.01
+
+
+def _over_inliers(points: np.ndarray, inliers: np.ndarray, normal: np.ndarray) -> np.ndarray:
+    """(N,) bool: which ``points`` lie over the plane's ``inliers``, i.e. inside their
+    convex hull seen along ``normal``, ``OVER_TABLE_MARGIN`` from its edges (all of
+    them where the inliers are collinear)."""
+    basis = _frame_from_normal(normal, np.zeros(3)).rotation.as_matrix()[:, :2]
+    hull_xy = inliers @ basis
+    corners = hull_xy[hull_vertices(hull_xy)]
+    if len(corners) < 3 or len(points) == 0:
+        return np.ones(len(points), dtype=bool)
+    xy = points @ basis
+    edges = np.roll(corners, -1, axis=0) - corners  # counter-clockwise: inside is on each edge's left
+    to_point = xy[:, None, :] - corners[None, :, :]
+    # the distance to the left of each edge's line
+    left = (edges[None, :, 0] * to_point[:, :, 1] - edges[None, :, 1] * to_point[:, :, 0]) / np.hypot(*edges.T)[None]
+    return (left >= OVER_TABLE_MARGIN).all(axis=1)
+
+
 def find_support_plane(
     points: np.ndarray,
     params: SegmentParams,
@@ -117,7 +147,8 @@ def find_support_plane(
         )
 
     signed = points @ plane[:3] + plane[3]
-    off_plane = signed[np.abs(signed) > params.min_height]
+    off = np.abs(signed) > params.min_height
+    off_plane = signed[off][_over_inliers(points[off], points[inliers], plane[:3])]
     above, below = int((off_plane > 0).sum()), int((off_plane < 0).sum())
     if camera_position is not None and abs(above - below) <= 0.1 * max(above + below, 1):
         flip = float(camera_position @ plane[:3] + plane[3]) < 0
