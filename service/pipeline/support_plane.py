@@ -29,7 +29,6 @@ from service.core.errors import InvalidArgument
 from service.core.params import SegmentParams
 from service.core.transform import Transform
 from service.pipeline.kernel_math import blas_dot3
-from service.pipeline.objects import hull_vertices
 
 
 @dataclass(frozen=True)
@@ -111,23 +110,19 @@ def _support_counts(subset: np.ndarray, normals: np.ndarray, offsets: np.ndarray
 # m: a point counts as over the table this far inside its inliers' hull, so that the
 # table's own front face, seen just under its edge, does not
 OVER_TABLE_MARGIN = 0.01
+# The hull as the half-planes of its support function in this many directions: at most
+# 0.5% of its radius outside the true hull between them, a tenth of the margin at a metre.
+OVER_TABLE_DIRECTIONS = 32
 
 
 def _over_inliers(points: np.ndarray, inliers: np.ndarray, normal: np.ndarray) -> np.ndarray:
     """(N,) bool: which ``points`` lie over the plane's ``inliers``, i.e. inside their
-    convex hull seen along ``normal``, ``OVER_TABLE_MARGIN`` from its edges (all of
-    them where the inliers are collinear)."""
+    convex hull seen along ``normal``, ``OVER_TABLE_MARGIN`` from its edges."""
     basis = _frame_from_normal(normal, np.zeros(3)).rotation.as_matrix()[:, :2]
-    hull_xy = inliers @ basis
-    corners = hull_xy[hull_vertices(hull_xy)]
-    if len(corners) < 3 or len(points) == 0:
-        return np.ones(len(points), dtype=bool)
-    xy = points @ basis
-    edges = np.roll(corners, -1, axis=0) - corners  # counter-clockwise: inside is on each edge's left
-    to_point = xy[:, None, :] - corners[None, :, :]
-    # the distance to the left of each edge's line
-    left = (edges[None, :, 0] * to_point[:, :, 1] - edges[None, :, 1] * to_point[:, :, 0]) / np.hypot(*edges.T)[None]
-    return (left >= OVER_TABLE_MARGIN).all(axis=1)
+    angles = np.arange(OVER_TABLE_DIRECTIONS) * (2 * np.pi / OVER_TABLE_DIRECTIONS)
+    directions = basis @ np.stack([np.cos(angles), np.sin(angles)])  # (3, D): in the plane
+    reach = (inliers @ directions).max(axis=0)
+    return ((points @ directions) <= reach - OVER_TABLE_MARGIN).all(axis=1)
 
 
 def find_support_plane(
