@@ -20,7 +20,7 @@ from service.serving import cli as serve_cli
 COMMANDS: dict[str, tuple[Callable[[list[str]], int], str]] = {
     "serve": (serve_cli.main, "serve REST and gRPC until SIGINT / SIGTERM (graspd serve --help)"),
     "plan": (plan_cli.main, "plan grasps for a cloud file against a running server (graspd plan --help)"),
-    "bench": (bench_cli.main, "benchmarks: latency, sim, load, segmentation (graspd bench latency --help)"),
+    "bench": (bench_cli.main, "benchmarks: latency, sim, load, segmentation, completion (graspd bench latency --help)"),
 }
 
 

@@ -10,9 +10,15 @@ Wall normals are the outward 2-D hull normals. Walls are only added where no
 observed point is already within ``spacing``, so visible sides stay as seen.
 
 This is exact for upright prisms (boxes, cylinders) and an outer bound for
-spheres and tapering shapes. When the camera position is known, wall points
-that the camera would have seen are carved away: if the observed surface along
-the ray to a wall point lies behind it, the ray passed through free space there
+spheres and tapering shapes. How far from exact, against the simulated objects' meshes
+(``graspd bench completion``, ``client/sim/README.md``): over 190 single views of ten
+families, a median inferred normal is 21 deg off the true surface's and 35% of the
+inferred points stand more than 3 mm outside it; 0.5 deg on boxes, 31-39 deg on the
+blob, random-URDF, superquadric, convex-hull and tapered families (the held-out blobs
+36.9), 17.5 on YCB, 35.5 deg on square pyramids and 53 on those resting on a base box.
+When the camera position is known, wall points that the camera would have seen are
+carved away: if the observed surface along the ray to a wall point lies behind it, the
+ray passed through free space there
 (space carving), so only the truly hidden walls remain. That is what keeps a
 sphere's visible front as measured, with its real normals. Inferred points
 are appended after the observed points, so a caller can tell them from measurements.
