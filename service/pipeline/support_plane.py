@@ -38,12 +38,17 @@ class SupportPlane:
     T_table_cloud: Transform  # maps cloud-frame points to the table frame (z up, table z = 0)
 
 
-def _frame_from_normal(normal: np.ndarray, origin: np.ndarray) -> Transform:
-    """T_cloud_table with z = normal; x, y any orthonormal completion (deterministic)."""
+def _plane_axes(normal: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """x, y completing the unit ``normal`` to a right-handed orthonormal frame (deterministic)."""
     helper = np.array([1.0, 0.0, 0.0]) if abs(normal[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
     x_axis = np.cross(helper, normal)
     x_axis /= np.linalg.norm(x_axis)
-    y_axis = np.cross(normal, x_axis)
+    return x_axis, np.cross(normal, x_axis)
+
+
+def _frame_from_normal(normal: np.ndarray, origin: np.ndarray) -> Transform:
+    """T_cloud_table with z = normal; x, y any orthonormal completion (deterministic)."""
+    x_axis, y_axis = _plane_axes(normal)
     return Transform(Rotation.from_matrix(np.column_stack([x_axis, y_axis, normal])), origin)
 
 
@@ -118,11 +123,12 @@ OVER_TABLE_DIRECTIONS = 32
 def _over_inliers(points: np.ndarray, inliers: np.ndarray, normal: np.ndarray) -> np.ndarray:
     """(N,) bool: which ``points`` lie over the plane's ``inliers``, i.e. inside their
     convex hull seen along ``normal``, ``OVER_TABLE_MARGIN`` from its edges."""
-    basis = _frame_from_normal(normal, np.zeros(3)).rotation.as_matrix()[:, :2]
+    x_axis, y_axis = _plane_axes(normal)
     angles = np.arange(OVER_TABLE_DIRECTIONS) * (2 * np.pi / OVER_TABLE_DIRECTIONS)
-    directions = basis @ np.stack([np.cos(angles), np.sin(angles)])  # (3, D): in the plane
-    reach = (inliers @ directions).max(axis=0)
-    return ((points @ directions) <= reach - OVER_TABLE_MARGIN).all(axis=1)
+    directions = np.outer(np.cos(angles), x_axis) + np.outer(np.sin(angles), y_axis)  # (D, 3), in the plane
+    # (D, N) and a reduction along its rows: along the columns of (N, D) it is several times slower
+    reach = (directions @ inliers.T).max(axis=1)
+    return ((directions @ points.T) <= (reach - OVER_TABLE_MARGIN)[:, None]).all(axis=0)
 
 
 def find_support_plane(
