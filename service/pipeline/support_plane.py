@@ -10,8 +10,11 @@ and under a small or low object alone those outnumbered the object and turned th
 table over (``graspd bench completion``, single scenes, seed 0, 20 objects a family:
 the object was in no segment in 22 of 200 views counting every non-plane point, 10
 counting those over the table, 8 of them thin plates lying flat, lower than
-``min_height``). From it we build ``T_table_cloud``: table frame z = plane normal (up),
-origin on the plane under the cloud's centroid. Every later stage works in the
+``min_height``). The count costs a plan 1.6 ms (the stage's median 3.6 -> 5.2 ms on the
+standard scene: ``COMMON_ARGS="--repeats 15 --sizes 20000 --scorers success --quiet"
+scripts/compare_latency.sh 5fd47a2 3``, the 2-core VM). From it we build
+``T_table_cloud``: table frame z = plane normal (up), origin on the plane under the
+cloud's centroid. Every later stage works in the
 table frame, so "above", "height" and "approach from above" mean the same thing
 whether the cloud came in the robot base frame or the camera frame.
 """
