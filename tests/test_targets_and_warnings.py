@@ -5,8 +5,8 @@
   very grasps a full plan gives it, with every object still described; a target that
   selects nothing is ``InvalidArgument`` naming the target field and saying what is there;
 - each warning fires on the input it is for (a cloud in millimetres, a camera 10 m away
-  or below the table, a workspace box that holds almost nothing, a cloud with no table)
-  and a clean scene has none;
+  or below the table, a workspace box that holds almost nothing, a cloud with no table,
+  an object too small for the segments' size filter) and a clean scene has none;
 - end to end, against the session's real ``graspd serve`` on loopback: the same over
   REST and gRPC, errors with the field, and the server plans on after.
 """
@@ -17,11 +17,11 @@ from typing import Any
 
 import numpy as np
 import pytest
-from loopback import table_scene
+from loopback import _box_surface, table_scene
 
 from client.graspd_client import PlanError
 from service.core.errors import InvalidArgument
-from service.core.params import FilterParams, PlanOptions, Target, Workspace
+from service.core.params import FilterParams, PlanOptions, SegmentParams, Target, Workspace
 from service.core.transform import Transform
 from service.pipeline.run import plan
 
@@ -101,6 +101,23 @@ def test_a_workspace_that_holds_almost_nothing_is_flagged() -> None:
     assert _codes(result)[0] == "FEW_POINTS_IN_WORKSPACE", _codes(result)
 
 
+def _small_cube_scene() -> np.ndarray:
+    """The loopback table with one 1.2 cm cube on it: a dozen points above the table after
+    the voxel grid, fewer than a segment needs by default."""
+    grid = np.mgrid[-0.3:0.3:0.01, -0.3:0.3:0.01].reshape(2, -1).T
+    table = np.column_stack([grid, np.zeros(len(grid))])
+    return np.concatenate([table, _box_surface((0.05, 0.0, 0.0), (0.012, 0.012, 0.012))]).astype("<f4")
+
+
+def test_points_above_the_table_in_no_object_are_flagged_with_the_limit() -> None:
+    result = plan(_small_cube_scene(), PlanOptions())
+    assert not result.objects and _codes(result) == ["ONLY_SMALL_SEGMENTS"]
+    assert "options.segmentation.min_points (30)" in result.warnings[0].message
+    # what the sentence says to do: a lower min_points finds the cube and plans on it
+    lowered = plan(_small_cube_scene(), PlanOptions(segment=SegmentParams(min_points=5)))
+    assert len(lowered.objects) == 1 and len(lowered.grasps) > 0 and lowered.warnings == ()
+
+
 def test_a_cloud_with_no_table_is_flagged() -> None:
     blob = np.random.default_rng(1).normal(0.0, 0.05, (4000, 3))
     result = plan(blob, PlanOptions())
@@ -122,6 +139,13 @@ def test_targets_and_warnings_on_both_transports(rest_client, grpc_client) -> No
         assert [w["code"] for w in warned["warnings"]] == ["CAMERA_BELOW_TABLE"]
         assert "below the support plane" in warned["warnings"][0]["message"]
         assert "target_object_id" not in warned
+        # a cube too small for the size filter: the warning names the limit, and the limit lowered plans it
+        small = client.plan(_small_cube_scene())
+        assert [w["code"] for w in small["warnings"]] == ["ONLY_SMALL_SEGMENTS"] and not small["objects"]
+        assert "options.segmentation.min_points (30)" in small["warnings"][0]["message"]
+        lowered = client.plan(_small_cube_scene(), {"segmentation": {"min_points": 5}})
+        # (found; whether it gets a grasp is the served scorer's to say: it may decline so small a cube)
+        assert len(lowered["objects"]) == 1 and lowered["warnings"] == []
         for target, field in (({"object_id": 7}, "target.object_id"), ({"point": [0.5, 0.5, 0.3]}, "target.point")):
             with pytest.raises(PlanError) as error:
                 client.plan(table_scene(), target=target)

@@ -78,7 +78,12 @@ class SceneObject:
 
 # Suspicious input that did not stop the plan (graspd.v1's PlanWarning.Code names).
 WarningCode = Literal[
-    "CLOUD_SPAN_OVER_20M", "MEDIAN_DEPTH_OVER_5M", "NO_SUPPORT_PLANE", "FEW_POINTS_IN_WORKSPACE", "CAMERA_BELOW_TABLE"
+    "CLOUD_SPAN_OVER_20M",
+    "MEDIAN_DEPTH_OVER_5M",
+    "NO_SUPPORT_PLANE",
+    "FEW_POINTS_IN_WORKSPACE",
+    "CAMERA_BELOW_TABLE",
+    "ONLY_SMALL_SEGMENTS",
 ]
 
 

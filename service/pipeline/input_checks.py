@@ -12,6 +12,7 @@ from __future__ import annotations
 import numpy as np
 
 from service.core.arrays import column_bounds, distances_from
+from service.core.params import SegmentParams
 from service.core.results import PlanWarning
 
 MAX_SPAN = 20.0  # m: no table-top scene is this big; a cloud in millimetres is
@@ -25,11 +26,14 @@ def input_warnings(
     counts: dict[str, int],
     camera_cloud: np.ndarray | None,
     camera_table: np.ndarray | None,
+    segment: SegmentParams | None = None,
 ) -> list[PlanWarning]:
     """The warnings for one plan: ``filtered_points`` (M, 3) in the cloud frame after crop
     and voxel grid; ``counts`` the segment stages' (``finite``, ``in_workspace``,
-    ``downsampled``, ``plane_inliers``); the camera position in the cloud and table
-    frames when it is known."""
+    ``downsampled``, ``plane_inliers``, ``after_outliers``, ``objects``); the camera
+    position in the cloud and table frames when it is known; ``segment`` the plan's
+    segmentation parameters (their defaults when None)."""
+    segment = segment or SegmentParams()
     found: list[PlanWarning] = []
     if len(filtered_points):
         lo, hi = column_bounds(filtered_points)
@@ -67,6 +71,18 @@ def input_warnings(
                 "NO_SUPPORT_PLANE",
                 f"the best plane holds only {on_plane} of {filtered} points ({100 * on_plane / filtered:.1f}%): "
                 "is a table in view? Heights and the approach limit are measured from that plane",
+            )
+        )
+    above, objects = counts.get("after_outliers", 0), counts.get("objects", 0)
+    if above and not objects:
+        # Algorithm 1's size filter drops what a 5 mm voxel grid keeps of an object a
+        # centimetre or two tall; the robot should hear that rather than "no object"
+        found.append(
+            PlanWarning(
+                "ONLY_SMALL_SEGMENTS",
+                f"{above} points stand above the table but form no object: every segment had at most "
+                f"options.segmentation.min_points ({segment.min_points}) points or a mean height over "
+                f"max_mean_height ({segment.max_mean_height:g} m); lower min_points to plan on a small object",
             )
         )
     if camera_table is not None and camera_table[2] < 0:

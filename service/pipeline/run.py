@@ -411,7 +411,9 @@ def plan(
     scene = segment_scene(points, options, rng=rng, timer=timer, rgb=rgb, bodies=bodies)
     counts = dict(scene.counts)
     objects = scene.objects
-    warnings = input_warnings(scene.filtered_points, counts, camera_position_in_cloud(options), scene.camera_table)
+    warnings = input_warnings(
+        scene.filtered_points, counts, camera_position_in_cloud(options), scene.camera_table, options.segment
+    )
     target_id = None if options.target is None else resolve_target(options.target, objects, scene.T_table_cloud)
     # the objects grasps are planned for: the target alone, else all
     planned_ids = {obj.id for obj in objects} if target_id is None else {target_id}

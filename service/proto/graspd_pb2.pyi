@@ -474,12 +474,14 @@ class PlanWarning(_message.Message):
         NO_SUPPORT_PLANE: _ClassVar[PlanWarning.Code]
         FEW_POINTS_IN_WORKSPACE: _ClassVar[PlanWarning.Code]
         CAMERA_BELOW_TABLE: _ClassVar[PlanWarning.Code]
+        ONLY_SMALL_SEGMENTS: _ClassVar[PlanWarning.Code]
     CODE_UNSPECIFIED: PlanWarning.Code
     CLOUD_SPAN_OVER_20M: PlanWarning.Code
     MEDIAN_DEPTH_OVER_5M: PlanWarning.Code
     NO_SUPPORT_PLANE: PlanWarning.Code
     FEW_POINTS_IN_WORKSPACE: PlanWarning.Code
     CAMERA_BELOW_TABLE: PlanWarning.Code
+    ONLY_SMALL_SEGMENTS: PlanWarning.Code
     CODE_FIELD_NUMBER: _ClassVar[int]
     MESSAGE_FIELD_NUMBER: _ClassVar[int]
     code: PlanWarning.Code
