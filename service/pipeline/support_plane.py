@@ -12,7 +12,7 @@ the object was in no segment in 22 of 200 views counting every non-plane point, 
 counting those over the table, 8 of them thin plates lying flat, lower than
 ``min_height``). The count costs a plan 1.6 ms (the stage's median 3.6 -> 5.2 ms on the
 standard scene: ``COMMON_ARGS="--repeats 15 --sizes 20000 --scorers success --quiet"
-scripts/compare_latency.sh 5fd47a2 3``, the 2-core VM). From it we build
+scripts/compare_latency.sh 5fd47a2 3``, on 2 cores). From it we build
 ``T_table_cloud``: table frame z = plane normal (up), origin on the plane under the
 cloud's centroid. Every later stage works in the
 table frame, so "above", "height" and "approach from above" mean the same thing
