@@ -144,7 +144,11 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             names = {b: spec.name for b in bodies if (spec := cell.spec_of(b)) is not None}
             row: dict[str, Any] = {"scene": i, "placed": len(cell.placed), "present": len(bodies), "methods": {}}
             for method, (changes, use_color) in methods.items():
-                settings = {"color_distance": args.color_distance, "merge_concave_depth": args.merge_concave_depth}
+                settings = {
+                    "color_distance": args.color_distance,
+                    "merge_concave_depth": args.merge_concave_depth,
+                    "min_points": args.min_points,
+                }
                 segment = replace(PlanOptions().segment, **(settings | changes))
                 options = replace(PlanOptions(), segment=segment)
                 t = time.perf_counter()
@@ -219,6 +223,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             "color_noise_std": args.color_noise,
             "color_distance": args.color_distance,
             "merge_concave_depth": args.merge_concave_depth,
+            "min_points": args.min_points,
             "found_iou": FOUND_IOU,
         },
         "command": "python -m client.sim.segmentation_bench " + " ".join(args.argv),
@@ -319,6 +324,12 @@ def build_parser() -> argparse.ArgumentParser:
         type=float,
         default=PlanOptions().segment.merge_concave_depth,
         help="segment.merge_concave_depth for the convexity methods that merge (default: the service's)",
+    )
+    parser.add_argument(
+        "--min-points",
+        type=int,
+        default=PlanOptions().segment.min_points,
+        help="segment.min_points, the size a segment needs to be kept, for every method (default: the service's)",
     )
     parser.add_argument("--out", type=Path, default=Path("bench-out/segmentation"))
     parser.add_argument("--quiet", action="store_true")
