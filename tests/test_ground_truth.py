@@ -149,10 +149,12 @@ def test_the_segmentation_bench_measures_geometry_colour_and_dbscan(tmp_path) ->
 def test_the_segmentation_bench_counts_split_objects_by_family_in_the_sim_benchs_scenes(tmp_path) -> None:
     """Single scenes of a family: scene i is the sim bench's round i (object i of the pool)."""
     args = ["--scene", "single", "--family", "superquadric", "--scenes", "2", "--out", str(tmp_path), "--quiet"]
+    args += ["--min-points", "12"]
     methods = ["convexity", "convexity without step", "convexity+colour without normals"]
     assert segmentation_bench.main([*args, "--methods", ",".join(methods)]) == 0
     report = json.loads((tmp_path / "segmentation.json").read_text())
     assert report["settings"]["scene"] == "single" and list(report["summary"]) == methods
+    assert report["settings"]["min_points"] == 12
     pool = families.family_objects(("superquadric",))
     for i, scene in enumerate(report["scenes"]):
         assert scene["placed"] == 1
