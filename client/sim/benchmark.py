@@ -510,6 +510,15 @@ def wilson_ci95(successes: int, trials: int) -> tuple[float, float]:
     return (float(interval.low), float(interval.high))
 
 
+def rate_with_interval(successes: int, trials: int, empty: str = "-") -> str:
+    """``successes`` of ``trials`` as "51.9% (28/54) [38.9, 64.6]", with the 95% Wilson
+    interval; ``empty`` with no trials."""
+    if not trials:
+        return empty
+    low, high = wilson_ci95(successes, trials)
+    return f"{100 * successes / trials:.1f}% ({successes}/{trials}) [{100 * low:.1f}, {100 * high:.1f}]"
+
+
 def rates(placed: int, cleared: int, attempts: int, successes: int) -> dict[str, Any]:
     """Counts, success of attempts and completion of placed objects, each with its 95% interval."""
     return {

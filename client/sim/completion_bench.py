@@ -50,11 +50,11 @@ from tqdm import tqdm
 from client.bench.common import write_report
 from client.sim import assets, families
 from client.sim.assets import ObjectSpec
-from client.sim.ground_truth import nearest_body, segment_observation
+from client.sim.ground_truth import match_scene, segment_observation
 from client.sim.simulation import BaxterCell, CellConfig
-from service.core.arrays import row_dots
+from service.core.arrays import in_box, row_dots
 from service.core.params import PlanOptions
-from service.pipeline.run import complete_scene
+from service.pipeline.completion import complete_scene
 
 # m: an inferred point this close to the true surface is on it; the same radius calls a
 # mesh point seen (an observed point that close) or covered (an inferred one)
@@ -154,22 +154,16 @@ def view_result(
     if scene_kind == "on_base" and not (others and cell.resting_on(body, others[0])):
         return "off its support"
     observation = cell.observe(np.random.default_rng([seed, index, 1]))
-    lower, upper = cell.config.workspace
-    keep = np.all((observation.points >= lower) & (observation.points <= upper), axis=1)
-    if not (observation.body_ids[keep] == body).any():
+    if not (observation.body_ids[in_box(observation.points, *cell.config.workspace)] == body).any():
         return "not in view"
     try:
         scene = segment_observation(observation, cell.config, seed=seed, use_color=use_color)
     except ValueError:  # no table found, too few points
         return "no table found"
-    # the segments mostly of the object's points (on a base, not the base's), as the
+    # the segments mostly of the object's points (on a base, not the base's), matched as the
     # segmentation bench matches them: by each point's nearest observed point's body
-    T_world_table = scene.T_table_cloud.inverse()
-    mine = [
-        o
-        for o in scene.objects
-        if np.mean(nearest_body(T_world_table.apply(o.points), observation.points, observation.body_ids) == body) > 0.5
-    ]
+    match = match_scene(observation, scene, [body])
+    mine = [scene.objects[m.segment] for m in match.segments if m.majority_body == body and m.purity > 0.5]
     if not mine:
         return "in no segment"
     mesh = assets.object_trimesh(spec)

@@ -41,7 +41,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from client.bench.common import load_server_models
-from client.sim.benchmark import wilson_ci95
+from client.sim.benchmark import rate_with_interval, wilson_ci95
 from client.sim.simulation import STACK_TOP_KINDS, BaxterCell, CellConfig, stack_base_spec, stack_top_spec
 from service.core.arrays import in_box
 from service.core.params import DeclineParams, PlanOptions, SampleParams, ScoreParams
@@ -216,13 +216,6 @@ def summarise(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
     return out
 
 
-def _held(success: int, tried: int) -> str:
-    if not tried:
-        return "-"
-    low, high = wilson_ci95(success, tried)
-    return f"{100 * success / tried:.1f}% ({success}/{tried}) [{100 * low:.1f}, {100 * high:.1f}]"
-
-
 def _ranked(pose: dict[str, Any]) -> str:
     if not pose["tried"]:
         return "-"
@@ -243,10 +236,10 @@ def markdown(summary: list[dict[str, Any]], settings: dict[str, Any]) -> str:
         "|---|---:|---:|---|---|---|---|",
     ]
     for s in summary:
+        held = [rate_with_interval(s[f"{which}_success"], s[f"{which}_tried"]) for which in ("best", "all", "random")]
+        shallow = rate_with_interval(s["best_shallow_success"], s["best_shallow"])
         lines.append(
-            f"| {s['kind']} | {s['scenes']} | {s['no_grasp']} | {_held(s['best_success'], s['best_tried'])} | "
-            f"{_held(s['best_shallow_success'], s['best_shallow'])} | {_held(s['all_success'], s['all_tried'])} | "
-            f"{_held(s['random_success'], s['random_tried'])} |"
+            f"| {s['kind']} | {s['scenes']} | {s['no_grasp']} | {held[0]} | {shallow} | {held[1]} | {held[2]} |"
         )
     lines += [
         "",
@@ -258,7 +251,9 @@ def markdown(summary: list[dict[str, Any]], settings: dict[str, Any]) -> str:
         "|---|" + "---|" * len(POSE_CLASSES),
     ]
     for s in summary:
-        cells = [_held(s["by_pose"][name]["success"], s["by_pose"][name]["tried"]) for name in POSE_CLASSES]
+        cells = [
+            rate_with_interval(s["by_pose"][name]["success"], s["by_pose"][name]["tried"]) for name in POSE_CLASSES
+        ]
         lines.append(f"| {s['kind']} | " + " | ".join(cells) + " |")
     lines += [
         "",

@@ -84,8 +84,9 @@ from tqdm import tqdm
 
 from client.sim import assets, families
 from client.sim.assets import ObjectSpec
-from client.sim.benchmark import wilson_ci95
+from client.sim.benchmark import rate_with_interval
 from client.sim.simulation import BaxterCell, CellConfig
+from client.sim.stack_tops import DOWN_WITHIN_DEG
 from models.pointnet_grasp.dataset import MeshOracle, git_commit, mesh_labels
 from service.core.arrays import in_box
 from service.core.grasp import LEARNED_CLASSES
@@ -541,13 +542,13 @@ def by_pad_fill(data: Mapping[str, np.ndarray]) -> dict[str, list[dict[str, Any]
 
 # The summary's split of every trial by where the fingertips close on the object: their
 # height above its lowest point (success_features' above_bottom), bin edges in m; the approach
-# straight down (within 10 deg, client.sim.stack_tops' pose classes), tilted but from above
+# straight down (within DOWN_WITHIN_DEG, client.sim.stack_tops' pose classes), tilted but from above
 # (approach . -z >= 0.9, as elsewhere in the summary) or from the side; sloped sides are an object that widens
 # towards the fingertips (taper_pad, the outer half's extent minus the inner half's) by more
 # than SLOPED_SIDES, m.
 FOOT_BINS = (-np.inf, 0.005, 0.012, np.inf)
 SLOPED_SIDES = 0.001
-STRAIGHT_DOWN = float(np.cos(np.radians(10.0)))
+STRAIGHT_DOWN = float(np.cos(np.radians(DOWN_WITHIN_DEG)))
 
 
 def by_foot(data: Mapping[str, np.ndarray]) -> list[dict[str, Any]]:
@@ -635,14 +636,6 @@ def summarize(
     }
 
 
-def _rate_with_interval(held: int, trials: int) -> str:
-    """``held`` of ``trials`` as "51.9% (28/54) [38.9, 64.6]", the 95% Wilson interval ("- (0)": none)."""
-    if not trials:
-        return "- (0)"
-    low, high = wilson_ci95(held, trials)
-    return f"{100 * held / trials:.1f}% ({held}/{trials}) [{100 * low:.1f}, {100 * high:.1f}]"
-
-
 def summary_markdown(summary: dict[str, Any], out: Path) -> str:
     pct = lambda v: "-" if v != v else f"{v:.1%}"  # noqa: E731 (NaN-safe percent)
     lines = [
@@ -709,7 +702,7 @@ def summary_markdown(summary: dict[str, Any], out: Path) -> str:
         ]
         lines += [
             f"| {r['approach']} | {r['sides']} | "
-            + " | ".join(_rate_with_interval(c["held"], c["trials"]) for c in r["bins"])
+            + " | ".join(rate_with_interval(c["held"], c["trials"], empty="- (0)") for c in r["bins"])
             + " |"
             for r in summary["by_foot"]
         ]

@@ -26,14 +26,13 @@ def input_warnings(
     counts: dict[str, int],
     camera_cloud: np.ndarray | None,
     camera_table: np.ndarray | None,
-    segment: SegmentParams | None = None,
+    segment: SegmentParams,
 ) -> list[PlanWarning]:
     """The warnings for one plan: ``filtered_points`` (M, 3) in the cloud frame after crop
     and voxel grid; ``counts`` the segment stages' (``finite``, ``in_workspace``,
     ``downsampled``, ``plane_inliers``, ``after_outliers``, ``objects``); the camera
     position in the cloud and table frames when it is known; ``segment`` the plan's
-    segmentation parameters (their defaults when None)."""
-    segment = segment or SegmentParams()
+    segmentation parameters."""
     found: list[PlanWarning] = []
     if len(filtered_points):
         lo, hi = column_bounds(filtered_points)

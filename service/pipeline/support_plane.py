@@ -10,9 +10,11 @@ and under a small or low object alone those outnumbered the object and turned th
 table over (``graspd bench completion``, single scenes, seed 0, 20 objects a family:
 the object was in no segment in 22 of 200 views counting every non-plane point, 10
 counting those over the table, 8 of them thin plates lying flat, lower than
-``min_height``). The count costs a plan 1.6 ms (the stage's median 3.6 -> 5.2 ms on the
-standard scene: ``COMMON_ARGS="--repeats 15 --sizes 20000 --scorers success --quiet"
-scripts/compare_latency.sh 5fd47a2 3``, on 2 cores). From it we build
+``min_height``). The count runs only where something lies below the plane or the camera
+is under it (otherwise it cannot change the answer); run on every plan it cost 1.6 ms
+(the stage's median 3.6 -> 5.2 ms on the standard scene, ``COMMON_ARGS="--repeats 15
+--sizes 20000 --scorers success --quiet" scripts/compare_latency.sh 5fd47a2 3``, on 2
+cores), and with that guard the same command reads 3.5 -> 3.6 ms there. From it we build
 ``T_table_cloud``: table frame z = plane normal (up), origin on the plane under the
 cloud's centroid. Every later stage works in the
 table frame, so "above", "height" and "approach from above" mean the same thing
@@ -152,10 +154,15 @@ def find_support_plane(
 
     signed = points @ plane[:3] + plane[3]
     off = np.abs(signed) > params.min_height
-    off_plane = signed[off][_over_inliers(points[off], points[inliers], plane[:3])]
+    off_plane = signed[off]
+    camera_below = camera_position is not None and float(camera_position @ plane[:3] + plane[3]) < 0
+    # With nothing below the plane and no camera under it, counting only the points over the
+    # table cannot change the answer, so that count is left out.
+    if (off_plane < 0).any() or camera_below:
+        off_plane = off_plane[_over_inliers(points[off], points[inliers], plane[:3])]
     above, below = int((off_plane > 0).sum()), int((off_plane < 0).sum())
     if camera_position is not None and abs(above - below) <= 0.1 * max(above + below, 1):
-        flip = float(camera_position @ plane[:3] + plane[3]) < 0
+        flip = camera_below
     else:
         flip = below > above
     if flip:
